@@ -1,0 +1,1 @@
+"""avis: controller runtime for an active vibration isolation table (see README.md)."""
