@@ -1,0 +1,6 @@
+"""``python -m avis`` runs the ``avis`` command."""
+import sys
+
+from avis.cli import main
+
+sys.exit(main())

@@ -1,0 +1,33 @@
+# The seed's table after model updating (seed section 5): k = 6958 N/m, ka = 8902 N/m, Da = 20 Ns/m.
+format: avis-payload/1
+payload: default
+description: Seed table (Fig. 1) with no payload, parameters after model updating.
+
+geometry:
+  L1_m: 0.348        # spring spacing along x (section 4.1)
+  L2_m: 0.300        # spring spacing along y
+  a_m: 0.055         # actuator distance from its spring
+
+mass:
+  mass_kg: 19.274          # m_sys, section 4.1
+  inertia_xx_kgm2: 0.313   # section 4.4
+  inertia_yy_kgm2: 0.228   # section 4.4
+
+springs:
+  law: constant
+  stiffness_N_per_m: 6958  # updated k (section 5)
+
+actuators:
+  stiffness_N_per_m: 8902  # updated ka
+  damping_Ns_per_m: 20     # updated Da
+  force_limit_N: 20
+  slew_limit_N_per_s: 20000
+
+sensors:
+  range_m_per_s2: 20
+  noise_m_per_s2_rms: 1.0e-4
+  adc_bits: 24
+
+# controllers: (owned by avis.controllers; defaults apply when absent)
+
+# runtime / supervisor / simulation: (owned by avis.runtime and drivers.sim; defaults apply)

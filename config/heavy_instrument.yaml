@@ -1,0 +1,29 @@
+# The seed table carrying a 12 kg instrument centred on the plate. The springs follow the
+# seed's logarithmic working-point law (section 4.2, Fig. 7): referenced to the bare table's
+# load per spring (47.25 N, where k = 6958 N/m), so the heavier load gets stiffer springs.
+format: avis-payload/1
+payload: heavy_instrument
+description: Seed table with a 12 kg instrument (0.30 x 0.25 x 0.20 m box) at the centroid.
+
+geometry:
+  L1_m: 0.348
+  L2_m: 0.300
+  a_m: 0.055
+
+mass:
+  mass_kg: 31.274
+  # plate J plus the box about its own centre, m (b^2 + h^2) / 12 with h the height
+  inertia_xx_kgm2: 0.416
+  inertia_yy_kgm2: 0.358
+
+springs:
+  law: logarithmic
+  stiffness_N_per_m: 6958
+  reference_load_N: 47.2533
+  slope_N_per_m: 2500
+
+actuators:
+  stiffness_N_per_m: 8902
+  damping_Ns_per_m: 20
+  force_limit_N: 25
+  slew_limit_N_per_s: 20000

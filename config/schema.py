@@ -1,0 +1,173 @@
+"""A small declarative schema for payload YAML files, with errors that name file, line and key.
+
+Why not jsonschema: its errors carry a JSON path but no line number, and the line is what a
+person editing a YAML file needs. The schema here is a tree of :class:`Section` and
+:class:`Field`; :func:`validate` walks the composed YAML node tree (which keeps line marks)
+against it and returns plain values with defaults filled in.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration file is not acceptable. The message names file, line and key."""
+
+    def __init__(self, message: str, file: str = "<config>", line: int | None = None, key: str | None = None):
+        self.file, self.line, self.key, self.reason = file, line, key, message
+        where = file if line is None else f"{file}:{line}"
+        what = f" key '{key}':" if key else ""
+        super().__init__(f"{where}:{what} {message}")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One leaf value.
+
+    ``kind`` is one of ``float`` (ints accepted), ``int``, ``str``, ``bool``, ``float_list``,
+    ``str_list``. ``gt``/``ge``/``lt``/``le`` bound numbers (and every element of a list);
+    ``choices`` restricts values; ``length`` fixes a list's length.
+    """
+
+    kind: str
+    doc: str = ""
+    required: bool = True
+    default: Any = None
+    gt: float | None = None
+    ge: float | None = None
+    lt: float | None = None
+    le: float | None = None
+    choices: tuple[Any, ...] | None = None
+    length: int | None = None
+    nullable: bool = False
+
+
+@dataclass(frozen=True)
+class Section:
+    """A mapping of named fields and subsections. Unknown keys are errors."""
+
+    fields: Mapping[str, "Field | Section"]
+    doc: str = ""
+    required: bool = True
+
+
+def _scalar_kind(node: yaml.Node) -> str:
+    tag = node.tag.rsplit(":", 1)[-1]
+    return {"int": "int", "float": "float", "bool": "bool", "null": "null", "str": "str"}.get(tag, tag)
+
+
+def _scalar_value(node: yaml.ScalarNode) -> Any:
+    return yaml.SafeLoader(" ").construct_object(node)  # type: ignore[arg-type]
+
+
+def _check_number(value: float, spec: Field, err: Callable[[str], ConfigError]) -> None:
+    if not math.isfinite(value):
+        raise err(f"must be a finite number, got {value}")
+    for bound, op, text in ((spec.gt, lambda a, b: a > b, ">"), (spec.ge, lambda a, b: a >= b, ">="),
+                            (spec.lt, lambda a, b: a < b, "<"), (spec.le, lambda a, b: a <= b, "<=")):
+        if bound is not None and not op(value, bound):
+            raise err(f"must be {text} {bound}, got {value}")
+
+
+def _leaf(node: yaml.Node, spec: Field, err: Callable[[str], ConfigError]) -> Any:
+    if isinstance(node, yaml.ScalarNode) and _scalar_kind(node) == "null":
+        if spec.nullable:
+            return None
+        raise err(f"needs a value of type {spec.kind}, got nothing (null)")
+    if spec.kind in ("float_list", "str_list"):
+        if not isinstance(node, yaml.SequenceNode):
+            raise err(f"must be a list, got {_describe(node)}")
+        if spec.length is not None and len(node.value) != spec.length:
+            raise err(f"must have {spec.length} elements, got {len(node.value)}")
+        elem = Field(kind=spec.kind.split("_")[0], gt=spec.gt, ge=spec.ge, lt=spec.lt, le=spec.le, choices=spec.choices)
+        return [_leaf(n, elem, lambda m, n=n, i=i: err(f"element {i}: {m}")) for i, n in enumerate(node.value)]
+    if not isinstance(node, yaml.ScalarNode):
+        raise err(f"must be a single {spec.kind}, got {_describe(node)}")
+    kind = _scalar_kind(node)
+    value = _scalar_value(node)
+    if spec.kind == "float":
+        if kind not in ("int", "float"):
+            raise err(f"must be a number, got {kind} {node.value!r}")
+        value = float(value)
+        _check_number(value, spec, err)
+    elif spec.kind == "int":
+        if kind != "int":
+            raise err(f"must be an integer, got {kind} {node.value!r}")
+        _check_number(float(value), spec, err)
+    elif spec.kind == "bool":
+        if kind != "bool":
+            raise err(f"must be true or false, got {node.value!r}")
+    elif spec.kind == "str":
+        if kind != "str":
+            raise err(f"must be text, got {kind} {node.value!r}")
+    else:  # pragma: no cover - schema bug
+        raise TypeError(f"unknown field kind {spec.kind}")
+    if spec.choices is not None and value not in spec.choices:
+        raise err(f"must be one of {', '.join(map(str, spec.choices))}, got {value!r}")
+    return value
+
+
+def _describe(node: yaml.Node) -> str:
+    return {yaml.MappingNode: "a mapping", yaml.SequenceNode: "a list"}.get(type(node), f"{node.value!r}")
+
+
+def _defaults(section: Section) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, spec in section.fields.items():
+        if isinstance(spec, Section):
+            if not spec.required:
+                out[name] = _defaults(spec)
+        elif not spec.required:
+            out[name] = spec.default
+    return out
+
+
+def validate(node: yaml.Node, schema: Section, file: str, lines: dict[str, int], prefix: str = "") -> dict[str, Any]:
+    """Validate a composed YAML mapping node against ``schema``.
+
+    Parameters
+    ----------
+    node : yaml.Node
+        The node of this section.
+    schema : Section
+    file : str
+        File name for messages.
+    lines : dict
+        Filled with ``dotted.key -> 1-based line`` for every key seen.
+    prefix : str
+        Dotted path of this section.
+    """
+    here = node.start_mark.line + 1
+    if not isinstance(node, yaml.MappingNode):
+        raise ConfigError(f"must be a mapping of keys, got {_describe(node)}", file, here, prefix or None)
+    out: dict[str, Any] = {}
+    seen: set[str] = set()
+    for knode, vnode in node.value:
+        key = str(knode.value)
+        path = f"{prefix}.{key}" if prefix else key
+        line = knode.start_mark.line + 1
+        if key in seen:
+            raise ConfigError("appears twice", file, line, path)
+        seen.add(key)
+        lines[path] = line
+        if key not in schema.fields:
+            known = ", ".join(sorted(schema.fields))
+            raise ConfigError(f"unknown key (known here: {known})", file, line, path)
+        spec = schema.fields[key]
+        if isinstance(spec, Section):
+            out[key] = validate(vnode, spec, file, lines, path)
+        else:
+            vline = vnode.start_mark.line + 1
+            out[key] = _leaf(vnode, spec, lambda m, vline=vline, path=path: ConfigError(m, file, vline, path))
+    for name, spec in schema.fields.items():
+        if name in out:
+            continue
+        path = f"{prefix}.{name}" if prefix else name
+        if spec.required:
+            raise ConfigError("is missing" + (f" ({spec.doc})" if spec.doc else ""), file, here, path)
+        out[name] = _defaults(spec) if isinstance(spec, Section) else spec.default
+    return out

@@ -1,0 +1,64 @@
+"""Pieces shared by the command modules: the --config option, output folders, JSON output."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from avis.config import ConfigError, PayloadConfig, default_config_path, load_payload
+
+
+class CommandError(Exception):
+    """A command cannot do its job; the message says why. Exit status 2."""
+
+
+def add_config_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", default=None,
+                        help=f"payload YAML (default: the embedded {default_config_path().name})")
+
+
+def add_output_argument(parser: argparse.ArgumentParser, default: str = "avis-out") -> None:
+    parser.add_argument("--out", metavar="DIR", default=default, help=f"folder for plots (default: ./{default})")
+
+
+def load_config(args: argparse.Namespace) -> PayloadConfig:
+    """Load --config or the default; a ConfigError becomes a CommandError with its message."""
+    try:
+        return load_payload(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from None
+
+
+def output_dir(path: str | Path) -> Path:
+    out = Path(path)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def to_jsonable(obj: Any) -> Any:
+    """numpy scalars and arrays to plain JSON types, recursively."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    json.dump(to_jsonable(obj), sys.stdout, indent=2)
+    sys.stdout.write("\n")
+
+
+def fail(message: str) -> int:
+    print(f"avis: error: {message}", file=sys.stderr)
+    return 2
