@@ -141,7 +141,8 @@ def validate(node: yaml.Node, schema: Section, file: str, lines: dict[str, int],
     prefix : str
         Dotted path of this section.
     """
-    here = node.start_mark.line + 1
+    # A missing key is reported at the line of its section's own key (where one would add it).
+    here = lines.get(prefix, 1) if prefix else 1
     if not isinstance(node, yaml.MappingNode):
         raise ConfigError(f"must be a mapping of keys, got {_describe(node)}", file, here, prefix or None)
     out: dict[str, Any] = {}
