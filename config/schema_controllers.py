@@ -1,24 +1,66 @@
 """Schema of the ``controllers`` section of a payload file.
 
 Owned by the controllers (avis.controllers); every key is optional with a default so a payload
-file need only state what differs.
+file need only state what differs. Checks that need the loop rate or several keys at once
+(bandwidth below Nyquist, poles inside the unit circle, ...) are made by
+:mod:`avis.controllers.spec`, which names the key in its error.
 """
 from __future__ import annotations
 
 from .schema import Field, Section
 
+
+def _opt(kind: str, doc: str, default: object, **bounds: object) -> Field:
+    return Field(kind, doc, required=False, default=default, **bounds)  # type: ignore[arg-type]
+
+
 CONTROLLERS = Section(
     {
         "loop_shaping": Section(
             {
-                "bandwidth_hz": Field("float", "crossover of the skyhook loop [Hz]", required=False, default=50.0, gt=0),
+                "bandwidth_hz": _opt("float", "crossover of each collocated skyhook loop on the diagonal of "
+                                     "G_sys [Hz]", 15.0, gt=0),
+                "damping_Ns_per_m": _opt("float", "skyhook damping per actuator [N s/m]; overrides bandwidth_hz",
+                                         None, gt=0, nullable=True),
+                "leak_hz": _opt("float", "corner of the integrator leak and of the high-pass that blocks "
+                                "accelerometer offset [Hz]", 0.2, gt=0),
+                "rolloff_hz": _opt("float", "corner of the second-order low-pass above the active band [Hz]",
+                                   500.0, gt=0),
+                "rolloff_damping": _opt("float", "damping ratio of the roll-off low-pass", 0.7, gt=0, le=2),
+                "discretization": _opt("str", "tustin (prewarped at the crossover) or zoh", "tustin",
+                                       choices=("tustin", "zoh")),
             },
             required=False,
         ),
         "observer": Section(
             {
-                "observer_speed_factor": Field("float", "observer poles relative to plant poles", required=False,
-                                               default=3.0, gt=0),
+                "observer_bandwidth_hz": _opt("float", "radius of the observer's continuous poles [Hz] "
+                                              "(all at the same distance from the origin, seed 6.3.2)", 20.0, gt=0),
+                "observer_damping": _opt("float", "smallest damping ratio of the observer poles", 0.5,
+                                         gt=0, le=1),
+                "controller_pole_ratio": _opt("float", "observer pole / controller pole ratio (seed 6.3.3: 3)",
+                                              3.0, gt=1),
+                "observer_poles_z_re": _opt("float_list", "explicit discrete observer poles, real parts "
+                                            "(6 values, conjugate pairs; overrides bandwidth)", None, nullable=True,
+                                            length=6),
+                "observer_poles_z_im": _opt("float_list", "explicit discrete observer poles, imaginary parts",
+                                            None, nullable=True, length=6),
+            },
+            required=False,
+        ),
+        "lqg": Section(
+            {
+                "displacement_scale_m": _opt("float", "Bryson scale of the table's absolute displacement [m]",
+                                             1.0e-4, gt=0),
+                "velocity_scale_m_per_s": _opt("float", "Bryson scale of the table's absolute velocity [m/s]",
+                                               2.0e-4, gt=0),
+                "force_scale_N": _opt("float", "Bryson scale of each actuator force [N]", 1.0, gt=0),
+                "floor_corner_hz": _opt("float", "corner of the floor-motion model in the Kalman filter [Hz]",
+                                        0.5, gt=0),
+                "floor_accel_noise_m_per_s2": _opt("float", "intensity of the floor acceleration driving the "
+                                                   "floor model [m/s^2 rms per sample]", 1.0e-2, gt=0),
+                "force_noise_N": _opt("float", "unmodelled force on each actuator [N rms per sample]", 1.0e-2,
+                                      gt=0),
             },
             required=False,
         ),

@@ -1,1 +1,21 @@
-"""TODO"""
+"""Controllers: design from (plant, spec) and the real-time step objects that run them.
+
+Decentralized skyhook loop shaping (seed 6.2.2), observer + pole placement (6.3) and LQG with
+floor motion in the disturbance model, all discretized for the loop rate, checked on the
+sampled loop (ZOH + one sample of delay) and realized as fused state-space step objects.
+
+    designs = design_controllers(cfg, rate_hz=2000.0)
+    ctrl = designs.make("lqg")          # DesignError if that design failed its checks
+    force = ctrl.step(accel)            # preallocated ndarray(4) [N]
+"""
+from .design import NAMES, Check, ControllerDesign, Designs, design_all, design_controllers
+from .sampled import DiscretePlant, LoopAnalysis, LoopMargins, analyze_loop, discrete_plant
+from .spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
+from .step import PassiveController, StepController
+
+__all__ = [
+    "NAMES", "Check", "ControllerDesign", "Designs", "design_all", "design_controllers",
+    "DiscretePlant", "LoopAnalysis", "LoopMargins", "analyze_loop", "discrete_plant",
+    "ControllerSpecs", "DesignError", "LoopShapingSpec", "LqgSpec", "ObserverSpec", "specs_from_config",
+    "PassiveController", "StepController",
+]

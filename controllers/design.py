@@ -1,0 +1,252 @@
+"""Design every controller for a payload, check each on the sampled loop, hand out step objects.
+
+``design_controllers(cfg, rate_hz)`` is what the runtime (payload swap) and ``avis design``
+call. A design that fails one of its checks stays in the report with the reasons but
+:meth:`Designs.make` refuses to build it, so it never reaches the loop.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from avis.plant import TableParameters, db
+
+from .loop_shaping import LoopShapingDesign, design_loop_shaping
+from .sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
+from .spec import ControllerSpecs, DesignError, specs_from_config
+from .state_feedback import ObserverDesign, design_lqg, design_observer
+from .step import PassiveController, StepController
+
+NAMES = ("loop_shaping", "observer", "lqg")
+
+#: Acceptance thresholds (issue 3). Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
+#: passive + 1 dB, every SISO loop GM >= 6 dB and PM >= 35 deg. Observer (pole placement):
+#: stable with peak below passive. LQG: stable with peak <= +6 dB. Every design: stable.
+LOOP_SHAPING_PEAK_DB = 3.0
+LOOP_SHAPING_EXCESS_DB = 1.0
+MIN_GAIN_MARGIN_DB = 6.0
+MIN_PHASE_MARGIN_DEG = 35.0
+LQG_PEAK_DB = 6.0
+
+
+@dataclass(frozen=True)
+class Check:
+    """One acceptance check: what, the measured value, the limit, passed or not."""
+
+    name: str
+    value: float
+    limit: str
+    passed: bool
+
+    def summary(self) -> dict:
+        return {"name": self.name, "value": self.value, "limit": self.limit, "passed": self.passed}
+
+
+@dataclass(frozen=True)
+class ControllerDesign:
+    """One designed controller: its realization, its sampled-loop analysis and its checks."""
+
+    name: str
+    rate_hz: float
+    sensor_mask: np.ndarray
+    A: np.ndarray = field(repr=False)
+    B: np.ndarray = field(repr=False)
+    C: np.ndarray = field(repr=False)
+    D: np.ndarray = field(repr=False)
+    B_w: np.ndarray = field(repr=False)
+    analysis: LoopAnalysis | None = field(repr=False)
+    checks: tuple[Check, ...]
+    details: Any = field(repr=False, default=None)
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None and all(c.passed for c in self.checks)
+
+    @property
+    def failures(self) -> list[str]:
+        out = [self.error] if self.error else []
+        return out + [f"{c.name} = {c.value:.4g} (needs {c.limit})" for c in self.checks if not c.passed]
+
+    def make(self, force_limit_N: float | None = None) -> StepController:
+        if not self.ok:
+            raise DesignError(f"design '{self.name}' failed its checks: {'; '.join(self.failures)}",
+                              f"controllers.{self.name}")
+        return StepController(self.name, self.rate_hz, self.A, self.B, self.C, self.D, self.B_w,
+                              self.sensor_mask, force_limit_N)
+
+
+def _margin_checks(a: LoopAnalysis) -> list[Check]:
+    out = []
+    for i, m in enumerate(a.loop_at_a_time):
+        out.append(Check(f"loop {i + 1} gain margin [dB]", m.gain_margin_db, f">= {MIN_GAIN_MARGIN_DB}",
+                         m.gain_margin_db >= MIN_GAIN_MARGIN_DB))
+        out.append(Check(f"loop {i + 1} phase margin [deg]", m.phase_margin_deg, f">= {MIN_PHASE_MARGIN_DEG}",
+                         m.phase_margin_deg >= MIN_PHASE_MARGIN_DEG))
+    return out
+
+
+def checks_for(name: str, a: LoopAnalysis) -> tuple[Check, ...]:
+    """The acceptance checks of design ``name`` on its analysis."""
+    passive_peak = float(db(a.passive).max())
+    c = [Check("spectral radius of the sampled loop", a.spectral_radius, "< 1", a.stable)]
+    if name == "loop_shaping":
+        c.append(Check("peak transmissibility [dB]", a.peak_db, f"<= {LOOP_SHAPING_PEAK_DB}",
+                       a.peak_db <= LOOP_SHAPING_PEAK_DB))
+        for f in (30.0, 100.0):
+            excess = a.at_db(f) - a.passive_at_db(f)
+            c.append(Check(f"transmissibility at {f:g} Hz above passive [dB]", excess,
+                           f"<= {LOOP_SHAPING_EXCESS_DB}", excess <= LOOP_SHAPING_EXCESS_DB))
+        c += _margin_checks(a)
+    elif name == "observer":
+        c.append(Check("peak transmissibility [dB]", a.peak_db, f"< passive {passive_peak:.2f}",
+                       a.peak_db < passive_peak))
+    elif name == "lqg":
+        c.append(Check("peak transmissibility [dB]", a.peak_db, f"<= {LQG_PEAK_DB}", a.peak_db <= LQG_PEAK_DB))
+    return tuple(c)
+
+
+@dataclass(frozen=True)
+class Designs:
+    """All designs for one payload at one rate; see :func:`design_controllers`.
+
+    Attributes
+    ----------
+    names : tuple of str
+        ``("loop_shaping", "observer", "lqg")``.
+    designs : dict
+        name -> :class:`ControllerDesign`.
+    report : dict
+        JSON-able: payload, rate, plant structure, per design margins, poles,
+        transmissibility figures, checks and failures.
+    """
+
+    payload: str
+    rate_hz: float
+    sensor_mask: np.ndarray
+    designs: dict[str, ControllerDesign]
+    report: dict[str, Any] = field(repr=False)
+    freqs_hz: np.ndarray = field(repr=False)
+    passive: np.ndarray = field(repr=False)
+    names: tuple[str, ...] = NAMES
+
+    @property
+    def ok(self) -> bool:
+        """True when every design passed every check."""
+        return all(d.ok for d in self.designs.values())
+
+    def __getitem__(self, name: str) -> ControllerDesign:
+        try:
+            return self.designs[name]
+        except KeyError:
+            raise DesignError(f"no design named {name!r}; known: {', '.join(self.names)}") from None
+
+    def make(self, name: str, force_limit_N: float | None = None) -> StepController | PassiveController:
+        """A fresh step object of design ``name`` (or ``passive``).
+
+        Raises
+        ------
+        DesignError
+            If that design failed any of its checks (the message lists them).
+        """
+        if name == "passive":
+            return PassiveController(self.rate_hz, self.sensor_mask)
+        return self[name].make(force_limit_N)
+
+
+def _finish(name: str, p: TableParameters, rate_hz: float, mask: np.ndarray, A, B, C, D, B_w, details,
+            freqs: np.ndarray, plant) -> ControllerDesign:
+    a = analyze_loop(p, rate_hz, A, B, C, D, freqs_hz=freqs, plant=plant)
+    return ControllerDesign(name, rate_hz, mask, A, B, C, D, B_w, a, checks_for(name, a), details)
+
+
+def _failed(name: str, rate_hz: float, mask: np.ndarray, exc: Exception) -> ControllerDesign:
+    z = np.zeros((0, 0))
+    return ControllerDesign(name, rate_hz, mask, z, np.zeros((0, 4)), np.zeros((4, 0)), np.zeros((4, 4)),
+                            np.zeros((0, 4)), None, (), None, str(exc))
+
+
+def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, sensor_mask: np.ndarray | None = None,
+               payload: str = "", freqs_hz: np.ndarray | None = None) -> Designs:
+    """Design and check all three controllers for the plant ``p`` (see :func:`design_controllers`)."""
+    mask = np.ones(4, dtype=bool) if sensor_mask is None else np.asarray(sensor_mask, dtype=bool).copy()
+    if mask.shape != (4,) or mask.sum() < 3:
+        raise DesignError(f"sensor_mask must have four entries with at least three sensors, got {mask.tolist()}")
+    mask.setflags(write=False)
+    freqs = default_freqs_hz(rate_hz) if freqs_hz is None else np.asarray(freqs_hz, dtype=float)
+    plant = discrete_plant(p, rate_hz)
+    out: dict[str, ControllerDesign] = {}
+    with warnings.catch_warnings():
+        # place_poles' robustness iteration may stop early; the poles are still exact (checked).
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            ls: LoopShapingDesign = design_loop_shaping(p, specs.loop_shaping, rate_hz, mask)
+            out["loop_shaping"] = _finish("loop_shaping", p, rate_hz, mask, ls.A, ls.B, ls.C, ls.D, ls.B_w, ls,
+                                          freqs, plant)
+        except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
+            out["loop_shaping"] = _failed("loop_shaping", rate_hz, mask, exc)
+        for name, build in (("observer", lambda: design_observer(p, specs.observer, rate_hz, mask)),
+                            ("lqg", lambda: design_lqg(p, specs.lqg, rate_hz, specs.sensor_noise_m_per_s2_rms,
+                                                       mask))):
+            try:
+                od: ObserverDesign = build()
+                out[name] = _finish(name, p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant)
+            except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
+                out[name] = _failed(name, rate_hz, mask, exc)
+    passive = next((d.analysis.passive for d in out.values() if d.analysis is not None), None)
+    report = build_report(payload, rate_hz, mask, out, passive, freqs)
+    return Designs(payload, rate_hz, mask, out, report, freqs, passive)
+
+
+def design_controllers(cfg: Any, rate_hz: float = 2000.0, sensor_mask: np.ndarray | None = None) -> Designs:
+    """Design loop shaping, observer (pole placement) and LQG for a payload and check them.
+
+    Parameters
+    ----------
+    cfg : avis.config.PayloadConfig
+        The payload; its ``controllers`` section gives the specs, ``table`` the plant.
+    rate_hz : float
+        Loop rate [Hz]; every design is discretized for it and analysed with ZOH + one
+        sample of delay.
+    sensor_mask : ndarray of bool, shape (4,), optional
+        False for a lost accelerometer: the designs then do not read it.
+
+    Raises
+    ------
+    DesignError
+        For a spec that cannot work at this rate; ``.key`` names the configuration key.
+    """
+    specs = specs_from_config(cfg, rate_hz)
+    return design_all(cfg.table, specs, rate_hz, sensor_mask, cfg.name)
+
+
+def build_report(payload: str, rate_hz: float, mask: np.ndarray, out: dict[str, ControllerDesign],
+                 passive: np.ndarray | None, freqs: np.ndarray) -> dict[str, Any]:
+    rep: dict[str, Any] = {"payload": payload, "rate_hz": rate_hz, "sensor_mask": mask.tolist(),
+                           "ok": all(d.ok for d in out.values()), "designs": {}}
+    if passive is not None:
+        k = int(np.argmax(np.abs(passive)))
+        rep["passive"] = {"peak_db": float(db(passive[k])), "peak_hz": float(freqs[k])}
+    for name, d in out.items():
+        r: dict[str, Any] = {"ok": d.ok, "failures": d.failures, "checks": [c.summary() for c in d.checks]}
+        if d.analysis is not None:
+            r.update(d.analysis.summary())
+            r["n_states"] = int(d.A.shape[0])
+        r.update(_details(d.details))
+        rep["designs"][name] = r
+    return rep
+
+
+def _details(det: Any) -> dict[str, Any]:
+    if isinstance(det, LoopShapingDesign):
+        return {"design": {"damping_Ns_per_m": det.damping_Ns_per_m, "crossover_hz": det.crossover_hz,
+                           "discretization": det.method, "sos": [s.tolist() for s in det.sos]}}
+    if isinstance(det, ObserverDesign):
+        zc, zo = np.asarray(det.controller_poles_z), np.asarray(det.observer_poles_z)
+        return {"design": {"structure": det.structure.summary(),
+                           "controller_poles_z": {"re": zc.real, "im": zc.imag},
+                           "observer_poles_z": {"re": zo.real, "im": zo.imag}}}
+    return {}

@@ -1,0 +1,196 @@
+"""Real-time step objects: a designed discrete controller, run one sample at a time.
+
+Every controller of this package, whatever its structure (second-order sections, observer plus
+state feedback, Kalman filter plus LQR), is realized for the loop as one fused discrete state
+space
+
+    s[k+1] = A s[k] + B y[k] + B_w (a[k] - v[k])
+    v[k]   = C s[k] + D y[k]
+
+with y the four collocated accelerations [m/s^2], v the four commanded forces [N] and a the
+force that was really applied after saturation and slew limits. The B_w term is the
+anti-windup path: it keeps the controller's internal state consistent with what the actuators
+did (for observer-based designs B_w writes the applied force into the observer's copy of the
+one-sample delay, which is exact; for loop shaping it is a back-calculation gain).
+
+The hot path is one matrix-vector product: [s[k+1]; v[k]] = [[A, B], [C, D]] [s[k]; y[k]],
+computed with ``np.dot(..., out=...)`` into arrays allocated once in the constructor.
+"""
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+N_CHANNELS = 4
+
+
+class StepControllerLike(Protocol):
+    """What the runtime relies on (both :class:`StepController` and :class:`PassiveController`)."""
+
+    name: str
+    rate_hz: float
+    sensor_mask: np.ndarray
+
+    def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray: ...
+    def reset(self) -> None: ...
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None: ...
+    def applied(self, force_N: np.ndarray) -> None: ...
+
+
+def _mask(sensor_mask: np.ndarray | None) -> np.ndarray:
+    m = np.ones(N_CHANNELS, dtype=bool) if sensor_mask is None else np.asarray(sensor_mask, dtype=bool).copy()
+    if m.shape != (N_CHANNELS,):
+        raise ValueError(f"sensor_mask must have shape (4,), got {m.shape}")
+    m.setflags(write=False)
+    return m
+
+
+class StepController:
+    """A discrete controller in fused state-space form, stepped once per loop tick.
+
+    Parameters
+    ----------
+    name : str
+        Design name (``loop_shaping``, ``observer``, ``lqg``).
+    rate_hz : float
+        Loop rate the controller was discretized for [Hz].
+    A, B, C, D : ndarray
+        Controller realization, shapes (n, n), (n, 4), (4, n), (4, 4); inputs accelerations
+        [m/s^2], outputs forces [N].
+    B_w : ndarray, shape (n, 4), optional
+        Anti-windup gain from (applied - commanded) force [N] into the state; zero if omitted.
+    sensor_mask : ndarray of bool, shape (4,), optional
+        Channels the design uses; the columns of B and D for lost channels must be zero.
+    force_limit_N : float, optional
+        If given, ``step`` clips its output to +-force_limit_N and runs the anti-windup path
+        itself (as if :meth:`applied` had been called with the clipped force).
+
+    Notes
+    -----
+    ``step`` returns the same preallocated output array every call; copy it to keep a value.
+    """
+
+    def __init__(self, name: str, rate_hz: float, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+                 B_w: np.ndarray | None = None, sensor_mask: np.ndarray | None = None,
+                 force_limit_N: float | None = None) -> None:
+        A, B, C, D = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (A, B, C, D))
+        n = A.shape[0]
+        if A.shape != (n, n) or B.shape != (n, N_CHANNELS) or C.shape != (N_CHANNELS, n) or D.shape != (N_CHANNELS, N_CHANNELS):
+            raise ValueError(f"controller matrices have inconsistent shapes A{A.shape} B{B.shape} C{C.shape} D{D.shape}")
+        B_w = np.zeros((n, N_CHANNELS)) if B_w is None else np.asarray(B_w, dtype=float)
+        if B_w.shape != (n, N_CHANNELS):
+            raise ValueError(f"B_w must have shape ({n}, 4), got {B_w.shape}")
+        for label, M in (("A", A), ("B", B), ("C", C), ("D", D), ("B_w", B_w)):
+            if not np.all(np.isfinite(M)):
+                raise ValueError(f"controller matrix {label} has non-finite entries")
+        if force_limit_N is not None and not force_limit_N > 0:
+            raise ValueError(f"force_limit_N must be > 0, got {force_limit_N}")
+        self.name = name
+        self.rate_hz = float(rate_hz)
+        self.sensor_mask = _mask(sensor_mask)
+        lost = ~self.sensor_mask
+        if np.any(B[:, lost]) or np.any(D[:, lost]):
+            raise ValueError("controller reads a channel that sensor_mask marks as lost")
+        self.force_limit_N = force_limit_N
+        self.n_states = n
+        self.A, self.B, self.C, self.D, self.B_w = A, B, C, D, B_w
+        self._M = np.ascontiguousarray(np.block([[A, B], [C, D]]))
+        self._B_w = np.ascontiguousarray(B_w)
+        self._z = np.zeros(n + N_CHANNELS)       # [s[k]; y[k]]
+        self._next = np.zeros(n + N_CHANNELS)    # [s[k+1]; v[k]]
+        self._out = np.zeros(N_CHANNELS)         # what step() returns
+        self._dw = np.zeros(N_CHANNELS)          # applied - commanded
+        self._corr = np.zeros(n)
+        self._s = self._z[:n]
+        self._y = self._z[n:]
+        self._s_next = self._next[:n]
+        self._v = self._next[n:]
+
+    # -- hot path ------------------------------------------------------------------------------
+    def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
+        """One tick: accelerations y[k] [m/s^2] in, commanded forces v[k] [N] out.
+
+        Returns the controller's preallocated output array (overwritten by the next call).
+        """
+        self._y[:] = accel_m_per_s2
+        np.dot(self._M, self._z, out=self._next)
+        self._s[:] = self._s_next
+        if self.force_limit_N is None:
+            self._out[:] = self._v
+        else:
+            np.clip(self._v, -self.force_limit_N, self.force_limit_N, out=self._out)
+            np.subtract(self._out, self._v, out=self._dw)
+            np.dot(self._B_w, self._dw, out=self._corr)
+            self._s += self._corr
+        return self._out
+
+    def applied(self, force_N: np.ndarray) -> None:
+        """Anti-windup: the force really applied for the last commanded one [N].
+
+        Call after :meth:`step` when saturation or slew limits changed the command; the
+        state is corrected by B_w (applied - commanded) so the controller does not wind up.
+        """
+        np.subtract(force_N, self._out, out=self._dw)
+        np.dot(self._B_w, self._dw, out=self._corr)
+        self._s += self._corr
+        self._out[:] = force_N
+
+    # -- off the hot path ----------------------------------------------------------------------
+    def reset(self) -> None:
+        """Zero the internal state and the last output."""
+        self._z[:] = 0.0
+        self._next[:] = 0.0
+        self._out[:] = 0.0
+
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
+        """Bumpless start: set the state so the next output is as close to ``force_N`` as it can be.
+
+        Solves C s = force - D y (least squares, minimum norm) for the state s, with y the
+        expected next acceleration (zero if not given). Used when the runtime switches from
+        another controller or a payload swap, so the forces do not jump.
+        """
+        f = np.asarray(force_N, dtype=float).reshape(N_CHANNELS)
+        y = np.zeros(N_CHANNELS) if accel_m_per_s2 is None else np.asarray(accel_m_per_s2, dtype=float).reshape(N_CHANNELS)
+        s, *_ = np.linalg.lstsq(self.C, f - self.D @ y, rcond=None)
+        self._z[:] = 0.0
+        self._s[:] = s
+        self._out[:] = f
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the internal state s[k]."""
+        return self._s.copy()
+
+    def __repr__(self) -> str:
+        return (f"StepController({self.name!r}, rate_hz={self.rate_hz}, states={self.n_states}, "
+                f"sensors={self.sensor_mask.astype(int).tolist()})")
+
+
+class PassiveController:
+    """Always zero force: the passive mounts alone. Same interface as :class:`StepController`."""
+
+    def __init__(self, rate_hz: float = 2000.0, sensor_mask: np.ndarray | None = None) -> None:
+        self.name = "passive"
+        self.rate_hz = float(rate_hz)
+        self.sensor_mask = _mask(sensor_mask)
+        self.n_states = 0
+        self._out = np.zeros(N_CHANNELS)
+
+    def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
+        """Return zero force [N] (the same preallocated array every call)."""
+        self._out[:] = 0.0
+        return self._out
+
+    def applied(self, force_N: np.ndarray) -> None:
+        """Nothing to wind up."""
+
+    def reset(self) -> None:
+        self._out[:] = 0.0
+
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
+        """A passive controller cannot hold a force; the next output is zero."""
+        self._out[:] = 0.0
+
+    def __repr__(self) -> str:
+        return f"PassiveController(rate_hz={self.rate_hz})"
