@@ -1,0 +1,143 @@
+"""Everything a payload brings to the loop, designed and checked off the loop thread.
+
+A :class:`ControllerBundle` is built from a validated payload file: the controllers of every
+mode (designed and checked by avis.controllers), the force limits and the supervisor settings.
+The loop installs a finished bundle at a tick boundary; building one never touches the loop,
+so a payload swap whose design fails changes nothing.
+
+Modes and the designs behind them:
+
+=================  ==================  ==============================================
+mode               design              what it is
+=================  ==================  ==============================================
+``passive``        none                forces zero, the passive mounts alone
+``loop_shaping``   ``loop_shaping``    decentralised SISO loop shaping (seed 6.2.2)
+``observer``       ``lqg``             centralised Kalman filter + LQR state feedback
+``pole_placement`` ``observer``        the seed's pole-placement observer (6.3.2-6.3.3)
+=================  ==================  ==============================================
+
+The observer mode runs the LQG design: it is the centralised model-based controller with a
+principled observer; the seed's pole-placement variant stays selectable as ``pole_placement``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from avis.config import PayloadConfig
+
+from .settings import LimitSettings, SupervisorSettings, limit_settings, supervisor_settings
+
+#: mode -> design name in avis.controllers (None: no controller).
+MODES: dict[str, str | None] = {
+    "passive": None,
+    "loop_shaping": "loop_shaping",
+    "observer": "lqg",
+    "pole_placement": "observer",
+}
+ACTIVE_MODES = tuple(m for m, d in MODES.items() if d is not None)
+
+#: designer(cfg, rate_hz, sensor_mask) -> designs with ``.make(name)``, ``.report``, ``.ok``.
+Designer = Callable[[PayloadConfig, float, "np.ndarray | None"], Any]
+
+
+class SwapError(Exception):
+    """A payload cannot be installed; the message says why. Nothing was changed."""
+
+
+def default_designer(cfg: PayloadConfig, rate_hz: float, sensor_mask: np.ndarray | None) -> Any:
+    from avis.controllers import design_controllers
+
+    return design_controllers(cfg, rate_hz=rate_hz, sensor_mask=sensor_mask)
+
+
+@dataclass
+class ControllerBundle:
+    """A payload ready to run.
+
+    Attributes
+    ----------
+    cfg : PayloadConfig
+    rate_hz : float
+        Loop rate the controllers were designed for [Hz].
+    limits : LimitSettings
+    supervisor : SupervisorSettings
+    controllers : dict
+        Mode -> step controller, for the modes whose design passed its checks.
+    errors : dict
+        Mode -> why it is not available.
+    fallbacks : dict
+        (mode, lost channel 1..4) -> step controller that does not use that sensor
+        (built only when ``supervisor.sensor_fallback`` is on).
+    report : dict
+        The designs' JSON-able report.
+    """
+
+    cfg: PayloadConfig
+    rate_hz: float
+    limits: LimitSettings
+    supervisor: SupervisorSettings
+    controllers: dict[str, Any] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+    fallbacks: dict[tuple[str, int], Any] = field(default_factory=dict)
+    report: Any = None
+
+    @property
+    def name(self) -> str:
+        return self.cfg.name
+
+    def available(self) -> list[str]:
+        return ["passive"] + [m for m in ACTIVE_MODES if m in self.controllers]
+
+    def summary(self) -> dict:
+        return {"payload": self.cfg.name, "config": self.cfg.path, "rate_hz": self.rate_hz,
+                "modes": self.available(), "unavailable": dict(self.errors),
+                "fallbacks": sorted(f"{m}-without-{c}" for m, c in self.fallbacks),
+                "force_limit_N": self.limits.force_limit_N, "slew_limit_N_per_s": self.limits.slew_limit_N_per_s,
+                "ramp_time_s": self.supervisor.ramp_time_s}
+
+
+def _make_all(designs: Any, errors: dict[str, str] | None) -> dict[str, Any]:
+    out = {}
+    for mode in ACTIVE_MODES:
+        try:
+            out[mode] = designs.make(MODES[mode])
+        except Exception as exc:  # DesignError, or a design the package does not offer
+            if errors is not None:
+                errors[mode] = f"design {MODES[mode]!r}: {exc}"
+    return out
+
+
+def prepare_bundle(cfg: PayloadConfig, rate_hz: float, designer: Designer = default_designer) -> ControllerBundle:
+    """Design and check every mode's controller for ``cfg`` at ``rate_hz`` (slow; off the loop).
+
+    Raises
+    ------
+    SwapError
+        When no active mode's design passes its checks.
+    """
+    try:
+        designs = designer(cfg, rate_hz, None)
+    except Exception as exc:
+        raise SwapError(f"{cfg.path}: controller design failed: {exc}") from exc
+    errors: dict[str, str] = {}
+    controllers = _make_all(designs, errors)
+    if not controllers:
+        raise SwapError(f"{cfg.path}: no controller passed its checks: "
+                        + "; ".join(f"{m}: {e}" for m, e in errors.items()))
+    sup = supervisor_settings(cfg)
+    bundle = ControllerBundle(cfg=cfg, rate_hz=rate_hz, limits=limit_settings(cfg), supervisor=sup,
+                              controllers=controllers, errors=errors, report=getattr(designs, "report", None))
+    if sup.sensor_fallback:
+        for ch in range(1, 5):
+            mask = np.ones(4, dtype=bool)
+            mask[ch - 1] = False
+            try:
+                fb = designer(cfg, rate_hz, mask)
+            except Exception:
+                continue  # no fallback for this channel: losing it is a fault
+            for mode, ctrl in _make_all(fb, None).items():
+                bundle.fallbacks[(mode, ch)] = ctrl
+    return bundle

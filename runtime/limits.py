@@ -1,0 +1,110 @@
+"""Force limits of the hot path: saturation, slew rate, and the ramp to zero after a fault.
+
+Everything works in place on preallocated arrays (no allocation per tick). The applied force
+is fed back to the controller (``ctrl.applied``) so its integrators do not wind up while the
+limiter holds the command back.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .settings import LimitSettings
+
+N = 4
+
+
+class ForceLimiter:
+    """Clip each commanded force to +-force_limit_N, then limit its change per tick.
+
+    Parameters
+    ----------
+    limits : LimitSettings
+    period_s : float
+        Loop period [s]; the slew limit becomes a largest step of slew_limit_N_per_s * period_s.
+
+    Attributes
+    ----------
+    out : ndarray, shape (4,)
+        The force applied this tick [N] (the object is reused every tick).
+    saturated : bool
+        The last request asked for more than the force limit on some channel.
+    slewed : bool
+        The last request was held back by the slew limit on some channel.
+    request_peak_N : float
+        Largest magnitude of the last request [N] (before limiting), for the supervisor.
+    """
+
+    def __init__(self, limits: LimitSettings, period_s: float) -> None:
+        self.period_s = float(period_s)
+        self.out = np.zeros(N)
+        self._req = np.zeros(N)
+        self._step = np.zeros(N)
+        self._ramp_step = np.zeros(N)
+        self._ramp_left = 0
+        self.saturated = False
+        self.slewed = False
+        self.request_peak_N = 0.0
+        self.set_limits(limits)
+
+    def set_limits(self, limits: LimitSettings) -> None:
+        """New limits (a payload swap); takes effect on the next tick."""
+        self.limits = limits
+        self.force_limit_N = float(limits.force_limit_N)
+        self.max_step_N = float(limits.slew_limit_N_per_s) * self.period_s
+
+    def reset(self, force_N: np.ndarray | None = None) -> None:
+        """Forget the history: the applied force becomes ``force_N`` (zeros by default)."""
+        self.out[:] = 0.0 if force_N is None else force_N
+        self._ramp_left = 0
+        self.saturated = self.slewed = False
+
+    def apply(self, request_N: np.ndarray) -> np.ndarray:
+        """Limit ``request_N`` [N]; returns :attr:`out`, updated in place."""
+        lim, step = self.force_limit_N, self.max_step_N
+        req, d = self._req, self._step
+        np.abs(request_N, out=req)
+        self.request_peak_N = peak = float(req.max())
+        self.saturated = peak > lim
+        if not peak < math.inf:  # NaN or inf: keep the last force, the supervisor trips on it
+            self.slewed = False
+            return self.out
+        np.clip(request_N, -lim, lim, out=req)
+        np.subtract(req, self.out, out=d)
+        big = np.abs(d).max()
+        if big > step:
+            np.clip(d, -step, step, out=d)
+            self.slewed = True
+        else:
+            self.slewed = False
+        self.out += d
+        return self.out
+
+    # ramp to zero ----------------------------------------------------------------------
+    def start_ramp(self, ramp_time_s: float) -> None:
+        """Begin a linear ramp of every force from its present value to zero in ``ramp_time_s``.
+
+        Each channel moves by a constant step so that all reach zero together on tick
+        ceil(ramp_time_s / period_s); the ramp is never slower than the configured time.
+        """
+        ticks = max(1, int(math.ceil(ramp_time_s / self.period_s - 1e-9)))
+        np.abs(self.out, out=self._ramp_step)
+        self._ramp_step /= ticks
+        self._ramp_left = ticks
+
+    @property
+    def ramping(self) -> bool:
+        return self._ramp_left > 0
+
+    def ramp(self) -> np.ndarray:
+        """One tick of the ramp; returns :attr:`out` (exact zeros once the ramp is over)."""
+        if self._ramp_left <= 1:
+            self.out[:] = 0.0
+            self._ramp_left = 0
+        else:
+            np.clip(self.out, -self._ramp_step, self._ramp_step, out=self._step)
+            self.out -= self._step
+            self._ramp_left -= 1
+        self.saturated = self.slewed = False
+        return self.out

@@ -1,0 +1,461 @@
+"""The fixed-rate control loop: read -> supervise -> control -> limit -> write -> record.
+
+One thread runs :meth:`ControlLoop.run`; everything else talks to it through :meth:`submit`,
+which queues a function the loop executes at the next tick boundary (so a mode change or a
+payload swap always happens between two ticks, never inside one) and returns a Future.
+
+Timing: deadlines are absolute, ``D[k+1] = D[k] + T``. A tick that ends after the next
+deadline is an *overrun*: the loop skips every slot that has already passed and waits for the
+first future one (it never runs ticks back to back to catch up, which would feed the
+controller samples at the wrong spacing), counts the overrun and the skipped slots, and starts
+a new recording segment because the samples are no longer uniformly spaced.
+
+Safety: a supervisor fault, a driver error on write, a controller that raises or returns
+non-finite forces, and any unexpected exception all end with the forces ramped (or, for an
+exception the loop cannot survive, set) to zero and the reason recorded in the status, the
+event list and the recording's sidecar notes.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import threading
+from collections import deque
+from concurrent.futures import Future
+from typing import Any, Callable
+
+import numpy as np
+
+from avis.drivers.base import ActuatorCommand, Driver, DriverError
+from avis.plant import actuator_points_m
+
+from .bundle import ACTIVE_MODES, MODES, ControllerBundle
+from .clock import Clock
+from .excitation import ExcitationPlayer, ExcitationSpec
+from .limits import ForceLimiter
+from .realtime import apply_realtime
+from .recorder import Recorder
+from .settings import RuntimeSettings
+from .stats import LoopStats
+from .supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
+
+N = 4
+
+
+class CommandRejected(Exception):
+    """A request the loop cannot carry out in its present state; the message says why."""
+
+
+def _points(bundle: ControllerBundle) -> np.ndarray:
+    g = bundle.cfg.section("geometry")
+    return actuator_points_m(g["L1_m"], g["L2_m"], g["a_m"])
+
+
+class ControlLoop:
+    """The real-time loop and its state.
+
+    Parameters
+    ----------
+    driver : Driver
+        An *active* driver (the caller owns its lifecycle).
+    bundle : ControllerBundle
+        The payload to start with (mode passive).
+    settings : RuntimeSettings
+    clock : Clock
+        WallClock in the daemon, SimClock in lockstep tests.
+    recorder : Recorder, optional
+    apply_rt : bool
+        Try real-time scheduling / mlock / affinity in :meth:`run` (the daemon; not lockstep tests).
+    """
+
+    def __init__(self, driver: Driver, bundle: ControllerBundle, settings: RuntimeSettings, clock: Clock,
+                 recorder: Recorder | None = None, apply_rt: bool = False) -> None:
+        if abs(bundle.rate_hz - settings.rate_hz) > 1e-9 * settings.rate_hz:
+            raise ValueError(f"controllers designed for {bundle.rate_hz} Hz, loop runs at {settings.rate_hz} Hz")
+        self.driver = driver
+        self.settings = settings
+        self.period_s = settings.period_s
+        self.clock = clock
+        self.bundle = bundle
+        self.limiter = ForceLimiter(bundle.limits, self.period_s)
+        self.supervisor = Supervisor(bundle.supervisor, self.period_s, _points(bundle))
+        self.stats = LoopStats(settings.jitter_window, self.period_s)
+        self.recorder = recorder
+        self.apply_rt = apply_rt
+        self.realtime: dict | None = None
+        self.mode = "passive"
+        self.ctrl: Any = None
+        self.excitation: ExcitationPlayer | None = None
+        self.events: deque[dict] = deque(maxlen=64)
+        self.tick = 0
+        self.slot = 0
+        self.running = False
+        self.stopped = threading.Event()
+        self.exit_reason: str | None = None
+        self._cmd = ActuatorCommand(np.zeros(N), 0, True)
+        self._zero = np.zeros(N)
+        self._req = np.zeros(N)
+        self._share = np.zeros(N)  # the controller's part of the applied force (anti-windup)
+        self._y = np.zeros(N)  # sanitised sensor values (controller input, recording)
+        self._last_y = np.zeros(N)
+        self._queue: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
+        self._faulted = False
+        self._stopping = False
+        self._deadline: float | None = None
+        self._t0 = 0.0
+        self._last_woke = 0.0
+
+    # ---------------------------------------------------------------- thread-safe requests
+    def submit(self, fn: Callable[[], Any]) -> Future:
+        """Run ``fn()`` on the loop thread at the next tick boundary; its result or exception
+        lands in the returned Future."""
+        fut: Future = Future()
+        self._queue.put((fn, fut))
+        return fut
+
+    def set_mode(self, mode: str) -> Future:
+        return self.submit(lambda: self._set_mode(mode))
+
+    def install(self, bundle: ControllerBundle) -> Future:
+        """Swap to a prepared payload at a tick boundary (bumpless)."""
+        return self.submit(lambda: self._install(bundle))
+
+    def reset_fault(self) -> Future:
+        return self.submit(self._reset_fault)
+
+    def start_excitation(self, spec: ExcitationSpec) -> Future:
+        player = ExcitationPlayer(spec, self.settings.rate_hz)  # built here, off the loop thread
+        return self.submit(lambda: self._start_excitation(player))
+
+    def stop_excitation(self) -> Future:
+        return self.submit(self._stop_excitation)
+
+    def attach_recorder(self, recorder: Recorder | None) -> Future:
+        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one."""
+        return self.submit(lambda: self._attach_recorder(recorder))
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ramp the forces to zero, then leave :meth:`run` (callable from any thread or a signal)."""
+        self._queue.put((lambda: self._begin_stop(reason), Future()))
+
+    # ---------------------------------------------------------------- running
+    def run(self, max_ticks: int | None = None) -> None:
+        """Run ticks until stopped (or ``max_ticks`` more ticks have run)."""
+        if self.apply_rt and self.realtime is None:
+            self.realtime = apply_realtime(self.settings)
+        self.running = True
+        if self._deadline is None:
+            self._t0 = self._deadline = self.clock.now()
+            self._last_woke = self._t0 - self.period_s
+            self._segment()
+        end = None if max_ticks is None else self.tick + max_ticks
+        try:
+            while self.running and (end is None or self.tick < end):
+                self._tick()
+        except BaseException as exc:
+            self.exit_reason = f"loop crashed: {type(exc).__name__}: {exc}"
+            self._safe_zero()
+            raise
+        finally:
+            if not self.running:
+                self.stopped.set()
+
+    def run_for(self, seconds: float) -> None:
+        """Run for ``seconds`` of loop time (lockstep tests)."""
+        self.run(max_ticks=int(round(seconds * self.settings.rate_hz)))
+
+    def _safe_zero(self) -> None:
+        self.running = False
+        self.limiter.reset()
+        self._cmd.force_N[:] = 0.0
+        self._cmd.enable = False
+        try:
+            self.driver.write(self._cmd)
+        except Exception as exc:  # nothing more can be done from here; say it
+            self._event("error", f"could not write zero forces: {exc}")
+
+    def _tick(self) -> None:
+        clock, sup, lim = self.clock, self.supervisor, self.limiter
+        deadline = self._deadline
+        woke = clock.wait_until(deadline)
+        if not self._queue.empty():
+            self._drain_commands()
+        tick = self.tick
+        t = deadline - self._t0
+        frame = None
+        try:
+            frame = self.driver.read()
+        except DriverError as exc:
+            status = sup.frame_missing(tick, t, f"{type(exc).__name__}: {exc}")
+        else:
+            status = sup.check_frame(frame, tick, t)
+        if status == FRAME_CHANNELS:
+            status = self._lose_channel(tick, t)
+        y = self._y
+        if frame is not None and status == FRAME_OK and not sup.ignored.any():
+            y = frame.accel_m_per_s2
+            self._last_y = y
+        elif frame is not None and status != FRAME_STALE:
+            np.copyto(y, frame.accel_m_per_s2)
+            np.nan_to_num(y, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+            y[sup.ignored] = 0.0
+            self._last_y = y
+        else:
+            y = self._last_y
+        ex = self.excitation
+        e = self._zero if ex is None else ex.next()
+        enable = True
+        if sup.fault is not None or self._stopping:
+            if sup.fault is not None and not self._faulted:
+                self._enter_fault()
+            e = self._zero
+            if lim.ramping:
+                out = lim.ramp()
+            else:
+                out = lim.out
+                enable = False
+                if self._stopping:
+                    self.running = False
+        else:
+            ctrl = self.ctrl
+            if ctrl is None:
+                request = e
+            elif status == FRAME_STALE:
+                request = lim.out  # no new data: hold the last force
+            else:
+                try:
+                    v = ctrl.step(y)
+                except Exception as exc:
+                    sup.trip("controller_error", f"{ctrl.__class__.__name__}.step raised {type(exc).__name__}: {exc}",
+                             tick, t)
+                    v = lim.out
+                np.add(v, e, out=self._req)
+                request = self._req
+            out = lim.apply(request)
+            sup.check_command(lim.request_peak_N, lim.saturated, lim.force_limit_N, tick, t)
+            np.subtract(out, e, out=self._share)
+            if ctrl is not None and sup.fault is None:
+                ctrl.applied(self._share)
+        cmd = self._cmd
+        cmd.force_N[:] = out
+        cmd.seq = tick
+        cmd.enable = enable
+        try:
+            self.driver.write(cmd)
+        except DriverError as exc:
+            sup.trip("driver_write", f"{type(exc).__name__}: {exc}", tick, t)
+        rec = self.recorder
+        if rec is not None:
+            base = None if frame is None else frame.base_accel_m_per_s2
+            rec.push(self.slot, out, y, base, e, 1.0 if self._faulted else 0.0)
+        if ex is not None and ex.done:
+            self.excitation = None
+            self._event("excitation", "excitation finished")
+            self._segment()
+        now = clock.now()
+        self.stats.record(woke - deadline, woke - self._last_woke, now - woke)
+        self._last_woke = woke
+        self.tick = tick + 1
+        nxt = deadline + self.period_s
+        if now > nxt:
+            skipped = int(math.floor((now - nxt) / self.period_s)) + 1
+            nxt += skipped * self.period_s
+            self.stats.overrun(skipped)
+            self.slot += skipped + 1
+            if rec is not None:
+                self._segment(note=f"{skipped} slot(s) skipped after an overrun")
+        else:
+            self.slot += 1
+        self._deadline = nxt
+
+    # ---------------------------------------------------------------- loop-thread handlers
+    def _drain_commands(self) -> None:
+        while True:
+            try:
+                fn, fut = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                result = fn()
+            except Exception as exc:
+                fut.set_exception(exc)
+            else:
+                fut.set_result(result)
+
+    def _event(self, kind: str, message: str) -> None:
+        self.events.append({"tick": self.tick, "t_s": self.tick * self.period_s, "kind": kind, "message": message})
+
+    def _meta(self, note: str | None = None) -> dict:
+        closed = self.ctrl is not None
+        ex = self.excitation
+        excitation: list[str] = []
+        if ex is not None:
+            excitation = ex.columns if closed else [f"u{c}" for c in ex.spec.channels]
+        notes = [f"avis runtime, driver {self.driver.name}"]
+        if ex is not None:
+            notes.append(f"excitation {ex.spec.kind} {ex.spec.level_N:g} N on {ex.columns}")
+        if self.supervisor.ignored.any():
+            notes.append("sensors ignored: " + ", ".join(str(i + 1) for i in np.flatnonzero(self.supervisor.ignored)))
+        if self.supervisor.fault is not None:
+            f = self.supervisor.fault
+            notes.append(f"fault {f.code}: {f.message}")
+        if note:
+            notes.append(note)
+        return {"mode": "closed_loop" if closed else "open_loop", "controller": self.mode if closed else None,
+                "excitation": excitation, "payload": self.bundle.name, "notes": "; ".join(notes),
+                "runtime_mode": self.mode, "config": self.bundle.cfg.path}
+
+    def _segment(self, note: str | None = None) -> None:
+        if self.recorder is not None:
+            self.recorder.new_segment(self._meta(note))
+
+    def _pick(self, bundle: ControllerBundle, mode: str) -> Any:
+        if mode == "passive":
+            return None
+        lost = np.flatnonzero(self.supervisor.ignored)
+        if lost.size:
+            ctrl = bundle.fallbacks.get((mode, int(lost[0]) + 1))
+            if ctrl is None:
+                raise CommandRejected(f"mode {mode} has no design without sensor {int(lost[0]) + 1}")
+            return ctrl
+        if mode not in bundle.controllers:
+            raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: "
+                                  f"{bundle.errors.get(mode, 'no such design')}")
+        return bundle.controllers[mode]
+
+    def _switch(self, mode: str, ctrl: Any) -> None:
+        if ctrl is not None:
+            # Bumpless: the new controller starts from the force the actuators hold now.
+            ctrl.reset()
+            ctrl.initialize(self._share.copy(), self._last_y.copy())
+        self.ctrl = ctrl
+        self.mode = mode
+        self._segment()
+
+    def _set_mode(self, mode: str) -> dict:
+        if mode not in MODES:
+            raise CommandRejected(f"unknown mode {mode!r}; known: {', '.join(MODES)}")
+        if self.supervisor.fault is not None:
+            raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
+        if self._stopping:
+            raise CommandRejected("shutting down")
+        if mode == self.mode:
+            return {"mode": mode, "changed": False}
+        ctrl = self._pick(self.bundle, mode)
+        previous = self.mode
+        self._switch(mode, ctrl)
+        self._event("mode", f"{previous} -> {mode}")
+        return {"mode": mode, "changed": True, "previous": previous}
+
+    def _install(self, bundle: ControllerBundle) -> dict:
+        if abs(bundle.rate_hz - self.settings.rate_hz) > 1e-9 * self.settings.rate_hz:
+            raise CommandRejected(f"payload designed for {bundle.rate_hz} Hz, the loop runs at {self.settings.rate_hz} Hz")
+        if self._stopping:
+            raise CommandRejected("shutting down")
+        ctrl = self._pick(bundle, self.mode)
+        previous = self.bundle.name
+        self.bundle = bundle
+        self.limiter.set_limits(bundle.limits)
+        self.supervisor.configure(bundle.supervisor)
+        self.supervisor.set_geometry(_points(bundle))
+        self._switch(self.mode, ctrl)
+        self._event("payload", f"{previous} -> {bundle.name} ({bundle.cfg.path}) in mode {self.mode}")
+        return {"payload": bundle.name, "previous": previous, "mode": self.mode}
+
+    def _reset_fault(self) -> dict:
+        fault = self.supervisor.fault
+        self.supervisor.reset()
+        self.supervisor.ignored[:] = False
+        was = self._faulted
+        self._faulted = False
+        if self.mode != "passive":  # pragma: no cover - a fault always leaves passive
+            self._switch("passive", None)
+        if was:
+            self._event("fault-reset", f"cleared {fault.code if fault else 'fault'}; mode passive")
+            self._segment(note="after fault reset")
+        return {"cleared": None if fault is None else fault.to_dict(), "mode": self.mode}
+
+    def _start_excitation(self, player: ExcitationPlayer) -> dict:
+        if self.supervisor.fault is not None:
+            raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
+        if self._stopping:
+            raise CommandRejected("shutting down")
+        self.excitation = player
+        self._event("excitation", f"start {player.spec.kind} {player.spec.level_N:g} N on {player.columns}")
+        self._segment()
+        return {"excitation": player.spec.to_dict(), "mode": self.mode}
+
+    def _stop_excitation(self) -> dict:
+        if self.excitation is None:
+            return {"stopped": False}
+        self.excitation.stop()
+        return {"stopped": True}
+
+    def _attach_recorder(self, recorder: Recorder | None) -> Recorder | None:
+        old = self.recorder
+        self.recorder = recorder
+        if recorder is not None:
+            recorder.new_segment(self._meta())
+        return old
+
+    def _begin_stop(self, reason: str) -> None:
+        if not self._stopping:
+            self._stopping = True
+            self.exit_reason = reason
+            self.excitation = None
+            self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
+            self._event("stop", f"{reason}: ramping forces to zero")
+
+    def _enter_fault(self) -> None:
+        self._faulted = True
+        self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
+        previous = self.mode
+        self.ctrl = None
+        self.mode = "passive"
+        self.excitation = None
+        f = self.supervisor.fault
+        self._event("fault", f"{f.code}: {f.message} (was {previous}; forces ramp to zero in "
+                             f"{self.supervisor.settings.ramp_time_s * 1e3:g} ms)")
+        self._segment()
+
+    def _lose_channel(self, tick: int, t: float) -> int:
+        sup = self.supervisor
+        ch = int(np.flatnonzero(sup.bad)[0]) + 1
+        if self.ctrl is not None:
+            ctrl = self.bundle.fallbacks.get((self.mode, ch))
+            if ctrl is None:
+                sup.trip("sensor_lost", f"sensor {ch} lost and mode {self.mode} has no design without it", tick, t,
+                         channel=ch)
+                return FRAME_OK
+            sup.ignored[ch - 1] = True
+            self._switch(self.mode, ctrl)
+        else:
+            sup.ignored[ch - 1] = True
+        self._event("sensor-lost", f"sensor {ch} lost: continuing in {self.mode} without it")
+        self._segment(note=f"sensor {ch} lost")
+        return FRAME_OK
+
+    # ---------------------------------------------------------------- status (any thread)
+    def status(self) -> dict:
+        fault = self.supervisor.fault
+        out = {
+            "tick": self.tick,
+            "slot": self.slot,
+            "loop_time_s": self.tick * self.period_s,
+            "running": self.running,
+            "stopping": self._stopping,
+            "mode": self.mode,
+            "payload": self.bundle.summary(),
+            "fault": None if fault is None else fault.to_dict(),
+            "forces_N": self.limiter.out.tolist(),
+            "supervisor": self.supervisor.status(),
+            "timing": self.stats.summary(),
+            "rate_hz": self.settings.rate_hz,
+            "realtime": self.realtime,
+            "excitation": None if self.excitation is None else self.excitation.spec.to_dict(),
+            "recording": None if self.recorder is None else self.recorder.status(),
+            "events": list(self.events)[-10:],
+            "driver": {"name": self.driver.name, "state": self.driver.state.value},
+            "modes": list(ACTIVE_MODES),
+        }
+        return out

@@ -1,0 +1,76 @@
+"""Timing statistics of the loop: lateness (jitter), measured period, execution time, overruns.
+
+The loop stores three floats per tick into preallocated ring arrays (no allocation); the
+percentiles are computed only when someone asks (status requests, off the loop thread).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class LoopStats:
+    """Ring of the last ``window`` ticks' timing plus all-time counters.
+
+    Parameters
+    ----------
+    window : int
+        Ticks kept for the percentiles.
+    period_s : float
+        Nominal period [s].
+    """
+
+    def __init__(self, window: int, period_s: float) -> None:
+        self.window = int(window)
+        self.period_s = float(period_s)
+        self._late = np.zeros(self.window)
+        self._period = np.zeros(self.window)
+        self._exec = np.zeros(self.window)
+        self.reset()
+
+    def reset(self) -> None:
+        self._i = 0
+        self.n = 0
+        self.overruns = 0
+        self.skipped_slots = 0
+        self.max_lateness_s = 0.0
+        self.max_exec_s = 0.0
+        self.busy_s = 0.0  # execution time summed (duty cycle)
+        self.elapsed_s = 0.0
+
+    def record(self, lateness_s: float, period_s: float, exec_s: float) -> None:
+        """One tick: how late it woke [s], time since the previous tick's wake-up [s], how long it ran [s]."""
+        i = self._i
+        self._late[i] = lateness_s
+        self._period[i] = period_s
+        self._exec[i] = exec_s
+        self._i = i + 1 if i + 1 < self.window else 0
+        self.n += 1
+        if lateness_s > self.max_lateness_s:
+            self.max_lateness_s = lateness_s
+        if exec_s > self.max_exec_s:
+            self.max_exec_s = exec_s
+        self.busy_s += exec_s
+        self.elapsed_s += period_s
+
+    def overrun(self, slots_skipped: int) -> None:
+        """A tick ended after the next deadline; ``slots_skipped`` deadlines were dropped."""
+        self.overruns += 1
+        self.skipped_slots += slots_skipped
+
+    def summary(self) -> dict:
+        """Percentiles in microseconds over the window, counters over the whole run."""
+        n = min(self.n, self.window)
+        out: dict = {"ticks": self.n, "window": n, "overruns": self.overruns, "skipped_slots": self.skipped_slots,
+                     "max_lateness_us": self.max_lateness_s * 1e6, "max_exec_us": self.max_exec_s * 1e6,
+                     "duty_cycle": self.busy_s / self.elapsed_s if self.elapsed_s > 0 else None}
+        if n == 0:
+            return out
+        late = self._late[:n].copy() * 1e6
+        ex = self._exec[:n].copy() * 1e6
+        per = self._period[:n].copy() * 1e6
+        p50, p99 = np.percentile(late, [50, 99])
+        e50, e99 = np.percentile(ex, [50, 99])
+        out.update(lateness_p50_us=float(p50), lateness_p99_us=float(p99), lateness_window_max_us=float(late.max()),
+                   exec_p50_us=float(e50), exec_p99_us=float(e99),
+                   period_mean_us=float(per.mean()), period_std_us=float(per.std()))
+        return out

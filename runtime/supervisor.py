@@ -1,0 +1,281 @@
+"""The safety supervisor: checks every sensor frame and every force command, latches faults.
+
+Per frame: link faults, sequence (fresh, no gaps, not reordered), per channel finite / valid /
+in range / not frozen, and the rigid-body consistency of the four collocated sensors. Four
+sensors over-determine the three rigid-body coordinates (z_c, phi_x, phi_y); the residual of
+the least-squares fit lies along the twist vector w (seed eq. 4, seed-notes item 5), and
+|y|^2 = |rigid part|^2 + (w . y)^2 because w is orthogonal to every rigid motion, so one dot
+product per tick splits the reading into rigid and non-rigid energy.
+
+Per command: sustained saturation, and a force envelope that keeps growing (an unstable loop),
+both seen before the limiter clips the request.
+
+A fault latches: :attr:`Supervisor.fault` stays set (the loop ramps forces to zero and keeps
+running, reading sensors and serving status) until :meth:`Supervisor.reset` is called on an
+explicit request. The supervisor only decides; the loop acts.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from avis.drivers.base import LinkFault, SensorFrame
+from avis.plant import actuator_points_m, twist_residual_vector
+
+from .settings import SupervisorSettings
+
+N = 4
+
+# check_frame results
+FRAME_OK = 0  #: a new frame, every channel usable
+FRAME_STALE = 1  #: no new data this tick (the loop holds its output)
+FRAME_CHANNELS = 2  #: a new frame, but some channels are unusable (see ``bad``)
+FRAME_FAULT = 3  #: the supervisor tripped
+
+_HOLD_FAULTS = LinkFault.MISSING | LinkFault.STALE | LinkFault.TIMEOUT
+
+
+@dataclass(frozen=True)
+class Fault:
+    """Why the supervisor tripped.
+
+    Attributes
+    ----------
+    code : str
+        Short machine-readable name (``sensor_nonfinite``, ``frame_stale``, ``saturation``, ...).
+    message : str
+        What happened, for a person.
+    tick : int
+        Loop tick at which it was detected.
+    t_s : float
+        Loop time [s] at detection.
+    channel : int or None
+        Sensor / actuator number 1..4 when one channel is to blame.
+    """
+
+    code: str
+    message: str
+    tick: int
+    t_s: float
+    channel: int | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class Supervisor:
+    """Frame and command checks with a latched fault.
+
+    Parameters
+    ----------
+    settings : SupervisorSettings
+    period_s : float
+        Loop period [s].
+    actuator_points : ndarray, shape (4, 2), optional
+        Where the collocated sensors sit [m]; the seed's layout by default.
+    """
+
+    def __init__(self, settings: SupervisorSettings, period_s: float,
+                 actuator_points: np.ndarray | None = None) -> None:
+        self.period_s = float(period_s)
+        pts = actuator_points if actuator_points is not None else actuator_points_m(0.348, 0.300, 0.055)
+        self._w = twist_residual_vector(pts)
+        self.fault: Fault | None = None
+        self.history: deque[Fault] = deque(maxlen=32)
+        self.faults_total = 0
+        self.ignored = np.zeros(N, dtype=bool)  # channels the running controller does not use
+        self.bad = np.zeros(N, dtype=bool)  # channels found unusable by the last check
+        self._prev = np.zeros(N)
+        self._same = np.zeros(N, dtype=bool)
+        self._repeats = np.zeros(N, dtype=np.int64)
+        self._abs = np.zeros(N)
+        self.configure(settings)
+        self.reset()
+
+    def set_geometry(self, actuator_points: np.ndarray) -> None:
+        """Sensor positions changed (payload swap with another geometry)."""
+        self._w = twist_residual_vector(actuator_points)
+
+    def configure(self, settings: SupervisorSettings) -> None:
+        """New settings (payload swap); detector state is kept."""
+        self.settings = s = settings
+        self._range = s.range_fraction * s.sensor_range_m_per_s2
+        self._sat_ticks_limit = max(1, int(round(s.saturation_time_s / self.period_s)))
+        self._window_ticks = max(1, int(round(s.growth_window_s / self.period_s)))
+        # Peak-hold envelope decays with a time constant of 10 growth windows, so a steady
+        # oscillation holds it flat while a growing one raises it window after window.
+        self._env_decay = math.exp(-self.period_s / (10 * s.growth_window_s))
+        self._twist_alpha = min(1.0, self.period_s / s.twist_time_constant_s)
+        self._twist_limit2 = s.twist_limit_m_per_s2 ** 2
+        self._twist_ratio2 = s.twist_ratio ** 2
+
+    def reset(self) -> None:
+        """Clear the latched fault and every detector (an explicit fault-reset request)."""
+        self.fault = None
+        self.bad[:] = False
+        self._last_seq: int | None = None
+        self._stale = 0
+        self._repeats[:] = 0
+        self._have_prev = False
+        self._sat_ticks = 0
+        self._env = 0.0
+        self._env_prev = 0.0
+        self._grow = 0
+        self._window_left = self._window_ticks
+        self._twist2 = 0.0
+        self._rigid2 = 0.0
+
+    # ------------------------------------------------------------------------------------
+    def trip(self, code: str, message: str, tick: int, t_s: float, channel: int | None = None) -> Fault:
+        """Latch a fault (the first one wins; later ones are counted but do not overwrite it)."""
+        fault = Fault(code, message, tick, t_s, channel)
+        self.faults_total += 1
+        self.history.append(fault)
+        if self.fault is None:
+            self.fault = fault
+        return fault
+
+    def frame_missing(self, tick: int, t_s: float, why: str) -> int:
+        """The driver produced no frame this tick (timeout or read error)."""
+        self._stale += 1
+        if self._stale >= self.settings.stale_ticks:
+            self.trip("frame_stale", f"no sensor frame for {self._stale} ticks ({why})", tick, t_s)
+            return FRAME_FAULT
+        return FRAME_STALE
+
+    def check_frame(self, frame: SensorFrame, tick: int, t_s: float) -> int:
+        """Check one frame; returns FRAME_OK, FRAME_STALE, FRAME_CHANNELS or FRAME_FAULT."""
+        s = self.settings
+        lf = frame.link_faults
+        if lf:
+            if lf & ~_HOLD_FAULTS:
+                self.trip("link", f"driver reported link fault {LinkFault(lf)!r} (seq {frame.seq})", tick, t_s)
+                return FRAME_FAULT
+        seq = frame.seq
+        last = self._last_seq
+        if last is not None:
+            if seq == last or (lf & _HOLD_FAULTS):
+                return self.frame_missing(tick, t_s, f"sequence number stuck at {seq}" if seq == last
+                                          else f"link {LinkFault(lf & _HOLD_FAULTS)!r}")
+            gap = seq - last
+            if gap < 0:
+                self.trip("sequence", f"sequence number went backwards ({last} -> {seq})", tick, t_s)
+                return FRAME_FAULT
+            if gap > s.max_seq_gap:
+                self.trip("sequence", f"sequence jumped {last} -> {seq}: {gap - 1} frames lost", tick, t_s)
+                return FRAME_FAULT
+        self._last_seq = seq
+        self._stale = 0
+
+        a = frame.accel_m_per_s2
+        bad = self.bad
+        np.abs(a, out=self._abs)
+        peak = self._abs.max()
+        valid = frame.valid.all()
+        frozen = False
+        if s.freeze_ticks and self._have_prev:
+            np.equal(a, self._prev, out=self._same)
+            if self._same.any():
+                self._repeats += 1
+                self._repeats *= self._same
+                frozen = bool(self._repeats.max() >= s.freeze_ticks - 1)
+            else:
+                self._repeats[:] = 0
+        self._prev[:] = a
+        self._have_prev = True
+        if not (peak <= self._range) or not valid or frozen:
+            # Slow path: find which channels, say why.
+            np.logical_not(frame.valid, out=bad)
+            bad |= ~(self._abs <= self._range)  # NaN compares False, so it lands here too
+            if s.freeze_ticks:
+                bad |= self._repeats >= s.freeze_ticks - 1
+            bad &= ~self.ignored
+            if bad.any():
+                if s.sensor_fallback and int(bad.sum()) == 1 and not self.ignored.any():
+                    return FRAME_CHANNELS
+                ch = int(np.flatnonzero(bad)[0])
+                self.trip(*self._channel_reason(frame, ch), tick=tick, t_s=t_s, channel=ch + 1)
+                return FRAME_FAULT
+        else:
+            bad[:] = False
+
+        if not self.ignored.any():
+            # Rigid-body consistency: energy off the rigid-body subspace, averaged (seed eq. 4).
+            tw = float(self._w @ a)
+            tw2 = tw * tw
+            total2 = float(a @ a)
+            al = self._twist_alpha
+            self._twist2 += al * (tw2 - self._twist2)
+            self._rigid2 += al * (total2 - tw2 - self._rigid2)
+            if self._twist2 > self._twist_limit2 and self._twist2 > self._twist_ratio2 * self._rigid2:
+                self.trip("sensor_inconsistent",
+                          f"the four sensors disagree with rigid-body motion: twist residual "
+                          f"{math.sqrt(self._twist2):.3g} m/s^2 rms against {math.sqrt(max(self._rigid2, 0.0)):.3g} "
+                          f"rigid (a sensor is wrong or the plate flexes)", tick, t_s)
+                return FRAME_FAULT
+        return FRAME_OK
+
+    def _channel_reason(self, frame: SensorFrame, ch: int) -> tuple[str, str]:
+        v = float(frame.accel_m_per_s2[ch])
+        if not frame.valid[ch]:
+            return "sensor_invalid", f"sensor {ch + 1} marked invalid by the driver"
+        if not math.isfinite(v):
+            return "sensor_nonfinite", f"sensor {ch + 1} reads {v}"
+        if abs(v) > self._range:
+            return "sensor_range", (f"sensor {ch + 1} reads {v:.4g} m/s^2, beyond {self._range:.4g} "
+                                    f"({self.settings.range_fraction:g} of its range)")
+        return "sensor_frozen", f"sensor {ch + 1} repeated {v!r} for {int(self._repeats[ch]) + 1} readings"
+
+    def check_command(self, request_peak_N: float, saturated: bool, force_limit_N: float,
+                      tick: int, t_s: float) -> bool:
+        """Check the controller's request of this tick (before limiting); False when tripped.
+
+        Parameters
+        ----------
+        request_peak_N : float
+            Largest |force| the controller asked for [N].
+        saturated : bool
+            The request exceeded the force limit.
+        force_limit_N : float
+        """
+        s = self.settings
+        if not request_peak_N < math.inf:
+            self.trip("controller_nonfinite", f"controller output is {request_peak_N}", tick, t_s)
+            return False
+        if saturated:
+            self._sat_ticks += 1
+            if self._sat_ticks >= self._sat_ticks_limit:
+                self.trip("saturation", f"forces saturated at {force_limit_N:g} N for "
+                          f"{self._sat_ticks * self.period_s * 1e3:.1f} ms", tick, t_s)
+                return False
+        else:
+            self._sat_ticks = 0
+        env = self._env * self._env_decay
+        self._env = env = request_peak_N if request_peak_N > env else env
+        self._window_left -= 1
+        if self._window_left <= 0:
+            self._window_left = self._window_ticks
+            if env > s.growth_floor_fraction * force_limit_N and env > s.growth_factor * self._env_prev:
+                self._grow += 1
+                if self._grow >= s.growth_windows:
+                    self.trip("oscillation", f"force envelope grew by more than x{s.growth_factor:g} in each of "
+                              f"{self._grow} windows of {s.growth_window_s * 1e3:g} ms (now {env:.3g} N): "
+                              f"the loop is unstable", tick, t_s)
+                    return False
+            else:
+                self._grow = 0
+            self._env_prev = env
+        return True
+
+    def status(self) -> dict:
+        """JSON-able summary (called off the loop thread; reads only)."""
+        return {
+            "fault": None if self.fault is None else self.fault.to_dict(),
+            "faults_total": self.faults_total,
+            "recent_faults": [f.to_dict() for f in list(self.history)[-5:]],
+            "ignored_channels": [i + 1 for i in range(N) if self.ignored[i]],
+            "twist_rms_m_per_s2": math.sqrt(max(self._twist2, 0.0)),
+        }
