@@ -64,4 +64,96 @@ SUPERVISOR = Section(
     required=False,
 )
 
-SIMULATION = Section({}, required=False)
+def _effect(fields: dict, doc: str) -> Section:
+    # Parameters are required once the effect's mapping is present; an absent mapping is off.
+    return Section(fields, doc=doc, required=False)
+
+
+SIMULATION = Section(
+    {
+        "noise_m_per_s2_rms": Field("float", "accelerometer noise [m/s^2 rms] (null: sensors.noise_m_per_s2_rms)",
+                                    required=False, default=None, ge=0, nullable=True),
+        "quantize": Field("bool", "quantize readings to the ADC step of sensors.adc_bits", required=False,
+                          default=None, nullable=True),
+        "saturation_N": Field("float", "amplifier output limit [N] (null: actuators.force_limit_N)",
+                              required=False, default=None, gt=0, nullable=True),
+        "substeps": Field("int", "integration steps per sample with nonlinear effects", required=False,
+                          default=None, ge=1, le=64, nullable=True),
+        "floor": Section(
+            {
+                "kind": Field("str", "floor excitation", required=False, default=None, nullable=True,
+                              choices=("random", "sine", "sweep", "none")),
+                "level_m_per_s2_rms": Field("float", "floor acceleration [m/s^2 rms]", required=False, default=None,
+                                            ge=0, nullable=True),
+                "band_hz": Field("float_list", "band of the random floor [Hz]", required=False, default=None,
+                                 length=2, gt=0, nullable=True),
+                "frequency_hz": Field("float", "sine floor frequency [Hz]", required=False, default=None, gt=0,
+                                      nullable=True),
+                "sweep_hz": Field("float_list", "sweep start and end [Hz]", required=False, default=None, length=2,
+                                  gt=0, nullable=True),
+                "sweep_period_s": Field("float", "sweep repetition period [s]", required=False, default=None, gt=0,
+                                        nullable=True),
+                "pattern": Field("str", "common: same under all springs; independent: uncorrelated",
+                                 required=False, default=None, nullable=True, choices=("common", "independent")),
+                "highpass_hz": Field("float", "floor displacement high-pass (no drift) [Hz]", required=False,
+                                     default=None, gt=0, nullable=True),
+            },
+            doc="floor (base) motion under the springs",
+            required=False,
+        ),
+        "truth": Section(
+            {name: Field("float", doc, required=False, default=None, gt=0, nullable=True) for name, doc in (
+                ("spring_stiffness_N_per_m", "true k [N/m]"),
+                ("actuator_stiffness_N_per_m", "true ka [N/m]"),
+                ("actuator_damping_Ns_per_m", "true Da [N s/m]"),
+                ("mass_kg", "true m [kg]"),
+                ("inertia_xx_kgm2", "true J_xx [kg m^2]"),
+                ("inertia_yy_kgm2", "true J_yy [kg m^2]"),
+            )},
+            doc="true plant parameters where they differ from this file",
+            required=False,
+        ),
+        "effects": Section(
+            {
+                "com_offset": _effect({"x_m": Field("float", "true CoM x [m]"),
+                                       "y_m": Field("float", "true CoM y [m]")}, "true centre of mass"),
+                "plate_flex": _effect({
+                    "frequency_hz": Field("float", "twist mode frequency [Hz]", gt=0),
+                    "damping_ratio": Field("float", "twist mode damping ratio", ge=0, lt=1),
+                    "modal_mass_kg": Field("float", "modal mass (default m / 9) [kg]", required=False, default=None,
+                                           gt=0, nullable=True)}, "first twist mode of the plate"),
+                "sensor_gain": _effect({"channel": Field("int", "sensor 1..4", ge=1, le=4),
+                                        "gain": Field("float", "reading / true", gt=0)}, "one sensor's gain error"),
+                "actuator_gain": _effect({"channel": Field("int", "actuator 1..4", ge=1, le=4),
+                                          "gain": Field("float", "delivered / commanded", gt=0)},
+                                         "one actuator's gain error"),
+                "actuator_lag": _effect({"corner_hz": Field("float", "first-order corner [Hz]", gt=0)},
+                                        "force lags the command"),
+                "time_delay": _effect({"delay_s": Field("float", "transport delay [s]", ge=0)},
+                                      "delay between command and force"),
+                "sensor_highpass": _effect({"corner_hz": Field("float", "AC coupling corner [Hz]", gt=0)},
+                                           "sensor low-frequency roll-off"),
+                "cubic_stiffness": _effect({"k3_N_per_m3": Field("float", "cubic spring coefficient [N/m^3]")},
+                                           "hardening springs"),
+                "coulomb_friction": _effect({
+                    "force_N": Field("float", "dry friction per actuator [N]", ge=0),
+                    "stick_velocity_m_per_s": Field("float", "regularisation velocity (default: automatic) [m/s]",
+                                                    required=False, default=None, gt=0, nullable=True)},
+                    "dry friction in the actuators"),
+            },
+            doc="physics the design model leaves out (names as in the diagnosis contract)",
+            required=False,
+        ),
+        "fault": Section(
+            {
+                "kind": Field("str", "nan, freeze, dropout or stale", choices=("nan", "freeze", "dropout", "stale")),
+                "channel": Field("int", "sensor 1..4", required=False, default=1, ge=1, le=4),
+                "at_s": Field("float", "simulated time the fault starts [s]", required=False, default=0.0, ge=0),
+            },
+            doc="a sensor fault the sim driver injects (supervisor tests)",
+            required=False,
+        ),
+    },
+    doc="the simulated plant (avis.drivers.sim); every key optional",
+    required=False,
+)

@@ -1,0 +1,344 @@
+"""The simulated plant, sample by sample: the core the sim driver, the hardware emulators and
+the recording generator share.
+
+Timing (one sample interval T = 1 / rate_hz, sample n at t_n = n T):
+
+* the force passed to :meth:`SimulatedPlant.step` is held over [t_n, t_n+1) (ZOH, a DAC),
+  after amplifier saturation, actuator gain and, with ``time_delay``, shifted by the delay:
+  the interval is split where the delayed staircase switches, so any delay, fractions of a
+  sample included, is exact (the modified z-transform);
+* the floor acceleration is linear between its samples (first-order hold), so floor samples
+  and plate response belong to one continuous motion;
+* the readings returned are sampled at t_n+1, just before the next force takes effect: a
+  reading never contains the force computed from it.
+
+The linear plant advances with one fused matrix-vector product per sample (state, two force
+slots, two floor samples -> next state and all eight readings), exact for these inputs.
+Nonlinear effects (cubic springs, dry friction) integrate with ``settings.substeps`` steps per
+sample: the linear part exactly, the nonlinear point forces held at their end-of-step value and
+linearised once (a linearly implicit exponential Euler step), which keeps the stiff stick band
+of the friction law stable and free of chatter.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .floor import FloorGenerator
+from .model import IN_A, IN_F, IN_G, N, AugmentedModel, build_model, discretize
+from .settings import SimSettings
+
+BLOCK = 4096  # samples of floor and noise generated at once
+
+
+class SimulatedPlant:
+    """The table as the controller sees it, one sample at a time. Deterministic for a seed.
+
+    Parameters
+    ----------
+    cfg : avis.config.PayloadConfig
+        The payload (physics, sensors, actuator limits). What the plant *is* may differ: see
+        ``settings.truth`` and ``settings.effects``.
+    rate_hz : float, optional
+        Sample rate [Hz]; default the payload's ``runtime.rate_hz``.
+    settings : SimSettings, optional
+        Default: ``SimSettings.from_config(cfg)``.
+    seed : int
+        Seeds the floor and the sensor noise (independent streams).
+    """
+
+    def __init__(self, cfg: Any, rate_hz: float | None = None, settings: SimSettings | None = None, seed: int = 0):
+        self.cfg = cfg
+        self.settings = settings if settings is not None else SimSettings.from_config(cfg)
+        self.rate_hz = float(rate_hz if rate_hz is not None else cfg.section("runtime")["rate_hz"])
+        if not np.isfinite(self.rate_hz) or self.rate_hz <= 0:
+            raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+        self.period_s = 1.0 / self.rate_hz
+        self.seed = int(seed)
+        self.model: AugmentedModel = build_model(cfg, self.settings)
+        s = self.settings
+        sensors, actuators = cfg.section("sensors"), cfg.section("actuators")
+        self.noise_m_per_s2_rms = float(s.noise_m_per_s2_rms if s.noise_m_per_s2_rms is not None
+                                        else sensors["noise_m_per_s2_rms"])
+        self.range_m_per_s2 = float(sensors["range_m_per_s2"])
+        self.adc_step_m_per_s2 = 2.0 * self.range_m_per_s2 / 2.0 ** int(sensors["adc_bits"])
+        self.saturation_N = float(s.saturation_N if s.saturation_N is not None else actuators["force_limit_N"])
+
+        # Delay tau = K T + frac: forces u[n-K-1] on [0, frac), u[n-K] on [frac, T).
+        tau = sum(e.delay_s for e in s.effect("time_delay"))
+        K = int(np.floor(tau / self.period_s + 1e-9))
+        frac = tau / self.period_s - K
+        frac = 0.0 if frac < 1e-9 else frac
+        self.delay_samples = K
+        self.delay_fraction = frac
+        segments = [(0.0, frac, "old"), (frac, 1.0, "new")] if frac > 0 else [(0.0, 1.0, "new")]
+
+        n = self.model.n_states
+        self._n_x = n
+        # v = [x, f_old, f_new, a0, a1]: state, the two delayed forces, floor at t_n and t_n+1.
+        self._sl = {"x": slice(0, n), "old": slice(n, n + 4), "new": slice(n + 4, n + 8),
+                    "a0": slice(n + 8, n + 12), "a1": slice(n + 12, n + 16)}
+        nv = n + 16
+        self._v = np.zeros(nv)
+        mdl = self.model
+        # Readings at the end of the interval from the state there: y = C x + D_f f_new (+ D_g g).
+        out = np.zeros((8, nv))
+        out[:4, :n], out[4:, :n] = mdl.C_y, mdl.C_b
+        out[:4, self._sl["new"]], out[4:, self._sl["new"]] = mdl.D_y[:, IN_F], mdl.D_b[:, IN_F]
+        out[:4, self._sl["a1"]], out[4:, self._sl["a1"]] = mdl.D_y[:, IN_A], mdl.D_b[:, IN_A]
+        self._out_map = out
+        self._D_g = np.vstack([mdl.D_y[:, IN_G], mdl.D_b[:, IN_G]])
+
+        # Linear propagation over the whole interval, composed segment by segment.
+        L = self._compose(segments)
+        # Readings at t_n+1 from the propagated state and the same interval's f_new and a1.
+        self._W = np.vstack([L, out[:, :n] @ L + np.hstack([np.zeros((8, n)), out[:, n:]])])
+
+        # Nonlinear set-up.
+        self._nl = s.nonlinear
+        #: Friction's regularisation velocity [m/s] (None without friction).
+        self.stick_velocity_m_per_s: float | None = None
+        if self._nl:
+            self._setup_nonlinear(segments)
+        self._ring = np.zeros((K + 2, 4))  # commanded (saturated) forces, newest at index n % (K+2)
+        self._cmd = np.zeros(4)
+        self._o = np.zeros(n + 8)
+        self._o8 = self._o[n:]
+        self._raw = np.zeros(8)
+        self._tmp = np.zeros(8)
+        self._reading = np.zeros(8)
+        #: Latest readings [m/s^2]: plate accelerations y1..y4 and floor accelerations b1..b4.
+        self.accel_m_per_s2 = self._reading[:4]
+        self.base_accel_m_per_s2 = self._reading[4:]
+        #: True where a reading is inside the ADC range.
+        self.in_range = np.ones(8, dtype=bool)
+        self._quantize = bool(s.quantize)
+        self._K2 = K + 2
+        sl = self._sl
+        self._v_x, self._v_old, self._v_new = self._v[sl["x"]], self._v[sl["old"]], self._v[sl["new"]]
+        self._v_a0, self._v_a1 = self._v[sl["a0"]], self._v[sl["a1"]]
+        self._o_x = self._o[:n]
+        self._qinv = 1.0 / self.adc_step_m_per_s2
+        self._qmax = np.floor(self.range_m_per_s2 * self._qinv)
+        self.reset()
+
+    # -- set-up -----------------------------------------------------------------------------
+    def _matrices(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return discretize(self.model.A, self.model.B, length * self.period_s)
+
+    def _segment_map(self, a0: float, a1: float, which: str, Phi, G0, G1) -> np.ndarray:
+        """Matrix of x(end) = Phi x + G0_f f + G0_a a(start) + G1_a (a(end) - a(start)) acting on v."""
+        n, sl = self._n_x, self._sl
+        S = np.zeros((n, n + 16))
+        S[:, sl["x"]] = Phi
+        S[:, sl[which]] = G0[:, IN_F]
+        # Floor at fraction alpha of the interval: (1 - alpha) a0 + alpha a1 (first-order hold).
+        S[:, sl["a0"]] = G0[:, IN_A] * (1 - a0) - G1[:, IN_A] * (a1 - a0)
+        S[:, sl["a1"]] = G0[:, IN_A] * a0 + G1[:, IN_A] * (a1 - a0)
+        return S
+
+    def _compose(self, segments) -> np.ndarray:
+        n = self._n_x
+        L = np.eye(n + 16)[:n]
+        for a0, a1, which in segments:
+            if a1 - a0 <= 0:
+                continue
+            S = self._segment_map(a0, a1, which, *self._matrices(a1 - a0))
+            # x_end = S_x x_start + S_rest v_rest, with x_start = L v.
+            L = S[:, :n] @ L + np.hstack([np.zeros((n, n)), S[:, n:]])
+        return L
+
+    def _setup_nonlinear(self, segments) -> None:
+        s, mdl = self.settings, self.model
+        cubic = s.effect("cubic_stiffness")
+        fric = s.effect("coulomb_friction")
+        chans = []
+        if cubic:
+            chans += list(range(0, 4))
+        if fric:
+            chans += list(range(4, 8))
+        self._nl_chans = np.array(chans)
+        self._k3 = cubic[0].k3_N_per_m3 if cubic else 0.0
+        self._n_cubic = 4 if cubic else 0
+        self._fc = fric[0].force_N if fric else 0.0
+        self._C_act = mdl.C_nl[self._nl_chans]
+        self._subs = []
+        h_min = 1.0
+        for a0, a1, which in segments:
+            for j in range(s.substeps):
+                b0 = a0 + (a1 - a0) * j / s.substeps
+                b1 = a0 + (a1 - a0) * (j + 1) / s.substeps
+                Phi, G0, G1 = self._matrices(b1 - b0)
+                Lj = self._segment_map(b0, b1, which, Phi, G0, G1)
+                Gg = G0[:, IN_G][:, self._nl_chans]  # point forces held over the sub-step
+                self._subs.append((Lj, Gg, self._C_act @ Gg))
+                h_min = min(h_min, (b1 - b0) * self.period_s)
+        if fric:
+            vs = fric[0].stick_velocity_m_per_s
+            # Default stick band: the velocity change one sub-step of full friction gives the
+            # lightest actuator point, so an explicit overshoot lands inside the implicit band.
+            self.stick_velocity_m_per_s = vs if vs is not None else max(
+                1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
+        self._w = np.zeros(len(chans))
+        self._eye_nl = np.eye(len(chans))
+        self._Dg_act = self._D_g[:, self._nl_chans]
+
+    def _forces(self, sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nonlinear point forces on the plate and their derivatives w.r.t. the signals."""
+        w = np.empty_like(sig)
+        dw = np.empty_like(sig)
+        nc = self._n_cubic
+        if nc:
+            d = sig[:nc]
+            w[:nc] = -self._k3 * d * d * d  # spring force -(k d + k3 d^3): the k3 part
+            dw[:nc] = -3.0 * self._k3 * d * d
+        if len(sig) > nc:
+            v = sig[nc:]
+            vs = self.stick_velocity_m_per_s
+            r = np.sqrt(v * v + vs * vs)
+            w[nc:] = -self._fc * v / r
+            dw[nc:] = -self._fc * vs * vs / (r * r * r)
+        return w, dw
+
+    # -- running ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to rest at t = 0 with the same seed (the same floor and noise again)."""
+        seq = np.random.SeedSequence(self.seed)
+        floor_seq, noise_seq = seq.spawn(2)
+        self._floor = FloorGenerator(self.settings.floor, self.rate_hz, np.random.default_rng(floor_seq))
+        self._noise_rng = np.random.default_rng(noise_seq)
+        self._v[:] = 0.0
+        self._ring[:] = 0.0
+        if self._nl:
+            self._w[:] = 0.0
+        self.n = 0
+        self._refill()
+        self._v[self._sl["a1"]] = self._fl[0]
+        self._i = 1
+        self._o[:] = 0.0
+        self._o8[:] = self._out_map[:, self._n_x:] @ self._v[self._n_x:]
+        self._measure(0)
+
+    def _refill(self) -> None:
+        self._fl = self._floor.block(BLOCK)
+        self._nz = self._noise_rng.standard_normal((BLOCK, 8)) * self.noise_m_per_s2_rms
+
+    @property
+    def t_s(self) -> float:
+        """Time of the latest readings [s] (simulated: n / rate_hz)."""
+        return self.n * self.period_s
+
+    @property
+    def state(self) -> np.ndarray:
+        """The augmented state vector (copy); layout in avis.drivers.sim.model."""
+        return self._v[: self._n_x].copy()
+
+    def _measure(self, i: int) -> None:
+        raw, tmp, r = self._raw, self._tmp, self.range_m_per_s2
+        np.add(self._o8, self._nz[i], out=raw)
+        if self._quantize:
+            # ADC: round to the step 2 range / 2^bits (full scale is clipped below).
+            np.multiply(raw, self._qinv, out=tmp)
+            np.rint(tmp, out=tmp)
+            np.multiply(tmp, self.adc_step_m_per_s2, out=raw)
+        np.minimum(raw, r, out=tmp)
+        np.maximum(tmp, -r, out=self._reading)
+        np.abs(self._reading, out=tmp)
+        np.less(tmp, r, out=self.in_range)
+
+    @property
+    def clean_m_per_s2(self) -> np.ndarray:
+        """The latest readings without noise, quantization or clipping, shape (8,): y1..y4, b1..b4."""
+        return self._o8.copy()
+
+    def step(self, force_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hold ``force_N`` (4 commanded forces [N]) for one sample and return the next readings.
+
+        Returns
+        -------
+        accel_m_per_s2, base_accel_m_per_s2 : ndarray, shape (4,)
+            Plate accelerations y1..y4 and floor accelerations b1..b4 at the next sample, with
+            noise and quantization. They are the plant's own arrays, overwritten by the next
+            step: copy them to keep them.
+        """
+        v = self._v
+        ring, K2, n = self._ring, self._K2, self.n
+        slot = ring[n % K2]
+        # Amplifier saturation (np.minimum/maximum: np.clip costs 4x more on 4 elements).
+        np.minimum(force_N, self.saturation_N, out=slot)
+        np.maximum(slot, -self.saturation_N, out=slot)
+        if K2 == 2:  # no delay: u[n] on the whole interval
+            self._v_new[:] = slot
+        else:
+            self._v_new[:] = ring[(n - self.delay_samples) % K2]
+            self._v_old[:] = ring[(n - self.delay_samples - 1) % K2]
+        self._v_a0[:] = self._v_a1
+        i = self._i
+        if i == BLOCK:
+            self._refill()
+            i = 0
+        self._v_a1[:] = self._fl[i]
+        if self._nl:
+            self._step_nonlinear()
+        else:
+            np.dot(self._W, v, out=self._o)
+            self._v_x[:] = self._o_x
+        self._measure(i)
+        self._i = i + 1
+        self.n = n + 1
+        return self.accel_m_per_s2, self.base_accel_m_per_s2
+
+    def _step_nonlinear(self) -> None:
+        v, n = self._v, self._n_x
+        x = v[:n]
+        for Lj, Gg, G0 in self._subs:
+            sig = self._C_act @ x
+            w, dw = self._forces(sig)
+            x_lin = Lj @ v
+            # Linearly implicit: (I - W' G0) w_new = w(s) + W' (C x_lin - s).
+            lhs = self._eye_nl - dw[:, None] * G0
+            rhs = w + dw * (self._C_act @ x_lin - sig)
+            w_new = np.linalg.solve(lhs, rhs)
+            x[:] = x_lin + Gg @ w_new
+            self._w = w_new
+        np.dot(self._out_map, v, out=self._o8)
+        self._o8 += self._Dg_act @ self._w
+
+    def run(self, forces_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Step through ``forces_N`` (shape (n, 4)): readings before each force, shape (n, 4) twice.
+
+        Row i holds the readings at t_i (taken before force i acts), as a recorder writes them.
+        """
+        forces_N = np.asarray(forces_N, dtype=float)
+        if forces_N.ndim != 2 or forces_N.shape[1] != 4:
+            raise ValueError(f"forces must have shape (n, 4), got {forces_N.shape}")
+        y = np.empty((len(forces_N), 4))
+        b = np.empty((len(forces_N), 4))
+        for k in range(len(forces_N)):
+            y[k] = self.accel_m_per_s2
+            b[k] = self.base_accel_m_per_s2
+            self.step(forces_N[k])
+        return y, b
+
+    def truth(self) -> dict[str, Any]:
+        """What this plant really is, as plain data (for a recording's ``truth:`` key)."""
+        p = self.model.table
+        d = self.settings.truth_dict()
+        d["table"] = {
+            "spring_stiffness_N_per_m": [float(v) for v in p.springs_N_per_m],
+            "actuator_stiffness_N_per_m": p.actuator_stiffness_N_per_m,
+            "actuator_damping_Ns_per_m": p.actuator_damping_Ns_per_m,
+            "mass_kg": p.mass_kg, "inertia_xx_kgm2": p.inertia_xx_kgm2, "inertia_yy_kgm2": p.inertia_yy_kgm2,
+            "com_x_m": p.com_x_m, "com_y_m": p.com_y_m,
+        }
+        d["sensors"] = {"noise_m_per_s2_rms": self.noise_m_per_s2_rms, "adc_step_m_per_s2": self.adc_step_m_per_s2,
+                        "range_m_per_s2": self.range_m_per_s2, "quantize": self.settings.quantize}
+        d["saturation_N"] = self.saturation_N
+        if self.model.flex_modal_mass_kg is not None:
+            d["plate_flex_modal_mass_kg"] = self.model.flex_modal_mass_kg
+        if self.stick_velocity_m_per_s is not None:
+            d["friction_stick_velocity_m_per_s"] = self.stick_velocity_m_per_s
+        d["floor"] = {"kind": self.settings.floor.kind, "level_m_per_s2_rms": self.settings.floor.level_m_per_s2_rms,
+                      "pattern": self.settings.floor.pattern}
+        return d

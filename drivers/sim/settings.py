@@ -1,0 +1,472 @@
+"""What the simulated plant simulates: floor excitation, truth overrides and switchable physics.
+
+Every effect is a frozen dataclass whose fields are named exactly as the diagnosis contract's
+effect table (shared/docs/diagnosis-contract.md), so a recording's ``truth`` can be compared
+key by key with what ``avis diagnose`` reports. :class:`SimSettings` collects them;
+:meth:`SimSettings.from_config` reads the payload file's ``simulation:`` section (schema in
+avis.config.schema_runtime) and :func:`parse_effect` / :func:`parse_truth` read the command
+line's ``NAME:key=value,...`` and ``k=...,ka=...`` forms.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from typing import Any, ClassVar, Mapping, Sequence
+
+from avis.plant import TableParameters
+
+
+def _finite(value: float, what: str) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{what} must be a finite number, got {value!r}")
+    return value
+
+
+def _positive(value: float, what: str) -> float:
+    value = _finite(value, what)
+    if value <= 0:
+        raise ValueError(f"{what} must be > 0, got {value!r}")
+    return value
+
+
+def _channel(value: int, what: str) -> int:
+    if isinstance(value, bool) or int(value) != value or not 1 <= int(value) <= 4:
+        raise ValueError(f"{what} must be a channel number 1..4, got {value!r}")
+    return int(value)
+
+
+# --- effects -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ComOffset:
+    """The true centre of mass sits at (x_m, y_m) from the plate centroid (seed frame), whatever
+    the configuration says: heave and tilts couple through the mass matrix."""
+
+    x_m: float
+    y_m: float
+    name: ClassVar[str] = "com_offset"
+
+    def __post_init__(self) -> None:
+        _finite(self.x_m, "com_offset.x_m")
+        _finite(self.y_m, "com_offset.y_m")
+
+
+@dataclass(frozen=True)
+class PlateFlex:
+    """First twist mode of the plate (the motion constraint (4) forbids for a rigid plate).
+
+    Shape w(x, y) = 4 x y / (L1 L2), +-1 at the spring corners, so at the collocated sensors it
+    is the twist pattern (+,-,+,-) scaled by (1 - 2 a / L1). ``frequency_hz`` and
+    ``damping_ratio`` are those of the twist mode of the supported plate (springs and actuators
+    included), ``modal_mass_kg`` its modal mass for that normalisation (default m / 9, a
+    uniform plate over the spring rectangle).
+    """
+
+    frequency_hz: float
+    damping_ratio: float
+    modal_mass_kg: float | None = None
+    name: ClassVar[str] = "plate_flex"
+
+    def __post_init__(self) -> None:
+        _positive(self.frequency_hz, "plate_flex.frequency_hz")
+        if not 0 <= _finite(self.damping_ratio, "plate_flex.damping_ratio") < 1:
+            raise ValueError(f"plate_flex.damping_ratio must be in [0, 1), got {self.damping_ratio!r}")
+        if self.modal_mass_kg is not None:
+            _positive(self.modal_mass_kg, "plate_flex.modal_mass_kg")
+
+
+@dataclass(frozen=True)
+class SensorGain:
+    """Accelerometer ``channel`` reads ``gain`` times the true acceleration."""
+
+    channel: int
+    gain: float
+    name: ClassVar[str] = "sensor_gain"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "channel", _channel(self.channel, "sensor_gain.channel"))
+        _positive(self.gain, "sensor_gain.gain")
+
+
+@dataclass(frozen=True)
+class ActuatorGain:
+    """Actuator ``channel`` delivers ``gain`` times the commanded force."""
+
+    channel: int
+    gain: float
+    name: ClassVar[str] = "actuator_gain"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "channel", _channel(self.channel, "actuator_gain.channel"))
+        _positive(self.gain, "actuator_gain.gain")
+
+
+@dataclass(frozen=True)
+class ActuatorLag:
+    """Coil inductance / amplifier bandwidth: every actuator's force is the command through a
+    first-order low-pass 1 / (1 + s / (2 pi corner_hz))."""
+
+    corner_hz: float
+    name: ClassVar[str] = "actuator_lag"
+
+    def __post_init__(self) -> None:
+        _positive(self.corner_hz, "actuator_lag.corner_hz")
+
+
+@dataclass(frozen=True)
+class TimeDelay:
+    """Transport delay ``delay_s`` between command and force (any value, fractions of a sample
+    included: discretised exactly by splitting the sample interval, modified z-transform)."""
+
+    delay_s: float
+    name: ClassVar[str] = "time_delay"
+
+    def __post_init__(self) -> None:
+        if _finite(self.delay_s, "time_delay.delay_s") < 0:
+            raise ValueError(f"time_delay.delay_s must be >= 0, got {self.delay_s!r}")
+
+
+@dataclass(frozen=True)
+class SensorHighpass:
+    """AC coupling of every plate accelerometer: first-order high-pass s / (s + 2 pi corner_hz)
+    acting on the continuous signal before sampling."""
+
+    corner_hz: float
+    name: ClassVar[str] = "sensor_highpass"
+
+    def __post_init__(self) -> None:
+        _positive(self.corner_hz, "sensor_highpass.corner_hz")
+
+
+@dataclass(frozen=True)
+class CubicStiffness:
+    """Hardening springs: each spring's dynamic force is k d + k3 d^3, d its deflection from
+    the static working point (where k is the working-point stiffness, seed section 4.2)."""
+
+    k3_N_per_m3: float
+    name: ClassVar[str] = "cubic_stiffness"
+
+    def __post_init__(self) -> None:
+        _finite(self.k3_N_per_m3, "cubic_stiffness.k3_N_per_m3")
+
+
+@dataclass(frozen=True)
+class CoulombFriction:
+    """Dry friction of ``force_N`` in every actuator, opposing its relative (plate - base)
+    velocity. Regularised as F = -force_N v / sqrt(v^2 + v_s^2); ``stick_velocity_m_per_s``
+    v_s defaults to the smallest value the integrator resolves without chatter."""
+
+    force_N: float
+    stick_velocity_m_per_s: float | None = None
+    name: ClassVar[str] = "coulomb_friction"
+
+    def __post_init__(self) -> None:
+        if _finite(self.force_N, "coulomb_friction.force_N") < 0:
+            raise ValueError(f"coulomb_friction.force_N must be >= 0, got {self.force_N!r}")
+        if self.stick_velocity_m_per_s is not None:
+            _positive(self.stick_velocity_m_per_s, "coulomb_friction.stick_velocity_m_per_s")
+
+
+Effect = (ComOffset | PlateFlex | SensorGain | ActuatorGain | ActuatorLag | TimeDelay | SensorHighpass
+          | CubicStiffness | CoulombFriction)
+
+#: Effect name (diagnosis contract) -> class.
+EFFECTS: dict[str, type] = {cls.name: cls for cls in (
+    ComOffset, PlateFlex, SensorGain, ActuatorGain, ActuatorLag, TimeDelay, SensorHighpass, CubicStiffness,
+    CoulombFriction)}
+
+#: Effects the linear model cannot carry: they make the plant integrate with sub-steps.
+NONLINEAR_EFFECTS = ("cubic_stiffness", "coulomb_friction")
+
+
+def effect_from_mapping(name: str, values: Mapping[str, Any]) -> Effect:
+    """Build one effect from its name and parameters; errors name the effect and the key."""
+    try:
+        cls = EFFECTS[name]
+    except KeyError:
+        raise ValueError(f"unknown effect {name!r}; known: {', '.join(EFFECTS)}") from None
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"effect {name}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    required = {f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING}
+    missing = sorted(required - set(values))
+    if missing:
+        raise ValueError(f"effect {name}: parameter {missing[0]!r} is missing (needs {', '.join(sorted(required))})")
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"effect {name}: {exc}") from None
+
+
+def _number(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{what}: {text!r} is not a number") from None
+
+
+def parse_effect(text: str) -> Effect:
+    """Parse ``NAME:key=value,...`` (the ``--effect`` option), e.g. ``time_delay:delay_s=0.0013``.
+
+    ``channel`` is read as an integer, everything else as a float.
+    """
+    name, sep, rest = text.strip().partition(":")
+    name = name.strip()
+    values: dict[str, Any] = {}
+    if rest.strip():
+        for item in rest.split(","):
+            key, eq, val = item.partition("=")
+            key = key.strip()
+            if not eq or not key:
+                raise ValueError(f"effect {name or text!r}: expected key=value, got {item.strip()!r}")
+            if key in values:
+                raise ValueError(f"effect {name}: parameter {key!r} given twice")
+            num = _number(val.strip(), f"effect {name}: {key}")
+            if key == "channel":
+                if num != int(num):
+                    raise ValueError(f"effect {name}: channel must be an integer 1..4, got {val.strip()!r}")
+                num = int(num)
+            values[key] = num
+    return effect_from_mapping(name, values)
+
+
+def effect_to_dict(effect: Effect) -> dict[str, Any]:
+    """``{"effect": name, "channel": ..., "parameters": {...}}``, the contract's finding shape."""
+    params = {k: v for k, v in asdict(effect).items() if k != "channel" and v is not None}
+    return {"effect": effect.name, "channel": getattr(effect, "channel", None), "parameters": params}
+
+
+# --- truth, floor, faults ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrueParameters:
+    """The plant's true parameters where they differ from the payload file (None: as configured).
+
+    Names follow the diagnosis contract's parameter-error names.
+    """
+
+    spring_stiffness_N_per_m: float | None = None
+    actuator_stiffness_N_per_m: float | None = None
+    actuator_damping_Ns_per_m: float | None = None
+    mass_kg: float | None = None
+    inertia_xx_kgm2: float | None = None
+    inertia_yy_kgm2: float | None = None
+
+    #: Short names accepted by ``--true`` (the seed's symbols).
+    ALIASES: ClassVar[dict[str, str]] = {
+        "k": "spring_stiffness_N_per_m", "ka": "actuator_stiffness_N_per_m", "Da": "actuator_damping_Ns_per_m",
+        "m": "mass_kg", "Jxx": "inertia_xx_kgm2", "Jyy": "inertia_yy_kgm2",
+    }
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                lo_ok = _finite(v, f"true {f.name}") >= 0 if f.name.startswith("actuator") else v > 0
+                if not lo_ok:
+                    raise ValueError(f"true {f.name} must be {'>= 0' if f.name.startswith('actuator') else '> 0'}, got {v!r}")
+
+    def apply(self, table: TableParameters) -> TableParameters:
+        """The configured table with these overrides applied."""
+        changes = {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+        return table.with_(**changes) if changes else table
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+
+
+def parse_truth(text: str) -> TrueParameters:
+    """Parse ``k=7282,ka=10200,Da=20.7`` (the ``--true`` option); long names work too."""
+    values: dict[str, float] = {}
+    names = {f.name for f in fields(TrueParameters)}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        key, eq, val = item.partition("=")
+        key = key.strip()
+        full = TrueParameters.ALIASES.get(key, key)
+        if not eq or full not in names:
+            raise ValueError(f"--true: expected key=value with key one of "
+                             f"{', '.join(list(TrueParameters.ALIASES) + sorted(names))}, got {item.strip()!r}")
+        if full in values:
+            raise ValueError(f"--true: {key} given twice")
+        values[full] = _number(val.strip(), f"--true {key}")
+    return TrueParameters(**values)
+
+
+FLOOR_KINDS = ("random", "sine", "sweep", "none")
+
+
+@dataclass(frozen=True)
+class FloorSettings:
+    """Floor (base) motion under the springs, as acceleration.
+
+    Attributes
+    ----------
+    kind : str
+        ``random`` (Gaussian, band-limited to ``band_hz`` by a 4th-order Butterworth band-pass),
+        ``sine`` (at ``frequency_hz``), ``sweep`` (logarithmic, ``sweep_hz[0]`` to ``sweep_hz[1]``
+        every ``sweep_period_s``, repeating) or ``none``.
+    level_m_per_s2_rms : float
+        RMS floor acceleration [m/s^2] (for sine and sweep: amplitude / sqrt 2).
+    pattern : str
+        ``common``: the same motion under all four springs (the seed's base plate driven by one
+        shaker); ``independent``: uncorrelated motion under each spring.
+    highpass_hz : float
+        The floor has no drift: acceleration becomes displacement through a critically damped
+        second-order high-pass at this corner [Hz], far below the table's modes.
+    """
+
+    kind: str = "random"
+    level_m_per_s2_rms: float = 0.01
+    band_hz: tuple[float, float] = (1.0, 200.0)
+    frequency_hz: float = 10.0
+    sweep_hz: tuple[float, float] = (1.0, 200.0)
+    sweep_period_s: float = 20.0
+    pattern: str = "common"
+    highpass_hz: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.kind not in FLOOR_KINDS:
+            raise ValueError(f"floor kind must be one of {', '.join(FLOOR_KINDS)}, got {self.kind!r}")
+        if self.pattern not in ("common", "independent"):
+            raise ValueError(f"floor pattern must be common or independent, got {self.pattern!r}")
+        if _finite(self.level_m_per_s2_rms, "floor.level_m_per_s2_rms") < 0:
+            raise ValueError("floor.level_m_per_s2_rms must be >= 0")
+        for key in ("band_hz", "sweep_hz"):
+            lo, hi = (float(v) for v in getattr(self, key))
+            object.__setattr__(self, key, (lo, hi))
+            if not 0 < lo < hi:
+                raise ValueError(f"floor.{key} must be two increasing positive frequencies, got {getattr(self, key)}")
+        _positive(self.frequency_hz, "floor.frequency_hz")
+        _positive(self.sweep_period_s, "floor.sweep_period_s")
+        _positive(self.highpass_hz, "floor.highpass_hz")
+
+
+FAULT_KINDS = ("nan", "freeze", "dropout", "stale")
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """A sensor fault the simulated driver injects from ``at_s`` on (for supervisor tests).
+
+    ``nan``: channel reads NaN; ``freeze``: channel repeats its last value; ``dropout``: channel
+    flagged invalid (value 0); ``stale``: the whole frame stops updating (same seq, same values).
+    """
+
+    kind: str
+    channel: int = 1
+    at_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"fault kind must be one of {', '.join(FAULT_KINDS)}, got {self.kind!r}")
+        object.__setattr__(self, "channel", _channel(self.channel, "fault.channel"))
+        if _finite(self.at_s, "fault.at_s") < 0:
+            raise ValueError("fault.at_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Everything the simulated plant needs beyond the payload file's physics.
+
+    Attributes
+    ----------
+    floor : FloorSettings
+    effects : tuple of effects
+        Physics the design model leaves out, any number at once (one per name, or per name and
+        channel for the gain effects).
+    truth : TrueParameters
+        True plant parameters differing from the payload file.
+    noise_m_per_s2_rms : float or None
+        Accelerometer noise [m/s^2 rms]; None: the payload's ``sensors.noise_m_per_s2_rms``.
+    quantize : bool
+        Quantize readings to the ADC step 2 range / 2^bits of the payload's ``sensors`` section.
+    saturation_N : float or None
+        Amplifier output limit [N]; None: the payload's ``actuators.force_limit_N``.
+    substeps : int
+        Internal steps per sample when a nonlinear effect is on (linear physics is exact
+        without them).
+    faults : tuple of SensorFault
+    """
+
+    floor: FloorSettings = field(default_factory=FloorSettings)
+    effects: tuple[Effect, ...] = ()
+    truth: TrueParameters = field(default_factory=TrueParameters)
+    noise_m_per_s2_rms: float | None = None
+    quantize: bool = True
+    saturation_N: float | None = None
+    substeps: int = 2
+    faults: tuple[SensorFault, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "effects", tuple(self.effects))
+        object.__setattr__(self, "faults", tuple(self.faults))
+        seen: set[tuple[str, int | None]] = set()
+        for e in self.effects:
+            if type(e) not in EFFECTS.values():
+                raise ValueError(f"not an effect: {e!r}")
+            key = (e.name, getattr(e, "channel", None))
+            if key in seen:
+                where = f" on channel {key[1]}" if key[1] is not None else ""
+                raise ValueError(f"effect {e.name}{where} given twice")
+            seen.add(key)
+        if self.noise_m_per_s2_rms is not None and _finite(self.noise_m_per_s2_rms, "noise_m_per_s2_rms") < 0:
+            raise ValueError("noise_m_per_s2_rms must be >= 0")
+        if self.saturation_N is not None:
+            _positive(self.saturation_N, "saturation_N")
+        if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or not 1 <= self.substeps <= 64:
+            raise ValueError(f"substeps must be an integer 1..64, got {self.substeps!r}")
+
+    def effect(self, name: str) -> tuple[Effect, ...]:
+        """The effects of one name (several for the per-channel gain effects)."""
+        return tuple(e for e in self.effects if e.name == name)
+
+    @property
+    def nonlinear(self) -> bool:
+        return any(e.name in NONLINEAR_EFFECTS for e in self.effects)
+
+    def with_(self, **changes: Any) -> "SimSettings":
+        return replace(self, **changes)
+
+    def with_effects(self, *effects: Effect) -> "SimSettings":
+        """A copy with more effects switched on."""
+        return replace(self, effects=self.effects + tuple(effects))
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> "SimSettings":
+        """Read a validated payload's ``simulation:`` section (all keys optional)."""
+        sim = dict(cfg.section("simulation") or {})
+        floor = dict(sim.get("floor") or {})
+        floor = {k: (tuple(v) if isinstance(v, list) else v) for k, v in floor.items() if v is not None}
+        truth = {k: v for k, v in (sim.get("truth") or {}).items() if v is not None}
+        effects = []
+        for name, values in (sim.get("effects") or {}).items():
+            values = {k: v for k, v in (values or {}).items() if v is not None}
+            if not values:
+                continue  # section absent (the schema fills an empty mapping)
+            try:
+                effects.append(effect_from_mapping(name, values))
+            except ValueError as exc:
+                raise cfg.error(f"simulation.effects.{name}", str(exc)) from None
+        faults = []
+        fault = {k: v for k, v in (sim.get("fault") or {}).items() if v is not None}
+        if "kind" in fault:  # absent section: the schema fills only the optional keys
+            faults.append(SensorFault(**fault))
+        kwargs: dict[str, Any] = {}
+        for key in ("noise_m_per_s2_rms", "saturation_N", "quantize", "substeps"):
+            if sim.get(key) is not None:
+                kwargs[key] = sim[key]
+        try:
+            return cls(floor=FloorSettings(**floor), effects=tuple(effects), truth=TrueParameters(**truth),
+                       faults=tuple(faults), **kwargs)
+        except ValueError as exc:
+            raise cfg.error("simulation", str(exc)) from None
+
+    def truth_dict(self) -> dict[str, Any]:
+        """Effects and true parameters as plain data, for a recording's ``truth:`` key."""
+        return {"effects": [effect_to_dict(e) for e in self.effects], "parameters": self.truth.as_dict()}
