@@ -19,6 +19,8 @@ from avis.tools.recording import standard_columns, write_recording
 def _modal_filter(Ad: np.ndarray, Bd: np.ndarray, w: np.ndarray) -> np.ndarray:
     """States x[n] of x[n+1] = Ad x[n] + Bd w[n], x[0] = 0, via the eigenbasis (fast)."""
     lam, V = np.linalg.eig(Ad)
+    # A defective (Jordan) or nearly defective matrix would make the eigenbasis useless.
+    assert np.linalg.cond(V) < 1e8, "modal simulation needs simple eigenvalues"
     drive = w @ np.linalg.solve(V, Bd).T  # (n, nstates), modal inputs
     xm = np.empty_like(drive, dtype=complex)
     for k in range(lam.size):
@@ -27,13 +29,39 @@ def _modal_filter(Ad: np.ndarray, Bd: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.real(xm @ V.T)
 
 
+def _floor_model(freq_hz: float = 15.0, zeta: float = 0.3, lowpass_hz: float = 80.0):
+    """Floor under the four springs, states [d, d', n1, n2] per spring (16 in all).
+
+    d_i'' = -w_i^2 d_i - 2 z w_i d_i' + n2_i, with the driving noise low-passed twice
+    (n1' = a1 (n - n1), n2' = a2 (n1 - n2), corners near ``lowpass_hz``) so the floor
+    acceleration has no content near the Nyquist frequency (as behind a real accelerometer's
+    anti-alias filter). The four springs get slightly different corners so every eigenvalue is
+    simple and the modal simulation stays well conditioned. Returns A_f (16, 16), B_f (16, 4)
+    and the acceleration output C_f (4, 16); d, d' and b = d'' are exactly consistent.
+    """
+    spread = np.array([1.0, 1.03, 1.06, 1.09])
+    w = np.diag(2 * np.pi * freq_hz * spread)
+    a1 = np.diag(2 * np.pi * lowpass_hz * spread)
+    a2 = np.diag(2 * np.pi * 1.2 * lowpass_hz * spread)
+    I, Z = np.eye(4), np.zeros((4, 4))
+    A = np.block([[Z, I, Z, Z], [-w @ w, -2 * zeta * w, Z, I], [Z, Z, -a1, Z], [Z, Z, a2, -a2]])
+    B = np.vstack([Z, Z, a1, Z])
+    C = np.hstack([-w @ w, -2 * zeta * w, Z, I])
+    return A, B, C
+
+
 def simulate_table(p: TableParameters, duration_s: float = 60.0, fs: float = 2000.0, *, seed: int = 0,
                    force_rms_N: float = 1.0, inputs_active=(0, 1, 2, 3), sensor_noise_rms: float = 0.0,
-                   floor_rms_m_per_s2: float = 0.0, force_band_hz: float = 200.0) -> dict[str, np.ndarray]:
+                   floor_rms_m_per_s2: float = 0.0, force_band_hz: float = 200.0,
+                   floor_independent: float = 0.2) -> dict[str, np.ndarray]:
     """Random uncorrelated actuator forces (band-limited), optional floor motion and sensor noise.
 
+    The floor is a common heave plus ``floor_independent`` times independent motion under each
+    spring, each a second-order process around 15 Hz (:func:`_floor_model`), simulated together
+    with the table so that d, d' and b are consistent.
+
     Returns a dict with t, u (n, 4), y (n, 4) collocated accelerations, b (n, 4) floor
-    accelerations under the springs, x (n, 4) displacements at the actuator points.
+    accelerations under the springs, x (n, 4) displacements at the actuator points, fs.
     """
     rng = np.random.default_rng(seed)
     n = int(round(duration_s * fs))
@@ -44,33 +72,36 @@ def simulate_table(p: TableParameters, duration_s: float = 60.0, fs: float = 200
         u[:, j] = scipy.signal.sosfilt(sos, rng.standard_normal(n))
     if inputs_active:
         u[:, list(inputs_active)] *= force_rms_N / u[:, list(inputs_active)].std(axis=0)
-    # Floor: one common heave plus small independent parts, band 1-50 Hz, as acceleration;
-    # d and d' by integrating (the plant wants displacement and velocity under the springs).
-    b = np.zeros((n, 4))
-    d = np.zeros((n, 4))
-    dd = np.zeros((n, 4))
+    noise_in = np.zeros((n, 4))
     if floor_rms_m_per_s2 > 0:
-        fsos = scipy.signal.butter(2, [1.0, 50.0], btype="band", fs=fs, output="sos")
-        common = scipy.signal.sosfilt(fsos, rng.standard_normal(n))
-        for i in range(4):
-            b[:, i] = common + 0.2 * scipy.signal.sosfilt(fsos, rng.standard_normal(n))
-        b *= floor_rms_m_per_s2 / b.std()
-        # Trapezoidal integration with a weak high-pass keeps the displacement bounded.
-        hp = scipy.signal.butter(1, 0.3, btype="high", fs=fs, output="sos")
-        dd = scipy.signal.sosfilt(hp, np.cumsum(b, axis=0) * T, axis=0)
-        d = scipy.signal.sosfilt(hp, np.cumsum(dd, axis=0) * T, axis=0)
+        noise_in = rng.standard_normal((n, 1)) + floor_independent * rng.standard_normal((n, 4))
     ss = state_space(p)
-    w = np.hstack([u, d, dd])
+    Af, Bf, Cf = _floor_model()
+    # Augmented system: states [x (6), floor (8)], inputs [u (4), n (4)].
+    Bu, Bd, Bdd = ss.B_u, ss.B_d, ss.B_dd
+    nf = Af.shape[0]
+    A = np.block([[ss.A, np.hstack([Bd, Bdd, np.zeros((6, nf - 8))])], [np.zeros((nf, 6)), Af]])
+    B = np.block([[Bu, np.zeros((6, 4))], [np.zeros((nf, 4)), Bf]])
     C, D = ss.output("actuator_accel")
+    Cy = np.hstack([C, D[:, 4:8], D[:, 8:12], np.zeros((4, nf - 8))])
+    Dy = np.hstack([D[:, :4], np.zeros((4, 4))])
     Cx, _ = ss.output("actuator_disp")
-    Ad, Bd, _, _, _ = scipy.signal.cont2discrete((ss.A, ss.B, C, D), T, method="zoh")
-    x = _modal_filter(Ad, Bd, w)
-    # Read-then-write tick: y[n] = C x[n] + D w[n-1] (the held input that produced x[n]).
-    w_prev = np.vstack([np.zeros((1, w.shape[1])), w[:-1]])
-    y = x @ C.T + w_prev @ D.T
+    Ad, Bdisc, _, _, _ = scipy.signal.cont2discrete((A, B, Cy, Dy), T, method="zoh")
+    # Superposition: the force and the floor parts separately, so the floor can be scaled to
+    # the requested rms afterwards.
+    parts = []
+    for w in (np.hstack([u, np.zeros_like(noise_in)]), np.hstack([np.zeros_like(u), noise_in])):
+        x = _modal_filter(Ad, Bdisc, w)
+        # Read-then-write tick: y[n] = C x[n] + D w[n-1] (the held input that produced x[n]).
+        w_prev = np.vstack([np.zeros((1, w.shape[1])), w[:-1]])
+        parts.append((x @ Cy.T + w_prev @ Dy.T, x[:, 6:] @ Cf.T, x[:, :6] @ Cx.T))
+    g = floor_rms_m_per_s2 / parts[1][1].std() if floor_rms_m_per_s2 > 0 else 0.0
+    y = parts[0][0] + g * parts[1][0]
+    b = g * parts[1][1]
+    xa = parts[0][2] + g * parts[1][2]
     if sensor_noise_rms > 0:
         y = y + sensor_noise_rms * rng.standard_normal(y.shape)
-    return {"t": np.arange(n) * T, "u": u, "y": y, "b": b, "x": x @ Cx.T, "fs": fs}
+    return {"t": np.arange(n) * T, "u": u, "y": y, "b": b, "x": xa, "fs": fs}
 
 
 def write_sim_recording(path: Path, sim: dict[str, np.ndarray], prefixes=("u", "y", "b"), meta=None) -> Path:

@@ -66,6 +66,10 @@ class FrfEstimate:
         Auto spectra of the inputs [input unit^2 / Hz].
     n_inputs_rank : int
         Number of inputs q the estimator inverted for (degrees of freedom of the band).
+    nperseg : int or None
+        Welch segment length [samples] (None for analyser / UFF data).
+    window : str
+        Welch window name.
     """
 
     freqs_hz: np.ndarray
@@ -81,6 +85,8 @@ class FrfEstimate:
     noise_psd: np.ndarray | None = field(default=None, repr=False)
     input_psd: np.ndarray | None = field(default=None, repr=False)
     n_inputs_rank: int = 1
+    nperseg: int | None = None
+    window: str = "hann"
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -144,14 +150,14 @@ def effective_averages(n_samples: int, nperseg: int, noverlap: int, window: str 
     K = 1 + (n_samples - nperseg) // step
     if K <= 1:
         return float(max(K, 1))
-    w = scipy.signal.get_window(window, nperseg) ** 2
-    total = w.sum() ** 2
+    w = scipy.signal.get_window(window, nperseg)
+    energy = np.dot(w, w)
     acc = 1.0
     for lag in range(1, K):
         shift = lag * step
         if shift >= nperseg:
             break
-        c = np.dot(w[shift:], w[: nperseg - shift]) / np.sqrt(total) / np.sqrt(total)
+        c = np.dot(w[shift:], w[: nperseg - shift]) / energy  # 0.167 for Hann at 50 %
         acc += 2.0 * (1.0 - lag / K) * c**2
     return K / acc
 
@@ -278,14 +284,17 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
                          "(drive the actuators with uncorrelated signals, or one at a time per recording)")
     # H G_ur = G_yr  ->  solve G_ur^T H^T = G_yr^T per line.
     H = np.linalg.solve(np.swapaxes(G_ur, 1, 2), np.swapaxes(G_yr, 1, 2)).swapaxes(1, 2)
-    # Output power explained by the inputs: H G_uu H^H (diagonal), gamma^2_i:u = that / G_yy.
-    explained = np.real(np.einsum("fij,fjk,fik->fi", H, G_uu, H.conj()))
+    G_yu = G_yr if references is None else _cross(u, y, kw, keep, f)
+    # Noise: the output power the linear model does not explain, G_nn = E|y - H u|^2 =
+    # G_yy - 2 Re(H G_uy) + H G_uu H^H per output (= G_yy - H G_uu H^H for the plain H1),
+    # and the multiple coherence gamma^2_i:u = 1 - G_nn / G_yy.
+    HGuy = np.real(np.einsum("fij,fij->fi", H, G_yu.conj()))
+    HGuuH = np.real(np.einsum("fij,fjk,fik->fi", H, G_uu, H.conj()))
+    G_nn = np.maximum(G_yy - 2.0 * HGuy + HGuuH, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        mult = np.clip(np.where(G_yy > 0, explained / G_yy, 0.0), 0.0, 1.0)
-        G_yu = G_yr if references is None else _cross(u, y, kw, keep, f)
+        mult = np.clip(np.where(G_yy > 0, 1.0 - G_nn / G_yy, 0.0), 0.0, 1.0)
         coh = np.abs(G_yu) ** 2 / (G_yy[:, :, None] * P_uu[:, None, :])
     coh = np.clip(np.nan_to_num(coh), 0.0, 1.0)
-    G_nn = np.maximum(G_yy * (1.0 - mult), 0.0)
     n_d = effective_averages(n, nperseg, noverlap, window)
     q = nu
     # Covariance of the H1 row i: G_nn,i G_ur^-1 G_rr G_ur^-H / (n_d - q); for r = u that is
@@ -303,7 +312,7 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         input_names=tuple(input_names or (f"u{j + 1}" for j in range(nu))),
         output_names=tuple(output_names or (f"y{i + 1}" for i in range(ny))),
         output_kind=output_kind, sample_rate_hz=float(sample_rate_hz), noise_psd=G_nn, input_psd=P_uu,
-        n_inputs_rank=q,
+        n_inputs_rank=q, nperseg=int(nperseg), window=window,
     )
 
 

@@ -24,6 +24,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
+import scipy.ndimage
 import scipy.optimize
 
 from avis.plant import TableParameters, build_matrices, force_response, state_space
@@ -46,6 +47,8 @@ _ALIASES = {v: k for k, v in PARAMETER_NAMES.items()} | {"mass": "m", "D_a": "Da
 #: Hann window: equivalent noise bandwidth in lines; neighbouring lines of a Welch estimate
 #: are correlated, so N lines carry about N / 1.5 independent observations.
 HANN_ENBW_LINES = 1.5
+#: Lines over which the noise variance is averaged for the coherence weights.
+NOISE_SMOOTHING_LINES = 9
 
 ModelFn = Callable[[np.ndarray], np.ndarray]
 
@@ -73,7 +76,8 @@ class FitResult:
     per_frf_before, per_frf_after : ndarray, shape (ny, nu)
         The same per FRF pair.
     chi2_before, chi2_after : float
-        Sum of squared weighted residuals divided by the degrees of freedom.
+        2 sum |w dH|^2 / (degrees of freedom): about 1 when the weights are 1 / sigma_H and the
+        model is right, larger when the model misses something the data resolve.
     n_residuals : int
     singular_values : ndarray
         Of the scaled Jacobian; a tiny one means a parameter combination the data cannot see.
@@ -244,8 +248,10 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, na
     corr = np.nan_to_num(corr)
     np.fill_diagonal(corr, 1.0)
     mw = (w > 0).astype(float) * (1.0 if metric_weights is None else np.broadcast_to(metric_weights, H_meas.shape))
-    chi0 = float(np.sum(np.abs(w * (H0 - H_meas)) ** 2)) / dof  # |z|^2 = re^2 + im^2
-    chi1 = float(np.sum(np.abs(w * (H1 - H_meas)) ** 2)) / dof
+    # With w = 1 / sigma (sigma the complex std, E|dH|^2 = sigma^2) each real and imaginary
+    # part has variance 1/2: twice the mean square is 1 for a right model.
+    chi0 = 2.0 * float(np.sum(np.abs(w * (H0 - H_meas)) ** 2)) / dof
+    chi1 = 2.0 * float(np.sum(np.abs(w * (H1 - H_meas)) ** 2)) / dof
     return FitResult(
         names=names, values=x, values0=x0, std=std, corr=corr, cov=cov, jacobian=J_t / sc[None, :],
         H_before=H0, H_after=H1,
@@ -458,6 +464,11 @@ def frf_weights(frf: FrfEstimate, weights: str | np.ndarray | None = None) -> np
         return np.ones(frf.H.shape)
     if weights == "coherence":
         std = np.asarray(frf.H_std, float)
+        if frf.H.shape[0] > NOISE_SMOOTHING_LINES:
+            # The noise estimate of each line has few degrees of freedom; weights computed
+            # from it line by line correlate with the errors they weight and bias the fit.
+            # The noise spectrum is smooth, so average sigma^2 over neighbouring lines.
+            std = np.sqrt(scipy.ndimage.uniform_filter1d(std**2, NOISE_SMOOTHING_LINES, axis=0, mode="nearest"))
         good = np.isfinite(std) & (std > 0)
         if not good.any():
             return rel
