@@ -28,6 +28,19 @@ sensors:
   noise_m_per_s2_rms: 1.0e-4
   adc_bits: 24
 
-# controllers: (owned by avis.controllers; defaults apply when absent)
+# controllers: (owned by avis.controllers; defaults apply when absent; docs/controllers.md)
+controllers:
+  loop_shaping:            # one skyhook loop per actuator/sensor pair (section 6.2.2)
+    bandwidth_hz: 15       # crossover of each diagonal loop
+    leak_hz: 0.2           # integrator leak and offset high-pass
+    rolloff_hz: 500        # second-order low-pass above the active band
+    discretization: tustin # prewarped at the crossover
+  observer:                # observer + pole placement (section 6.3.3)
+    observer_bandwidth_hz: 20   # observer poles on this circle
+    controller_pole_ratio: 3    # controller poles at one third of the observer's
+  lqg:                     # LQR + Kalman filter with the floor motion in its model
+    velocity_scale_m_per_s: 1.0e-3
+    force_scale_N: 1.0
+    floor_corner_hz: 2.0
 
 # runtime / supervisor / simulation: (owned by avis.runtime and drivers.sim; defaults apply)

@@ -106,6 +106,9 @@ def checks_for(name: str, a: LoopAnalysis) -> tuple[Check, ...]:
                        a.peak_db < passive_peak))
     elif name == "lqg":
         c.append(Check("peak transmissibility [dB]", a.peak_db, f"<= {LQG_PEAK_DB}", a.peak_db <= LQG_PEAK_DB))
+        # LQG has no guaranteed margins (Doyle 1978); it is the robust alternative to placement
+        # only if it is checked to be one.
+        c += _margin_checks(a)
     return tuple(c)
 
 

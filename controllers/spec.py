@@ -11,6 +11,13 @@ from typing import Any
 
 import numpy as np
 
+from avis.config.schema_controllers import CONTROLLERS
+
+
+def _default(section: str, key: str):
+    """The schema's default (the one source of truth for defaults)."""
+    return CONTROLLERS.fields[section].fields[key].default  # type: ignore[union-attr]
+
 
 class DesignError(ValueError):
     """A controller cannot be designed or failed its checks.
@@ -34,21 +41,21 @@ class DesignError(ValueError):
 class LoopShapingSpec:
     """Decentralized skyhook loop shaping (section 6.2.2); see docs/controllers.md."""
 
-    bandwidth_hz: float = 15.0
-    damping_Ns_per_m: float | None = None
-    leak_hz: float = 0.2
-    rolloff_hz: float = 500.0
-    rolloff_damping: float = 0.7
-    discretization: str = "tustin"
+    bandwidth_hz: float = _default("loop_shaping", "bandwidth_hz")
+    damping_Ns_per_m: float | None = _default("loop_shaping", "damping_Ns_per_m")
+    leak_hz: float = _default("loop_shaping", "leak_hz")
+    rolloff_hz: float = _default("loop_shaping", "rolloff_hz")
+    rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
+    discretization: str = _default("loop_shaping", "discretization")
 
 
 @dataclass(frozen=True)
 class ObserverSpec:
     """Observer + pole-placement state feedback (sections 6.3.2-6.3.3)."""
 
-    observer_bandwidth_hz: float = 20.0
-    observer_damping: float = 0.5
-    controller_pole_ratio: float = 3.0
+    observer_bandwidth_hz: float = _default("observer", "observer_bandwidth_hz")
+    observer_damping: float = _default("observer", "observer_damping")
+    controller_pole_ratio: float = _default("observer", "controller_pole_ratio")
     observer_poles_z: tuple[complex, ...] | None = None
 
 
@@ -56,12 +63,12 @@ class ObserverSpec:
 class LqgSpec:
     """LQR + Kalman filter with floor motion in the disturbance model."""
 
-    displacement_scale_m: float = 1.0e-4
-    velocity_scale_m_per_s: float = 2.0e-4
-    force_scale_N: float = 1.0
-    floor_corner_hz: float = 0.5
-    floor_accel_noise_m_per_s2: float = 1.0e-2
-    force_noise_N: float = 1.0e-2
+    displacement_scale_m: float = _default("lqg", "displacement_scale_m")
+    velocity_scale_m_per_s: float = _default("lqg", "velocity_scale_m_per_s")
+    force_scale_N: float = _default("lqg", "force_scale_N")
+    floor_corner_hz: float = _default("lqg", "floor_corner_hz")
+    floor_accel_noise_m_per_s2: float = _default("lqg", "floor_accel_noise_m_per_s2")
+    force_noise_N: float = _default("lqg", "force_noise_N")
 
 
 @dataclass(frozen=True)

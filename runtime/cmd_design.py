@@ -1,0 +1,107 @@
+"""``avis design``: design and check every controller for a payload at the loop rate.
+
+Prints margins, closed-loop poles and transmissibility figures of the loop shaping, observer
+(pole placement) and LQG designs on the sampled loop (ZOH + one sample of delay), writes the
+seed's Fig. 13 (passive and controlled transmissibility on one plot) and says where. Exit
+status 0 when every design passes its checks, 2 otherwise (each failure is named).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from .cmd_common import CommandError, add_config_argument, add_output_argument, fail, load_config, output_dir, print_json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_argument(parser)
+    parser.add_argument("--rate", metavar="HZ", type=float, default=None,
+                        help="loop rate [Hz] (default: the payload's runtime.rate_hz)")
+    parser.add_argument("--json", action="store_true", help="print the design report as JSON")
+    add_output_argument(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_config(args)
+    except CommandError as exc:
+        return fail(str(exc))
+    from avis.controllers import DesignError, design_controllers
+    from avis.tools.controller_plots import plot_design_transmissibility
+
+    rate = args.rate if args.rate is not None else float(cfg.section("runtime")["rate_hz"])
+    try:
+        designs = design_controllers(cfg, rate_hz=rate)
+    except DesignError as exc:
+        return fail(f"cannot design controllers: {exc}")
+    curves = {"passive": designs.passive}
+    labels = {"loop_shaping": "loop shaping (SISO)", "observer": "observer + pole placement (MIMO)",
+              "lqg": "LQG with floor model (MIMO)"}
+    for name in designs.names:
+        d = designs[name]
+        if d.analysis is not None:
+            curves[labels[name] + ("" if d.ok else " FAILED")] = d.analysis.transmissibility
+    png = output_dir(args.out) / f"design_{cfg.name}_{int(round(rate))}hz_transmissibility.png"
+    plot_design_transmissibility(designs.freqs_hz, curves, png,
+                                 title=f"Closed-loop transmissibility, payload '{cfg.name}', {rate:g} Hz loop "
+                                       f"(ZOH + 1 sample delay)")
+    report = dict(designs.report)
+    report["config"] = cfg.path
+    report["plot"] = str(png)
+    if args.json:
+        print_json(report)
+        return 0 if designs.ok else 2
+    _print_text(report)
+    print(f"wrote {png}")
+    if not designs.ok:
+        bad = [n for n in designs.names if not designs[n].ok]
+        for n in bad:
+            print(f"avis: error: design '{n}' failed: " + "; ".join(designs[n].failures), file=sys.stderr)
+        return 2
+    return 0
+
+
+def _print_text(r: dict) -> None:
+    print(f"payload {r['payload']} ({r['config']}), loop rate {r['rate_hz']:g} Hz, "
+          f"sampled loop with zero-order hold and one sample of delay")
+    if "passive" in r:
+        print(f"passive: peak {r['passive']['peak_db']:+.2f} dB at {r['passive']['peak_hz']:.2f} Hz")
+    for name, d in r["designs"].items():
+        status = "OK" if d["ok"] else "FAILED"
+        print(f"\n{name}: {status}" + (f" ({d.get('n_states')} states)" if "n_states" in d else ""))
+        if "transmissibility" not in d:
+            for f in d["failures"]:
+                print(f"  {f}")
+            continue
+        t = d["transmissibility"]
+        print(f"  transmissibility: peak {t['peak_db']:+.2f} dB at {t['peak_hz']:.2f} Hz; "
+              f"30 Hz {t['at_30hz_db']:+.2f} dB (passive {t['passive_at_30hz_db']:+.2f}); "
+              f"100 Hz {t['at_100hz_db']:+.2f} dB (passive {t['passive_at_100hz_db']:+.2f})")
+        print(f"  closed loop: spectral radius {d['spectral_radius']:.6f} "
+              f"({'stable' if d['stable'] else 'UNSTABLE'}); dominant poles:")
+        for pole in d["dominant_poles"]:
+            print(f"    |z| = {pole['abs_z']:.6f}  {pole['natural_hz']:8.3f} Hz  zeta = {pole['damping']:.3f}")
+        print("  margins, loop broken at one actuator with the others closed:")
+        for i, m in enumerate(d["loop_at_a_time"]):
+            print(f"    loop {i + 1}: GM {_fmt(m['gain_margin_db'])} dB at {_fmt(m['phase_crossover_hz'])} Hz, "
+                  f"PM {_fmt(m['phase_margin_deg'])} deg at {_fmt(m['gain_crossover_hz'])} Hz")
+        mm = d["mimo"]
+        lo, hi = mm["simultaneous_gain_margin_db"]
+        print(f"  MIMO: min sigma(I + L) = {mm['min_return_difference']:.3f} at {mm['at_hz']:.1f} Hz "
+              f"-> all loops together tolerate gain {lo:+.1f}/{_fmt(hi, '+.1f')} dB or phase "
+              f"+-{mm['simultaneous_phase_margin_deg']:.1f} deg")
+        if "design" in d and "structure" in d["design"]:
+            s = d["design"]["structure"]
+            print(f"  structure (eqs. 40-41): rank S = {s['controllability_rank']}/{s['n_states']} "
+                  f"(min sv {s['controllability_min_sv']:.2e}), rank P = {s['observability_rank']}/{s['n_states']} "
+                  f"(min sv {s['observability_min_sv']:.2e}), rank B = {s['rank_B']}")
+        for f in d["failures"]:
+            print(f"  FAILED: {f}")
+
+
+def _fmt(x: float | None, spec: str = ".1f") -> str:
+    if x is None or not np.isfinite(x):
+        return "inf" if x is not None and np.isinf(x) else "n/a"
+    return format(x, spec)
