@@ -87,7 +87,7 @@ def write_uff(path: str | Path, frf: FrfEstimate, *, coherence: bool = True, bin
     f = np.asarray(frf.freqs_hz, float)
     even = _even_spacing(f)
     df = float(f[1] - f[0]) if f.size > 1 else 0.0
-    tag = f"avis n_averages={float(frf.n_averages):.6g} f0_hz={float(f[0])!r} df_hz={df!r}" if even else "NONE"
+    tag = f"avis n_averages={float(frf.n_averages):.10g} f0_hz={float(f[0])!r} df_hz={df!r}" if even else "NONE"
     rate = f"avis fs_hz={float(frf.sample_rate_hz)!r}" if frf.sample_rate_hz is not None else "NONE"
     common = dict(binary=int(binary), id1=(description or "avis identify")[:80], id2="avis", id3="NONE",
                   id4=tag[:80], id5=rate[:80], rsp_dir=DIRECTION_Z, ref_dir=DIRECTION_Z, x=f,
