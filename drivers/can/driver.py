@@ -1,0 +1,379 @@
+"""The CAN driver: the four accelerometers and four amplifiers as CAN nodes, through python-can.
+
+Any python-can interface works (``socketcan`` on the controller PC, ``slcan`` adapters, the
+``virtual`` bus in tests), chosen by :class:`CanSettings`. One tick is
+
+* ``read()``: collect the sensor frames of the next sample (ACCEL_12, ACCEL_34 and, with floor
+  sensors, FLOOR_12, FLOOR_34; or one FD_SENSORS). Each frame is checked before use: length,
+  checksum (CRC-8 in byte 0), and its rolling counter against the sample being assembled.
+  What fails is never used; it is reported in ``SensorFrame.link_faults`` (CORRUPT, STALE,
+  REORDERED, MISSING, TIMEOUT, BUS_ERROR for error frames) and as ``valid`` False per channel.
+  Nothing at all within ``read_timeout_s`` raises :class:`DriverTimeoutError`; a failing
+  interface (bus-off, adapter unplugged) raises :class:`DriverOperationError`, and the next
+  reads try to reopen it every ``reconnect_interval_s``.
+* ``write()``: AMP_CMD_12 and AMP_CMD_34 (or FD_CMD) with the tick's counter and the enable
+  bit, preceded every ``heartbeat`` period by AMP_HEARTBEAT. The amplifiers' own watchdog
+  drops their output to zero when heartbeats stop (see drivers/emulator_can.py for the node
+  side), so a dead controller PC cannot leave force on the table.
+
+Heartbeat ``Resync`` asks the sensor node for a fresh sample: sent on activation, after a
+reconnect, and when ``read()`` is called without a ``write()`` since the last read (a lockstep
+emulator answers each command set with one sample and would otherwise wait forever).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import can
+import numpy as np
+
+from ..base import (
+    N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault,
+    SensorFrame,
+)
+from ..link import LinkDriver
+from ..options import settings_from_options
+from .protocol import COUNTER_MODULO, LAYOUTS, FrameError, load_layout, signal_limit
+
+
+@dataclass(frozen=True)
+class CanSettings:
+    """Options of the CAN driver (``--driver-option key=value``).
+
+    Attributes
+    ----------
+    interface : str
+        python-can interface name: socketcan, slcan, virtual, pcan, ...
+    channel : str
+        Interface channel: ``can0``, a serial port for slcan, a virtual bus name.
+    bitrate : int or None
+        Nominal bit rate [bit/s] passed to the interface (None: leave as configured, e.g. by
+        ``ip link`` for socketcan).
+    data_bitrate : int or None
+        CAN FD data-phase bit rate [bit/s] for interfaces that take it.
+    layout : str
+        ``classic`` or ``fd`` (docs/can.md).
+    floor_sensors : bool
+        Expect the floor accelerometers (FLOOR_12/FLOOR_34 on classic CAN).
+    read_timeout_s : float
+        Longest wait for one sample's frames [s].
+    heartbeat_hz : float
+        AMP_HEARTBEAT rate [Hz]; the amplifiers' watchdog must be several periods long.
+    reconnect_interval_s : float
+        Wait between attempts to reopen a lost interface [s].
+    sleep_after_open_s : float
+        slcan only: settle time after opening the serial port [s] (python-can's default is 2 s).
+    tty_baudrate : int
+        slcan only: serial baud rate of the adapter.
+    """
+
+    interface: str = "virtual"
+    channel: str = "avis"
+    bitrate: int | None = None
+    data_bitrate: int | None = None
+    layout: str = "classic"
+    floor_sensors: bool = True
+    read_timeout_s: float = 0.05
+    heartbeat_hz: float = 100.0
+    reconnect_interval_s: float = 0.2
+    sleep_after_open_s: float = 0.0
+    tty_baudrate: int = 115200
+
+    def __post_init__(self) -> None:
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"option 'layout' must be one of {', '.join(LAYOUTS)}, got {self.layout!r}")
+        for name in ("read_timeout_s", "heartbeat_hz", "reconnect_interval_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"option {name!r} must be > 0, got {getattr(self, name)}")
+        if self.sleep_after_open_s < 0:
+            raise ValueError(f"option 'sleep_after_open_s' must be >= 0, got {self.sleep_after_open_s}")
+
+
+@dataclass
+class CanLinkStats:
+    """Counters of what the link layer saw since activation (for status reports)."""
+
+    samples: int = 0
+    frames_rx: int = 0
+    frames_tx: int = 0
+    corrupt: int = 0
+    stale: int = 0
+    reordered: int = 0
+    missing_samples: int = 0
+    timeouts: int = 0
+    error_frames: int = 0
+    reconnects: int = 0
+    amplifier_state: int = -1  # AMP_STATUS.State last received, -1 before the first
+
+
+def _interface_kwargs(s: CanSettings) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {"interface": s.interface, "channel": s.channel}
+    if s.bitrate is not None:
+        kwargs["bitrate"] = s.bitrate
+    if s.layout == "fd" and s.interface not in ("slcan",):
+        kwargs["fd"] = True
+        if s.data_bitrate is not None:
+            kwargs["data_bitrate"] = s.data_bitrate
+    if s.interface == "slcan":
+        kwargs["sleep_after_open"] = s.sleep_after_open_s
+        kwargs["tty_baudrate"] = s.tty_baudrate
+    return kwargs
+
+
+class CanDriver(LinkDriver):
+    """Sensors and amplifiers on a CAN bus (layout in config/avis.dbc).
+
+    Parameters
+    ----------
+    cfg : PayloadConfig, optional
+        The payload; gives the loop rate (``runtime.rate_hz``) when ``rate_hz`` is omitted.
+    rate_hz : float, optional
+        Loop rate [Hz]; sets the sample clock ``t_s = seq / rate_hz`` and the heartbeat period.
+    settings : CanSettings or mapping of option name -> value, optional
+    bus_factory : callable, optional
+        ``(**kwargs) -> can.BusABC``; ``can.Bus`` by default (tests may wrap it).
+    """
+
+    name = "can"
+
+    def __init__(self, cfg: Any = None, rate_hz: float | None = None,
+                 settings: CanSettings | Mapping[str, Any] | None = None,
+                 bus_factory: Callable[..., can.BusABC] | None = None) -> None:
+        self.settings = settings_from_options(CanSettings, settings, self.name)
+        self.stats = CanLinkStats()
+        super().__init__(cfg, rate_hz)
+        self._bus_factory = bus_factory or can.Bus
+        self.layout = load_layout(self.settings.layout, self.settings.floor_sensors)
+        self._frame = SensorFrame(base_accel_m_per_s2=np.zeros(N_CHANNELS) if self.settings.floor_sensors else None)
+        # Pre-resolved hot-path tables: sensor frame id -> index, per-frame signal -> channel.
+        self._sensor_index = {spec.frame_id: i for i, spec in enumerate(self.layout.sensors)}
+        self._status_id = self.layout.status.frame_id
+        self._filled = np.zeros(len(self.layout.sensors), dtype=bool)
+        self._tx = [(spec, spec.can_message(), {"Counter": 0, "Enable": 0, **{n: 0.0 for n, _, _ in spec.channels}})
+                    for spec in self.layout.commands]
+        self._hb_spec = self.layout.heartbeat
+        self._hb_msg = self._hb_spec.can_message()
+        lo, hi = signal_limit(self.layout.commands[0], self.layout.commands[0].channels[0][0])
+        self.force_limit_N = min(-lo, hi)
+
+    @property
+    def where(self) -> str:
+        return f"{self.settings.interface} {self.settings.channel!r}"
+
+    # link ------------------------------------------------------------------------------------
+    def _open_link(self) -> can.BusABC:
+        kwargs = _interface_kwargs(self.settings)
+        try:
+            bus = self._bus_factory(**kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise DriverInitializationError(f"can: cannot open {self.where}: {exc}") from exc
+        if self.settings.interface != "virtual":  # software filtering on virtual would cost per frame
+            ids = [s.frame_id for s in self.layout.sensors] + [self._status_id]
+            try:
+                bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
+            except (can.CanError, NotImplementedError):
+                pass
+        return bus
+
+    def _close_link(self, bus: can.BusABC) -> None:
+        try:
+            bus.shutdown()
+        except (can.CanError, OSError):
+            pass
+
+    def _reset_link_state(self) -> None:
+        self._expected: int | None = None  # sample counter being assembled; None = resynchronise
+
+    def _activate(self) -> None:
+        self.stats = CanLinkStats()
+        self._tx_counter = 0
+        self._tick = 0
+        self._seq = 0
+        super()._activate()
+
+    def _deactivate(self) -> None:
+        # Leave the amplifiers at zero and disabled before letting go of the bus.
+        if self._link is not None:
+            try:
+                self._send_commands(np.zeros(N_CHANNELS), enable=False)
+                self._send_heartbeat(enable=False, resync=False)
+            except DriverOperationError:
+                pass
+
+    def _send(self, msg: can.Message, what: str) -> None:
+        bus = self._ensure_link()
+        try:
+            bus.send(msg)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise self._link_lost(exc, f"sending {what}") from exc
+        self.stats.frames_tx += 1
+
+    def _send_resync(self) -> None:
+        self._send_heartbeat(enable=False, resync=True)
+
+    def _send_heartbeat(self, enable: bool, resync: bool) -> None:
+        values = {"Counter": self._tick % COUNTER_MODULO, "Enable": int(enable), "Resync": int(resync)}
+        self._hb_msg.data = self._hb_spec.encode(values)
+        self._send(self._hb_msg, "AMP_HEARTBEAT")
+
+    def _send_commands(self, force_N: np.ndarray, enable: bool) -> None:
+        lim = self.force_limit_N
+        counter = self._tx_counter
+        for spec, msg, values in self._tx:
+            values["Counter"] = counter
+            values["Enable"] = int(enable)
+            for sig, ch, _ in spec.channels:
+                f = float(force_N[ch])
+                values[sig] = lim if f > lim else (-lim if f < -lim else f)
+            msg.data = spec.encode(values)
+            self._send(msg, spec.name)
+
+    # data ----------------------------------------------------------------------------------
+    def _write(self, command: ActuatorCommand) -> None:
+        force = command.force_N
+        enable = bool(command.enable)
+        if not np.all(np.isfinite(force)):
+            # Never put a non-finite number on the bus: zero and disable instead.
+            force, enable = np.zeros(N_CHANNELS), False
+        if self._heartbeat_due(self._tick):
+            self._send_heartbeat(enable=enable, resync=False)
+        self._send_commands(force, enable)
+        self._tx_counter = (self._tx_counter + 1) % COUNTER_MODULO
+        self._tick += 1
+        self._trigger_pending = True
+
+    def _read(self) -> SensorFrame:
+        bus = self._begin_read()
+        f = self._frame
+        filled = self._filled
+        filled[:] = False
+        faults = LinkFault.NONE
+        expected = self._expected
+        resync = expected is None
+        sensors = self.layout.sensors
+        index = self._sensor_index
+        accel, base = f.accel_m_per_s2, f.base_accel_m_per_s2
+        valid = f.valid
+        valid[:] = True
+        st = self.stats
+        deadline = time.monotonic() + self.settings.read_timeout_s
+        jumped = 0
+        n_needed = len(sensors)
+        n_have = 0
+        late = 0
+        while n_have < n_needed:
+            # Past the deadline, frames already queued are still taken (a descheduled reader
+            # must not call a sample lost that has arrived), but only a bounded number.
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                remaining = 0.0
+                late += 1
+                if late > 4 * n_needed:
+                    break
+            try:
+                msg = bus.recv(remaining)
+            except (can.CanError, OSError) as exc:
+                raise self._link_lost(exc, "receiving") from exc
+            except (ValueError, IndexError):
+                # A malformed line from a serial adapter (slcan): line noise, not a frame.
+                faults |= LinkFault.CORRUPT
+                st.corrupt += 1
+                continue
+            if msg is None:
+                break
+            st.frames_rx += 1
+            if msg.is_error_frame:
+                faults |= LinkFault.BUS_ERROR
+                st.error_frames += 1
+                continue
+            i = index.get(msg.arbitration_id)
+            if i is None:
+                if msg.arbitration_id == self._status_id:
+                    self._on_status(msg)
+                continue
+            spec = sensors[i]
+            try:
+                values = spec.decode(msg.data)
+            except FrameError:
+                faults |= LinkFault.CORRUPT
+                st.corrupt += 1
+                continue
+            counter = values["Counter"]
+            if expected is None:
+                expected = counter
+            d = (counter - expected) % COUNTER_MODULO
+            if d == 0:
+                if filled[i]:
+                    faults |= LinkFault.STALE  # the same frame twice in one sample
+                    st.stale += 1
+                    continue
+            elif d == COUNTER_MODULO - 1:
+                faults |= LinkFault.STALE  # counter did not advance: old or repeated data
+                st.stale += 1
+                continue
+            elif d > COUNTER_MODULO // 2:
+                faults |= LinkFault.REORDERED  # older sample arriving late
+                st.reordered += 1
+                continue
+            else:
+                # A newer sample started: the one being assembled is lost.
+                faults |= LinkFault.REORDERED | LinkFault.MISSING
+                st.reordered += 1
+                jumped += d
+                expected = counter
+                filled[:] = False
+                n_have = 0
+            filled[i] = True
+            n_have += 1
+            for sig, ch, kind in spec.channels:
+                if kind == "accel":
+                    accel[ch] = values[sig]
+                elif base is not None:
+                    base[ch] = values[sig]
+            for sig, ch, kind in spec.flags:
+                if kind == "accel" and values[sig]:
+                    valid[ch] = False
+        if n_have == 0:
+            st.timeouts += 1
+            self._expected = None
+            self._seq += 1  # this tick's sample is lost; keep seq counting ticks
+            self.last_faults = faults | LinkFault.TIMEOUT | LinkFault.MISSING
+            raise DriverTimeoutError(
+                f"can: no sensor frame within {self.settings.read_timeout_s * 1e3:.1f} ms on "
+                f"{self.where} (after sample {self._seq - 1}; "
+                f"faults seen: {self.last_faults!r})")
+        if n_have < n_needed:
+            faults |= LinkFault.TIMEOUT | LinkFault.MISSING
+            st.timeouts += 1
+            for i in np.flatnonzero(~filled):
+                for sig, ch, kind in sensors[i].channels:
+                    if kind == "accel":
+                        valid[ch] = False
+                        accel[ch] = 0.0
+                    elif base is not None:
+                        base[ch] = 0.0
+        if resync and n_have == n_needed:
+            # The first sample after (re)start or a timeout re-anchors the counter; the gap
+            # was already reported when it happened.
+            faults &= ~(LinkFault.REORDERED | LinkFault.MISSING)
+            jumped = 0
+        if jumped:
+            st.missing_samples += jumped
+        self._seq += 1 + jumped
+        self._expected = (expected + 1) % COUNTER_MODULO
+        st.samples += 1
+        f.seq = self._seq - 1
+        f.t_s = f.seq / self.rate_hz
+        f.link_faults = faults
+        self.last_faults = faults
+        return f
+
+    def _on_status(self, msg: can.Message) -> None:
+        try:
+            values = self.layout.status.decode(msg.data)
+        except FrameError:
+            self.stats.corrupt += 1
+            return
+        self.stats.amplifier_state = int(values["State"])

@@ -1,0 +1,216 @@
+"""The CAN message layout: the DBC database, and the checksum and rolling counter of every frame.
+
+The layout lives in ``config/avis.dbc`` and is encoded and decoded with cantools; this module
+only adds what a DBC cannot express: the checksum's value. Every frame of the database carries
+
+* ``Checksum`` in byte 0: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over the frame id
+  (two bytes, little-endian, so a frame that lands on the wrong id fails its check, as AUTOSAR
+  E2E's "data ID" does) followed by bytes 1..n-1;
+* ``Counter`` in bits 8-11: a 4-bit rolling counter, +1 per sample or per tick.
+
+:func:`load_layout` checks both placements against the DBC when it loads, so the byte-0 fast
+path in :func:`seal` / :func:`checksum_ok` is what the database says, not an assumption.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cantools
+import can
+
+import avis.config
+
+DBC_PATH = Path(avis.config.__file__).resolve().parent / "avis.dbc"
+COUNTER_MODULO = 16
+LAYOUTS = ("classic", "fd")
+
+
+def _crc8_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8 = _crc8_table()
+
+
+def crc8_j1850(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850 of ``data`` (check value of b"123456789" is 0x4B)."""
+    table = _CRC8
+    for b in data:
+        crc = table[crc ^ b]
+    return crc ^ 0xFF
+
+
+class FrameError(ValueError):
+    """A received frame cannot be used: wrong length, failed checksum."""
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    """One message of the database, pre-resolved for the hot path.
+
+    Attributes
+    ----------
+    name : str
+    frame_id : int
+    length : int
+        Payload bytes (DLC as a length).
+    is_fd : bool
+    message : cantools Message
+    channels : tuple of (signal name, channel index 0..3, kind)
+        ``kind`` is ``accel``, ``floor`` or ``force``.
+    flags : tuple of (signal name, channel index, kind)
+        Over-range bits of sensor channels.
+    """
+
+    name: str
+    frame_id: int
+    length: int
+    is_fd: bool
+    message: Any = field(repr=False, compare=False)
+    channels: tuple[tuple[str, int, str], ...] = ()
+    flags: tuple[tuple[str, int, str], ...] = ()
+    crc_prefix: bytes = b""
+
+    def encode(self, values: dict[str, float | int]) -> bytearray:
+        """Encode signal values with cantools and seal the checksum (``Checksum`` is ignored)."""
+        values["Checksum"] = 0
+        data = bytearray(self.message.encode(values, scaling=True, padding=False, strict=False))
+        return seal(self, data)
+
+    def decode(self, data: bytes | bytearray) -> dict[str, float | int]:
+        """Check length and checksum, then decode with cantools.
+
+        Raises
+        ------
+        FrameError
+            Wrong length or failed checksum; the message says which frame and why.
+        """
+        if len(data) != self.length:
+            raise FrameError(f"{self.name} (0x{self.frame_id:03X}): {len(data)} bytes, expected {self.length}")
+        if not checksum_ok(self, data):
+            raise FrameError(f"{self.name} (0x{self.frame_id:03X}): checksum 0x{data[0]:02X} does not match "
+                             f"0x{expected_checksum(self, data):02X}")
+        return self.message.decode(bytes(data), decode_choices=False, scaling=True)
+
+    def can_message(self) -> can.Message:
+        """A python-can Message with this frame's id and format (data filled in later)."""
+        return can.Message(arbitration_id=self.frame_id, is_extended_id=False, is_fd=self.is_fd,
+                           bitrate_switch=self.is_fd, data=bytes(self.length))
+
+
+def expected_checksum(spec: FrameSpec, data: bytes | bytearray | memoryview) -> int:
+    return crc8_j1850(memoryview(data)[1:], crc8_j1850(spec.crc_prefix) ^ 0xFF)
+
+
+def seal(spec: FrameSpec, data: bytearray) -> bytearray:
+    """Write the checksum into byte 0 of an encoded frame."""
+    data[0] = expected_checksum(spec, data)
+    return data
+
+
+def checksum_ok(spec: FrameSpec, data: bytes | bytearray | memoryview) -> bool:
+    return len(data) == spec.length and data[0] == expected_checksum(spec, data)
+
+
+@dataclass(frozen=True)
+class CanLayout:
+    """Which frames make up one tick on the bus.
+
+    Attributes
+    ----------
+    name : str
+        ``classic`` (8-byte frames, 1 Mbit/s) or ``fd`` (CAN FD, one frame per direction).
+    floor_sensors : bool
+        Whether the sensor node also sends the floor accelerometers b1..b4.
+    commands : tuple of FrameSpec
+        Controller -> amplifiers, every tick, in sending order; the last one completes a set.
+    sensors : tuple of FrameSpec
+        Sensor node -> controller, every sample.
+    heartbeat, status : FrameSpec
+    """
+
+    name: str
+    floor_sensors: bool
+    commands: tuple[FrameSpec, ...]
+    sensors: tuple[FrameSpec, ...]
+    heartbeat: FrameSpec
+    status: FrameSpec
+
+    @property
+    def by_id(self) -> dict[int, FrameSpec]:
+        return {s.frame_id: s for s in (*self.commands, *self.sensors, self.heartbeat, self.status)}
+
+
+@functools.lru_cache(maxsize=4)
+def load_database(path: str | None = None) -> Any:
+    """Load and check the DBC: every message has Checksum at bits 0-7 and Counter at bits 8-11."""
+    where = path or str(DBC_PATH)
+    try:
+        db = cantools.database.load_file(where)
+    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+        raise ValueError(f"{where}: cannot load the CAN database: {exc}") from None
+    for msg in db.messages:
+        for name, start, length in (("Checksum", 0, 8), ("Counter", 8, 4)):
+            try:
+                sig = msg.get_signal_by_name(name)
+            except KeyError:
+                raise ValueError(f"{where}: message {msg.name} has no {name} signal") from None
+            if sig.start != start or sig.length != length or sig.byte_order != "little_endian" or sig.is_signed:
+                raise ValueError(f"{where}: {msg.name}.{name} must be unsigned little-endian {start}|{length}, "
+                                 f"got {sig.start}|{sig.length}")
+    return db
+
+
+def _spec(db: Any, name: str) -> FrameSpec:
+    msg = db.get_message_by_name(name)
+    channels, flags = [], []
+    for sig in msg.signals:
+        for prefix, kind, target in (("Accel", "accel", channels), ("Floor", "floor", channels),
+                                     ("Force", "force", channels), ("OverRange", "accel", flags),
+                                     ("FloorOverRange", "floor", flags)):
+            rest = sig.name[len(prefix):]
+            if sig.name.startswith(prefix) and rest.isdigit():
+                target.append((sig.name, int(rest) - 1, kind))
+    return FrameSpec(name=msg.name, frame_id=msg.frame_id, length=msg.length, is_fd=msg.is_fd, message=msg,
+                     channels=tuple(channels), flags=tuple(flags), crc_prefix=msg.frame_id.to_bytes(2, "little"))
+
+
+@functools.lru_cache(maxsize=8)
+def load_layout(name: str = "classic", floor_sensors: bool = True, dbc_path: str | None = None) -> CanLayout:
+    """The frames of one layout, resolved from the DBC.
+
+    Raises
+    ------
+    ValueError
+        Unknown layout name, or a DBC that lacks the layout's messages.
+    """
+    if name not in LAYOUTS:
+        raise ValueError(f"unknown CAN layout {name!r}; known: {', '.join(LAYOUTS)}")
+    db = load_database(dbc_path)
+    if name == "classic":
+        commands = ("AMP_CMD_12", "AMP_CMD_34")
+        sensors = ("ACCEL_12", "ACCEL_34") + (("FLOOR_12", "FLOOR_34") if floor_sensors else ())
+    else:
+        commands, sensors = ("FD_CMD",), ("FD_SENSORS",)
+    try:
+        return CanLayout(name=name, floor_sensors=floor_sensors,
+                         commands=tuple(_spec(db, n) for n in commands),
+                         sensors=tuple(_spec(db, n) for n in sensors),
+                         heartbeat=_spec(db, "AMP_HEARTBEAT"), status=_spec(db, "AMP_STATUS"))
+    except KeyError as exc:
+        raise ValueError(f"CAN database lacks message {exc}") from None
+
+
+def signal_limit(spec: FrameSpec, signal: str) -> tuple[float, float]:
+    """(minimum, maximum) of a signal as the DBC declares it."""
+    sig = spec.message.get_signal_by_name(signal)
+    return float(sig.minimum), float(sig.maximum)

@@ -1,0 +1,127 @@
+"""What the CAN and serial drivers share: a link that can fail and be reopened, the lockstep
+trigger, the sample clock and the heartbeat schedule.
+
+A link (a python-can bus, a serial port) that fails while active is closed at once and the
+failure raised as :class:`DriverOperationError`; later reads reopen it, at most every
+``reconnect_interval_s`` (waiting like a timed-out read in between, so a loop polling a dead
+link does not spin). Writes never reopen: only a read does, so the resynchronisation request
+sent on reopening and a command set never both ask a lockstep node for a sample.
+
+The resync request (heartbeat with its resync bit) is sent on activation, on reopening and
+whenever ``read()`` comes without a ``write()`` since the previous read: a lockstep emulator
+answers each command set with one sample and would otherwise wait for ever; free-running
+hardware ignores the bit.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from .base import Driver, DriverInitializationError, DriverOperationError, LinkFault
+
+
+class LinkDriver(Driver):
+    """Base of drivers that talk to hardware over a link that can go away.
+
+    Subclasses set ``settings`` (with ``read_timeout_s``, ``reconnect_interval_s``,
+    ``heartbeat_hz``, ``floor_sensors``) and ``stats`` (with ``reconnects``) and implement
+    ``_open_link() -> handle`` (raising DriverInitializationError), ``_close_link(handle)``,
+    ``_send_resync()`` and ``_reset_link_state()``.
+    """
+
+    settings: Any
+    stats: Any
+
+    def __init__(self, cfg: Any, rate_hz: float | None) -> None:
+        super().__init__()
+        if rate_hz is None:
+            rate_hz = float(cfg.section("runtime")["rate_hz"]) if cfg is not None else 1000.0
+        if not rate_hz > 0:
+            raise DriverInitializationError(f"{self.name}: rate_hz must be > 0, got {rate_hz}")
+        self.rate_hz = float(rate_hz)
+        self._link: Any = None
+        self._next_reconnect = 0.0
+        self._trigger_pending = False
+        self.last_faults = LinkFault.NONE
+        self._hb_every = max(1, int(round(self.rate_hz / self.settings.heartbeat_hz)))
+
+    @property
+    def has_base_sensors(self) -> bool:
+        return bool(self.settings.floor_sensors)
+
+    @property
+    def where(self) -> str:  # pragma: no cover - overridden
+        return self.name
+
+    # hooks -----------------------------------------------------------------------------------
+    def _open_link(self) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _close_link(self, link: Any) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _send_resync(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _reset_link_state(self) -> None:
+        """Forget counters / partial frames after (re)opening."""
+
+    # lifecycle -------------------------------------------------------------------------------
+    def _configure(self) -> None:
+        self._link = self._open_link()
+
+    def _activate(self) -> None:
+        self._next_reconnect = 0.0
+        self._reset_link_state()
+        self._send_resync()
+        self._trigger_pending = True  # the resync asks for sample 0
+
+    def _close(self) -> None:
+        if self._link is not None:
+            link, self._link = self._link, None
+            self._close_link(link)
+
+    # link ------------------------------------------------------------------------------------
+    def _link_lost(self, exc: BaseException, what: str) -> DriverOperationError:
+        """Close the failed link; the error to raise."""
+        self.last_faults = LinkFault.BUS_ERROR
+        self._close()
+        self._reset_link_state()
+        self._next_reconnect = time.monotonic() + self.settings.reconnect_interval_s
+        return DriverOperationError(f"{self.name}: {what} failed on {self.where}: {exc}; "
+                                    f"reconnecting every {self.settings.reconnect_interval_s} s")
+
+    def _ensure_link(self, reconnect: bool = False) -> Any:
+        """The open link; with ``reconnect``, reopen a lost one when its attempt is due."""
+        if self._link is not None:
+            return self._link
+        now = time.monotonic()
+        if reconnect and now < self._next_reconnect:
+            time.sleep(min(self._next_reconnect - now, self.settings.read_timeout_s))
+            now = time.monotonic()
+        if not reconnect or now < self._next_reconnect:
+            self.last_faults = LinkFault.BUS_ERROR
+            raise DriverOperationError(f"{self.name}: link {self.where} is down; read() retries every "
+                                       f"{self.settings.reconnect_interval_s} s")
+        try:
+            self._link = self._open_link()
+        except DriverInitializationError as exc:
+            self._next_reconnect = now + self.settings.reconnect_interval_s
+            self.last_faults = LinkFault.BUS_ERROR
+            raise DriverOperationError(f"{exc} (link down, retrying)") from exc
+        self.stats.reconnects += 1
+        self._reset_link_state()
+        self._send_resync()
+        self._trigger_pending = True
+        return self._link
+
+    def _begin_read(self) -> Any:
+        """Start a read: the link (reopened if due), and a resync if nothing asked for a sample."""
+        link = self._ensure_link(reconnect=True)
+        if not self._trigger_pending:
+            self._send_resync()
+        self._trigger_pending = False
+        return link
+
+    def _heartbeat_due(self, tick: int) -> bool:
+        return tick % self._hb_every == 0
