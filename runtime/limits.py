@@ -61,25 +61,33 @@ class ForceLimiter:
         self.saturated = self.slewed = False
 
     def apply(self, request_N: np.ndarray) -> np.ndarray:
-        """Limit ``request_N`` [N]; returns :attr:`out`, updated in place."""
+        """Limit ``request_N`` [N]; returns :attr:`out`, updated in place.
+
+        The common case (within both limits) costs five ufunc calls; np.clip is avoided on
+        purpose (its Python wrapper costs more than the rest of the limiter).
+        """
         lim, step = self.force_limit_N, self.max_step_N
-        req, d = self._req, self._step
+        req, d, out = self._req, self._step, self.out
         np.abs(request_N, out=req)
         self.request_peak_N = peak = float(req.max())
         self.saturated = peak > lim
         if not peak < math.inf:  # NaN or inf: keep the last force, the supervisor trips on it
             self.slewed = False
-            return self.out
-        np.clip(request_N, -lim, lim, out=req)
-        np.subtract(req, self.out, out=d)
-        big = np.abs(d).max()
-        if big > step:
-            np.clip(d, -step, step, out=d)
+            return out
+        if self.saturated:
+            np.minimum(request_N, lim, out=req)
+            np.maximum(req, -lim, out=req)
+            np.subtract(req, out, out=d)
+        else:
+            np.subtract(request_N, out, out=d)
+        if d.max() > step or d.min() < -step:
+            np.minimum(d, step, out=d)
+            np.maximum(d, -step, out=d)
             self.slewed = True
         else:
             self.slewed = False
-        self.out += d
-        return self.out
+        out += d
+        return out
 
     # ramp to zero ----------------------------------------------------------------------
     def start_ramp(self, ramp_time_s: float) -> None:
@@ -103,7 +111,8 @@ class ForceLimiter:
             self.out[:] = 0.0
             self._ramp_left = 0
         else:
-            np.clip(self.out, -self._ramp_step, self._ramp_step, out=self._step)
+            np.minimum(self.out, self._ramp_step, out=self._step)
+            np.maximum(self._step, -self._ramp_step, out=self._step)
             self.out -= self._step
             self._ramp_left -= 1
         self.saturated = self.slewed = False

@@ -7,8 +7,10 @@ payload swap always happens between two ticks, never inside one) and returns a F
 Timing: deadlines are absolute, ``D[k+1] = D[k] + T``. A tick that ends after the next
 deadline is an *overrun*: the loop skips every slot that has already passed and waits for the
 first future one (it never runs ticks back to back to catch up, which would feed the
-controller samples at the wrong spacing), counts the overrun and the skipped slots, and starts
-a new recording segment because the samples are no longer uniformly spaced.
+controller samples at the wrong spacing) and counts the overrun and the skipped slots. The
+recording has one row per executed tick (its ``t`` is tick / rate) plus the driver's frame
+sequence number ``seq``: with the simulated plant, which advances one sample per tick, that
+time is exact; with hardware, a skipped slot shows as a jump in ``seq``.
 
 Safety: a supervisor fault, a driver error on write, a controller that raises or returns
 non-finite forces, and any unexpected exception all end with the forces ramped (or, for an
@@ -87,12 +89,14 @@ class ControlLoop:
         self.ctrl: Any = None
         self.excitation: ExcitationPlayer | None = None
         self.events: deque[dict] = deque(maxlen=64)
+        self._event_n = 0
         self.tick = 0
         self.slot = 0
         self.running = False
         self.stopped = threading.Event()
         self.exit_reason: str | None = None
-        self._cmd = ActuatorCommand(np.zeros(N), 0, True)
+        # The command carries the limiter's own output array: no copy per tick.
+        self._cmd = ActuatorCommand(self.limiter.out, 0, True)
         self._zero = np.zeros(N)
         self._req = np.zeros(N)
         self._share = np.zeros(N)  # the controller's part of the applied force (anti-windup)
@@ -192,7 +196,7 @@ class ControlLoop:
         if status == FRAME_CHANNELS:
             status = self._lose_channel(tick, t)
         y = self._y
-        if frame is not None and status == FRAME_OK and not sup.ignored.any():
+        if frame is not None and status == FRAME_OK and not sup.any_ignored:
             y = frame.accel_m_per_s2
             self._last_y = y
         elif frame is not None and status != FRAME_STALE:
@@ -229,15 +233,21 @@ class ControlLoop:
                     sup.trip("controller_error", f"{ctrl.__class__.__name__}.step raised {type(exc).__name__}: {exc}",
                              tick, t)
                     v = lim.out
-                np.add(v, e, out=self._req)
-                request = self._req
+                if ex is None:
+                    request = v
+                else:
+                    np.add(v, e, out=self._req)
+                    request = self._req
             out = lim.apply(request)
             sup.check_command(lim.request_peak_N, lim.saturated, lim.force_limit_N, tick, t)
-            np.subtract(out, e, out=self._share)
+            share = self._share
+            if ex is None:
+                share[:] = out
+            else:
+                np.subtract(out, e, out=share)
             if ctrl is not None and sup.fault is None:
-                ctrl.applied(self._share)
-        cmd = self._cmd
-        cmd.force_N[:] = out
+                ctrl.applied(share)
+        cmd = self._cmd  # cmd.force_N is lim.out
         cmd.seq = tick
         cmd.enable = enable
         try:
@@ -247,7 +257,7 @@ class ControlLoop:
         rec = self.recorder
         if rec is not None:
             base = None if frame is None else frame.base_accel_m_per_s2
-            rec.push(self.slot, out, y, base, e, 1.0 if self._faulted else 0.0)
+            rec.push(tick, out, y, base, e, 1.0 if self._faulted else 0.0, -1 if frame is None else frame.seq)
         if ex is not None and ex.done:
             self.excitation = None
             self._event("excitation", "excitation finished")
@@ -262,8 +272,6 @@ class ControlLoop:
             nxt += skipped * self.period_s
             self.stats.overrun(skipped)
             self.slot += skipped + 1
-            if rec is not None:
-                self._segment(note=f"{skipped} slot(s) skipped after an overrun")
         else:
             self.slot += 1
         self._deadline = nxt
@@ -283,7 +291,9 @@ class ControlLoop:
                 fut.set_result(result)
 
     def _event(self, kind: str, message: str) -> None:
-        self.events.append({"tick": self.tick, "t_s": self.tick * self.period_s, "kind": kind, "message": message})
+        self._event_n += 1
+        self.events.append({"n": self._event_n, "tick": self.tick, "t_s": self.tick * self.period_s, "kind": kind,
+                            "message": message})
 
     def _meta(self, note: str | None = None) -> dict:
         closed = self.ctrl is not None
@@ -294,7 +304,7 @@ class ControlLoop:
         notes = [f"avis runtime, driver {self.driver.name}"]
         if ex is not None:
             notes.append(f"excitation {ex.spec.kind} {ex.spec.level_N:g} N on {ex.columns}")
-        if self.supervisor.ignored.any():
+        if self.supervisor.any_ignored:
             notes.append("sensors ignored: " + ", ".join(str(i + 1) for i in np.flatnonzero(self.supervisor.ignored)))
         if self.supervisor.fault is not None:
             f = self.supervisor.fault
@@ -365,7 +375,6 @@ class ControlLoop:
     def _reset_fault(self) -> dict:
         fault = self.supervisor.fault
         self.supervisor.reset()
-        self.supervisor.ignored[:] = False
         was = self._faulted
         self._faulted = False
         if self.mode != "passive":  # pragma: no cover - a fault always leaves passive
@@ -427,10 +436,10 @@ class ControlLoop:
                 sup.trip("sensor_lost", f"sensor {ch} lost and mode {self.mode} has no design without it", tick, t,
                          channel=ch)
                 return FRAME_OK
-            sup.ignored[ch - 1] = True
+            sup.ignore(ch)
             self._switch(self.mode, ctrl)
         else:
-            sup.ignored[ch - 1] = True
+            sup.ignore(ch)
         self._event("sensor-lost", f"sensor {ch} lost: continuing in {self.mode} without it")
         self._segment(note=f"sensor {ch} lost")
         return FRAME_OK

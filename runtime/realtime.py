@@ -17,12 +17,14 @@ import ctypes
 import ctypes.util
 import os
 import resource
+import sys
 from pathlib import Path
 
 from .settings import RuntimeSettings
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _MIN_MEMLOCK_BYTES = 1 << 30
+GIL_SWITCH_INTERVAL_S = 1e-4
 
 
 class _Skip(Exception):
@@ -95,6 +97,10 @@ def apply_realtime(settings: RuntimeSettings) -> dict:
             report["cpu"] = settings.cpu
         except (OSError, ValueError) as exc:
             report["affinity_error"] = f"cannot pin to CPU {settings.cpu}: {getattr(exc, 'strerror', None) or exc}"
+    # Other Python threads (recorder, socket) hold the GIL for up to the switch interval
+    # (default 5 ms) before the loop thread gets it back: ten periods. Shorten it.
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    report["gil_switch_interval_s"] = sys.getswitchinterval()
     report.update(rt_budget())
     report["spin_fraction"] = min(1.0, settings.spin_s * settings.rate_hz)
     return report

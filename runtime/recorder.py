@@ -29,11 +29,13 @@ N = 4
 
 
 def session_columns(has_base: bool) -> list[str]:
-    """Columns the runtime records: t, u1..u4, y1..y4, [b1..b4], e1..e4, fault."""
+    """Columns the runtime records: t, u1..u4, y1..y4, [b1..b4], e1..e4, then two extra columns
+    (the format keeps extra columns): ``fault`` (1 while a fault is latched) and ``seq`` (the
+    driver's frame sequence number, -1 when no frame arrived)."""
     cols = ["t"] + [f"u{i}" for i in range(1, 5)] + [f"y{i}" for i in range(1, 5)]
     if has_base:
         cols += [f"b{i}" for i in range(1, 5)]
-    return cols + [f"e{i}" for i in range(1, 5)] + ["fault"]
+    return cols + [f"e{i}" for i in range(1, 5)] + ["fault", "seq"]
 
 
 class Recorder:
@@ -94,13 +96,13 @@ class Recorder:
         self._iy = slice(5, 9)
         self._ib = slice(9, 13) if has_base else None
         self._ie = slice(13, 17) if has_base else slice(9, 13)
-        self._ifault = len(self.columns) - 1
+        self._ifault = len(self.columns) - 2
         self._thread = threading.Thread(target=self._run, name="avis-recorder", daemon=True)
         self._thread.start()
 
     # loop side -------------------------------------------------------------------------
     def push(self, tick: int, u: np.ndarray, y: np.ndarray, b: np.ndarray | None, e: np.ndarray,
-             fault: float) -> None:
+             fault: float, seq: int = -1) -> None:
         """Append one row (loop thread). Never blocks: a full ring drops the row and counts it."""
         head = self._head
         if head - self._tail >= self.capacity:
@@ -124,6 +126,7 @@ class Recorder:
                 row[self._ib] = b
         row[self._ie] = e
         row[self._ifault] = fault
+        row[self._ifault + 1] = seq
         self._head = head + 1
 
     def new_segment(self, meta: Mapping[str, Any]) -> None:
@@ -224,10 +227,11 @@ class Recorder:
 def session_files(directory: str | Path, prefix: str | None = None) -> list[Path]:
     """Segment CSVs of a session in order (the newest session when ``prefix`` is None)."""
     directory = Path(directory)
-    files = sorted(directory.glob("*_[0-9][0-9][0-9].csv"))
+    files = [f for f in directory.glob("*_[0-9][0-9][0-9]*.csv") if f.stem.rsplit("_", 1)[-1].isdigit()]
+    files.sort(key=lambda f: (f.stem.rsplit("_", 1)[0], int(f.stem.rsplit("_", 1)[1])))
     if prefix is None and files:
-        prefix = files[-1].name.rsplit("_", 1)[0]
-    return [f for f in files if f.name.rsplit("_", 1)[0] == prefix]
+        prefix = max(f.stem.rsplit("_", 1)[0] for f in files)
+    return [f for f in files if f.stem.rsplit("_", 1)[0] == prefix]
 
 
 def read_session(directory: str | Path, prefix: str | None = None) -> list[Recording]:

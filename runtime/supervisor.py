@@ -87,6 +87,7 @@ class Supervisor:
         self.history: deque[Fault] = deque(maxlen=32)
         self.faults_total = 0
         self.ignored = np.zeros(N, dtype=bool)  # channels the running controller does not use
+        self.any_ignored = False  # ignored.any(), kept as a plain bool for the hot path
         self.bad = np.zeros(N, dtype=bool)  # channels found unusable by the last check
         self._prev = np.zeros(N)
         self._same = np.zeros(N, dtype=bool)
@@ -112,9 +113,16 @@ class Supervisor:
         self._twist_limit2 = s.twist_limit_m_per_s2 ** 2
         self._twist_ratio2 = s.twist_ratio ** 2
 
+    def ignore(self, channel: int) -> None:
+        """Stop checking sensor ``channel`` (1..4): the running controller does not use it."""
+        self.ignored[channel - 1] = True
+        self.any_ignored = True
+
     def reset(self) -> None:
-        """Clear the latched fault and every detector (an explicit fault-reset request)."""
+        """Clear the latched fault, the ignored channels and every detector (explicit fault-reset)."""
         self.fault = None
+        self.ignored[:] = False
+        self.any_ignored = False
         self.bad[:] = False
         self._last_seq: int | None = None
         self._stale = 0
@@ -150,14 +158,16 @@ class Supervisor:
         """Check one frame; returns FRAME_OK, FRAME_STALE, FRAME_CHANNELS or FRAME_FAULT."""
         s = self.settings
         lf = frame.link_faults
-        if lf:
+        hold = False
+        if lf != 0:  # (IntFlag operators run Python code; only on this rare path)
             if lf & ~_HOLD_FAULTS:
                 self.trip("link", f"driver reported link fault {LinkFault(lf)!r} (seq {frame.seq})", tick, t_s)
                 return FRAME_FAULT
+            hold = True
         seq = frame.seq
         last = self._last_seq
         if last is not None:
-            if seq == last or (lf & _HOLD_FAULTS):
+            if seq == last or hold:
                 return self.frame_missing(tick, t_s, f"sequence number stuck at {seq}" if seq == last
                                           else f"link {LinkFault(lf & _HOLD_FAULTS)!r}")
             gap = seq - last
@@ -194,7 +204,7 @@ class Supervisor:
                 bad |= self._repeats >= s.freeze_ticks - 1
             bad &= ~self.ignored
             if bad.any():
-                if s.sensor_fallback and int(bad.sum()) == 1 and not self.ignored.any():
+                if s.sensor_fallback and int(bad.sum()) == 1 and not self.any_ignored:
                     return FRAME_CHANNELS
                 ch = int(np.flatnonzero(bad)[0])
                 self.trip(*self._channel_reason(frame, ch), tick=tick, t_s=t_s, channel=ch + 1)
@@ -202,7 +212,7 @@ class Supervisor:
         else:
             bad[:] = False
 
-        if not self.ignored.any():
+        if not self.any_ignored:
             # Rigid-body consistency: energy off the rigid-body subspace, averaged (seed eq. 4).
             tw = float(self._w @ a)
             tw2 = tw * tw
