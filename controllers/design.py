@@ -75,8 +75,9 @@ class ControllerDesign:
         if not self.ok:
             raise DesignError(f"design '{self.name}' failed its checks: {'; '.join(self.failures)}",
                               f"controllers.{self.name}")
+        held = slice(self.A.shape[0] - 4, self.A.shape[0]) if isinstance(self.details, ObserverDesign) else None
         return StepController(self.name, self.rate_hz, self.A, self.B, self.C, self.D, self.B_w,
-                              self.sensor_mask, force_limit_N)
+                              self.sensor_mask, force_limit_N, held)
 
 
 def _margin_checks(a: LoopAnalysis) -> list[Check]:

@@ -210,14 +210,25 @@ def _input_loop(plant: DiscretePlant, A, B, C, D) -> tuple[np.ndarray, ...]:
     return Ab, Bb, Cb, np.zeros((4, 4))
 
 
-def siso_margins(L: Callable[[np.ndarray], np.ndarray], freqs_hz: np.ndarray) -> LoopMargins:
-    """Margins of a SISO loop transfer L(f) (negative feedback) by crossing search + brentq."""
+def siso_margins(L: Callable[[np.ndarray], np.ndarray], freqs_hz: np.ndarray,
+                 L_grid: np.ndarray | None = None) -> LoopMargins:
+    """Margins of a SISO loop transfer L(f) (negative feedback) by crossing search + brentq.
+
+    Parameters
+    ----------
+    L : callable
+        f [Hz] (array) -> complex loop transfer, used to refine each crossing.
+    freqs_hz : ndarray
+        Grid on which crossings are bracketed.
+    L_grid : ndarray, optional
+        L on ``freqs_hz`` if already computed.
+    """
     f = np.asarray(freqs_hz, dtype=float)
-    Lf = L(f)
+    Lf = L(f) if L_grid is None else L_grid
     mag = np.abs(Lf)
     gm, f_pc, pm, f_gc = np.inf, np.nan, np.inf, np.nan
     # Gain crossings |L| = 1.
-    lm = np.log(mag)
+    lm = np.log(np.maximum(mag, 1e-300))
     for i in np.nonzero(np.sign(lm[:-1]) * np.sign(lm[1:]) < 0)[0]:
         fc = optimize.brentq(lambda x: np.log(np.abs(L(np.array([x]))[0])), f[i], f[i + 1], xtol=1e-9)
         ang = np.degrees(np.angle(L(np.array([fc]))[0]))
@@ -270,9 +281,10 @@ def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarra
     def M_of(fz: np.ndarray) -> np.ndarray:
         return _freq_response(Ab, Bb, Cb, Db, np.exp(2j * np.pi * np.asarray(fz) * T))
 
-    lat = tuple(siso_margins(lambda fz, i=i: _loop_at_a_time(M_of(fz), i), f) for i in range(4))
-    diag = tuple(siso_margins(lambda fz, i=i: -M_of(fz)[:, i, i], f) for i in range(4))
     Mf = M_of(f)
+    lat = tuple(siso_margins(lambda fz, i=i: _loop_at_a_time(M_of(fz), i), f, _loop_at_a_time(Mf, i))
+                for i in range(4))
+    diag = tuple(siso_margins(lambda fz, i=i: -M_of(fz)[:, i, i], f, -Mf[:, i, i]) for i in range(4))
     sv = np.linalg.svd(np.eye(4) - Mf, compute_uv=False)[:, -1]  # I + L with L = -M
     k = int(np.argmin(sv))
 

@@ -65,6 +65,9 @@ class StepController:
     force_limit_N : float, optional
         If given, ``step`` clips its output to +-force_limit_N and runs the anti-windup path
         itself (as if :meth:`applied` had been called with the clipped force).
+    held_force_states : slice, optional
+        States that hold a copy of the force the actuators apply now (the observer designs'
+        one-sample delay register); :meth:`initialize` sets them to the given force exactly.
 
     Notes
     -----
@@ -73,7 +76,7 @@ class StepController:
 
     def __init__(self, name: str, rate_hz: float, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
                  B_w: np.ndarray | None = None, sensor_mask: np.ndarray | None = None,
-                 force_limit_N: float | None = None) -> None:
+                 force_limit_N: float | None = None, held_force_states: slice | None = None) -> None:
         A, B, C, D = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (A, B, C, D))
         n = A.shape[0]
         if A.shape != (n, n) or B.shape != (n, N_CHANNELS) or C.shape != (N_CHANNELS, n) or D.shape != (N_CHANNELS, N_CHANNELS):
@@ -93,6 +96,7 @@ class StepController:
         if np.any(B[:, lost]) or np.any(D[:, lost]):
             raise ValueError("controller reads a channel that sensor_mask marks as lost")
         self.force_limit_N = force_limit_N
+        self.held_force_states = held_force_states
         self.n_states = n
         self.A, self.B, self.C, self.D, self.B_w = A, B, C, D, B_w
         self._M = np.ascontiguousarray(np.block([[A, B], [C, D]]))
@@ -101,11 +105,20 @@ class StepController:
         self._next = np.zeros(n + N_CHANNELS)    # [s[k+1]; v[k]]
         self._out = np.zeros(N_CHANNELS)         # what step() returns
         self._dw = np.zeros(N_CHANNELS)          # applied - commanded
+        self._clipped = np.zeros(N_CHANNELS)
         self._corr = np.zeros(n)
         self._s = self._z[:n]
         self._y = self._z[n:]
         self._s_next = self._next[:n]
         self._v = self._next[n:]
+        # Observer designs: B_w only writes the applied force into the delay register, so
+        # applied() is a copy there instead of a matrix product.
+        self._register = None
+        if held_force_states is not None:
+            reg = np.zeros_like(B_w)
+            reg[held_force_states] = np.eye(N_CHANNELS)
+            if np.array_equal(reg, B_w):
+                self._register = self._s[held_force_states]
 
     # -- hot path ------------------------------------------------------------------------------
     def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
@@ -116,13 +129,10 @@ class StepController:
         self._y[:] = accel_m_per_s2
         np.dot(self._M, self._z, out=self._next)
         self._s[:] = self._s_next
-        if self.force_limit_N is None:
-            self._out[:] = self._v
-        else:
-            np.clip(self._v, -self.force_limit_N, self.force_limit_N, out=self._out)
-            np.subtract(self._out, self._v, out=self._dw)
-            np.dot(self._B_w, self._dw, out=self._corr)
-            self._s += self._corr
+        self._out[:] = self._v
+        if self.force_limit_N is not None:
+            np.clip(self._v, -self.force_limit_N, self.force_limit_N, out=self._clipped)
+            self.applied(self._clipped)
         return self._out
 
     def applied(self, force_N: np.ndarray) -> None:
@@ -131,9 +141,12 @@ class StepController:
         Call after :meth:`step` when saturation or slew limits changed the command; the
         state is corrected by B_w (applied - commanded) so the controller does not wind up.
         """
-        np.subtract(force_N, self._out, out=self._dw)
-        np.dot(self._B_w, self._dw, out=self._corr)
-        self._s += self._corr
+        if self._register is not None:
+            self._register[:] = force_N
+        else:
+            np.subtract(force_N, self._out, out=self._dw)
+            np.dot(self._B_w, self._dw, out=self._corr)
+            self._s += self._corr
         self._out[:] = force_N
 
     # -- off the hot path ----------------------------------------------------------------------
@@ -152,7 +165,14 @@ class StepController:
         """
         f = np.asarray(force_N, dtype=float).reshape(N_CHANNELS)
         y = np.zeros(N_CHANNELS) if accel_m_per_s2 is None else np.asarray(accel_m_per_s2, dtype=float).reshape(N_CHANNELS)
-        s, *_ = np.linalg.lstsq(self.C, f - self.D @ y, rcond=None)
+        s = np.zeros(self.n_states)
+        free = np.ones(self.n_states, dtype=bool)
+        if self.held_force_states is not None:
+            # The delay register is known exactly: it holds what the actuators apply now.
+            s[self.held_force_states] = f
+            free[self.held_force_states] = False
+        rhs = f - self.D @ y - self.C @ s
+        s[free], *_ = np.linalg.lstsq(self.C[:, free], rhs, rcond=None)
         self._z[:] = 0.0
         self._s[:] = s
         self._out[:] = f

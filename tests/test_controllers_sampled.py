@@ -1,0 +1,131 @@
+"""Sampled-data analysis: checked against python-control and a time-domain simulation."""
+from __future__ import annotations
+
+import functools
+
+import control
+import numpy as np
+import pytest
+from scipy import linalg
+
+from avis.config import load_payload
+from avis.controllers import analyze_loop, design_controllers
+from avis.controllers.sampled import siso_margins
+from avis.plant import state_space, transmissibility
+
+RATE = 2000.0
+
+
+@functools.lru_cache(maxsize=1)
+def _designs():
+    return design_controllers(load_payload(None), rate_hz=RATE)
+
+
+def test_zero_controller_gives_the_passive_table():
+    p = load_payload(None).table
+    z = np.zeros((0, 0))
+    a = analyze_loop(p, RATE, z, np.zeros((0, 4)), np.zeros((4, 0)), np.zeros((4, 4)))
+    np.testing.assert_allclose(a.transmissibility, transmissibility(p, a.freqs_hz), rtol=1e-12)
+    assert a.stable  # the damped table's poles, inside the unit circle
+    assert all(np.isinf(m.gain_margin_db) for m in a.loop_at_a_time)
+
+
+@pytest.mark.filterwarnings("ignore:stability_margins")
+@pytest.mark.parametrize("k, poles", [(0.5, [0.9]), (0.02, [0.95, 0.5])])
+def test_siso_margins_agree_with_python_control(k, poles):
+    """A low-order discrete loop where control.stability_margins is well conditioned."""
+    dt = 1.0 / RATE
+    den = np.poly(poles)
+    # Integrator-like loop with a one-sample delay: L(z) = k / ((z - 1) z) * prod(1 - p) / (z - p).
+    L = control.tf([k * np.prod(1 - np.array(poles))], np.polymul([1.0, -1.0, 0.0], den), dt)
+    gm, pm, _, wpc, wgc, _ = control.stability_margins(L)
+    f = np.logspace(-1, np.log10(0.499 * RATE), 3000)
+    m = siso_margins(lambda x: np.array([complex(L(np.exp(2j * np.pi * xi * dt))) for xi in np.atleast_1d(x)]), f)
+    assert m.gain_margin_db == pytest.approx(20 * np.log10(gm), abs=1e-4)
+    assert m.phase_margin_deg == pytest.approx(pm, abs=1e-4)
+    assert m.gain_crossover_hz == pytest.approx(wgc / (2 * np.pi), rel=1e-6)
+    assert m.phase_crossover_hz == pytest.approx(wpc / (2 * np.pi), rel=1e-6)
+
+
+def _simulate_heave(p, ctrl, f_hz: float, settle_s: float = 2.0, n_sub: int = 12) -> complex:
+    """Run the real loop in time: continuous table (exact), floor d = sin(2 pi f t) under all
+    four springs, accelerations sampled at each tick, ctrl.step, force held one tick later.
+
+    Returns the complex amplitude of the heave z_c's component at f (least-squares fit over
+    whole periods after ``settle_s``), i.e. the transmissibility the analysis predicts.
+    """
+    ss = state_space(p)
+    C, Dfull = ss.output("actuator_accel")
+    w = 2 * np.pi * f_hz
+    T = 1.0 / RATE
+    # Floor as an exact oscillator state o = [sin wt, cos wt]: d = o0, d' = w o1.
+    Ao = np.array([[0.0, w], [-w, 0.0]])
+    ones = np.ones((4, 1))
+    A = np.zeros((8, 8))
+    A[:6, :6] = ss.A
+    A[:6, 6:] = ss.B_d @ ones @ np.array([[1.0, 0.0]]) + ss.B_dd @ ones @ np.array([[0.0, w]])
+    A[6:, 6:] = Ao
+    Bu = np.vstack([ss.B_u, np.zeros((2, 4))])
+
+    def zoh(tau: float) -> tuple[np.ndarray, np.ndarray]:
+        big = np.zeros((12, 12))
+        big[:8, :8], big[:8, 8:] = A * tau, Bu * tau
+        E = linalg.expm(big)
+        return E[:8, :8], E[:8, 8:]
+
+    Phi, Gam = zoh(T)
+    Cy = np.hstack([C, Dfull[:, 4:8] @ ones @ np.array([[1.0, 0.0]]) + Dfull[:, 8:12] @ ones @ np.array([[0.0, w]])])
+    Dy = Dfull[:, :4]
+    periods = max(4, int(np.ceil(0.5 * f_hz)))
+    n = int(np.ceil((settle_s + periods / f_hz) * RATE))
+    X = np.zeros((n, 8))
+    Wh = np.zeros((n, 4))
+    x = np.zeros(8)
+    x[7] = 1.0  # o(0) = [sin 0, cos 0]
+    held = np.zeros(4)
+    ctrl.reset()
+    for k in range(n):
+        X[k], Wh[k] = x, held
+        v = ctrl.step(Cy @ x + Dy @ held).copy()
+        x = Phi @ x + Gam @ held
+        held = v
+    k0 = int(np.ceil(settle_s * RATE))
+    k1 = k0 + int(round(periods / f_hz * RATE))
+    ts, zs = [], []
+    for j in range(n_sub):
+        Pj, Gj = zoh(j * T / n_sub)
+        Xj = X[k0:k1] @ Pj.T + Wh[k0:k1] @ Gj.T
+        ts.append((np.arange(k0, k1) + j / n_sub) * T)
+        zs.append(Xj[:, 0])
+    t, z = np.concatenate(ts), np.concatenate(zs)
+    coef, *_ = np.linalg.lstsq(np.column_stack([np.sin(w * t), np.cos(w * t)]), z, rcond=None)
+    return complex(coef[0], coef[1])  # z = Re(T) sin + Im(T) cos for d = sin
+
+
+@pytest.mark.parametrize("name, f_hz", [("loop_shaping", 9.0), ("loop_shaping", 30.0), ("lqg", 7.0),
+                                        ("observer", 100.0)])
+def test_transmissibility_matches_time_domain_loop(name, f_hz):
+    """The fundamental-harmonic formula equals what the sampled loop does in time."""
+    ds = _designs()
+    p = load_payload(None).table
+    a = ds[name].analysis
+    sim = _simulate_heave(p, ds.make(name), f_hz)
+    ana = analyze_loop(p, RATE, ds[name].A, ds[name].B, ds[name].C, ds[name].D, freqs_hz=np.array([f_hz, 2 * f_hz]))
+    assert abs(20 * np.log10(abs(sim) / abs(ana.transmissibility[0]))) < 0.01
+    assert abs(np.degrees(np.angle(sim / ana.transmissibility[0]))) < 0.2
+    # and the design's own grid says the same
+    assert abs(a.at_db(f_hz) - 20 * np.log10(abs(sim))) < 0.05
+
+
+def test_delay_is_in_the_loop():
+    """Removing the computation delay from the analysis would raise the phase margin: it is there.
+
+    The loop-shaping crossover phase equals the diagonal plant + controller phase minus the
+    1.5-sample lag of hold and delay; check the lag by comparing with a rate 4x higher.
+    """
+    cfg = load_payload(None)
+    slow = _designs()["loop_shaping"].analysis.diagonal[0]
+    fast = design_controllers(cfg, rate_hz=4 * RATE)["loop_shaping"].analysis.diagonal[0]
+    lag_slow = 360 * fast.gain_crossover_hz * 1.5 / RATE
+    lag_fast = 360 * fast.gain_crossover_hz * 1.5 / (4 * RATE)
+    assert fast.phase_margin_deg - slow.phase_margin_deg == pytest.approx(lag_slow - lag_fast, abs=1.5)

@@ -1,0 +1,129 @@
+"""Controller specs from the payload file: bad ones are refused naming the key (and its line)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from avis.config import ConfigError, default_config_path, parse_payload
+from avis.controllers import DesignError, design_controllers, specs_from_config
+from avis.controllers.spec import ControllerSpecs, LoopShapingSpec, check_specs
+
+BASE = default_config_path().read_text(encoding="utf-8")
+HEAD = BASE.split("# controllers:")[0]
+
+
+def payload_with(block: str) -> str:
+    """The default payload with its controllers block replaced by ``block``."""
+    return HEAD + block + "\n"
+
+
+def test_default_file_and_schema_defaults_agree():
+    """default.yaml states the schema defaults; an empty block gives the same specs."""
+    stated = specs_from_config(parse_payload(BASE, "default.yaml"), 2000.0)
+    implied = specs_from_config(parse_payload(HEAD, "bare.yaml"), 2000.0)
+    assert stated == implied
+    assert stated.loop_shaping == LoopShapingSpec()
+
+
+def test_bandwidth_beyond_nyquist_is_refused_naming_the_key():
+    cfg = parse_payload(payload_with("controllers:\n  loop_shaping:\n    bandwidth_hz: 1500\n"), "bad.yaml")
+    with pytest.raises(DesignError) as exc:
+        design_controllers(cfg, rate_hz=2000.0)
+    assert exc.value.key == "controllers.loop_shaping.bandwidth_hz"
+    assert "Nyquist" in str(exc.value)
+    line = HEAD.count("\n") + 3
+    assert f"bad.yaml:{line}" in str(exc.value)
+
+
+def test_rolloff_beyond_nyquist_depends_on_the_rate():
+    cfg = parse_payload(BASE, "default.yaml")
+    design_controllers(cfg, rate_hz=2000.0)  # 500 Hz roll-off is fine at 2 kHz
+    with pytest.raises(DesignError) as exc:
+        design_controllers(cfg, rate_hz=800.0)
+    assert exc.value.key == "controllers.loop_shaping.rolloff_hz"
+
+
+def test_negative_gain_is_refused_naming_the_key():
+    with pytest.raises(ConfigError) as exc:
+        parse_payload(payload_with("controllers:\n  loop_shaping:\n    damping_Ns_per_m: -50\n"), "neg.yaml")
+    assert exc.value.key == "controllers.loop_shaping.damping_Ns_per_m"
+    assert "must be > 0" in str(exc.value)
+    # Built in code (not from a file) the same spec is refused by check_specs.
+    with pytest.raises(DesignError, match="damping_Ns_per_m"):
+        check_specs(ControllerSpecs(loop_shaping=LoopShapingSpec(damping_Ns_per_m=-50.0)), 2000.0)
+
+
+def test_pole_outside_unit_circle_is_refused_naming_the_key():
+    block = ("controllers:\n  observer:\n"
+             "    observer_poles_z_re: [0.95, 0.95, 0.9, 0.9, 1.02, 0.8]\n"
+             "    observer_poles_z_im: [0.05, -0.05, 0.0, 0.0, 0.0, 0.0]\n")
+    cfg = parse_payload(payload_with(block), "poles.yaml")
+    with pytest.raises(DesignError) as exc:
+        design_controllers(cfg, rate_hz=2000.0)
+    assert exc.value.key == "controllers.observer.observer_poles_z_re"
+    assert "unit circle" in str(exc.value) and "pole 4" in str(exc.value)
+
+
+def test_explicit_observer_poles_are_placed():
+    zo = [0.97, 0.97, 0.96, 0.96, 0.95, 0.94]
+    im = [0.02, -0.02, 0.01, -0.01, 0.0, 0.0]
+    block = f"controllers:\n  observer:\n    observer_poles_z_re: {zo}\n    observer_poles_z_im: {im}\n"
+    ds = design_controllers(parse_payload(payload_with(block), "poles.yaml"), rate_hz=2000.0)
+    d = ds["observer"].details
+    got = np.sort_complex(np.linalg.eigvals(d.Ad - d.L @ d.C))
+    np.testing.assert_allclose(got, np.sort_complex(np.array(zo) + 1j * np.array(im)), atol=1e-10)
+
+
+def test_unpaired_complex_pole_is_refused():
+    block = ("controllers:\n  observer:\n"
+             "    observer_poles_z_re: [0.95, 0.95, 0.9, 0.9, 0.9, 0.8]\n"
+             "    observer_poles_z_im: [0.05, 0.05, 0.0, 0.0, 0.0, 0.0]\n")
+    with pytest.raises(DesignError, match="conjugate") as exc:
+        design_controllers(parse_payload(payload_with(block), "p.yaml"), rate_hz=2000.0)
+    assert exc.value.key == "controllers.observer.observer_poles_z_im"
+
+
+def test_half_given_poles_are_refused():
+    block = "controllers:\n  observer:\n    observer_poles_z_re: [0.9, 0.9, 0.9, 0.9, 0.9, 0.9]\n"
+    with pytest.raises(DesignError) as exc:
+        design_controllers(parse_payload(payload_with(block), "p.yaml"), rate_hz=2000.0)
+    assert exc.value.key == "controllers.observer.observer_poles_z_im"
+
+
+def test_unknown_key_is_refused_by_the_schema():
+    with pytest.raises(ConfigError) as exc:
+        parse_payload(payload_with("controllers:\n  loop_shaping:\n    bandwith_hz: 20\n"), "typo.yaml")
+    assert exc.value.key == "controllers.loop_shaping.bandwith_hz"
+
+
+KEYS = {
+    "loop_shaping": ["bandwidth_hz", "damping_Ns_per_m", "leak_hz", "rolloff_hz", "rolloff_damping"],
+    "observer": ["observer_bandwidth_hz", "observer_damping", "controller_pole_ratio"],
+    "lqg": ["displacement_scale_m", "velocity_scale_m_per_s", "force_scale_N", "floor_corner_hz",
+            "floor_accel_noise_m_per_s2", "force_noise_N"],
+}
+VALUES = st.one_of(st.floats(-1e4, 1e4, allow_nan=False), st.integers(-5000, 5000), st.sampled_from(
+    ["text", "null", "[1, 2]", "{a: 1}", ".nan", ".inf", "true"]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(section=st.sampled_from(sorted(KEYS)), data=st.data(), rate=st.sampled_from([500.0, 2000.0, 8000.0]))
+def test_any_spec_value_is_designed_or_refused_naming_the_key(section, data, rate):
+    """Property: any value for any key either designs or is refused with that key named."""
+    key = data.draw(st.sampled_from(KEYS[section]))
+    value = data.draw(VALUES)
+    text = payload_with(f"controllers:\n  {section}:\n    {key}: {value}\n")
+    full = f"controllers.{section}.{key}"
+    try:
+        cfg = parse_payload(text, "h.yaml")
+    except ConfigError as exc:
+        assert exc.key == full
+        return
+    try:
+        specs = specs_from_config(cfg, rate)
+    except DesignError as exc:
+        assert exc.key is not None and exc.key.startswith("controllers.")
+        return
+    assert isinstance(specs, ControllerSpecs)
