@@ -37,7 +37,8 @@ N_INPUTS = 16
 
 @dataclass(frozen=True)
 class AugmentedModel:
-    """x' = A x + B w with outputs y = C_y x + D_y w, b = C_b x + D_b w, s = C_nl x.
+    """x' = A x + B w; sensor signals y = C_y x + D_y w, b = C_b x + D_b w; their time
+    integrals S_y x, S_b x; nonlinear signals C_nl x.
 
     Attributes
     ----------
@@ -48,6 +49,9 @@ class AugmentedModel:
         gain and AC coupling included, before noise) [m/s^2].
     C_b, D_b : ndarray, shape (4, n), (4, 16)
         Floor acceleration under springs 1..4 [m/s^2].
+    S_y, S_b : ndarray, shape (4, n)
+        Time integrals of the two sensor signals (velocities, for a rigid plate without AC
+        coupling): the readings are their increments over a sample interval / T.
     C_nl : ndarray, shape (8, n)
         Spring deflections from the working point [m] (4) and actuator relative velocities
         plate - base [m/s] (4): what the nonlinear forces depend on.
@@ -66,6 +70,8 @@ class AugmentedModel:
     D_y: np.ndarray
     C_b: np.ndarray
     D_b: np.ndarray
+    S_y: np.ndarray
+    S_b: np.ndarray
     C_nl: np.ndarray
     table: TableParameters
     n_q: int
@@ -141,7 +147,7 @@ def build_model(cfg, settings: SimSettings) -> AugmentedModel:
     ilag = n
     n += N if lag else 0
     ihp = n
-    n += N if hp else 0
+    n += 2 * N if hp else 0  # h and its integral
 
     A = np.zeros((n, n))
     B = np.zeros((n, N_INPUTS))
@@ -182,16 +188,24 @@ def build_model(cfg, settings: SimSettings) -> AugmentedModel:
     for e in settings.effect("sensor_gain"):
         sg[e.channel - 1] = e.gain
     C_true, D_true = np.diag(sg) @ Ta @ qdd_x, np.diag(sg) @ Ta @ qdd_w
+    # Integral of the true sensor signal: sg Ta q' (the plate velocity at the sensors).
+    S_y = np.zeros((N, n))
+    S_y[:, iv:iv + nq] = np.diag(sg) @ Ta
     if hp:
-        # AC coupling s / (s + w_c) = 1 - w_c / (s + w_c): h' = -w_c h + y, reading y - w_c h.
+        # AC coupling s / (s + w_c) = 1 - w_c / (s + w_c): h' = -w_c h + y, signal y - w_c h,
+        # whose integral is sg Ta q' - w_c J with J' = h.
         wc = 2 * np.pi * hp[0].corner_hz
         A[ihp:ihp + N] = C_true
         A[ihp:ihp + N, ihp:ihp + N] -= wc * np.eye(N)
         B[ihp:ihp + N] = D_true
+        A[ihp + N:ihp + 2 * N, ihp:ihp + N] = np.eye(N)
         C_y, D_y = C_true.copy(), D_true.copy()
         C_y[:, ihp:ihp + N] -= wc * np.eye(N)
+        S_y[:, ihp + N:ihp + 2 * N] = -wc * np.eye(N)
     else:
         C_y, D_y = C_true, D_true
+    S_b = np.zeros((N, n))
+    S_b[:, idd:idd + N] = np.eye(N)  # integral of the floor acceleration: its velocity
 
     # Nonlinear signals: spring deflection Ts q - d, actuator relative velocity Ta q' - P d'.
     C_nl = np.zeros((2 * N, n))
@@ -200,7 +214,7 @@ def build_model(cfg, settings: SimSettings) -> AugmentedModel:
     C_nl[N:, iv:iv + nq] = Ta
     C_nl[N:, idd:idd + N] = -P
     point_mass = 1.0 / np.diag(Ta @ Minv @ Ta.T)
-    return AugmentedModel(A=A, B=B, C_y=C_y, D_y=D_y, C_b=C_b, D_b=D_b, C_nl=C_nl, table=p, n_q=nq,
+    return AugmentedModel(A=A, B=B, C_y=C_y, D_y=D_y, C_b=C_b, D_b=D_b, S_y=S_y, S_b=S_b, C_nl=C_nl, table=p, n_q=nq,
                           flex_modal_mass_kg=m_eta, point_mass_kg=point_mass)
 
 

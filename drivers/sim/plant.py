@@ -9,8 +9,11 @@ Timing (one sample interval T = 1 / rate_hz, sample n at t_n = n T):
   sample included, is exact (the modified z-transform);
 * the floor acceleration is linear between its samples (first-order hold), so floor samples
   and plate response belong to one continuous motion;
-* the readings returned are sampled at t_n+1, just before the next force takes effect: a
-  reading never contains the force computed from it.
+* the readings returned at t_n+1 are the mean of each sensor signal over [t_n, t_n+1) (an
+  integrating ADC: boxcar anti-aliasing), so a reading never contains the force computed from
+  it, and relative to the continuous model G(j w) the sampled response is G(j w) e^(-j w T)
+  (one sample of delay) to O((w T)^2) at every frequency, for the plate and floor readings
+  alike (their ratio, the transmissibility, has no sampling delay).
 
 The linear plant advances with one fused matrix-vector product per sample (state, two force
 slots, two floor samples -> next state and all eight readings), exact for these inputs.
@@ -21,6 +24,7 @@ of the friction law stable and free of chatter.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -30,6 +34,20 @@ from .model import IN_A, IN_F, IN_G, N, AugmentedModel, build_model, discretize
 from .settings import SimSettings
 
 BLOCK = 4096  # samples of floor and noise generated at once
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve a 3x3 (Cramer's rule, 5x faster than numpy.linalg.solve at this size) or larger system."""
+    if A.shape[0] != 3:
+        return np.linalg.solve(A, b)
+    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = A.tolist()
+    b1, b2, b3 = b.tolist()
+    c11, c12, c13 = a22 * a33 - a23 * a32, a23 * a31 - a21 * a33, a21 * a32 - a22 * a31
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    x1 = (b1 * c11 + a12 * (a23 * b3 - b2 * a33) + a13 * (b2 * a32 - a22 * b3)) / det
+    x2 = (a11 * (b2 * a33 - a23 * b3) + b1 * c12 + a13 * (a21 * b3 - b2 * a31)) / det
+    x3 = (a11 * (a22 * b3 - b2 * a32) + a12 * (b2 * a31 - a21 * b3) + b1 * c13) / det
+    return np.array((x1, x2, x3))
 
 
 class SimulatedPlant:
@@ -82,18 +100,15 @@ class SimulatedPlant:
         nv = n + 16
         self._v = np.zeros(nv)
         mdl = self.model
-        # Readings at the end of the interval from the state there: y = C x + D_f f_new (+ D_g g).
-        out = np.zeros((8, nv))
-        out[:4, :n], out[4:, :n] = mdl.C_y, mdl.C_b
-        out[:4, self._sl["new"]], out[4:, self._sl["new"]] = mdl.D_y[:, IN_F], mdl.D_b[:, IN_F]
-        out[:4, self._sl["a1"]], out[4:, self._sl["a1"]] = mdl.D_y[:, IN_A], mdl.D_b[:, IN_A]
-        self._out_map = out
-        self._D_g = np.vstack([mdl.D_y[:, IN_G], mdl.D_b[:, IN_G]])
-
-        # Linear propagation over the whole interval, composed segment by segment.
+        # Readings: the mean of each sensor signal over the interval just ended (an integrating
+        # ADC, a boxcar anti-alias filter): (S x[n+1] - S x[n]) / T with S the signals' time
+        # integrals. With the ZOH force this makes the sampled FRF G(j w) e^(-j w T) to
+        # O((w T)^2) at every frequency (a point sample of a signal that jumps with the
+        # staircase force would not), and the floor and plate readings see the same filter.
+        self._S8 = np.vstack([mdl.S_y, mdl.S_b])
         L = self._compose(segments)
-        # Readings at t_n+1 from the propagated state and the same interval's f_new and a1.
-        self._W = np.vstack([L, out[:, :n] @ L + np.hstack([np.zeros((8, n)), out[:, n:]])])
+        Sx = np.hstack([self._S8, np.zeros((8, 16))])
+        self._W = np.vstack([L, (self._S8 @ L - Sx) / self.period_s])
 
         # Nonlinear set-up.
         self._nl = s.nonlinear
@@ -153,16 +168,23 @@ class SimulatedPlant:
         s, mdl = self.settings, self.model
         cubic = s.effect("cubic_stiffness")
         fric = s.effect("coulomb_friction")
-        chans = []
-        if cubic:
-            chans += list(range(0, 4))
-        if fric:
-            chans += list(range(4, 8))
+        chans = (list(range(0, 4)) if cubic else []) + (list(range(4, 8)) if fric else [])
         self._nl_chans = np.array(chans)
         self._k3 = cubic[0].k3_N_per_m3 if cubic else 0.0
         self._n_cubic = 4 if cubic else 0
         self._fc = fric[0].force_N if fric else 0.0
-        self._C_act = mdl.C_nl[self._nl_chans]
+        n, nq = self._n_x, mdl.n_q
+        C_act = mdl.C_nl[self._nl_chans]
+        # Point forces act on the plate only through the nq generalised forces g = Tt w
+        # (eq. 19): B_w = B_g Tt. The implicit solve is then nq x nq instead of m x m.
+        # The point maps are in C_nl: deflections Ts q (spring rows), velocities Ta q' (actuator rows).
+        pts = np.array([C_act[i, 0:nq] if c < 4 else C_act[i, nq:2 * nq] for i, c in enumerate(chans)])
+        Tt = pts.T
+        Bw = mdl.B[:, IN_G][:, self._nl_chans]
+        B_g = Bw @ np.linalg.pinv(Tt)
+        if not np.allclose(B_g @ Tt, Bw, rtol=1e-9, atol=1e-12 * np.abs(Bw).max()):
+            raise AssertionError("nonlinear forces do not factor through the generalised forces")
+        self._Tt = Tt
         self._subs = []
         h_min = 1.0
         for a0, a1, which in segments:
@@ -171,8 +193,11 @@ class SimulatedPlant:
                 b1 = a0 + (a1 - a0) * (j + 1) / s.substeps
                 Phi, G0, G1 = self._matrices(b1 - b0)
                 Lj = self._segment_map(b0, b1, which, Phi, G0, G1)
-                Gg = G0[:, IN_G][:, self._nl_chans]  # point forces held over the sub-step
-                self._subs.append((Lj, Gg, self._C_act @ Gg))
+                P = G0[:, IN_G][:, self._nl_chans] @ np.linalg.pinv(Tt)  # generalised force held over h
+                U = C_act @ P
+                LL = np.vstack([Lj, C_act @ Lj])  # -> [x_lin; s_lin]
+                PU = np.vstack([P, U])
+                self._subs.append((LL, PU, U))
                 h_min = min(h_min, (b1 - b0) * self.period_s)
         if fric:
             vs = fric[0].stick_velocity_m_per_s
@@ -180,25 +205,30 @@ class SimulatedPlant:
             # lightest actuator point, so an explicit overshoot lands inside the implicit band.
             self.stick_velocity_m_per_s = vs if vs is not None else max(
                 1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
+        self._C_act = C_act
+        self._sig = np.zeros(len(chans))
         self._w = np.zeros(len(chans))
-        self._eye_nl = np.eye(len(chans))
-        self._Dg_act = self._D_g[:, self._nl_chans]
+        self._r = np.zeros(len(chans))
+        self._eye_q = np.eye(nq)
+        self._M1 = np.zeros(n + len(chans))
+        self._s8 = np.zeros(8)
 
-    def _forces(self, sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _forces(self, sig: np.ndarray) -> tuple[list[float], list[float]]:
         """Nonlinear point forces on the plate and their derivatives w.r.t. the signals."""
-        w = np.empty_like(sig)
-        dw = np.empty_like(sig)
-        nc = self._n_cubic
-        if nc:
-            d = sig[:nc]
-            w[:nc] = -self._k3 * d * d * d  # spring force -(k d + k3 d^3): the k3 part
-            dw[:nc] = -3.0 * self._k3 * d * d
-        if len(sig) > nc:
-            v = sig[nc:]
-            vs = self.stick_velocity_m_per_s
-            r = np.sqrt(v * v + vs * vs)
-            w[nc:] = -self._fc * v / r
-            dw[nc:] = -self._fc * vs * vs / (r * r * r)
+        vals = sig.tolist()
+        w: list[float] = []
+        dw: list[float] = []
+        k3 = self._k3
+        for d in vals[: self._n_cubic]:
+            w.append(-k3 * d * d * d)  # spring force -(k d + k3 d^3): the k3 part
+            dw.append(-3.0 * k3 * d * d)
+        if len(vals) > self._n_cubic:
+            fc, vs2 = self._fc, self.stick_velocity_m_per_s ** 2  # type: ignore[operator]
+            for v in vals[self._n_cubic:]:
+                r2 = v * v + vs2
+                r = math.sqrt(r2)
+                w.append(-fc * v / r)
+                dw.append(-fc * vs2 / (r2 * r))
         return w, dw
 
     # -- running ----------------------------------------------------------------------------
@@ -212,12 +242,14 @@ class SimulatedPlant:
         self._ring[:] = 0.0
         if self._nl:
             self._w[:] = 0.0
+            self._sig[:] = 0.0
         self.n = 0
         self._refill()
         self._v[self._sl["a1"]] = self._fl[0]
         self._i = 1
-        self._o[:] = 0.0
-        self._o8[:] = self._out_map[:, self._n_x:] @ self._v[self._n_x:]
+        self._o[:] = 0.0  # readings at t = 0: plant and floor at rest before
+        if self._nl:
+            self._s8[:] = 0.0
         self._measure(0)
 
     def _refill(self) -> None:
@@ -291,19 +323,25 @@ class SimulatedPlant:
 
     def _step_nonlinear(self) -> None:
         v, n = self._v, self._n_x
-        x = v[:n]
-        for Lj, Gg, G0 in self._subs:
-            sig = self._C_act @ x
-            w, dw = self._forces(sig)
-            x_lin = Lj @ v
-            # Linearly implicit: (I - W' G0) w_new = w(s) + W' (C x_lin - s).
-            lhs = self._eye_nl - dw[:, None] * G0
-            rhs = w + dw * (self._C_act @ x_lin - sig)
-            w_new = np.linalg.solve(lhs, rhs)
-            x[:] = x_lin + Gg @ w_new
-            self._w = w_new
-        np.dot(self._out_map, v, out=self._o8)
-        self._o8 += self._Dg_act @ self._w
+        sig, r, M1, Tt = self._sig, self._r, self._M1, self._Tt
+        for LL, PU, U in self._subs:
+            w0, dw0 = self._forces(sig)
+            w, dw = np.array(w0), np.array(dw0)
+            np.dot(LL, v, out=M1)  # [x_lin; s_lin]: the linear step, nonlinear forces off
+            # Linearly implicit: w_new = w(s) + w'(s) (s_new - s), s_new = s_lin + U g,
+            # g = Tt w_new  =>  (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)).
+            np.subtract(M1[n:], sig, out=r)
+            r *= dw
+            r += w
+            g = _solve(self._eye_q - (Tt * dw) @ U, Tt @ r)
+            M1 += PU @ g
+            v[:n] = M1[:n]
+            sig[:] = M1[n:]
+        self._w = r + dw * (U @ g)  # the point forces that acted at the end of the step
+        s8 = self._S8 @ v[:n]
+        np.subtract(s8, self._s8, out=self._o8)
+        self._o8 *= self.rate_hz
+        self._s8 = s8
 
     def run(self, forces_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step through ``forces_N`` (shape (n, 4)): readings before each force, shape (n, 4) twice.
@@ -320,6 +358,38 @@ class SimulatedPlant:
             b[k] = self.base_accel_m_per_s2
             self.step(forces_N[k])
         return y, b
+
+    def frf(self, freqs_hz: np.ndarray, source: str = "force") -> np.ndarray:
+        """Exact frequency response of the sampled linear plant, the one :meth:`run` produces.
+
+        From the recorded force u[n] (``source="force"``) or the floor acceleration samples
+        (``source="floor"``, one column per spring) to the readings [y1..y4, b1..b4] of the same
+        row, without noise, quantization and saturation; nonlinear forces left out. With the
+        fused map x[n+1] = W_xx x[n] + W_xin v_in, the delayed forces f_new = z^-K u and
+        f_old = z^-(K+1) u, the floor a1 = z a0, and readings r = S (1 - z^-1) x / T:
+
+            R / U = S (1 - z^-1) / T (z I - W_xx)^-1 W_xin(z).
+
+        Returns
+        -------
+        ndarray, complex, shape (nf, 8, 4)
+        """
+        f = np.asarray(freqs_hz, dtype=float)
+        z = np.exp(2j * np.pi * f * self.period_s)
+        n, sl = self._n_x, self._sl
+        Wx = self._W[:n]
+        K = self.delay_samples
+        out = np.empty((len(f), 8, 4), dtype=complex)
+        eye = np.eye(n)
+        for i, zi in enumerate(z):
+            if source == "force":
+                bx = Wx[:, sl["new"]] * zi ** -K + Wx[:, sl["old"]] * zi ** -(K + 1)
+            elif source == "floor":
+                bx = Wx[:, sl["a0"]] + Wx[:, sl["a1"]] * zi
+            else:
+                raise ValueError(f"source must be force or floor, got {source!r}")
+            out[i] = self._S8 @ np.linalg.solve(zi * eye - Wx[:, :n], bx) * ((1 - 1 / zi) * self.rate_hz)
+        return out
 
     def truth(self) -> dict[str, Any]:
         """What this plant really is, as plain data (for a recording's ``truth:`` key)."""
