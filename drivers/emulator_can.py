@@ -20,8 +20,6 @@ Run as a process: ``python -m avis.drivers.emulator_can --link /tmp/avis-can ...
 from __future__ import annotations
 
 import argparse
-import json
-import signal
 import sys
 import time
 from typing import Any, Callable, Sequence
@@ -31,7 +29,7 @@ import numpy as np
 from can.util import CAN_FD_DLC, len2dlc
 
 from .can.protocol import COUNTER_MODULO, CanLayout, FrameError, FrameSpec, load_layout, signal_limit
-from .emulators import Amplifiers, Fault, FaultPlan, LockstepNode, PtyPort, make_plant
+from .emulators import Amplifiers, Fault, FaultPlan, LockstepNode, PtyPort, make_plant, run_until_signalled
 
 
 class CanNodeEmulator(LockstepNode):
@@ -320,14 +318,6 @@ def build_common(args: argparse.Namespace) -> tuple[Any, float, Any, FaultPlan, 
     return cfg, rate, plant, faults, amps
 
 
-def write_events(path: str | None, faults: FaultPlan, done: int) -> int:
-    if path and len(faults.log) > done:
-        with open(path, "a", encoding="utf-8") as fh:
-            for ev in faults.log[done:]:
-                fh.write(json.dumps(ev) + "\n")
-    return len(faults.log)
-
-
 def serve(args: argparse.Namespace) -> int:
     """Run the CAN emulator until SIGTERM / SIGINT."""
     cfg, rate, plant, faults, amps = build_common(args)
@@ -338,26 +328,9 @@ def serve(args: argparse.Namespace) -> int:
         transport = VirtualTransport(emu, args.link)
     else:
         transport = SlcanTransport(emu, PtyPort(args.link))
-    stop = {"now": False}
-
-    def on_signal(*_: object) -> None:
-        stop["now"] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    print(f"avis emulate can: {args.transport} at {args.link}, {layout.name} layout, {rate:g} Hz", flush=True)
-    logged = 0
-    try:
-        while not stop["now"]:
-            transport.service(0.02)
-            logged = write_events(args.events, faults, logged)
-    finally:
-        write_events(args.events, faults, logged)
-        if isinstance(transport, SlcanTransport):
-            transport.port.close()
-        else:
-            transport.close()
-    return 0
+    banner = f"avis emulate can: {args.transport} at {args.link}, {layout.name} layout, {rate:g} Hz"
+    close = transport.port.close if isinstance(transport, SlcanTransport) else transport.close
+    return run_until_signalled(transport, faults, args.events, banner, close)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,15 +16,14 @@ Run as a process: ``python -m avis.drivers.emulator_serial --link /tmp/avis-seri
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .emulator_can import add_common_arguments, build_common, write_events
-from .emulators import Amplifiers, FaultPlan, LockstepNode, PtyPort
+from .emulator_can import add_common_arguments, build_common
+from .emulators import Amplifiers, FaultPlan, LockstepNode, PtyPort, run_until_signalled
 from .serial import protocol as p
 
 
@@ -132,23 +131,8 @@ def serve(args: argparse.Namespace) -> int:
     cfg, rate, plant, faults, amps = build_common(args)
     board = SerialBoardEmulator(plant, rate, amps, faults, cfg.section("sensors")["range_m_per_s2"], args.seed)
     transport = PtyTransport(board, PtyPort(args.link))
-    stop = {"now": False}
-
-    def on_signal(*_: object) -> None:
-        stop["now"] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    print(f"avis emulate serial: pty at {args.link} ({transport.port.device}), {rate:g} Hz", flush=True)
-    logged = 0
-    try:
-        while not stop["now"]:
-            transport.service(0.02)
-            logged = write_events(args.events, faults, logged)
-    finally:
-        write_events(args.events, faults, logged)
-        transport.port.close()
-    return 0
+    banner = f"avis emulate serial: pty at {args.link} ({transport.port.device}), {rate:g} Hz"
+    return run_until_signalled(transport, faults, args.events, banner, transport.port.close)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import enum
 import errno
+import json
 import os
 import select
+import signal
 import time
 import tty
 from dataclasses import dataclass, field, replace
@@ -372,3 +374,34 @@ class LockstepNode:
             self._held, frames = frames, []
         self.outbox.extend(frames)
         self.outbox.extend(held)
+
+
+def write_events(path: str | None, faults: FaultPlan, done: int) -> int:
+    """Append the fault-log entries after the first ``done`` to ``path`` (JSON lines)."""
+    if path and len(faults.log) > done:
+        with open(path, "a", encoding="utf-8") as fh:
+            for ev in faults.log[done:]:
+                fh.write(json.dumps(ev) + "\n")
+    return len(faults.log)
+
+
+def run_until_signalled(transport: Any, faults: FaultPlan, events_path: str | None, banner: str,
+                        close: Callable[[], None]) -> int:
+    """Service ``transport`` until SIGTERM / SIGINT, logging injected faults; then ``close()``."""
+    stop = {"now": False}
+
+    def on_signal(*_: object) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    print(banner, flush=True)
+    logged = 0
+    try:
+        while not stop["now"]:
+            transport.service(0.02)
+            logged = write_events(events_path, faults, logged)
+    finally:
+        write_events(events_path, faults, logged)
+        close()
+    return 0

@@ -15,9 +15,32 @@ hardware ignores the bit.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from .base import Driver, DriverInitializationError, DriverOperationError, LinkFault
+
+
+@dataclass
+class LinkStats:
+    """Counters of what a link layer saw since activation (for status reports)."""
+
+    samples: int = 0
+    frames_rx: int = 0
+    frames_tx: int = 0
+    stale: int = 0
+    reordered: int = 0
+    missing_samples: int = 0
+    timeouts: int = 0
+    reconnects: int = 0
+    amplifier_state: int = -1  # last amplifier state reported, -1 before the first
+
+
+def check_link_settings(settings: Any) -> None:
+    """The timing options every link driver has must be positive (raises ValueError)."""
+    for name in ("read_timeout_s", "heartbeat_hz", "reconnect_interval_s"):
+        if not getattr(settings, name) > 0:
+            raise ValueError(f"option {name!r} must be > 0, got {getattr(settings, name)}")
 
 
 class LinkDriver(Driver):

@@ -33,7 +33,7 @@ from ..base import (
     N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault,
     SensorFrame,
 )
-from ..link import LinkDriver
+from ..link import LinkDriver, LinkStats, check_link_settings
 from ..options import settings_from_options
 from .protocol import COUNTER_MODULO, LAYOUTS, FrameError, load_layout, signal_limit
 
@@ -84,28 +84,17 @@ class CanSettings:
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
             raise ValueError(f"option 'layout' must be one of {', '.join(LAYOUTS)}, got {self.layout!r}")
-        for name in ("read_timeout_s", "heartbeat_hz", "reconnect_interval_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"option {name!r} must be > 0, got {getattr(self, name)}")
+        check_link_settings(self)
         if self.sleep_after_open_s < 0:
             raise ValueError(f"option 'sleep_after_open_s' must be >= 0, got {self.sleep_after_open_s}")
 
 
 @dataclass
-class CanLinkStats:
-    """Counters of what the link layer saw since activation (for status reports)."""
+class CanLinkStats(LinkStats):
+    """Link counters of the CAN driver."""
 
-    samples: int = 0
-    frames_rx: int = 0
-    frames_tx: int = 0
     corrupt: int = 0
-    stale: int = 0
-    reordered: int = 0
-    missing_samples: int = 0
-    timeouts: int = 0
     error_frames: int = 0
-    reconnects: int = 0
-    amplifier_state: int = -1  # AMP_STATUS.State last received, -1 before the first
 
 
 def _interface_kwargs(s: CanSettings) -> dict[str, Any]:
@@ -189,6 +178,7 @@ class CanDriver(LinkDriver):
     def _activate(self) -> None:
         self.stats = CanLinkStats()
         self._tx_counter = 0
+        self._hb_counter = 0
         self._tick = 0
         self._seq = 0
         super()._activate()
@@ -214,9 +204,10 @@ class CanDriver(LinkDriver):
         self._send_heartbeat(enable=False, resync=True)
 
     def _send_heartbeat(self, enable: bool, resync: bool) -> None:
-        values = {"Counter": self._tick % COUNTER_MODULO, "Enable": int(enable), "Resync": int(resync)}
+        values = {"Counter": self._hb_counter, "Enable": int(enable), "Resync": int(resync)}
         self._hb_msg.data = self._hb_spec.encode(values)
         self._send(self._hb_msg, "AMP_HEARTBEAT")
+        self._hb_counter = (self._hb_counter + 1) % COUNTER_MODULO
 
     def _send_commands(self, force_N: np.ndarray, enable: bool) -> None:
         lim = self.force_limit_N

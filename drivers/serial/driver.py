@@ -25,7 +25,7 @@ import numpy as np
 import serial
 
 from ..base import N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault, SensorFrame
-from ..link import LinkDriver
+from ..link import LinkDriver, LinkStats, check_link_settings
 from ..options import settings_from_options
 from . import protocol as p
 
@@ -58,28 +58,17 @@ class SerialSettings:
     reconnect_interval_s: float = 0.2
 
     def __post_init__(self) -> None:
-        for name in ("read_timeout_s", "heartbeat_hz", "reconnect_interval_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"option {name!r} must be > 0, got {getattr(self, name)}")
+        check_link_settings(self)
         if self.baudrate <= 0:
             raise ValueError(f"option 'baudrate' must be > 0, got {self.baudrate}")
 
 
 @dataclass
-class SerialLinkStats:
-    """What the link layer saw since activation."""
+class SerialLinkStats(LinkStats):
+    """Link counters of the serial driver."""
 
-    samples: int = 0
-    frames_rx: int = 0
-    frames_tx: int = 0
     garbage_bytes: int = 0
     crc_errors: int = 0
-    stale: int = 0
-    reordered: int = 0
-    missing_samples: int = 0
-    timeouts: int = 0
-    reconnects: int = 0
-    amplifier_state: int = -1
     board_crc_errors: int = 0
 
 
