@@ -169,9 +169,10 @@ def dominant_poles(poles: np.ndarray, rate_hz: float, n: int = 6) -> list[dict]:
     return out
 
 
-def default_freqs_hz(rate_hz: float, n: int = 1200) -> np.ndarray:
-    """Log grid from 0.1 Hz to just below Nyquist."""
-    return np.logspace(-1, np.log10(0.499 * rate_hz), n)
+def default_freqs_hz(rate_hz: float, n: int = 1500) -> np.ndarray:
+    """Log grid from 0.01 Hz (below any leak corner, so no low gain crossing is missed) to just
+    below Nyquist."""
+    return np.logspace(-2, np.log10(0.499 * rate_hz), n)
 
 
 def _freq_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -315,3 +316,16 @@ def _loop_at_a_time(M: np.ndarray, i: int) -> np.ndarray:
     Moo = M[:, o][:, :, o]
     X = np.linalg.solve(np.eye(3) - Moo, Moi[:, :, None])[:, :, 0]
     return -(Mii + np.einsum("fj,fj->f", Mio, X))
+
+
+def analyze_controller(p: TableParameters, ctrl, freqs_hz: np.ndarray | None = None) -> LoopAnalysis:
+    """Analyse a step object on the plant ``p`` at the rate it was designed for.
+
+    For a payload swap: check that a controller (the one designed for the new payload, or the
+    one running now) is stable with margins on the new plant before the loop may run it.
+    A :class:`~avis.controllers.step.PassiveController` gives the passive table.
+    """
+    if getattr(ctrl, "n_states", 0) == 0 and not hasattr(ctrl, "A"):
+        z = np.zeros((0, 0))
+        return analyze_loop(p, ctrl.rate_hz, z, np.zeros((0, 4)), np.zeros((4, 0)), np.zeros((4, 4)), freqs_hz)
+    return analyze_loop(p, ctrl.rate_hz, ctrl.A, ctrl.B, ctrl.C, ctrl.D, freqs_hz)

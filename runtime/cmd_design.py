@@ -44,7 +44,9 @@ def run(args: argparse.Namespace) -> int:
         if d.analysis is not None:
             curves[labels[name] + ("" if d.ok else " FAILED")] = d.analysis.transmissibility
     png = output_dir(args.out) / f"design_{cfg.name}_{int(round(rate))}hz_transmissibility.png"
-    plot_design_transmissibility(designs.freqs_hz, curves, png,
+    shown = designs.freqs_hz >= 0.1  # the analysis grid reaches lower, for the margins
+    curves = {k: v[shown] for k, v in curves.items()}
+    plot_design_transmissibility(designs.freqs_hz[shown], curves, png,
                                  title=f"Closed-loop transmissibility, payload '{cfg.name}', {rate:g} Hz loop "
                                        f"(ZOH + 1 sample delay)")
     report = dict(designs.report)

@@ -129,3 +129,15 @@ def test_delay_is_in_the_loop():
     lag_slow = 360 * fast.gain_crossover_hz * 1.5 / RATE
     lag_fast = 360 * fast.gain_crossover_hz * 1.5 / (4 * RATE)
     assert fast.phase_margin_deg - slow.phase_margin_deg == pytest.approx(lag_slow - lag_fast, abs=1.5)
+
+
+def test_analyze_controller_for_a_payload_swap():
+    """A controller designed for the bare table, checked on the heavy payload's plant."""
+    from avis.config import list_payloads
+    from avis.controllers import PassiveController, analyze_controller
+
+    heavy = load_payload(next(p for p in list_payloads() if p.stem == "heavy_instrument")).table
+    a = analyze_controller(heavy, _designs().make("loop_shaping"))
+    assert a.stable and min(m.gain_margin_db for m in a.loop_at_a_time) > 6.0
+    passive = analyze_controller(heavy, PassiveController(RATE))
+    np.testing.assert_allclose(passive.transmissibility, transmissibility(heavy, passive.freqs_hz), rtol=1e-12)
