@@ -104,7 +104,11 @@ def test_where_points_at_the_key():
     cfg = load_payload()
     assert cfg.where("mass.mass_kg") == f"{cfg.path}:{_line_of(DEFAULT_TEXT, 'mass_kg:')}"
     # keys defaulted by the schema point at their nearest parent in the file (or the file)
-    assert cfg.where("controllers.loop_shaping.bandwidth_hz") == cfg.path
+    text = re.sub(r"\ncontrollers:\n(  .*\n|\s*\n)*", "\n", DEFAULT_TEXT)
+    bare = parse_payload(text, "bare.yaml")
+    assert "controllers" not in bare.lines
+    assert bare.where("controllers.loop_shaping.bandwidth_hz") == "bare.yaml"
+    assert bare.where("geometry.nonexistent") == f"bare.yaml:{_line_of(text, 'geometry:')}"
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
