@@ -41,12 +41,17 @@ def _crc8_table() -> tuple[int, ...]:
 _CRC8 = _crc8_table()
 
 
-def crc8_j1850(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
-    """CRC-8/SAE-J1850 of ``data`` (check value of b"123456789" is 0x4B)."""
+def crc8_update(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850 register after ``data``, starting from ``crc`` (no final xor)."""
     table = _CRC8
     for b in data:
         crc = table[crc ^ b]
-    return crc ^ 0xFF
+    return crc
+
+
+def crc8_j1850(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850 of ``data`` (check value of b"123456789" is 0x4B)."""
+    return crc8_update(data, crc) ^ 0xFF
 
 
 class FrameError(ValueError):
@@ -79,6 +84,7 @@ class FrameSpec:
     channels: tuple[tuple[str, int, str], ...] = ()
     flags: tuple[tuple[str, int, str], ...] = ()
     crc_prefix: bytes = b""
+    crc_seed: int = 0xFF  # CRC register after crc_prefix
 
     def encode(self, values: dict[str, float | int]) -> bytearray:
         """Encode signal values with cantools and seal the checksum (``Checksum`` is ignored)."""
@@ -99,7 +105,7 @@ class FrameSpec:
         if not checksum_ok(self, data):
             raise FrameError(f"{self.name} (0x{self.frame_id:03X}): checksum 0x{data[0]:02X} does not match "
                              f"0x{expected_checksum(self, data):02X}")
-        return self.message.decode(bytes(data), decode_choices=False, scaling=True)
+        return self.message.decode(data, decode_choices=False, scaling=True)
 
     def can_message(self) -> can.Message:
         """A python-can Message with this frame's id and format (data filled in later)."""
@@ -108,7 +114,8 @@ class FrameSpec:
 
 
 def expected_checksum(spec: FrameSpec, data: bytes | bytearray | memoryview) -> int:
-    return crc8_j1850(memoryview(data)[1:], crc8_j1850(spec.crc_prefix) ^ 0xFF)
+    """CRC-8 over the frame id then bytes 1..n-1 (the id's part is pre-computed per message)."""
+    return crc8_update(memoryview(data)[1:], spec.crc_seed) ^ 0xFF
 
 
 def seal(spec: FrameSpec, data: bytearray) -> bytearray:
@@ -181,7 +188,8 @@ def _spec(db: Any, name: str) -> FrameSpec:
             if sig.name.startswith(prefix) and rest.isdigit():
                 target.append((sig.name, int(rest) - 1, kind))
     return FrameSpec(name=msg.name, frame_id=msg.frame_id, length=msg.length, is_fd=msg.is_fd, message=msg,
-                     channels=tuple(channels), flags=tuple(flags), crc_prefix=msg.frame_id.to_bytes(2, "little"))
+                     channels=tuple(channels), flags=tuple(flags), crc_prefix=msg.frame_id.to_bytes(2, "little"),
+                     crc_seed=crc8_update(msg.frame_id.to_bytes(2, "little")))
 
 
 @functools.lru_cache(maxsize=8)
