@@ -172,15 +172,15 @@ class Recorder:
                 end = min(end, self._markers[0][0])
             if self._writer is None:  # pragma: no cover - first marker is at row 0
                 self._open(int(self._ring[tail % self.capacity, 0]), dict(self._meta))
-            while tail < end:
-                i0 = tail % self.capacity
-                i1 = min(self.capacity, i0 + (end - tail))
-                block = self._ring[i0:i1].copy()
+            if tail < end:
+                # One write per drain (both halves of a wrapped ring together), flushed right
+                # after: the file on disk ends on a complete line except during that one call.
+                idx = np.arange(tail, end) % self.capacity
+                block = self._ring[idx]
                 block[:, 0] = (block[:, 0] - self._seg_tick0) / self.rate_hz
                 self._writer.write_rows(block)
-                tail += i1 - i0
-                self._tail = tail
-                self.rows_written += i1 - i0
+                self.rows_written += end - tail
+                self._tail = end
 
     def _fh_size(self) -> int:
         try:

@@ -288,4 +288,6 @@ class Supervisor:
             "recent_faults": [f.to_dict() for f in list(self.history)[-5:]],
             "ignored_channels": [i + 1 for i in range(N) if self.ignored[i]],
             "twist_rms_m_per_s2": math.sqrt(max(self._twist2, 0.0)),
+            # rigid-body part of the readings, rms per sensor over twist_time_constant_s
+            "accel_rms_m_per_s2": math.sqrt(max(self._rigid2, 0.0) / N),
         }
