@@ -96,6 +96,7 @@ class LoopAnalysis:
     transmissibility: np.ndarray = field(repr=False)
     passive: np.ndarray = field(repr=False)
     rate_hz: float = 2000.0
+    loop_gain: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 4), complex))
 
     @property
     def peak_db(self) -> float:
@@ -283,8 +284,8 @@ def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarra
         return _freq_response(Ab, Bb, Cb, Db, np.exp(2j * np.pi * np.asarray(fz) * T))
 
     Mf = M_of(f)
-    lat = tuple(siso_margins(lambda fz, i=i: _loop_at_a_time(M_of(fz), i), f, _loop_at_a_time(Mf, i))
-                for i in range(4))
+    L_lat = np.column_stack([_loop_at_a_time(Mf, i) for i in range(4)])
+    lat = tuple(siso_margins(lambda fz, i=i: _loop_at_a_time(M_of(fz), i), f, L_lat[:, i]) for i in range(4))
     diag = tuple(siso_margins(lambda fz, i=i: -M_of(fz)[:, i, i], f, -Mf[:, i, i]) for i in range(4))
     sv = np.linalg.svd(np.eye(4) - Mf, compute_uv=False)[:, -1]  # I + L with L = -M
     k = int(np.argmin(sv))
@@ -304,7 +305,7 @@ def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarra
     W = (KPd @ Y[:, :, None])[:, :, 0]
     H0 = (1 - np.exp(-1j * w * T)) / (1j * w * T)
     Tcl = G_zd + np.einsum("fi,fi->f", G_zu, W) * H0
-    return LoopAnalysis(poles, rho, rho < 1.0, lat, diag, float(sv[k]), float(f[k]), f, Tcl, G_zd, rate_hz)
+    return LoopAnalysis(poles, rho, rho < 1.0, lat, diag, float(sv[k]), float(f[k]), f, Tcl, G_zd, rate_hz, L_lat)
 
 
 def _loop_at_a_time(M: np.ndarray, i: int) -> np.ndarray:

@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     except CommandError as exc:
         return fail(str(exc))
     from avis.controllers import DesignError, design_controllers
-    from avis.tools.controller_plots import plot_design_transmissibility
+    from avis.tools.controller_plots import plot_design_transmissibility, plot_loop_gains
 
     rate = args.rate if args.rate is not None else float(cfg.section("runtime")["rate_hz"])
     try:
@@ -49,14 +49,26 @@ def run(args: argparse.Namespace) -> int:
     plot_design_transmissibility(designs.freqs_hz[shown], curves, png,
                                  title=f"Closed-loop transmissibility, payload '{cfg.name}', {rate:g} Hz loop "
                                        f"(ZOH + 1 sample delay)")
+    loops, margins = {}, {}
+    for name in designs.names:
+        a = designs[name].analysis
+        if a is not None:
+            loops[labels[name]] = a.loop_gain[shown, 0]
+            m = a.loop_at_a_time[0]
+            margins[labels[name]] = (m.gain_margin_db, m.phase_margin_deg)
+    png_loops = png.with_name(f"design_{cfg.name}_{int(round(rate))}hz_loop1.png")
+    plot_loop_gains(designs.freqs_hz[shown], loops, png_loops, margins=margins,
+                    title=f"Loop 1 broken at actuator 1, other loops closed, payload '{cfg.name}', {rate:g} Hz")
     report = dict(designs.report)
     report["config"] = cfg.path
     report["plot"] = str(png)
+    report["plot_loop_gain"] = str(png_loops)
     if args.json:
         print_json(report)
         return 0 if designs.ok else 2
     _print_text(report)
     print(f"wrote {png}")
+    print(f"wrote {png_loops}")
     if not designs.ok:
         bad = [n for n in designs.names if not designs[n].ok]
         for n in bad:

@@ -27,8 +27,9 @@ def test_design_json_meets_issue_targets(tmp_path, capsys):
     assert r["designs"]["observer"]["stable"]
     assert r["designs"]["observer"]["transmissibility"]["peak_db"] < t["passive_peak_db"]
     assert r["designs"]["lqg"]["transmissibility"]["peak_db"] <= 6.0
-    png = Path(r["plot"])
-    assert png.parent == tmp_path and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for key in ("plot", "plot_loop_gain"):
+        png = Path(r[key])
+        assert png.parent == tmp_path and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_design_text_in_a_subprocess(tmp_path):

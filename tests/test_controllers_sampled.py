@@ -141,3 +141,32 @@ def test_analyze_controller_for_a_payload_swap():
     assert a.stable and min(m.gain_margin_db for m in a.loop_at_a_time) > 6.0
     passive = analyze_controller(heavy, PassiveController(RATE))
     np.testing.assert_allclose(passive.transmissibility, transmissibility(heavy, passive.freqs_hz), rtol=1e-12)
+
+
+def _perturbed(p, case: str):
+    k = np.array(p.spring_stiffness_N_per_m)
+    return {
+        "springs -30%": p.with_(spring_stiffness_N_per_m=tuple(k * 0.7)),
+        "springs +30%": p.with_(spring_stiffness_N_per_m=tuple(k * 1.3)),
+        "mass +50%": p.with_(mass_kg=p.mass_kg * 1.5, inertia_xx_kgm2=p.inertia_xx_kgm2 * 1.5,
+                             inertia_yy_kgm2=p.inertia_yy_kgm2 * 1.5),
+        "mass -20%": p.with_(mass_kg=p.mass_kg * 0.8, inertia_xx_kgm2=p.inertia_xx_kgm2 * 0.8,
+                             inertia_yy_kgm2=p.inertia_yy_kgm2 * 0.8),
+        "actuator damping / 2": p.with_(actuator_damping_Ns_per_m=p.actuator_damping_Ns_per_m / 2),
+        "centre of mass off": p.with_(com_x_m=0.03, com_y_m=-0.02),
+    }[case]
+
+
+@pytest.mark.parametrize("case", ["mass +50%"] + [pytest.param(c, marks=pytest.mark.slow) for c in (
+    "springs -30%", "springs +30%", "mass -20%", "actuator damping / 2", "centre of mass off")])
+@pytest.mark.parametrize("name", ["loop_shaping", "lqg"])
+def test_designs_tolerate_model_error(name, case):
+    """Designed for the nominal table, run on a wrong one: still stable, margins, isolation."""
+    from avis.controllers import analyze_controller
+
+    p = _perturbed(load_payload(None).table, case)
+    a = analyze_controller(p, _designs().make(name))
+    assert a.stable
+    assert min(m.gain_margin_db for m in a.loop_at_a_time) >= 6.0
+    assert min(m.phase_margin_deg for m in a.loop_at_a_time) >= 35.0
+    assert a.peak_db <= 6.0 < float(20 * np.log10(np.abs(a.passive).max()))

@@ -53,3 +53,47 @@ def plot_design_transmissibility(freqs_hz: np.ndarray, curves: Mapping[str, np.n
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def plot_loop_gains(freqs_hz: np.ndarray, loops: Mapping[str, np.ndarray], path: str | Path, title: str,
+                    margins: Mapping[str, tuple[float, float]] | None = None) -> Path:
+    """Bode plot of SISO loop transfers L(e^{jwT}) (negative-feedback convention).
+
+    Parameters
+    ----------
+    freqs_hz : ndarray
+        Frequencies [Hz].
+    loops : mapping
+        Label -> complex loop transfer at ``freqs_hz``.
+    path : str or Path
+        PNG to write.
+    title : str
+    margins : mapping, optional
+        Label -> (gain margin [dB], phase margin [deg]) shown in the legend.
+    """
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8.5, 6.4), dpi=110, sharex=True)
+    for label, L in loops.items():
+        text = label
+        if margins and label in margins:
+            gm, pm = margins[label]
+            text += f"  (GM {gm:.1f} dB, PM {pm:.0f} deg)"
+        ax_m.semilogx(freqs_hz, 20 * np.log10(np.abs(L)), linewidth=1.6, label=text)
+        ax_p.semilogx(freqs_hz, np.degrees(np.unwrap(np.angle(L))), linewidth=1.6)
+    ax_m.axhline(0.0, color="0.4", linewidth=0.8, linestyle="--")
+    lo, hi = ax_m.get_ylim()
+    ax_m.set_ylim(max(lo, -80.0), max(hi, 10.0))  # Tustin's zero at Nyquist would squash the rest
+    for k in (-180, 180):
+        ax_p.axhline(k, color="0.4", linewidth=0.8, linestyle="--")
+    ax_m.set_ylabel("|L| [dB]")
+    ax_p.set_ylabel("phase of L [deg]")
+    ax_p.set_xlabel("frequency [Hz]")
+    ax_m.set_title(title)
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_xlim(freqs_hz[0], freqs_hz[-1])
+    ax_m.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
