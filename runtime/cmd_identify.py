@@ -2,7 +2,7 @@
 
     avis identify REC.csv|FRF.uff --config FILE [--json OUT] [--report DIR] [--write-config NEW.yaml]
                   [--params k,ka,Da] [--band LO,HI] [--nperseg N] [--sampling auto|continuous|zoh]
-                  [--weights coherence|relative|uniform]
+                  [--sensor average|point] [--weights coherence|relative|uniform] [--uff-out FRF.uff]
 
 Prints the updated parameters with their standard deviations and the fit improvement; writes
 the plots (measured vs nominal vs updated FRFs, magnitude and phase as the seed's Fig. 12) and,
@@ -60,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nperseg", type=int, default=None, help="Welch segment length (default ~0.12 Hz lines)")
     parser.add_argument("--sampling", choices=("auto", "continuous", "zoh"), default="auto",
                         help="model of the data: sampled (recordings) or continuous (analyser data); default auto")
+    parser.add_argument("--sensor", choices=("average", "point"), default="average",
+                        help="how the recording's readings were sampled: mean over the interval (integrating ADC, "
+                             "the simulated plant) or at the instant (default average)")
     parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
                         help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
     parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
@@ -238,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
     names = tuple(n.strip() for n in args.params.split(",") if n.strip())
     try:
         result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
-                                   sampling=args.sampling)
+                                   sampling=args.sampling, sensor=args.sensor)
     except ValueError as exc:
         return fail(f"{args.data}: {exc}")
     doc = {

@@ -2,14 +2,18 @@
 
 Not a test module. The plant's continuous model (avis.plant.state_space) is discretised with a
 zero-order hold (scipy.signal.cont2discrete) and driven sample by sample, with the runtime's
-tick order: the sensors are read, then the forces written and held until the next tick, so the
-acceleration feedthrough of a force appears one sample later (tools/updating.table_frf).
+tick order: the sensors are read, then the forces written and held until the next tick. Each
+reading is the mean of the signal over the interval that just ended (an integrating ADC, as
+avis.drivers.sim does; ``sensor="point"`` samples at the instant instead), see
+tools/updating.sampled_frf. Independent of avis.drivers.sim on purpose: the identification
+tests check against the physics, not against another implementation of the same sampling.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg
 import scipy.signal
 
 from avis.plant import TableParameters, state_space
@@ -53,7 +57,7 @@ def _floor_model(freq_hz: float = 15.0, zeta: float = 0.3, lowpass_hz: float = 8
 def simulate_table(p: TableParameters, duration_s: float = 60.0, fs: float = 2000.0, *, seed: int = 0,
                    force_rms_N: float = 1.0, inputs_active=(0, 1, 2, 3), sensor_noise_rms: float = 0.0,
                    floor_rms_m_per_s2: float = 0.0, force_band_hz: float = 200.0,
-                   floor_independent: float = 0.2) -> dict[str, np.ndarray]:
+                   floor_independent: float = 0.2, sensor: str = "average") -> dict[str, np.ndarray]:
     """Random uncorrelated actuator forces (band-limited), optional floor motion and sensor noise.
 
     The floor is a common heave plus ``floor_independent`` times independent motion under each
@@ -77,7 +81,7 @@ def simulate_table(p: TableParameters, duration_s: float = 60.0, fs: float = 200
         noise_in = rng.standard_normal((n, 1)) + floor_independent * rng.standard_normal((n, 4))
     ss = state_space(p)
     Af, Bf, Cf = _floor_model()
-    # Augmented system: states [x (6), floor (8)], inputs [u (4), n (4)].
+    # Augmented system: states [x (6), floor (16)], inputs [u (4), n (4)].
     Bu, Bd, Bdd = ss.B_u, ss.B_d, ss.B_dd
     nf = Af.shape[0]
     A = np.block([[ss.A, np.hstack([Bd, Bdd, np.zeros((6, nf - 8))])], [np.zeros((nf, 6)), Af]])
@@ -87,14 +91,30 @@ def simulate_table(p: TableParameters, duration_s: float = 60.0, fs: float = 200
     Dy = np.hstack([D[:, :4], np.zeros((4, 4))])
     Cx, _ = ss.output("actuator_disp")
     Ad, Bdisc, _, _, _ = scipy.signal.cont2discrete((A, B, Cy, Dy), T, method="zoh")
+    # Interval integrals of the state (Phi1, Gamma1): states [x, w, xi], w held, xi' = x.
+    ns, nw = A.shape[0], B.shape[1]
+    F = np.zeros((2 * ns + nw, 2 * ns + nw))
+    F[:ns, :ns], F[:ns, ns:ns + nw], F[ns + nw:, :ns] = A, B, np.eye(ns)
+    E = scipy.linalg.expm(F * T)
+    Phi1, Gam1 = E[ns + nw:, :ns], E[ns + nw:, ns:ns + nw]
+    Cb = np.hstack([np.zeros((4, 6)), Cf])
     # Superposition: the force and the floor parts separately, so the floor can be scaled to
     # the requested rms afterwards.
     parts = []
     for w in (np.hstack([u, np.zeros_like(noise_in)]), np.hstack([np.zeros_like(u), noise_in])):
         x = _modal_filter(Ad, Bdisc, w)
-        # Read-then-write tick: y[n] = C x[n] + D w[n-1] (the held input that produced x[n]).
+        x_prev = np.vstack([np.zeros((1, x.shape[1])), x[:-1]])
         w_prev = np.vstack([np.zeros((1, w.shape[1])), w[:-1]])
-        parts.append((x @ Cy.T + w_prev @ Dy.T, x[:, 6:] @ Cf.T, x[:, :6] @ Cx.T))
+        if sensor == "point":
+            # Sampled at t_n, just before w[n] acts: y[n] = C x[n] + D w[n-1].
+            y_ = x @ Cy.T + w_prev @ Dy.T
+            b_ = x @ Cb.T
+        else:
+            # Mean over [t_n-1, t_n): (C (Phi1 x[n-1] + Gamma1 w[n-1])) / T + D w[n-1].
+            xi = x_prev @ Phi1.T + w_prev @ Gam1.T
+            y_ = xi @ Cy.T / T + w_prev @ Dy.T
+            b_ = xi @ Cb.T / T
+        parts.append((y_, b_, x[:, :6] @ Cx.T))
     g = floor_rms_m_per_s2 / parts[1][1].std() if floor_rms_m_per_s2 > 0 else 0.0
     y = parts[0][0] + g * parts[1][0]
     b = g * parts[1][1]

@@ -210,3 +210,33 @@ def test_summary_is_json_ready(noisy_pre_update_frf):
     assert set(doc["parameters"]) == {"k", "ka", "Da"}
     assert doc["parameters"]["k"]["field"] == "spring_stiffness_N_per_m"
     assert doc["band_hz"][0] >= 2.0 and doc["band_hz"][1] <= 60.0
+
+
+def test_sampled_model_matches_the_sim_driver_exactly():
+    """The contract between identification and simulation: tools.updating.sampled_frf and
+    avis.drivers.sim's exact sampled FRF describe the same readings (integrating ADC)."""
+    from avis.config import load_payload
+    from avis.drivers.sim import FloorSettings, SimSettings, SimulatedPlant
+
+    cfg = load_payload()
+    plant = SimulatedPlant(cfg, FS, SimSettings(floor=FloorSettings(kind="none"), noise_m_per_s2_rms=0.0, quantize=False))
+    f = np.array([1.0, 9.3, 11.0, 40.0, 300.0, 900.0])
+    sim = plant.frf(f)[:, :4, :4]
+    ours = table_frf(cfg.table, f, sample_rate_hz=FS)
+    np.testing.assert_allclose(ours, sim, rtol=0, atol=1e-9 * np.abs(sim).max())
+
+
+@pytest.mark.parametrize("sensor", ["point", "average"])
+def test_both_sensor_samplings_are_identified(sensor):
+    """Data sampled at the instant or averaged over the interval: the matching model recovers
+    the truth, the other one fits visibly worse."""
+    sim = simulate_table(SEED_PRE_UPDATE, 40.0, FS, seed=23, sensor_noise_rms=1e-4, sensor=sensor)
+    frf = estimate_frf(sim["u"], sim["y"], FS)
+    other = {"point": "average", "average": "point"}[sensor]
+    right = update_parameters(frf, SEED_UPDATED, sensor=sensor)
+    wrong = update_parameters(frf, SEED_UPDATED, sensor=other)
+    for n, v in TRUE_PRE.items():
+        assert right.values[n] == pytest.approx(v, rel=0.005)
+    assert wrong.chi2_after > 2 * right.chi2_after
+    with pytest.raises(ValueError, match="sensor sampling"):
+        update_parameters(frf, SEED_UPDATED, sensor="sigma")

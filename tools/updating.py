@@ -304,8 +304,56 @@ def _output_map(m, output_kind: str) -> tuple[np.ndarray, bool]:
     return maps[where], kind == "accel"
 
 
+#: How a sensor reading is taken from the continuous signal over one sample interval.
+SENSOR_SAMPLING = ("average", "point")
+
+
+def sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, freqs_hz: np.ndarray,
+                sample_rate_hz: float, sensor: str = "average") -> np.ndarray:
+    """Exact FRF from recorded inputs to recorded readings of x' = A x + B u, s = C x + D u.
+
+    The runtime's tick reads the sensors, then writes the forces, which are held until the next
+    tick (zero-order hold, eq. 35 discretised exactly: Phi = e^{AT}, Gamma = int e^{At} dt B).
+    Row n of a recording holds u[n] and the reading y[n] taken at t_n, so a reading never
+    contains the force computed from it:
+
+    * ``average`` (an integrating ADC: the mean of s over [t_n-1, t_n), a boxcar anti-alias
+      filter): y[n] = (C (Phi1 x[n-1] + Gamma1 u[n-1]) + D T u[n-1]) / T with
+      Phi1 = int_0^T e^{At} dt and Gamma1 = int_0^T int_0^t e^{As} ds dt B, so
+      H(z) = z^-1 (C Phi1 (zI - Phi)^-1 Gamma / T + C Gamma1 / T + D); this is G(jw) e^{-jwT}
+      to O((wT)^2) (the simulated plant, avis.drivers.sim, samples this way);
+    * ``point`` (a sample-and-hold at t_n, just before the new force acts):
+      H(z) = C (zI - Phi)^-1 Gamma + D z^-1.
+
+    Returns
+    -------
+    ndarray, complex, shape (nf, n_out, n_in)
+    """
+    if sensor not in SENSOR_SAMPLING:
+        raise ValueError(f"unknown sensor sampling {sensor!r}; known: {', '.join(SENSOR_SAMPLING)}")
+    f = np.asarray(freqs_hz, float)
+    T = 1.0 / sample_rate_hz
+    n, m = A.shape[0], B.shape[1]
+    # One matrix exponential gives Phi, Gamma and their integrals: states [x, u, xi] with
+    # u' = 0 (held) and xi' = x.
+    F = np.zeros((2 * n + m, 2 * n + m))
+    F[:n, :n], F[:n, n:n + m], F[n + m:, :n] = A, B, np.eye(n)
+    E = scipy.linalg.expm(F * T)
+    Phi, Gam = E[:n, :n], E[:n, n:n + m]
+    Phi1, Gam1 = E[n + m:, :n], E[n + m:, n:n + m]
+    lam, V = np.linalg.eig(Phi)
+    VinvG = np.linalg.solve(V, Gam)
+    z = np.exp(2j * np.pi * f * T)
+    res = 1.0 / (z[:, None] - lam[None, :])
+    if sensor == "point":
+        H = np.einsum("ik,fk,kj->fij", C @ V, res, VinvG)
+        return H + D[None, :, :] / z[:, None, None]
+    H = np.einsum("ik,fk,kj->fij", C @ Phi1 @ V / T, res, VinvG) + (C @ Gam1 / T + D)[None, :, :]
+    return H / z[:, None, None]
+
+
 def table_frf(p: TableParameters, freqs_hz: np.ndarray, output_kind: str = "actuator_accel",
-              sample_rate_hz: float | None = None) -> np.ndarray:
+              sample_rate_hz: float | None = None, sensor: str = "average") -> np.ndarray:
     """FRFs u_j -> output_i of the table model, shape (nf, 4, 4).
 
     Parameters
@@ -317,29 +365,17 @@ def table_frf(p: TableParameters, freqs_hz: np.ndarray, output_kind: str = "actu
         ``actuator_disp``.
     sample_rate_hz : float, optional
         None: the continuous model (:func:`avis.plant.force_response`), right for analyser
-        data. Given: what a runtime recording sees -- the force command held over each
-        sample (zero-order hold, exact discretisation of eq. 35 with seed-notes item 1) and a
-        tick that reads the sensors before it writes the forces, so the acceleration
-        feedthrough M^-1 Fu appears one sample late: H(z) = C (zI - Phi)^-1 Gamma + D z^-1.
+        data. Given: what a runtime recording sees (:func:`sampled_frf` of eq. 35 with
+        seed-notes item 1 applied).
+    sensor : str
+        How the readings are sampled, ``average`` (default) or ``point`` (:func:`sampled_frf`).
     """
     f = np.asarray(freqs_hz, float)
     if sample_rate_hz is None:
         return force_response(p, f, output_kind)
     ss = state_space(p)
     C, Dfull = ss.output(output_kind)
-    D = Dfull[:, :4]
-    T = 1.0 / sample_rate_hz
-    n = ss.A.shape[0]
-    aug = np.zeros((n + 4, n + 4))
-    aug[:n, :n], aug[:n, n:] = ss.A * T, ss.B_u * T
-    E = scipy.linalg.expm(aug)
-    Phi, Gam = E[:n, :n], E[:n, n:]
-    lam, V = np.linalg.eig(Phi)
-    CV = C @ V
-    VinvG = np.linalg.solve(V, Gam)
-    z = np.exp(2j * np.pi * f * T)
-    H = np.einsum("ik,fk,kj->fij", CV, 1.0 / (z[:, None] - lam[None, :]), VinvG)
-    return H + D[None, :, :] / z[:, None, None]
+    return sampled_frf(ss.A, ss.B_u, C, Dfull[:, :4], f, sample_rate_hz, sensor)
 
 
 def table_frf_jacobian(p: TableParameters, names: Sequence[str], freqs_hz: np.ndarray,
@@ -484,7 +520,7 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
                       model: Callable[[TableParameters, np.ndarray], np.ndarray] | None = None,
                       band_hz: tuple[float, float] | None = (1.0, 100.0),
                       weights: str | np.ndarray | None = None, sampling: str = "auto",
-                      min_coherence: float = 0.0) -> UpdateResult:
+                      min_coherence: float = 0.0, sensor: str = "average") -> UpdateResult:
     """Update table parameters to measured FRFs (response function method, seed section 5).
 
     Parameters
@@ -510,12 +546,17 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         ``zoh`` to force one.
     min_coherence : float
         Lines whose multiple coherence is below this are left out.
+    sensor : str
+        How the recording's readings were sampled, for the sampled-data model: ``average``
+        (integrating ADC, the simulated plant's way, default) or ``point``.
 
     Returns
     -------
     UpdateResult
     """
     names = tuple(canonical_name(n) for n in names)
+    if sensor not in SENSOR_SAMPLING:
+        raise ValueError(f"unknown sensor sampling {sensor!r}; known: {', '.join(SENSOR_SAMPLING)}")
     if len(set(names)) != len(names):
         raise ValueError(f"parameter named twice in {names}")
     sel = frf.select(band_hz) if band_hz is not None else frf
@@ -534,7 +575,7 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     kind = sel.output_kind
 
     def H_of(p: TableParameters) -> np.ndarray:
-        return model(p, f) if model is not None else table_frf(p, f, kind, fs)
+        return model(p, f) if model is not None else table_frf(p, f, kind, fs, sensor)
 
     def params_of(x: np.ndarray) -> TableParameters:
         return set_parameters(p0, dict(zip(names, x)))
