@@ -98,12 +98,16 @@ def read_meta(csv_path: str | Path) -> dict[str, Any]:
         text = ypath.read_text(encoding="utf-8")
     except OSError as exc:
         raise RecordingError(f"cannot read the recording's sidecar: {exc.strerror or exc}", name) from None
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name) from None
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         meta = yaml.safe_load(text)
     except yaml.MarkedYAMLError as exc:
         line = exc.problem_mark.line + 1 if exc.problem_mark else None
         raise RecordingError(f"is not valid YAML: {exc.problem}", name, line) from None
+    except yaml.YAMLError as exc:
+        raise RecordingError(f"is not valid YAML: {exc}", name) from None
     if not isinstance(meta, dict):
         raise RecordingError("must be a mapping of keys", name, 1)
     lines = {str(k.value): k.start_mark.line + 1 for k, _ in node.value} if node is not None else {}
@@ -135,7 +139,8 @@ def read_recording(csv_path: str | Path) -> Recording:
     name = str(csv_path)
     meta = read_meta(csv_path)
     try:
-        text = csv_path.read_text(encoding="utf-8")
+        # utf-8-sig: spreadsheets often start a CSV with a byte-order mark.
+        text = csv_path.read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
     except UnicodeDecodeError as exc:
@@ -168,7 +173,8 @@ def read_recording(csv_path: str | Path) -> Recording:
         flat = np.array(cells, dtype=float)
     except ValueError:
         flat = None
-    if flat is None:
+    # Python's float() also takes "1_000"; the format allows plain decimal / exponent only.
+    if flat is None or any("_" in ln for ln in body):
         _locate_bad_cell(cells, columns, name)
     data = flat.reshape(len(body), ncol)  # type: ignore[union-attr]
     finite = np.isfinite(data)
@@ -183,6 +189,8 @@ def _locate_bad_cell(cells: Sequence[str], columns: Sequence[str], name: str) ->
     ncol = len(columns)
     for idx, cell in enumerate(cells):
         try:
+            if "_" in cell:
+                raise ValueError(cell)
             float(cell)
         except ValueError:
             raise RecordingError(f"not a number: {cell.strip()!r}", name, idx // ncol + 2, columns[idx % ncol]) from None
