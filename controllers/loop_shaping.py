@@ -51,8 +51,9 @@ class LoopShapingDesign:
         Fused realization for :class:`~avis.controllers.step.StepController` (inputs already
         mapped through the sensor reconstruction for a sensor mask).
     reconstruction : ndarray, shape (4, 4)
-        y_used = R y: identity with all sensors; with a lost sensor its collocated acceleration
-        is rebuilt from the rigid-body fit of the other three (seed-notes item 5).
+        y_used = R y (:func:`sensor_reconstruction`): the rigid-body part of the readings at
+        each actuator point (twist removed); with a lost sensor its collocated acceleration is
+        rebuilt from the rigid-body fit of the other three (seed-notes item 5).
     """
 
     damping_Ns_per_m: np.ndarray
@@ -75,10 +76,18 @@ def mass_line_gain(p: TableParameters) -> np.ndarray:
     return np.diag(m.T_actuator @ np.linalg.solve(m.M, m.Fu)).copy()
 
 
-def sensor_reconstruction(p: TableParameters, sensor_mask: np.ndarray) -> np.ndarray:
-    """R with y_used = R y: lost collocated accelerations rebuilt from the others' rigid fit."""
+def sensor_reconstruction(p: TableParameters, sensor_mask: np.ndarray, rigid: bool = True) -> np.ndarray:
+    """R with y_used = R y: each channel's collocated acceleration from the rigid-body fit.
+
+    With ``rigid`` (or a lost sensor) R = T_a pinv(T_a[used]) on the used columns: the fit of
+    heave and tilts to the used readings, evaluated at every actuator point (seed-notes item 5).
+    With four sensors that is the projector that removes the twist pattern (+,-,+,-), the one
+    motion a rigid plate cannot make: a flexible plate's twist mode is then invisible to the
+    loops and cannot be destabilized by them; on the rigid model R y = y exactly. Without
+    ``rigid`` and all sensors, R = I (each actuator sees exactly its own sensor).
+    """
     mask = np.asarray(sensor_mask, dtype=bool)
-    if mask.all():
+    if mask.all() and not rigid:
         return np.eye(4)
     if mask.sum() < 3:
         raise ValueError("at least three sensors are needed to observe heave and both tilts")
@@ -153,7 +162,7 @@ def design_loop_shaping(p: TableParameters, spec: LoopShapingSpec, rate_hz: floa
         A[sl, sl], B[sl, i], C[i, sl], D[i, i] = b.A, b.B[:, 0], b.C[0, :], b.D[0, 0]
         B_w[sl, i] = _antiwindup_gain(np.asarray(b.A), np.asarray(b.C), rate_hz, float(crossover[i]))
         o += n[i]
-    R = sensor_reconstruction(p, mask)
+    R = sensor_reconstruction(p, mask, spec.twist_filter)
     return LoopShapingDesign(c, crossover, tuple(Ks), tuple(Kz), tuple(soss), A, B @ R, C, D @ R, B_w, R,
                              spec.discretization)
 

@@ -63,7 +63,18 @@ class DiscretePlant:
 
 def discrete_plant(p: TableParameters, rate_hz: float) -> DiscretePlant:
     """ZOH discretization (control.c2d) of the force -> collocated acceleration model."""
-    sysd = control.c2d(state_space(p).to_control("actuator_accel", ("u",)), 1.0 / rate_hz, method="zoh")
+    return zoh_plant(state_space(p).to_control("actuator_accel", ("u",)), rate_hz)
+
+
+def zoh_plant(sys: control.StateSpace, rate_hz: float) -> DiscretePlant:
+    """ZOH discretization of any continuous force [N] -> acceleration [m/s^2] model (4 x 4).
+
+    For checking a controller against a richer plant than the design model (an identified
+    model, a flexible plate, actuator dynamics), with ``analyze_loop(..., plant=...)``.
+    """
+    if sys.ninputs != 4 or sys.noutputs != 4:
+        raise ValueError(f"plant must have 4 force inputs and 4 acceleration outputs, got {sys.ninputs}x{sys.noutputs}")
+    sysd = control.c2d(sys, 1.0 / rate_hz, method="zoh")
     return DiscretePlant(np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C), np.asarray(sysd.D), rate_hz)
 
 
@@ -266,6 +277,9 @@ def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarra
         Controller from accelerations [m/s^2] to forces [N] (the step object's matrices).
     freqs_hz : ndarray, optional
         Grid for margins and transmissibility (default :func:`default_freqs_hz`).
+    plant : DiscretePlant, optional
+        The loop's plant for poles and margins (default: ``p``'s ZOH model). The
+        transmissibility is always that of the rigid table ``p``.
     """
     A, B, C, D = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (A, B, C, D))
     if A.size == 0:

@@ -47,6 +47,7 @@ class LoopShapingSpec:
     rolloff_hz: float = _default("loop_shaping", "rolloff_hz")
     rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
     discretization: str = _default("loop_shaping", "discretization")
+    twist_filter: bool = _default("loop_shaping", "twist_filter")
 
 
 @dataclass(frozen=True)

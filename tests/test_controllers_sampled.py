@@ -170,3 +170,28 @@ def test_designs_tolerate_model_error(name, case):
     assert min(m.gain_margin_db for m in a.loop_at_a_time) >= 6.0
     assert min(m.phase_margin_deg for m in a.loop_at_a_time) >= 35.0
     assert a.peak_db <= 6.0 < float(20 * np.log10(np.abs(a.passive).max()))
+
+
+@pytest.mark.parametrize("twist_filter, stable", [(True, True), (False, False)])
+def test_plate_twist_mode_cannot_destabilize_loop_shaping(twist_filter, stable):
+    """A lightly damped plate twist mode (the simulated plant's plate_flex effect, 400 Hz) sits
+    where hold, delay and roll-off have turned the collocated loops' phase: fed back directly it
+    goes unstable; with the rigid-body fit of the readings (twist removed) it is invisible."""
+    import dataclasses
+
+    from avis.controllers.design import design_all
+    from avis.controllers.sampled import closed_loop_matrix, zoh_plant
+    from avis.controllers.spec import specs_from_config
+    from avis.drivers.sim.model import IN_F, build_model
+    from avis.drivers.sim.settings import SimSettings, parse_effect
+
+    cfg = load_payload(None)
+    specs = specs_from_config(cfg, RATE)
+    specs = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, twist_filter=twist_filter))
+    d = design_all(cfg.table, specs, RATE)["loop_shaping"]
+    assert d.ok  # the rigid design model cannot tell the two apart
+    flex = SimSettings.from_config(cfg).with_effects(parse_effect("plate_flex:frequency_hz=400,damping_ratio=0.005"))
+    m = build_model(cfg, flex)
+    plant = zoh_plant(control.ss(m.A, m.B[:, IN_F], m.C_y, m.D_y[:, IN_F]), RATE)
+    rho = np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(plant, d.A, d.B, d.C, d.D))))
+    assert (rho < 1.0) == stable

@@ -99,7 +99,8 @@ def test_unknown_key_is_refused_by_the_schema():
 
 
 KEYS = {
-    "loop_shaping": ["bandwidth_hz", "damping_Ns_per_m", "leak_hz", "rolloff_hz", "rolloff_damping"],
+    "loop_shaping": ["bandwidth_hz", "damping_Ns_per_m", "leak_hz", "rolloff_hz", "rolloff_damping",
+                     "twist_filter", "discretization"],
     "observer": ["observer_bandwidth_hz", "observer_damping", "controller_pole_ratio"],
     "lqg": ["displacement_scale_m", "velocity_scale_m_per_s", "force_scale_N", "floor_corner_hz",
             "floor_accel_noise_m_per_s2", "force_noise_N"],
