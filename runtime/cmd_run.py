@@ -14,6 +14,7 @@ import threading
 
 from avis.config import ConfigError
 from avis.drivers.base import DriverError
+from avis.drivers.options import parse_option_text
 
 from .bundle import SwapError
 from .cmd_common import fail
@@ -32,12 +33,10 @@ def add_driver_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_driver_options(items: list[str]) -> dict[str, str]:
+    """``--driver-opt`` values (each ``KEY=VALUE`` or ``K1=V1,K2=V2``) merged into one mapping."""
     out: dict[str, str] = {}
     for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--driver-opt {item!r} is not KEY=VALUE")
-        out[key.strip()] = value.strip()
+        out.update(parse_option_text(item))
     return out
 
 
@@ -72,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     try:
         options = options_from_args(args)
-    except ValueError as exc:
+    except (ValueError, DriverError) as exc:
         return fail(str(exc))
     daemon = Daemon(options)
 

@@ -226,6 +226,7 @@ class ControlLoop:
                 request = e
             elif status == FRAME_STALE:
                 request = lim.out  # no new data: hold the last force
+                v = self._share
             else:
                 try:
                     v = ctrl.step(y)
@@ -239,7 +240,11 @@ class ControlLoop:
                     np.add(v, e, out=self._req)
                     request = self._req
             out = lim.apply(request)
-            sup.check_command(lim.request_peak_N, lim.saturated, lim.force_limit_N, tick, t)
+            if ex is None or ctrl is None:
+                ctrl_peak = lim.request_peak_N if ctrl is not None else 0.0
+            else:
+                ctrl_peak = float(np.abs(v).max())
+            sup.check_command(ctrl_peak, lim.saturated, lim.force_limit_N, tick, t)
             share = self._share
             if ex is None:
                 share[:] = out
@@ -316,6 +321,8 @@ class ControlLoop:
                 "runtime_mode": self.mode, "config": self.bundle.cfg.path}
 
     def _segment(self, note: str | None = None) -> None:
+        # Every deliberate change (mode, payload, excitation, fault, reset) passes here.
+        self.supervisor.hold_off()
         if self.recorder is not None:
             self.recorder.new_segment(self._meta(note))
 

@@ -59,11 +59,13 @@ class Recorder:
         Start a new segment when a file grows beyond this.
     buffer_s : float
         Ring capacity [s of samples].
+    start : bool
+        Start the writer thread now (False: call :meth:`start`; tests of a full ring).
     """
 
     def __init__(self, directory: str | Path, rate_hz: float, has_base: bool, meta: Mapping[str, Any],
                  prefix: str | None = None, flush_s: float = 0.25, rotate_bytes: int = 64 << 20,
-                 buffer_s: float = 4.0) -> None:
+                 buffer_s: float = 4.0, start: bool = True) -> None:
         if not 0 < flush_s <= 0.5:
             raise ValueError(f"flush_s must be in (0, 0.5] s, got {flush_s}")
         self.directory = Path(directory)
@@ -98,7 +100,13 @@ class Recorder:
         self._ie = slice(13, 17) if has_base else slice(9, 13)
         self._ifault = len(self.columns) - 2
         self._thread = threading.Thread(target=self._run, name="avis-recorder", daemon=True)
-        self._thread.start()
+        if start:
+            self._thread.start()
+
+    def start(self) -> None:
+        """Start the writer thread (when constructed with ``start=False``)."""
+        if not self._thread.is_alive():
+            self._thread.start()
 
     # loop side -------------------------------------------------------------------------
     def push(self, tick: int, u: np.ndarray, y: np.ndarray, b: np.ndarray | None, e: np.ndarray,
@@ -215,6 +223,8 @@ class Recorder:
         """Write everything pushed so far, close the files, stop the thread (not the loop thread)."""
         self._stop.set()
         self._wake.set()
+        if not self._thread.is_alive() and self._thread.ident is None:
+            self._thread.start()  # never started: drain once and close
         self._thread.join(timeout_s)
 
     def status(self) -> dict:

@@ -63,7 +63,7 @@ class SupervisorSettings:
     growth_windows: int = 5
     growth_floor_fraction: float = 0.1
     twist_limit_m_per_s2: float = 0.5
-    twist_ratio: float = 0.8
+    twist_ratio: float = 0.4
     twist_time_constant_s: float = 0.05
     sensor_fallback: bool = False
     sensor_range_m_per_s2: float = 20.0

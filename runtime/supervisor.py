@@ -106,9 +106,12 @@ class Supervisor:
         self._range = s.range_fraction * s.sensor_range_m_per_s2
         self._sat_ticks_limit = max(1, int(round(s.saturation_time_s / self.period_s)))
         self._window_ticks = max(1, int(round(s.growth_window_s / self.period_s)))
-        # Peak-hold envelope decays with a time constant of 10 growth windows, so a steady
-        # oscillation holds it flat while a growing one raises it window after window.
-        self._env_decay = math.exp(-self.period_s / (10 * s.growth_window_s))
+        # Peak-hold envelope of the controller's force, decaying with a 1 s time constant: a
+        # steady oscillation (down to ~2 Hz) keeps it nearly flat between its peaks, a growing
+        # one raises it; the detector compares it with its value growth_windows windows ago.
+        self._env_decay = math.exp(-self.period_s / 1.0)
+        self._growth_ratio = s.growth_factor ** s.growth_windows
+        self._holdoff_ticks = max(1, int(round(0.25 / self.period_s)))
         self._twist_alpha = min(1.0, self.period_s / s.twist_time_constant_s)
         self._twist_limit2 = s.twist_limit_m_per_s2 ** 2
         self._twist_ratio2 = s.twist_ratio ** 2
@@ -130,8 +133,8 @@ class Supervisor:
         self._have_prev = False
         self._sat_ticks = 0
         self._env = 0.0
-        self._env_prev = 0.0
-        self._grow = 0
+        self._env_hist: deque[float] = deque(maxlen=self.settings.growth_windows + 1)
+        self._holdoff = self._holdoff_ticks
         self._window_left = self._window_ticks
         self._twist2 = 0.0
         self._rigid2 = 0.0
@@ -239,21 +242,27 @@ class Supervisor:
                                     f"({self.settings.range_fraction:g} of its range)")
         return "sensor_frozen", f"sensor {ch + 1} repeated {v!r} for {int(self._repeats[ch]) + 1} readings"
 
-    def check_command(self, request_peak_N: float, saturated: bool, force_limit_N: float,
+    def hold_off(self) -> None:
+        """Something changed on purpose (mode, payload, excitation): the force may rise quickly
+        for a moment, so the growth detector waits 0.25 s (saturation is still checked)."""
+        self._holdoff = self._holdoff_ticks
+        self._env_hist.clear()
+
+    def check_command(self, ctrl_peak_N: float, saturated: bool, force_limit_N: float,
                       tick: int, t_s: float) -> bool:
-        """Check the controller's request of this tick (before limiting); False when tripped.
+        """Check this tick's command (before limiting); False when tripped.
 
         Parameters
         ----------
-        request_peak_N : float
-            Largest |force| the controller asked for [N].
+        ctrl_peak_N : float
+            Largest |force| the controller asked for [N] (without injected excitation).
         saturated : bool
-            The request exceeded the force limit.
+            The total request (controller + excitation) exceeded the force limit.
         force_limit_N : float
         """
         s = self.settings
-        if not request_peak_N < math.inf:
-            self.trip("controller_nonfinite", f"controller output is {request_peak_N}", tick, t_s)
+        if not ctrl_peak_N < math.inf:
+            self.trip("controller_nonfinite", f"controller output is {ctrl_peak_N}", tick, t_s)
             return False
         if saturated:
             self._sat_ticks += 1
@@ -264,20 +273,21 @@ class Supervisor:
         else:
             self._sat_ticks = 0
         env = self._env * self._env_decay
-        self._env = env = request_peak_N if request_peak_N > env else env
+        self._env = env = ctrl_peak_N if ctrl_peak_N > env else env
+        if self._holdoff > 0:
+            self._holdoff -= 1
+            return True
         self._window_left -= 1
         if self._window_left <= 0:
             self._window_left = self._window_ticks
-            if env > s.growth_floor_fraction * force_limit_N and env > s.growth_factor * self._env_prev:
-                self._grow += 1
-                if self._grow >= s.growth_windows:
-                    self.trip("oscillation", f"force envelope grew by more than x{s.growth_factor:g} in each of "
-                              f"{self._grow} windows of {s.growth_window_s * 1e3:g} ms (now {env:.3g} N): "
-                              f"the loop is unstable", tick, t_s)
-                    return False
-            else:
-                self._grow = 0
-            self._env_prev = env
+            hist = self._env_hist
+            if len(hist) == hist.maxlen and env > s.growth_floor_fraction * force_limit_N \
+                    and env > self._growth_ratio * hist[0]:
+                self.trip("oscillation", f"controller force envelope grew x{env / max(hist[0], 1e-12):.2g} in "
+                          f"{s.growth_windows * s.growth_window_s * 1e3:g} ms to {env:.3g} N: the loop is unstable",
+                          tick, t_s)
+                return False
+            hist.append(env)
         return True
 
     def status(self) -> dict:

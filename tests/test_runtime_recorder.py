@@ -1,0 +1,81 @@
+"""The recorder: interchange format, segments, rotation, overflow, and the session reader."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from avis.runtime.recorder import Recorder, join_session, read_session, session_columns, session_files
+
+RATE = 2000.0
+
+
+def _push(rec, start, n, value=0.0):
+    z = np.zeros(4)
+    for k in range(start, start + n):
+        rec.push(k, z + value + k * 1e-3, z + 2 * k * 1e-3, z, z, 0.0, k)
+
+
+def test_segments_have_truthful_sidecars_and_join_back_in_order(tmp_path):
+    rec = Recorder(tmp_path, RATE, True, {"mode": "open_loop", "payload": "default"}, prefix="s")
+    _push(rec, 0, 300)
+    rec.new_segment({"mode": "closed_loop", "controller": "loop_shaping", "payload": "default"})
+    _push(rec, 300, 500)
+    rec.close()
+    segs = read_session(tmp_path)
+    assert [s.meta["mode"] for s in segs] == ["open_loop", "closed_loop"]
+    assert segs[1].meta["controller"] == "loop_shaping" and segs[1].meta["start_tick"] == 300
+    assert segs[1].t[0] == 0.0 and abs(segs[1].meta["start_time_s"] - 0.15) < 1e-12
+    assert list(segs[0].columns) == session_columns(True)
+    t, cols = join_session(segs)
+    assert np.allclose(t, np.arange(800) / RATE) and np.allclose(cols["u1"], np.arange(800) * 1e-3)
+    assert np.array_equal(cols["seq"], np.arange(800))
+
+
+def test_rotation_by_size_keeps_every_row(tmp_path):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="r", rotate_bytes=20_000, flush_s=0.05)
+    for i in range(10):
+        _push(rec, i * 200, 200)
+        deadline = time.monotonic() + 5
+        while rec.pending_rows and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.06)  # let the writer's flush cycle see the size (no timing asserted)
+    rec.close()
+    segs = read_session(tmp_path)
+    assert len(segs) >= 3
+    t, cols = join_session(segs)
+    assert len(t) == 2000 and np.allclose(np.diff(t), 1 / RATE)
+    assert "continued after size rotation" in segs[-1].meta["notes"]
+
+
+def test_a_full_ring_drops_rows_counts_them_and_starts_a_new_valid_file(tmp_path):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="o", buffer_s=0.032, start=False)  # 64 rows
+    _push(rec, 0, 64)  # the writer is not running: the ring fills up
+    _push(rec, 64, 10)  # ... and these are dropped, never blocking the caller
+    assert rec.dropped_rows == 10
+    rec.start()
+    deadline = time.monotonic() + 10
+    while rec.pending_rows and time.monotonic() < deadline:
+        time.sleep(0.01)
+    _push(rec, 74, 5)
+    rec.close()
+    segs = read_session(tmp_path)  # strict reader: no file has a time gap inside
+    assert rec.rows_written == 69 and len(segs) == 2
+    assert "ring overflowed: 10 rows dropped" in segs[1].meta["notes"] and segs[1].meta["start_tick"] == 74
+    t, _ = join_session(segs)
+    assert np.allclose(t[[0, 63, 64]], np.array([0, 63, 74]) / RATE)
+
+
+def test_data_reach_the_file_before_close(tmp_path):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="f", flush_s=0.1)
+    _push(rec, 0, 100)
+    path = None
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        files = session_files(tmp_path)
+        if files and files[0].read_text().count("\n") == 101:
+            path = files[0]
+            break
+        time.sleep(0.02)
+    assert path is not None  # flushed by the writer thread, not by close()
+    rec.close()
