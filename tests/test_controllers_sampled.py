@@ -195,3 +195,43 @@ def test_plate_twist_mode_cannot_destabilize_loop_shaping(twist_filter, stable):
     plant = zoh_plant(control.ss(m.A, m.B[:, IN_F], m.C_y, m.D_y[:, IN_F]), RATE)
     rho = np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(plant, d.A, d.B, d.C, d.D))))
     assert (rho < 1.0) == stable
+
+
+@pytest.mark.parametrize("name, f_hz", [("loop_shaping", 9.0), ("lqg", 7.0)])
+def test_analysis_agrees_with_the_simulated_plant_in_closed_loop(name, f_hz):
+    """The step object in closed loop with avis.drivers.sim's plant (its own timing: boxcar ADC,
+    force held from the tick it is computed) shows the transmissibility the analysis predicts.
+
+    The analysis assumes half a sample more lag (point sample + one full sample of delay), so
+    it is the conservative one; at these frequencies that is worth a few tenths of a dB.
+    """
+    import dataclasses
+
+    from avis.drivers.sim.plant import SimulatedPlant
+    from avis.drivers.sim.settings import FloorSettings, SimSettings
+    from avis.plant import build_matrices
+
+    cfg = load_payload(None)
+    s = SimSettings.from_config(cfg)
+    s = dataclasses.replace(s, floor=FloorSettings(kind="sine", frequency_hz=f_hz, level_m_per_s2_rms=0.01),
+                            quantize=False, noise_m_per_s2_rms=0.0)
+    plant = SimulatedPlant(cfg, RATE, s, seed=1)
+    ctrl = _designs().make(name)
+    n = int(5 * RATE)
+    Y, B = np.zeros((n, 4)), np.zeros((n, 4))
+    y = plant.accel_m_per_s2.copy()
+    for k in range(n):
+        y, b = plant.step(ctrl.step(y).copy())
+        Y[k], B[k] = y, b
+        y = y.copy()
+    t = np.arange(n) / RATE
+    keep = t > 2.5
+    X = np.column_stack([np.sin(2 * np.pi * f_hz * t[keep]), np.cos(2 * np.pi * f_hz * t[keep])])
+    heave = Y[keep] @ np.linalg.pinv(build_matrices(cfg.table).T_actuator)[0]
+    cz, *_ = np.linalg.lstsq(X, heave, rcond=None)
+    cb, *_ = np.linalg.lstsq(X, B[keep].mean(axis=1), rcond=None)
+    sim = complex(*cz) / complex(*cb)
+    d = _designs()[name]
+    ana = analyze_loop(cfg.table, RATE, d.A, d.B, d.C, d.D, freqs_hz=np.array([f_hz, 2 * f_hz])).transmissibility[0]
+    assert abs(20 * np.log10(abs(sim) / abs(ana))) < 0.5
+    assert abs(np.degrees(np.angle(sim / ana))) < 3.0
