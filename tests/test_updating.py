@@ -240,3 +240,24 @@ def test_both_sensor_samplings_are_identified(sensor):
     assert wrong.chi2_after > 2 * right.chi2_after
     with pytest.raises(ValueError, match="sensor sampling"):
         update_parameters(frf, SEED_UPDATED, sensor="sigma")
+
+
+def test_sampled_frf_of_a_double_integrator_both_paths():
+    """x'' = u has a defective A (Jordan block): the expm path; a slightly damped one the modal
+    path. Point sampling of x gives the textbook ZOH result T^2 (z + 1) / (2 (z - 1)^2)."""
+    from avis.tools.updating import sampled_frf
+
+    T, f = 0.01, np.array([0.5, 3.0, 20.0])
+    z = np.exp(2j * np.pi * f * T)
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    C = np.array([[1.0, 0.0]])
+    D = np.zeros((1, 1))
+    exact = T**2 * (z + 1) / (2 * (z - 1) ** 2)
+    np.testing.assert_allclose(sampled_frf(A, B, C, D, f, 1 / T, "point")[:, 0, 0], exact, rtol=1e-9)
+    A2 = np.array([[0.0, 1.0], [-1e-6, -1e-6]])  # diagonalizable, nearly the same system
+    np.testing.assert_allclose(sampled_frf(A2, B, C, D, f, 1 / T, "point")[:, 0, 0], exact, rtol=1e-4)
+    # Averaging x over the interval: the mean of the ramp/parabola, one sample later.
+    avg = sampled_frf(A, B, C, D, f, 1 / T, "average")[:, 0, 0]
+    avg2 = sampled_frf(A2, B, C, D, f, 1 / T, "average")[:, 0, 0]
+    np.testing.assert_allclose(avg2, avg, rtol=1e-4)

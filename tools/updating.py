@@ -333,23 +333,40 @@ def sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, freq
         raise ValueError(f"unknown sensor sampling {sensor!r}; known: {', '.join(SENSOR_SAMPLING)}")
     f = np.asarray(freqs_hz, float)
     T = 1.0 / sample_rate_hz
+    z = np.exp(2j * np.pi * f * T)
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) < 1e10:
+        # Modal form (A = V diag(lam) V^-1): Phi = V e^{lam T} V^-1, Gamma = V g1 V^-1 B,
+        # Phi1 = V g1 V^-1, Gamma1 = V g2 V^-1 B with g1 = (e^{lam T} - 1) / lam and
+        # g2 = (e^{lam T} - 1 - lam T) / lam^2 (series near lam = 0). One 6x6 eigenproblem
+        # instead of a matrix exponential per call: the fit evaluates this many times.
+        x = lam * T
+        small = np.abs(x) < 1e-4
+        xs = np.where(small, 1.0, x)
+        e = np.exp(x)
+        g1 = np.where(small, T * (1 + x / 2 + x**2 / 6), T * np.expm1(xs) / xs)
+        g2 = np.where(small, T**2 * (0.5 + x / 6 + x**2 / 24), T**2 * (np.expm1(xs) - xs) / xs**2)
+        Bm = np.linalg.solve(V, B)
+        Cm = C @ V
+        res = 1.0 / (z[:, None] - e[None, :])
+        if sensor == "point":
+            H = np.einsum("ik,fk,kj->fij", Cm, res * g1, Bm)
+            return H + D[None, :, :] / z[:, None, None]
+        H = np.einsum("ik,fk,kj->fij", Cm, res * g1**2 / T, Bm) + (Cm @ (g2[:, None] * Bm) / T + D)[None]
+        return H / z[:, None, None]
     n, m = A.shape[0], B.shape[1]
-    # One matrix exponential gives Phi, Gamma and their integrals: states [x, u, xi] with
-    # u' = 0 (held) and xi' = x.
+    # Defective A: one matrix exponential gives Phi, Gamma and their integrals (states
+    # [x, u, xi] with u' = 0, held, and xi' = x).
     F = np.zeros((2 * n + m, 2 * n + m))
     F[:n, :n], F[:n, n:n + m], F[n + m:, :n] = A, B, np.eye(n)
     E = scipy.linalg.expm(F * T)
     Phi, Gam = E[:n, :n], E[:n, n:n + m]
     Phi1, Gam1 = E[n + m:, :n], E[n + m:, n:n + m]
-    lam, V = np.linalg.eig(Phi)
-    VinvG = np.linalg.solve(V, Gam)
-    z = np.exp(2j * np.pi * f * T)
-    res = 1.0 / (z[:, None] - lam[None, :])
+    # Phi is defective too: a batched solve per line instead of its eigenbasis.
+    X = np.linalg.solve(z[:, None, None] * np.eye(n) - Phi[None], np.broadcast_to(Gam.astype(complex), (z.size, n, m)))
     if sensor == "point":
-        H = np.einsum("ik,fk,kj->fij", C @ V, res, VinvG)
-        return H + D[None, :, :] / z[:, None, None]
-    H = np.einsum("ik,fk,kj->fij", C @ Phi1 @ V / T, res, VinvG) + (C @ Gam1 / T + D)[None, :, :]
-    return H / z[:, None, None]
+        return C @ X + D[None, :, :] / z[:, None, None]
+    return (C @ Phi1 @ X / T + (C @ Gam1 / T + D)[None, :, :]) / z[:, None, None]
 
 
 def table_frf(p: TableParameters, freqs_hz: np.ndarray, output_kind: str = "actuator_accel",
