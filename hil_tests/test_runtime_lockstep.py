@@ -142,3 +142,40 @@ def test_unstable_controller_is_caught_before_the_actuators_saturate_for_50_ms(t
     longest_s = (runs.max() if runs.size else 0) * DT
     assert longest_s < 0.05, longest_s
     assert np.all(u[-100:] == 0.0)
+
+
+def test_excitation_on_top_of_the_controller_is_recorded_and_identifies_the_plant(tmp_path):
+    from avis.plant import force_response
+    from avis.tools.frf import estimate_frf
+
+    loop, _ = lockstep(tmp_path)
+    loop.set_mode("loop_shaping")
+    loop.run_for(0.5)
+    from avis.runtime.excitation import ExcitationSpec
+
+    # independent random on all four (a zippered multisine excites one actuator per line, so the
+    # MIMO H1 needs the random kind)
+    loop.start_excitation(ExcitationSpec(kind="random", channels=(1, 2, 3, 4), level_N=1.0, f_lo_hz=5.0,
+                                         f_hi_hz=150.0, period_s=16.0, seed=4))
+    loop.run_for(8.0)
+    loop.recorder.close()
+    segs = read_session(tmp_path)
+    seg = [s for s in segs if s.meta["excitation"]][-1]
+    assert seg.meta["mode"] == "closed_loop" and seg.meta["excitation"] == ["e1", "e2", "e3", "e4"]
+    keep = seg.t >= 0.5
+    u, y, e = (seg.signals(p)[keep] for p in ("u", "y", "e"))
+    assert np.abs(u - e).max() > 0.01  # the controller really acts on top of the excitation
+    # closed-loop identification with the injected excitation as reference: the plant's G_sys
+    est = estimate_frf(u, y, RATE, references=e, nperseg=2000)
+    model = force_response(load_payload().table, est.freqs_hz, "actuator_accel")
+    sel = (est.freqs_hz >= 20) & (est.freqs_hz <= 100)
+    ratio_db = 20 * np.log10(np.abs(est.H[sel, 0, 0]) / np.abs(model[sel, 0, 0]))
+    assert np.median(np.abs(ratio_db)) < 1.5, ratio_db
+
+
+def test_pole_placement_mode_runs_the_seed_observer_design(tmp_path):
+    loop, _ = lockstep(tmp_path, record=False)
+    loop.set_mode("pole_placement")
+    loop.run_for(3.0)
+    assert loop.mode == "pole_placement" and loop.supervisor.fault is None
+    assert loop.ctrl.name == "observer"

@@ -88,15 +88,18 @@ def run(args: argparse.Namespace) -> int:
                 log.error("SIGHUP: reload rejected, nothing changed: %s", exc)
         threading.Thread(target=work, name="avis-reload", daemon=True).start()
 
-    signal.signal(signal.SIGTERM, on_term)
-    signal.signal(signal.SIGINT, on_term)
-    signal.signal(signal.SIGHUP, on_hup)
+    previous = {s: signal.signal(s, h) for s, h in
+                ((signal.SIGTERM, on_term), (signal.SIGINT, on_term), (signal.SIGHUP, on_hup))}
     try:
-        daemon.start()
-    except (ConfigError, SwapError, DriverError, SocketInUse, OSError, ValueError) as exc:
-        return fail(str(exc))
-    daemon.wait()
-    status = daemon.close()
+        try:
+            daemon.start()
+        except (ConfigError, SwapError, DriverError, SocketInUse, OSError, ValueError) as exc:
+            return fail(str(exc))
+        daemon.wait()
+        status = daemon.close()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
     loop = daemon.loop
     log.info("stopped after %d ticks (%s); exit %d", loop.tick if loop else 0,
              (loop.exit_reason if loop else None) or daemon.loop_error, status)

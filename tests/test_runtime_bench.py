@@ -1,0 +1,57 @@
+"""Benchmarks (pytest-benchmark; run with ``--benchmark-enable``): the cost of one full tick
+(read -> supervise -> control -> limit -> write -> record) with the simulated plant, and the
+lockstep speed as a multiple of real time. Targets: tick <= 20 us median, lockstep >= 50x at
+2 kHz. No timing is asserted; the numbers are reported."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from avis.config import load_payload
+from avis.drivers.sim.driver import SimDriver
+from avis.runtime.bundle import prepare_bundle
+from avis.runtime.clock import SimClock
+from avis.runtime.loop import ControlLoop
+from avis.runtime.recorder import Recorder
+from avis.runtime.settings import runtime_settings
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    cfg = load_payload()
+    return cfg, prepare_bundle(cfg, runtime_settings(cfg).rate_hz)
+
+
+def _loop(bundle, tmp_path, record: bool, mode: str = "loop_shaping"):
+    cfg, b = bundle
+    rs = runtime_settings(cfg)
+    drv = SimDriver(cfg, rs.rate_hz, seed=3)
+    drv.activate()
+    rec = Recorder(tmp_path, rs.rate_hz, True, {}, prefix="bench") if record else None
+    loop = ControlLoop(drv, b, rs, SimClock(), rec)
+    loop.set_mode(mode)
+    loop.run(200)
+    return loop
+
+
+@pytest.mark.parametrize("mode", ["loop_shaping", "observer"])
+def test_bench_full_tick_with_sim_driver(benchmark, bundle, tmp_path, mode):
+    loop = _loop(bundle, tmp_path, record=True, mode=mode)
+    benchmark.extra_info["target_us"] = 20.0
+    benchmark(loop._tick)
+    assert loop.supervisor.fault is None and loop.mode == mode
+    if loop.recorder is not None:
+        loop.recorder.close()
+
+
+def test_bench_lockstep_speed(benchmark, bundle, tmp_path):
+    loop = _loop(bundle, tmp_path, record=True)
+    ticks = 2000  # one simulated second at 2 kHz per round
+    benchmark.pedantic(loop.run, args=(ticks,), rounds=3, iterations=1)
+    stats = getattr(benchmark, "stats", None)
+    if stats is not None and stats.stats.median:
+        benchmark.extra_info["realtime_factor"] = (ticks / 2000.0) / stats.stats.median
+    benchmark.extra_info["target_realtime_factor"] = 50.0
+    assert loop.supervisor.fault is None
+    assert np.all(np.isfinite(loop.limiter.out))
+    loop.recorder.close()
