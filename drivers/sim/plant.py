@@ -36,11 +36,13 @@ from .settings import SimSettings
 BLOCK = 4096  # samples of floor and noise generated at once
 
 
-def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve a 3x3 (Cramer's rule, 5x faster than numpy.linalg.solve at this size) or larger system."""
-    if A.shape[0] != 3:
-        return np.linalg.solve(A, b)
-    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = A.tolist()
+def _solve(A_flat: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve A x = b for A given row-major flat: Cramer's rule for 3x3 (5x faster than
+    numpy.linalg.solve at this size), numpy for larger systems."""
+    if A_flat.shape[0] != 9:
+        k = int(round(np.sqrt(A_flat.shape[0])))
+        return np.linalg.solve(A_flat.reshape(k, k), b)
+    a11, a12, a13, a21, a22, a23, a31, a32, a33 = A_flat.tolist()
     b1, b2, b3 = b.tolist()
     c11, c12, c13 = a22 * a33 - a23 * a32, a23 * a31 - a21 * a33, a21 * a32 - a22 * a31
     det = a11 * c11 + a12 * c12 + a13 * c13
@@ -197,7 +199,9 @@ class SimulatedPlant:
                 U = C_act @ P
                 LL = np.vstack([Lj, C_act @ Lj])  # -> [x_lin; s_lin]
                 PU = np.vstack([P, U])
-                self._subs.append((LL, PU, U))
+                # Tt diag(w') U = sum_c w'_c outer(Tt[:, c], U[c]): one dot product per step.
+                O = np.einsum("kc,cl->ckl", Tt, U).reshape(len(chans), nq * nq)
+                self._subs.append((LL, PU, U, O))
                 h_min = min(h_min, (b1 - b0) * self.period_s)
         if fric:
             vs = fric[0].stick_velocity_m_per_s
@@ -207,14 +211,16 @@ class SimulatedPlant:
                 1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
         self._C_act = C_act
         self._sig = np.zeros(len(chans))
-        self._w = np.zeros(len(chans))
         self._r = np.zeros(len(chans))
-        self._eye_q = np.eye(nq)
+        self._eye_q = np.eye(nq).ravel()
+        self._m_nl = len(chans)
+        self._last = None
         self._M1 = np.zeros(n + len(chans))
         self._s8 = np.zeros(8)
 
-    def _forces(self, sig: np.ndarray) -> tuple[list[float], list[float]]:
-        """Nonlinear point forces on the plate and their derivatives w.r.t. the signals."""
+    def _forces(self, sig: np.ndarray) -> np.ndarray:
+        """Nonlinear point forces on the plate and their derivatives w.r.t. the signals,
+        stacked [w (m), w' (m)] (plain Python on m <= 8 values beats numpy's call overhead)."""
         vals = sig.tolist()
         w: list[float] = []
         dw: list[float] = []
@@ -229,7 +235,16 @@ class SimulatedPlant:
                 r = math.sqrt(r2)
                 w.append(-fc * v / r)
                 dw.append(-fc * vs2 / (r2 * r))
-        return w, dw
+        return np.array(w + dw)
+
+    @property
+    def _w(self) -> np.ndarray:
+        """The nonlinear point forces that acted at the end of the last step [N] (cubic spring
+        forces, then friction forces, of the effects switched on)."""
+        if self._last is None:
+            return np.zeros(self._m_nl)
+        r, dw, U, g = self._last
+        return r + dw * (U @ g)
 
     # -- running ----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -241,7 +256,7 @@ class SimulatedPlant:
         self._v[:] = 0.0
         self._ring[:] = 0.0
         if self._nl:
-            self._w[:] = 0.0
+            self._last = None
             self._sig[:] = 0.0
         self.n = 0
         self._refill()
@@ -322,23 +337,23 @@ class SimulatedPlant:
         return self.accel_m_per_s2, self.base_accel_m_per_s2
 
     def _step_nonlinear(self) -> None:
-        v, n = self._v, self._n_x
-        sig, r, M1, Tt = self._sig, self._r, self._M1, self._Tt
-        for LL, PU, U in self._subs:
-            w0, dw0 = self._forces(sig)
-            w, dw = np.array(w0), np.array(dw0)
+        v, n, m = self._v, self._n_x, self._m_nl
+        sig, r, M1, Tt, eye = self._sig, self._r, self._M1, self._Tt, self._eye_q
+        for LL, PU, U, O in self._subs:
+            wd = self._forces(sig)
+            w, dw = wd[:m], wd[m:]
             np.dot(LL, v, out=M1)  # [x_lin; s_lin]: the linear step, nonlinear forces off
             # Linearly implicit: w_new = w(s) + w'(s) (s_new - s), s_new = s_lin + U g,
             # g = Tt w_new  =>  (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)).
             np.subtract(M1[n:], sig, out=r)
             r *= dw
             r += w
-            g = _solve(self._eye_q - (Tt * dw) @ U, Tt @ r)
-            M1 += PU @ g
+            g = _solve(eye - np.dot(dw, O), np.dot(Tt, r))
+            M1 += np.dot(PU, g)
             v[:n] = M1[:n]
             sig[:] = M1[n:]
-        self._w = r + dw * (U @ g)  # the point forces that acted at the end of the step
-        s8 = self._S8 @ v[:n]
+        self._last = (r.copy(), dw, U, g)
+        s8 = np.dot(self._S8, v[:n])
         np.subtract(s8, self._s8, out=self._o8)
         self._o8 *= self.rate_hz
         self._s8 = s8
