@@ -162,8 +162,8 @@ class Designs:
 
 
 def _finish(name: str, p: TableParameters, rate_hz: float, mask: np.ndarray, A, B, C, D, B_w, details,
-            freqs: np.ndarray, plant) -> ControllerDesign:
-    a = analyze_loop(p, rate_hz, A, B, C, D, freqs_hz=freqs, plant=plant)
+            freqs: np.ndarray, plant, noise: float) -> ControllerDesign:
+    a = analyze_loop(p, rate_hz, A, B, C, D, freqs_hz=freqs, plant=plant, sensor_noise_m_per_s2_rms=noise)
     return ControllerDesign(name, rate_hz, mask, A, B, C, D, B_w, a, checks_for(name, a), details)
 
 
@@ -189,7 +189,7 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
         try:
             ls: LoopShapingDesign = design_loop_shaping(p, specs.loop_shaping, rate_hz, mask)
             out["loop_shaping"] = _finish("loop_shaping", p, rate_hz, mask, ls.A, ls.B, ls.C, ls.D, ls.B_w, ls,
-                                          freqs, plant)
+                                          freqs, plant, specs.sensor_noise_m_per_s2_rms)
         except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
             out["loop_shaping"] = _failed("loop_shaping", rate_hz, mask, exc)
         for name, build in (("observer", lambda: design_observer(p, specs.observer, rate_hz, mask)),
@@ -197,7 +197,8 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
                                                        mask))):
             try:
                 od: ObserverDesign = build()
-                out[name] = _finish(name, p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant)
+                out[name] = _finish(name, p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant,
+                                    specs.sensor_noise_m_per_s2_rms)
             except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
                 out[name] = _failed(name, rate_hz, mask, exc)
     passive = next((d.analysis.passive for d in out.values() if d.analysis is not None), None)

@@ -23,12 +23,13 @@ Everything here is computed on that loop:
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
 import control
 import numpy as np
-from scipy import optimize
+from scipy import linalg, optimize
 
 from avis.plant import TableParameters, base_response, db, force_response, state_space, transmissibility
 
@@ -108,6 +109,8 @@ class LoopAnalysis:
     passive: np.ndarray = field(repr=False)
     rate_hz: float = 2000.0
     loop_gain: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 4), complex))
+    noise_force_N_rms: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    sensor_noise_m_per_s2_rms: float = 1.0e-4
 
     @property
     def peak_db(self) -> float:
@@ -153,6 +156,8 @@ class LoopAnalysis:
                      "at_hz": self.min_return_difference_hz,
                      "simultaneous_gain_margin_db": list(self.mimo_gain_margin_db),
                      "simultaneous_phase_margin_deg": self.mimo_phase_margin_deg},
+            "sensor_noise": {"accel_m_per_s2_rms": self.sensor_noise_m_per_s2_rms,
+                             "force_N_rms": self.noise_force_N_rms},
             "transmissibility": {
                 "peak_db": self.peak_db, "peak_hz": self.peak_hz,
                 **{f"at_{int(f)}hz_db": self.at_db(f) for f in REPORT_FREQS_HZ},
@@ -195,6 +200,29 @@ def _freq_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, z
     M = z[:, None, None] * np.eye(n) - A
     X = np.linalg.solve(M, np.broadcast_to(B, (len(z),) + B.shape).astype(complex))
     return C @ X + D
+
+
+def sensor_noise_force_rms(plant: DiscretePlant, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+                           noise_m_per_s2_rms: float) -> np.ndarray:
+    """RMS force [N] per actuator that white sensor noise of this rms per sample causes.
+
+    Stationary covariance of the sampled loop driven by independent noise on the four
+    readings (discrete Lyapunov equation); what the amplifiers must pass even on a still floor.
+    Inf if the loop is unstable.
+    """
+    Acl = closed_loop_matrix(plant, A, B, C, D)
+    if np.max(np.abs(np.linalg.eigvals(Acl))) >= 1.0:
+        return np.full(4, np.inf)
+    n, nk = plant.Ad.shape[0], A.shape[0]
+    Bn = np.vstack([np.zeros((n, 4)), D, B])                    # noise enters like the readings
+    Cv = np.hstack([D @ plant.C, D @ plant.D, C])                # v = C s + D (C_p x + D_p w + noise)
+    with warnings.catch_warnings():
+        # Poles very near the unit circle make the covariance large and scipy say so; the
+        # figure is then large, which is the information.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        P = linalg.solve_discrete_lyapunov(Acl, Bn @ Bn.T)
+    var = np.diag(Cv @ P @ Cv.T + D @ D.T) * noise_m_per_s2_rms**2
+    return np.sqrt(np.maximum(var, 0.0))
 
 
 def closed_loop_matrix(plant: DiscretePlant, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> np.ndarray:
@@ -264,7 +292,8 @@ def siso_margins(L: Callable[[np.ndarray], np.ndarray], freqs_hz: np.ndarray,
 
 
 def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
-                 freqs_hz: np.ndarray | None = None, plant: DiscretePlant | None = None) -> LoopAnalysis:
+                 freqs_hz: np.ndarray | None = None, plant: DiscretePlant | None = None,
+                 sensor_noise_m_per_s2_rms: float = 1.0e-4) -> LoopAnalysis:
     """Analyse a discrete controller s+ = A s + B y, v = C s + D y on the sampled table loop.
 
     Parameters
@@ -280,6 +309,8 @@ def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarra
     plant : DiscretePlant, optional
         The loop's plant for poles and margins (default: ``p``'s ZOH model). The
         transmissibility is always that of the rigid table ``p``.
+    sensor_noise_m_per_s2_rms : float
+        Accelerometer noise per sample for the force-noise figure.
     """
     A, B, C, D = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (A, B, C, D))
     if A.size == 0:
@@ -319,7 +350,9 @@ def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarra
     W = (KPd @ Y[:, :, None])[:, :, 0]
     H0 = (1 - np.exp(-1j * w * T)) / (1j * w * T)
     Tcl = G_zd + np.einsum("fi,fi->f", G_zu, W) * H0
-    return LoopAnalysis(poles, rho, rho < 1.0, lat, diag, float(sv[k]), float(f[k]), f, Tcl, G_zd, rate_hz, L_lat)
+    noise = sensor_noise_force_rms(plant, A, B, C, D, sensor_noise_m_per_s2_rms)
+    return LoopAnalysis(poles, rho, rho < 1.0, lat, diag, float(sv[k]), float(f[k]), f, Tcl, G_zd, rate_hz, L_lat,
+                        noise, sensor_noise_m_per_s2_rms)
 
 
 def _loop_at_a_time(M: np.ndarray, i: int) -> np.ndarray:

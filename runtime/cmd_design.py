@@ -106,6 +106,9 @@ def _print_text(r: dict) -> None:
         print(f"  MIMO: min sigma(I + L) = {mm['min_return_difference']:.3f} at {mm['at_hz']:.1f} Hz "
               f"-> all loops together tolerate gain {lo:+.1f}/{_fmt(hi, '+.1f')} dB or phase "
               f"+-{mm['simultaneous_phase_margin_deg']:.1f} deg")
+        sn = d["sensor_noise"]
+        print(f"  sensor noise {sn['accel_m_per_s2_rms']:.1e} m/s^2 rms -> force noise "
+              + " ".join(_fmt(v, ".3g") for v in sn["force_N_rms"]) + " N rms")
         if "design" in d and "structure" in d["design"]:
             s = d["design"]["structure"]
             print(f"  structure (eqs. 40-41): rank S = {s['controllability_rank']}/{s['n_states']} "

@@ -235,3 +235,28 @@ def test_analysis_agrees_with_the_simulated_plant_in_closed_loop(name, f_hz):
     ana = analyze_loop(cfg.table, RATE, d.A, d.B, d.C, d.D, freqs_hz=np.array([f_hz, 2 * f_hz])).transmissibility[0]
     assert abs(20 * np.log10(abs(sim) / abs(ana))) < 0.5
     assert abs(np.degrees(np.angle(sim / ana))) < 3.0
+
+
+@pytest.mark.parametrize("name", ["loop_shaping", "lqg"])
+def test_sensor_noise_force_matches_monte_carlo(name):
+    """The Lyapunov figure equals the rms force of the loop driven by random sensor noise."""
+    from avis.controllers.sampled import discrete_plant
+
+    d = _designs()[name]
+    sigma = d.analysis.sensor_noise_m_per_s2_rms
+    P = discrete_plant(load_payload(None).table, RATE)
+    ctrl = d.make()
+    rng = np.random.default_rng(7)
+    x, w = np.zeros(6), np.zeros(4)
+    n = 40000
+    V = np.zeros((n, 4))
+    for k in range(n):
+        y = P.C @ x + P.D @ w + sigma * rng.standard_normal(4)
+        v = ctrl.step(y).copy()
+        x = P.Ad @ x + P.Bd @ w
+        w = v
+        V[k] = v
+    rms = V[n // 4:].std(axis=0)
+    # The loop-shaping leak (0.2 Hz) correlates the force over seconds: compare the channels'
+    # mean power (the four channels are the same by symmetry), a steadier estimate.
+    assert np.sqrt(np.mean(rms**2)) == pytest.approx(np.sqrt(np.mean(d.analysis.noise_force_N_rms**2)), rel=0.08)
