@@ -85,6 +85,8 @@ def test_disable_and_non_finite_commands_give_zero_force():
         with pytest.raises(DriverOperationError, match="non-finite"):
             d.write(ActuatorCommand(np.array([1.0, np.nan, 0.0, 0.0])))
         np.testing.assert_array_equal(d._force, 0.0)
+        with pytest.raises(DriverOperationError, match="4 values"):
+            d.write(ActuatorCommand(np.ones(3)))
         for _ in range(3):
             assert np.isfinite(d.read().accel_m_per_s2).all()
 

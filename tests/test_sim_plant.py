@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.integrate
 import scipy.linalg
 import scipy.signal
 
@@ -37,9 +38,9 @@ def test_discretize_gives_zoh_and_exact_ramp():
     np.testing.assert_allclose(Phi, Ad, atol=1e-12)
     np.testing.assert_allclose(G0, Bd, atol=1e-12)
     # Gamma1: the response to a unit ramp input over the step, by fine quadrature.
-    taus = np.linspace(0, h, 2001)
+    taus = np.linspace(0, h, 201)
     vals = np.array([scipy.linalg.expm(mdl.A * (h - s)) @ mdl.B * (s / h) for s in taus])
-    np.testing.assert_allclose(G1, np.trapezoid(vals, taus, axis=0), atol=1e-10)
+    np.testing.assert_allclose(G1, scipy.integrate.simpson(vals, x=taus, axis=0), atol=1e-12)
 
 
 def test_sine_test_matches_exact_sampled_frf():
@@ -83,26 +84,31 @@ def test_h1_estimate_from_random_forcing_matches_plant():
     np.testing.assert_allclose(exact[:, 0, 1], exact[:, 1, 0], rtol=1e-9)
 
 
-def test_free_decay_matches_heave_mode_damping():
-    """Equal pulses on all four actuators excite only heave; its decay is the modal one."""
+@pytest.mark.parametrize("mode_name, pattern", [
+    ("heave", [1, 1, 1, 1]), ("pitch_x", [-1, -1, 1, 1]), ("roll_y", [1, -1, -1, 1])])
+def test_free_decay_matches_modal_frequency_and_damping(mode_name, pattern):
+    """A pulse in a rigid-body force pattern excites one mode (symmetric table); its free decay
+    has that mode's damped frequency and damping ratio (avis.plant.modes)."""
+    pattern = np.array(pattern, dtype=float)
     p = SimulatedPlant(CFG, RATE, QUIET)
     n = int(RATE * 3)
     u = np.zeros((n, 4))
-    u[:4] = 10.0
+    u[:4] = 10.0 * pattern
     y, _ = p.run(u)
-    heave = y[10:].mean(axis=1)
+    heave = y[10:] @ pattern / 4
     t = np.arange(len(heave)) / RATE
     peaks, _ = scipy.signal.find_peaks(heave)
     peaks = peaks[heave[peaks] > 1e-3 * heave.max()]
     tp, ap = t[peaks], heave[peaks]
     f_d = 1.0 / np.mean(np.diff(tp))
     sigma = -np.polyfit(tp, np.log(ap), 1)[0]  # envelope exp(-sigma t)
-    heave_mode = next(m for m in modes(CFG.table) if m.name == "heave")
-    assert f_d == pytest.approx(heave_mode.damped_hz, rel=2e-3)
+    mode = next(m for m in modes(CFG.table) if m.name == mode_name)
+    assert f_d == pytest.approx(mode.damped_hz, rel=2e-3)
     zeta = sigma / np.hypot(sigma, 2 * np.pi * f_d)
-    assert zeta == pytest.approx(heave_mode.damping_ratio, rel=1e-2)
-    # Pure heave: the tilt combinations stay at rounding level.
-    assert np.abs(y[10:, 0] - y[10:, 3]).max() < 1e-9 * np.abs(y).max() + 1e-15
+    assert zeta == pytest.approx(mode.damping_ratio, rel=1e-2)
+    # One mode only: the readings keep the force pattern's shape.
+    resid = y[10:] - np.outer(heave, pattern)
+    assert np.abs(resid).max() < 1e-9 * np.abs(y).max()
 
 
 def test_floor_transmissibility_matches_seed():

@@ -139,9 +139,14 @@ class SimDriver(Driver):
         if not command.enable:
             self._force[:] = 0.0
             return
+        f = command.force_N
+        if getattr(f, "shape", None) != (4,):
+            self._force[:] = 0.0
+            raise DriverOperationError(f"sim: force command must have 4 values, got {np.shape(f)} "
+                                       f"(seq {command.seq}); forces set to zero")
         # One dot product finds NaN and inf (sum of the forces); such a command is refused and
         # the actuators go to zero rather than letting it into the plant's state.
-        if not math.isfinite(float(np.dot(command.force_N, self._ones))):
+        if not math.isfinite(float(np.dot(f, self._ones))):
             self._force[:] = 0.0
             raise DriverOperationError(f"sim: non-finite force command {command.force_N!r} (seq {command.seq}); "
                                        "forces set to zero")
