@@ -252,6 +252,7 @@ def _details(det: Any) -> dict[str, Any]:
     if isinstance(det, ObserverDesign):
         zc, zo = np.asarray(det.controller_poles_z), np.asarray(det.observer_poles_z)
         return {"design": {"structure": det.structure.summary(),
+                           "structure_continuous": det.continuous_structure.summary(),
                            "controller_poles_z": {"re": zc.real, "im": zc.imag},
                            "observer_poles_z": {"re": zo.real, "im": zo.imag}}}
     return {}

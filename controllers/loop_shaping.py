@@ -26,7 +26,7 @@ import control
 import numpy as np
 from scipy import signal
 
-from avis.plant import TableParameters, build_matrices, state_space
+from avis.plant import TableParameters, build_matrices
 
 from .spec import LoopShapingSpec
 
@@ -178,8 +178,3 @@ def _antiwindup_gain(A: np.ndarray, C: np.ndarray, rate_hz: float, crossover_hz:
     f = crossover_hz * np.linspace(2.0, 5.0, n)
     poles = np.exp(-2 * np.pi * f / rate_hz)
     return control.place(A.T, C.T, poles).T[:, 0]
-
-
-def plant_diagonal(p: TableParameters) -> control.StateSpace:
-    """The continuous force -> collocated acceleration model G_sys (eq. 39) for margins plots."""
-    return state_space(p).to_control("actuator_accel", ("u",))

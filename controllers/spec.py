@@ -166,6 +166,11 @@ def check_specs(specs: ControllerSpecs, rate_hz: float, cfg: Any = None) -> Cont
                 key = f"{base}.observer_poles_z_re"
                 raise _err(cfg, key, f"pole {i} = {z:.4g} has |z| = {abs(z):.4g} >= 1: a discrete pole on or "
                                      f"outside the unit circle is unstable")
+        for i, z in enumerate(p):
+            mult = int(np.sum(np.abs(p - z) < 1e-9))
+            if mult > 3:
+                raise _err(cfg, f"{base}.observer_poles_z_re", f"pole {i} = {z:.4g} is repeated {mult} times; "
+                                                               f"multiplicity may not exceed rank C = 3 (seed 6.3.3)")
         if not _conjugate_closed(p):
             raise _err(cfg, f"{base}.observer_poles_z_im", "complex poles must come in conjugate pairs")
     lq = specs.lqg

@@ -107,6 +107,10 @@ class ObserverDesign:
     A, B, C_k, D_k, B_w : ndarray
         Fused realization for the step object.
     structure : Structure
+        Of the model the estimator runs at the loop rate (for LQG: table + floor, whose floor
+        states no force can move, so its controllability rank is 6 of 12 by construction).
+    continuous_structure : Structure
+        Of the continuous table model, eqs. (40)-(41) as the seed states them.
     """
 
     Ad: np.ndarray
@@ -125,6 +129,7 @@ class ObserverDesign:
     D_k: np.ndarray
     B_w: np.ndarray
     structure: Structure
+    continuous_structure: Structure
 
     @property
     def L(self) -> np.ndarray:
@@ -218,7 +223,15 @@ def design_observer(p: TableParameters, spec: ObserverSpec, rate_hz: float,
         raise DesignError(f"pole placement failed: {exc}", "controllers.observer") from None
     M = np.linalg.solve(Ad, L)
     A, B, Ck, Dk, B_w = realize(Ad, Bd, C, D, M, Kx @ Ad, Kx @ Bd, used)
-    return ObserverDesign(Ad, Bd, C, D, M, Kx @ Ad, Kx @ Bd, Kx, zc, zo, A, B, Ck, Dk, B_w, st)
+    return ObserverDesign(Ad, Bd, C, D, M, Kx @ Ad, Kx @ Bd, Kx, zc, zo, A, B, Ck, Dk, B_w, st,
+                          continuous_structure(p, used))
+
+
+def continuous_structure(p: TableParameters, used: np.ndarray) -> Structure:
+    """Eqs. (40)-(41) on the continuous model (35)-(36), as the seed states them."""
+    ss = state_space(p)
+    C, _ = ss.output("actuator_accel")
+    return structure(ss.A, ss.B_u, C[used])
 
 
 def floor_augmented(p: TableParameters, corner_hz: float) -> tuple[np.ndarray, ...]:
@@ -288,4 +301,5 @@ def design_lqg(p: TableParameters, spec: LqgSpec, rate_hz: float, sensor_noise_m
         raise DesignError(f"LQR design failed: {exc}", "controllers.lqg") from None
     K1, K2 = Ka[:, :n], Ka[:, n:]
     A, B, Ck, Dk, B_w = realize(Ad, Bd, C, D, M, K1, K2, used)
-    return ObserverDesign(Ad, Bd, C, D, M, K1, K2, None, np.asarray(Ec), np.asarray(Eo), A, B, Ck, Dk, B_w, st)
+    return ObserverDesign(Ad, Bd, C, D, M, K1, K2, None, np.asarray(Ec), np.asarray(Eo), A, B, Ck, Dk, B_w, st,
+                          continuous_structure(p, used))

@@ -110,10 +110,13 @@ def _print_text(r: dict) -> None:
         print(f"  sensor noise {sn['accel_m_per_s2_rms']:.1e} m/s^2 rms -> force noise "
               + " ".join(_fmt(v, ".3g") for v in sn["force_N_rms"]) + " N rms")
         if "design" in d and "structure" in d["design"]:
-            s = d["design"]["structure"]
-            print(f"  structure (eqs. 40-41): rank S = {s['controllability_rank']}/{s['n_states']} "
-                  f"(min sv {s['controllability_min_sv']:.2e}), rank P = {s['observability_rank']}/{s['n_states']} "
-                  f"(min sv {s['observability_min_sv']:.2e}), rank B = {s['rank_B']}")
+            for label, key in (("continuous table, eqs. 40-41", "structure_continuous"),
+                               ("estimator model at the loop rate", "structure")):
+                s = d["design"][key]
+                print(f"  {label}: rank S = {s['controllability_rank']}/{s['n_states']} "
+                      f"(min sv {s['controllability_min_sv']:.2e}), rank P = {s['observability_rank']}/"
+                      f"{s['n_states']} (min sv {s['observability_min_sv']:.2e}), rank B = {s['rank_B']}, "
+                      f"rank C = {s['rank_C']}")
         for f in d["failures"]:
             print(f"  FAILED: {f}")
 

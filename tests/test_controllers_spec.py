@@ -128,3 +128,20 @@ def test_any_spec_value_is_designed_or_refused_naming_the_key(section, data, rat
         assert exc.key is not None and exc.key.startswith("controllers.")
         return
     assert isinstance(specs, ControllerSpecs)
+
+
+def test_pole_multiplicity_beyond_rank_is_refused():
+    """Seed 6.3.3: a placed pole may not be repeated more often than rank C = 3."""
+    block = ("controllers:\n  observer:\n"
+             "    observer_poles_z_re: [0.9, 0.9, 0.9, 0.9, 0.8, 0.7]\n"
+             "    observer_poles_z_im: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n")
+    with pytest.raises(DesignError, match="multiplicity") as exc:
+        design_controllers(parse_payload(payload_with(block), "m.yaml"), rate_hz=2000.0)
+    assert exc.value.key == "controllers.observer.observer_poles_z_re"
+
+
+def test_zoh_discretization_also_meets_the_targets():
+    block = "controllers:\n  loop_shaping:\n    discretization: zoh\n"
+    ds = design_controllers(parse_payload(payload_with(block), "zoh.yaml"), rate_hz=2000.0)
+    assert ds["loop_shaping"].ok, ds["loop_shaping"].failures
+    assert ds["loop_shaping"].details.method == "zoh"
