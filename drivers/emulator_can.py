@@ -237,6 +237,7 @@ class SlcanTransport:
         self.emulator, self.port = emulator, port
         self._buffer = bytearray()
         self._stop = False
+        self._replug_at: float | None = None
         self.bad_lines = 0
 
     def service(self, timeout_s: float = 0.01) -> None:
@@ -267,7 +268,9 @@ class SlcanTransport:
             self.emulator.unplug_request = None
             self.port.unplug()
             self._buffer.clear()
-            time.sleep(req.seconds)
+            self._replug_at = time.monotonic() + req.seconds
+        if self._replug_at is not None and time.monotonic() >= self._replug_at:
+            self._replug_at = None
             self.port.plug()
 
     def _encode(self, m: can.Message) -> bytes:

@@ -104,6 +104,7 @@ class PtyTransport:
 
     def __init__(self, board: SerialBoardEmulator, port: PtyPort) -> None:
         self.board, self.port = board, port
+        self._replug_at: float | None = None
 
     def service(self, timeout_s: float = 0.02) -> None:
         data = self.port.read(timeout_s)
@@ -117,7 +118,9 @@ class PtyTransport:
             self.board.unplug_request = None
             self.port.unplug()
             self.board.decoder.reset()
-            time.sleep(req.seconds)
+            self._replug_at = time.monotonic() + req.seconds
+        if self._replug_at is not None and time.monotonic() >= self._replug_at:
+            self._replug_at = None
             self.port.plug()
 
 

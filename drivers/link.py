@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from .base import Driver, DriverInitializationError, DriverOperationError, LinkFault
+from .base import Driver, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault, SensorFrame
 
 
 @dataclass
@@ -148,3 +148,29 @@ class LinkDriver(Driver):
 
     def _heartbeat_due(self, tick: int) -> bool:
         return tick % self._hb_every == 0
+
+    def _lost_sample(self, faults: LinkFault, what: str) -> SensorFrame:
+        """No usable sample within the read timeout.
+
+        When the link delivered something that failed its checks (``faults`` not empty) the
+        supervisor must see why: the preallocated frame comes back with every channel invalid
+        and the flags set. When nothing at all arrived, :class:`DriverTimeoutError` is raised.
+        Either way the counters resynchronise on the next sample and ``seq`` counts this tick.
+        """
+        self.stats.timeouts += 1
+        self._expected = None
+        f = self._frame
+        f.seq = self._seq
+        self._seq += 1
+        f.t_s = f.seq / self.rate_hz
+        faults = faults | LinkFault.TIMEOUT | LinkFault.MISSING
+        self.last_faults = faults
+        if faults == LinkFault.TIMEOUT | LinkFault.MISSING:
+            raise DriverTimeoutError(f"{self.name}: {what} within {self.settings.read_timeout_s * 1e3:.1f} ms on "
+                                     f"{self.where} (sample {f.seq})")
+        f.valid[:] = False
+        f.accel_m_per_s2[:] = 0.0
+        if f.base_accel_m_per_s2 is not None:
+            f.base_accel_m_per_s2[:] = 0.0
+        f.link_faults = faults
+        return f

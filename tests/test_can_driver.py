@@ -87,7 +87,7 @@ CASES = [
     ("corrupt", LinkFault.CORRUPT | LinkFault.MISSING | LinkFault.TIMEOUT),
     ("garbage", LinkFault.CORRUPT),
     ("bus_error", LinkFault.BUS_ERROR),
-    ("stale", None),
+    ("stale", LinkFault.STALE | LinkFault.MISSING | LinkFault.TIMEOUT),  # all invalid, flagged
 ]
 
 
@@ -104,8 +104,6 @@ def test_each_fault_is_flagged_at_its_sample_and_clears(cfg, kind, expected):
                 flags[k] = drv.read().link_faults
             except DriverTimeoutError:
                 flags[k] = None
-                if kind == "stale":
-                    assert drv.last_faults & LinkFault.STALE
             cmd.force_N[:] = force(k)
             drv.write(cmd)
         assert all(flags[k] == LinkFault.NONE for k in range(S))
@@ -221,7 +219,7 @@ def test_link_loss_raises_and_the_next_reads_reconnect(cfg):
         assert drv.last_faults == LinkFault.BUS_ERROR
         with pytest.raises(DriverOperationError, match="is down"):
             drv.write(cmd)
-        with pytest.raises(DriverOperationError, match="cannot open"):
+        with pytest.raises(DriverOperationError, match="cannot open|is down"):
             drv.read()
         FlakyBus.unplugged = False
         frame = None

@@ -130,7 +130,10 @@ def test_driver_uses_nothing_that_fails_its_checks(msgs):
             frame = drv.read()
         except DriverTimeoutError:
             return
-        assert accepted, "a frame was produced although no valid frame was sent"
+        if not accepted:  # what arrived failed its checks: flagged, nothing usable
+            assert not frame.valid.any() and frame.link_faults & LinkFault.MISSING
+            assert frame.link_faults & (LinkFault.CORRUPT | LinkFault.BUS_ERROR | LinkFault.STALE | LinkFault.REORDERED)
+            return
         for ch in range(4):
             if frame.valid[ch]:
                 assert frame.accel_m_per_s2[ch] in accepted.get(("accel", ch), set())

@@ -79,10 +79,11 @@ def test_lockstep_matches_the_sim_driver(cfg, tmp_path):
 
 
 # kind -> what the driver reports at the affected sample: a flag set, or "timeout" (read raised)
+LOST = LinkFault.TIMEOUT | LinkFault.MISSING
 CASES = {
-    "drop": ("timeout", LinkFault.NONE),
-    "corrupt": ("timeout", LinkFault.CORRUPT),
-    "stale": ("timeout", LinkFault.STALE),
+    "drop": ("timeout", LinkFault.NONE),  # nothing arrived: DriverTimeoutError
+    "corrupt": (LOST | LinkFault.CORRUPT, None),  # something arrived and failed: a flagged, invalid frame
+    "stale": (LOST | LinkFault.STALE, None),
     "garbage": (LinkFault.CORRUPT, None),
 }
 
@@ -92,11 +93,13 @@ def test_each_fault_is_reported_at_its_sample_and_clears(cfg, tmp_path, kind):
     S = 40
     rig = Rig(cfg, tmp_path, [Fault(kind, S)], read_timeout_s=0.05)
     cmd = ActuatorCommand(np.zeros(4))
-    seen = {}
+    seen, lost_valid = {}, {}
     try:
         for k in range(S + 15):
             try:
-                seen[k] = rig.drv.read().link_faults
+                f = rig.drv.read()
+                seen[k] = f.link_faults
+                lost_valid[k] = f.valid.any()
             except DriverTimeoutError:
                 seen[k] = ("timeout", rig.drv.last_faults)
             rig.drv.write(cmd)
@@ -108,6 +111,8 @@ def test_each_fault_is_reported_at_its_sample_and_clears(cfg, tmp_path, kind):
         assert seen[S][0] == "timeout" and seen[S][1] & LinkFault.TIMEOUT and (seen[S][1] & extra) == extra
     else:
         assert seen[S] == expected
+        if expected & LinkFault.MISSING:
+            assert not lost_valid[S]
     assert all(seen[k] == LinkFault.NONE for k in range(S + 2, S + 15))
 
 

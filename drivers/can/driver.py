@@ -327,14 +327,7 @@ class CanDriver(LinkDriver):
                 if kind == "accel" and values[sig]:
                     valid[ch] = False
         if n_have == 0:
-            st.timeouts += 1
-            self._expected = None
-            self._seq += 1  # this tick's sample is lost; keep seq counting ticks
-            self.last_faults = faults | LinkFault.TIMEOUT | LinkFault.MISSING
-            raise DriverTimeoutError(
-                f"can: no sensor frame within {self.settings.read_timeout_s * 1e3:.1f} ms on "
-                f"{self.where} (after sample {self._seq - 1}; "
-                f"faults seen: {self.last_faults!r})")
+            return self._lost_sample(faults, "no sensor frame")
         if n_have < n_needed:
             faults |= LinkFault.TIMEOUT | LinkFault.MISSING
             st.timeouts += 1

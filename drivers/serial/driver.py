@@ -231,13 +231,7 @@ class SerialDriver(LinkDriver):
             st.crc_errors = self._decoder.crc_errors
             self._errors_seen = errors
         if fr is None:
-            st.timeouts += 1
-            self._expected = None
-            self._seq += 1
-            self.last_faults = faults | LinkFault.TIMEOUT | LinkFault.MISSING
-            raise DriverTimeoutError(
-                f"serial: no SENSOR frame within {self.settings.read_timeout_s * 1e3:.1f} ms on "
-                f"{self.where} (after sample {self._seq - 2}; faults seen: {self.last_faults!r})")
+            return self._lost_sample(faults, "no SENSOR frame")
         flags, accel, floor = p.decode_sensor(fr)
         f.accel_m_per_s2[:] = accel
         for ch in range(N_CHANNELS):
