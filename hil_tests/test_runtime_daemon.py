@@ -185,3 +185,30 @@ def test_systemd_ready_and_watchdog_only_while_ticking(daemon_factory, tmp_path)
         assert any("STOPPING=1" in g for g in got + rest)
     finally:
         sock.close()
+
+
+@pytest.mark.parametrize("kind", ["nan", "stale"])
+def test_daemon_catches_a_failing_sensor_within_5_ticks_and_ramps_to_zero(daemon_factory, tmp_path, kind):
+    at_s = 3.0
+    cfg = tmp_path / "faulty.yaml"
+    cfg.write_text((CONFIG / "default.yaml").read_text()
+                   + f"\nsimulation:\n  fault:\n    kind: {kind}\n    channel: 2\n    at_s: {at_s}\n")
+    d = daemon_factory(config=cfg)
+    assert d.request("mode", mode="loop_shaping")["ok"]
+    end = time.monotonic() + 60
+    while d.status()["fault"] is None and time.monotonic() < end:
+        time.sleep(0.05)
+    fault = d.status()["fault"]
+    assert fault is not None and fault["code"] in ("sensor_nonfinite", "frame_stale"), fault
+    d.wait_ticks(200)
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit() == 0
+    t, cols = join_session(read_session(d.record))
+    seq, flag = cols["seq"], cols["fault"]
+    u = np.column_stack([cols[f"u{i}"] for i in range(1, 5)])
+    first = int(np.flatnonzero(flag)[0])
+    bad_seq = int(round(at_s * 2000))  # the sim plant's sample at which the sensor fails
+    failing_rows = np.flatnonzero(seq >= bad_seq)
+    assert failing_rows.size and first - failing_rows[0] <= 5  # rows are ticks: detected within 5
+    assert np.abs(u[first - 20:first]).max() > 0  # was active
+    assert np.all(u[first + 40:] == 0.0)  # 20 ms ramp = 40 ticks at 2 kHz

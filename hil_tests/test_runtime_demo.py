@@ -1,4 +1,6 @@
-"""``avis demo`` end to end (the README's first command), shortened to 16 s: slow."""
+"""``avis demo`` end to end (the README's first command), as a user runs it (30 s; real-time
+scheduling when permitted, which on a loaded 2-core machine is what keeps the 2 kHz loop from
+skipping slots): slow."""
 from __future__ import annotations
 
 import re
@@ -11,8 +13,8 @@ pytestmark = [pytest.mark.hil, pytest.mark.slow]
 
 
 def test_demo_runs_swaps_and_reports_isolation(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "avis", "demo", "--seconds", "16", "--out", str(tmp_path),
-                          "--no-realtime"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    out = subprocess.run([sys.executable, "-m", "avis", "demo", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     m = re.search(r"->\s+([-\d.]+) dB better isolation", out.stdout)
     assert m and float(m.group(1)) >= 15.0, out.stdout

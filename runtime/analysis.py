@@ -31,6 +31,8 @@ class MeasuredTransmissibility:
     seconds : float
         Data used [s].
     label : str
+    nperseg : int
+        Welch segment length used [samples] (frequency resolution = rate / nperseg).
     """
 
     freqs_hz: np.ndarray
@@ -38,6 +40,7 @@ class MeasuredTransmissibility:
     coherence: np.ndarray
     seconds: float
     label: str
+    nperseg: int = 4096
 
     def db_at(self, f_hz: float, width_hz: float = 0.0) -> float:
         """|T| in dB at ``f_hz`` (mean magnitude over +-width_hz when given)."""
@@ -66,7 +69,8 @@ def measure_transmissibility(recordings: Sequence[Recording], label: str, skip_s
     """Transmissibility from segments (their first ``skip_s`` dropped: switching transients).
 
     Segments are concatenated after trimming; each is at least one Welch segment long or it is
-    left out, and a seam costs at most one segment's worth of slightly biased averages.
+    left out, and a seam costs at most one segment's worth of slightly biased averages. With
+    little data the segment length is halved (down to 512) to keep four averages.
 
     Raises
     ------
@@ -74,7 +78,7 @@ def measure_transmissibility(recordings: Sequence[Recording], label: str, skip_s
         When the segments lack b1..b4 or y1..y4, or hold too little data.
     """
     pts = actuator_points_m(*geometry) if geometry is not None else None
-    bs, ys = [], []
+    pieces = []
     for r in recordings:
         b, y = r.signals("b"), r.signals("y")
         if b is None or y is None:
@@ -82,16 +86,22 @@ def measure_transmissibility(recordings: Sequence[Recording], label: str, skip_s
         keep = r.t >= skip_s
         if "fault" in r.columns:
             keep &= r.column("fault") == 0
-        if keep.sum() >= nperseg:
-            bs.append(b[keep])
-            ys.append(y[keep])
+        pieces.append((b[keep], y[keep]))
+    # Shorter data (a loaded machine skips slots, a short run): halve the Welch segment until
+    # there are at least four per record, down to 512 samples (~4 Hz lines at 2 kHz).
+    total = sum(p[0].shape[0] for p in pieces)
+    while nperseg > 512 and total < 4 * nperseg:
+        nperseg //= 2
+    bs = [p[0] for p in pieces if p[0].shape[0] >= nperseg]
+    ys = [p[1] for p in pieces if p[0].shape[0] >= nperseg]
     if not bs:
-        raise ValueError(f"{label}: no segment has {nperseg} samples after skipping {skip_s} s")
+        raise ValueError(f"{label}: too little data ({total} samples after skipping {skip_s} s of each segment)")
     b = np.concatenate(bs)
     y = np.concatenate(ys)
     fs = recordings[0].sample_rate_hz
     est = estimate_transmissibility(b, y, fs, sensor_points_m=pts, nperseg=nperseg, band_hz=band_hz)
-    return MeasuredTransmissibility(est.freqs_hz, est.H[:, 0, 0], est.coherence[:, 0, 0], b.shape[0] / fs, label)
+    return MeasuredTransmissibility(est.freqs_hz, est.H[:, 0, 0], est.coherence[:, 0, 0], b.shape[0] / fs, label,
+                                    nperseg)
 
 
 def isolation_at_resonance(passive: MeasuredTransmissibility, active: MeasuredTransmissibility,

@@ -167,7 +167,10 @@ def run(args: argparse.Namespace) -> int:
     shutil.rmtree(sock_dir, ignore_errors=True)
     if status != 0:
         return fail(f"the daemon stopped with an error: {daemon.loop_error}")
-    return _report(rec_dir, out, first, swap_to, args.mode, final, swap_result)
+    try:
+        return _report(rec_dir, out, first, swap_to, args.mode, final, swap_result)
+    except ValueError as exc:
+        return fail(f"demo: cannot measure the transmissibility from {rec_dir}: {exc}")
 
 
 def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, swap_result: dict) -> int:
@@ -177,21 +180,30 @@ def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, sw
     segs = read_session(rec_dir)
     g = first.section("geometry")
     geom = (g["L1_m"], g["L2_m"], g["a_m"])
-    passive = measure_transmissibility(select_segments(segs, lambda m: m.get("runtime_mode") == "passive"
-                                                       and m.get("payload") == first.name and not m.get("excitation")),
-                                       f"passive, {first.name}", geometry=geom)
-    active = measure_transmissibility(select_segments(segs, lambda m: m.get("runtime_mode") == mode
-                                                      and m.get("payload") == first.name),
-                                      f"{mode}, {first.name}", geometry=geom)
-    curves = {f"measured passive ({first.name})": passive.T, f"measured {mode} ({first.name})": active.T}
-    heavy = None
-    try:
-        heavy = measure_transmissibility(select_segments(segs, lambda m: m.get("runtime_mode") == mode
-                                                         and m.get("payload") == swap_to.name),
-                                         f"{mode}, {swap_to.name}", geometry=geom)
-        curves[f"measured {mode} ({swap_to.name})"] = heavy.T
-    except ValueError:
-        pass
+    groups = {
+        f"passive ({first.name})": lambda m: m.get("runtime_mode") == "passive" and m.get("payload") == first.name
+        and not m.get("excitation"),
+        f"{mode} ({first.name})": lambda m: m.get("runtime_mode") == mode and m.get("payload") == first.name,
+        f"{mode} ({swap_to.name})": lambda m: m.get("runtime_mode") == mode and m.get("payload") == swap_to.name,
+    }
+    nperseg = 4096
+    for _ in range(2):  # a second pass puts every curve on the finest grid all of them allow
+        measured = {}
+        for label, where in groups.items():
+            try:
+                measured[label] = measure_transmissibility(select_segments(segs, where), label, geometry=geom,
+                                                           nperseg=nperseg)
+            except ValueError:
+                if not measured:  # the passive reference is indispensable
+                    raise
+        nperseg = min(m.nperseg for m in measured.values())
+        if all(m.nperseg == nperseg for m in measured.values()):
+            break
+    passive, active = measured[f"passive ({first.name})"], measured.get(f"{mode} ({first.name})")
+    if active is None:
+        raise ValueError(f"no {mode} data on {first.name}")
+    heavy = measured.get(f"{mode} ({swap_to.name})")
+    curves = {f"measured {k}": v.T for k, v in measured.items()}
     f = passive.freqs_hz
     curves[f"model passive ({first.name})"] = transmissibility(first.table, f)
     iso = isolation_at_resonance(passive, active)
