@@ -139,6 +139,30 @@ class FrfEstimate:
         )
 
 
+def leakage_kernel(nperseg: int, sample_rate_hz: float, window: str = "hann", oversample: int = 2,
+                   half_width_lines: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """The window's spectral kernel: what a Welch estimate does to a sharp resonance.
+
+    For an input with a flat spectrum across a few lines, the expected cross spectrum at line f
+    is sum_k K_k G_yu(f + nu_k): the FRF convolved with the window's power spectrum |W(nu)|^2
+    (Bendat & Piersol 8.5, resolution bias). A lightly damped mode, whose half-power width is a
+    few lines, is measured broader and lower than it is; comparing the model convolved with the
+    same kernel removes that bias from the fit (mostly a too-high damping otherwise).
+
+    Returns
+    -------
+    offsets_hz : ndarray, shape (2 oversample half_width_lines + 1,)
+    weights : ndarray, same shape, summing to 1
+    """
+    w = scipy.signal.get_window(window, nperseg)
+    df = sample_rate_hz / nperseg
+    nu = np.arange(-half_width_lines * oversample, half_width_lines * oversample + 1) / oversample * df
+    n = np.arange(nperseg)
+    W = np.exp(-2j * np.pi * np.outer(nu, n) / sample_rate_hz) @ w
+    K = np.abs(W) ** 2
+    return nu, K / K.sum()
+
+
 def effective_averages(n_samples: int, nperseg: int, noverlap: int, window: str = "hann") -> float:
     """Effective number of independent averages of a Welch estimate.
 

@@ -32,6 +32,36 @@ def _db(x: np.ndarray) -> np.ndarray:
         return 20 * np.log10(np.maximum(np.abs(x), 1e-300))
 
 
+def _phase_deg(H: np.ndarray) -> np.ndarray:
+    """Phase [deg], unwrapped from the top of the band down: the mass line there is measured
+    with coherence ~1, so the unwrapping starts from a clean value and the curves do not jump
+    at +-180 deg where a noisy low-frequency phase would make them unreadable."""
+    ph = np.unwrap(np.angle(H)[::-1], axis=0)[::-1]
+    top = ph[-1] if ph.ndim == 1 else ph[-1:]
+    # Keep the top of the band within (-180, 180].
+    return np.degrees(ph - 2 * np.pi * np.round(top / (2 * np.pi) - 1e-9))
+
+
+def _phases(H_meas: np.ndarray, models: Mapping[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Phases [deg] of a measurement and its models on one branch: the reference model
+    (``updated`` if given) unwrapped from the top of the band, the others and the measurement
+    as reference + angle(H / H_ref), so a good fit overlays and noise shows as scatter
+    around the model instead of jumps of 360 deg."""
+    if not models:
+        return _phase_deg(H_meas), {}
+    ref_name = "updated" if "updated" in models else next(iter(models))
+    ref = models[ref_name]
+    ref_ph = _phase_deg(ref)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = lambda H: ref_ph + np.degrees(np.angle(H / ref))  # noqa: E731
+        return rel(H_meas), {k: (ref_ph if k == ref_name else rel(H)) for k, H in models.items()}
+
+
+def _phase_axis(ax) -> None:
+    lo, hi = ax.get_ylim()
+    ax.yaxis.set_major_locator(matplotlib.ticker.MultipleLocator(90 if hi - lo <= 720 else 180))
+
+
 def _style(label: str) -> dict:
     return STYLE.get(label, dict(linewidth=1.2))
 
@@ -90,13 +120,11 @@ def plot_frf_grid(frf: FrfEstimate, models: Mapping[str, np.ndarray], path: str 
                 for label, H in models.items():
                     ax.semilogx(f, _db(H[:, i, j]), label=label, **_style(label))
             else:
-                ph = np.degrees(np.angle(frf.H[:, i, j]))
+                ph, mph = _phases(frf.H[:, i, j], {k: H[:, i, j] for k, H in models.items()})
                 ax.fill_between(f, ph - dphi[:, i, j], ph + dphi[:, i, j], color="0.8", linewidth=0, label="95 % band")
                 ax.semilogx(f, ph, label="measured", **_style("measured"))
-                for label, H in models.items():
-                    ax.semilogx(f, np.degrees(np.angle(H[:, i, j])), label=label, **_style(label))
-                ax.set_ylim(-185, 185)
-                ax.set_yticks([-180, -90, 0, 90, 180])
+                for label, curve in mph.items():
+                    ax.semilogx(f, curve, label=label, **_style(label))
             ax.set_title(f"{frf.input_names[j]} -> {frf.output_names[i]}", fontsize=9)
             ax.grid(True, which="both", alpha=0.3)
             if j == 0:
@@ -107,6 +135,8 @@ def plot_frf_grid(frf: FrfEstimate, models: Mapping[str, np.ndarray], path: str 
     _freq_axis(axes[0, 0], f)
     if quantity == "magnitude":
         _db_limits(axes[0, 0], [frf.H, *models.values()])
+    else:
+        _phase_axis(axes[0, 0])
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper right", ncol=len(labels), fontsize=9)
     fig.suptitle(title or f"FRF {quantity}: measured vs models", x=0.02, ha="left", fontsize=11)
@@ -132,15 +162,14 @@ def plot_fig12(frf: FrfEstimate, models: Mapping[str, np.ndarray], path: str | P
         am.fill_between(f, _db(_band_floor(lo[:, i, j], frf.H[:, i, j])), _db(hi[:, i, j]), color="0.8", linewidth=0,
                         label="95 % band")
         am.semilogx(f, _db(frf.H[:, i, j]), label="measured", **_style("measured"))
-        ph = np.degrees(np.angle(frf.H[:, i, j]))
+        ph, mph = _phases(frf.H[:, i, j], {k: H[:, i, j] for k, H in models.items()})
         ap.fill_between(f, ph - dphi[:, i, j], ph + dphi[:, i, j], color="0.8", linewidth=0)
         ap.semilogx(f, ph, **_style("measured"))
         for label, H in models.items():
             am.semilogx(f, _db(H[:, i, j]), label=label, **_style(label))
-            ap.semilogx(f, np.degrees(np.angle(H[:, i, j])), **_style(label))
+            ap.semilogx(f, mph[label], **_style(label))
         am.set_title(f"{frf.input_names[j]} -> {frf.output_names[i]}")
-        ap.set_ylim(-185, 185)
-        ap.set_yticks([-180, -90, 0, 90, 180])
+        _phase_axis(ap)
         ap.set_xlabel("frequency [Hz]")
         for ax in (am, ap):
             ax.grid(True, which="both", alpha=0.3)

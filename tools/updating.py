@@ -29,7 +29,7 @@ import scipy.optimize
 
 from avis.plant import TableParameters, build_matrices, force_response, state_space
 
-from .frf import FrfEstimate
+from .frf import FrfEstimate, leakage_kernel
 
 #: Short updating names -> TableParameters fields. ``k`` scales all four springs together
 #: (keeping the ratios the working-point law gave an off-centre payload).
@@ -533,11 +533,32 @@ def frf_weights(frf: FrfEstimate, weights: str | np.ndarray | None = None) -> np
     raise ValueError(f"unknown weights {weights!r}: use coherence, relative, uniform or an array")
 
 
+def windowed(model: Callable[[TableParameters, np.ndarray], np.ndarray], frf: FrfEstimate,
+             oversample: int = 2, half_width_lines: int = 2) -> Callable[[TableParameters, np.ndarray], np.ndarray]:
+    """``model(p, f)`` convolved with the leakage kernel of ``frf``'s Welch estimate.
+
+    What the estimator would measure from a plant that is exactly ``model`` under a flat input
+    spectrum (:func:`avis.tools.frf.leakage_kernel`); the diagnosis compares its extended
+    models the same way.
+    """
+    if frf.nperseg is None or frf.sample_rate_hz is None:
+        raise ValueError("the FRFs do not say their Welch segment length; no leakage kernel")
+    nu, K = leakage_kernel(frf.nperseg, frf.sample_rate_hz, frf.window, oversample, half_width_lines)
+
+    def smeared(p: TableParameters, freqs: np.ndarray) -> np.ndarray:
+        freqs = np.asarray(freqs, float)
+        H = model(p, (freqs[:, None] + nu[None, :]).ravel())
+        H = H.reshape((freqs.size, nu.size) + H.shape[1:])
+        return np.einsum("fk...,k->f...", H, K)
+
+    return smeared
+
+
 def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str] = ("k", "ka", "Da"),
                       model: Callable[[TableParameters, np.ndarray], np.ndarray] | None = None,
                       band_hz: tuple[float, float] | None = (1.0, 100.0),
                       weights: str | np.ndarray | None = None, sampling: str = "auto",
-                      min_coherence: float = 0.0, sensor: str = "average") -> UpdateResult:
+                      min_coherence: float = 0.0, sensor: str = "average", leakage: bool | None = None) -> UpdateResult:
     """Update table parameters to measured FRFs (response function method, seed section 5).
 
     Parameters
@@ -566,6 +587,11 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     sensor : str
         How the recording's readings were sampled, for the sampled-data model: ``average``
         (integrating ADC, the simulated plant's way, default) or ``point``.
+    leakage : bool, optional
+        Compare the data with the model convolved with the Welch window's kernel
+        (:func:`avis.tools.frf.leakage_kernel`, :func:`windowed`), which removes the
+        resolution bias of the lightly damped modes (about +0.3 % on Da otherwise). Default:
+        when the FRFs say their segment length (estimates from recordings).
 
     Returns
     -------
@@ -591,15 +617,22 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     f = sel.freqs_hz
     kind = sel.output_kind
 
+    def base(p: TableParameters, freqs: np.ndarray) -> np.ndarray:
+        return model(p, freqs) if model is not None else table_frf(p, freqs, kind, fs, sensor)
+
+    if leakage is None:
+        leakage = sel.nperseg is not None and sel.sample_rate_hz is not None
+    smeared = windowed(base, sel) if leakage else base
+
     def H_of(p: TableParameters) -> np.ndarray:
-        return model(p, f) if model is not None else table_frf(p, f, kind, fs, sensor)
+        return smeared(p, f)
 
     def params_of(x: np.ndarray) -> TableParameters:
         return set_parameters(p0, dict(zip(names, x)))
 
     x0 = np.array([get_parameter(p0, n) for n in names])
     jac = None
-    if model is None and fs is None:
+    if model is None and fs is None and not leakage:
         def jac(x: np.ndarray) -> np.ndarray:
             return table_frf_jacobian(params_of(x), names, f, kind)
     lo, hi, sc = [], [], []
