@@ -96,11 +96,16 @@ class SimulatedPlant:
 
         n = self.model.n_states
         self._n_x = n
-        # v = [x, f_old, f_new, a0, a1]: state, the two delayed forces, floor at t_n and t_n+1.
-        self._sl = {"x": slice(0, n), "old": slice(n, n + 4), "new": slice(n + 4, n + 8),
-                    "a0": slice(n + 8, n + 12), "a1": slice(n + 12, n + 16)}
+        # v = [x, a0, f_old, f_new, a1]: state, floor at t_n, the two delayed forces, floor at
+        # t_n+1. The linear step writes [x', a0' = a1, readings] into the *other* of two such
+        # buffers (readings land in its force slots, which the next step refills), so a tick
+        # copies only the force and the new floor sample.
+        self._sl = {"x": slice(0, n), "a0": slice(n, n + 4), "old": slice(n + 4, n + 8),
+                    "new": slice(n + 8, n + 12), "a1": slice(n + 12, n + 16)}
         nv = n + 16
-        self._v = np.zeros(nv)
+        self._bufs = (np.zeros(nv), np.zeros(nv))
+        self._cur = 0
+        self._v = self._bufs[0]
         mdl = self.model
         # Readings: the mean of each sensor signal over the interval just ended (an integrating
         # ADC, a boxcar anti-alias filter): (S x[n+1] - S x[n]) / T with S the signals' time
@@ -110,7 +115,10 @@ class SimulatedPlant:
         self._S8 = np.vstack([mdl.S_y, mdl.S_b])
         L = self._compose(segments)
         Sx = np.hstack([self._S8, np.zeros((8, 16))])
-        self._W = np.vstack([L, (self._S8 @ L - Sx) / self.period_s])
+        self._W = np.vstack([L, (self._S8 @ L - Sx) / self.period_s])  # -> [x', readings]
+        shift = np.zeros((4, nv))
+        shift[:, self._sl["a1"]] = np.eye(4)
+        self._W2 = np.vstack([L, shift, self._W[n:]])  # -> [x', a0' = a1, readings]
 
         # Nonlinear set-up.
         self._nl = s.nonlinear
@@ -120,8 +128,8 @@ class SimulatedPlant:
             self._setup_nonlinear(segments)
         self._ring = np.zeros((K + 2, 4))  # commanded (saturated) forces, newest at index n % (K+2)
         self._cmd = np.zeros(4)
-        self._o = np.zeros(n + 8)
-        self._o8 = self._o[n:]
+        self._o8_nl = np.zeros(8)  # readings of the nonlinear path (and at reset)
+        self._o8 = self._o8_nl
         self._raw = np.zeros(8)
         self._tmp = np.zeros(8)
         self._reading = np.zeros(8)
@@ -133,9 +141,9 @@ class SimulatedPlant:
         self._quantize = bool(s.quantize)
         self._K2 = K + 2
         sl = self._sl
-        self._v_x, self._v_old, self._v_new = self._v[sl["x"]], self._v[sl["old"]], self._v[sl["new"]]
-        self._v_a0, self._v_a1 = self._v[sl["a0"]], self._v[sl["a1"]]
-        self._o_x = self._o[:n]
+        # Per buffer: (buffer, f_old, f_new, a0, a1, output slots [:n+12], readings).
+        self._views = tuple((b, b[sl["old"]], b[sl["new"]], b[sl["a0"]], b[sl["a1"]], b[:n + 12], b[n + 4:n + 12])
+                            for b in self._bufs)
         self._qinv = 1.0 / self.adc_step_m_per_s2
         self._qmax = np.floor(self.range_m_per_s2 * self._qinv)
         self.reset()
@@ -253,16 +261,20 @@ class SimulatedPlant:
         floor_seq, noise_seq = seq.spawn(2)
         self._floor = FloorGenerator(self.settings.floor, self.rate_hz, np.random.default_rng(floor_seq))
         self._noise_rng = np.random.default_rng(noise_seq)
-        self._v[:] = 0.0
+        for b in self._bufs:
+            b[:] = 0.0
+        self._cur = 0
+        self._v = self._bufs[0]
+        self._o8 = self._o8_nl
         self._ring[:] = 0.0
         if self._nl:
             self._last = None
             self._sig[:] = 0.0
         self.n = 0
         self._refill()
-        self._v[self._sl["a1"]] = self._fl[0]
+        self._v[self._sl["a0"]] = self._fl[0]
         self._i = 1
-        self._o[:] = 0.0  # readings at t = 0: plant and floor at rest before
+        self._o8[:] = 0.0  # readings at t = 0: plant and floor at rest before
         if self._nl:
             self._s8[:] = 0.0
         self._measure(0)
@@ -309,28 +321,33 @@ class SimulatedPlant:
             noise and quantization. They are the plant's own arrays, overwritten by the next
             step: copy them to keep them.
         """
-        v = self._v
         ring, K2, n = self._ring, self._K2, self.n
-        slot = ring[n % K2]
+        buf, old, new, a0, a1, _, _ = self._views[self._cur]
+        sat = self.saturation_N
         # Amplifier saturation (np.minimum/maximum: np.clip costs 4x more on 4 elements).
-        np.minimum(force_N, self.saturation_N, out=slot)
-        np.maximum(slot, -self.saturation_N, out=slot)
-        if K2 == 2:  # no delay: u[n] on the whole interval
-            self._v_new[:] = slot
+        if K2 == 2:  # no delay: u[n] on the whole interval, saturated straight into its slot
+            np.minimum(force_N, sat, out=new)
+            np.maximum(new, -sat, out=new)
         else:
-            self._v_new[:] = ring[(n - self.delay_samples) % K2]
-            self._v_old[:] = ring[(n - self.delay_samples - 1) % K2]
-        self._v_a0[:] = self._v_a1
+            slot = ring[n % K2]
+            np.minimum(force_N, sat, out=slot)
+            np.maximum(slot, -sat, out=slot)
+            new[:] = ring[(n - self.delay_samples) % K2]
+            old[:] = ring[(n - self.delay_samples - 1) % K2]
         i = self._i
         if i == BLOCK:
             self._refill()
             i = 0
-        self._v_a1[:] = self._fl[i]
+        a1[:] = self._fl[i]
         if self._nl:
             self._step_nonlinear()
+            a0[:] = a1
         else:
-            np.dot(self._W, v, out=self._o)
-            self._v_x[:] = self._o_x
+            self._cur = nxt = 1 - self._cur
+            views = self._views[nxt]
+            np.dot(self._W2, buf, out=views[5])
+            self._v = views[0]
+            self._o8 = views[6]
         self._measure(i)
         self._i = i + 1
         self.n = n + 1
