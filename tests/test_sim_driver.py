@@ -139,3 +139,13 @@ def test_tick_benchmark(benchmark):
 
     benchmark(tick)
     d.close()
+
+
+def test_nonlinear_step_benchmark(benchmark):
+    """One plant step with cubic springs and dry friction (2 sub-steps): the cost of the
+    nonlinear physics, reported, not asserted."""
+    from avis.drivers.sim import CoulombFriction, CubicStiffness
+    p = SimulatedPlant(CFG, 2000.0, SimSettings(effects=(CubicStiffness(1e10), CoulombFriction(0.05))), seed=1)
+    f = np.full(4, 0.5)
+    benchmark(p.step, f)
+    assert np.isfinite(p.accel_m_per_s2).all()

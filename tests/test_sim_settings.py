@@ -152,3 +152,13 @@ def test_yaml_errors_name_file_line_and_key(yaml_text, key, snippet_line):
     assert err.value.file == "test.yaml"
     # The snippet starts two lines after the payload text (blank line, "simulation:").
     assert err.value.line == DEFAULT_TEXT.count("\n") + 2 + snippet_line
+
+
+def test_physics_errors_from_the_file_name_its_line():
+    from avis.drivers.sim import SimulatedPlant
+    cfg = _payload_with("  effects:\n    plate_flex: {frequency_hz: 3, damping_ratio: 0.02}\n")
+    with pytest.raises(ConfigError) as err:
+        SimulatedPlant(cfg, 2000.0)
+    assert err.value.key.startswith("simulation.effects.plate_flex")
+    assert err.value.line == DEFAULT_TEXT.count("\n") + 2 + 2
+    assert "below the twist frequency" in str(err.value)

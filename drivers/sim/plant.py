@@ -52,6 +52,16 @@ def _solve(A_flat: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array((x1, x2, x3))
 
 
+def _located(cfg: Any, exc: ValueError) -> ValueError:
+    """The error with the payload file's line when an effect or truth from the file caused it."""
+    lines = getattr(cfg, "lines", {})
+    for key in sorted(lines, key=len, reverse=True):
+        name = key.rpartition(".")[2]
+        if key.startswith("simulation.") and name in str(exc) and hasattr(cfg, "error"):
+            return cfg.error(key, str(exc))
+    return exc
+
+
 class SimulatedPlant:
     """The table as the controller sees it, one sample at a time. Deterministic for a seed.
 
@@ -76,7 +86,10 @@ class SimulatedPlant:
             raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
         self.period_s = 1.0 / self.rate_hz
         self.seed = int(seed)
-        self.model: AugmentedModel = build_model(cfg, self.settings)
+        try:
+            self.model: AugmentedModel = build_model(cfg, self.settings)
+        except ValueError as exc:
+            raise _located(cfg, exc) from None
         s = self.settings
         sensors, actuators = cfg.section("sensors"), cfg.section("actuators")
         self.noise_m_per_s2_rms = float(s.noise_m_per_s2_rms if s.noise_m_per_s2_rms is not None
