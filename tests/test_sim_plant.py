@@ -224,3 +224,41 @@ def test_run_rejects_bad_shapes():
         p.run(np.zeros((10, 3)))
     with pytest.raises(ValueError, match="rate_hz"):
         SimulatedPlant(CFG, -5.0, QUIET)
+
+
+def test_free_vibration_energy_balance():
+    """After a pulse, the mechanical energy 1/2 q'M q' + 1/2 q K q falls exactly by the work of
+    the actuator dampers, the integral of q' D q' (eqs. 20-23): the integrator neither adds
+    nor loses energy."""
+    from avis.plant import build_matrices
+    m = build_matrices(CFG.table)
+    p = SimulatedPlant(CFG, RATE, QUIET)
+    p.step(np.array([8.0, -3.0, 5.0, 1.0]))
+    states = []
+    for _ in range(2000):
+        p.step(np.zeros(4))
+        states.append(p.state[:6])
+    x = np.array(states)
+    q, qd = x[:, :3], x[:, 3:]
+    E = 0.5 * np.einsum("ni,ij,nj->n", qd, m.M, qd) + 0.5 * np.einsum("ni,ij,nj->n", q, m.K, q)
+    P = np.einsum("ni,ij,nj->n", qd, m.D, qd)
+    dissipated = scipy.integrate.cumulative_trapezoid(P, dx=1 / RATE, initial=0.0)
+    np.testing.assert_allclose(E[0] - E, dissipated, atol=2e-4 * E[0])
+    assert E[-1] < 0.05 * E[0]
+
+
+def test_floor_blocks_join_seamlessly():
+    from avis.drivers.sim.floor import FloorGenerator
+    s = FloorSettings(kind="random", level_m_per_s2_rms=0.02)
+    one = FloorGenerator(s, RATE, np.random.default_rng(4)).block(6000)
+    gen = FloorGenerator(s, RATE, np.random.default_rng(4))
+    parts = np.vstack([gen.block(1000), gen.block(5000)])
+    # numpy's Generator draws the same normals in chunks as at once, so the two agree exactly
+    # only if the filter state carries over between blocks.
+    np.testing.assert_allclose(parts, one, rtol=1e-12, atol=1e-15)
+    y = scipy.signal.sosfilt(gen._sos, np.random.default_rng(4).standard_normal((6000, 1)), axis=0)
+    np.testing.assert_allclose(one[:, 0], gen._scale * y[:, 0], rtol=1e-12, atol=1e-15)
+    sine = FloorGenerator(FloorSettings(kind="sine", frequency_hz=5.0), RATE, np.random.default_rng(0))
+    a = np.vstack([sine.block(700), sine.block(1300)])
+    t = np.arange(2000) / RATE
+    np.testing.assert_allclose(a[:, 0], 0.01 * np.sqrt(2) * np.sin(2 * np.pi * 5.0 * t), atol=1e-12)
