@@ -253,14 +253,16 @@ def test_options_are_checked_and_named():
     assert CanDriver(rate_hz=RATE, settings={"floor_sensors": "false"}).has_base_sensors is False
 
 
-def test_slcan_on_a_pty_through_python_cans_own_interface(cfg, tmp_path):
+@pytest.mark.parametrize("layout", ["classic", "fd"])
+def test_slcan_on_a_pty_through_python_cans_own_interface(cfg, tmp_path, layout):
     link = tmp_path / "slcan"
-    emu = CanNodeEmulator(make_plant(cfg, RATE, None, 2), load_layout(), RATE)
+    emu = CanNodeEmulator(make_plant(cfg, RATE, None, 2), load_layout(layout), RATE)
     transport = SlcanTransport(emu, PtyPort(link))
     stop = threading.Event()
     th = threading.Thread(target=lambda: [transport.service(0.005) for _ in iter(stop.is_set, True)], daemon=True)
     th.start()
-    drv = CanDriver(rate_hz=RATE, settings={"interface": "slcan", "channel": str(link), "read_timeout_s": 0.5})
+    drv = CanDriver(rate_hz=RATE, settings={"interface": "slcan", "channel": str(link), "read_timeout_s": 0.5,
+                                            "layout": layout})
     sim = SimDriver(cfg, RATE, seed=2)
     sim.activate()
     cmd = ActuatorCommand(np.zeros(4))

@@ -5,12 +5,14 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from avis.config import load_payload
 from avis.drivers.base import ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault
 from avis.drivers.emulator_serial import PtyTransport, SerialBoardEmulator
 from avis.drivers.emulators import AmpState, Fault, FaultPlan, PtyPort, make_plant
 from avis.drivers.serial import SerialDriver
+from avis.drivers.serial import protocol as p
 from avis.drivers.sim.driver import SimDriver
 
 RATE = 1000.0
@@ -183,3 +185,50 @@ def test_missing_port_and_bad_options_are_named(tmp_path):
         SerialDriver(rate_hz=RATE, settings={"baud": "9600"})
     with pytest.raises(DriverInitializationError, match="'baudrate' must be > 0"):
         SerialDriver(rate_hz=RATE, settings={"baudrate": "0"})
+
+
+@pytest.fixture(scope="module")
+def raw_port(tmp_path_factory):
+    port = PtyPort(tmp_path_factory.mktemp("raw") / "daq")
+    drv = SerialDriver(rate_hz=RATE, settings={"port": str(port.link_path), "read_timeout_s": 0.002})
+    drv.activate()
+    yield port, drv
+    drv.close()
+    port.close()
+
+
+def _sensor_values(stream: bytes) -> set[float]:
+    dec = p.StreamDecoder(accept=(p.SENSOR,))
+    dec.feed(stream)
+    out = set()
+    while (fr := dec.next_frame()) is not None:
+        out.update(p.decode_sensor(fr)[1])
+    return out
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(chunks=st.lists(st.one_of(st.binary(max_size=50),
+                                 st.builds(lambda s, v: p.encode_sensor(s, [v, -v, 2 * v, 0.5], [0.0] * 4),
+                                           st.integers(0, 0xFFFF), st.floats(-10, 10, allow_nan=False))),
+                       max_size=6))
+def test_driver_uses_nothing_that_fails_its_checks(raw_port, chunks):
+    port, drv = raw_port
+    port.read(0.0)  # whatever the driver sent
+    stream = b"".join(chunks)
+    port.write(stream)
+    try:
+        f = drv.read()
+    except DriverTimeoutError:
+        return
+    good = _sensor_values(stream)
+    for ch in range(4):
+        if f.valid[ch]:
+            assert f.accel_m_per_s2[ch] in good
+    if not good:
+        assert not f.valid.any() and f.link_faults & LinkFault.MISSING
+    # Drain what a later example must not see.
+    while True:
+        try:
+            drv.read()
+        except DriverTimeoutError:
+            break
