@@ -13,7 +13,7 @@ import os
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ from .protocol import Request, error_reply
 from .recorder import Recorder
 from .sdnotify import notify, watchdog_interval_s
 from .server import ControlServer
-from .settings import RuntimeSettings, runtime_settings
+from .settings import runtime_settings
 
 log = logging.getLogger("avis.daemon")
 
@@ -134,7 +134,7 @@ class Daemon:
         self.config_path = cfg.path
         rs = runtime_settings(cfg, o.rate_hz)
         if o.realtime is not None:
-            rs = RuntimeSettings(**{**rs.__dict__, "realtime": o.realtime})
+            rs = replace(rs, realtime=o.realtime)
         self.settings = rs
         log.info("payload %s (%s): designing controllers for %.0f Hz", cfg.name, cfg.path, rs.rate_hz)
         bundle = prepare_bundle(cfg, rs.rate_hz, self.designer)

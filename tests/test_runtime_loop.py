@@ -218,3 +218,30 @@ def test_sensor_fallback_keeps_the_table_active(tmp_path):
     assert loop.supervisor.ignored[2]
     assert np.all(np.isfinite(drv.forces())) and np.all(np.abs(drv.forces()[-1]) > 0.5)
     assert any(e["kind"] == "sensor-lost" for e in loop.events)
+
+
+def test_an_unexpected_exception_sets_zero_forces_disables_and_says_why():
+    class Broken(NoiseDriver):
+        def _read(self):
+            if self.k == 120:
+                raise RuntimeError("driver bug")
+            return super()._read()
+
+    drv = Broken()
+    loop, drv = make_loop(drv)
+    loop.set_mode("loop_shaping")
+    with pytest.raises(RuntimeError, match="driver bug"):
+        loop.run(max_ticks=500)
+    assert "loop crashed: RuntimeError: driver bug" in loop.exit_reason
+    seq, force, enable = drv.writes[-1]
+    assert np.all(force == 0.0) and enable is False and not loop.running
+
+
+def test_status_is_json_serialisable_and_complete():
+    import json
+    from avis.runtime.protocol import encode
+    loop, _ = _active_loop()
+    st = json.loads(encode({"ok": True, "status": loop.status()}))["status"]
+    assert st["mode"] == "loop_shaping" and st["payload"]["payload"] == "default"
+    assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "observer", "pole_placement"}
+    assert st["timing"]["ticks"] == 100 and st["fault"] is None
