@@ -205,7 +205,7 @@ class CanDriver(LinkDriver):
 
     def _send_heartbeat(self, enable: bool, resync: bool) -> None:
         values = {"Counter": self._hb_counter, "Enable": int(enable), "Resync": int(resync)}
-        self._hb_msg.data = self._hb_spec.encode(values)
+        self._hb_msg.data = bytes(self._hb_spec.encode(values))
         self._send(self._hb_msg, "AMP_HEARTBEAT")
         self._hb_counter = (self._hb_counter + 1) % COUNTER_MODULO
 
@@ -218,7 +218,9 @@ class CanDriver(LinkDriver):
             for sig, ch, _ in spec.channels:
                 f = float(force_N[ch])
                 values[sig] = lim if f > lim else (-lim if f < -lim else f)
-            msg.data = spec.encode(values)
+            # Immutable bytes: python-can's virtual bus deep-copies every frame it sends, and a
+            # deep copy of bytes is free where one of a bytearray costs microseconds.
+            msg.data = bytes(spec.encode(values))
             self._send(msg, spec.name)
 
     # data ----------------------------------------------------------------------------------
