@@ -45,6 +45,24 @@ def test_time_delay_phase_is_linear_in_frequency(tau_s):
     assert -np.polyfit(2 * np.pi * F[:5], ph, 1)[0] == pytest.approx(tau_s, rel=1e-2)
 
 
+@pytest.mark.parametrize("tau_s", [0.00013, 0.0004, 0.0013])
+def test_time_delay_stepping_matches_the_exact_sampled_frf(tau_s):
+    """The sample-by-sample path (ring of past forces, split interval) against frf(), for
+    delays shorter and longer than one sample."""
+    p = SimulatedPlant(CFG, RATE, QUIET.with_effects(TimeDelay(tau_s)))
+    n = int(RATE * 10)
+    t = np.arange(n) / RATE
+    for f0 in (9.0, 80.0):
+        p.reset()
+        u = np.zeros((n, 4))
+        u[:, 0] = np.sin(2 * np.pi * f0 * t)
+        y, _ = p.run(u)
+        keep = t >= 6.0
+        e = np.exp(-2j * np.pi * f0 * t[keep])
+        measured = (y[keep] * e[:, None]).mean(axis=0) / (u[keep, 0] * e).mean()
+        np.testing.assert_allclose(measured, p.frf([f0])[0, :4, 0], rtol=1e-3)
+
+
 def test_time_delay_in_the_time_domain_shifts_a_slow_signal():
     u = np.zeros((4000, 4))
     t = np.arange(4000) / RATE

@@ -153,6 +153,8 @@ class SimulatedPlant:
         self.in_range = np.ones(8, dtype=bool)
         self._quantize = bool(s.quantize)
         self._K2 = K + 2
+        # Any delay, also one shorter than a sample, needs the ring: the old-force slot is read.
+        self._delayed = K > 0 or frac > 0
         sl = self._sl
         # Per buffer: (buffer, f_old, f_new, a0, a1, output slots [:n+12], readings).
         self._views = tuple((b, b[sl["old"]], b[sl["new"]], b[sl["a0"]], b[sl["a1"]], b[:n + 12], b[n + 4:n + 12])
@@ -338,7 +340,7 @@ class SimulatedPlant:
         buf, old, new, a0, a1, _, _ = self._views[self._cur]
         sat = self.saturation_N
         # Amplifier saturation (np.minimum/maximum: np.clip costs 4x more on 4 elements).
-        if K2 == 2:  # no delay: u[n] on the whole interval, saturated straight into its slot
+        if not self._delayed:  # u[n] on the whole interval, saturated straight into its slot
             np.minimum(force_N, sat, out=new)
             np.maximum(new, -sat, out=new)
         else:
