@@ -98,14 +98,36 @@ def sensor_reconstruction(p: TableParameters, sensor_mask: np.ndarray, rigid: bo
     return R
 
 
-def channel_controller(c_Ns_per_m: float, spec: LoopShapingSpec) -> control.TransferFunction:
-    """K_i(s) of the module docstring for one channel."""
+def channel_zpk(c_Ns_per_m: float, spec: LoopShapingSpec) -> tuple[np.ndarray, np.ndarray, float]:
+    """Zeros, poles [rad/s] and gain of K_i(s) (module docstring) for one channel."""
     wl = 2 * np.pi * spec.leak_hz
     wr = 2 * np.pi * spec.rolloff_hz
     zr = spec.rolloff_damping
-    num = [-c_Ns_per_m * wr**2, 0.0]
-    den = np.polymul(np.polymul([1.0, wl], [1.0, wl]), [1.0, 2 * zr * wr, wr**2])
-    return control.tf(num, den)
+    lp = np.roots([1.0, 2 * zr * wr, wr**2])
+    return np.array([0.0]), np.concatenate([[-wl, -wl], lp]), -c_Ns_per_m * wr**2
+
+
+def channel_controller(c_Ns_per_m: float, spec: LoopShapingSpec) -> control.TransferFunction:
+    """K_i(s) of the module docstring for one channel (acceleration [m/s^2] -> force [N])."""
+    z, p, k = channel_zpk(c_Ns_per_m, spec)
+    return control.tf(control.zpk(z, p, k))
+
+
+def discretize_zpk(z: np.ndarray, p: np.ndarray, k: float, rate_hz: float, method: str,
+                   prewarp_hz: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Discrete zeros, poles and gain of a continuous zpk.
+
+    ``tustin``: the bilinear map prewarped so K(z) equals K(s) exactly at ``prewarp_hz``
+    (scipy.signal.bilinear_zpk with the equivalent rate w_p / (2 tan(w_p T / 2))), pole by pole,
+    which stays well conditioned where a polynomial route would not (the roll-off's w_r^2 next
+    to the leak's w_l). ``zoh``: scipy.signal.cont2discrete of the zpk.
+    """
+    if method == "tustin":
+        wp = 2 * np.pi * prewarp_hz
+        fs_eq = wp / (2 * np.tan(wp / (2 * rate_hz)))
+        return signal.bilinear_zpk(z, p, k, fs_eq)
+    num, den, _ = signal.cont2discrete(signal.zpk2tf(z, p, k), 1.0 / rate_hz, method="zoh")
+    return signal.tf2zpk(np.atleast_1d(np.squeeze(num)), den)
 
 
 def _sos_to_ss(sos: np.ndarray, dt: float) -> control.StateSpace:
@@ -142,11 +164,8 @@ def design_loop_shaping(p: TableParameters, spec: LoopShapingSpec, rate_hz: floa
     Ks, Kz, soss, blocks = [], [], [], []
     for i in range(4):
         K = channel_controller(float(c[i]), spec)
-        if spec.discretization == "tustin":
-            Kd = control.c2d(K, dt, method="tustin", prewarp_frequency=2 * np.pi * float(crossover[i]))
-        else:
-            Kd = control.c2d(K, dt, method="zoh")
-        z, pz, k = signal.tf2zpk(np.asarray(Kd.num[0][0], float), np.asarray(Kd.den[0][0], float))
+        z, pz, k = discretize_zpk(*channel_zpk(float(c[i]), spec), rate_hz, spec.discretization, float(crossover[i]))
+        Kd = control.tf(control.zpk(z, pz, k, dt))
         sos = signal.zpk2sos(z, pz, k)
         Ks.append(K)
         Kz.append(Kd)

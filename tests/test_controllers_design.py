@@ -184,3 +184,13 @@ def test_lqg_estimator_is_the_kalman_filter(cfg):
     d = design_lqg(cfg.table, LqgSpec(), RATE, 1e-4)
     assert np.max(np.abs(np.linalg.eigvals(d.Ad - d.L @ d.C))) < 1.0
     assert np.max(np.abs(d.controller_poles_z)) < 1.0
+
+
+def test_tustin_is_prewarped_at_the_crossover(designs):
+    """Tustin with prewarping: the discrete controller equals K(s) exactly at the crossover."""
+    ls = designs["loop_shaping"].details
+    for K, Kd, fc in zip(ls.continuous, ls.discrete, ls.crossover_hz):
+        w = 2 * np.pi * fc
+        assert complex(Kd(np.exp(1j * w / RATE))) == pytest.approx(complex(K(1j * w)), rel=1e-9)
+        # and the loop's crossover is where the spec put it: c * G_ii(inf) = 2 pi bandwidth
+    assert ls.crossover_hz == pytest.approx(15.0)

@@ -145,3 +145,38 @@ def test_zoh_discretization_also_meets_the_targets():
     ds = design_controllers(parse_payload(payload_with(block), "zoh.yaml"), rate_hz=2000.0)
     assert ds["loop_shaping"].ok, ds["loop_shaping"].failures
     assert ds["loop_shaping"].details.method == "zoh"
+
+
+@pytest.mark.slow
+@settings(max_examples=30, deadline=None)
+@given(bw=st.floats(2.0, 200.0), leak_frac=st.floats(0.005, 0.24), ro_frac=st.floats(0.0, 1.0),
+       ro_damping=st.floats(0.1, 2.0), obs_hz=st.floats(2.0, 450.0), obs_damping=st.floats(0.05, 1.0),
+       ratio=st.floats(1.1, 10.0), vel=st.floats(1e-6, 1.0), force=st.floats(1e-3, 1e3),
+       corner=st.floats(0.05, 20.0), floor=st.floats(1e-7, 1.0))
+def test_any_valid_spec_designs_or_fails_cleanly(bw, leak_frac, ro_frac, ro_damping, obs_hz, obs_damping, ratio,
+                                                 vel, force, corner, floor):
+    """Property: whatever consistent numbers, design_controllers returns designs (each ok, or
+    with its failures and refused by make) or refuses with a DesignError naming a key; it
+    never crashes."""
+    ro = 2.05 * bw + ro_frac * (990.0 - 2.05 * bw)
+    block = (f"controllers:\n  loop_shaping:\n    bandwidth_hz: {bw:.6e}\n    leak_hz: {bw * leak_frac:.6e}\n"
+             f"    rolloff_hz: {ro:.6e}\n    rolloff_damping: {ro_damping:.6e}\n"
+             f"  observer:\n    observer_bandwidth_hz: {obs_hz:.6e}\n    observer_damping: {obs_damping:.6e}\n"
+             f"    controller_pole_ratio: {ratio:.6e}\n"
+             f"  lqg:\n    velocity_scale_m_per_s: {vel:.6e}\n    force_scale_N: {force:.6e}\n"
+             f"    floor_corner_hz: {corner:.6e}\n    floor_accel_noise_m_per_s2: {floor:.6e}\n")
+    cfg = parse_payload(payload_with(block), "h.yaml")  # %.6e: YAML 1.1 floats need the dot
+    try:
+        ds = design_controllers(cfg, rate_hz=2000.0)
+    except DesignError as exc:
+        assert exc.key and exc.key.startswith("controllers.")
+        return
+    for name in ds.names:
+        d = ds[name]
+        if d.ok:
+            assert d.analysis.stable
+            d.make()
+        else:
+            assert d.failures
+            with pytest.raises(DesignError):
+                d.make()
