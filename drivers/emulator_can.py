@@ -288,9 +288,7 @@ class SlcanTransport:
 
 # --- process entry point -----------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--link", required=True, help="path where the pseudo-terminal appears (slcan), "
-                                                        "or the virtual bus channel name (virtual)")
-    parser.add_argument("--transport", choices=("slcan", "virtual"), default="slcan")
+    parser.add_argument("--link", required=True, help="path where the slcan pseudo-terminal appears")
     parser.add_argument("--layout", choices=("classic", "fd"), default="classic")
     parser.add_argument("--no-floor-sensors", action="store_true", help="do not send FLOOR_12/FLOOR_34")
     add_common_arguments(parser)
@@ -326,14 +324,11 @@ def serve(args: argparse.Namespace) -> int:
     cfg, rate, plant, faults, amps = build_common(args)
     layout = load_layout(args.layout, not args.no_floor_sensors)
     emu = CanNodeEmulator(plant, layout, rate, amps, faults, cfg.section("sensors")["range_m_per_s2"], args.seed)
-    transport: Any
-    if args.transport == "virtual":
-        transport = VirtualTransport(emu, args.link)
-    else:
-        transport = SlcanTransport(emu, PtyPort(args.link))
-    banner = f"avis emulate can: {args.transport} at {args.link}, {layout.name} layout, {rate:g} Hz"
-    close = transport.port.close if isinstance(transport, SlcanTransport) else transport.close
-    return run_until_signalled(transport, faults, args.events, banner, close)
+    # python-can's virtual bus exists only inside one process: a separate emulator process
+    # speaks slcan on a pty (in-process tests use VirtualTransport directly).
+    transport = SlcanTransport(emu, PtyPort(args.link))
+    banner = f"avis emulate can: slcan at {args.link} ({transport.port.device}), {layout.name} layout, {rate:g} Hz"
+    return run_until_signalled(transport, faults, args.events, banner, transport.port.close)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

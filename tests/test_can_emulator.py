@@ -117,3 +117,35 @@ def test_pty_port_unplug_and_plug_keep_the_path(tmp_path):
     assert link.exists() and os.path.realpath(link).startswith("/dev/pts/")
     port.close()
     assert first.startswith("/dev/pts/")
+
+
+@pytest.mark.parametrize("bus", ["can", "serial"])
+def test_avis_emulate_runs_until_terminated_and_removes_its_port(tmp_path, bus):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    link = tmp_path / "port"
+    proc = subprocess.Popen([sys.executable, "-m", "avis", "emulate", bus, "--link", str(link), "--rate", "1000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for _ in range(400):
+            if link.exists() or proc.poll() is not None:
+                break
+            time.sleep(0.025)
+        assert link.exists() and os.path.realpath(link).startswith("/dev/pts/")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert f"avis emulate {bus}" in out and not link.exists()
+
+
+def test_avis_emulate_names_a_bad_fault():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "avis", "emulate", "serial", "--link", "/tmp/x", "--fault", "melt:3"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unknown fault kind 'melt'" in r.stderr
