@@ -86,6 +86,7 @@ def test_write_config_is_accepted_by_load_payload_and_keeps_comments(pre_update_
         assert abs(p["updated"] - p["start"]) < 0.5 * p["std"] + 1e-6 * p["start"]
 
 
+@pytest.mark.slow  # ~12 s of matplotlib; tests/test_identify_report.py checks the plots quickly
 def test_report_writes_readable_plots(pre_update_recording, tmp_path, capsys):
     rep = tmp_path / "report"
     rc, _, err = _identify(capsys, str(pre_update_recording), "--report", str(rep), "--params", "k,ka,Da,m")
