@@ -246,3 +246,49 @@ def test_duplicate_effects_are_refused():
     with pytest.raises(ValueError, match="twice"):
         SimSettings(effects=(TimeDelay(0.001), TimeDelay(0.002)))
     SimSettings(effects=(SensorGain(1, 1.1), SensorGain(2, 0.9)))  # one per channel is fine
+
+
+LINEAR_EFFECTS = {
+    "com_offset": (ComOffset(0.02, -0.01),),
+    "plate_flex": (PlateFlex(120.0, 0.05),),
+    "sensor_gain": (SensorGain(2, 1.1),),
+    "actuator_gain": (ActuatorGain(4, 0.8),),
+    "actuator_lag": (ActuatorLag(50.0),),
+    "time_delay": (TimeDelay(0.00071),),
+    "sensor_highpass": (SensorHighpass(3.0),),
+    "all": (ComOffset(0.02, -0.01), PlateFlex(120.0, 0.05), SensorGain(2, 1.1), ActuatorGain(4, 0.8),
+            ActuatorLag(50.0), TimeDelay(0.00071), SensorHighpass(3.0)),
+}
+
+
+@pytest.mark.parametrize("name", list(LINEAR_EFFECTS))
+def test_stepping_matches_the_exact_sampled_frf_for_every_linear_effect(name):
+    """What step() does and what frf() says agree for every linear effect and all together
+    (a stepped-sine test on actuator 2 at a resonance and at the twist mode)."""
+    p = SimulatedPlant(CFG, RATE, QUIET.with_effects(*LINEAR_EFFECTS[name]))
+    n = int(RATE * 6)
+    t = np.arange(n) / RATE
+    keep = t >= 4.0
+    for f0 in (9.0, 120.0):
+        p.reset()
+        u = np.zeros((n, 4))
+        u[:, 1] = np.sin(2 * np.pi * f0 * t) + 0.3 * np.sin(2 * np.pi * 2 * f0 * t)
+        y, _ = p.run(u)
+        e = np.exp(-2j * np.pi * f0 * t[keep])
+        measured = (y[keep] * e[:, None]).mean(axis=0) / (u[keep, 1] * e).mean()
+        exact = p.frf([f0])[0, :4, 1]
+        np.testing.assert_allclose(measured, exact, rtol=2e-3, atol=2e-3 * np.abs(exact).max())
+
+
+@pytest.mark.parametrize("null_effect", [CubicStiffness(0.0), CoulombFriction(0.0)])
+def test_nonlinear_path_reproduces_the_linear_one_with_every_linear_effect(null_effect):
+    """With the nonlinear force switched to zero strength the sub-stepped path (segments of a
+    split delay, floor interpolated inside sub-steps, twist coordinate) must give the linear
+    plant's readings: it is the same exact discretisation, composed differently."""
+    linear = SimSettings(floor=FloorSettings(kind="random", level_m_per_s2_rms=0.05), noise_m_per_s2_rms=0.0,
+                         quantize=False, effects=LINEAR_EFFECTS["all"], substeps=3)
+    u = np.random.default_rng(2).standard_normal((3000, 4))
+    y0, b0 = SimulatedPlant(CFG, RATE, linear, seed=5).run(u)
+    y1, b1 = SimulatedPlant(CFG, RATE, linear.with_effects(null_effect), seed=5).run(u)
+    np.testing.assert_allclose(y1, y0, rtol=0, atol=1e-9 * np.abs(y0).max())
+    np.testing.assert_allclose(b1, b0, rtol=0, atol=1e-9 * np.abs(b0).max())
