@@ -13,6 +13,8 @@ import numpy as np
 from .settings import LimitSettings
 
 N = 4
+_max = np.maximum.reduce  # direct ufunc reductions: ndarray.max() adds a Python wrapper
+_min = np.minimum.reduce
 
 
 class ForceLimiter:
@@ -69,7 +71,7 @@ class ForceLimiter:
         lim, step = self.force_limit_N, self.max_step_N
         req, d, out = self._req, self._step, self.out
         np.abs(request_N, out=req)
-        self.request_peak_N = peak = float(req.max())
+        self.request_peak_N = peak = float(_max(req))
         self.saturated = peak > lim
         if not peak < math.inf:  # NaN or inf: keep the last force, the supervisor trips on it
             self.slewed = False
@@ -80,7 +82,7 @@ class ForceLimiter:
             np.subtract(req, out, out=d)
         else:
             np.subtract(request_N, out, out=d)
-        if d.max() > step or d.min() < -step:
+        if _max(d) > step or _min(d) < -step:
             np.minimum(d, step, out=d)
             np.maximum(d, -step, out=d)
             self.slewed = True

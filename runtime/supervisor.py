@@ -36,6 +36,11 @@ FRAME_CHANNELS = 2  #: a new frame, but some channels are unusable (see ``bad``)
 FRAME_FAULT = 3  #: the supervisor tripped
 
 _HOLD_FAULTS = LinkFault.MISSING | LinkFault.STALE | LinkFault.TIMEOUT
+# ufunc reductions called directly: ndarray.max()/.all() add a Python wrapper per call.
+_max = np.maximum.reduce
+_all = np.logical_and.reduce
+_any = np.logical_or.reduce
+_dot = np.dot
 
 
 @dataclass(frozen=True)
@@ -186,12 +191,12 @@ class Supervisor:
         a = frame.accel_m_per_s2
         bad = self.bad
         np.abs(a, out=self._abs)
-        peak = self._abs.max()
-        valid = frame.valid.all()
+        peak = _max(self._abs)
+        valid = _all(frame.valid)
         frozen = False
         if s.freeze_ticks and self._have_prev:
             np.equal(a, self._prev, out=self._same)
-            if self._same.any():
+            if _any(self._same):
                 self._repeats += 1
                 self._repeats *= self._same
                 frozen = bool(self._repeats.max() >= s.freeze_ticks - 1)
@@ -217,9 +222,9 @@ class Supervisor:
 
         if not self.any_ignored:
             # Rigid-body consistency: energy off the rigid-body subspace, averaged (seed eq. 4).
-            tw = float(self._w @ a)
+            tw = float(_dot(self._w, a))
             tw2 = tw * tw
-            total2 = float(a @ a)
+            total2 = float(_dot(a, a))
             al = self._twist_alpha
             self._twist2 += al * (tw2 - self._twist2)
             self._rigid2 += al * (total2 - tw2 - self._rigid2)
