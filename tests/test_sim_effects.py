@@ -292,3 +292,44 @@ def test_nonlinear_path_reproduces_the_linear_one_with_every_linear_effect(null_
     y1, b1 = SimulatedPlant(CFG, RATE, linear.with_effects(null_effect), seed=5).run(u)
     np.testing.assert_allclose(y1, y0, rtol=0, atol=1e-9 * np.abs(y0).max())
     np.testing.assert_allclose(b1, b0, rtol=0, atol=1e-9 * np.abs(b0).max())
+
+
+@pytest.mark.parametrize("effect, tol", [(CubicStiffness(5e10), 5e-4),
+                                         (CoulombFriction(0.1, stick_velocity_m_per_s=2e-5), 5e-3)])
+def test_nonlinear_step_against_an_independent_ode_solver(effect, tol):
+    """The sub-stepped exponential integrator against scipy's LSODA on the same continuous
+    model x' = A x + B [u, 0, g(x)] with the force held per sample and the readings the mean
+    acceleration over each interval (tight tolerances: the reference is exact to ~1e-9)."""
+    import scipy.integrate
+    from avis.drivers.sim.model import IN_F, IN_G
+
+    p = SimulatedPlant(CFG, RATE, QUIET.with_effects(effect).with_(substeps=8))
+    u = np.random.default_rng(1).standard_normal((400, 4)) * 4
+    y, _ = p.run(u)
+    mdl = p.model
+    T = 1 / RATE
+
+    def g(x):
+        s = mdl.C_nl @ x
+        out = np.zeros(8)
+        if effect.name == "cubic_stiffness":
+            out[:4] = -effect.k3_N_per_m3 * s[:4] ** 3
+        else:
+            v = s[4:]
+            out[4:] = -effect.force_N * v / np.sqrt(v * v + effect.stick_velocity_m_per_s**2)
+        return out
+
+    x = np.zeros(mdl.n_states)
+    ref = np.zeros_like(y)
+    for k in range(len(u) - 1):
+        w = np.zeros(16)
+        w[IN_F] = u[k]
+
+        def rhs(t, x, w=w):
+            w[IN_G] = g(x)
+            return mdl.A @ x + mdl.B @ w
+
+        xn = scipy.integrate.solve_ivp(rhs, (0, T), x, method="LSODA", rtol=1e-10, atol=1e-14).y[:, -1]
+        ref[k + 1] = (mdl.S_y @ xn - mdl.S_y @ x) / T
+        x = xn
+    assert np.std(y - ref) / np.std(ref) < tol
