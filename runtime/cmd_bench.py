@@ -11,7 +11,7 @@ from .cmd_common import to_jsonable
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from avis.tools.bench import CASES
+    from avis.runtime.bench import CASES
 
     parser.add_argument("--quick", action="store_true", help="short runs: a smoke test (under a minute)")
     parser.add_argument("--json", metavar="OUT", help="also write the rows as JSON")
@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from avis.tools.bench import CASES, format_table, machine_description, rows_to_json, run_cases
+    from avis.runtime.bench import CASES, format_table, machine_description, rows_to_json, run_cases
 
     names = args.case or list(CASES)
     t0 = time.perf_counter()
