@@ -47,3 +47,12 @@ def test_fd_layout_is_under_50_percent_at_2khz_with_5_mbit_data_phase():
     assert b.frames_per_tick == 2
     assert b.load(2000) < 0.50
     assert budget(load_layout("fd"), data_bitrate=2e6).load(2000) > 0.50
+
+
+def test_the_documented_table_is_what_the_code_computes():
+    from pathlib import Path
+
+    from avis.drivers.can.budget import budget_table
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "can.md"
+    assert budget_table() in doc.read_text()

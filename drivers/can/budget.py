@@ -102,3 +102,71 @@ def budget(layout: CanLayout, nominal_bitrate: float = 1e6, data_bitrate: float 
     tick = math.fsum(frame_time(s) for s in per_tick)
     periodic = heartbeat_hz * (frame_time(layout.heartbeat) + frame_time(layout.status))
     return BusBudget(layout.name, len(per_tick), tick, periodic)
+
+
+#: The layouts docs/can.md tabulates: (label, layout name, floor sensors, data bit rate).
+DOC_CASES = (
+    ("classic 1 Mbit/s, accelerometers only", "classic", False, 5e6),
+    ("classic 1 Mbit/s, with floor sensors", "classic", True, 5e6),
+    ("CAN FD 1 / 2 Mbit/s", "fd", True, 2e6),
+    ("CAN FD 1 / 4 Mbit/s", "fd", True, 4e6),
+    ("CAN FD 1 / 5 Mbit/s", "fd", True, 5e6),
+    ("CAN FD 1 / 8 Mbit/s", "fd", True, 8e6),
+)
+
+
+def budget_table() -> str:
+    """The bus budget of :data:`DOC_CASES` as a markdown table (docs/can.md)."""
+    from .protocol import load_layout
+
+    rows = ["| layout | frames per tick | bus time per tick | load at 500 Hz | 1 kHz | 2 kHz | highest rate < 70 % | < 50 % |",
+            "|---|---|---|---|---|---|---|---|"]
+    for label, name, floor, data in DOC_CASES:
+        b = budget(load_layout(name, floor), data_bitrate=data)
+        rows.append(f"| {label} | {b.frames_per_tick} | {b.tick_time_s * 1e6:.0f} us | {b.load(500):.1%} | "
+                    f"{b.load(1000):.1%} | {b.load(2000):.1%} | {b.max_rate_hz(0.7) / 1e3:.2f} kHz | "
+                    f"{b.max_rate_hz(0.5) / 1e3:.2f} kHz |")
+    return "\n".join(rows)
+
+
+def plot_budget(path: str) -> None:
+    """Bus load against loop rate for :data:`DOC_CASES`, with the 70 % / 50 % design lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .protocol import load_layout
+
+    rates = np.linspace(100, 4000, 400)
+    fig, ax = plt.subplots(figsize=(8, 4.8), dpi=120)
+    for label, name, floor, data in DOC_CASES:
+        b = budget(load_layout(name, floor), data_bitrate=data)
+        ax.plot(rates, 100 * b.tick_time_s * rates + 100 * b.periodic_time_per_s, label=label,
+                linestyle="-" if name == "classic" else "--")
+    ax.axhline(70, color="k", lw=0.8)
+    ax.axhline(50, color="k", lw=0.8, ls=":")
+    ax.plot([1000], [70], "kv")
+    ax.plot([2000], [50], "kv")
+    ax.annotate("classic rule: < 70 % at 1 kHz", (1000, 70), (1150, 80), fontsize=8)
+    ax.annotate("CAN FD rule: < 50 % at 2 kHz", (2000, 50), (2150, 56), fontsize=8)
+    ax.set_xlim(rates[0], rates[-1])
+    ax.set_ylim(0, 120)
+    ax.set_xlabel("loop rate [Hz]")
+    ax.set_ylabel("bus load, worst-case stuffing [%]")
+    ax.set_title("CAN bus load of the avis layouts (config/avis.dbc)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+if __name__ == "__main__":  # pragma: no cover - documentation helper
+    import sys
+
+    print(budget_table())
+    if len(sys.argv) > 1:
+        plot_budget(sys.argv[1])
+        print(f"wrote {sys.argv[1]}")

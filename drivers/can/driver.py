@@ -317,6 +317,7 @@ class CanDriver(LinkDriver):
                 jumped += d
                 expected = counter
                 filled[:] = False
+                valid[:] = True
                 n_have = 0
             filled[i] = True
             n_have += 1
