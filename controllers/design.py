@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from avis.plant import TableParameters, db
+from avis.plant import TableParameters, db, transmissibility
 
 from .loop_shaping import LoopShapingDesign, design_loop_shaping
 from .sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
@@ -201,7 +201,7 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
                                     specs.sensor_noise_m_per_s2_rms)
             except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
                 out[name] = _failed(name, rate_hz, mask, exc)
-    passive = next((d.analysis.passive for d in out.values() if d.analysis is not None), None)
+    passive = transmissibility(p, freqs)  # even when every design failed
     report = build_report(payload, rate_hz, mask, out, passive, freqs)
     return Designs(payload, rate_hz, mask, out, report, freqs, passive)
 
@@ -230,7 +230,8 @@ def design_controllers(cfg: Any, rate_hz: float = 2000.0, sensor_mask: np.ndarra
 
 def build_report(payload: str, rate_hz: float, mask: np.ndarray, out: dict[str, ControllerDesign],
                  passive: np.ndarray | None, freqs: np.ndarray) -> dict[str, Any]:
-    rep: dict[str, Any] = {"payload": payload, "rate_hz": rate_hz, "sensor_mask": mask.tolist(),
+    """The JSON-able report of :attr:`Designs.report` (numpy arrays inside; see cmd_common.to_jsonable)."""
+    rep: dict[str, Any] = {"payload": payload, "rate_hz": float(rate_hz), "sensor_mask": mask.tolist(),
                            "ok": all(d.ok for d in out.values()), "designs": {}}
     if passive is not None:
         k = int(np.argmax(np.abs(passive)))
@@ -242,7 +243,24 @@ def build_report(payload: str, rate_hz: float, mask: np.ndarray, out: dict[str, 
             r["n_states"] = int(d.A.shape[0])
         r.update(_details(d.details))
         rep["designs"][name] = r
-    return rep
+    return _plain(rep)
+
+
+def _plain(obj: Any) -> Any:
+    """Plain JSON types all the way down: arrays to lists, non-finite floats to None.
+
+    (The controllers may not import avis.runtime, whose cmd_common has the same conversion
+    for command output; here it makes ``json.dumps(designs.report)`` work as it is.)
+    """
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
 
 
 def _details(det: Any) -> dict[str, Any]:

@@ -158,7 +158,8 @@ def test_designs_without_one_sensor(cfg, lost):
 
 
 def test_report_is_json(designs):
-    text = json.dumps(to_jsonable(designs.report))
+    text = json.dumps(designs.report, allow_nan=False)  # plain types, no conversion needed
+    assert to_jsonable(designs.report) == designs.report
     back = json.loads(text)
     ls = back["designs"]["loop_shaping"]
     assert ls["ok"] and ls["transmissibility"]["peak_db"] <= 3.0
