@@ -210,3 +210,19 @@ def test_transmissibility_with_forces_as_extra_inputs():
     assert T.input_names == ("b_mean", "u1", "u2", "u3", "u4")
     model = transmissibility(SEED_UPDATED, T.freqs_hz)
     assert T.within_band(model[:, None, None])[:, 0, 0].mean() > 0.85
+
+
+def test_h1_on_a_sim_driver_recording_agrees_with_the_exact_frf(tmp_path):
+    """The same criterion on a recording of avis.drivers.sim (clean: no floor, no noise, no
+    quantization), read through the interchange format."""
+    from avis.config import load_payload
+    from avis.drivers.sim import FloorSettings, SimSettings
+    from avis.drivers.sim.recording import simulate_recording
+
+    cfg = load_payload()
+    settings = SimSettings(floor=FloorSettings(kind="none"), noise_m_per_s2_rms=0.0, quantize=False)
+    path = simulate_recording(cfg, settings, 60.0, FS, "random", 3, tmp_path / "clean.csv")
+    est = frf_from_recording(read_recording(path), band_hz=BAND)
+    exact = table_frf(cfg.table, est.freqs_hz, "actuator_accel", sample_rate_hz=FS)
+    inside = est.within_band(exact)
+    assert inside.mean(axis=0).min() > 0.85 and 0.9 < inside.mean() < 0.995

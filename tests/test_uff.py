@@ -137,3 +137,27 @@ def test_round_trip_property(tmp_path_factory, n, ny, nu, f0, df, seed, binary):
     np.testing.assert_allclose(back.H, H, rtol=rtol, atol=1e-10 * np.abs(H).max() if not binary else 0)
     np.testing.assert_allclose(back.coherence, coh, rtol=rtol, atol=0 if binary else 1e-11)
     np.testing.assert_allclose(back.freqs_hz, frf.freqs_hz, rtol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(text=st.text(alphabet=st.sampled_from(list("-1 58\n0123456789.e+ABC")), max_size=400))
+def test_arbitrary_text_gives_uff_error_only(tmp_path_factory, text):
+    """Fuzz: whatever the file holds, the reader answers with an FrfEstimate or a UffError."""
+    path = tmp_path_factory.mktemp("fz") / "f.uff"
+    path.write_text(text)
+    try:
+        frf = read_uff(path)
+    except UffError as exc:
+        assert "f.uff" in str(exc)
+    else:
+        assert np.all(np.isfinite(frf.H))
+
+
+def test_non_finite_values_are_not_written(tmp_path, measured):
+    """pyuff reads a written 'nan' back as 0, so the writer refuses non-finite values."""
+    H = measured.H.copy()
+    H[3, 1, 2] = np.nan
+    bad = FrfEstimate(**{**measured.__dict__, "H": H})
+    with pytest.raises(ValueError, match="non-finite"):
+        write_uff(tmp_path / "nan.uff", bad)
+    assert not (tmp_path / "nan.uff").exists()

@@ -82,6 +82,10 @@ def write_uff(path: str | Path, frf: FrfEstimate, *, coherence: bool = True, bin
         raise ValueError(f"output kind {frf.output_kind!r} has no UFF node convention")
     out_nodes, quantity = _kind_parts(frf.output_kind)
     nf, ny, nu = frf.H.shape
+    if not (np.all(np.isfinite(frf.H)) and np.all(np.isfinite(frf.coherence))
+            and np.all(np.isfinite(frf.multiple_coherence))):
+        # pyuff would print 'nan' and read it back as 0: refuse instead of corrupting the data.
+        raise ValueError("FRFs or coherences contain non-finite values; UFF 58 cannot carry them")
     if ny > 4 or nu > 4:
         raise ValueError(f"the node convention has four inputs and four outputs, got {ny} x {nu}")
     f = np.asarray(frf.freqs_hz, float)
@@ -200,6 +204,9 @@ def read_uff(path: str | Path, n_averages: float | None = None) -> FrfEstimate:
             raise UffError(f"{name}: record {k + 1} has response node {rsp}, expected one of {list(out_nodes[:ny])}")
         i = out_nodes.index(rsp)
         data = np.asarray(s["data"])
+        if data.shape != x0.shape or not np.all(np.isfinite(data)):
+            raise UffError(f"{name}: record {k + 1} (response node {rsp}, reference node {ref}) has "
+                           f"{'non-finite values' if data.shape == x0.shape else 'a different number of values'}")
         if ft == FUNC_FRF:
             H[:, i, ref - 1] = data
             tag = tag or _AVIS_TAG.search(str(s.get("id4", "")))
