@@ -27,6 +27,16 @@ STYLE = {
 UNITS = {"actuator_accel": "(m/s^2)/N", "spring_accel": "(m/s^2)/N", "actuator_disp": "m/N", "spring_disp": "m/N"}
 
 
+def _save(fig, path: str | Path, tight: bool = True) -> Path:
+    """Lay out, write the PNG and free the figure."""
+    if tight:
+        fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def _db(x: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore"):
         return 20 * np.log10(np.maximum(np.abs(x), 1e-300))
@@ -141,10 +151,7 @@ def plot_frf_grid(frf: FrfEstimate, models: Mapping[str, np.ndarray], path: str 
     fig.legend(handles, labels, loc="upper right", ncol=len(labels), fontsize=9)
     fig.suptitle(title or f"FRF {quantity}: measured vs models", x=0.02, ha="left", fontsize=11)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path, tight=False)
 
 
 def plot_fig12(frf: FrfEstimate, models: Mapping[str, np.ndarray], path: str | Path,
@@ -179,11 +186,7 @@ def plot_fig12(frf: FrfEstimate, models: Mapping[str, np.ndarray], path: str | P
     axes[1, 0].set_ylabel("phase [deg]")
     axes[0, 0].legend(fontsize=9)
     fig.suptitle(title or "Amplitude and phase frequency response functions (cf. seed Fig. 12)")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_coherence(frf: FrfEstimate, path: str | Path) -> Path:
@@ -203,11 +206,7 @@ def plot_coherence(frf: FrfEstimate, path: str | Path) -> Path:
     ax.set_title(f"Coherence ({frf.n_averages:.1f} effective averages)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncol=2, loc="lower left")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_misfit(before: np.ndarray, after: np.ndarray, path: str | Path, input_names: Sequence[str],
@@ -225,10 +224,7 @@ def plot_misfit(before: np.ndarray, after: np.ndarray, path: str | Path, input_n
         ax.set_ylabel("output")
         ax.set_title(f"{label}: misfit [%]")
     fig.colorbar(im, ax=axes, shrink=0.8)
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path, tight=False)
 
 
 def plot_measured_transmissibility(T: FrfEstimate, models: Mapping[str, np.ndarray], path: str | Path) -> Path:
@@ -248,11 +244,7 @@ def plot_measured_transmissibility(T: FrfEstimate, models: Mapping[str, np.ndarr
     ax.set_title("Measured passive transmissibility (floor -> plate heave)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def write_markdown(path: str | Path, title: str, summary_lines: Sequence[str], figures: Mapping[str, str]) -> Path:
