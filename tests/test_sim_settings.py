@@ -33,6 +33,8 @@ def test_parse_effect_examples():
     ("time_delay:delay_s=1,delay_s=2", "twice"),
     ("plate_flex:frequency_hz=300,damping_ratio=1.5", "damping_ratio"),
     ("time_delay:delay_s=nan", "finite"),
+    ("sensor_gain:channel=inf,gain=1", "integer"),
+    ("sensor_gain:channel=nan,gain=1", "integer"),
 ])
 def test_parse_effect_errors_name_the_problem(text, message):
     with pytest.raises(ValueError, match=message):

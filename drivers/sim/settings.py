@@ -226,7 +226,7 @@ def parse_effect(text: str) -> Effect:
                 raise ValueError(f"effect {name}: parameter {key!r} given twice")
             num = _number(val.strip(), f"effect {name}: {key}")
             if key == "channel":
-                if num != int(num):
+                if not math.isfinite(num) or num != int(num):
                     raise ValueError(f"effect {name}: channel must be an integer 1..4, got {val.strip()!r}")
                 num = int(num)
             values[key] = num
