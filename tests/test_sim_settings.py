@@ -164,3 +164,21 @@ def test_physics_errors_from_the_file_name_its_line():
     assert err.value.key.startswith("simulation.effects.plate_flex")
     assert err.value.line == DEFAULT_TEXT.count("\n") + 2 + 2
     assert "below the twist frequency" in str(err.value)
+
+
+_KEYS = sorted({f for cls in EFFECTS.values() for f in cls.__dataclass_fields__} | {"bogus"})
+
+
+@settings(max_examples=400)
+@given(st.sampled_from(sorted(EFFECTS)),
+       st.lists(st.tuples(st.sampled_from(_KEYS),
+                          st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
+                                    st.integers(-10, 10).map(str), st.text(max_size=5))), max_size=4))
+def test_structured_effect_text_fails_only_with_value_error(name, items):
+    text = name + ":" + ",".join(f"{k}={v}" for k, v in items)
+    try:
+        e = parse_effect(text)
+    except ValueError as exc:
+        assert name in str(exc) or "effect" in str(exc)
+    else:
+        assert e.name == name
