@@ -219,7 +219,8 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
              "| parameter | start | updated | std | change |", "|---|---|---|---|---|"]
     for n in result.names:
         v0, v, s = result.values0[n], result.values[n], result.std[n]
-        lines.append(f"| {n} | {v0:.6g} | {v:.6g} | {s:.2g} | {100 * (v - v0) / v0 if v0 else float('nan'):+.2f} % |")
+        change = f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"
+        lines.append(f"| {n} | {v0:.6g} | {v:.6g} | {s:.2g} | {change} |")
     lines += ["", f"Misfit (RMS over the FRFs of the coherence-weighted error relative to each FRF's level): "
                   f"{100 * result.residual_before:.2f} % nominal -> {100 * result.residual_after:.2f} % updated; "
                   f"chi^2 per degree of freedom {result.chi2_before:.3g} -> {result.chi2_after:.3g} "
@@ -291,8 +292,8 @@ def _print(doc: dict, result) -> None:
           f"({doc['n_lines']} lines)")
     print(f"  {'parameter':<30s} {'start':>11s} {'updated':>11s} {'std':>9s} {'change':>8s}")
     for n, v in doc["parameters"].items():
-        change = 100 * (v["updated"] - v["start"]) / v["start"] if v["start"] else float("nan")
-        print(f"  {n + ' (' + v['field'] + ')':<30s} {v['start']:11.5g} {v['updated']:11.5g} {v['std']:9.2g} {change:+7.2f}%")
+        change = f"{100 * (v['updated'] - v['start']) / v['start']:+7.2f}%" if v["start"] else "     n/a"
+        print(f"  {n + ' (' + v['field'] + ')':<30s} {v['start']:11.5g} {v['updated']:11.5g} {v['std']:9.2g} {change}")
     r = doc["residual"]
     print(f"  misfit {100 * r['before']:.2f} % -> {100 * r['after']:.2f} %, chi^2/dof {r['chi2_before']:.3g} -> "
           f"{r['chi2_after']:.3g}{'' if doc['converged'] else '  (solver did not converge)'}")
