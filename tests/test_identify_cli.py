@@ -16,6 +16,8 @@ from avis.drivers.sim import SimSettings, TrueParameters
 from avis.drivers.sim.recording import Excitation, simulate_recording
 from avis.tools.recording import read_recording
 
+from identify_data import simulate_table, write_sim_recording
+
 PRE_UPDATE = {"k": 7282.0, "ka": 10200.0, "Da": 20.7}
 HEAVY = Path(default_config_path()).with_name("heavy_instrument.yaml")
 
@@ -175,3 +177,12 @@ def test_console_script_runs(pre_update_recording, tmp_path):
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["parameters"]["ka"]["updated"] == pytest.approx(10200.0, rel=0.02)
+
+
+def test_closed_loop_recording_without_excitation_columns_is_refused(tmp_path, capsys):
+    """Feedback correlates u with the sensor noise: without e1..e4 the H1 would be biased."""
+    sim = simulate_table(load_payload().table, 10.0, 2000.0, seed=8)
+    path = write_sim_recording(tmp_path / "cl.csv", sim, prefixes=("u", "y"),
+                               meta={"mode": "closed_loop", "controller": "loop_shaping"})
+    rc, _, err = _identify(capsys, str(path))
+    assert rc == 2 and "closed-loop recording without e1..e4" in err and "cl.csv" in err
