@@ -36,7 +36,7 @@ controllers:
     rolloff_hz: 500        # second-order low-pass above the active band
     discretization: tustin # prewarped at the crossover
   observer:                # observer + pole placement (section 6.3.3)
-    observer_bandwidth_hz: 20   # observer poles on this circle
+    observer_bandwidth_hz: 12   # observer poles on this circle, damping 0.7 to 0.9
     controller_pole_ratio: 3    # controller poles at one third of the observer's
   lqg:                     # LQR + Kalman filter with the floor motion in its model
     velocity_scale_m_per_s: 1.0e-3

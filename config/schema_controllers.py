@@ -37,8 +37,8 @@ CONTROLLERS = Section(
         "observer": Section(
             {
                 "observer_bandwidth_hz": _opt("float", "radius of the observer's continuous poles [Hz] "
-                                              "(all at the same distance from the origin, seed 6.3.2)", 20.0, gt=0),
-                "observer_damping": _opt("float", "smallest damping ratio of the observer poles", 0.5,
+                                              "(all at the same distance from the origin, seed 6.3.2)", 12.0, gt=0),
+                "observer_damping": _opt("float", "smallest damping ratio of the observer poles", 0.7,
                                          gt=0, le=1),
                 "controller_pole_ratio": _opt("float", "observer pole / controller pole ratio (seed 6.3.3: 3)",
                                               3.0, gt=1),

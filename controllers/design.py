@@ -23,8 +23,9 @@ from .step import PassiveController, StepController
 NAMES = ("loop_shaping", "observer", "lqg")
 
 #: Acceptance thresholds (issue 3). Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
-#: passive + 1 dB, every SISO loop GM >= 6 dB and PM >= 35 deg. Observer (pole placement):
-#: stable with peak below passive. LQG: stable with peak <= +6 dB. Every design: stable.
+#: passive + 1 dB. Observer (pole placement): peak below passive. LQG: peak <= +6 dB. Every
+#: design: stable, and every SISO loop (broken at one actuator, the others closed) GM >= 6 dB
+#: and PM >= 35 deg (the issue asks it of loop shaping; nothing runs on a table without it).
 LOOP_SHAPING_PEAK_DB = 3.0
 LOOP_SHAPING_EXCESS_DB = 1.0
 MIN_GAIN_MARGIN_DB = 6.0
@@ -105,6 +106,9 @@ def checks_for(name: str, a: LoopAnalysis) -> tuple[Check, ...]:
     elif name == "observer":
         c.append(Check("peak transmissibility [dB]", a.peak_db, f"< passive {passive_peak:.2f}",
                        a.peak_db < passive_peak))
+        # Placement alone is fragile (a faster observer loses the margins first): nothing runs
+        # on the table without them.
+        c += _margin_checks(a)
     elif name == "lqg":
         c.append(Check("peak transmissibility [dB]", a.peak_db, f"<= {LQG_PEAK_DB}", a.peak_db <= LQG_PEAK_DB))
         # LQG has no guaranteed margins (Doyle 1978); it is the robust alternative to placement

@@ -195,3 +195,19 @@ def test_tustin_is_prewarped_at_the_crossover(designs):
         assert complex(Kd(np.exp(1j * w / RATE))) == pytest.approx(complex(K(1j * w)), rel=1e-9)
         # and the loop's crossover is where the spec put it: c * G_ii(inf) = 2 pi bandwidth
     assert ls.crossover_hz == pytest.approx(15.0)
+
+
+def test_fragile_placement_is_refused():
+    """A faster observer (20 Hz) on the off-centre payload loses its margins: never handed out."""
+    import dataclasses
+
+    cfg = load_payload(next(p for p in list_payloads() if p.stem == "offcentre_optics"))
+    specs = specs_from_config(cfg, RATE)
+    fast = dataclasses.replace(specs, observer=dataclasses.replace(specs.observer, observer_bandwidth_hz=20.0,
+                                                                   observer_damping=0.5))
+    ds = design_all(cfg.table, fast, RATE)
+    d = ds["observer"]
+    assert d.analysis.stable and not d.ok
+    assert any("gain margin" in f for f in d.failures)
+    with pytest.raises(DesignError):
+        ds.make("observer")
