@@ -34,6 +34,9 @@ from .model import IN_A, IN_F, IN_G, N, AugmentedModel, build_model, discretize
 from .settings import SimSettings
 
 BLOCK = 4096  # samples of floor and noise generated at once
+#: Below this |w'| * |dS/dw| a nonlinear sub-step is taken explicitly (the forces' own feedback
+#: within one sub-step is under 2 %); above it, linearly implicit (the stiff friction band).
+EXPLICIT_BELOW = 0.02
 
 
 def _solve(A_flat: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -212,6 +215,7 @@ class SimulatedPlant:
         self._Tt = Tt
         self._subs = []
         h_min = 1.0
+        g0_norm = 0.0
         for a0, a1, which in segments:
             for j in range(s.substeps):
                 b0 = a0 + (a1 - a0) * j / s.substeps
@@ -224,7 +228,10 @@ class SimulatedPlant:
                 PU = np.vstack([P, U])
                 # Tt diag(w') U = sum_c w'_c outer(Tt[:, c], U[c]): one dot product per step.
                 O = np.einsum("kc,cl->ckl", Tt, U).reshape(len(chans), nq * nq)
-                self._subs.append((LL, PU, U, O))
+                self._subs.append((LL, PU, U, O, PU @ Tt))
+                # Row-sum norm of s-response to the point forces over one sub-step: with
+                # |w'| times it small, an explicit step is as good as the implicit one.
+                g0_norm = max(g0_norm, float(np.abs(U @ Tt).sum(axis=1).max()))
                 h_min = min(h_min, (b1 - b0) * self.period_s)
         if fric:
             vs = fric[0].stick_velocity_m_per_s
@@ -232,6 +239,7 @@ class SimulatedPlant:
             # lightest actuator point, so an explicit overshoot lands inside the implicit band.
             self.stick_velocity_m_per_s = vs if vs is not None else max(
                 1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
+        self._g0_norm = g0_norm
         self._C_act = C_act
         self._sig = np.zeros(len(chans))
         self._r = np.zeros(len(chans))
@@ -241,9 +249,9 @@ class SimulatedPlant:
         self._M1 = np.zeros(n + len(chans))
         self._s8 = np.zeros(8)
 
-    def _forces(self, sig: np.ndarray) -> np.ndarray:
-        """Nonlinear point forces on the plate and their derivatives w.r.t. the signals,
-        stacked [w (m), w' (m)] (plain Python on m <= 8 values beats numpy's call overhead)."""
+    def _forces(self, sig: np.ndarray) -> tuple[list[float], list[float], float]:
+        """Nonlinear point forces on the plate, their derivatives w.r.t. the signals and the
+        largest |derivative| (plain Python on m <= 8 values beats numpy's call overhead)."""
         vals = sig.tolist()
         w: list[float] = []
         dw: list[float] = []
@@ -258,7 +266,7 @@ class SimulatedPlant:
                 r = math.sqrt(r2)
                 w.append(-fc * v / r)
                 dw.append(-fc * vs2 / (r2 * r))
-        return np.array(w + dw)
+        return w, dw, max(abs(d) for d in dw)
 
     @property
     def _w(self) -> np.ndarray:
@@ -266,6 +274,8 @@ class SimulatedPlant:
         forces, then friction forces, of the effects switched on)."""
         if self._last is None:
             return np.zeros(self._m_nl)
+        if len(self._last) == 1:  # an explicit step: the start-of-step forces acted
+            return self._last[0].copy()
         r, dw, U, g = self._last
         return r + dw * (U @ g)
 
@@ -371,20 +381,28 @@ class SimulatedPlant:
     def _step_nonlinear(self) -> None:
         v, n, m = self._v, self._n_x, self._m_nl
         sig, r, M1, Tt, eye = self._sig, self._r, self._M1, self._Tt, self._eye_q
-        for LL, PU, U, O in self._subs:
-            wd = self._forces(sig)
-            w, dw = wd[:m], wd[m:]
+        for LL, PU, U, O, PG in self._subs:
+            w0, dw0, dmax = self._forces(sig)
             np.dot(LL, v, out=M1)  # [x_lin; s_lin]: the linear step, nonlinear forces off
-            # Linearly implicit: w_new = w(s) + w'(s) (s_new - s), s_new = s_lin + U g,
-            # g = Tt w_new  =>  (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)).
-            np.subtract(M1[n:], sig, out=r)
-            r *= dw
-            r += w
-            g = _solve(eye - np.dot(dw, O), np.dot(Tt, r))
-            M1 += np.dot(PU, g)
+            if dmax * self._g0_norm < EXPLICIT_BELOW:
+                # The forces barely respond within a step (sliding friction, a soft cubic
+                # term): hold them at their start value, explicitly; 4x cheaper.
+                w = np.array(w0)
+                M1 += np.dot(PG, w)
+                self._last = (w,)
+            else:
+                # Linearly implicit: w_new = w(s) + w'(s) (s_new - s), s_new = s_lin + U g,
+                # g = Tt w_new  =>  (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)).
+                wd = np.array(w0 + dw0)
+                w, dw = wd[:m], wd[m:]
+                np.subtract(M1[n:], sig, out=r)
+                r *= dw
+                r += w
+                g = _solve(eye - np.dot(dw, O), np.dot(Tt, r))
+                M1 += np.dot(PU, g)
+                self._last = (r.copy(), dw, U, g)
             v[:n] = M1[:n]
             sig[:] = M1[n:]
-        self._last = (r.copy(), dw, U, g)
         s8 = np.dot(self._S8, v[:n])
         np.subtract(s8, self._s8, out=self._o8)
         self._o8 *= self.rate_hz
