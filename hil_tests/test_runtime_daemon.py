@@ -133,10 +133,19 @@ def test_sigterm_ramps_down_exits_0_and_leaves_a_complete_readable_recording(dae
 
 def test_kill_9_loses_at_most_half_a_second_of_recording(daemon_factory):
     d = daemon_factory()
-    d.wait_ticks(4000)
+    st_ = d.wait_ticks(4000)
+    writer_pid = st_["recording"]["writer_pid"]
     tick = d.status()["tick"]
     d.proc.kill()
     d.wait_exit()
+    # The writer child sees its parent die, saves what the ring holds and exits: wait for it.
+    end = time.monotonic() + 10
+    while writer_pid and time.monotonic() < end:
+        try:
+            os.kill(writer_pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
     t, _ = join_session(read_session(d.record))  # strict reader: every file still valid
     lost_s = (tick - len(t)) / 2000.0
     assert lost_s <= 0.5, lost_s

@@ -39,6 +39,7 @@ class WallClock:
         if not spin_s >= 0:
             raise ValueError(f"spin_s must be >= 0, got {spin_s}")
         self.spin_s = float(spin_s)
+        self.spun_s = 0.0  # total time spent busy-waiting [s] (the loop's RT-budget use)
         self._now = time.perf_counter
 
     def now(self) -> float:
@@ -49,9 +50,10 @@ class WallClock:
         remaining = deadline_s - now - self.spin_s
         if remaining > 0:
             time.sleep(remaining)
-        now = self._now()
+        now = start = self._now()
         while now < deadline_s:
             now = self._now()
+        self.spun_s += now - start
         return now
 
 

@@ -241,9 +241,10 @@ class Daemon:
         rs = self.settings
         d = directory or self.options.record_dir or "avis-recordings"
         meta = {"mode": "open_loop", "payload": None}
+        # A writer process: CSV formatting in a thread would hold the GIL against the loop.
         return Recorder(d, rs.rate_hz, self.driver.has_base_sensors if self.driver else True, meta,
                         flush_s=rs.record_flush_s, rotate_bytes=int(rs.record_rotate_mb * 1e6),
-                        buffer_s=rs.record_buffer_s)
+                        buffer_s=rs.record_buffer_s, writer="process")
 
     # ------------------------------------------------------------------ requests
     def _loop_call(self, fut) -> Any:

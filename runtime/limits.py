@@ -48,6 +48,8 @@ class ForceLimiter:
         self.saturated = False
         self.slewed = False
         self.request_peak_N = 0.0
+        self.saturated_ticks = 0  # counters for the status
+        self.slewed_ticks = 0
         self.set_limits(limits)
 
     def set_limits(self, limits: LimitSettings) -> None:
@@ -73,6 +75,8 @@ class ForceLimiter:
         np.abs(request_N, out=req)
         self.request_peak_N = peak = float(_max(req))
         self.saturated = peak > lim
+        if self.saturated:
+            self.saturated_ticks += 1
         if not peak < math.inf:  # NaN or inf: keep the last force, the supervisor trips on it
             self.slewed = False
             return out
@@ -86,6 +90,7 @@ class ForceLimiter:
             np.minimum(d, step, out=d)
             np.maximum(d, -step, out=d)
             self.slewed = True
+            self.slewed_ticks += 1
         else:
             self.slewed = False
         out += d

@@ -452,6 +452,19 @@ class ControlLoop:
         return FRAME_OK
 
     # ---------------------------------------------------------------- status (any thread)
+    def _timing(self) -> dict:
+        t = self.stats.summary()
+        spun = getattr(self.clock, "spun_s", None)
+        if spun is not None and self.stats.elapsed_s > 0:
+            # Measured share of the time the loop thread is runnable (ticks + spinning): under
+            # SCHED_FIFO it must stay below the kernel's RT budget or the thread is throttled.
+            busy = (self.stats.busy_s + spun) / self.stats.elapsed_s
+            t["busy_fraction"] = busy
+            frac = (self.realtime or {}).get("rt_fraction")
+            t["rt_throttling_risk"] = bool(frac is not None and busy > 0.9 * frac)
+        return t
+
+
     def status(self) -> dict:
         fault = self.supervisor.fault
         out = {
@@ -464,8 +477,10 @@ class ControlLoop:
             "payload": self.bundle.summary(),
             "fault": None if fault is None else fault.to_dict(),
             "forces_N": self.limiter.out.tolist(),
+            "limits": {"force_limit_N": self.limiter.force_limit_N, "slew_step_N": self.limiter.max_step_N,
+                       "saturated_ticks": self.limiter.saturated_ticks, "slewed_ticks": self.limiter.slewed_ticks},
             "supervisor": self.supervisor.status(),
-            "timing": self.stats.summary(),
+            "timing": self._timing(),
             "rate_hz": self.settings.rate_hz,
             "realtime": self.realtime,
             "excitation": None if self.excitation is None else self.excitation.spec.to_dict(),

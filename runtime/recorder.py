@@ -16,6 +16,10 @@ of its first row) and ``segment``, so :func:`read_session` can put the pieces ba
 from __future__ import annotations
 
 import collections
+import multiprocessing
+import os
+import queue
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -38,8 +42,120 @@ def session_columns(has_base: bool) -> list[str]:
     return cols + [f"e{i}" for i in range(1, 5)] + ["fault", "seq"]
 
 
+_HEAD, _TAIL, _STOP, _ROWS = 0, 1, 2, 3  # slots of the shared control array
+
+
+class _SegmentWriter:
+    """The writer side: drains the ring into segment files (in a thread or a child process)."""
+
+    def __init__(self, ring: np.ndarray, ctrl: np.ndarray, columns: list[str], rate_hz: float, directory: Path,
+                 prefix: str, rotate_bytes: int, on_file=None) -> None:
+        self.ring, self.ctrl = ring, ctrl
+        self.capacity = ring.shape[0]
+        self.columns, self.rate_hz = columns, rate_hz
+        self.directory, self.prefix, self.rotate_bytes = directory, prefix, rotate_bytes
+        self.markers: collections.deque[tuple[int, dict]] = collections.deque()
+        self.on_file = on_file or (lambda path: None)
+        self.writer: RecordingWriter | None = None
+        self.segment = -1
+        self.seg_tick0 = 0
+        self.seg_meta: dict = {}
+        self.last_file: Path | None = None
+
+    def _open(self, tick0: int, meta: dict) -> None:
+        self.close()
+        self.segment += 1
+        path = self.directory / f"{self.prefix}_{self.segment:03d}.csv"
+        full = dict(meta)
+        full.update(segment=self.segment, start_tick=int(tick0), start_time_s=tick0 / self.rate_hz,
+                    session=self.prefix)
+        self.writer = RecordingWriter(path, self.columns, self.rate_hz, full)
+        self.seg_tick0, self.seg_meta, self.last_file = tick0, meta, path
+        self.on_file(path)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+    def drain(self) -> None:
+        ctrl = self.ctrl
+        head = int(ctrl[_HEAD])
+        tail = int(ctrl[_TAIL])
+        while tail < head:
+            # Rows up to the next marker belong to the current segment.
+            meta = None
+            while self.markers and self.markers[0][0] <= tail:
+                _, meta = self.markers.popleft()  # several at one row: the last one holds
+            if meta is not None or self.writer is None:
+                self._open(int(self.ring[tail % self.capacity, 0]), meta if meta is not None else dict(self.seg_meta))
+            end = min(head, self.markers[0][0]) if self.markers else head
+            if tail < end:
+                # One write per drain (both halves of a wrapped ring together), flushed right
+                # after: the file on disk ends on a complete line except during that one call.
+                idx = np.arange(tail, end) % self.capacity
+                block = self.ring[idx]
+                block[:, 0] = (block[:, 0] - self.seg_tick0) / self.rate_hz
+                self.writer.write_rows(block)
+                ctrl[_ROWS] += end - tail
+                tail = end
+                ctrl[_TAIL] = tail
+
+    def flush_and_rotate(self) -> None:
+        if self.writer is None:
+            return
+        self.writer.flush()
+        tail = int(self.ctrl[_TAIL])
+        try:
+            size = self.last_file.stat().st_size if self.last_file else 0
+        except OSError:
+            size = 0
+        if self.writer.rows_written and size > self.rotate_bytes and not (self.markers and self.markers[0][0] <= tail):
+            # Rotation by size: the next row opens a new file with the same meaning.
+            meta = dict(self.seg_meta)
+            meta["notes"] = (str(meta.get("notes") or "") + " (continued after size rotation)").strip()
+            self.markers.appendleft((tail, meta))
+
+
+def _writer_process(ring_path: str, shape: tuple[int, int], columns: list[str], rate_hz: float, directory: str,
+                    prefix: str, flush_s: float, rotate_bytes: int, markers_q, status_q, parent_pid: int) -> None:
+    """Child-process writer: its CSV formatting never competes with the loop for the GIL."""
+    mm = np.memmap(ring_path, dtype=np.float64, mode="r+", shape=(shape[0] * shape[1] + 8,))
+    ring = mm[:shape[0] * shape[1]].reshape(shape)
+    ctrl = mm[shape[0] * shape[1]:].view(np.int64)
+    w = _SegmentWriter(ring, ctrl, columns, rate_hz, Path(directory), prefix, rotate_bytes,
+                       on_file=lambda path: status_q.put(("file", str(path))))
+    try:
+        while True:
+            stop = bool(ctrl[_STOP]) or os.getppid() != parent_pid  # the daemon died: save what is there
+            deadline = time.monotonic() + flush_s / 2
+            while True:
+                try:
+                    w.markers.append(markers_q.get(timeout=max(0.0, deadline - time.monotonic())))
+                except queue.Empty:
+                    break
+                except (EOFError, OSError):
+                    stop = True
+                    break
+            w.drain()
+            w.flush_and_rotate()
+            if stop:
+                break
+    except Exception as exc:
+        status_q.put(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        try:
+            w.close()
+        finally:
+            status_q.put(("done", None))
+            try:
+                os.unlink(ring_path)
+            except OSError:
+                pass
+
+
 class Recorder:
-    """Ring buffer + writer thread writing a session of recording segments.
+    """Ring buffer filled by the loop, drained to a session of recording segments.
 
     Parameters
     ----------
@@ -60,14 +176,21 @@ class Recorder:
     buffer_s : float
         Ring capacity [s of samples].
     start : bool
-        Start the writer thread now (False: call :meth:`start`; tests of a full ring).
+        Start the writer now (False: call :meth:`start`; tests of a full ring).
+    writer : str
+        ``thread`` (default) or ``process``. The daemon uses a child process: formatting CSV
+        is CPU work under the GIL, and in a thread it delays the loop thread (measured p99
+        lateness 224 us with a writer thread, under 1 us without, at 2 kHz on the 2-core VM).
+        The ring then lives in a memory-mapped file in /dev/shm shared with the child.
     """
 
     def __init__(self, directory: str | Path, rate_hz: float, has_base: bool, meta: Mapping[str, Any],
                  prefix: str | None = None, flush_s: float = 0.25, rotate_bytes: int = 64 << 20,
-                 buffer_s: float = 4.0, start: bool = True) -> None:
+                 buffer_s: float = 4.0, start: bool = True, writer: str = "thread") -> None:
         if not 0 < flush_s <= 0.5:
             raise ValueError(f"flush_s must be in (0, 0.5] s, got {flush_s}")
+        if writer not in ("thread", "process"):
+            raise ValueError(f"writer must be thread or process, got {writer!r}")
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.prefix = prefix or time.strftime("avis_%Y%m%dT%H%M%S")
@@ -77,43 +200,84 @@ class Recorder:
         self.flush_s = float(flush_s)
         self.rotate_bytes = int(rotate_bytes)
         self.capacity = max(64, int(buffer_s * rate_hz))
-        self._ring = np.zeros((self.capacity, len(self.columns)))
-        self._head = 0  # rows pushed (loop thread only writes it)
-        self._tail = 0  # rows written (writer thread only writes it)
-        self._markers: collections.deque[tuple[int, dict]] = collections.deque()
+        self.mode = writer
+        shape = (self.capacity, len(self.columns))
+        if writer == "process":
+            shm_dir = Path("/dev/shm") if Path("/dev/shm").is_dir() else Path(tempfile.gettempdir())
+            fd, self._ring_path = tempfile.mkstemp(prefix="avis-ring-", dir=shm_dir)
+            os.close(fd)
+            mm = np.memmap(self._ring_path, dtype=np.float64, mode="w+", shape=(shape[0] * shape[1] + 8,))
+            self._mm = mm
+            self._ring = mm[:shape[0] * shape[1]].reshape(shape)
+            self._ctrl = mm[shape[0] * shape[1]:].view(np.int64)
+        else:
+            self._ring_path = None
+            self._ring = np.zeros(shape)
+            self._ctrl = np.zeros(4, dtype=np.int64)
+        self._ctrl[:] = 0
+        self._head = 0  # rows pushed (loop side; mirrored into the control array)
         self._meta = dict(meta)
-        self._markers.append((0, dict(meta)))
         self.dropped_rows = 0
         self._dropping = 0
         self.files: list[Path] = []
-        self.rows_written = 0
         self.error: str | None = None
-        self._writer: RecordingWriter | None = None
-        self._seg_tick0 = 0
-        self._segment = -1
-        self._stop = threading.Event()
-        self._wake = threading.Event()
+        self._done = False
+        self._queues_closed = False
         # column slices for push()
         self._iu = slice(1, 5)
         self._iy = slice(5, 9)
         self._ib = slice(9, 13) if has_base else None
         self._ie = slice(13, 17) if has_base else slice(9, 13)
         self._ifault = len(self.columns) - 2
-        self._thread = threading.Thread(target=self._run, name="avis-recorder", daemon=True)
+        if writer == "process":
+            ctx = multiprocessing.get_context("spawn")  # never fork a threaded daemon
+            self._markers_q = ctx.Queue()
+            self._status_q = ctx.Queue()
+            self._proc = ctx.Process(target=_writer_process, name="avis-recorder", daemon=True,
+                                     args=(self._ring_path, shape, self.columns, self.rate_hz, str(self.directory),
+                                           self.prefix, self.flush_s, self.rotate_bytes, self._markers_q,
+                                           self._status_q, os.getpid()))
+            self._post_marker(0, dict(meta))
+            self._thread = None
+        else:
+            self._sw = _SegmentWriter(self._ring, self._ctrl, self.columns, self.rate_hz, self.directory, self.prefix,
+                                      self.rotate_bytes, on_file=self.files.append)
+            self._sw.markers.append((0, dict(meta)))
+            self._stop = threading.Event()
+            self._wake = threading.Event()
+            self._thread = threading.Thread(target=self._run, name="avis-recorder", daemon=True)
+            self._proc = None
+        self._started = False
         if start:
-            self._thread.start()
+            self.start()
 
     def start(self) -> None:
-        """Start the writer thread (when constructed with ``start=False``)."""
-        if not self._thread.is_alive():
+        """Start the writer (when constructed with ``start=False``)."""
+        if self._started:
+            return
+        self._started = True
+        if self._proc is not None:
+            self._proc.start()
+        else:
             self._thread.start()
+
+    @property
+    def rows_written(self) -> int:
+        return int(self._ctrl[_ROWS])
+
+    def _post_marker(self, row: int, meta: dict) -> None:
+        if self._proc is not None:
+            self._markers_q.put((row, meta))
+        else:
+            self._sw.markers.append((row, meta))
+            self._wake.set()
 
     # loop side -------------------------------------------------------------------------
     def push(self, tick: int, u: np.ndarray, y: np.ndarray, b: np.ndarray | None, e: np.ndarray,
              fault: float, seq: int = -1) -> None:
         """Append one row (loop thread). Never blocks: a full ring drops the row and counts it."""
         head = self._head
-        if head - self._tail >= self.capacity:
+        if head - int(self._ctrl[_TAIL]) >= self.capacity:
             self.dropped_rows += 1
             self._dropping += 1
             return
@@ -121,7 +285,7 @@ class Recorder:
             meta = dict(self._meta)
             meta["notes"] = f"{meta.get('notes') or ''} (recorder ring overflowed: {self._dropping} rows dropped " \
                             f"before this segment)".strip()
-            self._markers.append((head, meta))
+            self._post_marker(head, meta)
             self._dropping = 0
         row = self._ring[head % self.capacity]
         row[0] = tick
@@ -136,99 +300,81 @@ class Recorder:
         row[self._ifault] = fault
         row[self._ifault + 1] = seq
         self._head = head + 1
+        self._ctrl[_HEAD] = head + 1  # published after the row is complete
 
     def new_segment(self, meta: Mapping[str, Any]) -> None:
         """From the next pushed row on, write a new file with this sidecar (loop thread, rare)."""
         self._meta = dict(meta)
-        self._markers.append((self._head, self._meta))
-        self._wake.set()
+        self._post_marker(self._head, self._meta)
 
     @property
     def pending_rows(self) -> int:
-        return self._head - self._tail
+        return self._head - int(self._ctrl[_TAIL])
 
-    # writer side -----------------------------------------------------------------------
-    def _open(self, tick0: int, meta: dict) -> None:
-        self._close_writer()
-        self._segment += 1
-        path = self.directory / f"{self.prefix}_{self._segment:03d}.csv"
-        full = dict(meta)
-        full.update(segment=self._segment, start_tick=int(tick0), start_time_s=tick0 / self.rate_hz,
-                    session=self.prefix)
-        self._writer = RecordingWriter(path, self.columns, self.rate_hz, full)
-        self._seg_tick0 = tick0
-        self._seg_meta = meta
-        self.files.append(path)
-
-    def _close_writer(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
-
-    def _drain(self) -> None:
-        head = self._head
-        while self._tail < head:
-            tail = self._tail
-            # Rows up to the next marker belong to the current segment.
-            end = head
-            meta = None
-            while self._markers and self._markers[0][0] <= tail:
-                _, meta = self._markers.popleft()  # several at one row: the last one holds
-            if meta is not None:
-                self._open(int(self._ring[tail % self.capacity, 0]), meta)
-            if self._markers:
-                end = min(end, self._markers[0][0])
-            if self._writer is None:  # pragma: no cover - first marker is at row 0
-                self._open(int(self._ring[tail % self.capacity, 0]), dict(self._meta))
-            if tail < end:
-                # One write per drain (both halves of a wrapped ring together), flushed right
-                # after: the file on disk ends on a complete line except during that one call.
-                idx = np.arange(tail, end) % self.capacity
-                block = self._ring[idx]
-                block[:, 0] = (block[:, 0] - self._seg_tick0) / self.rate_hz
-                self._writer.write_rows(block)
-                self.rows_written += end - tail
-                self._tail = end
-
-    def _fh_size(self) -> int:
-        try:
-            return self.files[-1].stat().st_size
-        except OSError:
-            return 0
-
+    # writer thread ---------------------------------------------------------------------
     def _run(self) -> None:
+        sw = self._sw
         try:
             while not self._stop.is_set():
                 self._wake.wait(self.flush_s / 2)
                 self._wake.clear()
-                self._drain()
-                if self._writer is not None:
-                    self._writer.flush()
-                    if self._writer.rows_written and self._fh_size() > self.rotate_bytes and \
-                            not (self._markers and self._markers[0][0] <= self._tail):
-                        # Rotation by size: the next row opens a new file with the same meaning.
-                        meta = dict(self._seg_meta)
-                        meta["notes"] = (str(meta.get("notes") or "") + " (continued after size rotation)").strip()
-                        self._markers.appendleft((self._tail, meta))
-            self._drain()
+                sw.drain()
+                sw.flush_and_rotate()
+            sw.drain()
         except Exception as exc:  # a dead disk must never take the loop down; say so in status
             self.error = f"{type(exc).__name__}: {exc}"
         finally:
             try:
-                self._close_writer()
+                sw.close()
             except Exception as exc:  # pragma: no cover
                 self.error = self.error or f"{type(exc).__name__}: {exc}"
 
+    def _poll(self) -> None:
+        if self._proc is None or self._queues_closed:
+            return
+        while True:
+            try:
+                kind, value = self._status_q.get_nowait()
+            except (queue.Empty, EOFError, OSError):
+                return
+            if kind == "file":
+                self.files.append(Path(value))
+            elif kind == "error":
+                self.error = value
+            elif kind == "done":
+                self._done = True
+
     def close(self, timeout_s: float = 10.0) -> None:
-        """Write everything pushed so far, close the files, stop the thread (not the loop thread)."""
-        self._stop.set()
-        self._wake.set()
-        if not self._thread.is_alive() and self._thread.ident is None:
-            self._thread.start()  # never started: drain once and close
-        self._thread.join(timeout_s)
+        """Write everything pushed so far, close the files, stop the writer (not the loop thread)."""
+        self.start()  # never started: drain once and close
+        if self._proc is not None:
+            self._ctrl[_STOP] = 1
+            end = time.monotonic() + timeout_s
+            while not self._done and time.monotonic() < end:
+                self._poll()
+                if not self._proc.is_alive():
+                    self._poll()
+                    break
+                time.sleep(0.01)
+            self._proc.join(max(0.0, end - time.monotonic()))
+            self._poll()
+            self._queues_closed = True
+            for q in (self._markers_q, self._status_q):
+                q.close()
+                q.join_thread()
+            try:
+                os.unlink(self._ring_path)
+            except OSError:
+                pass
+        else:
+            self._stop.set()
+            self._wake.set()
+            self._thread.join(timeout_s)
 
     def status(self) -> dict:
-        return {"directory": str(self.directory), "prefix": self.prefix,
+        self._poll()
+        return {"directory": str(self.directory), "prefix": self.prefix, "writer": self.mode,
+                "writer_pid": self._proc.pid if self._proc is not None else None,
                 "files": [str(p) for p in self.files[-3:]], "segments": len(self.files),
                 "rows_written": self.rows_written, "pending_rows": self.pending_rows,
                 "dropped_rows": self.dropped_rows, "error": self.error}

@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from avis.runtime.recorder import Recorder, join_session, read_session, session_columns, session_files
 
@@ -16,8 +17,12 @@ def _push(rec, start, n, value=0.0):
         rec.push(k, z + value + k * 1e-3, z + 2 * k * 1e-3, z, z, 0.0, k)
 
 
-def test_segments_have_truthful_sidecars_and_join_back_in_order(tmp_path):
-    rec = Recorder(tmp_path, RATE, True, {"mode": "open_loop", "payload": "default"}, prefix="s")
+WRITERS = pytest.mark.parametrize("writer", ["thread", "process"])
+
+
+@WRITERS
+def test_segments_have_truthful_sidecars_and_join_back_in_order(tmp_path, writer):
+    rec = Recorder(tmp_path, RATE, True, {"mode": "open_loop", "payload": "default"}, prefix="s", writer=writer)
     _push(rec, 0, 300)
     rec.new_segment({"mode": "closed_loop", "controller": "loop_shaping", "payload": "default"})
     _push(rec, 300, 500)
@@ -32,8 +37,10 @@ def test_segments_have_truthful_sidecars_and_join_back_in_order(tmp_path):
     assert np.array_equal(cols["seq"], np.arange(800))
 
 
-def test_rotation_by_size_keeps_every_row(tmp_path):
-    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="r", rotate_bytes=20_000, flush_s=0.05)
+@WRITERS
+def test_rotation_by_size_keeps_every_row(tmp_path, writer):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="r", rotate_bytes=20_000, flush_s=0.05,
+                   writer=writer)
     for i in range(10):
         _push(rec, i * 200, 200)
         deadline = time.monotonic() + 5
@@ -41,6 +48,7 @@ def test_rotation_by_size_keeps_every_row(tmp_path):
             time.sleep(0.01)
         time.sleep(0.06)  # let the writer's flush cycle see the size (no timing asserted)
     rec.close()
+    assert rec.status()["segments"] >= 3 and rec.error is None
     segs = read_session(tmp_path)
     assert len(segs) >= 3
     t, cols = join_session(segs)
@@ -48,8 +56,10 @@ def test_rotation_by_size_keeps_every_row(tmp_path):
     assert "continued after size rotation" in segs[-1].meta["notes"]
 
 
-def test_a_full_ring_drops_rows_counts_them_and_starts_a_new_valid_file(tmp_path):
-    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="o", buffer_s=0.032, start=False)  # 64 rows
+@WRITERS
+def test_a_full_ring_drops_rows_counts_them_and_starts_a_new_valid_file(tmp_path, writer):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="o", buffer_s=0.032, start=False,
+                   writer=writer)  # 64 rows
     _push(rec, 0, 64)  # the writer is not running: the ring fills up
     _push(rec, 64, 10)  # ... and these are dropped, never blocking the caller
     assert rec.dropped_rows == 10
@@ -66,8 +76,9 @@ def test_a_full_ring_drops_rows_counts_them_and_starts_a_new_valid_file(tmp_path
     assert np.allclose(t[[0, 63, 64]], np.array([0, 63, 74]) / RATE)
 
 
-def test_data_reach_the_file_before_close(tmp_path):
-    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="f", flush_s=0.1)
+@WRITERS
+def test_data_reach_the_file_before_close(tmp_path, writer):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="f", flush_s=0.1, writer=writer)
     _push(rec, 0, 100)
     path = None
     deadline = time.monotonic() + 10
