@@ -328,7 +328,7 @@ def serve(args: argparse.Namespace) -> int:
     # speaks slcan on a pty (in-process tests use VirtualTransport directly).
     transport = SlcanTransport(emu, PtyPort(args.link))
     banner = f"avis emulate can: slcan at {args.link} ({transport.port.device}), {layout.name} layout, {rate:g} Hz"
-    return run_until_signalled(transport, faults, args.events, banner, transport.port.close)
+    return run_until_signalled(transport, emu, args.events, banner, transport.port.close)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -135,7 +135,7 @@ def serve(args: argparse.Namespace) -> int:
     board = SerialBoardEmulator(plant, rate, amps, faults, cfg.section("sensors")["range_m_per_s2"], args.seed)
     transport = PtyTransport(board, PtyPort(args.link))
     banner = f"avis emulate serial: pty at {args.link} ({transport.port.device}), {rate:g} Hz"
-    return run_until_signalled(transport, faults, args.events, banner, transport.port.close)
+    return run_until_signalled(transport, board, args.events, banner, transport.port.close)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

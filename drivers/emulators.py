@@ -306,6 +306,7 @@ class LockstepNode:
         self.silent_until = -np.inf
         self.unplug_request: Fault | None = None
         self._held: list[Any] = []
+        self._amp_state = self.amps.state
         self.last_accel = np.zeros(N)
         self.last_base = np.zeros(N)
 
@@ -327,6 +328,19 @@ class LockstepNode:
 
     def _copy(self, frame: Any) -> Any:
         return frame
+
+    def watch(self) -> None:
+        """Run the amplifiers' watchdog between frames and log every change of their state.
+
+        Called by the transport loop even when nothing arrives, so a controller that stops
+        talking (crashed, cable pulled) is seen: the outputs drop to zero on their own.
+        """
+        before = self.amps.force_N.copy()
+        state = self.amps.check(self.t_s)
+        if state is not self._amp_state:
+            self._amp_state = state
+            self.faults.log.append({"kind": "amp_state", "state": state.name, "sample": self.sample,
+                                    "force_before_N": before.tolist(), "wall_s": time.time()})
 
     # sampling --------------------------------------------------------------------------------
     def over_range(self, values: np.ndarray) -> list[bool]:
@@ -385,9 +399,11 @@ def write_events(path: str | None, faults: FaultPlan, done: int) -> int:
     return len(faults.log)
 
 
-def run_until_signalled(transport: Any, faults: FaultPlan, events_path: str | None, banner: str,
+def run_until_signalled(transport: Any, node: LockstepNode, events_path: str | None, banner: str,
                         close: Callable[[], None]) -> int:
-    """Service ``transport`` until SIGTERM / SIGINT, logging injected faults; then ``close()``."""
+    """Service ``transport`` until SIGTERM / SIGINT, logging injected faults and amplifier
+    state changes; then ``close()``."""
+    faults = node.faults
     stop = {"now": False}
 
     def on_signal(*_: object) -> None:
@@ -400,6 +416,7 @@ def run_until_signalled(transport: Any, faults: FaultPlan, events_path: str | No
     try:
         while not stop["now"]:
             transport.service(0.02)
+            node.watch()
             logged = write_events(events_path, faults, logged)
     finally:
         write_events(events_path, faults, logged)

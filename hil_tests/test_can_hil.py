@@ -61,7 +61,7 @@ class Hil:
     """An emulator process and a daemon process, and the daemon's control socket."""
 
     def __init__(self, tmp: Path, bus: str, faults: tuple[str, ...] = (), config: Path | None = None,
-                 seed: int = SEED) -> None:
+                 seed: int = SEED, watchdog_wall_s: float = 2.0) -> None:
         self.tmp, self.bus = tmp, bus
         self.config = config or hil_payload(tmp)
         self.sock = tmp / "avis.sock"
@@ -73,7 +73,7 @@ class Hil:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         if bus != "sim":
             cmd = [py, "-m", f"avis.drivers.emulator_{bus}", "--link", str(self.link), "--config", str(self.config),
-                   "--seed", str(seed), "--events", str(self.events), "--watchdog-wall", "2.0"]
+                   "--seed", str(seed), "--events", str(self.events), "--watchdog-wall", str(watchdog_wall_s)]
             for f in faults:
                 cmd += ["--fault", f]
             self.emulator = subprocess.Popen(cmd, stdout=open(tmp / "emulator.log", "w"), stderr=subprocess.STDOUT,
@@ -102,10 +102,11 @@ class Hil:
         assert reply["ok"], reply
         return reply["status"]
 
-    def _wait(self, pred, timeout_s: float, what: str):
+    def _wait(self, pred, timeout_s: float, what: str, daemon_may_exit: bool = False):
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            for p in (self.daemon if hasattr(self, "daemon") else None, self.emulator):
+            watched = (None if daemon_may_exit else getattr(self, "daemon", None), self.emulator)
+            for p in watched:
                 if p is not None and p.poll() is not None:
                     raise AssertionError(f"{what}: a process exited ({p.args[:4]}): {self.logs()}")
             try:
@@ -240,7 +241,9 @@ def check_faults(tmp: Path, bus: str, kinds: tuple[str, ...]) -> list[dict]:
             delay = fault["tick"] - injected[0]["sample"]
             results.append({"kind": kind, "code": fault["code"], "sample": injected[0]["sample"],
                             "tick": fault["tick"], "delay_ticks": delay, "message": fault["message"]})
-            assert 0 <= delay <= DETECT_TICKS[kind], results[-1]
+            # An unplug can hit the write of the tick before its sample (the port closes while
+            # that tick's command set is still being flushed): -1 is then the honest answer.
+            assert (-1 if kind == "unplug" else 0) <= delay <= DETECT_TICKS[kind], results[-1]
             # Forces ramp to zero (ramp_time_s 0.02 s = 10 ticks) and stay there while faulted.
             st = hil.wait_status(lambda s: s["forces_N"] == [0.0, 0.0, 0.0, 0.0], 30, f"{kind}: zero forces")
             assert st["mode"] == "passive" and st["fault"]["code"] == fault["code"]
@@ -275,6 +278,33 @@ def check_faults(tmp: Path, bus: str, kinds: tuple[str, ...]) -> list[dict]:
         print(f"{bus} {r['kind']:8s} injected at sample {r['sample']}, detected at tick {r['tick']} "
               f"(+{r['delay_ticks']}): {r['code']}")
     return results
+
+
+def check_amplifier_watchdog(tmp: Path, bus: str) -> dict:
+    """Kill the daemon while it drives the actuators (no clean shutdown, no disabling frame):
+    the emulated amplifiers must drop to zero on their own and say so."""
+    hil = Hil(tmp, bus, watchdog_wall_s=0.3)
+    try:
+        assert hil.request("mode", mode=MODE)["ok"]
+        hil.wait_ticks(500)
+        assert hil.status()["fault"] is None
+        killed_at = time.time()
+        hil.daemon.kill()
+        hil.daemon.wait(10)
+        trip = hil._wait(lambda: [e for e in hil.injected() if e["kind"] == "amp_state" and e["wall_s"] > killed_at
+                                  and e["state"] == "WATCHDOG"], 20, "amplifier watchdog after the controller died",
+                         daemon_may_exit=True)[0]
+        assert any(f != 0.0 for f in trip["force_before_N"]), trip  # it was driving, and now is not
+        assert hil.emulator.poll() is None  # the hardware lives on, safe
+    finally:
+        hil.close()
+    print(f"{bus}: controller killed; amplifiers tripped to zero {trip['wall_s'] - killed_at:.2f} s later "
+          f"(forces before {np.round(trip['force_before_N'], 5).tolist()} N)")
+    return trip
+
+
+def test_can_amplifiers_drop_to_zero_when_the_controller_dies(tmp_path):
+    check_amplifier_watchdog(tmp_path, "can")
 
 
 def test_can_isolation_matches_the_sim_driver(tmp_path, sim_isolation_db):

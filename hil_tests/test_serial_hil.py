@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pytest
 
-from test_can_hil import check_faults, check_isolation, run_isolation
+from test_can_hil import check_amplifier_watchdog, check_faults, check_isolation, run_isolation
 
 pytestmark = pytest.mark.hil
 
@@ -30,3 +30,7 @@ def test_serial_faults_are_detected_zeroed_reported_and_recovered(tmp_path):
     codes = {r["kind"]: r["code"] for r in results}
     assert codes["garbage"] == "link"  # bytes that are no frame: CORRUPT, trips at once
     assert codes["unplug"] in ("driver_write", "frame_stale")
+
+
+def test_serial_amplifiers_drop_to_zero_when_the_controller_dies(tmp_path):
+    check_amplifier_watchdog(tmp_path, "serial")
