@@ -204,7 +204,7 @@ def test_measured_transmissibility_matches_the_model_within_its_band():
 
 def test_transmissibility_with_forces_as_extra_inputs():
     """Floor and actuators at once: including the forces as inputs removes their share."""
-    sim = simulate_table(SEED_UPDATED, 60.0, FS, seed=13, sensor_noise_rms=1e-4, floor_rms_m_per_s2=0.02,
+    sim = simulate_table(SEED_UPDATED, 30.0, FS, seed=13, sensor_noise_rms=1e-4, floor_rms_m_per_s2=0.02,
                          force_rms_N=0.5)
     T = estimate_transmissibility(sim["b"], sim["y"], FS, forces=sim["u"], band_hz=(2.0, 60.0))
     assert T.input_names == ("b_mean", "u1", "u2", "u3", "u4")
@@ -221,7 +221,7 @@ def test_h1_on_a_sim_driver_recording_agrees_with_the_exact_frf(tmp_path):
 
     cfg = load_payload()
     settings = SimSettings(floor=FloorSettings(kind="none"), noise_m_per_s2_rms=0.0, quantize=False)
-    path = simulate_recording(cfg, settings, 60.0, FS, "random", 3, tmp_path / "clean.csv")
+    path = simulate_recording(cfg, settings, 30.0, FS, "random", 3, tmp_path / "clean.csv")
     est = frf_from_recording(read_recording(path), band_hz=BAND)
     exact = table_frf(cfg.table, est.freqs_hz, "actuator_accel", sample_rate_hz=FS)
     inside = est.within_band(exact)

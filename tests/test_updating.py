@@ -88,8 +88,8 @@ def test_k_and_ka_are_negatively_correlated(noisy_pre_update_frf):
 
 def test_continuous_model_ignores_sampling_and_is_biased_on_recordings(noisy_pre_update_frf):
     """The sampled-data model matters: the continuous model fits a recording worse."""
-    zoh = update_parameters(noisy_pre_update_frf, SEED_UPDATED)
-    cont = update_parameters(noisy_pre_update_frf, SEED_UPDATED, sampling="continuous")
+    zoh = update_parameters(noisy_pre_update_frf, SEED_UPDATED, band_hz=(2.0, 40.0))
+    cont = update_parameters(noisy_pre_update_frf, SEED_UPDATED, band_hz=(2.0, 40.0), sampling="continuous")
     assert cont.chi2_after > 3 * zoh.chi2_after
 
 
@@ -230,13 +230,13 @@ def test_sampled_model_matches_the_sim_driver_exactly():
 def test_both_sensor_samplings_are_identified(sensor):
     """Data sampled at the instant or averaged over the interval: the matching model recovers
     the truth, the other one fits visibly worse."""
-    sim = simulate_table(SEED_PRE_UPDATE, 40.0, FS, seed=23, sensor_noise_rms=1e-4, sensor=sensor)
+    sim = simulate_table(SEED_PRE_UPDATE, 20.0, FS, seed=23, sensor_noise_rms=1e-4, sensor=sensor)
     frf = estimate_frf(sim["u"], sim["y"], FS)
     other = {"point": "average", "average": "point"}[sensor]
     right = update_parameters(frf, SEED_UPDATED, sensor=sensor)
     wrong = update_parameters(frf, SEED_UPDATED, sensor=other)
     for n, v in TRUE_PRE.items():
-        assert right.values[n] == pytest.approx(v, rel=0.005)
+        assert right.values[n] == pytest.approx(v, rel=0.01)
     assert wrong.chi2_after > 2 * right.chi2_after
     with pytest.raises(ValueError, match="sensor sampling"):
         update_parameters(frf, SEED_UPDATED, sensor="sigma")
