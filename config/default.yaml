@@ -41,6 +41,6 @@ controllers:
   lqg:                     # LQR + Kalman filter with the floor motion in its model
     velocity_scale_m_per_s: 1.0e-3
     force_scale_N: 1.0
-    floor_corner_hz: 2.0
+    floor_corner_hz: 4.0
 
 # runtime / supervisor / simulation: (owned by avis.runtime and drivers.sim; defaults apply)

@@ -58,7 +58,7 @@ CONTROLLERS = Section(
                                                1.0e-3, gt=0),
                 "force_scale_N": _opt("float", "Bryson scale of each actuator force [N]", 1.0, gt=0),
                 "floor_corner_hz": _opt("float", "corner of the floor-motion model in the Kalman filter [Hz]",
-                                        2.0, gt=0),
+                                        4.0, gt=0),
                 "floor_accel_noise_m_per_s2": _opt("float", "intensity of the floor acceleration driving the "
                                                    "floor model [m/s^2 rms per sample]", 1.0e-4, gt=0),
                 "force_noise_N": _opt("float", "unmodelled force on each actuator [N rms per sample]", 1.0e-4,
