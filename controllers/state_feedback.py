@@ -79,12 +79,19 @@ def _rank_and_min_sv(M: np.ndarray) -> tuple[int, float]:
     return int(np.sum(sv > tol)), float(sv[-1] / sv[0])
 
 
-def structure(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray) -> Structure:
-    """Rank and conditioning of S = ctrb(A, B) (eq. 40) and P^T = obsv(A, C) (eq. 41)."""
-    n = Ad.shape[0]
-    rc, sc = _rank_and_min_sv(control.ctrb(Ad, Bd))
-    ro, so = _rank_and_min_sv(control.obsv(Ad, C).T)
-    return Structure(n, rc, sc, ro, so, int(np.linalg.matrix_rank(Bd)), int(np.linalg.matrix_rank(C)))
+def structure(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt_s: float | None = None) -> Structure:
+    """Rank and conditioning of S = ctrb(A, B) (eq. 40) and P^T = obsv(A, C) (eq. 41).
+
+    For a discrete model (``dt_s`` given) the test runs on the delta operator (A - I) / T:
+    the Krylov spaces of A and A - I are the same (so are the ranks), but A = exp(A_c T) is
+    so close to I at kHz rates that [B, AB, ...] is numerically rank deficient, while
+    (A - I) / T ~ A_c is as well conditioned as the continuous test.
+    """
+    n = A.shape[0]
+    Ak = (A - np.eye(n)) / dt_s if dt_s is not None else A
+    rc, sc = _rank_and_min_sv(control.ctrb(Ak, B))
+    ro, so = _rank_and_min_sv(control.obsv(Ak, C).T)
+    return Structure(n, rc, sc, ro, so, int(np.linalg.matrix_rank(B)), int(np.linalg.matrix_rank(C)))
 
 
 @dataclass(frozen=True)
@@ -205,7 +212,7 @@ def design_observer(p: TableParameters, spec: ObserverSpec, rate_hz: float,
     used = np.ones(4, dtype=bool) if sensor_mask is None else np.asarray(sensor_mask, dtype=bool)
     T = 1.0 / rate_hz
     Ad, Bd, C, D = _zoh_plant(p, rate_hz, used)
-    st = structure(Ad, Bd, C)
+    st = structure(Ad, Bd, C, T)
     if not (st.controllable and st.observable):
         raise DesignError(f"plant is not controllable/observable with sensors {used.astype(int).tolist()}: "
                           f"{st.summary()}", "controllers.observer")
@@ -276,7 +283,7 @@ def design_lqg(p: TableParameters, spec: LqgSpec, rate_hz: float, sensor_noise_m
     E = linalg.expm(big)
     Ad, Bd, Gd = E[:n, :n], E[:n, n:n + 4], E[:n, n + 4:]
     C, D = Ca[used], Du[used]
-    st = structure(Ad, Bd, C)
+    st = structure(Ad, Bd, C, T)
     if not st.observable:
         raise DesignError(f"table + floor model is not observable with sensors {used.astype(int).tolist()}",
                           "controllers.lqg")

@@ -211,3 +211,12 @@ def test_fragile_placement_is_refused():
     assert any("gain margin" in f for f in d.failures)
     with pytest.raises(DesignError):
         ds.make("observer")
+
+
+@pytest.mark.parametrize("rate", [5000.0, pytest.param(50000.0, marks=pytest.mark.slow)])
+def test_designs_at_other_loop_rates(cfg, rate):
+    """Up to the runtime's 50 kHz limit, where A = exp(A_c T) is within 1e-3 of I."""
+    ds = design_controllers(cfg, rate_hz=rate)
+    assert ds.ok, {n: ds[n].failures for n in ds.names}
+    st = ds["observer"].details.structure
+    assert st.observability_rank == 6 and st.observability_min_sv > 1e-3
