@@ -281,3 +281,13 @@ def test_slcan_on_a_pty_through_python_cans_own_interface(cfg, tmp_path, layout)
         stop.set()
         th.join(2)
         transport.port.close()
+
+
+def test_option_text_parsing():
+    from avis.drivers.options import parse_option_text
+
+    assert parse_option_text("interface=slcan, channel=/dev/ttyACM0") == {"interface": "slcan",
+                                                                         "channel": "/dev/ttyACM0"}
+    assert parse_option_text("") == {}
+    with pytest.raises(DriverInitializationError, match="'bitrate' is not key=value"):
+        parse_option_text("bitrate")
