@@ -33,7 +33,7 @@ controllers:
   loop_shaping:            # one skyhook loop per actuator/sensor pair (section 6.2.2)
     bandwidth_hz: 15       # crossover of each diagonal loop
     leak_hz: 0.2           # integrator leak and offset high-pass
-    rolloff_hz: 500        # second-order low-pass above the active band
+    # rolloff_hz: second-order low-pass above the band; default min(500 Hz, rate / 4)
     discretization: tustin # prewarped at the crossover
   observer:                # observer + pole placement (section 6.3.3)
     observer_bandwidth_hz: 12   # observer poles on this circle, damping 0.7 to 0.9

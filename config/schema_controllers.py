@@ -24,8 +24,8 @@ CONTROLLERS = Section(
                                          None, gt=0, nullable=True),
                 "leak_hz": _opt("float", "corner of the integrator leak and of the high-pass that blocks "
                                 "accelerometer offset [Hz]", 0.2, gt=0),
-                "rolloff_hz": _opt("float", "corner of the second-order low-pass above the active band [Hz]",
-                                   500.0, gt=0),
+                "rolloff_hz": _opt("float", "corner of the second-order low-pass above the active band [Hz]; "
+                                   "null: min(500 Hz, loop rate / 4)", None, gt=0, nullable=True),
                 "rolloff_damping": _opt("float", "damping ratio of the roll-off low-pass", 0.7, gt=0, le=2),
                 "discretization": _opt("str", "tustin (prewarped at the crossover) or zoh", "tustin",
                                        choices=("tustin", "zoh")),

@@ -6,6 +6,7 @@ need the loop rate or several keys together are made, and each refusal is a
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,7 +45,7 @@ class LoopShapingSpec:
     bandwidth_hz: float = _default("loop_shaping", "bandwidth_hz")
     damping_Ns_per_m: float | None = _default("loop_shaping", "damping_Ns_per_m")
     leak_hz: float = _default("loop_shaping", "leak_hz")
-    rolloff_hz: float = _default("loop_shaping", "rolloff_hz")
+    rolloff_hz: float | None = _default("loop_shaping", "rolloff_hz")  # None: see check_specs
     rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
     discretization: str = _default("loop_shaping", "discretization")
     twist_filter: bool = _default("loop_shaping", "twist_filter")
@@ -83,6 +84,9 @@ class ControllerSpecs:
 
 
 KEY = "controllers"
+
+#: Roll-off corner when ``loop_shaping.rolloff_hz`` is not given (capped at rate / 4) [Hz].
+AUTO_ROLLOFF_HZ = 500.0
 
 
 def specs_from_config(cfg: Any, rate_hz: float) -> ControllerSpecs:
@@ -129,6 +133,10 @@ def check_specs(specs: ControllerSpecs, rate_hz: float, cfg: Any = None) -> Cont
     nyq = rate_hz / 2.0
     ls = specs.loop_shaping
     base = f"{KEY}.loop_shaping"
+    if ls.rolloff_hz is None:
+        # Not given: 500 Hz, or a quarter of the rate for slow loops (never at Nyquist).
+        ls = dataclasses.replace(ls, rolloff_hz=min(AUTO_ROLLOFF_HZ, rate_hz / 4.0))
+        specs = dataclasses.replace(specs, loop_shaping=ls)
     for name in ("bandwidth_hz", "leak_hz", "rolloff_hz"):
         v = getattr(ls, name)
         if not (np.isfinite(v) and v > 0):

@@ -24,7 +24,7 @@ def test_default_file_and_schema_defaults_agree():
     stated = specs_from_config(parse_payload(BASE, "default.yaml"), 2000.0)
     implied = specs_from_config(parse_payload(HEAD, "bare.yaml"), 2000.0)
     assert stated == implied
-    assert stated.loop_shaping == LoopShapingSpec()
+    assert stated.loop_shaping == check_specs(ControllerSpecs(), 2000.0).loop_shaping
 
 
 def test_bandwidth_beyond_nyquist_is_refused_naming_the_key():
@@ -38,11 +38,19 @@ def test_bandwidth_beyond_nyquist_is_refused_naming_the_key():
 
 
 def test_rolloff_beyond_nyquist_depends_on_the_rate():
-    cfg = parse_payload(BASE, "default.yaml")
+    cfg = parse_payload(payload_with("controllers:\n  loop_shaping:\n    rolloff_hz: 500\n"), "ro.yaml")
     design_controllers(cfg, rate_hz=2000.0)  # 500 Hz roll-off is fine at 2 kHz
     with pytest.raises(DesignError) as exc:
         design_controllers(cfg, rate_hz=800.0)
     assert exc.value.key == "controllers.loop_shaping.rolloff_hz"
+
+
+def test_rolloff_not_given_follows_the_rate():
+    cfg = parse_payload(BASE, "default.yaml")
+    assert specs_from_config(cfg, 2000.0).loop_shaping.rolloff_hz == 500.0
+    assert specs_from_config(cfg, 800.0).loop_shaping.rolloff_hz == 200.0
+    ds = design_controllers(cfg, rate_hz=800.0)  # designs (whether they pass is the checks' say)
+    assert ds["observer"].ok and ds["lqg"].ok
 
 
 def test_negative_gain_is_refused_naming_the_key():
