@@ -36,12 +36,14 @@ DRIFT = 0.04
 
 #: The concealed effects: sim settings parameters; channels where the effect has one.
 CONCEALED: dict[str, dict[str, Any]] = {
-    "com_offset": {"x_m": 0.012, "y_m": -0.008},
-    "plate_flex": {"frequency_hz": 330.0, "damping_ratio": 0.02},
-    "sensor_gain": {"channel": 3, "gain": 0.985},
-    "actuator_gain": {"channel": 2, "gain": 1.02},
-    "actuator_lag": {"corner_hz": 600.0},
-    "time_delay": {"delay_s": 6.0e-4},  # > 1 sample: the sim mishandles 0 < delay < T (see docs)
+    "com_offset": {"x_m": 0.004, "y_m": -0.003},
+    "plate_flex": {"frequency_hz": 330.0, "damping_ratio": 0.02, "modal_mass_kg": 200.0},
+    "sensor_gain": {"channel": 3, "gain": 0.995},
+    "actuator_gain": {"channel": 2, "gain": 1.01},
+    "actuator_lag": {"corner_hz": 3000.0},
+    # More than one sample: avis.drivers.sim drops the held force for delays below one sample
+    # (docs/diagnosis.md, known issues), so the demonstration stays above it.
+    "time_delay": {"delay_s": 6.0e-4},
     "sensor_highpass": {"corner_hz": 0.8},
     "cubic_stiffness": {"k3_N_per_m3": 6.0e10},
     "coulomb_friction": {"force_N": 0.01},

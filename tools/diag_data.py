@@ -122,20 +122,23 @@ def find_levels(u: np.ndarray, fs: float, window_s: float = 0.5, jump: float = 1
             seg_u = u[a2 * w: stop]
             segs.append(Segment(a2 * w, stop, float(np.sqrt(np.mean(seg_u**2)))))
     if not segs:
-        raise DiagnosisInputError(f"no stretch of constant excitation level lasts {min_length_s} s")
+        raise DiagnosisInputError(f"too short: no stretch of constant excitation level lasts {min_length_s:g} s "
+                                  f"(recording {n / fs:.1f} s)")
     return segs
 
 
 def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray) -> list[Segment] | None:
     """Level segments from the sidecar key ``levels_s: [[start, stop], ...]`` (seconds), if present."""
     spec = meta.get("levels_s")
-    if not spec:
+    if spec is None or spec == []:
         return None
+    if not isinstance(spec, list):
+        raise DiagnosisInputError(f"sidecar key levels_s must be a list of [start_s, stop_s], got {spec!r}")
     segs = []
     for k, item in enumerate(spec):
         try:
             a, b = (int(round(float(v) * fs)) for v in item)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise DiagnosisInputError(f"sidecar key levels_s[{k}] must be [start_s, stop_s], got {item!r}") from None
         a, b = max(a, 0), min(b, n)
         if b - a < 8:
@@ -223,7 +226,10 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
         missing = [c for c in [f"u{i}" for i in range(1, 5)] + [f"y{i}" for i in range(1, 5)] if not rec.has(c)]
         raise DiagnosisInputError(f"{rec.path}: needs columns u1..u4 and y1..y4; missing {', '.join(missing)}")
     fs = rec.sample_rate_hz
-    segs = segments_from_meta(rec.meta, fs, rec.n_samples, u) or find_levels(u, fs)
+    try:
+        segs = segments_from_meta(rec.meta, fs, rec.n_samples, u) or find_levels(u, fs)
+    except DiagnosisInputError as exc:
+        raise DiagnosisInputError(f"{rec.path}: {exc}") from None
     nper = nperseg or int(round(fs))  # 1 Hz lines: many averages per half; the fit models the leakage
     band = band_hz or (0.9 * fs / nper, 0.4 * fs)
     H, A, B, N, U, Hl, Hs = [], [], [], [], [], [], []

@@ -253,10 +253,13 @@ class Problem:
         names, sc, lo, hi = self.layout(cand)
         v0 = np.clip(np.asarray(v0, float), lo + 1e-9 * sc, hi - 1e-9 * sc)
         fun = self.residual_fn(cand, base0, halves)
-        sol = scipy.optimize.least_squares(fun, v0, bounds=(lo, hi), x_scale=sc, method="trf", diff_step=1e-4,
-                                           xtol=1e-7, ftol=1e-7, gtol=1e-8, max_nfev=max_nfev)
-        b, e = self.unpack(cand, sol.x, base0)
-        return sol.x, self.chi2(self.model(b, e), halves), sol.jac
+        # Solve in scaled variables t = v / scale: the finite-difference steps are then a
+        # fixed fraction of each parameter's typical size, also where its value is zero.
+        sol = scipy.optimize.least_squares(lambda t: fun(t * sc), v0 / sc, bounds=(lo / sc, hi / sc), method="trf",
+                                           diff_step=1e-4, xtol=1e-7, ftol=1e-7, gtol=1e-8, max_nfev=max_nfev)
+        v = sol.x * sc
+        b, e = self.unpack(cand, v, base0)
+        return v, self.chi2(self.model(b, e), halves), sol.jac / sc[None, :]
 
     def fit_candidate(self, cand: Candidate, v0: np.ndarray, base0: dict[str, float],
                       heldout: bool = True, full: bool = True) -> Fit:
