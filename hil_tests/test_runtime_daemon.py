@@ -221,3 +221,24 @@ def test_daemon_catches_a_failing_sensor_within_5_ticks_and_ramps_to_zero(daemon
     assert failing_rows.size and first - failing_rows[0] <= 5  # rows are ticks: detected within 5
     assert np.abs(u[first - 20:first]).max() > 0  # was active
     assert np.all(u[first + 40:] == 0.0)  # 20 ms ramp = 40 ticks at 2 kHz
+
+
+def test_payload_swap_over_the_socket_keeps_isolating_with_the_new_design(daemon_factory):
+    from avis.runtime.analysis import measure_transmissibility, select_segments
+
+    d = daemon_factory()
+    assert d.request("mode", mode="loop_shaping")["ok"]
+    d.wait_ticks(1000)
+    reply = d.request("payload", path=str(CONFIG / "heavy_instrument.yaml"))
+    assert reply["ok"] and reply["payload"] == "heavy_instrument", reply
+    d.wait_ticks(12000)
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit() == 0
+    segs = read_session(d.record)
+    heavy = measure_transmissibility(select_segments(segs, lambda m: m["payload"] == "heavy_instrument"
+                                                     and m["runtime_mode"] == "loop_shaping"), "heavy")
+    f_peak, peak_db = heavy.peak()
+    # passive, the heavy payload peaks at about +16 dB near 8 Hz; the swapped-in controller removes it
+    assert peak_db < 6.0, (f_peak, peak_db)
+    _, cols = join_session([s for s in segs if s.meta["payload"] == "heavy_instrument"])
+    assert np.abs(cols["u1"]).max() > 0.01

@@ -9,10 +9,13 @@ loop's. The main thread only waits and handles signals (see avis.runtime.cmd_run
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import sys
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -66,6 +69,23 @@ class DaemonOptions:
     realtime: bool | None = None
 
 
+def _designs_in_child(path: str, rate_hz: float, sensor_mask: Any) -> tuple[str, Any]:
+    """Design one payload in the design process. Returns the designs (plain matrices, which
+    pickle faithfully); the step controllers are built from them in the daemon, because a
+    pickled step object would lose the views between its preallocated arrays."""
+    try:
+        return "ok", default_designer(load_payload(path), rate_hz, sensor_mask)
+    except Exception as exc:  # DesignError and friends do not all survive pickling
+        return "error", f"{type(exc).__name__}: {exc}"
+
+
+def _warm_up() -> bool:
+    """Import the design code in the design process ahead of the first swap."""
+    import avis.controllers  # noqa: F401
+
+    return True
+
+
 def open_driver(name: str, cfg: PayloadConfig, rate_hz: float, options: dict[str, Any]) -> Driver:
     """Construct a driver by name with the payload, the loop rate and its options.
 
@@ -113,6 +133,7 @@ class Daemon:
         self.driver: Driver | None = None
         self.config_path: str | None = options.config
         self._swap_lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
         self._rec_lock = threading.Lock()
         self._done = threading.Event()
         self._monitor_stop = threading.Event()
@@ -167,6 +188,13 @@ class Daemon:
         log.info("running: driver %s, %.0f Hz, scheduler %s%s, mlock %s, socket %s", driver.name, rs.rate_hz,
                  rt.get("scheduler"), f" ({rt['scheduler_error']})" if rt.get("scheduler_error") else "",
                  rt.get("mlock") or rt.get("mlock_error"), o.socket_path)
+        if self.designer is default_designer:
+            try:  # start the design process now, so a swap costs only its design
+                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                self._pool.submit(_warm_up)
+            except OSError as exc:
+                log.warning("no design process (%s): swaps will design in the daemon", exc)
+                self._pool = None
         notify("READY=1", f"STATUS=running {cfg.name} passive at {rs.rate_hz:.0f} Hz")
         return self
 
@@ -224,6 +252,8 @@ class Daemon:
         if self.server is not None:
             self.server.close()
             self.server = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
         loop = self.loop
         if loop is not None and loop.recorder is not None:
             loop.recorder.close()
@@ -262,8 +292,9 @@ class Daemon:
                 cfg = load_payload(path)
             except ConfigError as exc:
                 raise CommandRejected(f"payload not changed: {exc}") from None
+            designer = self._remote_designer() if self.designer is default_designer else self.designer
             try:
-                bundle = prepare_bundle(cfg, self.settings.rate_hz, self.designer)
+                bundle = prepare_bundle(cfg, self.settings.rate_hz, designer)
             except SwapError as exc:
                 raise CommandRejected(f"payload not changed: {exc}") from None
             result = self._loop_call(self.loop.install(bundle))  # type: ignore[union-attr]
@@ -273,6 +304,24 @@ class Daemon:
             return result
         finally:
             self._swap_lock.release()
+
+    def _remote_designer(self) -> Designer:
+        """A designer that runs the design in the design process: it is seconds of CPU under
+        the GIL, which in a thread of this process delays the loop thread (measured: ~100
+        overruns per swap). Falls back to designing here when the process is unavailable."""
+        def designer(cfg: PayloadConfig, rate_hz: float, sensor_mask: Any) -> Any:
+            try:
+                if self._pool is None:
+                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                kind, value = self._pool.submit(_designs_in_child, cfg.path, rate_hz, sensor_mask).result()
+            except (BrokenProcessPool, OSError, RuntimeError) as exc:
+                log.warning("design process unavailable (%s); designing in the daemon", exc)
+                self._pool = None
+                return default_designer(cfg, rate_hz, sensor_mask)
+            if kind == "error":
+                raise SwapError(value)
+            return value
+        return designer
 
     def reload(self) -> dict:
         """SIGHUP: the current payload file again, the same way as a swap."""
