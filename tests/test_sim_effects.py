@@ -214,7 +214,8 @@ def test_nonlinear_integration_converges_with_substeps():
     u = np.random.default_rng(4).standard_normal((3000, 4)) * 4
     y = {s: SimulatedPlant(CFG, RATE, st.with_(substeps=s)).run(u)[0] for s in (1, 2, 4, 16)}
     err = [np.std(y[s] - y[16]) / np.std(y[16]) for s in (1, 2, 4)]
-    # First order in the sub-step (the forces are held at their end-of-step value).
+    # Converging with the sub-step (second order for the smooth cubic force, about first
+    # order where the friction sticks).
     assert err[0] > 1.8 * err[1] > 3.2 * err[2]
     assert err[1] < 0.01
 
@@ -294,16 +295,18 @@ def test_nonlinear_path_reproduces_the_linear_one_with_every_linear_effect(null_
     np.testing.assert_allclose(b1, b0, rtol=0, atol=1e-9 * np.abs(b0).max())
 
 
-@pytest.mark.parametrize("effect, tol", [(CubicStiffness(5e10), 5e-4),
+@pytest.mark.parametrize("effect, tol", [(CubicStiffness(5e10), 1e-3),
                                          (CoulombFriction(0.1, stick_velocity_m_per_s=2e-5), 5e-3)])
 def test_nonlinear_step_against_an_independent_ode_solver(effect, tol):
-    """The sub-stepped exponential integrator against scipy's LSODA on the same continuous
-    model x' = A x + B [u, 0, g(x)] with the force held per sample and the readings the mean
-    acceleration over each interval (tight tolerances: the reference is exact to ~1e-9)."""
+    """The sub-stepped exponential integrator (default 2 sub-steps) against scipy's LSODA on
+    the same continuous model x' = A x + B [u, 0, g(x)], force held per sample, readings the
+    mean acceleration over each interval (tight tolerances: the reference is exact to ~1e-9).
+    The error is measured on the *effect* (nonlinear minus linear response), what a diagnosis
+    has to estimate."""
     import scipy.integrate
     from avis.drivers.sim.model import IN_F, IN_G
 
-    p = SimulatedPlant(CFG, RATE, QUIET.with_effects(effect).with_(substeps=8))
+    p = SimulatedPlant(CFG, RATE, QUIET.with_effects(effect))
     u = np.random.default_rng(1).standard_normal((400, 4)) * 4
     y, _ = p.run(u)
     mdl = p.model
@@ -332,4 +335,5 @@ def test_nonlinear_step_against_an_independent_ode_solver(effect, tol):
         xn = scipy.integrate.solve_ivp(rhs, (0, T), x, method="LSODA", rtol=1e-10, atol=1e-14).y[:, -1]
         ref[k + 1] = (mdl.S_y @ xn - mdl.S_y @ x) / T
         x = xn
-    assert np.std(y - ref) / np.std(ref) < tol
+    y_lin, _ = SimulatedPlant(CFG, RATE, QUIET).run(u)
+    assert np.std(y - ref) / np.std(ref - y_lin) < tol

@@ -37,6 +37,8 @@ BLOCK = 4096  # samples of floor and noise generated at once
 #: Below this |w'| * |dS/dw| a nonlinear sub-step is taken explicitly (the forces' own feedback
 #: within one sub-step is under 2 %); above it, linearly implicit (the stiff friction band).
 EXPLICIT_BELOW = 0.02
+#: Above this, a friction channel is inside its stiff stick band and keeps the implicit force.
+STIFF_ABOVE = 0.5
 
 
 def _solve(A_flat: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -245,8 +247,9 @@ class SimulatedPlant:
         self._r = np.zeros(len(chans))
         self._eye_q = np.eye(nq).ravel()
         self._m_nl = len(chans)
-        self._last = None
         self._M1 = np.zeros(n + len(chans))
+        self._M2 = np.zeros(n + len(chans))
+        self._last_w: list[float] = [0.0] * len(chans)
         self._s8 = np.zeros(8)
 
     def _forces(self, sig: np.ndarray) -> tuple[list[float], list[float], float]:
@@ -268,16 +271,35 @@ class SimulatedPlant:
                 dw.append(-fc * vs2 / (r2 * r))
         return w, dw, max(abs(d) for d in dw)
 
-    @property
-    def _w(self) -> np.ndarray:
-        """The nonlinear point forces that acted at the end of the last step [N] (cubic spring
-        forces, then friction forces, of the effects switched on)."""
-        if self._last is None:
-            return np.zeros(self._m_nl)
-        if len(self._last) == 1:  # an explicit step: the start-of-step forces acted
-            return self._last[0].copy()
-        r, dw, U, g = self._last
-        return r + dw * (U @ g)
+    def _path_average(self, s0: list[float], s1: list[float], w_stiff: list[float]) -> list[float]:
+        """Mean of each nonlinear force along the straight path s0 -> s1 over a sub-step.
+
+        Exact for a linear path, from the forces' antiderivatives: cubic -k3 (d0^3 + d0^2 d1 +
+        d0 d1^2 + d1^3) / 4; friction -F_c (sqrt(v1^2 + v_s^2) - sqrt(v0^2 + v_s^2)) / (v1 - v0),
+        which gets the impulse right when the velocity changes sign inside the step (a held
+        force would be wrong by up to 2 F_c h there). Channels that start and end the step inside
+        the friction's stiff stick band (stuck) keep the implicit force ``w_stiff``: an explicit
+        average there would chatter.
+        """
+        out: list[float] = []
+        k3, nc, g0 = self._k3, self._n_cubic, self._g0_norm
+        for c in range(nc):
+            d0, d1 = s0[c], s1[c]
+            out.append(-k3 * (d0 * d0 * d0 + d0 * d0 * d1 + d0 * d1 * d1 + d1 * d1 * d1) / 4.0)
+        if len(s0) > nc:
+            fc, vs2 = self._fc, self.stick_velocity_m_per_s ** 2  # type: ignore[operator]
+            limit = STIFF_ABOVE / g0 if g0 > 0 else math.inf
+            for c in range(nc, len(s0)):
+                v0, v1 = s0[c], s1[c]
+                r0, r1 = math.sqrt(v0 * v0 + vs2), math.sqrt(v1 * v1 + vs2)
+                # |w'(v)| = F_c v_s^2 / r^3: large only inside the stick band.
+                if fc * vs2 / (r0 * r0 * r0) > limit and fc * vs2 / (r1 * r1 * r1) > limit:
+                    out.append(w_stiff[c])
+                elif abs(v1 - v0) > 1e-9 * (r0 + r1):
+                    out.append(-fc * (r1 - r0) / (v1 - v0))
+                else:
+                    out.append(-fc * v0 / r0)
+        return out
 
     # -- running ----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -293,7 +315,7 @@ class SimulatedPlant:
         self._o8 = self._o8_nl
         self._ring[:] = 0.0
         if self._nl:
-            self._last = None
+            self._last_w = [0.0] * self._m_nl
             self._sig[:] = 0.0
         self.n = 0
         self._refill()
@@ -379,34 +401,47 @@ class SimulatedPlant:
         return self.accel_m_per_s2, self.base_accel_m_per_s2
 
     def _step_nonlinear(self) -> None:
+        """One sample of the nonlinear plant, ``substeps`` predictor-corrector sub-steps.
+
+        Predictor: the point forces held at their start value (explicit) or, where they feed
+        back strongly within a step (the friction's stick band), linearly implicit:
+        (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)) with s_new = s_lin + U g, g = Tt w.
+        Corrector: the forces averaged along the predicted path (:meth:`_path_average`),
+        held over the sub-step; second order for smooth forces and for sign changes.
+        """
         v, n, m = self._v, self._n_x, self._m_nl
-        sig, r, M1, Tt, eye = self._sig, self._r, self._M1, self._Tt, self._eye_q
+        sig, r, M1, M2, Tt, eye = self._sig, self._r, self._M1, self._M2, self._Tt, self._eye_q
         for LL, PU, U, O, PG in self._subs:
             w0, dw0, dmax = self._forces(sig)
             np.dot(LL, v, out=M1)  # [x_lin; s_lin]: the linear step, nonlinear forces off
             if dmax * self._g0_norm < EXPLICIT_BELOW:
-                # The forces barely respond within a step (sliding friction, a soft cubic
-                # term): hold them at their start value, explicitly; 4x cheaper.
-                w = np.array(w0)
-                M1 += np.dot(PG, w)
-                self._last = (w,)
+                w_pred = w0
+                np.dot(PG, w0, out=M2)
             else:
-                # Linearly implicit: w_new = w(s) + w'(s) (s_new - s), s_new = s_lin + U g,
-                # g = Tt w_new  =>  (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)).
                 wd = np.array(w0 + dw0)
                 w, dw = wd[:m], wd[m:]
                 np.subtract(M1[n:], sig, out=r)
                 r *= dw
                 r += w
                 g = _solve(eye - np.dot(dw, O), np.dot(Tt, r))
-                M1 += np.dot(PU, g)
-                self._last = (r.copy(), dw, U, g)
+                w_pred = (r + dw * (U @ g)).tolist()
+                np.dot(PU, g, out=M2)
+            M2 += M1
+            w_avg = self._path_average(sig.tolist(), M2[n:].tolist(), w_pred)
+            M1 += np.dot(PG, w_avg)
             v[:n] = M1[:n]
             sig[:] = M1[n:]
+        self._last_w = w_avg
         s8 = np.dot(self._S8, v[:n])
         np.subtract(s8, self._s8, out=self._o8)
         self._o8 *= self.rate_hz
         self._s8 = s8
+
+    @property
+    def _w(self) -> np.ndarray:
+        """The nonlinear point forces held over the last sub-step [N] (cubic spring forces,
+        then friction forces, of the effects switched on)."""
+        return np.array(self._last_w)
 
     def run(self, forces_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step through ``forces_N`` (shape (n, 4)): readings before each force, shape (n, 4) twice.
