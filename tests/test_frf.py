@@ -226,3 +226,41 @@ def test_h1_on_a_sim_driver_recording_agrees_with_the_exact_frf(tmp_path):
     exact = table_frf(cfg.table, est.freqs_hz, "actuator_accel", sample_rate_hz=FS)
     inside = est.within_band(exact)
     assert inside.mean(axis=0).min() > 0.85 and 0.9 < inside.mean() < 0.995
+
+
+def test_multisine_lines_are_estimated_without_leakage():
+    """A multisine with a whole number of periods per segment: the estimator switches to the
+    rectangular window, keeps only the excited lines and is exact there (no leakage), even at
+    a lightly damped resonance where the Hann estimate would be biased."""
+    fs, period = 1000.0, 1000
+    lines = np.arange(3, 300, 3)  # every third line of the 1 Hz grid
+    rng = np.random.default_rng(9)
+    spec = np.zeros(period // 2 + 1, complex)
+    spec[lines] = np.exp(1j * rng.uniform(0, 2 * np.pi, lines.size))
+    one = np.fft.irfft(spec, n=period)
+    u = np.tile(one, 40)
+    sysc = scipy.signal.lti([1.0], [1.0, 2 * 0.01 * 2 * np.pi * 30, (2 * np.pi * 30) ** 2])
+    _, y, _ = scipy.signal.lsim(sysc, u, np.arange(u.size) / fs)
+    u, y = u[5 * period:], y[5 * period:]  # steady state
+    est = estimate_frf(u, y, fs, nperseg=4 * period)
+    assert est.line_spectrum and est.nperseg == 4 * period
+    np.testing.assert_allclose(np.diff(est.freqs_hz), 3.0)
+    # lsim interpolates u linearly between samples: the exact sampled FRF is the first-order-
+    # hold discretisation's.
+    num, den, _ = scipy.signal.cont2discrete((sysc.num, sysc.den), 1 / fs, method="foh")
+    _, exact = scipy.signal.freqz(num.ravel(), den, worN=est.freqs_hz, fs=fs)
+    np.testing.assert_allclose(est.H[:, 0, 0], exact, rtol=1e-3)
+
+
+def test_shared_multisine_lines_on_several_inputs_are_refused_with_the_reason():
+    """The same multisine lines on four inputs, repeated identically: rank-one G_uu."""
+    fs, period = 1000.0, 1000
+    rng = np.random.default_rng(10)
+    sig = []
+    for _ in range(2):
+        spec = np.zeros(period // 2 + 1, complex)
+        spec[np.arange(2, 300, 2)] = np.exp(1j * rng.uniform(0, 2 * np.pi, 149))
+        sig.append(np.tile(np.fft.irfft(spec, n=period), 20))
+    u = np.column_stack(sig)
+    with pytest.raises(ValueError, match="periodic excitation repeated identically"):
+        estimate_frf(u, u @ np.array([[1.0, 0.5], [0.2, 1.0]]), fs, nperseg=2 * period)

@@ -29,6 +29,11 @@ import numpy as np
 import scipy.signal
 import scipy.stats
 
+#: A line counts as excited when every input has at least this fraction of its largest auto
+#: spectrum in the band there (a multisine's empty lines sit ~1e-20 below).
+EXCITED_FRACTION = 1e-8
+#: Lines below this fraction are empty: what a periodic excitation leaves between its lines.
+EMPTY_FRACTION = 1e-14
 #: Model output sets an FRF can be compared with (names of avis.plant.force_response outputs).
 OUTPUT_KINDS = ("actuator_accel", "spring_accel", "actuator_disp", "spring_disp")
 
@@ -70,6 +75,10 @@ class FrfEstimate:
         Welch segment length [samples] (None for analyser / UFF data).
     window : str
         Welch window name.
+    line_spectrum : bool
+        True when the excitation had power only on some lines (a multisine whose period divides
+        the segment): the estimate then uses the rectangular window without overlap, keeps
+        only the excited lines, and has no leakage there.
     """
 
     freqs_hz: np.ndarray
@@ -87,6 +96,7 @@ class FrfEstimate:
     n_inputs_rank: int = 1
     nperseg: int | None = None
     window: str = "hann"
+    line_spectrum: bool = False
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -293,22 +303,48 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         _, P = scipy.signal.welch(u.T, axis=-1, **kw)
         P_uu = P.T
         _, G_uu = cross_spectral_matrix(u, u, **kw)
-    keep = slice(None)
+    # Lines to keep, one mask over the full grid: inside the band, not DC (detrending removes
+    # it), and excited on every input.
+    keep = f > 0
     if band_hz is not None:
-        keep = (f >= band_hz[0]) & (f <= band_hz[1])
+        keep &= (f >= band_hz[0]) & (f <= band_hz[1])
         if not np.any(keep):
             raise ValueError(f"no frequency line inside band {band_hz} Hz (resolution {f[1] - f[0]:.4g} Hz)")
+    R_rr = np.abs(np.einsum("fii->fi", G_ur))
+    peak = R_rr[keep].max(axis=0)
+    excited = np.all(R_rr > EXCITED_FRACTION * peak[None, :], axis=1)
+    on = np.flatnonzero(keep & excited)
+    if on.size == 0:
+        raise ValueError("no line in the band carries excitation on every input")
+    # A line spectrum leaves lines *between* its own at numerical zero (1e-20 and below of the
+    # peak), regularly; a random drive that is merely weak near a band edge (a digital
+    # low-pass's zero at Nyquist) does not, and its weak lines are only dropped.
+    between = np.zeros_like(keep)
+    between[on[0]:on[-1] + 1] = True
+    empty = np.any(R_rr < EMPTY_FRACTION * peak[None, :], axis=1) & keep & between
+    line_spectrum = bool(np.count_nonzero(empty) > 0.2 * np.count_nonzero(keep & between))
+    if line_spectrum and window != "boxcar":
+        # Empty lines between excited ones: a periodic excitation (multisine) with a whole
+        # number of periods per segment. Any smooth window spreads each of its lines onto the
+        # neighbours, where the ratio then reports H of the excited line at the wrong
+        # frequency; the rectangular window without overlap has no leakage for such signals.
+        return estimate_frf(u, y, sample_rate_hz, references=references, nperseg=nperseg, overlap=0.0,
+                            window="boxcar", detrend=detrend, band_hz=band_hz, input_names=input_names,
+                            output_names=output_names, output_kind=output_kind)
+    keep &= excited
     f, G_ur, G_yr, G_yy, G_uu, P_uu = f[keep], G_ur[keep], G_yr[keep], G_yy[keep], G_uu[keep], P_uu[keep]
-    # Skip DC: detrending removes it, so G_uu is singular there.
-    if f[0] == 0.0:
-        f, G_ur, G_yr, G_yy, G_uu, P_uu = f[1:], G_ur[1:], G_yr[1:], G_yy[1:], G_uu[1:], P_uu[1:]
     cond = np.linalg.cond(G_ur)
     if np.any(~np.isfinite(cond)) or np.median(cond) > 1e10:
+        if line_spectrum:
+            raise ValueError("the input cross-spectral matrix is singular: a periodic excitation repeated "
+                             "identically in every segment gives a rank-one G_uu on lines that several inputs "
+                             "share; give each actuator its own lines, use several multisine realisations, "
+                             "or random excitation")
         raise ValueError("the input cross-spectral matrix is singular: the inputs are not independent "
                          "(drive the actuators with uncorrelated signals, or one at a time per recording)")
     # H G_ur = G_yr  ->  solve G_ur^T H^T = G_yr^T per line.
     H = np.linalg.solve(np.swapaxes(G_ur, 1, 2), np.swapaxes(G_yr, 1, 2)).swapaxes(1, 2)
-    G_yu = G_yr if references is None else _cross(u, y, kw, keep, f)
+    G_yu = G_yr if references is None else _cross(u, y, kw, keep)
     # Noise: the output power the linear model does not explain, G_nn = E|y - H u|^2 =
     # G_yy - 2 Re(H G_uy) + H G_uu H^H per output (= G_yy - H G_uu H^H for the plain H1),
     # and the multiple coherence gamma^2_i:u = 1 - G_nn / G_yy.
@@ -327,7 +363,7 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         inv_diag = np.real(np.einsum("fjj->fj", np.linalg.inv(G_uu)))
     else:
         _, G_rr = cross_spectral_matrix(r, r, **kw)
-        G_rr = G_rr[keep][-len(f):]
+        G_rr = G_rr[keep]
         Ainv = np.linalg.inv(G_ur)
         inv_diag = np.real(np.einsum("fjk,fkl,fjl->fj", np.swapaxes(Ainv, 1, 2), G_rr, np.swapaxes(Ainv, 1, 2).conj()))
     H_std = np.sqrt(np.maximum(G_nn[:, :, None] * inv_diag[:, None, :], 0.0) / max(n_d - q, 1.0))
@@ -336,15 +372,14 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         input_names=tuple(input_names or (f"u{j + 1}" for j in range(nu))),
         output_names=tuple(output_names or (f"y{i + 1}" for i in range(ny))),
         output_kind=output_kind, sample_rate_hz=float(sample_rate_hz), noise_psd=G_nn, input_psd=P_uu,
-        n_inputs_rank=q, nperseg=int(nperseg), window=window,
+        n_inputs_rank=q, nperseg=int(nperseg), window=window, line_spectrum=line_spectrum,
     )
 
 
-def _cross(u: np.ndarray, y: np.ndarray, kw: dict, keep, f: np.ndarray) -> np.ndarray:
-    """G_yu for the ordinary coherence when the estimator used other references."""
+def _cross(u: np.ndarray, y: np.ndarray, kw: dict, keep: np.ndarray) -> np.ndarray:
+    """G_yu on the kept lines, for the ordinary coherence when the estimator used other references."""
     _, G = cross_spectral_matrix(u, y, **kw)
-    G = G[keep]
-    return G[-len(f):]
+    return G[keep]
 
 
 def frf_from_recording(rec, inputs: Sequence[str] = ("u1", "u2", "u3", "u4"),
