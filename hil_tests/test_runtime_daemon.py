@@ -242,3 +242,7 @@ def test_payload_swap_over_the_socket_keeps_isolating_with_the_new_design(daemon
     assert peak_db < 6.0, (f_peak, peak_db)
     _, cols = join_session([s for s in segs if s.meta["payload"] == "heavy_instrument"])
     assert np.abs(cols["u1"]).max() > 0.01
+    # across the swap (and the whole run) no force step exceeds the slew limit
+    _, allc = join_session(segs)
+    u = np.column_stack([allc[f"u{i}"] for i in range(1, 5)])
+    assert np.abs(np.diff(u, axis=0)).max() <= 20000.0 / 2000.0 * (1 + 1e-9)

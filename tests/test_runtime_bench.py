@@ -22,12 +22,12 @@ def bundle():
     return cfg, prepare_bundle(cfg, runtime_settings(cfg).rate_hz)
 
 
-def _loop(bundle, tmp_path, record: bool, mode: str = "loop_shaping"):
+def _loop(bundle, tmp_path, record: bool, mode: str = "loop_shaping", writer: str = "thread"):
     cfg, b = bundle
     rs = runtime_settings(cfg)
     drv = SimDriver(cfg, rs.rate_hz, seed=3)
     drv.activate()
-    rec = Recorder(tmp_path, rs.rate_hz, True, {}, prefix="bench") if record else None
+    rec = Recorder(tmp_path, rs.rate_hz, True, {}, prefix="bench", writer=writer) if record else None
     loop = ControlLoop(drv, b, rs, SimClock(), rec)
     loop.set_mode(mode)
     loop.run(200)
@@ -44,8 +44,9 @@ def test_bench_full_tick_with_sim_driver(benchmark, bundle, tmp_path, mode):
         loop.recorder.close()
 
 
-def test_bench_lockstep_speed(benchmark, bundle, tmp_path):
-    loop = _loop(bundle, tmp_path, record=True)
+@pytest.mark.parametrize("writer", ["none", "thread", "process"])
+def test_bench_lockstep_speed(benchmark, bundle, tmp_path, writer):
+    loop = _loop(bundle, tmp_path, record=writer != "none", writer="thread" if writer == "none" else writer)
     ticks = 2000  # one simulated second at 2 kHz per round
     benchmark.pedantic(loop.run, args=(ticks,), rounds=3, iterations=1)
     stats = getattr(benchmark, "stats", None)
@@ -54,4 +55,5 @@ def test_bench_lockstep_speed(benchmark, bundle, tmp_path):
     benchmark.extra_info["target_realtime_factor"] = 50.0
     assert loop.supervisor.fault is None
     assert np.all(np.isfinite(loop.limiter.out))
-    loop.recorder.close()
+    if loop.recorder is not None:
+        loop.recorder.close()
