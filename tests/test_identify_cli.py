@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from avis.cli import main
 from avis.config import default_config_path, load_payload
@@ -186,3 +188,31 @@ def test_closed_loop_recording_without_excitation_columns_is_refused(tmp_path, c
                                meta={"mode": "closed_loop", "controller": "loop_shaping"})
     rc, _, err = _identify(capsys, str(path))
     assert rc == 2 and "closed-loop recording without e1..e4" in err and "cl.csv" in err
+
+
+@settings(max_examples=25, deadline=None)
+@given(k=st.floats(1000.0, 50000.0), ka=st.floats(0.0, 50000.0), Da=st.floats(0.0, 200.0), m=st.floats(5.0, 80.0),
+       cx=st.floats(-0.1, 0.1), cfg_name=st.sampled_from(["default.yaml", "heavy_instrument.yaml", "offcentre_optics.yaml"]))
+def test_rewritten_payload_text_loads_with_the_new_values_property(k, ka, Da, m, cx, cfg_name):
+    """Property of the YAML rewriting: any values put in come out of load/parse (6 digits),
+    keys missing from the file (com_x_m) are inserted in their section, comments survive."""
+    from avis.config import ConfigError, parse_payload
+    from avis.runtime.cmd_identify import updated_payload_text
+
+    cfg = load_payload(Path(default_config_path()).with_name(cfg_name))
+    changes = {"springs.stiffness_N_per_m": k, "actuators.stiffness_N_per_m": ka, "actuators.damping_Ns_per_m": Da,
+               "mass.mass_kg": m, "mass.com_x_m": cx}
+    text = updated_payload_text(cfg, changes, "test")
+    try:
+        new = parse_payload(text, "new.yaml")
+    except ConfigError as exc:  # a physically impossible combination must fail in validation, by name
+        assert "new.yaml" in str(exc)
+        return
+    got = yaml.safe_load(text)
+    assert got["springs"]["stiffness_N_per_m"] == pytest.approx(k, rel=1e-5)
+    assert got["actuators"]["stiffness_N_per_m"] == pytest.approx(ka, rel=1e-5, abs=1e-9)
+    assert got["actuators"]["damping_Ns_per_m"] == pytest.approx(Da, rel=1e-5, abs=1e-9)
+    assert new.table.mass_kg == pytest.approx(m, rel=1e-5) and new.table.com_x_m == pytest.approx(cx, rel=1e-5, abs=1e-9)
+    original = Path(cfg.path).read_text().splitlines()
+    assert sum(line.strip().startswith("#") for line in text.splitlines()) >= sum(
+        line.strip().startswith("#") for line in original)
