@@ -63,6 +63,7 @@ class Hil:
     def __init__(self, tmp: Path, bus: str, faults: tuple[str, ...] = (), config: Path | None = None,
                  seed: int = SEED, watchdog_wall_s: float = 2.0) -> None:
         self.tmp, self.bus = tmp, bus
+        tmp.mkdir(parents=True, exist_ok=True)
         self.config = config or hil_payload(tmp)
         self.sock = tmp / "avis.sock"
         self.rec = tmp / "rec"
@@ -172,36 +173,43 @@ class Hil:
         return {k: np.concatenate(v) for k, v in cols.items()}
 
 
-def active_isolation_db(rec: dict[str, np.ndarray], f0_hz: float) -> float:
+def active_isolation_db(rec: dict[str, np.ndarray], f0_hz: float, mode: str = MODE, rate_hz: float = RATE_HZ) -> float:
     """Heave transmissibility [dB] near ``f0_hz`` from the active-mode rows of a recording.
 
     Heave acceleration is the mean of the four collocated sensors (symmetric points, seed eqs.
     1 and 9-12), the floor's is the mean of b1..b4; H1 = S_by / S_bb (seed-notes item 8), the
     magnitude averaged in dB over f0 +- 1 Hz.
     """
-    sel = rec["mode"] == MODE
-    idx = np.flatnonzero(sel)
-    assert len(idx) > 4000, f"only {len(idx)} rows in mode {MODE}"
-    idx = idx[500:]  # skip the switch-on transient
+    idx = np.flatnonzero(rec["mode"] == mode)
+    nseg = int(2 * rate_hz)  # 2 s segments: 0.5 Hz resolution around the 9 Hz resonance
+    assert len(idx) > 4 * nseg, f"only {len(idx)} rows in mode {mode}"
+    idx = idx[nseg // 2:]  # skip the switch-on transient
     assert np.all(np.diff(rec["tick"][idx]) == 1), "active rows are not one contiguous run"
     y = np.mean([rec[f"y{i}"][idx] for i in range(1, 5)], axis=0)
     b = np.mean([rec[f"b{i}"][idx] for i in range(1, 5)], axis=0)
-    f, Pbb = welch(b, fs=RATE_HZ, nperseg=1024)
-    _, Pby = csd(b, y, fs=RATE_HZ, nperseg=1024)
+    f, Pbb = welch(b, fs=rate_hz, nperseg=nseg)
+    _, Pby = csd(b, y, fs=rate_hz, nperseg=nseg)
     band = (f > f0_hz - 1.0) & (f < f0_hz + 1.0)
     return float(np.mean(20 * np.log10(np.abs(Pby[band] / Pbb[band]))))
 
 
-def run_isolation(tmp: Path, bus: str, ticks: int = 6000) -> float:
-    hil = Hil(tmp, bus)
+def run_isolation(tmp: Path, bus: str, seconds: float = 12.0, mode: str = MODE, default_payload: bool = False) -> float:
+    """Run ``seconds`` of loop time in ``mode``; the heave isolation at the mount resonance [dB].
+
+    ``default_payload`` runs the shipped default payload (2 kHz) instead of the 500 Hz one.
+    """
+    cfg = load_payload()
+    config = Path(cfg.path) if default_payload else None
+    rate = float(cfg.section("runtime")["rate_hz"]) if default_payload else RATE_HZ
+    hil = Hil(tmp, bus, config=config)
     try:
-        assert hil.request("mode", mode=MODE)["ok"]
-        hil.wait_ticks(ticks + 600, timeout_s=300)
+        assert hil.request("mode", mode=mode)["ok"]
+        hil.wait_ticks(int((seconds + 1.5) * rate), timeout_s=600)
         st = hil.status()
         assert st["fault"] is None, st["fault"]
     finally:
         hil.close()
-    return active_isolation_db(hil.recording(), mount_resonance_hz())
+    return active_isolation_db(hil.recording(), mount_resonance_hz(), mode, rate)
 
 
 def mount_resonance_hz() -> float:
@@ -215,12 +223,13 @@ def sim_isolation_db(tmp_path_factory) -> float:
     return run_isolation(tmp_path_factory.mktemp("sim"), "sim")
 
 
-def check_isolation(tmp: Path, bus: str, sim_db: float) -> None:
-    hw_db = run_isolation(tmp, bus)
+def check_isolation(tmp: Path, bus: str, sim_db: float, **kwargs) -> None:
+    hw_db = run_isolation(tmp, bus, **kwargs)
+    mode = kwargs.get("mode", MODE)
     passive_db = float(db(transmissibility(load_payload().table, np.array([mount_resonance_hz()])))[0])
     # The controller really isolates at the mount resonance, and the hardware path changes nothing.
     print(f"{bus}: heave transmissibility at the mount resonance {mount_resonance_hz():.2f} Hz: passive model "
-          f"{passive_db:+.2f} dB, {MODE} via sim driver {sim_db:+.2f} dB, via {bus} {hw_db:+.2f} dB")
+          f"{passive_db:+.2f} dB, {mode} via sim driver {sim_db:+.2f} dB, via {bus} {hw_db:+.2f} dB")
     assert sim_db < passive_db - 6.0, (sim_db, passive_db)
     assert abs(hw_db - sim_db) < 1.0, (hw_db, sim_db)
 
@@ -309,6 +318,15 @@ def test_can_amplifiers_drop_to_zero_when_the_controller_dies(tmp_path):
 
 def test_can_isolation_matches_the_sim_driver(tmp_path, sim_isolation_db):
     check_isolation(tmp_path, "can", sim_isolation_db)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", ["can", "serial"])
+def test_default_payload_at_2khz_loop_shaping_matches_the_sim_driver(tmp_path, bus):
+    """The shipped payload at its own 2 kHz with the loop shaping design, through the hardware
+    path (wall-clock overruns do not matter: the emulated plant steps once per tick)."""
+    sim_db = run_isolation(tmp_path / "sim", "sim", seconds=8.0, mode="loop_shaping", default_payload=True)
+    check_isolation(tmp_path / bus, bus, sim_db, seconds=8.0, mode="loop_shaping", default_payload=True)
 
 
 def test_can_faults_are_detected_zeroed_reported_and_recovered(tmp_path):
