@@ -591,7 +591,8 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         Compare the data with the model convolved with the Welch window's kernel
         (:func:`avis.tools.frf.leakage_kernel`, :func:`windowed`), which removes the
         resolution bias of the lightly damped modes (about +0.3 % on Da otherwise). Default:
-        when the FRFs say their segment length (estimates from recordings).
+        when the FRFs say their segment length (estimates from recordings) and the excitation
+        was not a line spectrum (a multisine periodic in the segment has no leakage).
 
     Returns
     -------
@@ -621,7 +622,7 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         return model(p, freqs) if model is not None else table_frf(p, freqs, kind, fs, sensor)
 
     if leakage is None:
-        leakage = sel.nperseg is not None and sel.sample_rate_hz is not None
+        leakage = sel.nperseg is not None and sel.sample_rate_hz is not None and not sel.line_spectrum
     smeared = windowed(base, sel) if leakage else base
 
     def H_of(p: TableParameters) -> np.ndarray:
