@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from avis.config import ConfigError, load_payload
+from avis.config import ConfigError, default_config_path, load_payload
 from avis.drivers.base import DriverError
 
 from .analysis import isolation_at_resonance, measure_transmissibility, select_segments
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     shutil.rmtree(rec_dir, ignore_errors=True)
     try:
         first = load_payload(args.config)
-        swap_to = load_payload(args.swap_to or Path(first.path).with_name("heavy_instrument.yaml"))
+        swap_to = load_payload(args.swap_to or default_config_path().with_name("heavy_instrument.yaml"))
     except ConfigError as exc:
         return fail(str(exc))
     sock_dir = Path(tempfile.mkdtemp(prefix="avis-demo-"))
