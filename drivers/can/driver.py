@@ -22,6 +22,7 @@ emulator answers each command set with one sample and would otherwise wait forev
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -227,7 +228,8 @@ class CanDriver(LinkDriver):
     def _write(self, command: ActuatorCommand) -> None:
         force = command.force_N
         enable = bool(command.enable)
-        if not np.all(np.isfinite(force)):
+        # One sum finds NaN and inf (inf - inf is NaN too), cheaper than isfinite + all.
+        if not math.isfinite(force[0] + force[1] + force[2] + force[3]):
             # Never put a non-finite number on the bus: zero and disable instead.
             force, enable = np.zeros(N_CHANNELS), False
         if self._heartbeat_due(self._tick):

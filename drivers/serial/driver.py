@@ -16,6 +16,7 @@ after a reconnect, and when ``read()`` comes without a ``write()`` since the pre
 """
 from __future__ import annotations
 
+import math
 import select
 import time
 from dataclasses import dataclass
@@ -161,7 +162,7 @@ class SerialDriver(LinkDriver):
     # data ----------------------------------------------------------------------------------
     def _write(self, command: ActuatorCommand) -> None:
         force, enable = command.force_N, bool(command.enable)
-        if not np.all(np.isfinite(force)):
+        if not math.isfinite(force[0] + force[1] + force[2] + force[3]):  # NaN or inf anywhere
             force, enable = np.zeros(N_CHANNELS), False
         if self._heartbeat_due(self._tick):
             self._heartbeat(enable=enable, resync=False)
