@@ -15,7 +15,7 @@ hardware ignores the bit.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from .base import Driver, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault, SensorFrame
@@ -75,6 +75,11 @@ class LinkDriver(Driver):
     @property
     def where(self) -> str:  # pragma: no cover - overridden
         return self.name
+
+    def link_status(self) -> dict[str, Any]:
+        """Link counters and the last faults, for the daemon's status (JSON-ready)."""
+        return {"link": self.where, "up": self._link is not None, "last_faults": str(self.last_faults),
+                **asdict(self.stats)}
 
     # hooks -----------------------------------------------------------------------------------
     def _open_link(self) -> Any:  # pragma: no cover - abstract

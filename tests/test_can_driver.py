@@ -73,6 +73,8 @@ def test_lockstep_matches_the_sim_driver_sample_for_sample(cfg, layout):
             np.testing.assert_allclose(f.accel_m_per_s2, s.accel_m_per_s2, atol=TOL)
             np.testing.assert_allclose(f.base_accel_m_per_s2, s.base_accel_m_per_s2, atol=TOL)
         assert np.abs(s.accel_m_per_s2).max() > 1e-3  # the forces really moved the table
+        ls = drv.link_status()
+        assert ls["up"] and ls["samples"] == 400 and ls["corrupt"] == 0 and ls["timeouts"] == 0
         transport.service(0.0)
         np.testing.assert_allclose(emu.amps.force_N, force(399), atol=FORCE_LSB / 2 + 1e-12)
         assert drv.stats.amplifier_state == AmpState.ENABLED
