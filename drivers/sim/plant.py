@@ -149,7 +149,6 @@ class SimulatedPlant:
         if self._nl:
             self._setup_nonlinear(segments)
         self._ring = np.zeros((K + 2, 4))  # commanded (saturated) forces, newest at index n % (K+2)
-        self._cmd = np.zeros(4)
         self._o8_nl = np.zeros(8)  # readings of the nonlinear path (and at reset)
         self._o8 = self._o8_nl
         self._raw = np.zeros(8)
@@ -169,7 +168,6 @@ class SimulatedPlant:
         self._views = tuple((b, b[sl["old"]], b[sl["new"]], b[sl["a0"]], b[sl["a1"]], b[:n + 12], b[n + 4:n + 12])
                             for b in self._bufs)
         self._qinv = 1.0 / self.adc_step_m_per_s2
-        self._qmax = np.floor(self.range_m_per_s2 * self._qinv)
         self.reset()
 
     # -- set-up -----------------------------------------------------------------------------
