@@ -45,7 +45,7 @@ CONCEALED: dict[str, dict[str, Any]] = {
     # (docs/diagnosis.md, known issues), so the demonstration stays above it.
     "time_delay": {"delay_s": 6.0e-4},
     "sensor_highpass": {"corner_hz": 0.8},
-    "cubic_stiffness": {"k3_N_per_m3": 6.0e10},
+    "cubic_stiffness": {"k3_N_per_m3": 8.0e10},
     "coulomb_friction": {"force_N": 0.01},
 }
 #: Main parameter of each effect as the sim names it (for the scoring).
@@ -150,15 +150,27 @@ def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progr
         it = tqdm(it, desc="sweep", file=sys.stderr, disable=not progress)
     except ImportError:  # pragma: no cover
         pass
-    for seed, case in it:
-        g = generate(case, out / "recordings", seed, cfg)
-        d = diagnose(g.path, cfg.table)
-        r = score(case, g.truth, d.json)
-        r["seed"] = seed
-        r["elapsed_s"] = d.elapsed_s
-        rows.append(r)
-        g.path.unlink(); g.path.with_suffix(".yaml").unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "sweep_rows.jsonl"
+    with open(log, "w", encoding="utf-8") as fh:
+        for seed, case in it:
+            g = generate(case, out / "recordings", seed, cfg)
+            d = diagnose(g.path, cfg.table)
+            r = score(case, g.truth, d.json)
+            r["seed"] = seed
+            r["elapsed_s"] = d.elapsed_s
+            rows.append(r)
+            # One line per diagnosis as it finishes: a long sweep can be summarised part-way.
+            fh.write(json.dumps(r, default=float) + "\n")
+            fh.flush()
+            g.path.unlink(); g.path.with_suffix(".yaml").unlink()
     return summarise(rows, cases)
+
+
+def summarise_file(path: str | Path, cases: Sequence[str] = CASES) -> dict[str, Any]:
+    """Summary of the rows a (possibly unfinished) sweep wrote to ``sweep_rows.jsonl``."""
+    rows = [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    return summarise(rows, [c for c in cases if any(r["case"] == c for r in rows)])
 
 
 def summarise(rows: list[dict], cases: Sequence[str]) -> dict[str, Any]:
@@ -168,8 +180,11 @@ def summarise(rows: list[dict], cases: Sequence[str]) -> dict[str, Any]:
         conf[r["case"]][r["named"] if r["named"] in names else "other"] += 1
     clean = [r for r in rows if r["case"] == "clean"]
     fp = sum(r["named"] != "none" for r in clean) / max(len(clean), 1)
+    hits = [r for r in rows if r["case"] in CONCEALED]
+    correct = sum(r["named"] == r["case"] for r in hits) / max(len(hits), 1)
     errs = {c: [r["rel_error"] for r in rows if r["case"] == c and r["rel_error"] is not None] for c in CONCEALED}
-    return {"rows": rows, "confusion": conf, "false_positive_rate": fp,
+    return {"rows": rows, "confusion": conf, "false_positive_rate": fp, "correct_rate": correct,
+            "seeds": sorted({r["seed"] for r in rows}),
             "median_rel_error": {c: (float(np.median(v)) if v else None) for c, v in errs.items()},
             "mass_reported": sum(bool(r.get("mass_reported")) for r in rows if r["case"] == "mass"),
             "mean_elapsed_s": float(np.mean([r["elapsed_s"] for r in rows])) if rows else None}
@@ -187,7 +202,9 @@ def markdown(summary: dict) -> str:
         e = f"{100 * err:.1f} %" if err is not None else "-"
         lines.append(f"| {case} | " + " | ".join(str(row[c]) for c in cols) + f" | {e} |")
     lines.append("")
-    lines.append(f"False-positive rate on clean (drift-only) recordings: {100 * summary['false_positive_rate']:.0f} %. "
+    lines.append(f"Seeds: {len(summary['seeds'])}. Effect named correctly (top finding): "
+                 f"{100 * summary['correct_rate']:.0f} %. "
+                 f"False-positive rate on clean (drift-only) recordings: {100 * summary['false_positive_rate']:.0f} %. "
                  f"Wrong payload mass reported as mass_kg parameter error: {summary['mass_reported']} of "
                  f"{sum(conf.get('mass', {}).values())}. Mean diagnosis time {summary['mean_elapsed_s']:.1f} s.")
     return "\n".join(lines)
@@ -199,8 +216,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--case", action="append", choices=CASES, help="generate one case (repeatable)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sweep", type=int, metavar="N", help="diagnose every case for seeds 0..N-1")
+    ap.add_argument("--summarise", action="store_true", help="print the table of OUT/sweep_rows.jsonl so far")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    if args.summarise:
+        s = summarise_file(out / "sweep_rows.jsonl")
+        print(markdown(s))
+        print(f"({len(s['rows'])} diagnoses)")
+        return 0
     if args.sweep:
         summary = sweep(args.sweep, out, tuple(args.case) if args.case else CASES)
         out.mkdir(parents=True, exist_ok=True)

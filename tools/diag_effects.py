@@ -114,9 +114,9 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "phase lag growing linearly with frequency, magnitude unchanged"),
     Effect("sensor_highpass", (ParamSpec("corner_hz", 0.0, 0.0, 30.0, 0.1),), False, False, "corner_hz",
            "magnitude drop and phase lead at the low end only"),
-    Effect("cubic_stiffness", (ParamSpec("k3_N_per_m3", 0.0, -1e13, 1e13, 1e7),), False, True, "k3_N_per_m3",
+    Effect("cubic_stiffness", (ParamSpec("k3_N_per_m3", 0.0, -1e13, 1e13, 1e10),), False, True, "k3_N_per_m3",
            "resonances move up with excitation level (springs harden)"),
-    Effect("coulomb_friction", (ParamSpec("force_N", 0.0, 0.0, 100.0, 0.05),), False, True, "force_N",
+    Effect("coulomb_friction", (ParamSpec("force_N", 0.0, 0.0, 100.0, 0.01),), False, True, "force_N",
            "resonances more damped at low excitation level (dry friction)"),
 )}
 
@@ -386,11 +386,13 @@ def _sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, f: 
     if np.linalg.cond(V) < 1e8:
         CV = Cr @ V
         W2, W1 = np.linalg.solve(V, Gam2), np.linalg.solve(V, Gam1)
-        r = 1.0 / (z[:, None] - lam[None, :])
+        with np.errstate(divide="ignore", invalid="ignore"):  # a pole on a line: the fit rejects it
+            r = 1.0 / (z[:, None] - lam[None, :])
         # Residue matrices R_k = CV[:, k] W[k, :]: H is then one matrix product over the lines.
         R2 = np.einsum("ik,kj->kij", CV, W2).reshape(lam.size, -1)
         R1 = np.einsum("ik,kj->kij", CV, W1).reshape(lam.size, -1)
-        H = (r @ R2 + (r * zi[:, None]) @ R1).reshape(f.size, p, m)
+        with np.errstate(invalid="ignore", over="ignore"):
+            H = (r @ R2 + (r * zi[:, None]) @ R1).reshape(f.size, p, m)
     else:
         rhs = Gam2[None] + Gam1[None] * zi[:, None, None]
         X = np.linalg.solve(z[:, None, None] * np.eye(n) - Phi, rhs)

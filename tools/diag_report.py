@@ -95,7 +95,8 @@ def plot_residual_bands(diag, path: Path) -> Path:
     ax.axhline(1.0, color="k", lw=1.2, ls="--", label="noise floor")
     ax.set_yscale("log")
     ax.set_xticks(x)
-    ax.set_xticklabels([f"{lo:g}-{hi:g}" for lo, hi in bands])
+    f = diag.loc_final.freqs_hz
+    ax.set_xticklabels([f"{max(lo, f[0]):g}-{min(hi, f[-1]):g}" for lo, hi in bands])
     ax.set_xlabel("band [Hz]")
     ax.set_ylabel("residual power / noise power")
     ax.set_title("Residual against the noise floor by band (mean over heave, pitch, roll, twist)")

@@ -345,7 +345,12 @@ class Problem:
             return best, best_init
         keys = [ps.key for ps in EFFECTS[name].params]
         cols = self._effect_columns(current, name, channel, {}, keys, pooled)
-        return _projected_reduction(r0, Jc, cols), {}
+        red, step = _projected_reduction(r0, Jc, cols, with_step=True)
+        # Gauss-Newton: minimise |r + J d|^2, d = -(J^T J)^-1 J^T r, columns per ps.scale.
+        init = {}
+        for ps, k in zip(EFFECTS[name].params, step):
+            init[ps.key] = float(np.clip(ps.null - k * ps.scale, ps.lower, ps.upper))
+        return red, init
 
     def score_parameters(self, current: Fit, bigger: Candidate) -> float:
         """Score test for freeing more layer-1 parameters (``bigger.base`` beyond the current)."""
@@ -405,8 +410,12 @@ class Problem:
         return not any(EFFECTS[n].nonlinear for n, _ in fit.candidate.effects)
 
 
-def _projected_reduction(r: np.ndarray, Jc: np.ndarray, Je: np.ndarray) -> float:
-    """chi^2 reduction r^T P Je (Je^T P Je)^-1 Je^T P r with P projecting off Jc's span."""
+def _projected_reduction(r: np.ndarray, Jc: np.ndarray, Je: np.ndarray, with_step: bool = False):
+    """chi^2 reduction r^T P Je (Je^T P Je)^-1 Je^T P r with P projecting off Jc's span.
+
+    With ``with_step`` also the Gauss-Newton step of the effect's parameters (in units of the
+    columns' finite-difference steps), which starts the fit near the answer.
+    """
     if Jc.shape[1]:
         Q, _ = np.linalg.qr(Jc)
         Je = Je - Q @ (Q.T @ Je)
@@ -414,9 +423,11 @@ def _projected_reduction(r: np.ndarray, Jc: np.ndarray, Je: np.ndarray) -> float
     g = Je.T @ r
     G = Je.T @ Je
     try:
-        return float(g @ np.linalg.lstsq(G, g, rcond=1e-10)[0])
+        step = np.linalg.lstsq(G, g, rcond=1e-10)[0]
+        red = float(g @ step)
     except np.linalg.LinAlgError:
-        return 0.0
+        step, red = np.zeros(Je.shape[1]), 0.0
+    return (red, step) if with_step else red
 
 
 def all_single_effects() -> list[tuple[str, int | None]]:

@@ -44,7 +44,7 @@ FIT_TOP = 3
 #: number of observations (held-out chi^2 units). Tuned on clean drift-only recordings
 #: (docs/diagnosis.md: false-positive rate over 20 seeds).
 MIN_PENALTIES = 4.0
-MIN_FRACTION = 0.004
+MIN_FRACTION = 0.003
 #: A candidate is fitted only when its score test (first-order chi^2 reduction) exceeds this
 #: fraction of the acceptance threshold: cheap screening, the decision is the held-out fit's.
 SCREEN = 0.3
@@ -195,6 +195,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     steps: list[Fit] = []
     findings: list[dict[str, Any]] = []
     pool = all_single_effects()
+    rounds: list[dict[str, Any]] = []
     for round_ in range(MAX_EFFECTS):
         have = set(current.candidate.effects)
         scored = []
@@ -218,6 +219,10 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         fits.sort(key=lambda t: t[0].score(prob.penalty))
         best = fits[0][0]
         gain = current.score(prob.penalty) - best.score(prob.penalty)
+        rounds.append({"round": round_ + 1, "candidates": [
+            {"effect": f.candidate.effects[-1][0], "channel": f.candidate.effects[-1][1], "score_test": info["score_test"],
+             "heldout_gain": current.score(prob.penalty) - f.score(prob.penalty)} for f, info in fits],
+            "accepted": gain > thresh})
         if gain <= thresh:
             break
         best_full = prob.fit_candidate(best.candidate, np.mean(best.fold_x, axis=0), nominal, heldout=False)
@@ -290,6 +295,8 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
                 "band_hz": [float(data.freqs_hz[0]), float(data.freqs_hz[-1])], "averages_per_half": data.n_averages},
         "selection": {"heldout": "two time halves of every level: fit on one, chi^2 on the other, and back",
                       "penalty_per_parameter": prob.penalty, "acceptance_threshold": thresh,
+                      "mass_properties_score_test": mass_score, "mass_properties_heldout_gain": mass_gain,
+                      "rounds": rounds,
                       "model_evaluations": prob.evaluations},
     }
     doc["verdict"] = verdict(doc)
