@@ -64,6 +64,15 @@ SUPERVISOR = Section(
     required=False,
 )
 
+
+def _gain_fields(what: str, ratio: str) -> dict:
+    # One channel (channel + gain, the contract's form) or all four at once (gains).
+    return {"channel": Field("int", f"{what} 1..4", required=False, default=None, ge=1, le=4, nullable=True),
+            "gain": Field("float", ratio, required=False, default=None, gt=0, nullable=True),
+            "gains": Field("float_list", f"{ratio} for {what}s 1..4", required=False, default=None, length=4, gt=0,
+                           nullable=True)}
+
+
 def _effect(fields: dict, doc: str) -> Section:
     # Parameters are required once the effect's mapping is present; an absent mapping is off.
     return Section(fields, doc=doc, required=False)
@@ -122,11 +131,10 @@ SIMULATION = Section(
                     "damping_ratio": Field("float", "twist mode damping ratio", ge=0, lt=1),
                     "modal_mass_kg": Field("float", "modal mass (default m / 9) [kg]", required=False, default=None,
                                            gt=0, nullable=True)}, "first twist mode of the plate"),
-                "sensor_gain": _effect({"channel": Field("int", "sensor 1..4", ge=1, le=4),
-                                        "gain": Field("float", "reading / true", gt=0)}, "one sensor's gain error"),
-                "actuator_gain": _effect({"channel": Field("int", "actuator 1..4", ge=1, le=4),
-                                          "gain": Field("float", "delivered / commanded", gt=0)},
-                                         "one actuator's gain error"),
+                "sensor_gain": _effect(_gain_fields("sensor", "reading / true"),
+                                       "sensor gain errors: channel + gain, or gains for all four"),
+                "actuator_gain": _effect(_gain_fields("actuator", "delivered / commanded"),
+                                         "actuator gain errors: channel + gain, or gains for all four"),
                 "actuator_lag": _effect({"corner_hz": Field("float", "first-order corner [Hz]", gt=0)},
                                         "force lags the command"),
                 "time_delay": _effect({"delay_s": Field("float", "transport delay [s]", ge=0)},

@@ -262,3 +262,14 @@ def test_floor_blocks_join_seamlessly():
     a = np.vstack([sine.block(700), sine.block(1300)])
     t = np.arange(2000) / RATE
     np.testing.assert_allclose(a[:, 0], 0.01 * np.sqrt(2) * np.sin(2 * np.pi * 5.0 * t), atol=1e-12)
+
+
+@pytest.mark.parametrize("payload", ["offcentre_optics.yaml", "heavy_instrument.yaml"])
+def test_other_payloads_match_their_seed_model(payload):
+    """Unequal working-point springs and an off-centre CoM (mass matrix of eq. 21 with the CoM
+    term) come through to the simulated plant unchanged."""
+    cfg = load_payload(CFG.path.replace("default.yaml", payload))
+    p = SimulatedPlant(cfg, RATE, QUIET)
+    f = np.array([3.0, 7.0, 9.0, 11.0, 14.0, 40.0])
+    G = G_sys(cfg.table, f) * np.exp(-2j * np.pi * f / RATE)[:, None, None]
+    np.testing.assert_allclose(p.frf(f)[:, :4], G, rtol=2e-3, atol=2e-3 * np.abs(G).max())

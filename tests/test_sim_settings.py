@@ -142,14 +142,16 @@ def test_yaml_simulation_section_builds_settings():
 
 @pytest.mark.parametrize("yaml_text, key, snippet_line", [
     ("  effects:\n    time_delay: {delay_s: -1}\n", "simulation.effects.time_delay.delay_s", 2),
-    ("  effects:\n    sensor_gain: {gain: 1.1}\n", "simulation.effects.sensor_gain.channel", 2),
+    ("  effects:\n    sensor_gain: {gain: 1.1}\n", "simulation.effects.sensor_gain", 2),
+    ("  effects:\n    sensor_gain: {gain: 1.1, gains: [1, 1, 1, 1]}\n", "simulation.effects.sensor_gain", 2),
+    ("  effects:\n    actuator_gain: {gains: [1, 1, 1]}\n", "simulation.effects.actuator_gain.gains", 2),
     ("  effects:\n    warp: {x: 1}\n", "simulation.effects.warp", 2),
     ("  floor:\n    kind: quake\n", "simulation.floor.kind", 2),
     ("  substeps: 0\n", "simulation.substeps", 1),
 ])
 def test_yaml_errors_name_file_line_and_key(yaml_text, key, snippet_line):
     with pytest.raises(ConfigError) as err:
-        _payload_with(yaml_text)
+        SimSettings.from_config(_payload_with(yaml_text))  # the schema, or the settings built from it
     assert err.value.key == key
     assert err.value.file == "test.yaml"
     # The snippet starts two lines after the payload text (blank line, "simulation:").
@@ -182,3 +184,10 @@ def test_structured_effect_text_fails_only_with_value_error(name, items):
         assert name in str(exc) or "effect" in str(exc)
     else:
         assert e.name == name
+
+
+def test_yaml_gains_for_several_channels():
+    cfg = _payload_with("  effects:\n    sensor_gain: {gains: [1.0, 1.05, 1.0, 0.97]}\n"
+                        "    actuator_gain: {channel: 3, gain: 0.9}\n")
+    s = SimSettings.from_config(cfg)
+    assert set(s.effects) == {SensorGain(2, 1.05), SensorGain(4, 0.97), ActuatorGain(3, 0.9)}

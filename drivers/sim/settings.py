@@ -450,7 +450,13 @@ class SimSettings:
             if not values:
                 continue  # section absent (the schema fills an empty mapping)
             try:
-                effects.append(effect_from_mapping(name, values))
+                if "gains" in values:  # several channels at once: one effect per gain != 1
+                    if set(values) != {"gains"}:
+                        raise ValueError("give either channel and gain, or gains (four values), not both")
+                    effects.extend(effect_from_mapping(name, {"channel": c, "gain": g})
+                                   for c, g in enumerate(values["gains"], start=1) if g != 1.0)
+                else:
+                    effects.append(effect_from_mapping(name, values))
             except ValueError as exc:
                 raise cfg.error(f"simulation.effects.{name}", str(exc)) from None
         faults = []
