@@ -29,6 +29,8 @@ CONTROLLERS = Section(
                 "rolloff_damping": _opt("float", "damping ratio of the roll-off low-pass", 0.7, gt=0, le=2),
                 "discretization": _opt("str", "tustin (prewarped at the crossover) or zoh", "tustin",
                                        choices=("tustin", "zoh")),
+                "adapt_bandwidth": _opt("bool", "if the design at bandwidth_hz fails a check, lower the bandwidth "
+                                        "in 10 % steps (at most 8) until one passes", True),
                 "twist_filter": _opt("bool", "feed each loop the rigid-body fit of the four readings at its "
                                      "actuator (removes the plate's twist, seed-notes item 5)", True),
             },

@@ -6,6 +6,7 @@ call. A design that fails one of its checks stays in the report with the reasons
 """
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,7 +17,7 @@ from avis.plant import TableParameters, db, transmissibility
 
 from .loop_shaping import LoopShapingDesign, design_loop_shaping
 from .sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
-from .spec import ControllerSpecs, DesignError, specs_from_config
+from .spec import ControllerSpecs, DesignError, LoopShapingSpec, specs_from_config
 from .state_feedback import ObserverDesign, design_lqg, design_observer
 from .step import PassiveController, StepController
 
@@ -62,6 +63,7 @@ class ControllerDesign:
     checks: tuple[Check, ...]
     details: Any = field(repr=False, default=None)
     error: str | None = None
+    notes: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -171,6 +173,43 @@ def _finish(name: str, p: TableParameters, rate_hz: float, mask: np.ndarray, A, 
     return ControllerDesign(name, rate_hz, mask, A, B, C, D, B_w, a, checks_for(name, a), details)
 
 
+#: Steps by which the loop-shaping bandwidth is lowered until the checks pass (adapt_bandwidth).
+ADAPT_FACTOR = 0.9
+ADAPT_STEPS = 8
+
+
+def _loop_shaping(p: TableParameters, specs: ControllerSpecs, rate_hz: float, mask: np.ndarray,
+                  freqs: np.ndarray, plant) -> ControllerDesign:
+    """Loop shaping at the requested bandwidth; if that fails a check and ``adapt_bandwidth`` is
+    on, the bandwidth is lowered in 10 % steps (at most 8, keeping leak < bandwidth / 4) and
+    the first design that passes everything is taken, with a note saying so.
+
+    Why: the 30/100 Hz targets bound the crossover from above, and where that bound lies
+    depends on the payload (stiffer springs or an off-centre mass move the modes up); a
+    lower crossover is still ample damping.
+    """
+    spec = specs.loop_shaping
+    noise = specs.sensor_noise_m_per_s2_rms
+
+    def build(s: LoopShapingSpec) -> ControllerDesign:
+        ls = design_loop_shaping(p, s, rate_hz, mask)
+        return _finish("loop_shaping", p, rate_hz, mask, ls.A, ls.B, ls.C, ls.D, ls.B_w, ls, freqs, plant, noise)
+
+    first = build(spec)
+    if first.ok or not spec.adapt_bandwidth or spec.damping_Ns_per_m is not None:
+        return first
+    for k in range(1, ADAPT_STEPS + 1):
+        bw = spec.bandwidth_hz * ADAPT_FACTOR**k
+        if not spec.leak_hz < bw / 4 or not spec.rolloff_hz > 2 * bw:
+            break
+        d = build(dataclasses.replace(spec, bandwidth_hz=bw))
+        if d.ok:
+            note = (f"bandwidth lowered from {spec.bandwidth_hz:g} to {bw:.3g} Hz to pass its checks "
+                    f"(at {spec.bandwidth_hz:g} Hz: {'; '.join(first.failures)})")
+            return dataclasses.replace(d, notes=d.notes + (note,))
+    return first
+
+
 def _failed(name: str, rate_hz: float, mask: np.ndarray, exc: Exception) -> ControllerDesign:
     z = np.zeros((0, 0))
     return ControllerDesign(name, rate_hz, mask, z, np.zeros((0, 4)), np.zeros((4, 0)), np.zeros((4, 4)),
@@ -191,9 +230,7 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
         # place_poles' robustness iteration may stop early; the poles are still exact (checked).
         warnings.simplefilter("ignore", UserWarning)
         try:
-            ls: LoopShapingDesign = design_loop_shaping(p, specs.loop_shaping, rate_hz, mask)
-            out["loop_shaping"] = _finish("loop_shaping", p, rate_hz, mask, ls.A, ls.B, ls.C, ls.D, ls.B_w, ls,
-                                          freqs, plant, specs.sensor_noise_m_per_s2_rms)
+            out["loop_shaping"] = _loop_shaping(p, specs, rate_hz, mask, freqs, plant)
         except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
             out["loop_shaping"] = _failed("loop_shaping", rate_hz, mask, exc)
         for name, build in (("observer", lambda: design_observer(p, specs.observer, rate_hz, mask)),
@@ -241,7 +278,8 @@ def build_report(payload: str, rate_hz: float, mask: np.ndarray, out: dict[str, 
         k = int(np.argmax(np.abs(passive)))
         rep["passive"] = {"peak_db": float(db(passive[k])), "peak_hz": float(freqs[k])}
     for name, d in out.items():
-        r: dict[str, Any] = {"ok": d.ok, "failures": d.failures, "checks": [c.summary() for c in d.checks]}
+        r: dict[str, Any] = {"ok": d.ok, "failures": d.failures, "notes": list(d.notes),
+                             "checks": [c.summary() for c in d.checks]}
         if d.analysis is not None:
             r.update(d.analysis.summary())
             r["n_states"] = int(d.A.shape[0])
@@ -269,7 +307,8 @@ def _plain(obj: Any) -> Any:
 
 def _details(det: Any) -> dict[str, Any]:
     if isinstance(det, LoopShapingDesign):
-        return {"design": {"damping_Ns_per_m": det.damping_Ns_per_m, "crossover_hz": det.crossover_hz,
+        return {"design": {"bandwidth_hz": det.bandwidth_hz, "damping_Ns_per_m": det.damping_Ns_per_m,
+                           "crossover_hz": det.crossover_hz,
                            "discretization": det.method, "sos": [s.tolist() for s in det.sos]}}
     if isinstance(det, ObserverDesign):
         zc, zo = np.asarray(det.controller_poles_z), np.asarray(det.observer_poles_z)

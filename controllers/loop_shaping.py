@@ -68,6 +68,7 @@ class LoopShapingDesign:
     B_w: np.ndarray
     reconstruction: np.ndarray
     method: str
+    bandwidth_hz: float
 
 
 def mass_line_gain(p: TableParameters) -> np.ndarray:
@@ -183,7 +184,7 @@ def design_loop_shaping(p: TableParameters, spec: LoopShapingSpec, rate_hz: floa
         o += n[i]
     R = sensor_reconstruction(p, mask, spec.twist_filter)
     return LoopShapingDesign(c, crossover, tuple(Ks), tuple(Kz), tuple(soss), A, B @ R, C, D @ R, B_w, R,
-                             spec.discretization)
+                             spec.discretization, spec.bandwidth_hz)
 
 
 def _antiwindup_gain(A: np.ndarray, C: np.ndarray, rate_hz: float, crossover_hz: float) -> np.ndarray:

@@ -49,6 +49,7 @@ class LoopShapingSpec:
     rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
     discretization: str = _default("loop_shaping", "discretization")
     twist_filter: bool = _default("loop_shaping", "twist_filter")
+    adapt_bandwidth: bool = _default("loop_shaping", "adapt_bandwidth")
 
 
 @dataclass(frozen=True)

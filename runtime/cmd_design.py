@@ -117,6 +117,8 @@ def _print_text(r: dict) -> None:
                       f"(min sv {s['controllability_min_sv']:.2e}), rank P = {s['observability_rank']}/"
                       f"{s['n_states']} (min sv {s['observability_min_sv']:.2e}), rank B = {s['rank_B']}, "
                       f"rank C = {s['rank_C']}")
+        for n in d.get("notes", []):
+            print(f"  note: {n}")
         for f in d["failures"]:
             print(f"  FAILED: {f}")
 

@@ -52,7 +52,8 @@ def test_refused_spec_exits_2_naming_the_key(tmp_path, capsys):
 def test_failing_design_exits_2_with_reason(tmp_path, capsys):
     bad = tmp_path / "hot.yaml"
     text = (ROOT / "config" / "default.yaml").read_text()
-    text = text.replace("bandwidth_hz: 15", "bandwidth_hz: 150").replace("# rolloff_hz:", "rolloff_hz: 900 #")
+    text = text.replace("    bandwidth_hz: 15 ", "    adapt_bandwidth: false\n    bandwidth_hz: 150 ")
+    text = text.replace("# rolloff_hz:", "rolloff_hz: 900 #")
     bad.write_text(text)
     assert main(["design", "--config", str(bad), "--json", "--out", str(tmp_path)]) == 2
     r = json.loads(capsys.readouterr().out)

@@ -171,7 +171,7 @@ def test_failing_design_is_never_handed_out(cfg):
     import dataclasses
     specs = specs_from_config(cfg, RATE)
     hot = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, bandwidth_hz=150.0,
-                                                                      rolloff_hz=900.0))
+                                                                      rolloff_hz=900.0, adapt_bandwidth=False))
     ds = design_all(cfg.table, hot, RATE)
     d = ds["loop_shaping"]
     assert not d.ok and d.failures
@@ -220,3 +220,21 @@ def test_designs_at_other_loop_rates(cfg, rate):
     assert ds.ok, {n: ds[n].failures for n in ds.names}
     st = ds["observer"].details.structure
     assert st.observability_rank == 6 and st.observability_min_sv > 1e-3
+
+
+@pytest.mark.parametrize("adapt", [True, False])
+def test_loop_shaping_bandwidth_adapts_to_the_payload(cfg, adapt):
+    """A centre of mass 60 mm off the centroid pushes 100 Hz over passive + 1 dB at 15 Hz;
+    with adapt_bandwidth the design steps the bandwidth down until every check passes."""
+    import dataclasses
+
+    p = cfg.table.with_(com_x_m=0.06)
+    specs = specs_from_config(cfg, RATE)
+    specs = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, adapt_bandwidth=adapt))
+    d = design_all(p, specs, RATE)["loop_shaping"]
+    if adapt:
+        assert d.ok and d.notes and "lowered from 15" in d.notes[0]
+        assert d.details.bandwidth_hz < 15.0
+        assert d.analysis.at_db(100.0) <= d.analysis.passive_at_db(100.0) + 1.0
+    else:
+        assert not d.ok and any("100 Hz" in f for f in d.failures)

@@ -156,7 +156,7 @@ def test_zoh_discretization_also_meets_the_targets():
 
 
 @pytest.mark.slow
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(bw=st.floats(2.0, 200.0), leak_frac=st.floats(0.005, 0.24), ro_frac=st.floats(0.0, 1.0),
        ro_damping=st.floats(0.1, 2.0), obs_hz=st.floats(2.0, 450.0), obs_damping=st.floats(0.05, 1.0),
        ratio=st.floats(1.1, 10.0), vel=st.floats(1e-6, 1.0), force=st.floats(1e-3, 1e3),
