@@ -99,8 +99,12 @@ def _print_text(r: dict) -> None:
             print(f"    |z| = {pole['abs_z']:.6f}  {pole['natural_hz']:8.3f} Hz  zeta = {pole['damping']:.3f}")
         print("  margins, loop broken at one actuator with the others closed:")
         for i, m in enumerate(d["loop_at_a_time"]):
-            print(f"    loop {i + 1}: GM {_fmt(m['gain_margin_db'])} dB at {_fmt(m['phase_crossover_hz'])} Hz, "
-                  f"PM {_fmt(m['phase_margin_deg'])} deg at {_fmt(m['gain_crossover_hz'])} Hz")
+            # None in the report is an infinite margin: the loop never crosses there.
+            gm = ("GM inf (no phase crossover)" if m["gain_margin_db"] is None else
+                  f"GM {m['gain_margin_db']:.1f} dB at {m['phase_crossover_hz']:.1f} Hz")
+            pm = ("PM inf (|L| < 1 everywhere)" if m["phase_margin_deg"] is None else
+                  f"PM {m['phase_margin_deg']:.1f} deg at {m['gain_crossover_hz']:.1f} Hz")
+            print(f"    loop {i + 1}: {gm}, {pm}")
         mm = d["mimo"]
         lo, hi = mm["simultaneous_gain_margin_db"]
         print(f"  MIMO: min sigma(I + L) = {mm['min_return_difference']:.3f} at {mm['at_hz']:.1f} Hz "
@@ -110,8 +114,9 @@ def _print_text(r: dict) -> None:
         print(f"  sensor noise {sn['accel_m_per_s2_rms']:.1e} m/s^2 rms -> force noise "
               + " ".join(_fmt(v, ".3g") for v in sn["force_N_rms"]) + " N rms")
         if "design" in d and "structure" in d["design"]:
-            for label, key in (("continuous table, eqs. 40-41", "structure_continuous"),
-                               ("estimator model at the loop rate", "structure")):
+            est = ("estimator model at the loop rate" if d["design"]["structure"]["n_states"] == 6 else
+                   "estimator model (table + floor; no force moves the floor)")
+            for label, key in (("continuous table, eqs. 40-41", "structure_continuous"), (est, "structure")):
                 s = d["design"][key]
                 print(f"  {label}: rank S = {s['controllability_rank']}/{s['n_states']} "
                       f"(min sv {s['controllability_min_sv']:.2e}), rank P = {s['observability_rank']}/"
@@ -124,6 +129,7 @@ def _print_text(r: dict) -> None:
 
 
 def _fmt(x: float | None, spec: str = ".1f") -> str:
-    if x is None or not np.isfinite(x):
-        return "inf" if x is not None and np.isinf(x) else "n/a"
-    return format(x, spec)
+    """A report number; None there is an infinite value (to_jsonable's rendering of inf)."""
+    if x is None or np.isinf(x):
+        return "inf"
+    return "n/a" if np.isnan(x) else format(x, spec)
