@@ -9,13 +9,15 @@ sampled loop (ZOH + one sample of delay) and realized as fused state-space step 
     force = ctrl.step(accel)            # preallocated ndarray(4) [N]
 """
 from .design import NAMES, Check, ControllerDesign, Designs, design_all, design_controllers
-from .sampled import DiscretePlant, LoopAnalysis, LoopMargins, analyze_controller, analyze_loop, discrete_plant
+from .sampled import (DiscretePlant, LoopAnalysis, LoopMargins, analyze_controller, analyze_loop, discrete_plant,
+                      zoh_plant)
 from .spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
 from .step import PassiveController, StepController
 
 __all__ = [
     "NAMES", "Check", "ControllerDesign", "Designs", "design_all", "design_controllers",
     "DiscretePlant", "LoopAnalysis", "LoopMargins", "analyze_controller", "analyze_loop", "discrete_plant",
+    "zoh_plant",
     "ControllerSpecs", "DesignError", "LoopShapingSpec", "LqgSpec", "ObserverSpec", "specs_from_config",
     "PassiveController", "StepController",
 ]

@@ -1,7 +1,8 @@
 """Decentralized loop shaping (seed section 6.2.2): one skyhook loop per actuator/sensor pair.
 
-Each actuator i is driven by its collocated accelerometer i only, designed on the diagonal
-G_sys,ii(s) of eq. (39). The shape, per channel,
+Each actuator i is driven by its collocated acceleration, designed on the diagonal G_sys,ii(s)
+of eq. (39) (by default the rigid-body fit of the four readings at actuator i, which on a rigid
+plate is reading i itself; see :func:`sensor_reconstruction`). The shape, per channel,
 
     K_i(s) = -c_i * s / (s + w_l)^2 * w_r^2 / (s^2 + 2 zeta_r w_r s + w_r^2)
 
