@@ -179,3 +179,24 @@ def test_pole_placement_mode_runs_the_seed_observer_design(tmp_path):
     loop.run_for(3.0)
     assert loop.mode == "pole_placement" and loop.supervisor.fault is None
     assert loop.ctrl.name == "observer"
+
+
+def test_with_fallback_enabled_a_lost_sensor_keeps_the_table_isolated(tmp_path):
+    cfg = tmp_path / "fallback.yaml"
+    cfg.write_text((CONFIG / "default.yaml").read_text() + "\nsupervisor:\n  sensor_fallback: true\n")
+    loop, drv = lockstep(tmp_path / "rec", config=cfg)
+    loop.run_for(8.0)
+    loop.set_mode("loop_shaping")
+    loop.run_for(1.0)
+    drv.inject_fault("nan", channel=2, at_s=loop.tick * DT + 0.01)
+    loop.run_for(9.0)
+    assert loop.supervisor.fault is None and loop.mode == "loop_shaping"
+    assert list(loop.ctrl.sensor_mask) == [True, False, True, True]
+    loop.recorder.close()
+    segs = read_session(tmp_path / "rec")
+    lost = [s for s in segs if "sensor 2 lost" in s.meta["notes"]]
+    assert lost, [s.meta["notes"] for s in segs]
+    passive = measure_transmissibility(select_segments(segs, lambda m: m["runtime_mode"] == "passive"), "passive")
+    three = measure_transmissibility(lost, "three sensors")
+    iso = isolation_at_resonance(passive, three)
+    assert iso["reduction_db"] >= 10.0, iso  # still isolating on three sensors

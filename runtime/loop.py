@@ -342,9 +342,13 @@ class ControlLoop:
 
     def _switch(self, mode: str, ctrl: Any) -> None:
         if ctrl is not None:
-            # Bumpless: the new controller starts from the force the actuators hold now.
+            # Bumpless: the new controller starts from the force the actuators hold now and the
+            # latest readings (sanitised: _last_y may be the driver's frame array, already
+            # holding this tick's reading of a channel that just failed).
+            accel = np.nan_to_num(self._last_y.copy(), nan=0.0, posinf=0.0, neginf=0.0)
+            accel[self.supervisor.ignored] = 0.0
             ctrl.reset()
-            ctrl.initialize(self._share.copy(), self._last_y.copy())
+            ctrl.initialize(self._share.copy(), accel)
         self.ctrl = ctrl
         self.mode = mode
         self._segment()
