@@ -94,3 +94,18 @@ def test_bad_config_exits_2(flex_recording, tmp_path, capsys):
 def test_console_script_runs_as_a_subprocess(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "avis", "diagnose", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "--json" in proc.stdout and "--report" in proc.stdout
+
+
+def test_unknown_adc_convention_in_the_sidecar_exits_2(flex_recording, tmp_path, capsys):
+    import shutil
+
+    import yaml
+
+    csv = tmp_path / "rec.csv"
+    shutil.copy(flex_recording, csv)
+    meta = yaml.safe_load(flex_recording.with_suffix(".yaml").read_text())
+    meta["adc"] = "sigma-delta"
+    csv.with_suffix(".yaml").write_text(yaml.safe_dump(meta))
+    out = tmp_path / "o.json"
+    assert main(["diagnose", str(csv), "--json", str(out), "--quiet"]) == 2
+    assert "adc" in capsys.readouterr().err and not out.exists()

@@ -84,6 +84,7 @@ class FrfData:
     levels: LevelStats
     sample_rate_hz: float
     nperseg: int
+    adc: str = "integrating"
 
     @property
     def n_levels(self) -> int:
@@ -226,6 +227,11 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
         missing = [c for c in [f"u{i}" for i in range(1, 5)] + [f"y{i}" for i in range(1, 5)] if not rec.has(c)]
         raise DiagnosisInputError(f"{rec.path}: needs columns u1..u4 and y1..y4; missing {', '.join(missing)}")
     fs = rec.sample_rate_hz
+    # How a reading relates to the continuous signal: the simulator's (and an anti-aliased
+    # DAQ's) mean over the sample interval unless the sidecar says ``adc: point``.
+    adc = rec.meta.get("adc", "integrating")
+    if adc not in ("integrating", "point"):
+        raise DiagnosisInputError(f"{rec.path}: sidecar key adc must be integrating or point, got {adc!r}")
     try:
         segs = segments_from_meta(rec.meta, fs, rec.n_samples, u) or find_levels(u, fs)
     except DiagnosisInputError as exc:
@@ -257,7 +263,7 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
     levels = level_stats(u, y, b, fs, segs, p)
     return FrfData(freqs_hz=freqs, H=np.array(H), A=np.array(A), B=np.array(B), noise=np.array(N), Suu=np.array(U),
                    H_level=np.array(Hl), H_level_std=np.array(Hs), n_averages=float(n_avg), segments=tuple(segs),
-                   levels=levels, sample_rate_hz=fs, nperseg=nper)
+                   levels=levels, sample_rate_hz=fs, nperseg=nper, adc=adc)
 
 
 def leakage_kernel(nperseg: int, oversample: int = 8, half_width_bins: float = 3.0,

@@ -139,7 +139,8 @@ class Problem:
         kl = self._kernel_lines(effects)
         fk = (self.f[kl][:, None] + self.k_nu[None, :] * self.df).ravel()
         grid = np.concatenate([self.f, fk])
-        H = frf(self.table, base, effects, grid, self.data.levels, self.geometry, self.data.sample_rate_hz)
+        H = frf(self.table, base, effects, grid, self.data.levels, self.geometry, self.data.sample_rate_hz,
+                self.data.adc)
         out = H[:, : self.n_lines].copy()
         Hk = H[:, self.n_lines:].reshape(H.shape[0], kl.size, self.k_nu.size, 4, 4)
         out[:, kl] = np.einsum("lfmij,m->lfij", Hk, self.k_c)

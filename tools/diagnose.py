@@ -177,7 +177,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     nominal = prob.nominal
     H_nom = prob.model(nominal, [])
     chi_nom = prob.chi2(H_nom)
-    thresh = max(MIN_PENALTIES * prob.penalty, MIN_FRACTION * 2 * prob.AHB.size)
+    thresh = prob_threshold(prob)
 
     # Layer 1: parameter updating, with the mass properties only when held-out data want them.
     b0 = Candidate(BASE_SET)
@@ -207,7 +207,11 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         scored.sort(key=lambda s: -s[0])
         bar.step(f"score test, round {round_ + 1}")
         fits: list[tuple[Fit, dict]] = []
-        for red, name, ch, init in [s for s in scored if s[0] > SCREEN * thresh][:FIT_TOP]:
+        # Fit only what could win: above the screening level and within a factor 20 of the best
+        # score (a candidate 20x weaker to first order cannot be indistinguishable from it).
+        best_score = scored[0][0] if scored else 0.0
+        keep = [s for s in scored if s[0] > max(SCREEN * thresh, best_score / 20.0)][:FIT_TOP]
+        for red, name, ch, init in keep:
             cand = current.candidate.with_effect(name, ch)
             v0 = prob.start_vector(cand, current, {(name, ch): init})
             f = prob.fit_candidate(cand, v0, nominal, heldout=True, full=False)
@@ -314,18 +318,26 @@ def _evidence(prob: Problem, fnd: dict, before: Fit, after: Fit) -> str:
     """One or two sentences a person can check against the report's plots."""
     lb = localise(prob, prob.model(before.base, before.effects))
     la = localise(prob, prob.model(after.base, after.effects))
-    gain = lb.combination_band - la.combination_band
+    f = lb.freqs_hz
+    counts = np.array([np.count_nonzero((f >= lo) & (f < hi)) for lo, hi in lb.bands_hz])
+    gain = (lb.combination_band - la.combination_band) * counts[None, :]  # chi^2 explained per cell
     c, b = np.unravel_index(np.argmax(gain), gain.shape)
     from .diag_localise import COMBINATIONS
 
-    lo, hi = lb.bands_hz[b]
+    lo, hi = max(lb.bands_hz[b][0], f[0]), min(lb.bands_hz[b][1], f[-1])
     spec = EFFECTS[fnd["effect"]]
     lev = ""
     if spec.nonlinear:
         lev = (" Per level the residual power went from " + ", ".join(f"{x:.2f}" for x in lb.level_ratio)
                + " to " + ", ".join(f"{x:.2f}" for x in la.level_ratio) + " x noise.")
-    return (f"Signature: {spec.signature}. Largest gain in the {COMBINATIONS[c]} combination at {lo:g}-{hi:g} Hz, "
+    return (f"Signature: {spec.signature}. Held-out chi^2 improvement {fnd['heldout_gain']:.4g} (acceptance "
+            f"threshold {prob_threshold(prob):.4g}). Largest gain in the {COMBINATIONS[c]} combination at {lo:g}-{hi:g} Hz, "
             f"residual power {lb.combination_band[c, b]:.2f} -> {la.combination_band[c, b]:.2f} x noise." + lev)
+
+
+def prob_threshold(prob: Problem) -> float:
+    """The acceptance threshold of an improvement in held-out chi^2 units."""
+    return max(MIN_PENALTIES * prob.penalty, MIN_FRACTION * 2 * prob.AHB.size)
 
 
 def verdict(doc: dict) -> str:
