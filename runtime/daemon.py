@@ -79,6 +79,22 @@ def _designs_in_child(path: str, rate_hz: float, sensor_mask: Any) -> tuple[str,
         return "error", f"{type(exc).__name__}: {exc}"
 
 
+def _orphan_guard(parent_pid: int) -> None:
+    """Pool initializer: a design process whose daemon died (kill -9) exits instead of lingering
+    (it holds both ends of its task queue, so it would never see end-of-file)."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="avis-orphan-guard", daemon=True).start()
+
+
+def _new_pool() -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_orphan_guard, initargs=(os.getpid(),))
+
+
 def _warm_up() -> bool:
     """Import the design code in the design process ahead of the first swap."""
     import avis.controllers  # noqa: F401
@@ -181,8 +197,9 @@ class Daemon:
         monitor.start()
         self._threads = [loop_thread, monitor]
         # Ready once the loop has really ticked (and set up its scheduling).
-        t_end = time.monotonic() + 5.0
-        while self.loop.tick < 2 and not self._done.is_set() and time.monotonic() < t_end:
+        t_end = time.monotonic() + 30.0
+        while (self.loop.tick < 2 or (self.loop.apply_rt and self.loop.realtime is None)) \
+                and not self._done.is_set() and time.monotonic() < t_end:
             time.sleep(0.002)
         rt = self.loop.realtime or {}
         log.info("running: driver %s, %.0f Hz, scheduler %s%s, mlock %s, socket %s", driver.name, rs.rate_hz,
@@ -190,7 +207,7 @@ class Daemon:
                  rt.get("mlock") or rt.get("mlock_error"), o.socket_path)
         if self.designer is default_designer:
             try:  # start the design process now, so a swap costs only its design
-                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                self._pool = _new_pool()
                 self._pool.submit(_warm_up)
             except OSError as exc:
                 log.warning("no design process (%s): swaps will design in the daemon", exc)
@@ -253,7 +270,7 @@ class Daemon:
             self.server.close()
             self.server = None
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)
         loop = self.loop
         if loop is not None and loop.recorder is not None:
             loop.recorder.close()
@@ -312,7 +329,7 @@ class Daemon:
         def designer(cfg: PayloadConfig, rate_hz: float, sensor_mask: Any) -> Any:
             try:
                 if self._pool is None:
-                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                    self._pool = _new_pool()
                 kind, value = self._pool.submit(_designs_in_child, cfg.path, rate_hz, sensor_mask).result()
             except (BrokenProcessPool, OSError, RuntimeError) as exc:
                 log.warning("design process unavailable (%s); designing in the daemon", exc)
