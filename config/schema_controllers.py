@@ -44,6 +44,8 @@ CONTROLLERS = Section(
                                          gt=0, le=1),
                 "controller_pole_ratio": _opt("float", "observer pole / controller pole ratio (seed 6.3.3: 3)",
                                               3.0, gt=1),
+                "adapt_bandwidth": _opt("bool", "if the design at observer_bandwidth_hz fails a check, try radii "
+                                        "0.6-1.7 times it and take the first that passes", True),
                 "observer_poles_z_re": _opt("float_list", "explicit discrete observer poles, real parts "
                                             "(6 values, conjugate pairs; overrides bandwidth)", None, nullable=True,
                                             length=6),
@@ -63,6 +65,8 @@ CONTROLLERS = Section(
                                         4.0, gt=0),
                 "floor_accel_noise_m_per_s2": _opt("float", "intensity of the floor acceleration driving the "
                                                    "floor model [m/s^2 rms per sample]", 1.0e-4, gt=0),
+                "adapt_weights": _opt("bool", "if the design fails a check, tighten velocity_scale_m_per_s "
+                                      "(x0.7, x0.5, x0.35) and take the first that passes", True),
                 "force_noise_N": _opt("float", "unmodelled force on each actuator [N rms per sample]", 1.0e-4,
                                       gt=0),
             },

@@ -17,7 +17,7 @@ from avis.plant import TableParameters, db, transmissibility
 
 from .loop_shaping import LoopShapingDesign, design_loop_shaping
 from .sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
-from .spec import ControllerSpecs, DesignError, LoopShapingSpec, specs_from_config
+from .spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
 from .state_feedback import ObserverDesign, design_lqg, design_observer
 from .step import PassiveController, StepController
 
@@ -173,20 +173,44 @@ def _finish(name: str, p: TableParameters, rate_hz: float, mask: np.ndarray, A, 
     return ControllerDesign(name, rate_hz, mask, A, B, C, D, B_w, a, checks_for(name, a), details)
 
 
-#: Steps by which the loop-shaping bandwidth is lowered until the checks pass (adapt_bandwidth).
-ADAPT_FACTOR = 0.9
-ADAPT_STEPS = 8
+#: Loop shaping: bandwidth factors tried in turn when the requested one fails (adapt_bandwidth).
+LOOP_SHAPING_FACTORS = tuple(0.9**k for k in range(1, 9))
+#: Observer: radius factors tried in turn (placement margins are not monotonic in the radius).
+OBSERVER_FACTORS = (0.85, 1.2, 0.7, 1.4, 0.6, 1.7)
+#: LQG: velocity-scale factors tried in turn (smaller: more skyhook, lower peak) (adapt_weights).
+LQG_FACTORS = (0.7, 0.5, 0.35)
+
+
+def _adapted(name: str, first: ControllerDesign, spec: Any, key: str, factors: tuple[float, ...],
+             feasible: Any, build: Any) -> ControllerDesign:
+    """First design that passes every check with ``spec.<key>`` scaled by one of ``factors``.
+
+    ``first`` is the design at the requested value; it is returned (with its failures) when
+    none of the alternatives passes. The design taken carries a note saying what was changed.
+    """
+    if first.ok:
+        return first
+    base = getattr(spec, key)
+    for f in factors:
+        value = base * f
+        if not feasible(value):
+            continue
+        d = build(dataclasses.replace(spec, **{key: value}))
+        if d.ok:
+            note = (f"{key} changed from {base:g} to {value:.3g} to pass the checks "
+                    f"(at {base:g}: {'; '.join(first.failures)})")
+            return dataclasses.replace(d, notes=d.notes + (note,))
+    return first
 
 
 def _loop_shaping(p: TableParameters, specs: ControllerSpecs, rate_hz: float, mask: np.ndarray,
                   freqs: np.ndarray, plant) -> ControllerDesign:
     """Loop shaping at the requested bandwidth; if that fails a check and ``adapt_bandwidth`` is
-    on, the bandwidth is lowered in 10 % steps (at most 8, keeping leak < bandwidth / 4) and
-    the first design that passes everything is taken, with a note saying so.
+    on, the bandwidth is lowered in 10 % steps (at most 8, keeping leak < bandwidth / 4).
 
     Why: the 30/100 Hz targets bound the crossover from above, and where that bound lies
-    depends on the payload (stiffer springs or an off-centre mass move the modes up); a
-    lower crossover is still ample damping.
+    depends on the payload (an off-centre mass moves the modes); a lower crossover is still
+    ample damping.
     """
     spec = specs.loop_shaping
     noise = specs.sensor_noise_m_per_s2_rms
@@ -196,18 +220,46 @@ def _loop_shaping(p: TableParameters, specs: ControllerSpecs, rate_hz: float, ma
         return _finish("loop_shaping", p, rate_hz, mask, ls.A, ls.B, ls.C, ls.D, ls.B_w, ls, freqs, plant, noise)
 
     first = build(spec)
-    if first.ok or not spec.adapt_bandwidth or spec.damping_Ns_per_m is not None:
+    if not spec.adapt_bandwidth or spec.damping_Ns_per_m is not None:
         return first
-    for k in range(1, ADAPT_STEPS + 1):
-        bw = spec.bandwidth_hz * ADAPT_FACTOR**k
-        if not spec.leak_hz < bw / 4 or not spec.rolloff_hz > 2 * bw:
-            break
-        d = build(dataclasses.replace(spec, bandwidth_hz=bw))
-        if d.ok:
-            note = (f"bandwidth lowered from {spec.bandwidth_hz:g} to {bw:.3g} Hz to pass its checks "
-                    f"(at {spec.bandwidth_hz:g} Hz: {'; '.join(first.failures)})")
-            return dataclasses.replace(d, notes=d.notes + (note,))
-    return first
+    return _adapted("loop_shaping", first, spec, "bandwidth_hz", LOOP_SHAPING_FACTORS,
+                    lambda bw: spec.leak_hz < bw / 4 and spec.rolloff_hz > 2 * bw, build)
+
+
+def _observer(p: TableParameters, specs: ControllerSpecs, rate_hz: float, mask: np.ndarray,
+              freqs: np.ndarray, plant) -> ControllerDesign:
+    """Observer + placement at the requested radius; if that fails a check and
+    ``adapt_bandwidth`` is on, a few radii around it are tried (placement is fragile, its
+    margins move erratically with the poles) and the first that passes is taken."""
+    spec = specs.observer
+    noise = specs.sensor_noise_m_per_s2_rms
+
+    def build(s: ObserverSpec) -> ControllerDesign:
+        od = design_observer(p, s, rate_hz, mask)
+        return _finish("observer", p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant, noise)
+
+    first = build(spec)
+    if not spec.adapt_bandwidth or spec.observer_poles_z is not None:
+        return first
+    return _adapted("observer", first, spec, "observer_bandwidth_hz", OBSERVER_FACTORS,
+                    lambda f: f < rate_hz / 4, build)
+
+
+def _lqg(p: TableParameters, specs: ControllerSpecs, rate_hz: float, mask: np.ndarray,
+         freqs: np.ndarray, plant) -> ControllerDesign:
+    """LQG with the requested weights; if that fails a check and ``adapt_weights`` is on, the
+    velocity scale is tightened (a heavier payload needs more skyhook to keep the peak down)."""
+    spec = specs.lqg
+    noise = specs.sensor_noise_m_per_s2_rms
+
+    def build(s: LqgSpec) -> ControllerDesign:
+        od = design_lqg(p, s, rate_hz, noise, mask)
+        return _finish("lqg", p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant, noise)
+
+    first = build(spec)
+    if not spec.adapt_weights:
+        return first
+    return _adapted("lqg", first, spec, "velocity_scale_m_per_s", LQG_FACTORS, lambda v: True, build)
 
 
 def _failed(name: str, rate_hz: float, mask: np.ndarray, exc: Exception) -> ControllerDesign:
@@ -233,15 +285,14 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
             out["loop_shaping"] = _loop_shaping(p, specs, rate_hz, mask, freqs, plant)
         except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
             out["loop_shaping"] = _failed("loop_shaping", rate_hz, mask, exc)
-        for name, build in (("observer", lambda: design_observer(p, specs.observer, rate_hz, mask)),
-                            ("lqg", lambda: design_lqg(p, specs.lqg, rate_hz, specs.sensor_noise_m_per_s2_rms,
-                                                       mask))):
-            try:
-                od: ObserverDesign = build()
-                out[name] = _finish(name, p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant,
-                                    specs.sensor_noise_m_per_s2_rms)
-            except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
-                out[name] = _failed(name, rate_hz, mask, exc)
+        try:
+            out["observer"] = _observer(p, specs, rate_hz, mask, freqs, plant)
+        except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
+            out["observer"] = _failed("observer", rate_hz, mask, exc)
+        try:
+            out["lqg"] = _lqg(p, specs, rate_hz, mask, freqs, plant)
+        except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
+            out["lqg"] = _failed("lqg", rate_hz, mask, exc)
     passive = transmissibility(p, freqs)  # even when every design failed
     report = build_report(payload, rate_hz, mask, out, passive, freqs)
     return Designs(payload, rate_hz, mask, out, report, freqs, passive)

@@ -59,6 +59,7 @@ class ObserverSpec:
     observer_bandwidth_hz: float = _default("observer", "observer_bandwidth_hz")
     observer_damping: float = _default("observer", "observer_damping")
     controller_pole_ratio: float = _default("observer", "controller_pole_ratio")
+    adapt_bandwidth: bool = _default("observer", "adapt_bandwidth")
     observer_poles_z: tuple[complex, ...] | None = None
 
 
@@ -72,6 +73,7 @@ class LqgSpec:
     floor_corner_hz: float = _default("lqg", "floor_corner_hz")
     floor_accel_noise_m_per_s2: float = _default("lqg", "floor_accel_noise_m_per_s2")
     force_noise_N: float = _default("lqg", "force_noise_N")
+    adapt_weights: bool = _default("lqg", "adapt_weights")
 
 
 @dataclass(frozen=True)

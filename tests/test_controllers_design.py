@@ -81,7 +81,8 @@ def test_lqg_needs_the_floor_in_its_model(cfg):
     p = cfg.table
     with_floor = design_all(p, specs, RATE)["lqg"].analysis.peak_db
     import dataclasses
-    weak = dataclasses.replace(specs, lqg=dataclasses.replace(specs.lqg, floor_accel_noise_m_per_s2=1e-7))
+    weak = dataclasses.replace(specs, lqg=dataclasses.replace(specs.lqg, floor_accel_noise_m_per_s2=1e-7,
+                                                              adapt_weights=False))
     without = design_all(p, weak, RATE)["lqg"].analysis.peak_db
     assert with_floor <= 6.0 < without
 
@@ -204,7 +205,7 @@ def test_fragile_placement_is_refused():
     cfg = load_payload(next(p for p in list_payloads() if p.stem == "offcentre_optics"))
     specs = specs_from_config(cfg, RATE)
     fast = dataclasses.replace(specs, observer=dataclasses.replace(specs.observer, observer_bandwidth_hz=20.0,
-                                                                   observer_damping=0.5))
+                                                                   observer_damping=0.5, adapt_bandwidth=False))
     ds = design_all(cfg.table, fast, RATE)
     d = ds["observer"]
     assert d.analysis.stable and not d.ok
@@ -233,8 +234,21 @@ def test_loop_shaping_bandwidth_adapts_to_the_payload(cfg, adapt):
     specs = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, adapt_bandwidth=adapt))
     d = design_all(p, specs, RATE)["loop_shaping"]
     if adapt:
-        assert d.ok and d.notes and "lowered from 15" in d.notes[0]
+        assert d.ok and d.notes and "bandwidth_hz changed from 15" in d.notes[0]
         assert d.details.bandwidth_hz < 15.0
         assert d.analysis.at_db(100.0) <= d.analysis.passive_at_db(100.0) + 1.0
     else:
         assert not d.ok and any("100 Hz" in f for f in d.failures)
+
+
+def test_observer_and_lqg_adapt_to_a_heavy_off_centre_payload(cfg):
+    """Three times the mass, centre of mass off by (30, 20) mm: at the requested observer radius
+    a loop loses its gain margin; a nearby radius passes and the note says which."""
+    sc = 3.0
+    p = cfg.table.with_(mass_kg=cfg.table.mass_kg * sc, inertia_xx_kgm2=cfg.table.inertia_xx_kgm2 * sc,
+                        inertia_yy_kgm2=cfg.table.inertia_yy_kgm2 * sc, com_x_m=0.03, com_y_m=0.02)
+    ds = design_all(p, specs_from_config(cfg, RATE), RATE)
+    d = ds["observer"]
+    assert d.ok and d.notes and "observer_bandwidth_hz changed from 12" in d.notes[0]
+    assert "gain margin" in d.notes[0]
+    assert ds.ok
