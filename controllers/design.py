@@ -17,7 +17,7 @@ from avis.plant import TableParameters, db, transmissibility
 
 from .loop_shaping import LoopShapingDesign, design_loop_shaping
 from .sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
-from .spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
+from .spec import ControllerSpecs, DesignError, specs_from_config
 from .state_feedback import ObserverDesign, design_lqg, design_observer
 from .step import PassiveController, StepController
 
@@ -203,63 +203,17 @@ def _adapted(name: str, first: ControllerDesign, spec: Any, key: str, factors: t
     return first
 
 
-def _loop_shaping(p: TableParameters, specs: ControllerSpecs, rate_hz: float, mask: np.ndarray,
-                  freqs: np.ndarray, plant) -> ControllerDesign:
-    """Loop shaping at the requested bandwidth; if that fails a check and ``adapt_bandwidth`` is
-    on, the bandwidth is lowered in 10 % steps (at most 8, keeping leak < bandwidth / 4).
-
-    Why: the 30/100 Hz targets bound the crossover from above, and where that bound lies
-    depends on the payload (an off-centre mass moves the modes); a lower crossover is still
-    ample damping.
-    """
-    spec = specs.loop_shaping
-    noise = specs.sensor_noise_m_per_s2_rms
-
-    def build(s: LoopShapingSpec) -> ControllerDesign:
-        ls = design_loop_shaping(p, s, rate_hz, mask)
-        return _finish("loop_shaping", p, rate_hz, mask, ls.A, ls.B, ls.C, ls.D, ls.B_w, ls, freqs, plant, noise)
+def _design(name: str, spec: Any, realize: Any, finish: Any, enabled: bool, key: str,
+            factors: tuple[float, ...], feasible: Any) -> ControllerDesign:
+    """Realize ``spec``, analyse and check it; if it fails and adaptation is ``enabled``, try
+    ``spec.<key>`` scaled by ``factors`` (see :func:`_adapted`)."""
+    def build(s: Any) -> ControllerDesign:
+        det = realize(s)
+        C, D = (det.C, det.D) if isinstance(det, LoopShapingDesign) else (det.C_k, det.D_k)
+        return finish(name, det.A, det.B, C, D, det.B_w, det)
 
     first = build(spec)
-    if not spec.adapt_bandwidth or spec.damping_Ns_per_m is not None:
-        return first
-    return _adapted("loop_shaping", first, spec, "bandwidth_hz", LOOP_SHAPING_FACTORS,
-                    lambda bw: spec.leak_hz < bw / 4 and spec.rolloff_hz > 2 * bw, build)
-
-
-def _observer(p: TableParameters, specs: ControllerSpecs, rate_hz: float, mask: np.ndarray,
-              freqs: np.ndarray, plant) -> ControllerDesign:
-    """Observer + placement at the requested radius; if that fails a check and
-    ``adapt_bandwidth`` is on, a few radii around it are tried (placement is fragile, its
-    margins move erratically with the poles) and the first that passes is taken."""
-    spec = specs.observer
-    noise = specs.sensor_noise_m_per_s2_rms
-
-    def build(s: ObserverSpec) -> ControllerDesign:
-        od = design_observer(p, s, rate_hz, mask)
-        return _finish("observer", p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant, noise)
-
-    first = build(spec)
-    if not spec.adapt_bandwidth or spec.observer_poles_z is not None:
-        return first
-    return _adapted("observer", first, spec, "observer_bandwidth_hz", OBSERVER_FACTORS,
-                    lambda f: f < rate_hz / 4, build)
-
-
-def _lqg(p: TableParameters, specs: ControllerSpecs, rate_hz: float, mask: np.ndarray,
-         freqs: np.ndarray, plant) -> ControllerDesign:
-    """LQG with the requested weights; if that fails a check and ``adapt_weights`` is on, the
-    velocity scale is tightened (a heavier payload needs more skyhook to keep the peak down)."""
-    spec = specs.lqg
-    noise = specs.sensor_noise_m_per_s2_rms
-
-    def build(s: LqgSpec) -> ControllerDesign:
-        od = design_lqg(p, s, rate_hz, noise, mask)
-        return _finish("lqg", p, rate_hz, mask, od.A, od.B, od.C_k, od.D_k, od.B_w, od, freqs, plant, noise)
-
-    first = build(spec)
-    if not spec.adapt_weights:
-        return first
-    return _adapted("lqg", first, spec, "velocity_scale_m_per_s", LQG_FACTORS, lambda v: True, build)
+    return _adapted(name, first, spec, key, factors, feasible, build) if enabled else first
 
 
 def _failed(name: str, rate_hz: float, mask: np.ndarray, exc: Exception) -> ControllerDesign:
@@ -281,18 +235,32 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
     with warnings.catch_warnings():
         # place_poles' robustness iteration may stop early; the poles are still exact (checked).
         warnings.simplefilter("ignore", UserWarning)
-        try:
-            out["loop_shaping"] = _loop_shaping(p, specs, rate_hz, mask, freqs, plant)
-        except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
-            out["loop_shaping"] = _failed("loop_shaping", rate_hz, mask, exc)
-        try:
-            out["observer"] = _observer(p, specs, rate_hz, mask, freqs, plant)
-        except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
-            out["observer"] = _failed("observer", rate_hz, mask, exc)
-        try:
-            out["lqg"] = _lqg(p, specs, rate_hz, mask, freqs, plant)
-        except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
-            out["lqg"] = _failed("lqg", rate_hz, mask, exc)
+        noise = specs.sensor_noise_m_per_s2_rms
+        ls, ob, lq = specs.loop_shaping, specs.observer, specs.lqg
+
+        def finish(name: str, A, B, C, D, B_w, det) -> ControllerDesign:
+            return _finish(name, p, rate_hz, mask, A, B, C, D, B_w, det, freqs, plant, noise)
+
+        # name: (spec, realize, adapt?, key varied, factors, feasible value). Why these keys:
+        # loop shaping - the 30/100 Hz targets bound the crossover from above, where depends
+        # on the payload, and a lower crossover is still ample damping; observer - placement
+        # margins move erratically with the poles, so radii on both sides are tried; LQG - a
+        # heavier payload needs more skyhook (a smaller velocity scale) to keep the peak down.
+        plans = {
+            "loop_shaping": (ls, lambda s: design_loop_shaping(p, s, rate_hz, mask),
+                             ls.adapt_bandwidth and ls.damping_Ns_per_m is None, "bandwidth_hz",
+                             LOOP_SHAPING_FACTORS, lambda bw: ls.leak_hz < bw / 4 and ls.rolloff_hz > 2 * bw),
+            "observer": (ob, lambda s: design_observer(p, s, rate_hz, mask),
+                         ob.adapt_bandwidth and ob.observer_poles_z is None, "observer_bandwidth_hz",
+                         OBSERVER_FACTORS, lambda f: f < rate_hz / 4),
+            "lqg": (lq, lambda s: design_lqg(p, s, rate_hz, noise, mask), lq.adapt_weights,
+                    "velocity_scale_m_per_s", LQG_FACTORS, lambda v: True),
+        }
+        for name, (spec, realize, enabled, key, factors, feasible) in plans.items():
+            try:
+                out[name] = _design(name, spec, realize, finish, enabled, key, factors, feasible)
+            except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
+                out[name] = _failed(name, rate_hz, mask, exc)
     passive = transmissibility(p, freqs)  # even when every design failed
     report = build_report(payload, rate_hz, mask, out, passive, freqs)
     return Designs(payload, rate_hz, mask, out, report, freqs, passive)
