@@ -134,8 +134,9 @@ def score(case: str, truth: dict, doc: dict) -> dict[str, Any]:
     return res
 
 
-def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progress: bool = True) -> dict[str, Any]:
-    """Generate and diagnose every case for seeds 0..n-1; confusion matrix and rates."""
+def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progress: bool = True,
+          first_seed: int = 0, rows_file: str = "sweep_rows.jsonl") -> dict[str, Any]:
+    """Generate and diagnose every case for seeds first..first+n-1; confusion matrix and rates."""
     from avis.config import load_payload
 
     from .diagnose import diagnose
@@ -143,7 +144,7 @@ def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progr
     cfg = load_payload()
     out = Path(out_dir)
     rows = []
-    it = [(s, c) for s in range(n_seeds) for c in cases]
+    it = [(s, c) for s in range(first_seed, first_seed + n_seeds) for c in cases]
     try:
         from tqdm import tqdm
 
@@ -151,7 +152,7 @@ def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progr
     except ImportError:  # pragma: no cover
         pass
     out.mkdir(parents=True, exist_ok=True)
-    log = out / "sweep_rows.jsonl"
+    log = out / rows_file
     with open(log, "w", encoding="utf-8") as fh:
         for seed, case in it:
             g = generate(case, out / "recordings", seed, cfg)
@@ -168,8 +169,17 @@ def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progr
 
 
 def summarise_file(path: str | Path, cases: Sequence[str] = CASES) -> dict[str, Any]:
-    """Summary of the rows a (possibly unfinished) sweep wrote to ``sweep_rows.jsonl``."""
-    rows = [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    """Summary of the rows (possibly unfinished) sweeps wrote to ``sweep_rows*.jsonl`` in a folder."""
+    path = Path(path)
+    files = sorted(path.glob("sweep_rows*.jsonl")) if path.is_dir() else [path]
+    seen, rows = set(), []
+    for fn in files:
+        for line in fn.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                if (r["seed"], r["case"]) not in seen:
+                    seen.add((r["seed"], r["case"]))
+                    rows.append(r)
     return summarise(rows, [c for c in cases if any(r["case"] == c for r in rows)])
 
 
@@ -216,16 +226,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--case", action="append", choices=CASES, help="generate one case (repeatable)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sweep", type=int, metavar="N", help="diagnose every case for seeds 0..N-1")
-    ap.add_argument("--summarise", action="store_true", help="print the table of OUT/sweep_rows.jsonl so far")
+    ap.add_argument("--first-seed", type=int, default=0, help="first seed of the sweep (to split it over processes)")
+    ap.add_argument("--summarise", action="store_true", help="print the table of OUT/sweep_rows*.jsonl so far")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.summarise:
-        s = summarise_file(out / "sweep_rows.jsonl")
+        s = summarise_file(out)
         print(markdown(s))
         print(f"({len(s['rows'])} diagnoses)")
         return 0
     if args.sweep:
-        summary = sweep(args.sweep, out, tuple(args.case) if args.case else CASES)
+        summary = sweep(args.sweep, out, tuple(args.case) if args.case else CASES, first_seed=args.first_seed,
+                        rows_file=f"sweep_rows_{args.first_seed}.jsonl" if args.first_seed else "sweep_rows.jsonl")
         out.mkdir(parents=True, exist_ok=True)
         (out / "sweep.json").write_text(json.dumps(summary, indent=2, default=float))
         md = markdown(summary)

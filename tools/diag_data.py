@@ -226,6 +226,11 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
     if u is None or y is None:
         missing = [c for c in [f"u{i}" for i in range(1, 5)] + [f"y{i}" for i in range(1, 5)] if not rec.has(c)]
         raise DiagnosisInputError(f"{rec.path}: needs columns u1..u4 and y1..y4; missing {', '.join(missing)}")
+    if rec.meta.get("mode") == "closed_loop":
+        # Feedback correlates u with the sensor noise: the H1 estimate and its noise model
+        # (which the whole judgement rests on) would be biased.
+        raise DiagnosisInputError(f"{rec.path}: recorded in closed loop (sidecar mode: closed_loop); the diagnosis "
+                                  "needs an open-loop recording (controller off, random force on all four actuators)")
     fs = rec.sample_rate_hz
     # How a reading relates to the continuous signal: the simulator's (and an anti-aliased
     # DAQ's) mean over the sample interval unless the sidecar says ``adc: point``.
