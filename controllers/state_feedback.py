@@ -35,6 +35,7 @@ from scipy import linalg
 
 from avis.plant import TableParameters, build_matrices, state_space
 
+from .sampled import discrete_plant
 from .spec import DesignError, LqgSpec, ObserverSpec
 
 
@@ -168,10 +169,9 @@ def realize(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, M: np.
 
 
 def _zoh_plant(p: TableParameters, rate_hz: float, used: np.ndarray) -> tuple[np.ndarray, ...]:
-    sysd = control.c2d(state_space(p).to_control("actuator_accel", ("u",)), 1.0 / rate_hz, method="zoh")
-    Ad, Bd = np.asarray(sysd.A), np.asarray(sysd.B)
-    C, D = np.asarray(sysd.C)[used], np.asarray(sysd.D)[used]
-    return Ad, Bd, C, D
+    """The loop's ZOH plant (:func:`~avis.controllers.sampled.discrete_plant`), used sensor rows."""
+    d = discrete_plant(p, rate_hz)
+    return d.Ad, d.Bd, d.C[used], d.D[used]
 
 
 def continuous_pattern(radius_hz: float, min_damping: float, n_pairs: int = 3) -> np.ndarray:
