@@ -69,3 +69,12 @@ def test_leakage_kernel_is_a_symmetric_normalised_window():
     assert nu[np.argmax(c)] == 0.0
     # Hann: the main lobe (|nu| < 2 bins) carries almost all of it.
     assert c[np.abs(nu) < 2].sum() > 0.999
+
+
+def test_level_segments_written_by_avis_simulate_are_used():
+    u = _steps([1.0, 2.0], [10, 10], fs=100.0)
+    meta = {"level_segments": [{"start_s": 0.0, "end_s": 10.0, "level": 1.0}, {"start_s": 10.0, "end_s": 20.0}]}
+    segs = segments_from_meta(meta, 100.0, u.shape[0], u)
+    assert [(s.start, s.stop) for s in segs] == [(0, 1000), (1000, 2000)]
+    with pytest.raises(DiagnosisInputError, match="level_segments"):
+        segments_from_meta({"level_segments": [{"start": 0}]}, 100.0, 2000, u)

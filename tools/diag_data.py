@@ -131,6 +131,12 @@ def find_levels(u: np.ndarray, fs: float, window_s: float = 0.5, jump: float = 1
 def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray) -> list[Segment] | None:
     """Level segments from the sidecar key ``levels_s: [[start, stop], ...]`` (seconds), if present."""
     spec = meta.get("levels_s")
+    if spec is None and isinstance(meta.get("level_segments"), list):
+        # The form `avis simulate` writes: [{start_s, end_s, ...}, ...].
+        try:
+            spec = [[item["start_s"], item["end_s"]] for item in meta["level_segments"]]
+        except (TypeError, KeyError):
+            raise DiagnosisInputError("sidecar key level_segments must be a list of {start_s, end_s}") from None
     if spec is None or spec == []:
         return None
     if not isinstance(spec, list):
