@@ -8,6 +8,7 @@ against it and returns plain values with defaults filled in.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -55,6 +56,9 @@ class Section:
     required: bool = True
 
 
+_YAML11_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _scalar_kind(node: yaml.Node) -> str:
     tag = node.tag.rsplit(":", 1)[-1]
     return {"int": "int", "float": "float", "bool": "bool", "null": "null", "str": "str"}.get(tag, tag)
@@ -89,6 +93,10 @@ def _leaf(node: yaml.Node, spec: Field, err: Callable[[str], ConfigError]) -> An
         raise err(f"must be a single {spec.kind}, got {_describe(node)}")
     kind = _scalar_kind(node)
     value = _scalar_value(node)
+    if spec.kind == "float" and kind == "str" and _YAML11_EXPONENT.fullmatch(node.value.strip()):
+        # PyYAML follows YAML 1.1, where "1e-4" (no dot) is text; YAML 1.2 and every person
+        # reading the file take it as a number, so accept it as one.
+        kind, value = "float", float(node.value)
     if spec.kind == "float":
         if kind not in ("int", "float"):
             raise err(f"must be a number, got {kind} {node.value!r}")

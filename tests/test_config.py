@@ -121,3 +121,13 @@ def test_any_edit_is_either_accepted_or_refused_with_a_config_error(pos, insert,
         assert str(exc).startswith("fuzz.yaml")
     else:
         assert cfg.table.mass_kg > 0 and cfg.table.a_m > 0
+
+
+def test_exponent_without_a_dot_is_a_number():
+    # PyYAML (YAML 1.1) reads 1e-4 as text; the schema takes it as the number a person means.
+    text = DEFAULT_TEXT.replace("noise_m_per_s2_rms: 1.0e-4", "noise_m_per_s2_rms: 1e-4")
+    assert "noise_m_per_s2_rms: 1e-4" in text
+    cfg = parse_payload(text, "exp.yaml")
+    assert cfg.section("sensors")["noise_m_per_s2_rms"] == 1e-4
+    with pytest.raises(ConfigError, match="number"):
+        parse_payload(text.replace("1e-4", "1e-4x"), "exp.yaml")
