@@ -67,9 +67,37 @@ class ForceLimiter:
     def apply(self, request_N: np.ndarray) -> np.ndarray:
         """Limit ``request_N`` [N]; returns :attr:`out`, updated in place.
 
-        The common case (within both limits) costs five ufunc calls; np.clip is avoided on
-        purpose (its Python wrapper costs more than the rest of the limiter).
+        Finite requests take a plain-float path: two ``tolist`` calls, a few dozen float
+        operations and one slice assignment (each numpy call on four values costs ~0.5-1 us
+        of overhead, more than all the arithmetic). The float operations are the numpy ones
+        in the same order (d = clip(r) - out; out + clip(d)), so the result is bit for bit
+        what :meth:`_apply_array` gives. Non-finite requests take that array path.
         """
+        r0, r1, r2, r3 = request_N.tolist()
+        if not math.isfinite(r0 + r1 + r2 + r3):  # NaN or inf somewhere (or a float overflow)
+            return self._apply_array(request_N)
+        lim, step, out = self.force_limit_N, self.max_step_N, self.out
+        peak = max(abs(r0), abs(r1), abs(r2), abs(r3))
+        self.request_peak_N = peak
+        if peak > lim:
+            self.saturated = True
+            self.saturated_ticks += 1
+            r0, r1, r2, r3 = (-lim if v < -lim else lim if v > lim else v for v in (r0, r1, r2, r3))
+        else:
+            self.saturated = False
+        o0, o1, o2, o3 = out.tolist()
+        d0, d1, d2, d3 = r0 - o0, r1 - o1, r2 - o2, r3 - o3
+        if max(d0, d1, d2, d3) > step or min(d0, d1, d2, d3) < -step:
+            d0, d1, d2, d3 = (-step if v < -step else step if v > step else v for v in (d0, d1, d2, d3))
+            self.slewed = True
+            self.slewed_ticks += 1
+        else:
+            self.slewed = False
+        out[:] = (o0 + d0, o1 + d1, o2 + d2, o3 + d3)
+        return out
+
+    def _apply_array(self, request_N: np.ndarray) -> np.ndarray:
+        """:meth:`apply` with ufuncs on arrays; any request, NaN and inf included."""
         lim, step = self.force_limit_N, self.max_step_N
         req, d, out = self._req, self._step, self.out
         np.abs(request_N, out=req)

@@ -36,11 +36,6 @@ FRAME_CHANNELS = 2  #: a new frame, but some channels are unusable (see ``bad``)
 FRAME_FAULT = 3  #: the supervisor tripped
 
 _HOLD_FAULTS = LinkFault.MISSING | LinkFault.STALE | LinkFault.TIMEOUT
-# ufunc reductions called directly: ndarray.max()/.all() add a Python wrapper per call.
-_max = np.maximum.reduce
-_all = np.logical_and.reduce
-_any = np.logical_or.reduce
-_dot = np.dot
 
 
 @dataclass(frozen=True)
@@ -87,23 +82,25 @@ class Supervisor:
                  actuator_points: np.ndarray | None = None) -> None:
         self.period_s = float(period_s)
         pts = actuator_points if actuator_points is not None else actuator_points_m(0.348, 0.300, 0.055)
-        self._w = twist_residual_vector(pts)
+        self.set_geometry(pts)
         self.fault: Fault | None = None
         self.history: deque[Fault] = deque(maxlen=32)
         self.faults_total = 0
         self.ignored = np.zeros(N, dtype=bool)  # channels the running controller does not use
         self.any_ignored = False  # ignored.any(), kept as a plain bool for the hot path
         self.bad = np.zeros(N, dtype=bool)  # channels found unusable by the last check
-        self._prev = np.zeros(N)
-        self._same = np.zeros(N, dtype=bool)
-        self._repeats = np.zeros(N, dtype=np.int64)
-        self._abs = np.zeros(N)
+        # The per-frame checks work on plain Python floats (a.tolist() once): on four values
+        # each numpy call costs ~0.5-1 us of overhead, a float comparison ~30 ns.
+        self._prev: list[float] = [0.0] * N
+        self._repeats: list[int] = [0] * N
+        self._any_repeats = False
         self.configure(settings)
         self.reset()
 
     def set_geometry(self, actuator_points: np.ndarray) -> None:
         """Sensor positions changed (payload swap with another geometry)."""
         self._w = twist_residual_vector(actuator_points)
+        self._wl = tuple(float(v) for v in self._w)  # the same, as floats for the hot path
 
     def configure(self, settings: SupervisorSettings) -> None:
         """New settings (payload swap); detector state is kept."""
@@ -132,9 +129,11 @@ class Supervisor:
         self.ignored[:] = False
         self.any_ignored = False
         self.bad[:] = False
+        self._bad_set = False  # bad may hold True entries (cleared lazily on the next good frame)
         self._last_seq: int | None = None
         self._stale = 0
-        self._repeats[:] = 0
+        self._repeats = [0] * N
+        self._any_repeats = False
         self._have_prev = False
         self._sat_ticks = 0
         self._env = 0.0
@@ -190,26 +189,33 @@ class Supervisor:
 
         a = frame.accel_m_per_s2
         bad = self.bad
-        np.abs(a, out=self._abs)
-        peak = _max(self._abs)
-        valid = _all(frame.valid)
+        vals = a.tolist()
+        y0, y1, y2, y3 = vals
+        r = self._range
+        # One chained comparison per channel finds out-of-range and NaN alike (NaN compares False).
+        in_range = -r <= y0 <= r and -r <= y1 <= r and -r <= y2 <= r and -r <= y3 <= r
+        valid = False not in frame.valid.tolist()
         frozen = False
         if s.freeze_ticks and self._have_prev:
-            np.equal(a, self._prev, out=self._same)
-            if _any(self._same):
-                self._repeats += 1
-                self._repeats *= self._same
-                frozen = bool(self._repeats.max() >= s.freeze_ticks - 1)
-            else:
-                self._repeats[:] = 0
-        self._prev[:] = a
+            p0, p1, p2, p3 = self._prev
+            if y0 == p0 or y1 == p1 or y2 == p2 or y3 == p3:
+                # A channel repeated its value: count repeats per channel (reset where it changed).
+                reps = [n + 1 if v == p else 0 for n, v, p in zip(self._repeats, vals, self._prev)]
+                self._repeats = reps
+                self._any_repeats = True
+                frozen = max(reps) >= s.freeze_ticks - 1
+            elif self._any_repeats:
+                self._repeats = [0] * N
+                self._any_repeats = False
+        self._prev = vals
         self._have_prev = True
-        if not (peak <= self._range) or not valid or frozen:
-            # Slow path: find which channels, say why.
+        if not in_range or not valid or frozen:
+            # Slow path (numpy is fine here): find which channels, say why.
+            self._bad_set = True
             np.logical_not(frame.valid, out=bad)
-            bad |= ~(self._abs <= self._range)  # NaN compares False, so it lands here too
+            bad |= ~(np.abs(a) <= r)  # NaN compares False, so it lands here too
             if s.freeze_ticks:
-                bad |= self._repeats >= s.freeze_ticks - 1
+                bad |= np.asarray(self._repeats) >= s.freeze_ticks - 1
             bad &= ~self.ignored
             if bad.any():
                 if s.sensor_fallback and int(bad.sum()) == 1 and not self.any_ignored:
@@ -217,14 +223,16 @@ class Supervisor:
                 ch = int(np.flatnonzero(bad)[0])
                 self.trip(*self._channel_reason(frame, ch), tick=tick, t_s=t_s, channel=ch + 1)
                 return FRAME_FAULT
-        else:
+        elif self._bad_set:
             bad[:] = False
+            self._bad_set = False
 
         if not self.any_ignored:
             # Rigid-body consistency: energy off the rigid-body subspace, averaged (seed eq. 4).
-            tw = float(_dot(self._w, a))
+            w0, w1, w2, w3 = self._wl
+            tw = w0 * y0 + w1 * y1 + w2 * y2 + w3 * y3
             tw2 = tw * tw
-            total2 = float(_dot(a, a))
+            total2 = y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3
             al = self._twist_alpha
             self._twist2 += al * (tw2 - self._twist2)
             self._rigid2 += al * (total2 - tw2 - self._rigid2)

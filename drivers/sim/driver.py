@@ -46,7 +46,6 @@ class SimDriver(Driver):
         self.plant: SimulatedPlant | None = None
         self._frame = SensorFrame()
         self._force = np.zeros(4)
-        self._ones = np.ones(4)
         self._started = False
         self._faults: list[SensorFault] = []
         self._active_faults: list[SensorFault] = []
@@ -144,9 +143,10 @@ class SimDriver(Driver):
             self._force[:] = 0.0
             raise DriverOperationError(f"sim: force command must have 4 values, got {np.shape(f)} "
                                        f"(seq {command.seq}); forces set to zero")
-        # One dot product finds NaN and inf (sum of the forces); such a command is refused and
-        # the actuators go to zero rather than letting it into the plant's state.
-        if not math.isfinite(float(np.dot(f, self._ones))):
+        # One sum finds NaN and inf (on plain floats: cheaper than any numpy call on four
+        # values); such a command is refused and the actuators go to zero rather than letting
+        # it into the plant's state.
+        if not math.isfinite(sum(f.tolist())):
             self._force[:] = 0.0
             raise DriverOperationError(f"sim: non-finite force command {command.force_N!r} (seq {command.seq}); "
                                        "forces set to zero")

@@ -343,6 +343,39 @@ class SimulatedPlant:
         return self._v[: self._n_x].copy()
 
     def _measure(self, i: int) -> None:
+        """Readings of sample ``i`` of the noise block: noise, ADC rounding, clipping, range flags.
+
+        One plain-float loop over the eight readings and two slice assignments: cheaper than
+        the eight ufunc calls of :meth:`_measure_array` (each ~0.4 us of overhead on eight
+        values). The float operations are the same, in the same order (Python's round() rounds
+        half to even like np.rint), so the readings are bit for bit the same; a non-finite
+        value (a plant driven unstable) takes the array path.
+        """
+        r = self.range_m_per_s2
+        out: list[float] = []
+        ok: list[bool] = []
+        q, step = self._qinv, self.adc_step_m_per_s2
+        quantize = self._quantize
+        try:
+            for a, b in zip(self._o8.tolist(), self._nz[i].tolist()):
+                v = a + b
+                if quantize:
+                    v = round(v * q) * step  # raises on NaN / inf: the array path handles those
+                if v >= r:
+                    v = r
+                elif v <= -r:
+                    v = -r
+                elif v != v:  # NaN (quantization off)
+                    raise ValueError
+                out.append(v)
+                ok.append(-r < v < r)
+        except (ValueError, OverflowError):
+            self._measure_array(i)
+            return
+        self._reading[:] = out
+        self.in_range[:] = ok
+
+    def _measure_array(self, i: int) -> None:
         raw, tmp, r = self._raw, self._tmp, self.range_m_per_s2
         np.add(self._o8, self._nz[i], out=raw)
         if self._quantize:
@@ -373,10 +406,12 @@ class SimulatedPlant:
         ring, K2, n = self._ring, self._K2, self.n
         buf, old, new, a0, a1, _, _ = self._views[self._cur]
         sat = self.saturation_N
-        # Amplifier saturation (np.minimum/maximum: np.clip costs 4x more on 4 elements).
+        # Amplifier saturation.
         if not self._delayed:  # u[n] on the whole interval, saturated straight into its slot
-            np.minimum(force_N, sat, out=new)
-            np.maximum(new, -sat, out=new)
+            # Plain floats and one slice assignment instead of two ufuncs (np.minimum/maximum
+            # semantics kept: NaN passes through, as it does there).
+            vals = force_N.tolist() if type(force_N) is np.ndarray else np.asarray(force_N, dtype=float).tolist()
+            new[:] = [sat if v > sat else -sat if v < -sat else v for v in vals]
         else:
             slot = ring[n % K2]
             np.minimum(force_N, sat, out=slot)
