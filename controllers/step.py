@@ -14,7 +14,8 @@ did (for observer-based designs B_w writes the applied force into the observer's
 one-sample delay, which is exact; for loop shaping it is a back-calculation gain).
 
 The hot path is one matrix-vector product: [s[k+1]; v[k]] = [[A, B], [C, D]] [s[k]; y[k]],
-computed with ``np.dot(..., out=...)`` into arrays allocated once in the constructor.
+computed with ``np.dot(..., out=...)`` into two buffers allocated once in the constructor and
+used in turn.
 """
 from __future__ import annotations
 
@@ -101,24 +102,27 @@ class StepController:
         self.A, self.B, self.C, self.D, self.B_w = A, B, C, D, B_w
         self._M = np.ascontiguousarray(np.block([[A, B], [C, D]]))
         self._B_w = np.ascontiguousarray(B_w)
-        self._z = np.zeros(n + N_CHANNELS)       # [s[k]; y[k]]
-        self._next = np.zeros(n + N_CHANNELS)    # [s[k+1]; v[k]]
+        # Two buffers used in turn ("ping-pong"): step() reads [s[k]; y[k]] from one and writes
+        # [s[k+1]; v[k]] into the other, whose v part is then overwritten by the next y. That
+        # saves the copy s[k] <- s[k+1] (one numpy call, ~0.5 us on a tick of ~15 us).
+        self._bufs = (np.zeros(n + N_CHANNELS), np.zeros(n + N_CHANNELS))
+        self._views = tuple((b, b[:n], b[n:]) for b in self._bufs)  # (buffer, state, input/output)
+        self._k = 0
+        self._z, self._s, self._y = self._views[0]  # the buffer that holds s[k]
         self._out = np.zeros(N_CHANNELS)         # what step() returns
         self._dw = np.zeros(N_CHANNELS)          # applied - commanded
         self._clipped = np.zeros(N_CHANNELS)
         self._corr = np.zeros(n)
-        self._s = self._z[:n]
-        self._y = self._z[n:]
-        self._s_next = self._next[:n]
-        self._v = self._next[n:]
         # Observer designs: B_w only writes the applied force into the delay register, so
-        # applied() is a copy there instead of a matrix product.
+        # applied() is a copy there instead of a matrix product (one view per buffer).
+        self._registers = None
         self._register = None
         if held_force_states is not None:
             reg = np.zeros_like(B_w)
             reg[held_force_states] = np.eye(N_CHANNELS)
             if np.array_equal(reg, B_w):
-                self._register = self._s[held_force_states]
+                self._registers = tuple(v[1][held_force_states] for v in self._views)
+                self._register = self._registers[0]
 
     # -- hot path ------------------------------------------------------------------------------
     def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
@@ -127,13 +131,19 @@ class StepController:
         Returns the controller's preallocated output array (overwritten by the next call).
         """
         self._y[:] = accel_m_per_s2
-        np.dot(self._M, self._z, out=self._next)
-        self._s[:] = self._s_next
-        self._out[:] = self._v
+        k = 1 - self._k
+        z, s, v = self._views[k]
+        np.dot(self._M, self._z, out=z)  # [s[k+1]; v[k]] into the other buffer
+        self._k = k
+        self._z, self._s, self._y = z, s, v
+        if self._registers is not None:
+            self._register = self._registers[k]
+        out = self._out
+        out[:] = v
         if self.force_limit_N is not None:
-            np.clip(self._v, -self.force_limit_N, self.force_limit_N, out=self._clipped)
+            np.clip(out, -self.force_limit_N, self.force_limit_N, out=self._clipped)
             self.applied(self._clipped)
-        return self._out
+        return out
 
     def applied(self, force_N: np.ndarray) -> None:
         """Anti-windup: the force really applied for the last commanded one [N].
@@ -143,17 +153,20 @@ class StepController:
         """
         if self._register is not None:
             self._register[:] = force_N
-        else:
+            self._out[:] = force_N
+        elif force_N.tolist() != self._out.tolist():
+            # (When nothing was limited, applied == commanded and B_w (a - v) is zero: the
+            # comparison on plain floats costs less than the four numpy calls it saves.)
             np.subtract(force_N, self._out, out=self._dw)
             np.dot(self._B_w, self._dw, out=self._corr)
             self._s += self._corr
-        self._out[:] = force_N
+            self._out[:] = force_N
 
     # -- off the hot path ----------------------------------------------------------------------
     def reset(self) -> None:
         """Zero the internal state and the last output."""
-        self._z[:] = 0.0
-        self._next[:] = 0.0
+        for b in self._bufs:
+            b[:] = 0.0
         self._out[:] = 0.0
 
     def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
@@ -173,7 +186,8 @@ class StepController:
             free[self.held_force_states] = False
         rhs = f - self.D @ y - self.C @ s
         s[free], *_ = np.linalg.lstsq(self.C[:, free], rhs, rcond=None)
-        self._z[:] = 0.0
+        for b in self._bufs:
+            b[:] = 0.0
         self._s[:] = s
         self._out[:] = f
 

@@ -69,9 +69,12 @@ class ForceLimiter:
 
         Finite requests take a plain-float path: two ``tolist`` calls, a few dozen float
         operations and one slice assignment (each numpy call on four values costs ~0.5-1 us
-        of overhead, more than all the arithmetic). The float operations are the numpy ones
-        in the same order (d = clip(r) - out; out + clip(d)), so the result is bit for bit
-        what :meth:`_apply_array` gives. Non-finite requests take that array path.
+        of overhead, more than all the arithmetic); it gives bit for bit what
+        :meth:`_apply_array` gives. Non-finite requests take that array path.
+
+        A request within both limits is applied exactly as asked (not as out + (r - out),
+        which differs in the last bit): the controller then sees that nothing was limited
+        and skips its anti-windup correction.
         """
         r0, r1, r2, r3 = request_N.tolist()
         if not math.isfinite(r0 + r1 + r2 + r3):  # NaN or inf somewhere (or a float overflow)
@@ -91,9 +94,10 @@ class ForceLimiter:
             d0, d1, d2, d3 = (-step if v < -step else step if v > step else v for v in (d0, d1, d2, d3))
             self.slewed = True
             self.slewed_ticks += 1
+            out[:] = (o0 + d0, o1 + d1, o2 + d2, o3 + d3)
         else:
             self.slewed = False
-        out[:] = (o0 + d0, o1 + d1, o2 + d2, o3 + d3)
+            out[:] = (r0, r1, r2, r3)
         return out
 
     def _apply_array(self, request_N: np.ndarray) -> np.ndarray:
@@ -119,9 +123,10 @@ class ForceLimiter:
             np.maximum(d, -step, out=d)
             self.slewed = True
             self.slewed_ticks += 1
+            out += d
         else:
             self.slewed = False
-        out += d
+            out[:] = req if self.saturated else request_N
         return out
 
     # ramp to zero ----------------------------------------------------------------------

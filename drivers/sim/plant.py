@@ -345,35 +345,29 @@ class SimulatedPlant:
     def _measure(self, i: int) -> None:
         """Readings of sample ``i`` of the noise block: noise, ADC rounding, clipping, range flags.
 
-        One plain-float loop over the eight readings and two slice assignments: cheaper than
-        the eight ufunc calls of :meth:`_measure_array` (each ~0.4 us of overhead on eight
-        values). The float operations are the same, in the same order (Python's round() rounds
-        half to even like np.rint), so the readings are bit for bit the same; a non-finite
-        value (a plant driven unstable) takes the array path.
+        Common case (every reading finite and inside the range): one list comprehension on
+        plain floats and one slice assignment, instead of the eight ufunc calls of
+        :meth:`_measure_array` (each ~0.4 us of overhead on eight values). The float operations
+        are the same, in the same order (Python's round() rounds half to even like np.rint),
+        so the readings are bit for bit the same. Anything else (clipping, NaN, inf) takes
+        the array path.
         """
         r = self.range_m_per_s2
-        out: list[float] = []
-        ok: list[bool] = []
-        q, step = self._qinv, self.adc_step_m_per_s2
-        quantize = self._quantize
+        o, nz = self._o8.tolist(), self._nz[i].tolist()
         try:
-            for a, b in zip(self._o8.tolist(), self._nz[i].tolist()):
-                v = a + b
-                if quantize:
-                    v = round(v * q) * step  # raises on NaN / inf: the array path handles those
-                if v >= r:
-                    v = r
-                elif v <= -r:
-                    v = -r
-                elif v != v:  # NaN (quantization off)
-                    raise ValueError
-                out.append(v)
-                ok.append(-r < v < r)
+            if self._quantize:
+                q, step = self._qinv, self.adc_step_m_per_s2
+                vals = [round((a + b) * q) * step for a, b in zip(o, nz)]  # round() raises on NaN/inf
+            else:
+                vals = [a + b for a, b in zip(o, nz)]
         except (ValueError, OverflowError):
+            vals = None
+        # max/min of finite values; the sum test catches a NaN that max/min would skip.
+        if vals is None or not (max(vals) < r and min(vals) > -r and math.isfinite(sum(vals))):
             self._measure_array(i)
             return
-        self._reading[:] = out
-        self.in_range[:] = ok
+        self._reading[:] = vals
+        self.in_range.fill(True)  # always: a driver may have marked a channel invalid in between
 
     def _measure_array(self, i: int) -> None:
         raw, tmp, r = self._raw, self._tmp, self.range_m_per_s2
