@@ -265,6 +265,21 @@ def dataclasses_replace(row: Row, **kw: object) -> Row:
     return dataclasses.replace(row, **kw)
 
 
+def _time_driver_ticks(drv: object, peer_side: Callable[[int], None], cmd: object, n: int,
+                       warmup: int = 50) -> np.ndarray:
+    """Per-tick driver cost [ns]: the peer's side (not timed) then read() + write() (timed)."""
+    pc = time.perf_counter_ns
+    t = np.empty(n)
+    for i in range(n + warmup):
+        peer_side(i)
+        t0 = pc()
+        drv.read()  # type: ignore[attr-defined]
+        drv.write(cmd)  # type: ignore[attr-defined]
+        if i >= warmup:
+            t[i - warmup] = pc() - t0
+    return t
+
+
 def driver_rows(quick: bool) -> list[Row]:
     """CAN (virtual bus) and serial (pty) per-tick driver cost: encode, send, receive, decode."""
     import tempfile
@@ -281,7 +296,6 @@ def driver_rows(quick: bool) -> list[Row]:
     n = 1_000 if quick else 10_000
     cmd = ActuatorCommand(np.array([0.1, -0.2, 0.3, -0.4]))
     rows = []
-    pc = time.perf_counter_ns
     for layout in ("classic", "fd"):
         lay = load_layout(layout, True)
         drv = CanDriver(rate_hz=2000, settings={"channel": f"avis-bench-{layout}", "layout": layout})
@@ -297,17 +311,14 @@ def driver_rows(quick: bool) -> list[Row]:
                 msgs.append(m)
             samples.append(msgs)
         drv.activate()
-        t = np.empty(n)
-        for i in range(n + 50):
-            while peer.recv(0.0) is not None:  # the node's side, not timed
+
+        def node(i: int) -> None:
+            while peer.recv(0.0) is not None:  # the node takes the commands
                 pass
             for m in samples[i % 16]:
                 peer.send(m)
-            t0 = pc()
-            drv.read()
-            drv.write(cmd)
-            if i >= 50:
-                t[i - 50] = pc() - t0
+
+        t = _time_driver_ticks(drv, node, cmd, n)
         drv.close()
         peer.shutdown()
         rows.append(Row("CAN driver per tick (virtual bus)", f"{layout} layout", float(np.median(t) / 1e3),
@@ -317,15 +328,12 @@ def driver_rows(quick: bool) -> list[Row]:
         drv = SerialDriver(rate_hz=2000, settings={"port": str(Path(d) / "daq")})
         drv.activate()
         frames = [sp.encode_sensor(k, [0.001, 0.002, 0.003, 0.004], [-0.001] * 4) for k in range(1 << 12)]
-        t = np.empty(n)
-        for i in range(n + 50):
-            port.read(0.0)
+
+        def board(i: int) -> None:
+            port.read(0.0)  # the board takes the command bytes
             port.write(frames[i % len(frames)])
-            t0 = pc()
-            drv.read()
-            drv.write(cmd)
-            if i >= 50:
-                t[i - 50] = pc() - t0
+
+        t = _time_driver_ticks(drv, board, cmd, n)
         drv.close()
         port.close()
     rows.append(Row("serial driver per tick (pty)", "framed binary + CRC-16", float(np.median(t) / 1e3),
