@@ -80,7 +80,7 @@ class ForceLimiter:
         if not math.isfinite(r0 + r1 + r2 + r3):  # NaN or inf somewhere (or a float overflow)
             return self._apply_array(request_N)
         lim, step, out = self.force_limit_N, self.max_step_N, self.out
-        peak = max(abs(r0), abs(r1), abs(r2), abs(r3))
+        peak = max(max(r0, r1, r2, r3), -min(r0, r1, r2, r3))  # max |r| in two calls, not five
         self.request_peak_N = peak
         if peak > lim:
             self.saturated = True

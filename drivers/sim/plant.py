@@ -167,6 +167,8 @@ class SimulatedPlant:
         # Per buffer: (buffer, f_old, f_new, a0, a1, output slots [:n+12], readings).
         self._views = tuple((b, b[sl["old"]], b[sl["new"]], b[sl["a0"]], b[sl["a1"]], b[:n + 12], b[n + 4:n + 12])
                             for b in self._bufs)
+        assert sl["a1"].start == sl["new"].stop  # step() fills f_new and a1 with one assignment
+        self._new_a1 = tuple(b[sl["new"].start:sl["a1"].stop] for b in self._bufs)
         self._qinv = 1.0 / self.adc_step_m_per_s2
         self.reset()
 
@@ -400,23 +402,26 @@ class SimulatedPlant:
         ring, K2, n = self._ring, self._K2, self.n
         buf, old, new, a0, a1, _, _ = self._views[self._cur]
         sat = self.saturation_N
+        i = self._i
+        if i == BLOCK:
+            self._refill()
+            i = 0
         # Amplifier saturation.
         if not self._delayed:  # u[n] on the whole interval, saturated straight into its slot
-            # Plain floats and one slice assignment instead of two ufuncs (np.minimum/maximum
-            # semantics kept: NaN passes through, as it does there).
+            # Plain floats (np.minimum/maximum semantics kept: NaN passes through, as there),
+            # and the force and the new floor sample, adjacent in v, in one slice assignment:
+            # one numpy call instead of three.
             vals = force_N.tolist() if type(force_N) is np.ndarray else np.asarray(force_N, dtype=float).tolist()
-            new[:] = [sat if v > sat else -sat if v < -sat else v for v in vals]
+            vals = [sat if v > sat else -sat if v < -sat else v for v in vals]
+            vals += self._fl[i].tolist()
+            self._new_a1[self._cur][:] = vals
         else:
             slot = ring[n % K2]
             np.minimum(force_N, sat, out=slot)
             np.maximum(slot, -sat, out=slot)
             new[:] = ring[(n - self.delay_samples) % K2]
             old[:] = ring[(n - self.delay_samples - 1) % K2]
-        i = self._i
-        if i == BLOCK:
-            self._refill()
-            i = 0
-        a1[:] = self._fl[i]
+            a1[:] = self._fl[i]
         if self._nl:
             self._step_nonlinear()
             a0[:] = a1
