@@ -40,7 +40,7 @@ CONCEALED: dict[str, dict[str, Any]] = {
     "plate_flex": {"frequency_hz": 330.0, "damping_ratio": 0.02, "modal_mass_kg": 200.0},
     "sensor_gain": {"channel": 3, "gain": 0.995},
     "actuator_gain": {"channel": 2, "gain": 1.01},
-    "actuator_lag": {"corner_hz": 3000.0},
+    "actuator_lag": {"corner_hz": 1500.0},
     # More than one sample: avis.drivers.sim drops the held force for delays below one sample
     # (docs/diagnosis.md, known issues), so the demonstration stays above it.
     "time_delay": {"delay_s": 6.0e-4},
@@ -123,6 +123,8 @@ def score(case: str, truth: dict, doc: dict) -> dict[str, Any]:
     ch = doc["findings"][0]["channel"] if doc["findings"] else None
     res = {"case": case, "named": named, "channel": ch, "rel_error": None,
            "final_over_noise": doc["residual"]["final"] / doc["residual"]["noise_floor"]}
+    alike = [a["effect"] for f in doc["findings"][:1] for a in f["indistinguishable_from"]]
+    res["truth_indistinguishable"] = case in alike
     if case in CONCEALED and named == case:
         tv = CONCEALED[case][MAIN[case]]
         key = MAIN[case]
@@ -192,8 +194,10 @@ def summarise(rows: list[dict], cases: Sequence[str]) -> dict[str, Any]:
     fp = sum(r["named"] != "none" for r in clean) / max(len(clean), 1)
     hits = [r for r in rows if r["case"] in CONCEALED]
     correct = sum(r["named"] == r["case"] for r in hits) / max(len(hits), 1)
+    alike = sum(r["named"] != r["case"] and bool(r.get("truth_indistinguishable")) for r in hits)
     errs = {c: [r["rel_error"] for r in rows if r["case"] == c and r["rel_error"] is not None] for c in CONCEALED}
     return {"rows": rows, "confusion": conf, "false_positive_rate": fp, "correct_rate": correct,
+            "wrong_but_truth_indistinguishable": alike,
             "seeds": sorted({r["seed"] for r in rows}),
             "median_rel_error": {c: (float(np.median(v)) if v else None) for c, v in errs.items()},
             "mass_reported": sum(bool(r.get("mass_reported")) for r in rows if r["case"] == "mass"),
@@ -213,7 +217,9 @@ def markdown(summary: dict) -> str:
         lines.append(f"| {case} | " + " | ".join(str(row[c]) for c in cols) + f" | {e} |")
     lines.append("")
     lines.append(f"Seeds: {len(summary['seeds'])}. Effect named correctly (top finding): "
-                 f"{100 * summary['correct_rate']:.0f} %. "
+                 f"{100 * summary['correct_rate']:.0f} %"
+                 f" (of the others, {summary.get('wrong_but_truth_indistinguishable', 0)} list the true effect as "
+                 f"indistinguishable). "
                  f"False-positive rate on clean (drift-only) recordings: {100 * summary['false_positive_rate']:.0f} %. "
                  f"Wrong payload mass reported as mass_kg parameter error: {summary['mass_reported']} of "
                  f"{sum(conf.get('mass', {}).values())}. Mean diagnosis time {summary['mean_elapsed_s']:.1f} s.")
