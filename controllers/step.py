@@ -101,6 +101,7 @@ class StepController:
         self.n_states = n
         self.A, self.B, self.C, self.D, self.B_w = A, B, C, D, B_w
         self._M = np.ascontiguousarray(np.block([[A, B], [C, D]]))
+        self._M_dot = self._M.dot  # the bound method skips np.dot's dispatch (~0.1 us a call)
         self._B_w = np.ascontiguousarray(B_w)
         # Two buffers used in turn ("ping-pong"): step() reads [s[k]; y[k]] from one and writes
         # [s[k+1]; v[k]] into the other, whose v part is then overwritten by the next y. That
@@ -133,7 +134,7 @@ class StepController:
         self._y[:] = accel_m_per_s2
         k = 1 - self._k
         z, s, v = self._views[k]
-        np.dot(self._M, self._z, out=z)  # [s[k+1]; v[k]] into the other buffer
+        self._M_dot(self._z, out=z)  # [s[k+1]; v[k]] into the other buffer
         self._k = k
         self._z, self._s, self._y = z, s, v
         if self._registers is not None:

@@ -141,6 +141,7 @@ class SimulatedPlant:
         shift = np.zeros((4, nv))
         shift[:, self._sl["a1"]] = np.eye(4)
         self._W2 = np.vstack([L, shift, self._W[n:]])  # -> [x', a0' = a1, readings]
+        self._W2_dot = self._W2.dot
 
         # Nonlinear set-up.
         self._nl = s.nonlinear
@@ -347,29 +348,25 @@ class SimulatedPlant:
     def _measure(self, i: int) -> None:
         """Readings of sample ``i`` of the noise block: noise, ADC rounding, clipping, range flags.
 
-        Common case (every reading finite and inside the range): one list comprehension on
-        plain floats and one slice assignment, instead of the eight ufunc calls of
-        :meth:`_measure_array` (each ~0.4 us of overhead on eight values). The float operations
-        are the same, in the same order (Python's round() rounds half to even like np.rint),
-        so the readings are bit for bit the same. Anything else (clipping, NaN, inf) takes
-        the array path.
+        Common case (every reading finite and inside the range): the four ufuncs of noise and
+        rounding, then one range test on plain floats, instead of also clipping and flagging
+        with four more ufuncs (each ~0.4 us of overhead on eight values). The readings are
+        the same ufunc results, bit for bit; anything else (clipping, NaN, inf) is redone by
+        :meth:`_measure_array`.
         """
-        r = self.range_m_per_s2
-        o, nz = self._o8.tolist(), self._nz[i].tolist()
-        try:
-            if self._quantize:
-                q, step = self._qinv, self.adc_step_m_per_s2
-                vals = [round((a + b) * q) * step for a, b in zip(o, nz)]  # round() raises on NaN/inf
-            else:
-                vals = [a + b for a, b in zip(o, nz)]
-        except (ValueError, OverflowError):
-            vals = None
+        r, raw = self.range_m_per_s2, self._reading
+        np.add(self._o8, self._nz[i], out=raw)
+        if self._quantize:
+            # ADC: round to the step 2 range / 2^bits.
+            np.multiply(raw, self._qinv, out=raw)
+            np.rint(raw, out=raw)
+            np.multiply(raw, self.adc_step_m_per_s2, out=raw)
+        vals = raw.tolist()
         # max/min of finite values; the sum test catches a NaN that max/min would skip.
-        if vals is None or not (max(vals) < r and min(vals) > -r and math.isfinite(sum(vals))):
+        if max(vals) < r and min(vals) > -r and math.isfinite(sum(vals)):
+            self.in_range.fill(True)  # always: a driver may have marked a channel invalid in between
+        else:
             self._measure_array(i)
-            return
-        self._reading[:] = vals
-        self.in_range.fill(True)  # always: a driver may have marked a channel invalid in between
 
     def _measure_array(self, i: int) -> None:
         raw, tmp, r = self._raw, self._tmp, self.range_m_per_s2
@@ -428,7 +425,7 @@ class SimulatedPlant:
         else:
             self._cur = nxt = 1 - self._cur
             views = self._views[nxt]
-            np.dot(self._W2, buf, out=views[5])
+            self._W2_dot(buf, out=views[5])  # the bound method skips np.dot's dispatch (~0.1 us)
             self._v = views[0]
             self._o8 = views[6]
         self._measure(i)
