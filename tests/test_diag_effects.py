@@ -118,6 +118,7 @@ def test_integrating_adc_matches_the_simulator_exactly():
     u[0, 1] = 1.0
     cases = [((), []),
              ((TimeDelay(6e-4),), [null_instance("time_delay", delay_s=6e-4)]),
+             ((TimeDelay(1.5e-4),), [null_instance("time_delay", delay_s=1.5e-4)]),
              ((ActuatorLag(300.0), SensorHighpass(1.0)),
               [null_instance("actuator_lag", lag_time_s=1 / (2 * np.pi * 300)), null_instance("sensor_highpass", corner_hz=1.0)])]
     for sim_eff, mine in cases:

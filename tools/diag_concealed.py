@@ -41,9 +41,7 @@ CONCEALED: dict[str, dict[str, Any]] = {
     "sensor_gain": {"channel": 3, "gain": 0.995},
     "actuator_gain": {"channel": 2, "gain": 1.01},
     "actuator_lag": {"corner_hz": 1500.0},
-    # More than one sample: avis.drivers.sim drops the held force for delays below one sample
-    # (docs/diagnosis.md, known issues), so the demonstration stays above it.
-    "time_delay": {"delay_s": 6.0e-4},
+    "time_delay": {"delay_s": 1.5e-4},  # 0.3 samples: the hold is split inside the interval
     "sensor_highpass": {"corner_hz": 0.8},
     "cubic_stiffness": {"k3_N_per_m3": 8.0e10},
     "coulomb_friction": {"force_N": 0.01},
