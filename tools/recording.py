@@ -7,7 +7,6 @@ runtime's recorder can append blocks and flush without holding a whole recording
 """
 from __future__ import annotations
 
-import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -248,6 +247,7 @@ class RecordingWriter:
         self.rows_written = 0
         # t needs ~10 significant digits for hours of samples at kHz rates; signals keep 9.
         self._fmt = ",".join(["%.10g"] + ["%.9g"] * (len(columns) - 1))
+        self._line = self._fmt + "\n"
 
     def write_rows(self, rows: np.ndarray) -> None:
         """Append samples, shape (n, len(columns)); values must be finite."""
@@ -256,10 +256,12 @@ class RecordingWriter:
             raise ValueError(f"rows have {rows.shape[1]} columns, the recording has {len(self.columns)}")
         if rows.size == 0:
             return
-        buf = io.StringIO()
-        np.savetxt(buf, rows, fmt=self._fmt, delimiter=",")
-        self._fh.write(buf.getvalue())
-        self.rows_written += rows.shape[0]
+        # One %-format over the whole block (the row format repeated n times) is ~1.5x cheaper
+        # than np.savetxt's per-row loop and gives the same text; the recorder's writer runs
+        # beside the loop on a 2-core machine, so its cost is the loop's cost.
+        n = rows.shape[0]
+        self._fh.write((self._line * n) % tuple(rows.ravel().tolist()))
+        self.rows_written += n
 
     def flush(self) -> None:
         self._fh.flush()
