@@ -116,7 +116,8 @@ def test_fuzzed_requests_never_disturb_the_loop(shared_daemon, line):
 
 def test_sigterm_ramps_down_exits_0_and_leaves_a_complete_readable_recording(daemon_factory):
     d = daemon_factory()
-    assert d.request("mode", mode="loop_shaping")["ok"]
+    reply = d.request("mode", mode="loop_shaping")
+    assert reply["ok"], (reply, d.status())  # says why if a loaded machine ever makes it fail
     d.wait_ticks(3000)
     d.signal(signal.SIGTERM)
     assert d.wait_exit() == 0, d.output()

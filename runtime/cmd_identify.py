@@ -111,7 +111,12 @@ def _load_data(path: str, args: argparse.Namespace):
 
 
 def _format_value(v: float) -> str:
-    return f"{v:.6g}"
+    """Six significant digits, with a mantissa dot so YAML 1.1 readers (PyYAML) see a number."""
+    text = f"{v:.6g}"
+    if "e" in text and "." not in text.split("e")[0]:
+        mantissa, exponent = text.split("e")
+        text = f"{mantissa}.0e{exponent}"
+    return text
 
 
 def updated_payload_text(cfg: PayloadConfig, changes: dict[str, float], note: str) -> str:
