@@ -147,6 +147,7 @@ class ControlLoop:
         """Run ticks until stopped (or ``max_ticks`` more ticks have run)."""
         if self.apply_rt and self.realtime is None:
             self.realtime = apply_realtime(self.settings)
+            self._cap_spin_under_fifo()
         self.running = True
         if self._deadline is None:
             self._t0 = self._deadline = self.clock.now()
@@ -163,6 +164,24 @@ class ControlLoop:
         finally:
             if not self.running:
                 self.stopped.set()
+
+    #: Largest share of each period a SCHED_FIFO loop may busy-wait. The kernel throttles a
+    #: real-time thread that uses more than sched_rt_runtime_us / sched_rt_period_us (95 %) of a
+    #: second: measured here at 5-10 kHz with a 200 us spin, the loop lost ~50 ms once a second.
+    #: Real-time wake-ups are precise to ~10 us, so a shorter spin costs no lateness.
+    FIFO_SPIN_FRACTION = 0.4
+
+    def _cap_spin_under_fifo(self) -> None:
+        rt = self.realtime or {}
+        spin = getattr(self.clock, "spin_s", None)
+        if spin is None or not str(rt.get("scheduler", "")).startswith("SCHED_FIFO"):
+            return
+        cap = self.FIFO_SPIN_FRACTION * self.period_s
+        if spin > cap:
+            self.clock.spin_s = cap  # type: ignore[attr-defined]
+            rt["spin_s"] = cap
+            rt["spin_fraction"] = self.FIFO_SPIN_FRACTION
+            rt["spin_capped"] = f"spin {spin * 1e6:.0f} us -> {cap * 1e6:.0f} us to stay inside the RT budget"
 
     def run_for(self, seconds: float) -> None:
         """Run for ``seconds`` of loop time (lockstep tests)."""

@@ -245,3 +245,22 @@ def test_status_is_json_serialisable_and_complete():
     assert st["mode"] == "loop_shaping" and st["payload"]["payload"] == "default"
     assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "observer", "pole_placement"}
     assert st["timing"]["ticks"] == 100 and st["fault"] is None
+
+
+class _SpinClock(SimClock):
+    spin_s = 2e-4
+
+
+@pytest.mark.parametrize("scheduler, rate_hz, expected_spin_s", [
+    ("SCHED_FIFO prio 80", 10000.0, 0.4e-4),  # 200 us spin > 100 us period: capped at 40 %
+    ("SCHED_FIFO prio 80", 2000.0, 2e-4),  # 200 us of 500 us is already inside the budget
+    ("SCHED_OTHER", 10000.0, 2e-4),  # not real-time: no budget to protect, sleeps are coarse
+])
+def test_spin_is_capped_under_fifo_so_the_rt_budget_never_throttles(scheduler, rate_hz, expected_spin_s):
+    drv = NoiseDriver()
+    drv.activate()
+    loop = ControlLoop(drv, fake_bundle(rate_hz=rate_hz), settings(rate_hz=rate_hz), _SpinClock())
+    loop.realtime = {"scheduler": scheduler}
+    loop._cap_spin_under_fifo()
+    assert loop.clock.spin_s == pytest.approx(expected_spin_s)
+    assert ("spin_capped" in loop.realtime) == (expected_spin_s < 2e-4)
