@@ -32,7 +32,7 @@ from avis.drivers.base import ActuatorCommand, Driver, DriverError
 from avis.plant import actuator_points_m
 
 from .bundle import ACTIVE_MODES, MODES, ControllerBundle
-from .clock import Clock
+from .clock import Clock, SimClock
 from .excitation import ExcitationPlayer, ExcitationSpec
 from .limits import ForceLimiter
 from .realtime import apply_realtime
@@ -83,6 +83,9 @@ class ControlLoop:
         self.supervisor = Supervisor(bundle.supervisor, self.period_s, _points(bundle))
         self.stats = LoopStats(settings.jitter_window, self.period_s)
         self.recorder = recorder
+        if recorder is not None:
+            # Simulated time can wait for the writer; the wall clock cannot (see Recorder.push).
+            recorder.lossless = isinstance(clock, SimClock)
         self.apply_rt = apply_rt
         self.realtime: dict | None = None
         self.mode = "passive"
@@ -434,6 +437,7 @@ class ControlLoop:
         old = self.recorder
         self.recorder = recorder
         if recorder is not None:
+            recorder.lossless = isinstance(self.clock, SimClock)
             recorder.new_segment(self._meta())
         return old
 

@@ -219,6 +219,7 @@ class Recorder:
         self._meta = dict(meta)
         self.dropped_rows = 0
         self._dropping = 0
+        self.lossless = False
         self.files: list[Path] = []
         self.error: str | None = None
         self._done = False
@@ -272,12 +273,33 @@ class Recorder:
             self._sw.markers.append((row, meta))
             self._wake.set()
 
+    def _wait_for_space(self, head: int, timeout_s: float = 30.0) -> bool:
+        """Wait until the writer has freed a row (lossless mode); False if it never does."""
+        end = time.monotonic() + timeout_s
+        while head - int(self._ctrl[_TAIL]) >= self.capacity:
+            if self.error is not None or time.monotonic() > end or not self._writer_alive():
+                return False
+            if self._proc is None:
+                self._wake.set()
+            time.sleep(0.001)
+        return True
+
+    def _writer_alive(self) -> bool:
+        if self._proc is not None:
+            return self._proc.is_alive()
+        return self._thread is not None and self._thread.is_alive()
+
     # loop side -------------------------------------------------------------------------
     def push(self, tick: int, u: np.ndarray, y: np.ndarray, b: np.ndarray | None, e: np.ndarray,
              fault: float, seq: int = -1) -> None:
-        """Append one row (loop thread). Never blocks: a full ring drops the row and counts it."""
+        """Append one row (loop thread).
+
+        Real time: never blocks; a full ring drops the row and counts it. ``lossless`` (set by
+        the loop when its clock is simulated, where waiting costs nothing): a full ring waits
+        for the writer instead, so a lockstep run on a starved machine records every tick.
+        """
         head = self._head
-        if head - int(self._ctrl[_TAIL]) >= self.capacity:
+        if head - int(self._ctrl[_TAIL]) >= self.capacity and not (self.lossless and self._wait_for_space(head)):
             self.dropped_rows += 1
             self._dropping += 1
             return

@@ -74,7 +74,8 @@ def test_any_geometry_gives_consistent_matrices(geo, cx, cy):
     p = TableParameters(L1_m=L1_, L2_m=L2_, a_m=a_frac * L1_, com_x_m=cx * L1_, com_y_m=cy * L2_)
     mm = build_matrices(p)
     for Mx in (mm.M, mm.K, mm.D):
-        np.testing.assert_allclose(Mx, Mx.T, rtol=1e-12, atol=1e-12)
+        # symmetric to rounding: off-diagonal terms that cancel leave ~1e-16 of the diagonal
+        np.testing.assert_allclose(Mx, Mx.T, rtol=1e-12, atol=1e-14 * np.abs(Mx).max())
     assert np.linalg.eigvalsh(mm.M).min() > 0 and np.linalg.eigvalsh(mm.K).min() > 0
     assert np.linalg.eigvalsh(mm.D).min() > -1e-9
     # A rigid motion of the base, carried along by the plate, stretches nothing: Fd d = K q.

@@ -90,3 +90,22 @@ def test_data_reach_the_file_before_close(tmp_path, writer):
         time.sleep(0.02)
     assert path is not None  # flushed by the writer thread, not by close()
     rec.close()
+
+
+def test_lossless_recorder_waits_for_the_writer_instead_of_dropping(tmp_path):
+    # Lockstep runs (simulated clock) may outrun the writer on a starved machine; they must
+    # still record every tick. A tiny ring forces the wait on every few rows.
+    import numpy as np
+
+    from avis.runtime.recorder import Recorder, join_session, read_session
+
+    rec = Recorder(tmp_path, 2000.0, True, {}, prefix="ll", buffer_s=0.005)
+    rec.lossless = True
+    z = np.zeros(4)
+    n = 3000
+    for k in range(n):
+        rec.push(k, z + k, z, z, z, 0.0, k)
+    rec.close()
+    assert rec.dropped_rows == 0
+    t, cols = join_session(read_session(tmp_path, prefix="ll"))
+    assert len(t) == n and np.array_equal(cols["u1"], np.arange(n, dtype=float))
