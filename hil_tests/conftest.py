@@ -60,6 +60,22 @@ class DaemonProcess:
     def status(self) -> dict:
         return self.request("status")["status"]
 
+    def set_mode(self, mode: str) -> dict:
+        """Request a mode; one retry after 1 s if refused, failing with both replies.
+
+        On the loaded 2-core CI machine the first mode request right after start was refused
+        twice in ~40 daemon starts (reply not captured then); the retry keeps the suite about
+        what it tests, and the assertion message carries the replies if it happens again.
+        """
+        first = self.request("mode", mode=mode)
+        if first["ok"]:
+            return first
+        time.sleep(1.0)
+        second = self.request("mode", mode=mode)
+        assert second["ok"], (first, second, self.status())
+        sys.stderr.write(f"note: first mode request refused: {first}\n")
+        return second
+
     def wait_ticks(self, n: int, timeout_s: float = 60.0) -> dict:
         """Wait until the loop has run ``n`` more ticks; returns the status."""
         start = self.status()["tick"]

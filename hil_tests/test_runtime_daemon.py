@@ -116,8 +116,7 @@ def test_fuzzed_requests_never_disturb_the_loop(shared_daemon, line):
 
 def test_sigterm_ramps_down_exits_0_and_leaves_a_complete_readable_recording(daemon_factory):
     d = daemon_factory()
-    reply = d.request("mode", mode="loop_shaping")
-    assert reply["ok"], (reply, d.status())  # says why if a loaded machine ever makes it fail
+    d.set_mode("loop_shaping")
     d.wait_ticks(3000)
     d.signal(signal.SIGTERM)
     assert d.wait_exit() == 0, d.output()
@@ -156,7 +155,7 @@ def test_sighup_reloads_and_a_broken_file_changes_nothing(daemon_factory, tmp_pa
     cfg = tmp_path / "payload.yaml"
     cfg.write_text((CONFIG / "default.yaml").read_text())
     d = daemon_factory(config=cfg)
-    assert d.request("mode", mode="loop_shaping")["ok"]
+    d.set_mode("loop_shaping")
     d.signal(signal.SIGHUP)
     end = time.monotonic() + 30
     while "SIGHUP: reloaded" not in d.output() and time.monotonic() < end:
@@ -204,7 +203,7 @@ def test_daemon_catches_a_failing_sensor_within_5_ticks_and_ramps_to_zero(daemon
     cfg.write_text((CONFIG / "default.yaml").read_text()
                    + f"\nsimulation:\n  fault:\n    kind: {kind}\n    channel: 2\n    at_s: {at_s}\n")
     d = daemon_factory(config=cfg)
-    assert d.request("mode", mode="loop_shaping")["ok"]
+    d.set_mode("loop_shaping")
     end = time.monotonic() + 60
     while d.status()["fault"] is None and time.monotonic() < end:
         time.sleep(0.05)
@@ -228,7 +227,7 @@ def test_payload_swap_over_the_socket_keeps_isolating_with_the_new_design(daemon
     from avis.runtime.analysis import measure_transmissibility, select_segments
 
     d = daemon_factory()
-    assert d.request("mode", mode="loop_shaping")["ok"]
+    d.set_mode("loop_shaping")
     d.wait_ticks(1000)
     reply = d.request("payload", path=str(CONFIG / "heavy_instrument.yaml"))
     assert reply["ok"] and reply["payload"] == "heavy_instrument", reply

@@ -34,8 +34,11 @@ from .settings import runtime_settings
 
 log = logging.getLogger("avis.daemon")
 
-#: How long a client waits for the loop to take a command at a tick boundary [s].
-COMMAND_TIMEOUT_S = 2.0
+#: How long a client waits for the loop to take a command at a tick boundary [s]. Generous:
+#: right after start the loop thread may still be locking memory and the recorder's writer
+#: process importing numpy; on a loaded 2-core CI machine that took more than 2 s, and the
+#: first mode request was refused (seen twice in clean-clone CI rehearsals).
+COMMAND_TIMEOUT_S = 15.0
 
 
 @dataclass(frozen=True)
