@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from avis.jsonable import to_jsonable
 from avis.plant import TableParameters, db, transmissibility
 
 from .loop_shaping import LoopShapingDesign, design_loop_shaping
@@ -304,24 +305,7 @@ def build_report(payload: str, rate_hz: float, mask: np.ndarray, out: dict[str, 
             r["n_states"] = int(d.A.shape[0])
         r.update(_details(d.details))
         rep["designs"][name] = r
-    return _plain(rep)
-
-
-def _plain(obj: Any) -> Any:
-    """Plain JSON types all the way down: arrays to lists, non-finite floats to None.
-
-    (The controllers may not import avis.runtime, whose cmd_common has the same conversion
-    for command output; here it makes ``json.dumps(designs.report)`` work as it is.)
-    """
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, np.ndarray)):
-        return [_plain(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
+    return to_jsonable(rep)
 
 
 def _details(det: Any) -> dict[str, Any]:

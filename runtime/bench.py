@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 from typing import Callable, Iterable
 
 import numpy as np
@@ -111,7 +111,7 @@ def controller_step_rows(quick: bool) -> list[Row]:
         def naive() -> None:
             i = k[0] = (k[0] + 1) % n
             xs = state["x"]
-            _y = C @ xs + D @ u[i]
+            _y = C @ xs + D @ u[i]  # the output, as a controller must compute it
             state["x"] = A @ xs + B @ u[i]
 
         med, p99 = time_calls(naive, n)
@@ -143,8 +143,6 @@ def controller_step_rows(quick: bool) -> list[Row]:
 def _sim_loop(rate_hz: float, mode: str, record_dir: str | None, clock: object | None = None,
               apply_rt: bool = False, window: int | None = None):
     """A ControlLoop on the sim driver, in ``mode``, optionally recording (the daemon's tick)."""
-    import dataclasses
-
     from avis.config import load_payload
     from avis.drivers.sim.driver import SimDriver
 
@@ -154,12 +152,12 @@ def _sim_loop(rate_hz: float, mode: str, record_dir: str | None, clock: object |
     from .recorder import Recorder
     from .settings import runtime_settings
 
-    cfg = _payload_for_rate(rate_hz)
+    cfg = load_payload()  # the loop-shaping roll-off defaults to min(500 Hz, rate / 4)
     rs = runtime_settings(cfg, rate_hz)
     if window is not None:
-        rs = dataclasses.replace(rs, jitter_window=window)
+        rs = replace(rs, jitter_window=window)
     if not apply_rt:
-        rs = dataclasses.replace(rs, realtime=False, lock_memory=False)
+        rs = replace(rs, realtime=False, lock_memory=False)
     drv = SimDriver(cfg, rate_hz, seed=3)
     drv.activate()
     rec = Recorder(record_dir, rate_hz, True, {}, prefix="bench") if record_dir else None
@@ -167,25 +165,6 @@ def _sim_loop(rate_hz: float, mode: str, record_dir: str | None, clock: object |
     loop.set_mode(mode)
     loop.run(50)  # drains the mode request and warms the caches
     return loop
-
-
-def _payload_for_rate(rate_hz: float):
-    """The default payload, with its loop-shaping roll-off kept below 0.4 x the loop rate.
-
-    The default's roll-off (500 Hz) sits at the Nyquist frequency of a 1 kHz loop, which the
-    design refuses, as it should; a user running at 1 kHz states a lower roll-off the same way.
-    """
-    import re
-
-    from avis.config import default_config_path, load_payload, parse_payload
-
-    cfg = load_payload()
-    roll = cfg.section("controllers").get("loop_shaping", {}).get("rolloff_hz")
-    if roll is None or roll < 0.4 * rate_hz:
-        return cfg
-    path = default_config_path()
-    text = re.sub(r"(rolloff_hz:\s*)[0-9.eE+-]+", lambda m: f"{m.group(1)}{0.4 * rate_hz:g}", path.read_text())
-    return parse_payload(text, str(path))
 
 
 def full_tick_rows(quick: bool) -> list[Row]:
@@ -228,7 +207,6 @@ def lockstep_rows(quick: bool) -> list[Row]:
 def loop_timing_rows(quick: bool) -> list[Row]:
     """Wall-clock loop timing at 1, 2, 5, 10 kHz: lateness percentiles and overruns."""
     from .clock import WallClock
-    from .realtime import apply_realtime  # noqa: F401  (reported through loop.realtime)
 
     seconds = 1.0 if quick else 10.0
     rows = []
@@ -255,14 +233,8 @@ def loop_timing_rows(quick: bool) -> list[Row]:
                             note=f"used {used}; max lateness {s['max_lateness_us']:.0f} us; "
                                  f"exec p50 {s.get('exec_p50_us', float('nan')):.1f} us"))
             if rt and used == "SCHED_OTHER":
-                rows[-1] = dataclasses_replace(rows[-1], note=rows[-1].note + " (real-time not permitted here)")
+                rows[-1] = replace(rows[-1], note=rows[-1].note + " (real-time not permitted here)")
     return rows
-
-
-def dataclasses_replace(row: Row, **kw: object) -> Row:
-    import dataclasses
-
-    return dataclasses.replace(row, **kw)
 
 
 def _time_driver_ticks(drv: object, peer_side: Callable[[int], None], cmd: object, n: int,

@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
+from avis.jsonable import to_jsonable
 from avis.config import ConfigError, PayloadConfig, default_config_path, load_payload
 
 
@@ -37,21 +37,6 @@ def output_dir(path: str | Path) -> Path:
     out = Path(path)
     out.mkdir(parents=True, exist_ok=True)
     return out
-
-
-def to_jsonable(obj: Any) -> Any:
-    """numpy scalars and arrays to plain JSON types, recursively."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
 
 
 def print_json(obj: Any) -> None:

@@ -82,10 +82,7 @@ class ControlLoop:
         self.limiter = ForceLimiter(bundle.limits, self.period_s)
         self.supervisor = Supervisor(bundle.supervisor, self.period_s, _points(bundle))
         self.stats = LoopStats(settings.jitter_window, self.period_s)
-        self.recorder = recorder
-        if recorder is not None:
-            # Simulated time can wait for the writer; the wall clock cannot (see Recorder.push).
-            recorder.lossless = isinstance(clock, SimClock)
+        self.recorder = self._adopt(recorder)
         self.apply_rt = apply_rt
         self.realtime: dict | None = None
         self.mode = "passive"
@@ -435,11 +432,16 @@ class ControlLoop:
 
     def _attach_recorder(self, recorder: Recorder | None) -> Recorder | None:
         old = self.recorder
-        self.recorder = recorder
+        self.recorder = self._adopt(recorder)
         if recorder is not None:
-            recorder.lossless = isinstance(self.clock, SimClock)
             recorder.new_segment(self._meta())
         return old
+
+    def _adopt(self, recorder: Recorder | None) -> Recorder | None:
+        # Simulated time can wait for the writer; the wall clock cannot (see Recorder.push).
+        if recorder is not None:
+            recorder.lossless = isinstance(self.clock, SimClock)
+        return recorder
 
     def _begin_stop(self, reason: str) -> None:
         if not self._stopping:

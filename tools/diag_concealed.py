@@ -26,6 +26,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from avis.jsonable import to_jsonable
+
 from .recording import write_recording, standard_columns
 
 #: Force levels [N rms per actuator] and their durations [s].
@@ -106,13 +108,9 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
     tr = plant.truth()
     tr["case"] = case
     meta = {"mode": "open_loop", "excitation": [f"u{i}" for i in range(1, 5)], "payload": cfg.name,
-            "notes": f"concealed-effect demonstration ({case}), seed {seed}", "truth": _plain(tr)}
+            "notes": f"concealed-effect demonstration ({case}), seed {seed}", "truth": to_jsonable(tr)}
     write_recording(path, standard_columns(("u", "y", "b")), np.column_stack([t, u, y, b]), RATE_HZ, meta)
     return Generated(path, case, tr)
-
-
-def _plain(obj: Any) -> Any:
-    return json.loads(json.dumps(obj, default=float))
 
 
 def score(case: str, truth: dict, doc: dict) -> dict[str, Any]:

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
+from avis.jsonable import to_jsonable
 from avis.tools.recording import RecordingWriter, standard_columns
 
 from .plant import SimulatedPlant
@@ -166,20 +167,9 @@ def simulate_recording(cfg: Any, settings: SimSettings | None, duration_s: float
         "simulation": {"seed": int(seed), "excitation": exc.kind, "force_rms_N": exc.force_rms_N,
                        "levels": list(exc.levels), "duration_s": n / rate, "config": str(cfg.path)},
         "level_segments": segments,
-        "truth": _plain(truth),
+        "truth": to_jsonable(truth),
     }
     path = Path(path)
     with RecordingWriter(path, columns, rate, meta) as w:
         w.write_rows(data)
     return path
-
-
-def _plain(obj: Any) -> Any:
-    """numpy scalars to Python numbers, recursively, so the sidecar is plain YAML."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
