@@ -38,6 +38,8 @@ def test_socket_is_0660_and_status_reports_what_the_brief_asks(shared_daemon):
         assert key in st_
     for key in ("lateness_p50_us", "lateness_p99_us", "max_lateness_us", "overruns"):
         assert key in st_["timing"]
+    # the socket serves only once the loop runs, so even the first status has measured timing
+    assert st_["tick"] >= 2 and st_["timing"]["lateness_p50_us"] is not None
     assert st_["realtime"]["scheduler"] == "SCHED_OTHER"  # --no-realtime, and it says so
     assert st_["realtime"]["scheduler_error"]
 

@@ -15,6 +15,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from .cmd_common import fmt_us
+
 
 @dataclass(frozen=True)
 class Row:
@@ -228,13 +230,18 @@ def loop_timing_rows(quick: bool) -> list[Row]:
                     pass
             ticks = max(1, s["ticks"])
             rows.append(Row(f"loop timing {rate / 1000:g} kHz, {seconds:g} s", label,
-                            s.get("lateness_p50_us", float("nan")), s.get("lateness_p99_us", float("nan")),
+                            _or_nan(s["lateness_p50_us"]), _or_nan(s["lateness_p99_us"]),
                             value=100.0 * s["overruns"] / ticks, unit="% overruns",
                             note=f"used {used}; max lateness {s['max_lateness_us']:.0f} us; "
-                                 f"exec p50 {s.get('exec_p50_us', float('nan')):.1f} us"))
+                                 f"exec p50 {fmt_us(s['exec_p50_us'])} us"))
             if rt and used == "SCHED_OTHER":
                 rows[-1] = replace(rows[-1], note=rows[-1].note + " (real-time not permitted here)")
     return rows
+
+
+def _or_nan(value: float | None) -> float:
+    """A status figure as a table number (``None``, not yet measured, becomes NaN)."""
+    return float("nan") if value is None else float(value)
 
 
 def _time_driver_ticks(drv: object, peer_side: Callable[[int], None], cmd: object, n: int,

@@ -44,6 +44,11 @@ def print_json(obj: Any) -> None:
     sys.stdout.write("\n")
 
 
+def fmt_us(value: float | None, digits: int = 1) -> str:
+    """A timing figure in microseconds for people; ``n/a`` before the loop has measured it."""
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
 def fail(message: str) -> int:
     print(f"avis: error: {message}", file=sys.stderr)
     return 2

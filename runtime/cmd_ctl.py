@@ -20,6 +20,7 @@ import os
 import sys
 
 from .bundle import MODES
+from .cmd_common import fmt_us
 from .excitation import KINDS
 from .server import ControlClient, default_socket_path
 
@@ -90,9 +91,9 @@ def format_status(st: dict) -> str:
         f"mode {st.get('mode')}  payload {pay.get('payload')} ({pay.get('config')})  tick {st.get('tick')}  "
         f"uptime {st.get('uptime_s', 0):.1f} s",
         "fault: " + ("none" if not fault else f"{fault['code']}: {fault['message']} (tick {fault['tick']})"),
-        f"timing: lateness p50 {t.get('lateness_p50_us', float('nan')):.1f} us, p99 "
-        f"{t.get('lateness_p99_us', float('nan')):.1f} us, max {t.get('max_lateness_us', 0):.1f} us; "
-        f"exec p50 {t.get('exec_p50_us', float('nan')):.1f} us; overruns {t.get('overruns')} "
+        f"timing: lateness p50 {fmt_us(t.get('lateness_p50_us'))} us, p99 "
+        f"{fmt_us(t.get('lateness_p99_us'))} us, max {fmt_us(t.get('max_lateness_us'))} us; "
+        f"exec p50 {fmt_us(t.get('exec_p50_us'))} us; overruns {t.get('overruns')} "
         f"(skipped {t.get('skipped_slots')} slots)",
         f"scheduling: {rt.get('scheduler')}" + (f" ({rt['scheduler_error']})" if rt.get("scheduler_error") else "")
         + f", mlock {'yes' if rt.get('mlock') else 'no'}" + (f" ({rt['mlock_error']})" if rt.get("mlock_error") else ""),

@@ -30,7 +30,7 @@ from avis.drivers.base import DriverError
 
 from .analysis import isolation_at_resonance, measure_transmissibility, select_segments
 from .bundle import ACTIVE_MODES, SwapError
-from .cmd_common import fail, output_dir
+from .cmd_common import fail, fmt_us, output_dir
 from .daemon import Daemon, DaemonOptions
 from .recorder import read_session
 from .server import ControlClient
@@ -72,7 +72,7 @@ class _StatusLine:
         sup = st.get("supervisor", {})
         forces = np.asarray(st.get("forces_N") or [0.0] * 4)
         return (f"{st.get('payload', {}).get('payload')} | y {sup.get('accel_rms_m_per_s2', 0):.1e} m/s^2 | "
-                f"u {np.abs(forces).max():.3f} N | late p99 {t.get('lateness_p99_us', 0):.0f} us | "
+                f"u {np.abs(forces).max():.3f} N | late p99 {fmt_us(t.get('lateness_p99_us'), 0)} us | "
                 f"overruns {t.get('overruns', 0)}")
 
     def update(self, t_s: float, phase: str, st: dict) -> None:
@@ -223,8 +223,8 @@ def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, sw
     if swap_result:
         print(f"  payload swap: {swap_result.get('previous')} -> {swap_result.get('payload')} in mode "
               f"{swap_result.get('mode')}")
-    print(f"  loop: {t.get('ticks')} ticks, lateness p50 {t.get('lateness_p50_us', 0):.1f} us / p99 "
-          f"{t.get('lateness_p99_us', 0):.1f} us, exec p50 {t.get('exec_p50_us', 0):.1f} us, "
+    print(f"  loop: {t.get('ticks')} ticks, lateness p50 {fmt_us(t.get('lateness_p50_us'))} us / p99 "
+          f"{fmt_us(t.get('lateness_p99_us'))} us, exec p50 {fmt_us(t.get('exec_p50_us'))} us, "
           f"{t.get('overruns')} overruns; scheduler {rt.get('scheduler')}")
     fault = final.get("fault")
     print(f"  faults: {'none' if not fault else fault['code'] + ': ' + fault['message']}")

@@ -194,8 +194,6 @@ class Daemon:
             raise
         loop_thread = threading.Thread(target=self._run_loop, name="avis-loop", daemon=True)
         loop_thread.start()
-        if self.server is not None:
-            self.server.start()
         monitor = threading.Thread(target=self._monitor, name="avis-monitor", daemon=True)
         monitor.start()
         self._threads = [loop_thread, monitor]
@@ -204,6 +202,11 @@ class Daemon:
         while (self.loop.tick < 2 or (self.loop.apply_rt and self.loop.realtime is None)) \
                 and not self._done.is_set() and time.monotonic() < t_end:
             time.sleep(0.002)
+        # Serve requests only now: a client that connected earlier waits in the listen backlog
+        # instead of reading a loop that has not ticked or having its command time out while
+        # the loop thread is still setting up (a refused first mode request in CI).
+        if self.server is not None:
+            self.server.start()
         rt = self.loop.realtime or {}
         log.info("running: driver %s, %.0f Hz, scheduler %s%s, mlock %s, socket %s", driver.name, rs.rate_hz,
                  rt.get("scheduler"), f" ({rt['scheduler_error']})" if rt.get("scheduler_error") else "",

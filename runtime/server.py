@@ -120,7 +120,8 @@ class ControlServer:
         return self
 
     def close(self) -> None:
-        self._server.shutdown()
+        if self._thread.is_alive():  # shutdown() of a server that never served would wait forever
+            self._server.shutdown()
         self._server.server_close()
         try:
             self.path.unlink()

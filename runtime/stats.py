@@ -57,12 +57,25 @@ class LoopStats:
         self.overruns += 1
         self.skipped_slots += slots_skipped
 
+    #: Keys computed over the window; ``None`` until the loop has ticked, so that the status
+    #: a client reads always has the same keys (a status taken before the first tick is valid).
+    WINDOW_KEYS = ("lateness_p50_us", "lateness_p99_us", "lateness_window_max_us", "exec_p50_us", "exec_p99_us",
+                   "period_mean_us", "period_std_us")
+
     def summary(self) -> dict:
-        """Percentiles in microseconds over the window, counters over the whole run."""
+        """Percentiles in microseconds over the window, counters over the whole run.
+
+        Returns
+        -------
+        dict
+            Always the same keys; the window statistics (:attr:`WINDOW_KEYS`) are ``None`` while
+            no tick has been recorded.
+        """
         n = min(self.n, self.window)
         out: dict = {"ticks": self.n, "window": n, "overruns": self.overruns, "skipped_slots": self.skipped_slots,
                      "max_lateness_us": self.max_lateness_s * 1e6, "max_exec_us": self.max_exec_s * 1e6,
                      "duty_cycle": self.busy_s / self.elapsed_s if self.elapsed_s > 0 else None}
+        out.update(dict.fromkeys(self.WINDOW_KEYS))
         if n == 0:
             return out
         late = self._late[:n].copy() * 1e6

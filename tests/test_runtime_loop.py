@@ -31,6 +31,16 @@ def test_passive_writes_zero_and_ticks_are_on_time():
     assert abs(t["period_mean_us"] - 500.0) < 1e-6
 
 
+def test_timing_status_has_the_same_keys_before_the_first_tick():
+    loop, _ = make_loop()
+    before = loop.stats.summary()
+    loop.run(max_ticks=3)
+    after = loop.stats.summary()
+    assert before.keys() == after.keys()
+    assert before["ticks"] == 0 and before["lateness_p50_us"] is None and before["exec_p99_us"] is None
+    assert after["ticks"] == 3 and after["lateness_p50_us"] == 0.0
+
+
 def test_mode_change_happens_at_a_tick_boundary_and_is_slew_limited():
     loop, drv = make_loop()
     loop.run(max_ticks=10)
