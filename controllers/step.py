@@ -23,6 +23,8 @@ from typing import Protocol
 
 import numpy as np
 
+from avis import kernels
+
 N_CHANNELS = 4
 
 
@@ -116,6 +118,9 @@ class StepController:
         self._corr = np.zeros(n)
         # Observer designs: B_w only writes the applied force into the delay register, so
         # applied() is a copy there instead of a matrix product (one view per buffer).
+        # The compiled step (avis.kernels): copy in, product, copy out in one call.
+        self._kern = None if kernels.compiled is None else kernels.compiled.ss_new(self._M, *self._bufs, self._out)
+        self._kern_step = None if kernels.compiled is None else kernels.compiled.ss_step
         self._registers = None
         self._register = None
         if held_force_states is not None:
@@ -131,16 +136,23 @@ class StepController:
 
         Returns the controller's preallocated output array (overwritten by the next call).
         """
-        self._y[:] = accel_m_per_s2
         k = 1 - self._k
-        z, s, v = self._views[k]
-        self._M_dot(self._z, out=z)  # [s[k+1]; v[k]] into the other buffer
+        if self._kern is not None:
+            try:
+                self._kern_step(self._kern, self._k, accel_m_per_s2)
+            except (TypeError, ValueError):  # not four float64 values: convert as numpy would
+                self._kern_step(self._kern, self._k, np.ascontiguousarray(accel_m_per_s2, dtype=float).reshape(4))
+            z, s, v = self._views[k]
+        else:
+            self._y[:] = accel_m_per_s2
+            z, s, v = self._views[k]
+            self._M_dot(self._z, out=z)  # [s[k+1]; v[k]] into the other buffer
+            self._out[:] = v
         self._k = k
         self._z, self._s, self._y = z, s, v
         if self._registers is not None:
             self._register = self._registers[k]
         out = self._out
-        out[:] = v
         if self.force_limit_N is not None:
             np.clip(out, -self.force_limit_N, self.force_limit_N, out=self._clipped)
             self.applied(self._clipped)

@@ -15,6 +15,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from avis import kernels
+
 from .cmd_common import fmt_us
 
 
@@ -76,10 +78,14 @@ def machine_description() -> str:
     except OSError:
         pass
     return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}, "
-            f"{platform.system()} {platform.release()}")
+            f"{platform.system()} {platform.release()}; hot-path kernels {kernels.describe()}")
 
 
 # -- controller step --------------------------------------------------------------------------
+def _kernel_label(obj: object) -> str:
+    return "compiled kernel" if getattr(obj, "_kern", None) is not None else "numpy path"
+
+
 def controller_step_rows(quick: bool) -> list[Row]:
     """The project's step object vs dlsim per sample vs plain numpy vs compiled C, per design."""
     import scipy.signal
@@ -95,18 +101,28 @@ def controller_step_rows(quick: bool) -> list[Row]:
     rng = np.random.default_rng(0)
     rows: list[Row] = []
     for name in ("loop_shaping", "lqg"):
+        with kernels.disabled():
+            plain = designs.make(name)
         ctrl = designs.make(name)
         A, B, C, D = ctrl.A, ctrl.B, ctrl.C, ctrl.D
         u = rng.standard_normal((n + 1000, 4)) * 1e-3
         k = [0]
+        base = float("nan")
+        for obj, label in ((ctrl, f"avis StepController, {_kernel_label(ctrl)}"),
+                           (plain, "avis StepController, numpy path")):
+            if obj is plain and ctrl._kern is None:
+                continue  # no kernel: the row above is already the numpy path
 
-        def project() -> None:
-            i = k[0] = (k[0] + 1) % n
-            ctrl.step(u[i])
+            def project(obj=obj) -> None:
+                i = k[0] = (k[0] + 1) % n
+                obj.step(u[i])
 
-        med, p99 = time_calls(project, n)
-        rows.append(Row(f"controller step ({name}, {A.shape[0]} states)", "avis StepController", med, p99))
-        base = med
+            med, p99 = time_calls(project, n)
+            if obj is ctrl:
+                base = med
+                rows.append(Row(f"controller step ({name}, {A.shape[0]} states)", label, med, p99))
+            else:
+                rows.append(Row(f"controller step ({name})", label, med, p99, note=f"{med / base:.1f}x avis"))
         x = np.zeros(A.shape[0])
         state = {"x": x}
 
@@ -175,16 +191,26 @@ def full_tick_rows(quick: bool) -> list[Row]:
 
     rows = []
     n = 4_000 if quick else 40_000
-    for mode in ("passive", "loop_shaping", "observer"):
+    for mode, plain in (("passive", False), ("loop_shaping", False), ("observer", False), ("observer", True)):
+        if plain and kernels.compiled is None:
+            continue  # the rows above already ran the Python paths
         with tempfile.TemporaryDirectory() as d:
-            loop = _sim_loop(2000.0, mode, d)
+            with _maybe_disabled(plain):
+                loop = _sim_loop(2000.0, mode, d)
             med, p99 = time_calls(loop._tick, n, block=10, warmup=100)
             ok = loop.supervisor.fault is None
             loop.recorder.close()
             loop.driver.close()
-        rows.append(Row("full tick, sim driver, recording", mode, med, p99,
+        rows.append(Row("full tick, sim driver, recording", mode + (", numpy paths" if plain else ""), med, p99,
                         note="target <= 20 us" + ("" if ok else "; FAULT during run")))
     return rows
+
+
+def _maybe_disabled(plain: bool):
+    """``kernels.disabled()`` when ``plain``: the same case without the compiled kernels."""
+    import contextlib
+
+    return kernels.disabled() if plain else contextlib.nullcontext()
 
 
 def lockstep_rows(quick: bool) -> list[Row]:
@@ -193,16 +219,20 @@ def lockstep_rows(quick: bool) -> list[Row]:
 
     seconds = 2.0 if quick else 20.0
     rows = []
-    for mode in ("loop_shaping", "observer"):
+    for mode, plain in (("loop_shaping", False), ("observer", False), ("observer", True)):
+        if plain and kernels.compiled is None:
+            continue
         with tempfile.TemporaryDirectory() as d:
-            loop = _sim_loop(2000.0, mode, d)
+            with _maybe_disabled(plain):
+                loop = _sim_loop(2000.0, mode, d)
             t0 = time.perf_counter()
             loop.run_for(seconds)
             wall = time.perf_counter() - t0
             loop.recorder.close()
             loop.driver.close()
-        rows.append(Row("lockstep HIL speed at 2 kHz", mode, wall / (seconds * 2000) * 1e6, value=seconds / wall,
-                        unit="x real time", note="target >= 50x; median column is wall us per tick"))
+        rows.append(Row("lockstep HIL speed at 2 kHz", mode + (", numpy paths" if plain else ""),
+                        wall / (seconds * 2000) * 1e6, value=seconds / wall, unit="x real time",
+                        note="target >= 50x; median column is wall us per tick (mean)"))
     return rows
 
 

@@ -97,6 +97,7 @@ def format_status(st: dict) -> str:
         f"(skipped {t.get('skipped_slots')} slots)",
         f"scheduling: {rt.get('scheduler')}" + (f" ({rt['scheduler_error']})" if rt.get("scheduler_error") else "")
         + f", mlock {'yes' if rt.get('mlock') else 'no'}" + (f" ({rt['mlock_error']})" if rt.get("mlock_error") else ""),
+        f"hot path: {st.get('kernels', 'unknown')}",
         f"forces [N]: {', '.join(f'{f:+.3f}' for f in st.get('forces_N', []))}",
     ]
     if st.get("excitation"):

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from avis import kernels
+
 from .settings import LimitSettings
 
 N = 4
@@ -50,6 +52,7 @@ class ForceLimiter:
         self.request_peak_N = 0.0
         self.saturated_ticks = 0  # counters for the status
         self.slewed_ticks = 0
+        self._limit = None if kernels.compiled is None else kernels.compiled.limit
         self.set_limits(limits)
 
     def set_limits(self, limits: LimitSettings) -> None:
@@ -76,6 +79,30 @@ class ForceLimiter:
         which differs in the last bit): the controller then sees that nothing was limited
         and skips its anti-windup correction.
         """
+        limit = self._limit
+        if limit is not None:  # the same arithmetic, compiled (avis.kernels)
+            try:
+                res = limit(request_N, self.out, self.force_limit_N, self.max_step_N)
+            except (TypeError, ValueError):  # not four float64 values
+                return self._apply_plain(np.asarray(request_N, dtype=float).reshape(N))
+            if res is None:  # NaN or inf somewhere (or a float overflow)
+                return self._apply_array(request_N)
+            self.request_peak_N, flags = res
+            if flags & 1:
+                self.saturated = True
+                self.saturated_ticks += 1
+            else:
+                self.saturated = False
+            if flags & 2:
+                self.slewed = True
+                self.slewed_ticks += 1
+            else:
+                self.slewed = False
+            return self.out
+        return self._apply_plain(request_N)
+
+    def _apply_plain(self, request_N: np.ndarray) -> np.ndarray:
+        """:meth:`apply` on plain floats (the reference of the compiled kernel)."""
         r0, r1, r2, r3 = request_N.tolist()
         if not math.isfinite(r0 + r1 + r2 + r3):  # NaN or inf somewhere (or a float overflow)
             return self._apply_array(request_N)

@@ -28,6 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from avis import kernels
 from avis.drivers.base import ActuatorCommand, Driver, DriverError
 from avis.plant import actuator_points_m
 
@@ -517,5 +518,6 @@ class ControlLoop:
             "events": list(self.events)[-10:],
             "driver": {"name": self.driver.name, "state": self.driver.state.value},
             "modes": list(ACTIVE_MODES),
+            "kernels": kernels.describe(),
         }
         return out

@@ -27,6 +27,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from avis import kernels
 from avis.tools.recording import Recording, RecordingWriter, read_recording
 
 N = 4
@@ -230,6 +231,10 @@ class Recorder:
         self._ib = slice(9, 13) if has_base else None
         self._ie = slice(13, 17) if has_base else slice(9, 13)
         self._ifault = len(self.columns) - 2
+        # The compiled row copy (avis.kernels): one call instead of seven slice assignments.
+        self._kern = None if kernels.compiled is None else kernels.compiled.rec_new(
+            self._ring, len(self.columns), 1, 5, 9 if has_base else -1, self._ie.start, self._ifault)
+        self._kern_row = None if kernels.compiled is None else kernels.compiled.rec_row
         if writer == "process":
             ctx = multiprocessing.get_context("spawn")  # never fork a threaded daemon
             self._markers_q = ctx.Queue()
@@ -309,6 +314,15 @@ class Recorder:
                             f"before this segment)".strip()
             self._post_marker(head, meta)
             self._dropping = 0
+        if self._kern is not None:
+            try:
+                self._kern_row(self._kern, head % self.capacity, tick, u, y, b, e, fault, seq)
+            except (TypeError, ValueError):  # not float64 arrays of four: numpy converts below
+                pass
+            else:
+                self._head = head + 1
+                self._ctrl[_HEAD] = head + 1  # published after the row is complete
+                return
         row = self._ring[head % self.capacity]
         row[0] = tick
         row[self._iu] = u

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from avis import kernels
+
 from .floor import FloorGenerator
 from .model import IN_A, IN_F, IN_G, N, AugmentedModel, build_model, discretize
 from .settings import SimSettings
@@ -171,6 +173,15 @@ class SimulatedPlant:
         assert sl["a1"].start == sl["new"].stop  # step() fills f_new and a1 with one assignment
         self._new_a1 = tuple(b[sl["new"].start:sl["a1"].stop] for b in self._bufs)
         self._qinv = 1.0 / self.adc_step_m_per_s2
+        # The compiled step (avis.kernels) for the linear plant without delay: saturation,
+        # the step and the readings in one call instead of ~9 numpy calls (~5 us -> ~1 us).
+        self._kern = None
+        if kernels.compiled is not None and not self._delayed and not self._nl:
+            self._kern = kernels.compiled.plant_new(
+                np.ascontiguousarray(self._W2), self._bufs[0], self._bufs[1], self._reading, self.in_range,
+                n + 12, sl["new"].start, sl["a1"].start, n + 4, self.saturation_N, self._quantize, self._qinv,
+                self.adc_step_m_per_s2, self.range_m_per_s2)
+            self._kern_step = kernels.compiled.plant_step
         self.reset()
 
     # -- set-up -----------------------------------------------------------------------------
@@ -332,8 +343,10 @@ class SimulatedPlant:
         self._measure(0)
 
     def _refill(self) -> None:
-        self._fl = self._floor.block(BLOCK)
+        self._fl = np.ascontiguousarray(self._floor.block(BLOCK), dtype=float)
         self._nz = self._noise_rng.standard_normal((BLOCK, 8)) * self.noise_m_per_s2_rms
+        if self._kern is not None:
+            kernels.compiled.plant_blocks(self._kern, self._fl, self._nz)  # type: ignore[union-attr]
 
     @property
     def t_s(self) -> float:
@@ -396,13 +409,28 @@ class SimulatedPlant:
             noise and quantization. They are the plant's own arrays, overwritten by the next
             step: copy them to keep them.
         """
-        ring, K2, n = self._ring, self._K2, self.n
-        buf, old, new, a0, a1, _, _ = self._views[self._cur]
-        sat = self.saturation_N
         i = self._i
         if i == BLOCK:
             self._refill()
             i = 0
+        kern = self._kern
+        if kern is not None:  # the same step as the linear branch below, compiled
+            try:
+                ok = self._kern_step(kern, self._cur, i, force_N)
+            except (TypeError, ValueError):  # not four float64 values: as np.asarray would take them
+                ok = self._kern_step(kern, self._cur, i, np.ascontiguousarray(force_N, dtype=float).reshape(4))
+            self._cur = nxt = 1 - self._cur
+            views = self._views[nxt]
+            self._v = views[0]
+            self._o8 = views[6]
+            if not ok:
+                self._measure_array(i)
+            self._i = i + 1
+            self.n += 1
+            return self.accel_m_per_s2, self.base_accel_m_per_s2
+        ring, K2, n = self._ring, self._K2, self.n
+        buf, old, new, a0, a1, _, _ = self._views[self._cur]
+        sat = self.saturation_N
         # Amplifier saturation.
         if not self._delayed:  # u[n] on the whole interval, saturated straight into its slot
             # Plain floats (np.minimum/maximum semantics kept: NaN passes through, as there),
