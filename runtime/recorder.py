@@ -132,12 +132,15 @@ def _writer_process(ring_path: str, shape: tuple[int, int], columns: list[str], 
             deadline = time.monotonic() + flush_s / 2
             while True:
                 try:
-                    w.markers.append(markers_q.get(timeout=max(0.0, deadline - time.monotonic())))
+                    item = markers_q.get(timeout=max(0.0, deadline - time.monotonic()))
                 except queue.Empty:
                     break
                 except (EOFError, OSError):
                     stop = True
                     break
+                if item is None:  # a wake-up: the loop is filling the ring faster than we drain
+                    break
+                w.markers.append(item)
             w.drain()
             w.flush_and_rotate()
             if stop:
@@ -209,13 +212,16 @@ class Recorder:
             os.close(fd)
             mm = np.memmap(self._ring_path, dtype=np.float64, mode="w+", shape=(shape[0] * shape[1] + 8,))
             self._mm = mm
-            self._ring = mm[:shape[0] * shape[1]].reshape(shape)
-            self._ctrl = mm[shape[0] * shape[1]:].view(np.int64)
+            # Plain ndarray views of the map: np.memmap's Python-level __getitem__ costs ~0.3 us
+            # on every push (the views keep the map alive through their base).
+            self._ring = mm[:shape[0] * shape[1]].reshape(shape).view(np.ndarray)
+            self._ctrl = mm[shape[0] * shape[1]:].view(np.int64).view(np.ndarray)
         else:
             self._ring_path = None
             self._ring = np.zeros(shape)
             self._ctrl = np.zeros(4, dtype=np.int64)
         self._ctrl[:] = 0
+        self._half = self.capacity // 2
         self._head = 0  # rows pushed (loop side; mirrored into the control array)
         self._meta = dict(meta)
         self.dropped_rows = 0
@@ -278,15 +284,22 @@ class Recorder:
             self._sw.markers.append((row, meta))
             self._wake.set()
 
+    def _kick(self) -> None:
+        """Wake the writer now instead of at its next flush (lossless mode, ring half full)."""
+        if self._proc is not None:
+            if not self._queues_closed:
+                self._markers_q.put(None)
+        else:
+            self._wake.set()
+
     def _wait_for_space(self, head: int, timeout_s: float = 30.0) -> bool:
         """Wait until the writer has freed a row (lossless mode); False if it never does."""
         end = time.monotonic() + timeout_s
+        self._kick()
         while head - int(self._ctrl[_TAIL]) >= self.capacity:
             if self.error is not None or time.monotonic() > end or not self._writer_alive():
                 return False
-            if self._proc is None:
-                self._wake.set()
-            time.sleep(0.001)
+            time.sleep(0.0002)
         return True
 
     def _writer_alive(self) -> bool:
@@ -304,10 +317,17 @@ class Recorder:
         for the writer instead, so a lockstep run on a starved machine records every tick.
         """
         head = self._head
-        if head - int(self._ctrl[_TAIL]) >= self.capacity and not (self.lossless and self._wait_for_space(head)):
-            self.dropped_rows += 1
-            self._dropping += 1
-            return
+        pending = head - int(self._ctrl[_TAIL])
+        if pending >= self._half:
+            if pending >= self.capacity:
+                if not (self.lossless and self._wait_for_space(head)):
+                    self.dropped_rows += 1
+                    self._dropping += 1
+                    return
+            elif pending == self._half and self.lossless:
+                # A lockstep loop fills the ring in tens of milliseconds, far sooner than the
+                # writer's flush period: wake it at half full so the loop never waits for it.
+                self._kick()
         if self._dropping:
             meta = dict(self._meta)
             meta["notes"] = f"{meta.get('notes') or ''} (recorder ring overflowed: {self._dropping} rows dropped " \
