@@ -460,6 +460,66 @@ static PyObject *rec_row(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     Py_RETURN_NONE;
 }
 
+/* -- recording text: avis.tools.recording.RecordingWriter.write_rows ---------------------------- */
+
+PyDoc_STRVAR(format_rows_doc,
+"format_rows(rows, precisions) -> str\n--\n\n"
+"CSV lines of a C-contiguous float64 block (n x m), column j with '%.{precisions[j]}g', the\n"
+"text Python's % formatting gives (the same PyOS_double_to_string), a newline after each row.");
+
+static PyObject *format_rows(PyObject *self, PyObject *args) {
+    PyObject *rows, *precs;
+    if (!PyArg_ParseTuple(args, "OO!", &rows, &PyTuple_Type, &precs)) return NULL;
+    Py_ssize_t m = PyTuple_GET_SIZE(precs);
+    if (m <= 0 || m > 256) {
+        PyErr_SetString(PyExc_ValueError, "format_rows: 1 to 256 columns");
+        return NULL;
+    }
+    int prec[256];
+    for (Py_ssize_t j = 0; j < m; ++j) {
+        long p = PyLong_AsLong(PyTuple_GET_ITEM(precs, j));
+        if (p == -1 && PyErr_Occurred()) return NULL;
+        if (p < 1 || p > 17) {
+            PyErr_SetString(PyExc_ValueError, "format_rows: precisions must be 1 to 17");
+            return NULL;
+        }
+        prec[j] = (int)p;
+    }
+    Py_buffer v;
+    if (get_f64(rows, &v, "rows", 0, -1) < 0) return NULL;
+    if (v.len % (8 * m) != 0) {
+        PyBuffer_Release(&v);
+        PyErr_Format(PyExc_ValueError, "rows must have %zd columns", m);
+        return NULL;
+    }
+    Py_ssize_t n = v.len / (8 * m), cap = n * m * 26 + 1, len = 0;  /* %.17g is at most 24 chars + sep */
+    char *out = PyMem_Malloc(cap);
+    if (out == NULL) {
+        PyBuffer_Release(&v);
+        return PyErr_NoMemory();
+    }
+    const double *x = (const double *)v.buf;
+    for (Py_ssize_t i = 0; i < n; ++i) {
+        for (Py_ssize_t j = 0; j < m; ++j) {
+            char *s = PyOS_double_to_string(x[i * m + j], 'g', prec[j], 0, NULL);
+            if (s == NULL) {
+                PyMem_Free(out);
+                PyBuffer_Release(&v);
+                return NULL;
+            }
+            size_t k = strlen(s);
+            memcpy(out + len, s, k);
+            len += (Py_ssize_t)k;
+            out[len++] = j + 1 < m ? ',' : '\n';
+            PyMem_Free(s);
+        }
+    }
+    PyBuffer_Release(&v);
+    PyObject *res = PyUnicode_DecodeASCII(out, len, "strict");
+    PyMem_Free(out);
+    return res;
+}
+
 /* -- module ---------------------------------------------------------------------------------- */
 
 static PyMethodDef methods[] = {
@@ -471,6 +531,7 @@ static PyMethodDef methods[] = {
     {"limit", (PyCFunction)(void (*)(void))limit, METH_FASTCALL, limit_doc},
     {"rec_new", rec_new, METH_VARARGS, rec_new_doc},
     {"rec_row", (PyCFunction)(void (*)(void))rec_row, METH_FASTCALL, rec_row_doc},
+    {"format_rows", format_rows, METH_VARARGS, format_rows_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -171,3 +171,21 @@ def test_recorder_rows_are_the_same_with_and_without_the_kernel(tmp_path, monkey
     a, b = recs
     assert a.shape == b.shape and a.shape[0] == 301
     np.testing.assert_array_equal(a, b)
+
+
+# -- recording text ---------------------------------------------------------------------------
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=3, max_size=3),
+                min_size=1, max_size=20),
+       st.tuples(st.integers(1, 17), st.integers(1, 17), st.integers(1, 17)))
+def test_format_rows_is_the_text_of_python_percent_formatting(rows, precisions):
+    block = np.array(rows, dtype=float)
+    line = ",".join(f"%.{p}g" for p in precisions) + "\n"
+    assert kernels.compiled.format_rows(block, precisions) == (line * len(rows)) % tuple(block.ravel().tolist())
+
+
+def test_format_rows_refuses_a_block_that_does_not_match_the_columns():
+    with pytest.raises(ValueError, match="3 columns"):
+        kernels.compiled.format_rows(np.zeros((2, 4)), (9, 9, 9))
+    with pytest.raises(ValueError, match="precisions"):
+        kernels.compiled.format_rows(np.zeros((2, 2)), (9, 0))

@@ -15,6 +15,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import yaml
 
+from avis import kernels
+
 FORMAT = "avis-recording/1"
 KNOWN_PREFIXES = ("u", "y", "b", "x", "e")
 #: Relative tolerance on each time step: the writer prints t with 10 significant digits.
@@ -246,8 +248,12 @@ class RecordingWriter:
         self._fh.write(",".join(columns) + "\n")
         self.rows_written = 0
         # t needs ~10 significant digits for hours of samples at kHz rates; signals keep 9.
-        self._fmt = ",".join(["%.10g"] + ["%.9g"] * (len(columns) - 1))
+        self._precisions = (10,) + (9,) * (len(columns) - 1)
+        self._fmt = ",".join(f"%.{p}g" for p in self._precisions)
         self._line = self._fmt + "\n"
+        # The compiled formatter (avis.kernels) writes the same text ~3x faster; the recorder's
+        # writer runs beside the loop on a 2-core machine, so its cost slows the loop.
+        self._format_rows = None if kernels.compiled is None else kernels.compiled.format_rows
 
     def write_rows(self, rows: np.ndarray) -> None:
         """Append samples, shape (n, len(columns)); values must be finite."""
@@ -260,7 +266,10 @@ class RecordingWriter:
         # than np.savetxt's per-row loop and gives the same text; the recorder's writer runs
         # beside the loop on a 2-core machine, so its cost is the loop's cost.
         n = rows.shape[0]
-        self._fh.write((self._line * n) % tuple(rows.ravel().tolist()))
+        if self._format_rows is not None:
+            self._fh.write(self._format_rows(np.ascontiguousarray(rows), self._precisions))
+        else:
+            self._fh.write((self._line * n) % tuple(rows.ravel().tolist()))
         self.rows_written += n
 
     def flush(self) -> None:
