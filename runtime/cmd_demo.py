@@ -205,7 +205,8 @@ def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, sw
     heavy = measured.get(f"{mode} ({swap_to.name})")
     curves = {f"measured {k}": v.T for k, v in measured.items()}
     f = passive.freqs_hz
-    curves[f"model passive ({first.name})"] = transmissibility(first.table, f)
+    f_fine = np.geomspace(f[f > 0][0], f[-1], 2000)  # the model's peak, not its value on Welch's lines
+    curves[f"model passive ({first.name})"] = (f_fine, transmissibility(first.table, f_fine))
     iso = isolation_at_resonance(passive, active)
     png = out / "demo_transmissibility.png"
     plot_transmissibility(f, curves, png, title=f"avis demo: measured transmissibility, passive vs {mode}")

@@ -20,13 +20,18 @@ def plot_transmissibility(freqs_hz: np.ndarray, curves: Mapping[str, np.ndarray]
     freqs_hz : ndarray
         Frequencies [Hz].
     curves : mapping
-        Label -> complex (or magnitude) transmissibility at ``freqs_hz``.
+        Label -> complex (or magnitude) transmissibility at ``freqs_hz``, or a pair
+        ``(freqs_hz, values)`` for a curve on its own grid (a model on a fine grid beside
+        measurements on the coarse Welch grid, whose lines miss a sharp peak).
     path : str or Path
         PNG to write.
     """
     fig, ax = plt.subplots(figsize=(8, 4.8), dpi=110)
     for label, values in curves.items():
-        ax.semilogx(freqs_hz, 20 * np.log10(np.abs(values)), label=label, linewidth=1.6)
+        fx = freqs_hz
+        if isinstance(values, tuple):
+            fx, values = values
+        ax.semilogx(fx, 20 * np.log10(np.abs(values)), label=label, linewidth=1.6)
     ax.axhline(0.0, color="0.5", linewidth=0.8, linestyle=":")
     ax.set_xlim(freqs_hz[0], freqs_hz[-1])
     ax.set_xlabel("frequency [Hz]")
