@@ -1,12 +1,16 @@
 """Benchmarks (pytest-benchmark; run with ``--benchmark-enable``): the cost of one full tick
 (read -> supervise -> control -> limit -> write -> record) with the simulated plant, and the
 lockstep speed as a multiple of real time. Targets: tick <= 20 us median, lockstep >= 50x at
-2 kHz. No timing is asserted; the numbers are reported."""
+2 kHz. Each case runs with the compiled kernels (avis.kernels) and on the numpy paths. No timing
+is asserted; the numbers are reported."""
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 import pytest
 
+from avis import kernels
 from avis.config import load_payload
 from avis.drivers.sim.driver import SimDriver
 from avis.runtime.bundle import prepare_bundle
@@ -22,21 +26,32 @@ def bundle():
     return cfg, prepare_bundle(cfg, runtime_settings(cfg).rate_hz)
 
 
-def _loop(bundle, tmp_path, record: bool, mode: str = "loop_shaping", writer: str = "thread"):
+PATHS = pytest.mark.parametrize("path", ["kernels", "numpy"])
+
+
+def _loop(bundle, tmp_path, record: bool, mode: str = "loop_shaping", writer: str = "thread", path: str = "kernels"):
+    if path == "kernels" and kernels.compiled is None:
+        pytest.skip(kernels.describe())
     cfg, b = bundle
     rs = runtime_settings(cfg)
-    drv = SimDriver(cfg, rs.rate_hz, seed=3)
-    drv.activate()
-    rec = Recorder(tmp_path, rs.rate_hz, True, {}, prefix="bench", writer=writer) if record else None
-    loop = ControlLoop(drv, b, rs, SimClock(), rec)
+    with kernels.disabled() if path == "numpy" else contextlib.nullcontext():
+        # (the controllers were designed with kernels: the numpy case rebuilds them)
+        if path == "numpy":
+            b = prepare_bundle(cfg, rs.rate_hz)
+        drv = SimDriver(cfg, rs.rate_hz, seed=3)
+        drv.activate()  # (the sim driver builds its plant here)
+        rec = Recorder(tmp_path, rs.rate_hz, True, {}, prefix="bench", writer=writer) if record else None
+        loop = ControlLoop(drv, b, rs, SimClock(), rec)
+    assert (drv.plant._kern is None) == (path == "numpy")
     loop.set_mode(mode)
     loop.run(200)
     return loop
 
 
+@PATHS
 @pytest.mark.parametrize("mode", ["loop_shaping", "observer"])
-def test_bench_full_tick_with_sim_driver(benchmark, bundle, tmp_path, mode):
-    loop = _loop(bundle, tmp_path, record=True, mode=mode)
+def test_bench_full_tick_with_sim_driver(benchmark, bundle, tmp_path, mode, path):
+    loop = _loop(bundle, tmp_path, record=True, mode=mode, path=path)
     benchmark.extra_info["target_us"] = 20.0
     benchmark(loop._tick)
     assert loop.supervisor.fault is None and loop.mode == mode
@@ -44,9 +59,11 @@ def test_bench_full_tick_with_sim_driver(benchmark, bundle, tmp_path, mode):
         loop.recorder.close()
 
 
+@PATHS
 @pytest.mark.parametrize("writer", ["none", "thread", "process"])
-def test_bench_lockstep_speed(benchmark, bundle, tmp_path, writer):
-    loop = _loop(bundle, tmp_path, record=writer != "none", writer="thread" if writer == "none" else writer)
+def test_bench_lockstep_speed(benchmark, bundle, tmp_path, writer, path):
+    loop = _loop(bundle, tmp_path, record=writer != "none", writer="thread" if writer == "none" else writer,
+                 path=path)
     ticks = 2000  # one simulated second at 2 kHz per round
     benchmark.pedantic(loop.run, args=(ticks,), rounds=3, iterations=1)
     stats = getattr(benchmark, "stats", None)
