@@ -34,7 +34,7 @@ def test_socket_is_0660_and_status_reports_what_the_brief_asks(shared_daemon):
     mode = stat.S_IMODE(os.stat(shared_daemon.socket).st_mode)
     assert mode == 0o660
     st_ = shared_daemon.status()
-    for key in ("mode", "payload", "fault", "timing", "uptime_s", "realtime", "tick"):
+    for key in ("mode", "payload", "fault", "timing", "uptime_s", "realtime", "tick", "kernels"):
         assert key in st_
     for key in ("lateness_p50_us", "lateness_p99_us", "max_lateness_us", "overruns"):
         assert key in st_["timing"]
