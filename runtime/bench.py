@@ -305,10 +305,11 @@ def driver_rows(quick: bool) -> list[Row]:
     n = 1_000 if quick else 10_000
     cmd = ActuatorCommand(np.array([0.1, -0.2, 0.3, -0.4]))
     rows = []
-    for layout in ("classic", "fd"):
-        lay = load_layout(layout, True)
-        drv = CanDriver(rate_hz=2000, settings={"channel": f"avis-bench-{layout}", "layout": layout})
-        peer = can.Bus(interface="virtual", channel=f"avis-bench-{layout}")
+    for layout, floor in (("classic", True), ("classic", False), ("fd", True)):
+        lay = load_layout(layout, floor)
+        drv = CanDriver(rate_hz=2000, settings={"channel": f"avis-bench-{layout}-{floor}", "layout": layout,
+                                                "floor_sensors": floor})
+        peer = can.Bus(interface="virtual", channel=f"avis-bench-{layout}-{floor}")
         samples = []
         for counter in range(16):
             msgs = []
@@ -330,8 +331,11 @@ def driver_rows(quick: bool) -> list[Row]:
         t = _time_driver_ticks(drv, node, cmd, n)
         drv.close()
         peer.shutdown()
-        rows.append(Row("CAN driver per tick (virtual bus)", f"{layout} layout", float(np.median(t) / 1e3),
-                        float(np.percentile(t, 99) / 1e3), note="encode + send + receive + decode; target <= 30 us"))
+        frames = len(lay.commands) + len(lay.sensors)
+        rows.append(Row("CAN driver per tick (virtual bus)",
+                        f"{layout} layout, {frames} frames" + ("" if floor else " (no floor sensors)"),
+                        float(np.median(t) / 1e3), float(np.percentile(t, 99) / 1e3),
+                        note="encode + send + receive + decode; target <= 30 us"))
     with tempfile.TemporaryDirectory() as d:
         port = PtyPort(Path(d) / "daq")
         drv = SerialDriver(rate_hz=2000, settings={"port": str(Path(d) / "daq")})
