@@ -95,3 +95,25 @@ def test_nonlinear_effect_shows_as_level_dependence(diagnosed):
     # Spring deflection grows with the force (what the equivalent linearisation uses).
     d = [np.mean(x["spring_deflection_rms_m"]) for x in lv]
     assert d[0] < d[1] < d[2]
+
+
+@pytest.mark.parametrize("case", ["clean", "sensor_gain", "plate_flex"])
+def test_uncorrelated_floor_motion_hides_nothing_and_invents_nothing(tmp_path, case):
+    """A real floor does not move rigidly. Ten times the default floor level, independent under
+    each spring (uncorrelated, not the default's common motion): the diagnosis still finds the
+    effects that show mainly in the twist combination, and a clean recording stays clean. (The
+    twist of a rigid plate is zero whatever the floor does, seed-notes item 5: four points of a
+    plane; measured here, its rms stays at the sensor noise, 5e-5 m/s^2. The floor reaches it
+    only through the plate's flex, the plate_flex case.)"""
+    from avis.drivers.sim.settings import FloorSettings
+
+    cfg = load_payload()
+    g = generate(case, tmp_path, SEED, cfg, floor=FloorSettings(pattern="independent", level_m_per_s2_rms=0.1))
+    doc = diagnose(g.path, cfg.table).json
+    if case == "clean":
+        assert not doc["findings"], doc["verdict"]
+        return
+    top = doc["findings"][0]
+    assert top["effect"] == case and top["channel"] == CONCEALED[case].get("channel"), doc["verdict"]
+    key = MAIN[case]
+    assert abs(top["parameters"][key]["value"] - CONCEALED[case][key]) <= 0.15 * abs(CONCEALED[case][key])

@@ -72,11 +72,13 @@ def forces(seed: int, levels_N: Sequence[float] = LEVELS_N, level_s: float = LEV
     return np.vstack([lv * rng.standard_normal((n_l, 4)) for lv in levels_N])
 
 
-def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_values: dict | None = None) -> Generated:
+def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_values: dict | None = None,
+             floor: Any = None) -> Generated:
     """Write one concealed-effect recording (``case`` an effect name, ``clean`` or ``mass``).
 
     ``mass``: the payload is 8 % heavier than the configuration says (inertias with it), a
-    parameter error the diagnosis must report as such.
+    parameter error the diagnosis must report as such. ``floor``: a FloorSettings for the floor
+    motion (default: the simulator's, the same random motion under all four springs).
     """
     from avis.config import load_payload
     from avis.drivers.sim.plant import SimulatedPlant
@@ -97,7 +99,8 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
         if case not in CONCEALED:
             raise ValueError(f"unknown case {case!r}; known: {', '.join(CASES)}")
         effects = (effect_from_mapping(case, effect_values or CONCEALED[case]),)
-    settings = SimSettings(effects=effects, truth=TrueParameters(**truth), substeps=2)
+    settings = SimSettings(effects=effects, truth=TrueParameters(**truth), substeps=2,
+                           **({} if floor is None else {"floor": floor}))
     plant = SimulatedPlant(cfg, RATE_HZ, settings, seed=seed)
     u = forces(seed)
     y, b = plant.run(u)
