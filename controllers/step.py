@@ -116,11 +116,11 @@ class StepController:
         self._dw = np.zeros(N_CHANNELS)          # applied - commanded
         self._clipped = np.zeros(N_CHANNELS)
         self._corr = np.zeros(n)
-        # Observer designs: B_w only writes the applied force into the delay register, so
-        # applied() is a copy there instead of a matrix product (one view per buffer).
         # The compiled step (avis.kernels): copy in, product, copy out in one call.
         self._kern = None if kernels.compiled is None else kernels.compiled.ss_new(self._M, *self._bufs, self._out)
         self._kern_step = None if kernels.compiled is None else kernels.compiled.ss_step
+        # Observer designs: B_w only writes the applied force into the delay register, so
+        # applied() is a copy there instead of a matrix product (one view per buffer).
         self._registers = None
         self._register = None
         if held_force_states is not None:
