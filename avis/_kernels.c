@@ -44,16 +44,27 @@ static int get_f64(PyObject *obj, Py_buffer *view, const char *name, int writabl
 }
 
 static int get_u8(PyObject *obj, Py_buffer *view, const char *name, Py_ssize_t n) {
-    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) != 0) {
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE | PyBUF_FORMAT) != 0) {
         PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous writable bool array", name);
         return -1;
     }
-    if (view->len != n) {
+    if (view->itemsize != 1 || view->format == NULL || strcmp(view->format, "?") != 0 || view->len != n) {
         PyBuffer_Release(view);
-        PyErr_Format(PyExc_ValueError, "%s must have %zd one-byte elements", name, n);
+        PyErr_Format(PyExc_ValueError, "%s must be a bool array of %zd elements", name, n);
         return -1;
     }
     return 0;
+}
+
+/* Conversions that stop at the first failure (the C API forbids calling on with an error set). */
+static int as_index(PyObject *obj, Py_ssize_t *out) {
+    *out = PyLong_AsSsize_t(obj);
+    return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
+}
+
+static int as_double(PyObject *obj, double *out) {
+    *out = PyFloat_AsDouble(obj);
+    return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
 }
 
 #define N_CH 4
@@ -77,7 +88,7 @@ static inline void matvec(const double *W, Py_ssize_t nrow, Py_ssize_t ncol, con
     }
 }
 
-/* -- plant: the linear, undelayed step of avis.drivers.sim.plant.SimPlant ---------------------- */
+/* -- plant: the linear, undelayed step of avis.drivers.sim.plant.SimulatedPlant ------------------ */
 
 typedef struct {
     Py_buffer W, buf[2], reading, in_range, fl, nz;
@@ -196,9 +207,8 @@ static PyObject *plant_step(PyObject *self, PyObject *const *args, Py_ssize_t na
     }
     PlantCtx *c = (PlantCtx *)PyCapsule_GetPointer(args[0], "avis.plant");
     if (c == NULL) return NULL;
-    Py_ssize_t cur = PyLong_AsSsize_t(args[1]);
-    Py_ssize_t i = PyLong_AsSsize_t(args[2]);
-    if (PyErr_Occurred()) return NULL;
+    Py_ssize_t cur, i;
+    if (as_index(args[1], &cur) < 0 || as_index(args[2], &i) < 0) return NULL;
     if ((cur != 0 && cur != 1) || !c->have_blocks || i < 0 || i >= c->n_block) {
         PyErr_SetString(PyExc_IndexError, "plant_step: buffer must be 0 or 1 and the sample inside the bound block");
         return NULL;
@@ -228,7 +238,7 @@ static PyObject *plant_step(PyObject *self, PyObject *const *args, Py_ssize_t na
     return PyBool_FromLong(ok);
 }
 
-/* -- controller: avis.controllers.step.StateSpaceStep.step ----------------------------------- */
+/* -- controller: avis.controllers.step.StepController.step ------------------------------- */
 
 typedef struct {
     Py_buffer M, buf[2], out;
@@ -290,8 +300,8 @@ static PyObject *ss_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     SSCtx *c = (SSCtx *)PyCapsule_GetPointer(args[0], "avis.ss");
     if (c == NULL) return NULL;
-    Py_ssize_t cur = PyLong_AsSsize_t(args[1]);
-    if (PyErr_Occurred()) return NULL;
+    Py_ssize_t cur;
+    if (as_index(args[1], &cur) < 0) return NULL;
     if (cur != 0 && cur != 1) {
         PyErr_SetString(PyExc_IndexError, "ss_step: buffer must be 0 or 1");
         return NULL;
@@ -319,8 +329,8 @@ static PyObject *limit(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
         PyErr_SetString(PyExc_TypeError, "limit(request, out, force_limit, max_step) takes 4 arguments");
         return NULL;
     }
-    double lim = PyFloat_AsDouble(args[2]), step = PyFloat_AsDouble(args[3]);
-    if (PyErr_Occurred()) return NULL;
+    double lim, step;
+    if (as_double(args[2], &lim) < 0 || as_double(args[3], &step) < 0) return NULL;
     Py_buffer vr, vo;
     if (get_f64(args[0], &vr, "request", 0, N_CH) < 0) return NULL;
     if (get_f64(args[1], &vo, "out", 1, N_CH) < 0) {
@@ -428,35 +438,27 @@ static PyObject *rec_row(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     RecCtx *c = (RecCtx *)PyCapsule_GetPointer(args[0], "avis.rec");
     if (c == NULL) return NULL;
-    Py_ssize_t slot = PyLong_AsSsize_t(args[1]);
-    double tick = PyFloat_AsDouble(args[2]), fault = PyFloat_AsDouble(args[7]), seq = PyFloat_AsDouble(args[8]);
-    if (PyErr_Occurred()) return NULL;
+    Py_ssize_t slot;
+    double tick, fault, seq;
+    if (as_index(args[1], &slot) < 0 || as_double(args[2], &tick) < 0 || as_double(args[7], &fault) < 0 ||
+        as_double(args[8], &seq) < 0)
+        return NULL;
     if (slot < 0 || slot >= c->capacity) {
         PyErr_SetString(PyExc_IndexError, "rec_row: slot outside the ring");
         return NULL;
     }
-    /* Into a scratch row first, so a bad argument leaves the ring's row as it was. */
-    double row[256];
-    if (c->ncols > 256) {
-        PyErr_SetString(PyExc_ValueError, "rec_row: more than 256 columns");
-        return NULL;
-    }
+    /* Every argument read before the row is touched: a bad one leaves the ring's row as it was. */
+    double u[N_CH], y[N_CH], e[N_CH], b[N_CH] = {0.0, 0.0, 0.0, 0.0};
+    if (copy4(args[3], u, "u") < 0 || copy4(args[4], y, "y") < 0 || copy4(args[6], e, "e") < 0) return NULL;
+    if (c->ib >= 0 && args[5] != Py_None && copy4(args[5], b, "b") < 0) return NULL;  /* None: zeros */
     double *dst = (double *)c->ring.buf + slot * c->ncols;
-    memcpy(row, dst, c->ncols * sizeof(double));
-    row[0] = tick;
-    if (copy4(args[3], row + c->iu, "u") < 0 || copy4(args[4], row + c->iy, "y") < 0 ||
-        copy4(args[6], row + c->ie, "e") < 0)
-        return NULL;
-    if (c->ib >= 0) {
-        if (args[5] == Py_None) {
-            for (int k = 0; k < N_CH; ++k) row[c->ib + k] = 0.0;
-        } else if (copy4(args[5], row + c->ib, "b") < 0) {
-            return NULL;
-        }
-    }
-    row[c->ifault] = fault;
-    row[c->ifault + 1] = seq;
-    memcpy(dst, row, c->ncols * sizeof(double));
+    dst[0] = tick;
+    memcpy(dst + c->iu, u, sizeof u);
+    memcpy(dst + c->iy, y, sizeof y);
+    if (c->ib >= 0) memcpy(dst + c->ib, b, sizeof b);
+    memcpy(dst + c->ie, e, sizeof e);
+    dst[c->ifault] = fault;
+    dst[c->ifault + 1] = seq;
     Py_RETURN_NONE;
 }
 

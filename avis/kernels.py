@@ -15,32 +15,38 @@ from contextlib import contextmanager
 from types import ModuleType
 from typing import Iterator
 
-compiled: ModuleType | None
-if os.environ.get("AVIS_PURE_PYTHON", "").strip() not in ("", "0"):
-    compiled = None
-else:
+import numpy as np
+
+#: Set in the environment: run without the kernels.
+PURE_PYTHON = os.environ.get("AVIS_PURE_PYTHON", "").strip() not in ("", "0")
+
+compiled: ModuleType | None = None
+_off = "pure Python (AVIS_PURE_PYTHON set)"
+if not PURE_PYTHON:
     try:
         from avis import _kernels as compiled
     except ImportError:  # built without a compiler: the Python paths run
-        compiled = None
+        _off = "pure Python (avis._kernels not built: no C compiler at install time?)"
 
 
 def describe() -> str:
     """``compiled`` or why not, for the status, the demo and the benchmark table."""
-    if compiled is not None:
-        return "compiled (avis._kernels)"
-    if os.environ.get("AVIS_PURE_PYTHON", "").strip() not in ("", "0"):
-        return "pure Python (AVIS_PURE_PYTHON set)"
-    return "pure Python (avis._kernels not built: no C compiler at install time?)"
+    return "compiled (avis._kernels)" if compiled is not None else _off
+
+
+def as_float4(values: object) -> np.ndarray:
+    """Four values as the contiguous float64 array a kernel takes (what numpy would accept)."""
+    return np.ascontiguousarray(values, dtype=float).reshape(4)
 
 
 @contextmanager
 def disabled() -> Iterator[None]:
     """Objects constructed inside bind no kernel and run their Python paths (for comparisons:
     the benchmarks measure both in one run, the tests compare them)."""
-    global compiled
-    saved, compiled = compiled, None
+    global compiled, _off
+    saved = compiled, _off
+    compiled, _off = None, "pure Python (kernels disabled for a comparison)"
     try:
         yield
     finally:
-        compiled = saved
+        compiled, _off = saved

@@ -109,26 +109,26 @@ class StepController:
         # [s[k+1]; v[k]] into the other, whose v part is then overwritten by the next y. That
         # saves the copy s[k] <- s[k+1] (one numpy call, ~0.5 us on a tick of ~15 us).
         self._bufs = (np.zeros(n + N_CHANNELS), np.zeros(n + N_CHANNELS))
-        self._views = tuple((b, b[:n], b[n:]) for b in self._bufs)  # (buffer, state, input/output)
+        # Observer designs: B_w only writes the applied force into the delay register, so
+        # applied() is a copy there instead of a matrix product (one register view per buffer).
+        register = False
+        if held_force_states is not None:
+            reg = np.zeros_like(B_w)
+            reg[held_force_states] = np.eye(N_CHANNELS)
+            register = bool(np.array_equal(reg, B_w))
+        # Per buffer: (buffer, state, input/output, delay register or None).
+        self._views = tuple((b, b[:n], b[n:], b[:n][held_force_states] if register else None) for b in self._bufs)
         self._k = 0
-        self._z, self._s, self._y = self._views[0]  # the buffer that holds s[k]
+        self._z, self._s, self._y, self._register = self._views[0]  # the buffer that holds s[k]
         self._out = np.zeros(N_CHANNELS)         # what step() returns
         self._dw = np.zeros(N_CHANNELS)          # applied - commanded
         self._clipped = np.zeros(N_CHANNELS)
         self._corr = np.zeros(n)
         # The compiled step (avis.kernels): copy in, product, copy out in one call.
-        self._kern = None if kernels.compiled is None else kernels.compiled.ss_new(self._M, *self._bufs, self._out)
-        self._kern_step = None if kernels.compiled is None else kernels.compiled.ss_step
-        # Observer designs: B_w only writes the applied force into the delay register, so
-        # applied() is a copy there instead of a matrix product (one view per buffer).
-        self._registers = None
-        self._register = None
-        if held_force_states is not None:
-            reg = np.zeros_like(B_w)
-            reg[held_force_states] = np.eye(N_CHANNELS)
-            if np.array_equal(reg, B_w):
-                self._registers = tuple(v[1][held_force_states] for v in self._views)
-                self._register = self._registers[0]
+        self._kern = self._kern_step = None
+        if kernels.compiled is not None:
+            self._kern = kernels.compiled.ss_new(self._M, *self._bufs, self._out)
+            self._kern_step = kernels.compiled.ss_step
 
     # -- hot path ------------------------------------------------------------------------------
     def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
@@ -137,21 +137,18 @@ class StepController:
         Returns the controller's preallocated output array (overwritten by the next call).
         """
         k = 1 - self._k
+        view = self._views[k]  # [s[k+1]; v[k]] goes into the other buffer
         if self._kern is not None:
             try:
                 self._kern_step(self._kern, self._k, accel_m_per_s2)
             except (TypeError, ValueError):  # not four float64 values: convert as numpy would
-                self._kern_step(self._kern, self._k, np.ascontiguousarray(accel_m_per_s2, dtype=float).reshape(4))
-            z, s, v = self._views[k]
+                self._kern_step(self._kern, self._k, kernels.as_float4(accel_m_per_s2))
         else:
             self._y[:] = accel_m_per_s2
-            z, s, v = self._views[k]
-            self._M_dot(self._z, out=z)  # [s[k+1]; v[k]] into the other buffer
-            self._out[:] = v
+            self._M_dot(self._z, out=view[0])
+            self._out[:] = view[2]
         self._k = k
-        self._z, self._s, self._y = z, s, v
-        if self._registers is not None:
-            self._register = self._registers[k]
+        self._z, self._s, self._y, self._register = view
         out = self._out
         if self.force_limit_N is not None:
             np.clip(out, -self.force_limit_N, self.force_limit_N, out=self._clipped)

@@ -14,11 +14,15 @@ hardware ignores the bit.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from .base import Driver, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault, SensorFrame
+import numpy as np
+
+from .base import (N_CHANNELS, ActuatorCommand, Driver, DriverInitializationError, DriverOperationError,
+                   DriverTimeoutError, LinkFault, SensorFrame)
 
 
 @dataclass
@@ -150,6 +154,16 @@ class LinkDriver(Driver):
             self._send_resync()
         self._trigger_pending = False
         return link
+
+    @staticmethod
+    def _safe_command(command: ActuatorCommand) -> tuple[np.ndarray, bool]:
+        """The forces and enable flag to send: a command with NaN or inf anywhere becomes zero
+        forces, disabled (never put a non-finite number on the link)."""
+        force = command.force_N
+        # One sum finds NaN and inf (inf - inf is NaN too), cheaper than isfinite + all.
+        if not math.isfinite(force[0] + force[1] + force[2] + force[3]):
+            return np.zeros(N_CHANNELS), False
+        return force, bool(command.enable)
 
     def _heartbeat_due(self, tick: int) -> bool:
         return tick % self._hb_every == 0

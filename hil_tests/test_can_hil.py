@@ -49,9 +49,9 @@ FAULT_SPACING = 1200  # samples between faults
 
 
 def hil_payload(tmp: Path) -> Path:
-    """The default payload at RATE_HZ (the loop shaping roll-off moved below Nyquist)."""
+    """The default payload at RATE_HZ (the loop-shaping roll-off defaults to min(500 Hz, rate / 4))."""
     src = Path(load_payload().path).read_text()
-    text = src.replace("rolloff_hz: 500 ", "rolloff_hz: 120 ") + f"\nruntime:\n  rate_hz: {RATE_HZ}\n"
+    text = src + f"\nruntime:\n  rate_hz: {RATE_HZ}\n"
     path = tmp / "hil.yaml"
     path.write_text(text)
     return path

@@ -202,7 +202,6 @@ def write_updated_config(cfg: PayloadConfig, result, out: str | Path, source: st
 def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
     from avis.plant import transmissibility
     from avis.tools import identify_report as rep
-    from avis.tools.updating import table_frf
 
     out = output_dir(args.report)
     sel = frf.select((float(result.freqs_hz[0]), float(result.freqs_hz[-1])))

@@ -17,13 +17,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 from avis.config import ConfigError, PayloadConfig, load_payload
 from avis.drivers.base import Driver, DriverError, DriverInitializationError, driver_class
 
-from .bundle import ControllerBundle, Designer, SwapError, default_designer, prepare_bundle
+from .bundle import Designer, SwapError, default_designer, prepare_bundle
 from .clock import Clock, WallClock
 from .loop import CommandRejected, ControlLoop
 from .protocol import Request, error_reply
@@ -199,8 +198,8 @@ class Daemon:
         self._threads = [loop_thread, monitor]
         # Ready once the loop has really ticked (and set up its scheduling).
         t_end = time.monotonic() + 30.0
-        while (self.loop.tick < 2 or (self.loop.apply_rt and self.loop.realtime is None)) \
-                and not self._done.is_set() and time.monotonic() < t_end:
+        # (the loop records its scheduling before its first tick, so two ticks imply it)
+        while self.loop.tick < 2 and not self._done.is_set() and time.monotonic() < t_end:
             time.sleep(0.002)
         # Serve requests only now: a client that connected earlier waits in the listen backlog
         # instead of reading a loop that has not ticked or having its command time out while

@@ -84,20 +84,14 @@ class ForceLimiter:
             try:
                 res = limit(request_N, self.out, self.force_limit_N, self.max_step_N)
             except (TypeError, ValueError):  # not four float64 values
-                return self._apply_plain(np.asarray(request_N, dtype=float).reshape(N))
+                return self._apply_plain(kernels.as_float4(request_N))
             if res is None:  # NaN or inf somewhere (or a float overflow)
                 return self._apply_array(request_N)
             self.request_peak_N, flags = res
-            if flags & 1:
-                self.saturated = True
-                self.saturated_ticks += 1
-            else:
-                self.saturated = False
-            if flags & 2:
-                self.slewed = True
-                self.slewed_ticks += 1
-            else:
-                self.slewed = False
+            self.saturated = sat = bool(flags & 1)
+            self.slewed = slew = bool(flags & 2)
+            self.saturated_ticks += sat
+            self.slewed_ticks += slew
             return self.out
         return self._apply_plain(request_N)
 

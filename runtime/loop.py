@@ -198,6 +198,14 @@ class ControlLoop:
         except Exception as exc:  # nothing more can be done from here; say it
             self._event("error", f"could not write zero forces: {exc}")
 
+    def _sanitised(self, accel: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """``accel`` into ``out`` with NaN and inf as 0 and the ignored channels at 0: what a
+        controller may read when a frame is not clean."""
+        np.copyto(out, accel)
+        np.nan_to_num(out, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        out[self.supervisor.ignored] = 0.0
+        return out
+
     def _tick(self) -> None:
         clock, sup, lim = self.clock, self.supervisor, self.limiter
         deadline = self._deadline
@@ -220,10 +228,7 @@ class ControlLoop:
             y = frame.accel_m_per_s2
             self._last_y = y
         elif frame is not None and status != FRAME_STALE:
-            np.copyto(y, frame.accel_m_per_s2)
-            np.nan_to_num(y, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-            y[sup.ignored] = 0.0
-            self._last_y = y
+            self._last_y = y = self._sanitised(frame.accel_m_per_s2, y)
         else:
             y = self._last_y
         ex = self.excitation
@@ -365,8 +370,7 @@ class ControlLoop:
             # Bumpless: the new controller starts from the force the actuators hold now and the
             # latest readings (sanitised: _last_y may be the driver's frame array, already
             # holding this tick's reading of a channel that just failed).
-            accel = np.nan_to_num(self._last_y.copy(), nan=0.0, posinf=0.0, neginf=0.0)
-            accel[self.supervisor.ignored] = 0.0
+            accel = self._sanitised(self._last_y, np.empty(N))
             ctrl.reset()
             ctrl.initialize(self._share.copy(), accel)
         self.ctrl = ctrl

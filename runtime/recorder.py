@@ -50,13 +50,13 @@ class _SegmentWriter:
     """The writer side: drains the ring into segment files (in a thread or a child process)."""
 
     def __init__(self, ring: np.ndarray, ctrl: np.ndarray, columns: list[str], rate_hz: float, directory: Path,
-                 prefix: str, rotate_bytes: int, on_file=None) -> None:
+                 prefix: str, rotate_bytes: int, on_file) -> None:
         self.ring, self.ctrl = ring, ctrl
         self.capacity = ring.shape[0]
         self.columns, self.rate_hz = columns, rate_hz
         self.directory, self.prefix, self.rotate_bytes = directory, prefix, rotate_bytes
         self.markers: collections.deque[tuple[int, dict]] = collections.deque()
-        self.on_file = on_file or (lambda path: None)
+        self.on_file = on_file
         self.writer: RecordingWriter | None = None
         self.segment = -1
         self.seg_tick0 = 0
@@ -211,7 +211,6 @@ class Recorder:
             fd, self._ring_path = tempfile.mkstemp(prefix="avis-ring-", dir=shm_dir)
             os.close(fd)
             mm = np.memmap(self._ring_path, dtype=np.float64, mode="w+", shape=(shape[0] * shape[1] + 8,))
-            self._mm = mm
             # Plain ndarray views of the map: np.memmap's Python-level __getitem__ costs ~0.3 us
             # on every push (the views keep the map alive through their base).
             self._ring = mm[:shape[0] * shape[1]].reshape(shape).view(np.ndarray)
@@ -239,7 +238,8 @@ class Recorder:
         self._ifault = len(self.columns) - 2
         # The compiled row copy (avis.kernels): one call instead of seven slice assignments.
         self._kern = None if kernels.compiled is None else kernels.compiled.rec_new(
-            self._ring, len(self.columns), 1, 5, 9 if has_base else -1, self._ie.start, self._ifault)
+            self._ring, len(self.columns), self._iu.start, self._iy.start, -1 if self._ib is None else self._ib.start,
+            self._ie.start, self._ifault)
         self._kern_row = None if kernels.compiled is None else kernels.compiled.rec_row
         if writer == "process":
             ctx = multiprocessing.get_context("spawn")  # never fork a threaded daemon
@@ -334,27 +334,27 @@ class Recorder:
                             f"before this segment)".strip()
             self._post_marker(head, meta)
             self._dropping = 0
+        slot = head % self.capacity
+        copied = False
         if self._kern is not None:
             try:
-                self._kern_row(self._kern, head % self.capacity, tick, u, y, b, e, fault, seq)
+                self._kern_row(self._kern, slot, tick, u, y, b, e, fault, seq)
+                copied = True
             except (TypeError, ValueError):  # not float64 arrays of four: numpy converts below
                 pass
-            else:
-                self._head = head + 1
-                self._ctrl[_HEAD] = head + 1  # published after the row is complete
-                return
-        row = self._ring[head % self.capacity]
-        row[0] = tick
-        row[self._iu] = u
-        row[self._iy] = y
-        if self._ib is not None:
-            if b is None:
-                row[self._ib] = 0.0
-            else:
-                row[self._ib] = b
-        row[self._ie] = e
-        row[self._ifault] = fault
-        row[self._ifault + 1] = seq
+        if not copied:
+            row = self._ring[slot]
+            row[0] = tick
+            row[self._iu] = u
+            row[self._iy] = y
+            if self._ib is not None:
+                if b is None:
+                    row[self._ib] = 0.0
+                else:
+                    row[self._ib] = b
+            row[self._ie] = e
+            row[self._ifault] = fault
+            row[self._ifault + 1] = seq
         self._head = head + 1
         self._ctrl[_HEAD] = head + 1  # published after the row is complete
 

@@ -83,7 +83,5 @@ class LoopStats:
         per = self._period[:n].copy() * 1e6
         p50, p99 = np.percentile(late, [50, 99])
         e50, e99 = np.percentile(ex, [50, 99])
-        out.update(lateness_p50_us=float(p50), lateness_p99_us=float(p99), lateness_window_max_us=float(late.max()),
-                   exec_p50_us=float(e50), exec_p99_us=float(e99),
-                   period_mean_us=float(per.mean()), period_std_us=float(per.std()))
+        out.update(zip(self.WINDOW_KEYS, map(float, (p50, p99, late.max(), e50, e99, per.mean(), per.std()))))
         return out

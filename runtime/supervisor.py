@@ -91,16 +91,13 @@ class Supervisor:
         self.bad = np.zeros(N, dtype=bool)  # channels found unusable by the last check
         # The per-frame checks work on plain Python floats (a.tolist() once): on four values
         # each numpy call costs ~0.5-1 us of overhead, a float comparison ~30 ns.
-        self._prev: list[float] = [0.0] * N
-        self._repeats: list[int] = [0] * N
-        self._any_repeats = False
+        self._prev: list[float] = [0.0] * N  # (the repeat counters are set by reset())
         self.configure(settings)
         self.reset()
 
     def set_geometry(self, actuator_points: np.ndarray) -> None:
         """Sensor positions changed (payload swap with another geometry)."""
-        self._w = twist_residual_vector(actuator_points)
-        self._wl = tuple(float(v) for v in self._w)  # the same, as floats for the hot path
+        self._wl = tuple(twist_residual_vector(actuator_points).tolist())  # floats for the hot path
 
     def configure(self, settings: SupervisorSettings) -> None:
         """New settings (payload swap); detector state is kept."""
@@ -253,7 +250,7 @@ class Supervisor:
         if abs(v) > self._range:
             return "sensor_range", (f"sensor {ch + 1} reads {v:.4g} m/s^2, beyond {self._range:.4g} "
                                     f"({self.settings.range_fraction:g} of its range)")
-        return "sensor_frozen", f"sensor {ch + 1} repeated {v!r} for {int(self._repeats[ch]) + 1} readings"
+        return "sensor_frozen", f"sensor {ch + 1} repeated {v!r} for {self._repeats[ch] + 1} readings"
 
     def hold_off(self) -> None:
         """Something changed on purpose (mode, payload, excitation): the force may rise quickly

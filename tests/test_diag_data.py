@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from avis.tools.diag_data import DiagnosisInputError, find_levels, leakage_kernel, segments_from_meta
+from avis.tools.diag_data import DiagnosisInputError, find_levels, segments_from_meta
+from avis.tools.frf import leakage_kernel
 
 
 def _steps(levels, seconds, fs=200.0, seed=0):
@@ -63,7 +64,7 @@ def test_levels_key_is_parsed_or_rejected_by_name(spec):
 
 
 def test_leakage_kernel_is_a_symmetric_normalised_window():
-    nu, c = leakage_kernel(2000, 6, 2.5)
+    nu, c = leakage_kernel(2000, 2000.0, "hann", 6, 2.5)
     assert c.sum() == pytest.approx(1.0)
     assert np.allclose(c, c[::-1])
     assert nu[np.argmax(c)] == 0.0

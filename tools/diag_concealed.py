@@ -28,6 +28,7 @@ import numpy as np
 
 from avis.jsonable import to_jsonable
 
+from .diag_effects import EFFECTS
 from .recording import write_recording, standard_columns
 
 #: Force levels [N rms per actuator] and their durations [s].
@@ -49,9 +50,7 @@ CONCEALED: dict[str, dict[str, Any]] = {
     "coulomb_friction": {"force_N": 0.01},
 }
 #: Main parameter of each effect as the sim names it (for the scoring).
-MAIN = {"com_offset": "x_m", "plate_flex": "frequency_hz", "sensor_gain": "gain", "actuator_gain": "gain",
-        "actuator_lag": "corner_hz", "time_delay": "delay_s", "sensor_highpass": "corner_hz",
-        "cubic_stiffness": "k3_N_per_m3", "coulomb_friction": "force_N"}
+MAIN = {n: EFFECTS[n].main for n in CONCEALED}
 CASES = ("clean", "mass") + tuple(CONCEALED)
 
 

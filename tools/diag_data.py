@@ -154,19 +154,8 @@ def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray) -> list[Seg
     return segs
 
 
-def _smooth_lines(S: np.ndarray, half_width: int) -> np.ndarray:
-    """Moving average of spectral matrices along frequency (axis 0), keeps them Hermitian PSD."""
-    if half_width <= 0:
-        return S
-    k = np.ones(2 * half_width + 1) / (2 * half_width + 1)
-    pad = np.concatenate([S[half_width:0:-1], S, S[-2:-half_width - 2:-1]], axis=0)
-    out = np.apply_along_axis(lambda v: np.convolve(v, k, mode="valid"), 0, pad.real) \
-        + 1j * np.apply_along_axis(lambda v: np.convolve(v, k, mode="valid"), 0, pad.imag)
-    return out
-
-
-def _half_spectra(u: np.ndarray, y: np.ndarray, fs: float, nperseg: int, band: tuple[float, float],
-                  smooth: int) -> tuple[np.ndarray, ...]:
+def _half_spectra(u: np.ndarray, y: np.ndarray, fs: float, nperseg: int,
+                  band: tuple[float, float]) -> tuple[np.ndarray, ...]:
     est = estimate_frf(u, y, fs, nperseg=nperseg, band_hz=band)
     noverlap = nperseg // 2
     f, Gzu = cross_spectral_matrix(u, np.hstack([u, y]), fs, nperseg, noverlap)
@@ -177,7 +166,6 @@ def _half_spectra(u: np.ndarray, y: np.ndarray, fs: float, nperseg: int, band: t
     # Output noise cross-spectral matrix: what the inputs do not explain (the H1 residual).
     Gnn = Gyy - np.einsum("fij,fkj->fik", Gyu, H.conj())
     Gnn = 0.5 * (Gnn + np.conj(np.swapaxes(Gnn, 1, 2)))
-    Gnn = _smooth_lines(Gnn, smooth)
     ridge = 1e-9 * np.real(np.einsum("fii->f", Gnn))[:, None, None] * np.eye(4)
     Lnn = np.linalg.cholesky(Gnn + ridge)
     Luu = np.linalg.cholesky(0.5 * (Guu + np.conj(np.swapaxes(Guu, 1, 2))))
@@ -220,7 +208,7 @@ def level_stats(u: np.ndarray, y: np.ndarray, b: np.ndarray | None, fs: float, s
 
 
 def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
-            band_hz: tuple[float, float] | None = None, smooth_lines: int = 0) -> FrfData:
+            band_hz: tuple[float, float] | None = None) -> FrfData:
     """FRFs per level and half, noise, and level statistics of a recording.
 
     Raises
@@ -261,7 +249,7 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
         per = []
         for a, b in ((seg.start, mid), (mid, seg.stop)):
             try:
-                per.append(_half_spectra(u[a:b], y[a:b], fs, nper, band, smooth_lines))
+                per.append(_half_spectra(u[a:b], y[a:b], fs, nper, band))
             except (ValueError, np.linalg.LinAlgError) as exc:
                 raise DiagnosisInputError(f"{rec.path}: cannot estimate FRFs in {a / fs:.1f}-{b / fs:.1f} s: {exc}") from None
         freqs = per[0][0]
@@ -275,21 +263,3 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
     return FrfData(freqs_hz=freqs, H=np.array(H), A=np.array(A), B=np.array(B), noise=np.array(N), Suu=np.array(U),
                    H_level=np.array(Hl), H_level_std=np.array(Hs), n_averages=float(n_avg), segments=tuple(segs),
                    levels=levels, sample_rate_hz=fs, nperseg=nper, adc=adc)
-
-
-def leakage_kernel(nperseg: int, oversample: int = 8, half_width_bins: float = 3.0,
-                   window: str = "hann") -> tuple[np.ndarray, np.ndarray]:
-    """Offsets [bins] and weights of the Welch estimator's spectral window |W(nu)|^2.
-
-    With uncorrelated white-ish inputs the expected H1 at a line is the true FRF averaged over
-    the window's power spectrum around it, E[H1(f_k)] = sum_m c_m H(f_k + nu_m df). At the
-    lightly damped rigid-body modes (half-power bandwidth about 0.7 Hz) this leakage bias is
-    several per cent at 1 Hz lines; the fit compares the model through the same kernel instead
-    of paying for finer lines with fewer averages.
-    """
-    w = scipy.signal.get_window(window, nperseg)
-    nu = np.arange(-half_width_bins * oversample, half_width_bins * oversample + 1) / oversample
-    n = np.arange(nperseg)
-    W = np.exp(-2j * np.pi * np.outer(nu, n) / nperseg) @ w
-    c = np.abs(W) ** 2
-    return nu, c / c.sum()

@@ -120,8 +120,6 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "resonances more damped at low excitation level (dry friction)"),
 )}
 
-EFFECT_NAMES: tuple[str, ...] = tuple(EFFECTS)
-
 
 @dataclass(frozen=True)
 class EffectInstance:
@@ -130,10 +128,6 @@ class EffectInstance:
     name: str
     channel: int | None
     values: Mapping[str, float]
-
-    @property
-    def label(self) -> str:
-        return self.name if self.channel is None else f"{self.name}[{self.channel}]"
 
 
 @dataclass(frozen=True)

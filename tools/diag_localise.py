@@ -50,9 +50,6 @@ class Localisation:
     level_ratio: np.ndarray
     bands_hz: list[tuple[float, float]]
 
-    def total_ratio(self) -> float:
-        return float(np.mean(self.combination_lines))
-
 
 def combination_matrix(table) -> np.ndarray:
     """Rows heave, pitch, roll (rigid fit) and the unit twist vector, shape (4, 4)."""

@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .diag_effects import EFFECTS  # noqa: E402
-from .diag_localise import COMBINATIONS, combination_matrix, localise  # noqa: E402
+from .diag_localise import COMBINATIONS, localise  # noqa: E402
 
 COLOURS = {"measured": "0.15", "nominal": "tab:red", "updated": "tab:orange", "final": "tab:blue"}
 
@@ -48,8 +48,7 @@ def plot_frf_fit(diag, path: Path) -> Path:
     lev = d.n_levels - 1  # the highest level: best signal to noise
     models = {"nominal": diag.nominal_H, "updated": prob.model(diag.updated.base, diag.updated.effects),
               "final": prob.model(diag.final.base, diag.final.effects)}
-    R = combination_matrix(prob.table)
-    w = R[3]
+    w = prob.geometry.w  # the twist row of diag_localise.combination_matrix
 
     def pick(H: np.ndarray, k: int) -> np.ndarray:
         Hl = H[min(lev, H.shape[0] - 1)] if H.ndim == 4 else H

@@ -28,8 +28,10 @@ import scipy.optimize
 
 from avis.plant import TableParameters
 
-from .diag_data import FrfData, leakage_kernel
-from .diag_effects import EFFECTS, BASE_KEYS, EffectInstance, Geometry, base_values, frf
+from .diag_data import FrfData
+from .diag_effects import EFFECTS, EffectInstance, Geometry, base_values, frf
+from .frf import leakage_kernel
+from .updating import HANN_ENBW_LINES
 
 BASE_SET = ("k", "ka", "Da")
 MASS_SET = ("m", "Jxx", "Jyy")
@@ -39,17 +41,17 @@ KERNEL_BELOW_HZ = 45.0
 BASE_SCALE = 0.01
 
 
+def param_prefix(name: str, channel: int | None) -> str:
+    """Prefix of an effect's variable names (and Fit.std keys): ``name[ch].`` or ``name.``."""
+    return f"{name}[{channel}]." if channel else f"{name}."
+
+
 @dataclass(frozen=True)
 class Candidate:
     """Free layer-1 parameters plus effects (name, channel)."""
 
     base: tuple[str, ...]
     effects: tuple[tuple[str, int | None], ...] = ()
-
-    @property
-    def label(self) -> str:
-        parts = [n if c is None else f"{n}[{c}]" for n, c in self.effects]
-        return " + ".join(parts) if parts else "parameters only (" + ", ".join(self.base) + ")"
 
     @property
     def n_params(self) -> int:
@@ -78,8 +80,6 @@ class Fit:
     heldout_chi2 : float
         Sum over the two folds of chi^2 on the half not used for that fold's fit (nan if the
         candidate was only fitted on all data).
-    n_obs : int
-        Real residuals in chi2.
     """
 
     candidate: Candidate
@@ -89,7 +89,6 @@ class Fit:
     std: dict[str, float] = field(default_factory=dict)
     chi2: float = float("nan")
     heldout_chi2: float = float("nan")
-    n_obs: int = 0
     fold_x: list[np.ndarray] = field(default_factory=list)
 
     def score(self, penalty_per_param: float) -> float:
@@ -107,7 +106,7 @@ class Problem:
         self.nominal = base_values(table)
         self.f = data.freqs_hz
         self.df = float(self.f[1] - self.f[0])
-        nu, c = leakage_kernel(data.nperseg, kernel_oversample, 2.5)
+        nu, c = leakage_kernel(data.nperseg, data.sample_rate_hz, "hann", kernel_oversample, 2.5)  # offsets [Hz]
         self.k_nu, self.k_c = nu, c
         self.low = np.flatnonzero(self.f < KERNEL_BELOW_HZ)
         # Whitened measured FRFs, A H B, computed once (shape (L, 2, nf, 4, 4)).
@@ -137,7 +136,7 @@ class Problem:
         """Expected H1 of a model at the lines, leakage included, shape (L or 1, nf, 4, 4)."""
         self.evaluations += 1
         kl = self._kernel_lines(effects)
-        fk = (self.f[kl][:, None] + self.k_nu[None, :] * self.df).ravel()
+        fk = (self.f[kl][:, None] + self.k_nu[None, :]).ravel()
         grid = np.concatenate([self.f, fk])
         H = frf(self.table, base, effects, grid, self.data.levels, self.geometry, self.data.sample_rate_hz,
                 self.data.adc)
@@ -219,7 +218,7 @@ class Problem:
             names.append(k); sc.append(BASE_SCALE); lo.append(-1.0); hi.append(1.0)  # log ratio
         for n, ch in cand.effects:
             for ps in EFFECTS[n].params:
-                names.append(f"{n}[{ch}].{ps.key}" if ch else f"{n}.{ps.key}")
+                names.append(param_prefix(n, ch) + ps.key)
                 sc.append(ps.scale); lo.append(ps.lower); hi.append(ps.upper)
         return names, np.array(sc), np.array(lo), np.array(hi)
 
@@ -277,7 +276,7 @@ class Problem:
         if full:
             start = np.mean(fit.fold_x, axis=0) if fit.fold_x else v0
             v, chi2, J = self.fit(cand, start, base0, (0, 1))
-            fit.x, fit.chi2, fit.n_obs = v, chi2, J.shape[0]
+            fit.x, fit.chi2 = v, chi2
             fit.base, fit.effects = self.unpack(cand, v, base0)
             fit.std = self._std(cand, v, J, chi2, base0)
         return fit
@@ -288,7 +287,7 @@ class Problem:
         dof = max(J.shape[0] - J.shape[1], 1)
         s2 = max(chi2 / dof, 1.0)
         try:
-            cov = np.linalg.pinv(Js.T @ Js) * np.outer(sc, sc) * s2 * 1.5  # 1.5: Hann line correlation
+            cov = np.linalg.pinv(Js.T @ Js) * np.outer(sc, sc) * s2 * HANN_ENBW_LINES  # Hann line correlation
         except np.linalg.LinAlgError:
             cov = np.full((len(names), len(names)), np.nan)
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -298,7 +297,7 @@ class Problem:
             out[k] = float(base0[k] * math.exp(v[i]) * sd[i]); i += 1
         for n, ch in cand.effects:
             for ps in EFFECTS[n].params:
-                out[f"{n}[{ch}].{ps.key}" if ch else f"{n}.{ps.key}"] = float(sd[i]); i += 1
+                out[param_prefix(n, ch) + ps.key] = float(sd[i]); i += 1
         return out
 
     def start_vector(self, cand: Candidate, prior: Fit | None, inits: dict[tuple[str, int | None], dict[str, float]]) -> np.ndarray:
@@ -314,7 +313,7 @@ class Problem:
         for n, ch in cand.effects:
             init = inits.get((n, ch), {})
             for ps in EFFECTS[n].params:
-                key = f"{n}[{ch}].{ps.key}" if ch else f"{n}.{ps.key}"
+                key = param_prefix(n, ch) + ps.key
                 val = prior_vals.get(key, init.get(ps.key, ps.null))
                 if val <= ps.lower:
                     val = ps.lower + 0.5 * ps.scale  # strictly inside the bounds for the solver

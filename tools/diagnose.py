@@ -29,10 +29,10 @@ import numpy as np
 
 from avis.plant import TableParameters
 
-from .diag_data import DiagnosisInputError, FrfData, prepare
+from .diag_data import DiagnosisInputError, prepare
 from .diag_effects import BASE_KEYS, EFFECTS, report_parameters
-from .diag_localise import Localisation, localise, mismatch_table, strongest_pairs
-from .diag_select import BASE_SET, MASS_SET, Candidate, Fit, Problem, all_single_effects
+from .diag_localise import COMBINATIONS, Localisation, localise, mismatch_table, strongest_pairs
+from .diag_select import BASE_SET, MASS_SET, Candidate, Fit, Problem, all_single_effects, param_prefix
 from .recording import Recording, RecordingError, read_recording
 
 FORMAT = "avis-diagnosis/1"
@@ -215,7 +215,6 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
             cand = current.candidate.with_effect(name, ch)
             v0 = prob.start_vector(cand, current, {(name, ch): init})
             f = prob.fit_candidate(cand, v0, nominal, heldout=True, full=False)
-            f.x0 = v0  # type: ignore[attr-defined]
             fits.append((f, {"score_test": red}))
         bar.step(f"fits, round {round_ + 1}")
         if not fits:
@@ -310,7 +309,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
 
 def _effect_std(fit: Fit, index: int) -> dict[str, float]:
     name, ch = fit.candidate.effects[index]
-    prefix = f"{name}[{ch}]." if ch else f"{name}."
+    prefix = param_prefix(name, ch)
     return {k[len(prefix):]: v for k, v in fit.std.items() if k.startswith(prefix)}
 
 
@@ -322,8 +321,6 @@ def _evidence(prob: Problem, fnd: dict, before: Fit, after: Fit) -> str:
     counts = np.array([np.count_nonzero((f >= lo) & (f < hi)) for lo, hi in lb.bands_hz])
     gain = (lb.combination_band - la.combination_band) * counts[None, :]  # chi^2 explained per cell
     c, b = np.unravel_index(np.argmax(gain), gain.shape)
-    from .diag_localise import COMBINATIONS
-
     lo, hi = max(lb.bands_hz[b][0], f[0]), min(lb.bands_hz[b][1], f[-1])
     spec = EFFECTS[fnd["effect"]]
     lev = ""

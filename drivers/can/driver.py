@@ -22,7 +22,6 @@ emulator answers each command set with one sample and would otherwise wait forev
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -31,7 +30,7 @@ import can
 import numpy as np
 
 from ..base import (
-    N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault,
+    N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, LinkFault,
     SensorFrame,
 )
 from ..link import LinkDriver, LinkStats, check_link_settings
@@ -226,12 +225,7 @@ class CanDriver(LinkDriver):
 
     # data ----------------------------------------------------------------------------------
     def _write(self, command: ActuatorCommand) -> None:
-        force = command.force_N
-        enable = bool(command.enable)
-        # One sum finds NaN and inf (inf - inf is NaN too), cheaper than isfinite + all.
-        if not math.isfinite(force[0] + force[1] + force[2] + force[3]):
-            # Never put a non-finite number on the bus: zero and disable instead.
-            force, enable = np.zeros(N_CHANNELS), False
+        force, enable = self._safe_command(command)
         if self._heartbeat_due(self._tick):
             self._send_heartbeat(enable=enable, resync=False)
         self._send_commands(force, enable)

@@ -16,7 +16,6 @@ after a reconnect, and when ``read()`` comes without a ``write()`` since the pre
 """
 from __future__ import annotations
 
-import math
 import select
 import time
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import serial
 
-from ..base import N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault, SensorFrame
+from ..base import N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, LinkFault, SensorFrame
 from ..link import LinkDriver, LinkStats, check_link_settings
 from ..options import settings_from_options
 from . import protocol as p
@@ -161,9 +160,7 @@ class SerialDriver(LinkDriver):
 
     # data ----------------------------------------------------------------------------------
     def _write(self, command: ActuatorCommand) -> None:
-        force, enable = command.force_N, bool(command.enable)
-        if not math.isfinite(force[0] + force[1] + force[2] + force[3]):  # NaN or inf anywhere
-            force, enable = np.zeros(N_CHANNELS), False
+        force, enable = self._safe_command(command)
         if self._heartbeat_due(self._tick):
             self._heartbeat(enable=enable, resync=False)
         self._send(p.encode_command(self._tx_seq, force, enable), "COMMAND")

@@ -150,4 +150,4 @@ class SimDriver(Driver):
             self._force[:] = 0.0
             raise DriverOperationError(f"sim: non-finite force command {command.force_N!r} (seq {command.seq}); "
                                        "forces set to zero")
-        self._force[:] = command.force_N
+        self._force[:] = f

@@ -36,7 +36,7 @@ import numpy as np
 from avis import kernels
 
 from .floor import FloorGenerator
-from .model import IN_A, IN_F, IN_G, N, AugmentedModel, build_model, discretize
+from .model import IN_A, IN_F, IN_G, AugmentedModel, build_model, discretize
 from .settings import SimSettings
 
 BLOCK = 4096  # samples of floor and noise generated at once
@@ -154,7 +154,6 @@ class SimulatedPlant:
         self._ring = np.zeros((K + 2, 4))  # commanded (saturated) forces, newest at index n % (K+2)
         self._o8_nl = np.zeros(8)  # readings of the nonlinear path (and at reset)
         self._o8 = self._o8_nl
-        self._raw = np.zeros(8)
         self._tmp = np.zeros(8)
         self._reading = np.zeros(8)
         #: Latest readings [m/s^2]: plate accelerations y1..y4 and floor accelerations b1..b4.
@@ -258,7 +257,10 @@ class SimulatedPlant:
             self.stick_velocity_m_per_s = vs if vs is not None else max(
                 1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
         self._g0_norm = g0_norm
-        self._C_act = C_act
+        # Constants of the friction law per sub-step: v_s^2 and the stiffness above which a
+        # channel counts as stuck (implicit force).
+        self._vs2 = None if self.stick_velocity_m_per_s is None else self.stick_velocity_m_per_s ** 2
+        self._stiff_limit = STIFF_ABOVE / g0_norm if g0_norm > 0 else math.inf
         self._sig = np.zeros(len(chans))
         self._r = np.zeros(len(chans))
         self._eye_q = np.eye(nq).ravel()
@@ -268,10 +270,10 @@ class SimulatedPlant:
         self._last_w: list[float] = [0.0] * len(chans)
         self._s8 = np.zeros(8)
 
-    def _forces(self, sig: np.ndarray) -> tuple[list[float], list[float], float]:
-        """Nonlinear point forces on the plate, their derivatives w.r.t. the signals and the
-        largest |derivative| (plain Python on m <= 8 values beats numpy's call overhead)."""
-        vals = sig.tolist()
+    def _forces(self, vals: list[float]) -> tuple[list[float], list[float], float]:
+        """Nonlinear point forces on the plate at the signals ``vals``, their derivatives w.r.t.
+        the signals and the largest |derivative| (plain Python on m <= 8 values beats numpy's
+        call overhead)."""
         w: list[float] = []
         dw: list[float] = []
         k3 = self._k3
@@ -279,7 +281,7 @@ class SimulatedPlant:
             w.append(-k3 * d * d * d)  # spring force -(k d + k3 d^3): the k3 part
             dw.append(-3.0 * k3 * d * d)
         if len(vals) > self._n_cubic:
-            fc, vs2 = self._fc, self.stick_velocity_m_per_s ** 2  # type: ignore[operator]
+            fc, vs2 = self._fc, self._vs2
             for v in vals[self._n_cubic:]:
                 r2 = v * v + vs2
                 r = math.sqrt(r2)
@@ -298,13 +300,12 @@ class SimulatedPlant:
         average there would chatter.
         """
         out: list[float] = []
-        k3, nc, g0 = self._k3, self._n_cubic, self._g0_norm
+        k3, nc = self._k3, self._n_cubic
         for c in range(nc):
             d0, d1 = s0[c], s1[c]
             out.append(-k3 * (d0 * d0 * d0 + d0 * d0 * d1 + d0 * d1 * d1 + d1 * d1 * d1) / 4.0)
         if len(s0) > nc:
-            fc, vs2 = self._fc, self.stick_velocity_m_per_s ** 2  # type: ignore[operator]
-            limit = STIFF_ABOVE / g0 if g0 > 0 else math.inf
+            fc, vs2, limit = self._fc, self._vs2, self._stiff_limit
             for c in range(nc, len(s0)):
                 v0, v1 = s0[c], s1[c]
                 r0, r1 = math.sqrt(v0 * v0 + vs2), math.sqrt(v1 * v1 + vs2)
@@ -343,10 +344,11 @@ class SimulatedPlant:
         self._measure(0)
 
     def _refill(self) -> None:
-        self._fl = np.ascontiguousarray(self._floor.block(BLOCK), dtype=float)
-        self._nz = self._noise_rng.standard_normal((BLOCK, 8)) * self.noise_m_per_s2_rms
-        if self._kern is not None:
-            kernels.compiled.plant_blocks(self._kern, self._fl, self._nz)  # type: ignore[union-attr]
+        fl = np.ascontiguousarray(self._floor.block(BLOCK), dtype=float)
+        nz = self._noise_rng.standard_normal((BLOCK, 8)) * self.noise_m_per_s2_rms
+        if self._kern is not None:  # bound first: a refusal leaves Python and C on the old blocks
+            kernels.compiled.plant_blocks(self._kern, fl, nz)  # type: ignore[union-attr]
+        self._fl, self._nz = fl, nz
 
     @property
     def t_s(self) -> float:
@@ -379,19 +381,26 @@ class SimulatedPlant:
         if max(vals) < r and min(vals) > -r and math.isfinite(sum(vals)):
             self.in_range.fill(True)  # always: a driver may have marked a channel invalid in between
         else:
-            self._measure_array(i)
+            self._clip_and_flag()  # the readings above are computed already
 
     def _measure_array(self, i: int) -> None:
-        raw, tmp, r = self._raw, self._tmp, self.range_m_per_s2
+        """:meth:`_measure` with ufuncs throughout (the reference of its fast path)."""
+        raw = self._reading
         np.add(self._o8, self._nz[i], out=raw)
         if self._quantize:
             # ADC: round to the step 2 range / 2^bits (full scale is clipped below).
-            np.multiply(raw, self._qinv, out=tmp)
-            np.rint(tmp, out=tmp)
-            np.multiply(tmp, self.adc_step_m_per_s2, out=raw)
-        np.minimum(raw, r, out=tmp)
-        np.maximum(tmp, -r, out=self._reading)
-        np.abs(self._reading, out=tmp)
+            np.multiply(raw, self._qinv, out=raw)
+            np.rint(raw, out=raw)
+            np.multiply(raw, self.adc_step_m_per_s2, out=raw)
+        self._clip_and_flag()
+
+    def _clip_and_flag(self) -> None:
+        """The rare path of a reading: clip the noisy, rounded readings to the ADC range and flag
+        the channels inside it (NaN stays NaN and is flagged out of range)."""
+        reading, tmp, r = self._reading, self._tmp, self.range_m_per_s2
+        np.minimum(reading, r, out=tmp)
+        np.maximum(tmp, -r, out=reading)
+        np.abs(reading, out=tmp)
         np.less(tmp, r, out=self.in_range)
 
     @property
@@ -414,20 +423,30 @@ class SimulatedPlant:
             self._refill()
             i = 0
         kern = self._kern
-        if kern is not None:  # the same step as the linear branch below, compiled
+        if kern is not None:  # the linear branch below, compiled: saturation, step, readings
             try:
                 ok = self._kern_step(kern, self._cur, i, force_N)
             except (TypeError, ValueError):  # not four float64 values: as np.asarray would take them
-                ok = self._kern_step(kern, self._cur, i, np.ascontiguousarray(force_N, dtype=float).reshape(4))
-            self._cur = nxt = 1 - self._cur
-            views = self._views[nxt]
-            self._v = views[0]
-            self._o8 = views[6]
+                ok = self._kern_step(kern, self._cur, i, kernels.as_float4(force_N))
+            self._swap()
             if not ok:
-                self._measure_array(i)
-            self._i = i + 1
-            self.n += 1
-            return self.accel_m_per_s2, self.base_accel_m_per_s2
+                self._clip_and_flag()
+        else:
+            self._step_python(force_N, i)
+        self._i = i + 1
+        self.n += 1
+        return self.accel_m_per_s2, self.base_accel_m_per_s2
+
+    def _swap(self) -> tuple:
+        """The other buffer becomes the current one (the step wrote its result there)."""
+        self._cur = nxt = 1 - self._cur
+        views = self._views[nxt]
+        self._v, self._o8 = views[0], views[6]
+        return views
+
+    def _step_python(self, force_N: np.ndarray, i: int) -> None:
+        """:meth:`step` without the kernel: every plant (delays, nonlinear effects) and the
+        reference of the compiled linear step."""
         ring, K2, n = self._ring, self._K2, self.n
         buf, old, new, a0, a1, _, _ = self._views[self._cur]
         sat = self.saturation_N
@@ -451,15 +470,8 @@ class SimulatedPlant:
             self._step_nonlinear()
             a0[:] = a1
         else:
-            self._cur = nxt = 1 - self._cur
-            views = self._views[nxt]
-            self._W2_dot(buf, out=views[5])  # the bound method skips np.dot's dispatch (~0.1 us)
-            self._v = views[0]
-            self._o8 = views[6]
+            self._W2_dot(buf, out=self._swap()[5])  # the bound method skips np.dot's dispatch (~0.1 us)
         self._measure(i)
-        self._i = i + 1
-        self.n = n + 1
-        return self.accel_m_per_s2, self.base_accel_m_per_s2
 
     def _step_nonlinear(self) -> None:
         """One sample of the nonlinear plant, ``substeps`` predictor-corrector sub-steps.
@@ -473,7 +485,8 @@ class SimulatedPlant:
         v, n, m = self._v, self._n_x, self._m_nl
         sig, r, M1, M2, Tt, eye = self._sig, self._r, self._M1, self._M2, self._Tt, self._eye_q
         for LL, PU, U, O, PG in self._subs:
-            w0, dw0, dmax = self._forces(sig)
+            s0 = sig.tolist()
+            w0, dw0, dmax = self._forces(s0)
             np.dot(LL, v, out=M1)  # [x_lin; s_lin]: the linear step, nonlinear forces off
             if dmax * self._g0_norm < EXPLICIT_BELOW:
                 w_pred = w0
@@ -488,7 +501,7 @@ class SimulatedPlant:
                 w_pred = (r + dw * (U @ g)).tolist()
                 np.dot(PU, g, out=M2)
             M2 += M1
-            w_avg = self._path_average(sig.tolist(), M2[n:].tolist(), w_pred)
+            w_avg = self._path_average(s0, M2[n:].tolist(), w_pred)
             M1 += np.dot(PG, w_avg)
             v[:n] = M1[:n]
             sig[:] = M1[n:]
