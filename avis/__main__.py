@@ -1,6 +1,6 @@
 """``python -m avis`` runs the ``avis`` command."""
 import sys
 
-from avis.cli import main
+from avis.cli.main import main
 
 sys.exit(main())

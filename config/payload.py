@@ -10,10 +10,10 @@ import yaml
 
 from avis.plant import SpringLaw, StaticState, TableParameters, static_state
 
-from .schema import ConfigError, Field, Section, validate
-from .schema_controllers import CONTROLLERS
-from .schema_plant import ACTUATORS, GEOMETRY, MASS, SENSORS, SPRINGS
-from .schema_runtime import RUNTIME, SIMULATION, SUPERVISOR
+from avis.config.schema import ConfigError, Field, Section, validate
+from avis.config.schema_controllers import CONTROLLERS
+from avis.config.schema_plant import ACTUATORS, GEOMETRY, MASS, SENSORS, SPRINGS
+from avis.config.schema_runtime import RUNTIME, SIMULATION, SUPERVISOR
 
 PAYLOAD_SCHEMA = Section(
     {

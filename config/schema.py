@@ -13,16 +13,15 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 import yaml
+from avis.errors import LocatedError
 
 
-class ConfigError(ValueError):
+class ConfigError(LocatedError):
     """A configuration file is not acceptable. The message names file, line and key."""
 
     def __init__(self, message: str, file: str = "<config>", line: int | None = None, key: str | None = None):
-        self.file, self.line, self.key, self.reason = file, line, key, message
-        where = file if line is None else f"{file}:{line}"
-        what = f" key '{key}':" if key else ""
-        super().__init__(f"{where}:{what} {message}")
+        self.key = key
+        super().__init__(message, file, line, item_label="key", item=key)
 
 
 @dataclass(frozen=True)

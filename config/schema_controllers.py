@@ -7,7 +7,7 @@ file need only state what differs. Checks that need the loop rate or several key
 """
 from __future__ import annotations
 
-from .schema import Field, Section
+from avis.config.schema import Field, Section
 
 
 def _opt(kind: str, doc: str, default: object, **bounds: object) -> Field:

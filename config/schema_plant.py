@@ -1,7 +1,7 @@
 """Schema of the physical sections of a payload file: geometry, mass, springs, actuators, sensors."""
 from __future__ import annotations
 
-from .schema import Field, Section
+from avis.config.schema import Field, Section
 
 GEOMETRY = Section(
     {

@@ -4,7 +4,7 @@ Owned by the runtime (avis.runtime) and the simulated plant driver; every key op
 """
 from __future__ import annotations
 
-from .schema import Field, Section
+from avis.config.schema import Field, Section
 
 RUNTIME = Section(
     {

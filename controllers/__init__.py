@@ -8,11 +8,11 @@ sampled loop (ZOH + one sample of delay) and realized as fused state-space step 
     ctrl = designs.make("lqg")          # DesignError if that design failed its checks
     force = ctrl.step(accel)            # preallocated ndarray(4) [N]
 """
-from .design import NAMES, Check, ControllerDesign, Designs, design_all, design_controllers
-from .sampled import (DiscretePlant, LoopAnalysis, LoopMargins, analyze_controller, analyze_loop, discrete_plant,
+from avis.controllers.design import NAMES, Check, ControllerDesign, Designs, design_all, design_controllers
+from avis.controllers.sampled import (DiscretePlant, LoopAnalysis, LoopMargins, analyze_controller, analyze_loop, discrete_plant,
                       zoh_plant)
-from .spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
-from .step import PassiveController, StepController
+from avis.controllers.spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
+from avis.controllers.step import PassiveController, StepController
 
 __all__ = [
     "NAMES", "Check", "ControllerDesign", "Designs", "design_all", "design_controllers",

@@ -16,11 +16,11 @@ import numpy as np
 from avis.jsonable import to_jsonable
 from avis.plant import TableParameters, db, transmissibility
 
-from .loop_shaping import LoopShapingDesign, design_loop_shaping
-from .sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
-from .spec import ControllerSpecs, DesignError, specs_from_config
-from .state_feedback import ObserverDesign, design_lqg, design_observer
-from .step import PassiveController, StepController
+from avis.controllers.loop_shaping import LoopShapingDesign, design_loop_shaping
+from avis.controllers.sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
+from avis.controllers.spec import ControllerSpecs, DesignError, specs_from_config
+from avis.controllers.state_feedback import ObserverDesign, design_lqg, design_observer
+from avis.controllers.step import PassiveController, StepController
 
 NAMES = ("loop_shaping", "observer", "lqg")
 

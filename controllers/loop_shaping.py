@@ -29,7 +29,7 @@ from scipy import signal
 
 from avis.plant import TableParameters, build_matrices
 
-from .spec import LoopShapingSpec
+from avis.controllers.spec import LoopShapingSpec
 
 
 @dataclass(frozen=True)

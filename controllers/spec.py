@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from avis.config.schema_controllers import CONTROLLERS
+from avis.errors import InputError
 
 
 def _default(section: str, key: str):
@@ -20,7 +21,7 @@ def _default(section: str, key: str):
     return CONTROLLERS.fields[section].fields[key].default  # type: ignore[union-attr]
 
 
-class DesignError(ValueError):
+class DesignError(InputError, ValueError):
     """A controller cannot be designed or failed its checks.
 
     Attributes

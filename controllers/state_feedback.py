@@ -35,8 +35,8 @@ from scipy import linalg
 
 from avis.plant import TableParameters, build_matrices, state_space
 
-from .sampled import discrete_plant
-from .spec import DesignError, LqgSpec, ObserverSpec
+from avis.controllers.sampled import discrete_plant
+from avis.controllers.spec import DesignError, LqgSpec, ObserverSpec
 
 
 @dataclass(frozen=True)

@@ -17,15 +17,16 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+from avis.errors import AvisError, InputError
 
 N_CHANNELS = 4
 
 
-class DriverError(Exception):
+class DriverError(AvisError):
     """Base of every driver error. Catching this catches them all."""
 
 
-class DriverInitializationError(DriverError):
+class DriverInitializationError(DriverError, InputError):
     """The driver cannot be configured or activated: port missing, bus not up, bad settings."""
 
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import (N_CHANNELS, ActuatorCommand, Driver, DriverInitializationError, DriverOperationError,
+from avis.drivers.base import (N_CHANNELS, ActuatorCommand, Driver, DriverInitializationError, DriverOperationError,
                    DriverTimeoutError, LinkFault, SensorFrame)
 
 

@@ -11,7 +11,7 @@ import dataclasses
 import typing
 from typing import Any, Mapping, TypeVar
 
-from .base import DriverInitializationError
+from avis.drivers.base import DriverInitializationError
 
 S = TypeVar("S")
 

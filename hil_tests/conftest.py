@@ -18,7 +18,7 @@ from avis.runtime.bundle import prepare_bundle
 from avis.runtime.clock import SimClock
 from avis.runtime.loop import ControlLoop
 from avis.runtime.recorder import Recorder
-from avis.runtime.server import ControlClient
+from avis.runtime.service.server import ControlClient
 from avis.runtime.settings import runtime_settings
 
 REPO = Path(__file__).resolve().parents[1]

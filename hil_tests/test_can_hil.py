@@ -1,6 +1,6 @@
 """Hardware in the loop over CAN: the daemon (``avis run --driver can``) as a subprocess, python-
 can's slcan interface on a pseudo-terminal, the emulated sensor node and amplifiers
-(``python -m avis.drivers.emulator_can``) with the simulated plant behind them.
+(``python -m avis.drivers.emulators.can``) with the simulated plant behind them.
 
 Shown from the recordings: the same isolation as the sim driver (within 1 dB at the mount
 resonance), and for each injected fault the supervisor's reaction: detected within a stated
@@ -28,7 +28,7 @@ from scipy.signal import csd, welch
 
 from avis.config import load_payload
 from avis.plant import db, transmissibility
-from avis.tools.recording import read_recording
+from avis.recording import read_recording
 
 pytestmark = pytest.mark.hil
 
@@ -73,7 +73,7 @@ class Hil:
         py = sys.executable
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         if bus != "sim":
-            cmd = [py, "-m", f"avis.drivers.emulator_{bus}", "--link", str(self.link), "--config", str(self.config),
+            cmd = [py, "-m", f"avis.drivers.emulators.{bus}", "--link", str(self.link), "--config", str(self.config),
                    "--seed", str(seed), "--events", str(self.events), "--watchdog-wall", str(watchdog_wall_s)]
             for f in faults:
                 cmd += ["--fault", f]

@@ -14,9 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from avis.runtime.protocol import ProtocolError, parse_request
+from avis.runtime.service.protocol import ProtocolError, parse_request
 from avis.runtime.recorder import join_session, read_session
-from avis.runtime.server import ControlClient
+from avis.runtime.service.server import ControlClient
 
 from conftest import CONFIG, DaemonProcess
 
@@ -226,7 +226,7 @@ def test_daemon_catches_a_failing_sensor_within_5_ticks_and_ramps_to_zero(daemon
 
 
 def test_payload_swap_over_the_socket_keeps_isolating_with_the_new_design(daemon_factory):
-    from avis.runtime.analysis import measure_transmissibility, select_segments
+    from avis.tools.identification.transmissibility import measure_transmissibility, select_segments
 
     d = daemon_factory()
     d.set_mode("loop_shaping")

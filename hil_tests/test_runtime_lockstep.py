@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from avis.config import load_payload
-from avis.runtime.analysis import isolation_at_resonance, measure_transmissibility, select_segments
+from avis.tools.identification.transmissibility import isolation_at_resonance, measure_transmissibility, select_segments
 from avis.runtime.bundle import default_designer, prepare_bundle
 from avis.runtime.recorder import join_session, read_session
 
@@ -146,7 +146,7 @@ def test_unstable_controller_is_caught_before_the_actuators_saturate_for_50_ms(t
 
 def test_excitation_on_top_of_the_controller_is_recorded_and_identifies_the_plant(tmp_path):
     from avis.plant import force_response
-    from avis.tools.frf import estimate_frf
+    from avis.tools.identification.frf import estimate_frf
 
     loop, _ = lockstep(tmp_path)
     loop.set_mode("loop_shaping")

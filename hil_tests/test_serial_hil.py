@@ -1,6 +1,6 @@
 """Hardware in the loop over the serial DAQ protocol: the daemon (``avis run --driver serial``)
 as a subprocess, pyserial on a pseudo-terminal, the emulated DAQ board
-(``python -m avis.drivers.emulator_serial``) with the simulated plant behind it.
+(``python -m avis.drivers.emulators.serial``) with the simulated plant behind it.
 
 Same claims as the CAN HIL tests (harness shared with hil_tests/test_can_hil.py): the isolation
 of the sim driver within 1 dB at the mount resonance, and for each injected fault detection

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .model import build_matrices
-from .parameters import TableParameters
-from .statespace import state_space
+from avis.plant.model import build_matrices
+from avis.plant.parameters import TableParameters
+from avis.plant.statespace import state_space
 
 MODE_NAMES = ("heave", "pitch_x", "roll_y")
 

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import actuator_points_m, interpolation_matrix, point_map, spring_points_m
-from .parameters import TableParameters
+from avis.plant.geometry import actuator_points_m, interpolation_matrix, point_map, spring_points_m
+from avis.plant.parameters import TableParameters
 
 
 @dataclass(frozen=True)

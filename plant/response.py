@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import build_matrices
-from .parameters import TableParameters
+from avis.plant.model import build_matrices
+from avis.plant.parameters import TableParameters
 
 
 def _dynamic_compliance(p: TableParameters, freqs_hz: np.ndarray) -> np.ndarray:

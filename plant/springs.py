@@ -11,8 +11,8 @@ from typing import Literal
 
 import numpy as np
 
-from .geometry import point_map, spring_points_m
-from .parameters import STANDARD_GRAVITY_M_PER_S2, TableParameters
+from avis.plant.geometry import point_map, spring_points_m
+from avis.plant.parameters import STANDARD_GRAVITY_M_PER_S2, TableParameters
 
 
 @dataclass(frozen=True)

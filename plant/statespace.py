@@ -13,8 +13,8 @@ from typing import Literal
 import control
 import numpy as np
 
-from .model import TableMatrices, build_matrices
-from .parameters import TableParameters
+from avis.plant.model import TableMatrices, build_matrices
+from avis.plant.parameters import TableParameters
 
 #: Output sets the model provides. ``actuator_accel`` are the collocated sensors of the runtime
 #: (section 6.2.2); ``spring_accel`` the sensors of the model updating (section 5).

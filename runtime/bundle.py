@@ -28,7 +28,8 @@ import numpy as np
 
 from avis.config import PayloadConfig
 
-from .settings import LimitSettings, SupervisorSettings, limit_settings, supervisor_settings
+from avis.runtime.settings import LimitSettings, SupervisorSettings, limit_settings, supervisor_settings
+from avis.errors import AvisError
 
 #: mode -> design name in avis.controllers (None: no controller).
 MODES: dict[str, str | None] = {
@@ -43,7 +44,7 @@ ACTIVE_MODES = tuple(m for m, d in MODES.items() if d is not None)
 Designer = Callable[[PayloadConfig, float, "np.ndarray | None"], Any]
 
 
-class SwapError(Exception):
+class SwapError(AvisError):
     """A payload cannot be installed; the message says why. Nothing was changed."""
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from avis import kernels
 
-from .settings import LimitSettings
+from avis.runtime.settings import LimitSettings
 
 N = 4
 _max = np.maximum.reduce  # direct ufunc reductions: ndarray.max() adds a Python wrapper

@@ -32,20 +32,21 @@ from avis import kernels
 from avis.drivers.base import ActuatorCommand, Driver, DriverError
 from avis.plant import actuator_points_m
 
-from .bundle import ACTIVE_MODES, MODES, ControllerBundle
-from .clock import Clock, SimClock
-from .excitation import ExcitationPlayer, ExcitationSpec
-from .limits import ForceLimiter
-from .realtime import apply_realtime
-from .recorder import Recorder
-from .settings import RuntimeSettings
-from .stats import LoopStats
-from .supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
+from avis.runtime.bundle import ACTIVE_MODES, MODES, ControllerBundle
+from avis.runtime.clock import Clock, SimClock
+from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
+from avis.runtime.limits import ForceLimiter
+from avis.runtime.realtime import apply_realtime
+from avis.runtime.recorder import Recorder
+from avis.runtime.settings import RuntimeSettings
+from avis.runtime.stats import LoopStats
+from avis.runtime.supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
+from avis.errors import AvisError
 
 N = 4
 
 
-class CommandRejected(Exception):
+class CommandRejected(AvisError):
     """A request the loop cannot carry out in its present state; the message says why."""
 
 

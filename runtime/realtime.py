@@ -20,7 +20,7 @@ import resource
 import sys
 from pathlib import Path
 
-from .settings import RuntimeSettings
+from avis.runtime.settings import RuntimeSettings
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _MIN_MEMLOCK_BYTES = 1 << 30

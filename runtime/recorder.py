@@ -2,7 +2,7 @@
 
 The loop's only cost is copying one row into a preallocated ring (no I/O, no lock, never
 blocks); a writer thread drains the ring into files of the interchange format
-(shared/docs/recording-format.md, via avis.tools.recording.RecordingWriter) and flushes at least
+(shared/docs/recording-format.md, via avis.recording.RecordingWriter) and flushes at least
 every ``flush_s`` (<= 0.5 s), so a crash loses at most that much. When the disk is too slow and
 the ring is full, rows are dropped and counted, and the next row starts a new file (the format
 needs uniform time, so a gap is never written into one file).
@@ -28,7 +28,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from avis import kernels
-from avis.tools.recording import Recording, RecordingWriter, read_recording
+from avis.recording import Recording, RecordingWriter, read_recording
 
 N = 4
 

@@ -25,7 +25,7 @@ import numpy as np
 from avis.drivers.base import LinkFault, SensorFrame
 from avis.plant import actuator_points_m, twist_residual_vector
 
-from .settings import SupervisorSettings
+from avis.runtime.settings import SupervisorSettings
 
 N = 4
 

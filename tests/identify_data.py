@@ -17,7 +17,7 @@ import scipy.linalg
 import scipy.signal
 
 from avis.plant import TableParameters, state_space
-from avis.tools.recording import standard_columns, write_recording
+from avis.recording import standard_columns, write_recording
 
 
 def _modal_filter(Ad: np.ndarray, Bd: np.ndarray, w: np.ndarray) -> np.ndarray:

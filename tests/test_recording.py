@@ -1,4 +1,4 @@
-"""Tests of avis.tools.recording: the interchange format's reader refuses what the format
+"""Tests of avis.recording: the interchange format's reader refuses what the format
 document lists, naming file, line and column; the writer's output reads back."""
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import yaml
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from avis.tools.recording import (
+from avis.recording import (
     FORMAT,
     Recording,
     RecordingError,

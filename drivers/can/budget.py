@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .protocol import CanLayout
+from avis.drivers.can.protocol import CanLayout
 
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
@@ -117,7 +117,7 @@ DOC_CASES = (
 
 def budget_table() -> str:
     """The bus budget of :data:`DOC_CASES` as a markdown table (docs/can.md)."""
-    from .protocol import load_layout
+    from avis.drivers.can.protocol import load_layout
 
     rows = ["| layout | frames per tick | bus time per tick | load at 500 Hz | 1 kHz | 2 kHz | highest rate < 70 % | < 50 % |",
             "|---|---|---|---|---|---|---|---|"]
@@ -137,7 +137,7 @@ def plot_budget(path: str) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .protocol import load_layout
+    from avis.drivers.can.protocol import load_layout
 
     rates = np.linspace(100, 4000, 400)
     fig, ax = plt.subplots(figsize=(8, 4.8), dpi=120)

@@ -13,7 +13,7 @@ Any python-can interface works (``socketcan`` on the controller PC, ``slcan`` ad
   reads try to reopen it every ``reconnect_interval_s``.
 * ``write()``: AMP_CMD_12 and AMP_CMD_34 (or FD_CMD) with the tick's counter and the enable
   bit, preceded every ``heartbeat`` period by AMP_HEARTBEAT. The amplifiers' own watchdog
-  drops their output to zero when heartbeats stop (see drivers/emulator_can.py for the node
+  drops their output to zero when heartbeats stop (see drivers/emulators/can.py for the node
   side), so a dead controller PC cannot leave force on the table.
 
 Heartbeat ``Resync`` asks the sensor node for a fresh sample: sent on activation, after a
@@ -29,13 +29,13 @@ from typing import Any, Callable, Mapping
 import can
 import numpy as np
 
-from ..base import (
+from avis.drivers.base import (
     N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, LinkFault,
     SensorFrame,
 )
-from ..link import LinkDriver, LinkStats, check_link_settings
-from ..options import settings_from_options
-from .protocol import COUNTER_MODULO, LAYOUTS, FrameError, load_layout, signal_limit
+from avis.drivers.link import LinkDriver, LinkStats, check_link_settings
+from avis.drivers.options import settings_from_options
+from avis.drivers.can.protocol import COUNTER_MODULO, LAYOUTS, FrameError, load_layout, signal_limit
 
 
 @dataclass(frozen=True)

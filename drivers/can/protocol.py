@@ -22,6 +22,7 @@ import cantools
 import can
 
 import avis.config
+from avis.errors import AvisError
 
 DBC_PATH = Path(avis.config.__file__).resolve().parent / "avis.dbc"
 COUNTER_MODULO = 16
@@ -54,7 +55,7 @@ def crc8_j1850(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
     return crc8_update(data, crc) ^ 0xFF
 
 
-class FrameError(ValueError):
+class FrameError(AvisError, ValueError):
     """A received frame cannot be used: wrong length, failed checksum."""
 
 

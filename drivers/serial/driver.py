@@ -24,10 +24,10 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import serial
 
-from ..base import N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, LinkFault, SensorFrame
-from ..link import LinkDriver, LinkStats, check_link_settings
-from ..options import settings_from_options
-from . import protocol as p
+from avis.drivers.base import N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, LinkFault, SensorFrame
+from avis.drivers.link import LinkDriver, LinkStats, check_link_settings
+from avis.drivers.options import settings_from_options
+from avis.drivers.serial import protocol as p
 
 
 @dataclass(frozen=True)

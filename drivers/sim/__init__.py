@@ -7,12 +7,12 @@ effect dataclasses (settings.py) say what is simulated; model.py builds the augm
 continuous-time model and its exact discretisation; floor.py makes the floor excitation;
 recording.py writes open-loop recordings in the interchange format (``avis simulate``).
 """
-from .settings import (
+from avis.drivers.sim.settings import (
     EFFECTS, ActuatorGain, ActuatorLag, ComOffset, CoulombFriction, CubicStiffness, FloorSettings, PlateFlex,
     SensorFault, SensorGain, SensorHighpass, SimSettings, TimeDelay, TrueParameters, effect_from_mapping,
     effect_to_dict, parse_effect, parse_truth,
 )
-from .plant import SimulatedPlant
+from avis.drivers.sim.plant import SimulatedPlant
 
 __all__ = [
     "EFFECTS", "ActuatorGain", "ActuatorLag", "ComOffset", "CoulombFriction", "CubicStiffness", "FloorSettings",

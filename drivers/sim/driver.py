@@ -18,8 +18,8 @@ import numpy as np
 from avis.drivers.base import (ActuatorCommand, Driver, DriverInitializationError, DriverOperationError, LinkFault,
                                SensorFrame)
 
-from .plant import SimulatedPlant
-from .settings import SensorFault, SimSettings
+from avis.drivers.sim.plant import SimulatedPlant
+from avis.drivers.sim.settings import SensorFault, SimSettings
 
 
 class SimDriver(Driver):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.signal
 
-from .settings import FloorSettings
+from avis.drivers.sim.settings import FloorSettings
 
 
 class FloorGenerator:

@@ -27,7 +27,7 @@ import scipy.linalg
 from avis.plant import TableParameters, build_matrices, static_state
 from avis.plant.geometry import actuator_points_m, spring_points_m
 
-from .settings import SimSettings
+from avis.drivers.sim.settings import SimSettings
 
 N = 4  # channels
 #: Input blocks of B: commanded force, floor acceleration, nonlinear point forces.

@@ -35,9 +35,9 @@ import numpy as np
 
 from avis import kernels
 
-from .floor import FloorGenerator
-from .model import IN_A, IN_F, IN_G, AugmentedModel, build_model, discretize
-from .settings import SimSettings
+from avis.drivers.sim.floor import FloorGenerator
+from avis.drivers.sim.model import IN_A, IN_F, IN_G, AugmentedModel, build_model, discretize
+from avis.drivers.sim.settings import SimSettings
 
 BLOCK = 4096  # samples of floor and noise generated at once
 #: Below this |w'| * |dS/dw| a nonlinear sub-step is taken explicitly (the forces' own feedback

@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 
 from avis.jsonable import to_jsonable
-from avis.tools.recording import RecordingWriter, standard_columns
+from avis.recording import RecordingWriter, standard_columns
 
-from .plant import SimulatedPlant
-from .settings import SimSettings
+from avis.drivers.sim.plant import SimulatedPlant
+from avis.drivers.sim.settings import SimSettings
 
 EXCITATIONS = ("random", "multisine", "sweep", "none")
 

@@ -1,0 +1,55 @@
+"""Pieces shared by the command modules: the --config option, output folders, JSON output."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+from avis.jsonable import to_jsonable
+from avis.config import ConfigError, PayloadConfig, default_config_path, load_payload
+from avis.errors import InputError
+
+
+class CommandError(InputError):
+    """A command cannot do its job; the message says why. Exit status 2."""
+
+
+def add_config_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", default=None,
+                        help=f"payload YAML (default: the embedded {default_config_path().name})")
+
+
+def add_output_argument(parser: argparse.ArgumentParser, default: str = "avis-out") -> None:
+    parser.add_argument("--out", metavar="DIR", default=default, help=f"folder for plots (default: ./{default})")
+
+
+def load_config(args: argparse.Namespace) -> PayloadConfig:
+    """Load --config or the default; a ConfigError becomes a CommandError with its message."""
+    try:
+        return load_payload(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from None
+
+
+def output_dir(path: str | Path) -> Path:
+    out = Path(path)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def print_json(obj: Any) -> None:
+    json.dump(to_jsonable(obj), sys.stdout, indent=2)
+    sys.stdout.write("\n")
+
+
+def fmt_us(value: float | None, digits: int = 1) -> str:
+    """A timing figure in microseconds for people; ``n/a`` before the loop has measured it."""
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def fail(message: str) -> int:
+    print(f"avis: error: {message}", file=sys.stderr)
+    return 2

@@ -1,0 +1,134 @@
+"""``avis ctl``: talk to a running daemon over its control socket.
+
+    avis ctl status                  # mode, payload, fault, timing (--json for everything)
+    avis ctl mode loop_shaping       # passive | loop_shaping | observer | pole_placement
+    avis ctl payload config/heavy_instrument.yaml
+    avis ctl reload | fault-reset | shutdown
+    avis ctl excitation start --kind random --channels 1,2,3,4 --level 1.0 [--f-lo 2 --f-hi 200]
+    avis ctl excitation stop
+    avis ctl recording start [--dir DIR] | recording stop
+    avis ctl raw '{"cmd": "status"}'
+
+Exit status 0 when the daemon carried the request out, 1 when it replied with an error,
+2 when it cannot be reached.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from avis.runtime.bundle import MODES
+from avis.cli.common import fmt_us
+from avis.runtime.excitation import KINDS
+from avis.runtime.service.server import ControlClient, default_socket_path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--socket", metavar="PATH", default=None, help=f"control socket (default: {default_socket_path()})")
+    parser.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
+    parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a reply")
+    sub = parser.add_subparsers(dest="ctl", metavar="REQUEST", required=True)
+    sub.add_parser("status", help="mode, payload, fault, timing")
+    m = sub.add_parser("mode", help="switch mode at a tick boundary (bumpless)")
+    m.add_argument("mode", choices=list(MODES))
+    p = sub.add_parser("payload", help="load, design, check and swap to a payload file")
+    p.add_argument("path")
+    sub.add_parser("reload", help="reload the current payload file (as SIGHUP)")
+    sub.add_parser("fault-reset", help="clear a latched fault (mode becomes passive)")
+    sub.add_parser("shutdown", help="ramp forces to zero and stop the daemon")
+    e = sub.add_parser("excitation", help="inject excitation on actuators (recorded as e1..e4)")
+    e.add_argument("action", choices=("start", "stop"))
+    e.add_argument("--kind", choices=KINDS, default="random")
+    e.add_argument("--channels", default="1,2,3,4", help="comma-separated actuators 1..4")
+    e.add_argument("--level", type=float, default=1.0, help="rms (random, multisine) or amplitude (sweep) [N]")
+    e.add_argument("--f-lo", type=float, default=None, help="band start [Hz]")
+    e.add_argument("--f-hi", type=float, default=None, help="band end [Hz]")
+    e.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
+    e.add_argument("--period", type=float, default=None, help="signal period / sweep length [s]")
+    e.add_argument("--seed", type=int, default=None)
+    r = sub.add_parser("recording", help="start or stop recording")
+    r.add_argument("action", choices=("start", "stop"))
+    r.add_argument("--dir", default=None, help="folder (default: the daemon's --record folder)")
+    raw = sub.add_parser("raw", help="send one JSON request line as is")
+    raw.add_argument("line")
+
+
+def build_request(args: argparse.Namespace) -> dict:
+    c = args.ctl
+    if c == "mode":
+        return {"cmd": "mode", "mode": args.mode}
+    if c == "payload":
+        return {"cmd": "payload", "path": os.path.abspath(args.path)}
+    if c == "excitation":
+        if args.action == "stop":
+            return {"cmd": "excitation", "action": "stop"}
+        try:
+            channels = [int(x) for x in args.channels.split(",") if x.strip()]
+        except ValueError:
+            raise SystemExit(f"avis ctl: --channels must be numbers like 1,2,3,4, got {args.channels!r}")
+        req = {"cmd": "excitation", "action": "start", "kind": args.kind, "channels": channels, "level_N": args.level}
+        for key, val in (("f_lo_hz", args.f_lo), ("f_hi_hz", args.f_hi), ("duration_s", args.duration),
+                         ("period_s", args.period), ("seed", args.seed)):
+            if val is not None:
+                req[key] = val
+        return req
+    if c == "recording":
+        req = {"cmd": "recording", "action": args.action}
+        if args.action == "start" and args.dir:
+            req["dir"] = os.path.abspath(args.dir)
+        return req
+    return {"cmd": c}
+
+
+def format_status(st: dict) -> str:
+    t = st.get("timing", {})
+    fault = st.get("fault")
+    pay = st.get("payload", {})
+    rt = st.get("realtime") or {}
+    lines = [
+        f"mode {st.get('mode')}  payload {pay.get('payload')} ({pay.get('config')})  tick {st.get('tick')}  "
+        f"uptime {st.get('uptime_s', 0):.1f} s",
+        "fault: " + ("none" if not fault else f"{fault['code']}: {fault['message']} (tick {fault['tick']})"),
+        f"timing: lateness p50 {fmt_us(t.get('lateness_p50_us'))} us, p99 "
+        f"{fmt_us(t.get('lateness_p99_us'))} us, max {fmt_us(t.get('max_lateness_us'))} us; "
+        f"exec p50 {fmt_us(t.get('exec_p50_us'))} us; overruns {t.get('overruns')} "
+        f"(skipped {t.get('skipped_slots')} slots)",
+        f"scheduling: {rt.get('scheduler')}" + (f" ({rt['scheduler_error']})" if rt.get("scheduler_error") else "")
+        + f", mlock {'yes' if rt.get('mlock') else 'no'}" + (f" ({rt['mlock_error']})" if rt.get("mlock_error") else ""),
+        f"hot path: {st.get('kernels', 'unknown')}",
+        f"forces [N]: {', '.join(f'{f:+.3f}' for f in st.get('forces_N', []))}",
+    ]
+    if st.get("excitation"):
+        e = st["excitation"]
+        lines.append(f"excitation: {e['kind']} {e['level_N']} N on {e['channels']}")
+    if st.get("recording"):
+        r = st["recording"]
+        lines.append(f"recording: {r['directory']}/{r['prefix']}_*.csv, {r['rows_written']} rows, "
+                     f"{r['dropped_rows']} dropped")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    path = args.socket or default_socket_path()
+    try:
+        line = args.line.encode() if args.ctl == "raw" else json.dumps(build_request(args)).encode()
+        with ControlClient(path, timeout_s=args.timeout) as client:
+            reply = client.send_line(line)
+    except (OSError, ConnectionError) as exc:
+        print(f"avis ctl: cannot reach the daemon at {path}: {exc}", file=sys.stderr)
+        return 2
+    if args.json or args.ctl == "raw":
+        json.dump(reply, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    elif not reply.get("ok"):
+        pass
+    elif args.ctl == "status":
+        print(format_status(reply["status"]))
+    else:
+        print(json.dumps({k: v for k, v in reply.items() if k != "ok"}))
+    if not reply.get("ok"):
+        print(f"avis ctl: {reply.get('error')}", file=sys.stderr)
+        return 1
+    return 0

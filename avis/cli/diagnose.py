@@ -1,0 +1,71 @@
+"""``avis diagnose REC.csv --config CONFIG.yaml --json OUT.json [--report DIR]``.
+
+Follows shared/docs/diagnosis-contract.md: exit status 0 when the diagnosis ran (whatever it
+found), 2 for unusable input with a message saying what and where; nothing is written on
+failure except the message (the JSON and the report are written to temporary files and moved
+into place only when everything succeeded).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from avis.cli.common import CommandError, add_config_argument, fail, load_config, to_jsonable
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recording", metavar="REC.csv", help="recording (avis-recording/1, with its .yaml sidecar)")
+    add_config_argument(parser)
+    parser.add_argument("--json", metavar="OUT.json", required=True, help="write the avis-diagnosis/1 document here")
+    parser.add_argument("--report", metavar="DIR", default=None, help="write the human report (index.html + PNGs) here")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_config(args)
+    except CommandError as exc:
+        return fail(str(exc))
+    from avis.tools.diagnosis.diagnose import DiagnosisError, diagnose
+
+    out_json = Path(args.json)
+    if out_json.exists() and out_json.is_dir():
+        return fail(f"--json {out_json}: is a directory")
+    try:
+        diag = diagnose(args.recording, cfg.table, progress=not args.quiet, payload=cfg.name)
+    except DiagnosisError as exc:
+        return fail(str(exc))
+    diag.json["config"] = cfg.path
+    tmp_json = None
+    try:
+        out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_json = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(to_jsonable(diag.json), fh, indent=2)
+            fh.write("\n")
+        index = None
+        if args.report:
+            from avis.tools.plots.diagnosis_report import write_report
+
+            index = write_report(diag, args.report)
+        os.replace(tmp_json, out_json)
+        tmp_json = None
+    except OSError as exc:
+        return fail(f"cannot write the diagnosis: {exc}")
+    finally:
+        if tmp_json is not None and os.path.exists(tmp_json):
+            os.unlink(tmp_json)
+    if not args.quiet:
+        print(diag.json["verdict"])
+        print(f"wrote {out_json}" + (f" and {index}" if index else "") + f" ({diag.elapsed_s:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from avis.cli.main import main
+
+    sys.exit(main(["diagnose", *sys.argv[1:]]))

@@ -1,0 +1,316 @@
+"""``avis identify``: FRFs and model updating from a recording or a UFF file (seed section 5).
+
+    avis identify REC.csv|FRF.uff --config FILE [--json OUT] [--report DIR] [--write-config NEW.yaml]
+                  [--params k,ka,Da] [--band LO,HI] [--nperseg N] [--sampling auto|continuous|zoh]
+                  [--sensor average|point] [--weights coherence|relative|uniform] [--uff-out FRF.uff]
+
+Prints the updated parameters with their standard deviations and the fit improvement; writes
+the plots (measured vs nominal vs updated FRFs, magnitude and phase as the seed's Fig. 12) and,
+on request, the payload YAML with the updated values (original text, comments kept). Exit
+status 0 on success, 2 for unusable input with a message naming the file, line and column.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from avis.config import ConfigError, PayloadConfig, parse_payload
+
+from avis.cli.common import CommandError, add_config_argument, fail, load_config, output_dir, to_jsonable
+
+#: Updating parameter -> dotted key of the payload file that holds it.
+CONFIG_KEYS = {
+    "k": "springs.stiffness_N_per_m",
+    "ka": "actuators.stiffness_N_per_m",
+    "Da": "actuators.damping_Ns_per_m",
+    "m": "mass.mass_kg",
+    "Jxx": "mass.inertia_xx_kgm2",
+    "Jyy": "mass.inertia_yy_kgm2",
+    "com_x": "mass.com_x_m",
+    "com_y": "mass.com_y_m",
+}
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI in Hz, got {text!r}") from None
+    if not 0 <= lo < hi:
+        raise argparse.ArgumentTypeError(f"expected 0 <= LO < HI, got {text!r}")
+    return lo, hi
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", metavar="REC.csv|FRF.uff", help="a recording (with REC.yaml beside it) or a UFF 58 file")
+    add_config_argument(parser)
+    parser.add_argument("--json", metavar="OUT", default=None, help="write the result as JSON to OUT ('-' for stdout)")
+    parser.add_argument("--report", metavar="DIR", default=None, help="write plots and index.md into DIR")
+    parser.add_argument("--write-config", metavar="NEW.yaml", default=None,
+                        help="write the payload file with the updated values (comments kept)")
+    parser.add_argument("--params", default="k,ka,Da",
+                        help="parameters to update, from k, ka, Da, m, Jxx, Jyy, com_x, com_y (default k,ka,Da)")
+    parser.add_argument("--band", type=_pair, default=(1.0, 100.0), metavar="LO,HI",
+                        help="frequency band of the fit [Hz] (default 1,100)")
+    parser.add_argument("--nperseg", type=int, default=None, help="Welch segment length (default ~0.12 Hz lines)")
+    parser.add_argument("--sampling", choices=("auto", "continuous", "zoh"), default="auto",
+                        help="model of the data: sampled (recordings) or continuous (analyser data); default auto")
+    parser.add_argument("--sensor", choices=("average", "point"), default="average",
+                        help="how the recording's readings were sampled: mean over the interval (integrating ADC, "
+                             "the simulated plant) or at the instant (default average)")
+    parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
+                        help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
+    parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
+
+
+def _load_data(path: str, args: argparse.Namespace):
+    """(FrfEstimate, transmissibility or None, recording or None) from a CSV recording or a UFF file."""
+    from avis.tools.identification.frf import estimate_transmissibility, frf_from_recording
+    from avis.recording import RecordingError, read_recording
+    from avis.tools.identification.uff import UffError, read_uff
+
+    p = Path(path)
+    if p.suffix.lower() in (".uff", ".unv"):
+        try:
+            return read_uff(p), None, None
+        except UffError as exc:
+            raise CommandError(str(exc)) from None
+    try:
+        rec = read_recording(p)
+    except RecordingError as exc:
+        raise CommandError(str(exc)) from None
+    u, y = rec.signals("u"), rec.signals("y")
+    if u is None or y is None:
+        raise CommandError(f"{rec.path}: needs columns u1..u4 and y1..y4 (has {', '.join(rec.columns)})")
+    if rec.meta.get("mode") == "closed_loop" and rec.signals("e") is None:
+        raise CommandError(f"{rec.path}: closed-loop recording without e1..e4: feedback biases the FRFs; record the "
+                           "injected excitation or identify in open loop")
+    active = [f"u{j + 1}" for j in range(4) if np.std(u[:, j]) > 0]
+    if len(active) < 4:
+        idle = sorted(set(f"u{j + 1}" for j in range(4)) - set(active))
+        raise CommandError(f"{rec.path}: column(s) {', '.join(idle)} carry no excitation; the 4 x 4 FRF matrix needs "
+                           "all four actuators driven (simultaneously by uncorrelated signals, or one after another)")
+    try:
+        frf = frf_from_recording(rec, nperseg=args.nperseg)
+    except ValueError as exc:
+        raise CommandError(f"{rec.path}: {exc}") from None
+    T = None
+    b = rec.signals("b")
+    if b is not None and np.std(b) > 0:
+        forces = u if rec.meta.get("mode") != "closed_loop" else None
+        try:
+            T = estimate_transmissibility(b, y, rec.sample_rate_hz, forces=forces, nperseg=args.nperseg)
+        except ValueError:
+            T = None  # floor too quiet or too short: the FRFs still stand
+    return frf, T, rec
+
+
+def _format_value(v: float) -> str:
+    """Six significant digits, with a mantissa dot so YAML 1.1 readers (PyYAML) see a number."""
+    text = f"{v:.6g}"
+    if "e" in text and "." not in text.split("e")[0]:
+        mantissa, exponent = text.split("e")
+        text = f"{mantissa}.0e{exponent}"
+    return text
+
+
+def updated_payload_text(cfg: PayloadConfig, changes: dict[str, float], note: str) -> str:
+    """The payload file's text with some values replaced, everything else (comments) kept.
+
+    Parameters
+    ----------
+    cfg : PayloadConfig
+        The loaded file (its ``lines`` say where each key is).
+    changes : dict
+        Dotted key -> new value.
+    note : str
+        A comment line put at the top of the file.
+    """
+    text = Path(cfg.path).read_text(encoding="utf-8")
+    lines = text.splitlines()
+    inserts: dict[int, list[str]] = {}
+    for key, value in changes.items():
+        section, _, leaf = key.rpartition(".")
+        new = _format_value(value)
+        if key in cfg.lines:
+            n = cfg.lines[key] - 1
+            m = re.match(rf"^(\s*{re.escape(leaf)}\s*:\s*)([^#]*?)(\s*#.*)?$", lines[n])
+            if m is None:
+                raise CommandError(f"{cfg.path}:{n + 1}: cannot rewrite key {key} in place")
+            comment = m.group(3) or ""
+            was = m.group(2).strip()
+            comment = (comment + f" (was {was}; avis identify)") if comment else f"  # avis identify (was {was})"
+            lines[n] = m.group(1) + new + comment
+        else:
+            if section not in cfg.lines:
+                raise CommandError(f"{cfg.path}: no section {section!r} to put {leaf} into")
+            head = cfg.lines[section] - 1
+            siblings = [cfg.lines[k] - 1 for k in cfg.lines if k.startswith(section + ".")]
+            indent = re.match(r"^(\s*)", lines[siblings[0]]).group(1) if siblings else "  "
+            inserts.setdefault(max(siblings, default=head), []).append(f"{indent}{leaf}: {new}  # avis identify")
+    out = []
+    for n, line in enumerate(lines):
+        out.append(line)
+        out.extend(inserts.get(n, []))
+    return f"# {note}\n" + "\n".join(out) + "\n"
+
+
+def _config_changes(cfg: PayloadConfig, result) -> dict[str, float]:
+    """Dotted keys and values for the updated parameters (``k`` scales the spring law)."""
+    changes: dict[str, float] = {}
+    for name in result.names:
+        key = CONFIG_KEYS[name]
+        if name == "k":
+            factor = result.values["k"] / result.values0["k"]
+            s = cfg.section("springs")
+            changes[key] = s["stiffness_N_per_m"] * factor
+            if s.get("slope_N_per_m"):
+                # k(F) = k0 + slope ln(F / F_ref): scaling both scales k at every load alike.
+                changes["springs.slope_N_per_m"] = s["slope_N_per_m"] * factor
+        else:
+            changes[key] = result.values[name]
+    return changes
+
+
+def write_updated_config(cfg: PayloadConfig, result, out: str | Path, source: str) -> Path:
+    """Write and re-validate the updated payload file; refuse to write one that would not load."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    note = (f"Updated by avis identify from {source} on {stamp}: "
+            + ", ".join(f"{n} = {_format_value(result.values[n])} +/- {result.std[n]:.2g}" for n in result.names))
+    text = updated_payload_text(cfg, _config_changes(cfg, result), note)
+    try:
+        check = parse_payload(text, str(out))
+    except ConfigError as exc:
+        raise CommandError(f"the updated configuration would not load: {exc}") from None
+    for name in result.names:
+        from avis.tools.identification.updating import get_parameter
+
+        got, want = get_parameter(check.table, name), result.values[name]
+        if not np.isclose(got, want, rtol=1e-4, atol=1e-9):
+            raise CommandError(f"the updated configuration gives {name} = {got}, expected {want}")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
+    return out
+
+
+def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
+    from avis.plant import transmissibility
+    from avis.tools.plots import identification_report as rep
+
+    out = output_dir(args.report)
+    sel = frf.select((float(result.freqs_hz[0]), float(result.freqs_hz[-1])))
+    models = {"nominal": result.H_before, "updated": result.H_after}
+    figs = {
+        "Amplitude and phase, first column of G (cf. seed Fig. 12)": rep.plot_fig12(sel, models, out / "fig12_style.png").name,
+        "All 16 FRFs, magnitude": rep.plot_frf_grid(sel, models, out / "frf_magnitude.png", "magnitude").name,
+        "All 16 FRFs, phase": rep.plot_frf_grid(sel, models, out / "frf_phase.png", "phase").name,
+        "Coherence": rep.plot_coherence(sel, out / "coherence.png").name,
+        "Misfit per FRF before and after updating": rep.plot_misfit(result.per_frf_before, result.per_frf_after,
+                                                                    out / "misfit.png", sel.input_names,
+                                                                    sel.output_names).name,
+    }
+    if T is not None:
+        Ts = T.select((max(1.0, float(result.freqs_hz[0])), float(result.freqs_hz[-1])))
+        curves = {"nominal": transmissibility(result.params0, Ts.freqs_hz), "updated": transmissibility(result.params, Ts.freqs_hz)}
+        figs["Measured transmissibility"] = rep.plot_measured_transmissibility(Ts, curves, out / "transmissibility.png").name
+    lines = [f"Data: `{source}`; payload `{cfg.name}` (`{cfg.path}`).", "",
+             "| parameter | start | updated | std | change |", "|---|---|---|---|---|"]
+    for n in result.names:
+        v0, v, s = result.values0[n], result.values[n], result.std[n]
+        change = f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"
+        lines.append(f"| {n} | {v0:.6g} | {v:.6g} | {s:.2g} | {change} |")
+    lines += ["", f"Misfit (RMS over the FRFs of the coherence-weighted error relative to each FRF's level): "
+                  f"{100 * result.residual_before:.2f} % nominal -> {100 * result.residual_after:.2f} % updated; "
+                  f"chi^2 per degree of freedom {result.chi2_before:.3g} -> {result.chi2_after:.3g} "
+                  f"(about 1 means the model explains the data down to the noise).",
+              f"Fit over {result.freqs_hz[0]:.3g}-{result.freqs_hz[-1]:.4g} Hz, {result.freqs_hz.size} lines, "
+              f"{frf.n_averages:.1f} effective averages."]
+    rep.write_markdown(out / "index.md", "avis identify: model updating report", lines, figs)
+    return {k: str(out / v) for k, v in figs.items()} | {"index": str(out / "index.md")}
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_config(args)
+        frf, T, rec = _load_data(args.data, args)
+    except CommandError as exc:
+        return fail(str(exc))
+    from avis.tools.identification.updating import update_parameters
+
+    names = tuple(n.strip() for n in args.params.split(",") if n.strip())
+    try:
+        result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
+                                   sampling=args.sampling, sensor=args.sensor)
+    except ValueError as exc:
+        return fail(f"{args.data}: {exc}")
+    doc = {
+        "format": "avis-identify/1",
+        "data": str(args.data),
+        "config": cfg.path,
+        "payload": cfg.name,
+        "frf": {"output_kind": frf.output_kind, "n_averages": frf.n_averages,
+                "resolution_hz": float(frf.freqs_hz[1] - frf.freqs_hz[0]) if frf.freqs_hz.size > 1 else None,
+                "sample_rate_hz": frf.sample_rate_hz,
+                "median_multiple_coherence": float(np.median(frf.select(args.band).multiple_coherence))},
+        **result.summary(),
+    }
+    try:
+        if T is not None:
+            from avis.plant import db
+
+            Ts = T.select(args.band)
+            k = int(np.argmax(np.abs(Ts.H[:, 0, 0])))
+            doc["transmissibility"] = {"peak_hz": float(Ts.freqs_hz[k]), "peak_db": float(db(Ts.H[k, 0, 0])),
+                                       "median_coherence": float(np.median(Ts.multiple_coherence))}
+        if args.uff_out:
+            from avis.tools.identification.uff import write_uff
+
+            doc["uff"] = str(write_uff(args.uff_out, frf, description=f"avis identify {Path(args.data).name}"))
+        if args.report:
+            doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
+        if args.write_config:
+            doc["written_config"] = str(write_updated_config(cfg, result, args.write_config, str(args.data)))
+    except CommandError as exc:
+        return fail(str(exc))
+    except OSError as exc:
+        return fail(f"cannot write output: {exc}")
+    if args.json:
+        text = json.dumps(to_jsonable(doc), indent=2)
+        if args.json == "-":
+            print(text)
+            return 0
+        Path(args.json).write_text(text + "\n", encoding="utf-8")
+    _print(doc, result)
+    return 0
+
+
+def _print(doc: dict, result) -> None:
+    print(f"avis identify {doc['data']}: payload {doc['payload']}, {doc['frf']['output_kind']} FRFs, "
+          f"{doc['frf']['n_averages']:.1f} averages, fit {doc['band_hz'][0]:.3g}-{doc['band_hz'][1]:.4g} Hz "
+          f"({doc['n_lines']} lines)")
+    print(f"  {'parameter':<30s} {'start':>11s} {'updated':>11s} {'std':>9s} {'change':>8s}")
+    for n, v in doc["parameters"].items():
+        change = f"{100 * (v['updated'] - v['start']) / v['start']:+7.2f}%" if v["start"] else "     n/a"
+        print(f"  {n + ' (' + v['field'] + ')':<30s} {v['start']:11.5g} {v['updated']:11.5g} {v['std']:9.2g} {change}")
+    r = doc["residual"]
+    print(f"  misfit {100 * r['before']:.2f} % -> {100 * r['after']:.2f} %, chi^2/dof {r['chi2_before']:.3g} -> "
+          f"{r['chi2_after']:.3g}{'' if doc['converged'] else '  (solver did not converge)'}")
+    if len(result.names) > 1:
+        c = np.asarray(doc["correlation"]["matrix"])
+        worst = max(((abs(c[i, j]), i, j) for i in range(len(c)) for j in range(i + 1, len(c))), default=None)
+        if worst:
+            print(f"  strongest correlation: {result.names[worst[1]]}/{result.names[worst[2]]} "
+                  f"{c[worst[1], worst[2]]:+.2f}")
+    if "transmissibility" in doc:
+        t = doc["transmissibility"]
+        print(f"  measured transmissibility: peak {t['peak_db']:+.1f} dB at {t['peak_hz']:.2f} Hz")
+    if "report" in doc:
+        print(f"  report: {doc['report']['index']}")
+    if "written_config" in doc:
+        print(f"  wrote {doc['written_config']}")

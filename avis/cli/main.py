@@ -1,0 +1,64 @@
+"""The ``avis`` command line: one subcommand per module, imported only when it is used.
+
+Each command module exposes ``add_arguments(parser)`` and ``run(args) -> int``. Importing
+lazily keeps ``avis ctl status`` fast and lets a command whose optional dependency is missing
+fail alone, with a clear message, instead of breaking every other command.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+#: name -> (module, one-line help). Modules live in the package that does the work.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "model": ("avis.cli.model", "modal frequencies, static deflection and passive transmissibility of a payload"),
+    "design": ("avis.cli.design", "design and check both controllers for a payload"),
+    "run": ("avis.cli.run", "run the controller daemon in the foreground"),
+    "demo": ("avis.cli.demo", "run the daemon against the simulated plant: passive, active, payload swap"),
+    "ctl": ("avis.cli.ctl", "talk to a running daemon over its control socket"),
+    "simulate": ("avis.cli.simulate", "write a recording of the simulated plant"),
+    "identify": ("avis.cli.identify", "FRFs and model updating from a recording or UFF file"),
+    "diagnose": ("avis.cli.diagnose", "locate and name the physics a recording shows and the model lacks"),
+    "emulate": ("avis.cli.emulate", "play the CAN or serial DAQ hardware with the simulated plant behind it"),
+    "bench": ("avis.cli.bench", "benchmarks of the hot path, drivers and offline tools"),
+}
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    parser = argparse.ArgumentParser(prog="avis", description="Controller runtime for an active vibration isolation table.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    subparsers = {}
+    for name, (_, help_text) in COMMANDS.items():
+        subparsers[name] = sub.add_parser(name, help=help_text, description=help_text)
+    return parser, subparsers
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``avis`` command; returns the process exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser, subparsers = build_parser()
+    # Find the command first so only its module is imported.
+    name = next((a for a in argv if not a.startswith("-")), None)
+    if name is None or name not in COMMANDS:
+        parser.print_help() if name is None else parser.parse_args(argv)
+        return 2 if name is None else 0
+    module_name = COMMANDS[name][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.startswith("avis"):
+            print(f"avis {name}: not available in this build ({exc.name} missing)", file=sys.stderr)
+            return 2
+        raise
+    module.add_arguments(subparsers[name])
+    args = parser.parse_args(argv)
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""``avis run``: the controller daemon in the foreground (systemd-friendly, logs to stderr).
+
+SIGTERM and SIGINT ramp the forces to zero and exit 0; SIGHUP reloads the payload file (design
+and checks off the loop thread; a reload that fails its checks changes nothing). Under
+systemd (``Type=notify``) it reports READY and feeds the watchdog while the loop ticks.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from avis.config import ConfigError
+from avis.drivers.base import DriverError
+from avis.drivers.options import parse_option_text
+
+from avis.runtime.bundle import SwapError
+from avis.cli.common import fail
+from avis.runtime.service.daemon import Daemon, DaemonOptions
+from avis.runtime.loop import CommandRejected
+from avis.runtime.service.server import SocketInUse, default_socket_path
+
+log = logging.getLogger("avis.daemon")
+
+
+def add_driver_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--driver", default="sim", help="driver name: sim (default), can, serial")
+    parser.add_argument("--driver-opt", metavar="KEY=VALUE", action="append", default=[],
+                        help="driver option, repeatable (e.g. --driver-opt channel=can0 for can, "
+                             "--driver-opt seed=3 for sim)")
+
+
+def parse_driver_options(items: list[str]) -> dict[str, str]:
+    """``--driver-opt`` values (each ``KEY=VALUE`` or ``K1=V1,K2=V2``) merged into one mapping."""
+    out: dict[str, str] = {}
+    for item in items:
+        out.update(parse_option_text(item))
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", default=None, help="payload YAML (default: the embedded default)")
+    add_driver_arguments(parser)
+    parser.add_argument("--rate", metavar="HZ", type=float, default=None, help="loop rate (default: runtime.rate_hz)")
+    parser.add_argument("--record", metavar="DIR", default=None, help="record from the start into DIR")
+    parser.add_argument("--socket", metavar="PATH", default=None,
+                        help=f"control socket (default: {default_socket_path()})")
+    parser.add_argument("--no-socket", action="store_true", help="run without a control socket")
+    rt = parser.add_mutually_exclusive_group()
+    rt.add_argument("--realtime", dest="realtime", action="store_true", default=None,
+                    help="ask for SCHED_FIFO (default: runtime.realtime of the payload file)")
+    rt.add_argument("--no-realtime", dest="realtime", action="store_false", help="normal scheduling")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(stream=sys.stderr, level=getattr(logging, level),
+                        format="%(asctime)s avis %(levelname)s %(message)s")
+
+
+def options_from_args(args: argparse.Namespace) -> DaemonOptions:
+    return DaemonOptions(config=args.config, driver=args.driver, driver_options=parse_driver_options(args.driver_opt),
+                         rate_hz=args.rate, record_dir=args.record,
+                         socket_path=None if args.no_socket else str(args.socket or default_socket_path()),
+                         realtime=args.realtime)
+
+
+def run(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    try:
+        options = options_from_args(args)
+    except (ValueError, DriverError) as exc:
+        return fail(str(exc))
+    daemon = Daemon(options)
+
+    def on_term(signum, _frame):
+        log.info("%s: ramping forces to zero and stopping", signal.Signals(signum).name)
+        daemon.shutdown(f"{signal.Signals(signum).name} received")
+
+    def on_hup(_signum, _frame):
+        def work():
+            try:
+                result = daemon.reload()
+                log.info("SIGHUP: reloaded %s: %s", daemon.config_path, result)
+            except (CommandRejected, ConfigError, SwapError) as exc:
+                log.error("SIGHUP: reload rejected, nothing changed: %s", exc)
+        threading.Thread(target=work, name="avis-reload", daemon=True).start()
+
+    previous = {s: signal.signal(s, h) for s, h in
+                ((signal.SIGTERM, on_term), (signal.SIGINT, on_term), (signal.SIGHUP, on_hup))}
+    try:
+        try:
+            daemon.start()
+        except (ConfigError, SwapError, DriverError, SocketInUse, OSError, ValueError) as exc:
+            return fail(str(exc))
+        daemon.wait()
+        status = daemon.close()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    loop = daemon.loop
+    log.info("stopped after %d ticks (%s); exit %d", loop.tick if loop else 0,
+             (loop.exit_reason if loop else None) or daemon.loop_error, status)
+    return status

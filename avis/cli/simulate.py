@@ -1,0 +1,84 @@
+"""``avis simulate``: an open-loop recording of the simulated plant, any physics switched on.
+
+    avis simulate --config FILE --out REC.csv [--duration S] [--rate HZ]
+                  [--excitation random|multisine|sweep|none] [--levels 1,2,4] [--force-rms N]
+                  [--floor random|sine|sweep|none] [--floor-rms A] [--effect NAME:key=value,...]...
+                  [--true k=...,ka=...,Da=...] [--seed N]
+
+The payload's ``simulation:`` section gives the defaults; the options here override it
+(``--effect`` adds to the file's effects, ``--true`` replaces its truth overrides key by key).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+from avis.cli.common import CommandError, add_config_argument, fail, load_config
+
+
+def _levels(text: str) -> tuple[float, ...]:
+    try:
+        levels = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--levels: expected numbers separated by commas, got {text!r}") from None
+    if not levels or any(not v > 0 for v in levels):
+        raise argparse.ArgumentTypeError(f"--levels: expected positive numbers, got {text!r}")
+    return levels
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_argument(parser)
+    parser.add_argument("--out", metavar="REC.csv", required=True, help="recording to write (REC.yaml beside it)")
+    parser.add_argument("--duration", metavar="S", type=float, default=60.0, help="length [s] (default 60)")
+    parser.add_argument("--rate", metavar="HZ", type=float, default=None,
+                        help="sample rate [Hz] (default: the payload's runtime.rate_hz)")
+    parser.add_argument("--excitation", choices=("random", "multisine", "sweep", "none"), default="random",
+                        help="actuator force (default random: independent white noise on all four)")
+    parser.add_argument("--levels", type=_levels, default=(1.0,), metavar="L1,L2,...",
+                        help="stepped force levels, equal segments (e.g. 1,2,4)")
+    parser.add_argument("--force-rms", metavar="N", type=float, default=1.0, help="force per actuator at level 1 [N rms]")
+    parser.add_argument("--floor", choices=("random", "sine", "sweep", "none"), default=None,
+                        help="floor excitation (default: the payload's simulation.floor.kind)")
+    parser.add_argument("--floor-rms", metavar="A", type=float, default=None, help="floor acceleration [m/s^2 rms]")
+    parser.add_argument("--effect", action="append", default=[], metavar="NAME:key=value,...",
+                        help="switch on an effect, e.g. time_delay:delay_s=0.0013 (repeatable)")
+    parser.add_argument("--true", metavar="k=...,ka=...", default=None,
+                        help="true parameters differing from the payload (k, ka, Da, m, Jxx, Jyy)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_config(args)
+    except CommandError as exc:
+        return fail(str(exc))
+    from avis.drivers.sim import SimSettings, parse_effect, parse_truth
+    from avis.drivers.sim.recording import Excitation, simulate_recording
+
+    try:
+        settings = SimSettings.from_config(cfg)
+        floor = settings.floor
+        if args.floor is not None:
+            floor = replace(floor, kind=args.floor)
+        if args.floor_rms is not None:
+            floor = replace(floor, level_m_per_s2_rms=args.floor_rms)
+        effects = tuple(parse_effect(e) for e in args.effect)
+        truth = settings.truth
+        if args.true:
+            truth = replace(truth, **parse_truth(args.true).as_dict())
+        settings = replace(settings, floor=floor, effects=settings.effects + effects, truth=truth)
+        if not args.duration > 0:
+            raise ValueError(f"--duration must be > 0, got {args.duration}")
+        exc = Excitation(kind=args.excitation, force_rms_N=args.force_rms, levels=args.levels)
+        t0 = time.perf_counter()
+        path = simulate_recording(cfg, settings, args.duration, args.rate, exc, args.seed, args.out)
+    except ValueError as exc:
+        return fail(str(exc))
+    except OSError as exc:
+        return fail(f"cannot write {args.out}: {exc.strerror or exc}")
+    names = ", ".join(e.name for e in settings.effects) or "none"
+    print(f"wrote {path} and {path.with_suffix('.yaml')}: {args.duration:g} s, {args.excitation} force "
+          f"{args.force_rms:g} N rms x levels {','.join(f'{v:g}' for v in args.levels)}, floor {floor.kind}, "
+          f"effects {names} ({time.perf_counter() - t0:.1f} s)")
+    return 0

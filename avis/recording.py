@@ -1,0 +1,299 @@
+"""The recording interchange format, version 1 (shared/docs/recording-format.md): read and write.
+
+A recording is ``NAME.csv`` (header line, then one sample per line) beside ``NAME.yaml`` (what
+the samples mean). The reader validates everything the format document lists and names the
+file, line and column of the first problem; it never guesses. The writer streams rows so the
+runtime's recorder can append blocks and flush without holding a whole recording in memory.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+from avis import kernels
+from avis.errors import LocatedError
+
+FORMAT = "avis-recording/1"
+KNOWN_PREFIXES = ("u", "y", "b", "x", "e")
+#: Relative tolerance on each time step: the writer prints t with 10 significant digits.
+TIME_STEP_RTOL = 1e-3
+
+
+class RecordingError(LocatedError):
+    """A recording is not in the interchange format. The message names file, line and column."""
+
+    def __init__(self, message: str, file: str, line: int | None = None, column: str | None = None):
+        self.column = column
+        super().__init__(message, file, line, item_label="column", item=column)
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Samples and meaning of one recording.
+
+    Attributes
+    ----------
+    path : str
+        The CSV file.
+    sample_rate_hz : float
+    columns : tuple of str
+        Column names in file order, ``t`` first.
+    data : ndarray, shape (n, len(columns))
+    meta : dict
+        The YAML sidecar, unknown keys kept.
+    """
+
+    path: str
+    sample_rate_hz: float
+    columns: tuple[str, ...]
+    data: np.ndarray = field(repr=False)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def has(self, name: str) -> bool:
+        return name in self.columns
+
+    def column(self, name: str) -> np.ndarray:
+        try:
+            return self.data[:, self.columns.index(name)]
+        except ValueError:
+            raise KeyError(f"{self.path}: no column {name!r} (columns: {', '.join(self.columns)})") from None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.column(name)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.data[:, 0]
+
+    @property
+    def n_samples(self) -> int:
+        return self.data.shape[0]
+
+    def signals(self, prefix: str) -> np.ndarray | None:
+        """Columns prefix1..prefix4 stacked, shape (n, 4), or None when any is missing."""
+        names = [f"{prefix}{i}" for i in range(1, 5)]
+        if not all(n in self.columns for n in names):
+            return None
+        return np.column_stack([self.column(n) for n in names])
+
+    @property
+    def excitation(self) -> list[str]:
+        return list(self.meta.get("excitation") or [])
+
+
+def sidecar_path(csv_path: str | Path) -> Path:
+    return Path(csv_path).with_suffix(".yaml")
+
+
+def read_meta(csv_path: str | Path) -> dict[str, Any]:
+    """Read and check ``NAME.yaml``: ``format`` exactly avis-recording/1, a positive sample rate."""
+    ypath = sidecar_path(csv_path)
+    name = str(ypath)
+    try:
+        text = ypath.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RecordingError(f"cannot read the recording's sidecar: {exc.strerror or exc}", name) from None
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name) from None
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        meta = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        line = exc.problem_mark.line + 1 if exc.problem_mark else None
+        raise RecordingError(f"is not valid YAML: {exc.problem}", name, line) from None
+    except yaml.YAMLError as exc:
+        raise RecordingError(f"is not valid YAML: {exc}", name) from None
+    if not isinstance(meta, dict):
+        raise RecordingError("must be a mapping of keys", name, 1)
+    lines = {str(k.value): k.start_mark.line + 1 for k, _ in node.value} if node is not None else {}
+    if "format" not in meta:
+        raise RecordingError(f"key 'format' is missing (must be {FORMAT})", name, 1)
+    if meta["format"] != FORMAT:
+        raise RecordingError(f"key 'format' must be {FORMAT}, got {meta['format']!r}", name, lines.get("format"))
+    if "sample_rate_hz" not in meta or meta["sample_rate_hz"] is None:
+        raise RecordingError("key 'sample_rate_hz' is missing", name, 1)
+    rate = meta["sample_rate_hz"]
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
+        raise RecordingError(f"key 'sample_rate_hz' must be a positive number, got {rate!r}", name,
+                             lines.get("sample_rate_hz"))
+    meta["sample_rate_hz"] = float(rate)
+    return meta
+
+
+def read_recording(csv_path: str | Path) -> Recording:
+    """Read and validate a recording (CSV + YAML sidecar).
+
+    Raises
+    ------
+    RecordingError
+        Naming file, line and column: missing/different format, missing sample rate, header
+        without ``t`` first, duplicate columns, non-numeric or non-finite cells, ragged lines,
+        time that is not strictly increasing and uniform at 1 / sample_rate_hz.
+    """
+    csv_path = Path(csv_path)
+    name = str(csv_path)
+    meta = read_meta(csv_path)
+    try:
+        # utf-8-sig: spreadsheets often start a CSV with a byte-order mark.
+        text = csv_path.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name) from None
+    lines = text.splitlines()
+    if not lines or not lines[0].strip():
+        raise RecordingError("has no header line", name, 1)
+    columns = tuple(c.strip() for c in lines[0].split(","))
+    if columns[0] != "t":
+        raise RecordingError(f"the first column must be 't', got {columns[0]!r}", name, 1, columns[0])
+    for i, c in enumerate(columns):
+        if not c:
+            raise RecordingError(f"column {i + 1} has an empty name", name, 1)
+        if columns.index(c) != i:
+            raise RecordingError("appears twice in the header", name, 1, c)
+    body = lines[1:]
+    # Trailing empty lines are tolerated (an editor's final newline); empty lines inside are not.
+    while body and not body[-1].strip():
+        body.pop()
+    if not body:
+        raise RecordingError("has no samples", name, 2)
+    ncol = len(columns)
+    counts = np.fromiter((ln.count(",") for ln in body), dtype=np.int64, count=len(body))
+    bad = np.flatnonzero(counts != ncol - 1)
+    if bad.size:
+        i = int(bad[0])
+        raise RecordingError(f"has {counts[i] + 1} cells, the header has {ncol} (ragged line)", name, i + 2)
+    cells = ",".join(body).split(",")
+    try:
+        flat = np.array(cells, dtype=float)
+    except ValueError:
+        flat = None
+    # Python's float() also takes "1_000"; the format allows plain decimal / exponent only.
+    if flat is None or any("_" in ln for ln in body):
+        _locate_bad_cell(cells, columns, name)
+    data = flat.reshape(len(body), ncol)  # type: ignore[union-attr]
+    finite = np.isfinite(data)
+    if not finite.all():
+        r, c = map(int, np.argwhere(~finite)[0])
+        raise RecordingError(f"non-finite value {body[r].split(',')[c].strip()!r}", name, r + 2, columns[c])
+    _check_time(data[:, 0], meta["sample_rate_hz"], name)
+    return Recording(path=name, sample_rate_hz=meta["sample_rate_hz"], columns=columns, data=data, meta=meta)
+
+
+def _locate_bad_cell(cells: Sequence[str], columns: Sequence[str], name: str) -> None:
+    ncol = len(columns)
+    for idx, cell in enumerate(cells):
+        try:
+            if "_" in cell:
+                raise ValueError(cell)
+            float(cell)
+        except ValueError:
+            raise RecordingError(f"not a number: {cell.strip()!r}", name, idx // ncol + 2, columns[idx % ncol]) from None
+
+
+def _check_time(t: np.ndarray, rate_hz: float, name: str) -> None:
+    if t.size < 2:
+        return
+    dt = np.diff(t)
+    nominal = 1.0 / rate_hz
+    nonmono = np.flatnonzero(dt <= 0)
+    if nonmono.size:
+        i = int(nonmono[0])
+        raise RecordingError(f"time is not strictly increasing ({t[i]!r} then {t[i + 1]!r})", name, i + 3, "t")
+    off = np.flatnonzero(np.abs(dt - nominal) > TIME_STEP_RTOL * nominal + 1e-9 * np.abs(t[1:]))
+    if off.size:
+        i = int(off[0])
+        raise RecordingError(
+            f"time step {dt[i]:.6g} s differs from 1/sample_rate_hz = {nominal:.6g} s (non-uniform time)",
+            name, i + 3, "t")
+
+
+class RecordingWriter:
+    """Stream samples into ``NAME.csv`` + ``NAME.yaml``.
+
+    The sidecar is written first and completely, so a recording cut short by a crash is still
+    readable up to its last flushed line.
+
+    Parameters
+    ----------
+    csv_path : str or Path
+    columns : sequence of str
+        Column names, ``t`` first.
+    sample_rate_hz : float
+    meta : mapping, optional
+        Further sidecar keys (mode, controller, excitation, payload, notes, ...).
+    """
+
+    def __init__(self, csv_path: str | Path, columns: Sequence[str], sample_rate_hz: float,
+                 meta: Mapping[str, Any] | None = None):
+        columns = tuple(columns)
+        if not columns or columns[0] != "t":
+            raise ValueError("the first column must be 't'")
+        self.path = Path(csv_path)
+        self.columns = columns
+        self.sample_rate_hz = float(sample_rate_hz)
+        sidecar = {"format": FORMAT, "sample_rate_hz": self.sample_rate_hz, "mode": "open_loop",
+                   "controller": None, "excitation": [], "payload": None, "notes": ""}
+        sidecar.update(dict(meta or {}))
+        sidecar["format"], sidecar["sample_rate_hz"] = FORMAT, self.sample_rate_hz
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        sidecar_path(self.path).write_text(yaml.safe_dump(sidecar, sort_keys=False), encoding="utf-8")
+        self._fh = open(self.path, "w", encoding="utf-8", newline="\n")
+        self._fh.write(",".join(columns) + "\n")
+        self.rows_written = 0
+        # t needs ~10 significant digits for hours of samples at kHz rates; signals keep 9.
+        self._precisions = (10,) + (9,) * (len(columns) - 1)
+        self._fmt = ",".join(f"%.{p}g" for p in self._precisions)
+        self._line = self._fmt + "\n"
+        # The compiled formatter (avis.kernels) writes the same text ~3x faster; the recorder's
+        # writer runs beside the loop on a 2-core machine, so its cost slows the loop.
+        self._format_rows = None if kernels.compiled is None else kernels.compiled.format_rows
+
+    def write_rows(self, rows: np.ndarray) -> None:
+        """Append samples, shape (n, len(columns)); values must be finite."""
+        rows = np.atleast_2d(np.asarray(rows, dtype=float))
+        if rows.shape[1] != len(self.columns):
+            raise ValueError(f"rows have {rows.shape[1]} columns, the recording has {len(self.columns)}")
+        if rows.size == 0:
+            return
+        # One %-format over the whole block (the row format repeated n times) is ~1.5x cheaper
+        # than np.savetxt's per-row loop and gives the same text; the recorder's writer runs
+        # beside the loop on a 2-core machine, so its cost is the loop's cost.
+        n = rows.shape[0]
+        if self._format_rows is not None:
+            self._fh.write(self._format_rows(np.ascontiguousarray(rows), self._precisions))
+        else:
+            self._fh.write((self._line * n) % tuple(rows.ravel().tolist()))
+        self.rows_written += n
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            self._fh.close()
+
+    def __enter__(self) -> "RecordingWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_recording(csv_path: str | Path, columns: Sequence[str], data: np.ndarray, sample_rate_hz: float,
+                    meta: Mapping[str, Any] | None = None) -> Path:
+    """Write a whole recording at once."""
+    with RecordingWriter(csv_path, columns, sample_rate_hz, meta) as w:
+        w.write_rows(data)
+    return Path(csv_path)
+
+
+def standard_columns(prefixes: Iterable[str] = ("u", "y")) -> list[str]:
+    """``t`` then prefix1..prefix4 for each prefix, e.g. t,u1..u4,y1..y4."""
+    return ["t"] + [f"{p}{i}" for p in prefixes for i in range(1, 5)]

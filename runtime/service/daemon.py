@@ -1,0 +1,417 @@
+"""The daemon: one payload, one driver, the loop thread, the control socket, the recorder.
+
+Threads: ``avis-loop`` runs :class:`~avis.runtime.loop.ControlLoop` (real-time when permitted);
+``avis-socket`` serves the control socket (a thread per client); ``avis-recorder`` writes the
+recording; ``avis-monitor`` logs the loop's events and feeds the systemd watchdog only while
+the tick count advances. Payload designs run on the requesting client's thread, never on the
+loop's. The main thread only waits and handles signals (see avis.cli.run).
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import sys
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from avis.config import ConfigError, PayloadConfig, load_payload
+from avis.drivers.base import Driver, DriverError, DriverInitializationError, driver_class
+
+from avis.runtime.bundle import Designer, SwapError, default_designer, prepare_bundle
+from avis.runtime.clock import Clock, WallClock
+from avis.runtime.loop import CommandRejected, ControlLoop
+from avis.runtime.service.protocol import Request, error_reply
+from avis.runtime.recorder import Recorder
+from avis.runtime.service.sdnotify import notify, watchdog_interval_s
+from avis.runtime.service.server import ControlServer
+from avis.runtime.settings import runtime_settings
+
+log = logging.getLogger("avis.daemon")
+
+#: How long a client waits for the loop to take a command at a tick boundary [s]. Generous:
+#: right after start the loop thread may still be locking memory and the recorder's writer
+#: process importing numpy; on a loaded 2-core CI machine that took more than 2 s, and the
+#: first mode request was refused (seen twice in clean-clone CI rehearsals).
+COMMAND_TIMEOUT_S = 15.0
+
+
+@dataclass(frozen=True)
+class DaemonOptions:
+    """What ``avis run`` was asked for.
+
+    Attributes
+    ----------
+    config : str or None
+        Payload YAML (None: the embedded default).
+    driver : str
+        Driver name (sim, can, serial).
+    driver_options : dict
+        ``key -> value`` text handed to the driver (``--driver-opt``).
+    rate_hz : float or None
+        Loop rate overriding ``runtime.rate_hz``.
+    record_dir : str or None
+        Record from the start into this folder; also the default folder of ``recording start``.
+    socket_path : str or None
+        Control socket; None: no socket.
+    realtime : bool or None
+        Override ``runtime.realtime`` (None: the file decides).
+    """
+
+    config: str | None = None
+    driver: str = "sim"
+    driver_options: dict[str, str] = field(default_factory=dict)
+    rate_hz: float | None = None
+    record_dir: str | None = None
+    socket_path: str | None = None
+    realtime: bool | None = None
+
+
+def _designs_in_child(path: str, rate_hz: float, sensor_mask: Any) -> tuple[str, Any]:
+    """Design one payload in the design process. Returns the designs (plain matrices, which
+    pickle faithfully); the step controllers are built from them in the daemon, because a
+    pickled step object would lose the views between its preallocated arrays."""
+    try:
+        return "ok", default_designer(load_payload(path), rate_hz, sensor_mask)
+    except Exception as exc:  # DesignError and friends do not all survive pickling
+        return "error", f"{type(exc).__name__}: {exc}"
+
+
+def _orphan_guard(parent_pid: int) -> None:
+    """Pool initializer: a design process whose daemon died (kill -9) exits instead of lingering
+    (it holds both ends of its task queue, so it would never see end-of-file)."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="avis-orphan-guard", daemon=True).start()
+
+
+def _new_pool() -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_orphan_guard, initargs=(os.getpid(),))
+
+
+def _warm_up() -> bool:
+    """Import the design code in the design process ahead of the first swap."""
+    import avis.controllers  # noqa: F401
+
+    return True
+
+
+def open_driver(name: str, cfg: PayloadConfig, rate_hz: float, options: dict[str, Any]) -> Driver:
+    """Construct a driver by name with the payload, the loop rate and its options.
+
+    Every driver takes ``(cfg, rate_hz, settings)``; the CAN and serial drivers read their
+    options (bus, port, ...) from ``settings`` as ``key -> text``. The simulated plant's physics
+    comes from the payload's ``simulation:`` section, so its only option is ``seed``.
+    """
+    cls = driver_class(name)
+    opts = dict(options)
+    if name == "sim":
+        seed_text = opts.pop("seed", "0")
+        if opts:
+            raise DriverInitializationError(f"sim: unknown option(s) {', '.join(sorted(opts))} (known: seed; "
+                                            "the plant's physics is the payload's simulation: section)")
+        try:
+            seed = int(seed_text)
+        except ValueError:
+            raise DriverInitializationError(f"sim: option 'seed' must be an integer, got {seed_text!r}") from None
+        return cls(cfg=cfg, rate_hz=rate_hz, seed=seed)  # type: ignore[call-arg]
+    return cls(cfg=cfg, rate_hz=rate_hz, settings=opts or None)  # type: ignore[call-arg]
+
+
+class Daemon:
+    """The running controller.
+
+    Parameters
+    ----------
+    options : DaemonOptions
+    clock : Clock, optional
+        Default: a WallClock with the payload's ``runtime.spin_s``.
+    driver : Driver, optional
+        Use this driver object instead of constructing ``options.driver`` (tests).
+    designer : callable, optional
+        Controller designer (tests inject doubles).
+    """
+
+    def __init__(self, options: DaemonOptions, clock: Clock | None = None, driver: Driver | None = None,
+                 designer: Designer = default_designer) -> None:
+        self.options = options
+        self._clock_arg = clock
+        self._driver_arg = driver
+        self.designer = designer
+        self.loop: ControlLoop | None = None
+        self.server: ControlServer | None = None
+        self.driver: Driver | None = None
+        self.config_path: str | None = options.config
+        self._swap_lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+        self._rec_lock = threading.Lock()
+        self._done = threading.Event()
+        self._monitor_stop = threading.Event()
+        self._started_at = time.monotonic()
+        self.loop_error: str | None = None
+        self._threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "Daemon":
+        """Load, design, activate the driver, start the loop, the socket and the monitor.
+
+        Raises
+        ------
+        ConfigError, SwapError, DriverError, OSError
+            With a message that says what is wrong; nothing is left running.
+        """
+        o = self.options
+        cfg = load_payload(o.config)
+        self.config_path = cfg.path
+        rs = runtime_settings(cfg, o.rate_hz)
+        if o.realtime is not None:
+            rs = replace(rs, realtime=o.realtime)
+        self.settings = rs
+        log.info("payload %s (%s): designing controllers for %.0f Hz", cfg.name, cfg.path, rs.rate_hz)
+        bundle = prepare_bundle(cfg, rs.rate_hz, self.designer)
+        for mode, why in bundle.errors.items():
+            log.warning("mode %s unavailable: %s", mode, why)
+        driver = self._driver_arg or open_driver(o.driver, cfg, rs.rate_hz, o.driver_options)
+        driver.activate()
+        self.driver = driver
+        try:
+            recorder = self._new_recorder(o.record_dir) if o.record_dir else None
+            clock = self._clock_arg or WallClock(rs.spin_s)
+            self.loop = ControlLoop(driver, bundle, rs, clock, recorder, apply_rt=isinstance(clock, WallClock))
+            if o.socket_path:
+                self.server = ControlServer(o.socket_path, self.handle)
+        except BaseException:
+            driver.close()
+            raise
+        loop_thread = threading.Thread(target=self._run_loop, name="avis-loop", daemon=True)
+        loop_thread.start()
+        monitor = threading.Thread(target=self._monitor, name="avis-monitor", daemon=True)
+        monitor.start()
+        self._threads = [loop_thread, monitor]
+        # Ready once the loop has really ticked (and set up its scheduling).
+        t_end = time.monotonic() + 30.0
+        # (the loop records its scheduling before its first tick, so two ticks imply it)
+        while self.loop.tick < 2 and not self._done.is_set() and time.monotonic() < t_end:
+            time.sleep(0.002)
+        # Serve requests only now: a client that connected earlier waits in the listen backlog
+        # instead of reading a loop that has not ticked or having its command time out while
+        # the loop thread is still setting up (a refused first mode request in CI).
+        if self.server is not None:
+            self.server.start()
+        rt = self.loop.realtime or {}
+        log.info("running: driver %s, %.0f Hz, scheduler %s%s, mlock %s, socket %s", driver.name, rs.rate_hz,
+                 rt.get("scheduler"), f" ({rt['scheduler_error']})" if rt.get("scheduler_error") else "",
+                 rt.get("mlock") or rt.get("mlock_error"), o.socket_path)
+        if self.designer is default_designer:
+            try:  # start the design process now, so a swap costs only its design
+                self._pool = _new_pool()
+                self._pool.submit(_warm_up)
+            except OSError as exc:
+                log.warning("no design process (%s): swaps will design in the daemon", exc)
+                self._pool = None
+        notify("READY=1", f"STATUS=running {cfg.name} passive at {rs.rate_hz:.0f} Hz")
+        return self
+
+    def _run_loop(self) -> None:
+        try:
+            self.loop.run()  # type: ignore[union-attr]
+        except BaseException as exc:  # the loop already set the forces to zero
+            self.loop_error = f"{type(exc).__name__}: {exc}"
+            log.error("control loop died: %s (forces set to zero)", self.loop_error)
+        finally:
+            self._done.set()
+
+    def _monitor(self) -> None:
+        interval = watchdog_interval_s()
+        period = min(0.2, interval) if interval else 0.2
+        last_n = 0
+        last_tick = -1
+        last_ping = 0.0
+        while not self._monitor_stop.wait(period):
+            loop = self.loop
+            if loop is None:
+                continue
+            for e in list(loop.events):
+                if e["n"] > last_n:
+                    level = logging.WARNING if e["kind"] in ("fault", "sensor-lost", "error") else logging.INFO
+                    log.log(level, "[tick %d] %s: %s", e["tick"], e["kind"], e["message"])
+                    last_n = e["n"]
+            now = time.monotonic()
+            if interval and loop.tick != last_tick and now - last_ping >= interval:
+                notify("WATCHDOG=1")  # only while the loop really advances
+                last_ping = now
+            last_tick = loop.tick
+
+    def shutdown(self, reason: str = "shutdown requested") -> None:
+        """Ramp the forces to zero and stop (safe to call from a signal handler)."""
+        if self.loop is not None:
+            notify("STOPPING=1")
+            self.loop.request_stop(reason)
+        else:
+            self._done.set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait for the loop to stop (polling, so the main thread keeps handling signals)."""
+        end = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._done.wait(0.1):
+            if end is not None and time.monotonic() > end:
+                return False
+        return True
+
+    def close(self) -> int:
+        """After the loop stopped: close socket, recorder, driver. Returns the exit status."""
+        self._monitor_stop.set()
+        for t in self._threads[1:]:
+            t.join(2.0)
+        if self.server is not None:
+            self.server.close()
+            self.server = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        loop = self.loop
+        if loop is not None and loop.recorder is not None:
+            loop.recorder.close()
+        if self.driver is not None:
+            try:
+                self.driver.close()
+            except DriverError as exc:
+                log.error("closing the driver: %s", exc)
+        if self.loop_error:
+            return 1
+        return 0
+
+    # ------------------------------------------------------------------ recording
+    def _new_recorder(self, directory: str | None) -> Recorder:
+        rs = self.settings
+        d = directory or self.options.record_dir or "avis-recordings"
+        meta = {"mode": "open_loop", "payload": None}
+        # A writer process: CSV formatting in a thread would hold the GIL against the loop.
+        return Recorder(d, rs.rate_hz, self.driver.has_base_sensors if self.driver else True, meta,
+                        flush_s=rs.record_flush_s, rotate_bytes=int(rs.record_rotate_mb * 1e6),
+                        buffer_s=rs.record_buffer_s, writer="process")
+
+    # ------------------------------------------------------------------ requests
+    def _loop_call(self, fut) -> Any:
+        try:
+            return fut.result(COMMAND_TIMEOUT_S)
+        except TimeoutError:
+            raise CommandRejected("the control loop did not take the command (is it running?)") from None
+
+    def swap(self, path: str | None) -> dict:
+        """Load, design and check a payload off the loop thread, then install it at a tick boundary."""
+        if not self._swap_lock.acquire(blocking=False):
+            raise CommandRejected("a payload swap is already in progress")
+        try:
+            try:
+                cfg = load_payload(path)
+            except ConfigError as exc:
+                raise CommandRejected(f"payload not changed: {exc}") from None
+            designer = self._remote_designer() if self.designer is default_designer else self.designer
+            try:
+                bundle = prepare_bundle(cfg, self.settings.rate_hz, designer)
+            except SwapError as exc:
+                raise CommandRejected(f"payload not changed: {exc}") from None
+            result = self._loop_call(self.loop.install(bundle))  # type: ignore[union-attr]
+            self.config_path = cfg.path
+            if bundle.errors:
+                result["unavailable"] = dict(bundle.errors)
+            return result
+        finally:
+            self._swap_lock.release()
+
+    def _remote_designer(self) -> Designer:
+        """A designer that runs the design in the design process: it is seconds of CPU under
+        the GIL, which in a thread of this process delays the loop thread (measured: ~100
+        overruns per swap). Falls back to designing here when the process is unavailable."""
+        def designer(cfg: PayloadConfig, rate_hz: float, sensor_mask: Any) -> Any:
+            try:
+                if self._pool is None:
+                    self._pool = _new_pool()
+                kind, value = self._pool.submit(_designs_in_child, cfg.path, rate_hz, sensor_mask).result()
+            except (BrokenProcessPool, OSError, RuntimeError) as exc:
+                log.warning("design process unavailable (%s); designing in the daemon", exc)
+                self._pool = None
+                return default_designer(cfg, rate_hz, sensor_mask)
+            if kind == "error":
+                raise SwapError(value)
+            return value
+        return designer
+
+    def reload(self) -> dict:
+        """SIGHUP: the current payload file again, the same way as a swap."""
+        notify("RELOADING=1")
+        try:
+            return self.swap(self.config_path)
+        finally:
+            notify("READY=1")
+
+    def handle(self, req: Request) -> dict:
+        """Carry out one validated request; the reply's ``ok`` says whether it was done."""
+        loop = self.loop
+        if loop is None:
+            return error_reply("the daemon is not running", req.id)
+        a = req.args
+        try:
+            if req.cmd == "status":
+                return {"ok": True, "status": self.status()}
+            if req.cmd == "shutdown":
+                self.shutdown("shutdown requested over the control socket")
+                return {"ok": True, "stopping": True}
+            if not loop.running or self._done.is_set():
+                return error_reply("the control loop is not running")
+            if req.cmd == "mode":
+                return {"ok": True, **self._loop_call(loop.set_mode(a["mode"]))}
+            if req.cmd == "payload":
+                return {"ok": True, **self.swap(a["path"])}
+            if req.cmd == "reload":
+                return {"ok": True, **self.reload()}
+            if req.cmd == "fault-reset":
+                return {"ok": True, **self._loop_call(loop.reset_fault())}
+            if req.cmd == "excitation":
+                if a["action"] == "stop":
+                    return {"ok": True, **self._loop_call(loop.stop_excitation())}
+                try:
+                    fut = loop.start_excitation(a["spec"])
+                except ValueError as exc:  # e.g. band above Nyquist at this rate
+                    return error_reply(f"excitation: {exc}")
+                return {"ok": True, **self._loop_call(fut)}
+            if req.cmd == "recording":
+                return self._recording(a)
+        except CommandRejected as exc:
+            return error_reply(str(exc))
+        return error_reply(f"command {req.cmd!r} not handled")  # pragma: no cover - protocol lists them all
+
+    def _recording(self, a: dict) -> dict:
+        loop = self.loop
+        with self._rec_lock:
+            if a["action"] == "stop":
+                old = self._loop_call(loop.attach_recorder(None))  # type: ignore[union-attr]
+                if old is None:
+                    return {"ok": True, "recording": False, "was_recording": False}
+                old.close()
+                return {"ok": True, "recording": False, "files": [str(p) for p in old.files],
+                        "rows": old.rows_written, "dropped_rows": old.dropped_rows}
+            try:
+                rec = self._new_recorder(a.get("dir"))
+            except OSError as exc:
+                return error_reply(f"cannot record into {a.get('dir')}: {exc}")
+            old = self._loop_call(loop.attach_recorder(rec))  # type: ignore[union-attr]
+            if old is not None:
+                old.close()
+            return {"ok": True, "recording": True, "directory": str(rec.directory), "prefix": rec.prefix}
+
+    def status(self) -> dict:
+        loop = self.loop
+        st = loop.status() if loop is not None else {}
+        st.update(uptime_s=time.monotonic() - self._started_at, pid=os.getpid(), config=self.config_path,
+                  socket=self.options.socket_path, loop_error=self.loop_error,
+                  python=sys.version.split()[0])
+        return st

@@ -1,0 +1,220 @@
+"""The control socket's protocol: one JSON object per line each way.
+
+Request: ``{"cmd": NAME, ...arguments, "id": optional}``; reply: ``{"ok": true, ...}`` or
+``{"ok": false, "error": "what was wrong"}``, echoing ``id``. Everything is validated here,
+before anything reaches the loop: the line must be UTF-8 JSON, an object, with a known
+``cmd``, only that command's arguments, each of the right type and range. A bad request gets
+an error reply and changes nothing.
+
+=================  ==========================================================================
+cmd                arguments
+=================  ==========================================================================
+``status``         none
+``mode``           ``mode``: passive | loop_shaping | observer | pole_placement
+``payload``        ``path``: payload YAML to load, design, check and swap to (bumpless)
+``reload``         none: the current payload file again (as SIGHUP)
+``fault-reset``    none
+``excitation``     ``action``: start | stop; for start: ``kind`` (random | multisine | sweep),
+                   ``channels`` (list of 1..4), ``level_N``, optional ``f_lo_hz``, ``f_hi_hz``,
+                   ``duration_s``, ``period_s``, ``seed``
+``recording``      ``action``: start | stop; for start optional ``dir``
+``shutdown``       none: ramp forces to zero and exit 0
+=================  ==========================================================================
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from avis.runtime.bundle import MODES
+from avis.runtime.excitation import KINDS, ExcitationSpec
+from avis.errors import InputError
+
+MAX_LINE_BYTES = 65536
+
+
+class ProtocolError(InputError, ValueError):
+    """A request that is not acceptable; the message says which part and why."""
+
+
+@dataclass(frozen=True)
+class Request:
+    """A validated request: the command, its arguments, the client's id."""
+
+    cmd: str
+    args: dict[str, Any] = field(default_factory=dict)
+    id: Any = None
+
+
+def _str(v: Any, key: str, choices: tuple[str, ...] | None = None) -> str:
+    if not isinstance(v, str) or not v:
+        raise ProtocolError(f"'{key}' must be a non-empty string, got {json.dumps(v)}")
+    if choices is not None and v not in choices:
+        raise ProtocolError(f"'{key}' must be one of {', '.join(choices)}, got {json.dumps(v)}")
+    return v
+
+
+def _num(v: Any, key: str, lo: float | None = None, hi: float | None = None, positive: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ProtocolError(f"'{key}' must be a finite number, got {json.dumps(v)}")
+    v = float(v)
+    if positive and not v > 0:
+        raise ProtocolError(f"'{key}' must be > 0, got {v:g}")
+    if lo is not None and v < lo:
+        raise ProtocolError(f"'{key}' must be >= {lo:g}, got {v:g}")
+    if hi is not None and v > hi:
+        raise ProtocolError(f"'{key}' must be <= {hi:g}, got {v:g}")
+    return v
+
+
+def _int(v: Any, key: str, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ProtocolError(f"'{key}' must be an integer in [{lo}, {hi}], got {json.dumps(v)}")
+    return v
+
+
+def _channels(v: Any) -> tuple[int, ...]:
+    if not isinstance(v, list) or not v or len(v) > 4:
+        raise ProtocolError(f"'channels' must be a list of 1 to 4 actuator numbers, got {json.dumps(v)}")
+    out = tuple(_int(c, "channels[]", 1, 4) for c in v)
+    if len(set(out)) != len(out):
+        raise ProtocolError(f"'channels' lists an actuator twice: {list(out)}")
+    return out
+
+
+def _excitation(a: dict[str, Any]) -> dict[str, Any]:
+    action = _str(a.pop("action", None), "action", ("start", "stop"))
+    if action == "stop":
+        if a:
+            raise ProtocolError(f"excitation stop takes no arguments, got {', '.join(sorted(a))}")
+        return {"action": "stop"}
+    known = {"kind", "channels", "level_N", "f_lo_hz", "f_hi_hz", "duration_s", "period_s", "seed"}
+    extra = set(a) - known
+    if extra:
+        raise ProtocolError(f"unknown excitation argument(s) {', '.join(sorted(extra))}; known: {', '.join(sorted(known))}")
+    for req in ("kind", "channels", "level_N"):
+        if req not in a:
+            raise ProtocolError(f"excitation start needs '{req}'")
+    kw: dict[str, Any] = {
+        "kind": _str(a["kind"], "kind", KINDS),
+        "channels": _channels(a["channels"]),
+        "level_N": _num(a["level_N"], "level_N", hi=1e3, positive=True),
+    }
+    for key in ("f_lo_hz", "f_hi_hz", "period_s"):
+        if key in a:
+            kw[key] = _num(a[key], key, hi=1e6, positive=True)
+    if "duration_s" in a and a["duration_s"] is not None:
+        kw["duration_s"] = _num(a["duration_s"], "duration_s", hi=1e6, positive=True)
+    if "seed" in a:
+        kw["seed"] = _int(a["seed"], "seed", 0, 2**32 - 1)
+    if "period_s" in kw and kw["period_s"] > 600:
+        raise ProtocolError(f"'period_s' must be <= 600 s, got {kw['period_s']:g}")
+    try:
+        spec = ExcitationSpec(**kw)
+    except ValueError as exc:
+        raise ProtocolError(f"excitation: {exc}") from None
+    return {"action": "start", "spec": spec}
+
+
+def _recording(a: dict[str, Any]) -> dict[str, Any]:
+    action = _str(a.pop("action", None), "action", ("start", "stop"))
+    extra = set(a) - ({"dir"} if action == "start" else set())
+    if extra:
+        raise ProtocolError(f"unknown recording argument(s) {', '.join(sorted(extra))}")
+    out: dict[str, Any] = {"action": action}
+    if "dir" in a:
+        out["dir"] = _str(a["dir"], "dir")
+    return out
+
+
+def parse_request(line: bytes | str) -> Request:
+    """Validate one request line.
+
+    Raises
+    ------
+    ProtocolError
+        For anything but a valid request, naming the problem.
+    """
+    if isinstance(line, bytes):
+        if len(line) > MAX_LINE_BYTES:
+            raise ProtocolError(f"request longer than {MAX_LINE_BYTES} bytes")
+        try:
+            line = line.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ProtocolError(f"request is not UTF-8 (byte {exc.start})") from None
+    try:
+        obj = json.loads(line)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        msg = exc.msg if isinstance(exc, json.JSONDecodeError) else "nested too deeply"
+        raise ProtocolError(f"malformed JSON: {msg}") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"a request must be a JSON object, got {type(obj).__name__}")
+    rid = obj.pop("id", None)
+    if rid is not None and (isinstance(rid, bool) or not isinstance(rid, (str, int))):
+        raise ProtocolError("'id' must be a string or an integer")
+    cmd = obj.pop("cmd", None)
+    if not isinstance(cmd, str):
+        raise ProtocolError(f"missing 'cmd' (one of {', '.join(COMMANDS)})")
+    if cmd not in COMMANDS:
+        raise ProtocolError(f"unknown command {json.dumps(cmd)}; known: {', '.join(COMMANDS)}")
+    return Request(cmd, COMMANDS[cmd](obj), rid)
+
+
+def _none(a: dict[str, Any]) -> dict[str, Any]:
+    if a:
+        raise ProtocolError(f"takes no arguments, got {', '.join(sorted(map(str, a)))}")
+    return {}
+
+
+def _mode(a: dict[str, Any]) -> dict[str, Any]:
+    mode = _str(a.pop("mode", None), "mode", tuple(MODES))
+    _none(a)
+    return {"mode": mode}
+
+
+def _payload(a: dict[str, Any]) -> dict[str, Any]:
+    path = _str(a.pop("path", None), "path")
+    _none(a)
+    return {"path": path}
+
+
+COMMANDS = {
+    "status": _none,
+    "mode": _mode,
+    "payload": _payload,
+    "reload": _none,
+    "fault-reset": _none,
+    "excitation": _excitation,
+    "recording": _recording,
+    "shutdown": _none,
+}
+
+
+def encode(obj: dict[str, Any]) -> bytes:
+    """One reply line (NaN and inf become null: replies are strict JSON)."""
+    return (json.dumps(_clean(obj), allow_nan=False, separators=(",", ":")) + "\n").encode("utf-8")
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalar
+        return _clean(obj.item())
+    if hasattr(obj, "tolist"):
+        return _clean(obj.tolist())
+    if obj is None or isinstance(obj, (str, int, float, bool)):
+        return obj
+    return str(obj)
+
+
+def error_reply(message: str, rid: Any = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"ok": False, "error": message}
+    if rid is not None:
+        out["id"] = rid
+    return out

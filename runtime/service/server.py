@@ -1,0 +1,173 @@
+"""The control socket: a Unix domain stream socket (mode 0660) speaking JSON lines.
+
+Each connection gets a thread that reads request lines, validates them
+(avis.runtime.service.protocol), hands valid ones to the daemon's handler and writes one reply line per
+request. Nothing a client sends reaches the loop unvalidated, and no client error, however
+malformed, does more than earn an error reply.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import socketserver
+import stat
+import threading
+from pathlib import Path
+from typing import Callable
+
+from avis.runtime.service.protocol import MAX_LINE_BYTES, ProtocolError, Request, encode, error_reply, parse_request
+from avis.errors import AvisError
+
+Handler = Callable[[Request], dict]
+
+
+class SocketInUse(AvisError, OSError):
+    """Another daemon answers on the socket path, or the path is not a socket."""
+
+
+def _prepare_path(path: Path) -> None:
+    if not path.exists() and not path.is_symlink():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return
+    if not stat.S_ISSOCK(path.lstat().st_mode):
+        raise SocketInUse(f"{path} exists and is not a socket; remove it or choose another --socket")
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.settimeout(0.5)
+        probe.connect(str(path))
+    except OSError:
+        path.unlink()  # a stale socket of a daemon that died
+    else:
+        raise SocketInUse(f"another daemon is listening on {path}")
+    finally:
+        probe.close()
+
+
+class _Conn(socketserver.StreamRequestHandler):
+    server: "_Server"
+
+    def handle(self) -> None:
+        while True:
+            try:
+                line = self.rfile.readline(MAX_LINE_BYTES + 1)
+            except OSError:
+                return
+            if not line:
+                return
+            if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
+                self._send(error_reply(f"request longer than {MAX_LINE_BYTES} bytes; closing the connection"))
+                return
+            if not line.strip():
+                continue
+            try:
+                req = parse_request(line)
+            except ProtocolError as exc:
+                reply = error_reply(str(exc))
+            else:
+                try:
+                    reply = self.server.handler(req)
+                except Exception as exc:  # a handler bug must not kill the server
+                    reply = error_reply(f"internal error: {type(exc).__name__}: {exc}")
+                if req.id is not None:
+                    reply = dict(reply, id=req.id)
+            if not self._send(reply):
+                return
+
+    def _send(self, reply: dict) -> bool:
+        try:
+            self.wfile.write(encode(reply))
+            self.wfile.flush()
+            return True
+        except OSError:
+            return False
+
+
+class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
+    daemon_threads = True
+    allow_reuse_address = False
+
+    def __init__(self, path: str, handler: Handler) -> None:
+        self.handler = handler
+        super().__init__(path, _Conn)
+
+
+class ControlServer:
+    """Serve ``handler`` on the Unix socket ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+    handler : callable
+        Request -> reply dict (must contain ``ok``).
+    mode : int
+        Permissions of the socket file (0660: owner and group may control the table).
+    """
+
+    def __init__(self, path: str | Path, handler: Handler, mode: int = 0o660) -> None:
+        self.path = Path(path)
+        _prepare_path(self.path)
+        old = os.umask(0o777 & ~mode)  # the socket is born with the right mode (no window)
+        try:
+            self._server = _Server(str(self.path), handler)
+        finally:
+            os.umask(old)
+        os.chmod(self.path, mode)
+        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2},
+                                        name="avis-socket", daemon=True)
+
+    def start(self) -> "ControlServer":
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        if self._thread.is_alive():  # shutdown() of a server that never served would wait forever
+            self._server.shutdown()
+        self._server.server_close()
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+
+
+class ControlClient:
+    """A blocking client for the control socket (``avis ctl``, tests, the demo)."""
+
+    def __init__(self, path: str | Path, timeout_s: float = 30.0) -> None:
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.settimeout(timeout_s)
+        self._sock.connect(str(path))
+        self._file = self._sock.makefile("rwb")
+
+    def send_line(self, line: bytes) -> dict:
+        """Send raw bytes (one line) and read one reply."""
+        self._file.write(line if line.endswith(b"\n") else line + b"\n")
+        self._file.flush()
+        reply = self._file.readline()
+        if not reply:
+            raise ConnectionError("the daemon closed the connection")
+        return json.loads(reply)
+
+    def request(self, cmd: str, **args) -> dict:
+        return self.send_line(json.dumps({"cmd": cmd, **args}).encode())
+
+    def close(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self._sock.close()
+
+    def __enter__(self) -> "ControlClient":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def default_socket_path() -> Path:
+    """``$AVIS_SOCKET``, else ``$XDG_RUNTIME_DIR/avis.sock``, else ``/tmp/avis-UID.sock``."""
+    if os.environ.get("AVIS_SOCKET"):
+        return Path(os.environ["AVIS_SOCKET"])
+    if os.environ.get("XDG_RUNTIME_DIR"):
+        return Path(os.environ["XDG_RUNTIME_DIR"]) / "avis.sock"
+    return Path(f"/tmp/avis-{os.getuid()}.sock")

@@ -1,0 +1,89 @@
+"""The control-socket protocol: every request is validated, and nothing but ProtocolError escapes."""
+from __future__ import annotations
+
+import json
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from avis.runtime.excitation import ExcitationSpec
+from avis.runtime.service.protocol import COMMANDS, MAX_LINE_BYTES, ProtocolError, encode, parse_request
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=16),
+    lambda c: st.lists(c, max_size=5) | st.dictionaries(st.text(max_size=10), c, max_size=5), max_leaves=12)
+_keys = st.sampled_from(["cmd", "mode", "path", "action", "kind", "channels", "level_N", "f_lo_hz", "f_hi_hz",
+                         "duration_s", "period_s", "seed", "id", "dir", "x"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_arbitrary_bytes_give_a_request_or_a_protocol_error(data):
+    try:
+        req = parse_request(data)
+    except ProtocolError as exc:
+        assert str(exc)
+    else:
+        assert req.cmd in COMMANDS
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(_keys, _json, max_size=6), st.sampled_from(sorted(COMMANDS) + ["bogus"]))
+def test_structured_junk_is_rejected_with_a_reason_or_fully_validated(obj, cmd):
+    obj = dict(obj, cmd=cmd)
+    try:
+        line = json.dumps(obj)
+    except ValueError:
+        return
+    try:
+        req = parse_request(line)
+    except ProtocolError as exc:
+        assert str(exc)
+        return
+    # accepted: then every argument was of the right type and in range
+    assert req.cmd == cmd
+    if cmd == "excitation" and req.args["action"] == "start":
+        assert isinstance(req.args["spec"], ExcitationSpec)
+    if cmd == "mode":
+        assert req.args["mode"] in ("passive", "loop_shaping", "observer", "pole_placement")
+
+
+@pytest.mark.parametrize("line,needle", [
+    ('{"cmd": "status", "x": 1}', "takes no arguments"),
+    ('{"cmd": "mode", "mode": 3}', "'mode' must be a non-empty string"),
+    ('{"cmd": "excitation", "action": "start", "kind": "random", "channels": [1, 1], "level_N": 1}', "twice"),
+    ('{"cmd": "excitation", "action": "start", "kind": "random", "channels": [1], "level_N": -1}', "> 0"),
+    ('{"cmd": "excitation", "action": "start", "kind": "random", "channels": [1], "level_N": NaN}', "finite"),
+    ('{"cmd": "excitation", "action": "start", "kind": "random", "channels": [1], "level_N": 1, "f_lo_hz": 50,'
+     ' "f_hi_hz": 10}', "below"),
+    ('{"cmd": "excitation", "action": "start", "channels": [1], "level_N": 1}', "needs 'kind'"),
+    ('{"cmd": "excitation", "action": "pause"}', "must be one of start, stop"),
+    ('{"cmd": "recording", "action": "stop", "dir": "/tmp"}', "unknown recording argument"),
+    ('{"cmd": "status", "id": [1]}', "'id'"),
+    ('"status"', "JSON object"),
+    ("", "malformed JSON"),
+])
+def test_specific_bad_requests_name_the_problem(line, needle):
+    with pytest.raises(ProtocolError, match=needle.replace("(", r"\(")):
+        parse_request(line)
+
+
+def test_valid_requests_and_ids():
+    r = parse_request(b'{"cmd": "excitation", "action": "start", "kind": "multisine", "channels": [2, 4], '
+                      b'"level_N": 0.5, "f_lo_hz": 5, "f_hi_hz": 80, "id": 7}')
+    assert r.id == 7 and r.args["spec"].channels == (2, 4) and r.args["spec"].kind == "multisine"
+    assert parse_request('{"cmd": "mode", "mode": "observer"}').args == {"mode": "observer"}
+    assert parse_request('{"cmd": "recording", "action": "start", "dir": "x"}').args == {"action": "start", "dir": "x"}
+
+
+def test_overlong_and_deeply_nested_requests_are_refused():
+    with pytest.raises(ProtocolError, match="longer"):
+        parse_request(b"{" + b" " * MAX_LINE_BYTES + b"}")
+    with pytest.raises(ProtocolError):
+        parse_request("[" * 100000 + "]" * 100000)
+
+
+def test_replies_are_strict_json_lines():
+    line = encode({"ok": True, "x": float("nan"), "y": [float("inf"), 1.5]})
+    assert line.endswith(b"\n") and json.loads(line) == {"ok": True, "x": None, "y": [None, 1.5]}

@@ -1,0 +1,266 @@
+"""What the diagnosis measures from a recording: level segments, FRFs per level and half, noise.
+
+A concealed-effect recording drives all four actuators with uncorrelated random forces at a
+few rising levels (linear physics gives the same FRF at every level, nonlinear physics does
+not). This module
+
+* finds the level segments from the force rms (or takes ``levels_s`` from the sidecar),
+* estimates the MIMO H1 FRF matrix per level and per time half of each level with
+  :func:`avis.tools.identification.frf.estimate_frf` (the halves have independent noise: the diagnosis fits on
+  one and judges on the other),
+* adds what the FRF estimator does not keep but the diagnosis needs (a small adapter): the full
+  4 x 4 output-noise cross-spectral matrix G_nn = G_yy - H G_uu H^H and the input matrix G_uu,
+  which give the exact covariance of the H1 error, cov(vec dH) = G_uu^-T (x) G_nn / (n_d - q)
+  (Bendat & Piersol 9.71). Whitening with it makes e = A dH B unit-variance per entry, so the
+  residual can be compared with the noise floor in any sensor combination, including the twist,
+  whose noise is much lower than each sensor's (floor motion is rigid-body motion),
+* measures, per level, the rms spring deflection and actuator velocity that the equivalent
+  linearisation of the nonlinear effects needs (seed eqs. 5-12 map the sensors to the points).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.signal
+
+from avis.plant import TableParameters, actuator_points_m, interpolation_matrix, point_map, sensor_to_generalized, spring_points_m
+
+from avis.tools.diagnosis.effects import LevelStats
+from avis.tools.identification.frf import cross_spectral_matrix, effective_averages, estimate_frf
+from avis.recording import Recording
+from avis.errors import InputError
+
+
+class DiagnosisInputError(InputError, ValueError):
+    """The recording cannot be diagnosed (missing columns, too short, no excitation)."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One excitation level: samples [start, stop) and the rms force there."""
+
+    start: int
+    stop: int
+    force_rms_N: float
+
+
+@dataclass(frozen=True)
+class FrfData:
+    """Measured FRFs and their noise, per level l and time half h.
+
+    Attributes
+    ----------
+    freqs_hz : ndarray, shape (nf,)
+    H : ndarray, complex, shape (L, 2, nf, 4, 4)
+        H1 estimates y_i / u_j per level and half.
+    A, B : ndarray, complex, shape (L, 2, nf, 4, 4)
+        Whitening: e = A (H_meas - H_model) B has unit variance per complex entry when the
+        model is right (A = sqrt(n_d - q) L_nn^-1, B = L_uu, Cholesky factors).
+    noise : ndarray, shape (L, 2, nf, 4, 4)
+        Output noise cross-spectral matrices G_nn [(m/s^2)^2 / Hz].
+    Suu : ndarray, shape (L, 2, nf, 4, 4)
+        Input cross-spectral matrices [N^2 / Hz].
+    H_level : ndarray, shape (L, nf, 4, 4)
+        H1 per whole level (for plots).
+    H_level_std : ndarray, shape (L, nf, 4, 4)
+    n_averages : float
+        Effective averages per half.
+    segments : tuple of Segment
+    levels : LevelStats
+    sample_rate_hz : float
+    nperseg : int
+    """
+
+    freqs_hz: np.ndarray
+    H: np.ndarray = field(repr=False)
+    A: np.ndarray = field(repr=False)
+    B: np.ndarray = field(repr=False)
+    noise: np.ndarray = field(repr=False)
+    Suu: np.ndarray = field(repr=False)
+    H_level: np.ndarray = field(repr=False)
+    H_level_std: np.ndarray = field(repr=False)
+    n_averages: float
+    segments: tuple[Segment, ...]
+    levels: LevelStats
+    sample_rate_hz: float
+    nperseg: int
+    adc: str = "integrating"
+
+    @property
+    def n_levels(self) -> int:
+        return len(self.segments)
+
+
+def find_levels(u: np.ndarray, fs: float, window_s: float = 0.5, jump: float = 1.25,
+                min_length_s: float = 4.0) -> list[Segment]:
+    """Split a recording into segments of constant excitation level.
+
+    The rms of the forces over ``window_s`` windows is compared window to window; a change by
+    more than ``jump`` (ratio) starts a new level. Windows at a boundary are dropped (the level
+    step's transient), segments shorter than ``min_length_s`` are dropped.
+    """
+    n = u.shape[0]
+    w = max(int(window_s * fs), 8)
+    nwin = n // w
+    if nwin < 2:
+        raise DiagnosisInputError(f"recording of {n / fs:.2f} s is too short to diagnose")
+    rms = np.sqrt(np.mean(u[: nwin * w].reshape(nwin, w, -1) ** 2, axis=(1, 2)))
+    if not np.all(rms > 0):
+        raise DiagnosisInputError("the actuator forces u1..u4 are zero in part of the recording: nothing excites "
+                                  "the table there (diagnosis needs random force on all four actuators)")
+    lr = np.log(rms)
+    bounds = [0]
+    for i in range(1, nwin):
+        ref = np.median(lr[bounds[-1]:i])
+        if abs(lr[i] - ref) > np.log(jump):
+            bounds.append(i)
+    bounds.append(nwin)
+    segs = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        a2 = a + (1 if a > 0 else 0)  # drop the transition window
+        if (b - a2) * w >= min_length_s * fs:
+            stop = b * w if b < nwin else n
+            seg_u = u[a2 * w: stop]
+            segs.append(Segment(a2 * w, stop, float(np.sqrt(np.mean(seg_u**2)))))
+    if not segs:
+        raise DiagnosisInputError(f"too short: no stretch of constant excitation level lasts {min_length_s:g} s "
+                                  f"(recording {n / fs:.1f} s)")
+    return segs
+
+
+def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray) -> list[Segment] | None:
+    """Level segments from the sidecar key ``levels_s: [[start, stop], ...]`` (seconds), if present."""
+    spec = meta.get("levels_s")
+    if spec is None and isinstance(meta.get("level_segments"), list):
+        # The form `avis simulate` writes: [{start_s, end_s, ...}, ...].
+        try:
+            spec = [[item["start_s"], item["end_s"]] for item in meta["level_segments"]]
+        except (TypeError, KeyError):
+            raise DiagnosisInputError("sidecar key level_segments must be a list of {start_s, end_s}") from None
+    if spec is None or spec == []:
+        return None
+    if not isinstance(spec, list):
+        raise DiagnosisInputError(f"sidecar key levels_s must be a list of [start_s, stop_s], got {spec!r}")
+    segs = []
+    for k, item in enumerate(spec):
+        try:
+            a, b = (int(round(float(v) * fs)) for v in item)
+        except (TypeError, ValueError, OverflowError):
+            raise DiagnosisInputError(f"sidecar key levels_s[{k}] must be [start_s, stop_s], got {item!r}") from None
+        a, b = max(a, 0), min(b, n)
+        if b - a < 8:
+            raise DiagnosisInputError(f"sidecar key levels_s[{k}] = {item!r} selects no samples")
+        segs.append(Segment(a, b, float(np.sqrt(np.mean(u[a:b] ** 2)))))
+    return segs
+
+
+def _half_spectra(u: np.ndarray, y: np.ndarray, fs: float, nperseg: int,
+                  band: tuple[float, float]) -> tuple[np.ndarray, ...]:
+    est = estimate_frf(u, y, fs, nperseg=nperseg, band_hz=band)
+    noverlap = nperseg // 2
+    f, Gzu = cross_spectral_matrix(u, np.hstack([u, y]), fs, nperseg, noverlap)
+    _, Gyy = cross_spectral_matrix(y, y, fs, nperseg, noverlap)
+    keep = np.isin(f, est.freqs_hz)
+    Guu, Gyu, Gyy = Gzu[keep, :4, :], Gzu[keep, 4:, :], Gyy[keep]
+    H = est.H
+    # Output noise cross-spectral matrix: what the inputs do not explain (the H1 residual).
+    Gnn = Gyy - np.einsum("fij,fkj->fik", Gyu, H.conj())
+    Gnn = 0.5 * (Gnn + np.conj(np.swapaxes(Gnn, 1, 2)))
+    ridge = 1e-9 * np.real(np.einsum("fii->f", Gnn))[:, None, None] * np.eye(4)
+    Lnn = np.linalg.cholesky(Gnn + ridge)
+    Luu = np.linalg.cholesky(0.5 * (Guu + np.conj(np.swapaxes(Guu, 1, 2))))
+    n_d = effective_averages(u.shape[0], nperseg, noverlap)
+    A = np.linalg.inv(Lnn) * np.sqrt(max(n_d - 4.0, 1.0))
+    return est.freqs_hz, H, A, Luu, Gnn, Guu, n_d
+
+
+def level_stats(u: np.ndarray, y: np.ndarray, b: np.ndarray | None, fs: float, segments: list[Segment],
+                p: TableParameters, band_hz: tuple[float, float] = (1.5, 200.0)) -> LevelStats:
+    """rms spring deflection and actuator velocity per level, from the measured accelerations.
+
+    The sensors give the rigid-body accelerations (least squares over the four points, seed
+    notes item 5); spring-point and actuator-point accelerations follow from eqs. (5)-(12).
+    With floor sensors (b1..b4, under the springs) the floor motion is subtracted (actuator
+    base points by eqs. 9-12). Displacement and velocity spectra are the acceleration spectrum
+    divided by w^4 and w^2 over ``band_hz`` (the band that carries the deflection; below it the
+    integration would only amplify noise).
+    """
+    act = actuator_points_m(p.L1_m, p.L2_m, p.a_m)
+    S = sensor_to_generalized(act)
+    Ts, Ta = point_map(spring_points_m(p.L1_m, p.L2_m)), point_map(act)
+    P = interpolation_matrix(p.L1_m, p.a_m)
+    sd, sv = [], []
+    for seg in segments:
+        q = y[seg.start:seg.stop] @ S.T
+        zs, za = q @ Ts.T, q @ Ta.T
+        if b is not None:
+            bb = b[seg.start:seg.stop]
+            zs, za = zs - bb, za - bb @ P.T
+        nper = min(4096, zs.shape[0])
+        f, Ps = scipy.signal.welch(zs.T, fs=fs, nperseg=nper, axis=-1)
+        _, Pa = scipy.signal.welch(za.T, fs=fs, nperseg=nper, axis=-1)
+        sel = (f >= band_hz[0]) & (f <= band_hz[1])
+        w = 2 * np.pi * f[sel]
+        df = f[1] - f[0]
+        sd.append(np.sqrt(np.sum(Ps[:, sel] / w**4, axis=1) * df))
+        sv.append(np.sqrt(np.sum(Pa[:, sel] / w**2, axis=1) * df))
+    return LevelStats(np.array(sd), np.array(sv), np.array([s.force_rms_N for s in segments]))
+
+
+def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
+            band_hz: tuple[float, float] | None = None) -> FrfData:
+    """FRFs per level and half, noise, and level statistics of a recording.
+
+    Raises
+    ------
+    DiagnosisInputError
+        Missing u1..u4 / y1..y4, a recording too short for the FRF segments, or no excitation.
+    """
+    u, y = rec.signals("u"), rec.signals("y")
+    if u is None or y is None:
+        missing = [c for c in [f"u{i}" for i in range(1, 5)] + [f"y{i}" for i in range(1, 5)] if not rec.has(c)]
+        raise DiagnosisInputError(f"{rec.path}: needs columns u1..u4 and y1..y4; missing {', '.join(missing)}")
+    if rec.meta.get("mode") == "closed_loop":
+        # Feedback correlates u with the sensor noise: the H1 estimate and its noise model
+        # (which the whole judgement rests on) would be biased.
+        raise DiagnosisInputError(f"{rec.path}: recorded in closed loop (sidecar mode: closed_loop); the diagnosis "
+                                  "needs an open-loop recording (controller off, random force on all four actuators)")
+    fs = rec.sample_rate_hz
+    # How a reading relates to the continuous signal: the simulator's (and an anti-aliased
+    # DAQ's) mean over the sample interval unless the sidecar says ``adc: point``.
+    adc = rec.meta.get("adc", "integrating")
+    if adc not in ("integrating", "point"):
+        raise DiagnosisInputError(f"{rec.path}: sidecar key adc must be integrating or point, got {adc!r}")
+    try:
+        segs = segments_from_meta(rec.meta, fs, rec.n_samples, u) or find_levels(u, fs)
+    except DiagnosisInputError as exc:
+        raise DiagnosisInputError(f"{rec.path}: {exc}") from None
+    nper = nperseg or int(round(fs))  # 1 Hz lines: many averages per half; the fit models the leakage
+    band = band_hz or (0.9 * fs / nper, 0.4 * fs)
+    H, A, B, N, U, Hl, Hs = [], [], [], [], [], [], []
+    n_avg = np.inf
+    freqs = None
+    for seg in segs:
+        n = seg.stop - seg.start
+        if n < 8 * nper:
+            raise DiagnosisInputError(f"{rec.path}: level segment {seg.start / fs:.1f}-{seg.stop / fs:.1f} s is "
+                                      f"too short for {nper / fs:.2f} s FRF segments (need {8 * nper / fs:.1f} s)")
+        mid = seg.start + n // 2
+        per = []
+        for a, b in ((seg.start, mid), (mid, seg.stop)):
+            try:
+                per.append(_half_spectra(u[a:b], y[a:b], fs, nper, band))
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                raise DiagnosisInputError(f"{rec.path}: cannot estimate FRFs in {a / fs:.1f}-{b / fs:.1f} s: {exc}") from None
+        freqs = per[0][0]
+        H.append([x[1] for x in per]); A.append([x[2] for x in per]); B.append([x[3] for x in per])
+        N.append([x[4] for x in per]); U.append([x[5] for x in per])
+        n_avg = min(n_avg, per[0][6], per[1][6])
+        whole = estimate_frf(u[seg.start:seg.stop], y[seg.start:seg.stop], fs, nperseg=nper, band_hz=band)
+        Hl.append(whole.H); Hs.append(whole.H_std)
+    b = rec.signals("b")
+    levels = level_stats(u, y, b, fs, segs, p)
+    return FrfData(freqs_hz=freqs, H=np.array(H), A=np.array(A), B=np.array(B), noise=np.array(N), Suu=np.array(U),
+                   H_level=np.array(Hl), H_level_std=np.array(Hs), n_averages=float(n_avg), segments=tuple(segs),
+                   levels=levels, sample_rate_hz=fs, nperseg=nper, adc=adc)

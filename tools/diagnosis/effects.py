@@ -1,0 +1,423 @@
+"""The library of physics the nominal plant model leaves out, as parametric extensions of its FRF.
+
+Every effect of the diagnosis contract (shared/docs/diagnosis-contract.md) is a function of
+frequency that modifies the collocated accelerance G_sys(s) = s^2 T_a (s^2 M + s D + K)^-1 T_a^T
+of seed eq. (39) (built from eqs. 20-26 via avis.plant's point maps):
+
+============== ============================================================ =====================
+effect         what it does to H (rows = sensors y_i, columns = forces u_j)  signature
+============== ============================================================ =====================
+com_offset     mass matrix M = m t t^T + diag(0, Jxx, Jyy), t = [1, y, x]    heave/tilt coupling
+plate_flex     + (-w^2) w w^T / (m_f (w_f^2 - w^2 + 2 j z w_f w))            twist combination only
+sensor_gain    row i times g                                                 one row, broadband
+actuator_gain  column j times g                                              one column, broadband
+actuator_lag   all columns times 1 / (1 + j w tau), tau = 1 / (2 pi f_c)     roll-off, phase lag
+time_delay     all columns times exp(-j w tau)                               phase linear in f
+sensor_highpass all rows times (j f / f_c) / (1 + j f / f_c)                 low end only
+cubic_stiffness spring k -> k + 3 k3 sigma_d^2 per excitation level          stiffens with level
+coulomb_friction actuator damping + F_c sqrt(2/pi) / sigma_v per level       damps more at low level
+============== ============================================================ =====================
+
+The two nonlinear effects enter by statistical (equivalent) linearisation for Gaussian random
+excitation: a spring force k3 d^3 has E[f d] / E[d^2] = 3 k3 sigma_d^2; a dry-friction force
+F_c sign(v) has E[f v] / E[v^2] = F_c sqrt(2 / pi) / sigma_v. The rms deflection / velocity
+per excitation level come from the data (:class:`LevelStats`), so these effects predict FRFs
+that change with level, which no linear parameter error can.
+
+Internal parameters are chosen so that every effect vanishes at a finite *null* value (gain 1,
+delay 0, lag time 0, ...): the diagnosis linearises around the null to rank candidates
+(a score test) before fitting them. :func:`report_parameters` converts to the contract's keys.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.linalg
+
+from avis.plant import TableParameters, actuator_points_m, point_map, spring_points_m, twist_residual_vector
+
+from avis.tools.identification.updating import PARAMETER_NAMES
+
+#: The model parameters that layer 1 (parameter updating) may change, with the contract's keys
+#: (the same names as model updating's, avis.tools.identification.updating.PARAMETER_NAMES).
+BASE_KEYS: dict[str, str] = {k: PARAMETER_NAMES[k] for k in ("k", "ka", "Da", "m", "Jxx", "Jyy")}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One internal parameter of an effect.
+
+    Attributes
+    ----------
+    key : str
+        Internal name (SI unit in the name).
+    null : float
+        Value at which the effect vanishes (or its neutral starting value).
+    lower, upper : float
+        Physical bounds used by the fit.
+    scale : float
+        Typical magnitude of a change, for the optimiser's variable scaling.
+    """
+
+    key: str
+    null: float
+    lower: float
+    upper: float
+    scale: float
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A piece of physics the nominal model leaves out.
+
+    Attributes
+    ----------
+    name : str
+        Contract name (``com_offset``, ``plate_flex``, ...).
+    params : tuple of ParamSpec
+        Internal parameters, first the one that switches the effect on.
+    per_channel : bool
+        True for effects that belong to one sensor / actuator (``channel`` 1..4).
+    nonlinear : bool
+        True when the effect makes the FRF depend on the excitation level.
+    main : str
+        Contract key of the main reported parameter.
+    signature : str
+        Where and how it shows in the FRF matrix (used in the report's evidence text).
+    """
+
+    name: str
+    params: tuple[ParamSpec, ...]
+    per_channel: bool
+    nonlinear: bool
+    main: str
+    signature: str
+
+
+EFFECTS: dict[str, Effect] = {e.name: e for e in (
+    Effect("com_offset", (ParamSpec("x_m", 0.0, -0.15, 0.15, 0.01), ParamSpec("y_m", 0.0, -0.13, 0.13, 0.01)),
+           False, False, "x_m", "heave and the tilts couple through the mass matrix (mass-line pattern)"),
+    Effect("plate_flex", (ParamSpec("inv_modal_mass_per_kg", 0.0, 0.0, 50.0, 0.05),
+                          ParamSpec("frequency_hz", 300.0, 15.0, 990.0, 5.0),
+                          ParamSpec("damping_ratio", 0.02, 1e-3, 0.3, 0.005)),
+           False, False, "frequency_hz", "a resonance seen only in the twist combination y1 - y2 + y3 - y4"),
+    Effect("sensor_gain", (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),), True, False, "gain",
+           "one row of the FRF matrix scaled at all frequencies; rigid motion leaks into twist"),
+    Effect("actuator_gain", (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),), True, False, "gain",
+           "one column of the FRF matrix scaled at all frequencies"),
+    Effect("actuator_lag", (ParamSpec("lag_time_s", 0.0, 0.0, 0.02, 1e-4),), False, False, "corner_hz",
+           "magnitude rolls off and phase lags towards high frequency (first order)"),
+    Effect("time_delay", (ParamSpec("delay_s", 0.0, 0.0, 0.02, 1e-4),), False, False, "delay_s",
+           "phase lag growing linearly with frequency, magnitude unchanged"),
+    Effect("sensor_highpass", (ParamSpec("corner_hz", 0.0, 0.0, 30.0, 0.1),), False, False, "corner_hz",
+           "magnitude drop and phase lead at the low end only"),
+    Effect("cubic_stiffness", (ParamSpec("k3_N_per_m3", 0.0, -1e13, 1e13, 1e10),), False, True, "k3_N_per_m3",
+           "resonances move up with excitation level (springs harden)"),
+    Effect("coulomb_friction", (ParamSpec("force_N", 0.0, 0.0, 100.0, 0.01),), False, True, "force_N",
+           "resonances more damped at low excitation level (dry friction)"),
+)}
+
+
+@dataclass(frozen=True)
+class EffectInstance:
+    """An effect with a channel (or None) and values of its internal parameters."""
+
+    name: str
+    channel: int | None
+    values: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class LevelStats:
+    """What the equivalent linearisation needs to know about each excitation level.
+
+    Attributes
+    ----------
+    spring_deflection_rms_m : ndarray, shape (n_levels, 4)
+        rms deflection of springs 1..4 (plate minus floor at the spring points) [m].
+    actuator_velocity_rms_m_per_s : ndarray, shape (n_levels, 4)
+        rms relative velocity across actuators 1..4 [m/s].
+    force_rms_N : ndarray, shape (n_levels,)
+        rms actuator force command of the level (mean over the four channels) [N].
+    """
+
+    spring_deflection_rms_m: np.ndarray
+    actuator_velocity_rms_m_per_s: np.ndarray
+    force_rms_N: np.ndarray = field(default_factory=lambda: np.zeros(1))
+
+    @property
+    def n_levels(self) -> int:
+        return int(self.spring_deflection_rms_m.shape[0])
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Point maps of one table layout, computed once (eqs. 5-12)."""
+
+    Ts: np.ndarray  # spring points, (4, 3)
+    Ta: np.ndarray  # actuator points, (4, 3)
+    w: np.ndarray  # twist vector at the actuator points, (4,)
+
+    @staticmethod
+    def of(p: TableParameters) -> "Geometry":
+        pts = actuator_points_m(p.L1_m, p.L2_m, p.a_m)
+        return Geometry(point_map(spring_points_m(p.L1_m, p.L2_m)), point_map(pts), twist_residual_vector(pts))
+
+
+def base_values(p: TableParameters) -> dict[str, float]:
+    """The layer-1 parameters of a TableParameters (mean spring stiffness for k)."""
+    return {"k": p.mean_spring_stiffness_N_per_m, "ka": p.actuator_stiffness_N_per_m,
+            "Da": p.actuator_damping_Ns_per_m, "m": p.mass_kg, "Jxx": p.inertia_xx_kgm2, "Jyy": p.inertia_yy_kgm2}
+
+
+def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectInstance], freqs_hz: np.ndarray,
+        levels: LevelStats | None = None, geometry: Geometry | None = None,
+        sample_rate_hz: float | None = None, adc: str = "integrating") -> np.ndarray:
+    """Collocated accelerance of the table with base parameters and effects, per level.
+
+    Parameters
+    ----------
+    p : TableParameters
+        Nominal table (geometry, centre of mass, per-spring stiffness pattern).
+    base : mapping
+        Values of k, ka, Da, m, Jxx, Jyy (keys of :data:`BASE_KEYS`) [SI]; k scales the
+        nominal per-spring pattern so that its mean is ``base['k']``.
+    effects : sequence of EffectInstance
+    freqs_hz : ndarray, shape (nf,)
+    levels : LevelStats, optional
+        Needed by the nonlinear effects; the result has one slice per level (else one).
+    geometry : Geometry, optional
+        Precomputed point maps of ``p``.
+    sample_rate_hz : float, optional
+        None: the continuous model (equals avis.plant.force_response without effects).
+        Given: what a runtime recording sees (as avis.tools.identification.updating.table_frf): the command
+        held over each sample (zero-order hold), the sensors read before the forces are
+        written, so the acceleration feedthrough appears one sample late. Delay, lag,
+        high-pass and flexible mode are discretised exactly with the plant (augmented state,
+        fractional delay by splitting the sample interval).
+    adc : str
+        How a reading relates to the continuous signal (see :func:`_sampled_frf`):
+        ``integrating`` (mean over the sample interval, avis.drivers.sim) or ``point``.
+
+    Returns
+    -------
+    ndarray, shape (n_levels, nf, 4, 4)
+        H[l, f, i, j] = y_i / u_j [m/s^2 / N].
+    """
+    g = geometry or Geometry.of(p)
+    f = np.asarray(freqs_hz, dtype=float)
+    ev = {e.name: e for e in effects if e.channel is None}
+    n_lev = levels.n_levels if (levels is not None and any(EFFECTS[e.name].nonlinear for e in effects)) else 1
+    # Mass matrix about the centroid with the centre of mass at (x, y) (avis.plant.mass_matrix).
+    cx, cy = p.com_x_m, p.com_y_m
+    if "com_offset" in ev:
+        cx, cy = ev["com_offset"].values["x_m"], ev["com_offset"].values["y_m"]
+    t = np.array([1.0, cy, cx])
+    M = base["m"] * np.outer(t, t) + np.diag([0.0, base["Jxx"], base["Jyy"]])
+    Minv = np.linalg.inv(M)
+    k_springs = p.springs_N_per_m * (base["k"] / p.mean_spring_stiffness_N_per_m)
+    TaTa = g.Ta.T @ g.Ta
+    delay = ev["time_delay"].values["delay_s"] if "time_delay" in ev else 0.0
+    out = np.empty((n_lev, f.size, 4, 4), dtype=complex)
+    for lev in range(n_lev):
+        k_i = k_springs.copy()
+        c_i = np.full(4, base["Da"])
+        if "cubic_stiffness" in ev and levels is not None:
+            k_i = k_i + 3.0 * ev["cubic_stiffness"].values["k3_N_per_m3"] * levels.spring_deflection_rms_m[lev] ** 2
+        if "coulomb_friction" in ev and levels is not None:
+            sv = np.maximum(levels.actuator_velocity_rms_m_per_s[lev], 1e-12)
+            c_i = c_i + ev["coulomb_friction"].values["force_N"] * math.sqrt(2.0 / math.pi) / sv
+        K = g.Ts.T @ (k_i[:, None] * g.Ts) + base["ka"] * TaTa
+        D = g.Ta.T @ (c_i[:, None] * g.Ta)
+        A, B, C, Dm = _linear_system(K, D, Minv, g, ev)
+        if sample_rate_hz is None:
+            out[lev] = _continuous_frf(A, B, C, Dm, f, delay)
+        else:
+            out[lev] = _sampled_frf(A, B, C, Dm, f, delay, 1.0 / sample_rate_hz, adc)
+    col = np.ones(4)
+    row = np.ones(4)
+    for e in effects:
+        if e.name == "actuator_gain":
+            col[e.channel - 1] *= e.values["gain"]
+        elif e.name == "sensor_gain":
+            row[e.channel - 1] *= e.values["gain"]
+    return out * row[None, None, :, None] * col[None, None, None, :]
+
+
+def _linear_system(K: np.ndarray, D: np.ndarray, Minv: np.ndarray, g: Geometry,
+                   ev: Mapping[str, EffectInstance]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous state space (A, B, C, D) from force commands u to sensor readings y.
+
+    Plant states [q, q'] (eq. 35 with seed-notes item 1), then optionally four actuator-lag
+    force states, two twist-mode states and four sensor high-pass states.
+    """
+    n_p = 6
+    Ap = np.block([[np.zeros((3, 3)), np.eye(3)], [-Minv @ K, -Minv @ D]])
+    Bp = np.vstack([np.zeros((3, 4)), Minv @ g.Ta.T])  # per unit actuator force
+    Cp = g.Ta @ Ap[3:, :]
+    Dp = g.Ta @ Minv @ g.Ta.T
+    lag = ev.get("actuator_lag")
+    tau = lag.values["lag_time_s"] if lag is not None else 0.0
+    flex = ev.get("plate_flex")
+    hp = ev.get("sensor_highpass")
+    fc = hp.values["corner_hz"] if hp is not None else 0.0
+    n_l = 4 if tau > 0 else 0
+    n_f = 2 if flex is not None else 0
+    n_h = 4 if fc > 0 else 0
+    n = n_p + n_l + n_f + n_h
+    A = np.zeros((n, n))
+    B = np.zeros((n, 4))
+    C = np.zeros((4, n))
+    A[:n_p, :n_p] = Ap
+    C[:, :n_p] = Cp
+    # The force actually applied: u itself, or the lag states (force' = (u - force) / tau).
+    if n_l:
+        sl = slice(n_p, n_p + 4)
+        A[sl, sl] = -np.eye(4) / tau
+        B[sl, :] = np.eye(4) / tau
+        A[:n_p, sl] = Bp
+        C[:, sl] = Dp
+        F_state, F_in, Dm = np.eye(4), np.zeros((4, 4)), np.zeros((4, 4))
+        F_rows = sl
+    else:
+        B[:n_p, :] = Bp
+        Dm = Dp.copy()
+        F_rows = None
+    if n_f:
+        v = flex.values
+        wf = 2 * np.pi * v["frequency_hz"]
+        a = v["inv_modal_mass_per_kg"]
+        i0 = n_p + n_l
+        A[i0, i0 + 1] = 1.0
+        A[i0 + 1, i0] = -wf**2
+        A[i0 + 1, i0 + 1] = -2 * v["damping_ratio"] * wf
+        # modal acceleration = -wf^2 q - 2 z wf q' + a w.F ; sensors see w times it
+        C[:, i0] += g.w * (-wf**2)
+        C[:, i0 + 1] += g.w * (-2 * v["damping_ratio"] * wf)
+        if F_rows is not None:
+            A[i0 + 1, F_rows] = a * g.w
+            C[:, F_rows] += a * np.outer(g.w, g.w)
+        else:
+            B[i0 + 1, :] = a * g.w
+            Dm = Dm + a * np.outer(g.w, g.w)
+    if n_h:
+        # h' = -wc h + y_c ; y = y_c - wc h  (s / (s + wc) on each continuous sensor signal)
+        wc = 2 * np.pi * fc
+        sl = slice(n - 4, n)
+        Cc, Dc = C[:, : n - 4].copy(), Dm.copy()
+        A[sl, : n - 4] = Cc
+        A[sl, sl] = -wc * np.eye(4)
+        B[sl, :] = Dc
+        C[:, sl] = -wc * np.eye(4)
+    return A, B, C, Dm
+
+
+def _continuous_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, f: np.ndarray,
+                    delay_s: float) -> np.ndarray:
+    s = 2j * np.pi * f
+    n = A.shape[0]
+    X = np.linalg.solve(s[:, None, None] * np.eye(n) - A, np.broadcast_to(B, (f.size,) + B.shape))
+    H = np.einsum("ik,fkj->fij", C, X) + D
+    return H * np.exp(-s * delay_s)[:, None, None]
+
+
+def _zoh_blocks(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(e^{A t}, int_0^t e^{A s} ds B) from one matrix exponential."""
+    n, m = B.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n], aug[:n, n:] = A * t, B * t
+    E = scipy.linalg.expm(aug)
+    return E[:n, :n], E[:n, n:]
+
+
+def _sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, f: np.ndarray, delay_s: float,
+                 T: float, adc: str = "integrating") -> np.ndarray:
+    """FRF of the sampled-data system: command held over each sample, delayed, read by an ADC.
+
+    A delay n T + tau' (0 <= tau' < T) keeps the previous command on for tau' of each sample
+    interval (Gamma1) and the new one for the rest (Gamma2). The reading at t_k never contains
+    the command written at t_k:
+
+    * ``point``: the signal sampled just before the new command acts,
+      H(z) = z^-n [C (zI - Phi)^-1 (Gamma2 + Gamma1 z^-1) + D z^-1];
+    * ``integrating``: the mean of the signal over the interval just ended (boxcar
+      anti-aliasing, as avis.drivers.sim): with the output integral as extra state,
+      H(z) = z^-n z^-1 / T [C_z (zI - Phi)^-1 (Gamma2 + Gamma1 z^-1) + E2 + E1 z^-1].
+    """
+    n_int = int(math.floor(delay_s / T + 1e-9))
+    frac = delay_s - n_int * T
+    frac = 0.0 if frac < 1e-9 * T else frac
+    n, m = B.shape
+    p = C.shape[0]
+    if adc == "integrating":
+        Aa = np.zeros((n + p, n + p))
+        Aa[:n, :n], Aa[n:, :n] = A, C
+        Ba = np.vstack([B, D])
+    elif adc == "point":
+        Aa, Ba = A, B
+    else:
+        raise ValueError(f"unknown adc {adc!r}: integrating or point")
+    if frac > 0:
+        P2, G2 = _zoh_blocks(Aa, Ba, T - frac)
+        P1, G1 = _zoh_blocks(Aa, Ba, frac)
+        Phia, Gam2a, Gam1a = P2 @ P1, G2, P2 @ G1
+    else:
+        Phia, Gam2a = _zoh_blocks(Aa, Ba, T)
+        Gam1a = np.zeros_like(Gam2a)
+    Phi, Gam2, Gam1 = Phia[:n, :n], Gam2a[:n], Gam1a[:n]
+    if adc == "integrating":
+        Cr, E2, E1, Dz = Phia[n:, :n] / T, Gam2a[n:] / T, Gam1a[n:] / T, None
+    else:
+        Cr, E2, E1, Dz = C, None, None, D
+    z = np.exp(2j * np.pi * f * T)
+    zi = 1.0 / z
+    # Modal form of Phi: (zI - Phi)^-1 = V diag(1 / (z - lam)) V^-1, O(nf n) instead of a
+    # solve per line; a badly conditioned eigenbasis (near-defective Phi) falls back to solves.
+    lam, V = np.linalg.eig(Phi)
+    if np.linalg.cond(V) < 1e8:
+        CV = Cr @ V
+        W2, W1 = np.linalg.solve(V, Gam2), np.linalg.solve(V, Gam1)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a pole on a line: the fit rejects it
+            r = 1.0 / (z[:, None] - lam[None, :])
+        # Residue matrices R_k = CV[:, k] W[k, :]: H is then one matrix product over the lines.
+        R2 = np.einsum("ik,kj->kij", CV, W2).reshape(lam.size, -1)
+        R1 = np.einsum("ik,kj->kij", CV, W1).reshape(lam.size, -1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            H = (r @ R2 + (r * zi[:, None]) @ R1).reshape(f.size, p, m)
+    else:
+        rhs = Gam2[None] + Gam1[None] * zi[:, None, None]
+        X = np.linalg.solve(z[:, None, None] * np.eye(n) - Phi, rhs)
+        H = np.einsum("ik,fkj->fij", Cr, X)
+    if adc == "integrating":
+        H = (H + E2[None] + E1[None] * zi[:, None, None]) * zi[:, None, None]
+    else:
+        H = H + Dz[None] * zi[:, None, None]
+    return H * (zi ** n_int)[:, None, None]
+
+
+def null_instance(name: str, channel: int | None = None, **overrides: float) -> EffectInstance:
+    """An effect at its null values (where it vanishes), with some values overridden."""
+    spec = EFFECTS[name]
+    vals = {ps.key: ps.null for ps in spec.params}
+    vals.update(overrides)
+    return EffectInstance(name, channel, vals)
+
+
+def report_parameters(inst: EffectInstance, std: Mapping[str, float]) -> dict[str, dict[str, float]]:
+    """Contract keys with value and std (SI units), converted from the internal parameters."""
+    v = inst.values
+    if inst.name == "actuator_lag":
+        tau, st = v["lag_time_s"], std.get("lag_time_s", float("nan"))
+        fc = 1.0 / (2 * np.pi * tau) if tau > 0 else float("inf")
+        return {"corner_hz": {"value": fc, "std": fc * st / tau if tau > 0 else float("nan")},
+                "lag_time_s": {"value": tau, "std": st}}
+    if inst.name == "plate_flex":
+        a, sa = v["inv_modal_mass_per_kg"], std.get("inv_modal_mass_per_kg", float("nan"))
+        return {"frequency_hz": {"value": v["frequency_hz"], "std": std.get("frequency_hz", float("nan"))},
+                "damping_ratio": {"value": v["damping_ratio"], "std": std.get("damping_ratio", float("nan"))},
+                "modal_mass_kg": {"value": 1.0 / a if a > 0 else float("inf"),
+                                  "std": sa / a**2 if a > 0 else float("nan")}}
+    return {k: {"value": float(val), "std": float(std.get(k, float("nan")))} for k, val in v.items()}

@@ -1,0 +1,463 @@
+"""MIMO frequency response estimation from time series: H1, coherences, confidence bands.
+
+The estimator is the multiple-input H1 of Bendat & Piersol (ch. 7, 9): with the one-sided
+cross-spectral matrices G_yr (outputs x references) and G_ur (inputs x references) averaged
+over Welch segments, the FRF matrix at each frequency line is
+
+    H = G_yr G_ur^-1,
+
+which with the references r = u (the actuator forces themselves) is the ordinary MIMO H1,
+H = G_yu G_uu^-1. Passing the injected excitation e as references gives the closed-loop
+(instrumental-variable) estimate, unbiased by feedback because e is uncorrelated with the
+sensor noise.
+
+The spectra come from :func:`scipy.signal.csd`, whose convention is csd(x, y) = E[conj(X) Y];
+so ``G[a, b] = E[Z_a conj(Z_b)] = csd(z_b, z_a)``: the second argument carries the row.
+
+Uncertainty (Bendat & Piersol eq. 9.71-9.73, Pintelon & Schoukens ch. 2): with q inputs and
+n_d averages, the noise on output i is G_nn,i = G_yy,i (1 - gamma^2_i:u) (multiple coherence),
+and the complex error of H_ij is circular Gaussian with variance
+sigma^2_ij = G_nn,i [G_uu^-1]_jj / (n_d - q). A confidence disc of probability p has radius
+r = sigma sqrt(F_{2, 2(n_d - q)}(p)); the magnitude and phase bands follow from the disc.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+import scipy.signal
+import scipy.stats
+
+#: A line counts as excited when every input has at least this fraction of its largest auto
+#: spectrum in the band there (a multisine's empty lines sit ~1e-20 below).
+EXCITED_FRACTION = 1e-8
+#: Lines below this fraction are empty: what a periodic excitation leaves between its lines.
+EMPTY_FRACTION = 1e-14
+#: Model output sets an FRF can be compared with (names of avis.plant.force_response outputs).
+OUTPUT_KINDS = ("actuator_accel", "spring_accel", "actuator_disp", "spring_disp")
+
+
+@dataclass(frozen=True)
+class FrfEstimate:
+    """An estimated FRF matrix with its statistics.
+
+    Attributes
+    ----------
+    freqs_hz : ndarray, shape (nf,)
+        Frequency lines [Hz].
+    H : ndarray, complex, shape (nf, ny, nu)
+        FRF from input j to output i [output unit / input unit], e.g. [m/s^2 / N].
+    coherence : ndarray, shape (nf, ny, nu)
+        Ordinary coherence gamma^2_ij = |G_yu,ij|^2 / (G_uu,jj G_yy,ii). With several
+        uncorrelated inputs it is the share of output i's power due to input j.
+    multiple_coherence : ndarray, shape (nf, ny)
+        Multiple coherence gamma^2_i:u = G_yu G_uu^-1 G_uy / G_yy: the share of output i's power
+        explained linearly by all inputs together; 1 - it is the noise share.
+    n_averages : float
+        Effective number of independent averages n_d (Welch segments corrected for overlap).
+    H_std : ndarray, shape (nf, ny, nu)
+        Standard deviation of the complex error of H [same unit as H], E|H_est - H|^2 = H_std^2.
+    input_names, output_names : tuple of str
+        Recording column names (``u1``..``u4``, ``y1``..``y4``) or UFF node labels.
+    output_kind : str
+        Which model output the FRF compares with (one of :data:`OUTPUT_KINDS`);
+        ``actuator_accel`` for the runtime's collocated accelerometers.
+    sample_rate_hz : float or None
+        Sample rate of the time series it came from (None for analyser / UFF data).
+    noise_psd : ndarray, shape (nf, ny)
+        G_nn,i, the output power not explained by the inputs [output unit^2 / Hz].
+    input_psd : ndarray, shape (nf, nu)
+        Auto spectra of the inputs [input unit^2 / Hz].
+    n_inputs_rank : int
+        Number of inputs q the estimator inverted for (degrees of freedom of the band).
+    nperseg : int or None
+        Welch segment length [samples] (None for analyser / UFF data).
+    window : str
+        Welch window name.
+    line_spectrum : bool
+        True when the excitation had power only on some lines (a multisine whose period divides
+        the segment): the estimate then uses the rectangular window without overlap, keeps
+        only the excited lines, and has no leakage there.
+    """
+
+    freqs_hz: np.ndarray
+    H: np.ndarray
+    coherence: np.ndarray
+    multiple_coherence: np.ndarray
+    n_averages: float
+    H_std: np.ndarray
+    input_names: tuple[str, ...] = ("u1", "u2", "u3", "u4")
+    output_names: tuple[str, ...] = ("y1", "y2", "y3", "y4")
+    output_kind: str = "actuator_accel"
+    sample_rate_hz: float | None = None
+    noise_psd: np.ndarray | None = field(default=None, repr=False)
+    input_psd: np.ndarray | None = field(default=None, repr=False)
+    n_inputs_rank: int = 1
+    nperseg: int | None = None
+    window: str = "hann"
+    line_spectrum: bool = False
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.H.shape  # type: ignore[return-value]
+
+    def band_radius(self, level: float = 0.95) -> np.ndarray:
+        """Radius of the confidence disc around each H value at probability ``level``, shape like H.
+
+        |H_true - H| < radius with probability ``level`` (F distribution with 2 and
+        2 (n_d - q) degrees of freedom, module docstring).
+        """
+        dof = max(2.0 * (self.n_averages - self.n_inputs_rank), 2.0)
+        return self.H_std * np.sqrt(scipy.stats.f.ppf(level, 2, dof))
+
+    def magnitude_band(self, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper magnitude bounds (|H| -/+ radius, lower clipped at 0), shapes like H."""
+        r = self.band_radius(level)
+        mag = np.abs(self.H)
+        return np.maximum(mag - r, 0.0), mag + r
+
+    def phase_band_rad(self, level: float = 0.95) -> np.ndarray:
+        """Half width of the phase band [rad]: arcsin(radius / |H|), pi where the disc holds 0."""
+        r = self.band_radius(level)
+        mag = np.abs(self.H)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(mag > 0, r / mag, np.inf)
+        return np.where(ratio < 1.0, np.arcsin(np.minimum(ratio, 1.0)), np.pi)
+
+    def within_band(self, H_model: np.ndarray, level: float = 0.95) -> np.ndarray:
+        """Boolean array, True where a model FRF lies inside the confidence disc."""
+        return np.abs(np.asarray(H_model) - self.H) <= self.band_radius(level)
+
+    def select(self, band_hz: tuple[float, float] | None = None, outputs: Sequence[int] | None = None,
+               inputs: Sequence[int] | None = None) -> "FrfEstimate":
+        """A copy restricted to a frequency band and/or some outputs / inputs (by index)."""
+        f = self.freqs_hz
+        keep = np.ones(f.shape, bool) if band_hz is None else (f >= band_hz[0]) & (f <= band_hz[1])
+        oi = np.arange(self.H.shape[1]) if outputs is None else np.asarray(outputs, int)
+        ii = np.arange(self.H.shape[2]) if inputs is None else np.asarray(inputs, int)
+
+        def cut3(a: np.ndarray) -> np.ndarray:
+            return a[keep][:, oi][:, :, ii]
+
+        return replace(
+            self, freqs_hz=f[keep], H=cut3(self.H), coherence=cut3(self.coherence),
+            multiple_coherence=self.multiple_coherence[keep][:, oi], H_std=cut3(self.H_std),
+            input_names=tuple(self.input_names[i] for i in ii), output_names=tuple(self.output_names[i] for i in oi),
+            noise_psd=None if self.noise_psd is None else self.noise_psd[keep][:, oi],
+            input_psd=None if self.input_psd is None else self.input_psd[keep][:, ii],
+        )
+
+
+def leakage_kernel(nperseg: int, sample_rate_hz: float, window: str = "hann", oversample: int = 2,
+                   half_width_lines: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """The window's spectral kernel: what a Welch estimate does to a sharp resonance.
+
+    For an input with a flat spectrum across a few lines, the expected cross spectrum at line f
+    is sum_k K_k G_yu(f + nu_k): the FRF convolved with the window's power spectrum |W(nu)|^2
+    (Bendat & Piersol 8.5, resolution bias). A lightly damped mode, whose half-power width is a
+    few lines, is measured broader and lower than it is; comparing the model convolved with the
+    same kernel removes that bias from the fit (mostly a too-high damping otherwise).
+
+    Returns
+    -------
+    offsets_hz : ndarray, shape (2 oversample half_width_lines + 1,)
+    weights : ndarray, same shape, summing to 1
+    """
+    w = scipy.signal.get_window(window, nperseg)
+    df = sample_rate_hz / nperseg
+    nu = np.arange(-half_width_lines * oversample, half_width_lines * oversample + 1) / oversample * df
+    n = np.arange(nperseg)
+    W = np.exp(-2j * np.pi * np.outer(nu, n) / sample_rate_hz) @ w
+    K = np.abs(W) ** 2
+    return nu, K / K.sum()
+
+
+def effective_averages(n_samples: int, nperseg: int, noverlap: int, window: str = "hann") -> float:
+    """Effective number of independent averages of a Welch estimate.
+
+    Overlapping segments are correlated; Welch (1967) gives the variance reduction
+    1 / n_eff = (1 / K) (1 + 2 sum_l (1 - l/K) c(l)^2) with c(l) the window's overlap
+    correlation at lag l segments, computed here from the window itself.
+    """
+    step = nperseg - noverlap
+    K = 1 + (n_samples - nperseg) // step
+    if K <= 1:
+        return float(max(K, 1))
+    w = scipy.signal.get_window(window, nperseg)
+    energy = np.dot(w, w)
+    acc = 1.0
+    for lag in range(1, K):
+        shift = lag * step
+        if shift >= nperseg:
+            break
+        c = np.dot(w[shift:], w[: nperseg - shift]) / energy  # 0.167 for Hann at 50 %
+        acc += 2.0 * (1.0 - lag / K) * c**2
+    return K / acc
+
+
+def default_nperseg(n_samples: int, sample_rate_hz: float, resolution_hz: float = 0.125,
+                    min_averages: int = 8) -> int:
+    """Segment length: a power of two giving about ``resolution_hz`` lines, with enough averages.
+
+    The table's modes are lightly damped (half-power bandwidth about 0.6-0.9 Hz for the seed's
+    parameters, 2 zeta f), so the lines must be several times finer than that to keep the
+    window's leakage bias at the resonances small; at least ``min_averages`` segments
+    (50 % overlap) keep the random error bounded.
+    """
+    target = int(2 ** np.ceil(np.log2(sample_rate_hz / resolution_hz)))
+    limit = max(2 * n_samples // (min_averages + 1), 16)
+    n = target
+    while n > limit and n > 16:
+        n //= 2
+    return int(min(n, n_samples))
+
+
+def cross_spectral_matrix(x: np.ndarray, z: np.ndarray, fs: float, nperseg: int, noverlap: int,
+                          window: str = "hann", detrend: str | bool = "constant") -> tuple[np.ndarray, np.ndarray]:
+    """G[a, b] = E[Z_a conj(X_b)] for all pairs, one-sided [unit_z unit_x / Hz], shape (nf, nz, nx).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, nx)
+        Reference signals (columns).
+    z : ndarray, shape (n, nz)
+        Signals to correlate with the references.
+
+    Notes
+    -----
+    scipy's csd(x, y) is E[conj(X) Y]; broadcasting x over rows (axis 1 of the pair grid) and z
+    over columns gives csd(x_b, z_a) = E[conj(X_b) Z_a] at index [a, b].
+    """
+    xb = np.asarray(x, float).T[None, :, :]  # (1, nx, n)
+    za = np.asarray(z, float).T[:, None, :]  # (nz, 1, n)
+    f, G = scipy.signal.csd(xb, za, fs=fs, window=window, nperseg=nperseg, noverlap=noverlap,
+                            detrend=detrend, axis=-1)
+    return f, np.moveaxis(G, -1, 0)
+
+
+def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, references: np.ndarray | None = None,
+                 nperseg: int | None = None, overlap: float = 0.5, window: str = "hann",
+                 detrend: str | bool = "constant", band_hz: tuple[float, float] | None = None,
+                 input_names: Sequence[str] | None = None, output_names: Sequence[str] | None = None,
+                 output_kind: str = "actuator_accel") -> FrfEstimate:
+    """Estimate the MIMO FRF matrix H (y per u) with the H1 estimator.
+
+    Parameters
+    ----------
+    u : ndarray, shape (n,) or (n, nu)
+        Inputs, e.g. the actuator force commands u1..u4 [N].
+    y : ndarray, shape (n,) or (n, ny)
+        Outputs, e.g. the collocated accelerations y1..y4 [m/s^2].
+    sample_rate_hz : float
+    references : ndarray, shape (n, nu), optional
+        Signals uncorrelated with the output noise (the injected excitation e1..e4 in closed
+        loop). H = G_yr G_ur^-1; default r = u (open-loop H1).
+    nperseg : int, optional
+        Welch segment length (default :func:`default_nperseg`, ~0.125 Hz lines).
+    overlap : float
+        Segment overlap fraction (0.5 for the Hann window).
+    band_hz : (float, float), optional
+        Keep only lines inside this band.
+    input_names, output_names : sequence of str, optional
+    output_kind : str
+        What the outputs are, for model comparison (default ``actuator_accel``).
+
+    Returns
+    -------
+    FrfEstimate
+
+    Raises
+    ------
+    ValueError
+        Mismatched lengths, too few samples, or inputs that are linearly dependent (e.g. the
+        same signal on two actuators, which makes G_uu singular and the MIMO H1 undefined).
+    """
+    u = np.atleast_2d(np.asarray(u, float).T).T
+    y = np.atleast_2d(np.asarray(y, float).T).T
+    r = u if references is None else np.atleast_2d(np.asarray(references, float).T).T
+    n = u.shape[0]
+    if y.shape[0] != n or r.shape[0] != n:
+        raise ValueError(f"inputs, outputs and references need the same number of samples, "
+                         f"got {n}, {y.shape[0]}, {r.shape[0]}")
+    if r.shape[1] != u.shape[1]:
+        raise ValueError(f"need as many references as inputs, got {r.shape[1]} and {u.shape[1]}")
+    if output_kind not in OUTPUT_KINDS:
+        raise ValueError(f"unknown output_kind {output_kind!r}; known: {', '.join(OUTPUT_KINDS)}")
+    nu, ny = u.shape[1], y.shape[1]
+    if nperseg is None:
+        nperseg = default_nperseg(n, sample_rate_hz)
+    if n < 2 * nperseg or nperseg < 8:
+        raise ValueError(f"{n} samples are too few for segments of {nperseg} (need at least two)")
+    noverlap = int(round(overlap * nperseg))
+    kw = dict(fs=sample_rate_hz, nperseg=nperseg, noverlap=noverlap, window=window, detrend=detrend)
+    # One csd call for every (signal, reference) pair: G_[u;y] r, shape (nf, nu + ny, nu).
+    f, G_zr = cross_spectral_matrix(r, np.hstack([u, y]), **kw)
+    G_ur, G_yr = G_zr[:, :nu, :], G_zr[:, nu:, :]
+    _, G_yy = scipy.signal.welch(y.T, axis=-1, **kw)
+    G_yy = G_yy.T  # (nf, ny)
+    if references is None:
+        G_uu = G_ur
+        P_uu = np.real(np.einsum("fii->fi", G_uu))
+    else:
+        _, P = scipy.signal.welch(u.T, axis=-1, **kw)
+        P_uu = P.T
+        _, G_uu = cross_spectral_matrix(u, u, **kw)
+    # Lines to keep, one mask over the full grid: inside the band, not DC (detrending removes
+    # it), and excited on every input.
+    keep = f > 0
+    if band_hz is not None:
+        keep &= (f >= band_hz[0]) & (f <= band_hz[1])
+        if not np.any(keep):
+            raise ValueError(f"no frequency line inside band {band_hz} Hz (resolution {f[1] - f[0]:.4g} Hz)")
+    R_rr = np.abs(np.einsum("fii->fi", G_ur))
+    peak = R_rr[keep].max(axis=0)
+    excited = np.all(R_rr > EXCITED_FRACTION * peak[None, :], axis=1)
+    on = np.flatnonzero(keep & excited)
+    if on.size == 0:
+        raise ValueError("no line in the band carries excitation on every input")
+    # A line spectrum leaves lines *between* its own at numerical zero (1e-20 and below of the
+    # peak), regularly; a random drive that is merely weak near a band edge (a digital
+    # low-pass's zero at Nyquist) does not, and its weak lines are only dropped.
+    between = np.zeros_like(keep)
+    between[on[0]:on[-1] + 1] = True
+    empty = np.any(R_rr < EMPTY_FRACTION * peak[None, :], axis=1) & keep & between
+    line_spectrum = bool(np.count_nonzero(empty) > 0.2 * np.count_nonzero(keep & between))
+    if line_spectrum and window != "boxcar":
+        # Empty lines between excited ones: a periodic excitation (multisine) with a whole
+        # number of periods per segment. Any smooth window spreads each of its lines onto the
+        # neighbours, where the ratio then reports H of the excited line at the wrong
+        # frequency; the rectangular window without overlap has no leakage for such signals.
+        return estimate_frf(u, y, sample_rate_hz, references=references, nperseg=nperseg, overlap=0.0,
+                            window="boxcar", detrend=detrend, band_hz=band_hz, input_names=input_names,
+                            output_names=output_names, output_kind=output_kind)
+    keep &= excited
+    f, G_ur, G_yr, G_yy, G_uu, P_uu = f[keep], G_ur[keep], G_yr[keep], G_yy[keep], G_uu[keep], P_uu[keep]
+    cond = np.linalg.cond(G_ur)
+    if np.any(~np.isfinite(cond)) or np.median(cond) > 1e10:
+        if line_spectrum:
+            raise ValueError("the input cross-spectral matrix is singular: a periodic excitation repeated "
+                             "identically in every segment gives a rank-one G_uu on lines that several inputs "
+                             "share; give each actuator its own lines, use several multisine realisations, "
+                             "or random excitation")
+        raise ValueError("the input cross-spectral matrix is singular: the inputs are not independent "
+                         "(drive the actuators with uncorrelated signals, or one at a time per recording)")
+    # H G_ur = G_yr  ->  solve G_ur^T H^T = G_yr^T per line.
+    H = np.linalg.solve(np.swapaxes(G_ur, 1, 2), np.swapaxes(G_yr, 1, 2)).swapaxes(1, 2)
+    G_yu = G_yr if references is None else _cross(u, y, kw, keep)
+    # Noise: the output power the linear model does not explain, G_nn = E|y - H u|^2 =
+    # G_yy - 2 Re(H G_uy) + H G_uu H^H per output (= G_yy - H G_uu H^H for the plain H1),
+    # and the multiple coherence gamma^2_i:u = 1 - G_nn / G_yy.
+    HGuy = np.real(np.einsum("fij,fij->fi", H, G_yu.conj()))
+    HGuuH = np.real(np.einsum("fij,fjk,fik->fi", H, G_uu, H.conj()))
+    G_nn = np.maximum(G_yy - 2.0 * HGuy + HGuuH, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mult = np.clip(np.where(G_yy > 0, 1.0 - G_nn / G_yy, 0.0), 0.0, 1.0)
+        coh = np.abs(G_yu) ** 2 / (G_yy[:, :, None] * P_uu[:, None, :])
+    coh = np.clip(np.nan_to_num(coh), 0.0, 1.0)
+    n_d = effective_averages(n, nperseg, noverlap, window)
+    q = nu
+    # Covariance of the H1 row i: G_nn,i G_ur^-1 G_rr G_ur^-H / (n_d - q); for r = u that is
+    # G_nn,i G_uu^-1 (module docstring). Diagonal of it per input j.
+    if references is None:
+        inv_diag = np.real(np.einsum("fjj->fj", np.linalg.inv(G_uu)))
+    else:
+        _, G_rr = cross_spectral_matrix(r, r, **kw)
+        G_rr = G_rr[keep]
+        Ainv = np.linalg.inv(G_ur)
+        inv_diag = np.real(np.einsum("fjk,fkl,fjl->fj", np.swapaxes(Ainv, 1, 2), G_rr, np.swapaxes(Ainv, 1, 2).conj()))
+    H_std = np.sqrt(np.maximum(G_nn[:, :, None] * inv_diag[:, None, :], 0.0) / max(n_d - q, 1.0))
+    return FrfEstimate(
+        freqs_hz=f, H=H, coherence=coh, multiple_coherence=mult, n_averages=float(n_d), H_std=H_std,
+        input_names=tuple(input_names or (f"u{j + 1}" for j in range(nu))),
+        output_names=tuple(output_names or (f"y{i + 1}" for i in range(ny))),
+        output_kind=output_kind, sample_rate_hz=float(sample_rate_hz), noise_psd=G_nn, input_psd=P_uu,
+        n_inputs_rank=q, nperseg=int(nperseg), window=window, line_spectrum=line_spectrum,
+    )
+
+
+def _cross(u: np.ndarray, y: np.ndarray, kw: dict, keep: np.ndarray) -> np.ndarray:
+    """G_yu on the kept lines, for the ordinary coherence when the estimator used other references."""
+    _, G = cross_spectral_matrix(u, y, **kw)
+    return G[keep]
+
+
+def frf_from_recording(rec, inputs: Sequence[str] = ("u1", "u2", "u3", "u4"),
+                       outputs: Sequence[str] = ("y1", "y2", "y3", "y4"), *, use_excitation: bool | None = None,
+                       **kwargs) -> FrfEstimate:
+    """:func:`estimate_frf` on columns of an :class:`avis.recording.Recording`.
+
+    Parameters
+    ----------
+    rec : Recording
+    inputs, outputs : sequence of str
+        Column names (default the actuator forces u1..u4 and collocated accelerations y1..y4).
+    use_excitation : bool, optional
+        Use the injected excitation columns e1..e4 as references (instrumental variables).
+        Default: when the recording is ``closed_loop`` and has them, because feedback makes u
+        correlated with the sensor noise and biases the plain H1.
+    **kwargs
+        Passed to :func:`estimate_frf` (nperseg, band_hz, ...).
+
+    Raises
+    ------
+    KeyError
+        A column is missing (the message names the file and the columns it has).
+    """
+    u = np.column_stack([rec.column(c) for c in inputs])
+    y = np.column_stack([rec.column(c) for c in outputs])
+    e_names = [f"e{c[1:]}" for c in inputs if c.startswith("u")]
+    has_e = len(e_names) == len(inputs) and all(rec.has(n) for n in e_names)
+    if use_excitation is None:
+        use_excitation = has_e and rec.meta.get("mode") == "closed_loop"
+    refs = None
+    if use_excitation:
+        if not has_e:
+            raise KeyError(f"{rec.path}: use_excitation needs columns {', '.join(e_names)}")
+        refs = np.column_stack([rec.column(c) for c in e_names])
+    return estimate_frf(u, y, rec.sample_rate_hz, references=refs, input_names=tuple(inputs),
+                        output_names=tuple(outputs), **kwargs)
+
+
+def estimate_transmissibility(base_accel: np.ndarray, accel: np.ndarray, sample_rate_hz: float, *,
+                              sensor_points_m: np.ndarray | None = None, forces: np.ndarray | None = None,
+                              **kwargs) -> FrfEstimate:
+    """Measured transmissibility 4 z_c / (d1 + d2 + d3 + d4) (seed section 6.2.2, notes item 8).
+
+    Parameters
+    ----------
+    base_accel : ndarray, shape (n, 4)
+        Floor accelerations b1..b4 under the springs [m/s^2]; their mean is the floor heave.
+    accel : ndarray, shape (n, 4)
+        Plate accelerations y1..y4 [m/s^2]; z_c is their rigid-body fit (eqs. 1-3).
+    sensor_points_m : ndarray, shape (4, 2), optional
+        Where y1..y4 sit (default: the seed's actuator points are symmetric about the
+        centroid, so z_c is the mean of the four readings).
+    forces : ndarray, shape (n, 4), optional
+        Actuator forces recorded at the same time; included as further inputs so that their
+        contribution is removed from the estimate instead of counted as noise (they must not
+        be a function of the plate motion, i.e. open loop).
+
+    Returns
+    -------
+    FrfEstimate
+        One output (``z_c``) per input (``b_mean`` first, then the forces), acceleration ratio
+        [-] in column 0, with coherence and confidence band.
+    """
+    base_accel = np.asarray(base_accel, float)
+    accel = np.asarray(accel, float)
+    b = base_accel.mean(axis=1) if base_accel.ndim == 2 else base_accel
+    if sensor_points_m is None:
+        zc = accel.mean(axis=1)
+    else:
+        from avis.plant import sensor_to_generalized
+
+        zc = accel @ sensor_to_generalized(sensor_points_m)[0]
+    inputs = b[:, None]
+    names = ["b_mean"]
+    if forces is not None:
+        inputs = np.column_stack([inputs, np.asarray(forces, float)])
+        names += [f"u{j + 1}" for j in range(np.asarray(forces).shape[1])]
+    kwargs.setdefault("output_kind", "actuator_accel")
+    return estimate_frf(inputs, zc[:, None], sample_rate_hz, input_names=tuple(names), output_names=("z_c",),
+                        **kwargs)
