@@ -17,50 +17,39 @@ Timing (one sample interval T = 1 / rate_hz, sample n at t_n = n T):
 
 The linear plant advances with one fused matrix-vector product per sample (state, two force
 slots, two floor samples -> next state and all eight readings), exact for these inputs.
-Nonlinear effects (cubic springs, dry friction) integrate with ``settings.substeps``
-predictor-corrector steps per sample: the linear part exactly; the nonlinear point forces
-predicted (held explicitly, or linearly implicit where they feed back strongly, the friction's
-stick band) and then averaged along the predicted path with their exact antiderivatives, which
-is second order for the cubic spring and gets the friction impulse right when a velocity
-changes sign inside a step; stuck channels keep the implicit force, so sticking does not
-chatter. Against scipy's LSODA on the same continuous model (tests) the error on the effect
-itself is 1.4e-4 (cubic) and 1.6e-3 (friction) at the default 2 sub-steps.
+Nonlinear effects (cubic springs, dry friction) integrate in sub-steps
+(:mod:`avis.drivers.sim.nonlinear`); the exact FRF and the truth report are in
+:mod:`avis.drivers.sim.truth`.
 """
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from avis import kernels
 
 from avis.drivers.sim.floor import FloorGenerator
-from avis.drivers.sim.model import IN_A, IN_F, IN_G, AugmentedModel, build_model, discretize
+from avis.drivers.sim.model import AugmentedModel, build_model
+from avis.drivers.sim.nonlinear import NonlinearPath
 from avis.drivers.sim.settings import SimSettings
+from avis.drivers.sim.step_map import StepMap, delay_segments
+from avis.drivers.sim.truth import plant_frf, truth_report
 
 BLOCK = 4096  # samples of floor and noise generated at once
-#: Below this |w'| * |dS/dw| a nonlinear sub-step is taken explicitly (the forces' own feedback
-#: within one sub-step is under 2 %); above it, linearly implicit (the stiff friction band).
-EXPLICIT_BELOW = 0.02
-#: Above this, a friction channel is inside its stiff stick band and keeps the implicit force.
-STIFF_ABOVE = 0.5
 
 
-def _solve(A_flat: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve A x = b for A given row-major flat: Cramer's rule for 3x3 (5x faster than
-    numpy.linalg.solve at this size), numpy for larger systems."""
-    if A_flat.shape[0] != 9:
-        k = int(round(np.sqrt(A_flat.shape[0])))
-        return np.linalg.solve(A_flat.reshape(k, k), b)
-    a11, a12, a13, a21, a22, a23, a31, a32, a33 = A_flat.tolist()
-    b1, b2, b3 = b.tolist()
-    c11, c12, c13 = a22 * a33 - a23 * a32, a23 * a31 - a21 * a33, a21 * a32 - a22 * a31
-    det = a11 * c11 + a12 * c12 + a13 * c13
-    x1 = (b1 * c11 + a12 * (a23 * b3 - b2 * a33) + a13 * (b2 * a32 - a22 * b3)) / det
-    x2 = (a11 * (b2 * a33 - a23 * b3) + b1 * c12 + a13 * (a21 * b3 - b2 * a31)) / det
-    x3 = (a11 * (a22 * b3 - b2 * a32) + a12 * (b2 * a31 - a21 * b3) + b1 * c13) / det
-    return np.array((x1, x2, x3))
+class _Views(NamedTuple):
+    """Named views into one step buffer v = [x, a0, f_old, f_new, a1] (avis.drivers.sim.step_map)."""
+
+    buf: np.ndarray
+    old: np.ndarray
+    new: np.ndarray
+    a0: np.ndarray
+    a1: np.ndarray
+    out: np.ndarray  # what the fused step writes: [x', a0' = a1, readings]
+    readings: np.ndarray
 
 
 def _located(cfg: Any, exc: ValueError) -> ValueError:
@@ -116,16 +105,18 @@ class SimulatedPlant:
         frac = 0.0 if frac < 1e-9 else frac
         self.delay_samples = K
         self.delay_fraction = frac
-        segments = [(0.0, frac, "old"), (frac, 1.0, "new")] if frac > 0 else [(0.0, 1.0, "new")]
+        #: The total transport delay of the force commands [s].
+        self.delay_s = tau
+        segments = delay_segments(frac)
 
         n = self.model.n_states
         self._n_x = n
+        self._map = StepMap(self.model, self.period_s)
         # v = [x, a0, f_old, f_new, a1]: state, floor at t_n, the two delayed forces, floor at
         # t_n+1. The linear step writes [x', a0' = a1, readings] into the *other* of two such
         # buffers (readings land in its force slots, which the next step refills), so a tick
         # copies only the force and the new floor sample.
-        self._sl = {"x": slice(0, n), "a0": slice(n, n + 4), "old": slice(n + 4, n + 8),
-                    "new": slice(n + 8, n + 12), "a1": slice(n + 12, n + 16)}
+        self._sl = self._map.slots
         nv = n + 16
         self._bufs = (np.zeros(nv), np.zeros(nv))
         self._cur = 0
@@ -137,7 +128,7 @@ class SimulatedPlant:
         # O((w T)^2) at every frequency (a point sample of a signal that jumps with the
         # staircase force would not), and the floor and plate readings see the same filter.
         self._S8 = np.vstack([mdl.S_y, mdl.S_b])
-        L = self._compose(segments)
+        L = self._map.compose(segments)
         Sx = np.hstack([self._S8, np.zeros((8, 16))])
         self._W = np.vstack([L, (self._S8 @ L - Sx) / self.period_s])  # -> [x', readings]
         shift = np.zeros((4, nv))
@@ -147,10 +138,10 @@ class SimulatedPlant:
 
         # Nonlinear set-up.
         self._nl = s.nonlinear
+        self._nonlinear = NonlinearPath(self._map, s, segments, self._S8, self.rate_hz) if self._nl else None
         #: Friction's regularisation velocity [m/s] (None without friction).
-        self.stick_velocity_m_per_s: float | None = None
-        if self._nl:
-            self._setup_nonlinear(segments)
+        self.stick_velocity_m_per_s: float | None = (
+            self._nonlinear.stick_velocity_m_per_s if self._nonlinear is not None else None)
         self._ring = np.zeros((K + 2, 4))  # commanded (saturated) forces, newest at index n % (K+2)
         self._o8_nl = np.zeros(8)  # readings of the nonlinear path (and at reset)
         self._o8 = self._o8_nl
@@ -167,7 +158,7 @@ class SimulatedPlant:
         self._delayed = K > 0 or frac > 0
         sl = self._sl
         # Per buffer: (buffer, f_old, f_new, a0, a1, output slots [:n+12], readings).
-        self._views = tuple((b, b[sl["old"]], b[sl["new"]], b[sl["a0"]], b[sl["a1"]], b[:n + 12], b[n + 4:n + 12])
+        self._views = tuple(_Views(b, b[sl["old"]], b[sl["new"]], b[sl["a0"]], b[sl["a1"]], b[:n + 12], b[n + 4:n + 12])
                             for b in self._bufs)
         assert sl["a1"].start == sl["new"].stop  # step() fills f_new and a1 with one assignment
         self._new_a1 = tuple(b[sl["new"].start:sl["a1"].stop] for b in self._bufs)
@@ -183,141 +174,6 @@ class SimulatedPlant:
             self._kern_step = kernels.compiled.plant_step
         self.reset()
 
-    # -- set-up -----------------------------------------------------------------------------
-    def _matrices(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return discretize(self.model.A, self.model.B, length * self.period_s)
-
-    def _segment_map(self, a0: float, a1: float, which: str, Phi, G0, G1) -> np.ndarray:
-        """Matrix of x(end) = Phi x + G0_f f + G0_a a(start) + G1_a (a(end) - a(start)) acting on v."""
-        n, sl = self._n_x, self._sl
-        S = np.zeros((n, n + 16))
-        S[:, sl["x"]] = Phi
-        S[:, sl[which]] = G0[:, IN_F]
-        # Floor at fraction alpha of the interval: (1 - alpha) a0 + alpha a1 (first-order hold).
-        S[:, sl["a0"]] = G0[:, IN_A] * (1 - a0) - G1[:, IN_A] * (a1 - a0)
-        S[:, sl["a1"]] = G0[:, IN_A] * a0 + G1[:, IN_A] * (a1 - a0)
-        return S
-
-    def _compose(self, segments) -> np.ndarray:
-        n = self._n_x
-        L = np.eye(n + 16)[:n]
-        for a0, a1, which in segments:
-            if a1 - a0 <= 0:
-                continue
-            S = self._segment_map(a0, a1, which, *self._matrices(a1 - a0))
-            # x_end = S_x x_start + S_rest v_rest, with x_start = L v.
-            L = S[:, :n] @ L + np.hstack([np.zeros((n, n)), S[:, n:]])
-        return L
-
-    def _setup_nonlinear(self, segments) -> None:
-        s, mdl = self.settings, self.model
-        cubic = s.effect("cubic_stiffness")
-        fric = s.effect("coulomb_friction")
-        chans = (list(range(0, 4)) if cubic else []) + (list(range(4, 8)) if fric else [])
-        self._nl_chans = np.array(chans)
-        self._k3 = cubic[0].k3_N_per_m3 if cubic else 0.0
-        self._n_cubic = 4 if cubic else 0
-        self._fc = fric[0].force_N if fric else 0.0
-        n, nq = self._n_x, mdl.n_q
-        C_act = mdl.C_nl[self._nl_chans]
-        # Point forces act on the plate only through the nq generalised forces g = Tt w
-        # (eq. 19): B_w = B_g Tt. The implicit solve is then nq x nq instead of m x m.
-        # The point maps are in C_nl: deflections Ts q (spring rows), velocities Ta q' (actuator rows).
-        pts = np.array([C_act[i, 0:nq] if c < 4 else C_act[i, nq:2 * nq] for i, c in enumerate(chans)])
-        Tt = pts.T
-        Bw = mdl.B[:, IN_G][:, self._nl_chans]
-        B_g = Bw @ np.linalg.pinv(Tt)
-        if not np.allclose(B_g @ Tt, Bw, rtol=1e-9, atol=1e-12 * np.abs(Bw).max()):
-            raise AssertionError("nonlinear forces do not factor through the generalised forces")
-        self._Tt = Tt
-        self._subs = []
-        h_min = 1.0
-        g0_norm = 0.0
-        for a0, a1, which in segments:
-            for j in range(s.substeps):
-                b0 = a0 + (a1 - a0) * j / s.substeps
-                b1 = a0 + (a1 - a0) * (j + 1) / s.substeps
-                Phi, G0, G1 = self._matrices(b1 - b0)
-                Lj = self._segment_map(b0, b1, which, Phi, G0, G1)
-                P = G0[:, IN_G][:, self._nl_chans] @ np.linalg.pinv(Tt)  # generalised force held over h
-                U = C_act @ P
-                LL = np.vstack([Lj, C_act @ Lj])  # -> [x_lin; s_lin]
-                PU = np.vstack([P, U])
-                # Tt diag(w') U = sum_c w'_c outer(Tt[:, c], U[c]): one dot product per step.
-                O = np.einsum("kc,cl->ckl", Tt, U).reshape(len(chans), nq * nq)
-                self._subs.append((LL, PU, U, O, PU @ Tt))
-                # Row-sum norm of s-response to the point forces over one sub-step: with
-                # |w'| times it small, an explicit step is as good as the implicit one.
-                g0_norm = max(g0_norm, float(np.abs(U @ Tt).sum(axis=1).max()))
-                h_min = min(h_min, (b1 - b0) * self.period_s)
-        if fric:
-            vs = fric[0].stick_velocity_m_per_s
-            # Default stick band: the velocity change one sub-step of full friction gives the
-            # lightest actuator point, so an explicit overshoot lands inside the implicit band.
-            self.stick_velocity_m_per_s = vs if vs is not None else max(
-                1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
-        self._g0_norm = g0_norm
-        # Constants of the friction law per sub-step: v_s^2 and the stiffness above which a
-        # channel counts as stuck (implicit force).
-        self._vs2 = None if self.stick_velocity_m_per_s is None else self.stick_velocity_m_per_s ** 2
-        self._stiff_limit = STIFF_ABOVE / g0_norm if g0_norm > 0 else math.inf
-        self._sig = np.zeros(len(chans))
-        self._r = np.zeros(len(chans))
-        self._eye_q = np.eye(nq).ravel()
-        self._m_nl = len(chans)
-        self._M1 = np.zeros(n + len(chans))
-        self._M2 = np.zeros(n + len(chans))
-        self._last_w: list[float] = [0.0] * len(chans)
-        self._s8 = np.zeros(8)
-
-    def _forces(self, vals: list[float]) -> tuple[list[float], list[float], float]:
-        """Nonlinear point forces on the plate at the signals ``vals``, their derivatives w.r.t.
-        the signals and the largest |derivative| (plain Python on m <= 8 values beats numpy's
-        call overhead)."""
-        w: list[float] = []
-        dw: list[float] = []
-        k3 = self._k3
-        for d in vals[: self._n_cubic]:
-            w.append(-k3 * d * d * d)  # spring force -(k d + k3 d^3): the k3 part
-            dw.append(-3.0 * k3 * d * d)
-        if len(vals) > self._n_cubic:
-            fc, vs2 = self._fc, self._vs2
-            for v in vals[self._n_cubic:]:
-                r2 = v * v + vs2
-                r = math.sqrt(r2)
-                w.append(-fc * v / r)
-                dw.append(-fc * vs2 / (r2 * r))
-        return w, dw, max(abs(d) for d in dw)
-
-    def _path_average(self, s0: list[float], s1: list[float], w_stiff: list[float]) -> list[float]:
-        """Mean of each nonlinear force along the straight path s0 -> s1 over a sub-step.
-
-        Exact for a linear path, from the forces' antiderivatives: cubic -k3 (d0^3 + d0^2 d1 +
-        d0 d1^2 + d1^3) / 4; friction -F_c (sqrt(v1^2 + v_s^2) - sqrt(v0^2 + v_s^2)) / (v1 - v0),
-        which gets the impulse right when the velocity changes sign inside the step (a held
-        force would be wrong by up to 2 F_c h there). Channels that start and end the step inside
-        the friction's stiff stick band (stuck) keep the implicit force ``w_stiff``: an explicit
-        average there would chatter.
-        """
-        out: list[float] = []
-        k3, nc = self._k3, self._n_cubic
-        for c in range(nc):
-            d0, d1 = s0[c], s1[c]
-            out.append(-k3 * (d0 * d0 * d0 + d0 * d0 * d1 + d0 * d1 * d1 + d1 * d1 * d1) / 4.0)
-        if len(s0) > nc:
-            fc, vs2, limit = self._fc, self._vs2, self._stiff_limit
-            for c in range(nc, len(s0)):
-                v0, v1 = s0[c], s1[c]
-                r0, r1 = math.sqrt(v0 * v0 + vs2), math.sqrt(v1 * v1 + vs2)
-                # |w'(v)| = F_c v_s^2 / r^3: large only inside the stick band.
-                if fc * vs2 / (r0 * r0 * r0) > limit and fc * vs2 / (r1 * r1 * r1) > limit:
-                    out.append(w_stiff[c])
-                elif abs(v1 - v0) > 1e-9 * (r0 + r1):
-                    out.append(-fc * (r1 - r0) / (v1 - v0))
-                else:
-                    out.append(-fc * v0 / r0)
-        return out
-
     # -- running ----------------------------------------------------------------------------
     def reset(self) -> None:
         """Back to rest at t = 0 with the same seed (the same floor and noise again)."""
@@ -331,16 +187,13 @@ class SimulatedPlant:
         self._v = self._bufs[0]
         self._o8 = self._o8_nl
         self._ring[:] = 0.0
-        if self._nl:
-            self._last_w = [0.0] * self._m_nl
-            self._sig[:] = 0.0
+        if self._nonlinear is not None:
+            self._nonlinear.reset()
         self.n = 0
         self._refill()
         self._v[self._sl["a0"]] = self._fl[0]
         self._i = 1
         self._o8[:] = 0.0  # readings at t = 0: plant and floor at rest before
-        if self._nl:
-            self._s8[:] = 0.0
         self._measure(0)
 
     def _refill(self) -> None:
@@ -441,7 +294,7 @@ class SimulatedPlant:
         """The other buffer becomes the current one (the step wrote its result there)."""
         self._cur = nxt = 1 - self._cur
         views = self._views[nxt]
-        self._v, self._o8 = views[0], views[6]
+        self._v, self._o8 = views.buf, views.readings
         return views
 
     def _step_python(self, force_N: np.ndarray, i: int) -> None:
@@ -467,55 +320,16 @@ class SimulatedPlant:
             old[:] = ring[(n - self.delay_samples - 1) % K2]
             a1[:] = self._fl[i]
         if self._nl:
-            self._step_nonlinear()
+            self._nonlinear.step(self._v, self._o8)  # type: ignore[union-attr]
             a0[:] = a1
         else:
-            self._W2_dot(buf, out=self._swap()[5])  # the bound method skips np.dot's dispatch (~0.1 us)
+            self._W2_dot(buf, out=self._swap().out)  # the bound method skips np.dot's dispatch (~0.1 us)
         self._measure(i)
-
-    def _step_nonlinear(self) -> None:
-        """One sample of the nonlinear plant, ``substeps`` predictor-corrector sub-steps.
-
-        Predictor: the point forces held at their start value (explicit) or, where they feed
-        back strongly within a step (the friction's stick band), linearly implicit:
-        (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)) with s_new = s_lin + U g, g = Tt w.
-        Corrector: the forces averaged along the predicted path (:meth:`_path_average`),
-        held over the sub-step; second order for smooth forces and for sign changes.
-        """
-        v, n, m = self._v, self._n_x, self._m_nl
-        sig, r, M1, M2, Tt, eye = self._sig, self._r, self._M1, self._M2, self._Tt, self._eye_q
-        for LL, PU, U, O, PG in self._subs:
-            s0 = sig.tolist()
-            w0, dw0, dmax = self._forces(s0)
-            np.dot(LL, v, out=M1)  # [x_lin; s_lin]: the linear step, nonlinear forces off
-            if dmax * self._g0_norm < EXPLICIT_BELOW:
-                w_pred = w0
-                np.dot(PG, w0, out=M2)
-            else:
-                wd = np.array(w0 + dw0)
-                w, dw = wd[:m], wd[m:]
-                np.subtract(M1[n:], sig, out=r)
-                r *= dw
-                r += w
-                g = _solve(eye - np.dot(dw, O), np.dot(Tt, r))
-                w_pred = (r + dw * (U @ g)).tolist()
-                np.dot(PU, g, out=M2)
-            M2 += M1
-            w_avg = self._path_average(s0, M2[n:].tolist(), w_pred)
-            M1 += np.dot(PG, w_avg)
-            v[:n] = M1[:n]
-            sig[:] = M1[n:]
-        self._last_w = w_avg
-        s8 = np.dot(self._S8, v[:n])
-        np.subtract(s8, self._s8, out=self._o8)
-        self._o8 *= self.rate_hz
-        self._s8 = s8
 
     @property
     def _w(self) -> np.ndarray:
-        """The nonlinear point forces held over the last sub-step [N] (cubic spring forces,
-        then friction forces, of the effects switched on)."""
-        return np.array(self._last_w)
+        """The nonlinear point forces held over the last sub-step [N] (tests compare them)."""
+        return self._nonlinear.last_w if self._nonlinear is not None else np.zeros(0)
 
     def run(self, forces_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step through ``forces_N`` (shape (n, 4)): readings before each force, shape (n, 4) twice.
@@ -534,55 +348,10 @@ class SimulatedPlant:
         return y, b
 
     def frf(self, freqs_hz: np.ndarray, source: str = "force") -> np.ndarray:
-        """Exact frequency response of the sampled linear plant, the one :meth:`run` produces.
-
-        From the recorded force u[n] (``source="force"``) or the floor acceleration samples
-        (``source="floor"``, one column per spring) to the readings [y1..y4, b1..b4] of the same
-        row, without noise, quantization and saturation; nonlinear forces left out. With the
-        fused map x[n+1] = W_xx x[n] + W_xin v_in, the delayed forces f_new = z^-K u and
-        f_old = z^-(K+1) u, the floor a1 = z a0, and readings r = S (1 - z^-1) x / T:
-
-            R / U = S (1 - z^-1) / T (z I - W_xx)^-1 W_xin(z).
-
-        Returns
-        -------
-        ndarray, complex, shape (nf, 8, 4)
-        """
-        f = np.asarray(freqs_hz, dtype=float)
-        z = np.exp(2j * np.pi * f * self.period_s)
-        n, sl = self._n_x, self._sl
-        Wx = self._W[:n]
-        K = self.delay_samples
-        out = np.empty((len(f), 8, 4), dtype=complex)
-        eye = np.eye(n)
-        for i, zi in enumerate(z):
-            if source == "force":
-                bx = Wx[:, sl["new"]] * zi ** -K + Wx[:, sl["old"]] * zi ** -(K + 1)
-            elif source == "floor":
-                bx = Wx[:, sl["a0"]] + Wx[:, sl["a1"]] * zi
-            else:
-                raise ValueError(f"source must be force or floor, got {source!r}")
-            out[i] = self._S8 @ np.linalg.solve(zi * eye - Wx[:, :n], bx) * ((1 - 1 / zi) * self.rate_hz)
-        return out
+        """Exact frequency response of the sampled linear plant, shape (nf, 8, 4):
+        :func:`avis.drivers.sim.truth.plant_frf`."""
+        return plant_frf(self, freqs_hz, source)
 
     def truth(self) -> dict[str, Any]:
-        """What this plant really is, as plain data (for a recording's ``truth:`` key)."""
-        p = self.model.table
-        d = self.settings.truth_dict()
-        d["table"] = {
-            "spring_stiffness_N_per_m": [float(v) for v in p.springs_N_per_m],
-            "actuator_stiffness_N_per_m": p.actuator_stiffness_N_per_m,
-            "actuator_damping_Ns_per_m": p.actuator_damping_Ns_per_m,
-            "mass_kg": p.mass_kg, "inertia_xx_kgm2": p.inertia_xx_kgm2, "inertia_yy_kgm2": p.inertia_yy_kgm2,
-            "com_x_m": p.com_x_m, "com_y_m": p.com_y_m,
-        }
-        d["sensors"] = {"noise_m_per_s2_rms": self.noise_m_per_s2_rms, "adc_step_m_per_s2": self.adc_step_m_per_s2,
-                        "range_m_per_s2": self.range_m_per_s2, "quantize": self.settings.quantize}
-        d["saturation_N"] = self.saturation_N
-        if self.model.flex_modal_mass_kg is not None:
-            d["plate_flex_modal_mass_kg"] = self.model.flex_modal_mass_kg
-        if self.stick_velocity_m_per_s is not None:
-            d["friction_stick_velocity_m_per_s"] = self.stick_velocity_m_per_s
-        d["floor"] = {"kind": self.settings.floor.kind, "level_m_per_s2_rms": self.settings.floor.level_m_per_s2_rms,
-                      "pattern": self.settings.floor.pattern}
-        return d
+        """What this plant really is, as plain data (:func:`avis.drivers.sim.truth.truth_report`)."""
+        return truth_report(self)

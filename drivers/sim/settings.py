@@ -1,204 +1,24 @@
 """What the simulated plant simulates: floor excitation, truth overrides and switchable physics.
 
-Every effect is a frozen dataclass whose fields are named exactly as the diagnosis contract's
-effect table (shared/docs/diagnosis-contract.md), so a recording's ``truth`` can be compared
-key by key with what ``avis diagnose`` reports. :class:`SimSettings` collects them;
-:meth:`SimSettings.from_config` reads the payload file's ``simulation:`` section (schema in
-avis.config.schema_runtime) and :func:`parse_effect` / :func:`parse_truth` read the command
-line's ``NAME:key=value,...`` and ``k=...,ka=...`` forms.
+The switchable physics are the effects of the catalogue in avis.plant.effects (one home for the
+simulator and the diagnosis: fields named exactly as the diagnosis contract's effect table, so
+a recording's ``truth`` can be compared key by key with what ``avis diagnose`` reports).
+:class:`SimSettings` collects them; :meth:`SimSettings.from_config` reads the payload file's
+``simulation:`` section (schema in avis.config.schema_runtime) and :func:`parse_effect` /
+:func:`parse_truth` read the command line's ``NAME:key=value,...`` and ``k=...,ka=...`` forms.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
-from typing import Any, ClassVar, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, ClassVar
 
 from avis.plant import TableParameters
-
-
-def _finite(value: float, what: str) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{what} must be a finite number, got {value!r}")
-    return value
-
-
-def _positive(value: float, what: str) -> float:
-    value = _finite(value, what)
-    if value <= 0:
-        raise ValueError(f"{what} must be > 0, got {value!r}")
-    return value
-
-
-def _channel(value: int, what: str) -> int:
-    if isinstance(value, bool) or int(value) != value or not 1 <= int(value) <= 4:
-        raise ValueError(f"{what} must be a channel number 1..4, got {value!r}")
-    return int(value)
-
-
-# --- effects -------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ComOffset:
-    """The true centre of mass sits at (x_m, y_m) from the plate centroid (seed frame), whatever
-    the configuration says: heave and tilts couple through the mass matrix."""
-
-    x_m: float
-    y_m: float
-    name: ClassVar[str] = "com_offset"
-
-    def __post_init__(self) -> None:
-        _finite(self.x_m, "com_offset.x_m")
-        _finite(self.y_m, "com_offset.y_m")
-
-
-@dataclass(frozen=True)
-class PlateFlex:
-    """First twist mode of the plate (the motion constraint (4) forbids for a rigid plate).
-
-    Shape w(x, y) = 4 x y / (L1 L2), +-1 at the spring corners, so at the collocated sensors it
-    is the twist pattern (+,-,+,-) scaled by (1 - 2 a / L1). ``frequency_hz`` and
-    ``damping_ratio`` are those of the twist mode of the supported plate (springs and actuators
-    included), ``modal_mass_kg`` its modal mass for that normalisation (default m / 9, a
-    uniform plate over the spring rectangle).
-    """
-
-    frequency_hz: float
-    damping_ratio: float
-    modal_mass_kg: float | None = None
-    name: ClassVar[str] = "plate_flex"
-
-    def __post_init__(self) -> None:
-        _positive(self.frequency_hz, "plate_flex.frequency_hz")
-        if not 0 <= _finite(self.damping_ratio, "plate_flex.damping_ratio") < 1:
-            raise ValueError(f"plate_flex.damping_ratio must be in [0, 1), got {self.damping_ratio!r}")
-        if self.modal_mass_kg is not None:
-            _positive(self.modal_mass_kg, "plate_flex.modal_mass_kg")
-
-
-@dataclass(frozen=True)
-class SensorGain:
-    """Accelerometer ``channel`` reads ``gain`` times the true acceleration."""
-
-    channel: int
-    gain: float
-    name: ClassVar[str] = "sensor_gain"
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "channel", _channel(self.channel, "sensor_gain.channel"))
-        _positive(self.gain, "sensor_gain.gain")
-
-
-@dataclass(frozen=True)
-class ActuatorGain:
-    """Actuator ``channel`` delivers ``gain`` times the commanded force."""
-
-    channel: int
-    gain: float
-    name: ClassVar[str] = "actuator_gain"
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "channel", _channel(self.channel, "actuator_gain.channel"))
-        _positive(self.gain, "actuator_gain.gain")
-
-
-@dataclass(frozen=True)
-class ActuatorLag:
-    """Coil inductance / amplifier bandwidth: every actuator's force is the command through a
-    first-order low-pass 1 / (1 + s / (2 pi corner_hz))."""
-
-    corner_hz: float
-    name: ClassVar[str] = "actuator_lag"
-
-    def __post_init__(self) -> None:
-        _positive(self.corner_hz, "actuator_lag.corner_hz")
-
-
-@dataclass(frozen=True)
-class TimeDelay:
-    """Transport delay ``delay_s`` between command and force (any value, fractions of a sample
-    included: discretised exactly by splitting the sample interval, modified z-transform)."""
-
-    delay_s: float
-    name: ClassVar[str] = "time_delay"
-
-    def __post_init__(self) -> None:
-        if _finite(self.delay_s, "time_delay.delay_s") < 0:
-            raise ValueError(f"time_delay.delay_s must be >= 0, got {self.delay_s!r}")
-
-
-@dataclass(frozen=True)
-class SensorHighpass:
-    """AC coupling of every plate accelerometer: first-order high-pass s / (s + 2 pi corner_hz)
-    acting on the continuous signal before sampling."""
-
-    corner_hz: float
-    name: ClassVar[str] = "sensor_highpass"
-
-    def __post_init__(self) -> None:
-        _positive(self.corner_hz, "sensor_highpass.corner_hz")
-
-
-@dataclass(frozen=True)
-class CubicStiffness:
-    """Hardening springs: each spring's dynamic force is k d + k3 d^3, d its deflection from
-    the static working point (where k is the working-point stiffness, seed section 4.2)."""
-
-    k3_N_per_m3: float
-    name: ClassVar[str] = "cubic_stiffness"
-
-    def __post_init__(self) -> None:
-        _finite(self.k3_N_per_m3, "cubic_stiffness.k3_N_per_m3")
-
-
-@dataclass(frozen=True)
-class CoulombFriction:
-    """Dry friction of ``force_N`` in every actuator, opposing its relative (plate - base)
-    velocity. Regularised as F = -force_N v / sqrt(v^2 + v_s^2); ``stick_velocity_m_per_s``
-    v_s defaults to the smallest value the integrator resolves without chatter."""
-
-    force_N: float
-    stick_velocity_m_per_s: float | None = None
-    name: ClassVar[str] = "coulomb_friction"
-
-    def __post_init__(self) -> None:
-        if _finite(self.force_N, "coulomb_friction.force_N") < 0:
-            raise ValueError(f"coulomb_friction.force_N must be >= 0, got {self.force_N!r}")
-        if self.stick_velocity_m_per_s is not None:
-            _positive(self.stick_velocity_m_per_s, "coulomb_friction.stick_velocity_m_per_s")
-
-
-Effect = (ComOffset | PlateFlex | SensorGain | ActuatorGain | ActuatorLag | TimeDelay | SensorHighpass
-          | CubicStiffness | CoulombFriction)
-
-#: Effect name (diagnosis contract) -> class.
-EFFECTS: dict[str, type] = {cls.name: cls for cls in (
-    ComOffset, PlateFlex, SensorGain, ActuatorGain, ActuatorLag, TimeDelay, SensorHighpass, CubicStiffness,
-    CoulombFriction)}
-
-#: Effects the linear model cannot carry: they make the plant integrate with sub-steps.
-NONLINEAR_EFFECTS = ("cubic_stiffness", "coulomb_friction")
-
-
-def effect_from_mapping(name: str, values: Mapping[str, Any]) -> Effect:
-    """Build one effect from its name and parameters; errors name the effect and the key."""
-    try:
-        cls = EFFECTS[name]
-    except KeyError:
-        raise ValueError(f"unknown effect {name!r}; known: {', '.join(EFFECTS)}") from None
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"effect {name}: unknown parameter {unknown[0]!r} (known: {', '.join(sorted(known))})")
-    required = {f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING}
-    missing = sorted(required - set(values))
-    if missing:
-        raise ValueError(f"effect {name}: parameter {missing[0]!r} is missing (needs {', '.join(sorted(required))})")
-    try:
-        return cls(**values)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"effect {name}: {exc}") from None
+from avis.plant.effects import (  # noqa: F401  (re-exported: the simulator's public names)
+    EFFECTS, NONLINEAR_EFFECTS, ActuatorGain, ActuatorLag, ComOffset, CoulombFriction, CubicStiffness, Effect,
+    PlateFlex, SensorGain, SensorHighpass, TimeDelay, _channel, _finite, _positive, effect_from_mapping,
+    effect_to_dict,
+)
 
 
 def _number(text: str, what: str) -> float:
@@ -231,12 +51,6 @@ def parse_effect(text: str) -> Effect:
                 num = int(num)
             values[key] = num
     return effect_from_mapping(name, values)
-
-
-def effect_to_dict(effect: Effect) -> dict[str, Any]:
-    """``{"effect": name, "channel": ..., "parameters": {...}}``, the contract's finding shape."""
-    params = {k: v for k, v in asdict(effect).items() if k != "channel" and v is not None}
-    return {"effect": effect.name, "channel": getattr(effect, "channel", None), "parameters": params}
 
 
 # --- truth, floor, faults ------------------------------------------------------------------

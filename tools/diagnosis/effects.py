@@ -38,6 +38,8 @@ import numpy as np
 import scipy.linalg
 
 from avis.plant import TableParameters, actuator_points_m, point_map, spring_points_m, twist_residual_vector
+from avis.plant.effects import EFFECTS as CATALOGUE
+from avis.plant.sampled import sampled_frf
 
 from avis.tools.identification.updating import PARAMETER_NAMES
 
@@ -71,22 +73,17 @@ class ParamSpec:
 
 @dataclass(frozen=True)
 class Effect:
-    """A piece of physics the nominal model leaves out.
+    """The diagnosis's view of one catalogue effect (avis.plant.effects): how it is fitted.
 
     Attributes
     ----------
     name : str
         Contract name (``com_offset``, ``plate_flex``, ...).
     params : tuple of ParamSpec
-        Internal parameters, first the one that switches the effect on.
-    per_channel : bool
-        True for effects that belong to one sensor / actuator (``channel`` 1..4).
-    nonlinear : bool
-        True when the effect makes the FRF depend on the excitation level.
-    main : str
-        Contract key of the main reported parameter.
-    signature : str
-        Where and how it shows in the FRF matrix (used in the report's evidence text).
+        Internal parameters, first the one that switches the effect on; chosen so that the
+        effect vanishes at a finite null (a score test linearises there).
+    per_channel, nonlinear, main, signature
+        As the catalogue says (:mod:`avis.plant.effects`).
     """
 
     name: str
@@ -97,28 +94,26 @@ class Effect:
     signature: str
 
 
-EFFECTS: dict[str, Effect] = {e.name: e for e in (
-    Effect("com_offset", (ParamSpec("x_m", 0.0, -0.15, 0.15, 0.01), ParamSpec("y_m", 0.0, -0.13, 0.13, 0.01)),
-           False, False, "x_m", "heave and the tilts couple through the mass matrix (mass-line pattern)"),
-    Effect("plate_flex", (ParamSpec("inv_modal_mass_per_kg", 0.0, 0.0, 50.0, 0.05),
-                          ParamSpec("frequency_hz", 300.0, 15.0, 990.0, 5.0),
-                          ParamSpec("damping_ratio", 0.02, 1e-3, 0.3, 0.005)),
-           False, False, "frequency_hz", "a resonance seen only in the twist combination y1 - y2 + y3 - y4"),
-    Effect("sensor_gain", (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),), True, False, "gain",
-           "one row of the FRF matrix scaled at all frequencies; rigid motion leaks into twist"),
-    Effect("actuator_gain", (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),), True, False, "gain",
-           "one column of the FRF matrix scaled at all frequencies"),
-    Effect("actuator_lag", (ParamSpec("lag_time_s", 0.0, 0.0, 0.02, 1e-4),), False, False, "corner_hz",
-           "magnitude rolls off and phase lags towards high frequency (first order)"),
-    Effect("time_delay", (ParamSpec("delay_s", 0.0, 0.0, 0.02, 1e-4),), False, False, "delay_s",
-           "phase lag growing linearly with frequency, magnitude unchanged"),
-    Effect("sensor_highpass", (ParamSpec("corner_hz", 0.0, 0.0, 30.0, 0.1),), False, False, "corner_hz",
-           "magnitude drop and phase lead at the low end only"),
-    Effect("cubic_stiffness", (ParamSpec("k3_N_per_m3", 0.0, -1e13, 1e13, 1e10),), False, True, "k3_N_per_m3",
-           "resonances move up with excitation level (springs harden)"),
-    Effect("coulomb_friction", (ParamSpec("force_N", 0.0, 0.0, 100.0, 0.01),), False, True, "force_N",
-           "resonances more damped at low excitation level (dry friction)"),
-)}
+#: Internal fit parameters of every catalogue effect (null, bounds, scale).
+FIT_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
+    "com_offset": (ParamSpec("x_m", 0.0, -0.15, 0.15, 0.01), ParamSpec("y_m", 0.0, -0.13, 0.13, 0.01)),
+    "plate_flex": (ParamSpec("inv_modal_mass_per_kg", 0.0, 0.0, 50.0, 0.05),
+                   ParamSpec("frequency_hz", 300.0, 15.0, 990.0, 5.0),
+                   ParamSpec("damping_ratio", 0.02, 1e-3, 0.3, 0.005)),
+    "sensor_gain": (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),),
+    "actuator_gain": (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),),
+    "actuator_lag": (ParamSpec("lag_time_s", 0.0, 0.0, 0.02, 1e-4),),
+    "time_delay": (ParamSpec("delay_s", 0.0, 0.0, 0.02, 1e-4),),
+    "sensor_highpass": (ParamSpec("corner_hz", 0.0, 0.0, 30.0, 0.1),),
+    "cubic_stiffness": (ParamSpec("k3_N_per_m3", 0.0, -1e13, 1e13, 1e10),),
+    "coulomb_friction": (ParamSpec("force_N", 0.0, 0.0, 100.0, 0.01),),
+}
+if set(FIT_PARAMS) != set(CATALOGUE):  # one catalogue: the diagnosis fits every effect the simulator has
+    raise ImportError(f"diagnosis fit parameters {sorted(FIT_PARAMS)} differ from the catalogue {sorted(CATALOGUE)}")
+
+EFFECTS: dict[str, Effect] = {
+    name: Effect(name, FIT_PARAMS[name], cls.per_channel, cls.nonlinear, cls.main, cls.signature)
+    for name, cls in CATALOGUE.items()}
 
 
 @dataclass(frozen=True)
@@ -199,7 +194,7 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
         high-pass and flexible mode are discretised exactly with the plant (augmented state,
         fractional delay by splitting the sample interval).
     adc : str
-        How a reading relates to the continuous signal (see :func:`_sampled_frf`):
+        How a reading relates to the continuous signal (see :func:`avis.plant.sampled.sampled_frf`):
         ``integrating`` (mean over the sample interval, avis.drivers.sim) or ``point``.
 
     Returns
@@ -236,7 +231,7 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
         if sample_rate_hz is None:
             out[lev] = _continuous_frf(A, B, C, Dm, f, delay)
         else:
-            out[lev] = _sampled_frf(A, B, C, Dm, f, delay, 1.0 / sample_rate_hz, adc)
+            out[lev] = sampled_frf(A, B, C, Dm, f, sample_rate_hz, delay_s=delay, adc=adc)
     col = np.ones(4)
     row = np.ones(4)
     for e in effects:
@@ -322,80 +317,6 @@ def _continuous_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, 
     X = np.linalg.solve(s[:, None, None] * np.eye(n) - A, np.broadcast_to(B, (f.size,) + B.shape))
     H = np.einsum("ik,fkj->fij", C, X) + D
     return H * np.exp(-s * delay_s)[:, None, None]
-
-
-def _zoh_blocks(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(e^{A t}, int_0^t e^{A s} ds B) from one matrix exponential."""
-    n, m = B.shape
-    aug = np.zeros((n + m, n + m))
-    aug[:n, :n], aug[:n, n:] = A * t, B * t
-    E = scipy.linalg.expm(aug)
-    return E[:n, :n], E[:n, n:]
-
-
-def _sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, f: np.ndarray, delay_s: float,
-                 T: float, adc: str = "integrating") -> np.ndarray:
-    """FRF of the sampled-data system: command held over each sample, delayed, read by an ADC.
-
-    A delay n T + tau' (0 <= tau' < T) keeps the previous command on for tau' of each sample
-    interval (Gamma1) and the new one for the rest (Gamma2). The reading at t_k never contains
-    the command written at t_k:
-
-    * ``point``: the signal sampled just before the new command acts,
-      H(z) = z^-n [C (zI - Phi)^-1 (Gamma2 + Gamma1 z^-1) + D z^-1];
-    * ``integrating``: the mean of the signal over the interval just ended (boxcar
-      anti-aliasing, as avis.drivers.sim): with the output integral as extra state,
-      H(z) = z^-n z^-1 / T [C_z (zI - Phi)^-1 (Gamma2 + Gamma1 z^-1) + E2 + E1 z^-1].
-    """
-    n_int = int(math.floor(delay_s / T + 1e-9))
-    frac = delay_s - n_int * T
-    frac = 0.0 if frac < 1e-9 * T else frac
-    n, m = B.shape
-    p = C.shape[0]
-    if adc == "integrating":
-        Aa = np.zeros((n + p, n + p))
-        Aa[:n, :n], Aa[n:, :n] = A, C
-        Ba = np.vstack([B, D])
-    elif adc == "point":
-        Aa, Ba = A, B
-    else:
-        raise ValueError(f"unknown adc {adc!r}: integrating or point")
-    if frac > 0:
-        P2, G2 = _zoh_blocks(Aa, Ba, T - frac)
-        P1, G1 = _zoh_blocks(Aa, Ba, frac)
-        Phia, Gam2a, Gam1a = P2 @ P1, G2, P2 @ G1
-    else:
-        Phia, Gam2a = _zoh_blocks(Aa, Ba, T)
-        Gam1a = np.zeros_like(Gam2a)
-    Phi, Gam2, Gam1 = Phia[:n, :n], Gam2a[:n], Gam1a[:n]
-    if adc == "integrating":
-        Cr, E2, E1, Dz = Phia[n:, :n] / T, Gam2a[n:] / T, Gam1a[n:] / T, None
-    else:
-        Cr, E2, E1, Dz = C, None, None, D
-    z = np.exp(2j * np.pi * f * T)
-    zi = 1.0 / z
-    # Modal form of Phi: (zI - Phi)^-1 = V diag(1 / (z - lam)) V^-1, O(nf n) instead of a
-    # solve per line; a badly conditioned eigenbasis (near-defective Phi) falls back to solves.
-    lam, V = np.linalg.eig(Phi)
-    if np.linalg.cond(V) < 1e8:
-        CV = Cr @ V
-        W2, W1 = np.linalg.solve(V, Gam2), np.linalg.solve(V, Gam1)
-        with np.errstate(divide="ignore", invalid="ignore"):  # a pole on a line: the fit rejects it
-            r = 1.0 / (z[:, None] - lam[None, :])
-        # Residue matrices R_k = CV[:, k] W[k, :]: H is then one matrix product over the lines.
-        R2 = np.einsum("ik,kj->kij", CV, W2).reshape(lam.size, -1)
-        R1 = np.einsum("ik,kj->kij", CV, W1).reshape(lam.size, -1)
-        with np.errstate(invalid="ignore", over="ignore"):
-            H = (r @ R2 + (r * zi[:, None]) @ R1).reshape(f.size, p, m)
-    else:
-        rhs = Gam2[None] + Gam1[None] * zi[:, None, None]
-        X = np.linalg.solve(z[:, None, None] * np.eye(n) - Phi, rhs)
-        H = np.einsum("ik,fkj->fij", Cr, X)
-    if adc == "integrating":
-        H = (H + E2[None] + E1[None] * zi[:, None, None]) * zi[:, None, None]
-    else:
-        H = H + Dz[None] * zi[:, None, None]
-    return H * (zi ** n_int)[:, None, None]
 
 
 def null_instance(name: str, channel: int | None = None, **overrides: float) -> EffectInstance:

@@ -1,15 +1,9 @@
-"""Model updating by the response function method (seed section 5) and the generic fitter.
+"""Model updating of the table by the response function method (seed section 5).
 
-Two layers:
-
-* :func:`fit_frf_model` -- generic weighted nonlinear least squares of any FRF model
-  H(theta) to measured FRFs (scipy.optimize.least_squares with a Jacobian), returning the
-  estimate, its standard deviations and correlations from the Jacobian scaled by the residual
-  variance, and the fit before/after per FRF. The rigs (:mod:`avis.tools.identification.rigs`) and the
-  diagnosis reuse it with their own models.
-* :func:`update_parameters` -- the seed's updating of the table: the 16 FRFs u_j -> y_i of
-  the 3-DOF model (eq. 20 / 39) against an :class:`~avis.tools.identification.frf.FrfEstimate`, parameters
-  k, ka, Da by default and optionally m, J_xx, J_yy and the centre of mass.
+:func:`update_parameters` fits the 16 FRFs u_j -> y_i of the 3-DOF model (eq. 20 / 39) to an
+:class:`~avis.tools.identification.frf.FrfEstimate`: k, ka, Da by default, optionally m, J_xx,
+J_yy and the centre of mass, with the generic fitter
+:func:`avis.tools.identification.fitting.fit_frf_model` (re-exported here).
 
 Residual (response function method, Ewins ch. 5): r = w (H_model - H_measured) on every line
 of the band and every FRF pair, real and imaginary parts stacked. The default weight is
@@ -23,12 +17,13 @@ from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-import scipy.linalg
 import scipy.ndimage
 import scipy.optimize
 
 from avis.plant import TableParameters, build_matrices, force_response, state_space
+from avis.plant.sampled import sampled_frf as plant_sampled_frf
 
+from avis.tools.identification.fitting import FitResult, ModelFn, fit_frf_model, relative_misfit  # noqa: F401
 from avis.tools.identification.frf import FrfEstimate, leakage_kernel
 
 #: Short updating names -> TableParameters fields. ``k`` scales all four springs together
@@ -49,219 +44,6 @@ _ALIASES = {v: k for k, v in PARAMETER_NAMES.items()} | {"mass": "m", "D_a": "Da
 HANN_ENBW_LINES = 1.5
 #: Lines over which the noise variance is averaged for the coherence weights.
 NOISE_SMOOTHING_LINES = 9
-
-ModelFn = Callable[[np.ndarray], np.ndarray]
-
-
-@dataclass(frozen=True)
-class FitResult:
-    """Outcome of :func:`fit_frf_model`.
-
-    Attributes
-    ----------
-    names : tuple of str
-    values, values0 : ndarray, shape (n_par,)
-        Estimated and starting parameter values (physical units).
-    std : ndarray, shape (n_par,)
-        Standard deviations (physical units) from (J^T J)^-1 s^2, s^2 the residual variance.
-    corr : ndarray, shape (n_par, n_par)
-        Correlation matrix of the estimates.
-    cov : ndarray, shape (n_par, n_par)
-    jacobian : ndarray, shape (n_res, n_par)
-        d residual / d parameter (physical units) at the solution.
-    H_before, H_after : ndarray, complex, shape (nf, ny, nu)
-        Model FRFs at the start and at the solution on the fitted lines.
-    residual_before, residual_after : float
-        Misfit of the start / fitted model, :func:`relative_misfit` over all fitted lines [-].
-    per_frf_before, per_frf_after : ndarray, shape (ny, nu)
-        The same per FRF pair.
-    chi2_before, chi2_after : float
-        2 sum |w dH|^2 / (degrees of freedom): about 1 when the weights are 1 / sigma_H and the
-        model is right, larger when the model misses something the data resolve.
-    n_residuals : int
-    singular_values : ndarray
-        Of the scaled Jacobian; a tiny one means a parameter combination the data cannot see.
-    identifiable : bool
-        False when the scaled Jacobian is rank deficient (condition > 1e8).
-    success : bool
-    message : str
-    nfev : int
-    """
-
-    names: tuple[str, ...]
-    values: np.ndarray
-    values0: np.ndarray
-    std: np.ndarray
-    corr: np.ndarray
-    cov: np.ndarray
-    jacobian: np.ndarray = field(repr=False)
-    H_before: np.ndarray = field(repr=False)
-    H_after: np.ndarray = field(repr=False)
-    residual_before: float
-    residual_after: float
-    per_frf_before: np.ndarray = field(repr=False)
-    per_frf_after: np.ndarray = field(repr=False)
-    chi2_before: float
-    chi2_after: float
-    n_residuals: int
-    singular_values: np.ndarray = field(repr=False)
-    identifiable: bool
-    success: bool
-    message: str
-    nfev: int
-
-    def as_dict(self) -> dict[str, dict[str, float]]:
-        """``name -> {"start", "value", "std"}``."""
-        return {n: {"start": float(v0), "value": float(v), "std": float(s)}
-                for n, v0, v, s in zip(self.names, self.values0, self.values, self.std)}
-
-
-def _stack(z: np.ndarray) -> np.ndarray:
-    return np.concatenate([z.real.ravel(), z.imag.ravel()])
-
-
-def relative_misfit(H_model: np.ndarray, H_meas: np.ndarray, metric_weights: np.ndarray | None = None,
-                    per_frf: bool = False) -> np.ndarray:
-    """Relative misfit of a model to measured FRFs [-], on one scale for any model and data.
-
-    Per FRF pair: e = sqrt(sum_f m |H_model - H|^2 / sum_f m |H|^2), the RMS error relative to
-    the FRF's own RMS level (robust at anti-resonances, where a per-line ratio blows up);
-    overall: the RMS of e over the pairs. 0.01 means the model is off by about 1 % of the
-    measured response. ``metric_weights`` m (default 1) is usually the ordinary coherence,
-    so lines that are mostly noise count little.
-
-    Parameters
-    ----------
-    H_model, H_meas : ndarray, shape (nf,) or (nf, ny, nu)
-    metric_weights : ndarray, optional, broadcastable to H_meas
-    per_frf : bool
-        Return the (ny, nu) array of e instead of the overall value.
-    """
-    H_meas = np.asarray(H_meas)
-    m = np.ones(H_meas.shape) if metric_weights is None else np.broadcast_to(metric_weights, H_meas.shape)
-    num = np.sum(m * np.abs(np.asarray(H_model) - H_meas) ** 2, axis=0)
-    den = np.sum(m * np.abs(H_meas) ** 2, axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e = np.sqrt(np.where(den > 0, num / den, np.nan))
-    if per_frf:
-        return e
-    return np.sqrt(np.nanmean(np.asarray(e) ** 2))
-
-
-def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, names: Sequence[str],
-                  weights: np.ndarray | None = None, jac: Callable[[np.ndarray], np.ndarray] | None = None,
-                  bounds: tuple[Sequence[float], Sequence[float]] | None = None,
-                  scale: Sequence[float] | None = None, lines_per_observation: float = 1.0,
-                  mask: np.ndarray | None = None, metric_weights: np.ndarray | None = None) -> FitResult:
-    """Fit an FRF model to measured FRFs by weighted nonlinear least squares.
-
-    Parameters
-    ----------
-    H_meas : ndarray, complex, shape (nf, ny, nu) (or (nf,) for one FRF)
-        Measured FRFs on the lines to fit.
-    model : callable
-        ``model(x) -> H`` of the same shape, x the parameters in physical units.
-    x0 : sequence of float
-        Start values (physical units).
-    names : sequence of str
-        One name per parameter (for the result).
-    weights : ndarray, optional
-        Real weights broadcastable to H_meas (default 1 / |H_meas| per line: relative error).
-    jac : callable, optional
-        ``jac(x) -> dH/dx``, complex, shape (n_par,) + H.shape. Default: central differences
-        of ``model`` with steps of 1e-6 of ``scale``.
-    bounds : (lower, upper), optional
-        Physical bounds per parameter.
-    scale : sequence of float, optional
-        Typical magnitude of each parameter (default |x0|, or 1 where x0 is 0); the solver
-        works on x / scale so that all parameters are of order one.
-    lines_per_observation : float
-        Correlation length of the residuals in lines (1.5 for Welch/Hann estimates); the
-        covariance is inflated by it because correlated lines are not independent data.
-    mask : ndarray of bool, optional
-        Broadcastable to H_meas; False excludes an element from the fit (e.g. poor coherence).
-    metric_weights : ndarray, optional
-        Weights m of the reported misfit :func:`relative_misfit` (e.g. the coherence); they do
-        not change the fit.
-
-    Returns
-    -------
-    FitResult
-    """
-    H_meas = np.asarray(H_meas)
-    x0 = np.asarray(x0, float)
-    names = tuple(names)
-    if len(names) != x0.size:
-        raise ValueError(f"{len(names)} names for {x0.size} parameters")
-    if not np.all(np.isfinite(H_meas)):
-        raise ValueError("measured FRFs contain non-finite values")
-    if weights is None:
-        mag = np.abs(H_meas)
-        weights = 1.0 / np.maximum(mag, 1e-12 * max(float(mag.max()), 1e-300))
-    w = np.broadcast_to(np.asarray(weights, float), H_meas.shape).copy()
-    if mask is not None:
-        w = np.where(np.broadcast_to(mask, H_meas.shape), w, 0.0)
-    w[~np.isfinite(w)] = 0.0
-    sc = np.asarray(scale, float) if scale is not None else np.where(x0 != 0, np.abs(x0), 1.0)
-    if bounds is None:
-        lo, hi = np.full(x0.size, -np.inf), np.full(x0.size, np.inf)
-    else:
-        lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
-
-    def full_jac(x: np.ndarray) -> np.ndarray:
-        if jac is not None:
-            return np.asarray(jac(x))
-        out = []
-        for i in range(x.size):
-            h = 1e-6 * sc[i]
-            xp, xm = x.copy(), x.copy()
-            xp[i] += h
-            xm[i] -= h
-            out.append((model(xp) - model(xm)) / (2 * h))
-        return np.stack(out)
-
-    def fun(t: np.ndarray) -> np.ndarray:
-        return _stack(w * (model(t * sc) - H_meas))
-
-    def dfun(t: np.ndarray) -> np.ndarray:
-        dH = full_jac(t * sc) * w[None]  # (n_par, ...)
-        return np.column_stack([_stack(d) for d in dH]) * sc[None, :]
-
-    H0 = model(x0)
-    t0 = x0 / sc
-    sol = scipy.optimize.least_squares(fun, t0, jac=dfun, bounds=(lo / sc, hi / sc), x_scale=1.0,
-                                       method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
-    x = sol.x * sc
-    H1 = model(x)
-    J_t = dfun(sol.x)  # scaled
-    n_res = int(2 * np.count_nonzero(w))
-    dof = max(n_res - x.size, 1)
-    s2 = float(np.sum(sol.fun**2)) / dof
-    U, sv, Vt = np.linalg.svd(J_t, full_matrices=False)
-    identifiable = bool(sv.size and sv[-1] > 1e-8 * sv[0])
-    sv_inv = np.where(sv > 1e-12 * (sv[0] if sv.size else 1.0), 1.0 / sv, 0.0)
-    cov_t = (Vt.T * sv_inv**2) @ Vt * s2 * lines_per_observation
-    cov = cov_t * np.outer(sc, sc)
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        corr = cov / np.outer(std, std)
-    corr = np.nan_to_num(corr)
-    np.fill_diagonal(corr, 1.0)
-    mw = (w > 0).astype(float) * (1.0 if metric_weights is None else np.broadcast_to(metric_weights, H_meas.shape))
-    # With w = 1 / sigma (sigma the complex std, E|dH|^2 = sigma^2) each real and imaginary
-    # part has variance 1/2: twice the mean square is 1 for a right model.
-    chi0 = 2.0 * float(np.sum(np.abs(w * (H0 - H_meas)) ** 2)) / dof
-    chi1 = 2.0 * float(np.sum(np.abs(w * (H1 - H_meas)) ** 2)) / dof
-    return FitResult(
-        names=names, values=x, values0=x0, std=std, corr=corr, cov=cov, jacobian=J_t / sc[None, :],
-        H_before=H0, H_after=H1,
-        residual_before=float(relative_misfit(H0, H_meas, mw)), residual_after=float(relative_misfit(H1, H_meas, mw)),
-        per_frf_before=relative_misfit(H0, H_meas, mw, per_frf=True),
-        per_frf_after=relative_misfit(H1, H_meas, mw, per_frf=True),
-        chi2_before=chi0, chi2_after=chi1, n_residuals=n_res, singular_values=sv, identifiable=identifiable,
-        success=bool(sol.success), message=str(sol.message), nfev=int(sol.nfev),
-    )
-
 
 # --------------------------------------------------------------------------------------------
 # The table's FRF model
@@ -304,69 +86,30 @@ def _output_map(m, output_kind: str) -> tuple[np.ndarray, bool]:
     return maps[where], kind == "accel"
 
 
-#: How a sensor reading is taken from the continuous signal over one sample interval.
+#: How a sensor reading is taken from the continuous signal over one sample interval
+#: (identification's names; the diagnosis and avis.plant.sampled say ``integrating``).
 SENSOR_SAMPLING = ("average", "point")
+_ADC = {"average": "integrating", "integrating": "integrating", "point": "point"}
 
 
 def sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, freqs_hz: np.ndarray,
-                sample_rate_hz: float, sensor: str = "average") -> np.ndarray:
+                sample_rate_hz: float, sensor: str = "average", delay_s: float = 0.0) -> np.ndarray:
     """Exact FRF from recorded inputs to recorded readings of x' = A x + B u, s = C x + D u.
 
-    The runtime's tick reads the sensors, then writes the forces, which are held until the next
-    tick (zero-order hold, eq. 35 discretised exactly: Phi = e^{AT}, Gamma = int e^{At} dt B).
-    Row n of a recording holds u[n] and the reading y[n] taken at t_n, so a reading never
-    contains the force computed from it:
-
-    * ``average`` (an integrating ADC: the mean of s over [t_n-1, t_n), a boxcar anti-alias
-      filter): y[n] = (C (Phi1 x[n-1] + Gamma1 u[n-1]) + D T u[n-1]) / T with
-      Phi1 = int_0^T e^{At} dt and Gamma1 = int_0^T int_0^t e^{As} ds dt B, so
-      H(z) = z^-1 (C Phi1 (zI - Phi)^-1 Gamma / T + C Gamma1 / T + D); this is G(jw) e^{-jwT}
-      to O((wT)^2) (the simulated plant, avis.drivers.sim, samples this way);
-    * ``point`` (a sample-and-hold at t_n, just before the new force acts):
-      H(z) = C (zI - Phi)^-1 Gamma + D z^-1.
+    The runtime's tick reads the sensors, then writes the forces, held until the next tick
+    (zero-order hold, eq. 35 discretised exactly). ``sensor`` ``average`` (an integrating
+    ADC, the simulated plant's way: G(jw) e^{-jwT} to O((wT)^2)) or ``point`` (sampled just
+    before the new force acts); ``delay_s`` a timing offset between commands and readings.
+    One implementation for identification, diagnosis and simulator:
+    :func:`avis.plant.sampled.sampled_frf`.
 
     Returns
     -------
     ndarray, complex, shape (nf, n_out, n_in)
     """
-    if sensor not in SENSOR_SAMPLING:
+    if sensor not in _ADC:
         raise ValueError(f"unknown sensor sampling {sensor!r}; known: {', '.join(SENSOR_SAMPLING)}")
-    f = np.asarray(freqs_hz, float)
-    T = 1.0 / sample_rate_hz
-    z = np.exp(2j * np.pi * f * T)
-    lam, V = np.linalg.eig(A)
-    if np.linalg.cond(V) < 1e10:
-        # Modal form (A = V diag(lam) V^-1): Phi = V e^{lam T} V^-1, Gamma = V g1 V^-1 B,
-        # Phi1 = V g1 V^-1, Gamma1 = V g2 V^-1 B with g1 = (e^{lam T} - 1) / lam and
-        # g2 = (e^{lam T} - 1 - lam T) / lam^2 (series near lam = 0). One 6x6 eigenproblem
-        # instead of a matrix exponential per call: the fit evaluates this many times.
-        x = lam * T
-        small = np.abs(x) < 1e-4
-        xs = np.where(small, 1.0, x)
-        e = np.exp(x)
-        g1 = np.where(small, T * (1 + x / 2 + x**2 / 6), T * np.expm1(xs) / xs)
-        g2 = np.where(small, T**2 * (0.5 + x / 6 + x**2 / 24), T**2 * (np.expm1(xs) - xs) / xs**2)
-        Bm = np.linalg.solve(V, B)
-        Cm = C @ V
-        res = 1.0 / (z[:, None] - e[None, :])
-        if sensor == "point":
-            H = np.einsum("ik,fk,kj->fij", Cm, res * g1, Bm)
-            return H + D[None, :, :] / z[:, None, None]
-        H = np.einsum("ik,fk,kj->fij", Cm, res * g1**2 / T, Bm) + (Cm @ (g2[:, None] * Bm) / T + D)[None]
-        return H / z[:, None, None]
-    n, m = A.shape[0], B.shape[1]
-    # Defective A: one matrix exponential gives Phi, Gamma and their integrals (states
-    # [x, u, xi] with u' = 0, held, and xi' = x).
-    F = np.zeros((2 * n + m, 2 * n + m))
-    F[:n, :n], F[:n, n:n + m], F[n + m:, :n] = A, B, np.eye(n)
-    E = scipy.linalg.expm(F * T)
-    Phi, Gam = E[:n, :n], E[:n, n:n + m]
-    Phi1, Gam1 = E[n + m:, :n], E[n + m:, n:n + m]
-    # Phi is defective too: a batched solve per line instead of its eigenbasis.
-    X = np.linalg.solve(z[:, None, None] * np.eye(n) - Phi[None], np.broadcast_to(Gam.astype(complex), (z.size, n, m)))
-    if sensor == "point":
-        return C @ X + D[None, :, :] / z[:, None, None]
-    return (C @ Phi1 @ X / T + (C @ Gam1 / T + D)[None, :, :]) / z[:, None, None]
+    return plant_sampled_frf(A, B, C, D, freqs_hz, sample_rate_hz, delay_s=delay_s, adc=_ADC[sensor])
 
 
 def table_frf(p: TableParameters, freqs_hz: np.ndarray, output_kind: str = "actuator_accel",
@@ -599,7 +342,7 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     UpdateResult
     """
     names = tuple(canonical_name(n) for n in names)
-    if sensor not in SENSOR_SAMPLING:
+    if sensor not in _ADC:
         raise ValueError(f"unknown sensor sampling {sensor!r}; known: {', '.join(SENSOR_SAMPLING)}")
     if len(set(names)) != len(names):
         raise ValueError(f"parameter named twice in {names}")

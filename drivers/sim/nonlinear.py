@@ -1,0 +1,214 @@
+"""The simulated plant's nonlinear path: cubic springs and dry friction, integrated in sub-steps.
+
+Nonlinear effects (avis.plant.effects: ``cubic_stiffness``, ``coulomb_friction``) integrate with
+``settings.substeps`` predictor-corrector steps per sample: the linear part exactly (the step
+maps of :mod:`avis.drivers.sim.step_map`); the nonlinear point forces predicted (held
+explicitly, or linearly implicit where they feed back strongly, the friction's stick band) and
+then averaged along the predicted path with their exact antiderivatives, which is second order
+for the cubic spring and gets the friction impulse right when a velocity changes sign inside a
+step; stuck channels keep the implicit force, so sticking does not chatter. Against scipy's
+LSODA on the same continuous model (tests) the error on the effect itself is 1.4e-4 (cubic)
+and 1.6e-3 (friction) at the default 2 sub-steps.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from avis.drivers.sim.model import IN_G
+from avis.drivers.sim.settings import SimSettings
+from avis.drivers.sim.step_map import Segment, StepMap
+
+#: Below this |w'| * |dS/dw| a nonlinear sub-step is taken explicitly (the forces' own feedback
+#: within one sub-step is under 2 %); above it, linearly implicit (the stiff friction band).
+EXPLICIT_BELOW = 0.02
+#: Above this, a friction channel is inside its stiff stick band and keeps the implicit force.
+STIFF_ABOVE = 0.5
+
+
+def _solve(A_flat: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve A x = b for A given row-major flat: Cramer's rule for 3x3 (5x faster than
+    numpy.linalg.solve at this size), numpy for larger systems."""
+    if A_flat.shape[0] != 9:
+        k = int(round(np.sqrt(A_flat.shape[0])))
+        return np.linalg.solve(A_flat.reshape(k, k), b)
+    a11, a12, a13, a21, a22, a23, a31, a32, a33 = A_flat.tolist()
+    b1, b2, b3 = b.tolist()
+    c11, c12, c13 = a22 * a33 - a23 * a32, a23 * a31 - a21 * a33, a21 * a32 - a22 * a31
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    x1 = (b1 * c11 + a12 * (a23 * b3 - b2 * a33) + a13 * (b2 * a32 - a22 * b3)) / det
+    x2 = (a11 * (b2 * a33 - a23 * b3) + b1 * c12 + a13 * (a21 * b3 - b2 * a31)) / det
+    x3 = (a11 * (a22 * b3 - b2 * a32) + a12 * (b2 * a31 - a21 * b3) + b1 * c13) / det
+    return np.array((x1, x2, x3))
+
+
+class NonlinearPath:
+    """Sub-stepped predictor-corrector integration of the nonlinear point forces."""
+
+    def __init__(self, step_map: StepMap, settings: SimSettings, segments: Sequence[Segment], S8: np.ndarray,
+                 rate_hz: float):
+        s, mdl = settings, step_map.model
+        self._S8, self.rate_hz = S8, float(rate_hz)
+        #: Friction's regularisation velocity [m/s] (None without friction).
+        self.stick_velocity_m_per_s: float | None = None
+        cubic = s.effect("cubic_stiffness")
+        fric = s.effect("coulomb_friction")
+        chans = (list(range(0, 4)) if cubic else []) + (list(range(4, 8)) if fric else [])
+        self._nl_chans = np.array(chans)
+        self._k3 = cubic[0].k3_N_per_m3 if cubic else 0.0
+        self._n_cubic = 4 if cubic else 0
+        self._fc = fric[0].force_N if fric else 0.0
+        n, nq = step_map.n, mdl.n_q
+        C_act = mdl.C_nl[self._nl_chans]
+        # Point forces act on the plate only through the nq generalised forces g = Tt w
+        # (eq. 19): B_w = B_g Tt. The implicit solve is then nq x nq instead of m x m.
+        # The point maps are in C_nl: deflections Ts q (spring rows), velocities Ta q' (actuator rows).
+        pts = np.array([C_act[i, 0:nq] if c < 4 else C_act[i, nq:2 * nq] for i, c in enumerate(chans)])
+        Tt = pts.T
+        Bw = mdl.B[:, IN_G][:, self._nl_chans]
+        B_g = Bw @ np.linalg.pinv(Tt)
+        if not np.allclose(B_g @ Tt, Bw, rtol=1e-9, atol=1e-12 * np.abs(Bw).max()):
+            raise AssertionError("nonlinear forces do not factor through the generalised forces")
+        self._Tt = Tt
+        self._subs = []
+        h_min = 1.0
+        g0_norm = 0.0
+        for a0, a1, which in segments:
+            for j in range(s.substeps):
+                b0 = a0 + (a1 - a0) * j / s.substeps
+                b1 = a0 + (a1 - a0) * (j + 1) / s.substeps
+                Phi, G0, G1 = step_map.matrices(b1 - b0)
+                Lj = step_map.segment(b0, b1, which, Phi, G0, G1)
+                P = G0[:, IN_G][:, self._nl_chans] @ np.linalg.pinv(Tt)  # generalised force held over h
+                U = C_act @ P
+                LL = np.vstack([Lj, C_act @ Lj])  # -> [x_lin; s_lin]
+                PU = np.vstack([P, U])
+                # Tt diag(w') U = sum_c w'_c outer(Tt[:, c], U[c]): one dot product per step.
+                O = np.einsum("kc,cl->ckl", Tt, U).reshape(len(chans), nq * nq)
+                self._subs.append((LL, PU, U, O, PU @ Tt))
+                # Row-sum norm of s-response to the point forces over one sub-step: with
+                # |w'| times it small, an explicit step is as good as the implicit one.
+                g0_norm = max(g0_norm, float(np.abs(U @ Tt).sum(axis=1).max()))
+                h_min = min(h_min, (b1 - b0) * step_map.period_s)
+        if fric:
+            vs = fric[0].stick_velocity_m_per_s
+            # Default stick band: the velocity change one sub-step of full friction gives the
+            # lightest actuator point, so an explicit overshoot lands inside the implicit band.
+            self.stick_velocity_m_per_s = vs if vs is not None else max(
+                1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
+        self._g0_norm = g0_norm
+        # Constants of the friction law per sub-step: v_s^2 and the stiffness above which a
+        # channel counts as stuck (implicit force).
+        self._vs2 = None if self.stick_velocity_m_per_s is None else self.stick_velocity_m_per_s ** 2
+        self._stiff_limit = STIFF_ABOVE / g0_norm if g0_norm > 0 else math.inf
+        self._sig = np.zeros(len(chans))
+        self._r = np.zeros(len(chans))
+        self._eye_q = np.eye(nq).ravel()
+        self._m_nl = len(chans)
+        self._M1 = np.zeros(n + len(chans))
+        self._M2 = np.zeros(n + len(chans))
+        self._last_w: list[float] = [0.0] * len(chans)
+        self._s8 = np.zeros(8)
+        self._n = step_map.n
+
+
+    def _forces(self, vals: list[float]) -> tuple[list[float], list[float], float]:
+        """Nonlinear point forces on the plate at the signals ``vals``, their derivatives w.r.t.
+        the signals and the largest |derivative| (plain Python on m <= 8 values beats numpy's
+        call overhead)."""
+        w: list[float] = []
+        dw: list[float] = []
+        k3 = self._k3
+        for d in vals[: self._n_cubic]:
+            w.append(-k3 * d * d * d)  # spring force -(k d + k3 d^3): the k3 part
+            dw.append(-3.0 * k3 * d * d)
+        if len(vals) > self._n_cubic:
+            fc, vs2 = self._fc, self._vs2
+            for v in vals[self._n_cubic:]:
+                r2 = v * v + vs2
+                r = math.sqrt(r2)
+                w.append(-fc * v / r)
+                dw.append(-fc * vs2 / (r2 * r))
+        return w, dw, max(abs(d) for d in dw)
+
+    def _path_average(self, s0: list[float], s1: list[float], w_stiff: list[float]) -> list[float]:
+        """Mean of each nonlinear force along the straight path s0 -> s1 over a sub-step.
+
+        Exact for a linear path, from the forces' antiderivatives: cubic -k3 (d0^3 + d0^2 d1 +
+        d0 d1^2 + d1^3) / 4; friction -F_c (sqrt(v1^2 + v_s^2) - sqrt(v0^2 + v_s^2)) / (v1 - v0),
+        which gets the impulse right when the velocity changes sign inside the step (a held
+        force would be wrong by up to 2 F_c h there). Channels that start and end the step inside
+        the friction's stiff stick band (stuck) keep the implicit force ``w_stiff``: an explicit
+        average there would chatter.
+        """
+        out: list[float] = []
+        k3, nc = self._k3, self._n_cubic
+        for c in range(nc):
+            d0, d1 = s0[c], s1[c]
+            out.append(-k3 * (d0 * d0 * d0 + d0 * d0 * d1 + d0 * d1 * d1 + d1 * d1 * d1) / 4.0)
+        if len(s0) > nc:
+            fc, vs2, limit = self._fc, self._vs2, self._stiff_limit
+            for c in range(nc, len(s0)):
+                v0, v1 = s0[c], s1[c]
+                r0, r1 = math.sqrt(v0 * v0 + vs2), math.sqrt(v1 * v1 + vs2)
+                # |w'(v)| = F_c v_s^2 / r^3: large only inside the stick band.
+                if fc * vs2 / (r0 * r0 * r0) > limit and fc * vs2 / (r1 * r1 * r1) > limit:
+                    out.append(w_stiff[c])
+                elif abs(v1 - v0) > 1e-9 * (r0 + r1):
+                    out.append(-fc * (r1 - r0) / (v1 - v0))
+                else:
+                    out.append(-fc * v0 / r0)
+        return out
+
+    def step(self, v: np.ndarray, o8: np.ndarray) -> None:
+        """One sample of the nonlinear plant on the step buffer ``v`` (state updated in place,
+        readings written to ``o8``), ``substeps`` predictor-corrector sub-steps.
+
+        Predictor: the point forces held at their start value (explicit) or, where they feed
+        back strongly within a step (the friction's stick band), linearly implicit:
+        (I - Tt w' U) g = Tt (w(s) + w'(s) (s_lin - s)) with s_new = s_lin + U g, g = Tt w.
+        Corrector: the forces averaged along the predicted path (:meth:`_path_average`),
+        held over the sub-step; second order for smooth forces and for sign changes.
+        """
+        n, m = self._n, self._m_nl
+        sig, r, M1, M2, Tt, eye = self._sig, self._r, self._M1, self._M2, self._Tt, self._eye_q
+        for LL, PU, U, O, PG in self._subs:
+            s0 = sig.tolist()
+            w0, dw0, dmax = self._forces(s0)
+            np.dot(LL, v, out=M1)  # [x_lin; s_lin]: the linear step, nonlinear forces off
+            if dmax * self._g0_norm < EXPLICIT_BELOW:
+                w_pred = w0
+                np.dot(PG, w0, out=M2)
+            else:
+                wd = np.array(w0 + dw0)
+                w, dw = wd[:m], wd[m:]
+                np.subtract(M1[n:], sig, out=r)
+                r *= dw
+                r += w
+                g = _solve(eye - np.dot(dw, O), np.dot(Tt, r))
+                w_pred = (r + dw * (U @ g)).tolist()
+                np.dot(PU, g, out=M2)
+            M2 += M1
+            w_avg = self._path_average(s0, M2[n:].tolist(), w_pred)
+            M1 += np.dot(PG, w_avg)
+            v[:n] = M1[:n]
+            sig[:] = M1[n:]
+        self._last_w = w_avg
+        s8 = np.dot(self._S8, v[:n])
+        np.subtract(s8, self._s8, out=o8)
+        o8 *= self.rate_hz
+        self._s8 = s8
+
+    def reset(self) -> None:
+        """Forces, signals and output integrals back to rest."""
+        self._last_w = [0.0] * self._m_nl
+        self._sig[:] = 0.0
+        self._s8[:] = 0.0
+
+    @property
+    def last_w(self) -> np.ndarray:
+        """The nonlinear point forces held over the last sub-step [N] (cubic spring forces,
+        then friction forces, of the effects switched on)."""
+        return np.array(self._last_w)
