@@ -38,7 +38,7 @@ HOLDS = ("zoh", "foh")
 def zoh_blocks(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
     """(e^{A t}, int_0^t e^{A s} ds B) from one matrix exponential (Van Loan)."""
     n, m = B.shape
-    aug = np.zeros((n + m, n + m))
+    aug = np.zeros((n + m, n + m), dtype=np.result_type(A, B, float))
     aug[:n, :n], aug[:n, n:] = A * t, B * t
     E = scipy.linalg.expm(aug)
     return E[:n, :n], E[:n, n:]
@@ -51,7 +51,7 @@ def hold_blocks(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.
     [[A t, B t, 0], [0, 0, I], [0, 0, 0]]; Gamma0 is the ZOH input matrix, Gamma1 the ramp's.
     """
     n, m = A.shape[0], B.shape[1]
-    big = np.zeros((n + 2 * m, n + 2 * m))
+    big = np.zeros((n + 2 * m, n + 2 * m), dtype=np.result_type(A, B, float))
     big[:n, :n] = A * t
     big[:n, n:n + m] = B * t
     big[n:n + m, n + m:] = np.eye(m)
@@ -102,7 +102,7 @@ def sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, freq
     n, m = B.shape
     p = C.shape[0]
     if adc == "integrating":
-        Aa = np.zeros((n + p, n + p))
+        Aa = np.zeros((n + p, n + p), dtype=np.result_type(A, C, float))
         Aa[:n, :n], Aa[n:, :n] = A, C
         Ba = np.vstack([B, D])
     else:

@@ -24,7 +24,9 @@ F_c sign(v) has E[f v] / E[v^2] = F_c sqrt(2 / pi) / sigma_v. The rms deflection
 per excitation level come from the data (:class:`LevelStats`), so these effects predict FRFs
 that change with level, which no linear parameter error can.
 
-Internal parameters are chosen so that every effect vanishes at a finite *null* value (gain 1,
+The continuous model with the linear effects is the one the simulator integrates
+(avis.plant.augmented, built once for both), evaluated through the sampled-data response
+avis.plant.sampled. Internal parameters are chosen so that every effect vanishes at a finite *null* value (gain 1,
 delay 0, lag time 0, ...): the diagnosis linearises around the null to rank candidates
 (a score test) before fitting them. :func:`report_parameters` converts to the contract's keys.
 """
@@ -35,9 +37,9 @@ from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
-import scipy.linalg
 
 from avis.plant import TableParameters, actuator_points_m, point_map, spring_points_m, twist_residual_vector
+from avis.plant.augmented import LinearEffects, augmented_model, force_path, twist_shape
 from avis.plant.effects import EFFECTS as CATALOGUE
 from avis.plant.sampled import sampled_frf
 
@@ -155,11 +157,14 @@ class Geometry:
     Ts: np.ndarray  # spring points, (4, 3)
     Ta: np.ndarray  # actuator points, (4, 3)
     w: np.ndarray  # twist vector at the actuator points, (4,)
+    wa_norm2: float  # |w_a|^2 of the twist shape 4 x y / (L1 L2) at the actuator points
 
     @staticmethod
     def of(p: TableParameters) -> "Geometry":
         pts = actuator_points_m(p.L1_m, p.L2_m, p.a_m)
-        return Geometry(point_map(spring_points_m(p.L1_m, p.L2_m)), point_map(pts), twist_residual_vector(pts))
+        wa = twist_shape(pts, p.L1_m, p.L2_m)
+        return Geometry(point_map(spring_points_m(p.L1_m, p.L2_m)), point_map(pts), twist_residual_vector(pts),
+                        float(wa @ wa))
 
 
 def base_values(p: TableParameters) -> dict[str, float]:
@@ -206,28 +211,40 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
     f = np.asarray(freqs_hz, dtype=float)
     ev = {e.name: e for e in effects if e.channel is None}
     n_lev = levels.n_levels if (levels is not None and any(EFFECTS[e.name].nonlinear for e in effects)) else 1
-    # Mass matrix about the centroid with the centre of mass at (x, y) (avis.plant.mass_matrix).
     cx, cy = p.com_x_m, p.com_y_m
     if "com_offset" in ev:
         cx, cy = ev["com_offset"].values["x_m"], ev["com_offset"].values["y_m"]
-    t = np.array([1.0, cy, cx])
-    M = base["m"] * np.outer(t, t) + np.diag([0.0, base["Jxx"], base["Jyy"]])
-    Minv = np.linalg.inv(M)
     k_springs = p.springs_N_per_m * (base["k"] / p.mean_spring_stiffness_N_per_m)
-    TaTa = g.Ta.T @ g.Ta
     delay = ev["time_delay"].values["delay_s"] if "time_delay" in ev else 0.0
+    lag = ev["actuator_lag"].values["lag_time_s"] if "actuator_lag" in ev else 0.0
+    hp = ev["sensor_highpass"].values["corner_hz"] if "sensor_highpass" in ev else 0.0
+    flex = ev["plate_flex"].values if "plate_flex" in ev else None
     out = np.empty((n_lev, f.size, 4, 4), dtype=complex)
     for lev in range(n_lev):
         k_i = k_springs.copy()
-        c_i = np.full(4, base["Da"])
+        c_i = None
         if "cubic_stiffness" in ev and levels is not None:
             k_i = k_i + 3.0 * ev["cubic_stiffness"].values["k3_N_per_m3"] * levels.spring_deflection_rms_m[lev] ** 2
         if "coulomb_friction" in ev and levels is not None:
             sv = np.maximum(levels.actuator_velocity_rms_m_per_s[lev], 1e-12)
-            c_i = c_i + ev["coulomb_friction"].values["force_N"] * math.sqrt(2.0 / math.pi) / sv
-        K = g.Ts.T @ (k_i[:, None] * g.Ts) + base["ka"] * TaTa
-        D = g.Ta.T @ (c_i[:, None] * g.Ta)
-        A, B, C, Dm = _linear_system(K, D, Minv, g, ev)
+            c_i = base["Da"] + ev["coulomb_friction"].values["force_N"] * math.sqrt(2.0 / math.pi) / sv
+        fx = LinearEffects(
+            flex_frequency_hz=flex["frequency_hz"] if flex else None,
+            flex_damping_ratio=flex["damping_ratio"] if flex else 0.0,
+            # Internal amplitude: inverse modal mass for the unit twist vector at the sensors;
+            # the augmented model's twist coordinate is +-1 at the spring corners.
+            flex_inv_modal_mass_per_kg=flex["inv_modal_mass_per_kg"] / g.wa_norm2 if flex else None,
+            lag_corner_hz=1.0 / (2 * np.pi * lag) if lag > 0 else None,
+            highpass_corner_hz=hp if hp > 0 else None,
+            actuator_damping_Ns_per_m=tuple(c_i.tolist()) if c_i is not None else None)
+        try:
+            pl = p.with_(spring_stiffness_N_per_m=tuple(k_i.tolist()), actuator_stiffness_N_per_m=base["ka"],
+                         actuator_damping_Ns_per_m=base["Da"], mass_kg=base["m"], inertia_xx_kgm2=base["Jxx"],
+                         inertia_yy_kgm2=base["Jyy"], com_x_m=cx, com_y_m=cy)
+        except ValueError:  # a fit wandering into non-physical values (a softening spring below 0)
+            out[lev] = np.nan
+            continue
+        A, B, C, Dm = force_path(augmented_model(pl, fx))
         if sample_rate_hz is None:
             out[lev] = _continuous_frf(A, B, C, Dm, f, delay)
         else:
@@ -240,74 +257,6 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
         elif e.name == "sensor_gain":
             row[e.channel - 1] *= e.values["gain"]
     return out * row[None, None, :, None] * col[None, None, None, :]
-
-
-def _linear_system(K: np.ndarray, D: np.ndarray, Minv: np.ndarray, g: Geometry,
-                   ev: Mapping[str, EffectInstance]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Continuous state space (A, B, C, D) from force commands u to sensor readings y.
-
-    Plant states [q, q'] (eq. 35 with seed-notes item 1), then optionally four actuator-lag
-    force states, two twist-mode states and four sensor high-pass states.
-    """
-    n_p = 6
-    Ap = np.block([[np.zeros((3, 3)), np.eye(3)], [-Minv @ K, -Minv @ D]])
-    Bp = np.vstack([np.zeros((3, 4)), Minv @ g.Ta.T])  # per unit actuator force
-    Cp = g.Ta @ Ap[3:, :]
-    Dp = g.Ta @ Minv @ g.Ta.T
-    lag = ev.get("actuator_lag")
-    tau = lag.values["lag_time_s"] if lag is not None else 0.0
-    flex = ev.get("plate_flex")
-    hp = ev.get("sensor_highpass")
-    fc = hp.values["corner_hz"] if hp is not None else 0.0
-    n_l = 4 if tau > 0 else 0
-    n_f = 2 if flex is not None else 0
-    n_h = 4 if fc > 0 else 0
-    n = n_p + n_l + n_f + n_h
-    A = np.zeros((n, n))
-    B = np.zeros((n, 4))
-    C = np.zeros((4, n))
-    A[:n_p, :n_p] = Ap
-    C[:, :n_p] = Cp
-    # The force actually applied: u itself, or the lag states (force' = (u - force) / tau).
-    if n_l:
-        sl = slice(n_p, n_p + 4)
-        A[sl, sl] = -np.eye(4) / tau
-        B[sl, :] = np.eye(4) / tau
-        A[:n_p, sl] = Bp
-        C[:, sl] = Dp
-        F_state, F_in, Dm = np.eye(4), np.zeros((4, 4)), np.zeros((4, 4))
-        F_rows = sl
-    else:
-        B[:n_p, :] = Bp
-        Dm = Dp.copy()
-        F_rows = None
-    if n_f:
-        v = flex.values
-        wf = 2 * np.pi * v["frequency_hz"]
-        a = v["inv_modal_mass_per_kg"]
-        i0 = n_p + n_l
-        A[i0, i0 + 1] = 1.0
-        A[i0 + 1, i0] = -wf**2
-        A[i0 + 1, i0 + 1] = -2 * v["damping_ratio"] * wf
-        # modal acceleration = -wf^2 q - 2 z wf q' + a w.F ; sensors see w times it
-        C[:, i0] += g.w * (-wf**2)
-        C[:, i0 + 1] += g.w * (-2 * v["damping_ratio"] * wf)
-        if F_rows is not None:
-            A[i0 + 1, F_rows] = a * g.w
-            C[:, F_rows] += a * np.outer(g.w, g.w)
-        else:
-            B[i0 + 1, :] = a * g.w
-            Dm = Dm + a * np.outer(g.w, g.w)
-    if n_h:
-        # h' = -wc h + y_c ; y = y_c - wc h  (s / (s + wc) on each continuous sensor signal)
-        wc = 2 * np.pi * fc
-        sl = slice(n - 4, n)
-        Cc, Dc = C[:, : n - 4].copy(), Dm.copy()
-        A[sl, : n - 4] = Cc
-        A[sl, sl] = -wc * np.eye(4)
-        B[sl, :] = Dc
-        C[:, sl] = -wc * np.eye(4)
-    return A, B, C, Dm
 
 
 def _continuous_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, f: np.ndarray,

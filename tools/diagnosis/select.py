@@ -20,7 +20,6 @@ this keeps a whole diagnosis of a 60 s recording within seconds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
@@ -28,6 +27,9 @@ import scipy.optimize
 
 from avis.plant import TableParameters
 
+from avis.tools.diagnosis.candidates import (  # noqa: F401  (re-exported)
+    Candidate, Fit, _projected_reduction, all_single_effects, param_prefix,
+)
 from avis.tools.diagnosis.data import FrfData
 from avis.tools.diagnosis.effects import EFFECTS, EffectInstance, Geometry, base_values, frf
 from avis.tools.identification.frf import leakage_kernel
@@ -39,61 +41,6 @@ MASS_SET = ("m", "Jxx", "Jyy")
 KERNEL_BELOW_HZ = 45.0
 #: Typical relative change of the layer-1 parameters, for the optimiser's scaling.
 BASE_SCALE = 0.01
-
-
-def param_prefix(name: str, channel: int | None) -> str:
-    """Prefix of an effect's variable names (and Fit.std keys): ``name[ch].`` or ``name.``."""
-    return f"{name}[{channel}]." if channel else f"{name}."
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """Free layer-1 parameters plus effects (name, channel)."""
-
-    base: tuple[str, ...]
-    effects: tuple[tuple[str, int | None], ...] = ()
-
-    @property
-    def n_params(self) -> int:
-        return len(self.base) + sum(len(EFFECTS[n].params) for n, _ in self.effects)
-
-    def with_effect(self, name: str, channel: int | None) -> "Candidate":
-        return Candidate(self.base, self.effects + ((name, channel),))
-
-
-@dataclass
-class Fit:
-    """A fitted candidate.
-
-    Attributes
-    ----------
-    candidate : Candidate
-    x : ndarray
-        Optimiser variables (scaled).
-    base : dict
-        Layer-1 parameter values [SI].
-    effects : list of EffectInstance
-    std : dict
-        Standard deviations of the layer-1 (key as BASE_KEYS) and effect parameters.
-    chi2 : float
-        chi^2 on the data it was fitted to.
-    heldout_chi2 : float
-        Sum over the two folds of chi^2 on the half not used for that fold's fit (nan if the
-        candidate was only fitted on all data).
-    """
-
-    candidate: Candidate
-    x: np.ndarray
-    base: dict[str, float]
-    effects: list[EffectInstance]
-    std: dict[str, float] = field(default_factory=dict)
-    chi2: float = float("nan")
-    heldout_chi2: float = float("nan")
-    fold_x: list[np.ndarray] = field(default_factory=list)
-
-    def score(self, penalty_per_param: float) -> float:
-        """Held-out chi^2 plus the parameter penalty (lower is better)."""
-        return self.heldout_chi2 + penalty_per_param * self.candidate.n_params
 
 
 class Problem:
@@ -408,34 +355,3 @@ class Problem:
 
     def _pooled(self, fit: "Fit") -> bool:
         return not any(EFFECTS[n].nonlinear for n, _ in fit.candidate.effects)
-
-
-def _projected_reduction(r: np.ndarray, Jc: np.ndarray, Je: np.ndarray, with_step: bool = False):
-    """chi^2 reduction r^T P Je (Je^T P Je)^-1 Je^T P r with P projecting off Jc's span.
-
-    With ``with_step`` also the Gauss-Newton step of the effect's parameters (in units of the
-    columns' finite-difference steps), which starts the fit near the answer.
-    """
-    if Jc.shape[1]:
-        Q, _ = np.linalg.qr(Jc)
-        Je = Je - Q @ (Q.T @ Je)
-        r = r - Q @ (Q.T @ r)
-    g = Je.T @ r
-    G = Je.T @ Je
-    try:
-        step = np.linalg.lstsq(G, g, rcond=1e-10)[0]
-        red = float(g @ step)
-    except np.linalg.LinAlgError:
-        step, red = np.zeros(Je.shape[1]), 0.0
-    return (red, step) if with_step else red
-
-
-def all_single_effects() -> list[tuple[str, int | None]]:
-    """Every effect of the library once, per-channel effects once per channel."""
-    out: list[tuple[str, int | None]] = []
-    for name, spec in EFFECTS.items():
-        if spec.per_channel:
-            out += [(name, ch) for ch in range(1, 5)]
-        else:
-            out.append((name, None))
-    return out
