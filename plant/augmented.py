@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from avis.plant.geometry import actuator_points_m, spring_points_m
 from avis.plant.model import build_matrices
@@ -56,6 +57,12 @@ class LinearEffects:
         Corner of the floor's drift-free high-pass (far below the modes).
     actuator_damping_Ns_per_m : tuple of 4 float or None
         Per-actuator damping instead of the table's one Da (an equivalent linearisation).
+    payload_frequency_hz, payload_damping_ratio, payload_mass_kg : float
+        ``payload_resonance``: a mass on its own mount at the plate centroid (heave), part of
+        the table's mass (the rigid plate carries that much less); mass 0 is the null.
+    lowpass_hz, lowpass_order : float or None, int or None
+        ``sensor_lowpass``: a Butterworth anti-aliasing filter on every sensor signal (plate
+        and floor) before the converter, with the filtered signals' integrals as states.
     """
 
     flex_frequency_hz: float | None = None
@@ -68,6 +75,11 @@ class LinearEffects:
     highpass_corner_hz: float | None = None
     floor_highpass_hz: float = 0.05
     actuator_damping_Ns_per_m: tuple[float, float, float, float] | None = None
+    payload_frequency_hz: float | None = None
+    payload_damping_ratio: float = 0.0
+    payload_mass_kg: float = 0.0
+    lowpass_hz: float | None = None
+    lowpass_order: int | None = None
 
 
 @dataclass(frozen=True)
@@ -118,6 +130,7 @@ class AugmentedModel:
     point_mass_kg: np.ndarray
     floor_states: slice = field(default_factory=lambda: slice(0, 0))
     integral_states: slice = field(default_factory=lambda: slice(0, 0))
+    lowpass_states: slice = field(default_factory=lambda: slice(0, 0))
 
     @property
     def n_states(self) -> int:
@@ -137,6 +150,11 @@ def augmented_model(p: TableParameters, fx: LinearEffects = LinearEffects()) -> 
     ValueError
         A twist-mode frequency below what the springs alone give.
     """
+    if fx.payload_frequency_hz is not None:
+        if not 0 <= fx.payload_mass_kg < p.mass_kg:
+            raise ValueError(f"payload_resonance.mass_kg = {fx.payload_mass_kg} must be below the payload's mass "
+                             f"({p.mass_kg} kg), of which it is part")
+        p = p.with_(mass_kg=p.mass_kg - fx.payload_mass_kg)
     m = build_matrices(p)
     Ts, Ta, P = m.T_spring, m.T_actuator, m.P
     M, D, K, Fu, Fd, Fdd = m.M, m.D, m.K, m.Fu, m.Fd, m.Fdd
@@ -178,10 +196,12 @@ def augmented_model(p: TableParameters, fx: LinearEffects = LinearEffects()) -> 
             MK, MD = Minv @ K, Minv @ D
             MK[3, 3] = w**2
             MD[3, 3] = max(a * D[3, 3], 2 * fx.flex_damping_ratio * w)
-    nq = Ts.shape[1]
     if Minv is None:
         Minv = np.linalg.inv(M)
         MK, MD = Minv @ K, Minv @ D
+    if fx.payload_frequency_hz is not None:
+        Ts, Ta, Fu, Fd, Fdd, Minv, MK, MD = _with_payload(fx, Ts, Ta, Fu, Fd, Fdd, Minv, MK, MD)
+    nq = Ts.shape[1]
 
     # State layout: q, q', d, d', [lag forces], [high-pass states].
     lag, hp = fx.lag_corner_hz, fx.highpass_corner_hz
@@ -245,6 +265,11 @@ def augmented_model(p: TableParameters, fx: LinearEffects = LinearEffects()) -> 
     S_b = np.zeros((N, n))
     S_b[:, idd:idd + N] = np.eye(N)  # integral of the floor acceleration: its velocity
 
+    ilp = n
+    if fx.lowpass_hz is not None:
+        A, B, C_y, D_y, C_b, D_b, S_y, S_b = _with_lowpass(fx, A, B, C_y, D_y, C_b, D_b)
+        n = A.shape[0]
+
     # Nonlinear signals: spring deflection Ts q - d, actuator relative velocity Ta q' - P d'.
     C_nl = np.zeros((2 * N, n))
     C_nl[:N, iq:iq + nq] = Ts
@@ -254,7 +279,8 @@ def augmented_model(p: TableParameters, fx: LinearEffects = LinearEffects()) -> 
     point_mass = 1.0 / np.diag(Ta @ Minv @ Ta.T)
     return AugmentedModel(A=A, B=B, C_y=C_y, D_y=D_y, C_b=C_b, D_b=D_b, S_y=S_y, S_b=S_b, C_nl=C_nl, table=p, n_q=nq,
                           flex_modal_mass_kg=m_eta, point_mass_kg=point_mass, floor_states=slice(i_d, idd + N),
-                          integral_states=slice(ihp + N, ihp + 2 * N) if hp else slice(n, n))
+                          integral_states=slice(ihp + N, ihp + 2 * N) if hp else slice(ilp, ilp),
+                          lowpass_states=slice(ilp, n))
 
 
 def force_path(model: AugmentedModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -266,5 +292,70 @@ def force_path(model: AugmentedModel) -> tuple[np.ndarray, np.ndarray, np.ndarra
     keep = np.ones(model.n_states, dtype=bool)
     keep[model.floor_states] = False
     keep[model.integral_states] = False
+    if model.lowpass_states.stop > model.lowpass_states.start:
+        # The filters' integrals (the last 8 states) are unseen by the point readings.
+        keep[model.lowpass_states.stop - 2 * N:model.lowpass_states.stop] = False
     idx = np.flatnonzero(keep)
     return (model.A[np.ix_(idx, idx)], model.B[idx, IN_F], model.C_y[:, idx], model.D_y[:, IN_F])
+
+
+def _with_payload(fx: LinearEffects, Ts, Ta, Fu, Fd, Fdd, Minv, MK, MD):
+    """Add the payload's own coordinate z_p (mass m_p on a mount at the centroid, heave only).
+
+    m_p z_p'' = -k_p (z_p - z_c) - c_p (z_p' - z_c') with k_p = m_p w_p^2, c_p = 2 zeta w_p m_p;
+    the plate gets the opposite force at the centroid (generalised force [1, 0, 0], eq. 19).
+    Written as rows of M^-1 K and M^-1 D, so that m_p = 0 (the null) is finite.
+    """
+    w = 2 * np.pi * float(fx.payload_frequency_hz)  # type: ignore[arg-type]
+    mp, zeta = float(fx.payload_mass_kg), float(fx.payload_damping_ratio)
+    kp, cp = mp * w**2, 2 * zeta * w * mp
+    nq = MK.shape[0]
+    e0 = np.zeros(nq)
+    e0[0] = 1.0
+    col = Minv @ e0  # how a heave force moves the plate coordinates
+
+    def extend(MX: np.ndarray, k: float, own: float) -> np.ndarray:
+        out = np.zeros((nq + 1, nq + 1))
+        out[:nq, :nq] = MX + k * np.outer(col, e0)
+        out[:nq, nq] = -k * col
+        out[nq, 0], out[nq, nq] = -own, own
+        return out
+
+    MK2, MD2 = extend(MK, kp, w**2), extend(MD, cp, 2 * zeta * w)
+    Minv2 = np.zeros((nq + 1, nq + 1))
+    Minv2[:nq, :nq] = Minv
+    Minv2[nq, nq] = 1.0 / mp if mp > 0 else 0.0  # multiplies only zero rows of the inputs
+    zc = np.zeros((Ts.shape[0], 1))
+    zr = np.zeros((1, Fu.shape[1]))
+    return (np.hstack([Ts, zc]), np.hstack([Ta, zc]), np.vstack([Fu, zr]), np.vstack([Fd, zr]),
+            np.vstack([Fdd, zr]), Minv2, MK2, MD2)
+
+
+def _with_lowpass(fx: LinearEffects, A, B, C_y, D_y, C_b, D_b):
+    """Butterworth states on the 8 sensor signals [y; b] and the integrals of their outputs."""
+    # The normalised prototype's realisation scaled in time: tf2ss of the scaled polynomial
+    # (coefficients up to w_c^8) would be ill-conditioned.
+    b, a = scipy.signal.butter(int(fx.lowpass_order), 1.0, analog=True)  # type: ignore[arg-type]
+    Af, Bf, Cf, _ = scipy.signal.tf2ss(b, a)
+    wc = 2 * np.pi * float(fx.lowpass_hz)  # type: ignore[arg-type]
+    Af, Bf = Af * wc, Bf * wc
+    no = Af.shape[0]
+    n0 = A.shape[0]
+    C8, D8 = np.vstack([C_y, C_b]), np.vstack([D_y, D_b])
+    nf = 2 * N * no
+    n = n0 + nf + 2 * N
+    A2 = np.zeros((n, n))
+    B2 = np.zeros((n, B.shape[1]))
+    A2[:n0, :n0], B2[:n0] = A, B
+    C_out = np.zeros((2 * N, n))
+    for i in range(2 * N):
+        sl = slice(n0 + i * no, n0 + (i + 1) * no)
+        A2[sl, sl] = Af
+        A2[sl, :n0] = Bf @ C8[i:i + 1]
+        B2[sl] = Bf @ D8[i:i + 1]
+        C_out[i, sl] = Cf[0]
+    A2[n0 + nf:, :] = C_out  # integrals of the filtered signals
+    S = np.zeros((2 * N, n))
+    S[:, n0 + nf:] = np.eye(2 * N)
+    zero = np.zeros((N, B.shape[1]))
+    return A2, B2, C_out[:N], zero, C_out[N:], zero.copy(), S[:N], S[N:]

@@ -12,6 +12,9 @@ attributes say what the simulator and the diagnosis both need to know about it:
 * ``null``: contract values at which the effect vanishes (what "left out" means);
 * ``signature``: where and how it shows in the FRF matrix (the report's evidence text).
 
+:data:`MEASUREMENT_EFFECTS` are the acquisition's (timing offset, anti-aliasing filter): the
+simulator can put them into a recording, the diagnosis fits them first, as a nuisance layer.
+
 :data:`EFFECTS` maps names to classes; :func:`effect_from_mapping` builds one from plain data
 with errors that name the effect and the key.
 """
@@ -219,13 +222,98 @@ class CoulombFriction:
             _positive(self.stick_velocity_m_per_s, "coulomb_friction.stick_velocity_m_per_s")
 
 
+
+@dataclass(frozen=True)
+class PayloadResonance:
+    """An instrument on its own mount on the plate: a second mass ``mass_kg`` on a spring and
+    damper at the plate centroid, resonating at ``frequency_hz`` with ``damping_ratio`` when
+    the plate is held. Its mass is part of the payload's configured mass: the rigid plate
+    carries ``mass_kg`` less, and above the resonance the instrument decouples."""
+
+    frequency_hz: float
+    damping_ratio: float
+    mass_kg: float
+    name: ClassVar[str] = "payload_resonance"
+    per_channel: ClassVar[bool] = False
+    nonlinear: ClassVar[bool] = False
+    main: ClassVar[str] = "frequency_hz"
+    null: ClassVar[dict[str, float]] = {"mass_kg": 0.0}
+    signature: ClassVar[str] = "a resonance and anti-resonance pair in heave (the mount's mass decouples above it)"
+
+    def __post_init__(self) -> None:
+        _positive(self.frequency_hz, "payload_resonance.frequency_hz")
+        if not 0 <= _finite(self.damping_ratio, "payload_resonance.damping_ratio") < 1:
+            raise ValueError(f"payload_resonance.damping_ratio must be in [0, 1), got {self.damping_ratio!r}")
+        _positive(self.mass_kg, "payload_resonance.mass_kg")
+
+
+@dataclass(frozen=True)
+class ActuatorSaturation:
+    """The amplifier or coil clips the delivered force of every actuator at +-``force_N``
+    (the recorded command is what was asked for)."""
+
+    force_N: float
+    name: ClassVar[str] = "actuator_saturation"
+    per_channel: ClassVar[bool] = False
+    nonlinear: ClassVar[bool] = True
+    main: ClassVar[str] = "force_N"
+    null: ClassVar[dict[str, float]] = {"force_N": math.inf}
+    signature: ClassVar[str] = "every column loses gain at the highest excitation levels (the force clips)"
+
+    def __post_init__(self) -> None:
+        _positive(self.force_N, "actuator_saturation.force_N")
+
+
+@dataclass(frozen=True)
+class SamplingOffset:
+    """The readings are taken ``offset_samples`` later (+) or earlier (-) than the model assumes
+    (ADC convention, converter latency, channel skew); part of the measurement chain."""
+
+    offset_samples: float
+    name: ClassVar[str] = "sampling_offset"
+    per_channel: ClassVar[bool] = False
+    nonlinear: ClassVar[bool] = False
+    main: ClassVar[str] = "offset_samples"
+    null: ClassVar[dict[str, float]] = {"offset_samples": 0.0}
+    signature: ClassVar[str] = "phase linear in frequency on every FRF, either sign, magnitude unchanged"
+
+    def __post_init__(self) -> None:
+        v = _finite(self.offset_samples, "sampling_offset.offset_samples")
+        if not -1.0 < v <= 64.0:
+            raise ValueError(f"sampling_offset.offset_samples must be in (-1, 64], got {v!r}")
+
+
+@dataclass(frozen=True)
+class SensorLowpass:
+    """An anti-aliasing or decimation filter in the sensor chain: Butterworth low-pass of
+    ``order`` (2..8) at ``corner_hz`` on every accelerometer signal before the converter."""
+
+    corner_hz: float
+    order: int
+    name: ClassVar[str] = "sensor_lowpass"
+    per_channel: ClassVar[bool] = False
+    nonlinear: ClassVar[bool] = False
+    main: ClassVar[str] = "corner_hz"
+    null: ClassVar[dict[str, float]] = {"corner_hz": math.inf}
+    signature: ClassVar[str] = "magnitude falls and phase lags towards Nyquist on every FRF (a filter of order >= 2)"
+
+    def __post_init__(self) -> None:
+        _positive(self.corner_hz, "sensor_lowpass.corner_hz")
+        if isinstance(self.order, bool) or int(self.order) != self.order or not 2 <= int(self.order) <= 8:
+            raise ValueError(f"sensor_lowpass.order must be an integer 2..8, got {self.order!r}")
+        object.__setattr__(self, "order", int(self.order))
+
 Effect = (ComOffset | PlateFlex | SensorGain | ActuatorGain | ActuatorLag | TimeDelay | SensorHighpass
-          | CubicStiffness | CoulombFriction)
+          | CubicStiffness | CoulombFriction | PayloadResonance | ActuatorSaturation | SamplingOffset | SensorLowpass)
 
 #: Effect name (diagnosis contract) -> class.
 EFFECTS: dict[str, type] = {cls.name: cls for cls in (
     ComOffset, PlateFlex, SensorGain, ActuatorGain, ActuatorLag, TimeDelay, SensorHighpass, CubicStiffness,
-    CoulombFriction)}
+    CoulombFriction, PayloadResonance, ActuatorSaturation, SamplingOffset, SensorLowpass)}
+
+#: Effects of the measurement chain (plant.measurement), not of the plant: the diagnosis fits
+#: them before naming physics.
+MEASUREMENT_EFFECTS: tuple[str, ...] = ("sampling_offset", "sensor_lowpass")
 
 #: Effects the linear model cannot carry: they make the plant integrate with sub-steps.
 NONLINEAR_EFFECTS: tuple[str, ...] = tuple(n for n, c in EFFECTS.items() if c.nonlinear)

@@ -48,6 +48,7 @@ class MeasurementChain:
     lowpass_hz : float or None
         Corner of the anti-aliasing Butterworth low-pass [Hz]; None: none.
     lowpass_order : int or None
+        Its order (2..8); alone (no corner) it is the order a fit of the corner uses.
     """
 
     adc: str = "integrating"
@@ -60,11 +61,11 @@ class MeasurementChain:
             raise ValueError(f"adc must be {' or '.join(ADC_CONVENTIONS)}, got {self.adc!r}")
         if not np.isfinite(self.offset_samples):
             raise ValueError(f"offset_samples must be finite, got {self.offset_samples!r}")
-        if (self.lowpass_hz is None) != (self.lowpass_order is None):
-            raise ValueError("give both lowpass_hz and lowpass_order, or neither")
-        if self.lowpass_hz is not None:
-            if not (np.isfinite(self.lowpass_hz) and self.lowpass_hz > 0):
-                raise ValueError(f"lowpass_hz must be > 0, got {self.lowpass_hz!r}")
+        if self.lowpass_hz is not None and self.lowpass_order is None:
+            raise ValueError("a low-pass corner needs its order")
+        if self.lowpass_hz is not None and not (np.isfinite(self.lowpass_hz) and self.lowpass_hz > 0):
+            raise ValueError(f"lowpass_hz must be > 0, got {self.lowpass_hz!r}")
+        if self.lowpass_order is not None:
             if self.lowpass_order not in LOWPASS_ORDERS:
                 raise ValueError(f"lowpass_order must be one of {LOWPASS_ORDERS}, got {self.lowpass_order!r}")
 
@@ -119,9 +120,46 @@ def chain_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, freqs_
     # Conjugate pole pairs make B_L real (to rounding).
     H = sampled_frf(A, B_L.real, C, np.zeros_like(D, dtype=float), freqs_hz, sample_rate_hz, delay_s=delay,
                     adc=chain.adc).astype(complex)
-    one = np.ones((1, 1))
-    for pj, rj, G in zip(p, r, Gp):
-        h = sampled_frf(np.array([[pj]]), one, one, np.zeros((1, 1)), freqs_hz, sample_rate_hz, delay_s=delay,
-                        adc=chain.adc)[:, 0, 0]
-        H = H + (rj * h)[:, None, None] * G[None]
+    h = first_order_sampled(p, freqs_hz, sample_rate_hz, delay, chain.adc)  # (nf, n_poles)
+    for j, (rj, G) in enumerate(zip(r, Gp)):
+        H = H + (rj * h[:, j])[:, None, None] * G[None]
     return H
+
+
+def _phi_psi(p: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """phi(t) = int_0^t e^{p s} ds and psi(t) = int_0^t phi, per pole (series where |p t| is small)."""
+    x = p * t
+    small = np.abs(x) < 1e-3
+    xs = np.where(small, 1.0, x)
+    phi = np.where(small, t * (1 + x / 2 + x**2 / 6), np.expm1(xs) / xs * t)
+    psi = np.where(small, t**2 * (0.5 + x / 6 + x**2 / 24), (np.expm1(xs) - xs) / xs**2 * t**2)
+    return phi, psi
+
+
+def first_order_sampled(poles: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float, delay_s: float,
+                        adc: str) -> np.ndarray:
+    """Sampled response of x' = p x + u(t - delay), reading x, for each pole p, shape (nf, n_poles).
+
+    The closed form of :func:`avis.plant.sampled.sampled_frf` for one state (ZOH input, the
+    delay split into whole samples and a fraction tau of the interval): Gamma2 = phi(T - tau),
+    Gamma1 = e^{p (T - tau)} phi(tau); the integrating reading's terms C = phi(T) / T,
+    E2 = psi(T - tau) / T, E1 = (psi(tau) + phi(tau) phi(T - tau)) / T.
+    """
+    from avis.plant.sampled import split_delay
+
+    p = np.asarray(poles, dtype=complex)
+    T = 1.0 / float(sample_rate_hz)
+    n_int, tau = split_delay(float(delay_s), T)
+    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * T)[:, None]
+    zi = 1.0 / z
+    e = np.exp(p * T)
+    phi_a, psi_a = _phi_psi(p, T - tau)
+    phi_t, psi_t = _phi_psi(p, tau)
+    g2, g1 = phi_a, np.exp(p * (T - tau)) * phi_t
+    X = (g2 + g1 * zi) / (z - e)
+    if adc == "point":
+        H = X
+    else:
+        phi_T, _ = _phi_psi(p, T)
+        H = (phi_T / T * X + psi_a / T + (psi_t + phi_t * phi_a) / T * zi) * zi
+    return H * zi ** n_int

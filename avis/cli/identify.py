@@ -275,6 +275,11 @@ def run(args: argparse.Namespace) -> int:
         if args.report:
             doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
         if args.write_config:
+            from avis.tools.identification.checks import failed_checks
+
+            bad = failed_checks(result)
+            if bad:  # a fit that failed its own checks is never written into a payload file
+                raise CommandError(f"{args.data}: refusing to write {args.write_config}: " + "; ".join(bad))
             doc["written_config"] = str(write_updated_config(cfg, result, args.write_config, str(args.data)))
     except CommandError as exc:
         return fail(str(exc))
@@ -301,6 +306,8 @@ def _print(doc: dict, result) -> None:
     r = doc["residual"]
     print(f"  misfit {100 * r['before']:.2f} % -> {100 * r['after']:.2f} %, chi^2/dof {r['chi2_before']:.3g} -> "
           f"{r['chi2_after']:.3g}{'' if doc['converged'] else '  (solver did not converge)'}")
+    for why in doc.get("failed_checks", []):
+        print(f"  WARNING: {why}")
     if len(result.names) > 1:
         c = np.asarray(doc["correlation"]["matrix"])
         worst = max(((abs(c[i, j]), i, j) for i in range(len(c)) for j in range(i + 1, len(c))), default=None)

@@ -55,7 +55,13 @@ def linear_effects(settings: SimSettings) -> LinearEffects:
     flex = settings.effect("plate_flex")
     lag = settings.effect("actuator_lag")
     hp = settings.effect("sensor_highpass")
+    pr = settings.effect("payload_resonance")
+    lp = settings.effect("sensor_lowpass")
     return LinearEffects(
+        payload_frequency_hz=pr[0].frequency_hz if pr else None,
+        payload_damping_ratio=pr[0].damping_ratio if pr else 0.0,
+        payload_mass_kg=pr[0].mass_kg if pr else 0.0,
+        lowpass_hz=lp[0].corner_hz if lp else None, lowpass_order=lp[0].order if lp else None,
         flex_frequency_hz=flex[0].frequency_hz if flex else None,
         flex_damping_ratio=flex[0].damping_ratio if flex else 0.0,
         flex_modal_mass_kg=flex[0].modal_mass_kg if flex else None,

@@ -97,9 +97,20 @@ class SimulatedPlant:
         self.range_m_per_s2 = float(sensors["range_m_per_s2"])
         self.adc_step_m_per_s2 = 2.0 * self.range_m_per_s2 / 2.0 ** int(sensors["adc_bits"])
         self.saturation_N = float(s.saturation_N if s.saturation_N is not None else actuators["force_limit_N"])
+        for e in s.effect("actuator_saturation"):  # the coil or amplifier clips below the configured limit
+            self.saturation_N = min(self.saturation_N, e.force_N)
 
         # Delay tau = K T + frac: forces u[n-K-1] on [0, frac), u[n-K] on [frac, T).
         tau = sum(e.delay_s for e in s.effect("time_delay"))
+        # A timing offset of the readings is, by time invariance, that much more delay on the
+        # forces (the floor realisation shifts with it, which changes nothing statistical).
+        # A negative one (readings before the model's instant) is recorded one row early:
+        # run() labels the reading taken after force n as row n (self.row_advance).
+        offset = sum(e.offset_samples for e in s.effect("sampling_offset"))
+        #: Rows by which run() moves the readings earlier (1 for a negative timing offset).
+        self.row_advance = 1 if offset < 0 else 0
+        self.offset_samples = offset
+        tau += (offset + self.row_advance) * self.period_s
         K = int(np.floor(tau / self.period_s + 1e-9))
         frac = tau / self.period_s - K
         frac = 0.0 if frac < 1e-9 else frac
@@ -130,7 +141,20 @@ class SimulatedPlant:
         self._S8 = np.vstack([mdl.S_y, mdl.S_b])
         L = self._map.compose(segments)
         Sx = np.hstack([self._S8, np.zeros((8, 16))])
-        self._W = np.vstack([L, (self._S8 @ L - Sx) / self.period_s])  # -> [x', readings]
+        if s.adc == "point":
+            if s.nonlinear:
+                raise ValueError("adc: point is not simulated with cubic_stiffness or coulomb_friction")
+            # The signals just before the next force acts: C x(t_n+1) + D w with the newest held
+            # force and the floor at t_n+1.
+            from avis.drivers.sim.model import IN_A, IN_F
+
+            R = np.vstack([mdl.C_y, mdl.C_b]) @ L
+            D8 = np.vstack([mdl.D_y, mdl.D_b])
+            R[:, self._sl["new"]] += D8[:, IN_F]
+            R[:, self._sl["a1"]] += D8[:, IN_A]
+            self._W = np.vstack([L, R])
+        else:
+            self._W = np.vstack([L, (self._S8 @ L - Sx) / self.period_s])  # -> [x', readings]
         shift = np.zeros((4, nv))
         shift[:, self._sl["a1"]] = np.eye(4)
         self._W2 = np.vstack([L, shift, self._W[n:]])  # -> [x', a0' = a1, readings]
@@ -341,6 +365,12 @@ class SimulatedPlant:
             raise ValueError(f"forces must have shape (n, 4), got {forces_N.shape}")
         y = np.empty((len(forces_N), 4))
         b = np.empty((len(forces_N), 4))
+        if self.row_advance:  # negative timing offset: the reading after force k is row k's
+            for k in range(len(forces_N)):
+                self.step(forces_N[k])
+                y[k] = self.accel_m_per_s2
+                b[k] = self.base_accel_m_per_s2
+            return y, b
         for k in range(len(forces_N)):
             y[k] = self.accel_m_per_s2
             b[k] = self.base_accel_m_per_s2

@@ -14,6 +14,9 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar
 
 from avis.plant import TableParameters
+from avis.plant.effects import (  # noqa: F401  (re-exported)
+    MEASUREMENT_EFFECTS, ActuatorSaturation, PayloadResonance, SamplingOffset, SensorLowpass,
+)
 from avis.plant.effects import (  # noqa: F401  (re-exported: the simulator's public names)
     EFFECTS, NONLINEAR_EFFECTS, ActuatorGain, ActuatorLag, ComOffset, CoulombFriction, CubicStiffness, Effect,
     PlateFlex, SensorGain, SensorHighpass, TimeDelay, _channel, _finite, _positive, effect_from_mapping,
@@ -112,6 +115,9 @@ def parse_truth(text: str) -> TrueParameters:
     return TrueParameters(**values)
 
 
+#: Effects integrated by the sub-stepped nonlinear path (avis.drivers.sim.nonlinear).
+SUBSTEPPED = ("cubic_stiffness", "coulomb_friction")
+
 FLOOR_KINDS = ("random", "sine", "sweep", "none")
 
 
@@ -202,6 +208,9 @@ class SimSettings:
         Quantize readings to the ADC step 2 range / 2^bits of the payload's ``sensors`` section.
     saturation_N : float or None
         Amplifier output limit [N]; None: the payload's ``actuators.force_limit_N``.
+    adc : str
+        How the converter reads the (filtered) sensor signals: ``integrating`` (the mean over
+        the interval just ended) or ``point`` (the value just before the new force acts).
     substeps : int
         Internal steps per sample when a nonlinear effect is on (linear physics is exact
         without them).
@@ -216,6 +225,7 @@ class SimSettings:
     saturation_N: float | None = None
     substeps: int = 2
     faults: tuple[SensorFault, ...] = ()
+    adc: str = "integrating"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "effects", tuple(self.effects))
@@ -233,6 +243,8 @@ class SimSettings:
             raise ValueError("noise_m_per_s2_rms must be >= 0")
         if self.saturation_N is not None:
             _positive(self.saturation_N, "saturation_N")
+        if self.adc not in ("integrating", "point"):
+            raise ValueError(f"adc must be integrating or point, got {self.adc!r}")
         if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or not 1 <= self.substeps <= 64:
             raise ValueError(f"substeps must be an integer 1..64, got {self.substeps!r}")
 
@@ -242,7 +254,8 @@ class SimSettings:
 
     @property
     def nonlinear(self) -> bool:
-        return any(e.name in NONLINEAR_EFFECTS for e in self.effects)
+        """True when an effect needs the sub-stepped path (a saturation is a clip of the held force)."""
+        return any(e.name in SUBSTEPPED for e in self.effects)
 
     def with_(self, **changes: Any) -> "SimSettings":
         return replace(self, **changes)
@@ -289,4 +302,5 @@ class SimSettings:
 
     def truth_dict(self) -> dict[str, Any]:
         """Effects and true parameters as plain data, for a recording's ``truth:`` key."""
-        return {"effects": [effect_to_dict(e) for e in self.effects], "parameters": self.truth.as_dict()}
+        return {"effects": [effect_to_dict(e) for e in self.effects], "parameters": self.truth.as_dict(),
+                "adc": self.adc}

@@ -37,13 +37,15 @@ def plant_frf(plant: "SimulatedPlant", freqs_hz: np.ndarray, source: str = "forc
     C = np.vstack([mdl.C_y, mdl.C_b])
     D = np.vstack([mdl.D_y, mdl.D_b])
     if source == "force":
-        cols, hold, delay = IN_F, "zoh", plant.delay_s
+        cols, hold, delay = IN_F, "zoh", plant.delay_s - plant.row_advance * plant.period_s
     elif source == "floor":
+        if plant.row_advance or plant.settings.adc != "integrating":
+            raise ValueError("the floor FRF is given for the integrating ADC without a negative timing offset")
         cols, hold, delay = IN_A, "foh", 0.0
     else:
         raise ValueError(f"source must be force or floor, got {source!r}")
     return sampled_frf(mdl.A, mdl.B[:, cols], C, D[:, cols], np.asarray(freqs_hz, dtype=float), plant.rate_hz,
-                       delay_s=delay, adc="integrating", hold=hold)
+                       delay_s=delay, adc=plant.settings.adc, hold=hold)
 
 
 def truth_report(plant: "SimulatedPlant") -> dict[str, Any]:
@@ -61,6 +63,9 @@ def truth_report(plant: "SimulatedPlant") -> dict[str, Any]:
     d["sensors"] = {"noise_m_per_s2_rms": plant.noise_m_per_s2_rms, "adc_step_m_per_s2": plant.adc_step_m_per_s2,
                     "range_m_per_s2": plant.range_m_per_s2, "quantize": settings.quantize}
     d["saturation_N"] = plant.saturation_N
+    lp = settings.effect("sensor_lowpass")
+    d["measurement"] = {"adc": settings.adc, "timing_offset_samples": plant.offset_samples,
+                        "antialias_hz": lp[0].corner_hz if lp else None, "antialias_order": lp[0].order if lp else None}
     if plant.model.flex_modal_mass_kg is not None:
         d["plate_flex_modal_mass_kg"] = plant.model.flex_modal_mass_kg
     if plant.stick_velocity_m_per_s is not None:

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from avis.plant.effects import MEASUREMENT_EFFECTS
 from avis.tools.diagnosis.effects import EFFECTS, EffectInstance
 
 def param_prefix(name: str, channel: int | None) -> str:
@@ -89,9 +90,12 @@ def _projected_reduction(r: np.ndarray, Jc: np.ndarray, Je: np.ndarray, with_ste
 
 
 def all_single_effects() -> list[tuple[str, int | None]]:
-    """Every effect of the library once, per-channel effects once per channel."""
+    """Every physics effect of the library once, per-channel effects once per channel (the
+    measurement chain's effects are fitted before, in layer 0)."""
     out: list[tuple[str, int | None]] = []
     for name, spec in EFFECTS.items():
+        if name in MEASUREMENT_EFFECTS:
+            continue
         if spec.per_channel:
             out += [(name, ch) for ch in range(1, 5)]
         else:

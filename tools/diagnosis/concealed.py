@@ -28,6 +28,7 @@ import numpy as np
 
 from avis.jsonable import to_jsonable
 
+from avis.plant.effects import MEASUREMENT_EFFECTS
 from avis.tools.diagnosis.effects import EFFECTS
 from avis.recording import write_recording, standard_columns
 
@@ -48,6 +49,8 @@ CONCEALED: dict[str, dict[str, Any]] = {
     "sensor_highpass": {"corner_hz": 0.8},
     "cubic_stiffness": {"k3_N_per_m3": 8.0e10},
     "coulomb_friction": {"force_N": 0.01},
+    "payload_resonance": {"frequency_hz": 45.0, "damping_ratio": 0.03, "mass_kg": 0.5},
+    "actuator_saturation": {"force_N": 4.0},  # 2 x the top level's rms: ~5 % of the force clipped there
 }
 #: Main parameter of each effect as the sim names it (for the scoring).
 MAIN = {n: EFFECTS[n].main for n in CONCEALED}
@@ -72,12 +75,16 @@ def forces(seed: int, levels_N: Sequence[float] = LEVELS_N, level_s: float = LEV
 
 
 def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_values: dict | None = None,
-             floor: Any = None) -> Generated:
+             floor: Any = None, chain: dict | None = None, state_chain: bool = True) -> Generated:
     """Write one concealed-effect recording (``case`` an effect name, ``clean`` or ``mass``).
 
     ``mass``: the payload is 8 % heavier than the configuration says (inertias with it), a
     parameter error the diagnosis must report as such. ``floor``: a FloorSettings for the floor
     motion (default: the simulator's, the same random motion under all four springs).
+    ``chain``: the measurement chain of the recording, ``{"adc": ..., "timing_offset_samples":
+    ..., "antialias_hz": ..., "antialias_order": ...}`` (any subset; default the simulator's:
+    integrating, 0, none). ``state_chain``: write it into the sidecar (as a DAQ's datasheet
+    would give it) or leave the diagnosis to find it.
     """
     from avis.config import load_payload
     from avis.drivers.sim.plant import SimulatedPlant
@@ -98,7 +105,14 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
         if case not in CONCEALED:
             raise ValueError(f"unknown case {case!r}; known: {', '.join(CASES)}")
         effects = (effect_from_mapping(case, effect_values or CONCEALED[case]),)
-    settings = SimSettings(effects=effects, truth=TrueParameters(**truth), substeps=2,
+    ch = {"adc": "integrating", "timing_offset_samples": 0.0, "antialias_hz": None, "antialias_order": None}
+    ch.update(chain or {})
+    if ch["timing_offset_samples"]:
+        effects += (effect_from_mapping("sampling_offset", {"offset_samples": ch["timing_offset_samples"]}),)
+    if ch["antialias_hz"]:
+        effects += (effect_from_mapping("sensor_lowpass", {"corner_hz": ch["antialias_hz"],
+                                                           "order": ch["antialias_order"] or 4}),)
+    settings = SimSettings(effects=effects, truth=TrueParameters(**truth), substeps=2, adc=ch["adc"],
                            **({} if floor is None else {"floor": floor}))
     plant = SimulatedPlant(cfg, RATE_HZ, settings, seed=seed)
     u = forces(seed)
@@ -111,22 +125,25 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
     tr["case"] = case
     meta = {"mode": "open_loop", "excitation": [f"u{i}" for i in range(1, 5)], "payload": cfg.name,
             "notes": f"concealed-effect demonstration ({case}), seed {seed}", "truth": to_jsonable(tr)}
+    if state_chain:
+        meta.update(ch)
     write_recording(path, standard_columns(("u", "y", "b")), np.column_stack([t, u, y, b]), RATE_HZ, meta)
     return Generated(path, case, tr)
 
 
 def score(case: str, truth: dict, doc: dict) -> dict[str, Any]:
     """Did the diagnosis name the right thing? Main-parameter error for concealed effects."""
-    named = doc["findings"][0]["effect"] if doc["findings"] else "none"
-    ch = doc["findings"][0]["channel"] if doc["findings"] else None
+    physics = [f for f in doc["findings"] if f["effect"] not in MEASUREMENT_EFFECTS]
+    named = physics[0]["effect"] if physics else "none"
+    ch = physics[0]["channel"] if physics else None
     res = {"case": case, "named": named, "channel": ch, "rel_error": None,
            "final_over_noise": doc["residual"]["final"] / doc["residual"]["noise_floor"]}
-    alike = [a["effect"] for f in doc["findings"][:1] for a in f["indistinguishable_from"]]
+    alike = [a["effect"] for f in physics[:1] for a in f["indistinguishable_from"]]
     res["truth_indistinguishable"] = case in alike
     if case in CONCEALED and named == case:
         tv = CONCEALED[case][MAIN[case]]
         key = MAIN[case]
-        got = doc["findings"][0]["parameters"][key]["value"]
+        got = physics[0]["parameters"][key]["value"]
         res["rel_error"] = abs(got - tv) / abs(tv)
     if case == "mass":
         errs = [e["parameter"] for e in doc.get("parameter_errors", [])]

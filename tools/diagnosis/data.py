@@ -86,6 +86,7 @@ class FrfData:
     sample_rate_hz: float
     nperseg: int
     adc: str = "integrating"
+    stated: dict = field(default_factory=dict)
 
     @property
     def n_levels(self) -> int:
@@ -229,9 +230,8 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
     fs = rec.sample_rate_hz
     # How a reading relates to the continuous signal: the simulator's (and an anti-aliased
     # DAQ's) mean over the sample interval unless the sidecar says ``adc: point``.
-    adc = rec.meta.get("adc", "integrating")
-    if adc not in ("integrating", "point"):
-        raise DiagnosisInputError(f"{rec.path}: sidecar key adc must be integrating or point, got {adc!r}")
+    stated = stated_chain(rec.meta, rec.path)
+    adc = stated.get("adc", "integrating")
     try:
         segs = segments_from_meta(rec.meta, fs, rec.n_samples, u) or find_levels(u, fs)
     except DiagnosisInputError as exc:
@@ -263,4 +263,41 @@ def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
     levels = level_stats(u, y, b, fs, segs, p)
     return FrfData(freqs_hz=freqs, H=np.array(H), A=np.array(A), B=np.array(B), noise=np.array(N), Suu=np.array(U),
                    H_level=np.array(Hl), H_level_std=np.array(Hs), n_averages=float(n_avg), segments=tuple(segs),
-                   levels=levels, sample_rate_hz=fs, nperseg=nper, adc=adc)
+                   levels=levels, sample_rate_hz=fs, nperseg=nper, adc=adc, stated=stated)
+
+
+#: Sidecar keys that state the measurement chain (avis.plant.measurement).
+CHAIN_KEYS = ("adc", "timing_offset_samples", "antialias_hz", "antialias_order")
+
+
+def stated_chain(meta: dict, where: str) -> dict:
+    """The measurement chain the sidecar states (only the keys present), validated.
+
+    ``adc``: integrating or point; ``timing_offset_samples``: a number in (-1, 64];
+    ``antialias_hz``: a positive number or null (no filter); ``antialias_order``: 2..8.
+    """
+    out: dict = {}
+    if "adc" in meta:
+        if meta["adc"] not in ("integrating", "point"):
+            raise DiagnosisInputError(f"{where}: sidecar key adc must be integrating or point, got {meta['adc']!r}")
+        out["adc"] = meta["adc"]
+    if "timing_offset_samples" in meta:
+        v = meta["timing_offset_samples"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not -1.0 < float(v) <= 64.0:
+            raise DiagnosisInputError(f"{where}: sidecar key timing_offset_samples must be a number in (-1, 64], "
+                                      f"got {v!r}")
+        out["timing_offset_samples"] = float(v)
+    if "antialias_hz" in meta:
+        v = meta["antialias_hz"]
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) > 0):
+            raise DiagnosisInputError(f"{where}: sidecar key antialias_hz must be a positive number or null, got {v!r}")
+        out["antialias_hz"] = None if v is None else float(v)
+    if "antialias_order" in meta:
+        v = meta["antialias_order"]
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 2 <= v <= 8):
+            raise DiagnosisInputError(f"{where}: sidecar key antialias_order must be an integer 2..8 or null, got {v!r}")
+        out["antialias_order"] = v
+    if (out.get("antialias_hz") is None) != (out.get("antialias_order") is None) and (
+            "antialias_hz" in out or "antialias_order" in out):
+        raise DiagnosisInputError(f"{where}: sidecar keys antialias_hz and antialias_order go together")
+    return out

@@ -31,7 +31,11 @@ from avis.plant import TableParameters
 
 from avis.tools.diagnosis.data import DiagnosisInputError, prepare
 from avis.tools.diagnosis.effects import BASE_KEYS, EFFECTS, report_parameters
-from avis.tools.diagnosis.localise import COMBINATIONS, Localisation, localise, mismatch_table, strongest_pairs
+from avis.tools.diagnosis.localise import (
+    COMBINATIONS, UNEXPLAINED_ABOVE, Localisation, localise, mismatch_table, strongest_pairs, unexplained,
+)
+from avis.tools.diagnosis.measurement import fit_measurement, recheck_adc
+from avis.tools.diagnosis.report_text import measurement_findings, verdict
 from avis.tools.diagnosis.select import BASE_SET, MASS_SET, Candidate, Fit, Problem, all_single_effects, param_prefix
 from avis.recording import Recording, RecordingError, read_recording
 from avis.errors import InputError
@@ -176,22 +180,32 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     bar.step("FRFs per level")
     prob = Problem(data, table)
     nominal = prob.nominal
-    H_nom = prob.model(nominal, [])
-    chi_nom = prob.chi2(H_nom)
     thresh = prob_threshold(prob)
 
-    # Layer 1: parameter updating, with the mass properties only when held-out data want them.
-    b0 = Candidate(BASE_SET)
-    fit0 = prob.fit_candidate(b0, np.zeros(3), nominal)
-    b1 = Candidate(BASE_SET + MASS_SET)
+    # Layer 0: the measurement chain, jointly with k, ka, Da (avis.tools.diagnosis.measurement).
+    meas = fit_measurement(prob, thresh)
+    bar.step("measurement chain")
+    H_nom = prob.model(nominal, meas.start.effects)
+    chi_nom = prob.chi2(H_nom)
+    fit0 = meas.fit
+    never_worse: list[str] = []
+    if fit0.chi2 > chi_nom:  # never worse than the start: keep the start and say so
+        never_worse.append(f"the parameter update made chi^2 worse ({chi_nom:.6g} -> {fit0.chi2:.6g}); "
+                           "kept the starting values")
+        fit0 = prob.fit_candidate(fit0.candidate, prob.start_vector(fit0.candidate, None, {}), nominal,
+                                  heldout=True, full=False)
+        fit0.chi2 = chi_nom
+
+    # Layer 1: the mass properties only when held-out data want them.
+    b1 = Candidate(BASE_SET + MASS_SET, fit0.candidate.effects)
     # Score test first: only fit the mass properties when they could matter.
     mass_score = prob.score_parameters(fit0, b1)
     fit1 = None
     if mass_score > SCREEN * thresh:
-        fit1 = prob.fit_candidate(b1, np.concatenate([fit0.x, np.zeros(3)]), nominal)
+        fit1 = prob.fit_candidate(b1, prob.start_vector(b1, fit0, {}), nominal)
     bar.step("parameter updating")
     mass_gain = fit0.score(prob.penalty) - fit1.score(prob.penalty) if fit1 is not None else 0.0
-    updated = fit1 if (fit1 is not None and mass_gain > thresh) else fit0
+    updated = fit1 if (fit1 is not None and mass_gain > thresh and fit1.chi2 <= fit0.chi2) else fit0
     current = updated
     steps: list[Fit] = []
     findings: list[dict[str, Any]] = []
@@ -257,6 +271,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         })
         steps.append(best_full)
         current = best_full
+    current = recheck_adc(prob, current, meas, thresh)
     bar.step("localisation")
     H_upd = prob.model(updated.base, updated.effects)
     H_fin = prob.model(current.base, current.effects)
@@ -264,6 +279,18 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     for k, fnd in enumerate(findings):
         before = updated if k == 0 else steps[k - 1]
         fnd["evidence"] = _evidence(prob, fnd, before, steps[k])
+    mfind, mdoc = measurement_findings(prob, current, meas)
+    findings = sorted(findings + mfind, key=lambda f: -(f["residual_before"] - f["residual_after"]))
+    final_ratio = prob.relative(current.chi2) / prob.noise_floor
+    tried = ("tried: " + ", ".join(sorted({c["effect"] for r in rounds for c in r["candidates"]}))
+             if rounds else "no library effect passed the screening")
+    unexpl = unexplained(loc_fin, tried) if final_ratio > UNEXPLAINED_ABOVE else []
+    if final_ratio > UNEXPLAINED_ABOVE and not unexpl:
+        # Spread thinly over every cell: name the whole band rather than nothing.
+        unexpl = [{"where": "all", "band_hz": [float(data.freqs_hz[0]), float(data.freqs_hz[-1])], "level": "all",
+                   "ratio_to_noise": final_ratio, "evidence": f"spread over every combination and band; {tried}"}]
+    for fnd in findings:
+        fnd["tentative"] = bool(unexpl)
     params = {}
     for key, cname in BASE_KEYS.items():
         params[cname] = {"nominal": nominal[key], "updated": current.base[key],
@@ -289,6 +316,10 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         "mismatch_final": mismatch_table(loc_fin),
         "strongest_pairs_after_updating": strongest_pairs(loc_upd),
         "findings": findings,
+        "measurement": mdoc,
+        "unexplained": unexpl,
+        "explains_data": not unexpl,
+        "never_worse": never_worse,
         "verdict": "",
         "levels": [{"start_s": s.start / data.sample_rate_hz, "stop_s": s.stop / data.sample_rate_hz,
                     "force_rms_N": s.force_rms_N,
@@ -336,32 +367,3 @@ def _evidence(prob: Problem, fnd: dict, before: Fit, after: Fit) -> str:
 def prob_threshold(prob: Problem) -> float:
     """The acceptance threshold of an improvement in held-out chi^2 units."""
     return max(MIN_PENALTIES * prob.penalty, MIN_FRACTION * 2 * prob.AHB.size)
-
-
-def verdict(doc: dict) -> str:
-    """The report's first paragraph."""
-    r = doc["residual"]
-    parts = []
-    perr = doc["parameter_errors"]
-    if perr:
-        parts.append("Parameter updating changed " + ", ".join(
-            f"{e['parameter']} {e['nominal']:.4g} -> {e['updated']:.4g} ({100 * e['relative_change']:+.1f} %)"
-            for e in perr[:4]) + ".")
-    else:
-        parts.append("The nominal parameters agree with the data within their uncertainty.")
-    if doc["findings"]:
-        names = []
-        for fnd in doc["findings"]:
-            ch = f" on channel {fnd['channel']}" if fnd["channel"] else ""
-            main = EFFECTS[fnd["effect"]].main
-            pv = fnd["parameters"].get(main, {})
-            val = f" ({main} = {pv.get('value', float('nan')):.4g} +- {pv.get('std', float('nan')):.2g})" if pv else ""
-            alike = "; indistinguishable from " + ", ".join(a["effect"] for a in fnd["indistinguishable_from"]) \
-                if fnd["indistinguishable_from"] else ""
-            names.append(f"{fnd['effect']}{ch}{val}{alike}")
-        parts.append("The model is missing: " + "; ".join(names) + ".")
-    else:
-        parts.append("No missing physics: no candidate effect improves the fit to held-out data significantly.")
-    parts.append(f"Residual (x noise floor): nominal {r['nominal'] / r['noise_floor']:.2f}, after parameter updating "
-                 f"{r['parameters_updated'] / r['noise_floor']:.2f}, final {r['final'] / r['noise_floor']:.2f}.")
-    return " ".join(parts)

@@ -41,7 +41,7 @@ import numpy as np
 from avis.plant import TableParameters, actuator_points_m, point_map, spring_points_m, twist_residual_vector
 from avis.plant.augmented import LinearEffects, augmented_model, force_path, twist_shape
 from avis.plant.effects import EFFECTS as CATALOGUE
-from avis.plant.sampled import sampled_frf
+from avis.plant.measurement import MeasurementChain, chain_frf
 
 from avis.tools.identification.updating import PARAMETER_NAMES
 
@@ -109,6 +109,12 @@ FIT_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "sensor_highpass": (ParamSpec("corner_hz", 0.0, 0.0, 30.0, 0.1),),
     "cubic_stiffness": (ParamSpec("k3_N_per_m3", 0.0, -1e13, 1e13, 1e10),),
     "coulomb_friction": (ParamSpec("force_N", 0.0, 0.0, 100.0, 0.01),),
+    "payload_resonance": (ParamSpec("mass_kg", 0.0, 0.0, 10.0, 0.05),
+                          ParamSpec("frequency_hz", 30.0, 2.0, 950.0, 0.5),
+                          ParamSpec("damping_ratio", 0.03, 1e-3, 0.5, 0.005)),
+    "actuator_saturation": (ParamSpec("inv_force_per_N", 0.0, 0.0, 20.0, 0.01),),
+    "sampling_offset": (ParamSpec("offset_samples", 0.0, -0.999, 64.0, 0.01),),
+    "sensor_lowpass": (ParamSpec("lag_s", 0.0, 0.0, 0.01, 2e-6),),
 }
 if set(FIT_PARAMS) != set(CATALOGUE):  # one catalogue: the diagnosis fits every effect the simulator has
     raise ImportError(f"diagnosis fit parameters {sorted(FIT_PARAMS)} differ from the catalogue {sorted(CATALOGUE)}")
@@ -175,8 +181,12 @@ def base_values(p: TableParameters) -> dict[str, float]:
 
 def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectInstance], freqs_hz: np.ndarray,
         levels: LevelStats | None = None, geometry: Geometry | None = None,
-        sample_rate_hz: float | None = None, adc: str = "integrating") -> np.ndarray:
+        sample_rate_hz: float | None = None, adc: str = "integrating",
+        chain: MeasurementChain | None = None) -> np.ndarray:
     """Collocated accelerance of the table with base parameters and effects, per level.
+
+    Signature: ``frf(p, base, effects, freqs_hz, levels=None, geometry=None,
+    sample_rate_hz=None, adc="integrating", chain=None) -> (n_levels, nf, 4, 4)``.
 
     Parameters
     ----------
@@ -201,6 +211,10 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
     adc : str
         How a reading relates to the continuous signal (see :func:`avis.plant.sampled.sampled_frf`):
         ``integrating`` (mean over the sample interval, avis.drivers.sim) or ``point``.
+    chain : MeasurementChain, optional
+        The whole measurement chain (avis.plant.measurement; its ``adc`` wins over ``adc``).
+        ``sampling_offset`` and ``sensor_lowpass`` instances in ``effects`` add to it (the
+        low-pass order is the chain's, default 4).
 
     Returns
     -------
@@ -219,6 +233,13 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
     lag = ev["actuator_lag"].values["lag_time_s"] if "actuator_lag" in ev else 0.0
     hp = ev["sensor_highpass"].values["corner_hz"] if "sensor_highpass" in ev else 0.0
     flex = ev["plate_flex"].values if "plate_flex" in ev else None
+    pay = ev["payload_resonance"].values if "payload_resonance" in ev else None
+    ch = chain if chain is not None else MeasurementChain(adc=adc)
+    if "sampling_offset" in ev:
+        ch = ch.with_(offset_samples=ch.offset_samples + ev["sampling_offset"].values["offset_samples"])
+    if "sensor_lowpass" in ev and ev["sensor_lowpass"].values["lag_s"] > 0:
+        ch = ch.with_(lowpass_hz=1.0 / (2 * np.pi * ev["sensor_lowpass"].values["lag_s"]),
+                      lowpass_order=ch.lowpass_order or 4)
     out = np.empty((n_lev, f.size, 4, 4), dtype=complex)
     for lev in range(n_lev):
         k_i = k_springs.copy()
@@ -236,7 +257,10 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
             flex_inv_modal_mass_per_kg=flex["inv_modal_mass_per_kg"] / g.wa_norm2 if flex else None,
             lag_corner_hz=1.0 / (2 * np.pi * lag) if lag > 0 else None,
             highpass_corner_hz=hp if hp > 0 else None,
-            actuator_damping_Ns_per_m=tuple(c_i.tolist()) if c_i is not None else None)
+            actuator_damping_Ns_per_m=tuple(c_i.tolist()) if c_i is not None else None,
+            payload_frequency_hz=pay["frequency_hz"] if pay else None,
+            payload_damping_ratio=pay["damping_ratio"] if pay else 0.0,
+            payload_mass_kg=pay["mass_kg"] if pay else 0.0)
         try:
             pl = p.with_(spring_stiffness_N_per_m=tuple(k_i.tolist()), actuator_stiffness_N_per_m=base["ka"],
                          actuator_damping_Ns_per_m=base["Da"], mass_kg=base["m"], inertia_xx_kgm2=base["Jxx"],
@@ -244,11 +268,21 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
         except ValueError:  # a fit wandering into non-physical values (a softening spring below 0)
             out[lev] = np.nan
             continue
-        A, B, C, Dm = force_path(augmented_model(pl, fx))
+        try:
+            A, B, C, Dm = force_path(augmented_model(pl, fx))
+        except ValueError:  # e.g. a payload mass above the table's
+            out[lev] = np.nan
+            continue
         if sample_rate_hz is None:
             out[lev] = _continuous_frf(A, B, C, Dm, f, delay)
         else:
-            out[lev] = sampled_frf(A, B, C, Dm, f, sample_rate_hz, delay_s=delay, adc=adc)
+            out[lev] = chain_frf(A, B, C, Dm, f, sample_rate_hz, ch, delay_s=delay)
+        if "actuator_saturation" in ev and levels is not None:
+            # Statistical linearisation of a clip at +-F for a Gaussian command of rms sigma:
+            # E[f(u) u] / E[u^2] = erf(F / (sqrt 2 sigma)) (every column, per level).
+            inv_f = ev["actuator_saturation"].values["inv_force_per_N"]
+            sig = max(float(levels.force_rms_N[min(lev, levels.force_rms_N.size - 1)]), 1e-12)
+            out[lev] *= math.erf(1.0 / (math.sqrt(2.0) * sig * inv_f)) if inv_f > 0 else 1.0
     col = np.ones(4)
     row = np.ones(4)
     for e in effects:
@@ -290,4 +324,14 @@ def report_parameters(inst: EffectInstance, std: Mapping[str, float]) -> dict[st
                 "damping_ratio": {"value": v["damping_ratio"], "std": std.get("damping_ratio", float("nan"))},
                 "modal_mass_kg": {"value": 1.0 / a if a > 0 else float("inf"),
                                   "std": sa / a**2 if a > 0 else float("nan")}}
+    if inst.name == "actuator_saturation":
+        a, sa = v["inv_force_per_N"], std.get("inv_force_per_N", float("nan"))
+        return {"force_N": {"value": 1.0 / a if a > 0 else float("inf"), "std": sa / a**2 if a > 0 else float("nan")}}
+    if inst.name == "sensor_lowpass":
+        tau, st = v["lag_s"], std.get("lag_s", float("nan"))
+        fc = 1.0 / (2 * np.pi * tau) if tau > 0 else float("inf")
+        out = {"corner_hz": {"value": fc, "std": fc * st / tau if tau > 0 else float("nan")}}
+        if "order" in v:
+            out["order"] = {"value": float(v["order"]), "std": 0.0}
+        return out
     return {k: {"value": float(val), "std": float(std.get(k, float("nan")))} for k, val in v.items()}

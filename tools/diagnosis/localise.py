@@ -41,6 +41,8 @@ class Localisation:
     combination_band : ndarray, shape (4, n_bands)
     level_ratio : ndarray, shape (L,)
     bands_hz : list of (lo, hi)
+    combination_band_level : ndarray, shape (L, 4, n_bands)
+        The combination and band partition per excitation level.
     """
 
     freqs_hz: np.ndarray
@@ -49,6 +51,7 @@ class Localisation:
     combination_band: np.ndarray
     level_ratio: np.ndarray
     bands_hz: list[tuple[float, float]]
+    combination_band_level: np.ndarray | None = None
 
 
 def combination_matrix(table) -> np.ndarray:
@@ -88,7 +91,42 @@ def localise(problem, Hm: np.ndarray) -> Localisation:
     bands = [(lo, hi) for lo, hi in zip(BAND_EDGES_HZ[:-1], BAND_EDGES_HZ[1:]) if np.any((f >= lo) & (f < hi))]
     comb_band = np.array([[comb_lines[c][(f >= lo) & (f < hi)].mean() for lo, hi in bands] for c in range(4)])
     level_ratio = comb.mean(axis=(1, 2, 3, 4))
-    return Localisation(f, comb_lines, pair_ratio, comb_band, level_ratio, bands)
+    per_level = comb.mean(axis=(1, 4))  # (L, nf, 4)
+    cbl = np.array([[[per_level[lev, (f >= lo) & (f < hi), c].mean() for lo, hi in bands] for c in range(4)]
+                    for lev in range(per_level.shape[0])])
+    return Localisation(f, comb_lines, pair_ratio, comb_band, level_ratio, bands, cbl)
+
+
+#: The final residual is "not explained" above this many times the noise floor (rms ratio).
+UNEXPLAINED_ABOVE = 3.0
+
+
+def unexplained(loc: Localisation, tried: str, limit: int = 6) -> list[dict]:
+    """The contract's ``unexplained`` entries: combination x band cells still above the floor.
+
+    ``ratio_to_noise`` is the rms ratio (sqrt of chi^2 / expected), the scale of
+    ``residual.final / residual.noise_floor``; a cell is listed when it exceeds
+    :data:`UNEXPLAINED_ABOVE`. ``level`` is ``all`` when every excitation level shows it, else
+    the levels that do (1 = lowest). ``tried`` goes into the evidence text.
+    """
+    out = []
+    f = loc.freqs_hz
+    ratio = np.sqrt(loc.combination_band)
+    for c, b in zip(*np.unravel_index(np.argsort(-ratio, axis=None), ratio.shape)):
+        if ratio[c, b] <= UNEXPLAINED_ABOVE or len(out) >= limit:
+            break
+        lo, hi = loc.bands_hz[b]
+        level = "all"
+        if loc.combination_band_level is not None:
+            per = np.sqrt(loc.combination_band_level[:, c, b])
+            hot = [i + 1 for i, r in enumerate(per) if r > UNEXPLAINED_ABOVE]
+            if len(hot) < per.size:
+                level = "levels " + ", ".join(map(str, hot)) if hot else "none alone"
+        band = [float(max(lo, f[0])), float(min(hi, f[-1]))]
+        out.append({"where": COMBINATIONS[c], "band_hz": band, "level": level, "ratio_to_noise": float(ratio[c, b]),
+                    "evidence": f"the {COMBINATIONS[c]} combination at {band[0]:g}-{band[1]:g} Hz stays "
+                                f"{ratio[c, b]:.1f} x the noise (rms) after the final model; {tried}"})
+    return out
 
 
 def mismatch_table(loc: Localisation, threshold: float = 1.3, min_share: float = 0.03,

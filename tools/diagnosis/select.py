@@ -26,6 +26,7 @@ import numpy as np
 import scipy.optimize
 
 from avis.plant import TableParameters
+from avis.plant.measurement import MeasurementChain
 
 from avis.tools.diagnosis.candidates import (  # noqa: F401  (re-exported)
     Candidate, Fit, _projected_reduction, all_single_effects, param_prefix,
@@ -49,6 +50,8 @@ class Problem:
     def __init__(self, data: FrfData, table: TableParameters, kernel_oversample: int = 6):
         self.data = data
         self.table = table
+        #: The measurement chain the model is read through (layer 0 of the diagnosis fits it).
+        self.chain = MeasurementChain(adc=data.adc)
         self.geometry = Geometry.of(table)
         self.nominal = base_values(table)
         self.f = data.freqs_hz
@@ -86,7 +89,7 @@ class Problem:
         fk = (self.f[kl][:, None] + self.k_nu[None, :]).ravel()
         grid = np.concatenate([self.f, fk])
         H = frf(self.table, base, effects, grid, self.data.levels, self.geometry, self.data.sample_rate_hz,
-                self.data.adc)
+                chain=self.chain)
         out = H[:, : self.n_lines].copy()
         Hk = H[:, self.n_lines:].reshape(H.shape[0], kl.size, self.k_nu.size, 4, 4)
         out[:, kl] = np.einsum("lfmij,m->lfij", Hk, self.k_c)
@@ -280,15 +283,35 @@ class Problem:
         pooled = self._pooled(current) and not EFFECTS[name].nonlinear
         r0 = self.residual_fn(current.candidate, base0, (0, 1), pooled)(current.x)
         Jc = self._jac(current.candidate, current.x, base0, pooled)
-        if name == "plate_flex":
+        if name in ("plate_flex", "payload_resonance"):
+            # Resonances enter nonlinearly in frequency: score the amplitude on a frequency grid
+            # (the null model is the current one, evaluated once).
+            amp, lo_hz, grid_n, zetas = (("inv_modal_mass_per_kg", 20.0, 40, (0.005, 0.03)) if name == "plate_flex"
+                                         else ("mass_kg", 3.0, 40, (0.02,)))
+            step = next(ps.scale for ps in EFFECTS[name].params if ps.key == amp)
+            H0 = self.model(current.base, current.effects)
             best, best_init = 0.0, {}
-            for fr in np.geomspace(20.0, 0.45 * self.data.sample_rate_hz, 40):
-                for z in (0.005, 0.03):
-                    init = {"frequency_hz": float(fr), "damping_ratio": z, "inv_modal_mass_per_kg": 0.0}
-                    col = self._effect_columns(current, name, channel, init, ["inv_modal_mass_per_kg"], pooled)
-                    red = _projected_reduction(r0, Jc, col)
+            for fr in np.geomspace(lo_hz, 0.45 * self.data.sample_rate_hz, grid_n):
+                for z in zetas:
+                    init = {"frequency_hz": float(fr), "damping_ratio": z, amp: 0.0}
+                    H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel,
+                                                                                          dict(init, **{amp: step}))])
+                    red = _projected_reduction(r0, Jc, self._column(H1 - H0, pooled)[:, None])
                     if red > best:
-                        best, best_init = red, init
+                        best, best_init = red, init if name == "plate_flex" else dict(init, **{amp: step})
+            return best, best_init
+        if name == "actuator_saturation":
+            # Every derivative of erf(1 / (sqrt 2 sigma x)) vanishes at x = 0: score finite
+            # steps to clip levels of 1..5 times the top level's rms force instead.
+            top = float(np.max(self.data.levels.force_rms_N))
+            H0 = self.model(current.base, current.effects)
+            best, best_init = 0.0, {}
+            for mult in (1.0, 1.5, 2.0, 3.0, 5.0):
+                init = {"inv_force_per_N": 1.0 / (mult * top)}
+                H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel, init)])
+                red = _projected_reduction(r0, Jc, self._column(H1 - H0, pooled)[:, None])
+                if red > best:
+                    best, best_init = red, init
             return best, best_init
         keys = [ps.key for ps in EFFECTS[name].params]
         cols = self._effect_columns(current, name, channel, {}, keys, pooled)

@@ -24,6 +24,7 @@ from avis.plant import TableParameters, build_matrices, force_response, state_sp
 from avis.plant.sampled import sampled_frf as plant_sampled_frf
 
 from avis.tools.identification.fitting import FitResult, ModelFn, fit_frf_model, relative_misfit  # noqa: F401
+from avis.tools.identification.checks import failed_checks, require_enough_data
 from avis.tools.identification.frf import FrfEstimate, leakage_kernel
 
 #: Short updating names -> TableParameters fields. ``k`` scales all four springs together
@@ -217,6 +218,7 @@ class UpdateResult:
     H_after: np.ndarray = field(repr=False)
     jacobian: np.ndarray = field(repr=False)
     fit: FitResult = field(repr=False)
+    kept_start: bool = False
 
     @property
     def values0(self) -> dict[str, float]:
@@ -236,6 +238,8 @@ class UpdateResult:
             "n_lines": int(self.freqs_hz.size),
             "converged": self.fit.success,
             "identifiable": self.fit.identifiable,
+            "kept_start": self.kept_start,
+            "failed_checks": failed_checks(self),
         }
 
 
@@ -349,6 +353,7 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     sel = frf.select(band_hz) if band_hz is not None else frf
     if sel.freqs_hz.size < 3:
         raise ValueError(f"only {sel.freqs_hz.size} lines in band {band_hz} Hz: nothing to fit")
+    require_enough_data(sel, p0, band_hz)
     fs = None
     if sampling == "auto":
         fs = sel.sample_rate_hz
@@ -393,12 +398,17 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     res = fit_frf_model(sel.H, lambda x: H_of(params_of(x)), x0, names=names, weights=w, jac=jac,
                         bounds=(lo, hi), scale=sc, mask=mask, metric_weights=sel.coherence,
                         lines_per_observation=HANN_ENBW_LINES if sel.sample_rate_hz is not None else 1.0)
-    p1 = params_of(res.values)
+    # Never worse than the start: an update that raises the misfit (on the fitted chi^2 or the
+    # reported relative misfit) is not used; the start is kept and the result says so.
+    kept = bool(res.chi2_after > res.chi2_before or res.residual_after > res.residual_before)
+    xv = res.values0 if kept else res.values
+    p1 = params_of(xv)
     return UpdateResult(
-        params=p1, params0=p0, names=names, values=dict(zip(names, map(float, res.values))),
+        params=p1, params0=p0, names=names, values=dict(zip(names, map(float, xv))), kept_start=kept,
         std=dict(zip(names, map(float, res.std))), corr=res.corr,
-        residual_before=res.residual_before, residual_after=res.residual_after,
-        per_frf_before=res.per_frf_before, per_frf_after=res.per_frf_after,
-        chi2_before=res.chi2_before, chi2_after=res.chi2_after,
-        freqs_hz=f, H_measured=sel.H, H_before=res.H_before, H_after=res.H_after, jacobian=res.jacobian, fit=res,
+        residual_before=res.residual_before, residual_after=res.residual_before if kept else res.residual_after,
+        per_frf_before=res.per_frf_before, per_frf_after=res.per_frf_before if kept else res.per_frf_after,
+        chi2_before=res.chi2_before, chi2_after=res.chi2_before if kept else res.chi2_after,
+        freqs_hz=f, H_measured=sel.H, H_before=res.H_before, H_after=res.H_before if kept else res.H_after,
+        jacobian=res.jacobian, fit=res,
     )

@@ -1,0 +1,264 @@
+"""Layer 0 of the diagnosis: what the acquisition does, fitted before any physics is named.
+
+The measurement chain (avis.plant.measurement) between the plant and the recording -- the
+sampling convention (``point`` or ``integrating``), a signed timing offset between commands and
+readings (fractions and whole samples, both signs) and a sensor-side anti-aliasing low-pass
+(Butterworth, corner and order 2..8) -- is fitted jointly with the parameter update (k, ka, Da):
+
+1. for each convention, the offset on a coarse grid (a phase linear in frequency wraps, so a
+   local fit from 0 would not find +5 samples), then a least-squares fit of k, ka, Da and the
+   offset; the convention with the smaller chi^2 wins (same number of parameters);
+2. a low-pass: orders x corners on a grid (the offset compensated by the filter's group
+   delay), the best fitted, kept only if its held-out gain passes the acceptance threshold;
+3. what the sidecar states (``adc``, ``timing_offset_samples``, ``antialias_hz``,
+   ``antialias_order``) is checked against that. A stated offset is held when the data agree
+   with it or show *more* delay than stated: by time invariance a timing offset and a
+   transport delay (``time_delay``) are the same transfer on u -> y, so the excess is left to the
+   physics layer. Without a statement the whole delay is the chain's, and a positive fitted
+   offset lists ``time_delay`` as indistinguishable.
+
+:func:`fit_measurement(problem, threshold) -> MeasurementFit` leaves ``problem.chain`` set to
+the chosen chain and returns the layer-0 fit the rest of the diagnosis starts from.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain, lowpass_group_delay_s
+
+from avis.tools.diagnosis.candidates import Candidate, Fit, param_prefix
+from avis.tools.diagnosis.effects import EffectInstance, frf
+
+BASE_SET = ("k", "ka", "Da")
+OFFSET = ("sampling_offset", None)
+LOWPASS = ("sensor_lowpass", None)
+#: Coarse offset grid [samples]: both signs, whole and half samples.
+OFFSET_GRID = np.arange(-0.75, 12.01, 0.25)
+#: A stated offset agrees with the data within max(3 std, this) [samples].
+OFFSET_TOLERANCE = 0.05
+#: A stated corner agrees within max(3 std, this fraction).
+CORNER_TOLERANCE = 0.05
+
+
+@dataclass
+class MeasurementFit:
+    """Outcome of :func:`fit_measurement`.
+
+    Attributes
+    ----------
+    fit : Fit
+        k, ka, Da plus the chain's free parameters, fitted on all data and held out.
+    start : Fit
+        The nominal model read through the stated (or assumed) chain, unfitted.
+    chain : MeasurementChain
+        The chosen chain (also left in ``problem.chain``); its offset is the held part.
+    json : dict
+        The contract's ``measurement`` entry.
+    notes : list of str
+        What the check against the sidecar found, in words.
+    """
+
+    fit: Fit
+    start: Fit
+    chain: MeasurementChain
+    json: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+
+
+def _values(fit: Fit, name: str) -> dict[str, float]:
+    for e in fit.effects:
+        if e.name == name:
+            return dict(e.values)
+    return {}
+
+
+def _std(fit: Fit, name: str, key: str) -> float:
+    return float(fit.std.get(param_prefix(name, None) + key, float("nan")))
+
+
+def fit_measurement(prob, threshold: float) -> MeasurementFit:
+    """Fit the measurement chain jointly with k, ka, Da (module docstring)."""
+    nominal = prob.nominal
+    stated = dict(prob.data.stated)
+    fs = prob.data.sample_rate_hz
+    notes: list[str] = []
+    s_off = stated.get("timing_offset_samples")
+
+    # 1. Convention and offset.
+    per_adc: dict[str, Fit] = {}
+    for adc in ("integrating", "point"):
+        prob.chain = MeasurementChain(adc=adc)
+        grid = list(OFFSET_GRID) + ([s_off] if s_off is not None else [])
+        chi = [prob.chi2(prob.model(nominal, [EffectInstance("sampling_offset", None, {"offset_samples": o})]))
+               for o in grid]
+        o0 = float(grid[int(np.argmin(chi))])
+        cand = Candidate(BASE_SET, (OFFSET,))
+        per_adc[adc] = prob.fit_candidate(cand, np.array([0.0, 0.0, 0.0, o0]), nominal, heldout=False)
+    chi_adc = {a: f.chi2 for a, f in per_adc.items()}
+    best_adc = min(chi_adc, key=chi_adc.get)  # type: ignore[arg-type]
+    adc = best_adc
+    agrees = True
+    if "adc" in stated:
+        # Held here; checked against the data once the physics is in the model
+        # (recheck_adc): before it, a missing resonance can favour the wrong convention.
+        adc = stated["adc"]
+    prob.chain = MeasurementChain(adc=adc)
+    current = per_adc[adc]
+
+    # 2. Anti-aliasing low-pass.
+    lowpass_order = None
+    o_cur = _values(current, "sampling_offset")["offset_samples"]
+    orders = (stated["antialias_order"],) if stated.get("antialias_order") else LOWPASS_ORDERS
+    per_order = _screen_lowpass(prob, current, orders, stated.get("antialias_hz"), o_cur)
+    if per_order:
+        # Fit every screened order from its best grid corner (order and corner trade off, so
+        # the grid's best order is not always the fit's), then keep the best by chi^2.
+        cand = Candidate(BASE_SET, (OFFSET, LOWPASS))
+        tried = []
+        for order, (c2, o, lag) in sorted(per_order.items(), key=lambda t: t[1][0])[:3]:
+            prob.chain = MeasurementChain(adc=adc, lowpass_order=order)
+            v0 = np.array(list(current.x[:3]) + [o, lag])
+            tried.append((prob.fit_candidate(cand, v0, nominal, heldout=False), order))
+        lp_fit, lp_order = min(tried, key=lambda t: t[0].chi2)
+        prob.chain = MeasurementChain(adc=adc, lowpass_order=lp_order)
+        with_lp = prob.fit_candidate(cand, lp_fit.x, nominal, heldout=True, full=False)
+        prob.chain = MeasurementChain(adc=adc)
+        without = prob.fit_candidate(current.candidate, current.x, nominal, heldout=True, full=False)
+        gain = without.score(prob.penalty) - with_lp.score(prob.penalty)
+        if stated.get("antialias_hz") or gain > threshold:
+            lp_fit.heldout_chi2, lp_fit.fold_x = with_lp.heldout_chi2, with_lp.fold_x
+            current, lowpass_order = lp_fit, lp_order
+        else:
+            current.heldout_chi2, current.fold_x = without.heldout_chi2, without.fold_x
+    if stated.get("antialias_hz") and lowpass_order is None:
+        notes.append("the sidecar states an anti-aliasing filter that the data do not show")
+        agrees = False
+    if "antialias_hz" in stated and stated["antialias_hz"] is None and lowpass_order is not None:
+        notes.append(f"the sidecar states no anti-aliasing filter, but the data show an order-{lowpass_order} low-pass")
+        agrees = False
+    chain = MeasurementChain(adc=adc, lowpass_order=lowpass_order)
+
+    # 3. The offset against the statement.
+    o_fit = _values(current, "sampling_offset")["offset_samples"]
+    o_std = _std(current, "sampling_offset", "offset_samples")
+    held = False
+    if s_off is not None:
+        tol = max(3 * (o_std if np.isfinite(o_std) else 0.0), OFFSET_TOLERANCE)
+        delta = o_fit - s_off
+        if delta < -tol:
+            agrees = False
+            notes.append(f"the sidecar states timing_offset_samples: {s_off:g}, the data show {o_fit:.3f} "
+                         f"+- {o_std:.2g} (readings earlier than stated, which no physics of the library explains)")
+        else:
+            held = True
+            if delta > tol:
+                notes.append(f"the data show {delta:.3f} samples more delay than the stated timing offset "
+                             f"{s_off:g}: a transport delay (time_delay) or a wrong statement; the physics layer decides")
+    prob.chain = chain
+    if held:
+        prob.chain = chain.with_(offset_samples=float(s_off))
+        effs = tuple(e for e in current.candidate.effects if e != OFFSET)
+        cand = Candidate(BASE_SET, effs)
+        v0 = prob.start_vector(cand, current, {})
+        current = prob.fit_candidate(cand, v0, nominal, heldout=True, full=True)
+    elif not np.isfinite(current.heldout_chi2):
+        hf = prob.fit_candidate(current.candidate, current.x, nominal, heldout=True, full=False)
+        current.heldout_chi2, current.fold_x = hf.heldout_chi2, hf.fold_x
+    chain = prob.chain
+
+    # The start: the nominal model read through what the sidecar states (or avis's convention).
+    start_effs = [EffectInstance("sampling_offset", None, {"offset_samples": float(s_off)})] \
+        if (s_off is not None and not held) else []
+    start = Fit(Candidate(()), np.zeros(0), dict(nominal), start_effs)
+    start.chi2 = prob.chi2(prob.model(nominal, start_effs))
+    offset_value = float(s_off) if held else o_fit
+    offset_std = 0.0 if held else o_std
+    lp = _values(current, "sensor_lowpass")
+    lp_hz = 1.0 / (2 * np.pi * lp["lag_s"]) if lp.get("lag_s", 0) > 0 else None
+    doc = {"adc": adc,
+           "timing_offset_samples": {"value": offset_value, "std": offset_std, "held_at_sidecar": held},
+           "antialias_hz": lp_hz, "antialias_order": lowpass_order if lp_hz else None,
+           "stated_in_sidecar": stated, "agrees_with_sidecar": (agrees if stated else None),
+           "chi2_by_adc": chi_adc, "notes": notes}
+    return MeasurementFit(current, start, chain, doc, notes)
+
+
+def _screen_lowpass(prob, current: Fit, orders, stated_hz: float | None,
+                    o_cur: float) -> dict[int, tuple[float, float, float]]:
+    """Best corner per order from the magnitudes alone: ``order -> (magnitude misfit, offset, lag)``.
+
+    A timing offset changes only the phase, so the filter's shape is screened on the ratio
+    rho(f) = |H_meas| / |H_model| of the current model (least squares over pairs and levels)
+    against |L(f)|^2 = 1 / (1 + (f / f_c)^(2 n)) of a Butterworth (a sharp minimum in corner
+    and order that a chi^2 grid with the phase free would step over); the offset then starts
+    from the current one less the filter's group delay.
+    """
+    d = prob.data
+    f = d.freqs_hz
+    Hm = prob.model(current.base, current.effects)
+    Hm = np.broadcast_to(Hm, (d.n_levels,) + Hm.shape[1:])
+    Hd = d.H_level
+    num = np.sum(np.abs(Hd) * np.abs(Hm), axis=(0, 2, 3))
+    den = np.sum(np.abs(Hm) ** 2, axis=(0, 2, 3))
+    rho = num / np.maximum(den, 1e-300)
+    sel = f > 0.1 * d.sample_rate_hz
+    if not np.any(sel):
+        return {}
+    idx = np.flatnonzero(sel)[:: max(1, int(np.count_nonzero(sel) // 60))]
+    lr, fl = np.log(np.maximum(rho[idx], 1e-12)), f[idx]
+    wts = den[idx] / den[idx].max()
+    # The sampled model's own magnitude ratio with / without the filter (images above Nyquist
+    # are filtered differently from the band, so it is not |L(f)|), on a few lines.
+    H0 = frf(prob.table, current.base, current.effects, fl, None, prob.geometry, d.sample_rate_hz,
+             chain=MeasurementChain(adc=prob.chain.adc))[0]
+    p0 = np.sum(np.abs(H0) ** 2, axis=(1, 2))
+
+    def err(order: int, fc: float) -> float:
+        effs = list(current.effects) + [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})]
+        H1 = frf(prob.table, current.base, effs, fl, None, prob.geometry, d.sample_rate_hz,
+                 chain=MeasurementChain(adc=prob.chain.adc, lowpass_order=order))[0]
+        lm = np.log(np.maximum(np.sum(np.abs(H1) * np.abs(H0), axis=(1, 2)) / p0, 1e-12))
+        return float(np.sum(wts * (lr - lm) ** 2))
+
+    out: dict[int, tuple[float, float, float]] = {}
+    for order in orders:
+        if stated_hz:
+            fc = float(stated_hz)
+        else:
+            coarse = np.geomspace(0.1, 3.0, 24) * d.sample_rate_hz
+            e = [err(order, c) for c in coarse]
+            k = int(np.argmin(e))
+            fine = np.geomspace(coarse[max(k - 1, 0)], coarse[min(k + 1, coarse.size - 1)], 9)
+            fc = float(fine[int(np.argmin([err(order, c) for c in fine]))])
+        prob.chain = MeasurementChain(adc=prob.chain.adc, lowpass_order=order)
+        o = o_cur - lowpass_group_delay_s(fc, order) * d.sample_rate_hz
+        lag = 1.0 / (2 * np.pi * fc)
+        out[order] = (err(order, fc), o, lag)
+    prob.chain = MeasurementChain(adc=prob.chain.adc)
+    return out
+
+
+def recheck_adc(prob, final: Fit, meas: MeasurementFit, threshold: float) -> Fit:
+    """The other sampling convention, refitted with the final model: kept if it fits better by more
+    than ``threshold`` (then the statement, if any, disagrees with the data). Returns the fit used."""
+    mine = prob.chain.adc
+    other = "point" if mine == "integrating" else "integrating"
+    prob.chain = prob.chain.with_(adc=other)
+    alt = prob.fit_candidate(final.candidate, final.x, prob.nominal, heldout=False)
+    gain = final.chi2 - alt.chi2
+    meas.json["chi2_by_adc"] = {mine: final.chi2, other: alt.chi2}
+    if gain > threshold:
+        alt.heldout_chi2, alt.fold_x = final.heldout_chi2, final.fold_x
+        meas.json["adc"] = other
+        stated = meas.json["stated_in_sidecar"].get("adc")
+        if stated is not None and stated != other:
+            meas.json["agrees_with_sidecar"] = False
+            note = (f"the sidecar states adc: {stated}, but {other} fits the data better by {gain:.4g} chi^2 "
+                    f"(threshold {threshold:.4g})")
+            meas.json["notes"].append(note)
+        return alt
+    prob.chain = prob.chain.with_(adc=mine)
+    return final
