@@ -52,6 +52,16 @@ CONCEALED: dict[str, dict[str, Any]] = {
     "payload_resonance": {"frequency_hz": 45.0, "damping_ratio": 0.03, "mass_kg": 0.5},
     "actuator_saturation": {"force_N": 4.0},  # 2 x the top level's rms: ~5 % of the force clipped there
 }
+#: Measurement chains of issue 17 (unstated in the sidecar unless the sweep says so).
+CHAINS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "offset-0.5": {"timing_offset_samples": -0.5},
+    "offset+0.4": {"timing_offset_samples": 0.4},
+    "offset+2": {"timing_offset_samples": 2.0},
+    "offset+5": {"timing_offset_samples": 5.0},
+    "point": {"adc": "point"},
+    "aa700": {"antialias_hz": 700.0, "antialias_order": 4},
+}
 #: Main parameter of each effect as the sim names it (for the scoring).
 MAIN = {n: EFFECTS[n].main for n in CONCEALED}
 CASES = ("clean", "mass") + tuple(CONCEALED)
@@ -152,8 +162,13 @@ def score(case: str, truth: dict, doc: dict) -> dict[str, Any]:
 
 
 def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progress: bool = True,
-          first_seed: int = 0, rows_file: str = "sweep_rows.jsonl") -> dict[str, Any]:
-    """Generate and diagnose every case for seeds first..first+n-1; confusion matrix and rates."""
+          first_seed: int = 0, rows_file: str = "sweep_rows.jsonl", chain: str = "default") -> dict[str, Any]:
+    """Generate and diagnose every case for seeds first..first+n-1; confusion matrix and rates.
+
+    ``chain``: a key of :data:`CHAINS`, put into every recording unstated (``default``: the
+    simulator's own chain, stated in the sidecar); ``time_delay`` recordings always state it
+    (a timing offset and a transport delay are the same transfer from u to y).
+    """
     from avis.config import load_payload
 
     from avis.tools.diagnosis.diagnose import diagnose
@@ -172,11 +187,16 @@ def sweep(n_seeds: int, out_dir: str | Path, cases: Sequence[str] = CASES, progr
     log = out / rows_file
     with open(log, "w", encoding="utf-8") as fh:
         for seed, case in it:
-            g = generate(case, out / "recordings", seed, cfg)
+            g = generate(case, out / "recordings", seed, cfg, chain=CHAINS[chain],
+                         state_chain=chain == "default" or case == "time_delay")
             d = diagnose(g.path, cfg.table)
             r = score(case, g.truth, d.json)
             r["seed"] = seed
             r["elapsed_s"] = d.elapsed_s
+            r["chain"] = chain
+            m = d.json["measurement"]
+            r["measurement"] = {"adc": m["adc"], "offset_samples": m["timing_offset_samples"]["value"],
+                                "antialias_hz": m["antialias_hz"], "antialias_order": m["antialias_order"]}
             rows.append(r)
             # One line per diagnosis as it finishes: a long sweep can be summarised part-way.
             fh.write(json.dumps(r, default=float) + "\n")
@@ -249,6 +269,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sweep", type=int, metavar="N", help="diagnose every case for seeds 0..N-1")
     ap.add_argument("--first-seed", type=int, default=0, help="first seed of the sweep (to split it over processes)")
     ap.add_argument("--summarise", action="store_true", help="print the table of OUT/sweep_rows*.jsonl so far")
+    ap.add_argument("--chain", choices=list(CHAINS), default="default",
+                    help="measurement chain of the sweep's recordings (issue 17), unstated in the sidecar")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.summarise:
@@ -258,7 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.sweep:
         summary = sweep(args.sweep, out, tuple(args.case) if args.case else CASES, first_seed=args.first_seed,
-                        rows_file=f"sweep_rows_{args.first_seed}.jsonl" if args.first_seed else "sweep_rows.jsonl")
+                        rows_file=f"sweep_rows_{args.first_seed}.jsonl" if args.first_seed else "sweep_rows.jsonl",
+                        chain=args.chain)
         out.mkdir(parents=True, exist_ok=True)
         (out / "sweep.json").write_text(json.dumps(summary, indent=2, default=float))
         md = markdown(summary)
