@@ -24,7 +24,7 @@ from avis.controllers.step import PassiveController, StepController
 
 NAMES = ("loop_shaping", "observer", "lqg")
 
-#: Acceptance thresholds (issue 3). Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
+#: Acceptance thresholds. Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
 #: passive + 1 dB. Observer (pole placement): peak below passive. LQG: peak <= +6 dB. Every
 #: design: stable, and every SISO loop (broken at one actuator, the others closed) GM >= 6 dB
 #: and PM >= 35 deg (the issue asks it of loop shaping; nothing runs on a table without it).

@@ -30,7 +30,7 @@ ALLOWED: dict[str, set[str]] = {
                                "avis.recording", "avis.jsonable"},
     "avis.runtime": {"avis.plant", "avis.controllers", "avis.config", "avis.drivers", "avis.recording",
                      "avis.kernels", "avis.errors", "avis.jsonable"},
-    "avis.tools": {"avis.plant", "avis.controllers", "avis.config", "avis.drivers.sim", "avis.drivers.base",
+    "avis.tools": {"avis.plant", "avis.controllers", "avis.config", "avis.drivers",
                    "avis.recording", "avis.errors", "avis.jsonable", "avis.kernels"},
     "avis.cli": {"avis"},
     "avis.bench": {"avis"},

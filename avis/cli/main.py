@@ -11,6 +11,9 @@ import importlib
 import sys
 from typing import Sequence
 
+from avis.cli.common import fail
+from avis.errors import InputError
+
 #: name -> (module, one-line help). Modules live in the package that does the work.
 COMMANDS: dict[str, tuple[str, str]] = {
     "model": ("avis.cli.model", "modal frequencies, static deflection and passive transmissibility of a payload"),
@@ -26,8 +29,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("avis")
+    except PackageNotFoundError:  # pragma: no cover - running from a tree that is not installed
+        return "unknown"
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
     parser = argparse.ArgumentParser(prog="avis", description="Controller runtime for an active vibration isolation table.")
+    parser.add_argument("--version", action="version", version=f"avis {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers = {}
     for name, (_, help_text) in COMMANDS.items():
@@ -36,14 +49,26 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``avis`` command; returns the process exit status."""
+    """Run the ``avis`` command; returns the process exit status.
+
+    Exit status: 0 done, 2 unusable input (any :class:`avis.errors.InputError` that a command
+    lets through is reported here, in one place, as ``avis: error: <message>``), 130 on Ctrl-C.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     parser, subparsers = build_parser()
     # Find the command first so only its module is imported.
     name = next((a for a in argv if not a.startswith("-")), None)
     if name is None or name not in COMMANDS:
-        parser.print_help() if name is None else parser.parse_args(argv)
-        return 2 if name is None else 0
+        if name is None and not argv:
+            parser.print_usage(sys.stderr)
+            print("avis: error: a command is required (avis --help lists them)", file=sys.stderr)
+            return 2
+        try:
+            parser.parse_args(argv)  # --help, --version, or an unknown command: argparse says which
+        except SystemExit as exc:
+            return int(exc.code or 0)
+        parser.print_help()
+        return 0
     module_name = COMMANDS[name][0]
     try:
         module = importlib.import_module(module_name)
@@ -56,6 +81,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(module.run(args) or 0)
+    except InputError as exc:
+        return fail(str(exc))
     except KeyboardInterrupt:
         return 130
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from avis.plant import db, modes, transmissibility
 
-from avis.cli.common import CommandError, add_config_argument, add_output_argument, fail, load_config, output_dir, print_json
+from avis.cli.common import add_config_argument, add_output_argument, load_config, output_dir, print_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,10 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args)
-    except CommandError as exc:
-        return fail(str(exc))
+    cfg = load_config(args)
     from avis.tools.plots.curves import plot_transmissibility
 
     p = cfg.table

@@ -14,7 +14,7 @@ import argparse
 import time
 from dataclasses import replace
 
-from avis.cli.common import CommandError, add_config_argument, fail, load_config
+from avis.cli.common import add_config_argument, fail, load_config
 
 
 def _levels(text: str) -> tuple[float, ...]:
@@ -49,10 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args)
-    except CommandError as exc:
-        return fail(str(exc))
+    cfg = load_config(args)
     from avis.drivers.sim import SimSettings, parse_effect, parse_truth
     from avis.drivers.sim.recording import Excitation, simulate_recording
 

@@ -36,7 +36,7 @@ log = logging.getLogger("avis.daemon")
 #: How long a client waits for the loop to take a command at a tick boundary [s]. Generous:
 #: right after start the loop thread may still be locking memory and the recorder's writer
 #: process importing numpy; on a loaded 2-core CI machine that took more than 2 s, and the
-#: first mode request was refused (seen twice in clean-clone CI rehearsals).
+#: first mode request must not be refused for that.
 COMMAND_TIMEOUT_S = 15.0
 
 

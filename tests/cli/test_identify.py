@@ -37,7 +37,7 @@ def _record(path: Path, cfg, truth: dict[str, float], seed: int, duration_s: flo
 
 @pytest.fixture(scope="module")
 def pre_update_recording(tmp_path_factory):
-    """The seed's pre-update table, noisy sensors, moving floor: what issue 6 asks about."""
+    """The seed's pre-update table, noisy sensors, moving floor."""
     return _record(tmp_path_factory.mktemp("rec") / "pre.csv", load_payload(), PRE_UPDATE, seed=5)
 
 

@@ -1,4 +1,4 @@
-"""Designs for every payload: issue 3's targets on the sampled loop (ZOH + one-sample delay)."""
+"""Designs for every payload: the acceptance targets on the sampled loop (ZOH + one-sample delay)."""
 from __future__ import annotations
 
 import json

@@ -22,7 +22,7 @@ def test_passive_transmissibility_peak_at_heave_resonance():
     f = np.linspace(5, 15, 4001)
     T = db(transmissibility(SEED_UPDATED, f))
     assert f[np.argmax(T)] == pytest.approx(9.12, abs=0.05)
-    assert T.max() == pytest.approx(22.8, abs=0.5)  # "passive is about +23 dB" (issue 3)
+    assert T.max() == pytest.approx(22.8, abs=0.5)  # the passive resonance peak is about +23 dB
 
 
 def _slope_db_per_decade(p, f1, f2):

@@ -1,1 +1,9 @@
-"""All plotting (matplotlib, headless Agg backend selected here once): curves, controller figures, simulation figures, the identification and diagnosis reports."""
+"""All plotting: curves shared by the commands, controller figures, simulation figures, the CAN
+bus budget figure, and the identification and diagnosis reports.
+
+Every figure is written to a file on a machine that may have no screen (the controller PC, CI),
+so the headless Agg backend is selected here, once, before any submodule imports pyplot.
+"""
+import matplotlib
+
+matplotlib.use("Agg")

@@ -4,11 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 
 def plot_design_transmissibility(freqs_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,

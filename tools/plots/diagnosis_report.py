@@ -18,14 +18,11 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from avis.tools.diagnosis.effects import EFFECTS  # noqa: E402
-from avis.tools.diagnosis.localise import COMBINATIONS, localise  # noqa: E402
+from avis.tools.diagnosis.effects import EFFECTS
+from avis.tools.diagnosis.localise import COMBINATIONS, localise
 
 COLOURS = {"measured": "0.15", "nominal": "tab:red", "updated": "tab:orange", "final": "tab:blue"}
 

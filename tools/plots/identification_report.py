@@ -10,13 +10,11 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import matplotlib
+import matplotlib.pyplot as plt
+import matplotlib.ticker
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-
-from avis.tools.identification.frf import FrfEstimate  # noqa: E402
+from avis.tools.identification.frf import FrfEstimate
 
 #: Colours: measurement black with a grey band, nominal model orange dashed, updated blue.
 STYLE = {

@@ -35,8 +35,6 @@ def _h1(u: np.ndarray, y: np.ndarray, nper: int = 2048) -> tuple[np.ndarray, np.
 
 
 def figure_frf(path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     cfg = load_payload()
@@ -73,8 +71,6 @@ def figure_frf(path: Path) -> Path:
 
 
 def figure_effects(path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     cfg = load_payload()

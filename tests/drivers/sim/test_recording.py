@@ -110,7 +110,7 @@ def test_cli_simulate_bad_input_exits_2(tmp_path, capsys, args, message):
 
 @pytest.mark.slow
 def test_sixty_second_recording_benchmark(tmp_path, benchmark):
-    """A 60 s, 2 kHz open-loop recording with three levels (issue 6: a few seconds)."""
+    """A 60 s, 2 kHz open-loop recording with three levels."""
     path = tmp_path / "b.csv"
     benchmark.pedantic(simulate_recording, args=(CFG, SimSettings(), 60.0, 2000.0, Excitation("random", 1.0, (1, 2, 4)),
                                                  0, path), rounds=1, iterations=1)
