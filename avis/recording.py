@@ -7,10 +7,11 @@ runtime's recorder can append blocks and flush without holding a whole recording
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -125,8 +126,107 @@ def read_meta(csv_path: str | Path) -> dict[str, Any]:
     return meta
 
 
+#: Rows parsed per block: the reader's memory beyond the result is one block of text.
+CHUNK_ROWS = 65536
+
+
+def read_header(csv_path: str | Path) -> tuple[tuple[str, ...], dict[str, Any]]:
+    """The column names and the checked sidecar of a recording, without reading its samples.
+
+    Raises
+    ------
+    RecordingError
+        The CSV is missing or unreadable, the header is empty, lacks ``t`` first, has an empty or
+        a duplicate column name; or the sidecar is not acceptable (:func:`read_meta`).
+    """
+    name = str(csv_path)
+    try:
+        with open(csv_path, encoding="utf-8-sig") as fh:  # a spreadsheet's byte-order mark is fine
+            first = fh.readline()
+    except OSError as exc:
+        # The CSV first: a missing recording is reported as missing, not as a missing sidecar.
+        raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name, 1) from None
+    meta = read_meta(csv_path)
+    if not first.strip():
+        raise RecordingError("has no header line", name, 1)
+    columns = tuple(c.strip() for c in first.rstrip("\r\n").split(","))
+    if columns[0] != "t":
+        raise RecordingError(f"the first column must be 't', got {columns[0]!r}", name, 1, columns[0])
+    for i, c in enumerate(columns):
+        if not c:
+            raise RecordingError(f"column {i + 1} has an empty name", name, 1)
+        if columns.index(c) != i:
+            raise RecordingError("appears twice in the header", name, 1, c)
+    return columns, meta
+
+
+def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[tuple[int, np.ndarray]]:
+    """Validated samples of a recording, block by block: ``(first_row_index, block)``.
+
+    Every check of :func:`read_recording` is made, across block boundaries too (uniform time
+    runs on from one block into the next), so a tool that streams a long recording refuses the
+    same files with the same messages and never holds more than one block.
+
+    Parameters
+    ----------
+    csv_path : str or Path
+    chunk_rows : int
+        Rows per block (the last block may be shorter).
+
+    Yields
+    ------
+    start : int
+        Index of the block's first sample (0-based; file line = start + 2).
+    block : ndarray, shape (m, len(columns))
+    """
+    if chunk_rows < 2:
+        raise ValueError(f"chunk_rows must be >= 2, got {chunk_rows}")
+    columns, meta = read_header(csv_path)
+    name = str(csv_path)
+    rate = meta["sample_rate_hz"]
+    ncol = len(columns)
+    start, last_t = 0, None
+    blank_at: int | None = None  # row index of a blank line that only more samples would make inner
+    try:
+        with open(csv_path, encoding="utf-8-sig", newline=None) as fh:
+            fh.readline()
+            while lines := list(itertools.islice(fh, chunk_rows)):
+                # Trailing empty lines are tolerated (an editor's final newline); inside, not.
+                tail = len(lines)
+                while tail and not lines[tail - 1].strip():
+                    tail -= 1
+                if tail and blank_at is not None:
+                    raise RecordingError("is an empty line between samples", name, blank_at + 2)
+                inner = next((i for i in range(tail) if not lines[i].strip()), None)
+                if inner is not None:
+                    raise RecordingError("is an empty line between samples", name, start + inner + 2)
+                if tail < len(lines) and blank_at is None:
+                    blank_at = start + tail
+                if not tail:
+                    continue
+                block = _parse_block(lines[:tail], columns, name, start)
+                if last_t is None:
+                    _check_time(block[:, 0], rate, name, first_line=start + 2)
+                else:
+                    _check_time(np.concatenate(([last_t], block[:, 0])), rate, name, first_line=start + 1)
+                last_t = float(block[-1, 0])
+                yield start, block
+                start += block.shape[0]
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name) from None
+    except OSError as exc:
+        raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
+    if start == 0:
+        raise RecordingError("has no samples", name, 2)
+
+
 def read_recording(csv_path: str | Path) -> Recording:
     """Read and validate a recording (CSV + YAML sidecar).
+
+    Parsing runs in numpy's compiled CSV reader block by block (:func:`iter_chunks`); only a
+    block that fails is looked at cell by cell, to name the cell.
 
     Raises
     ------
@@ -135,68 +235,45 @@ def read_recording(csv_path: str | Path) -> Recording:
         without ``t`` first, duplicate columns, non-numeric or non-finite cells, ragged lines,
         time that is not strictly increasing and uniform at 1 / sample_rate_hz.
     """
-    csv_path = Path(csv_path)
-    name = str(csv_path)
-    meta = read_meta(csv_path)
-    try:
-        # utf-8-sig: spreadsheets often start a CSV with a byte-order mark.
-        text = csv_path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
-    except UnicodeDecodeError as exc:
-        raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name) from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
-        raise RecordingError("has no header line", name, 1)
-    columns = tuple(c.strip() for c in lines[0].split(","))
-    if columns[0] != "t":
-        raise RecordingError(f"the first column must be 't', got {columns[0]!r}", name, 1, columns[0])
-    for i, c in enumerate(columns):
-        if not c:
-            raise RecordingError(f"column {i + 1} has an empty name", name, 1)
-        if columns.index(c) != i:
-            raise RecordingError("appears twice in the header", name, 1, c)
-    body = lines[1:]
-    # Trailing empty lines are tolerated (an editor's final newline); empty lines inside are not.
-    while body and not body[-1].strip():
-        body.pop()
-    if not body:
-        raise RecordingError("has no samples", name, 2)
+    columns, meta = read_header(csv_path)
+    blocks = [block for _, block in iter_chunks(csv_path)]
+    data = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+    return Recording(path=str(csv_path), sample_rate_hz=meta["sample_rate_hz"], columns=columns, data=data,
+                     meta=meta)
+
+
+def _parse_block(lines: list[str], columns: Sequence[str], name: str, start: int) -> np.ndarray:
+    """Rows of one block as floats; on failure, the exact line and column of the first bad cell."""
     ncol = len(columns)
-    counts = np.fromiter((ln.count(",") for ln in body), dtype=np.int64, count=len(body))
-    bad = np.flatnonzero(counts != ncol - 1)
-    if bad.size:
-        i = int(bad[0])
-        raise RecordingError(f"has {counts[i] + 1} cells, the header has {ncol} (ragged line)", name, i + 2)
-    cells = ",".join(body).split(",")
     try:
-        flat = np.array(cells, dtype=float)
+        data = np.loadtxt(lines, delimiter=",", dtype=float, ndmin=2, comments=None)
+        ok = data.shape == (len(lines), ncol)
     except ValueError:
-        flat = None
-    # Python's float() also takes "1_000"; the format allows plain decimal / exponent only.
-    if flat is None or any("_" in ln for ln in body):
-        _locate_bad_cell(cells, columns, name)
-    data = flat.reshape(len(body), ncol)  # type: ignore[union-attr]
+        ok = False
+    if not ok:
+        for i, ln in enumerate(lines):
+            cells = ln.rstrip("\r\n").split(",")
+            if len(cells) != ncol:
+                raise RecordingError(f"has {len(cells)} cells, the header has {ncol} (ragged line)", name,
+                                     start + i + 2)
+            for c, cell in enumerate(cells):
+                try:
+                    # Python's float() also takes "1_000"; the format allows plain decimal / exponent only.
+                    if "_" in cell:
+                        raise ValueError(cell)
+                    float(cell)
+                except ValueError:
+                    raise RecordingError(f"not a number: {cell.strip()!r}", name, start + i + 2, columns[c]) from None
+        raise RecordingError("cannot be parsed as numbers", name, start + 2)  # pragma: no cover - defensive
     finite = np.isfinite(data)
     if not finite.all():
         r, c = map(int, np.argwhere(~finite)[0])
-        raise RecordingError(f"non-finite value {body[r].split(',')[c].strip()!r}", name, r + 2, columns[c])
-    _check_time(data[:, 0], meta["sample_rate_hz"], name)
-    return Recording(path=name, sample_rate_hz=meta["sample_rate_hz"], columns=columns, data=data, meta=meta)
+        raise RecordingError(f"non-finite value {lines[r].split(',')[c].strip()!r}", name, start + r + 2, columns[c])
+    return data
 
 
-def _locate_bad_cell(cells: Sequence[str], columns: Sequence[str], name: str) -> None:
-    ncol = len(columns)
-    for idx, cell in enumerate(cells):
-        try:
-            if "_" in cell:
-                raise ValueError(cell)
-            float(cell)
-        except ValueError:
-            raise RecordingError(f"not a number: {cell.strip()!r}", name, idx // ncol + 2, columns[idx % ncol]) from None
-
-
-def _check_time(t: np.ndarray, rate_hz: float, name: str) -> None:
+def _check_time(t: np.ndarray, rate_hz: float, name: str, first_line: int = 2) -> None:
+    """Strictly increasing, uniform time; ``first_line`` is the file line of ``t[0]``."""
     if t.size < 2:
         return
     dt = np.diff(t)
@@ -204,13 +281,14 @@ def _check_time(t: np.ndarray, rate_hz: float, name: str) -> None:
     nonmono = np.flatnonzero(dt <= 0)
     if nonmono.size:
         i = int(nonmono[0])
-        raise RecordingError(f"time is not strictly increasing ({t[i]!r} then {t[i + 1]!r})", name, i + 3, "t")
+        raise RecordingError(f"time is not strictly increasing ({t[i]!r} then {t[i + 1]!r})", name,
+                             first_line + i + 1, "t")
     off = np.flatnonzero(np.abs(dt - nominal) > TIME_STEP_RTOL * nominal + 1e-9 * np.abs(t[1:]))
     if off.size:
         i = int(off[0])
         raise RecordingError(
             f"time step {dt[i]:.6g} s differs from 1/sample_rate_hz = {nominal:.6g} s (non-uniform time)",
-            name, i + 3, "t")
+            name, first_line + i + 1, "t")
 
 
 class RecordingWriter:

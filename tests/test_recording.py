@@ -15,6 +15,7 @@ from avis.recording import (
     Recording,
     RecordingError,
     RecordingWriter,
+    iter_chunks,
     read_recording,
     standard_columns,
     write_recording,
@@ -270,3 +271,51 @@ def test_arbitrary_text_gives_a_recording_or_a_recording_error(tmp_path_factory,
     assert np.isfinite(rec.data).all() and rec.columns[0] == "t"
     if rec.n_samples > 1:
         assert np.allclose(np.diff(rec.t), 1 / RATE, rtol=2e-3)
+
+
+# -- block-by-block reading ------------------------------------------------------------------
+
+
+def test_a_missing_recording_is_named_not_its_sidecar(tmp_path):
+    with pytest.raises(RecordingError, match=r"nosuch\.csv: cannot read") as info:
+        read_recording(tmp_path / "nosuch.csv")
+    assert info.value.file.endswith("nosuch.csv")
+
+
+@_settings
+@given(n=st.integers(1, 40), chunk=st.integers(2, 9))
+def test_blocks_join_to_the_whole_recording_property(tmp_path_factory, n, chunk):
+    path = _write(tmp_path_factory.mktemp("ch"), "\n".join(_good_lines(n)) + "\n\n")
+    whole = read_recording(path).data
+    starts, blocks = zip(*iter_chunks(path, chunk_rows=chunk))
+    assert list(starts) == list(range(0, n, chunk))
+    np.testing.assert_array_equal(np.concatenate(blocks), whole)
+
+
+@_settings
+@given(row=st.integers(0, 19), chunk=st.integers(2, 7), kind=st.sampled_from(["cell", "time", "blank", "ragged"]))
+def test_problems_are_located_the_same_at_any_block_size_property(tmp_path_factory, row, chunk, kind):
+    """A block boundary never hides a problem nor moves the line it is reported at."""
+    lines = _good_lines(20)
+    if kind == "cell":
+        cells = lines[row + 1].split(",")
+        cells[3] = "x"
+        lines[row + 1] = ",".join(cells)
+    elif kind == "time":
+        assume(row > 0)
+        cells = lines[row + 1].split(",")
+        cells[0] = lines[row].split(",")[0]  # the same time twice
+        lines[row + 1] = ",".join(cells)
+    elif kind == "blank":
+        assume(row < 19)
+        lines[row + 1] = ""
+    else:
+        lines[row + 1] += ",0"
+    path = _write(tmp_path_factory.mktemp("loc"), "\n".join(lines))
+    with pytest.raises(RecordingError) as whole:
+        read_recording(path)
+    with pytest.raises(RecordingError) as blocks:
+        for _ in iter_chunks(path, chunk_rows=chunk):
+            pass
+    assert blocks.value.line == whole.value.line == row + 2
+    assert str(blocks.value) == str(whole.value)
