@@ -436,6 +436,12 @@ def memory_rows(quick: bool) -> list[Row]:
                      f"{ticks} ticks, mode {status.get('mode')}")]
 
 
+def _long_recording_rows(quick: bool) -> list[Row]:
+    from avis.bench.long_recordings import long_recording_rows
+
+    return long_recording_rows(quick)
+
+
 CASES: dict[str, Callable[[bool], list[Row]]] = {
     "controller": controller_step_rows,
     "tick": full_tick_rows,
@@ -444,6 +450,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "timing": loop_timing_rows,
     "offline": offline_rows,
     "memory": memory_rows,
+    "long_recordings": _long_recording_rows,
 }
 
 

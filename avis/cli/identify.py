@@ -69,9 +69,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _load_data(path: str, args: argparse.Namespace):
-    """(FrfEstimate, transmissibility or None, recording or None) from a CSV recording or a UFF file."""
-    from avis.tools.identification.frf import estimate_transmissibility, frf_from_recording
-    from avis.recording import RecordingError, read_recording
+    """(FrfEstimate, transmissibility or None, column stats or None) from a CSV recording or a UFF file.
+
+    A CSV recording is streamed from disk block by block (tools.identification.streaming): the
+    memory used does not grow with the recording's length.
+    """
+    from avis.recording import RecordingError
+    from avis.tools.identification.streaming import column_stats, frf_from_csv, transmissibility_from_csv
     from avis.tools.identification.uff import UffError, read_uff
 
     p = Path(path)
@@ -81,33 +85,32 @@ def _load_data(path: str, args: argparse.Namespace):
         except UffError as exc:
             raise CommandError(str(exc)) from None
     try:
-        rec = read_recording(p)
+        stats = column_stats(p)
     except RecordingError as exc:
         raise CommandError(str(exc)) from None
-    u, y = rec.signals("u"), rec.signals("y")
-    if u is None or y is None:
-        raise CommandError(f"{rec.path}: needs columns u1..u4 and y1..y4 (has {', '.join(rec.columns)})")
-    if rec.meta.get("mode") == "closed_loop" and rec.signals("e") is None:
-        raise CommandError(f"{rec.path}: closed-loop recording without e1..e4: feedback biases the FRFs; record the "
+    u_names, y_names = [f"u{j}" for j in range(1, 5)], [f"y{j}" for j in range(1, 5)]
+    if not (stats.has_all(u_names) and stats.has_all(y_names)):
+        raise CommandError(f"{p}: needs columns u1..u4 and y1..y4 (has {', '.join(stats.columns)})")
+    closed = stats.meta.get("mode") == "closed_loop"
+    if closed and not stats.has_all([f"e{j}" for j in range(1, 5)]):
+        raise CommandError(f"{p}: closed-loop recording without e1..e4: feedback biases the FRFs; record the "
                            "injected excitation or identify in open loop")
-    active = [f"u{j + 1}" for j in range(4) if np.std(u[:, j]) > 0]
-    if len(active) < 4:
-        idle = sorted(set(f"u{j + 1}" for j in range(4)) - set(active))
-        raise CommandError(f"{rec.path}: column(s) {', '.join(idle)} carry no excitation; the 4 x 4 FRF matrix needs "
+    idle = [c for c in u_names if not stats.std_of(c) > 0]
+    if idle:
+        raise CommandError(f"{p}: column(s) {', '.join(idle)} carry no excitation; the 4 x 4 FRF matrix needs "
                            "all four actuators driven (simultaneously by uncorrelated signals, or one after another)")
     try:
-        frf = frf_from_recording(rec, nperseg=args.nperseg)
-    except ValueError as exc:
-        raise CommandError(f"{rec.path}: {exc}") from None
+        frf = frf_from_csv(p, stats, nperseg=args.nperseg)
+    except (ValueError, RecordingError) as exc:
+        raise CommandError(f"{p}: {exc}") from None
     T = None
-    b = rec.signals("b")
-    if b is not None and np.std(b) > 0:
-        forces = u if rec.meta.get("mode") != "closed_loop" else None
+    b_names = [f"b{j}" for j in range(1, 5)]
+    if stats.has_all(b_names) and max(stats.std_of(c) for c in b_names) > 0:
         try:
-            T = estimate_transmissibility(b, y, rec.sample_rate_hz, forces=forces, nperseg=args.nperseg)
+            T = transmissibility_from_csv(p, stats, with_forces=not closed, nperseg=args.nperseg)
         except ValueError:
             T = None  # floor too quiet or too short: the FRFs still stand
-    return frf, T, rec
+    return frf, T, stats
 
 
 def _format_value(v: float) -> str:

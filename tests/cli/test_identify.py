@@ -160,7 +160,7 @@ def test_idle_actuator_and_missing_columns_are_refused(tmp_path, capsys):
     rc, _, err = _identify(capsys, str(rec))
     assert rc == 2 and "carry no excitation" in err and "quiet.csv" in err
     rc, _, err = _identify(capsys, str(tmp_path / "nowhere.csv"))
-    assert rc == 2 and "nowhere.yaml" in err
+    assert rc == 2 and "nowhere.csv: cannot read" in err
     junk = tmp_path / "junk.uff"
     junk.write_text("nothing\n")
     rc, _, err = _identify(capsys, str(junk))

@@ -23,11 +23,13 @@ r = sigma sqrt(F_{2, 2(n_d - q)}(p)); the magnitude and phase bands follow from 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import scipy.signal
 import scipy.stats
+
+from avis.tools.identification.spectra import cross_spectra
 
 #: A line counts as excited when every input has at least this fraction of its largest auto
 #: spectrum in the band there (a multisine's empty lines sit ~1e-20 below).
@@ -229,11 +231,11 @@ def cross_spectral_matrix(x: np.ndarray, z: np.ndarray, fs: float, nperseg: int,
     scipy's csd(x, y) is E[conj(X) Y]; broadcasting x over rows (axis 1 of the pair grid) and z
     over columns gives csd(x_b, z_a) = E[conj(X_b) Z_a] at index [a, b].
     """
-    xb = np.asarray(x, float).T[None, :, :]  # (1, nx, n)
-    za = np.asarray(z, float).T[:, None, :]  # (nz, 1, n)
-    f, G = scipy.signal.csd(xb, za, fs=fs, window=window, nperseg=nperseg, noverlap=noverlap,
-                            detrend=detrend, axis=-1)
-    return f, np.moveaxis(G, -1, 0)
+    x = np.asarray(x, float)
+    z = np.asarray(z, float)
+    nx = x.shape[1]
+    sp = cross_spectra([np.hstack([x, z])], nx + z.shape[1], fs, nperseg, noverlap, window, detrend)
+    return sp.freqs_hz, sp.S[:, nx:, :nx]
 
 
 def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, references: np.ndarray | None = None,
@@ -282,27 +284,50 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
                          f"got {n}, {y.shape[0]}, {r.shape[0]}")
     if r.shape[1] != u.shape[1]:
         raise ValueError(f"need as many references as inputs, got {r.shape[1]} and {u.shape[1]}")
+    nu, ny = u.shape[1], y.shape[1]
+    stacked = np.hstack([u, y] if references is None else [r, u, y])
+    return estimate_frf_streaming(lambda: [stacked], n, nu, ny, sample_rate_hz, with_references=references is not None,
+                                  nperseg=nperseg, overlap=overlap, window=window, detrend=detrend, band_hz=band_hz,
+                                  input_names=input_names, output_names=output_names, output_kind=output_kind)
+
+
+def estimate_frf_streaming(source: Callable[[], Iterable[np.ndarray]], n_samples: int, n_inputs: int, n_outputs: int,
+                           sample_rate_hz: float, *, with_references: bool = False, nperseg: int | None = None,
+                           overlap: float = 0.5, window: str = "hann", detrend: str | bool = "constant",
+                           band_hz: tuple[float, float] | None = None, input_names: Sequence[str] | None = None,
+                           output_names: Sequence[str] | None = None,
+                           output_kind: str = "actuator_accel") -> FrfEstimate:
+    """:func:`estimate_frf` over blocks of samples, in memory independent of the record's length.
+
+    Parameters
+    ----------
+    source : callable
+        Returns a fresh iterable of blocks, each of shape (m_i, [n_inputs references +]
+        n_inputs + n_outputs): columns r (when ``with_references``), then u, then y. Called once,
+        or twice when a line spectrum asks for a second pass with the rectangular window.
+    n_samples : int
+        Samples the source holds (for the default segment length and the averages).
+    n_inputs, n_outputs : int
+    with_references : bool
+        The first ``n_inputs`` columns are references (instrumental variables, e.g. e1..e4).
+    Other parameters as :func:`estimate_frf`.
+    """
+    n, nu, ny = int(n_samples), int(n_inputs), int(n_outputs)
     if output_kind not in OUTPUT_KINDS:
         raise ValueError(f"unknown output_kind {output_kind!r}; known: {', '.join(OUTPUT_KINDS)}")
-    nu, ny = u.shape[1], y.shape[1]
     if nperseg is None:
         nperseg = default_nperseg(n, sample_rate_hz)
     if n < 2 * nperseg or nperseg < 8:
         raise ValueError(f"{n} samples are too few for segments of {nperseg} (need at least two)")
     noverlap = int(round(overlap * nperseg))
-    kw = dict(fs=sample_rate_hz, nperseg=nperseg, noverlap=noverlap, window=window, detrend=detrend)
-    # One csd call for every (signal, reference) pair: G_[u;y] r, shape (nf, nu + ny, nu).
-    f, G_zr = cross_spectral_matrix(r, np.hstack([u, y]), **kw)
-    G_ur, G_yr = G_zr[:, :nu, :], G_zr[:, nu:, :]
-    _, G_yy = scipy.signal.welch(y.T, axis=-1, **kw)
-    G_yy = G_yy.T  # (nf, ny)
-    if references is None:
-        G_uu = G_ur
-        P_uu = np.real(np.einsum("fii->fi", G_uu))
-    else:
-        _, P = scipy.signal.welch(u.T, axis=-1, **kw)
-        P_uu = P.T
-        _, G_uu = cross_spectral_matrix(u, u, **kw)
+    off = nu if with_references else 0
+    ri, ui, yi = np.arange(nu), np.arange(off, off + nu), np.arange(off + nu, off + nu + ny)
+    if not with_references:
+        ri = ui
+    sp = cross_spectra(source(), off + nu + ny, sample_rate_hz, nperseg, noverlap, window, detrend)
+    f = sp.freqs_hz
+    G_ur, G_yr = sp.block(ui, ri), sp.block(yi, ri)
+    G_yy, P_uu, G_uu = sp.auto(yi), sp.auto(ui), sp.block(ui, ui)
     # Lines to keep, one mask over the full grid: inside the band, not DC (detrending removes
     # it), and excited on every input.
     keep = f > 0
@@ -328,9 +353,10 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         # number of periods per segment. Any smooth window spreads each of its lines onto the
         # neighbours, where the ratio then reports H of the excited line at the wrong
         # frequency; the rectangular window without overlap has no leakage for such signals.
-        return estimate_frf(u, y, sample_rate_hz, references=references, nperseg=nperseg, overlap=0.0,
-                            window="boxcar", detrend=detrend, band_hz=band_hz, input_names=input_names,
-                            output_names=output_names, output_kind=output_kind)
+        return estimate_frf_streaming(source, n, nu, ny, sample_rate_hz, with_references=with_references,
+                                      nperseg=nperseg, overlap=0.0, window="boxcar", detrend=detrend,
+                                      band_hz=band_hz, input_names=input_names, output_names=output_names,
+                                      output_kind=output_kind)
     keep &= excited
     f, G_ur, G_yr, G_yy, G_uu, P_uu = f[keep], G_ur[keep], G_yr[keep], G_yy[keep], G_uu[keep], P_uu[keep]
     cond = np.linalg.cond(G_ur)
@@ -344,7 +370,7 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
                          "(drive the actuators with uncorrelated signals, or one at a time per recording)")
     # H G_ur = G_yr  ->  solve G_ur^T H^T = G_yr^T per line.
     H = np.linalg.solve(np.swapaxes(G_ur, 1, 2), np.swapaxes(G_yr, 1, 2)).swapaxes(1, 2)
-    G_yu = G_yr if references is None else _cross(u, y, kw, keep)
+    G_yu = G_yr if not with_references else sp.block(yi, ui)[keep]
     # Noise: the output power the linear model does not explain, G_nn = E|y - H u|^2 =
     # G_yy - 2 Re(H G_uy) + H G_uu H^H per output (= G_yy - H G_uu H^H for the plain H1),
     # and the multiple coherence gamma^2_i:u = 1 - G_nn / G_yy.
@@ -359,11 +385,10 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
     q = nu
     # Covariance of the H1 row i: G_nn,i G_ur^-1 G_rr G_ur^-H / (n_d - q); for r = u that is
     # G_nn,i G_uu^-1 (module docstring). Diagonal of it per input j.
-    if references is None:
+    if not with_references:
         inv_diag = np.real(np.einsum("fjj->fj", np.linalg.inv(G_uu)))
     else:
-        _, G_rr = cross_spectral_matrix(r, r, **kw)
-        G_rr = G_rr[keep]
+        G_rr = sp.block(ri, ri)[keep]
         Ainv = np.linalg.inv(G_ur)
         inv_diag = np.real(np.einsum("fjk,fkl,fjl->fj", np.swapaxes(Ainv, 1, 2), G_rr, np.swapaxes(Ainv, 1, 2).conj()))
     H_std = np.sqrt(np.maximum(G_nn[:, :, None] * inv_diag[:, None, :], 0.0) / max(n_d - q, 1.0))
@@ -374,12 +399,6 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         output_kind=output_kind, sample_rate_hz=float(sample_rate_hz), noise_psd=G_nn, input_psd=P_uu,
         n_inputs_rank=q, nperseg=int(nperseg), window=window, line_spectrum=line_spectrum,
     )
-
-
-def _cross(u: np.ndarray, y: np.ndarray, kw: dict, keep: np.ndarray) -> np.ndarray:
-    """G_yu on the kept lines, for the ordinary coherence when the estimator used other references."""
-    _, G = cross_spectral_matrix(u, y, **kw)
-    return G[keep]
 
 
 def frf_from_recording(rec, inputs: Sequence[str] = ("u1", "u2", "u3", "u4"),
