@@ -24,8 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from avis import kernels
-
-N_CHANNELS = 4
+from avis.plant.geometry import N_CHANNELS
 
 
 class StepControllerLike(Protocol):

@@ -14,12 +14,13 @@ from __future__ import annotations
 import enum
 import importlib
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
 from avis.errors import AvisError, InputError
+from avis.plant.geometry import N_CHANNELS
 
-N_CHANNELS = 4
+__all__ = ["N_CHANNELS"]  # re-exported: drivers import the channel count from the contract
 
 
 class DriverError(AvisError):
@@ -122,9 +123,43 @@ class Driver:
     """
 
     name: str = "abstract"
+    #: The frozen settings dataclass this driver's options are checked against: field names are
+    #: the option names (``--driver-opt KEY=VALUE``), annotations their types.
+    options_class: ClassVar[type]
 
     def __init__(self) -> None:
         self._state = DriverState.UNCONFIGURED
+
+    @classmethod
+    def from_options(cls, cfg: Any = None, rate_hz: float | None = None,
+                     options: Mapping[str, Any] | None = None) -> "Driver":
+        """Build the driver from its options, as text (``--driver-opt``) or typed values.
+
+        This is how the daemon and the command line build any driver by name (:func:`driver_class`):
+        the options are converted and checked against :attr:`options_class` by
+        :func:`~avis.drivers.options.settings_from_options`, then handed to :meth:`_from_settings`.
+
+        Parameters
+        ----------
+        cfg : avis.config.PayloadConfig, optional
+            The payload (default: the embedded default).
+        rate_hz : float, optional
+            Loop rate [Hz] (default: the payload's ``runtime.rate_hz``).
+        options : mapping of option name -> value, optional
+
+        Raises
+        ------
+        DriverInitializationError
+            For an unknown option (the message lists the known ones) or a value of the wrong type.
+        """
+        from avis.drivers.options import settings_from_options  # options.py imports this module
+
+        return cls._from_settings(cfg, rate_hz, settings_from_options(cls.options_class, options, cls.name))
+
+    @classmethod
+    def _from_settings(cls, cfg: Any, rate_hz: float | None, settings: Any) -> "Driver":
+        """Construct from checked settings; a driver whose constructor differs overrides this."""
+        return cls(cfg=cfg, rate_hz=rate_hz, settings=settings)  # type: ignore[call-arg]
 
     @property
     def state(self) -> DriverState:

@@ -13,6 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Number of springs, actuators and collocated sensors (seed section 2: one of each at every
+#: corner of the plate); every per-channel array in the package has this length.
+N_CHANNELS = 4
+
 #: Twist pattern over the four corners (+,-,+,-): the motion a rigid plate cannot make
 #: because constraint (4), z1 + z3 = z4 + z2, forbids it (seed-notes item 5).
 TWIST_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])

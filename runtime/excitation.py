@@ -22,9 +22,10 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from avis.plant.geometry import N_CHANNELS
 from scipy import signal
 
-N = 4
 KINDS = ("random", "multisine", "sweep")
 
 
@@ -98,7 +99,7 @@ def build_signal(spec: ExcitationSpec, rate_hz: float) -> np.ndarray:
         raise ValueError(f"f_hi_hz = {spec.f_hi_hz} Hz must be below the Nyquist frequency {nyq:g} Hz")
     length_s = spec.period_s if spec.kind != "sweep" or spec.duration_s is None else spec.duration_s
     n = max(2, int(round(length_s * rate_hz)))
-    out = np.zeros((n, N))
+    out = np.zeros((n, N_CHANNELS))
     chans = [c - 1 for c in spec.channels]
     rng = np.random.default_rng(spec.seed)
     if spec.kind == "sweep":
@@ -136,7 +137,7 @@ class ExcitationPlayer:
     def __init__(self, spec: ExcitationSpec, rate_hz: float) -> None:
         self.spec = spec
         self.buffer = build_signal(spec, rate_hz)
-        self.out = np.zeros(N)
+        self.out = np.zeros(N_CHANNELS)
         self._i = 0
         self._k = 0
         self._fade = max(1, int(round(spec.fade_s * rate_hz)))

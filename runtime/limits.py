@@ -10,11 +10,12 @@ import math
 
 import numpy as np
 
+from avis.plant.geometry import N_CHANNELS
+
 from avis import kernels
 
 from avis.runtime.settings import LimitSettings
 
-N = 4
 _max = np.maximum.reduce  # direct ufunc reductions: ndarray.max() adds a Python wrapper
 _min = np.minimum.reduce
 
@@ -42,10 +43,10 @@ class ForceLimiter:
 
     def __init__(self, limits: LimitSettings, period_s: float) -> None:
         self.period_s = float(period_s)
-        self.out = np.zeros(N)
-        self._req = np.zeros(N)
-        self._step = np.zeros(N)
-        self._ramp_step = np.zeros(N)
+        self.out = np.zeros(N_CHANNELS)
+        self._req = np.zeros(N_CHANNELS)
+        self._step = np.zeros(N_CHANNELS)
+        self._ramp_step = np.zeros(N_CHANNELS)
         self._ramp_left = 0
         self.saturated = False
         self.slewed = False

@@ -28,6 +28,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from avis.plant.geometry import N_CHANNELS
+
 from avis import kernels
 from avis.drivers.base import ActuatorCommand, Driver, DriverError
 from avis.plant import actuator_points_m
@@ -43,7 +45,6 @@ from avis.runtime.stats import LoopStats
 from avis.runtime.supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
 from avis.errors import AvisError
 
-N = 4
 
 
 class CommandRejected(AvisError):
@@ -99,11 +100,11 @@ class ControlLoop:
         self.exit_reason: str | None = None
         # The command carries the limiter's own output array: no copy per tick.
         self._cmd = ActuatorCommand(self.limiter.out, 0, True)
-        self._zero = np.zeros(N)
-        self._req = np.zeros(N)
-        self._share = np.zeros(N)  # the controller's part of the applied force (anti-windup)
-        self._y = np.zeros(N)  # sanitised sensor values (controller input, recording)
-        self._last_y = np.zeros(N)
+        self._zero = np.zeros(N_CHANNELS)
+        self._req = np.zeros(N_CHANNELS)
+        self._share = np.zeros(N_CHANNELS)  # the controller's part of the applied force (anti-windup)
+        self._y = np.zeros(N_CHANNELS)  # sanitised sensor values (controller input, recording)
+        self._last_y = np.zeros(N_CHANNELS)
         self._queue: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
         self._faulted = False
         self._stopping = False
@@ -371,7 +372,7 @@ class ControlLoop:
             # Bumpless: the new controller starts from the force the actuators hold now and the
             # latest readings (sanitised: _last_y may be the driver's frame array, already
             # holding this tick's reading of a channel that just failed).
-            accel = self._sanitised(self._last_y, np.empty(N))
+            accel = self._sanitised(self._last_y, np.empty(N_CHANNELS))
             ctrl.reset()
             ctrl.initialize(self._share.copy(), accel)
         self.ctrl = ctrl

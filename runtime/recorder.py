@@ -30,7 +30,6 @@ import numpy as np
 from avis import kernels
 from avis.recording import Recording, RecordingWriter, read_recording
 
-N = 4
 
 
 def session_columns(has_base: bool) -> list[str]:

@@ -22,12 +22,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from avis.plant.geometry import N_CHANNELS
+
 from avis.drivers.base import LinkFault, SensorFrame
 from avis.plant import actuator_points_m, twist_residual_vector
 
 from avis.runtime.settings import SupervisorSettings
 
-N = 4
 
 # check_frame results
 FRAME_OK = 0  #: a new frame, every channel usable
@@ -86,12 +87,12 @@ class Supervisor:
         self.fault: Fault | None = None
         self.history: deque[Fault] = deque(maxlen=32)
         self.faults_total = 0
-        self.ignored = np.zeros(N, dtype=bool)  # channels the running controller does not use
+        self.ignored = np.zeros(N_CHANNELS, dtype=bool)  # channels the running controller does not use
         self.any_ignored = False  # ignored.any(), kept as a plain bool for the hot path
-        self.bad = np.zeros(N, dtype=bool)  # channels found unusable by the last check
+        self.bad = np.zeros(N_CHANNELS, dtype=bool)  # channels found unusable by the last check
         # The per-frame checks work on plain Python floats (a.tolist() once): on four values
         # each numpy call costs ~0.5-1 us of overhead, a float comparison ~30 ns.
-        self._prev: list[float] = [0.0] * N  # (the repeat counters are set by reset())
+        self._prev: list[float] = [0.0] * N_CHANNELS  # (the repeat counters are set by reset())
         self.configure(settings)
         self.reset()
 
@@ -129,7 +130,7 @@ class Supervisor:
         self._bad_set = False  # bad may hold True entries (cleared lazily on the next good frame)
         self._last_seq: int | None = None
         self._stale = 0
-        self._repeats = [0] * N
+        self._repeats = [0] * N_CHANNELS
         self._any_repeats = False
         self._have_prev = False
         self._sat_ticks = 0
@@ -202,7 +203,7 @@ class Supervisor:
                 self._any_repeats = True
                 frozen = max(reps) >= s.freeze_ticks - 1
             elif self._any_repeats:
-                self._repeats = [0] * N
+                self._repeats = [0] * N_CHANNELS
                 self._any_repeats = False
         self._prev = vals
         self._have_prev = True
@@ -306,8 +307,8 @@ class Supervisor:
             "fault": None if self.fault is None else self.fault.to_dict(),
             "faults_total": self.faults_total,
             "recent_faults": [f.to_dict() for f in list(self.history)[-5:]],
-            "ignored_channels": [i + 1 for i in range(N) if self.ignored[i]],
+            "ignored_channels": [i + 1 for i in range(N_CHANNELS) if self.ignored[i]],
             "twist_rms_m_per_s2": math.sqrt(max(self._twist2, 0.0)),
             # rigid-body part of the readings, rms per sensor over twist_time_constant_s
-            "accel_rms_m_per_s2": math.sqrt(max(self._rigid2, 0.0) / N),
+            "accel_rms_m_per_s2": math.sqrt(max(self._rigid2, 0.0) / N_CHANNELS),
         }

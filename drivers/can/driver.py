@@ -126,6 +126,7 @@ class CanDriver(LinkDriver):
     """
 
     name = "can"
+    options_class = CanSettings
 
     def __init__(self, cfg: Any = None, rate_hz: float | None = None,
                  settings: CanSettings | Mapping[str, Any] | None = None,

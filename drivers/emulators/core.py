@@ -26,7 +26,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-N = 4
+from avis.plant.geometry import N_CHANNELS
+
 
 
 # --- plant ---------------------------------------------------------------------------------
@@ -77,7 +78,7 @@ class Amplifiers:
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.watchdog_s, self.watchdog_wall_s, self._clock = watchdog_s, watchdog_wall_s, clock
         self.state = AmpState.DISABLED
-        self.force_N = np.zeros(N)
+        self.force_N = np.zeros(N_CHANNELS)
         self.command_errors = 0
         self._hb_t = -np.inf
         self._hb_wall = -np.inf
@@ -307,8 +308,8 @@ class LockstepNode:
         self.unplug_request: Fault | None = None
         self._held: list[Any] = []
         self._amp_state = self.amps.state
-        self.last_accel = np.zeros(N)
-        self.last_base = np.zeros(N)
+        self.last_accel = np.zeros(N_CHANNELS)
+        self.last_base = np.zeros(N_CHANNELS)
 
     # subclass hooks -----------------------------------------------------------------------------
     def _encode_sample(self, counter: int, accel: np.ndarray, base: np.ndarray) -> list[Any]:  # pragma: no cover

@@ -87,6 +87,7 @@ class SerialDriver(LinkDriver):
     """
 
     name = "serial"
+    options_class = SerialSettings
 
     def __init__(self, cfg: Any = None, rate_hz: float | None = None,
                  settings: SerialSettings | Mapping[str, Any] | None = None,

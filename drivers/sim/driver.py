@@ -11,6 +11,7 @@ reading arrays, so a tick copies nothing it does not have to.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,22 @@ from avis.drivers.base import (ActuatorCommand, Driver, DriverInitializationErro
 
 from avis.drivers.sim.plant import SimulatedPlant
 from avis.drivers.sim.settings import SensorFault, SimSettings
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """The sim driver's options (``--driver-opt seed=N``).
+
+    The simulated plant's physics is not an option: it is the payload's ``simulation:`` section,
+    so one payload file describes the same table for the sim driver and the emulators.
+
+    Attributes
+    ----------
+    seed : int
+        Seeds floor and sensor noise.
+    """
+
+    seed: int = 0
 
 
 class SimDriver(Driver):
@@ -38,6 +55,11 @@ class SimDriver(Driver):
     """
 
     name = "sim"
+    options_class = SimOptions
+
+    @classmethod
+    def _from_settings(cls, cfg: Any, rate_hz: float | None, settings: SimOptions) -> "SimDriver":
+        return cls(cfg=cfg, rate_hz=rate_hz, seed=settings.seed)
 
     def __init__(self, cfg: Any = None, rate_hz: float | None = None, settings: SimSettings | None = None,
                  seed: int = 0):

@@ -29,7 +29,8 @@ from avis.plant.geometry import actuator_points_m, spring_points_m
 
 from avis.drivers.sim.settings import SimSettings
 
-N = 4  # channels
+from avis.plant.geometry import N_CHANNELS as N  # channels
+
 #: Input blocks of B: commanded force, floor acceleration, nonlinear point forces.
 IN_F, IN_A, IN_G = slice(0, 4), slice(4, 8), slice(8, 16)
 N_INPUTS = 16

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from avis.config import ConfigError, PayloadConfig, load_payload
-from avis.drivers.base import Driver, DriverError, DriverInitializationError, driver_class
+from avis.drivers.base import Driver, DriverError, driver_class
 
 from avis.runtime.bundle import Designer, SwapError, default_designer, prepare_bundle
 from avis.runtime.clock import Clock, WallClock
@@ -105,25 +105,9 @@ def _warm_up() -> bool:
 
 
 def open_driver(name: str, cfg: PayloadConfig, rate_hz: float, options: dict[str, Any]) -> Driver:
-    """Construct a driver by name with the payload, the loop rate and its options.
-
-    Every driver takes ``(cfg, rate_hz, settings)``; the CAN and serial drivers read their
-    options (bus, port, ...) from ``settings`` as ``key -> text``. The simulated plant's physics
-    comes from the payload's ``simulation:`` section, so its only option is ``seed``.
-    """
-    cls = driver_class(name)
-    opts = dict(options)
-    if name == "sim":
-        seed_text = opts.pop("seed", "0")
-        if opts:
-            raise DriverInitializationError(f"sim: unknown option(s) {', '.join(sorted(opts))} (known: seed; "
-                                            "the plant's physics is the payload's simulation: section)")
-        try:
-            seed = int(seed_text)
-        except ValueError:
-            raise DriverInitializationError(f"sim: option 'seed' must be an integer, got {seed_text!r}") from None
-        return cls(cfg=cfg, rate_hz=rate_hz, seed=seed)  # type: ignore[call-arg]
-    return cls(cfg=cfg, rate_hz=rate_hz, settings=opts or None)  # type: ignore[call-arg]
+    """Construct a driver by name (the registry in avis.drivers.base) with the payload, the loop
+    rate and its options as text; each driver checks its own options (``from_options``)."""
+    return driver_class(name).from_options(cfg, rate_hz, options)
 
 
 class Daemon:
