@@ -22,7 +22,10 @@ from avis.controllers.spec import ControllerSpecs, DesignError, specs_from_confi
 from avis.controllers.state_feedback import ObserverDesign, design_lqg, design_observer
 from avis.controllers.step import PassiveController, StepController
 
-NAMES = ("loop_shaping", "observer", "lqg")
+NAMES = ("loop_shaping", "pole_placement", "lqg")
+#: design name -> its section under ``controllers:`` in the payload file (the pole-placement
+#: design is configured by its observer poles, so its section is ``controllers.observer``).
+SPEC_SECTION = {"loop_shaping": "loop_shaping", "pole_placement": "observer", "lqg": "lqg"}
 
 #: Acceptance thresholds (issue 3). Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
 #: passive + 1 dB. Observer (pole placement): peak below passive. LQG: peak <= +6 dB. Every
@@ -78,7 +81,7 @@ class ControllerDesign:
     def make(self, force_limit_N: float | None = None) -> StepController:
         if not self.ok:
             raise DesignError(f"design '{self.name}' failed its checks: {'; '.join(self.failures)}",
-                              f"controllers.{self.name}")
+                              f"controllers.{SPEC_SECTION.get(self.name, self.name)}")
         held = slice(self.A.shape[0] - 4, self.A.shape[0]) if isinstance(self.details, ObserverDesign) else None
         return StepController(self.name, self.rate_hz, self.A, self.B, self.C, self.D, self.B_w,
                               self.sensor_mask, force_limit_N, held)
@@ -106,7 +109,7 @@ def checks_for(name: str, a: LoopAnalysis) -> tuple[Check, ...]:
             c.append(Check(f"transmissibility at {f:g} Hz above passive [dB]", excess,
                            f"<= {LOOP_SHAPING_EXCESS_DB}", excess <= LOOP_SHAPING_EXCESS_DB))
         c += _margin_checks(a)
-    elif name == "observer":
+    elif name == "pole_placement":
         c.append(Check("peak transmissibility [dB]", a.peak_db, f"< passive {passive_peak:.2f}",
                        a.peak_db < passive_peak))
         # Placement alone is fragile (a faster observer loses the margins first): nothing runs
@@ -127,7 +130,7 @@ class Designs:
     Attributes
     ----------
     names : tuple of str
-        ``("loop_shaping", "observer", "lqg")``.
+        ``("loop_shaping", "pole_placement", "lqg")``.
     designs : dict
         name -> :class:`ControllerDesign`.
     report : dict
@@ -244,16 +247,16 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
 
         # name: (spec, realize, adapt?, key varied, factors, feasible value). Why these keys:
         # loop shaping - the 30/100 Hz targets bound the crossover from above, where depends
-        # on the payload, and a lower crossover is still ample damping; observer - placement
+        # on the payload, and a lower crossover is still ample damping; pole placement -
         # margins move erratically with the poles, so radii on both sides are tried; LQG - a
         # heavier payload needs more skyhook (a smaller velocity scale) to keep the peak down.
         plans = {
             "loop_shaping": (ls, lambda s: design_loop_shaping(p, s, rate_hz, mask),
                              ls.adapt_bandwidth and ls.damping_Ns_per_m is None, "bandwidth_hz",
                              LOOP_SHAPING_FACTORS, lambda bw: ls.leak_hz < bw / 4 and ls.rolloff_hz > 2 * bw),
-            "observer": (ob, lambda s: design_observer(p, s, rate_hz, mask),
-                         ob.adapt_bandwidth and ob.observer_poles_z is None, "observer_bandwidth_hz",
-                         OBSERVER_FACTORS, lambda f: f < rate_hz / 4),
+            "pole_placement": (ob, lambda s: design_observer(p, s, rate_hz, mask),
+                               ob.adapt_bandwidth and ob.observer_poles_z is None, "observer_bandwidth_hz",
+                               OBSERVER_FACTORS, lambda f: f < rate_hz / 4),
             "lqg": (lq, lambda s: design_lqg(p, s, rate_hz, noise, mask), lq.adapt_weights,
                     "velocity_scale_m_per_s", LQG_FACTORS, lambda v: True),
         }
@@ -268,7 +271,7 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
 
 
 def design_controllers(cfg: Any, rate_hz: float = 2000.0, sensor_mask: np.ndarray | None = None) -> Designs:
-    """Design loop shaping, observer (pole placement) and LQG for a payload and check them.
+    """Design loop shaping, pole placement (observer + state feedback) and LQG for a payload and check them.
 
     Parameters
     ----------

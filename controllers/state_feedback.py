@@ -2,7 +2,7 @@
 
 Two designs share one realization:
 
-* ``observer``: the seed's pole placement (6.3.3). Observer poles on a circle of radius
+* ``pole_placement``: the seed's observer + pole placement (6.3.3). Observer poles on a circle of radius
   ``observer_bandwidth_hz`` (all the same distance from the origin, as 6.3.2 advises), the
   controller's poles at one third of them (``controller_pole_ratio``), both mapped to the loop
   rate by z = exp(s T) (seed-notes item 7) and placed with control.place on the ZOH plant.

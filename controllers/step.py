@@ -54,7 +54,7 @@ class StepController:
     Parameters
     ----------
     name : str
-        Design name (``loop_shaping``, ``observer``, ``lqg``).
+        Design name (``loop_shaping``, ``pole_placement``, ``lqg``).
     rate_hz : float
         Loop rate the controller was discretized for [Hz].
     A, B, C, D : ndarray

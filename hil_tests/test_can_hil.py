@@ -32,8 +32,8 @@ from avis.recording import read_recording
 
 pytestmark = pytest.mark.hil
 
-RATE_HZ = 500.0  # the loop shaping design needs >= 2 kHz; the observer design runs at 500 Hz
-MODE = "observer"
+RATE_HZ = 500.0  # the loop shaping design needs >= 2 kHz; the LQG design runs at 500 Hz
+MODE = "lqg"
 SEED = 11
 #: Ticks within which each fault must be detected (supervisor stale_ticks = 3; +1 for the
 #: sample in flight when a fault starts).

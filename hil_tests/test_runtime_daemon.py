@@ -87,7 +87,7 @@ _requests = st.one_of(
     _json.map(lambda v: json.dumps(v).encode()),
     st.builds(lambda c, a: json.dumps({"cmd": c, **a}).encode(), _cmds, st.dictionaries(_keys, _json, max_size=4)),
     st.builds(lambda m: json.dumps({"cmd": "mode", "mode": m}).encode(),
-              st.sampled_from(["passive", "loop_shaping", "observer", "pole_placement", "x"])),
+              st.sampled_from(["passive", "loop_shaping", "pole_placement", "lqg", "observer", "x"])),
 )
 
 

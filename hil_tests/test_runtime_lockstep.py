@@ -20,7 +20,7 @@ RATE = 2000.0
 DT = 1 / RATE
 
 
-@pytest.mark.parametrize("mode", ["loop_shaping", "observer"])
+@pytest.mark.parametrize("mode", ["loop_shaping", "lqg"])
 def test_active_isolation_lowers_transmissibility_at_the_mount_resonance_by_15_db(tmp_path, mode):
     loop, _ = lockstep(tmp_path)
     loop.run_for(12.0)
@@ -173,12 +173,13 @@ def test_excitation_on_top_of_the_controller_is_recorded_and_identifies_the_plan
     assert np.median(np.abs(ratio_db)) < 1.5, ratio_db
 
 
-def test_pole_placement_mode_runs_the_seed_observer_design(tmp_path):
+def test_each_mode_runs_the_design_of_its_name(tmp_path):
     loop, _ = lockstep(tmp_path, record=False)
-    loop.set_mode("pole_placement")
-    loop.run_for(3.0)
-    assert loop.mode == "pole_placement" and loop.supervisor.fault is None
-    assert loop.ctrl.name == "observer"
+    for mode in ("pole_placement", "lqg", "loop_shaping"):
+        loop.set_mode(mode)
+        loop.run_for(1.5)
+        assert loop.mode == mode and loop.supervisor.fault is None
+        assert loop.ctrl.name == mode
 
 
 def test_with_fallback_enabled_a_lost_sensor_keeps_the_table_isolated(tmp_path):

@@ -5,19 +5,19 @@ mode (designed and checked by avis.controllers), the force limits and the superv
 The loop installs a finished bundle at a tick boundary; building one never touches the loop,
 so a payload swap whose design fails changes nothing.
 
-Modes and the designs behind them:
+Modes and the designs behind them: every active mode runs the design of the same name.
 
-=================  ==================  ==============================================
-mode               design              what it is
-=================  ==================  ==============================================
-``passive``        none                forces zero, the passive mounts alone
-``loop_shaping``   ``loop_shaping``    decentralised SISO loop shaping (seed 6.2.2)
-``observer``       ``lqg``             centralised Kalman filter + LQR state feedback
-``pole_placement`` ``observer``        the seed's pole-placement observer (6.3.2-6.3.3)
-=================  ==================  ==============================================
+=================  ==============================================
+mode               what it is
+=================  ==============================================
+``passive``        forces zero, the passive mounts alone
+``loop_shaping``   decentralised SISO loop shaping (seed 6.2.2)
+``pole_placement`` the seed's observer + pole placement (6.3.2-6.3.3)
+``lqg``            centralised Kalman filter + LQR state feedback
+=================  ==============================================
 
-The observer mode runs the LQG design: it is the centralised model-based controller with a
-principled observer; the seed's pole-placement variant stays selectable as ``pole_placement``.
+``observer`` is accepted at the socket and the command line as an alias of ``lqg`` (what the
+name meant before modes and designs shared names; :data:`MODE_ALIASES`).
 """
 from __future__ import annotations
 
@@ -35,9 +35,11 @@ from avis.errors import AvisError
 MODES: dict[str, str | None] = {
     "passive": None,
     "loop_shaping": "loop_shaping",
-    "observer": "lqg",
-    "pole_placement": "observer",
+    "pole_placement": "pole_placement",
+    "lqg": "lqg",
 }
+#: Other names a client may ask for -> the mode they select.
+MODE_ALIASES: dict[str, str] = {"observer": "lqg"}
 ACTIVE_MODES = tuple(m for m, d in MODES.items() if d is not None)
 
 #: designer(cfg, rate_hz, sensor_mask) -> designs with ``.make(name)``, ``.report``, ``.ok``.

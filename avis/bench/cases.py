@@ -191,7 +191,7 @@ def full_tick_rows(quick: bool) -> list[Row]:
 
     rows = []
     n = 4_000 if quick else 40_000
-    for mode, plain in (("passive", False), ("loop_shaping", False), ("observer", False), ("observer", True)):
+    for mode, plain in (("passive", False), ("loop_shaping", False), ("lqg", False), ("lqg", True)):
         if plain and kernels.compiled is None:
             continue  # the rows above already ran the Python paths
         with tempfile.TemporaryDirectory() as d:
@@ -219,7 +219,7 @@ def lockstep_rows(quick: bool) -> list[Row]:
 
     seconds = 2.0 if quick else 20.0
     rows = []
-    for mode, plain in (("loop_shaping", False), ("observer", False), ("observer", True)):
+    for mode, plain in (("loop_shaping", False), ("lqg", False), ("lqg", True)):
         if plain and kernels.compiled is None:
             continue
         with tempfile.TemporaryDirectory() as d:

@@ -1,7 +1,7 @@
 """``avis ctl``: talk to a running daemon over its control socket.
 
     avis ctl status                  # mode, payload, fault, timing (--json for everything)
-    avis ctl mode loop_shaping       # passive | loop_shaping | observer | pole_placement
+    avis ctl mode loop_shaping       # passive | loop_shaping | pole_placement | lqg (observer = lqg)
     avis ctl payload config/heavy_instrument.yaml
     avis ctl reload | fault-reset | shutdown
     avis ctl excitation start --kind random --channels 1,2,3,4 --level 1.0 [--f-lo 2 --f-hi 200]
@@ -19,7 +19,7 @@ import json
 import os
 import sys
 
-from avis.runtime.bundle import MODES
+from avis.runtime.bundle import MODE_ALIASES, MODES
 from avis.cli.common import fmt_us
 from avis.runtime.excitation import KINDS
 from avis.runtime.service.server import ControlClient, default_socket_path
@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="ctl", metavar="REQUEST", required=True)
     sub.add_parser("status", help="mode, payload, fault, timing")
     m = sub.add_parser("mode", help="switch mode at a tick boundary (bumpless)")
-    m.add_argument("mode", choices=list(MODES))
+    m.add_argument("mode", choices=list(MODES) + list(MODE_ALIASES),
+                   help="mode to run; observer is an alias of lqg")
     p = sub.add_parser("payload", help="load, design, check and swap to a payload file")
     p.add_argument("path")
     sub.add_parser("reload", help="reload the current payload file (as SIGHUP)")

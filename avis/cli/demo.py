@@ -29,7 +29,7 @@ from avis.config import ConfigError, default_config_path, load_payload
 from avis.drivers.base import DriverError
 
 from avis.tools.identification.transmissibility import isolation_at_resonance, measure_transmissibility, select_segments
-from avis.runtime.bundle import ACTIVE_MODES, SwapError
+from avis.runtime.bundle import ACTIVE_MODES, MODE_ALIASES, SwapError
 from avis.cli.common import fail, fmt_us, output_dir
 from avis.runtime.service.daemon import Daemon, DaemonOptions
 from avis.runtime.recorder import read_session
@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", default=None, help="payload to start with (default: embedded default)")
     parser.add_argument("--swap-to", metavar="FILE", default=None,
                         help="payload to swap to while active (default: the shipped heavy_instrument.yaml)")
-    parser.add_argument("--mode", default="loop_shaping", choices=list(ACTIVE_MODES), help="active mode")
+    parser.add_argument("--mode", default="loop_shaping", choices=list(ACTIVE_MODES) + list(MODE_ALIASES),
+                        help="active mode (observer is an alias of lqg)")
     parser.add_argument("--seconds", type=float, default=30.0, help="length of the run (at least 15)")
     parser.add_argument("--out", metavar="DIR", default="avis-out", help="folder for the recording and the PNG")
     parser.add_argument("--no-realtime", dest="realtime", action="store_false", default=None,
@@ -107,6 +108,7 @@ def _request(client: ControlClient, cmd: str, **args) -> dict:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(stream=sys.stderr, level=logging.WARNING, format="avis %(levelname)s %(message)s")
     total = max(15.0, float(args.seconds))
+    args.mode = MODE_ALIASES.get(args.mode, args.mode)  # the recording's sidecar names the mode run
     out = output_dir(args.out)
     rec_dir = out / "demo-recording"
     shutil.rmtree(rec_dir, ignore_errors=True)

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     except DesignError as exc:
         return fail(f"cannot design controllers: {exc}")
     curves = {"passive": designs.passive}
-    labels = {"loop_shaping": "loop shaping (SISO)", "observer": "observer + pole placement (MIMO)",
+    labels = {"loop_shaping": "loop shaping (SISO)", "pole_placement": "observer + pole placement (MIMO)",
               "lqg": "LQG with floor model (MIMO)"}
     for name in designs.names:
         d = designs[name]

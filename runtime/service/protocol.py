@@ -10,7 +10,7 @@ an error reply and changes nothing.
 cmd                arguments
 =================  ==========================================================================
 ``status``         none
-``mode``           ``mode``: passive | loop_shaping | observer | pole_placement
+``mode``           ``mode``: passive | loop_shaping | pole_placement | lqg (``observer``: alias of lqg)
 ``payload``        ``path``: payload YAML to load, design, check and swap to (bumpless)
 ``reload``         none: the current payload file again (as SIGHUP)
 ``fault-reset``    none
@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from avis.runtime.bundle import MODES
+from avis.runtime.bundle import MODE_ALIASES, MODES
 from avis.runtime.excitation import KINDS, ExcitationSpec
 from avis.errors import InputError
 
@@ -169,9 +169,9 @@ def _none(a: dict[str, Any]) -> dict[str, Any]:
 
 
 def _mode(a: dict[str, Any]) -> dict[str, Any]:
-    mode = _str(a.pop("mode", None), "mode", tuple(MODES))
+    mode = _str(a.pop("mode", None), "mode", tuple(MODES) + tuple(MODE_ALIASES))
     _none(a)
-    return {"mode": mode}
+    return {"mode": MODE_ALIASES.get(mode, mode)}
 
 
 def _payload(a: dict[str, Any]) -> dict[str, Any]:

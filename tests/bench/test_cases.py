@@ -49,7 +49,7 @@ def _loop(bundle, tmp_path, record: bool, mode: str = "loop_shaping", writer: st
 
 
 @PATHS
-@pytest.mark.parametrize("mode", ["loop_shaping", "observer"])
+@pytest.mark.parametrize("mode", ["loop_shaping", "lqg"])
 def test_bench_full_tick_with_sim_driver(benchmark, bundle, tmp_path, mode, path):
     loop = _loop(bundle, tmp_path, record=True, mode=mode, path=path)
     benchmark.extra_info["target_us"] = 20.0

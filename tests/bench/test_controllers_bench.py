@@ -16,7 +16,7 @@ def designs():
     return design_controllers(load_payload(None), rate_hz=2000.0)
 
 
-@pytest.mark.parametrize("name", ["loop_shaping", "observer", "lqg"])
+@pytest.mark.parametrize("name", ["loop_shaping", "pole_placement", "lqg"])
 def test_bench_step(benchmark, designs, name):
     ctrl = designs.make(name)
     y = np.array([1e-3, -2e-3, 5e-4, 0.0])

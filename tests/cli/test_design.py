@@ -24,8 +24,8 @@ def test_design_json_meets_issue_targets(tmp_path, capsys):
     assert t["at_100hz_db"] <= t["passive_at_100hz_db"] + 1.0
     for m in ls["loop_at_a_time"]:
         assert m["gain_margin_db"] >= 6.0 and m["phase_margin_deg"] >= 35.0
-    assert r["designs"]["observer"]["stable"]
-    assert r["designs"]["observer"]["transmissibility"]["peak_db"] < t["passive_peak_db"]
+    assert r["designs"]["pole_placement"]["stable"]
+    assert r["designs"]["pole_placement"]["transmissibility"]["peak_db"] < t["passive_peak_db"]
     assert r["designs"]["lqg"]["transmissibility"]["peak_db"] <= 6.0
     for key in ("plot", "plot_loop_gain"):
         png = Path(r[key])
@@ -36,7 +36,7 @@ def test_design_text_in_a_subprocess(tmp_path):
     cfg = ROOT / "config" / "heavy_instrument.yaml"
     out = subprocess.run([sys.executable, "-m", "avis", "design", "--config", str(cfg), "--out", str(tmp_path)],
                          capture_output=True, text=True, check=True).stdout
-    for word in ("loop_shaping: OK", "observer: OK", "lqg: OK", "GM", "PM", "spectral radius", "wrote"):
+    for word in ("loop_shaping: OK", "pole_placement: OK", "lqg: OK", "GM", "PM", "spectral radius", "wrote"):
         assert word in out
     assert (tmp_path / "design_heavy_instrument_2000hz_transmissibility.png").exists()
 

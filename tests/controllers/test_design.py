@@ -29,7 +29,7 @@ def designs(cfg):
 
 
 def test_default_payload_passes_every_check(designs):
-    assert designs.names == ("loop_shaping", "observer", "lqg")
+    assert designs.names == ("loop_shaping", "pole_placement", "lqg")
     assert designs.ok, designs.report
 
 
@@ -64,7 +64,7 @@ def test_loop_shaping_is_realized_as_second_order_sections(designs):
 
 
 def test_observer_pole_placement_is_stable_below_passive(designs):
-    a = designs["observer"].analysis
+    a = designs["pole_placement"].analysis
     assert a.stable and a.peak_db < float(20 * np.log10(np.abs(a.passive).max()))
 
 
@@ -106,9 +106,9 @@ def test_closed_loop_poles_are_the_designed_ones(designs):
     Loop state: plant (6), the force held by the amplifiers (4), controller (6 + its copy of
     the held force, 4). The delay and the copy's difference from it each give four poles at 0.
     """
-    d = designs["observer"].details
+    d = designs["pole_placement"].details
     want = np.concatenate([d.controller_poles_z, d.observer_poles_z, np.zeros(8)])
-    got = designs["observer"].analysis.closed_loop_poles
+    got = designs["pole_placement"].analysis.closed_loop_poles
     assert len(got) == len(want)
     for w in want:
         assert np.min(np.abs(got - w)) < 1e-6
@@ -122,7 +122,7 @@ def test_zoh_plant_poles_map_as_exp_sT(cfg):
 
 
 def test_controllability_and_observability_numbers(cfg, designs):
-    st = designs["observer"].details.structure
+    st = designs["pole_placement"].details.structure
     assert st.controllability_rank == 6 and st.observability_rank == 6
     assert st.rank_B == 3 and st.rank_C == 3
     assert st.controllability_min_sv > 0 and st.observability_min_sv > 0
@@ -207,11 +207,11 @@ def test_fragile_placement_is_refused():
     fast = dataclasses.replace(specs, observer=dataclasses.replace(specs.observer, observer_bandwidth_hz=20.0,
                                                                    observer_damping=0.5, adapt_bandwidth=False))
     ds = design_all(cfg.table, fast, RATE)
-    d = ds["observer"]
+    d = ds["pole_placement"]
     assert d.analysis.stable and not d.ok
     assert any("gain margin" in f for f in d.failures)
     with pytest.raises(DesignError):
-        ds.make("observer")
+        ds.make("pole_placement")
 
 
 @pytest.mark.parametrize("rate", [5000.0, pytest.param(50000.0, marks=pytest.mark.slow)])
@@ -219,7 +219,7 @@ def test_designs_at_other_loop_rates(cfg, rate):
     """Up to the runtime's 50 kHz limit, where A = exp(A_c T) is within 1e-3 of I."""
     ds = design_controllers(cfg, rate_hz=rate)
     assert ds.ok, {n: ds[n].failures for n in ds.names}
-    st = ds["observer"].details.structure
+    st = ds["pole_placement"].details.structure
     assert st.observability_rank == 6 and st.observability_min_sv > 1e-3
 
 
@@ -248,7 +248,7 @@ def test_observer_and_lqg_adapt_to_a_heavy_off_centre_payload(cfg):
     p = cfg.table.with_(mass_kg=cfg.table.mass_kg * sc, inertia_xx_kgm2=cfg.table.inertia_xx_kgm2 * sc,
                         inertia_yy_kgm2=cfg.table.inertia_yy_kgm2 * sc, com_x_m=0.03, com_y_m=0.02)
     ds = design_all(p, specs_from_config(cfg, RATE), RATE)
-    d = ds["observer"]
+    d = ds["pole_placement"]
     assert d.ok and d.notes and "observer_bandwidth_hz changed from 12" in d.notes[0]
     assert "gain margin" in d.notes[0]
     assert ds.ok

@@ -103,7 +103,7 @@ def _simulate_heave(p, ctrl, f_hz: float, settle_s: float = 2.0, n_sub: int = 12
 
 
 @pytest.mark.parametrize("name, f_hz", [("loop_shaping", 9.0), ("loop_shaping", 30.0), ("lqg", 7.0),
-                                        ("observer", 100.0)])
+                                        ("pole_placement", 100.0)])
 def test_transmissibility_matches_time_domain_loop(name, f_hz):
     """The fundamental-harmonic formula equals what the sampled loop does in time."""
     ds = _designs()

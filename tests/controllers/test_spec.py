@@ -50,7 +50,7 @@ def test_rolloff_not_given_follows_the_rate():
     assert specs_from_config(cfg, 2000.0).loop_shaping.rolloff_hz == 500.0
     assert specs_from_config(cfg, 800.0).loop_shaping.rolloff_hz == 200.0
     ds = design_controllers(cfg, rate_hz=800.0)  # designs (whether they pass is the checks' say)
-    assert ds["observer"].ok and ds["lqg"].ok
+    assert ds["pole_placement"].ok and ds["lqg"].ok
 
 
 def test_negative_gain_is_refused_naming_the_key():
@@ -79,7 +79,7 @@ def test_explicit_observer_poles_are_placed():
     im = [0.02, -0.02, 0.01, -0.01, 0.0, 0.0]
     block = f"controllers:\n  observer:\n    observer_poles_z_re: {zo}\n    observer_poles_z_im: {im}\n"
     ds = design_controllers(parse_payload(payload_with(block), "poles.yaml"), rate_hz=2000.0)
-    d = ds["observer"].details
+    d = ds["pole_placement"].details
     got = np.sort_complex(np.linalg.eigvals(d.Ad - d.L @ d.C))
     np.testing.assert_allclose(got, np.sort_complex(np.array(zo) + 1j * np.array(im)), atol=1e-10)
 

@@ -33,7 +33,7 @@ def _run(ctrl: StepController, U: np.ndarray) -> np.ndarray:
     return np.array([ctrl.step(u).copy() for u in U])
 
 
-@pytest.mark.parametrize("name", ["loop_shaping", "observer", "lqg"])
+@pytest.mark.parametrize("name", ["loop_shaping", "pole_placement", "lqg"])
 @settings(max_examples=15, deadline=None)
 @given(data=st.data())
 def test_step_reproduces_forced_response(name, data):
@@ -67,7 +67,7 @@ def test_reset_restores_zero_state(designs):
     np.testing.assert_allclose(ctrl.step(np.full(4, 0.3)), first)
 
 
-@pytest.mark.parametrize("name", ["loop_shaping", "observer", "lqg"])
+@pytest.mark.parametrize("name", ["loop_shaping", "pole_placement", "lqg"])
 def test_initialize_is_bumpless(designs, name):
     """After initialize(f, y) the next output is f (the MIMO designs command rigid-body forces only)."""
     ctrl = designs.make(name)
@@ -83,7 +83,7 @@ def test_initialize_is_bumpless(designs, name):
 
 
 def test_observer_initialize_writes_held_force(designs):
-    ctrl = designs.make("observer")
+    ctrl = designs.make("pole_placement")
     f = np.array([0.5, 0.5, 0.5, 0.5])
     ctrl.initialize(f)
     np.testing.assert_allclose(ctrl.state[-4:], f)

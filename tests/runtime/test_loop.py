@@ -253,7 +253,7 @@ def test_status_is_json_serialisable_and_complete():
     loop, _ = _active_loop()
     st = json.loads(encode({"ok": True, "status": loop.status()}))["status"]
     assert st["mode"] == "loop_shaping" and st["payload"]["payload"] == "default"
-    assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "observer", "pole_placement"}
+    assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "pole_placement", "lqg"}
     assert st["timing"]["ticks"] == 100 and st["fault"] is None
 
 

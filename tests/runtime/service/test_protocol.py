@@ -46,7 +46,7 @@ def test_structured_junk_is_rejected_with_a_reason_or_fully_validated(obj, cmd):
     if cmd == "excitation" and req.args["action"] == "start":
         assert isinstance(req.args["spec"], ExcitationSpec)
     if cmd == "mode":
-        assert req.args["mode"] in ("passive", "loop_shaping", "observer", "pole_placement")
+        assert req.args["mode"] in ("passive", "loop_shaping", "pole_placement", "lqg")
 
 
 @pytest.mark.parametrize("line,needle", [
@@ -73,7 +73,9 @@ def test_valid_requests_and_ids():
     r = parse_request(b'{"cmd": "excitation", "action": "start", "kind": "multisine", "channels": [2, 4], '
                       b'"level_N": 0.5, "f_lo_hz": 5, "f_hi_hz": 80, "id": 7}')
     assert r.id == 7 and r.args["spec"].channels == (2, 4) and r.args["spec"].kind == "multisine"
-    assert parse_request('{"cmd": "mode", "mode": "observer"}').args == {"mode": "observer"}
+    assert parse_request('{"cmd": "mode", "mode": "lqg"}').args == {"mode": "lqg"}
+    # the old name of the LQG mode stays accepted and selects the LQG design
+    assert parse_request('{"cmd": "mode", "mode": "observer"}').args == {"mode": "lqg"}
     assert parse_request('{"cmd": "recording", "action": "start", "dir": "x"}').args == {"action": "start", "dir": "x"}
 
 
