@@ -53,7 +53,9 @@ class LinkDriver(Driver):
     Subclasses set ``settings`` (with ``read_timeout_s``, ``reconnect_interval_s``,
     ``heartbeat_hz``, ``floor_sensors``) and ``stats`` (with ``reconnects``) and implement
     ``_open_link() -> handle`` (raising DriverInitializationError), ``_close_link(handle)``,
-    ``_send_resync()`` and ``_reset_link_state()``.
+    ``_send_resync()``, ``_send_stop()`` and ``_reset_link_state()``. Activation starts a new
+    session: fresh ``stats`` and the tick, sample and transmit counters (``_tick``, ``_seq``,
+    ``_tx_seq``, ``_hb_seq``) at zero.
     """
 
     settings: Any
@@ -95,6 +97,10 @@ class LinkDriver(Driver):
     def _send_resync(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _send_stop(self) -> None:  # pragma: no cover - abstract
+        """Command zero force with the amplifiers disabled (deactivation's last words)."""
+        raise NotImplementedError
+
     def _reset_link_state(self) -> None:
         """Forget counters / partial frames after (re)opening."""
 
@@ -103,10 +109,20 @@ class LinkDriver(Driver):
         self._link = self._open_link()
 
     def _activate(self) -> None:
+        self.stats = type(self.stats)()
+        self._tick = self._seq = self._tx_seq = self._hb_seq = 0
         self._next_reconnect = 0.0
         self._reset_link_state()
         self._send_resync()
         self._trigger_pending = True  # the resync asks for sample 0
+
+    def _deactivate(self) -> None:
+        # Leave the amplifiers at zero and disabled before letting go of the link.
+        if self._link is not None:
+            try:
+                self._send_stop()
+            except DriverOperationError:
+                pass
 
     def _close(self) -> None:
         if self._link is not None:

@@ -298,7 +298,7 @@ def driver_rows(quick: bool) -> list[Row]:
 
     from avis.drivers.base import ActuatorCommand
     from avis.drivers.can import CanDriver, load_layout
-    from avis.drivers.emulators.core import PtyPort
+    from avis.drivers.emulators.pty import PtyPort
     from avis.drivers.serial import SerialDriver
     from avis.drivers.serial import protocol as sp
 

@@ -30,7 +30,7 @@ import can
 import numpy as np
 
 from avis.drivers.base import (
-    N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, LinkFault,
+    N_CHANNELS, ActuatorCommand, DriverInitializationError, LinkFault,
     SensorFrame,
 )
 from avis.drivers.link import LinkDriver, LinkStats, check_link_settings
@@ -176,22 +176,9 @@ class CanDriver(LinkDriver):
     def _reset_link_state(self) -> None:
         self._expected: int | None = None  # sample counter being assembled; None = resynchronise
 
-    def _activate(self) -> None:
-        self.stats = CanLinkStats()
-        self._tx_counter = 0
-        self._hb_counter = 0
-        self._tick = 0
-        self._seq = 0
-        super()._activate()
-
-    def _deactivate(self) -> None:
-        # Leave the amplifiers at zero and disabled before letting go of the bus.
-        if self._link is not None:
-            try:
-                self._send_commands(np.zeros(N_CHANNELS), enable=False)
-                self._send_heartbeat(enable=False, resync=False)
-            except DriverOperationError:
-                pass
+    def _send_stop(self) -> None:
+        self._send_commands(np.zeros(N_CHANNELS), enable=False)
+        self._send_heartbeat(enable=False, resync=False)
 
     def _send(self, msg: can.Message, what: str) -> None:
         bus = self._ensure_link()
@@ -205,14 +192,14 @@ class CanDriver(LinkDriver):
         self._send_heartbeat(enable=False, resync=True)
 
     def _send_heartbeat(self, enable: bool, resync: bool) -> None:
-        values = {"Counter": self._hb_counter, "Enable": int(enable), "Resync": int(resync)}
+        values = {"Counter": self._hb_seq, "Enable": int(enable), "Resync": int(resync)}
         self._hb_msg.data = bytes(self._hb_spec.encode(values))
         self._send(self._hb_msg, "AMP_HEARTBEAT")
-        self._hb_counter = (self._hb_counter + 1) % COUNTER_MODULO
+        self._hb_seq = (self._hb_seq + 1) % COUNTER_MODULO
 
     def _send_commands(self, force_N: np.ndarray, enable: bool) -> None:
         lim = self.force_limit_N
-        counter = self._tx_counter
+        counter = self._tx_seq
         for spec, msg, values in self._tx:
             values["Counter"] = counter
             values["Enable"] = int(enable)
@@ -230,7 +217,7 @@ class CanDriver(LinkDriver):
         if self._heartbeat_due(self._tick):
             self._send_heartbeat(enable=enable, resync=False)
         self._send_commands(force, enable)
-        self._tx_counter = (self._tx_counter + 1) % COUNTER_MODULO
+        self._tx_seq = (self._tx_seq + 1) % COUNTER_MODULO
         self._tick += 1
         self._trigger_pending = True
 

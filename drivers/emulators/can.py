@@ -29,7 +29,10 @@ import numpy as np
 from can.util import CAN_FD_DLC, len2dlc
 
 from avis.drivers.can.protocol import COUNTER_MODULO, CanLayout, FrameError, FrameSpec, load_layout, signal_limit
-from avis.drivers.emulators.core import Amplifiers, Fault, FaultPlan, LockstepNode, PtyPort, make_plant, run_until_signalled
+from avis.drivers.emulators.core import (Amplifiers, LockstepNode, add_common_arguments, build_common, emulator_main,
+                                        run_until_signalled)
+from avis.drivers.emulators.faults import FaultPlan
+from avis.drivers.emulators.pty import PtyPort, PtyTransport
 
 
 class CanNodeEmulator(LockstepNode):
@@ -230,111 +233,63 @@ def parse_slcan_line(line: bytes) -> can.Message | bytes | None:
     return b"\a"
 
 
-class SlcanTransport:
+class SlcanTransport(PtyTransport):
     """The emulator as an slcan adapter on a pseudo-terminal (the controller opens ``port.link_path``)."""
 
     def __init__(self, emulator: CanNodeEmulator, port: PtyPort) -> None:
-        self.emulator, self.port = emulator, port
+        super().__init__(emulator, port)
+        self.emulator = emulator
         self._buffer = bytearray()
-        self._stop = False
-        self._replug_at: float | None = None
         self.bad_lines = 0
 
-    def service(self, timeout_s: float = 0.01) -> None:
-        data = self.port.read(timeout_s)
-        if data:
-            self._buffer.extend(data)
-            while True:
-                end = self._buffer.find(b"\r")
-                if end < 0:
-                    break
-                line = bytes(self._buffer[:end])
-                del self._buffer[:end + 1]
-                try:
-                    item = parse_slcan_line(line)
-                except (ValueError, IndexError):
-                    self.bad_lines += 1
-                    self.port.write(b"\a")
-                    continue
-                if isinstance(item, can.Message):
-                    self.emulator.handle(item)
-                elif item:
-                    self.port.write(item)
-        out = self.emulator.take_outbox()
-        if out:
-            self.port.write(b"".join(self._encode(m) for m in out))
-        req = self.emulator.unplug_request
-        if req is not None:
-            self.emulator.unplug_request = None
-            self.port.unplug()
-            self._buffer.clear()
-            self._replug_at = time.monotonic() + req.seconds
-        if self._replug_at is not None and time.monotonic() >= self._replug_at:
-            self._replug_at = None
-            self.port.plug()
+    def _feed(self, data: bytes) -> None:
+        self._buffer.extend(data)
+        while True:
+            end = self._buffer.find(b"\r")
+            if end < 0:
+                break
+            line = bytes(self._buffer[:end])
+            del self._buffer[:end + 1]
+            try:
+                item = parse_slcan_line(line)
+            except (ValueError, IndexError):
+                self.bad_lines += 1
+                self.port.write(b"\a")
+                continue
+            if isinstance(item, can.Message):
+                self.emulator.handle(item)
+            elif item:
+                self.port.write(item)
 
-    def _encode(self, m: can.Message) -> bytes:
-        if m.is_error_frame:
-            return b""  # slcan cannot carry error frames
-        return slcan_line(m)
+    def _take_output(self) -> bytes:
+        # slcan cannot carry error frames
+        return b"".join(slcan_line(m) for m in self.emulator.take_outbox() if not m.is_error_frame)
 
-    def serve_forever(self) -> None:
-        while not self._stop:
-            self.service(0.02)
-
-    def stop(self) -> None:
-        self._stop = True
+    def _on_unplug(self) -> None:
+        self._buffer.clear()
 
 
 # --- process entry point -----------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--link", required=True, help="path where the slcan pseudo-terminal appears")
+    add_common_arguments(parser)
     parser.add_argument("--layout", choices=("classic", "fd"), default="classic")
     parser.add_argument("--no-floor-sensors", action="store_true", help="do not send FLOOR_12/FLOOR_34")
-    add_common_arguments(parser)
-
-
-def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options both emulators take: payload, rate, seed, floor excitation, faults, watchdog."""
-    parser.add_argument("--config", default=None, help="payload YAML (default: the embedded default)")
-    parser.add_argument("--rate", type=float, default=None, help="loop rate [Hz] (default: the payload's runtime.rate_hz)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--floor-rms", type=float, default=None,
-                        help="floor acceleration [m/s^2 rms] (default: the payload's simulation.floor)")
-    parser.add_argument("--fault", action="append", default=[], metavar="KIND:AT[:N|SECONDS]",
-                        help="schedule a fault (drop, corrupt, stale, duplicate, delay, garbage, bus_error, "
-                             "silent, unplug); repeatable")
-    parser.add_argument("--watchdog-wall", type=float, default=0.25, help="amplifier heartbeat timeout, wall clock [s]")
-    parser.add_argument("--events", default=None, help="append a JSON line per injected fault to this file")
-
-
-def build_common(args: argparse.Namespace) -> tuple[Any, float, Any, FaultPlan, Amplifiers]:
-    from avis.config import load_payload
-
-    cfg = load_payload(args.config)
-    rate = float(args.rate if args.rate is not None else cfg.section("runtime")["rate_hz"])
-    faults = FaultPlan(tuple(Fault.parse(t) for t in args.fault))
-    plant = make_plant(cfg, rate, args.floor_rms, args.seed)
-    amps = Amplifiers(watchdog_wall_s=args.watchdog_wall)
-    return cfg, rate, plant, faults, amps
 
 
 def serve(args: argparse.Namespace) -> int:
     """Run the CAN emulator until SIGTERM / SIGINT."""
-    cfg, rate, plant, faults, amps = build_common(args)
+    s = build_common(args)
     layout = load_layout(args.layout, not args.no_floor_sensors)
-    emu = CanNodeEmulator(plant, layout, rate, amps, faults, cfg.section("sensors")["range_m_per_s2"], args.seed)
+    emu = CanNodeEmulator(s.plant, layout, s.rate_hz, s.amplifiers, s.faults, s.sensor_range_m_per_s2, s.seed)
     # python-can's virtual bus exists only inside one process: a separate emulator process
     # speaks slcan on a pty (in-process tests use VirtualTransport directly).
     transport = SlcanTransport(emu, PtyPort(args.link))
-    banner = f"avis emulate can: slcan at {args.link} ({transport.port.device}), {layout.name} layout, {rate:g} Hz"
+    banner = f"avis emulate can: slcan at {args.link} ({transport.port.device}), {layout.name} layout, {s.rate_hz:g} Hz"
     return run_until_signalled(transport, emu, args.events, banner, transport.port.close)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m avis.drivers.emulators.can", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return serve(parser.parse_args(argv))
+    return emulator_main(argv, "python -m avis.drivers.emulators.can", __doc__, add_arguments, serve)
 
 
 if __name__ == "__main__":  # pragma: no cover

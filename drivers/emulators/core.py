@@ -1,10 +1,11 @@
 """What the CAN and serial hardware emulators share: the plant behind them, the amplifiers'
-enable/watchdog logic, the fault schedule, and the board's end of a pseudo-terminal.
+enable/watchdog logic, the lockstep sampling with its fault injection, the command line and
+the process loop. The fault schedule is in :mod:`.faults`, the pseudo-terminal in :mod:`.pty`.
 
 The emulators play the sensor and amplifier nodes for hardware-in-the-loop tests. They are
 paced by the controller (lockstep): every command set received steps the plant by one loop
 period and is answered with the next sensor sample, so a HIL run is deterministic and needs no
-real time. Faults are scheduled by sample number, so a test knows exactly which sample broke.
+real time.
 
 The plant is :class:`avis.drivers.sim.SimulatedPlant`, the sim driver's own, configured from
 the payload's ``simulation:`` section, so the emulated hardware and ``--driver sim`` show the
@@ -12,22 +13,18 @@ same table for the same payload and seed.
 """
 from __future__ import annotations
 
+import argparse
 import enum
-import errno
-import json
-import os
-import select
 import signal
 import time
-import tty
-from dataclasses import dataclass, field, replace
-from pathlib import Path
-from typing import Any, Callable
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from avis.plant.geometry import N_CHANNELS
 
+from avis.drivers.emulators.faults import Fault, FaultPlan, write_events
 
 
 # --- plant ---------------------------------------------------------------------------------
@@ -121,164 +118,6 @@ class Amplifiers:
         """Forces the amplifiers deliver for the next period [N]."""
         self.check(t_s)
         return self.force_N
-
-
-# --- faults --------------------------------------------------------------------------------
-FAULT_KINDS = ("drop", "corrupt", "stale", "duplicate", "delay", "garbage", "bus_error", "silent", "unplug")
-
-
-@dataclass(frozen=True)
-class Fault:
-    """One scheduled fault.
-
-    Attributes
-    ----------
-    kind : str
-        drop (first frame of a sample not sent), corrupt (one bit flipped after the checksum),
-        stale (counter / sequence not advanced), duplicate (sample sent twice), delay (sample
-        held back and sent after the next one), garbage (random bytes on the line / a frame of
-        random bytes), bus_error (CAN error frame), silent (no answers for ``seconds``),
-        unplug (port closed for ``seconds``, then a new one at the same path).
-    at_sample : int
-        First sample affected (0-based, counting samples the emulator produced).
-    count : int
-        Number of consecutive samples affected (per-sample kinds).
-    seconds : float
-        Duration of silent / unplug [s] of wall time (no samples are produced meanwhile).
-    """
-
-    kind: str
-    at_sample: int
-    count: int = 1
-    seconds: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise ValueError(f"unknown fault kind {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
-        if self.at_sample < 0 or self.count < 1 or self.seconds < 0:
-            raise ValueError(f"fault {self.kind}: at_sample >= 0, count >= 1, seconds >= 0 required")
-
-    def hits(self, sample: int) -> bool:
-        return self.at_sample <= sample < self.at_sample + self.count
-
-    @classmethod
-    def parse(cls, text: str) -> "Fault":
-        """``kind:at_sample[:count]`` or, for silent/unplug, ``kind:at_sample:seconds``."""
-        parts = text.split(":")
-        if len(parts) not in (2, 3):
-            raise ValueError(f"fault {text!r}: expected kind:at_sample[:count|seconds]")
-        kind = parts[0].strip()
-        try:
-            at = int(parts[1])
-            if kind in ("silent", "unplug"):
-                return cls(kind, at, 1, float(parts[2]) if len(parts) == 3 else 0.5)
-            return cls(kind, at, int(parts[2]) if len(parts) == 3 else 1)
-        except ValueError as exc:
-            raise ValueError(f"fault {text!r}: {exc}") from None
-
-
-@dataclass
-class FaultPlan:
-    """The faults of one emulator run, and a log of when each was injected."""
-
-    faults: tuple[Fault, ...] = ()
-    log: list[dict[str, Any]] = field(default_factory=list)
-    _reported: set[tuple[int, int]] = field(default_factory=set)
-
-    def active(self, kind: str, sample: int) -> Fault | None:
-        for i, f in enumerate(self.faults):
-            if f.kind == kind and f.hits(sample):
-                if (i, sample) not in self._reported:
-                    self._reported.add((i, sample))
-                    self.log.append({"kind": kind, "sample": sample, "wall_s": time.time()})
-                return f
-        return None
-
-
-# --- pseudo-terminal -----------------------------------------------------------------------
-class PtyPort:
-    """The hardware's end of a pseudo-terminal, published at a stable path (a symlink).
-
-    The controller opens ``link_path`` as it would open /dev/serial/by-id/...; ``unplug()``
-    closes the terminal (the controller's reads fail with EIO) and removes the link, and
-    ``plug()`` creates a new terminal behind the same path, as udev does when a USB adapter
-    comes back. The emulator keeps its own handle on the slave side so the master does not see
-    EIO while the controller has the port closed.
-    """
-
-    def __init__(self, link_path: str | Path) -> None:
-        self.link_path = Path(link_path)
-        self._master: int | None = None
-        self._slave: int | None = None
-        self.plug()
-
-    @property
-    def plugged(self) -> bool:
-        return self._master is not None
-
-    @property
-    def device(self) -> str:
-        assert self._slave is not None
-        return os.ttyname(self._slave)
-
-    def plug(self) -> None:
-        if self._master is not None:
-            return
-        master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no CR/LF translation: the line carries binary / slcan text
-        tty.setraw(master)
-        os.set_blocking(master, False)
-        self._master, self._slave = master, slave
-        tmp = self.link_path.with_name(self.link_path.name + ".new")
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
-        os.symlink(os.ttyname(slave), tmp)
-        os.replace(tmp, self.link_path)
-
-    def unplug(self) -> None:
-        try:
-            self.link_path.unlink()
-        except FileNotFoundError:
-            pass
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                os.close(fd)
-        self._master = self._slave = None
-
-    def read(self, timeout_s: float) -> bytes:
-        """Bytes from the controller, waiting up to ``timeout_s``; b'' when none."""
-        if self._master is None:
-            time.sleep(timeout_s)
-            return b""
-        ready, _, _ = select.select([self._master], [], [], timeout_s)
-        if not ready:
-            return b""
-        try:
-            return os.read(self._master, 65536)
-        except OSError as exc:
-            if exc.errno in (errno.EIO, errno.EAGAIN):
-                return b""
-            raise
-
-    def write(self, data: bytes) -> None:
-        """Send bytes to the controller (dropped when unplugged)."""
-        view = memoryview(data)
-        while view and self._master is not None:
-            try:
-                n = os.write(self._master, view)
-            except BlockingIOError:
-                select.select([], [self._master], [], 0.05)
-                continue
-            except OSError as exc:
-                if exc.errno == errno.EIO:
-                    return
-                raise
-            view = view[n:]
-
-    def close(self) -> None:
-        self.unplug()
 
 
 # --- the lockstep node -----------------------------------------------------------------------
@@ -391,13 +230,67 @@ class LockstepNode:
         self.outbox.extend(held)
 
 
-def write_events(path: str | None, faults: FaultPlan, done: int) -> int:
-    """Append the fault-log entries after the first ``done`` to ``path`` (JSON lines)."""
-    if path and len(faults.log) > done:
-        with open(path, "a", encoding="utf-8") as fh:
-            for ev in faults.log[done:]:
-                fh.write(json.dumps(ev) + "\n")
-    return len(faults.log)
+# --- process ---------------------------------------------------------------------------------
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options both emulators take: payload, rate, seed, floor excitation, faults, watchdog."""
+    parser.add_argument("--link", required=True, help="path where the pseudo-terminal appears")
+    parser.add_argument("--config", default=None, help="payload YAML (default: the embedded default)")
+    parser.add_argument("--rate", type=float, default=None, help="loop rate [Hz] (default: the payload's runtime.rate_hz)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--floor-rms", type=float, default=None,
+                        help="floor acceleration [m/s^2 rms] (default: the payload's simulation.floor)")
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND:AT[:N|SECONDS]",
+                        help="schedule a fault (drop, corrupt, stale, duplicate, delay, garbage, bus_error, "
+                             "silent, unplug); repeatable")
+    parser.add_argument("--watchdog-wall", type=float, default=0.25, help="amplifier heartbeat timeout, wall clock [s]")
+    parser.add_argument("--events", default=None, help="append a JSON line per injected fault to this file")
+
+
+@dataclass(frozen=True)
+class EmulatorSetup:
+    """What :func:`build_common` makes from the common options.
+
+    Attributes
+    ----------
+    cfg : PayloadConfig
+    rate_hz : float
+        Loop rate [Hz]: plant time advances 1 / rate_hz per sample.
+    plant : SimulatedPlant
+    faults : FaultPlan
+    amplifiers : Amplifiers
+    sensor_range_m_per_s2 : float
+        Accelerometer full scale (the payload's ``sensors.range_m_per_s2``).
+    seed : int
+    """
+
+    cfg: Any
+    rate_hz: float
+    plant: Any
+    faults: FaultPlan
+    amplifiers: "Amplifiers"
+    sensor_range_m_per_s2: float
+    seed: int
+
+
+def build_common(args: argparse.Namespace) -> EmulatorSetup:
+    """The plant, faults and amplifiers the common options describe."""
+    from avis.config import load_payload
+
+    cfg = load_payload(args.config)
+    rate = float(args.rate if args.rate is not None else cfg.section("runtime")["rate_hz"])
+    return EmulatorSetup(cfg=cfg, rate_hz=rate, plant=make_plant(cfg, rate, args.floor_rms, args.seed),
+                         faults=FaultPlan(tuple(Fault.parse(t) for t in args.fault)),
+                         amplifiers=Amplifiers(watchdog_wall_s=args.watchdog_wall),
+                         sensor_range_m_per_s2=float(cfg.section("sensors")["range_m_per_s2"]), seed=args.seed)
+
+
+def emulator_main(argv: Sequence[str] | None, prog: str, doc: str,
+                  add_arguments: Callable[[argparse.ArgumentParser], None],
+                  serve: Callable[[argparse.Namespace], int]) -> int:
+    """``python -m avis.drivers.emulators.<bus>``: parse the arguments, serve until signalled."""
+    parser = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
+    add_arguments(parser)
+    return serve(parser.parse_args(argv))
 
 
 def run_until_signalled(transport: Any, node: LockstepNode, events_path: str | None, banner: str,

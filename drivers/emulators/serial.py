@@ -6,7 +6,7 @@ answers in ``outbox``: every accepted COMMAND steps the plant one loop period wi
 amplifiers' output and is answered with the next SENSOR frame (lockstep); a HEARTBEAT with the
 resync bit produces a sample too, and every heartbeat is answered with a STATUS frame.
 
-:class:`PtyTransport` puts it on the master side of a pseudo-terminal published at a stable
+:class:`BoardTransport` puts it on the master side of a pseudo-terminal published at a stable
 path, so the driver opens the slave side with pyserial across processes. Faults (drop,
 corrupt, stale, duplicate, delay, garbage, silent, unplug) are scheduled by sample number.
 
@@ -22,8 +22,10 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from avis.drivers.emulators.can import add_common_arguments, build_common
-from avis.drivers.emulators.core import Amplifiers, FaultPlan, LockstepNode, PtyPort, run_until_signalled
+from avis.drivers.emulators.core import (Amplifiers, LockstepNode, add_common_arguments, build_common, emulator_main,
+                                        run_until_signalled)
+from avis.drivers.emulators.faults import FaultPlan
+from avis.drivers.emulators.pty import PtyPort, PtyTransport
 from avis.drivers.serial import protocol as p
 
 
@@ -99,49 +101,37 @@ class SerialBoardEmulator(LockstepNode):
         return out
 
 
-class PtyTransport:
+class BoardTransport(PtyTransport):
     """The board on the master side of a pseudo-terminal (the host opens ``port.link_path``)."""
 
     def __init__(self, board: SerialBoardEmulator, port: PtyPort) -> None:
-        self.board, self.port = board, port
-        self._replug_at: float | None = None
+        super().__init__(board, port)
+        self.board = board
 
-    def service(self, timeout_s: float = 0.02) -> None:
-        data = self.port.read(timeout_s)
-        if data:
-            self.board.feed(data)
-        out = self.board.take_outbox()
-        if out:
-            self.port.write(out)
-        req = self.board.unplug_request
-        if req is not None:
-            self.board.unplug_request = None
-            self.port.unplug()
-            self.board.decoder.reset()
-            self._replug_at = time.monotonic() + req.seconds
-        if self._replug_at is not None and time.monotonic() >= self._replug_at:
-            self._replug_at = None
-            self.port.plug()
+    def _feed(self, data: bytes) -> None:
+        self.board.feed(data)
+
+    def _take_output(self) -> bytes:
+        return self.board.take_outbox()
+
+    def _on_unplug(self) -> None:
+        self.board.decoder.reset()
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--link", required=True, help="path where the pseudo-terminal appears")
-    add_common_arguments(parser)
+add_arguments = add_common_arguments
 
 
 def serve(args: argparse.Namespace) -> int:
     """Run the serial board emulator until SIGTERM / SIGINT."""
-    cfg, rate, plant, faults, amps = build_common(args)
-    board = SerialBoardEmulator(plant, rate, amps, faults, cfg.section("sensors")["range_m_per_s2"], args.seed)
-    transport = PtyTransport(board, PtyPort(args.link))
-    banner = f"avis emulate serial: pty at {args.link} ({transport.port.device}), {rate:g} Hz"
+    s = build_common(args)
+    board = SerialBoardEmulator(s.plant, s.rate_hz, s.amplifiers, s.faults, s.sensor_range_m_per_s2, s.seed)
+    transport = BoardTransport(board, PtyPort(args.link))
+    banner = f"avis emulate serial: pty at {args.link} ({transport.port.device}), {s.rate_hz:g} Hz"
     return run_until_signalled(transport, board, args.events, banner, transport.port.close)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m avis.drivers.emulators.serial", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return serve(parser.parse_args(argv))
+    return emulator_main(argv, "python -m avis.drivers.emulators.serial", __doc__, add_arguments, serve)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -24,7 +24,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import serial
 
-from avis.drivers.base import N_CHANNELS, ActuatorCommand, DriverInitializationError, DriverOperationError, LinkFault, SensorFrame
+from avis.drivers.base import N_CHANNELS, ActuatorCommand, DriverInitializationError, LinkFault, SensorFrame
 from avis.drivers.link import LinkDriver, LinkStats, check_link_settings
 from avis.drivers.options import settings_from_options
 from avis.drivers.serial import protocol as p
@@ -128,21 +128,9 @@ class SerialDriver(LinkDriver):
         self._expected: int | None = None
         self._errors_seen = self._decoder.errors
 
-    def _activate(self) -> None:
-        self.stats = SerialLinkStats()
-        self._tx_seq = 0
-        self._hb_seq = 0
-        self._tick = 0
-        self._seq = 0
-        super()._activate()
-
-    def _deactivate(self) -> None:
-        if self._link is not None:
-            try:
-                self._send(p.encode_command(self._tx_seq, np.zeros(N_CHANNELS), False), "COMMAND")
-                self._heartbeat(enable=False, resync=False)
-            except DriverOperationError:
-                pass
+    def _send_stop(self) -> None:
+        self._send(p.encode_command(self._tx_seq, np.zeros(N_CHANNELS), False), "COMMAND")
+        self._heartbeat(enable=False, resync=False)
 
     def _send(self, data: bytes, what: str) -> None:
         port = self._ensure_link()

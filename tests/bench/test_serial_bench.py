@@ -7,7 +7,7 @@ import os
 import numpy as np
 
 from avis.drivers.base import ActuatorCommand, LinkFault
-from avis.drivers.emulators.core import PtyPort
+from avis.drivers.emulators.pty import PtyPort
 from avis.drivers.serial import SerialDriver
 from avis.drivers.serial import protocol as p
 

@@ -13,7 +13,9 @@ from avis.config import load_payload
 from avis.drivers.base import ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault
 from avis.drivers.can import CanDriver, load_layout
 from avis.drivers.emulators.can import CanNodeEmulator, SlcanTransport, VirtualTransport
-from avis.drivers.emulators.core import AmpState, Fault, FaultPlan, PtyPort, make_plant
+from avis.drivers.emulators.core import AmpState, make_plant
+from avis.drivers.emulators.faults import Fault, FaultPlan
+from avis.drivers.emulators.pty import PtyPort
 from avis.drivers.sim.driver import SimDriver
 
 RATE = 1000.0

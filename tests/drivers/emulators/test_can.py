@@ -9,7 +9,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from avis.drivers.emulators.can import parse_slcan_line, slcan_line
-from avis.drivers.emulators.core import Amplifiers, AmpState, Fault, FaultPlan, PtyPort
+from avis.drivers.emulators.core import Amplifiers, AmpState
+from avis.drivers.emulators.faults import Fault, FaultPlan
+from avis.drivers.emulators.pty import PtyPort
 
 
 class FakeClock:

@@ -9,8 +9,10 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from avis.config import load_payload
 from avis.drivers.base import ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault
-from avis.drivers.emulators.serial import PtyTransport, SerialBoardEmulator
-from avis.drivers.emulators.core import AmpState, Fault, FaultPlan, PtyPort, make_plant
+from avis.drivers.emulators.serial import BoardTransport, SerialBoardEmulator
+from avis.drivers.emulators.core import AmpState, make_plant
+from avis.drivers.emulators.faults import Fault, FaultPlan
+from avis.drivers.emulators.pty import PtyPort
 from avis.drivers.serial import SerialDriver
 from avis.drivers.serial import protocol as p
 from avis.drivers.sim.driver import SimDriver
@@ -30,7 +32,7 @@ class Rig:
     def __init__(self, cfg, tmp_path, faults=(), seed=4, **opts):
         self.link = tmp_path / "daq"
         self.board = SerialBoardEmulator(make_plant(cfg, RATE, None, seed), RATE, faults=FaultPlan(tuple(faults)))
-        self.transport = PtyTransport(self.board, PtyPort(self.link))
+        self.transport = BoardTransport(self.board, PtyPort(self.link))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
