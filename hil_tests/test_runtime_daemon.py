@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from avis.runtime.service.protocol import ProtocolError, parse_request
-from avis.runtime.recorder import join_session, read_session
+from avis.runtime.session import join_session, read_session
 from avis.runtime.service.server import ControlClient
 
 from conftest import CONFIG, DaemonProcess

@@ -11,7 +11,7 @@ import pytest
 from avis.config import load_payload
 from avis.tools.identification.transmissibility import isolation_at_resonance, measure_transmissibility, select_segments
 from avis.runtime.bundle import default_designer, prepare_bundle
-from avis.runtime.recorder import join_session, read_session
+from avis.runtime.session import join_session, read_session
 
 from conftest import CONFIG, lockstep, max_step
 

@@ -2,7 +2,8 @@
 
 One thread runs :meth:`ControlLoop.run`; everything else talks to it through :meth:`submit`,
 which queues a function the loop executes at the next tick boundary (so a mode change or a
-payload swap always happens between two ticks, never inside one) and returns a Future.
+payload swap always happens between two ticks, never inside one) and returns a Future. What
+those functions do is in avis.runtime.commands; this module is the tick.
 
 Timing: deadlines are absolute, ``D[k+1] = D[k] + T``. A tick that ends after the next
 deadline is an *overrun*: the loop skips every slot that has already passed and waits for the
@@ -32,31 +33,19 @@ from avis.plant.geometry import N_CHANNELS
 
 from avis import kernels
 from avis.drivers.base import ActuatorCommand, Driver, DriverError
-from avis.plant import actuator_points_m
 
-from avis.runtime.bundle import ACTIVE_MODES, MODES, ControllerBundle
-from avis.runtime.clock import Clock, SimClock
-from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
+from avis.runtime.bundle import ACTIVE_MODES, ControllerBundle
+from avis.runtime.clock import Clock
+from avis.runtime.commands import LoopCommands, actuator_points
 from avis.runtime.limits import ForceLimiter
 from avis.runtime.realtime import apply_realtime
 from avis.runtime.recorder import Recorder
 from avis.runtime.settings import RuntimeSettings
 from avis.runtime.stats import LoopStats
 from avis.runtime.supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
-from avis.errors import AvisError
 
 
-
-class CommandRejected(AvisError):
-    """A request the loop cannot carry out in its present state; the message says why."""
-
-
-def _points(bundle: ControllerBundle) -> np.ndarray:
-    g = bundle.cfg.section("geometry")
-    return actuator_points_m(g["L1_m"], g["L2_m"], g["a_m"])
-
-
-class ControlLoop:
+class ControlLoop(LoopCommands):
     """The real-time loop and its state.
 
     Parameters
@@ -83,7 +72,7 @@ class ControlLoop:
         self.clock = clock
         self.bundle = bundle
         self.limiter = ForceLimiter(bundle.limits, self.period_s)
-        self.supervisor = Supervisor(bundle.supervisor, self.period_s, _points(bundle))
+        self.supervisor = Supervisor(bundle.supervisor, self.period_s, actuator_points(bundle))
         self.stats = LoopStats(settings.jitter_window, self.period_s)
         self.recorder = self._adopt(recorder)
         self.apply_rt = apply_rt
@@ -111,39 +100,6 @@ class ControlLoop:
         self._deadline: float | None = None
         self._t0 = 0.0
         self._last_woke = 0.0
-
-    # ---------------------------------------------------------------- thread-safe requests
-    def submit(self, fn: Callable[[], Any]) -> Future:
-        """Run ``fn()`` on the loop thread at the next tick boundary; its result or exception
-        lands in the returned Future."""
-        fut: Future = Future()
-        self._queue.put((fn, fut))
-        return fut
-
-    def set_mode(self, mode: str) -> Future:
-        return self.submit(lambda: self._set_mode(mode))
-
-    def install(self, bundle: ControllerBundle) -> Future:
-        """Swap to a prepared payload at a tick boundary (bumpless)."""
-        return self.submit(lambda: self._install(bundle))
-
-    def reset_fault(self) -> Future:
-        return self.submit(self._reset_fault)
-
-    def start_excitation(self, spec: ExcitationSpec) -> Future:
-        player = ExcitationPlayer(spec, self.settings.rate_hz)  # built here, off the loop thread
-        return self.submit(lambda: self._start_excitation(player))
-
-    def stop_excitation(self) -> Future:
-        return self.submit(self._stop_excitation)
-
-    def attach_recorder(self, recorder: Recorder | None) -> Future:
-        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one."""
-        return self.submit(lambda: self._attach_recorder(recorder))
-
-    def request_stop(self, reason: str = "stop requested") -> None:
-        """Ramp the forces to zero, then leave :meth:`run` (callable from any thread or a signal)."""
-        self._queue.put((lambda: self._begin_stop(reason), Future()))
 
     # ---------------------------------------------------------------- running
     def run(self, max_ticks: int | None = None) -> None:
@@ -307,185 +263,6 @@ class ControlLoop:
         else:
             self.slot += 1
         self._deadline = nxt
-
-    # ---------------------------------------------------------------- loop-thread handlers
-    def _drain_commands(self) -> None:
-        while True:
-            try:
-                fn, fut = self._queue.get_nowait()
-            except queue.Empty:
-                return
-            try:
-                result = fn()
-            except Exception as exc:
-                fut.set_exception(exc)
-            else:
-                fut.set_result(result)
-
-    def _event(self, kind: str, message: str) -> None:
-        self._event_n += 1
-        self.events.append({"n": self._event_n, "tick": self.tick, "t_s": self.tick * self.period_s, "kind": kind,
-                            "message": message})
-
-    def _meta(self, note: str | None = None) -> dict:
-        closed = self.ctrl is not None
-        ex = self.excitation
-        excitation: list[str] = []
-        if ex is not None:
-            excitation = ex.columns if closed else [f"u{c}" for c in ex.spec.channels]
-        notes = [f"avis runtime, driver {self.driver.name}"]
-        if ex is not None:
-            notes.append(f"excitation {ex.spec.kind} {ex.spec.level_N:g} N on {ex.columns}")
-        if self.supervisor.any_ignored:
-            notes.append("sensors ignored: " + ", ".join(str(i + 1) for i in np.flatnonzero(self.supervisor.ignored)))
-        if self.supervisor.fault is not None:
-            f = self.supervisor.fault
-            notes.append(f"fault {f.code}: {f.message}")
-        if note:
-            notes.append(note)
-        return {"mode": "closed_loop" if closed else "open_loop", "controller": self.mode if closed else None,
-                "excitation": excitation, "payload": self.bundle.name, "notes": "; ".join(notes),
-                "runtime_mode": self.mode, "config": self.bundle.cfg.path}
-
-    def _segment(self, note: str | None = None) -> None:
-        # Every deliberate change (mode, payload, excitation, fault, reset) passes here.
-        self.supervisor.hold_off()
-        if self.recorder is not None:
-            self.recorder.new_segment(self._meta(note))
-
-    def _pick(self, bundle: ControllerBundle, mode: str) -> Any:
-        if mode == "passive":
-            return None
-        lost = np.flatnonzero(self.supervisor.ignored)
-        if lost.size:
-            ctrl = bundle.fallbacks.get((mode, int(lost[0]) + 1))
-            if ctrl is None:
-                raise CommandRejected(f"mode {mode} has no design without sensor {int(lost[0]) + 1}")
-            return ctrl
-        if mode not in bundle.controllers:
-            raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: "
-                                  f"{bundle.errors.get(mode, 'no such design')}")
-        return bundle.controllers[mode]
-
-    def _switch(self, mode: str, ctrl: Any) -> None:
-        if ctrl is not None:
-            # Bumpless: the new controller starts from the force the actuators hold now and the
-            # latest readings (sanitised: _last_y may be the driver's frame array, already
-            # holding this tick's reading of a channel that just failed).
-            accel = self._sanitised(self._last_y, np.empty(N_CHANNELS))
-            ctrl.reset()
-            ctrl.initialize(self._share.copy(), accel)
-        self.ctrl = ctrl
-        self.mode = mode
-        self._segment()
-
-    def _set_mode(self, mode: str) -> dict:
-        if mode not in MODES:
-            raise CommandRejected(f"unknown mode {mode!r}; known: {', '.join(MODES)}")
-        if self.supervisor.fault is not None:
-            raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
-        if self._stopping:
-            raise CommandRejected("shutting down")
-        if mode == self.mode:
-            return {"mode": mode, "changed": False}
-        ctrl = self._pick(self.bundle, mode)
-        previous = self.mode
-        self._switch(mode, ctrl)
-        self._event("mode", f"{previous} -> {mode}")
-        return {"mode": mode, "changed": True, "previous": previous}
-
-    def _install(self, bundle: ControllerBundle) -> dict:
-        if abs(bundle.rate_hz - self.settings.rate_hz) > 1e-9 * self.settings.rate_hz:
-            raise CommandRejected(f"payload designed for {bundle.rate_hz} Hz, the loop runs at {self.settings.rate_hz} Hz")
-        if self._stopping:
-            raise CommandRejected("shutting down")
-        ctrl = self._pick(bundle, self.mode)
-        previous = self.bundle.name
-        self.bundle = bundle
-        self.limiter.set_limits(bundle.limits)
-        self.supervisor.configure(bundle.supervisor)
-        self.supervisor.set_geometry(_points(bundle))
-        self._switch(self.mode, ctrl)
-        self._event("payload", f"{previous} -> {bundle.name} ({bundle.cfg.path}) in mode {self.mode}")
-        return {"payload": bundle.name, "previous": previous, "mode": self.mode}
-
-    def _reset_fault(self) -> dict:
-        fault = self.supervisor.fault
-        self.supervisor.reset()
-        was = self._faulted
-        self._faulted = False
-        if self.mode != "passive":  # pragma: no cover - a fault always leaves passive
-            self._switch("passive", None)
-        if was:
-            self._event("fault-reset", f"cleared {fault.code if fault else 'fault'}; mode passive")
-            self._segment(note="after fault reset")
-        return {"cleared": None if fault is None else fault.to_dict(), "mode": self.mode}
-
-    def _start_excitation(self, player: ExcitationPlayer) -> dict:
-        if self.supervisor.fault is not None:
-            raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
-        if self._stopping:
-            raise CommandRejected("shutting down")
-        self.excitation = player
-        self._event("excitation", f"start {player.spec.kind} {player.spec.level_N:g} N on {player.columns}")
-        self._segment()
-        return {"excitation": player.spec.to_dict(), "mode": self.mode}
-
-    def _stop_excitation(self) -> dict:
-        if self.excitation is None:
-            return {"stopped": False}
-        self.excitation.stop()
-        return {"stopped": True}
-
-    def _attach_recorder(self, recorder: Recorder | None) -> Recorder | None:
-        old = self.recorder
-        self.recorder = self._adopt(recorder)
-        if recorder is not None:
-            recorder.new_segment(self._meta())
-        return old
-
-    def _adopt(self, recorder: Recorder | None) -> Recorder | None:
-        # Simulated time can wait for the writer; the wall clock cannot (see Recorder.push).
-        if recorder is not None:
-            recorder.lossless = isinstance(self.clock, SimClock)
-        return recorder
-
-    def _begin_stop(self, reason: str) -> None:
-        if not self._stopping:
-            self._stopping = True
-            self.exit_reason = reason
-            self.excitation = None
-            self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
-            self._event("stop", f"{reason}: ramping forces to zero")
-
-    def _enter_fault(self) -> None:
-        self._faulted = True
-        self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
-        previous = self.mode
-        self.ctrl = None
-        self.mode = "passive"
-        self.excitation = None
-        f = self.supervisor.fault
-        self._event("fault", f"{f.code}: {f.message} (was {previous}; forces ramp to zero in "
-                             f"{self.supervisor.settings.ramp_time_s * 1e3:g} ms)")
-        self._segment()
-
-    def _lose_channel(self, tick: int, t: float) -> int:
-        sup = self.supervisor
-        ch = int(np.flatnonzero(sup.bad)[0]) + 1
-        if self.ctrl is not None:
-            ctrl = self.bundle.fallbacks.get((self.mode, ch))
-            if ctrl is None:
-                sup.trip("sensor_lost", f"sensor {ch} lost and mode {self.mode} has no design without it", tick, t,
-                         channel=ch)
-                return FRAME_OK
-            sup.ignore(ch)
-            self._switch(self.mode, ctrl)
-        else:
-            sup.ignore(ch)
-        self._event("sensor-lost", f"sensor {ch} lost: continuing in {self.mode} without it")
-        self._segment(note=f"sensor {ch} lost")
-        return FRAME_OK
 
     # ---------------------------------------------------------------- status (any thread)
     def _timing(self) -> dict:

@@ -10,12 +10,10 @@ needs uniform time, so a gap is never written into one file).
 A recording session is a sequence of *segments*, ``PREFIX_000.csv``, ``PREFIX_001.csv``, ...: a
 new segment begins whenever what the sidecar says changes (mode, controller, payload,
 excitation, a fault) and when a file exceeds the rotation size, so each file's ``NAME.yaml`` is
-true for every row of it. Each sidecar carries ``start_tick`` and ``start_time_s`` (loop time
-of its first row) and ``segment``, so :func:`read_session` can put the pieces back in order.
+true for every row of it. The writer side and the session reader are in avis.runtime.session.
 """
 from __future__ import annotations
 
-import collections
 import multiprocessing
 import os
 import queue
@@ -28,133 +26,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from avis import kernels
-from avis.recording import Recording, RecordingWriter, read_recording
+from avis.runtime.session import HEAD, ROWS, STOP, TAIL, SegmentWriter, session_columns, writer_process
 
-
-
-def session_columns(has_base: bool) -> list[str]:
-    """Columns the runtime records: t, u1..u4, y1..y4, [b1..b4], e1..e4, then two extra columns
-    (the format keeps extra columns): ``fault`` (1 while a fault is latched) and ``seq`` (the
-    driver's frame sequence number, -1 when no frame arrived)."""
-    cols = ["t"] + [f"u{i}" for i in range(1, 5)] + [f"y{i}" for i in range(1, 5)]
-    if has_base:
-        cols += [f"b{i}" for i in range(1, 5)]
-    return cols + [f"e{i}" for i in range(1, 5)] + ["fault", "seq"]
-
-
-_HEAD, _TAIL, _STOP, _ROWS = 0, 1, 2, 3  # slots of the shared control array
-
-
-class _SegmentWriter:
-    """The writer side: drains the ring into segment files (in a thread or a child process)."""
-
-    def __init__(self, ring: np.ndarray, ctrl: np.ndarray, columns: list[str], rate_hz: float, directory: Path,
-                 prefix: str, rotate_bytes: int, on_file) -> None:
-        self.ring, self.ctrl = ring, ctrl
-        self.capacity = ring.shape[0]
-        self.columns, self.rate_hz = columns, rate_hz
-        self.directory, self.prefix, self.rotate_bytes = directory, prefix, rotate_bytes
-        self.markers: collections.deque[tuple[int, dict]] = collections.deque()
-        self.on_file = on_file
-        self.writer: RecordingWriter | None = None
-        self.segment = -1
-        self.seg_tick0 = 0
-        self.seg_meta: dict = {}
-        self.last_file: Path | None = None
-
-    def _open(self, tick0: int, meta: dict) -> None:
-        self.close()
-        self.segment += 1
-        path = self.directory / f"{self.prefix}_{self.segment:03d}.csv"
-        full = dict(meta)
-        full.update(segment=self.segment, start_tick=int(tick0), start_time_s=tick0 / self.rate_hz,
-                    session=self.prefix)
-        self.writer = RecordingWriter(path, self.columns, self.rate_hz, full)
-        self.seg_tick0, self.seg_meta, self.last_file = tick0, meta, path
-        self.on_file(path)
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None
-
-    def drain(self) -> None:
-        ctrl = self.ctrl
-        head = int(ctrl[_HEAD])
-        tail = int(ctrl[_TAIL])
-        while tail < head:
-            # Rows up to the next marker belong to the current segment.
-            meta = None
-            while self.markers and self.markers[0][0] <= tail:
-                _, meta = self.markers.popleft()  # several at one row: the last one holds
-            if meta is not None or self.writer is None:
-                self._open(int(self.ring[tail % self.capacity, 0]), meta if meta is not None else dict(self.seg_meta))
-            end = min(head, self.markers[0][0]) if self.markers else head
-            if tail < end:
-                # One write per drain (both halves of a wrapped ring together), flushed right
-                # after: the file on disk ends on a complete line except during that one call.
-                idx = np.arange(tail, end) % self.capacity
-                block = self.ring[idx]
-                block[:, 0] = (block[:, 0] - self.seg_tick0) / self.rate_hz
-                self.writer.write_rows(block)
-                ctrl[_ROWS] += end - tail
-                tail = end
-                ctrl[_TAIL] = tail
-
-    def flush_and_rotate(self) -> None:
-        if self.writer is None:
-            return
-        self.writer.flush()
-        tail = int(self.ctrl[_TAIL])
-        try:
-            size = self.last_file.stat().st_size if self.last_file else 0
-        except OSError:
-            size = 0
-        if self.writer.rows_written and size > self.rotate_bytes and not (self.markers and self.markers[0][0] <= tail):
-            # Rotation by size: the next row opens a new file with the same meaning.
-            meta = dict(self.seg_meta)
-            meta["notes"] = (str(meta.get("notes") or "") + " (continued after size rotation)").strip()
-            self.markers.appendleft((tail, meta))
-
-
-def _writer_process(ring_path: str, shape: tuple[int, int], columns: list[str], rate_hz: float, directory: str,
-                    prefix: str, flush_s: float, rotate_bytes: int, markers_q, status_q, parent_pid: int) -> None:
-    """Child-process writer: its CSV formatting never competes with the loop for the GIL."""
-    mm = np.memmap(ring_path, dtype=np.float64, mode="r+", shape=(shape[0] * shape[1] + 8,))
-    ring = mm[:shape[0] * shape[1]].reshape(shape)
-    ctrl = mm[shape[0] * shape[1]:].view(np.int64)
-    w = _SegmentWriter(ring, ctrl, columns, rate_hz, Path(directory), prefix, rotate_bytes,
-                       on_file=lambda path: status_q.put(("file", str(path))))
-    try:
-        while True:
-            stop = bool(ctrl[_STOP]) or os.getppid() != parent_pid  # the daemon died: save what is there
-            deadline = time.monotonic() + flush_s / 2
-            while True:
-                try:
-                    item = markers_q.get(timeout=max(0.0, deadline - time.monotonic()))
-                except queue.Empty:
-                    break
-                except (EOFError, OSError):
-                    stop = True
-                    break
-                if item is None:  # a wake-up: the loop is filling the ring faster than we drain
-                    break
-                w.markers.append(item)
-            w.drain()
-            w.flush_and_rotate()
-            if stop:
-                break
-    except Exception as exc:
-        status_q.put(("error", f"{type(exc).__name__}: {exc}"))
-    finally:
-        try:
-            w.close()
-        finally:
-            status_q.put(("done", None))
-            try:
-                os.unlink(ring_path)
-            except OSError:
-                pass
 
 
 class Recorder:
@@ -244,14 +117,14 @@ class Recorder:
             ctx = multiprocessing.get_context("spawn")  # never fork a threaded daemon
             self._markers_q = ctx.Queue()
             self._status_q = ctx.Queue()
-            self._proc = ctx.Process(target=_writer_process, name="avis-recorder", daemon=True,
+            self._proc = ctx.Process(target=writer_process, name="avis-recorder", daemon=True,
                                      args=(self._ring_path, shape, self.columns, self.rate_hz, str(self.directory),
                                            self.prefix, self.flush_s, self.rotate_bytes, self._markers_q,
                                            self._status_q, os.getpid()))
             self._post_marker(0, dict(meta))
             self._thread = None
         else:
-            self._sw = _SegmentWriter(self._ring, self._ctrl, self.columns, self.rate_hz, self.directory, self.prefix,
+            self._sw = SegmentWriter(self._ring, self._ctrl, self.columns, self.rate_hz, self.directory, self.prefix,
                                       self.rotate_bytes, on_file=self.files.append)
             self._sw.markers.append((0, dict(meta)))
             self._stop = threading.Event()
@@ -274,7 +147,7 @@ class Recorder:
 
     @property
     def rows_written(self) -> int:
-        return int(self._ctrl[_ROWS])
+        return int(self._ctrl[ROWS])
 
     def _post_marker(self, row: int, meta: dict) -> None:
         if self._proc is not None:
@@ -295,7 +168,7 @@ class Recorder:
         """Wait until the writer has freed a row (lossless mode); False if it never does."""
         end = time.monotonic() + timeout_s
         self._kick()
-        while head - int(self._ctrl[_TAIL]) >= self.capacity:
+        while head - int(self._ctrl[TAIL]) >= self.capacity:
             if self.error is not None or time.monotonic() > end or not self._writer_alive():
                 return False
             time.sleep(0.0002)
@@ -316,7 +189,7 @@ class Recorder:
         for the writer instead, so a lockstep run on a starved machine records every tick.
         """
         head = self._head
-        pending = head - int(self._ctrl[_TAIL])
+        pending = head - int(self._ctrl[TAIL])
         if pending >= self._half:
             if pending >= self.capacity:
                 if not (self.lossless and self._wait_for_space(head)):
@@ -355,7 +228,7 @@ class Recorder:
             row[self._ifault] = fault
             row[self._ifault + 1] = seq
         self._head = head + 1
-        self._ctrl[_HEAD] = head + 1  # published after the row is complete
+        self._ctrl[HEAD] = head + 1  # published after the row is complete
 
     def new_segment(self, meta: Mapping[str, Any]) -> None:
         """From the next pushed row on, write a new file with this sidecar (loop thread, rare)."""
@@ -364,7 +237,7 @@ class Recorder:
 
     @property
     def pending_rows(self) -> int:
-        return self._head - int(self._ctrl[_TAIL])
+        return self._head - int(self._ctrl[TAIL])
 
     # writer thread ---------------------------------------------------------------------
     def _run(self) -> None:
@@ -403,7 +276,7 @@ class Recorder:
         """Write everything pushed so far, close the files, stop the writer (not the loop thread)."""
         self.start()  # never started: drain once and close
         if self._proc is not None:
-            self._ctrl[_STOP] = 1
+            self._ctrl[STOP] = 1
             end = time.monotonic() + timeout_s
             while not self._done and time.monotonic() < end:
                 self._poll()
@@ -433,36 +306,3 @@ class Recorder:
                 "files": [str(p) for p in self.files[-3:]], "segments": len(self.files),
                 "rows_written": self.rows_written, "pending_rows": self.pending_rows,
                 "dropped_rows": self.dropped_rows, "error": self.error}
-
-
-def session_files(directory: str | Path, prefix: str | None = None) -> list[Path]:
-    """Segment CSVs of a session in order (the newest session when ``prefix`` is None)."""
-    directory = Path(directory)
-    files = [f for f in directory.glob("*_[0-9][0-9][0-9]*.csv") if f.stem.rsplit("_", 1)[-1].isdigit()]
-    files.sort(key=lambda f: (f.stem.rsplit("_", 1)[0], int(f.stem.rsplit("_", 1)[1])))
-    if prefix is None and files:
-        prefix = max(f.stem.rsplit("_", 1)[0] for f in files)
-    return [f for f in files if f.stem.rsplit("_", 1)[0] == prefix]
-
-
-def read_session(directory: str | Path, prefix: str | None = None) -> list[Recording]:
-    """Read and validate every segment of a session, in order."""
-    return [read_recording(f) for f in session_files(directory, prefix)]
-
-
-def join_session(recordings: list[Recording]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Concatenate segments on the loop's time base.
-
-    Returns
-    -------
-    t_s : ndarray
-        Loop time of every row [s] (start_time_s of its segment + t).
-    columns : dict
-        Column name -> concatenated values.
-    """
-    if not recordings:
-        raise ValueError("no recording segments")
-    t = np.concatenate([r.meta.get("start_time_s", 0.0) + r.t for r in recordings])
-    names = recordings[0].columns
-    cols = {n: np.concatenate([r.column(n) for r in recordings]) for n in names}
-    return t, cols

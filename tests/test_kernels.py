@@ -19,7 +19,8 @@ from avis.controllers.step import StepController
 from avis.drivers.sim.plant import SimulatedPlant
 from avis.drivers.sim.settings import FloorSettings, SimSettings
 from avis.runtime.limits import ForceLimiter
-from avis.runtime.recorder import Recorder, join_session, read_session
+from avis.runtime.recorder import Recorder
+from avis.runtime.session import join_session, read_session
 from avis.runtime.settings import LimitSettings
 
 REPO = Path(__file__).resolve().parents[1]

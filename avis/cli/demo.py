@@ -32,7 +32,7 @@ from avis.tools.identification.transmissibility import isolation_at_resonance, m
 from avis.runtime.bundle import ACTIVE_MODES, MODE_ALIASES, SwapError
 from avis.cli.common import fail, fmt_us, output_dir
 from avis.runtime.service.daemon import Daemon, DaemonOptions
-from avis.runtime.recorder import read_session
+from avis.runtime.session import read_session
 from avis.runtime.service.server import ControlClient
 
 log = logging.getLogger("avis.demo")

@@ -19,7 +19,7 @@ from avis.drivers.options import parse_option_text
 from avis.runtime.bundle import SwapError
 from avis.cli.common import fail
 from avis.runtime.service.daemon import Daemon, DaemonOptions
-from avis.runtime.loop import CommandRejected
+from avis.runtime.commands import CommandRejected
 from avis.runtime.service.server import SocketInUse, default_socket_path
 
 log = logging.getLogger("avis.daemon")

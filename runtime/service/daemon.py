@@ -3,19 +3,16 @@
 Threads: ``avis-loop`` runs :class:`~avis.runtime.loop.ControlLoop` (real-time when permitted);
 ``avis-socket`` serves the control socket (a thread per client); ``avis-recorder`` writes the
 recording; ``avis-monitor`` logs the loop's events and feeds the systemd watchdog only while
-the tick count advances. Payload designs run on the requesting client's thread, never on the
-loop's. The main thread only waits and handles signals (see avis.cli.run).
+the tick count advances. Payload designs run in the design process (avis.runtime.service.designer),
+never on the loop's thread. The main thread only waits and handles signals (see avis.cli.run).
 """
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import os
 import sys
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -24,7 +21,9 @@ from avis.drivers.base import Driver, DriverError, driver_class
 
 from avis.runtime.bundle import Designer, SwapError, default_designer, prepare_bundle
 from avis.runtime.clock import Clock, WallClock
-from avis.runtime.loop import CommandRejected, ControlLoop
+from avis.runtime.commands import CommandRejected
+from avis.runtime.loop import ControlLoop
+from avis.runtime.service.designer import DesignProcess
 from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
 from avis.runtime.service.sdnotify import notify, watchdog_interval_s
@@ -35,8 +34,7 @@ log = logging.getLogger("avis.daemon")
 
 #: How long a client waits for the loop to take a command at a tick boundary [s]. Generous:
 #: right after start the loop thread may still be locking memory and the recorder's writer
-#: process importing numpy; on a loaded 2-core CI machine that took more than 2 s, and the
-#: first mode request was refused (seen twice in clean-clone CI rehearsals).
+#: process importing numpy, which takes seconds on a loaded 2-core machine.
 COMMAND_TIMEOUT_S = 15.0
 
 
@@ -71,39 +69,6 @@ class DaemonOptions:
     realtime: bool | None = None
 
 
-def _designs_in_child(path: str, rate_hz: float, sensor_mask: Any) -> tuple[str, Any]:
-    """Design one payload in the design process. Returns the designs (plain matrices, which
-    pickle faithfully); the step controllers are built from them in the daemon, because a
-    pickled step object would lose the views between its preallocated arrays."""
-    try:
-        return "ok", default_designer(load_payload(path), rate_hz, sensor_mask)
-    except Exception as exc:  # DesignError and friends do not all survive pickling
-        return "error", f"{type(exc).__name__}: {exc}"
-
-
-def _orphan_guard(parent_pid: int) -> None:
-    """Pool initializer: a design process whose daemon died (kill -9) exits instead of lingering
-    (it holds both ends of its task queue, so it would never see end-of-file)."""
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(0.5)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="avis-orphan-guard", daemon=True).start()
-
-
-def _new_pool() -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_orphan_guard, initargs=(os.getpid(),))
-
-
-def _warm_up() -> bool:
-    """Import the design code in the design process ahead of the first swap."""
-    import avis.controllers  # noqa: F401
-
-    return True
-
-
 def open_driver(name: str, cfg: PayloadConfig, rate_hz: float, options: dict[str, Any]) -> Driver:
     """Construct a driver by name (the registry in avis.drivers.base) with the payload, the loop
     rate and its options as text; each driver checks its own options (``from_options``)."""
@@ -135,7 +100,7 @@ class Daemon:
         self.driver: Driver | None = None
         self.config_path: str | None = options.config
         self._swap_lock = threading.Lock()
-        self._pool: ProcessPoolExecutor | None = None
+        self._designs = DesignProcess()
         self._rec_lock = threading.Lock()
         self._done = threading.Event()
         self._monitor_stop = threading.Event()
@@ -195,12 +160,7 @@ class Daemon:
                  rt.get("scheduler"), f" ({rt['scheduler_error']})" if rt.get("scheduler_error") else "",
                  rt.get("mlock") or rt.get("mlock_error"), o.socket_path)
         if self.designer is default_designer:
-            try:  # start the design process now, so a swap costs only its design
-                self._pool = _new_pool()
-                self._pool.submit(_warm_up)
-            except OSError as exc:
-                log.warning("no design process (%s): swaps will design in the daemon", exc)
-                self._pool = None
+            self._designs.start()  # now, so a swap costs only its design
         notify("READY=1", f"STATUS=running {cfg.name} passive at {rs.rate_hz:.0f} Hz")
         return self
 
@@ -258,8 +218,7 @@ class Daemon:
         if self.server is not None:
             self.server.close()
             self.server = None
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._designs.close()
         loop = self.loop
         if loop is not None and loop.recorder is not None:
             loop.recorder.close()
@@ -298,7 +257,7 @@ class Daemon:
                 cfg = load_payload(path)
             except ConfigError as exc:
                 raise CommandRejected(f"payload not changed: {exc}") from None
-            designer = self._remote_designer() if self.designer is default_designer else self.designer
+            designer = self._designs.designer() if self.designer is default_designer else self.designer
             try:
                 bundle = prepare_bundle(cfg, self.settings.rate_hz, designer)
             except SwapError as exc:
@@ -310,24 +269,6 @@ class Daemon:
             return result
         finally:
             self._swap_lock.release()
-
-    def _remote_designer(self) -> Designer:
-        """A designer that runs the design in the design process: it is seconds of CPU under
-        the GIL, which in a thread of this process delays the loop thread (measured: ~100
-        overruns per swap). Falls back to designing here when the process is unavailable."""
-        def designer(cfg: PayloadConfig, rate_hz: float, sensor_mask: Any) -> Any:
-            try:
-                if self._pool is None:
-                    self._pool = _new_pool()
-                kind, value = self._pool.submit(_designs_in_child, cfg.path, rate_hz, sensor_mask).result()
-            except (BrokenProcessPool, OSError, RuntimeError) as exc:
-                log.warning("design process unavailable (%s); designing in the daemon", exc)
-                self._pool = None
-                return default_designer(cfg, rate_hz, sensor_mask)
-            if kind == "error":
-                raise SwapError(value)
-            return value
-        return designer
 
     def reload(self) -> dict:
         """SIGHUP: the current payload file again, the same way as a swap."""

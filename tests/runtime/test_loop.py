@@ -6,8 +6,10 @@ import pytest
 
 from avis.runtime.clock import SimClock
 from avis.runtime.excitation import ExcitationSpec
-from avis.runtime.loop import CommandRejected, ControlLoop
-from avis.runtime.recorder import Recorder, join_session, read_session
+from avis.runtime.commands import CommandRejected
+from avis.runtime.loop import ControlLoop
+from avis.runtime.recorder import Recorder
+from avis.runtime.session import join_session, read_session
 from tests.runtime.conftest import GainController, NoiseDriver, fake_bundle, settings
 
 RATE = 2000.0

@@ -6,7 +6,8 @@ import time
 import numpy as np
 import pytest
 
-from avis.runtime.recorder import Recorder, join_session, read_session, session_columns, session_files
+from avis.runtime.recorder import Recorder
+from avis.runtime.session import join_session, read_session, session_columns, session_files
 
 RATE = 2000.0
 
@@ -97,7 +98,8 @@ def test_lossless_recorder_waits_for_the_writer_instead_of_dropping(tmp_path):
     # still record every tick. A tiny ring forces the wait on every few rows.
     import numpy as np
 
-    from avis.runtime.recorder import Recorder, join_session, read_session
+    from avis.runtime.recorder import Recorder
+    from avis.runtime.session import join_session, read_session
 
     rec = Recorder(tmp_path, 2000.0, True, {}, prefix="ll", buffer_s=0.005)
     rec.lossless = True
