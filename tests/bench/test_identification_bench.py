@@ -11,7 +11,8 @@ from __future__ import annotations
 import pytest
 
 from avis.plant import SEED_PRE_UPDATE, SEED_UPDATED
-from avis.tools.identification.frf import estimate_transmissibility, frf_from_recording
+from avis.tools.identification.frf import frf_from_recording
+from avis.tools.identification.transmissibility import estimate_transmissibility
 from avis.recording import read_recording
 from avis.tools.identification.updating import update_parameters
 

@@ -19,6 +19,9 @@ n_d averages, the noise on output i is G_nn,i = G_yy,i (1 - gamma^2_i:u) (multip
 and the complex error of H_ij is circular Gaussian with variance
 sigma^2_ij = G_nn,i [G_uu^-1]_jj / (n_d - q). A confidence disc of probability p has radius
 r = sigma sqrt(F_{2, 2(n_d - q)}(p)); the magnitude and phase bands follow from the disc.
+
+Welch helpers (segment length, effective averages, the window's leakage kernel) live in
+:mod:`avis.tools.identification.spectra` and are importable from here too.
 """
 from __future__ import annotations
 
@@ -29,7 +32,7 @@ import numpy as np
 import scipy.signal
 import scipy.stats
 
-from avis.tools.identification.spectra import cross_spectra
+from avis.tools.identification.spectra import cross_spectra, default_nperseg, effective_averages, leakage_kernel
 
 #: A line counts as excited when every input has at least this fraction of its largest auto
 #: spectrum in the band there (a multisine's empty lines sit ~1e-20 below).
@@ -149,70 +152,6 @@ class FrfEstimate:
             noise_psd=None if self.noise_psd is None else self.noise_psd[keep][:, oi],
             input_psd=None if self.input_psd is None else self.input_psd[keep][:, ii],
         )
-
-
-def leakage_kernel(nperseg: int, sample_rate_hz: float, window: str = "hann", oversample: int = 2,
-                   half_width_lines: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """The window's spectral kernel: what a Welch estimate does to a sharp resonance.
-
-    For an input with a flat spectrum across a few lines, the expected cross spectrum at line f
-    is sum_k K_k G_yu(f + nu_k): the FRF convolved with the window's power spectrum |W(nu)|^2
-    (Bendat & Piersol 8.5, resolution bias). A lightly damped mode, whose half-power width is a
-    few lines, is measured broader and lower than it is; comparing the model convolved with the
-    same kernel removes that bias from the fit (mostly a too-high damping otherwise).
-
-    Returns
-    -------
-    offsets_hz : ndarray, shape (2 oversample half_width_lines + 1,)
-    weights : ndarray, same shape, summing to 1
-    """
-    w = scipy.signal.get_window(window, nperseg)
-    df = sample_rate_hz / nperseg
-    nu = np.arange(-half_width_lines * oversample, half_width_lines * oversample + 1) / oversample * df
-    n = np.arange(nperseg)
-    W = np.exp(-2j * np.pi * np.outer(nu, n) / sample_rate_hz) @ w
-    K = np.abs(W) ** 2
-    return nu, K / K.sum()
-
-
-def effective_averages(n_samples: int, nperseg: int, noverlap: int, window: str = "hann") -> float:
-    """Effective number of independent averages of a Welch estimate.
-
-    Overlapping segments are correlated; Welch (1967) gives the variance reduction
-    1 / n_eff = (1 / K) (1 + 2 sum_l (1 - l/K) c(l)^2) with c(l) the window's overlap
-    correlation at lag l segments, computed here from the window itself.
-    """
-    step = nperseg - noverlap
-    K = 1 + (n_samples - nperseg) // step
-    if K <= 1:
-        return float(max(K, 1))
-    w = scipy.signal.get_window(window, nperseg)
-    energy = np.dot(w, w)
-    acc = 1.0
-    for lag in range(1, K):
-        shift = lag * step
-        if shift >= nperseg:
-            break
-        c = np.dot(w[shift:], w[: nperseg - shift]) / energy  # 0.167 for Hann at 50 %
-        acc += 2.0 * (1.0 - lag / K) * c**2
-    return K / acc
-
-
-def default_nperseg(n_samples: int, sample_rate_hz: float, resolution_hz: float = 0.125,
-                    min_averages: int = 8) -> int:
-    """Segment length: a power of two giving about ``resolution_hz`` lines, with enough averages.
-
-    The table's modes are lightly damped (half-power bandwidth about 0.6-0.9 Hz for the seed's
-    parameters, 2 zeta f), so the lines must be several times finer than that to keep the
-    window's leakage bias at the resonances small; at least ``min_averages`` segments
-    (50 % overlap) keep the random error bounded.
-    """
-    target = int(2 ** np.ceil(np.log2(sample_rate_hz / resolution_hz)))
-    limit = max(2 * n_samples // (min_averages + 1), 16)
-    n = target
-    while n > limit and n > 16:
-        n //= 2
-    return int(min(n, n_samples))
 
 
 def cross_spectral_matrix(x: np.ndarray, z: np.ndarray, fs: float, nperseg: int, noverlap: int,
@@ -436,47 +375,3 @@ def frf_from_recording(rec, inputs: Sequence[str] = ("u1", "u2", "u3", "u4"),
         refs = np.column_stack([rec.column(c) for c in e_names])
     return estimate_frf(u, y, rec.sample_rate_hz, references=refs, input_names=tuple(inputs),
                         output_names=tuple(outputs), **kwargs)
-
-
-def estimate_transmissibility(base_accel: np.ndarray, accel: np.ndarray, sample_rate_hz: float, *,
-                              sensor_points_m: np.ndarray | None = None, forces: np.ndarray | None = None,
-                              **kwargs) -> FrfEstimate:
-    """Measured transmissibility 4 z_c / (d1 + d2 + d3 + d4) (seed section 6.2.2, notes item 8).
-
-    Parameters
-    ----------
-    base_accel : ndarray, shape (n, 4)
-        Floor accelerations b1..b4 under the springs [m/s^2]; their mean is the floor heave.
-    accel : ndarray, shape (n, 4)
-        Plate accelerations y1..y4 [m/s^2]; z_c is their rigid-body fit (eqs. 1-3).
-    sensor_points_m : ndarray, shape (4, 2), optional
-        Where y1..y4 sit (default: the seed's actuator points are symmetric about the
-        centroid, so z_c is the mean of the four readings).
-    forces : ndarray, shape (n, 4), optional
-        Actuator forces recorded at the same time; included as further inputs so that their
-        contribution is removed from the estimate instead of counted as noise (they must not
-        be a function of the plate motion, i.e. open loop).
-
-    Returns
-    -------
-    FrfEstimate
-        One output (``z_c``) per input (``b_mean`` first, then the forces), acceleration ratio
-        [-] in column 0, with coherence and confidence band.
-    """
-    base_accel = np.asarray(base_accel, float)
-    accel = np.asarray(accel, float)
-    b = base_accel.mean(axis=1) if base_accel.ndim == 2 else base_accel
-    if sensor_points_m is None:
-        zc = accel.mean(axis=1)
-    else:
-        from avis.plant import sensor_to_generalized
-
-        zc = accel @ sensor_to_generalized(sensor_points_m)[0]
-    inputs = b[:, None]
-    names = ["b_mean"]
-    if forces is not None:
-        inputs = np.column_stack([inputs, np.asarray(forces, float)])
-        names += [f"u{j + 1}" for j in range(np.asarray(forces).shape[1])]
-    kwargs.setdefault("output_kind", "actuator_accel")
-    return estimate_frf(inputs, zc[:, None], sample_rate_hz, input_names=tuple(names), output_names=("z_c",),
-                        **kwargs)

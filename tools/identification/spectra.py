@@ -134,3 +134,67 @@ def cross_spectra(blocks: Iterable[np.ndarray], n_channels: int, sample_rate_hz:
     for block in blocks:
         acc.add(block)
     return acc.result()
+
+
+def leakage_kernel(nperseg: int, sample_rate_hz: float, window: str = "hann", oversample: int = 2,
+                   half_width_lines: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """The window's spectral kernel: what a Welch estimate does to a sharp resonance.
+
+    For an input with a flat spectrum across a few lines, the expected cross spectrum at line f
+    is sum_k K_k G_yu(f + nu_k): the FRF convolved with the window's power spectrum |W(nu)|^2
+    (Bendat & Piersol 8.5, resolution bias). A lightly damped mode, whose half-power width is a
+    few lines, is measured broader and lower than it is; comparing the model convolved with the
+    same kernel removes that bias from the fit (mostly a too-high damping otherwise).
+
+    Returns
+    -------
+    offsets_hz : ndarray, shape (2 oversample half_width_lines + 1,)
+    weights : ndarray, same shape, summing to 1
+    """
+    w = scipy.signal.get_window(window, nperseg)
+    df = sample_rate_hz / nperseg
+    nu = np.arange(-half_width_lines * oversample, half_width_lines * oversample + 1) / oversample * df
+    n = np.arange(nperseg)
+    W = np.exp(-2j * np.pi * np.outer(nu, n) / sample_rate_hz) @ w
+    K = np.abs(W) ** 2
+    return nu, K / K.sum()
+
+
+def effective_averages(n_samples: int, nperseg: int, noverlap: int, window: str = "hann") -> float:
+    """Effective number of independent averages of a Welch estimate.
+
+    Overlapping segments are correlated; Welch (1967) gives the variance reduction
+    1 / n_eff = (1 / K) (1 + 2 sum_l (1 - l/K) c(l)^2) with c(l) the window's overlap
+    correlation at lag l segments, computed here from the window itself.
+    """
+    step = nperseg - noverlap
+    K = 1 + (n_samples - nperseg) // step
+    if K <= 1:
+        return float(max(K, 1))
+    w = scipy.signal.get_window(window, nperseg)
+    energy = np.dot(w, w)
+    acc = 1.0
+    for lag in range(1, K):
+        shift = lag * step
+        if shift >= nperseg:
+            break
+        c = np.dot(w[shift:], w[: nperseg - shift]) / energy  # 0.167 for Hann at 50 %
+        acc += 2.0 * (1.0 - lag / K) * c**2
+    return K / acc
+
+
+def default_nperseg(n_samples: int, sample_rate_hz: float, resolution_hz: float = 0.125,
+                    min_averages: int = 8) -> int:
+    """Segment length: a power of two giving about ``resolution_hz`` lines, with enough averages.
+
+    The table's modes are lightly damped (half-power bandwidth about 0.6-0.9 Hz for the seed's
+    parameters, 2 zeta f), so the lines must be several times finer than that to keep the
+    window's leakage bias at the resonances small; at least ``min_averages`` segments
+    (50 % overlap) keep the random error bounded.
+    """
+    target = int(2 ** np.ceil(np.log2(sample_rate_hz / resolution_hz)))
+    limit = max(2 * n_samples // (min_averages + 1), 16)
+    n = target
+    while n > limit and n > 16:
+        n //= 2
+    return int(min(n, n_samples))

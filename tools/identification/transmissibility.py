@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from avis.plant import actuator_points_m
-from avis.tools.identification.frf import estimate_transmissibility
+from avis.tools.identification.frf import FrfEstimate, estimate_frf
 from avis.recording import Recording
 
 
@@ -118,3 +118,47 @@ def isolation_at_resonance(passive: MeasuredTransmissibility, active: MeasuredTr
     p_db = passive.db_at(f0, width_hz)
     a_db = active.db_at(f0, width_hz)
     return {"resonance_hz": f0, "passive_db": p_db, "active_db": a_db, "reduction_db": p_db - a_db}
+
+
+def estimate_transmissibility(base_accel: np.ndarray, accel: np.ndarray, sample_rate_hz: float, *,
+                              sensor_points_m: np.ndarray | None = None, forces: np.ndarray | None = None,
+                              **kwargs) -> FrfEstimate:
+    """Measured transmissibility 4 z_c / (d1 + d2 + d3 + d4) (seed section 6.2.2, notes item 8).
+
+    Parameters
+    ----------
+    base_accel : ndarray, shape (n, 4)
+        Floor accelerations b1..b4 under the springs [m/s^2]; their mean is the floor heave.
+    accel : ndarray, shape (n, 4)
+        Plate accelerations y1..y4 [m/s^2]; z_c is their rigid-body fit (eqs. 1-3).
+    sensor_points_m : ndarray, shape (4, 2), optional
+        Where y1..y4 sit (default: the seed's actuator points are symmetric about the
+        centroid, so z_c is the mean of the four readings).
+    forces : ndarray, shape (n, 4), optional
+        Actuator forces recorded at the same time; included as further inputs so that their
+        contribution is removed from the estimate instead of counted as noise (they must not
+        be a function of the plate motion, i.e. open loop).
+
+    Returns
+    -------
+    FrfEstimate
+        One output (``z_c``) per input (``b_mean`` first, then the forces), acceleration ratio
+        [-] in column 0, with coherence and confidence band.
+    """
+    base_accel = np.asarray(base_accel, float)
+    accel = np.asarray(accel, float)
+    b = base_accel.mean(axis=1) if base_accel.ndim == 2 else base_accel
+    if sensor_points_m is None:
+        zc = accel.mean(axis=1)
+    else:
+        from avis.plant import sensor_to_generalized
+
+        zc = accel @ sensor_to_generalized(sensor_points_m)[0]
+    inputs = b[:, None]
+    names = ["b_mean"]
+    if forces is not None:
+        inputs = np.column_stack([inputs, np.asarray(forces, float)])
+        names += [f"u{j + 1}" for j in range(np.asarray(forces).shape[1])]
+    kwargs.setdefault("output_kind", "actuator_accel")
+    return estimate_frf(inputs, zc[:, None], sample_rate_hz, input_names=tuple(names), output_names=("z_c",),
+                        **kwargs)

@@ -11,10 +11,10 @@ from avis.tools.identification.frf import (
     default_nperseg,
     effective_averages,
     estimate_frf,
-    estimate_transmissibility,
     frf_from_recording,
 )
 from avis.recording import read_recording
+from avis.tools.identification.transmissibility import estimate_transmissibility
 from avis.tools.identification.updating import table_frf
 
 from tests.identify_data import simulate_table, write_sim_recording

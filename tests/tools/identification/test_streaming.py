@@ -7,7 +7,8 @@ import pytest
 
 from avis.plant import TableParameters
 from avis.recording import read_recording
-from avis.tools.identification.frf import estimate_transmissibility, frf_from_recording
+from avis.tools.identification.frf import frf_from_recording
+from avis.tools.identification.transmissibility import estimate_transmissibility
 from avis.tools.identification.streaming import column_stats, frf_from_csv, transmissibility_from_csv
 from tests.identify_data import simulate_table, write_sim_recording
 
