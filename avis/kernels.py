@@ -24,7 +24,9 @@ compiled: ModuleType | None = None
 _off = "pure Python (AVIS_PURE_PYTHON set)"
 if not PURE_PYTHON:
     try:
-        from avis import _kernels as compiled
+        import avis._kernels as _compiled_module
+
+        compiled = _compiled_module
     except ImportError:  # built without a compiler: the Python paths run
         _off = "pure Python (avis._kernels not built: no C compiler at install time?)"
 

@@ -58,13 +58,18 @@ class Section:
 _YAML11_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
+def _located(file: str, line: int, key: str) -> Callable[[str], ConfigError]:
+    """A ConfigError factory for one value's place."""
+    return lambda message: ConfigError(message, file, line, key)
+
+
 def _scalar_kind(node: yaml.Node) -> str:
     tag = node.tag.rsplit(":", 1)[-1]
     return {"int": "int", "float": "float", "bool": "bool", "null": "null", "str": "str"}.get(tag, tag)
 
 
 def _scalar_value(node: yaml.ScalarNode) -> Any:
-    return yaml.SafeLoader(" ").construct_object(node)  # type: ignore[arg-type]
+    return yaml.SafeLoader(" ").construct_object(node)
 
 
 def _check_number(value: float, spec: Field, err: Callable[[str], ConfigError]) -> None:
@@ -87,7 +92,10 @@ def _leaf(node: yaml.Node, spec: Field, err: Callable[[str], ConfigError]) -> An
         if spec.length is not None and len(node.value) != spec.length:
             raise err(f"must have {spec.length} elements, got {len(node.value)}")
         elem = Field(kind=spec.kind.split("_")[0], gt=spec.gt, ge=spec.ge, lt=spec.lt, le=spec.le, choices=spec.choices)
-        return [_leaf(n, elem, lambda m, n=n, i=i: err(f"element {i}: {m}")) for i, n in enumerate(node.value)]
+        def element_err(i: int) -> Callable[[str], ConfigError]:
+            return lambda m: err(f"element {i}: {m}")
+
+        return [_leaf(n, elem, element_err(i)) for i, n in enumerate(node.value)]
     if not isinstance(node, yaml.ScalarNode):
         raise err(f"must be a single {spec.kind}, got {_describe(node)}")
     kind = _scalar_kind(node)
@@ -170,7 +178,7 @@ def validate(node: yaml.Node, schema: Section, file: str, lines: dict[str, int],
             out[key] = validate(vnode, spec, file, lines, path)
         else:
             vline = vnode.start_mark.line + 1
-            out[key] = _leaf(vnode, spec, lambda m, vline=vline, path=path: ConfigError(m, file, vline, path))
+            out[key] = _leaf(vnode, spec, _located(file, vline, path))
     for name, spec in schema.fields.items():
         if name in out:
             continue

@@ -102,6 +102,8 @@ def sensor_reconstruction(p: TableParameters, sensor_mask: np.ndarray, rigid: bo
 
 def channel_zpk(c_Ns_per_m: float, spec: LoopShapingSpec) -> tuple[np.ndarray, np.ndarray, float]:
     """Zeros, poles [rad/s] and gain of K_i(s) (module docstring) for one channel."""
+    if spec.rolloff_hz is None:
+        raise ValueError("rolloff_hz is unset: designs take specs resolved by check_specs")
     wl = 2 * np.pi * spec.leak_hz
     wr = 2 * np.pi * spec.rolloff_hz
     zr = spec.rolloff_damping

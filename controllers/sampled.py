@@ -330,8 +330,14 @@ def analyze_loop(p: TableParameters, rate_hz: float, A: np.ndarray, B: np.ndarra
 
     Mf = M_of(f)
     L_lat = np.column_stack([_loop_at_a_time(Mf, i) for i in range(4)])
-    lat = tuple(siso_margins(lambda fz, i=i: _loop_at_a_time(M_of(fz), i), f, L_lat[:, i]) for i in range(4))
-    diag = tuple(siso_margins(lambda fz, i=i: -M_of(fz)[:, i, i], f, -Mf[:, i, i]) for i in range(4))
+    def loop_at(i: int) -> Callable[[np.ndarray], np.ndarray]:
+        return lambda fz: _loop_at_a_time(M_of(fz), i)
+
+    def diag_at(i: int) -> Callable[[np.ndarray], np.ndarray]:
+        return lambda fz: -M_of(fz)[:, i, i]
+
+    lat = tuple(siso_margins(loop_at(i), f, L_lat[:, i]) for i in range(4))
+    diag = tuple(siso_margins(diag_at(i), f, -Mf[:, i, i]) for i in range(4))
     sv = np.linalg.svd(np.eye(4) - Mf, compute_uv=False)[:, -1]  # I + L with L = -M
     k = int(np.argmin(sv))
 

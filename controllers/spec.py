@@ -16,7 +16,7 @@ from avis.config.schema_controllers import CONTROLLERS
 from avis.errors import InputError
 
 
-def _default(section: str, key: str):
+def _default(section: str, key: str) -> Any:
     """The schema's default (the one source of truth for defaults)."""
     return CONTROLLERS.fields[section].fields[key].default  # type: ignore[union-attr]
 
@@ -141,6 +141,7 @@ def check_specs(specs: ControllerSpecs, rate_hz: float, cfg: Any = None) -> Cont
         # Not given: 500 Hz, or a quarter of the rate for slow loops (never at Nyquist).
         ls = dataclasses.replace(ls, rolloff_hz=min(AUTO_ROLLOFF_HZ, rate_hz / 4.0))
         specs = dataclasses.replace(specs, loop_shaping=ls)
+    assert ls.rolloff_hz is not None
     for name in ("bandwidth_hz", "leak_hz", "rolloff_hz"):
         v = getattr(ls, name)
         if not (np.isfinite(v) and v > 0):

@@ -19,7 +19,7 @@ used in turn.
 """
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -124,7 +124,8 @@ class StepController:
         self._clipped = np.zeros(N_CHANNELS)
         self._corr = np.zeros(n)
         # The compiled step (avis.kernels): copy in, product, copy out in one call.
-        self._kern = self._kern_step = None
+        self._kern: object | None = None
+        self._kern_step: Callable[..., None] | None = None
         if kernels.compiled is not None:
             self._kern = kernels.compiled.ss_new(self._M, *self._bufs, self._out)
             self._kern_step = kernels.compiled.ss_step
@@ -137,7 +138,7 @@ class StepController:
         """
         k = 1 - self._k
         view = self._views[k]  # [s[k+1]; v[k]] goes into the other buffer
-        if self._kern is not None:
+        if self._kern_step is not None:
             try:
                 self._kern_step(self._kern, self._k, accel_m_per_s2)
             except (TypeError, ValueError):  # not four float64 values: convert as numpy would

@@ -60,6 +60,8 @@ class LinkDriver(Driver):
 
     settings: Any
     stats: Any
+    _frame: SensorFrame  # the frame read() fills in place, made by each link driver
+    _expected: int | None  # sample counter being assembled; None = resynchronise
 
     def __init__(self, cfg: Any, rate_hz: float | None) -> None:
         super().__init__()

@@ -83,7 +83,7 @@ def settings_from_options(cls: type[S], options: Mapping[str, Any] | S | None, d
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
     values: dict[str, Any] = {}
-    for key, value in dict(options).items():
+    for key, value in dict(typing.cast(Mapping[str, Any], options)).items():
         if key not in hints:
             raise DriverInitializationError(f"{driver}: unknown option {key!r} (known: {', '.join(names)})")
         values[key] = _convert(driver, key, hints[key], value)

@@ -9,10 +9,11 @@ controller, driver and offline cases are here, the loop's in avis.bench.loop_cas
 from __future__ import annotations
 
 import time
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from avis import kernels
 from avis.bench.loop_cases import full_tick_rows, lockstep_rows, loop_timing_rows, memory_rows
 from avis.bench.rows import Row, format_table, machine_description, rows_to_json, time_calls
 
@@ -41,7 +42,7 @@ def controller_step_rows(quick: bool) -> list[Row]:
     for name in ("loop_shaping", "lqg"):
         with kernels.disabled():
             plain = designs.make(name)
-        ctrl = designs.make(name)
+        ctrl: Any = designs.make(name)  # an active design: a StepController
         A, B, C, D = ctrl.A, ctrl.B, ctrl.C, ctrl.D
         u = rng.standard_normal((n + 1000, 4)) * 1e-3
         k = [0]
@@ -136,7 +137,7 @@ def driver_rows(quick: bool) -> list[Row]:
         for counter in range(16):
             msgs = []
             for spec in lay.sensors:
-                v = {"Counter": counter, **{nm: 0 for nm, _, _ in spec.flags}}
+                v: dict[str, float] = {"Counter": counter, **{nm: 0 for nm, _, _ in spec.flags}}
                 v.update({nm: 0.001 * (ch + 1) for nm, ch, _ in spec.channels})
                 m = spec.can_message()
                 m.data = spec.encode(v)
@@ -160,16 +161,16 @@ def driver_rows(quick: bool) -> list[Row]:
                         note="encode + send + receive + decode; target <= 30 us"))
     with tempfile.TemporaryDirectory() as d:
         port = PtyPort(Path(d) / "daq")
-        drv = SerialDriver(rate_hz=2000, settings={"port": str(Path(d) / "daq")})
-        drv.activate()
-        frames = [sp.encode_sensor(k, [0.001, 0.002, 0.003, 0.004], [-0.001] * 4) for k in range(1 << 12)]
+        sdrv = SerialDriver(rate_hz=2000, settings={"port": str(Path(d) / "daq")})
+        sdrv.activate()
+        sframes = [sp.encode_sensor(k, [0.001, 0.002, 0.003, 0.004], [-0.001] * 4) for k in range(1 << 12)]
 
         def board(i: int) -> None:
             port.read(0.0)  # the board takes the command bytes
-            port.write(frames[i % len(frames)])
+            port.write(sframes[i % len(sframes)])
 
-        t = _time_driver_ticks(drv, board, cmd, n)
-        drv.close()
+        t = _time_driver_ticks(sdrv, board, cmd, n)
+        sdrv.close()
         port.close()
     rows.append(Row("serial driver per tick (pty)", "framed binary + CRC-16", float(np.median(t) / 1e3),
                     float(np.percentile(t, 99) / 1e3), note="encode + write + read + decode"))

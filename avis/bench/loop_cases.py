@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -13,7 +14,7 @@ from avis.bench.rows import Row, or_nan, time_calls
 from avis.cli.common import fmt_us
 
 
-def _sim_loop(rate_hz: float, mode: str, record_dir: str | None, clock: object | None = None,
+def _sim_loop(rate_hz: float, mode: str, record_dir: str | None, clock: Any = None,
               apply_rt: bool = False, window: int | None = None):
     """A ControlLoop on the sim driver, in ``mode``, optionally recording (the daemon's tick)."""
     from avis.config import load_payload
@@ -34,7 +35,8 @@ def _sim_loop(rate_hz: float, mode: str, record_dir: str | None, clock: object |
     drv = SimDriver(cfg, rate_hz, seed=3)
     drv.activate()
     rec = Recorder(record_dir, rate_hz, True, {}, prefix="bench") if record_dir else None
-    loop = ControlLoop(drv, prepare_bundle(cfg, rate_hz), rs, clock or SimClock(), rec, apply_rt=apply_rt)
+    loop = ControlLoop(drv, prepare_bundle(cfg, rate_hz), rs, clock if clock is not None else SimClock(), rec,
+                       apply_rt=apply_rt)
     loop.set_mode(mode)
     loop.run(50)  # drains the mode request and warms the caches
     return loop

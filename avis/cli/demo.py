@@ -205,7 +205,7 @@ def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, sw
     if active is None:
         raise ValueError(f"no {mode} data on {first.name}")
     heavy = measured.get(f"{mode} ({swap_to.name})")
-    curves = {f"measured {k}": v.T for k, v in measured.items()}
+    curves: dict[str, np.ndarray | tuple[np.ndarray, np.ndarray]] = {f"measured {k}": v.T for k, v in measured.items()}
     f = passive.freqs_hz
     f_fine = np.geomspace(f[f > 0][0], f[-1], 2000)  # the model's peak, not its value on Welch's lines
     curves[f"model passive ({first.name})"] = (f_fine, transmissibility(first.table, f_fine))

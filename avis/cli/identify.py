@@ -154,7 +154,7 @@ def updated_payload_text(cfg: PayloadConfig, changes: dict[str, float], note: st
                 raise CommandError(f"{cfg.path}: no section {section!r} to put {leaf} into")
             head = cfg.lines[section] - 1
             siblings = [cfg.lines[k] - 1 for k in cfg.lines if k.startswith(section + ".")]
-            indent = re.match(r"^(\s*)", lines[siblings[0]]).group(1) if siblings else "  "
+            indent = lines[siblings[0]][: len(lines[siblings[0]]) - len(lines[siblings[0]].lstrip())] if siblings else "  "
             inserts.setdefault(max(siblings, default=head), []).append(f"{indent}{leaf}: {new}  # avis identify")
     out = []
     for n, line in enumerate(lines):

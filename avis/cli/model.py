@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     png = output_dir(args.out) / f"model_{cfg.name}_transmissibility.png"
     plot_transmissibility(freqs, {"passive": T}, png, title=f"Passive transmissibility, payload '{cfg.name}'")
     ms = modes(p)
-    report = {
+    report: dict[str, Any] = {
         "payload": cfg.name,
         "config": cfg.path,
         "modes": [{"name": m.name, "undamped_hz": m.undamped_hz, "damped_hz": m.damped_hz,

@@ -192,8 +192,9 @@ class CanDriver(LinkDriver):
         self._send_heartbeat(enable=False, resync=True)
 
     def _send_heartbeat(self, enable: bool, resync: bool) -> None:
-        values = {"Counter": self._hb_seq, "Enable": int(enable), "Resync": int(resync)}
-        self._hb_msg.data = bytes(self._hb_spec.encode(values))
+        values: dict[str, float] = {"Counter": self._hb_seq, "Enable": int(enable), "Resync": int(resync)}
+        # python-can declares Message.data a bytearray; bytes are what it deep-copies for free.
+        self._hb_msg.data = bytes(self._hb_spec.encode(values))  # type: ignore[assignment]
         self._send(self._hb_msg, "AMP_HEARTBEAT")
         self._hb_seq = (self._hb_seq + 1) % COUNTER_MODULO
 
@@ -208,7 +209,7 @@ class CanDriver(LinkDriver):
                 values[sig] = lim if f > lim else (-lim if f < -lim else f)
             # Immutable bytes: python-can's virtual bus deep-copies every frame it sends, and a
             # deep copy of bytes is free where one of a bytearray costs microseconds.
-            msg.data = bytes(spec.encode(values))
+            msg.data = bytes(spec.encode(values))  # type: ignore[assignment]
             self._send(msg, spec.name)
 
     # data ----------------------------------------------------------------------------------
@@ -227,7 +228,7 @@ class CanDriver(LinkDriver):
         filled = self._filled
         filled[:] = False
         faults = LinkFault.NONE
-        expected = self._expected
+        expected: int | None = self._expected
         resync = expected is None
         sensors = self.layout.sensors
         index = self._sensor_index
@@ -277,7 +278,7 @@ class CanDriver(LinkDriver):
                 faults |= LinkFault.CORRUPT
                 st.corrupt += 1
                 continue
-            counter = values["Counter"]
+            counter = int(values["Counter"])
             if expected is None:
                 expected = counter
             d = (counter - expected) % COUNTER_MODULO
@@ -318,8 +319,8 @@ class CanDriver(LinkDriver):
         if n_have < n_needed:
             faults |= LinkFault.TIMEOUT | LinkFault.MISSING
             st.timeouts += 1
-            for i in np.flatnonzero(~filled):
-                for sig, ch, kind in sensors[i].channels:
+            for missing in np.flatnonzero(~filled):
+                for sig, ch, kind in sensors[int(missing)].channels:
                     if kind == "accel":
                         valid[ch] = False
                         accel[ch] = 0.0
@@ -333,6 +334,7 @@ class CanDriver(LinkDriver):
         if jumped:
             st.missing_samples += jumped
         self._seq += 1 + jumped
+        assert expected is not None  # n_have > 0: some frame set it
         self._expected = (expected + 1) % COUNTER_MODULO
         st.samples += 1
         f.seq = self._seq - 1

@@ -87,7 +87,7 @@ class FrameSpec:
     crc_prefix: bytes = b""
     crc_seed: int = 0xFF  # CRC register after crc_prefix
 
-    def encode(self, values: dict[str, float | int]) -> bytearray:
+    def encode(self, values: dict[str, float]) -> bytearray:
         """Encode signal values with cantools and seal the checksum (``Checksum`` is ignored)."""
         values["Checksum"] = 0
         data = bytearray(self.message.encode(values, scaling=True, padding=False, strict=False))
@@ -166,6 +166,8 @@ def load_database(path: str | None = None) -> Any:
         db = cantools.database.load_file(where)
     except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
         raise ValueError(f"{where}: cannot load the CAN database: {exc}") from None
+    if not isinstance(db, cantools.database.can.Database):
+        raise ValueError(f"{where}: is not a CAN database (DBC)")
     for msg in db.messages:
         for name, start, length in (("Checksum", 0, 8), ("Counter", 8, 4)):
             try:
@@ -180,7 +182,8 @@ def load_database(path: str | None = None) -> Any:
 
 def _spec(db: Any, name: str) -> FrameSpec:
     msg = db.get_message_by_name(name)
-    channels, flags = [], []
+    channels: list[tuple[str, int, str]] = []
+    flags: list[tuple[str, int, str]] = []
     for sig in msg.signals:
         for prefix, kind, target in (("Accel", "accel", channels), ("Floor", "floor", channels),
                                      ("Force", "force", channels), ("OverRange", "accel", flags),
@@ -205,6 +208,8 @@ def load_layout(name: str = "classic", floor_sensors: bool = True, dbc_path: str
     if name not in LAYOUTS:
         raise ValueError(f"unknown CAN layout {name!r}; known: {', '.join(LAYOUTS)}")
     db = load_database(dbc_path)
+    commands: tuple[str, ...]
+    sensors: tuple[str, ...]
     if name == "classic":
         commands = ("AMP_CMD_12", "AMP_CMD_34")
         sensors = ("ACCEL_12", "ACCEL_34") + (("FLOOR_12", "FLOOR_34") if floor_sensors else ())

@@ -105,7 +105,8 @@ class FrfEstimate:
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        return self.H.shape  # type: ignore[return-value]
+        nf, ny, nu = self.H.shape
+        return nf, ny, nu
 
     def band_radius(self, level: float = 0.95) -> np.ndarray:
         """Radius of the confidence disc around each H value at probability ``level``, shape like H.

@@ -8,7 +8,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 
-def plot_transmissibility(freqs_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,
+def plot_transmissibility(freqs_hz: np.ndarray, curves: Mapping[str, np.ndarray | tuple[np.ndarray, np.ndarray]],
+                          path: str | Path,
                           title: str = "Transmissibility") -> Path:
     """Magnitude of one or more transmissibility curves in dB over log frequency (seed Fig. 13).
 

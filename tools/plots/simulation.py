@@ -97,8 +97,8 @@ def figure_effects(path: Path) -> Path:
     ax.set_ylabel("[dB]")
     ax.set_ylim(-12, 3)
     ax = axes[0, 2]
-    gains = (SimulatedPlant(cfg, RATE, quiet.with_effects(ActuatorGain(2, 0.9))).frf([10.0])[0, :4]
-             / SimulatedPlant(cfg, RATE, quiet).frf([10.0])[0, :4])
+    gains = (SimulatedPlant(cfg, RATE, quiet.with_effects(ActuatorGain(2, 0.9))).frf(np.array([10.0]))[0, :4]
+             / SimulatedPlant(cfg, RATE, quiet).frf(np.array([10.0]))[0, :4])
     im = ax.imshow(np.abs(gains), vmin=0.85, vmax=1.05, cmap="viridis")
     ax.set_title("actuator_gain ch 2 = 0.9:\n|H_effect / H| scales column 2")
     ax.set_xticks(range(4), [f"u{j}" for j in range(1, 5)])
