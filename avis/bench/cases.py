@@ -130,7 +130,7 @@ def driver_rows(quick: bool) -> list[Row]:
     rows = []
     for layout, floor in (("classic", True), ("classic", False), ("fd", True)):
         lay = load_layout(layout, floor)
-        drv = CanDriver(rate_hz=2000, settings={"channel": f"avis-bench-{layout}-{floor}", "layout": layout,
+        drv = CanDriver(rate_hz=2000, settings={"interface": "virtual", "channel": f"avis-bench-{layout}-{floor}", "layout": layout,
                                                 "floor_sensors": floor})
         peer = can.Bus(interface="virtual", channel=f"avis-bench-{layout}-{floor}")
         samples = []

@@ -44,10 +44,13 @@ class CanSettings:
 
     Attributes
     ----------
-    interface : str
-        python-can interface name: socketcan, slcan, virtual, pcan, ...
-    channel : str
-        Interface channel: ``can0``, a serial port for slcan, a virtual bus name.
+    interface : str or None
+        python-can interface name: socketcan, slcan, virtual, pcan, ... None (the default):
+        whatever python-can's own configuration says (``CAN_INTERFACE``, ``~/.canrc``,
+        ``can.rc``), exactly as ``can.Bus()`` would open; avis adds no default of its own.
+    channel : str or None
+        Interface channel: ``can0``, a serial port for slcan, a virtual bus name. None: from
+        python-can's configuration.
     bitrate : int or None
         Nominal bit rate [bit/s] passed to the interface (None: leave as configured, e.g. by
         ``ip link`` for socketcan).
@@ -69,8 +72,8 @@ class CanSettings:
         slcan only: serial baud rate of the adapter.
     """
 
-    interface: str = "virtual"
-    channel: str = "avis"
+    interface: str | None = None
+    channel: str | None = None
     bitrate: int | None = None
     data_bitrate: int | None = None
     layout: str = "classic"
@@ -98,7 +101,8 @@ class CanLinkStats(LinkStats):
 
 
 def _interface_kwargs(s: CanSettings) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {"interface": s.interface, "channel": s.channel}
+    # Only what was set: the rest is python-can's configuration (can.util.load_config).
+    kwargs: dict[str, Any] = {k: v for k, v in (("interface", s.interface), ("channel", s.channel)) if v is not None}
     if s.bitrate is not None:
         kwargs["bitrate"] = s.bitrate
     if s.layout == "fd" and s.interface not in ("slcan",):
@@ -150,15 +154,18 @@ class CanDriver(LinkDriver):
 
     @property
     def where(self) -> str:
-        return f"{self.settings.interface} {self.settings.channel!r}"
+        iface = self.settings.interface or "python-can's configured interface"
+        chan = self.settings.channel if self.settings.channel is not None else "python-can's configured channel"
+        return f"{iface} {chan!r}"
 
     # link ------------------------------------------------------------------------------------
     def _open_link(self) -> can.BusABC:
         kwargs = _interface_kwargs(self.settings)
         try:
             bus = self._bus_factory(**kwargs)
-        except (can.CanError, OSError, ValueError, ImportError) as exc:
-            raise DriverInitializationError(f"can: cannot open {self.where}: {exc}") from exc
+        except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+            raise DriverInitializationError(f"can: cannot open {self.where}: {exc} (the bus is not there, or "
+                                            "interface/channel are wrong: --driver-opt interface=... channel=...)") from exc
         if self.settings.interface != "virtual":  # software filtering on virtual would cost per frame
             ids = [s.frame_id for s in self.layout.sensors] + [self._status_id]
             try:

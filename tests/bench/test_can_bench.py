@@ -13,7 +13,7 @@ from avis.drivers.can import CanDriver, load_layout
 @pytest.mark.parametrize("layout", ["classic", "fd"])
 def test_can_driver_tick(benchmark, layout):
     lay = load_layout(layout, True)
-    drv = CanDriver(rate_hz=2000, settings={"channel": f"bench-{layout}", "layout": layout})
+    drv = CanDriver(rate_hz=2000, settings={"interface": "virtual", "channel": f"bench-{layout}", "layout": layout})
     peer = can.Bus(interface="virtual", channel=f"bench-{layout}")
     # The sensor node's frames for every counter value, encoded once (the node is not timed).
     samples = []

@@ -43,3 +43,26 @@ def test_console_script_exit_status(flag):
     """Through the real interpreter, as a shell calls it."""
     proc = subprocess.run([sys.executable, "-m", "avis", flag], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("shell", ["bash", "zsh"])
+def test_completion_script_knows_every_command_and_their_options(shell, capsys):
+    assert main(["completion", shell]) == 0
+    script = capsys.readouterr().out
+    for word in ("identify", "diagnose", "--config", "--write-config", "--nperseg", "--driver"):
+        assert word in script, word
+
+
+def test_bash_completion_script_is_valid_bash(tmp_path):
+    import shutil
+
+    bash = shutil.which("bash")
+    if bash is None:
+        pytest.skip("no bash on this machine")
+    proc = subprocess.run([sys.executable, "-m", "avis", "completion", "bash"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    script = tmp_path / "avis.bash"
+    script.write_text(proc.stdout)
+    check = subprocess.run([bash, "-n", str(script)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stderr

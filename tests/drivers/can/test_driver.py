@@ -37,7 +37,7 @@ def rig(cfg, faults=(), layout="classic", seed=3, **opts):
     emu = CanNodeEmulator(make_plant(cfg, RATE, None, seed), load_layout(layout, True), RATE,
                           faults=FaultPlan(tuple(faults)))
     transport = VirtualTransport(emu, channel)
-    drv = CanDriver(rate_hz=RATE, settings={"channel": channel, "layout": layout, "read_timeout_s": 0.005, **opts})
+    drv = CanDriver(rate_hz=RATE, settings={"interface": "virtual", "channel": channel, "layout": layout, "read_timeout_s": 0.005, **opts})
     drv.activate()
     return drv, emu, transport
 
@@ -207,7 +207,7 @@ def test_link_loss_raises_and_the_next_reads_reconnect(cfg):
     emu = CanNodeEmulator(make_plant(cfg, RATE, None, 1), load_layout(), RATE)
     transport = VirtualTransport(emu, channel)
     FlakyBus.unplugged = False
-    drv = CanDriver(rate_hz=RATE, settings={"channel": channel, "read_timeout_s": 0.005, "reconnect_interval_s": 0.01},
+    drv = CanDriver(rate_hz=RATE, settings={"interface": "virtual", "channel": channel, "read_timeout_s": 0.005, "reconnect_interval_s": 0.01},
                     bus_factory=FlakyBus)
     drv.activate()
     cmd = ActuatorCommand(np.zeros(4))
@@ -295,3 +295,40 @@ def test_option_text_parsing():
     assert parse_option_text("") == {}
     with pytest.raises(DriverInitializationError, match="'bitrate' is not key=value"):
         parse_option_text("bitrate")
+
+
+def _no_python_can_config(monkeypatch, tmp_path):
+    """No ~/.canrc, no can.ini here, no CAN_* variables: python-can knows no bus."""
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+
+
+def test_python_cans_own_configuration_is_honoured(monkeypatch, tmp_path):
+    """No interface or channel given: the driver opens what ``can.Bus()`` would."""
+    _no_python_can_config(monkeypatch, tmp_path)
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-the-environment")
+    peer = can.Bus(interface="virtual", channel="from-the-environment")
+    drv = CanDriver(rate_hz=RATE, settings={"read_timeout_s": 0.005})
+    try:
+        drv.activate()
+        drv.write(ActuatorCommand(force_N=np.zeros(4)))
+        got = [peer.recv(0.5) for _ in range(2)]
+        assert all(m is not None for m in got), "the driver's frames reach the bus python-can's configuration names"
+    finally:
+        drv.close()
+        peer.shutdown()
+
+
+def test_no_bus_is_a_clear_start_up_error(monkeypatch, tmp_path):
+    _no_python_can_config(monkeypatch, tmp_path)
+    drv = CanDriver(rate_hz=RATE)
+    with pytest.raises(DriverInitializationError, match="python-can's configured interface.*interface=") as info:
+        drv.activate()
+    assert drv.state.name != "ACTIVE"
+    del info
+    drv = CanDriver(rate_hz=RATE, settings={"interface": "socketcan", "channel": "avis-no-such-can9"})
+    with pytest.raises(DriverInitializationError, match="socketcan 'avis-no-such-can9'"):
+        drv.activate()

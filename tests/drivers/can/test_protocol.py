@@ -113,7 +113,7 @@ def traffic(draw):
 @given(msgs=traffic())
 def test_driver_uses_nothing_that_fails_its_checks(msgs):
     layout = load_layout()
-    drv = CanDriver(rate_hz=1000, settings={"channel": "hyp", "read_timeout_s": 0.001})
+    drv = CanDriver(rate_hz=1000, settings={"interface": "virtual", "channel": "hyp", "read_timeout_s": 0.001})
     peer = can.Bus(interface="virtual", channel="hyp")
     try:
         drv.activate()
