@@ -50,3 +50,20 @@ class LocatedError(InputError, ValueError):
         where = file if line is None else f"{file}:{line}"
         what = f" {item_label} '{item}':" if item else ""
         super().__init__(f"{where}:{what} {message}")
+
+
+def yaml_problem(exc: Exception) -> tuple[str, int | None]:
+    """What a YAML parser error says and the 1-based line where the mistake is.
+
+    PyYAML marks where it noticed the problem, which for a key without its ``:`` is a line or
+    more after the mistake ("could not find expected ':'", noticed at the next key); its
+    context mark ("while scanning a simple key") is the line the key is on, so that one is
+    named. Works on any exception with PyYAML's mark attributes (no yaml import here).
+    """
+    problem = getattr(exc, "problem", None) or str(exc)
+    mark = getattr(exc, "problem_mark", None)
+    context, context_mark = getattr(exc, "context", None) or "", getattr(exc, "context_mark", None)
+    if context_mark is not None and "simple key" in context:
+        mark = context_mark
+        problem = f"{problem} (a key without its ':'?)"
+    return f"is not valid YAML: {problem}", (mark.line + 1 if mark is not None else None)

@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from avis import kernels
-from avis.errors import LocatedError
+from avis.errors import LocatedError, yaml_problem
 
 FORMAT = "avis-recording/1"
 KNOWN_PREFIXES = ("u", "y", "b", "x", "e")
@@ -105,8 +105,8 @@ def read_meta(csv_path: str | Path) -> dict[str, Any]:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         meta = yaml.safe_load(text)
     except yaml.MarkedYAMLError as exc:
-        line = exc.problem_mark.line + 1 if exc.problem_mark else None
-        raise RecordingError(f"is not valid YAML: {exc.problem}", name, line) from None
+        message, line = yaml_problem(exc)
+        raise RecordingError(message, name, line) from None
     except yaml.YAMLError as exc:
         raise RecordingError(f"is not valid YAML: {exc}", name) from None
     if not isinstance(meta, dict):

@@ -10,6 +10,7 @@ import yaml
 
 from avis.plant import SpringLaw, StaticState, TableParameters, static_state
 
+from avis.errors import yaml_problem
 from avis.config.schema import ConfigError, Field, Section, validate
 from avis.config.schema_controllers import CONTROLLERS
 from avis.config.schema_plant import ACTUATORS, GEOMETRY, MASS, SENSORS, SPRINGS
@@ -126,9 +127,8 @@ def parse_payload(text: str, name: str = "<string>") -> PayloadConfig:
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        line = mark.line + 1 if mark is not None else None
-        raise ConfigError(f"is not valid YAML: {exc.problem}", name, line) from None
+        message, line = yaml_problem(exc)
+        raise ConfigError(message, name, line) from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"is not valid YAML: {exc}", name) from None
     if node is None:

@@ -131,3 +131,17 @@ def test_exponent_without_a_dot_is_a_number():
     assert cfg.section("sensors")["noise_m_per_s2_rms"] == 1e-4
     with pytest.raises(ConfigError, match="number"):
         parse_payload(text.replace("1e-4", "1e-4x"), "exp.yaml")
+
+
+def test_a_key_without_its_colon_is_reported_at_its_own_line(tmp_path):
+    """PyYAML notices the missing ':' at the next key; the message names the key's line."""
+    from avis.config import ConfigError, default_config_path, load_payload
+
+    lines = default_config_path().read_text().splitlines()
+    n = next(i for i, ln in enumerate(lines) if ln.strip().startswith("stiffness_N_per_m:"))
+    lines[n] = lines[n].replace(":", " ", 1)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match=r"without its ':'") as info:
+        load_payload(bad)
+    assert info.value.line == n + 1
