@@ -1,4 +1,4 @@
-"""``avis diagnose REC.csv --config CONFIG.yaml --json OUT.json [--report DIR]``.
+"""``avis diagnose REC.csv [--config CONFIG.yaml] [--json OUT.json | --json -] [--report DIR]``.
 
 Follows shared/docs/diagnosis-contract.md: exit status 0 when the diagnosis ran (whatever it
 found), 2 for unusable input with a message saying what and where; nothing is written on
@@ -8,11 +8,14 @@ into place only when everything succeeded).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
+from typing import Iterator
 
 from avis.cli.common import CommandError, add_config_argument, fail, load_config, to_jsonable
 
@@ -20,20 +23,23 @@ from avis.cli.common import CommandError, add_config_argument, fail, load_config
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", metavar="REC.csv", help="recording (avis-recording/1, with its .yaml sidecar)")
     add_config_argument(parser)
-    parser.add_argument("--json", metavar="OUT.json", required=True, help="write the avis-diagnosis/1 document here")
+    parser.add_argument("--json", metavar="OUT.json", default=None,
+                        help="write the avis-diagnosis/1 document here ('-': to stdout, nothing else printed there)")
     parser.add_argument("--report", metavar="DIR", default=None, help="write the human report (index.html + PNGs) here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
 
 
 def run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()  # the time printed at the end is the command's wall time
     try:
         cfg = load_config(args)
     except CommandError as exc:
         return fail(str(exc))
     from avis.tools.diagnosis.diagnose import DiagnosisError, diagnose
 
-    out_json = Path(args.json)
-    if out_json.exists() and out_json.is_dir():
+    to_stdout = args.json == "-"
+    out_json = Path(args.json) if args.json and not to_stdout else None
+    if out_json is not None and out_json.exists() and out_json.is_dir():
         return fail(f"--json {out_json}: is a directory")
     try:
         diag = diagnose(args.recording, cfg.table, progress=not args.quiet, payload=cfg.name)
@@ -42,27 +48,60 @@ def run(args: argparse.Namespace) -> int:
     diag.json["config"] = cfg.path
     tmp_json = None
     try:
-        out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_json = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(to_jsonable(diag.json), fh, indent=2)
-            fh.write("\n")
+        if out_json is not None:
+            out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp_json = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                json.dump(to_jsonable(diag.json), fh, indent=2)
+                fh.write("\n")
         index = None
         if args.report:
             from avis.tools.plots.diagnosis_report import write_report
 
-            index = write_report(diag, args.report)
-        os.replace(tmp_json, out_json)
-        tmp_json = None
+            with _busy("writing the report", quiet=args.quiet):
+                index = write_report(diag, args.report)
+        if out_json is not None and tmp_json is not None:
+            os.replace(tmp_json, out_json)
+            tmp_json = None
     except OSError as exc:
         return fail(f"cannot write the diagnosis: {exc}")
     finally:
         if tmp_json is not None and os.path.exists(tmp_json):
             os.unlink(tmp_json)
+    if to_stdout:
+        json.dump(to_jsonable(diag.json), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    out = sys.stderr if to_stdout else sys.stdout
     if not args.quiet:
-        print(diag.json["verdict"])
-        print(f"wrote {out_json}" + (f" and {index}" if index else "") + f" ({diag.elapsed_s:.1f} s)")
+        print(diag.json["verdict"], file=out)
+        wrote = [str(p) for p in (out_json, index) if p is not None]
+        print((f"wrote {' and '.join(wrote)} " if wrote else "") + f"({time.perf_counter() - t0:.1f} s)", file=out)
     return 0
+
+
+@contextlib.contextmanager
+def _busy(what: str, quiet: bool) -> Iterator[None]:
+    """A progress line with the elapsed time for a step of unknown length, cleared when done."""
+    if quiet:
+        yield
+        return
+    import threading
+
+    from tqdm import tqdm
+
+    stop = threading.Event()
+    with tqdm(desc=what, bar_format="{desc}: {elapsed}", file=sys.stderr, leave=False) as bar:
+        def tick() -> None:
+            while not stop.wait(0.5):
+                bar.refresh()  # the elapsed time moves while the step runs
+
+        ticker = threading.Thread(target=tick, daemon=True)
+        ticker.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            ticker.join()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -109,3 +109,17 @@ def test_unknown_adc_convention_in_the_sidecar_exits_2(flex_recording, tmp_path,
     out = tmp_path / "o.json"
     assert main(["diagnose", str(csv), "--json", str(out), "--quiet"]) == 2
     assert "adc" in capsys.readouterr().err and not out.exists()
+
+
+def test_json_to_stdout_and_without_json(flex_recording, capsys):
+    """``--json -`` puts only the document on stdout (the summary goes to stderr); without
+    --json the diagnosis still runs and prints its verdict."""
+    import json
+
+    assert main(["diagnose", str(flex_recording), "--json", "-"]) == 0
+    out, err = capsys.readouterr()
+    doc = json.loads(out)
+    assert doc["format"] == "avis-diagnosis/1" and doc["verdict"] in err
+    assert main(["diagnose", str(flex_recording)]) == 0
+    out, _ = capsys.readouterr()
+    assert doc["verdict"] in out and "s)" in out
