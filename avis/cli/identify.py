@@ -66,6 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
                         help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
     parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
+    parser.add_argument("--report-format", choices=("html", "md"), default="html",
+                        help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
 
 
 def _load_data(path: str, args: argparse.Namespace):
@@ -222,20 +224,31 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
         Ts = T.select((max(1.0, float(result.freqs_hz[0])), float(result.freqs_hz[-1])))
         curves = {"nominal": transmissibility(result.params0, Ts.freqs_hz), "updated": transmissibility(result.params, Ts.freqs_hz)}
         figs["Measured transmissibility"] = rep.plot_measured_transmissibility(Ts, curves, out / "transmissibility.png").name
-    lines = [f"Data: `{source}`; payload `{cfg.name}` (`{cfg.path}`).", "",
-             "| parameter | start | updated | std | change |", "|---|---|---|---|---|"]
+    from avis.tools.plots.document import Report, Table, write_html, write_markdown
+
+    rows = []
     for n in result.names:
         v0, v, s = result.values0[n], result.values[n], result.std[n]
-        change = f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"
-        lines.append(f"| {n} | {v0:.6g} | {v:.6g} | {s:.2g} | {change} |")
-    lines += ["", f"Misfit (RMS over the FRFs of the coherence-weighted error relative to each FRF's level): "
-                  f"{100 * result.residual_before:.2f} % nominal -> {100 * result.residual_after:.2f} % updated; "
-                  f"chi^2 per degree of freedom {result.chi2_before:.3g} -> {result.chi2_after:.3g} "
-                  f"(about 1 means the model explains the data down to the noise).",
-              f"Fit over {result.freqs_hz[0]:.3g}-{result.freqs_hz[-1]:.4g} Hz, {result.freqs_hz.size} lines, "
-              f"{frf.n_averages:.1f} effective averages."]
-    rep.write_markdown(out / "index.md", "avis identify: model updating report", lines, figs)
-    return {k: str(out / v) for k, v in figs.items()} | {"index": str(out / "index.md")}
+        rows.append((n, f"{v0:.6g}", f"{v:.6g}", f"{s:.2g}", f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"))
+    changes = ", ".join(f"{r[0]} {r[4]}" for r in rows)
+    verdict = (f"Model updating of {', '.join(result.names)}: {changes}; misfit {100 * result.residual_before:.2f} % "
+               f"nominal -> {100 * result.residual_after:.2f} % updated, chi^2 per degree of freedom "
+               f"{result.chi2_before:.3g} -> {result.chi2_after:.3g} (about 1: the model explains the data down to "
+               "the noise).")
+    report = Report(
+        title="avis identify: model updating report", verdict=verdict,
+        ok=bool(result.residual_after <= result.residual_before),
+        paragraphs=(f"Data: {source}; payload {cfg.name} ({cfg.path}).",
+                    f"Fit over {result.freqs_hz[0]:.3g}-{result.freqs_hz[-1]:.4g} Hz, {result.freqs_hz.size} lines, "
+                    f"{frf.n_averages:.1f} effective averages. Misfit: RMS over the FRFs of the coherence-weighted "
+                    "error relative to each FRF's level."),
+        tables=(Table("Parameters", ("parameter", "start", "updated", "std", "change"), rows),),
+        figures=tuple((out / fname, caption) for caption, fname in figs.items()))
+    if getattr(args, "report_format", "html") == "md":
+        index = write_markdown(out / "index.md", report)
+    else:
+        index = write_html(out / "index.html", report)
+    return {k: str(out / v) for k, v in figs.items()} | {"index": str(index)}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -96,10 +96,10 @@ def test_report_writes_readable_plots(pre_update_recording, tmp_path, capsys):
     rc, _, err = _identify(capsys, str(pre_update_recording), "--report", str(rep), "--params", "k,ka,Da,m")
     assert rc == 0, err
     for name in ("fig12_style.png", "frf_magnitude.png", "frf_phase.png", "coherence.png", "misfit.png",
-                 "transmissibility.png", "index.md"):
+                 "transmissibility.png", "index.html"):
         assert (rep / name).stat().st_size > 1000, name
-    index = (rep / "index.md").read_text()
-    assert "fig12_style.png" in index and "| m |" in index
+    index = (rep / "index.html").read_text()
+    assert index.count("data:image/png;base64,") == 6 and "<td>m</td>" in index
 
 
 def test_uff_round_trip_through_the_command(pre_update_recording, tmp_path, capsys):

@@ -243,13 +243,3 @@ def plot_measured_transmissibility(T: FrfEstimate, models: Mapping[str, np.ndarr
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     return _save(fig, path)
-
-
-def write_markdown(path: str | Path, title: str, summary_lines: Sequence[str], figures: Mapping[str, str]) -> Path:
-    """A short markdown report: the verdict lines, then each figure with its caption."""
-    text = [f"# {title}", ""] + list(summary_lines) + [""]
-    for caption, fname in figures.items():
-        text += [f"## {caption}", "", f"![{caption}]({fname})", ""]
-    path = Path(path)
-    path.write_text("\n".join(text), encoding="utf-8")
-    return path

@@ -6,6 +6,7 @@ import pytest
 
 from avis.plant import SEED_PRE_UPDATE, SEED_UPDATED, transmissibility
 from avis.tools.plots import identification_report as rep
+from avis.tools.plots.document import Report, Table, write_html, write_markdown
 from avis.tools.identification.frf import FrfEstimate
 from avis.tools.identification.updating import table_frf
 
@@ -40,8 +41,13 @@ def test_all_plots_are_written(tmp_path, frf):
                                                     tmp_path / "T.png"))
     for p in paths:
         assert p.stat().st_size > 10_000, p  # a real figure, not an empty canvas
-    md = rep.write_markdown(tmp_path / "index.md", "report", ["verdict"], {"Fig": "fig12.png"})
-    assert "![Fig](fig12.png)" in md.read_text()
+    report = Report("report", "the verdict", paragraphs=("context",), tables=(Table("t", ("a", "b"), [("1", "<2>")]),),
+                    figures=[(paths[0], "Fig")])
+    page = write_html(tmp_path / "index.html", report).read_text()
+    assert page.index("the verdict") < page.index("<table") < page.index("<img")
+    assert "data:image/png;base64," in page and "&lt;2&gt;" in page and 'src="' + str(paths[0]) not in page
+    md = write_markdown(tmp_path / "index.md", report).read_text()
+    assert f"![Fig]({paths[0].name})" in md and "| 1 | <2> |" in md
 
 
 def test_phase_of_measurement_follows_the_model_branch(frf):
