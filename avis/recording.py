@@ -139,6 +139,11 @@ def read_header(csv_path: str | Path) -> tuple[tuple[str, ...], dict[str, Any]]:
         The CSV is missing or unreadable, the header is empty, lacks ``t`` first, has an empty or
         a duplicate column name; or the sidecar is not acceptable (:func:`read_meta`).
     """
+    if _is_archive(csv_path):
+        from avis.archive import read_archive_header
+
+        columns, meta, _ = read_archive_header(csv_path)
+        return columns, meta
     name = str(csv_path)
     try:
         with open(csv_path, encoding="utf-8-sig") as fh:  # a spreadsheet's byte-order mark is fine
@@ -183,6 +188,11 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[
     """
     if chunk_rows < 2:
         raise ValueError(f"chunk_rows must be >= 2, got {chunk_rows}")
+    if _is_archive(csv_path):
+        from avis.archive import iter_archive_chunks
+
+        yield from iter_archive_chunks(csv_path, chunk_rows)
+        return
     columns, meta = read_header(csv_path)
     name = str(csv_path)
     rate = meta["sample_rate_hz"]
@@ -208,9 +218,9 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[
                     continue
                 block = _parse_block(lines[:tail], columns, name, start)
                 if last_t is None:
-                    _check_time(block[:, 0], rate, name, first_line=start + 2)
+                    check_time(block[:, 0], rate, name, first_line=start + 2)
                 else:
-                    _check_time(np.concatenate(([last_t], block[:, 0])), rate, name, first_line=start + 1)
+                    check_time(np.concatenate(([last_t], block[:, 0])), rate, name, first_line=start + 1)
                 last_t = float(block[-1, 0])
                 yield start, block
                 start += block.shape[0]
@@ -222,8 +232,13 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[
         raise RecordingError("has no samples", name, 2)
 
 
+def _is_archive(path: str | Path) -> bool:
+    """An HDF5 archive (avis.archive) rather than CSV + sidecar, by its suffix."""
+    return Path(path).suffix.lower() in (".h5", ".hdf5")
+
+
 def read_recording(csv_path: str | Path) -> Recording:
-    """Read and validate a recording (CSV + YAML sidecar).
+    """Read and validate a recording (CSV + YAML sidecar, or an HDF5 archive: avis.archive).
 
     Parsing runs in numpy's compiled CSV reader block by block (:func:`iter_chunks`); only a
     block that fails is looked at cell by cell, to name the cell.
@@ -272,7 +287,7 @@ def _parse_block(lines: list[str], columns: Sequence[str], name: str, start: int
     return data
 
 
-def _check_time(t: np.ndarray, rate_hz: float, name: str, first_line: int = 2) -> None:
+def check_time(t: np.ndarray, rate_hz: float, name: str, first_line: int = 2) -> None:
     """Strictly increasing, uniform time; ``first_line`` is the file line of ``t[0]``."""
     if t.size < 2:
         return

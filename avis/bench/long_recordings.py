@@ -45,6 +45,37 @@ def tiled_recording(base_csv: str, minutes: float, out_csv: str) -> Path:
     return Path(out_csv)
 
 
+def _identify(rec: str, d: str) -> tuple[float, float, int, str]:
+    """Wall time [s], peak resident size [MiB], exit status and last message of ``avis identify``."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _PROBE, "identify", rec, "--json", f"{d}/id.json"],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    lines = proc.stderr.strip().splitlines()
+    try:
+        peak_mib = json.loads(lines[-1])["maxrss_kib"] / 1024.0
+    except (IndexError, ValueError, KeyError):
+        peak_mib = float("nan")
+    tail = [ln for ln in lines if not ln.startswith("{")][-1:] or [""]
+    return wall, peak_mib, proc.returncode, tail[0]
+
+
+def _archive_row(csv: str, minutes: float, d: str) -> Row:
+    """The same recording as an HDF5 archive (avis export), identified from the archive."""
+    h5 = f"{d}/long_{minutes:g}.h5"
+    subprocess.run([sys.executable, "-m", "avis", "export", csv, h5], capture_output=True, check=True)
+    wall, peak, rc, msg = _identify(h5, d)
+    size = Path(h5).stat().st_size
+    rows_n = int(round(minutes * 60 * 2000))
+    note = (f"{size / 1e6:.0f} MB archive ({size / rows_n:.0f} bytes/row vs {Path(csv).stat().st_size / rows_n:.0f} "
+            f"in CSV); peak resident {peak:.0f} MiB")
+    if rc != 0:
+        note = f"exit {rc}: {msg}; " + note
+    Path(h5).unlink()
+    return Row(f"avis identify, {minutes:g} min at 2 kHz, 13 columns (HDF5 archive)", "wall time", value=wall,
+               unit="s", note=note)
+
+
 def long_recording_rows(quick: bool) -> list[Row]:
     """``avis identify`` on 1, 2, 4 min (quick) or 10, 30, 60 min (full) of 2 kHz recording."""
     lengths = (1.0, 2.0, 4.0) if quick else (10.0, 30.0, 60.0)
@@ -72,6 +103,8 @@ def long_recording_rows(quick: bool) -> list[Row]:
             peaks.append(peak_mib)
             rows.append(Row(f"avis identify, {minutes:g} min at 2 kHz, 13 columns (streamed)", "wall time",
                             value=wall, unit="s", note=note))
+            if minutes == lengths[-1]:
+                rows.append(_archive_row(rec, minutes, d))
             Path(rec).unlink()
         # Time = fixed part (start-up, model updating on the FRF) + reading and averaging,
         # which must grow linearly: a straight line through the three lengths, and how far the

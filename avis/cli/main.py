@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "diagnose": ("avis.cli.diagnose", "locate and name the physics a recording shows and the model lacks"),
     "emulate": ("avis.cli.emulate", "play the CAN or serial DAQ hardware with the simulated plant behind it"),
     "bench": ("avis.cli.bench", "benchmarks of the hot path, drivers and offline tools"),
+    "export": ("avis.cli.export", "convert a recording between CSV and the HDF5 archive"),
     "completion": ("avis.cli.completion", "print the shell completion script (bash, zsh, tcsh)"),
 }
 
