@@ -25,11 +25,10 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from avis.plant.geometry import actuator_points_m, spring_points_m
+from avis.plant.geometry import N_CHANNELS as N, actuator_points_m, spring_points_m
 from avis.plant.model import build_matrices
 from avis.plant.parameters import TableParameters
 
-N = 4  # channels
 #: Input blocks of B: commanded force, floor acceleration, nonlinear point forces.
 IN_F, IN_A, IN_G = slice(0, 4), slice(4, 8), slice(8, 16)
 N_INPUTS = 16

@@ -66,12 +66,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
                         help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
     parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
+    parser.add_argument("--report-format", choices=("html", "md"), default="html",
+                        help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
 
 
 def _load_data(path: str, args: argparse.Namespace):
-    """(FrfEstimate, transmissibility or None, recording or None) from a CSV recording or a UFF file."""
-    from avis.tools.identification.frf import estimate_transmissibility, frf_from_recording
-    from avis.recording import RecordingError, read_recording
+    """(FrfEstimate, transmissibility or None, column stats or None) from a CSV recording or a UFF file.
+
+    A CSV recording is streamed from disk block by block (tools.identification.streaming): the
+    memory used does not grow with the recording's length.
+    """
+    from avis.recording import RecordingError
+    from avis.tools.identification.streaming import column_stats, frf_from_csv, transmissibility_from_csv
     from avis.tools.identification.uff import UffError, read_uff
 
     p = Path(path)
@@ -81,33 +87,32 @@ def _load_data(path: str, args: argparse.Namespace):
         except UffError as exc:
             raise CommandError(str(exc)) from None
     try:
-        rec = read_recording(p)
+        stats = column_stats(p)
     except RecordingError as exc:
         raise CommandError(str(exc)) from None
-    u, y = rec.signals("u"), rec.signals("y")
-    if u is None or y is None:
-        raise CommandError(f"{rec.path}: needs columns u1..u4 and y1..y4 (has {', '.join(rec.columns)})")
-    if rec.meta.get("mode") == "closed_loop" and rec.signals("e") is None:
-        raise CommandError(f"{rec.path}: closed-loop recording without e1..e4: feedback biases the FRFs; record the "
+    u_names, y_names = [f"u{j}" for j in range(1, 5)], [f"y{j}" for j in range(1, 5)]
+    if not (stats.has_all(u_names) and stats.has_all(y_names)):
+        raise CommandError(f"{p}: needs columns u1..u4 and y1..y4 (has {', '.join(stats.columns)})")
+    closed = stats.meta.get("mode") == "closed_loop"
+    if closed and not stats.has_all([f"e{j}" for j in range(1, 5)]):
+        raise CommandError(f"{p}: closed-loop recording without e1..e4: feedback biases the FRFs; record the "
                            "injected excitation or identify in open loop")
-    active = [f"u{j + 1}" for j in range(4) if np.std(u[:, j]) > 0]
-    if len(active) < 4:
-        idle = sorted(set(f"u{j + 1}" for j in range(4)) - set(active))
-        raise CommandError(f"{rec.path}: column(s) {', '.join(idle)} carry no excitation; the 4 x 4 FRF matrix needs "
+    idle = [c for c in u_names if not stats.std_of(c) > 0]
+    if idle:
+        raise CommandError(f"{p}: column(s) {', '.join(idle)} carry no excitation; the 4 x 4 FRF matrix needs "
                            "all four actuators driven (simultaneously by uncorrelated signals, or one after another)")
     try:
-        frf = frf_from_recording(rec, nperseg=args.nperseg)
-    except ValueError as exc:
-        raise CommandError(f"{rec.path}: {exc}") from None
+        frf = frf_from_csv(p, stats, nperseg=args.nperseg)
+    except (ValueError, RecordingError) as exc:
+        raise CommandError(f"{p}: {exc}") from None
     T = None
-    b = rec.signals("b")
-    if b is not None and np.std(b) > 0:
-        forces = u if rec.meta.get("mode") != "closed_loop" else None
+    b_names = [f"b{j}" for j in range(1, 5)]
+    if stats.has_all(b_names) and max(stats.std_of(c) for c in b_names) > 0:
         try:
-            T = estimate_transmissibility(b, y, rec.sample_rate_hz, forces=forces, nperseg=args.nperseg)
+            T = transmissibility_from_csv(p, stats, with_forces=not closed, nperseg=args.nperseg)
         except ValueError:
             T = None  # floor too quiet or too short: the FRFs still stand
-    return frf, T, rec
+    return frf, T, stats
 
 
 def _format_value(v: float) -> str:
@@ -151,7 +156,7 @@ def updated_payload_text(cfg: PayloadConfig, changes: dict[str, float], note: st
                 raise CommandError(f"{cfg.path}: no section {section!r} to put {leaf} into")
             head = cfg.lines[section] - 1
             siblings = [cfg.lines[k] - 1 for k in cfg.lines if k.startswith(section + ".")]
-            indent = re.match(r"^(\s*)", lines[siblings[0]]).group(1) if siblings else "  "
+            indent = lines[siblings[0]][: len(lines[siblings[0]]) - len(lines[siblings[0]].lstrip())] if siblings else "  "
             inserts.setdefault(max(siblings, default=head), []).append(f"{indent}{leaf}: {new}  # avis identify")
     out = []
     for n, line in enumerate(lines):
@@ -219,20 +224,31 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
         Ts = T.select((max(1.0, float(result.freqs_hz[0])), float(result.freqs_hz[-1])))
         curves = {"nominal": transmissibility(result.params0, Ts.freqs_hz), "updated": transmissibility(result.params, Ts.freqs_hz)}
         figs["Measured transmissibility"] = rep.plot_measured_transmissibility(Ts, curves, out / "transmissibility.png").name
-    lines = [f"Data: `{source}`; payload `{cfg.name}` (`{cfg.path}`).", "",
-             "| parameter | start | updated | std | change |", "|---|---|---|---|---|"]
+    from avis.tools.plots.document import Report, Table, write_html, write_markdown
+
+    rows = []
     for n in result.names:
         v0, v, s = result.values0[n], result.values[n], result.std[n]
-        change = f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"
-        lines.append(f"| {n} | {v0:.6g} | {v:.6g} | {s:.2g} | {change} |")
-    lines += ["", f"Misfit (RMS over the FRFs of the coherence-weighted error relative to each FRF's level): "
-                  f"{100 * result.residual_before:.2f} % nominal -> {100 * result.residual_after:.2f} % updated; "
-                  f"chi^2 per degree of freedom {result.chi2_before:.3g} -> {result.chi2_after:.3g} "
-                  f"(about 1 means the model explains the data down to the noise).",
-              f"Fit over {result.freqs_hz[0]:.3g}-{result.freqs_hz[-1]:.4g} Hz, {result.freqs_hz.size} lines, "
-              f"{frf.n_averages:.1f} effective averages."]
-    rep.write_markdown(out / "index.md", "avis identify: model updating report", lines, figs)
-    return {k: str(out / v) for k, v in figs.items()} | {"index": str(out / "index.md")}
+        rows.append((n, f"{v0:.6g}", f"{v:.6g}", f"{s:.2g}", f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"))
+    changes = ", ".join(f"{r[0]} {r[4]}" for r in rows)
+    verdict = (f"Model updating of {', '.join(result.names)}: {changes}; misfit {100 * result.residual_before:.2f} % "
+               f"nominal -> {100 * result.residual_after:.2f} % updated, chi^2 per degree of freedom "
+               f"{result.chi2_before:.3g} -> {result.chi2_after:.3g} (about 1: the model explains the data down to "
+               "the noise).")
+    report = Report(
+        title="avis identify: model updating report", verdict=verdict,
+        ok=bool(result.residual_after <= result.residual_before),
+        paragraphs=(f"Data: {source}; payload {cfg.name} ({cfg.path}).",
+                    f"Fit over {result.freqs_hz[0]:.3g}-{result.freqs_hz[-1]:.4g} Hz, {result.freqs_hz.size} lines, "
+                    f"{frf.n_averages:.1f} effective averages. Misfit: RMS over the FRFs of the coherence-weighted "
+                    "error relative to each FRF's level."),
+        tables=(Table("Parameters", ("parameter", "start", "updated", "std", "change"), rows),),
+        figures=tuple((out / fname, caption) for caption, fname in figs.items()))
+    if getattr(args, "report_format", "html") == "md":
+        index = write_markdown(out / "index.md", report)
+    else:
+        index = write_html(out / "index.html", report)
+    return {k: str(out / v) for k, v in figs.items()} | {"index": str(index)}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 
 from avis.plant import db, modes, transmissibility
 
-from avis.cli.common import CommandError, add_config_argument, add_output_argument, fail, load_config, output_dir, print_json
+from avis.cli.common import add_config_argument, add_output_argument, load_config, output_dir, print_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,10 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        cfg = load_config(args)
-    except CommandError as exc:
-        return fail(str(exc))
+    cfg = load_config(args)
     from avis.tools.plots.curves import plot_transmissibility
 
     p = cfg.table
@@ -30,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     png = output_dir(args.out) / f"model_{cfg.name}_transmissibility.png"
     plot_transmissibility(freqs, {"passive": T}, png, title=f"Passive transmissibility, payload '{cfg.name}'")
     ms = modes(p)
-    report = {
+    report: dict[str, Any] = {
         "payload": cfg.name,
         "config": cfg.path,
         "modes": [{"name": m.name, "undamped_hz": m.undamped_hz, "damped_hz": m.damped_hz,

@@ -37,7 +37,7 @@ def _record(path: Path, cfg, truth: dict[str, float], seed: int, duration_s: flo
 
 @pytest.fixture(scope="module")
 def pre_update_recording(tmp_path_factory):
-    """The seed's pre-update table, noisy sensors, moving floor: what issue 6 asks about."""
+    """The seed's pre-update table, noisy sensors, moving floor."""
     return _record(tmp_path_factory.mktemp("rec") / "pre.csv", load_payload(), PRE_UPDATE, seed=5)
 
 
@@ -96,10 +96,10 @@ def test_report_writes_readable_plots(pre_update_recording, tmp_path, capsys):
     rc, _, err = _identify(capsys, str(pre_update_recording), "--report", str(rep), "--params", "k,ka,Da,m")
     assert rc == 0, err
     for name in ("fig12_style.png", "frf_magnitude.png", "frf_phase.png", "coherence.png", "misfit.png",
-                 "transmissibility.png", "index.md"):
+                 "transmissibility.png", "index.html"):
         assert (rep / name).stat().st_size > 1000, name
-    index = (rep / "index.md").read_text()
-    assert "fig12_style.png" in index and "| m |" in index
+    index = (rep / "index.html").read_text()
+    assert index.count("data:image/png;base64,") == 6 and "<td>m</td>" in index
 
 
 def test_uff_round_trip_through_the_command(pre_update_recording, tmp_path, capsys):
@@ -160,7 +160,7 @@ def test_idle_actuator_and_missing_columns_are_refused(tmp_path, capsys):
     rc, _, err = _identify(capsys, str(rec))
     assert rc == 2 and "carry no excitation" in err and "quiet.csv" in err
     rc, _, err = _identify(capsys, str(tmp_path / "nowhere.csv"))
-    assert rc == 2 and "nowhere.yaml" in err
+    assert rc == 2 and "nowhere.csv: cannot read" in err
     junk = tmp_path / "junk.uff"
     junk.write_text("nothing\n")
     rc, _, err = _identify(capsys, str(junk))

@@ -4,14 +4,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 
-def plot_transmissibility(freqs_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,
+def plot_transmissibility(freqs_hz: np.ndarray, curves: Mapping[str, np.ndarray | tuple[np.ndarray, np.ndarray]],
+                          path: str | Path,
                           title: str = "Transmissibility") -> Path:
     """Magnitude of one or more transmissibility curves in dB over log frequency (seed Fig. 13).
 

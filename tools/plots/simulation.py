@@ -35,8 +35,6 @@ def _h1(u: np.ndarray, y: np.ndarray, nper: int = 2048) -> tuple[np.ndarray, np.
 
 
 def figure_frf(path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     cfg = load_payload()
@@ -73,8 +71,6 @@ def figure_frf(path: Path) -> Path:
 
 
 def figure_effects(path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     cfg = load_payload()
@@ -101,8 +97,8 @@ def figure_effects(path: Path) -> Path:
     ax.set_ylabel("[dB]")
     ax.set_ylim(-12, 3)
     ax = axes[0, 2]
-    gains = (SimulatedPlant(cfg, RATE, quiet.with_effects(ActuatorGain(2, 0.9))).frf([10.0])[0, :4]
-             / SimulatedPlant(cfg, RATE, quiet).frf([10.0])[0, :4])
+    gains = (SimulatedPlant(cfg, RATE, quiet.with_effects(ActuatorGain(2, 0.9))).frf(np.array([10.0]))[0, :4]
+             / SimulatedPlant(cfg, RATE, quiet).frf(np.array([10.0]))[0, :4])
     im = ax.imshow(np.abs(gains), vmin=0.85, vmax=1.05, cmap="viridis")
     ax.set_title("actuator_gain ch 2 = 0.9:\n|H_effect / H| scales column 2")
     ax.set_xticks(range(4), [f"u{j}" for j in range(1, 5)])
