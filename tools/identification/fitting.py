@@ -15,7 +15,13 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+import scipy.ndimage
 import scipy.optimize
+
+from avis.tools.identification.frf import FrfEstimate
+
+#: Lines over which the noise variance is averaged for the coherence weights.
+NOISE_SMOOTHING_LINES = 9
 
 ModelFn = Callable[[np.ndarray], np.ndarray]
 
@@ -228,3 +234,40 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, na
         chi2_before=chi0, chi2_after=chi1, n_residuals=n_res, singular_values=sv, identifiable=identifiable,
         success=bool(sol.success), message=str(sol.message), nfev=int(sol.nfev),
     )
+
+
+def frf_weights(frf: FrfEstimate, weights: str | np.ndarray | None = None) -> np.ndarray:
+    """Weights for the response function method, shape like ``frf.H``.
+
+    ``"coherence"`` (default): 1 / sigma_H, the standard deviation that the coherence and the
+    number of averages give each line (Bendat & Piersol eq. 9.73), so the cost is a
+    chi-square; falls back to ``"relative"`` where sigma_H is unknown or zero.
+    ``"relative"``: 1 / |H| (relative error, every line alike). ``"uniform"``: 1.
+    An array is used as given.
+    """
+    if weights is None:
+        weights = "coherence"
+    if not isinstance(weights, str):
+        return np.broadcast_to(np.asarray(weights, float), frf.H.shape)
+    mag = np.abs(frf.H)
+    rel = 1.0 / np.maximum(mag, 1e-12 * max(float(mag.max()), 1e-300))
+    if weights == "relative":
+        return rel
+    if weights == "uniform":
+        return np.ones(frf.H.shape)
+    if weights == "coherence":
+        std = np.asarray(frf.H_std, float)
+        if frf.H.shape[0] > NOISE_SMOOTHING_LINES:
+            # The noise estimate of each line has few degrees of freedom; weights computed
+            # from it line by line correlate with the errors they weight and bias the fit.
+            # The noise spectrum is smooth, so average sigma^2 over neighbouring lines.
+            std = np.sqrt(scipy.ndimage.uniform_filter1d(std**2, NOISE_SMOOTHING_LINES, axis=0, mode="nearest"))
+        good = np.isfinite(std) & (std > 0)
+        if not good.any():
+            return rel
+        w = np.zeros(frf.H.shape)
+        w[good] = 1.0 / std[good]
+        # Lines without a usable std (perfect coherence) get the largest weight seen.
+        w[~good] = w[good].max()
+        return w
+    raise ValueError(f"unknown weights {weights!r}: use coherence, relative, uniform or an array")

@@ -17,13 +17,14 @@ from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-import scipy.ndimage
 import scipy.optimize
 
 from avis.plant import TableParameters, build_matrices, force_response, state_space
 from avis.plant.sampled import sampled_frf as plant_sampled_frf
 
-from avis.tools.identification.fitting import FitResult, ModelFn, fit_frf_model, relative_misfit  # noqa: F401
+from avis.tools.identification.fitting import (  # noqa: F401  (re-exported)
+    NOISE_SMOOTHING_LINES, FitResult, ModelFn, fit_frf_model, frf_weights, relative_misfit,
+)
 from avis.tools.identification.checks import failed_checks, require_enough_data
 from avis.tools.identification.frf import FrfEstimate, leakage_kernel
 
@@ -43,8 +44,6 @@ _ALIASES = {v: k for k, v in PARAMETER_NAMES.items()} | {"mass": "m", "D_a": "Da
 #: Hann window: equivalent noise bandwidth in lines; neighbouring lines of a Welch estimate
 #: are correlated, so N lines carry about N / 1.5 independent observations.
 HANN_ENBW_LINES = 1.5
-#: Lines over which the noise variance is averaged for the coherence weights.
-NOISE_SMOOTHING_LINES = 9
 
 # --------------------------------------------------------------------------------------------
 # The table's FRF model
@@ -241,43 +240,6 @@ class UpdateResult:
             "kept_start": self.kept_start,
             "failed_checks": failed_checks(self),
         }
-
-
-def frf_weights(frf: FrfEstimate, weights: str | np.ndarray | None = None) -> np.ndarray:
-    """Weights for the response function method, shape like ``frf.H``.
-
-    ``"coherence"`` (default): 1 / sigma_H, the standard deviation that the coherence and the
-    number of averages give each line (Bendat & Piersol eq. 9.73), so the cost is a
-    chi-square; falls back to ``"relative"`` where sigma_H is unknown or zero.
-    ``"relative"``: 1 / |H| (relative error, every line alike). ``"uniform"``: 1.
-    An array is used as given.
-    """
-    if weights is None:
-        weights = "coherence"
-    if not isinstance(weights, str):
-        return np.broadcast_to(np.asarray(weights, float), frf.H.shape)
-    mag = np.abs(frf.H)
-    rel = 1.0 / np.maximum(mag, 1e-12 * max(float(mag.max()), 1e-300))
-    if weights == "relative":
-        return rel
-    if weights == "uniform":
-        return np.ones(frf.H.shape)
-    if weights == "coherence":
-        std = np.asarray(frf.H_std, float)
-        if frf.H.shape[0] > NOISE_SMOOTHING_LINES:
-            # The noise estimate of each line has few degrees of freedom; weights computed
-            # from it line by line correlate with the errors they weight and bias the fit.
-            # The noise spectrum is smooth, so average sigma^2 over neighbouring lines.
-            std = np.sqrt(scipy.ndimage.uniform_filter1d(std**2, NOISE_SMOOTHING_LINES, axis=0, mode="nearest"))
-        good = np.isfinite(std) & (std > 0)
-        if not good.any():
-            return rel
-        w = np.zeros(frf.H.shape)
-        w[good] = 1.0 / std[good]
-        # Lines without a usable std (perfect coherence) get the largest weight seen.
-        w[~good] = w[good].max()
-        return w
-    raise ValueError(f"unknown weights {weights!r}: use coherence, relative, uniform or an array")
 
 
 def windowed(model: Callable[[TableParameters, np.ndarray], np.ndarray], frf: FrfEstimate,
