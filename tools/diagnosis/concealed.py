@@ -85,7 +85,7 @@ def forces(seed: int, levels_N: Sequence[float] = LEVELS_N, level_s: float = LEV
 
 
 def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_values: dict | None = None,
-             floor: Any = None, chain: dict | None = None, state_chain: bool = True) -> Generated:
+             floor: Any = None, chain: dict | None = None, state_chain: bool | Sequence[str] = True) -> Generated:
     """Write one concealed-effect recording (``case`` an effect name, ``clean`` or ``mass``).
 
     ``mass``: the payload is 8 % heavier than the configuration says (inertias with it), a
@@ -94,7 +94,7 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
     ``chain``: the measurement chain of the recording, ``{"adc": ..., "timing_offset_samples":
     ..., "antialias_hz": ..., "antialias_order": ...}`` (any subset; default the simulator's:
     integrating, 0, none). ``state_chain``: write it into the sidecar (as a DAQ's datasheet
-    would give it) or leave the diagnosis to find it.
+    would give it), or only the keys named, or (False) leave the diagnosis to find it.
     """
     from avis.config import load_payload
     from avis.drivers.sim.plant import SimulatedPlant
@@ -135,8 +135,10 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
     tr["case"] = case
     meta = {"mode": "open_loop", "excitation": [f"u{i}" for i in range(1, 5)], "payload": cfg.name,
             "notes": f"concealed-effect demonstration ({case}), seed {seed}", "truth": to_jsonable(tr)}
-    if state_chain:
+    if state_chain is True:
         meta.update(ch)
+    elif state_chain:
+        meta.update({k: ch[k] for k in state_chain})
     write_recording(path, standard_columns(("u", "y", "b")), np.column_stack([t, u, y, b]), RATE_HZ, meta)
     return Generated(path, case, tr)
 

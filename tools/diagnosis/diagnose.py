@@ -34,7 +34,7 @@ from avis.tools.diagnosis.effects import BASE_KEYS, EFFECTS, report_parameters
 from avis.tools.diagnosis.localise import (
     COMBINATIONS, UNEXPLAINED_ABOVE, Localisation, localise, mismatch_table, strongest_pairs, unexplained,
 )
-from avis.tools.diagnosis.measurement import fit_measurement, recheck_adc
+from avis.tools.diagnosis.measurement import apply_offset_statement, fit_measurement, recheck_adc
 from avis.tools.diagnosis.report_text import measurement_findings, verdict
 from avis.tools.diagnosis.select import BASE_SET, MASS_SET, Candidate, Fit, Problem, all_single_effects, param_prefix
 from avis.recording import Recording, RecordingError, read_recording
@@ -206,6 +206,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     bar.step("parameter updating")
     mass_gain = fit0.score(prob.penalty) - fit1.score(prob.penalty) if fit1 is not None else 0.0
     updated = fit1 if (fit1 is not None and mass_gain > thresh and fit1.chi2 <= fit0.chi2) else fit0
+    updated = apply_offset_statement(prob, updated, meas)
     current = updated
     steps: list[Fit] = []
     findings: list[dict[str, Any]] = []

@@ -98,8 +98,14 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
         cand = Candidate(BASE_SET, (OFFSET,))
         per_adc[adc] = prob.fit_candidate(cand, np.array([0.0, 0.0, 0.0, o0]), nominal, heldout=False)
     chi_adc = {a: f.chi2 for a, f in per_adc.items()}
-    best_adc = min(chi_adc, key=chi_adc.get)  # type: ignore[arg-type]
-    adc = best_adc
+    # For an accelerance the two conventions differ only in the dynamic part (the mass line
+    # reads the same either way): without a statement, avis's own convention unless the
+    # other fits better by more than the acceptance threshold.
+    adc = "point" if chi_adc["point"] < chi_adc["integrating"] - threshold else "integrating"
+    if "adc" not in stated and abs(chi_adc["point"] - chi_adc["integrating"]) <= threshold:
+        notes.append(f"point and integrating sampling differ by {abs(chi_adc['point'] - chi_adc['integrating']):.3g} "
+                     f"chi^2 (threshold {threshold:.3g}): the data cannot tell them apart; assumed integrating "
+                     "(state adc in the sidecar)")
     agrees = True
     if "adc" in stated:
         # Held here; checked against the data once the physics is in the model
@@ -128,7 +134,11 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
         prob.chain = MeasurementChain(adc=adc)
         without = prob.fit_candidate(current.candidate, current.x, nominal, heldout=True, full=False)
         gain = without.score(prob.penalty) - with_lp.score(prob.penalty)
-        if stated.get("antialias_hz") or gain > threshold:
+        lag_fit = _values(lp_fit, "sensor_lowpass").get("lag_s", 0.0)
+        # A "filter" far above Nyquist is only a delay in the band (the offset's job), not an
+        # anti-aliasing filter.
+        in_reach = lag_fit > 0 and 1.0 / (2 * np.pi * lag_fit) <= 1.5 * fs
+        if stated.get("antialias_hz") or (gain > threshold and in_reach):
             lp_fit.heldout_chi2, lp_fit.fold_x = with_lp.heldout_chi2, with_lp.fold_x
             current, lowpass_order = lp_fit, lp_order
         else:
@@ -141,37 +151,17 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
         agrees = False
     chain = MeasurementChain(adc=adc, lowpass_order=lowpass_order)
 
-    # 3. The offset against the statement.
+    prob.chain = chain
     o_fit = _values(current, "sampling_offset")["offset_samples"]
     o_std = _std(current, "sampling_offset", "offset_samples")
     held = False
-    if s_off is not None:
-        tol = max(3 * (o_std if np.isfinite(o_std) else 0.0), OFFSET_TOLERANCE)
-        delta = o_fit - s_off
-        if delta < -tol:
-            agrees = False
-            notes.append(f"the sidecar states timing_offset_samples: {s_off:g}, the data show {o_fit:.3f} "
-                         f"+- {o_std:.2g} (readings earlier than stated, which no physics of the library explains)")
-        else:
-            held = True
-            if delta > tol:
-                notes.append(f"the data show {delta:.3f} samples more delay than the stated timing offset "
-                             f"{s_off:g}: a transport delay (time_delay) or a wrong statement; the physics layer decides")
-    prob.chain = chain
-    if held:
-        prob.chain = chain.with_(offset_samples=float(s_off))
-        effs = tuple(e for e in current.candidate.effects if e != OFFSET)
-        cand = Candidate(BASE_SET, effs)
-        v0 = prob.start_vector(cand, current, {})
-        current = prob.fit_candidate(cand, v0, nominal, heldout=True, full=True)
-    elif not np.isfinite(current.heldout_chi2):
+    if not np.isfinite(current.heldout_chi2):
         hf = prob.fit_candidate(current.candidate, current.x, nominal, heldout=True, full=False)
         current.heldout_chi2, current.fold_x = hf.heldout_chi2, hf.fold_x
-    chain = prob.chain
 
     # The start: the nominal model read through what the sidecar states (or avis's convention).
     start_effs = [EffectInstance("sampling_offset", None, {"offset_samples": float(s_off)})] \
-        if (s_off is not None and not held) else []
+        if s_off is not None else []
     start = Fit(Candidate(()), np.zeros(0), dict(nominal), start_effs)
     start.chi2 = prob.chi2(prob.model(nominal, start_effs))
     offset_value = float(s_off) if held else o_fit
@@ -262,3 +252,34 @@ def recheck_adc(prob, final: Fit, meas: MeasurementFit, threshold: float) -> Fit
         return alt
     prob.chain = prob.chain.with_(adc=mine)
     return final
+
+
+def apply_offset_statement(prob, fit: Fit, meas: MeasurementFit) -> Fit:
+    """Check a stated timing offset against the fit (after the mass properties: a wrong mass
+    can pull the offset in layer 0) and hold it where the data agree or show more delay.
+
+    Held: the offset leaves the candidate, ``problem.chain`` carries the stated value and the
+    candidate is refitted, so any excess delay is left to the physics layer (``time_delay``).
+    """
+    s_off = meas.json["stated_in_sidecar"].get("timing_offset_samples")
+    if s_off is None or not any(e == OFFSET for e in fit.candidate.effects):
+        return fit
+    o_fit = _values(fit, "sampling_offset")["offset_samples"]
+    o_std = _std(fit, "sampling_offset", "offset_samples")
+    tol = max(3 * (o_std if np.isfinite(o_std) else 0.0), OFFSET_TOLERANCE)
+    delta = o_fit - s_off
+    if delta < -tol:
+        meas.json["agrees_with_sidecar"] = False
+        meas.json["notes"].append(f"the sidecar states timing_offset_samples: {s_off:g}, the data show {o_fit:.3f} "
+                                  f"+- {o_std:.2g} (readings earlier than stated, which no physics of the library "
+                                  "explains)")
+        return fit
+    if delta > tol:
+        meas.json["notes"].append(f"the data show {delta:.3f} samples more delay than the stated timing offset "
+                                  f"{s_off:g}: a transport delay (time_delay) or a wrong statement; the physics "
+                                  "layer decides")
+    prob.chain = prob.chain.with_(offset_samples=float(s_off))
+    cand = Candidate(fit.candidate.base, tuple(e for e in fit.candidate.effects if e != OFFSET))
+    held = prob.fit_candidate(cand, prob.start_vector(cand, fit, {}), prob.nominal, heldout=True, full=True)
+    meas.json["timing_offset_samples"] = {"value": float(s_off), "std": 0.0, "held_at_sidecar": True}
+    return held
