@@ -45,12 +45,16 @@ class SingleMountRig:
         Actuator suspension ka [N/m] (0 without an actuator).
     actuator_damping_Ns_per_m : float
         Actuator damping Da [N s/m].
+    input_gain_N_per_unit : float
+        Force per unit of the recorded input (1 when the input is recorded in newtons; the
+        force constant of a voltage-driven rig, or 1 in normalised units).
     """
 
     mass_kg: float = 19.274 / 4
     spring_stiffness_N_per_m: float = 6958.0
     actuator_stiffness_N_per_m: float = 8902.0
     actuator_damping_Ns_per_m: float = 20.0
+    input_gain_N_per_unit: float = 1.0
 
     def __post_init__(self) -> None:
         for key, value in asdict(self).items():
@@ -63,7 +67,7 @@ class SingleMountRig:
 
 
 SINGLE_MOUNT_NAMES = {"m": "mass_kg", "k": "spring_stiffness_N_per_m", "ka": "actuator_stiffness_N_per_m",
-                      "Da": "actuator_damping_Ns_per_m"}
+                      "Da": "actuator_damping_Ns_per_m", "gain": "input_gain_N_per_unit"}
 
 
 def single_mount_frf(p: SingleMountRig, freqs_hz: np.ndarray, input: str = "force", output: str = "accel") -> np.ndarray:
@@ -79,7 +83,7 @@ def single_mount_frf(p: SingleMountRig, freqs_hz: np.ndarray, input: str = "forc
     s = 2j * np.pi * np.asarray(freqs_hz, float)
     ktot = p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m
     Z = p.mass_kg * s**2 + p.actuator_damping_Ns_per_m * s + ktot
-    num = 1.0 if input == "force" else (p.actuator_damping_Ns_per_m * s + ktot)
+    num = p.input_gain_N_per_unit if input == "force" else (p.actuator_damping_Ns_per_m * s + ktot)
     H = num / Z  # displacement per force, or per base displacement
     if input == "base_accel":
         H = H / s**2 if output == "disp" else H  # per base acceleration; accel/accel = disp/disp
@@ -133,8 +137,9 @@ def fit_single_mount(freqs_hz: np.ndarray, H: np.ndarray, p0: SingleMountRig, na
     p0 : SingleMountRig
         Start values; parameters not in ``names`` stay fixed at them.
     names : sequence of str
-        Any of ``m``, ``k``, ``ka``, ``Da`` -- but not ``k`` and ``ka`` together: in parallel
-        on one mount only k + ka is identifiable. From base excitation (a ratio of motions)
+        Any of ``m``, ``k``, ``ka``, ``Da``, ``gain`` -- but not ``k`` and ``ka`` together: in
+        parallel on one mount only k + ka is identifiable; nor ``m`` and ``gain`` together under
+        force input: the FRF is gain / (m s^2 + Da s + k + ka), so only ratios to m are in it. From base excitation (a ratio of motions)
         only (k + ka) / m and Da / m are: fix m there.
     weights : ndarray, optional
         Real weights per line (default: relative error, 1 / |H|).
@@ -147,6 +152,9 @@ def fit_single_mount(freqs_hz: np.ndarray, H: np.ndarray, p0: SingleMountRig, na
     names = tuple(names)
     if "k" in names and "ka" in names:
         raise ValueError("single-mount rig: k and ka act in parallel, only k + ka is identifiable; fit one of them")
+    if input == "force" and "m" in names and "gain" in names:
+        raise ValueError("single-mount rig: with force input only gain / m, k / m and Da / m are identifiable; "
+                         "fix m (weigh it, or use 1 in normalised units) or the input gain")
     if input == "base_accel" and "m" in names and len(names) > 1:
         raise ValueError("single-mount rig: base excitation gives only (k + ka) / m and Da / m; fix m (weigh it)")
     return _fit_dataclass(p0, SINGLE_MOUNT_NAMES, names, np.asarray(freqs_hz, float), H,

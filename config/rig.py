@@ -1,0 +1,153 @@
+"""Loading and validating rig configuration files (``avis-rig/1``, :mod:`avis.config.schema_rig`).
+
+:func:`load_rig` returns a :class:`RigConfig` whose ``params`` is the nominal
+:class:`~avis.tools.identification.rigs.SingleMountRig` or
+:class:`~avis.tools.identification.rigs.ActuatorRig`. :func:`is_rig_file` tells a rig file
+from a payload file by its ``format`` key, so the commands can dispatch on the kind.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from avis.config.schema import ConfigError, validate
+from avis.config.schema_rig import RIG_SCHEMA
+
+RIG_FORMAT = "avis-rig/1"
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """A validated rig file.
+
+    Attributes
+    ----------
+    path, name, kind : str
+    values : dict
+        Validated values, defaults filled in.
+    lines : dict
+        ``dotted.key -> line`` for the keys present in the file.
+    params : SingleMountRig or ActuatorRig
+        The nominal rig.
+    input_column, output_column : str
+    base_column : str or None
+    fit : tuple of str
+        Parameters the data update.
+    """
+
+    path: str
+    name: str
+    kind: str
+    values: dict[str, Any] = field(repr=False)
+    lines: dict[str, int] = field(repr=False)
+    params: Any
+    input_column: str
+    output_column: str
+    base_column: str | None
+    fit: tuple[str, ...]
+
+    @property
+    def input(self) -> str:
+        return self.values["single_mount"]["input"] if self.kind == "single_mount" else "voltage"
+
+    @property
+    def output(self) -> str:
+        return self.values["single_mount"]["output"] if self.kind == "single_mount" else "force"
+
+    def error(self, key: str, message: str) -> ConfigError:
+        probe, line = key, None
+        while probe and line is None:
+            line = self.lines.get(probe)
+            probe = probe.rpartition(".")[0]
+        return ConfigError(message, self.path, line, key)
+
+
+def is_rig_file(path: str | Path | None) -> bool:
+    """True when ``path`` is a YAML file whose ``format`` is avis-rig/1 (never raises)."""
+    if path is None:
+        return False
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    return isinstance(data, dict) and data.get("format") == RIG_FORMAT
+
+
+def load_rig(path: str | Path) -> RigConfig:
+    """Read and validate a rig file; :class:`ConfigError` names file, line and key."""
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read file: {exc.strerror or exc}", name) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})", name) from None
+    return parse_rig(text, name)
+
+
+def parse_rig(text: str, name: str = "<string>") -> RigConfig:
+    """Validate rig YAML given as text (see :func:`load_rig`)."""
+    from avis.tools.identification.rigs import ActuatorRig, SingleMountRig
+
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as exc:
+        line = exc.problem_mark.line + 1 if exc.problem_mark is not None else None
+        raise ConfigError(f"is not valid YAML: {exc.problem}", name, line) from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"is not valid YAML: {exc}", name) from None
+    if node is None:
+        raise ConfigError("is empty", name, 1)
+    lines: dict[str, int] = {}
+    v = validate(node, RIG_SCHEMA, name, lines)
+    kind = v["kind"]
+    partial = RigConfig(name, v["rig"], kind, v, lines, None, "", "", None, ())
+    section = v[kind]
+    if f"{kind}" not in lines:
+        raise partial.error("kind", f"is {kind}, so the file needs a '{kind}:' section with the rig's parameters")
+    other = "actuator" if kind == "single_mount" else "single_mount"
+    if other in lines:
+        raise partial.error(other, f"does not belong to a rig of kind {kind}; remove it or change 'kind'")
+    fit = tuple(section["fit"])
+    if len(set(fit)) != len(fit):
+        raise partial.error(f"{kind}.fit", "names a parameter twice")
+    sig = v["signals"]
+    try:
+        if kind == "single_mount":
+            s = section
+            params = SingleMountRig(mass_kg=s["mass_kg"], spring_stiffness_N_per_m=s["spring_stiffness_N_per_m"],
+                                    actuator_stiffness_N_per_m=s["actuator_stiffness_N_per_m"],
+                                    actuator_damping_Ns_per_m=s["actuator_damping_Ns_per_m"],
+                                    input_gain_N_per_unit=s["input_gain_N_per_unit"])
+            if "k" in fit and "ka" in fit:
+                raise partial.error(f"{kind}.fit", "k and ka act in parallel on one mount: only k + ka is "
+                                    "identifiable; fit one of them")
+            if s["input"] == "force" and "m" in fit and "gain" in fit:
+                raise partial.error(f"{kind}.fit", "with force input only gain / m, k / m and Da / m are in the "
+                                    "data; fix m (weigh it, or 1 in normalised units) or the gain")
+            if s["spring_stiffness_N_per_m"] + s["actuator_stiffness_N_per_m"] <= 0:
+                raise partial.error(f"{kind}.spring_stiffness_N_per_m", "k + ka must be positive (a mount holds "
+                                    "the mass)")
+            output = sig["output"] or ("x1" if s["output"] == "disp" else "y1")
+            base = sig["base"] or ("b1" if s["input"] == "base_accel" else None)
+        else:
+            s = section
+            params = ActuatorRig(moving_mass_kg=s["moving_mass_kg"], stiffness_N_per_m=s["stiffness_N_per_m"],
+                                 damping_Ns_per_m=s["damping_Ns_per_m"],
+                                 force_constant_N_per_A=s["force_constant_N_per_A"],
+                                 back_emf_V_s_per_m=s["back_emf_V_s_per_m"], resistance_ohm=s["resistance_ohm"],
+                                 inductance_H=s["inductance_H"])
+            if {"ma", "ka", "da"} <= set(fit):
+                raise partial.error(f"{kind}.fit", "F/U depends on ka/ma and da/ma only (eq. 31): weigh ma")
+            if "C2" in fit and "R" in fit:
+                raise partial.error(f"{kind}.fit", "C2 and R enter as C2/R: measure R and fit C2")
+            output = sig["output"] or "y1"
+            base = sig["base"]
+    except ValueError as exc:
+        raise partial.error(kind, str(exc)) from None
+    if not fit:
+        raise partial.error(f"{kind}.fit", "names no parameter to update")
+    return RigConfig(name, v["rig"], kind, v, lines, params, sig["input"], output, base, fit)

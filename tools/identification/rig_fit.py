@@ -1,0 +1,337 @@
+"""Time-domain models of the single-mount rig with its nonlinear effects: fit and simulation.
+
+The rig (seed section 4.2, eq. 14 for one corner) with the physics a linear model leaves out:
+
+    m x'' + D x' + K x + k3 x^3 + k2 x^2 + Fc tanh(x' / v_s) = g u(t)
+
+K is the total stiffness k + ka (in parallel on one mount), g the force per unit of the
+recorded input (1 for newtons, a force constant for volts). ``k3`` is the hardening spring
+(``cubic_stiffness``), ``k2`` an asymmetric spring (``quadratic_stiffness``), ``Fc`` dry
+friction (``coulomb_friction``, smoothed over v_s so the integrator stays accurate).
+
+**Fit** (:func:`fit_equation_error`): the equation above is linear in every parameter, so it
+is solved as one weighted least-squares problem in the frequency domain (equation error on
+the DFT lines of the record). Three measures keep it honest on sampled data at rates only a
+few times the band:
+
+* the derivatives are exact: (j w)^k X on the DFT lines, not finite differences, whose error
+  at a third of the sample rate would be tens of percent;
+* the nonlinear regressors (x^3, x^2, tanh(v / v_s)) are formed on a band-limited
+  interpolation of x at ``oversample`` times the rate and cut back to the record's lines, so
+  their harmonics above the Nyquist frequency do not alias into the fit;
+* the leakage of a record that is not periodic adds a smooth term to the equation error
+  (Pintelon and Schoukens, section 6.3: a polynomial in j w of degree below the model order),
+  fitted along as two free complex coefficients; and the lines are weighted by 1 / |m (j w)^2
+  + D j w + K| of the previous iterate (Sanathanan-Koerner), which turns the equation error
+  into an output error, so lines near the resonance are not overweighted.
+
+**Simulation** (:func:`simulate`): the input is interpolated band-limited to ``oversample``
+times the rate (``scipy.signal.resample_poly``); the linear part is discretised exactly for a
+first-order hold (``scipy.linalg.expm`` of the augmented matrix) and the nonlinear force enters
+as a further first-order-held input, solved implicitly at each step (Newton on the position),
+which makes the scheme second order in the nonlinear term. Linear models run through
+``scipy.signal.dlsim``. The test suite checks the simulator against ``scipy.integrate.solve_ivp``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+#: Nonlinear effects of the rig, name -> model field.
+EFFECT_FIELDS = {"cubic_stiffness": "cubic_N_per_m3", "quadratic_stiffness": "quadratic_N_per_m2",
+                 "coulomb_friction": "coulomb_N"}
+#: Oversampling of the simulation and of the nonlinear regressors.
+OVERSAMPLE = 4
+
+
+@dataclass(frozen=True)
+class RigModel:
+    """The single-mount rig's time-domain model (units of the recording after calibration).
+
+    Attributes
+    ----------
+    mass_kg, stiffness_N_per_m, damping_Ns_per_m, input_gain_N_per_unit : float
+        m, K = k + ka, D, g of the equation in the module docstring.
+    cubic_N_per_m3, quadratic_N_per_m2, coulomb_N : float
+        k3, k2, Fc (0: effect absent).
+    friction_velocity_m_per_s : float
+        v_s of the smoothed friction law.
+    """
+
+    mass_kg: float
+    stiffness_N_per_m: float
+    damping_Ns_per_m: float
+    input_gain_N_per_unit: float = 1.0
+    cubic_N_per_m3: float = 0.0
+    quadratic_N_per_m2: float = 0.0
+    coulomb_N: float = 0.0
+    friction_velocity_m_per_s: float = 1e-3
+
+    @property
+    def linear(self) -> bool:
+        return self.cubic_N_per_m3 == 0 and self.quadratic_N_per_m2 == 0 and self.coulomb_N == 0
+
+    @property
+    def natural_frequency_hz(self) -> float:
+        return float(np.sqrt(max(self.stiffness_N_per_m, 0.0) / self.mass_kg) / (2 * np.pi))
+
+    @property
+    def damping_ratio(self) -> float:
+        return float(self.damping_Ns_per_m / (2 * np.sqrt(max(self.stiffness_N_per_m, 1e-300) * self.mass_kg)))
+
+    def frf(self, freqs_hz: np.ndarray) -> np.ndarray:
+        """Displacement per input unit of the linear part, g / (m s^2 + D s + K)."""
+        s = 2j * np.pi * np.asarray(freqs_hz, float)
+        return self.input_gain_N_per_unit / (self.mass_kg * s**2 + self.damping_Ns_per_m * s + self.stiffness_N_per_m)
+
+
+def _foh_matrices(m: RigModel, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = np.array([[0.0, 1.0], [-m.stiffness_N_per_m / m.mass_kg, -m.damping_Ns_per_m / m.mass_kg]])
+    B = np.array([0.0, 1.0 / m.mass_kg])
+    aug = np.zeros((4, 4))
+    aug[:2, :2], aug[:2, 2], aug[2, 3] = A, B, 1.0
+    E = scipy.linalg.expm(aug * h)
+    Phi, M12, M13 = E[:2, :2], E[:2, 2], E[:2, 3]
+    return Phi, M12 - M13 / h, M13 / h  # x+ = Phi x + Ga w + Gb w+ for w linear over the step
+
+
+def upsample(u: np.ndarray, factor: int) -> np.ndarray:
+    """Band-limited interpolation to ``factor`` times the rate (polyphase FIR, Kaiser window)."""
+    return scipy.signal.resample_poly(np.asarray(u, float), factor, 1) if factor > 1 else np.asarray(u, float)
+
+
+def simulate(model: RigModel, u: np.ndarray, sample_rate_hz: float, *, oversample: int = OVERSAMPLE,
+             output: str = "disp") -> np.ndarray:
+    """Response of the rig to the recorded input, from rest, at the recording's samples.
+
+    Parameters
+    ----------
+    model : RigModel
+    u : ndarray, shape (n,)
+        Input in recorded units (mean removed by the caller when it carries an offset).
+    sample_rate_hz : float
+    oversample : int
+        Integration steps per sample (the input is interpolated band-limited between samples).
+    output : str
+        ``disp`` (x) or ``accel`` (x'').
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    if output not in ("disp", "accel"):
+        raise ValueError(f"output must be disp or accel, got {output!r}")
+    R = max(1, int(oversample))
+    h = 1.0 / (sample_rate_hz * R)
+    w = model.input_gain_N_per_unit * upsample(u, R)
+    Phi, Ga, Gb = _foh_matrices(model, h)
+    if model.linear:
+        # x_{k+1} = Phi x_k + Ga w_k + Gb w_{k+1} as transfer functions from w (lfilter runs in C).
+        wnext = np.concatenate([w[1:], w[-1:]])
+        states = []
+        for row in (np.array([[1.0, 0.0]]), np.array([[0.0, 1.0]])):
+            na, den = scipy.signal.ss2tf(Phi, Ga[:, None], row, np.zeros((1, 1)))
+            nb, _ = scipy.signal.ss2tf(Phi, Gb[:, None], row, np.zeros((1, 1)))
+            states.append(scipy.signal.lfilter(na[0], den, w) + scipy.signal.lfilter(nb[0], den, wnext))
+        pos, vel = states
+        force = w  # the force on the linear part: applied minus nonlinear (none here)
+    else:
+        pos, vel, force = _simulate_nonlinear(model, w, Phi, Ga, Gb)
+    if output == "disp":
+        return pos[::R].copy()
+    acc = (force - model.damping_Ns_per_m * vel - model.stiffness_N_per_m * pos) / model.mass_kg
+    return acc[::R].copy()
+
+
+def _simulate_nonlinear(m: RigModel, w: np.ndarray, Phi: np.ndarray, Ga: np.ndarray, Gb: np.ndarray):
+    """The implicit first-order-hold recursion of :func:`simulate`, in plain floats (fastest in CPython)."""
+    p00, p01, p10, p11 = map(float, Phi.ravel())
+    ga0, ga1, gb0, gb1 = float(Ga[0]), float(Ga[1]), float(Gb[0]), float(Gb[1])
+    k3, k2, fc, vs = m.cubic_N_per_m3, m.quadratic_N_per_m2, m.coulomb_N, m.friction_velocity_m_per_s
+    tanh = math.tanh
+    n = w.size
+    pos = np.empty(n)
+    vel = np.empty(n)
+    net = np.empty(n)  # the applied force minus the nonlinear force: the linear part's input
+    wl = w.tolist()
+    x, v = 0.0, 0.0
+    wk = wl[0] - (fc * tanh(0.0) if fc else 0.0)
+    for k in range(n):
+        pos[k], vel[k], net[k] = x, v, wk
+        if k + 1 == n:
+            break
+        F = wl[k + 1]
+        c0 = p00 * x + p01 * v + ga0 * wk + gb0 * F
+        c1 = p10 * x + p11 * v + ga1 * wk + gb1 * F
+        # Friction from the predicted velocity (explicit in v), springs implicit in the position.
+        ff = fc * tanh((c1 - gb1 * (k3 * x * x * x + k2 * x * x)) / vs) if fc else 0.0
+        p = x
+        for _ in range(3):
+            fs = k3 * p * p * p + k2 * p * p + ff
+            g = p + gb0 * fs - c0
+            dg = 1.0 + gb0 * (3.0 * k3 * p * p + 2.0 * k2 * p)
+            p -= g / dg
+        fs = k3 * p * p * p + k2 * p * p + ff
+        x, v, wk = p, c1 - gb1 * fs, F - fs
+    return pos, vel, net
+
+
+@dataclass(frozen=True)
+class EquationErrorFit:
+    """Outcome of :func:`fit_equation_error`.
+
+    Attributes
+    ----------
+    model : RigModel
+    std : dict
+        Standard deviation of each fitted model field (from the weighted least-squares
+        covariance, scaled by the residual variance).
+    fitted : tuple of str
+        Model fields that were fitted.
+    n_lines : int
+        DFT lines used.
+    """
+
+    model: RigModel
+    std: dict[str, float]
+    fitted: tuple[str, ...]
+    n_lines: int = 0
+    corr: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+
+
+def _band_limited_regressors(y: np.ndarray, fs: float, effects: Sequence[str], R: int, nlines: int,
+                             v_scale: float) -> dict[str, np.ndarray]:
+    """DFT lines 0..nlines-1 of x^3, x^2, tanh(v / v_s), formed at R times the rate without aliasing."""
+    xu = upsample(y, R)
+    out = {}
+    for e in effects:
+        if e == "cubic_stiffness":
+            phi = xu**3
+        elif e == "quadratic_stiffness":
+            phi = xu**2
+        elif e == "coulomb_friction":
+            vu = np.gradient(xu, 1.0 / (fs * R))
+            phi = np.tanh(vu / v_scale)
+        else:
+            raise ValueError(f"unknown rig effect {e!r}; known: {', '.join(EFFECT_FIELDS)}")
+        # Lines of the oversampled record's DFT at the same frequencies, rescaled to n samples.
+        out[e] = np.fft.rfft(phi)[:nlines] / R
+    return out
+
+
+def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, start: RigModel, *,
+                       fixed: str = "mass_kg", effects: Sequence[str] = (), iterations: int = 4,
+                       max_fraction_of_nyquist: float = 0.9, oversample: int = OVERSAMPLE) -> EquationErrorFit:
+    """Fit the rig's equation (module docstring) to a record of input and displacement.
+
+    Parameters
+    ----------
+    u, y : ndarray, shape (n,)
+        Input and displacement output, offsets removed.
+    sample_rate_hz : float
+    start : RigModel
+        Start values: the fixed field is kept at its value; the weights of the first
+        iteration come from its linear part.
+    fixed : str
+        ``mass_kg`` or ``input_gain_N_per_unit``: under force input only ratios to m are in
+        the data, so one of the two is fixed (weighed, or 1 in normalised units).
+    effects : sequence of str
+        Nonlinear effects fitted along (keys of :data:`EFFECT_FIELDS`).
+    iterations : int
+        Sanathanan-Koerner reweighting rounds.
+    max_fraction_of_nyquist : float
+        Lines above this fraction of the Nyquist frequency are left out.
+
+    Returns
+    -------
+    EquationErrorFit
+    """
+    if fixed not in ("mass_kg", "input_gain_N_per_unit"):
+        raise ValueError(f"fixed must be mass_kg or input_gain_N_per_unit, got {fixed!r}")
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    n = y.size
+    fs = float(sample_rate_hz)
+    nlines = n // 2 + 1
+    k = np.arange(1, int(max_fraction_of_nyquist * (n // 2)) + 1)
+    s = 2j * np.pi * k * fs / n
+    X = np.fft.rfft(y)[k]
+    U = np.fft.rfft(u)[k]
+    v_scale = 0.05 * float(np.std(np.gradient(y, 1.0 / fs))) or 1.0
+    phis = {e: v[k] for e, v in _band_limited_regressors(y, fs, effects, oversample, nlines, v_scale).items()}
+    w0 = 2 * np.pi * start.natural_frequency_hz or 1.0
+    # Columns: free parameters, then the leakage polynomial c0 + c1 (s / w0).
+    names = ["input_gain_N_per_unit", "mass_kg", "damping_Ns_per_m", "stiffness_N_per_m"]
+    cols = {"input_gain_N_per_unit": U, "mass_kg": -(s**2) * X, "damping_Ns_per_m": -s * X, "stiffness_N_per_m": -X}
+    for e in effects:
+        names.append(EFFECT_FIELDS[e])
+        cols[EFFECT_FIELDS[e]] = -phis[e]
+    free = [nm for nm in names if nm != fixed]
+    rhs = -getattr(start, fixed) * cols[fixed]
+    Acomplex = np.column_stack([cols[nm] for nm in free] + [np.ones_like(s), s / w0])
+    model = start
+    cov = None
+    for _ in range(max(1, iterations)):
+        den = model.mass_kg * s**2 + model.damping_Ns_per_m * s + model.stiffness_N_per_m
+        wt = 1.0 / np.maximum(np.abs(den), 1e-300)
+        Aw = Acomplex * wt[:, None]
+        bw = rhs * wt
+        A = np.vstack([Aw.real, Aw.imag])
+        b = np.concatenate([bw.real, bw.imag])
+        colscale = np.linalg.norm(A, axis=0)
+        colscale[colscale == 0] = 1.0
+        theta, *_ = np.linalg.lstsq(A / colscale, b, rcond=None)
+        theta /= colscale
+        resid = b - A @ theta
+        dof = max(1, b.size - theta.size)
+        sigma2 = float(resid @ resid) / dof
+        AtA = (A / colscale).T @ (A / colscale)
+        cov = sigma2 * np.linalg.pinv(AtA) / np.outer(colscale, colscale)
+        model = replace(model, **{nm: float(v) for nm, v in zip(free, theta[: len(free)])})
+        if model.mass_kg <= 0 or model.stiffness_N_per_m <= 0:
+            break
+    if "coulomb_N" in free:
+        model = replace(model, friction_velocity_m_per_s=v_scale)
+    std = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(free)} if cov is not None else {}
+    d = np.sqrt(np.clip(np.diag(cov)[: len(free)], 1e-300, None)) if cov is not None else np.ones(len(free))
+    corr = cov[: len(free), : len(free)] / np.outer(d, d) if cov is not None else None
+    return EquationErrorFit(model, std, tuple(free), int(k.size), corr)
+
+
+@dataclass(frozen=True)
+class SimulationError:
+    """Simulation error of one model on a held-out part of the record.
+
+    Attributes
+    ----------
+    rms : float
+        Root mean square of measured minus simulated output (recorded units).
+    nrmse : float
+        rms / rms of the measured output (offset removed) over the scored samples.
+    error : ndarray
+        Measured minus simulated, over the scored samples.
+    """
+
+    rms: float
+    nrmse: float
+    error: np.ndarray = field(repr=False)
+
+
+def held_out_error(model: RigModel, u: np.ndarray, y: np.ndarray, sample_rate_hz: float, start: int, stop: int, *,
+                   warmup: int, output: str = "disp", oversample: int = OVERSAMPLE) -> SimulationError:
+    """Simulate from ``start - warmup`` (from rest) and score samples [start, stop).
+
+    The warm-up lets the initial condition decay, so the score measures the model, not the
+    unknown state at the first held-out sample. Offsets are removed over the scored samples.
+    """
+    a = max(0, start - warmup)
+    sim = simulate(model, u[a:stop], sample_rate_hz, oversample=oversample, output=output)[start - a:]
+    meas = y[start:stop]
+    err = (meas - meas.mean()) - (sim - sim.mean())
+    rms = float(np.sqrt(np.mean(err**2)))
+    return SimulationError(rms, rms / max(float(np.std(meas)), 1e-300), err)
