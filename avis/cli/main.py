@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ctl": ("avis.cli.ctl", "talk to a running daemon over its control socket"),
     "simulate": ("avis.cli.simulate", "write a recording of the simulated plant"),
     "identify": ("avis.cli.identify", "FRFs and model updating from a recording or UFF file"),
+    "import": ("avis.cli.import_", "turn a CSV file from another acquisition system into a recording"),
     "diagnose": ("avis.cli.diagnose", "locate and name the physics a recording shows and the model lacks"),
     "emulate": ("avis.cli.emulate", "play the CAN or serial DAQ hardware with the simulated plant behind it"),
     "bench": ("avis.cli.bench", "benchmarks of the hot path, drivers and offline tools"),

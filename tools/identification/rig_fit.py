@@ -161,6 +161,7 @@ def _simulate_nonlinear(m: RigModel, w: np.ndarray, Phi: np.ndarray, Ga: np.ndar
     wl = w.tolist()
     x, v = 0.0, 0.0
     wk = wl[0] - (fc * tanh(0.0) if fc else 0.0)
+    fx = 0.0  # nonlinear force at the current state
     for k in range(n):
         pos[k], vel[k], net[k] = x, v, wk
         if k + 1 == n:
@@ -168,16 +169,16 @@ def _simulate_nonlinear(m: RigModel, w: np.ndarray, Phi: np.ndarray, Ga: np.ndar
         F = wl[k + 1]
         c0 = p00 * x + p01 * v + ga0 * wk + gb0 * F
         c1 = p10 * x + p11 * v + ga1 * wk + gb1 * F
-        # Friction from the predicted velocity (explicit in v), springs implicit in the position.
-        ff = fc * tanh((c1 - gb1 * (k3 * x * x * x + k2 * x * x)) / vs) if fc else 0.0
-        p = x
-        for _ in range(3):
-            fs = k3 * p * p * p + k2 * p * p + ff
-            g = p + gb0 * fs - c0
-            dg = 1.0 + gb0 * (3.0 * k3 * p * p + 2.0 * k2 * p)
-            p -= g / dg
-        fs = k3 * p * p * p + k2 * p * p + ff
-        x, v, wk = p, c1 - gb1 * fs, F - fs
+        # Friction from the predicted velocity (explicit in v), springs implicit in the position:
+        # Newton on p + gb0 f(p) = c0 from the explicit guess (two steps reach round-off here,
+        # since gb0 f'(p) is of order (w h)^2 / 6 per step).
+        ff = fc * tanh((c1 - gb1 * fx) / vs) if fc else 0.0
+        p = c0 - gb0 * fx
+        for _ in range(2):
+            p2 = p * p
+            p -= (p + gb0 * (k3 * p2 * p + k2 * p2 + ff) - c0) / (1.0 + gb0 * (3.0 * k3 * p2 + 2.0 * k2 * p))
+        fx = k3 * p * p * p + k2 * p * p + ff
+        x, v, wk = p, c1 - gb1 * fx, F - fx
     return pos, vel, net
 
 
@@ -224,9 +225,50 @@ def _band_limited_regressors(y: np.ndarray, fs: float, effects: Sequence[str], R
     return out
 
 
+LINEAR_FIELDS = ("input_gain_N_per_unit", "mass_kg", "damping_Ns_per_m", "stiffness_N_per_m")
+
+
+@dataclass(frozen=True)
+class Lines:
+    """The DFT lines of a record that the equation-error fit uses, computed once per record.
+
+    Attributes
+    ----------
+    s : ndarray, complex
+        j w of each line [rad/s].
+    X, U : ndarray, complex
+        Output and input DFT at the lines.
+    phis : dict
+        Effect -> band-limited DFT of its regressor at the lines.
+    v_scale : float
+        v_s of the smoothed friction regressor.
+    """
+
+    s: np.ndarray = field(repr=False)
+    X: np.ndarray = field(repr=False)
+    U: np.ndarray = field(repr=False)
+    phis: dict[str, np.ndarray] = field(repr=False)
+    v_scale: float = 1.0
+
+
+def record_lines(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, effects: Sequence[str] = tuple(EFFECT_FIELDS),
+                 max_fraction_of_nyquist: float = 0.9, oversample: int = OVERSAMPLE) -> Lines:
+    """DFT lines of input, output and the effects' regressors (see :func:`fit_equation_error`)."""
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    n = y.size
+    fs = float(sample_rate_hz)
+    k = np.arange(1, int(max_fraction_of_nyquist * (n // 2)) + 1)
+    v_scale = 0.05 * float(np.std(np.gradient(y, 1.0 / fs))) or 1.0
+    phis = {e: v[k] for e, v in _band_limited_regressors(y, fs, effects, oversample, n // 2 + 1, v_scale).items()}
+    return Lines(2j * np.pi * k * fs / n, np.fft.rfft(y)[k], np.fft.rfft(u)[k], phis, v_scale)
+
+
 def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, start: RigModel, *,
-                       fixed: str = "mass_kg", effects: Sequence[str] = (), iterations: int = 4,
-                       max_fraction_of_nyquist: float = 0.9, oversample: int = OVERSAMPLE) -> EquationErrorFit:
+                       free: Sequence[str] = ("input_gain_N_per_unit", "damping_Ns_per_m", "stiffness_N_per_m"),
+                       effects: Sequence[str] = (), iterations: int = 4,
+                       max_fraction_of_nyquist: float = 0.9, oversample: int = OVERSAMPLE,
+                       lines: Lines | None = None) -> EquationErrorFit:
     """Fit the rig's equation (module docstring) to a record of input and displacement.
 
     Parameters
@@ -235,44 +277,43 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
         Input and displacement output, offsets removed.
     sample_rate_hz : float
     start : RigModel
-        Start values: the fixed field is kept at its value; the weights of the first
+        Start values: fields not in ``free`` keep their values; the weights of the first
         iteration come from its linear part.
-    fixed : str
-        ``mass_kg`` or ``input_gain_N_per_unit``: under force input only ratios to m are in
-        the data, so one of the two is fixed (weighed, or 1 in normalised units).
+    free : sequence of str
+        Linear fields fitted (of :data:`LINEAR_FIELDS`). Under force input only ratios to m
+        are in the data, so ``mass_kg`` and ``input_gain_N_per_unit`` are never both free.
     effects : sequence of str
         Nonlinear effects fitted along (keys of :data:`EFFECT_FIELDS`).
     iterations : int
         Sanathanan-Koerner reweighting rounds.
     max_fraction_of_nyquist : float
         Lines above this fraction of the Nyquist frequency are left out.
+    lines : Lines, optional
+        :func:`record_lines` of this record, when several fits share it (u and y unused then).
 
     Returns
     -------
     EquationErrorFit
     """
-    if fixed not in ("mass_kg", "input_gain_N_per_unit"):
-        raise ValueError(f"fixed must be mass_kg or input_gain_N_per_unit, got {fixed!r}")
-    u = np.asarray(u, float)
-    y = np.asarray(y, float)
-    n = y.size
-    fs = float(sample_rate_hz)
-    nlines = n // 2 + 1
-    k = np.arange(1, int(max_fraction_of_nyquist * (n // 2)) + 1)
-    s = 2j * np.pi * k * fs / n
-    X = np.fft.rfft(y)[k]
-    U = np.fft.rfft(u)[k]
-    v_scale = 0.05 * float(np.std(np.gradient(y, 1.0 / fs))) or 1.0
-    phis = {e: v[k] for e, v in _band_limited_regressors(y, fs, effects, oversample, nlines, v_scale).items()}
+    free_lin = [nm for nm in LINEAR_FIELDS if nm in free]
+    unknown = set(free) - set(LINEAR_FIELDS)
+    if unknown or ("mass_kg" in free_lin and "input_gain_N_per_unit" in free_lin):
+        raise ValueError(f"free must be linear fields {LINEAR_FIELDS} without both mass_kg and "
+                         f"input_gain_N_per_unit, got {tuple(free)}")
+    if lines is None:
+        lines = record_lines(u, y, sample_rate_hz, effects=effects, max_fraction_of_nyquist=max_fraction_of_nyquist,
+                             oversample=oversample)
+    s, X, U, v_scale = lines.s, lines.X, lines.U, lines.v_scale
+    phis = lines.phis
     w0 = 2 * np.pi * start.natural_frequency_hz or 1.0
     # Columns: free parameters, then the leakage polynomial c0 + c1 (s / w0).
-    names = ["input_gain_N_per_unit", "mass_kg", "damping_Ns_per_m", "stiffness_N_per_m"]
+    names = list(LINEAR_FIELDS)
     cols = {"input_gain_N_per_unit": U, "mass_kg": -(s**2) * X, "damping_Ns_per_m": -s * X, "stiffness_N_per_m": -X}
     for e in effects:
         names.append(EFFECT_FIELDS[e])
         cols[EFFECT_FIELDS[e]] = -phis[e]
-    free = [nm for nm in names if nm != fixed]
-    rhs = -getattr(start, fixed) * cols[fixed]
+    free = free_lin + [EFFECT_FIELDS[e] for e in effects]
+    rhs = -sum(getattr(start, nm) * cols[nm] for nm in LINEAR_FIELDS if nm not in free_lin)
     Acomplex = np.column_stack([cols[nm] for nm in free] + [np.ones_like(s), s / w0])
     model = start
     cov = None
@@ -283,15 +324,17 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
         bw = rhs * wt
         A = np.vstack([Aw.real, Aw.imag])
         b = np.concatenate([bw.real, bw.imag])
+        # Normal equations of the column-scaled problem: a few columns, tens of thousands of rows.
         colscale = np.linalg.norm(A, axis=0)
         colscale[colscale == 0] = 1.0
-        theta, *_ = np.linalg.lstsq(A / colscale, b, rcond=None)
-        theta /= colscale
+        As = A / colscale
+        AtA = As.T @ As
+        AtA_inv = np.linalg.pinv(AtA)
+        theta = (AtA_inv @ (As.T @ b)) / colscale
         resid = b - A @ theta
         dof = max(1, b.size - theta.size)
         sigma2 = float(resid @ resid) / dof
-        AtA = (A / colscale).T @ (A / colscale)
-        cov = sigma2 * np.linalg.pinv(AtA) / np.outer(colscale, colscale)
+        cov = sigma2 * AtA_inv / np.outer(colscale, colscale)
         model = replace(model, **{nm: float(v) for nm, v in zip(free, theta[: len(free)])})
         if model.mass_kg <= 0 or model.stiffness_N_per_m <= 0:
             break
@@ -300,7 +343,7 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
     std = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(free)} if cov is not None else {}
     d = np.sqrt(np.clip(np.diag(cov)[: len(free)], 1e-300, None)) if cov is not None else np.ones(len(free))
     corr = cov[: len(free), : len(free)] / np.outer(d, d) if cov is not None else None
-    return EquationErrorFit(model, std, tuple(free), int(k.size), corr)
+    return EquationErrorFit(model, std, tuple(free), int(s.size), corr)
 
 
 @dataclass(frozen=True)
