@@ -19,13 +19,19 @@ from avis.cli.common import CommandError, add_config_argument, fail, load_config
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", metavar="REC.csv", help="recording (avis-recording/1, with its .yaml sidecar)")
-    add_config_argument(parser)
+    add_config_argument(parser)  # a payload file, or a rig file (avis-rig/1)
     parser.add_argument("--json", metavar="OUT.json", required=True, help="write the avis-diagnosis/1 document here")
     parser.add_argument("--report", metavar="DIR", default=None, help="write the human report (index.html + PNGs) here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
 
 
 def run(args: argparse.Namespace) -> int:
+    from avis.config import is_rig_file
+
+    if is_rig_file(args.config):  # a rig configuration (avis-rig/1): one input, one output
+        from avis.cli.rig import run_diagnose
+
+        return run_diagnose(args)
     try:
         cfg = load_config(args)
     except CommandError as exc:

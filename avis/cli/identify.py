@@ -236,6 +236,12 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from avis.config import is_rig_file
+
+    if is_rig_file(args.config):  # a rig configuration (avis-rig/1): one input, one output
+        from avis.cli.rig import run_identify
+
+        return run_identify(args)
     try:
         cfg = load_config(args)
         frf, T, rec = _load_data(args.data, args)

@@ -168,6 +168,14 @@ def diagnose(recording: str | Path | Recording, table: TableParameters, *, progr
     return out
 
 
+def diagnose_rig(recording: str | Path | Recording, rig: Any):
+    """Diagnose a rig recording against a rig configuration (:mod:`avis.tools.diagnosis.rig`)."""
+    from avis.tools.diagnosis.rig import diagnose_rig as run_rig
+
+    with single_thread_blas():
+        return run_rig(recording, rig, error=DiagnosisError)
+
+
 def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     try:
         data = prepare(rec, table)

@@ -1,0 +1,187 @@
+"""``avis identify`` and ``avis diagnose`` for a rig configuration (``avis-rig/1``).
+
+:mod:`avis.cli.identify` and :mod:`avis.cli.diagnose` hand over here when ``--config`` names a
+rig file. ``identify`` estimates the rig's FRF (the best linear approximation when the input
+repeats, else Welch's H1) and fits the seed's rig model to it (:mod:`rigs`, sections 4.2 and
+4.3); ``diagnose`` runs :mod:`avis.tools.diagnosis.rig` and writes the same avis-diagnosis/1
+document and report as the table's diagnosis.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from avis.cli.common import CommandError, fail, print_json, to_jsonable
+
+#: Rig fit name -> key of the rig file it updates.
+SINGLE_MOUNT_KEYS = {"m": "mass_kg", "k": "spring_stiffness_N_per_m", "ka": "actuator_stiffness_N_per_m",
+                     "Da": "actuator_damping_Ns_per_m", "gain": "input_gain_N_per_unit"}
+ACTUATOR_KEYS = {"ma": "moving_mass_kg", "ka": "stiffness_N_per_m", "da": "damping_Ns_per_m",
+                 "C2": "force_constant_N_per_A", "C1": "back_emf_V_s_per_m", "R": "resistance_ohm",
+                 "L": "inductance_H"}
+
+
+def _load(args: argparse.Namespace):
+    from avis.config import ConfigError, load_rig
+    from avis.recording import RecordingError, read_recording
+
+    try:
+        rig = load_rig(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc)) from None
+    path = getattr(args, "data", None) or getattr(args, "recording")
+    try:
+        rec = read_recording(path)
+    except RecordingError as exc:
+        raise CommandError(str(exc)) from None
+    for col in (rig.input_column, rig.output_column):
+        if not rec.has(col):
+            raise CommandError(f"{rec.path}: the rig file {rig.path} reads column {col!r}; the recording has "
+                               f"{', '.join(rec.columns)} (set signals.input / signals.output in the rig file)")
+    return rig, rec
+
+
+def rig_frf(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, Any]:
+    """The rig's measured FRF on its excited lines, with a standard deviation per line.
+
+    The best linear approximation of the longest repeating part when the input repeats (noise
+    from the spread over periods), else Welch's H1 over the whole record with the standard
+    deviation from the coherence, sigma_H = |H| sqrt((1 - g^2) / (2 n_avg g^2)).
+    """
+    import scipy.signal
+
+    from avis.tools.identification.excitation import best_linear_approximation, detect_period
+
+    u = u - u.mean()
+    y = y - y.mean()
+    parts = [p for p in detect_period(u) if p.n_periods >= 3]
+    if parts:
+        part = max(parts, key=lambda p: p.n_periods)
+        bla = best_linear_approximation(u, y, fs, part)
+        return {"freqs_hz": bla.freqs_hz, "H": bla.G, "std": bla.G_std, "method": "bla",
+                "period_samples": part.period_samples, "n_periods": bla.n_periods,
+                "nonlinear_distortion": bla.distortion(), "nonlinear": bla.nonlinear()}
+    nper = int(2 ** np.floor(np.log2(max(256, u.size // 16))))
+    f, Puu = scipy.signal.welch(u, fs, nperseg=nper)
+    _, Puy = scipy.signal.csd(u, y, fs, nperseg=nper)
+    _, Pyy = scipy.signal.welch(y, fs, nperseg=nper)
+    H = Puy / np.maximum(Puu, 1e-300)
+    coh = np.clip(np.abs(Puy) ** 2 / np.maximum(Puu * Pyy, 1e-300), 1e-6, 1 - 1e-9)
+    n_avg = max(1.0, 2 * u.size / nper - 1)
+    std = np.abs(H) * np.sqrt((1 - coh) / (2 * n_avg * coh))
+    keep = (Puu > 1e-2 * Puu.max()) & (f > 0)
+    return {"freqs_hz": f[keep], "H": H[keep], "std": std[keep], "method": "h1_welch", "nperseg": nper,
+            "median_coherence": float(np.median(coh[keep]))}
+
+
+def run_identify(args: argparse.Namespace) -> int:
+    """``avis identify REC.csv --config RIG.yaml``."""
+    from avis.cli.identify import updated_payload_text
+    from avis.tools.identification.rigs import fit_actuator, fit_single_mount
+
+    try:
+        rig, rec = _load(args)
+    except CommandError as exc:
+        return fail(str(exc))
+    frf = rig_frf(rec[rig.input_column], rec[rig.output_column], rec.sample_rate_hz)
+    if frf["freqs_hz"].size < 8:
+        return fail(f"{rec.path}: only {frf['freqs_hz'].size} excited lines; the rig fit needs a broadband input")
+    weights = 1.0 / np.maximum(frf["std"], 1e-12 * np.abs(frf["H"]).max())
+    try:
+        if rig.kind == "single_mount":
+            fit = fit_single_mount(frf["freqs_hz"], frf["H"], rig.params, names=rig.fit, input=rig.input,
+                                   output=rig.output, weights=weights)
+            keys = SINGLE_MOUNT_KEYS
+        else:
+            fit = fit_actuator(frf["freqs_hz"], frf["H"], rig.params, names=rig.fit, weights=weights)
+            keys = ACTUATOR_KEYS
+    except ValueError as exc:
+        return fail(f"{rig.path}: {exc}")
+    res = fit.fit
+    worse = res.residual_after > res.residual_before
+    doc: dict[str, Any] = {
+        "format": "avis-identify/1", "kind": "rig", "rig": rig.name, "data": str(args.data), "config": rig.path,
+        "frf": {k: v for k, v in frf.items() if k not in ("freqs_hz", "H", "std")} |
+               {"band_hz": [float(frf["freqs_hz"].min()), float(frf["freqs_hz"].max())],
+                "lines": int(frf["freqs_hz"].size)},
+        "parameters": {keys[n]: {"nominal": float(res.values0[i]), "updated": fit.values[n], "std": fit.std[n]}
+                       for i, n in enumerate(fit.names)},
+        "misfit": {"before": res.residual_before, "after": res.residual_after, "chi2_after": res.chi2_after},
+        "kept_start_values": worse,
+    }
+    if getattr(fit, "coil_pole_detected", False):
+        doc["coil_pole_hz"] = fit.params.coil_pole_hz
+    if worse:
+        doc["parameters"] = {k: {**v, "updated": v["nominal"]} for k, v in doc["parameters"].items()}
+    try:
+        if args.write_config:
+            if worse:
+                raise CommandError("refusing --write-config: the fit did not improve on the start values")
+            changes = {f"{rig.kind}.{keys[n]}": fit.values[n] for n in fit.names}
+            note = f"updated by avis identify from {Path(args.data).name}"
+            Path(args.write_config).write_text(updated_payload_text(rig, changes, note), encoding="utf-8")
+            doc["written_config"] = str(args.write_config)
+        if args.json:
+            if args.json == "-":
+                print_json(doc)
+            else:
+                Path(args.json).write_text(json.dumps(to_jsonable(doc), indent=2) + "\n", encoding="utf-8")
+    except CommandError as exc:
+        return fail(str(exc))
+    except OSError as exc:
+        return fail(f"cannot write: {exc}")
+    if args.json != "-":
+        print(f"rig {rig.name} ({rig.kind}), FRF by {frf['method']} on {doc['frf']['lines']} lines "
+              f"{doc['frf']['band_hz'][0]:.4g}-{doc['frf']['band_hz'][1]:.4g} Hz")
+        for k, v in doc["parameters"].items():
+            print(f"  {k:32s} {v['nominal']:12.6g} -> {v['updated']:12.6g} +- {v['std']:.3g}")
+        print(f"  misfit {100 * res.residual_before:.2f} % -> {100 * res.residual_after:.2f} %"
+              + (" (worse: start values kept)" if worse else ""))
+        if frf.get("nonlinear"):
+            print("  the output holds distortion well above the noise at non-excited lines: the rig is not linear "
+                  "(avis diagnose names the effect)")
+    return 0
+
+
+def run_diagnose(args: argparse.Namespace) -> int:
+    """``avis diagnose REC.csv --config RIG.yaml --json OUT.json [--report DIR]``."""
+    from avis.config import ConfigError, load_rig
+    from avis.tools.diagnosis.diagnose import DiagnosisError, diagnose_rig
+
+    out_json = Path(args.json)
+    if out_json.exists() and out_json.is_dir():
+        return fail(f"--json {out_json}: is a directory")
+    try:
+        rig = load_rig(args.config)
+        diag = diagnose_rig(args.recording, rig)
+    except (ConfigError, DiagnosisError) as exc:
+        return fail(str(exc))
+    tmp = None
+    index = None
+    try:
+        out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(to_jsonable(diag.json), fh, indent=2)
+            fh.write("\n")
+        if args.report:
+            from avis.tools.plots.rig_report import write_rig_report
+
+            index = write_rig_report(diag, args.report)
+        os.replace(tmp, out_json)
+        tmp = None
+    except OSError as exc:
+        return fail(f"cannot write the diagnosis: {exc}")
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+    if not args.quiet:
+        print(diag.json["verdict"])
+        print(f"wrote {out_json}" + (f" and {index}" if index else "") + f" ({diag.elapsed_s:.1f} s)")
+    return 0
