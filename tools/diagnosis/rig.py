@@ -32,7 +32,8 @@ import numpy as np
 import scipy.signal
 
 from avis.recording import Recording, RecordingError, read_recording
-from avis.tools.identification.excitation import Bla, best_linear_approximation, detect_period
+from avis.tools.identification.excitation import (Bla, best_linear_approximation, detect_period,
+                                                  local_polynomial_noise)
 from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
                                                fit_equation_error, held_out_error, record_lines)
 
@@ -90,20 +91,21 @@ def _signals(rec: Recording, rig, error) -> tuple[np.ndarray, np.ndarray]:
     return u - u.mean(), y - y.mean()
 
 
-def _noise_floor(u: np.ndarray, y: np.ndarray, fs: float, bla: Bla | None) -> tuple[float, str]:
-    """Output noise rms over output rms, and how it was estimated."""
+def _noise_floor(u: np.ndarray, y: np.ndarray, held_out: slice, bla: Bla | None) -> tuple[float, str]:
+    """Output noise rms over the held-out output's rms, and how the noise was estimated."""
+    ref = float(np.std(y[held_out]))
     if bla is not None:
         part = bla.part
         P = part.period_samples
         use = bla.n_periods
         yy = y[part.stop - use * P: part.stop].reshape(use, P)
         noise = float(np.sqrt(np.mean(yy.var(axis=0, ddof=1))))
-        return noise / float(np.std(y)), f"spread of the output over {use} periods of {P} samples"
-    nper = min(4096, y.size // 8)
-    f, Cuy = scipy.signal.coherence(u, y, fs, nperseg=nper)
-    _, Syy = scipy.signal.welch(y, fs, nperseg=nper)
-    noise = float(np.sqrt(np.sum(Syy * (1 - Cuy)) * (f[1] - f[0])))
-    return noise / float(np.std(y)), "coherence (1 - gamma^2) of the output: an upper bound, it counts distortion as noise"
+        return noise / ref, f"spread of the output over {use} periods of {P} samples"
+    var = local_polynomial_noise(u, y)
+    # Parseval for the one-sided DFT: mean square = (2 sum |Y_k|^2 - |Y_0|^2) / n^2.
+    noise = float(np.sqrt(2 * np.sum(var[1:]) / y.size**2))
+    return noise / ref, ("local polynomial method (smooth local FRF and transient per line): an upper bound, it "
+                         "counts stochastic nonlinear distortion as noise")
 
 
 def _bands(err: np.ndarray, ref_noise: float, fs: float, where: str) -> list[dict]:
@@ -187,7 +189,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     parts = detect_period(u)
     blas = [best_linear_approximation(u, y, fs, pt) for pt in parts if pt.n_periods >= 3]
     bla = max(blas, key=lambda b: b.n_periods) if blas else None
-    floor, floor_how = _noise_floor(u, y, fs, bla)
+    floor, floor_how = _noise_floor(u, y, slice(ne, n), bla)
 
     ue, ye = u[:ne] - u[:ne].mean(), y[:ne] - y[:ne].mean()
     lines = record_lines(ue, ye, fs)
@@ -204,7 +206,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     current, cur_err = linear, err["updated_linear"]
     findings: list[dict] = []
     tried: list[dict] = []
-    while len(accepted) < len(EFFECT_FIELDS) and cur_err.nrmse > 1.5 * floor:
+    while len(accepted) < len(EFFECT_FIELDS):
         trials = []
         for e in EFFECT_FIELDS:
             if e in accepted:
@@ -324,6 +326,9 @@ def verdict(doc: dict) -> str:
         parts.append("The linear model is missing: " + "; ".join(names) + ".")
     else:
         parts.append("No nonlinear effect improves the held-out simulation significantly.")
+    if td["updated_linear"]["rms"] > td["nominal"]["rms"]:
+        parts.append("The updated linear model simulates the held-out part worse than the nominal one: the linear "
+                     "fit to the first two thirds does not carry over, the response depends on the level.")
     parts.append(f"Held-out simulation NRMSE: nominal {100 * td['nominal']['nrmse']:.2f} %, updated linear "
                  f"{100 * td['updated_linear']['nrmse']:.2f} %, final {100 * td['final']['nrmse']:.2f} % "
                  f"(noise floor {100 * r['noise_floor']:.2f} %).")

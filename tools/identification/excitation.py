@@ -325,3 +325,44 @@ def best_linear_approximation(u: np.ndarray, y: np.ndarray, sample_rate_hz: floa
     G = Ym[excited] / Um[excited]
     G_std = np.sqrt(var_Y[excited]) / amp[excited]
     return Bla(lines[excited], G, G_std, lines, excited, np.abs(Ym), np.sqrt(var_Y), use, part)
+
+
+def local_polynomial_noise(u: np.ndarray, y: np.ndarray, *, half_width: int = 4, degree: int = 2) -> np.ndarray:
+    """Output noise variance per DFT line for a non-periodic input (local polynomial method).
+
+    Around each line k the output DFT is fitted as Y(k + r) = G_k(r) U(k + r) + T_k(r) over
+    r = -half_width..half_width, with G_k and T_k (the leakage/transient term) polynomials of
+    ``degree`` in r (Pintelon, Schoukens, Vandersteen and Barbe, "Estimation of nonparametric
+    noise and FRF models for multivariable systems", MSSP 2010). What the smooth local model
+    cannot follow is noise; stochastic nonlinear distortion counts as noise too, so for a
+    nonlinear system the level is an upper bound of the measurement noise.
+
+    Returns
+    -------
+    ndarray, shape (n // 2 + 1,)
+        Variance of Y per line (DFT units), edges filled from the nearest estimate.
+    """
+    U = np.fft.rfft(np.asarray(u, float))
+    Y = np.fft.rfft(np.asarray(y, float))
+    nl = U.size
+    R = int(half_width)
+    r = np.arange(-R, R + 1)
+    npar = 2 * (degree + 1)
+    dof = r.size - npar
+    if dof < 1 or nl < r.size + 2:
+        raise ValueError("local polynomial method: too few lines for the window")
+    centres = np.arange(R, nl - R)
+    idx = centres[:, None] + r[None, :]
+    powers = r[None, :, None] ** np.arange(degree + 1)[None, None, :]
+    K = np.concatenate([U[idx][:, :, None] * powers, np.broadcast_to(powers, (centres.size, r.size, degree + 1))],
+                       axis=2).astype(complex)
+    # Residual projection per line: Y - K (K^+ Y), batched.
+    Kp = np.linalg.pinv(K)
+    fit = np.einsum("lij,ljk,lk->li", K, Kp, Y[idx])
+    res = Y[idx] - fit
+    # The residual of a least-squares fit has dof / (2R + 1) of the noise power per line.
+    var = np.sum(np.abs(res) ** 2, axis=1) / dof
+    out = np.empty(nl)
+    out[centres] = var
+    out[:R], out[nl - R:] = var[0], var[-1]
+    return out
