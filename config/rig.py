@@ -101,6 +101,15 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
         raise ConfigError(f"is not valid YAML: {exc}", name) from None
     if node is None:
         raise ConfigError("is empty", name, 1)
+    if isinstance(node, yaml.MappingNode):
+        # One rig per file: a section of the other kind is refused before its own keys are checked.
+        top = {str(k.value): (k.start_mark.line + 1, v) for k, v in node.value}
+        kind_node = top.get("kind", (None, None))[1]
+        declared = kind_node.value if isinstance(kind_node, yaml.ScalarNode) else None
+        other = {"single_mount": "actuator", "actuator": "single_mount"}.get(declared)
+        if other in top:
+            raise ConfigError(f"does not belong to a rig of kind {declared}; remove it or change 'kind'", name,
+                              top[other][0], other)
     lines: dict[str, int] = {}
     v = validate(node, RIG_SCHEMA, name, lines)
     kind = v["kind"]
@@ -108,9 +117,6 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
     section = v[kind]
     if f"{kind}" not in lines:
         raise partial.error("kind", f"is {kind}, so the file needs a '{kind}:' section with the rig's parameters")
-    other = "actuator" if kind == "single_mount" else "single_mount"
-    if other in lines:
-        raise partial.error(other, f"does not belong to a rig of kind {kind}; remove it or change 'kind'")
     fit = tuple(section["fit"])
     if len(set(fit)) != len(fit):
         raise partial.error(f"{kind}.fit", "names a parameter twice")
@@ -146,7 +152,9 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
                 raise partial.error(f"{kind}.fit", "C2 and R enter as C2/R: measure R and fit C2")
             output = sig["output"] or "y1"
             base = sig["base"]
-    except ValueError as exc:
+    except ConfigError:
+        raise
+    except ValueError as exc:  # the rig dataclasses' own physical checks
         raise partial.error(kind, str(exc)) from None
     if not fit:
         raise partial.error(f"{kind}.fit", "names no parameter to update")

@@ -159,7 +159,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
-def _parts_for(u: np.ndarray, P: int, min_periods: int) -> list[PeriodicPart]:
+def _parts_for(u: np.ndarray, P: int, min_periods: int, min_samples: int) -> list[PeriodicPart]:
     n = u.size
     diff2 = (u[P:] - u[:-P]) ** 2
     # Running sums over windows of P samples: mismatch of the window [i, i + P) with its next period.
@@ -173,12 +173,12 @@ def _parts_for(u: np.ndarray, P: int, min_periods: int) -> list[PeriodicPart]:
         # Window starts a..b-1 all match their next period: samples [a, b - 1 + 2P) repeat.
         start, stop = int(a), int(min(n, b - 1 + 2 * P))
         count = (stop - start) // P
-        if count >= min_periods:
+        if count >= min_periods and count * P >= min_samples:
             parts.append(PeriodicPart(start, start + count * P, P))
     return parts
 
 
-def detect_period(u: np.ndarray, *, min_period: int = 8, min_periods: int = 2,
+def detect_period(u: np.ndarray, *, min_period: int = 8, min_periods: int = 2, min_samples: int = 256,
                   candidates: int = 12) -> list[PeriodicPart]:
     """Find the parts of a signal that repeat, and their period, from the data alone.
 
@@ -195,7 +195,10 @@ def detect_period(u: np.ndarray, *, min_period: int = 8, min_periods: int = 2,
     min_period : int
         Shortest period considered [samples].
     min_periods : int
-        A part must hold at least this many whole periods.
+        A part must hold at least this many whole periods ...
+    min_samples : int
+        ... and this many samples: a smooth (oversampled) signal matches itself over a few
+        short windows by chance.
     candidates : int
         Autocorrelation peaks checked.
 
@@ -221,7 +224,7 @@ def detect_period(u: np.ndarray, *, min_period: int = 8, min_periods: int = 2,
     for P in sorted(set(int(p) for p in order)):
         for Q in (P - 1, P, P + 1):  # the peak may sit one lag off the true period
             if Q >= min_period:
-                parts = _parts_for(u, Q, min_periods)
+                parts = _parts_for(u, Q, min_periods, min_samples)
                 if parts:
                     best[Q] = parts
     if not best:

@@ -1,0 +1,105 @@
+"""Rig configuration files (avis-rig/1): validated like payload files, errors name file, line and key."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from avis.config import ConfigError, is_rig_file, load_rig, parse_rig
+from avis.config.payload import default_config_path
+from avis.tools.identification.rigs import ActuatorRig, SingleMountRig
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config" / "rigs"
+
+GOOD = """format: avis-rig/1
+rig: bench
+kind: single_mount
+single_mount:
+  mass_kg: 1.0
+  spring_stiffness_N_per_m: 4000
+  actuator_damping_Ns_per_m: 3.5
+  input_gain_N_per_unit: 2.0e3
+  fit: [k, Da, gain]
+signals:
+  input: u1
+  output: x1
+"""
+
+ACTUATOR = """format: avis-rig/1
+rig: coil
+kind: actuator
+actuator:
+  moving_mass_kg: 0.34275
+  stiffness_N_per_m: 10200
+  damping_Ns_per_m: 20.7
+  force_constant_N_per_A: 14.7
+  resistance_ohm: 6.34
+"""
+
+
+def test_shipped_rig_files_load():
+    files = sorted(CONFIG_DIR.glob("*.yaml"))
+    assert files
+    for f in files:
+        rig = load_rig(f)
+        assert is_rig_file(f) and rig.kind in ("single_mount", "actuator")
+
+
+def test_good_single_mount_file():
+    rig = parse_rig(GOOD, "bench.yaml")
+    assert isinstance(rig.params, SingleMountRig)
+    assert rig.params.input_gain_N_per_unit == 2000.0 and rig.params.actuator_stiffness_N_per_m == 0.0
+    assert (rig.input_column, rig.output_column, rig.fit) == ("u1", "x1", ("k", "Da", "gain"))
+    assert rig.input == "force" and rig.output == "disp"
+
+
+def test_actuator_file_defaults():
+    rig = parse_rig(ACTUATOR, "coil.yaml")
+    assert isinstance(rig.params, ActuatorRig) and rig.fit == ("ka", "da", "C2") and rig.output_column == "y1"
+
+
+def test_payload_file_is_not_a_rig_file(tmp_path):
+    assert not is_rig_file(default_config_path())
+    assert not is_rig_file(tmp_path / "missing.yaml") and not is_rig_file(None)
+
+
+@pytest.mark.parametrize("old, new, line, key, match", [
+    ("  mass_kg: 1.0", "  mass_kg: -1.0", 5, "single_mount.mass_kg", "must be > 0"),
+    ("  mass_kg: 1.0", "  mass_kg: heavy", 5, "single_mount.mass_kg", "must be a number"),
+    ("  mass_kg: 1.0", "  mass_kgs: 1.0", 5, "single_mount.mass_kgs", "unknown key"),
+    ("  mass_kg: 1.0\n", "", 4, "single_mount.mass_kg", "is missing"),
+    ("kind: single_mount", "kind: table", 3, "kind", "must be one of"),
+    ("  fit: [k, Da, gain]", "  fit: [k, ka]", 9, "single_mount.fit", "in parallel"),
+    ("  fit: [k, Da, gain]", "  fit: [m, k, gain]", 9, "single_mount.fit", "fix m"),
+    ("  fit: [k, Da, gain]", "  fit: [k, Q]", 9, "single_mount.fit", "must be one of"),
+    ("  fit: [k, Da, gain]", "  fit: [k, k]", 9, "single_mount.fit", "twice"),
+    ("format: avis-rig/1", "format: avis-rig/2", 1, "format", "must be one of"),
+    ("signals:", "actuator:\n  moving_mass_kg: 1\nsignals:", 10, "actuator", "does not belong"),
+    ("  output: x1", "  output: [x1]", 12, "signals.output", "must be a single"),
+])
+def test_bad_rig_files_name_line_and_key(old, new, line, key, match):
+    text = GOOD.replace(old, new)
+    assert text != GOOD
+    with pytest.raises(ConfigError, match=match) as info:
+        parse_rig(text, "bench.yaml")
+    err = info.value
+    assert (err.line, err.key) == (line, key)
+    assert str(err).startswith(f"bench.yaml:{line}: key '{key}':")
+
+
+def test_kind_without_its_section():
+    text = "format: avis-rig/1\nrig: coil\nkind: actuator\n"
+    with pytest.raises(ConfigError, match="needs a 'actuator:' section") as info:
+        parse_rig(text, "x.yaml")
+    assert info.value.line == 3
+    with pytest.raises(ConfigError, match="does not belong to a rig of kind actuator") as info:
+        parse_rig(GOOD.replace("kind: single_mount", "kind: actuator"), "x.yaml")
+    assert (info.value.line, info.value.key) == (4, "single_mount")
+
+
+def test_yaml_syntax_error_has_a_line(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text(GOOD.replace("  mass_kg: 1.0", "  mass_kg: [1.0"), encoding="utf-8")
+    with pytest.raises(ConfigError, match="not valid YAML") as info:
+        load_rig(p)
+    assert info.value.line is not None
