@@ -1,8 +1,8 @@
 """Loading and validating rig configuration files (``avis-rig/1``, :mod:`avis.config.schema_rig`).
 
-:func:`load_rig` returns a :class:`RigConfig` whose ``params`` is the nominal
-:class:`~avis.tools.identification.rigs.SingleMountRig` or
-:class:`~avis.tools.identification.rigs.ActuatorRig`. :func:`is_rig_file` tells a rig file
+:func:`load_rig` returns a :class:`RigConfig` with the validated values of the rig's section
+(``rig.section``); :func:`avis.tools.identification.rigs.rig_from_config` turns them into the
+nominal rig model (config/ imports nothing of the tools). :func:`is_rig_file` tells a rig file
 from a payload file by its ``format`` key, so the commands can dispatch on the kind.
 """
 from __future__ import annotations
@@ -30,8 +30,6 @@ class RigConfig:
         Validated values, defaults filled in.
     lines : dict
         ``dotted.key -> line`` for the keys present in the file.
-    params : SingleMountRig or ActuatorRig
-        The nominal rig.
     input_column, output_column : str
     base_column : str or None
     fit : tuple of str
@@ -43,11 +41,15 @@ class RigConfig:
     kind: str
     values: dict[str, Any] = field(repr=False)
     lines: dict[str, int] = field(repr=False)
-    params: Any
     input_column: str
     output_column: str
     base_column: str | None
     fit: tuple[str, ...]
+
+    @property
+    def section(self) -> dict[str, Any]:
+        """The validated values of the rig's own section (``single_mount`` or ``actuator``)."""
+        return self.values[self.kind]
 
     @property
     def input(self) -> str:
@@ -90,8 +92,6 @@ def load_rig(path: str | Path) -> RigConfig:
 
 def parse_rig(text: str, name: str = "<string>") -> RigConfig:
     """Validate rig YAML given as text (see :func:`load_rig`)."""
-    from avis.tools.identification.rigs import ActuatorRig, SingleMountRig
-
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.MarkedYAMLError as exc:
@@ -113,7 +113,7 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
     lines: dict[str, int] = {}
     v = validate(node, RIG_SCHEMA, name, lines)
     kind = v["kind"]
-    partial = RigConfig(name, v["rig"], kind, v, lines, None, "", "", None, ())
+    partial = RigConfig(name, v["rig"], kind, v, lines, "", "", None, ())
     section = v[kind]
     if f"{kind}" not in lines:
         raise partial.error("kind", f"is {kind}, so the file needs a '{kind}:' section with the rig's parameters")
@@ -121,41 +121,26 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
     if len(set(fit)) != len(fit):
         raise partial.error(f"{kind}.fit", "names a parameter twice")
     sig = v["signals"]
-    try:
-        if kind == "single_mount":
-            s = section
-            params = SingleMountRig(mass_kg=s["mass_kg"], spring_stiffness_N_per_m=s["spring_stiffness_N_per_m"],
-                                    actuator_stiffness_N_per_m=s["actuator_stiffness_N_per_m"],
-                                    actuator_damping_Ns_per_m=s["actuator_damping_Ns_per_m"],
-                                    input_gain_N_per_unit=s["input_gain_N_per_unit"])
-            if "k" in fit and "ka" in fit:
-                raise partial.error(f"{kind}.fit", "k and ka act in parallel on one mount: only k + ka is "
-                                    "identifiable; fit one of them")
-            if s["input"] == "force" and "m" in fit and "gain" in fit:
-                raise partial.error(f"{kind}.fit", "with force input only gain / m, k / m and Da / m are in the "
-                                    "data; fix m (weigh it, or 1 in normalised units) or the gain")
-            if s["spring_stiffness_N_per_m"] + s["actuator_stiffness_N_per_m"] <= 0:
-                raise partial.error(f"{kind}.spring_stiffness_N_per_m", "k + ka must be positive (a mount holds "
-                                    "the mass)")
-            output = sig["output"] or ("x1" if s["output"] == "disp" else "y1")
-            base = sig["base"] or ("b1" if s["input"] == "base_accel" else None)
-        else:
-            s = section
-            params = ActuatorRig(moving_mass_kg=s["moving_mass_kg"], stiffness_N_per_m=s["stiffness_N_per_m"],
-                                 damping_Ns_per_m=s["damping_Ns_per_m"],
-                                 force_constant_N_per_A=s["force_constant_N_per_A"],
-                                 back_emf_V_s_per_m=s["back_emf_V_s_per_m"], resistance_ohm=s["resistance_ohm"],
-                                 inductance_H=s["inductance_H"])
-            if {"ma", "ka", "da"} <= set(fit):
-                raise partial.error(f"{kind}.fit", "F/U depends on ka/ma and da/ma only (eq. 31): weigh ma")
-            if "C2" in fit and "R" in fit:
-                raise partial.error(f"{kind}.fit", "C2 and R enter as C2/R: measure R and fit C2")
-            output = sig["output"] or "y1"
-            base = sig["base"]
-    except ConfigError:
-        raise
-    except ValueError as exc:  # the rig dataclasses' own physical checks
-        raise partial.error(kind, str(exc)) from None
+    if kind == "single_mount":
+        s = section
+        if "k" in fit and "ka" in fit:
+            raise partial.error(f"{kind}.fit", "k and ka act in parallel on one mount: only k + ka is "
+                                "identifiable; fit one of them")
+        if s["input"] == "force" and "m" in fit and "gain" in fit:
+            raise partial.error(f"{kind}.fit", "with force input only gain / m, k / m and Da / m are in the "
+                                "data; fix m (weigh it, or 1 in normalised units) or the gain")
+        if s["spring_stiffness_N_per_m"] + s["actuator_stiffness_N_per_m"] <= 0:
+            raise partial.error(f"{kind}.spring_stiffness_N_per_m", "k + ka must be positive (a mount holds "
+                                "the mass)")
+        output = sig["output"] or ("x1" if s["output"] == "disp" else "y1")
+        base = sig["base"] or ("b1" if s["input"] == "base_accel" else None)
+    else:
+        if {"ma", "ka", "da"} <= set(fit):
+            raise partial.error(f"{kind}.fit", "F/U depends on ka/ma and da/ma only (eq. 31): weigh ma")
+        if "C2" in fit and "R" in fit:
+            raise partial.error(f"{kind}.fit", "C2 and R enter as C2/R: measure R and fit C2")
+        output = sig["output"] or "y1"
+        base = sig["base"]
     if not fit:
         raise partial.error(f"{kind}.fit", "names no parameter to update")
-    return RigConfig(name, v["rig"], kind, v, lines, params, sig["input"], output, base, fit)
+    return RigConfig(name, v["rig"], kind, v, lines, sig["input"], output, base, fit)

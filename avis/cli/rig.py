@@ -83,7 +83,7 @@ def rig_frf(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, Any]:
 def run_identify(args: argparse.Namespace) -> int:
     """``avis identify REC.csv --config RIG.yaml``."""
     from avis.cli.identify import updated_payload_text
-    from avis.tools.identification.rigs import fit_actuator, fit_single_mount
+    from avis.tools.identification.rigs import fit_actuator, fit_single_mount, rig_from_config
 
     try:
         rig, rec = _load(args)
@@ -95,11 +95,11 @@ def run_identify(args: argparse.Namespace) -> int:
     weights = 1.0 / np.maximum(frf["std"], 1e-12 * np.abs(frf["H"]).max())
     try:
         if rig.kind == "single_mount":
-            fit = fit_single_mount(frf["freqs_hz"], frf["H"], rig.params, names=rig.fit, input=rig.input,
+            fit = fit_single_mount(frf["freqs_hz"], frf["H"], rig_from_config(rig), names=rig.fit, input=rig.input,
                                    output=rig.output, weights=weights)
             keys = SINGLE_MOUNT_KEYS
         else:
-            fit = fit_actuator(frf["freqs_hz"], frf["H"], rig.params, names=rig.fit, weights=weights)
+            fit = fit_actuator(frf["freqs_hz"], frf["H"], rig_from_config(rig), names=rig.fit, weights=weights)
             keys = ACTUATOR_KEYS
     except ValueError as exc:
         return fail(f"{rig.path}: {exc}")

@@ -10,6 +10,7 @@ import yaml
 from avis.cli.main import main
 from avis.config import load_rig
 from avis.tools.identification import excitation as ex
+from avis.tools.identification.rigs import rig_from_config
 from tests.tools.rig_data import FS, GAIN, K, simulate_rig, write_rig_file
 
 CONTRACT_KEYS = {"format", "recording", "residual", "parameters", "mismatch", "findings", "unexplained"}
@@ -44,7 +45,7 @@ def test_import_identify_diagnose_end_to_end(messy_csv, capsys):
     assert doc["parameters"]["input_gain_N_per_unit"]["updated"] == pytest.approx(GAIN, rel=0.05)
     assert doc["misfit"]["after"] < doc["misfit"]["before"]
     updated = load_rig(new)  # the written file loads and carries the fitted values
-    assert updated.params.spring_stiffness_N_per_m == pytest.approx(doc["parameters"]["spring_stiffness_N_per_m"]
+    assert rig_from_config(updated).spring_stiffness_N_per_m == pytest.approx(doc["parameters"]["spring_stiffness_N_per_m"]
                                                                     ["updated"], rel=1e-5)
     dj, rep = tmp / "diag.json", tmp / "report"
     assert main(["diagnose", str(rec), "--config", str(rig), "--json", str(dj), "--report", str(rep)]) == 0

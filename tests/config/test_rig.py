@@ -7,7 +7,7 @@ import pytest
 
 from avis.config import ConfigError, is_rig_file, load_rig, parse_rig
 from avis.config.payload import default_config_path
-from avis.tools.identification.rigs import ActuatorRig, SingleMountRig
+from avis.tools.identification.rigs import ActuatorRig, SingleMountRig, rig_from_config
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config" / "rigs"
 
@@ -47,15 +47,16 @@ def test_shipped_rig_files_load():
 
 def test_good_single_mount_file():
     rig = parse_rig(GOOD, "bench.yaml")
-    assert isinstance(rig.params, SingleMountRig)
-    assert rig.params.input_gain_N_per_unit == 2000.0 and rig.params.actuator_stiffness_N_per_m == 0.0
+    params = rig_from_config(rig)
+    assert isinstance(params, SingleMountRig)
+    assert params.input_gain_N_per_unit == 2000.0 and params.actuator_stiffness_N_per_m == 0.0
     assert (rig.input_column, rig.output_column, rig.fit) == ("u1", "x1", ("k", "Da", "gain"))
     assert rig.input == "force" and rig.output == "disp"
 
 
 def test_actuator_file_defaults():
     rig = parse_rig(ACTUATOR, "coil.yaml")
-    assert isinstance(rig.params, ActuatorRig) and rig.fit == ("ka", "da", "C2") and rig.output_column == "y1"
+    assert isinstance(rig_from_config(rig), ActuatorRig) and rig.fit == ("ka", "da", "C2") and rig.output_column == "y1"
 
 
 def test_payload_file_is_not_a_rig_file(tmp_path):

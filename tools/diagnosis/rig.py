@@ -36,6 +36,7 @@ from avis.tools.identification.excitation import (Bla, best_linear_approximation
                                                   local_polynomial_noise)
 from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
                                                fit_equation_error, held_out_error, record_lines)
+from avis.tools.identification.rigs import rig_from_config
 
 FORMAT = "avis-diagnosis/1"
 #: An effect is accepted when it lowers the held-out rms error by at least this factor ...
@@ -179,7 +180,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         raise error(f"{rig.path}: the time-domain rig fit needs a displacement output (single_mount.output: disp)")
     n = u.size
     ne = (2 * n) // 3
-    p = rig.params
+    p = rig_from_config(rig)
     nominal = RigModel(p.mass_kg, p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m,
                        p.actuator_damping_Ns_per_m, p.input_gain_N_per_unit)
     free = sorted({FIT_FIELDS[f] for f in rig.fit}, key=lambda nm: list(PARAM_KEYS).index(nm))

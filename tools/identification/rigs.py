@@ -218,6 +218,20 @@ def actuator_frf(p: ActuatorRig, freqs_hz: np.ndarray) -> np.ndarray:
     return -m * C2 * s**2 / den
 
 
+def rig_from_config(rig) -> "SingleMountRig | ActuatorRig":
+    """The nominal rig of a validated rig file (:class:`avis.config.RigConfig`)."""
+    s = rig.section
+    if rig.kind == "single_mount":
+        return SingleMountRig(mass_kg=s["mass_kg"], spring_stiffness_N_per_m=s["spring_stiffness_N_per_m"],
+                              actuator_stiffness_N_per_m=s["actuator_stiffness_N_per_m"],
+                              actuator_damping_Ns_per_m=s["actuator_damping_Ns_per_m"],
+                              input_gain_N_per_unit=s["input_gain_N_per_unit"])
+    return ActuatorRig(moving_mass_kg=s["moving_mass_kg"], stiffness_N_per_m=s["stiffness_N_per_m"],
+                       damping_Ns_per_m=s["damping_Ns_per_m"], force_constant_N_per_A=s["force_constant_N_per_A"],
+                       back_emf_V_s_per_m=s["back_emf_V_s_per_m"], resistance_ohm=s["resistance_ohm"],
+                       inductance_H=s["inductance_H"])
+
+
 @dataclass(frozen=True)
 class ActuatorFit(RigFit):
     """An actuator-rig fit, with the decision about the coil inductance.
