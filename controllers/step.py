@@ -24,8 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from avis import kernels
-
-N_CHANNELS = 4
+from avis.plant.geometry import N_CHANNELS
 
 
 class StepControllerLike(Protocol):
@@ -55,7 +54,7 @@ class StepController:
     Parameters
     ----------
     name : str
-        Design name (``loop_shaping``, ``observer``, ``lqg``).
+        Design name (``loop_shaping``, ``pole_placement``, ``lqg``).
     rate_hz : float
         Loop rate the controller was discretized for [Hz].
     A, B, C, D : ndarray

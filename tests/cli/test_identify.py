@@ -37,7 +37,7 @@ def _record(path: Path, cfg, truth: dict[str, float], seed: int, duration_s: flo
 
 @pytest.fixture(scope="module")
 def pre_update_recording(tmp_path_factory):
-    """The seed's pre-update table, noisy sensors, moving floor: what issue 6 asks about."""
+    """The seed's pre-update table, noisy sensors, moving floor."""
     return _record(tmp_path_factory.mktemp("rec") / "pre.csv", load_payload(), PRE_UPDATE, seed=5)
 
 
@@ -160,7 +160,7 @@ def test_idle_actuator_and_missing_columns_are_refused(tmp_path, capsys):
     rc, _, err = _identify(capsys, str(rec))
     assert rc == 2 and "carry no excitation" in err and "quiet.csv" in err
     rc, _, err = _identify(capsys, str(tmp_path / "nowhere.csv"))
-    assert rc == 2 and "nowhere.yaml" in err
+    assert rc == 2 and "nowhere.csv: cannot read" in err
     junk = tmp_path / "junk.uff"
     junk.write_text("nothing\n")
     rc, _, err = _identify(capsys, str(junk))

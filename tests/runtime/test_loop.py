@@ -6,8 +6,10 @@ import pytest
 
 from avis.runtime.clock import SimClock
 from avis.runtime.excitation import ExcitationSpec
-from avis.runtime.loop import CommandRejected, ControlLoop
-from avis.runtime.recorder import Recorder, join_session, read_session
+from avis.runtime.commands import CommandRejected
+from avis.runtime.loop import ControlLoop
+from avis.runtime.recorder import Recorder
+from avis.runtime.session import join_session, read_session
 from tests.runtime.conftest import GainController, NoiseDriver, fake_bundle, settings
 
 RATE = 2000.0
@@ -253,7 +255,7 @@ def test_status_is_json_serialisable_and_complete():
     loop, _ = _active_loop()
     st = json.loads(encode({"ok": True, "status": loop.status()}))["status"]
     assert st["mode"] == "loop_shaping" and st["payload"]["payload"] == "default"
-    assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "observer", "pole_placement"}
+    assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "pole_placement", "lqg"}
     assert st["timing"]["ticks"] == 100 and st["fault"] is None
 
 
