@@ -218,6 +218,12 @@ def _long_recording_rows(quick: bool) -> list[Row]:
     return long_recording_rows(quick)
 
 
+def _rig_rows(quick: bool) -> list[Row]:
+    from avis.bench.rig_cases import rig_rows
+
+    return rig_rows(quick)
+
+
 CASES: dict[str, Callable[[bool], list[Row]]] = {
     "controller": controller_step_rows,
     "tick": full_tick_rows,
@@ -227,6 +233,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "offline": offline_rows,
     "memory": memory_rows,
     "long_recordings": _long_recording_rows,
+    "rig": _rig_rows,
 }
 
 
