@@ -47,43 +47,10 @@ def _load(args: argparse.Namespace):
     return rig, rec
 
 
-def rig_frf(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, Any]:
-    """The rig's measured FRF on its excited lines, with a standard deviation per line.
-
-    The best linear approximation of the longest repeating part when the input repeats (noise
-    from the spread over periods), else Welch's H1 over the whole record with the standard
-    deviation from the coherence, sigma_H = |H| sqrt((1 - g^2) / (2 n_avg g^2)).
-    """
-    import scipy.signal
-
-    from avis.tools.identification.excitation import best_linear_approximation, detect_period
-
-    u = u - u.mean()
-    y = y - y.mean()
-    parts = [p for p in detect_period(u) if p.n_periods >= 3]
-    if parts:
-        part = max(parts, key=lambda p: p.n_periods)
-        bla = best_linear_approximation(u, y, fs, part)
-        return {"freqs_hz": bla.freqs_hz, "H": bla.G, "std": bla.G_std, "method": "bla",
-                "period_samples": part.period_samples, "n_periods": bla.n_periods,
-                "nonlinear_distortion": bla.distortion(), "nonlinear": bla.nonlinear()}
-    nper = int(2 ** np.floor(np.log2(max(256, u.size // 16))))
-    f, Puu = scipy.signal.welch(u, fs, nperseg=nper)
-    _, Puy = scipy.signal.csd(u, y, fs, nperseg=nper)
-    _, Pyy = scipy.signal.welch(y, fs, nperseg=nper)
-    H = Puy / np.maximum(Puu, 1e-300)
-    coh = np.clip(np.abs(Puy) ** 2 / np.maximum(Puu * Pyy, 1e-300), 1e-6, 1 - 1e-9)
-    n_avg = max(1.0, 2 * u.size / nper - 1)
-    std = np.abs(H) * np.sqrt((1 - coh) / (2 * n_avg * coh))
-    keep = (Puu > 1e-2 * Puu.max()) & (f > 0)
-    return {"freqs_hz": f[keep], "H": H[keep], "std": std[keep], "method": "h1_welch", "nperseg": nper,
-            "median_coherence": float(np.median(coh[keep]))}
-
-
 def run_identify(args: argparse.Namespace) -> int:
     """``avis identify REC.csv --config RIG.yaml``."""
     from avis.cli.identify import updated_payload_text
-    from avis.tools.identification.rigs import fit_actuator, fit_single_mount, rig_from_config
+    from avis.tools.diagnosis.rig_frf import fit_rig_frf, rig_frf
 
     try:
         rig, rec = _load(args)
@@ -92,17 +59,11 @@ def run_identify(args: argparse.Namespace) -> int:
     frf = rig_frf(rec[rig.input_column], rec[rig.output_column], rec.sample_rate_hz)
     if frf["freqs_hz"].size < 8:
         return fail(f"{rec.path}: only {frf['freqs_hz'].size} excited lines; the rig fit needs a broadband input")
-    weights = 1.0 / np.maximum(frf["std"], 1e-12 * np.abs(frf["H"]).max())
     try:
-        if rig.kind == "single_mount":
-            fit = fit_single_mount(frf["freqs_hz"], frf["H"], rig_from_config(rig), names=rig.fit, input=rig.input,
-                                   output=rig.output, weights=weights)
-            keys = SINGLE_MOUNT_KEYS
-        else:
-            fit = fit_actuator(frf["freqs_hz"], frf["H"], rig_from_config(rig), names=rig.fit, weights=weights)
-            keys = ACTUATOR_KEYS
+        fit, _, _ = fit_rig_frf(rig, frf)
     except ValueError as exc:
         return fail(f"{rig.path}: {exc}")
+    keys = SINGLE_MOUNT_KEYS if rig.kind == "single_mount" else ACTUATOR_KEYS
     res = fit.fit
     worse = res.residual_after > res.residual_before
     doc: dict[str, Any] = {

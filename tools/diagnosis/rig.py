@@ -37,6 +37,7 @@ from avis.tools.identification.excitation import (Bla, best_linear_approximation
 from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
                                                fit_equation_error, held_out_error, record_lines)
 from avis.tools.identification.rigs import rig_from_config
+from avis.tools.diagnosis.rig_frf import diagnose_rig_frf
 
 FORMAT = "avis-diagnosis/1"
 #: An effect is accepted when it lowers the held-out rms error by at least this factor ...
@@ -161,7 +162,8 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     ----------
     recording : path or Recording
     rig : avis.config.RigConfig
-        Of kind ``single_mount`` with force input.
+        A single-mount rig with force input and displacement output is diagnosed in the time
+        domain (module docstring); any other rig on its FRF (:mod:`rig_frf`).
     error : type
         Exception raised for unusable input (the caller's InputError subclass).
     """
@@ -170,14 +172,23 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         rec = recording if isinstance(recording, Recording) else read_recording(recording)
     except RecordingError as exc:
         raise error(str(exc)) from None
-    if rig.kind != "single_mount" or rig.input != "force":
-        raise error(f"{rig.path}: the time-domain rig diagnosis needs a single_mount rig with force input; this is "
-                    f"{rig.kind} with {rig.input} input (use avis identify for its FRF fit)")
     fs = rec.sample_rate_hz
+    if rig.kind != "single_mount" or rig.input != "force" or rig.output != "disp":
+        # Actuator rigs, base excitation, acceleration output: linear models of the FRF.
+        for col in (rig.input_column, rig.output_column):
+            if not rec.has(col):
+                raise error(f"{rec.path}: the rig file {rig.path} reads column {col!r}, the recording has "
+                            f"{', '.join(rec.columns)} (set signals.input / signals.output)")
+        try:
+            doc = diagnose_rig_frf(rec, rig, rig.output_column)
+        except ValueError as exc:
+            raise error(str(exc)) from None
+        out = RigDiagnosis(doc, np.zeros(0), np.zeros(0), {}, {}, None, fs)
+        out.elapsed_s = time.perf_counter() - t0
+        doc["elapsed_s"] = out.elapsed_s
+        return out
     u, y = _signals(rec, rig, error)
-    output = "disp" if rig.output == "disp" else "accel"
-    if output != "disp":
-        raise error(f"{rig.path}: the time-domain rig fit needs a displacement output (single_mount.output: disp)")
+    output = "disp"
     n = u.size
     ne = (2 * n) // 3
     p = rig_from_config(rig)

@@ -115,10 +115,12 @@ def _fit_dataclass(p0, field_of: dict[str, str], names: Sequence[str], freqs: np
     x0 = np.array([float(getattr(p0, field_of[n])) for n in names])
     scale = np.where(x0 != 0, np.abs(x0), 1.0)
 
-    def params_of(x: np.ndarray):
-        return replace(p0, **{field_of[n]: float(v) for n, v in zip(names, x)})
-
     lo = [(bounds_lo or {}).get(n, 0.0) for n in names]
+
+    def params_of(x: np.ndarray):
+        # Finite differences may step a hair below a bound of 0 (an inductance of -1e-10 H).
+        return replace(p0, **{field_of[n]: max(float(v), b) for n, v, b in zip(names, x, lo)})
+
     hi = [np.inf] * len(names)
     res = fit_frf_model(np.asarray(H), lambda x: frf_fn(params_of(x), freqs), x0, names=names, weights=weights,
                         bounds=(lo, hi), scale=scale)

@@ -106,6 +106,11 @@ def _unit(doc: dict) -> str:
 
 
 def _md(doc: dict, figures: list[str]) -> str:
+    if "time_domain" not in doc:  # an FRF-based rig diagnosis (tools/diagnosis/rig_frf.py)
+        rows = [f"| {k} | {v['nominal']:.6g} | {v['updated']:.6g} | {v['std']:.2g} |"
+                for k, v in doc["parameters"].items()]
+        return "\n".join([f"# Rig diagnosis: {doc['rig']}", "", doc["verdict"], "",
+                          "| parameter | nominal | updated | std |", "|---|---|---|---|", *rows]) + "\n"
     r, td = doc["residual"], doc["time_domain"]
     lines = [f"# Rig diagnosis: {doc['rig']}", "", f"Recording `{doc['recording']}`, rig file `{doc['config']}`.", "",
              doc["verdict"], "", "## Parameters (updated linear, and inside the final model)", "",
@@ -138,7 +143,7 @@ def write_rig_report(diag, out_dir: str | Path) -> Path:
     """Write ``index.md`` and the plots into ``out_dir``; returns the index path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    figures = [plot_time_domain(diag, out / "time_domain.png").name]
+    figures = [plot_time_domain(diag, out / "time_domain.png").name] if diag.errors else []
     if diag.bla is not None:
         figures.append(plot_bla(diag, out / "bla.png").name)
     index = out / "index.md"
