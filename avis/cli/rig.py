@@ -104,6 +104,9 @@ def run_identify(args: argparse.Namespace) -> int:
             print(f"  {k:32s} {v['nominal']:12.6g} -> {v['updated']:12.6g} +- {v['std']:.3g}")
         print(f"  misfit {100 * res.residual_before:.2f} % -> {100 * res.residual_after:.2f} %"
               + (" (worse: start values kept)" if worse else ""))
+        if res.chi2_after > 3:
+            print(f"  chi^2 per degree of freedom {res.chi2_after:.3g} (about 1 for a model that explains the FRF to its "
+                  "noise): the linear rig model does not explain these data")
         if frf.get("nonlinear"):
             print("  the output holds distortion well above the noise at non-excited lines: the rig is not linear "
                   "(avis diagnose names the effect)")

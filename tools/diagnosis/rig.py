@@ -249,11 +249,12 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         accepted.append(best_e)
         current, cur_err = best_f, best_err
     err["final"] = cur_err
-    final_std = findings[-1].pop("_spread") if findings else _block_spread(ue, ye, fs, nominal, free, [])
+    linear_std = _block_spread(ue, ye, fs, nominal, free, [])
+    final_std = findings[-1].pop("_spread") if findings else linear_std
     for fnd in findings:
         fnd.pop("_spread", None)
     doc = _document(rec, rig, nominal, linear, current, err, floor, floor_how, bla, parts, findings, tried,
-                    final_std, ne, u, y, fs)
+                    linear_std, final_std, ne, u, y, fs)
     out = RigDiagnosis(doc, rec.t[ne:], y[ne:], err, {"nominal": nominal, "updated_linear": linear.model,
                                                        "final": current.model}, bla, fs)
     out.elapsed_s = time.perf_counter() - t0
@@ -261,12 +262,12 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     return out
 
 
-def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, parts, findings, tried, final_std,
-              ne, u, y, fs) -> dict[str, Any]:
+def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, parts, findings, tried, linear_std,
+              final_std, ne, u, y, fs) -> dict[str, Any]:
     params = {}
     for nm in PARAM_KEYS:
         if nm in linear.fitted:
-            std = max(linear.std.get(nm, 0.0), 0.0)
+            std = max(linear.std.get(nm, 0.0), linear_std.get(nm, 0.0))
             params[PARAM_KEYS[nm]] = {"nominal": getattr(nominal, nm), "updated": getattr(linear.model, nm),
                                       "std": std, "final": getattr(final.model, nm),
                                       "final_std": max(final_std.get(nm, 0.0), final.std.get(nm, 0.0))}
