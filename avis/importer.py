@@ -196,7 +196,8 @@ def import_csv(src: str | Path, dest: str | Path, spec: ImportSpec) -> Path:
     if spec.units:
         meta["units"] = dict(spec.units)
     if spec.scale:
-        meta["calibration"] = {d: float(f) for d, f in spec.scale.items()}
+        # Already applied to the values: recorded so, and under its own key, so no reader applies it twice.
+        meta["calibration_applied"] = {d: float(f) for d, f in spec.scale.items()}
     return write_recording(dest, out_cols, data, rate, meta)
 
 

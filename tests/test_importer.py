@@ -42,7 +42,7 @@ def test_scale_semicolons_bom_comments_and_time_column(tmp_path):
     rec = read_recording(import_csv(_src(tmp_path, text), tmp_path / "r.csv", spec))
     assert rec.sample_rate_hz == pytest.approx(500.0)
     np.testing.assert_allclose(rec["x1"], [2e-3, 3e-3, 4e-3])
-    assert rec.meta["calibration"] == {"x1": 1e-3}
+    assert rec.meta["calibration_applied"] == {"x1": 1e-3} and "calibration" not in rec.meta
 
 
 def test_no_header_maps_by_number(tmp_path):

@@ -50,13 +50,15 @@ def _load(args: argparse.Namespace):
 def run_identify(args: argparse.Namespace) -> int:
     """``avis identify REC.csv --config RIG.yaml``."""
     from avis.cli.identify import updated_payload_text
-    from avis.tools.diagnosis.rig_frf import fit_rig_frf, rig_frf
+    from avis.tools.diagnosis.rig_frf import calibration, fit_rig_frf, rig_frf
 
     try:
         rig, rec = _load(args)
+        u = rec[rig.input_column] * calibration(rec, rig.input_column, CommandError)
+        y = rec[rig.output_column] * calibration(rec, rig.output_column, CommandError)
     except CommandError as exc:
         return fail(str(exc))
-    frf = rig_frf(rec[rig.input_column], rec[rig.output_column], rec.sample_rate_hz)
+    frf = rig_frf(u, y, rec.sample_rate_hz)
     if frf["freqs_hz"].size < 8:
         return fail(f"{rec.path}: only {frf['freqs_hz'].size} excited lines; the rig fit needs a broadband input")
     try:

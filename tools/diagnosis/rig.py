@@ -37,7 +37,7 @@ from avis.tools.identification.excitation import (Bla, best_linear_approximation
 from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
                                                fit_equation_error, held_out_error, record_lines)
 from avis.tools.identification.rigs import rig_from_config
-from avis.tools.diagnosis.rig_frf import diagnose_rig_frf
+from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf
 
 FORMAT = "avis-diagnosis/1"
 #: An effect is accepted when it lowers the held-out rms error by at least this factor ...
@@ -84,7 +84,7 @@ def _signals(rec: Recording, rig, error) -> tuple[np.ndarray, np.ndarray]:
         if not rec.has(col):
             raise error(f"{rec.path}: the rig file {rig.path} reads column {col!r}, the recording has "
                         f"{', '.join(rec.columns)} (set signals.input / signals.output)")
-    u, y = rec[rig.input_column], rec[rig.output_column]
+    u, y = (rec[c] * calibration(rec, c, error) for c in (rig.input_column, rig.output_column))
     if rec.n_samples < 2000:
         raise error(f"{rec.path}: {rec.n_samples} samples are too few for a rig diagnosis (at least 2000: a third is "
                     "held out, and the rest is split into blocks)")

@@ -31,6 +31,19 @@ METRIC = ("relative FRF misfit sqrt(sum |H_model - H|^2 / sum |H|^2) over the ex
           "ratio for the FRF's standard deviations")
 
 
+def calibration(rec, column: str, error=ValueError) -> float:
+    """The sidecar's calibration factor for a column (``calibration: {x1: 1.0e-3}``: physical value =
+    factor x recorded value), 1 when none is given. The importer's ``calibration_applied`` is not
+    applied again."""
+    cal = rec.meta.get("calibration") or {}
+    if not isinstance(cal, dict):
+        raise error(f"{rec.path}: sidecar key 'calibration' must map columns to factors, got {cal!r}")
+    f = cal.get(column, 1.0)
+    if isinstance(f, bool) or not isinstance(f, (int, float)) or not np.isfinite(f) or f == 0:
+        raise error(f"{rec.path}: sidecar calibration for {column!r} must be a finite non-zero number, got {f!r}")
+    return float(f)
+
+
 def rig_frf(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, Any]:
     """The rig's measured FRF on its excited lines, with a standard deviation per line.
 
@@ -78,7 +91,8 @@ def _misfit(Hm: np.ndarray, H: np.ndarray) -> float:
 
 def diagnose_rig_frf(rec, rig, where: str) -> dict[str, Any]:
     """The avis-diagnosis/1 document of an actuator rig or a base-excited single mount."""
-    frf = rig_frf(rec[rig.input_column], rec[rig.output_column], rec.sample_rate_hz)
+    frf = rig_frf(rec[rig.input_column] * calibration(rec, rig.input_column),
+                  rec[rig.output_column] * calibration(rec, rig.output_column), rec.sample_rate_hz)
     if frf["freqs_hz"].size < 8:
         raise ValueError(f"{rec.path}: only {frf['freqs_hz'].size} excited lines; the rig fit needs a broadband input")
     f, H, std = frf["freqs_hz"], frf["H"], frf["std"]

@@ -106,3 +106,24 @@ def test_unusable_rig_input_is_refused(rig, tmp_path):
     wrong = write_rig_recording(tmp_path / "wrong.csv", u, x, output="y1")
     with pytest.raises(DiagnosisError, match="reads column 'x1'"):
         diagnose_rig(wrong, rig)
+
+
+def test_sidecar_calibration_is_applied_and_checked(rig, tmp_path):
+    """A recording in millivolts with `calibration: {x1: 1.0e-3}` diagnoses like the one in volts."""
+    import yaml
+
+    u = AMPLITUDE * EXCITATIONS["band_limited_noise"]().signal
+    x = simulate_rig(u, k3=K3)
+    volts = diagnose_rig(_recording(tmp_path, "volts", u, x), rig).json
+    path = write_rig_recording(tmp_path / "mv.csv", u, 1e3 * x, noise=1e3 * 0.01 * np.std(x), seed=5)
+    side = path.with_suffix(".yaml")
+    meta = yaml.safe_load(side.read_text())
+    meta["calibration"] = {"x1": 1.0e-3}
+    side.write_text(yaml.safe_dump(meta))
+    mv = diagnose_rig(path, rig).json
+    k3v, k3m = (d["findings"][0]["parameters"]["k3_N_per_m3"]["value"] for d in (volts, mv))
+    assert k3m == pytest.approx(k3v, rel=1e-6)
+    meta["calibration"] = {"x1": 0}
+    side.write_text(yaml.safe_dump(meta))
+    with pytest.raises(DiagnosisError, match="calibration for 'x1'"):
+        diagnose_rig(path, rig)
