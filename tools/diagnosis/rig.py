@@ -143,13 +143,14 @@ def _levels(err: np.ndarray, meas: np.ndarray, fs: float) -> dict[str, float]:
 
 
 def _block_spread(u: np.ndarray, y: np.ndarray, fs: float, start: RigModel, free: list[str],
-                  effects: list[str]) -> dict[str, float]:
+                  effects: list[str], output: str = "disp") -> dict[str, float]:
     """Standard deviation of each fitted field from refits on BLOCKS blocks (spread / sqrt(BLOCKS))."""
     n = u.size // BLOCKS
     vals: dict[str, list[float]] = {}
     for b in range(BLOCKS):
         sl = slice(b * n, (b + 1) * n)
-        fb = fit_equation_error(u[sl] - u[sl].mean(), y[sl] - y[sl].mean(), fs, start, free=free, effects=effects)
+        fb = fit_equation_error(u[sl] - u[sl].mean(), y[sl] - y[sl].mean(), fs, start, free=free, effects=effects,
+                                output=output)
         for nm in fb.fitted:
             vals.setdefault(nm, []).append(getattr(fb.model, nm))
     return {nm: float(np.std(v, ddof=1) / np.sqrt(len(v))) for nm, v in vals.items()}
@@ -162,7 +163,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     ----------
     recording : path or Recording
     rig : avis.config.RigConfig
-        A single-mount rig with force input and displacement output is diagnosed in the time
+        A single-mount rig with force input (displacement or acceleration output) is diagnosed in the time
         domain (module docstring); any other rig on its FRF (:mod:`rig_frf`).
     error : type
         Exception raised for unusable input (the caller's InputError subclass).
@@ -173,7 +174,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     except RecordingError as exc:
         raise error(str(exc)) from None
     fs = rec.sample_rate_hz
-    if rig.kind != "single_mount" or rig.input != "force" or rig.output != "disp":
+    if rig.kind != "single_mount" or rig.input != "force":
         # Actuator rigs, base excitation, acceleration output: linear models of the FRF.
         for col in (rig.input_column, rig.output_column):
             if not rec.has(col):
@@ -188,7 +189,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         doc["elapsed_s"] = out.elapsed_s
         return out
     u, y = _signals(rec, rig, error)
-    output = "disp"
+    output = rig.output
     n = u.size
     ne = (2 * n) // 3
     p = rig_from_config(rig)
@@ -204,7 +205,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     floor, floor_how = _noise_floor(u, y, slice(ne, n), bla)
 
     ue, ye = u[:ne] - u[:ne].mean(), y[:ne] - y[:ne].mean()
-    lines = record_lines(ue, ye, fs)
+    lines = record_lines(ue, ye, fs, output=output)
 
     def fit(effects: list[str]) -> EquationErrorFit:
         return fit_equation_error(ue, ye, fs, nominal, free=free, effects=effects, lines=lines)
@@ -213,6 +214,11 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output)
 
     linear = fit([])
+    if output == "accel":
+        # The displacement regressors take the quasi-static part below f_n / 2 from the updated
+        # linear model (the best linear approximation at this level; the small-signal part of a
+        # nonlinear fit predicts it worse, tried).
+        lines = record_lines(ue, ye, fs, output=output, model=linear.model)
     err = {"nominal": score(nominal), "updated_linear": score(linear.model)}
     accepted: list[str] = []
     current, cur_err = linear, err["updated_linear"]
@@ -230,7 +236,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         best_err, best_e, best_f = trials[0]
         if best_err.rms > MIN_IMPROVEMENT * cur_err.rms:
             break
-        spread = _block_spread(ue, ye, fs, nominal, free, accepted + [best_e])
+        spread = _block_spread(ue, ye, fs, nominal, free, accepted + [best_e], output)
         fld = EFFECT_FIELDS[best_e]
         value = getattr(best_f.model, fld)
         std = max(spread.get(fld, 0.0), best_f.std.get(fld, 0.0))
@@ -249,7 +255,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         accepted.append(best_e)
         current, cur_err = best_f, best_err
     err["final"] = cur_err
-    linear_std = _block_spread(ue, ye, fs, nominal, free, [])
+    linear_std = _block_spread(ue, ye, fs, nominal, free, [], output)
     final_std = findings[-1].pop("_spread") if findings else linear_std
     for fnd in findings:
         fnd.pop("_spread", None)

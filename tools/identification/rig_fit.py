@@ -249,27 +249,55 @@ class Lines:
     U: np.ndarray = field(repr=False)
     phis: dict[str, np.ndarray] = field(repr=False)
     v_scale: float = 1.0
+    output: str = "disp"
 
 
 def record_lines(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, effects: Sequence[str] = tuple(EFFECT_FIELDS),
-                 max_fraction_of_nyquist: float = 0.9, oversample: int = OVERSAMPLE) -> Lines:
-    """DFT lines of input, output and the effects' regressors (see :func:`fit_equation_error`)."""
+                 max_fraction_of_nyquist: float = 0.9, oversample: int = OVERSAMPLE, output: str = "disp",
+                 model: RigModel | None = None) -> Lines:
+    """DFT lines of input, output and the effects' regressors (see :func:`fit_equation_error`).
+
+    With ``output="accel"`` the displacement is the output's DFT over (j w)^2, and the
+    regressors need x(t) itself, formed as the comment in the code says.
+    """
+    if output not in ("disp", "accel"):
+        raise ValueError(f"output must be disp or accel, got {output!r}")
     u = np.asarray(u, float)
     y = np.asarray(y, float)
     n = y.size
     fs = float(sample_rate_hz)
     k = np.arange(1, int(max_fraction_of_nyquist * (n // 2)) + 1)
-    v_scale = 0.05 * float(np.std(np.gradient(y, 1.0 / fs))) or 1.0
-    phis = {e: v[k] for e, v in _band_limited_regressors(y, fs, effects, oversample, n // 2 + 1, v_scale).items()}
-    return Lines(2j * np.pi * k * fs / n, np.fft.rfft(y)[k], np.fft.rfft(u)[k], phis, v_scale)
+    s_all = 2j * np.pi * np.fft.rfftfreq(n, 1.0 / fs)
+    Yall = np.fft.rfft(y)
+    if output == "accel":
+        # Below half the resonance the double integration of a record that is not periodic is
+        # swamped by its leakage ((a + b s) / s^2 from the ends) and by noise / w^2, while the
+        # mount moves quasi-statically there: x comes from the linear model's response to the
+        # input below f_n / 2 (without a model those lines are left out), from Y / s^2 above.
+        f = s_all.imag / (2 * np.pi)
+        cut = model.natural_frequency_hz / 2 if model is not None else 0.0
+        above = f > max(cut, f[1] if n > 2 else 0.0)
+        Xall = np.zeros_like(Yall)
+        Xall[above] = Yall[above] / s_all[above] ** 2
+        if model is not None:
+            below = ~above
+            below[0] = False
+            Xall[below] = model.frf(f[below]) * np.fft.rfft(u)[below]
+        x = np.fft.irfft(Xall, n)
+    else:
+        Xall, x = Yall, y
+    v_scale = 0.05 * float(np.std(np.gradient(x, 1.0 / fs))) or 1.0
+    phis = {e: v[k] for e, v in _band_limited_regressors(x, fs, effects, oversample, n // 2 + 1, v_scale).items()}
+    X = Yall[k] / s_all[k] ** 2 if output == "accel" else Yall[k]
+    return Lines(s_all[k], X, np.fft.rfft(u)[k], phis, v_scale, output)
 
 
 def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, start: RigModel, *,
                        free: Sequence[str] = ("input_gain_N_per_unit", "damping_Ns_per_m", "stiffness_N_per_m"),
                        effects: Sequence[str] = (), iterations: int = 4,
                        max_fraction_of_nyquist: float = 0.9, oversample: int = OVERSAMPLE,
-                       lines: Lines | None = None) -> EquationErrorFit:
-    """Fit the rig's equation (module docstring) to a record of input and displacement.
+                       lines: Lines | None = None, output: str = "disp") -> EquationErrorFit:
+    """Fit the rig's equation (module docstring) to a record of input and displacement or acceleration.
 
     Parameters
     ----------
@@ -290,6 +318,8 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
         Lines above this fraction of the Nyquist frequency are left out.
     lines : Lines, optional
         :func:`record_lines` of this record, when several fits share it (u and y unused then).
+    output : str
+        ``disp`` or ``accel``: what ``y`` measures.
 
     Returns
     -------
@@ -302,7 +332,7 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
                          f"input_gain_N_per_unit, got {tuple(free)}")
     if lines is None:
         lines = record_lines(u, y, sample_rate_hz, effects=effects, max_fraction_of_nyquist=max_fraction_of_nyquist,
-                             oversample=oversample)
+                             oversample=oversample, output=output)
     s, X, U, v_scale = lines.s, lines.X, lines.U, lines.v_scale
     phis = lines.phis
     w0 = 2 * np.pi * start.natural_frequency_hz or 1.0
@@ -314,12 +344,16 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
         cols[EFFECT_FIELDS[e]] = -phis[e]
     free = free_lin + [EFFECT_FIELDS[e] for e in effects]
     rhs = -sum(getattr(start, nm) * cols[nm] for nm in LINEAR_FIELDS if nm not in free_lin)
-    Acomplex = np.column_stack([cols[nm] for nm in free] + [np.ones_like(s), s / w0])
+    leak = [np.ones_like(s), s / w0]
+    if lines.output == "accel":  # X = Y / s^2 adds the integration constants' leakage, (a + b s) / s^2
+        leak += [w0 / s, (w0 / s) ** 2]
+    Acomplex = np.column_stack([cols[nm] for nm in free] + leak)
     model = start
     cov = None
     for _ in range(max(1, iterations)):
         den = model.mass_kg * s**2 + model.damping_Ns_per_m * s + model.stiffness_N_per_m
-        wt = 1.0 / np.maximum(np.abs(den), 1e-300)
+        # Output error in the measured quantity: displacement, or acceleration (|s|^2 X).
+        wt = (np.abs(s) ** 2 if lines.output == "accel" else 1.0) / np.maximum(np.abs(den), 1e-300)
         Aw = Acomplex * wt[:, None]
         bw = rhs * wt
         A = np.vstack([Aw.real, Aw.imag])

@@ -127,3 +127,25 @@ def test_sidecar_calibration_is_applied_and_checked(rig, tmp_path):
     side.write_text(yaml.safe_dump(meta))
     with pytest.raises(DiagnosisError, match="calibration for 'x1'"):
         diagnose_rig(path, rig)
+
+
+@pytest.mark.parametrize("kind", ["band_limited_noise", "odd_multisine"])
+def test_cubic_spring_found_with_an_accelerometer(kind, tmp_path):
+    from avis.config import parse_rig
+    from avis.tools.identification.rig_fit import RigModel, simulate
+    from tests.tools.rig_data import RIG_YAML
+
+    rig = parse_rig(RIG_YAML.format(k=1.1 * K, d=1.3 * D, g=0.9 * GAIN).replace("output: disp", "output: accel"),
+                    str(tmp_path / "acc.yaml"))
+    u = AMPLITUDE * EXCITATIONS[kind]().signal
+    for k3 in (0.0, K3):
+        a = simulate(RigModel(MASS, K, D, GAIN, cubic_N_per_m3=k3), u, FS, oversample=16, output="accel")
+        path = write_rig_recording(tmp_path / f"acc_{k3}.csv", u, a, noise=0.01 * np.std(a), seed=5, output="y1")
+        doc = diagnose_rig(path, rig).json
+        if k3 == 0:
+            assert doc["findings"] == [] and doc["unexplained"] == []
+            assert doc["parameters"]["spring_stiffness_N_per_m"]["updated"] == pytest.approx(K, rel=0.005)
+        else:
+            assert [f["effect"] for f in doc["findings"]] == ["cubic_stiffness"]
+            assert doc["findings"][0]["parameters"]["k3_N_per_m3"]["value"] == pytest.approx(K3, rel=0.05)
+            assert doc["residual"]["final"] < 1.6 * doc["residual"]["noise_floor"]
