@@ -35,7 +35,8 @@ from avis.recording import Recording, RecordingError, read_recording
 from avis.tools.identification.excitation import (Bla, best_linear_approximation, detect_period,
                                                   local_polynomial_noise)
 from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
-                                               fit_equation_error, held_out_error, record_lines)
+                                               choose_oversample, fit_equation_error, held_out_error,
+                                               record_lines)
 from avis.tools.identification.rigs import rig_from_config
 from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf
 
@@ -48,6 +49,8 @@ MIN_SIGNIFICANCE = 4.0
 ALIKE = 0.05
 #: Final residual above this multiple of the noise floor: the model does not explain the data.
 UNEXPLAINED_RATIO = 3.0
+#: A candidate is simulated only when its fit residual is below this fraction of the current one.
+SCREEN = 0.95
 #: Blocks of the estimation part refitted for the parameters' spread.
 BLOCKS = 4
 #: Effect -> (JSON parameter key, model field).
@@ -210,8 +213,10 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     def fit(effects: list[str]) -> EquationErrorFit:
         return fit_equation_error(ue, ye, fs, nominal, free=free, effects=effects, lines=lines)
 
+    steps = choose_oversample(u, fs, max(nominal.natural_frequency_hz, 1e-6))
+
     def score(model: RigModel) -> SimulationError:
-        return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output)
+        return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output, oversample=steps)
 
     linear = fit([])
     if output == "accel":
@@ -230,7 +235,15 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
             if e in accepted:
                 continue
             f = fit(accepted + [e])
+            # Screen by the fit's own (output-error-like) residual: an effect that does not lower it
+            # by 5 % cannot lower the held-out rms by 20 % (36 % in mean square); skip its simulation.
+            if f.rss > SCREEN * current.rss:
+                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None,
+                              "refused": f"fit residual {f.rss / current.rss:.3f} x the model without it"})
+                continue
             trials.append((score(f.model), e, f))
+        if not trials:
+            break
         trials.sort(key=lambda t: t[0].rms)
         tried.extend({"effect": e, "with": list(accepted), "held_out_nrmse": s.nrmse} for s, e, _ in trials)
         best_err, best_e, best_f = trials[0]
@@ -293,7 +306,8 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
         for b in _bands(err["final"].error, floor, fs, where)[:3]:
             unexplained.append({**b, "level": "all", "ratio_to_noise": err["final"].nrmse / floor,
                                 "evidence": "final held-out simulation error above 3 x the noise floor; tried: " +
-                                ", ".join(f"{t['effect']} (NRMSE {100 * t['held_out_nrmse']:.2f} %)" for t in tried)
+                                ", ".join(f"{t['effect']} (NRMSE {100 * t['held_out_nrmse']:.2f} %)" if t["held_out_nrmse"] is not None
+                                          else f"{t['effect']} (no better fit)" for t in tried)
                                 if tried else "no candidate was tried"})
     excitation: dict[str, Any] = {"periodic_parts": [
         {"start_s": pt.start / fs, "stop_s": pt.stop / fs, "period_samples": pt.period_samples,

@@ -100,6 +100,21 @@ def _foh_matrices(m: RigModel, h: float) -> tuple[np.ndarray, np.ndarray, np.nda
     return Phi, M12 - M13 / h, M13 / h  # x+ = Phi x + Ga w + Gb w+ for w linear over the step
 
 
+def choose_oversample(u: np.ndarray, sample_rate_hz: float, natural_frequency_hz: float, *, max_factor: int = 8) -> int:
+    """Integration steps per sample for :func:`simulate`: the fewest that keep the scheme accurate.
+
+    The first-order hold and the implicit step err as (w h)^2: steps of at most 1/14 of a
+    period of the highest frequency that carries the input's power (99 % of it) and of 1/33 of
+    the resonance period keep that error near 0.1 % (the Silverbox at 610 Hz: 5 steps).
+    """
+    U = np.abs(np.fft.rfft(np.asarray(u, float) - np.mean(u))) ** 2
+    f = np.fft.rfftfreq(np.size(u), 1.0 / sample_rate_hz)
+    c = np.cumsum(U)
+    f_top = float(f[np.searchsorted(c, 0.99 * c[-1])]) if c[-1] > 0 else 0.0
+    need = max(14.0 * f_top, 33.0 * natural_frequency_hz) / sample_rate_hz
+    return int(min(max_factor, max(1, np.ceil(need))))
+
+
 def upsample(u: np.ndarray, factor: int) -> np.ndarray:
     """Band-limited interpolation to ``factor`` times the rate (polyphase FIR, Kaiser window)."""
     return scipy.signal.resample_poly(np.asarray(u, float), factor, 1) if factor > 1 else np.asarray(u, float)
@@ -196,6 +211,8 @@ class EquationErrorFit:
         Model fields that were fitted.
     n_lines : int
         DFT lines used.
+    rss : float
+        Weighted residual sum of squares of the last iteration (an output error in effect).
     """
 
     model: RigModel
@@ -203,6 +220,7 @@ class EquationErrorFit:
     fitted: tuple[str, ...]
     n_lines: int = 0
     corr: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    rss: float = float("nan")
 
 
 def _band_limited_regressors(y: np.ndarray, fs: float, effects: Sequence[str], R: int, nlines: int,
@@ -377,7 +395,7 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
     std = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(free)} if cov is not None else {}
     d = np.sqrt(np.clip(np.diag(cov)[: len(free)], 1e-300, None)) if cov is not None else np.ones(len(free))
     corr = cov[: len(free), : len(free)] / np.outer(d, d) if cov is not None else None
-    return EquationErrorFit(model, std, tuple(free), int(s.size), corr)
+    return EquationErrorFit(model, std, tuple(free), int(s.size), corr, float(sigma2 * dof))
 
 
 @dataclass(frozen=True)
