@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from avis.config import ConfigError, is_rig_file, load_rig, parse_rig
@@ -104,3 +105,33 @@ def test_yaml_syntax_error_has_a_line(tmp_path):
     with pytest.raises(ConfigError, match="not valid YAML") as info:
         load_rig(p)
     assert info.value.line is not None
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
+                    st.sampled_from(["abc", "", "[1, 2]", "{a: 1}", "null", "true", "1e3", ".5", "- x"]))
+
+
+@settings(max_examples=80, deadline=None)
+@given(key=st.sampled_from(["mass_kg", "spring_stiffness_N_per_m", "actuator_damping_Ns_per_m",
+                            "input_gain_N_per_unit"]), value=_VALUES)
+def test_any_value_loads_or_is_refused_at_its_line(key, value):
+    """The parser never crashes and never accepts a non-physical value: a rig loads, or the
+    ConfigError names the file, the line of the key and the key."""
+    line_no = {"mass_kg": 5, "spring_stiffness_N_per_m": 6, "actuator_damping_Ns_per_m": 7,
+               "input_gain_N_per_unit": 8}[key]
+    lines = GOOD.splitlines()
+    lines[line_no - 1] = f"  {key}: {value}"
+    text = "\n".join(lines) + "\n"
+    try:
+        rig = parse_rig(text, "h.yaml")
+    except ConfigError as exc:
+        assert exc.line == line_no, str(exc)
+        # A YAML syntax error has a line but no key yet; every other refusal names the key.
+        assert exc.key == f"single_mount.{key}" or (exc.key is None and "not valid YAML" in str(exc)), str(exc)
+        return
+    v = rig.section[key]
+    assert isinstance(v, float) and np.isfinite(v) and v >= 0 and (v > 0 or key in ("spring_stiffness_N_per_m",
+                                                                                     "actuator_damping_Ns_per_m"))

@@ -41,13 +41,21 @@ def plot_time_domain(diag, path: Path) -> Path:
     ax[0].set_xlabel("time [s]")
     ax[0].set_ylabel(f"output [{_unit(doc)}]")
     ax[0].legend(loc="upper right", fontsize=8)
+    # Running rms over 0.5 s windows on a log scale: the three errors differ by orders of magnitude.
+    w = max(4, int(0.5 * fs))
+    nw = t.size // w
+    tw = t[: nw * w].reshape(nw, w).mean(axis=1)
     for name in ("nominal", "updated_linear", "final"):
         e = diag.errors[name]
-        ax[1].plot(t, e.error, color=COLOURS[name], lw=0.5,
-                   label=f"{LABELS[name]}: rms {e.rms:.3g}, NRMSE {100 * e.nrmse:.2f} %")
-    ax[1].set_title(f"simulation error on the held-out part ({t[0]:.1f}-{t[-1]:.1f} s, not used for any fit)")
+        rms = np.sqrt(np.mean(e.error[: nw * w].reshape(nw, w) ** 2, axis=1))
+        ax[1].semilogy(tw, rms, color=COLOURS[name], lw=1.2,
+                       label=f"{LABELS[name]}: rms {e.rms:.3g}, NRMSE {100 * e.nrmse:.2f} %")
+    floor = doc["residual"]["noise_floor"] * float(np.std(meas))
+    ax[1].axhline(floor, color="0.5", ls=":", label=f"noise floor ({100 * doc['residual']['noise_floor']:.2f} %)")
+    ax[1].set_title(f"simulation error on the held-out part ({t[0]:.1f}-{t[-1]:.1f} s, not used for any fit), "
+                    "rms per 0.5 s")
     ax[1].set_xlabel("time [s]")
-    ax[1].set_ylabel(f"measured - simulated [{_unit(doc)}]")
+    ax[1].set_ylabel(f"rms of measured - simulated [{_unit(doc)}]")
     ax[1].legend(loc="upper right", fontsize=8)
     nper = min(2048, t.size // 4)
     for name in ("nominal", "updated_linear", "final"):
@@ -55,7 +63,6 @@ def plot_time_domain(diag, path: Path) -> Path:
         ax[2].semilogy(f, np.sqrt(P), color=COLOURS[name], lw=1.0, label=LABELS[name])
     f, Py = scipy.signal.welch(meas, fs, nperseg=nper)
     ax[2].semilogy(f, np.sqrt(Py), color=COLOURS["measured"], lw=0.8, alpha=0.6, label="measured output")
-    floor = doc["residual"]["noise_floor"] * float(np.std(meas))
     ax[2].axhline(floor / np.sqrt(fs / 2), color="0.5", ls=":", label="noise floor (white, same rms)")
     ax[2].set_title("spectrum of the simulation error")
     ax[2].set_xlabel("frequency [Hz]")
