@@ -15,8 +15,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from avis.cli.common import CommandError, fail, print_json, to_jsonable
 
 #: Rig fit name -> key of the rig file it updates.

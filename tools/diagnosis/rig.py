@@ -24,7 +24,7 @@ above 3 x the noise floor the ``unexplained`` list says where it sits.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -62,10 +62,6 @@ PARAM_KEYS = {"mass_kg": "mass_kg", "stiffness_N_per_m": "spring_stiffness_N_per
               "damping_Ns_per_m": "actuator_damping_Ns_per_m", "input_gain_N_per_unit": "input_gain_N_per_unit"}
 METRIC = ("held-out simulation NRMSE: rms of measured minus simulated output over the rms of the measured output, "
           "simulated from the recorded input over the last third of the record (not used for any fit)")
-
-
-class RigDiagnosisError(ValueError):
-    """Marker base; the public error is avis.tools.diagnosis.diagnose.DiagnosisError."""
 
 
 @dataclass
@@ -113,7 +109,7 @@ def _noise_floor(u: np.ndarray, y: np.ndarray, held_out: slice, bla: Bla | None)
                          "counts stochastic nonlinear distortion as noise")
 
 
-def _bands(err: np.ndarray, ref_noise: float, fs: float, where: str) -> list[dict]:
+def _bands(err: np.ndarray, fs: float, where: str) -> list[dict]:
     """Where the error's power sits: the smallest set of octave bands holding 80 % of it."""
     nper = min(2048, err.size // 4)
     f, P = scipy.signal.welch(err, fs, nperseg=nper)
@@ -199,8 +195,6 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     nominal = RigModel(p.mass_kg, p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m,
                        p.actuator_damping_Ns_per_m, p.input_gain_N_per_unit)
     free = sorted({FIT_FIELDS[f] for f in rig.fit}, key=lambda nm: list(PARAM_KEYS).index(nm))
-    warm = int(min(ne, max(10 * fs / max(2 * np.pi * nominal.natural_frequency_hz * max(nominal.damping_ratio, 1e-3),
-                                         1e-9), fs)))
 
     parts = detect_period(u)
     blas = [best_linear_approximation(u, y, fs, pt) for pt in parts if pt.n_periods >= 3]
@@ -219,6 +213,11 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output, oversample=steps)
 
     linear = fit([])
+    # Warm-up before the scored samples: ten decay times 1 / (zeta w_n) of the slower of the
+    # nominal and the updated model, at least a second, at most the fitted part.
+    decay = max(1.0 / max(2 * np.pi * m.natural_frequency_hz * max(m.damping_ratio, 1e-3), 1e-9)
+                for m in (nominal, linear.model))
+    warm = int(min(ne, max(10 * decay * fs, fs)))
     if output == "accel":
         # The displacement regressors take the quasi-static part below f_n / 2 from the updated
         # linear model (the best linear approximation at this level; the small-signal part of a
@@ -294,7 +293,7 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
                 "final": err["final"].nrmse, "noise_floor": floor, "metric": METRIC, "noise_floor_method": floor_how}
     where = rig.output_column
     lin_err = err["updated_linear"].error
-    mismatch = _bands(lin_err, floor, fs, where)
+    mismatch = _bands(lin_err, fs, where)
     levels = _levels(lin_err, y[ne:] - y[ne:].mean(), fs)
     for m in mismatch:
         m["level"] = "all"
@@ -303,7 +302,7 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
                          "relative_error_by_level": levels})
     unexplained = []
     if err["final"].nrmse > UNEXPLAINED_RATIO * floor:
-        for b in _bands(err["final"].error, floor, fs, where)[:3]:
+        for b in _bands(err["final"].error, fs, where)[:3]:
             unexplained.append({**b, "level": "all", "ratio_to_noise": err["final"].nrmse / floor,
                                 "evidence": "final held-out simulation error above 3 x the noise floor; tried: " +
                                 ", ".join(f"{t['effect']} (NRMSE {100 * t['held_out_nrmse']:.2f} %)" if t["held_out_nrmse"] is not None

@@ -425,8 +425,11 @@ def held_out_error(model: RigModel, u: np.ndarray, y: np.ndarray, sample_rate_hz
     unknown state at the first held-out sample. Offsets are removed over the scored samples.
     """
     a = max(0, start - warmup)
-    sim = simulate(model, u[a:stop], sample_rate_hz, oversample=oversample, output=output)[start - a:]
+    with np.errstate(all="ignore"):
+        sim = simulate(model, u[a:stop], sample_rate_hz, oversample=oversample, output=output)[start - a:]
     meas = y[start:stop]
+    if not np.all(np.isfinite(sim)):  # an unstable fit (negative stiffness or damping) diverges
+        return SimulationError(float("inf"), float("inf"), np.full(meas.size, np.nan))
     err = (meas - meas.mean()) - (sim - sim.mean())
     rms = float(np.sqrt(np.mean(err**2)))
     return SimulationError(rms, rms / max(float(np.std(meas)), 1e-300), err)
