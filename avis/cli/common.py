@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 
 from avis.jsonable import to_jsonable
@@ -53,3 +54,28 @@ def fmt_us(value: float | None, digits: int = 1) -> str:
 def fail(message: str) -> int:
     print(f"avis: error: {message}", file=sys.stderr)
     return 2
+
+
+@contextlib.contextmanager
+def busy(what: str, quiet: bool) -> Iterator[None]:
+    """A progress line with the elapsed time for a step of unknown length, cleared when done."""
+    if quiet:
+        yield
+        return
+    import threading
+
+    from tqdm import tqdm
+
+    stop = threading.Event()
+    with tqdm(desc=what, bar_format="{desc}: {elapsed}", file=sys.stderr, leave=False) as bar:
+        def tick() -> None:
+            while not stop.wait(0.5):
+                bar.refresh()  # the elapsed time moves while the step runs
+
+        ticker = threading.Thread(target=tick, daemon=True)
+        ticker.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            ticker.join()

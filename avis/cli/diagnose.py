@@ -8,16 +8,14 @@ into place only when everything succeeded).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Iterator
 
-from avis.cli.common import CommandError, add_config_argument, fail, load_config, to_jsonable
+from avis.cli.common import CommandError, add_config_argument, busy, fail, load_config, to_jsonable
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         if args.report:
             from avis.tools.plots.diagnosis_report import write_report
 
-            with _busy("writing the report", quiet=args.quiet):
+            with busy("writing the report", quiet=args.quiet):
                 index = write_report(diag, args.report)
         if out_json is not None and tmp_json is not None:
             os.replace(tmp_json, out_json)
@@ -77,31 +75,6 @@ def run(args: argparse.Namespace) -> int:
         wrote = [str(p) for p in (out_json, index) if p is not None]
         print((f"wrote {' and '.join(wrote)} " if wrote else "") + f"({time.perf_counter() - t0:.1f} s)", file=out)
     return 0
-
-
-@contextlib.contextmanager
-def _busy(what: str, quiet: bool) -> Iterator[None]:
-    """A progress line with the elapsed time for a step of unknown length, cleared when done."""
-    if quiet:
-        yield
-        return
-    import threading
-
-    from tqdm import tqdm
-
-    stop = threading.Event()
-    with tqdm(desc=what, bar_format="{desc}: {elapsed}", file=sys.stderr, leave=False) as bar:
-        def tick() -> None:
-            while not stop.wait(0.5):
-                bar.refresh()  # the elapsed time moves while the step runs
-
-        ticker = threading.Thread(target=tick, daemon=True)
-        ticker.start()
-        try:
-            yield
-        finally:
-            stop.set()
-            ticker.join()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,7 +21,7 @@ import numpy as np
 
 from avis.config import ConfigError, PayloadConfig, parse_payload
 
-from avis.cli.common import CommandError, add_config_argument, fail, load_config, output_dir, to_jsonable
+from avis.cli.common import CommandError, add_config_argument, busy, fail, load_config, output_dir, to_jsonable
 
 #: Updating parameter -> dotted key of the payload file that holds it.
 CONFIG_KEYS = {
@@ -254,15 +254,17 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(args)
-        frf, T, rec = _load_data(args.data, args)
+        with busy(f"reading {Path(args.data).name}", quiet=bool(args.json == "-")):
+            frf, T, rec = _load_data(args.data, args)
     except CommandError as exc:
         return fail(str(exc))
     from avis.tools.identification.updating import update_parameters
 
     names = tuple(n.strip() for n in args.params.split(",") if n.strip())
     try:
-        result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
-                                   sampling=args.sampling, sensor=args.sensor)
+        with busy("updating the model", quiet=bool(args.json == "-")):
+            result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
+                                       sampling=args.sampling, sensor=args.sensor)
     except ValueError as exc:
         return fail(f"{args.data}: {exc}")
     doc = {
@@ -289,7 +291,8 @@ def run(args: argparse.Namespace) -> int:
 
             doc["uff"] = str(write_uff(args.uff_out, frf, description=f"avis identify {Path(args.data).name}"))
         if args.report:
-            doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
+            with busy("writing the report", quiet=bool(args.json == "-")):
+                doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
         if args.write_config:
             doc["written_config"] = str(write_updated_config(cfg, result, args.write_config, str(args.data)))
     except CommandError as exc:
