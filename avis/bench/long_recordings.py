@@ -86,19 +86,10 @@ def long_recording_rows(quick: bool) -> list[Row]:
         for minutes in lengths:
             rec = str(tiled_recording(base, minutes, f"{d}/long_{minutes:g}.csv"))
             size_mb = Path(rec).stat().st_size / 1e6
-            t0 = time.perf_counter()
-            proc = subprocess.run([sys.executable, "-c", _PROBE, "identify", rec, "--json", f"{d}/id.json"],
-                                  capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            lines = proc.stderr.strip().splitlines()
-            try:
-                peak_mib = json.loads(lines[-1])["maxrss_kib"] / 1024.0
-            except (IndexError, ValueError, KeyError):
-                peak_mib = float("nan")
+            wall, peak_mib, rc, msg = _identify(rec, d)
             note = f"{size_mb:.0f} MB CSV; peak resident {peak_mib:.0f} MiB (target < 500 MiB)"
-            if proc.returncode != 0:
-                tail = [ln for ln in lines if not ln.startswith("{")][-1:] or [""]
-                note = f"exit {proc.returncode}: {tail[0]}; " + note
+            if rc != 0:
+                note = f"exit {rc}: {msg}; " + note
             walls.append(wall)
             peaks.append(peak_mib)
             rows.append(Row(f"avis identify, {minutes:g} min at 2 kHz, 13 columns (streamed)", "wall time",
