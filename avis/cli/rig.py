@@ -114,12 +114,15 @@ def run_identify(args: argparse.Namespace) -> int:
 
 
 def run_diagnose(args: argparse.Namespace) -> int:
-    """``avis diagnose REC.csv --config RIG.yaml --json OUT.json [--report DIR]``."""
+    """``avis diagnose REC.csv --config RIG.yaml [--json OUT.json | --json -] [--report DIR]``."""
+    import sys
+
     from avis.config import ConfigError, load_rig
     from avis.tools.diagnosis.diagnose import DiagnosisError, diagnose_rig
 
-    out_json = Path(args.json)
-    if out_json.exists() and out_json.is_dir():
+    to_stdout = args.json == "-"
+    out_json = Path(args.json) if args.json and not to_stdout else None
+    if out_json is not None and out_json.exists() and out_json.is_dir():
         return fail(f"--json {out_json}: is a directory")
     try:
         rig = load_rig(args.config)
@@ -129,23 +132,29 @@ def run_diagnose(args: argparse.Namespace) -> int:
     tmp = None
     index = None
     try:
-        out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(to_jsonable(diag.json), fh, indent=2)
-            fh.write("\n")
+        if out_json is not None:
+            out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                json.dump(to_jsonable(diag.json), fh, indent=2)
+                fh.write("\n")
         if args.report:
             from avis.tools.plots.rig_report import write_rig_report
 
             index = write_rig_report(diag, args.report)
-        os.replace(tmp, out_json)
-        tmp = None
+        if out_json is not None and tmp is not None:
+            os.replace(tmp, out_json)
+            tmp = None
     except OSError as exc:
         return fail(f"cannot write the diagnosis: {exc}")
     finally:
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
-    if not args.quiet:
+    if to_stdout:  # the document alone on stdout, so it can be piped
+        json.dump(to_jsonable(diag.json), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    elif not args.quiet:
         print(diag.json["verdict"])
-        print(f"wrote {out_json}" + (f" and {index}" if index else "") + f" ({diag.elapsed_s:.1f} s)")
+        written = [str(p) for p in (out_json, index) if p is not None]
+        print(("wrote " + " and ".join(written) + " " if written else "") + f"({diag.elapsed_s:.1f} s)")
     return 0
