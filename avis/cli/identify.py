@@ -21,7 +21,7 @@ import numpy as np
 
 from avis.config import ConfigError, PayloadConfig, parse_payload
 
-from avis.cli.common import CommandError, add_config_argument, fail, load_config, output_dir, to_jsonable
+from avis.cli.common import CommandError, add_config_argument, busy, fail, load_config, output_dir, to_jsonable
 
 #: Updating parameter -> dotted key of the payload file that holds it.
 CONFIG_KEYS = {
@@ -252,17 +252,25 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from avis.config import is_rig_file
+
+    if is_rig_file(args.config):  # a rig configuration (avis-rig/1): one input, one output
+        from avis.cli.rig import run_identify
+
+        return run_identify(args)
     try:
         cfg = load_config(args)
-        frf, T, rec = _load_data(args.data, args)
+        with busy(f"reading {Path(args.data).name}", quiet=bool(args.json == "-")):
+            frf, T, rec = _load_data(args.data, args)
     except CommandError as exc:
         return fail(str(exc))
     from avis.tools.identification.updating import update_parameters
 
     names = tuple(n.strip() for n in args.params.split(",") if n.strip())
     try:
-        result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
-                                   sampling=args.sampling, sensor=args.sensor)
+        with busy("updating the model", quiet=bool(args.json == "-")):
+            result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
+                                       sampling=args.sampling, sensor=args.sensor)
     except ValueError as exc:
         return fail(f"{args.data}: {exc}")
     doc = {
@@ -289,7 +297,8 @@ def run(args: argparse.Namespace) -> int:
 
             doc["uff"] = str(write_uff(args.uff_out, frf, description=f"avis identify {Path(args.data).name}"))
         if args.report:
-            doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
+            with busy("writing the report", quiet=bool(args.json == "-")):
+                doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
         if args.write_config:
             from avis.tools.identification.checks import failed_checks
 
