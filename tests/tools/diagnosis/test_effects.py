@@ -103,7 +103,12 @@ def test_report_parameters_convert_to_contract_keys():
     out = report_parameters(null_instance("plate_flex", inv_modal_mass_per_kg=0.5), {})
     assert set(out) >= {"frequency_hz", "damping_ratio"} and out["modal_mass_kg"]["value"] == pytest.approx(2.0)
     assert set(EFFECTS) == {"com_offset", "plate_flex", "sensor_gain", "actuator_gain", "actuator_lag",
-                            "time_delay", "sensor_highpass", "cubic_stiffness", "coulomb_friction"}
+                            "time_delay", "sensor_highpass", "cubic_stiffness", "coulomb_friction",
+                            "payload_resonance", "actuator_saturation", "sampling_offset", "sensor_lowpass"}
+    out = report_parameters(null_instance("actuator_saturation", inv_force_per_N=0.25), {})
+    assert out["force_N"]["value"] == pytest.approx(4.0)
+    out = report_parameters(null_instance("sensor_lowpass", lag_s=1 / (2 * np.pi * 700.0)), {})
+    assert out["corner_hz"]["value"] == pytest.approx(700.0)
 
 
 def test_integrating_adc_matches_the_simulator_exactly():
