@@ -85,6 +85,7 @@ class ControlLoop:
         self.supervisor = Supervisor(bundle.supervisor, self.period_s, _points(bundle))
         self.stats = LoopStats(settings.jitter_window, self.period_s)
         self.recorder = self._adopt(recorder)
+        self.tap: Any = None  # a StreamTap while a live view or metrics process reads the ticks
         self.apply_rt = apply_rt
         self.realtime: dict | None = None
         self.mode = "passive"
@@ -285,10 +286,14 @@ class ControlLoop:
             self.driver.write(cmd)
         except DriverError as exc:
             sup.trip("driver_write", f"{type(exc).__name__}: {exc}", tick, t)
-        rec = self.recorder
-        if rec is not None:
+        rec, tap = self.recorder, self.tap
+        if rec is not None or tap is not None:
             base = None if frame is None else frame.base_accel_m_per_s2
-            rec.push(tick, out, y, base, e, 1.0 if self._faulted else 0.0, -1 if frame is None else frame.seq)
+            fl, seq = 1.0 if self._faulted else 0.0, -1 if frame is None else frame.seq
+            if rec is not None:
+                rec.push(tick, out, y, base, e, fl, seq)
+            if tap is not None:  # the live view's ring (runtime/service/web_tap.py)
+                tap.push(tick, out, y, base, e, fl, seq)
         if ex is not None and ex.done:
             self.excitation = None
             self._event("excitation", "excitation finished")

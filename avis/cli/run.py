@@ -21,6 +21,7 @@ from avis.cli.common import fail
 from avis.runtime.service.daemon import Daemon, DaemonOptions
 from avis.runtime.loop import CommandRejected
 from avis.runtime.service.server import SocketInUse, default_socket_path
+from avis.runtime.service.web import DEFAULT_WEB_ADDR, WebOptions
 
 log = logging.getLogger("avis.daemon")
 
@@ -52,6 +53,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rt.add_argument("--realtime", dest="realtime", action="store_true", default=None,
                     help="ask for SCHED_FIFO (default: runtime.realtime of the payload file)")
     rt.add_argument("--no-realtime", dest="realtime", action="store_false", help="normal scheduling")
+    parser.add_argument("--web", metavar="ADDR", nargs="?", const=DEFAULT_WEB_ADDR, default=None,
+                        help=f"serve the live page on HOST:PORT or unix:PATH (default {DEFAULT_WEB_ADDR}: this "
+                             "machine only); read-only unless --web-control")
+    parser.add_argument("--web-control", action="store_true",
+                        help="let the page change mode, reset faults and start/stop excitation")
+    parser.add_argument("--metrics", metavar="ADDR", default=None,
+                        help="serve Prometheus metrics at http://ADDR/metrics (HOST:PORT or unix:PATH)")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 
@@ -61,10 +69,12 @@ def setup_logging(level: str) -> None:
 
 
 def options_from_args(args: argparse.Namespace) -> DaemonOptions:
+    socket_path = None if args.no_socket else str(args.socket or default_socket_path())
+    web = WebOptions(args.web, args.metrics, args.web_control)
+    web.validate(socket_path)  # a bad address is refused before anything starts
     return DaemonOptions(config=args.config, driver=args.driver, driver_options=parse_driver_options(args.driver_opt),
-                         rate_hz=args.rate, record_dir=args.record,
-                         socket_path=None if args.no_socket else str(args.socket or default_socket_path()),
-                         realtime=args.realtime)
+                         rate_hz=args.rate, record_dir=args.record, socket_path=socket_path,
+                         realtime=args.realtime, web=web)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -29,6 +29,7 @@ from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
 from avis.runtime.service.sdnotify import notify, watchdog_interval_s
 from avis.runtime.service.server import ControlServer
+from avis.runtime.service.web import WebOptions, WebService
 from avis.runtime.settings import runtime_settings
 
 log = logging.getLogger("avis.daemon")
@@ -60,6 +61,8 @@ class DaemonOptions:
         Control socket; None: no socket.
     realtime : bool or None
         Override ``runtime.realtime`` (None: the file decides).
+    web : WebOptions
+        The live page and the metrics endpoint (off by default).
     """
 
     config: str | None = None
@@ -69,6 +72,7 @@ class DaemonOptions:
     record_dir: str | None = None
     socket_path: str | None = None
     realtime: bool | None = None
+    web: WebOptions = field(default_factory=WebOptions)
 
 
 def _designs_in_child(path: str, rate_hz: float, sensor_mask: Any) -> tuple[str, Any]:
@@ -148,6 +152,7 @@ class Daemon:
         self.designer = designer
         self.loop: ControlLoop | None = None
         self.server: ControlServer | None = None
+        self.web: WebService | None = None
         self.driver: Driver | None = None
         self.config_path: str | None = options.config
         self._swap_lock = threading.Lock()
@@ -188,6 +193,9 @@ class Daemon:
             self.loop = ControlLoop(driver, bundle, rs, clock, recorder, apply_rt=isinstance(clock, WallClock))
             if o.socket_path:
                 self.server = ControlServer(o.socket_path, self.handle)
+            if o.web.wanted:  # validates the addresses before the loop starts
+                self.web = WebService(o.web, o.socket_path or "", rs.rate_hz, driver.has_base_sensors)
+                self.loop.tap = self.web.tap
         except BaseException:
             driver.close()
             raise
@@ -204,6 +212,14 @@ class Daemon:
         # Serve requests only now: a client that connected earlier waits in the listen backlog
         # instead of reading a loop that has not ticked or having its command time out while
         # the loop thread is still setting up (a refused first mode request in CI).
+        if self.web is not None:  # before the socket serves, so a status shows its addresses
+            try:
+                log.info("web process listening: %s", self.web.start())
+            except OSError:
+                self.shutdown("the web view could not start")
+                self.wait(10.0)
+                self.close()
+                raise
         if self.server is not None:
             self.server.start()
         rt = self.loop.realtime or {}
@@ -271,6 +287,9 @@ class Daemon:
         self._monitor_stop.set()
         for t in self._threads[1:]:
             t.join(2.0)
+        if self.web is not None:
+            self.web.close()
+            self.web = None
         if self.server is not None:
             self.server.close()
             self.server = None
@@ -413,5 +432,5 @@ class Daemon:
         st = loop.status() if loop is not None else {}
         st.update(uptime_s=time.monotonic() - self._started_at, pid=os.getpid(), config=self.config_path,
                   socket=self.options.socket_path, loop_error=self.loop_error,
-                  python=sys.version.split()[0])
+                  python=sys.version.split()[0], web=None if self.web is None else self.web.status())
         return st

@@ -1,0 +1,171 @@
+"""The live web view, the metrics endpoint and the typed client against the real daemon
+(``avis run`` subprocess, wall clock, sim driver with floor excitation).
+
+The page test drives Debian's chromium (``apt-get install chromium``; .ci/run installs it)
+through Playwright with ``executable_path``; it is skipped, saying why, where either is absent.
+It saves the screenshot shown in docs/runtime.md.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO, DaemonProcess
+
+pytestmark = pytest.mark.hil
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--no-first-run"]
+SCREENSHOT = REPO / "docs" / "web_view.png"
+SCREENSHOT_FAULT = REPO / "docs" / "web_view_fault.png"
+
+
+@pytest.fixture(scope="module")
+def web_daemon(tmp_path_factory):
+    d = DaemonProcess(tmp_path_factory.mktemp("web"), "--web", "127.0.0.1:0", "--web-control",
+                      "--metrics", "127.0.0.1:0")
+    d.urls = d.status()["web"]["urls"]
+    yield d
+    d.stop()
+
+
+def _get(url: str, data: bytes | None = None, headers: dict | None = None) -> tuple[int, bytes]:
+    req = urllib.request.Request(url, data=data, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read()
+
+
+def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.05):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        got = pred()
+        if got:
+            return got
+        time.sleep(poll_s)
+    raise AssertionError(f"{what} not within {timeout_s} s")
+
+
+def _browser():
+    if not os.path.exists(CHROMIUM) and shutil.which("chromium") is None:
+        pytest.skip("chromium is not installed (apt-get install -y chromium; .ci/run does it)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+    pw = sync_api.sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium"),
+                                 args=CHROMIUM_FLAGS, headless=True)
+    return pw, browser
+
+
+def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web_daemon):
+    pw, browser = _browser()
+    try:
+        page = browser.new_page(viewport={"width": 1500, "height": 1120})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(web_daemon.urls["web"])
+        # Traces update: the newest sample's loop time advances while we watch.
+        page.wait_for_function("window.avisState && window.avisState.traceUpdates > 2", timeout=30_000)
+        t1 = page.evaluate("window.avisState.lastT")
+        page.wait_for_timeout(1000)
+        t2 = page.evaluate("window.avisState.lastT")
+        assert t2 > t1 + 0.5, (t1, t2)
+        n = page.evaluate("window.avisState.traces.t.length")
+        assert n > 100  # ~200 samples/s of decimated trace
+        # The passive transmissibility appears (2 s segments after 1 s settling), then the active
+        # one after the page itself switches the mode (a command through --web-control).
+        page.wait_for_function("window.avisState.tfCurves.includes('passive')", timeout=60_000)
+        page.click("button[data-mode=loop_shaping]")
+        page.wait_for_function("window.avisState.status && window.avisState.status.mode === 'loop_shaping'",
+                               timeout=30_000)
+        page.wait_for_function("window.avisState.tfCurves.includes('active')", timeout=60_000)
+        page.wait_for_function("window.avisState.model && window.avisState.model.loop_shaping", timeout=60_000)
+        page.wait_for_function("window.avisState.spectraUpdates > 0", timeout=10_000)
+        page.wait_for_timeout(8000)  # more averages for the picture
+        assert page.inner_text("#fault-text") == "no fault latched"
+        SCREENSHOT.parent.mkdir(exist_ok=True)
+        page.screenshot(path=str(SCREENSHOT), full_page=True)
+        # Inject a fault: 300 N of excitation saturates the force limit (supervisor: saturation).
+        reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0)
+        assert reply["ok"], reply
+        fault = _wait(lambda: web_daemon.status()["fault"], 5.0, "the saturation fault", poll_s=0.01)
+        t_fault = time.monotonic()
+        page.wait_for_function("document.getElementById('fault-panel').classList.contains('latched')",
+                               timeout=1000)
+        shown_s = time.monotonic() - t_fault
+        assert fault["code"] in page.inner_text("#fault-text"), fault
+        assert shown_s < 1.0
+        page.wait_for_timeout(600)
+        assert fault["code"] in page.inner_text("#event-log")
+        page.screenshot(path=str(SCREENSHOT_FAULT), full_page=True)
+        assert not errors, errors
+        assert web_daemon.request("fault-reset")["ok"]
+    finally:
+        browser.close()
+        pw.stop()
+
+
+def test_commands_are_validated_like_the_socket_and_limited_to_the_page_set(web_daemon):
+    url = web_daemon.urls["web"] + "api/command"
+    js = {"Content-Type": "application/json"}
+    code, body = _get(url, b'{"cmd": "mode", "mode": "fast"}', js)
+    assert code == 400 and b"must be one of" in body
+    code, body = _get(url, b'{"cmd": "shutdown"}', js)
+    assert code == 403 and b"not offered" in body
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {"Content-Type": "text/plain"})
+    assert code == 415
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {**js, "Origin": "http://evil.example"})
+    assert code == 403 and b"cross-origin" in body
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', js)
+    assert code == 200 and json.loads(body)["ok"]
+    assert web_daemon.status()["tick"] > 0  # the daemon carried on
+
+
+def test_metrics_count_ticks_and_faults_in_prometheus_text(web_daemon):
+    from prometheus_client.parser import text_string_to_metric_families
+
+    def scrape() -> dict:
+        code, body = _get(web_daemon.urls["metrics"] + "metrics")
+        assert code == 200
+        out = {}
+        for fam in text_string_to_metric_families(body.decode()):
+            for s in fam.samples:
+                out[(s.name, tuple(sorted(s.labels.items())))] = s.value
+        return out
+
+    first = _wait(lambda: (m := scrape()).get(("avis_up", ())) == 1.0 and m, 10.0, "avis_up 1")
+    time.sleep(1.0)
+    second = scrape()
+    ticks = second[("avis_ticks_total", ())] - first[("avis_ticks_total", ())]
+    assert 500 < ticks < 3000  # ~2000 ticks in a second at 2 kHz (a loaded machine skips some)
+    assert 0 < second[("avis_exec_p50_seconds", ())] < 1e-3
+    faults0 = second[("avis_faults_total", ())]
+    assert web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0)["ok"]
+    _wait(lambda: web_daemon.status()["fault"], 5.0, "the fault")
+    third = _wait(lambda: (m := scrape())[("avis_faults_total", ())] > faults0 and m, 3.0, "faults_total to rise")
+    code = web_daemon.status()["fault"]["code"]
+    assert third[("avis_fault_latched", (("code", code),))] == 1.0
+    assert web_daemon.request("fault-reset")["ok"]
+
+
+def test_read_only_page_refuses_commands(tmp_path):
+    d = DaemonProcess(tmp_path, "--web", "127.0.0.1:0")
+    try:
+        url = d.status()["web"]["urls"]["web"]
+        code, body = _get(url + "api/command", b'{"cmd": "mode", "mode": "loop_shaping"}',
+                          {"Content-Type": "application/json"})
+        assert code == 403 and b"read-only" in body
+        assert d.status()["mode"] == "passive"
+        code, body = _get(url)
+        assert code == 200 and b"avis" in body
+    finally:
+        d.stop()
