@@ -169,3 +169,45 @@ def test_read_only_page_refuses_commands(tmp_path):
         assert code == 200 and b"avis" in body
     finally:
         d.stop()
+
+
+def test_typed_client_drives_the_daemon_and_streams(web_daemon, tmp_path):
+    import avis
+
+    with avis.Client(web_daemon.socket) as table:
+        st = table.status()
+        assert isinstance(st, avis.Status) and st.rate_hz == 2000.0 and st.web_url == web_daemon.urls["web"]
+        assert table.set_mode("loop_shaping")["mode"] == "loop_shaping"
+        assert table.status().mode == "loop_shaping"
+        with pytest.raises(avis.DaemonError, match="must be one of"):
+            table.set_mode("warp")
+        assert table.start_excitation("random", channels=(1, 2), level_N=0.2, f_hi_hz=100.0)["mode"] == "loop_shaping"
+        assert table.status().excitation["channels"] == [1, 2]
+        table.stop_excitation()
+        rec = table.start_recording(tmp_path / "rec")
+        assert rec["recording"] and Path(rec["directory"]) == tmp_path / "rec"
+        assert table.stop_recording()["rows"] > 0
+        swapped = table.swap_payload(REPO / "config" / "heavy_instrument.yaml")
+        assert swapped["payload"] == "heavy_instrument" and table.status().payload == "heavy_instrument"
+        msgs = list(table.subscribe(("traces",), limit=5))
+        assert [m.event for m in msgs] == ["traces"] * 5
+        t = [x for m in msgs for x in m.data["t"]]
+        assert t == sorted(t) and len(t) > 20 and all(len(m.data["y"]) == 4 for m in msgs)
+        table.set_mode("passive")
+        table.swap_payload(REPO / "config" / "default.yaml")
+
+
+def test_ctl_status_watch_refreshes_and_json_follows_the_request(web_daemon):
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "avis", "ctl", "--socket", str(web_daemon.socket), "status"]
+    out = subprocess.run(base + ["--watch", "0.3", "--count", "3"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("avis ctl status --watch") == 3 and "ticks/s" in out.stdout
+    out = subprocess.run(base + ["--json"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and json.loads(out.stdout)["status"]["tick"] > 0
+    out = subprocess.run(base + ["--watch", "0.2", "--count", "2", "--json"], capture_output=True, text=True,
+                         timeout=60)
+    frames = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
+    assert len(frames) == 2 and frames[1]["tick"] > frames[0]["tick"]

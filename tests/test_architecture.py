@@ -20,6 +20,7 @@ ALLOWED: dict[str, set[str]] = {
     "avis.jsonable": set(),
     "avis.kernels": {"avis._kernels"},
     "avis.recording": {"avis.errors", "avis.kernels"},
+    "avis.client": {"avis.errors"},
     "avis.plant": {"avis.errors"},
     "avis.config": {"avis.plant", "avis.errors"},
     "avis.controllers": {"avis.plant", "avis.config", "avis.errors", "avis.kernels", "avis.jsonable"},

@@ -1,6 +1,7 @@
 """``avis ctl``: talk to a running daemon over its control socket.
 
     avis ctl status                  # mode, payload, fault, timing (--json for everything)
+    avis ctl status --watch [S]      # the same, refreshed every S seconds (default 1) until Ctrl-C
     avis ctl mode loop_shaping       # passive | loop_shaping | observer | pole_placement
     avis ctl payload config/heavy_instrument.yaml
     avis ctl reload | fault-reset | shutdown
@@ -8,6 +9,11 @@
     avis ctl excitation stop
     avis ctl recording start [--dir DIR] | recording stop
     avis ctl raw '{"cmd": "status"}'
+
+``--json`` may stand before or after the request (``avis ctl --json status`` or
+``avis ctl status --json``). The socket defaults to ``$AVIS_SOCKET``, else the system service's
+``/run/avis/avis.sock`` when it exists, else where ``avis run`` listens by default
+(:func:`avis.client.default_socket_path`).
 
 Exit status 0 when the daemon carried the request out, 1 when it replied with an error,
 2 when it cannot be reached.
@@ -18,11 +24,13 @@ import argparse
 import json
 import os
 import sys
+import time
 
+from avis.client import default_socket_path
 from avis.runtime.bundle import MODES
 from avis.cli.common import fmt_us
 from avis.runtime.excitation import KINDS
-from avis.runtime.service.server import ControlClient, default_socket_path
+from avis.runtime.service.server import ControlClient
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,7 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a reply")
     sub = parser.add_subparsers(dest="ctl", metavar="REQUEST", required=True)
-    sub.add_parser("status", help="mode, payload, fault, timing")
+    st = sub.add_parser("status", help="mode, payload, fault, timing")
+    st.add_argument("--watch", metavar="SECONDS", type=float, nargs="?", const=1.0, default=None,
+                    help="refresh every SECONDS (default 1) until Ctrl-C")
+    st.add_argument("--count", metavar="N", type=int, default=None, help="with --watch: stop after N refreshes")
     m = sub.add_parser("mode", help="switch mode at a tick boundary (bumpless)")
     m.add_argument("mode", choices=list(MODES))
     p = sub.add_parser("payload", help="load, design, check and swap to a payload file")
@@ -53,6 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--dir", default=None, help="folder (default: the daemon's --record folder)")
     raw = sub.add_parser("raw", help="send one JSON request line as is")
     raw.add_argument("line")
+    for p in sub.choices.values():
+        # SUPPRESS: an absent --json after the request leaves the one before it standing.
+        p.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="print the reply as JSON")
 
 
 def build_request(args: argparse.Namespace) -> dict:
@@ -110,8 +124,51 @@ def format_status(st: dict) -> str:
     return "\n".join(lines)
 
 
+def watch(path: str, args: argparse.Namespace) -> int:
+    """``status --watch``: the status view refreshed in place (a TTY) or appended (a pipe)."""
+    tty = sys.stdout.isatty()
+    n = 0
+    last: dict | None = None
+    try:
+        with ControlClient(path, timeout_s=args.timeout) as client:
+            while args.count is None or n < args.count:
+                reply = client.request("status")
+                if not reply.get("ok"):
+                    print(f"avis ctl: {reply.get('error')}", file=sys.stderr)
+                    return 1
+                st = reply["status"]
+                if args.json:
+                    frame = json.dumps(st)
+                else:
+                    frame = format_status(st)
+                    if last is not None:
+                        dt = st.get("uptime_s", 0) - last.get("uptime_s", 0)
+                        dticks = st.get("tick", 0) - last.get("tick", 0)
+                        dover = (st.get("timing", {}).get("overruns") or 0) - (last.get("timing", {}).get("overruns") or 0)
+                        if dt > 0:
+                            frame += f"\nsince last refresh: {dticks / dt:.0f} ticks/s, {dover} overruns"
+                    frame = f"avis ctl status --watch {args.watch:g} s  ({time.strftime('%H:%M:%S')}, {path})\n" + frame
+                sys.stdout.write(("\x1b[H\x1b[2J" if tty and not args.json else ("\n" if n and not args.json else ""))
+                                 + frame + "\n")
+                sys.stdout.flush()
+                last, n = st, n + 1
+                if args.count is None or n < args.count:
+                    time.sleep(args.watch)
+    except KeyboardInterrupt:
+        return 0
+    except (OSError, ConnectionError) as exc:
+        print(f"avis ctl: lost the daemon at {path}: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     path = args.socket or default_socket_path()
+    if args.ctl == "status" and args.watch is not None:
+        if not args.watch > 0:
+            print("avis ctl: --watch needs a positive number of seconds", file=sys.stderr)
+            return 2
+        return watch(str(path), args)
     try:
         line = args.line.encode() if args.ctl == "raw" else json.dumps(build_request(args)).encode()
         with ControlClient(path, timeout_s=args.timeout) as client:

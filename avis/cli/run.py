@@ -21,6 +21,7 @@ from avis.cli.common import fail
 from avis.runtime.service.daemon import Daemon, DaemonOptions
 from avis.runtime.loop import CommandRejected
 from avis.runtime.service.server import SocketInUse, default_socket_path
+from avis.runtime.service.sdnotify import configure_logging
 from avis.runtime.service.web import DEFAULT_WEB_ADDR, WebOptions
 
 log = logging.getLogger("avis.daemon")
@@ -64,8 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def setup_logging(level: str) -> None:
-    logging.basicConfig(stream=sys.stderr, level=getattr(logging, level),
-                        format="%(asctime)s avis %(levelname)s %(message)s")
+    """stderr; under journald with syslog priority prefixes and journald's timestamp only."""
+    configure_logging(level, "avis", sys.stderr)
 
 
 def options_from_args(args: argparse.Namespace) -> DaemonOptions:

@@ -8,6 +8,7 @@ loop's. The main thread only waits and handles signals (see avis.cli.run).
 """
 from __future__ import annotations
 
+import errno
 import logging
 import multiprocessing
 import os
@@ -27,7 +28,7 @@ from avis.runtime.clock import Clock, WallClock
 from avis.runtime.loop import CommandRejected, ControlLoop
 from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
-from avis.runtime.service.sdnotify import notify, watchdog_interval_s
+from avis.runtime.service.sdnotify import notify, reload_done, reloading, watchdog_interval_s
 from avis.runtime.service.server import ControlServer
 from avis.runtime.service.web import WebOptions, WebService
 from avis.runtime.settings import runtime_settings
@@ -365,12 +366,16 @@ class Daemon:
         return designer
 
     def reload(self) -> dict:
-        """SIGHUP: the current payload file again, the same way as a swap."""
-        notify("RELOADING=1")
+        """SIGHUP: the current payload file again, the same way as a swap; systemd learns the
+        outcome (Type=notify-reload: RELOADING=1 + MONOTONIC_USEC, then READY=1 and STATUS=)."""
+        notify(*reloading(f"reloading {self.config_path}"))
         try:
-            return self.swap(self.config_path)
-        finally:
-            notify("READY=1")
+            result = self.swap(self.config_path)
+        except Exception as exc:
+            notify(*reload_done(f"reload rejected, payload unchanged: {exc}", errno.EINVAL))
+            raise
+        notify(*reload_done(f"reloaded {result.get('payload')} ({self.config_path}), mode {result.get('mode')}"))
+        return result
 
     def handle(self, req: Request) -> dict:
         """Carry out one validated request; the reply's ``ok`` says whether it was done."""

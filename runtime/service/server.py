@@ -165,9 +165,13 @@ class ControlClient:
 
 
 def default_socket_path() -> Path:
-    """``$AVIS_SOCKET``, else ``$XDG_RUNTIME_DIR/avis.sock``, else ``/tmp/avis-UID.sock``."""
+    """Where the daemon listens: ``$AVIS_SOCKET``, else ``$RUNTIME_DIRECTORY/avis.sock`` (systemd
+    sets it from ``RuntimeDirectory=avis``: /run/avis, where avis.client.default_socket_path
+    looks first), else ``$XDG_RUNTIME_DIR/avis.sock``, else ``/tmp/avis-UID.sock``."""
     if os.environ.get("AVIS_SOCKET"):
         return Path(os.environ["AVIS_SOCKET"])
+    if os.environ.get("RUNTIME_DIRECTORY"):
+        return Path(os.environ["RUNTIME_DIRECTORY"].split(":")[0]) / "avis.sock"
     if os.environ.get("XDG_RUNTIME_DIR"):
         return Path(os.environ["XDG_RUNTIME_DIR"]) / "avis.sock"
     return Path(f"/tmp/avis-{os.getuid()}.sock")

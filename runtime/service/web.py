@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from avis.errors import InputError
+from avis.runtime.service.sdnotify import configure_logging
 from avis.runtime.service.web_tap import StreamTap, TapSpec
 
 log = logging.getLogger("avis.web")
@@ -115,7 +116,7 @@ def _child(socket_path: str, tap: TapSpec | None, web_addr: tuple | None, metric
            control: bool, report_q: Any, parent_pid: int) -> None:
     from avis.runtime.service.web_app import serve
 
-    logging.basicConfig(level=logging.WARNING, format="avis web %(levelname)s %(message)s")
+    configure_logging(logging.WARNING, "avis-web")
     try:
         asyncio.run(serve(socket_path, tap, web_addr, metrics_addr, control, report_q.put, parent_pid))
     except KeyboardInterrupt:

@@ -116,7 +116,9 @@ class OnlineTransmissibility:
     points_m : ndarray, shape (4, 2)
         Sensor (actuator) points of the payload's geometry [m].
     nperseg : int
-        Segment length [samples]; resolution ``rate_hz / nperseg``.
+        Segment length [samples]; resolution ``rate_hz / nperseg``. 8192 at 2 kHz: 0.24 Hz lines,
+        fine enough for the mount resonance (half-power width 2 zeta f ~ 0.6 Hz); with 0.49 Hz
+        lines the Hann window's leakage read its peak ~2 dB low.
     settle_s : float
         Data left out after every regime change (switching transients).
     min_segments : int
@@ -127,7 +129,7 @@ class OnlineTransmissibility:
 
     rate_hz: float
     points_m: np.ndarray
-    nperseg: int = 4096
+    nperseg: int = 8192
     settle_s: float = 1.0
     band_hz: tuple[float, float] = (1.0, 200.0)
     min_segments: int = 3
@@ -182,10 +184,11 @@ class OnlineTransmissibility:
             est.segments += 1
             start += hop
         self._buf = buf[start:]
-        if est.segments >= self.min_segments:
+        side = "passive" if est.regime[0] == "passive" else "active"
+        if est.segments >= self.min_segments or (est.segments and side not in self.estimates):
             # The side's previous estimate (e.g. passive before a fault) stays on show until
             # the new regime has a few averages of its own.
-            self.estimates["passive" if est.regime[0] == "passive" else "active"] = est
+            self.estimates[side] = est
 
     def to_dict(self) -> dict[str, Any]:
         """Frequencies and, per side (passive, active), |T| [dB], coherence, segments, seconds."""

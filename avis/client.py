@@ -1,0 +1,302 @@
+"""A typed Python client of a running avis daemon: ``avis.Client``.
+
+    import avis
+
+    with avis.Client() as table:                      # the default socket, as `avis ctl` finds it
+        st = table.status()                           # avis.client.Status (frozen dataclass)
+        print(st.mode, st.payload, st.timing.lateness_p99_us, st.fault)
+        table.set_mode("loop_shaping")
+        table.start_excitation("random", channels=(1, 2, 3, 4), level_N=0.5, f_hi_hz=200)
+        for msg in table.subscribe(("traces",), limit=10):   # needs `avis run --web`
+            print(msg.data["t"][-1], msg.data["y"][0][-1])
+
+It speaks the control socket's protocol (one JSON object per line, see
+avis/runtime/service/protocol.py) and, for :meth:`Client.subscribe`, the web process's
+server-sent event stream. Standard library only (and avis.errors), so ``import avis`` stays
+cheap and a notebook needs nothing else. Every call blocks until the daemon replied; a refused
+request raises :class:`DaemonError` with the daemon's reason.
+"""
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+from urllib.parse import urlsplit
+
+from avis.errors import AvisError
+
+#: Where the systemd unit's daemon listens (RuntimeDirectory=avis in config/avis.service).
+SYSTEM_SOCKET = Path("/run/avis/avis.sock")
+
+
+class DaemonError(AvisError):
+    """The daemon refused a request or cannot be reached; the message says why."""
+
+
+def default_socket_path() -> Path:
+    """The socket a client talks to: ``$AVIS_SOCKET``; else the system service's
+    ``/run/avis/avis.sock`` when it exists; else ``$XDG_RUNTIME_DIR/avis.sock``; else
+    ``/tmp/avis-UID.sock`` (the last two are where ``avis run`` listens by default)."""
+    if os.environ.get("AVIS_SOCKET"):
+        return Path(os.environ["AVIS_SOCKET"])
+    if SYSTEM_SOCKET.exists():
+        return SYSTEM_SOCKET
+    if os.environ.get("XDG_RUNTIME_DIR"):
+        return Path(os.environ["XDG_RUNTIME_DIR"]) / "avis.sock"
+    return Path(f"/tmp/avis-{os.getuid()}.sock")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A latched supervisor fault: ``code``, ``message``, the ``tick`` and time ``t_s`` [s after start]."""
+
+    code: str
+    message: str
+    tick: int
+    t_s: float
+    channel: int | None = None
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Loop timing [us] over the status window, counters since start (None: not measured yet)."""
+
+    lateness_p50_us: float | None
+    lateness_p99_us: float | None
+    max_lateness_us: float | None
+    exec_p50_us: float | None
+    exec_p99_us: float | None
+    overruns: int
+    skipped_slots: int
+
+
+@dataclass(frozen=True)
+class Event:
+    """One entry of the loop's event log."""
+
+    n: int
+    tick: int
+    t_s: float
+    kind: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Status:
+    """What the daemon reports (``avis ctl status``), typed. ``raw`` holds the full reply."""
+
+    tick: int
+    loop_time_s: float
+    mode: str
+    payload: str
+    config: str | None
+    rate_hz: float
+    modes: tuple[str, ...]
+    fault: Fault | None
+    forces_N: tuple[float, ...]
+    timing: Timing
+    excitation: Mapping[str, Any] | None
+    recording: Mapping[str, Any] | None
+    events: tuple[Event, ...]
+    uptime_s: float
+    web_url: str | None
+    raw: Mapping[str, Any] = field(repr=False, compare=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, st: Mapping[str, Any]) -> "Status":
+        t = st.get("timing") or {}
+        pay = st.get("payload") or {}
+        f = st.get("fault")
+        web = st.get("web") or {}
+        return cls(
+            tick=int(st["tick"]), loop_time_s=float(st["loop_time_s"]), mode=str(st["mode"]),
+            payload=str(pay.get("payload")), config=pay.get("config"), rate_hz=float(st["rate_hz"]),
+            modes=tuple(pay.get("modes") or ()),
+            fault=None if not f else Fault(f["code"], f["message"], int(f["tick"]), float(f["t_s"]), f.get("channel")),
+            forces_N=tuple(float(x) for x in st.get("forces_N") or ()),
+            timing=Timing(t.get("lateness_p50_us"), t.get("lateness_p99_us"), t.get("max_lateness_us"),
+                          t.get("exec_p50_us"), t.get("exec_p99_us"), int(t.get("overruns") or 0),
+                          int(t.get("skipped_slots") or 0)),
+            excitation=st.get("excitation"), recording=st.get("recording"),
+            events=tuple(Event(int(e["n"]), int(e["tick"]), float(e["t_s"]), str(e["kind"]), str(e["message"]))
+                         for e in st.get("events") or ()),
+            uptime_s=float(st.get("uptime_s") or 0.0), web_url=(web.get("urls") or {}).get("web"), raw=dict(st))
+
+
+@dataclass(frozen=True)
+class StreamMessage:
+    """One server-sent event of the live stream: ``event`` (status, traces, spectra,
+    transmissibility, model) and its decoded ``data``."""
+
+    event: str
+    data: Any
+
+
+class _UnixHTTPConnection(http.client.HTTPConnection):
+    def __init__(self, path: str, timeout: float) -> None:
+        super().__init__("localhost", timeout=timeout)
+        self._path = path
+
+    def connect(self) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(self.timeout)
+        self.sock.connect(self._path)
+
+
+class Client:
+    """A connection to the daemon's control socket.
+
+    Parameters
+    ----------
+    socket_path : str or Path, optional
+        Default: :func:`default_socket_path`.
+    timeout_s : float
+        Longest wait for one reply [s] (a payload swap designs for a few seconds).
+
+    Raises
+    ------
+    DaemonError
+        When the socket cannot be reached.
+    """
+
+    def __init__(self, socket_path: str | Path | None = None, timeout_s: float = 60.0) -> None:
+        self.socket_path = Path(socket_path) if socket_path is not None else default_socket_path()
+        self.timeout_s = timeout_s
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.settimeout(timeout_s)
+        try:
+            self._sock.connect(str(self.socket_path))
+        except OSError as exc:
+            self._sock.close()
+            raise DaemonError(f"cannot reach the daemon at {self.socket_path}: {exc}") from None
+        self._file = self._sock.makefile("rwb")
+        self._id = 0
+
+    # -- protocol ------------------------------------------------------------------------
+    def request(self, cmd: str, **args: Any) -> dict[str, Any]:
+        """Send one request; the reply without ``ok``. Raises DaemonError when refused."""
+        self._id += 1
+        line = json.dumps({"cmd": cmd, **args, "id": self._id}).encode() + b"\n"
+        try:
+            self._file.write(line)
+            self._file.flush()
+            reply_line = self._file.readline()
+        except OSError as exc:
+            raise DaemonError(f"{cmd}: connection to {self.socket_path} failed: {exc}") from None
+        if not reply_line:
+            raise DaemonError(f"{cmd}: the daemon closed the connection")
+        reply = json.loads(reply_line)
+        if not reply.get("ok"):
+            raise DaemonError(f"{cmd}: {reply.get('error')}")
+        return {k: v for k, v in reply.items() if k not in ("ok", "id")}
+
+    def status(self) -> Status:
+        return Status.from_dict(self.request("status")["status"])
+
+    def set_mode(self, mode: str) -> dict[str, Any]:
+        """Switch mode at a tick boundary (passive, loop_shaping, observer, pole_placement)."""
+        return self.request("mode", mode=mode)
+
+    def swap_payload(self, path: str | Path) -> dict[str, Any]:
+        """Load, design, check and swap to a payload file (bumpless); nothing changes on failure."""
+        return self.request("payload", path=str(Path(path).resolve()))
+
+    def reload(self) -> dict[str, Any]:
+        return self.request("reload")
+
+    def fault_reset(self) -> dict[str, Any]:
+        return self.request("fault-reset")
+
+    def start_recording(self, directory: str | Path | None = None) -> dict[str, Any]:
+        args = {} if directory is None else {"dir": str(Path(directory).resolve())}
+        return self.request("recording", action="start", **args)
+
+    def stop_recording(self) -> dict[str, Any]:
+        return self.request("recording", action="stop")
+
+    def start_excitation(self, kind: str = "random", channels: Sequence[int] = (1, 2, 3, 4), level_N: float = 1.0,
+                         f_lo_hz: float | None = None, f_hi_hz: float | None = None, duration_s: float | None = None,
+                         period_s: float | None = None, seed: int | None = None) -> dict[str, Any]:
+        """Inject excitation on the actuators (random, multisine or sweep; recorded as e1..e4)."""
+        args: dict[str, Any] = {"kind": kind, "channels": [int(c) for c in channels], "level_N": float(level_N)}
+        for key, val in (("f_lo_hz", f_lo_hz), ("f_hi_hz", f_hi_hz), ("duration_s", duration_s),
+                         ("period_s", period_s), ("seed", seed)):
+            if val is not None:
+                args[key] = val
+        return self.request("excitation", action="start", **args)
+
+    def stop_excitation(self) -> dict[str, Any]:
+        return self.request("excitation", action="stop")
+
+    # -- live stream ---------------------------------------------------------------------
+    def subscribe(self, events: Sequence[str] | None = ("traces",), url: str | None = None,
+                  limit: int | None = None) -> Iterator[StreamMessage]:
+        """The web process's decimated live stream (``avis run --web``), message by message.
+
+        Parameters
+        ----------
+        events : sequence of str or None
+            Which events to yield (None: all): ``traces`` (decimated y, u), ``spectra``,
+            ``transmissibility``, ``status``, ``model``.
+        url : str, optional
+            The page's address (``http://HOST:PORT/`` or ``unix:PATH``); default: from the status.
+        limit : int, optional
+            Stop after this many messages.
+        """
+        if url is None:
+            url = self.status().web_url
+            if url is None:
+                raise DaemonError("the daemon serves no live stream: start it with --web")
+        if url.startswith("unix:"):
+            conn: http.client.HTTPConnection = _UnixHTTPConnection(url[5:], self.timeout_s)
+            path = "/api/stream"
+        else:
+            u = urlsplit(url)
+            conn = http.client.HTTPConnection(u.hostname or "localhost", u.port or 80, timeout=self.timeout_s)
+            path = (u.path.rstrip("/") or "") + "/api/stream"
+        try:
+            conn.request("GET", path, headers={"Accept": "text/event-stream"})
+            resp = conn.getresponse()
+            if resp.status != 200:
+                raise DaemonError(f"stream {url}: HTTP {resp.status}")
+            n = 0
+            event, data = "message", []
+            for raw in resp:
+                line = raw.decode("utf-8").rstrip("\r\n")
+                if line.startswith(":"):
+                    continue  # keep-alive comment
+                if line:
+                    key, _, value = line.partition(":")
+                    value = value[1:] if value.startswith(" ") else value
+                    if key == "event":
+                        event = value
+                    elif key == "data":
+                        data.append(value)
+                    continue
+                if data and (events is None or event in events):
+                    yield StreamMessage(event, json.loads("\n".join(data)))
+                    n += 1
+                    if limit is not None and n >= limit:
+                        return
+                event, data = "message", []
+        except OSError as exc:
+            raise DaemonError(f"stream {url}: {exc}") from None
+        finally:
+            conn.close()
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def close(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self._sock.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

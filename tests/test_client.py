@@ -1,0 +1,64 @@
+"""avis.Client without a daemon: the typed status, the default socket, the lazy export
+(the client against a running daemon: hil_tests/test_runtime_web.py)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+import avis
+from avis import client
+
+
+def test_import_avis_stays_cheap():
+    code = "import sys, avis; print(int('avis.client' in sys.modules), int('numpy' in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["0", "0"]
+    assert avis.Client is client.Client and avis.Status is client.Status
+    with pytest.raises(AttributeError):
+        avis.NoSuchThing  # noqa: B018
+
+
+def test_status_from_a_daemon_reply():
+    st = client.Status.from_dict({
+        "tick": 10, "loop_time_s": 0.005, "mode": "passive", "rate_hz": 2000.0, "uptime_s": 1.0,
+        "payload": {"payload": "default", "config": "/etc/avis/payload.yaml", "modes": ["passive", "observer"]},
+        "fault": {"code": "link", "message": "CRC", "tick": 9, "t_s": 0.0045, "channel": None},
+        "forces_N": [0, 0, 0, 0], "timing": {"overruns": 1, "skipped_slots": 2, "lateness_p50_us": None},
+        "events": [{"n": 1, "tick": 9, "t_s": 0.0045, "kind": "fault", "message": "link: CRC"}],
+        "web": {"urls": {"web": "http://127.0.0.1:8765/"}}})
+    assert st.fault == client.Fault("link", "CRC", 9, 0.0045, None)
+    assert st.timing.overruns == 1 and st.timing.lateness_p50_us is None
+    assert st.modes == ("passive", "observer") and st.web_url == "http://127.0.0.1:8765/"
+    assert st.events[0].kind == "fault"
+    with pytest.raises(AttributeError):
+        st.mode = "observer"  # type: ignore[misc]  # frozen
+
+
+def test_default_socket_order(monkeypatch, tmp_path):
+    monkeypatch.setenv("AVIS_SOCKET", str(tmp_path / "a.sock"))
+    assert client.default_socket_path() == tmp_path / "a.sock"
+    monkeypatch.delenv("AVIS_SOCKET")
+    monkeypatch.setattr(client, "SYSTEM_SOCKET", tmp_path / "system.sock")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "xdg"))
+    assert client.default_socket_path() == tmp_path / "xdg" / "avis.sock"
+    (tmp_path / "system.sock").touch()
+    assert client.default_socket_path() == tmp_path / "system.sock"  # the system service wins
+
+
+def test_the_daemon_listens_where_the_client_looks(monkeypatch, tmp_path):
+    from avis.runtime.service.server import default_socket_path as daemon_default
+
+    monkeypatch.delenv("AVIS_SOCKET", raising=False)
+    monkeypatch.setenv("RUNTIME_DIRECTORY", "/run/avis")  # what systemd sets from RuntimeDirectory=avis
+    assert daemon_default() == client.SYSTEM_SOCKET
+    monkeypatch.delenv("RUNTIME_DIRECTORY")
+    monkeypatch.setattr(client, "SYSTEM_SOCKET", tmp_path / "none.sock")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    assert daemon_default() == client.default_socket_path()
+
+
+def test_an_absent_daemon_is_a_clear_error(tmp_path):
+    with pytest.raises(client.DaemonError, match="cannot reach the daemon at"):
+        client.Client(tmp_path / "nothing.sock")
