@@ -436,6 +436,13 @@ def memory_rows(quick: bool) -> list[Row]:
                      f"{ticks} ticks, mode {status.get('mode')}")]
 
 
+def web_view_rows(quick: bool) -> list[Row]:
+    """The daemon's tick with the live web view open and streaming, beside without (avis/bench/web.py)."""
+    from avis.bench.web import web_view_rows as rows
+
+    return rows(quick)
+
+
 CASES: dict[str, Callable[[bool], list[Row]]] = {
     "controller": controller_step_rows,
     "tick": full_tick_rows,
@@ -444,6 +451,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "timing": loop_timing_rows,
     "offline": offline_rows,
     "memory": memory_rows,
+    "web": web_view_rows,
 }
 
 

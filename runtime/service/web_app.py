@@ -41,7 +41,7 @@ from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
 log = logging.getLogger("avis.web")
 
 STATUS_PERIOD_S = 0.25
-STREAM_PERIOD_S = 0.1
+STREAM_PERIOD_S = 0.2  # 5 trace messages a second: smooth enough, half the wake-ups of 10
 SPECTRA_PERIOD_S = 1.0
 TF_PERIOD_S = 2.0
 SPECTRA_SECONDS = 8.0
@@ -83,7 +83,9 @@ class Hub:
         self.timing: collections.deque[dict] = collections.deque(maxlen=TIMING_HISTORY)
         self.subscribers: set[asyncio.Queue] = set()
         self.decimator = TraceDecimator(self.rate_hz) if self.rate_hz else None
-        self.history = np.empty((0, NCOLS))
+        # The last SPECTRA_SECONDS of ticks, a preallocated ring (no per-read reallocation).
+        self._hist = np.zeros((int(SPECTRA_SECONDS * (self.rate_hz or 1)), NCOLS))
+        self._hist_n = 0
         self.tf: OnlineTransmissibility | None = None
         self.model: dict | None = None
         self._model_key: tuple | None = None
@@ -143,24 +145,36 @@ class Hub:
     async def pump(self) -> None:
         """Read the tap, stream traces; spectra and transmissibility at their slower periods."""
         next_spec = next_tf = time.monotonic()
-        keep = int(SPECTRA_SECONDS * (self.rate_hz or 1))
         while True:
             await asyncio.sleep(STREAM_PERIOD_S)
-            rows = self.reader.read()  # type: ignore[union-attr]
+            rows = self.reader.read(max_rows=self._hist.shape[0])  # type: ignore[union-attr]
             if rows.shape[0]:
-                self.history = np.vstack([self.history, rows])[-keep:]
+                self._remember(rows)
                 if self.tf is not None:
                     self.tf.feed(rows)
                 self.publish("traces", self.decimator.feed(rows))  # type: ignore[union-attr]
             now = time.monotonic()
             if now >= next_spec:
                 next_spec = now + SPECTRA_PERIOD_S
-                spec = amplitude_spectra(self.history, float(self.rate_hz))  # type: ignore[arg-type]
+                spec = amplitude_spectra(self.history(), float(self.rate_hz))  # type: ignore[arg-type]
                 if spec is not None:
                     self.publish("spectra", spec)
             if now >= next_tf and self.tf is not None:
                 next_tf = now + TF_PERIOD_S
                 self.publish("transmissibility", dict(self.tf.to_dict(), has_base=self.reader.has_base))  # type: ignore[union-attr]
+
+    def _remember(self, rows: np.ndarray) -> None:
+        cap = self._hist.shape[0]
+        idx = (self._hist_n + np.arange(rows.shape[0])) % cap
+        self._hist[idx] = rows
+        self._hist_n += rows.shape[0]
+
+    def history(self) -> np.ndarray:
+        """The remembered ticks, oldest first."""
+        cap = self._hist.shape[0]
+        if self._hist_n <= cap:
+            return self._hist[:self._hist_n]
+        return np.roll(self._hist, -(self._hist_n % cap), axis=0)
 
     # -- out ---------------------------------------------------------------------------
     def page_status(self) -> dict:
