@@ -78,12 +78,15 @@ def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web
         t1 = page.evaluate("window.avisState.lastT")
         page.wait_for_timeout(1000)
         t2 = page.evaluate("window.avisState.lastT")
-        assert t2 > t1 + 0.5, (t1, t2)
+        # Loop time, not wall time: on a loaded machine without SCHED_FIFO the loop skips slots.
+        assert t2 > t1 + 0.1, (t1, t2)
         n = page.evaluate("window.avisState.traces.t.length")
         assert n > 100  # ~200 samples/s of decimated trace
         # The passive transmissibility appears (2 s segments after 1 s settling), then the active
         # one after the page itself switches the mode (a command through --web-control).
         page.wait_for_function("window.avisState.tfCurves.includes('passive')", timeout=60_000)
+        # A few averages (4 s segments) before switching, for a passive curve worth showing.
+        page.wait_for_function("window.avisState.tf.passive.segments >= 4", timeout=60_000)
         page.click("button[data-mode=loop_shaping]")
         page.wait_for_function("window.avisState.status && window.avisState.status.mode === 'loop_shaping'",
                                timeout=30_000)

@@ -2,7 +2,7 @@
 
     avis ctl status                  # mode, payload, fault, timing (--json for everything)
     avis ctl status --watch [S]      # the same, refreshed every S seconds (default 1) until Ctrl-C
-    avis ctl mode loop_shaping       # passive | loop_shaping | observer | pole_placement
+    avis ctl mode loop_shaping       # passive | loop_shaping | pole_placement | lqg (observer = lqg)
     avis ctl payload config/heavy_instrument.yaml
     avis ctl reload | fault-reset | shutdown
     avis ctl excitation start --kind random --channels 1,2,3,4 --level 1.0 [--f-lo 2 --f-hi 200]
@@ -27,7 +27,7 @@ import sys
 import time
 
 from avis.client import default_socket_path
-from avis.runtime.bundle import MODES
+from avis.runtime.bundle import MODE_ALIASES, MODES
 from avis.cli.common import fmt_us
 from avis.runtime.excitation import KINDS
 from avis.runtime.service.server import ControlClient
@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help="refresh every SECONDS (default 1) until Ctrl-C")
     st.add_argument("--count", metavar="N", type=int, default=None, help="with --watch: stop after N refreshes")
     m = sub.add_parser("mode", help="switch mode at a tick boundary (bumpless)")
-    m.add_argument("mode", choices=list(MODES))
+    m.add_argument("mode", choices=list(MODES) + list(MODE_ALIASES),
+                   help="mode to run; observer is an alias of lqg")
     p = sub.add_parser("payload", help="load, design, check and swap to a payload file")
     p.add_argument("path")
     sub.add_parser("reload", help="reload the current payload file (as SIGHUP)")

@@ -19,7 +19,7 @@ from avis.drivers.options import parse_option_text
 from avis.runtime.bundle import SwapError
 from avis.cli.common import fail
 from avis.runtime.service.daemon import Daemon, DaemonOptions
-from avis.runtime.loop import CommandRejected
+from avis.runtime.commands import CommandRejected
 from avis.runtime.service.server import SocketInUse, default_socket_path
 from avis.runtime.service.sdnotify import configure_logging
 from avis.runtime.service.web import DEFAULT_WEB_ADDR, WebOptions

@@ -19,15 +19,20 @@ n_d averages, the noise on output i is G_nn,i = G_yy,i (1 - gamma^2_i:u) (multip
 and the complex error of H_ij is circular Gaussian with variance
 sigma^2_ij = G_nn,i [G_uu^-1]_jj / (n_d - q). A confidence disc of probability p has radius
 r = sigma sqrt(F_{2, 2(n_d - q)}(p)); the magnitude and phase bands follow from the disc.
+
+Welch helpers (segment length, effective averages, the window's leakage kernel) live in
+:mod:`avis.tools.identification.spectra` and are importable from here too.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import scipy.signal
 import scipy.stats
+
+from avis.tools.identification.spectra import cross_spectra, default_nperseg, effective_averages, leakage_kernel
 
 #: A line counts as excited when every input has at least this fraction of its largest auto
 #: spectrum in the band there (a multisine's empty lines sit ~1e-20 below).
@@ -149,70 +154,6 @@ class FrfEstimate:
         )
 
 
-def leakage_kernel(nperseg: int, sample_rate_hz: float, window: str = "hann", oversample: int = 2,
-                   half_width_lines: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """The window's spectral kernel: what a Welch estimate does to a sharp resonance.
-
-    For an input with a flat spectrum across a few lines, the expected cross spectrum at line f
-    is sum_k K_k G_yu(f + nu_k): the FRF convolved with the window's power spectrum |W(nu)|^2
-    (Bendat & Piersol 8.5, resolution bias). A lightly damped mode, whose half-power width is a
-    few lines, is measured broader and lower than it is; comparing the model convolved with the
-    same kernel removes that bias from the fit (mostly a too-high damping otherwise).
-
-    Returns
-    -------
-    offsets_hz : ndarray, shape (2 oversample half_width_lines + 1,)
-    weights : ndarray, same shape, summing to 1
-    """
-    w = scipy.signal.get_window(window, nperseg)
-    df = sample_rate_hz / nperseg
-    nu = np.arange(-half_width_lines * oversample, half_width_lines * oversample + 1) / oversample * df
-    n = np.arange(nperseg)
-    W = np.exp(-2j * np.pi * np.outer(nu, n) / sample_rate_hz) @ w
-    K = np.abs(W) ** 2
-    return nu, K / K.sum()
-
-
-def effective_averages(n_samples: int, nperseg: int, noverlap: int, window: str = "hann") -> float:
-    """Effective number of independent averages of a Welch estimate.
-
-    Overlapping segments are correlated; Welch (1967) gives the variance reduction
-    1 / n_eff = (1 / K) (1 + 2 sum_l (1 - l/K) c(l)^2) with c(l) the window's overlap
-    correlation at lag l segments, computed here from the window itself.
-    """
-    step = nperseg - noverlap
-    K = 1 + (n_samples - nperseg) // step
-    if K <= 1:
-        return float(max(K, 1))
-    w = scipy.signal.get_window(window, nperseg)
-    energy = np.dot(w, w)
-    acc = 1.0
-    for lag in range(1, K):
-        shift = lag * step
-        if shift >= nperseg:
-            break
-        c = np.dot(w[shift:], w[: nperseg - shift]) / energy  # 0.167 for Hann at 50 %
-        acc += 2.0 * (1.0 - lag / K) * c**2
-    return K / acc
-
-
-def default_nperseg(n_samples: int, sample_rate_hz: float, resolution_hz: float = 0.125,
-                    min_averages: int = 8) -> int:
-    """Segment length: a power of two giving about ``resolution_hz`` lines, with enough averages.
-
-    The table's modes are lightly damped (half-power bandwidth about 0.6-0.9 Hz for the seed's
-    parameters, 2 zeta f), so the lines must be several times finer than that to keep the
-    window's leakage bias at the resonances small; at least ``min_averages`` segments
-    (50 % overlap) keep the random error bounded.
-    """
-    target = int(2 ** np.ceil(np.log2(sample_rate_hz / resolution_hz)))
-    limit = max(2 * n_samples // (min_averages + 1), 16)
-    n = target
-    while n > limit and n > 16:
-        n //= 2
-    return int(min(n, n_samples))
-
-
 def cross_spectral_matrix(x: np.ndarray, z: np.ndarray, fs: float, nperseg: int, noverlap: int,
                           window: str = "hann", detrend: str | bool = "constant") -> tuple[np.ndarray, np.ndarray]:
     """G[a, b] = E[Z_a conj(X_b)] for all pairs, one-sided [unit_z unit_x / Hz], shape (nf, nz, nx).
@@ -229,11 +170,11 @@ def cross_spectral_matrix(x: np.ndarray, z: np.ndarray, fs: float, nperseg: int,
     scipy's csd(x, y) is E[conj(X) Y]; broadcasting x over rows (axis 1 of the pair grid) and z
     over columns gives csd(x_b, z_a) = E[conj(X_b) Z_a] at index [a, b].
     """
-    xb = np.asarray(x, float).T[None, :, :]  # (1, nx, n)
-    za = np.asarray(z, float).T[:, None, :]  # (nz, 1, n)
-    f, G = scipy.signal.csd(xb, za, fs=fs, window=window, nperseg=nperseg, noverlap=noverlap,
-                            detrend=detrend, axis=-1)
-    return f, np.moveaxis(G, -1, 0)
+    x = np.asarray(x, float)
+    z = np.asarray(z, float)
+    nx = x.shape[1]
+    sp = cross_spectra([np.hstack([x, z])], nx + z.shape[1], fs, nperseg, noverlap, window, detrend)
+    return sp.freqs_hz, sp.S[:, nx:, :nx]
 
 
 def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, references: np.ndarray | None = None,
@@ -282,27 +223,50 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
                          f"got {n}, {y.shape[0]}, {r.shape[0]}")
     if r.shape[1] != u.shape[1]:
         raise ValueError(f"need as many references as inputs, got {r.shape[1]} and {u.shape[1]}")
+    nu, ny = u.shape[1], y.shape[1]
+    stacked = np.hstack([u, y] if references is None else [r, u, y])
+    return estimate_frf_streaming(lambda: [stacked], n, nu, ny, sample_rate_hz, with_references=references is not None,
+                                  nperseg=nperseg, overlap=overlap, window=window, detrend=detrend, band_hz=band_hz,
+                                  input_names=input_names, output_names=output_names, output_kind=output_kind)
+
+
+def estimate_frf_streaming(source: Callable[[], Iterable[np.ndarray]], n_samples: int, n_inputs: int, n_outputs: int,
+                           sample_rate_hz: float, *, with_references: bool = False, nperseg: int | None = None,
+                           overlap: float = 0.5, window: str = "hann", detrend: str | bool = "constant",
+                           band_hz: tuple[float, float] | None = None, input_names: Sequence[str] | None = None,
+                           output_names: Sequence[str] | None = None,
+                           output_kind: str = "actuator_accel") -> FrfEstimate:
+    """:func:`estimate_frf` over blocks of samples, in memory independent of the record's length.
+
+    Parameters
+    ----------
+    source : callable
+        Returns a fresh iterable of blocks, each of shape (m_i, [n_inputs references +]
+        n_inputs + n_outputs): columns r (when ``with_references``), then u, then y. Called once,
+        or twice when a line spectrum asks for a second pass with the rectangular window.
+    n_samples : int
+        Samples the source holds (for the default segment length and the averages).
+    n_inputs, n_outputs : int
+    with_references : bool
+        The first ``n_inputs`` columns are references (instrumental variables, e.g. e1..e4).
+    Other parameters as :func:`estimate_frf`.
+    """
+    n, nu, ny = int(n_samples), int(n_inputs), int(n_outputs)
     if output_kind not in OUTPUT_KINDS:
         raise ValueError(f"unknown output_kind {output_kind!r}; known: {', '.join(OUTPUT_KINDS)}")
-    nu, ny = u.shape[1], y.shape[1]
     if nperseg is None:
         nperseg = default_nperseg(n, sample_rate_hz)
     if n < 2 * nperseg or nperseg < 8:
         raise ValueError(f"{n} samples are too few for segments of {nperseg} (need at least two)")
     noverlap = int(round(overlap * nperseg))
-    kw = dict(fs=sample_rate_hz, nperseg=nperseg, noverlap=noverlap, window=window, detrend=detrend)
-    # One csd call for every (signal, reference) pair: G_[u;y] r, shape (nf, nu + ny, nu).
-    f, G_zr = cross_spectral_matrix(r, np.hstack([u, y]), **kw)
-    G_ur, G_yr = G_zr[:, :nu, :], G_zr[:, nu:, :]
-    _, G_yy = scipy.signal.welch(y.T, axis=-1, **kw)
-    G_yy = G_yy.T  # (nf, ny)
-    if references is None:
-        G_uu = G_ur
-        P_uu = np.real(np.einsum("fii->fi", G_uu))
-    else:
-        _, P = scipy.signal.welch(u.T, axis=-1, **kw)
-        P_uu = P.T
-        _, G_uu = cross_spectral_matrix(u, u, **kw)
+    off = nu if with_references else 0
+    ri, ui, yi = np.arange(nu), np.arange(off, off + nu), np.arange(off + nu, off + nu + ny)
+    if not with_references:
+        ri = ui
+    sp = cross_spectra(source(), off + nu + ny, sample_rate_hz, nperseg, noverlap, window, detrend)
+    f = sp.freqs_hz
+    G_ur, G_yr = sp.block(ui, ri), sp.block(yi, ri)
+    G_yy, P_uu, G_uu = sp.auto(yi), sp.auto(ui), sp.block(ui, ui)
     # Lines to keep, one mask over the full grid: inside the band, not DC (detrending removes
     # it), and excited on every input.
     keep = f > 0
@@ -328,9 +292,10 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         # number of periods per segment. Any smooth window spreads each of its lines onto the
         # neighbours, where the ratio then reports H of the excited line at the wrong
         # frequency; the rectangular window without overlap has no leakage for such signals.
-        return estimate_frf(u, y, sample_rate_hz, references=references, nperseg=nperseg, overlap=0.0,
-                            window="boxcar", detrend=detrend, band_hz=band_hz, input_names=input_names,
-                            output_names=output_names, output_kind=output_kind)
+        return estimate_frf_streaming(source, n, nu, ny, sample_rate_hz, with_references=with_references,
+                                      nperseg=nperseg, overlap=0.0, window="boxcar", detrend=detrend,
+                                      band_hz=band_hz, input_names=input_names, output_names=output_names,
+                                      output_kind=output_kind)
     keep &= excited
     f, G_ur, G_yr, G_yy, G_uu, P_uu = f[keep], G_ur[keep], G_yr[keep], G_yy[keep], G_uu[keep], P_uu[keep]
     cond = np.linalg.cond(G_ur)
@@ -344,7 +309,7 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
                          "(drive the actuators with uncorrelated signals, or one at a time per recording)")
     # H G_ur = G_yr  ->  solve G_ur^T H^T = G_yr^T per line.
     H = np.linalg.solve(np.swapaxes(G_ur, 1, 2), np.swapaxes(G_yr, 1, 2)).swapaxes(1, 2)
-    G_yu = G_yr if references is None else _cross(u, y, kw, keep)
+    G_yu = G_yr if not with_references else sp.block(yi, ui)[keep]
     # Noise: the output power the linear model does not explain, G_nn = E|y - H u|^2 =
     # G_yy - 2 Re(H G_uy) + H G_uu H^H per output (= G_yy - H G_uu H^H for the plain H1),
     # and the multiple coherence gamma^2_i:u = 1 - G_nn / G_yy.
@@ -359,11 +324,10 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
     q = nu
     # Covariance of the H1 row i: G_nn,i G_ur^-1 G_rr G_ur^-H / (n_d - q); for r = u that is
     # G_nn,i G_uu^-1 (module docstring). Diagonal of it per input j.
-    if references is None:
+    if not with_references:
         inv_diag = np.real(np.einsum("fjj->fj", np.linalg.inv(G_uu)))
     else:
-        _, G_rr = cross_spectral_matrix(r, r, **kw)
-        G_rr = G_rr[keep]
+        G_rr = sp.block(ri, ri)[keep]
         Ainv = np.linalg.inv(G_ur)
         inv_diag = np.real(np.einsum("fjk,fkl,fjl->fj", np.swapaxes(Ainv, 1, 2), G_rr, np.swapaxes(Ainv, 1, 2).conj()))
     H_std = np.sqrt(np.maximum(G_nn[:, :, None] * inv_diag[:, None, :], 0.0) / max(n_d - q, 1.0))
@@ -374,12 +338,6 @@ def estimate_frf(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, *, referen
         output_kind=output_kind, sample_rate_hz=float(sample_rate_hz), noise_psd=G_nn, input_psd=P_uu,
         n_inputs_rank=q, nperseg=int(nperseg), window=window, line_spectrum=line_spectrum,
     )
-
-
-def _cross(u: np.ndarray, y: np.ndarray, kw: dict, keep: np.ndarray) -> np.ndarray:
-    """G_yu on the kept lines, for the ordinary coherence when the estimator used other references."""
-    _, G = cross_spectral_matrix(u, y, **kw)
-    return G[keep]
 
 
 def frf_from_recording(rec, inputs: Sequence[str] = ("u1", "u2", "u3", "u4"),
@@ -417,47 +375,3 @@ def frf_from_recording(rec, inputs: Sequence[str] = ("u1", "u2", "u3", "u4"),
         refs = np.column_stack([rec.column(c) for c in e_names])
     return estimate_frf(u, y, rec.sample_rate_hz, references=refs, input_names=tuple(inputs),
                         output_names=tuple(outputs), **kwargs)
-
-
-def estimate_transmissibility(base_accel: np.ndarray, accel: np.ndarray, sample_rate_hz: float, *,
-                              sensor_points_m: np.ndarray | None = None, forces: np.ndarray | None = None,
-                              **kwargs) -> FrfEstimate:
-    """Measured transmissibility 4 z_c / (d1 + d2 + d3 + d4) (seed section 6.2.2, notes item 8).
-
-    Parameters
-    ----------
-    base_accel : ndarray, shape (n, 4)
-        Floor accelerations b1..b4 under the springs [m/s^2]; their mean is the floor heave.
-    accel : ndarray, shape (n, 4)
-        Plate accelerations y1..y4 [m/s^2]; z_c is their rigid-body fit (eqs. 1-3).
-    sensor_points_m : ndarray, shape (4, 2), optional
-        Where y1..y4 sit (default: the seed's actuator points are symmetric about the
-        centroid, so z_c is the mean of the four readings).
-    forces : ndarray, shape (n, 4), optional
-        Actuator forces recorded at the same time; included as further inputs so that their
-        contribution is removed from the estimate instead of counted as noise (they must not
-        be a function of the plate motion, i.e. open loop).
-
-    Returns
-    -------
-    FrfEstimate
-        One output (``z_c``) per input (``b_mean`` first, then the forces), acceleration ratio
-        [-] in column 0, with coherence and confidence band.
-    """
-    base_accel = np.asarray(base_accel, float)
-    accel = np.asarray(accel, float)
-    b = base_accel.mean(axis=1) if base_accel.ndim == 2 else base_accel
-    if sensor_points_m is None:
-        zc = accel.mean(axis=1)
-    else:
-        from avis.plant import sensor_to_generalized
-
-        zc = accel @ sensor_to_generalized(sensor_points_m)[0]
-    inputs = b[:, None]
-    names = ["b_mean"]
-    if forces is not None:
-        inputs = np.column_stack([inputs, np.asarray(forces, float)])
-        names += [f"u{j + 1}" for j in range(np.asarray(forces).shape[1])]
-    kwargs.setdefault("output_kind", "actuator_accel")
-    return estimate_frf(inputs, zc[:, None], sample_rate_hz, input_names=tuple(names), output_names=("z_c",),
-                        **kwargs)

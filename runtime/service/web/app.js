@@ -198,7 +198,7 @@ function drawTf() {
   state.tfCurves = ["passive", "active"].filter((s) => tf && tf[s]);
   const parts = [];
   for (const s of ["passive", "active"]) {
-    if (tf && tf[s]) parts.push(`${tf[s].label}: ${tf[s].seconds.toFixed(0)} s, ${tf[s].segments} averages`);
+    if (tf && tf[s]) parts.push(`${tf[s].label}: ${tf[s].seconds.toFixed(0)} s, ${tf[s].segments} average${tf[s].segments === 1 ? "" : "s"}`);
   }
   if (tf && tf.has_base === false) parts.push("no floor sensors: cannot estimate");
   if (state.model && state.model.error) parts.push(state.model.error);

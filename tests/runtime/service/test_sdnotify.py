@@ -45,7 +45,7 @@ def test_a_rejected_reload_says_so_and_stays_ready(notify_socket):
 
 def test_daemon_reload_reports_success_and_rejection(notify_socket, tmp_path):
     """Daemon.reload's handshake with a designer double (no seconds of design)."""
-    from avis.runtime.loop import CommandRejected
+    from avis.runtime.commands import CommandRejected
     from avis.runtime.service.daemon import Daemon, DaemonOptions
 
     d = Daemon(DaemonOptions())
