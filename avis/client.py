@@ -24,7 +24,7 @@ import os
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 from urllib.parse import urlsplit
 
 from avis.errors import AvisError
@@ -134,6 +134,28 @@ class StreamMessage:
 
     event: str
     data: Any
+
+
+def parse_sse(lines: Iterable[bytes | str]) -> Iterator[tuple[str, str]]:
+    """``(event, data)`` of each server-sent event in ``lines`` (the text/event-stream format:
+    ``event:`` and ``data:`` fields, a blank line ends an event, ``:`` lines are comments;
+    several ``data:`` lines join with newlines; an event without data is not dispatched)."""
+    event, data = "message", []
+    for raw in lines:
+        line = (raw.decode("utf-8") if isinstance(raw, bytes) else raw).rstrip("\r\n")
+        if line.startswith(":"):
+            continue
+        if line:
+            key, _, value = line.partition(":")
+            value = value[1:] if value.startswith(" ") else value
+            if key == "event":
+                event = value
+            elif key == "data":
+                data.append(value)
+            continue
+        if data:
+            yield event, "\n".join(data)
+        event, data = "message", []
 
 
 class _UnixHTTPConnection(http.client.HTTPConnection):
@@ -264,25 +286,12 @@ class Client:
             if resp.status != 200:
                 raise DaemonError(f"stream {url}: HTTP {resp.status}")
             n = 0
-            event, data = "message", []
-            for raw in resp:
-                line = raw.decode("utf-8").rstrip("\r\n")
-                if line.startswith(":"):
-                    continue  # keep-alive comment
-                if line:
-                    key, _, value = line.partition(":")
-                    value = value[1:] if value.startswith(" ") else value
-                    if key == "event":
-                        event = value
-                    elif key == "data":
-                        data.append(value)
-                    continue
-                if data and (events is None or event in events):
-                    yield StreamMessage(event, json.loads("\n".join(data)))
+            for event, data in parse_sse(resp):
+                if events is None or event in events:
+                    yield StreamMessage(event, json.loads(data))
                     n += 1
                     if limit is not None and n >= limit:
                         return
-                event, data = "message", []
         except OSError as exc:
             raise DaemonError(f"stream {url}: {exc}") from None
         finally:

@@ -160,18 +160,39 @@ def test_metrics_count_ticks_and_faults_in_prometheus_text(web_daemon):
     assert web_daemon.request("fault-reset")["ok"]
 
 
-def test_read_only_page_refuses_commands(tmp_path):
-    d = DaemonProcess(tmp_path, "--web", "127.0.0.1:0")
+def test_read_only_page_on_a_unix_socket_refuses_commands_and_streams(tmp_path):
+    import http.client
+    import socket
+    import stat
+
+    import avis
+
+    path = tmp_path / "web.sock"
+    d = DaemonProcess(tmp_path, "--web", f"unix:{path}")
     try:
-        url = d.status()["web"]["urls"]["web"]
-        code, body = _get(url + "api/command", b'{"cmd": "mode", "mode": "loop_shaping"}',
-                          {"Content-Type": "application/json"})
-        assert code == 403 and b"read-only" in body
+        assert d.status()["web"]["urls"]["web"] == f"unix:{path}"
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o660
+
+        class Conn(http.client.HTTPConnection):
+            def connect(self):
+                self.sock = socket.socket(socket.AF_UNIX)
+                self.sock.connect(str(path))
+
+        c = Conn("localhost", timeout=30)
+        c.request("POST", "/api/command", b'{"cmd": "mode", "mode": "loop_shaping"}', {"Content-Type": "application/json"})
+        r = c.getresponse()
+        assert r.status == 403 and b"read-only" in r.read()
+        c.request("GET", "/")
+        r = c.getresponse()
+        assert r.status == 200 and b"avis" in r.read()
+        c.close()
         assert d.status()["mode"] == "passive"
-        code, body = _get(url)
-        assert code == 200 and b"avis" in body
+        with avis.Client(d.socket) as table:
+            msgs = list(table.subscribe(("traces", "status"), limit=6))
+        assert {m.event for m in msgs} == {"traces", "status"}
     finally:
         d.stop()
+    assert d.proc.returncode == 0 and not path.exists()  # the socket file goes with the daemon
 
 
 def test_typed_client_drives_the_daemon_and_streams(web_daemon, tmp_path):

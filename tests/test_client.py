@@ -2,13 +2,17 @@
 (the client against a running daemon: hil_tests/test_runtime_web.py)."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import avis
 from avis import client
+from avis.runtime.service.web_app import _sse
 
 
 def test_import_avis_stays_cheap():
@@ -62,3 +66,26 @@ def test_the_daemon_listens_where_the_client_looks(monkeypatch, tmp_path):
 def test_an_absent_daemon_is_a_clear_error(tmp_path):
     with pytest.raises(client.DaemonError, match="cannot reach the daemon at"):
         client.Client(tmp_path / "nothing.sock")
+
+
+_event_names = st.text(st.characters(min_codepoint=33, max_codepoint=126, exclude_characters=":"), min_size=1,
+                       max_size=12)
+_json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False)
+                            | st.text(max_size=20), lambda c: st.lists(c, max_size=4)
+                            | st.dictionaries(st.text(max_size=6), c, max_size=4), max_leaves=20)
+
+
+@settings(deadline=None)
+@given(st.lists(st.tuples(_event_names, _json_values), max_size=8))
+def test_the_stream_parser_reads_back_what_the_web_process_sends(events):
+    """Events written by the web process's encoder, with keep-alive comments between them,
+    come back exactly."""
+    wire = b": keep-alive\n\n".join(_sse(name, data) for name, data in events)
+    lines = wire.splitlines(keepends=True)
+    got = [(name, json.loads(data)) for name, data in client.parse_sse(lines)]
+    assert got == [(name, json.loads(json.dumps(data))) for name, data in events]
+
+
+def test_multi_line_data_and_defaults():
+    got = list(client.parse_sse(["data: a\n", "data:b\r\n", "\n", "event: x\n", "\n", "id: 3\n", "data: c\n", "\n"]))
+    assert got == [("message", "a\nb"), ("message", "c")]

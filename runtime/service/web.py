@@ -180,3 +180,9 @@ class WebService:
             self._proc.join(5.0)
         if self.tap is not None:
             self.tap.close()
+        for addr in (self.web_addr, self.metrics_addr):
+            if addr is not None and addr[0] == "unix" and self.urls:  # a socket file it served
+                try:
+                    os.unlink(addr[1])
+                except OSError:
+                    pass

@@ -22,6 +22,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -34,7 +35,7 @@ _IU, _IY, _IB, _IE, _IFAULT = 1, 5, 9, 13, 17
 _NCTRL = 8
 
 
-def _map(path: str, capacity: int, mode: str) -> tuple[np.ndarray, np.ndarray]:
+def _map(path: str, capacity: int, mode: Literal["r", "w+"]) -> tuple[np.ndarray, np.ndarray]:
     mm = np.memmap(path, dtype=np.float64, mode=mode, shape=(capacity * NCOLS + _NCTRL,))
     # Plain ndarray views (np.memmap's Python __getitem__ costs ~0.3 us per access).
     ring = mm[:capacity * NCOLS].reshape(capacity, NCOLS).view(np.ndarray)
@@ -66,7 +67,7 @@ class StreamTap:
         self._ctrl[1] = int(has_base)
         self._head = 0
         # The head as a memoryview item: publishing it costs ~40 ns, a numpy item ~80 ns.
-        self._head_mv = memoryview(self._ctrl)
+        self._head_mv = self._ctrl.data
         self._kern = None if kernels.compiled is None else kernels.compiled.rec_new(
             self._ring, NCOLS, _IU, _IY, _IB, _IE, _IFAULT)
         self._kern_row = None if kernels.compiled is None else kernels.compiled.rec_row
@@ -76,7 +77,7 @@ class StreamTap:
     def _push_compiled(self, tick: int, u: np.ndarray, y: np.ndarray, b: np.ndarray | None, e: np.ndarray,
                        fault: float, seq: int) -> None:
         head = self._head
-        self._kern_row(self._kern, head % self.capacity, tick, u, y, b, e, fault, seq)
+        self._kern_row(self._kern, head % self.capacity, tick, u, y, b, e, fault, seq)  # type: ignore[misc]
         self._head = head = head + 1
         self._head_mv[0] = head
 

@@ -108,3 +108,12 @@ def test_a_stale_snapshot_reports_down():
     assert m[("avis_up", ())] == 0.0
     m = _samples(metrics.exposition(lambda: (None, 0.0, {})))
     assert m[("avis_up", ())] == 0.0 and ("avis_ticks_total", ()) not in m
+
+
+def test_avis_run_refuses_a_web_view_without_a_socket_with_exit_2(capsys):
+    from avis.cli.main import main
+
+    assert main(["run", "--no-socket", "--web"]) == 2
+    assert "--no-socket" in capsys.readouterr().err
+    assert main(["run", "--web", "nonsense"]) == 2
+    assert "HOST:PORT" in capsys.readouterr().err
