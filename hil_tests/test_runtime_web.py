@@ -128,6 +128,15 @@ def test_commands_are_validated_like_the_socket_and_limited_to_the_page_set(web_
     assert code == 415
     code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {**js, "Origin": "http://evil.example"})
     assert code == 403 and b"cross-origin" in body
+    # DNS rebinding: a foreign host name pointed at 127.0.0.1 is refused, for reads too.
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {**js, "Host": "evil.example:8765",
+                                                                    "Origin": "http://evil.example:8765"})
+    assert code == 421 and b"this machine only" in body
+    port = url.split(":")[2].split("/")[0]
+    code, body = _get(web_daemon.urls["web"] + "api/status", headers={"Host": f"rebound.example:{port}"})
+    assert code == 421
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {**js, "Host": f"localhost:{port}"})
+    assert code == 200 and json.loads(body)["ok"]
     code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', js)
     assert code == 200 and json.loads(body)["ok"]
     assert web_daemon.status()["tick"] > 0  # the daemon carried on

@@ -36,6 +36,7 @@ from avis.runtime.service import metrics
 from avis.runtime.service.protocol import ProtocolError, encode, parse_request
 from avis.runtime.service.web_analysis import (OnlineTransmissibility, TraceDecimator, amplitude_spectra,
                                                geometry_points, model_curves)
+from avis.runtime.service.web import is_loopback
 from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
 
 log = logging.getLogger("avis.web")
@@ -127,11 +128,13 @@ class Hub:
                 old = self.tf.estimates if self.tf is not None else {}
                 self.tf = OnlineTransmissibility(self.rate_hz, geometry_points(cfg))
                 self.tf.estimates.update(old)  # the previous payload's curves stay until replaced
-                asyncio.get_running_loop().run_in_executor(None, self._design_model, cfg)
+                loop = asyncio.get_running_loop()
+                loop.run_in_executor(None, self._design_model, cfg, loop)
         if self.tf is not None:
             self.tf.set_regime(str(st.get("mode")), str(pay.get("payload")))
 
-    def _design_model(self, cfg: Any) -> None:
+    def _design_model(self, cfg: Any, loop: asyncio.AbstractEventLoop) -> None:
+        """In an executor thread (a design takes seconds); the result is published on the loop."""
         key = (cfg.path, self.rate_hz)
         if key == self._model_key:
             return
@@ -140,7 +143,7 @@ class Hub:
             self._model_key = key
         except Exception as exc:
             self.model = {"error": f"model prediction failed: {type(exc).__name__}: {exc}"}
-        self.publish("model", self.model)
+        loop.call_soon_threadsafe(self.publish, "model", self.model)  # the queues are the loop's
 
     async def pump(self) -> None:
         """Read the tap, stream traces; spectra and transmissibility at their slower periods."""
@@ -280,8 +283,24 @@ def _static_dir() -> Any:
     return resources.files("avis.runtime.service") / "web"
 
 
-def page_app(hub: Hub) -> web.Application:
-    app = web.Application(client_max_size=64 * 1024)
+LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "[::1]", "::1")
+
+
+@web.middleware
+async def loopback_host_only(request: web.Request, handler: Any) -> web.StreamResponse:
+    """On a loopback address, answer only requests addressed to a loopback name: a web page
+    elsewhere that rebinds its own host name to 127.0.0.1 (DNS rebinding) sends its own name
+    in Host and is refused, so it can neither read the status nor send commands."""
+    host = (request.host or "").lower()
+    name = host.rsplit(":", 1)[0] if not host.startswith("[") else host.split("]")[0] + "]"
+    if name not in LOOPBACK_HOSTS and not name.startswith("127."):
+        return web.json_response({"ok": False, "error": f"host {request.host!r} refused: the page is served to "
+                                  "this machine only (use localhost or 127.0.0.1)"}, status=421)
+    return await handler(request)
+
+
+def page_app(hub: Hub, loopback: bool = False) -> web.Application:
+    app = web.Application(client_max_size=64 * 1024, middlewares=[loopback_host_only] if loopback else [])
     app[HUB] = hub
     app.router.add_get("/", index)
     app.router.add_get("/api/info", api_info)
@@ -293,8 +312,8 @@ def page_app(hub: Hub) -> web.Application:
     return app
 
 
-def metrics_app(hub: Hub) -> web.Application:
-    app = web.Application(client_max_size=1024)
+def metrics_app(hub: Hub, loopback: bool = False) -> web.Application:
+    app = web.Application(client_max_size=1024, middlewares=[loopback_host_only] if loopback else [])
     app[HUB] = hub
     app.router.add_get("/metrics", metrics_handler)
     return app
@@ -323,7 +342,9 @@ async def serve(socket_path: str, tap: TapSpec | None, web_addr: tuple | None, m
         for name, addr, make in (("web", web_addr, page_app), ("metrics", metrics_addr, metrics_app)):
             if addr is None:
                 continue
-            runner = web.AppRunner(make(hub), access_log=None, handle_signals=False)
+            # A TCP loopback bind checks Host (a Unix socket is reached only through the file).
+            loopback = addr[0] == "tcp" and is_loopback(addr)
+            runner = web.AppRunner(make(hub, loopback), access_log=None, handle_signals=False)
             await runner.setup()
             runners.append(runner)
             urls[name] = await _site(runner, addr)
