@@ -20,10 +20,8 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import json
 import logging
 import os
-import socket
 import time
 from importlib import resources
 from typing import Any
@@ -37,6 +35,7 @@ from avis.runtime.service.protocol import ProtocolError, encode, parse_request
 from avis.runtime.service.web_analysis import (OnlineTransmissibility, TraceDecimator, amplitude_spectra,
                                                geometry_points, model_curves)
 from avis.runtime.service.web import is_loopback
+from avis.runtime.service.web_link import StatusLink, control_request
 from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
 
 log = logging.getLogger("avis.web")
@@ -49,21 +48,6 @@ SPECTRA_SECONDS = 8.0
 TIMING_HISTORY = 240  # status samples kept for the timing trends (60 s at 4 Hz)
 QUEUE_MESSAGES = 64
 WEB_COMMANDS = ("mode", "fault-reset", "excitation")
-
-
-def _control_request(path: str, line: bytes, timeout_s: float) -> dict:
-    """One request over the control socket (blocking; run in an executor thread)."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout_s)
-        s.connect(path)
-        s.sendall(line if line.endswith(b"\n") else line + b"\n")
-        buf = b""
-        while not buf.endswith(b"\n"):
-            chunk = s.recv(1 << 16)
-            if not chunk:
-                raise ConnectionError("the daemon closed the connection")
-            buf += chunk
-    return json.loads(buf)
 
 
 def _sse(event: str, data: Any) -> bytes:
@@ -96,11 +80,11 @@ class Hub:
     # -- sources -----------------------------------------------------------------------
     async def poll_status(self) -> None:
         loop = asyncio.get_running_loop()
-        line = b'{"cmd":"status"}\n'
+        link = StatusLink(self.socket_path)
         t_start = time.monotonic()
         while True:
             try:
-                reply = await loop.run_in_executor(None, _control_request, self.socket_path, line, 5.0)
+                reply = await loop.run_in_executor(None, link.status)
                 if reply.get("ok"):
                     self.status, self.status_time, self.status_error = reply["status"], time.monotonic(), None
                     self._on_status(self.status, time.monotonic() - t_start)
@@ -268,7 +252,7 @@ async def api_command(request: web.Request) -> web.Response:
         return _refuse(403, f"command {req.cmd!r} is not offered by the web view (allowed: {', '.join(WEB_COMMANDS)})")
     loop = asyncio.get_running_loop()
     try:
-        reply = await loop.run_in_executor(None, _control_request, hub.socket_path, body.strip(), 60.0)
+        reply = await loop.run_in_executor(None, control_request, hub.socket_path, body.strip(), 60.0)
     except (OSError, ConnectionError, ValueError) as exc:
         return _refuse(502, f"control socket {hub.socket_path}: {exc}")
     return web.Response(body=encode(reply), status=200 if reply.get("ok") else 409, content_type="application/json")
