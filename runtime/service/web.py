@@ -169,6 +169,10 @@ class WebService:
             self.close()
             raise OSError(f"web view: {got['error']}")
         self.urls = dict(got)
+        if self.tap is not None:
+            # Both processes have the ring mapped now: its file can go, so a daemon killed
+            # with -9 leaves nothing behind in /dev/shm.
+            self.tap.close()
         return self.urls
 
     def status(self) -> dict[str, Any]:
