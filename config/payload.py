@@ -10,6 +10,7 @@ import yaml
 
 from avis.plant import SpringLaw, StaticState, TableParameters, static_state
 
+from avis.config.safe_read import Yaml12Loader, check_structure, read_bounded
 from avis.config.schema import ConfigError, Field, Section, validate
 from avis.config.schema_controllers import CONTROLLERS
 from avis.config.schema_plant import ACTUATORS, GEOMETRY, MASS, SENSORS, SPRINGS
@@ -54,6 +55,9 @@ class PayloadConfig:
     spring_law : SpringLaw
     static : StaticState
         Static spring loads and deflections.
+    text : str
+        The file's text as read and validated (designs are made from it, never from a second
+        read of ``path``).
     """
 
     path: str
@@ -63,6 +67,7 @@ class PayloadConfig:
     table: TableParameters
     spring_law: SpringLaw
     static: StaticState = field(repr=False)
+    text: str = field(default="", repr=False)
 
     def section(self, name: str) -> dict[str, Any]:
         """The validated values of one top-level section."""
@@ -107,15 +112,16 @@ def load_payload(path: str | Path | None = None) -> PayloadConfig:
     Raises
     ------
     ConfigError
-        For unreadable files, YAML syntax errors, unknown, missing or mistyped keys and
-        non-physical values, naming the file, the line and the key.
+        For unreadable files, anything but a regular file of at most
+        :data:`~avis.config.safe_read.MAX_FILE_BYTES`, YAML syntax errors, YAML nested too deep,
+        unknown, missing or mistyped keys and non-physical values, naming the file, the line
+        and the key. Numbers follow YAML 1.2 (see avis.config.safe_read).
     """
     path = Path(path) if path is not None else default_config_path()
     name = str(path)
+    data = read_bounded(path)  # one bounded read: regular files only, size and time limits
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read file: {exc.strerror or exc}", name) from None
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})", name) from None
     return parse_payload(text, name)
@@ -123,21 +129,22 @@ def load_payload(path: str | Path | None = None) -> PayloadConfig:
 
 def parse_payload(text: str, name: str = "<string>") -> PayloadConfig:
     """Validate payload YAML given as text (see :func:`load_payload`)."""
+    check_structure(text, name)  # depth and size first: the composer recurses per level
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        node = yaml.compose(text, Loader=Yaml12Loader)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark
         line = mark.line + 1 if mark is not None else None
         raise ConfigError(f"is not valid YAML: {exc.problem}", name, line) from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"is not valid YAML: {exc}", name) from None
+        raise ConfigError(f"is not valid YAML: {type(exc).__name__}", name) from None
     if node is None:
         raise ConfigError("is empty", name, 1)
     lines: dict[str, int] = {}
     values = validate(node, PAYLOAD_SCHEMA, name, lines)
     cfg_partial = PayloadConfig(name, values["payload"], values, lines, None, None, None)  # type: ignore[arg-type]
     table, law, static = _table_from(values, cfg_partial)
-    return PayloadConfig(name, values["payload"], values, lines, table, law, static)
+    return PayloadConfig(name, values["payload"], values, lines, table, law, static, text)
 
 
 def _table_from(v: dict[str, Any], cfg: PayloadConfig) -> tuple[TableParameters, SpringLaw, StaticState]:

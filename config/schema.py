@@ -64,7 +64,9 @@ def _scalar_kind(node: yaml.Node) -> str:
 
 
 def _scalar_value(node: yaml.ScalarNode) -> Any:
-    return yaml.SafeLoader(" ").construct_object(node)  # type: ignore[arg-type]
+    from avis.config.safe_read import Yaml12Loader  # the loader module imports ConfigError from here
+
+    return Yaml12Loader(" ").construct_object(node)  # type: ignore[arg-type]
 
 
 def _check_number(value: float, spec: Field, err: Callable[[str], ConfigError]) -> None:
@@ -91,7 +93,10 @@ def _leaf(node: yaml.Node, spec: Field, err: Callable[[str], ConfigError]) -> An
     if not isinstance(node, yaml.ScalarNode):
         raise err(f"must be a single {spec.kind}, got {_describe(node)}")
     kind = _scalar_kind(node)
-    value = _scalar_value(node)
+    try:
+        value = _scalar_value(node)
+    except (yaml.YAMLError, ValueError) as exc:  # e.g. a number too long to convert
+        raise err(f"is not a usable value: {getattr(exc, 'problem', None) or type(exc).__name__}") from None
     if spec.kind == "float" and kind == "str" and _YAML11_EXPONENT.fullmatch(node.value.strip()):
         # PyYAML follows YAML 1.1, where "1e-4" (no dot) is text; YAML 1.2 and every person
         # reading the file take it as a number, so accept it as one.

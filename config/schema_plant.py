@@ -39,10 +39,10 @@ ACTUATORS = Section(
     {
         "stiffness_N_per_m": Field("float", "actuator suspension stiffness ka [N/m]", ge=0),
         "damping_Ns_per_m": Field("float", "actuator damping Da [N s/m]", ge=0),
-        "force_limit_N": Field("float", "largest force an amplifier may be commanded [N]", required=False,
-                               default=20.0, gt=0),
+        "force_limit_N": Field("float", "largest force an amplifier may be commanded [N] (at most the "
+                               "amplifiers' 100 N rating)", required=False, default=20.0, gt=0, le=100.0),
         "slew_limit_N_per_s": Field("float", "largest rate of change of a commanded force [N/s]", required=False,
-                                    default=20000.0, gt=0),
+                                    default=20000.0, gt=0, le=1e6),
         "newton_per_volt": Field("float", "amplifier + actuator force constant [N/V] (seed-notes item 6)",
                                  required=False, default=1.0, gt=0),
     },
@@ -52,7 +52,7 @@ ACTUATORS = Section(
 SENSORS = Section(
     {
         "range_m_per_s2": Field("float", "full-scale range of each accelerometer [m/s^2]", required=False,
-                                default=20.0, gt=0),
+                                default=20.0, gt=0, le=1000),
         "noise_m_per_s2_rms": Field("float", "broadband noise of each accelerometer [m/s^2 rms]", required=False,
                                     default=1e-4, ge=0),
         "adc_bits": Field("int", "ADC resolution [bits]", required=False, default=24, ge=8, le=32),

@@ -6,6 +6,10 @@ from __future__ import annotations
 
 from avis.config.schema import Field, Section
 
+#: Longest fault / stop ramp [s]: the forces must be at zero this soon after a fault, whatever
+#: the payload file says (a ramp of minutes would leave the table driven by a faulted loop).
+MAX_RAMP_TIME_S = 0.2
+
 RUNTIME = Section(
     {
         "rate_hz": Field("float", "loop rate [Hz]", required=False, default=2000.0, gt=0, le=50000),
@@ -24,7 +28,7 @@ RUNTIME = Section(
         "record_flush_s": Field("float", "the recorder flushes to the file at least this often [s]",
                                 required=False, default=0.25, gt=0, le=0.5),
         "record_rotate_mb": Field("float", "start a new recording file beyond this size [MB]", required=False,
-                                  default=64.0, gt=0),
+                                  default=64.0, gt=0, le=4096),
         "record_buffer_s": Field("float", "ring buffer between the loop and the writer thread [s of samples]",
                                  required=False, default=4.0, gt=0, le=600),
     },
@@ -33,31 +37,36 @@ RUNTIME = Section(
 
 SUPERVISOR = Section(
     {
-        "ramp_time_s": Field("float", "time to ramp forces to zero on a fault [s]", required=False, default=0.02, gt=0),
+        "ramp_time_s": Field("float", "time to ramp forces to zero on a fault or a stop [s of wall time]",
+                             required=False, default=0.02, gt=0, le=MAX_RAMP_TIME_S),
         "stale_ticks": Field("int", "ticks without a new sensor frame before a fault", required=False, default=3,
-                             ge=1, le=1000),
-        "freeze_ticks": Field("int", "identical readings in a row that mean a frozen sensor (0: off)",
-                              required=False, default=5, ge=0, le=100000),
+                             ge=1, le=100),
+        "freeze_ticks": Field("int", "identical readings in a row that mean a frozen sensor",
+                              required=False, default=5, ge=2, le=10000),
         "max_seq_gap": Field("int", "largest tolerated jump of the frame sequence number (lost samples)",
-                             required=False, default=2, ge=1, le=1000),
+                             required=False, default=2, ge=1, le=100),
         "range_fraction": Field("float", "|reading| above this fraction of sensors.range_m_per_s2 is a fault",
-                                required=False, default=0.99, gt=0, le=1),
+                                required=False, default=0.99, ge=0.5, le=1),
         "saturation_time_s": Field("float", "sustained force saturation that is a fault [s]", required=False,
-                                   default=0.025, gt=0),
+                                   default=0.025, gt=0, le=0.5),
         "growth_window_s": Field("float", "window of the growing-oscillation detector [s]", required=False,
-                                 default=0.01, gt=0),
+                                 default=0.01, gt=0, le=0.1),
         "growth_factor": Field("float", "growth per window of the controller force envelope that counts as growing",
-                               required=False, default=1.2, gt=1),
+                               required=False, default=1.2, gt=1, le=10),
         "growth_windows": Field("int", "windows over which that growth (factor ** windows) is a fault", required=False, default=5,
-                                ge=2, le=1000),
+                                ge=2, le=50),
         "growth_floor_fraction": Field("float", "growth below this fraction of the force limit is ignored",
-                                       required=False, default=0.1, gt=0, le=1),
+                                       required=False, default=0.1, gt=0, le=0.5),
         "twist_limit_m_per_s2": Field("float", "rms rigid-body residual (twist) of the four sensors that is a "
-                                      "fault, beyond the relative limit", required=False, default=0.5, gt=0),
+                                      "fault, beyond the relative limit", required=False, default=0.5, gt=0, le=5.0),
         "twist_ratio": Field("float", "twist rms relative to the rigid-body rms that is a fault (one sensor alone: at most 0.577)", required=False,
-                             default=0.4, gt=0),
+                             default=0.4, gt=0, le=0.577),
         "twist_time_constant_s": Field("float", "averaging time of the twist rms [s]", required=False,
-                                       default=0.05, gt=0),
+                                       default=0.05, gt=0, le=0.5),
+        "timing_window_s": Field("float", "window of the timing watchdog [s]", required=False, default=2.0,
+                                 ge=0.1, le=10),
+        "timing_fault_fraction": Field("float", "share of the window's slots lost (skipped or overrun) that "
+                                       "latches a timing fault", required=False, default=0.3, gt=0, le=0.9),
         "sensor_fallback": Field("bool", "on one lost sensor, continue with a controller that does not use it "
                                  "instead of ramping down", required=False, default=False),
     },

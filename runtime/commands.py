@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from avis.config.schema_runtime import MAX_RAMP_TIME_S
 from avis.errors import AvisError
 from avis.plant import actuator_points_m
 from avis.plant.geometry import N_CHANNELS
@@ -23,6 +24,7 @@ from avis.runtime.bundle import MODES, ControllerBundle
 from avis.runtime.clock import SimClock
 from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
 from avis.runtime.recorder import Recorder
+from avis.runtime.stats import TimingWatchdog
 from avis.runtime.supervisor import FRAME_OK
 
 
@@ -170,6 +172,7 @@ class LoopCommands:
         self.bundle = bundle
         self.limiter.set_limits(bundle.limits)
         self.supervisor.configure(bundle.supervisor)
+        self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
         self.supervisor.set_geometry(actuator_points(bundle))
         self._switch(self.mode, ctrl)
         self._event("payload", f"{previous} -> {bundle.name} ({bundle.cfg.path}) in mode {self.mode}")
@@ -216,22 +219,41 @@ class LoopCommands:
             recorder.lossless = isinstance(self.clock, SimClock)
         return recorder
 
+    def _start_ramp(self, why: str) -> None:
+        """Ramp the forces to zero within the ramp time of clock time (never longer than
+        MAX_RAMP_TIME_S, whatever the settings say); a ramp already under way keeps its end."""
+        if self.limiter.ramping:
+            return
+        self.limiter.start_ramp(min(self.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S), self.clock.now())
+        self._ramp_began = (self.clock.now(), why)
+
+    def _ramp_done(self, tick: int) -> None:
+        """The forces reached zero: say how long it took, on the loop's clock."""
+        began = self._ramp_began
+        self._ramp_began = None
+        if began is None:  # pragma: no cover - every ramp is started through _start_ramp
+            return
+        took = self.clock.now() - began[0]
+        self.last_ramp = {"why": began[1], "took_s": took, "tick": tick,
+                          "limit_s": min(self.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S)}
+        self._event("forces-zero", f"forces at zero {took * 1e3:.1f} ms after {began[1]}")
+
     def _begin_stop(self, reason: str) -> None:
         if not self._stopping:
             self._stopping = True
             self.exit_reason = reason
             self.excitation = None
-            self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
+            self._start_ramp("the stop request")
             self._event("stop", f"{reason}: ramping forces to zero")
 
     def _enter_fault(self) -> None:
         self._faulted = True
-        self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
+        f = self.supervisor.fault
+        self._start_ramp(f"the {f.code} fault")
         previous = self.mode
         self.ctrl = None
         self.mode = "passive"
         self.excitation = None
-        f = self.supervisor.fault
         self._event("fault", f"{f.code}: {f.message} (was {previous}; forces ramp to zero in "
                              f"{self.supervisor.settings.ramp_time_s * 1e3:g} ms)")
         self._segment()

@@ -46,8 +46,10 @@ class ForceLimiter:
         self.out = np.zeros(N_CHANNELS)
         self._req = np.zeros(N_CHANNELS)
         self._step = np.zeros(N_CHANNELS)
-        self._ramp_step = np.zeros(N_CHANNELS)
-        self._ramp_left = 0
+        self._ramp_from = np.zeros(N_CHANNELS)
+        self._ramp_t0 = 0.0
+        self._ramp_T = 0.0
+        self._in_ramp = False
         self.saturated = False
         self.slewed = False
         self.request_peak_N = 0.0
@@ -65,7 +67,7 @@ class ForceLimiter:
     def reset(self, force_N: np.ndarray | None = None) -> None:
         """Forget the history: the applied force becomes ``force_N`` (zeros by default)."""
         self.out[:] = 0.0 if force_N is None else force_N
-        self._ramp_left = 0
+        self._in_ramp = False
         self.saturated = self.slewed = False
 
     def apply(self, request_N: np.ndarray) -> np.ndarray:
@@ -152,30 +154,32 @@ class ForceLimiter:
         return out
 
     # ramp to zero ----------------------------------------------------------------------
-    def start_ramp(self, ramp_time_s: float) -> None:
-        """Begin a linear ramp of every force from its present value to zero in ``ramp_time_s``.
+    def start_ramp(self, ramp_time_s: float, now_s: float) -> None:
+        """Begin a linear ramp of every force from its present value to zero in ``ramp_time_s``
+        of clock time, counted from the tick before ``now_s`` (the fault's tick takes the first
+        step, as a tick-counted ramp would).
 
-        Each channel moves by a constant step so that all reach zero together on tick
-        ceil(ramp_time_s / period_s); the ramp is never slower than the configured time.
+        The ramp is defined in seconds on the loop's clock (wall time in the daemon), not in
+        ticks: when ticks are slow (a link that waits its read timeout, an overloaded machine)
+        the forces still reach zero ``ramp_time_s`` after the ramp began, in fewer, larger steps.
         """
-        ticks = max(1, int(math.ceil(ramp_time_s / self.period_s - 1e-9)))
-        np.abs(self.out, out=self._ramp_step)
-        self._ramp_step /= ticks
-        self._ramp_left = ticks
+        self._ramp_T = max(float(ramp_time_s), self.period_s)
+        self._ramp_t0 = float(now_s) - self.period_s
+        self._ramp_from[:] = self.out
+        self._in_ramp = True
 
     @property
     def ramping(self) -> bool:
-        return self._ramp_left > 0
+        return self._in_ramp
 
-    def ramp(self) -> np.ndarray:
-        """One tick of the ramp; returns :attr:`out` (exact zeros once the ramp is over)."""
-        if self._ramp_left <= 1:
+    def ramp(self, now_s: float) -> np.ndarray:
+        """The ramp at clock time ``now_s``; returns :attr:`out` (exact zeros once it is over)."""
+        left = 1.0 - (now_s - self._ramp_t0) / self._ramp_T
+        if left <= 1e-9:
             self.out[:] = 0.0
-            self._ramp_left = 0
+            self._in_ramp = False
         else:
-            np.minimum(self.out, self._ramp_step, out=self._step)
-            np.maximum(self._step, -self._ramp_step, out=self._step)
-            self.out -= self._step
-            self._ramp_left -= 1
+            # |out| never grows: the fraction left only shrinks as the clock advances.
+            np.multiply(self._ramp_from, min(left, 1.0), out=self.out)
         self.saturated = self.slewed = False
         return self.out

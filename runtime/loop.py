@@ -41,7 +41,7 @@ from avis.runtime.limits import ForceLimiter
 from avis.runtime.realtime import apply_realtime
 from avis.runtime.recorder import Recorder
 from avis.runtime.settings import RuntimeSettings
-from avis.runtime.stats import LoopStats
+from avis.runtime.stats import LoopStats, TimingWatchdog
 from avis.runtime.supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
 
 
@@ -100,6 +100,10 @@ class ControlLoop(LoopCommands):
         self._deadline: float | None = None
         self._t0 = 0.0
         self._last_woke = 0.0
+        self._link_dead = False  # the last read raised: during a ramp, do not wait for the link
+        self._ramp_began: tuple[float, str] | None = None  # (clock time, why) while ramping
+        self.last_ramp: dict | None = None
+        self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
 
     # ---------------------------------------------------------------- running
     def run(self, max_ticks: int | None = None) -> None:
@@ -171,14 +175,21 @@ class ControlLoop(LoopCommands):
         if not self._queue.empty():
             self._drain_commands()
         tick = self.tick
-        t = deadline - self._t0
+        t = tick * self.period_s  # loop time: the one clock of events, faults and recordings
         frame = None
-        try:
-            frame = self.driver.read()
-        except DriverError as exc:
-            status = sup.frame_missing(tick, t, f"{type(exc).__name__}: {exc}")
+        if self._link_dead and lim.ramping:
+            # A dead link must not hold up a ramp (each read would wait its timeout): the ramp
+            # is open-loop, the supervisor reads again once the forces are at zero.
+            status = FRAME_STALE
         else:
-            status = sup.check_frame(frame, tick, t)
+            try:
+                frame = self.driver.read()
+            except DriverError as exc:
+                self._link_dead = True
+                status = sup.frame_missing(tick, t, f"{type(exc).__name__}: {exc}")
+            else:
+                self._link_dead = False
+                status = sup.check_frame(frame, tick, t)
         if status == FRAME_CHANNELS:
             status = self._lose_channel(tick, t)
         y = self._y
@@ -197,7 +208,9 @@ class ControlLoop(LoopCommands):
                 self._enter_fault()
             e = self._zero
             if lim.ramping:
-                out = lim.ramp()
+                out = lim.ramp(clock.now())
+                if not lim.ramping:
+                    self._ramp_done(tick)
             else:
                 out = lim.out
                 enable = False
@@ -260,6 +273,9 @@ class ControlLoop(LoopCommands):
             nxt += skipped * self.period_s
             self.stats.overrun(skipped)
             self.slot += skipped + 1
+            lost = self._watchdog.lost(skipped, self.slot, tick)
+            if lost is not None and sup.fault is None:
+                sup.trip("timing", lost, tick, t)
         else:
             self.slot += 1
         self._deadline = nxt
@@ -289,6 +305,7 @@ class ControlLoop(LoopCommands):
             "mode": self.mode,
             "payload": self.bundle.summary(),
             "fault": None if fault is None else fault.to_dict(),
+            "last_ramp": self.last_ramp,
             "forces_N": self.limiter.out.tolist(),
             "limits": {"force_limit_N": self.limiter.force_limit_N, "slew_step_N": self.limiter.max_step_N,
                        "saturated_ticks": self.limiter.saturated_ticks, "slewed_ticks": self.limiter.slewed_ticks},

@@ -85,3 +85,43 @@ class LoopStats:
         e50, e99 = np.percentile(ex, [50, 99])
         out.update(zip(self.WINDOW_KEYS, map(float, (p50, p99, late.max(), e50, e99, per.mean(), per.std()))))
         return out
+
+
+class TimingWatchdog:
+    """Latches a ``timing`` fault when the loop loses too many of its slots.
+
+    A loop that skips most of its slots does not sample the table it controls: the controller
+    was designed for one sample per period (ZOH + one sample of delay), so at a lost fraction
+    of ``timing_fault_fraction`` of the slots within ``timing_window_s`` the supervisor stops
+    it. Only skipped slots are counted (every overrun skips at least one), over consecutive
+    windows of slots; the loop calls :meth:`lost` only when it overran, so a loop on time costs
+    nothing.
+
+    Parameters
+    ----------
+    settings : SupervisorSettings
+        ``timing_window_s`` and ``timing_fault_fraction``.
+    period_s : float
+    """
+
+    def __init__(self, settings: "object", period_s: float) -> None:
+        self.window_slots = max(1, int(round(getattr(settings, "timing_window_s") / period_s)))
+        self.fraction = float(getattr(settings, "timing_fault_fraction"))
+        self.period_s = float(period_s)
+        self._start_slot = 0
+        self._skipped = 0
+        self._overruns = 0
+
+    def lost(self, skipped: int, slot: int, tick: int) -> str | None:
+        """An overrun skipped ``skipped`` slots; the loop is now at ``slot``. Returns the
+        fault message when the window's lost fraction exceeds the limit, else None."""
+        if slot - self._start_slot > self.window_slots:  # a new window
+            self._start_slot, self._skipped, self._overruns = slot - skipped - 1, 0, 0
+        self._skipped += skipped
+        self._overruns += 1
+        span = max(slot - self._start_slot, 1)
+        if span >= self.window_slots // 4 and self._skipped > self.fraction * self.window_slots:
+            return (f"{self._skipped} of {span} slots skipped ({self._skipped / span:.0%}) and {self._overruns} "
+                    f"overruns in {span * self.period_s:.2f} s (limit {self.fraction:.0%} of "
+                    f"{self.window_slots * self.period_s:g} s): the loop does not sample the table at its rate")
+        return None

@@ -42,12 +42,23 @@ def test_non_finite_request_keeps_the_last_force():
 def test_ramp_reaches_exact_zero_in_the_ramp_time_linearly():
     lim = ForceLimiter(LIM, DT)
     lim.reset(np.array([20.0, -10.0, 5.0, 0.0]))
-    lim.start_ramp(0.02)
-    seen = [lim.ramp().copy() for _ in range(40)]
+    lim.start_ramp(0.02, now_s=1.0)
+    seen = [lim.ramp(1.0 + k * DT).copy() for k in range(40)]
     assert np.all(seen[-1] == 0.0) and not lim.ramping
     mags = np.abs(np.array(seen))
     assert np.all(np.diff(mags, axis=0) <= 1e-12)  # never grows
     assert np.allclose(np.diff(mags[:-1, 0]), -0.5)  # 20 N over 40 ticks: 0.5 N per tick
+
+
+def test_ramp_is_defined_in_seconds_not_ticks():
+    """Slow ticks (a link waiting its read timeout) take larger steps: zero on time anyway."""
+    lim = ForceLimiter(LIM, DT)
+    lim.reset(np.array([20.0, -10.0, 5.0, 0.0]))
+    lim.start_ramp(0.02, now_s=0.0)
+    half = lim.ramp(0.01 - DT).copy()  # one slow tick, half the ramp time later
+    np.testing.assert_allclose(half, [10.0, -5.0, 2.5, 0.0])
+    assert lim.ramping
+    assert np.all(lim.ramp(0.02 - DT + 1e-12) == 0.0) and not lim.ramping
 
 
 @settings(max_examples=150, deadline=None)

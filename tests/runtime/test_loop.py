@@ -10,6 +10,7 @@ from avis.runtime.commands import CommandRejected
 from avis.runtime.loop import ControlLoop
 from avis.runtime.recorder import Recorder
 from avis.runtime.session import join_session, read_session
+from avis.drivers.base import DriverTimeoutError
 from tests.runtime.conftest import GainController, NoiseDriver, fake_bundle, settings
 
 RATE = 2000.0
@@ -161,6 +162,91 @@ def test_overrun_skips_missed_slots_and_never_runs_back_to_back():
     # tick 50 ran until slot 53.2: slots 51..53 are dropped, tick 51 waits for slot 54 (not at
     # once), so the last tick (99) runs at slot 102.
     assert abs(clock.now() - 102 * DT) < 1e-9
+
+
+def test_sustained_lost_slots_latch_a_timing_fault_with_the_figures():
+    """Every tick from 100 on takes 2.5 periods (a CPU hog): 60 % of the slots are lost, above
+    the 30 % limit, so the watchdog latches `timing` and the forces ramp to zero."""
+    clock = SimClock()
+
+    def hook(k, f):
+        if k >= 100:
+            clock.advance(2.5 * DT)
+
+    drv = NoiseDriver(hook=hook)
+    drv.activate()
+    loop = ControlLoop(drv, fake_bundle(factory=lambda n: GainController(n, gain=50.0, offset=1.0)), settings(),
+                       clock)
+    loop.set_mode("loop_shaping")
+    loop.run(max_ticks=2000)
+    fault = loop.supervisor.fault
+    assert fault is not None and fault.code == "timing", fault
+    assert "slots skipped" in fault.message and "overruns" in fault.message
+    # the window needs a quarter of its 4000 slots and 1200 lost ones: about 400 slow ticks
+    assert 400 <= fault.tick <= 700
+    assert loop.mode == "passive" and np.all(drv.forces()[-1] == 0.0)
+    assert loop.last_ramp is not None and loop.last_ramp["took_s"] <= loop.last_ramp["limit_s"] + 3 * DT
+    kinds = [e["kind"] for e in loop.events]
+    assert "fault" in kinds and "forces-zero" in kinds
+
+
+class DeadLinkDriver(NoiseDriver):
+    """From tick ``dies_at`` every read waits the link's 50 ms timeout (clock time) and fails."""
+
+    def __init__(self, clock, dies_at):
+        super().__init__()
+        self.clock, self.dies_at, self.reads_after_death = clock, dies_at, 0
+
+    def _read(self):
+        if self.k >= self.dies_at:
+            self.reads_after_death += 1
+            self.k += 1
+            self.clock.advance(0.05)
+            raise DriverTimeoutError("dead link (test)")
+        return super()._read()
+
+
+def test_a_dead_link_does_not_slow_the_ramp_forces_are_zero_within_the_ramp_time():
+    clock = SimClock()
+    drv = DeadLinkDriver(clock, dies_at=400)
+    drv.activate()
+    loop = ControlLoop(drv, fake_bundle(factory=lambda n: GainController(n, gain=50.0, offset=1.0)), settings(),
+                       clock)
+    loop.set_mode("loop_shaping")
+    loop.run(max_ticks=500)
+    fault = loop.supervisor.fault
+    assert fault is not None and fault.code == "frame_stale"
+    assert np.all(drv.forces()[-1] == 0.0)
+    # 3 stale reads to detect (each waited 50 ms), then the ramp does not read at all
+    ramp = loop.last_ramp
+    assert ramp is not None and ramp["took_s"] <= 0.02 + 2 * DT, ramp
+    assert drv.reads_after_death <= 3 + (500 - ramp["tick"])
+
+
+def test_stop_during_a_fault_ramp_keeps_its_end():
+    loop, drv = make_loop()
+    loop.set_mode("loop_shaping")
+    loop.run(max_ticks=200)
+    loop.supervisor.trip("saturation", "test", loop.tick, loop.tick * DT)
+    loop.run(max_ticks=10)  # 10 of the 40 ramp ticks
+    loop.request_stop("test stop")
+    loop.run(max_ticks=100)
+    assert not loop.running and loop.last_ramp["took_s"] <= 0.02 + DT
+    assert np.all(drv.forces()[-1] == 0.0)
+
+
+def test_a_short_stall_is_counted_but_is_no_timing_fault():
+    clock = SimClock()
+
+    def hook(k, f):
+        if k == 100:
+            clock.advance(200 * DT)  # 0.1 s lost once: 5 % of the 2 s window
+
+    drv = NoiseDriver(hook=hook)
+    drv.activate()
+    loop = ControlLoop(drv, fake_bundle(), settings(), clock)
+    loop.run(max_ticks=3000)
+    assert loop.supervisor.fault is None and loop.stats.skipped_slots == 200
 
 
 def test_payload_swap_while_active_is_bumpless():
