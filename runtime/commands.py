@@ -68,9 +68,14 @@ class LoopCommands:
     def stop_excitation(self) -> Future:
         return self.submit(self._stop_excitation)
 
-    def attach_recorder(self, recorder: Recorder | None) -> Future:
-        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one."""
-        return self.submit(lambda: self._attach_recorder(recorder))
+    def attach_recorder(self, recorder: Recorder | None, note: str | None = None) -> Future:
+        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one.
+        ``note`` goes into the first segment's sidecar notes."""
+        return self.submit(lambda: self._attach_recorder(recorder, note))
+
+    def post_event(self, kind: str, message: str) -> Future:
+        """Add an event from another thread (it is logged and kept like the loop's own)."""
+        return self.submit(lambda: self._event(kind, message))
 
     def request_stop(self, reason: str = "stop requested") -> None:
         """Ramp the forces to zero, then leave :meth:`run` (callable from any thread or a signal)."""
@@ -206,11 +211,11 @@ class LoopCommands:
         self.excitation.stop()
         return {"stopped": True}
 
-    def _attach_recorder(self, recorder: Recorder | None) -> Recorder | None:
+    def _attach_recorder(self, recorder: Recorder | None, note: str | None = None) -> Recorder | None:
         old = self.recorder
         self.recorder = self._adopt(recorder)
         if recorder is not None:
-            recorder.new_segment(self._meta())
+            recorder.new_segment(self._meta(note.format(tick=self.tick) if note else None))
         return old
 
     def _adopt(self, recorder: Recorder | None) -> Recorder | None:

@@ -100,6 +100,7 @@ class Recorder:
         self.lossless = False
         self.files: list[Path] = []
         self.error: str | None = None
+        self._reported_death = False
         self._done = False
         self._queues_closed = False
         # column slices for push()
@@ -298,6 +299,35 @@ class Recorder:
             self._stop.set()
             self._wake.set()
             self._thread.join(timeout_s)
+
+    def writer_failure(self) -> str | None:
+        """Why the writer stopped while it should be running (once: later calls give None).
+
+        The writer process can be killed from outside (kill -9, the OOM killer) and a writer
+        thread can die on a full disk; either way rows stop reaching the disk while the loop
+        keeps pushing them, which must not go unnoticed. The reason also becomes :attr:`error`.
+        """
+        if not self._started or self._reported_death:
+            return None
+        self._poll()
+        if self._proc is not None:
+            if self._proc.is_alive() or self._ctrl[STOP]:
+                return None
+            why = f"writer process {self._proc.pid} died (exit code {self._proc.exitcode})"
+        else:
+            if self._thread.is_alive() or self._stop.is_set():
+                return None
+            why = "writer thread stopped"
+        self._reported_death = True
+        self.error = f"{why}{': ' + self.error if self.error else ''}; rows written {self.rows_written} of {self._head}"
+        return self.error
+
+    def first_unwritten_tick(self) -> int | None:
+        """Tick of the first row pushed but never written (None when every row was written)."""
+        tail = int(self._ctrl[TAIL])
+        if tail >= self._head:
+            return None
+        return int(self._ring[tail % self.capacity, 0])
 
     def status(self) -> dict:
         self._poll()

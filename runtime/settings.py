@@ -94,3 +94,26 @@ def limit_settings(cfg: PayloadConfig) -> LimitSettings:
 def supervisor_settings(cfg: PayloadConfig) -> SupervisorSettings:
     return _pick(SupervisorSettings, cfg.section("supervisor"),
                  sensor_range_m_per_s2=float(cfg.section("sensors")["range_m_per_s2"]))
+
+
+def fixed_settings_changed(running: RuntimeSettings, new: PayloadConfig,
+                           overridden: frozenset[str] = frozenset()) -> str | None:
+    """The ``runtime`` keys ``new`` sets to other values than the loop runs with.
+
+    The loop's rate, scheduling, memory locking, CPU, statistics window and recording buffers
+    are set up once at start; a payload swap installs controllers, limits and supervisor
+    settings at a tick boundary but cannot change these, so a swap whose file asks for other
+    values is refused rather than silently running with the old ones. Keys the file leaves
+    out ask for nothing, and so do keys the command line set (``overridden``: it wins over
+    every file, at start as in a swap).
+
+    Returns
+    -------
+    str or None
+        ``runtime.rate_hz (2000.0 -> 1000.0), ...``, or None when nothing differs.
+    """
+    values = new.section("runtime")
+    diff = [f"runtime.{k} ({getattr(running, k)!r} -> {values[k]!r})" for k in values
+            if f"runtime.{k}" in new.lines and k not in overridden and hasattr(running, k)
+            and getattr(running, k) != values[k]]
+    return ", ".join(diff) or None

@@ -24,11 +24,13 @@ from avis.runtime.clock import Clock, WallClock
 from avis.runtime.commands import CommandRejected
 from avis.runtime.loop import ControlLoop
 from avis.runtime.service.designer import DesignProcess
+from avis.runtime.service.monitor import Monitor
 from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
-from avis.runtime.service.sdnotify import notify, watchdog_interval_s
+from avis.runtime.service.sdnotify import notify
 from avis.runtime.service.server import ControlServer
-from avis.runtime.settings import runtime_settings
+from avis.runtime.settings import fixed_settings_changed, runtime_settings
+from avis.runtime.service.redact import redacted
 
 log = logging.getLogger("avis.daemon")
 
@@ -103,7 +105,7 @@ class Daemon:
         self._designs = DesignProcess()
         self._rec_lock = threading.Lock()
         self._done = threading.Event()
-        self._monitor_stop = threading.Event()
+        self.monitor = Monitor(self)
         self._started_at = time.monotonic()
         self.loop_error: str | None = None
         self._threads: list[threading.Thread] = []
@@ -124,6 +126,7 @@ class Daemon:
         if o.realtime is not None:
             rs = replace(rs, realtime=o.realtime)
         self.settings = rs
+        self._overridden = frozenset(k for k, v in (("rate_hz", o.rate_hz), ("realtime", o.realtime)) if v is not None)
         log.info("payload %s (%s): designing controllers for %.0f Hz", cfg.name, cfg.path, rs.rate_hz)
         bundle = prepare_bundle(cfg, rs.rate_hz, self.designer)
         for mode, why in bundle.errors.items():
@@ -142,9 +145,8 @@ class Daemon:
             raise
         loop_thread = threading.Thread(target=self._run_loop, name="avis-loop", daemon=True)
         loop_thread.start()
-        monitor = threading.Thread(target=self._monitor, name="avis-monitor", daemon=True)
-        monitor.start()
-        self._threads = [loop_thread, monitor]
+        self.monitor.start()
+        self._threads = [loop_thread]
         # Ready once the loop has really ticked (and set up its scheduling).
         t_end = time.monotonic() + 30.0
         # (the loop records its scheduling before its first tick, so two ticks imply it)
@@ -173,27 +175,6 @@ class Daemon:
         finally:
             self._done.set()
 
-    def _monitor(self) -> None:
-        interval = watchdog_interval_s()
-        period = min(0.2, interval) if interval else 0.2
-        last_n = 0
-        last_tick = -1
-        last_ping = 0.0
-        while not self._monitor_stop.wait(period):
-            loop = self.loop
-            if loop is None:
-                continue
-            for e in list(loop.events):
-                if e["n"] > last_n:
-                    level = logging.WARNING if e["kind"] in ("fault", "sensor-lost", "error") else logging.INFO
-                    log.log(level, "[tick %d] %s: %s", e["tick"], e["kind"], e["message"])
-                    last_n = e["n"]
-            now = time.monotonic()
-            if interval and loop.tick != last_tick and now - last_ping >= interval:
-                notify("WATCHDOG=1")  # only while the loop really advances
-                last_ping = now
-            last_tick = loop.tick
-
     def shutdown(self, reason: str = "shutdown requested") -> None:
         """Ramp the forces to zero and stop (safe to call from a signal handler)."""
         if self.loop is not None:
@@ -212,9 +193,7 @@ class Daemon:
 
     def close(self) -> int:
         """After the loop stopped: close socket, recorder, driver. Returns the exit status."""
-        self._monitor_stop.set()
-        for t in self._threads[1:]:
-            t.join(2.0)
+        self.monitor.stop()
         if self.server is not None:
             self.server.close()
             self.server = None
@@ -254,9 +233,14 @@ class Daemon:
             raise CommandRejected("a payload swap is already in progress")
         try:
             try:
-                cfg = load_payload(path)
+                cfg = load_payload(path)  # one bounded read; the design uses these bytes
             except ConfigError as exc:
-                raise CommandRejected(f"payload not changed: {exc}") from None
+                log.warning("payload swap refused: %s", exc)
+                raise CommandRejected(f"payload not changed: {redacted(exc)}") from None
+            fixed = fixed_settings_changed(self.settings, cfg, self._overridden)
+            if fixed:
+                raise CommandRejected(f"payload not changed: {cfg.path}: {fixed} cannot change while the daemon "
+                                      "runs (the loop was set up for them at start); restart the daemon to change it")
             designer = self._designs.designer() if self.designer is default_designer else self.designer
             try:
                 bundle = prepare_bundle(cfg, self.settings.rate_hz, designer)
@@ -278,7 +262,7 @@ class Daemon:
         finally:
             notify("READY=1")
 
-    def handle(self, req: Request) -> dict:
+    def handle(self, req: Request) -> dict | bytes:
         """Carry out one validated request; the reply's ``ok`` says whether it was done."""
         loop = self.loop
         if loop is None:
@@ -286,7 +270,7 @@ class Daemon:
         a = req.args
         try:
             if req.cmd == "status":
-                return {"ok": True, "status": self.status()}
+                return self.monitor.status_reply()  # the snapshot, never computed per request
             if req.cmd == "shutdown":
                 self.shutdown("shutdown requested over the control socket")
                 return {"ok": True, "stopping": True}
@@ -332,6 +316,28 @@ class Daemon:
             if old is not None:
                 old.close()
             return {"ok": True, "recording": True, "directory": str(rec.directory), "prefix": rec.prefix}
+
+    def restart_recording(self, old: Recorder, why: str, lost_from: int | None) -> None:
+        """The recorder's writer died while recording (the monitor saw it): say so everywhere and
+        record on in a new session whose first sidecar names the ticks that were lost."""
+        loop = self.loop
+        if loop is None:
+            return
+        log.error("recording: %s; starting a new session", why)
+        loop.post_event("recorder", f"{why}; recording continues in a new session")
+        gap = "" if lost_from is None else f"ticks {lost_from} to {{tick}} were not recorded: "
+        note = f"{gap}the writer of session {old.prefix} died ({why.split(';')[0]})"
+        with self._rec_lock:
+            try:
+                rec = self._new_recorder(str(old.directory))
+            except OSError as exc:
+                log.error("recording cannot restart: %s", exc)
+                self._loop_call(loop.attach_recorder(None))
+                loop.post_event("recorder", f"recording stopped: cannot restart the writer: {exc}")
+                old.close(timeout_s=1.0)
+                return
+            self._loop_call(loop.attach_recorder(rec, note=note))
+        old.close(timeout_s=1.0)
 
     def status(self) -> dict:
         loop = self.loop

@@ -16,19 +16,21 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from avis.config import PayloadConfig, load_payload
+from avis.config import PayloadConfig, parse_payload
 
 from avis.runtime.bundle import Designer, SwapError, default_designer
 
 log = logging.getLogger("avis.daemon")
 
 
-def _designs_in_child(path: str, rate_hz: float, sensor_mask: Any) -> tuple[str, Any]:
-    """Design one payload in the design process. Returns the designs (plain matrices, which
-    pickle faithfully); the step controllers are built from them in the daemon, because a
-    pickled step object would lose the views between its preallocated arrays."""
+def _designs_in_child(text: str, name: str, rate_hz: float, sensor_mask: Any) -> tuple[str, Any]:
+    """Design one payload in the design process, from the text the daemon read and validated
+    (never from a second read of the path: the file may have changed since, or be a FIFO that
+    gives each reader something else). Returns the designs (plain matrices, which pickle
+    faithfully); the step controllers are built from them in the daemon, because a pickled step
+    object would lose the views between its preallocated arrays."""
     try:
-        return "ok", default_designer(load_payload(path), rate_hz, sensor_mask)
+        return "ok", default_designer(parse_payload(text, name), rate_hz, sensor_mask)
     except Exception as exc:  # DesignError and friends do not all survive pickling
         return "error", f"{type(exc).__name__}: {exc}"
 
@@ -78,7 +80,7 @@ class DesignProcess:
             try:
                 if self._pool is None:
                     self._pool = _new_pool()
-                kind, value = self._pool.submit(_designs_in_child, cfg.path, rate_hz, sensor_mask).result()
+                kind, value = self._pool.submit(_designs_in_child, cfg.text, cfg.path, rate_hz, sensor_mask).result()
             except (BrokenProcessPool, OSError, RuntimeError) as exc:
                 log.warning("design process unavailable (%s); designing in the daemon", exc)
                 self._pool = None

@@ -32,7 +32,12 @@ from avis.runtime.bundle import MODE_ALIASES, MODES
 from avis.runtime.excitation import KINDS, ExcitationSpec
 from avis.errors import InputError
 
-MAX_LINE_BYTES = 65536
+#: Longest request line [bytes]; the longest valid request (an excitation start with every
+#: argument, or a payload path of PATH_MAX) is well under it.
+MAX_LINE_BYTES = 8192
+#: Longest number in a request, in characters: int() of a 5000-digit number is refused by
+#: Python (and costs milliseconds of GIL before it is), a float64 needs at most 24.
+MAX_NUMBER_CHARS = 40
 
 
 class ProtocolError(InputError, ValueError):
@@ -145,7 +150,8 @@ def parse_request(line: bytes | str) -> Request:
         except UnicodeDecodeError as exc:
             raise ProtocolError(f"request is not UTF-8 (byte {exc.start})") from None
     try:
-        obj = json.loads(line)
+        obj = json.loads(line, parse_int=_parse_int, parse_float=_parse_float, parse_constant=_parse_constant,
+                         object_pairs_hook=_unique_keys)
     except (json.JSONDecodeError, RecursionError) as exc:
         msg = exc.msg if isinstance(exc, json.JSONDecodeError) else "nested too deeply"
         raise ProtocolError(f"malformed JSON: {msg}") from None
@@ -160,6 +166,35 @@ def parse_request(line: bytes | str) -> Request:
     if cmd not in COMMANDS:
         raise ProtocolError(f"unknown command {json.dumps(cmd)}; known: {', '.join(COMMANDS)}")
     return Request(cmd, COMMANDS[cmd](obj), rid)
+
+
+def _number_text(text: str) -> str:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise ProtocolError(f"a number longer than {MAX_NUMBER_CHARS} characters")
+    return text
+
+
+def _parse_int(text: str) -> int:
+    return int(_number_text(text))
+
+
+def _parse_float(text: str) -> float:
+    return float(_number_text(text))
+
+
+def _parse_constant(text: str) -> float:
+    raise ProtocolError(f"numbers must be finite JSON numbers, got {text}")
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """An object whose keys are all different: ``{"cmd": "status", "cmd": "shutdown"}`` is
+    refused, not read as its last key (the one a reader of the line may not notice)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ProtocolError(f"key {json.dumps(key)[:40]} appears twice")
+        out[key] = value
+    return out
 
 
 def _none(a: dict[str, Any]) -> dict[str, Any]:

@@ -4,6 +4,12 @@ Each connection gets a thread that reads request lines, validates them
 (avis.runtime.service.protocol), hands valid ones to the daemon's handler and writes one reply line per
 request. Nothing a client sends reaches the loop unvalidated, and no client error, however
 malformed, does more than earn an error reply.
+
+What keeps clients from taking the loop's time: at most :data:`MAX_CONNECTIONS` at once (one
+more is told so and closed), a listen backlog of :data:`BACKLOG` (a burst of connects waits
+instead of failing with EAGAIN), request lines of at most MAX_LINE_BYTES, and a handler that
+answers status from a snapshot (the daemon refreshes it at a fixed rate, whatever the number
+of clients). A handler may return the reply already encoded (bytes) to skip the encoding.
 """
 from __future__ import annotations
 
@@ -19,7 +25,12 @@ from typing import Callable
 from avis.runtime.service.protocol import MAX_LINE_BYTES, ProtocolError, Request, encode, error_reply, parse_request
 from avis.errors import AvisError
 
-Handler = Callable[[Request], dict]
+Handler = Callable[[Request], "dict | bytes"]
+
+#: Clients served at once; the next one gets an error line and is closed.
+MAX_CONNECTIONS = 16
+#: Pending connects the kernel queues before refusing (socketserver's default is 5).
+BACKLOG = 128
 
 
 class SocketInUse(AvisError, OSError):
@@ -70,13 +81,15 @@ class _Conn(socketserver.StreamRequestHandler):
                 except Exception as exc:  # a handler bug must not kill the server
                     reply = error_reply(f"internal error: {type(exc).__name__}: {exc}")
                 if req.id is not None:
+                    if isinstance(reply, bytes):
+                        reply = json.loads(reply)
                     reply = dict(reply, id=req.id)
             if not self._send(reply):
                 return
 
-    def _send(self, reply: dict) -> bool:
+    def _send(self, reply: "dict | bytes") -> bool:
         try:
-            self.wfile.write(encode(reply))
+            self.wfile.write(reply if isinstance(reply, bytes) else encode(reply))
             self.wfile.flush()
             return True
         except OSError:
@@ -86,10 +99,39 @@ class _Conn(socketserver.StreamRequestHandler):
 class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
     daemon_threads = True
     allow_reuse_address = False
+    request_queue_size = BACKLOG
 
-    def __init__(self, path: str, handler: Handler) -> None:
+    def __init__(self, path: str, handler: Handler, max_connections: int = MAX_CONNECTIONS) -> None:
         self.handler = handler
+        self.max_connections = max_connections
+        self._active = 0
+        self._lock = threading.Lock()
+        self.refused = 0
         super().__init__(path, _Conn)
+
+    def process_request(self, request, client_address) -> None:
+        with self._lock:
+            full = self._active >= self.max_connections
+            if full:
+                self.refused += 1
+            else:
+                self._active += 1
+        if full:
+            try:
+                request.sendall(encode(error_reply(f"too many connections (at most {self.max_connections} at once); "
+                                                   "try again later")))
+            except OSError:
+                pass
+            self.shutdown_request(request)
+            return
+        super().process_request(request, client_address)
+
+    def process_request_thread(self, request, client_address) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            with self._lock:
+                self._active -= 1
 
 
 class ControlServer:
