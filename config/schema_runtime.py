@@ -63,10 +63,10 @@ SUPERVISOR = Section(
                              default=0.4, gt=0, le=0.577),
         "twist_time_constant_s": Field("float", "averaging time of the twist rms [s]", required=False,
                                        default=0.05, gt=0, le=0.5),
-        "timing_window_s": Field("float", "window of the timing watchdog [s]", required=False, default=2.0,
+        "timing_window_s": Field("float", "window of the timing watchdog [s]", required=False, default=5.0,
                                  ge=0.1, le=10),
         "timing_fault_fraction": Field("float", "share of the window's slots lost (skipped or overrun) that "
-                                       "latches a timing fault", required=False, default=0.3, gt=0, le=0.9),
+                                       "latches a timing fault", required=False, default=0.6, gt=0, le=0.9),
         "sensor_fallback": Field("bool", "on one lost sensor, continue with a controller that does not use it "
                                  "instead of ramping down", required=False, default=False),
     },

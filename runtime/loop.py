@@ -273,9 +273,13 @@ class ControlLoop(LoopCommands):
             nxt += skipped * self.period_s
             self.stats.overrun(skipped)
             self.slot += skipped + 1
-            lost = self._watchdog.lost(skipped, self.slot, tick)
-            if lost is not None and sup.fault is None:
-                sup.trip("timing", lost, tick, t)
+            # Counted while forces are commanded (a controller or an excitation runs): passive,
+            # the loop controls nothing, and a slow start-up (design and writer processes
+            # importing numpy beside it) is no fault.
+            if self.ctrl is not None or ex is not None:
+                lost = self._watchdog.lost(skipped, self.slot, tick)
+                if lost is not None and sup.fault is None:
+                    sup.trip("timing", lost, tick, t)
         else:
             self.slot += 1
         self._deadline = nxt

@@ -65,8 +65,8 @@ class SupervisorSettings:
     twist_limit_m_per_s2: float = 0.5
     twist_ratio: float = 0.4
     twist_time_constant_s: float = 0.05
-    timing_window_s: float = 2.0
-    timing_fault_fraction: float = 0.3
+    timing_window_s: float = 5.0
+    timing_fault_fraction: float = 0.6
     sensor_fallback: bool = False
     sensor_range_m_per_s2: float = 20.0
 

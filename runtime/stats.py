@@ -94,8 +94,8 @@ class TimingWatchdog:
     was designed for one sample per period (ZOH + one sample of delay), so at a lost fraction
     of ``timing_fault_fraction`` of the slots within ``timing_window_s`` the supervisor stops
     it. Only skipped slots are counted (every overrun skips at least one), over consecutive
-    windows of slots; the loop calls :meth:`lost` only when it overran, so a loop on time costs
-    nothing.
+    windows of slots; the loop calls :meth:`lost` only when it overran while commanding forces
+    (a controller or an excitation), so a loop on time costs nothing.
 
     Parameters
     ----------

@@ -165,8 +165,8 @@ def test_overrun_skips_missed_slots_and_never_runs_back_to_back():
 
 
 def test_sustained_lost_slots_latch_a_timing_fault_with_the_figures():
-    """Every tick from 100 on takes 2.5 periods (a CPU hog): 60 % of the slots are lost, above
-    the 30 % limit, so the watchdog latches `timing` and the forces ramp to zero."""
+    """Every tick from 100 on takes 2.5 periods (a CPU hog): 67 % of the slots are lost, above
+    the 60 % limit, so the watchdog latches `timing` and the forces ramp to zero."""
     clock = SimClock()
 
     def hook(k, f):
@@ -178,12 +178,12 @@ def test_sustained_lost_slots_latch_a_timing_fault_with_the_figures():
     loop = ControlLoop(drv, fake_bundle(factory=lambda n: GainController(n, gain=50.0, offset=1.0)), settings(),
                        clock)
     loop.set_mode("loop_shaping")
-    loop.run(max_ticks=2000)
+    loop.run(max_ticks=4000)
     fault = loop.supervisor.fault
     assert fault is not None and fault.code == "timing", fault
     assert "slots skipped" in fault.message and "overruns" in fault.message
-    # the window needs a quarter of its 4000 slots and 1200 lost ones: about 400 slow ticks
-    assert 400 <= fault.tick <= 700
+    # the 5 s window (10000 slots) needs 6000 lost ones: 3000 slow ticks, each losing two
+    assert 3000 <= fault.tick <= 3200
     assert loop.mode == "passive" and np.all(drv.forces()[-1] == 0.0)
     assert loop.last_ramp is not None and loop.last_ramp["took_s"] <= loop.last_ramp["limit_s"] + 3 * DT
     kinds = [e["kind"] for e in loop.events]
@@ -240,7 +240,7 @@ def test_a_short_stall_is_counted_but_is_no_timing_fault():
 
     def hook(k, f):
         if k == 100:
-            clock.advance(200 * DT)  # 0.1 s lost once: 5 % of the 2 s window
+            clock.advance(200 * DT)  # 0.1 s lost once: 2 % of the 5 s window
 
     drv = NoiseDriver(hook=hook)
     drv.activate()
