@@ -48,10 +48,15 @@ FAULT_SCHEDULE = (("corrupt", "corrupt:{s}"), ("garbage", "garbage:{s}"), ("drop
 FAULT_SPACING = 1200  # samples between faults
 
 
-def hil_payload(tmp: Path) -> Path:
-    """The default payload at RATE_HZ (the loop-shaping roll-off defaults to min(500 Hz, rate / 4))."""
+def hil_payload(tmp: Path, rate_hz: float | None = RATE_HZ) -> Path:
+    """The default payload at RATE_HZ (the loop-shaping roll-off defaults to min(500 Hz, rate / 4)).
+    ``rate_hz`` None: the default payload's own rate."""
     src = Path(load_payload().path).read_text()
-    text = src + f"\nruntime:\n  rate_hz: {RATE_HZ}\n"
+    # The timing watchdog at its most lenient: two Python processes in lockstep over a pty on
+    # a shared 2-core VM lose most slots when the machine is loaded; these tests are about the
+    # link, its faults and the isolation, not about the machine's timing.
+    rate = "" if rate_hz is None else f"\nruntime:\n  rate_hz: {rate_hz}"
+    text = src + f"{rate}\nsupervisor:\n  timing_fault_fraction: 0.9\n"
     path = tmp / "hil.yaml"
     path.write_text(text)
     return path

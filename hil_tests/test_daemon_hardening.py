@@ -18,7 +18,7 @@ from avis.runtime.service.server import BACKLOG, MAX_CONNECTIONS, ControlClient
 from avis.runtime.session import read_session
 
 from conftest import CONFIG, DaemonProcess
-from test_can_hil import Hil
+from test_can_hil import Hil, hil_payload
 
 pytestmark = pytest.mark.hil
 
@@ -203,18 +203,19 @@ def test_a_stopped_loop_latches_a_timing_fault(daemon_factory):
     assert st["mode"] == "passive"
 
 
-@pytest.mark.parametrize("bus,config", [("serial", CONFIG / "default.yaml"), ("can", None)],
+@pytest.mark.parametrize("bus,rate_hz,mode", [("serial", None, "loop_shaping"), ("can", 500.0, "lqg")],
                          ids=["serial-2kHz", "can-500Hz"])
-def test_a_dead_link_reaches_zero_force_within_the_ramp(tmp_path, bus, config):
+def test_a_dead_link_reaches_zero_force_within_the_ramp(tmp_path, bus, rate_hz, mode):
     """kill -9 of the emulator: the fault is seen within the stale ticks (each waits the read
     timeout) and the forces are at zero within the ramp time after it, not 40 timeouts later
     (classic CAN runs at 500 Hz: 2 kHz needs CAN FD, README's bus budget)."""
-    hil = Hil(tmp_path, bus, config=config)
+    hil = Hil(tmp_path, bus, config=hil_payload(tmp_path, rate_hz))
     try:
-        assert hil.request("mode", mode="loop_shaping")["ok"]
+        assert hil.request("mode", mode=mode)["ok"]
         hil.wait_ticks(1000)
-        hil.emulator.kill()
-        hil.emulator.wait(10)
+        dead, hil.emulator = hil.emulator, None  # (Hil's waits would take its exit for an error)
+        dead.kill()
+        dead.wait(10)
         st = hil.wait_status(lambda s: s["last_ramp"] is not None, 30, "forces at zero")
         assert st["fault"]["code"] in ("frame_stale", "driver_write", "link"), st["fault"]
         assert st["last_ramp"]["took_s"] <= st["last_ramp"]["limit_s"] + 0.01, st["last_ramp"]
