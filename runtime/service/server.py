@@ -28,7 +28,7 @@ from avis.errors import AvisError
 Handler = Callable[[Request], "dict | bytes"]
 
 #: Clients served at once; the next one gets an error line and is closed.
-MAX_CONNECTIONS = 16
+MAX_CONNECTIONS = 32
 #: Pending connects the kernel queues before refusing (socketserver's default is 5).
 BACKLOG = 128
 

@@ -89,3 +89,33 @@ def test_overlong_and_deeply_nested_requests_are_refused():
 def test_replies_are_strict_json_lines():
     line = encode({"ok": True, "x": float("nan"), "y": [float("inf"), 1.5]})
     assert line.endswith(b"\n") and json.loads(line) == {"ok": True, "x": None, "y": [None, 1.5]}
+
+
+def test_duplicate_keys_and_huge_numbers_are_refused():
+    with pytest.raises(ProtocolError, match='key "cmd" appears twice'):
+        parse_request('{"cmd": "status", "cmd": "shutdown"}')
+    with pytest.raises(ProtocolError, match="appears twice"):
+        parse_request('{"cmd": "excitation", "action": "start", "kind": "random", "channels": [1], '
+                      '"level_N": 1, "level_N": 900}')
+    for number in ("9" * 5000, "1" + "0" * 60 + ".5", "1e" + "9" * 50):
+        with pytest.raises(ProtocolError, match="number longer than"):
+            parse_request('{"cmd": "status", "id": %s}' % number)
+
+
+_token = st.sampled_from(['{', '}', '[', ']', ',', ':', '"cmd"', '"status"', '"mode"', '"lqg"', '"id"', '1', '-0.5e3',
+                          '9' * 50, 'NaN', 'Infinity', 'true', 'null', '"\\u0000"', ' ', '"cmd":"shutdown"'])
+
+
+@settings(max_examples=400, deadline=200)  # deadline: no request may take long to refuse
+@given(st.lists(_token, max_size=40).map("".join), st.binary(max_size=40))
+def test_fuzz_json_shaped_lines_give_a_request_or_a_protocol_error_quickly(text, tail):
+    """Lines built from JSON's own tokens (the parser's corners, unlike random bytes), with
+    random bytes appended: a validated request or a ProtocolError, each in bounded time."""
+    for line in (text.encode(), text.encode() + tail):
+        try:
+            req = parse_request(line)
+        except ProtocolError as exc:
+            assert str(exc)
+        else:
+            assert req.cmd in COMMANDS
+            assert json.dumps(req.args, default=str)
