@@ -27,7 +27,7 @@ NAMES = ("loop_shaping", "pole_placement", "lqg")
 #: design is configured by its observer poles, so its section is ``controllers.observer``).
 SPEC_SECTION = {"loop_shaping": "loop_shaping", "pole_placement": "observer", "lqg": "lqg"}
 
-#: Acceptance thresholds (issue 3). Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
+#: Acceptance thresholds. Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
 #: passive + 1 dB. Observer (pole placement): peak below passive. LQG: peak <= +6 dB. Every
 #: design: stable, and every SISO loop (broken at one actuator, the others closed) GM >= 6 dB
 #: and PM >= 35 deg (the issue asks it of loop shaping; nothing runs on a table without it).

@@ -212,6 +212,12 @@ def offline_rows(quick: bool) -> list[Row]:
     return rows
 
 
+def _long_recording_rows(quick: bool) -> list[Row]:
+    from avis.bench.long_recordings import long_recording_rows
+
+    return long_recording_rows(quick)
+
+
 CASES: dict[str, Callable[[bool], list[Row]]] = {
     "controller": controller_step_rows,
     "tick": full_tick_rows,
@@ -220,6 +226,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "timing": loop_timing_rows,
     "offline": offline_rows,
     "memory": memory_rows,
+    "long_recordings": _long_recording_rows,
 }
 
 
