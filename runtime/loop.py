@@ -37,6 +37,7 @@ from avis.drivers.base import ActuatorCommand, Driver, DriverError
 from avis.runtime.bundle import ACTIVE_MODES, ControllerBundle
 from avis.runtime.clock import Clock
 from avis.runtime.commands import LoopCommands, actuator_points
+from avis.runtime.excitation import ExcitationPlayer
 from avis.runtime.limits import ForceLimiter
 from avis.runtime.realtime import apply_realtime
 from avis.runtime.recorder import Recorder

@@ -13,6 +13,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from avis import kernels
 from avis.bench.loop_cases import full_tick_rows, lockstep_rows, loop_timing_rows, memory_rows
 from avis.bench.rows import Row, format_table, machine_description, rows_to_json, time_calls
 

@@ -74,3 +74,12 @@ def test_bench_lockstep_speed(benchmark, bundle, tmp_path, writer, path):
     assert np.all(np.isfinite(loop.limiter.out))
     if loop.recorder is not None:
         loop.recorder.close()
+
+
+def test_every_quick_case_of_the_hot_path_runs_without_an_error_row():
+    """run_cases turns a broken case into an ``error`` row so the others still report; that
+    must not hide a broken case from the suite (a NameError once did)."""
+    from avis.bench.cases import run_cases
+
+    rows = run_cases(["controller", "tick", "lockstep"], quick=True)
+    assert rows and not [r for r in rows if r.variant == "error"], [r.note for r in rows if r.variant == "error"]
