@@ -212,12 +212,15 @@ def test_a_dead_link_reaches_zero_force_within_the_ramp(tmp_path, bus, rate_hz, 
     hil = Hil(tmp_path, bus, config=hil_payload(tmp_path, rate_hz))
     try:
         assert hil.request("mode", mode=mode)["ok"]
-        hil.wait_ticks(1000)
+        st = hil.wait_ticks(1000)
+        if st["fault"] is not None:  # a loaded VM can fault the pty link on its own: start clean
+            assert hil.request("fault-reset")["ok"] and hil.request("mode", mode=mode)["ok"]
+            hil.wait_ticks(100)
         dead, hil.emulator = hil.emulator, None  # (Hil's waits would take its exit for an error)
         dead.kill()
         dead.wait(10)
         st = hil.wait_status(lambda s: s["last_ramp"] is not None, 30, "forces at zero")
-        assert st["fault"]["code"] in ("frame_stale", "driver_write", "link"), st["fault"]
+        assert st["fault"]["code"] in ("frame_stale", "driver_write", "link", "sequence"), st["fault"]
         assert st["last_ramp"]["took_s"] <= st["last_ramp"]["limit_s"] + 0.01, st["last_ramp"]
         assert st["forces_N"] == [0.0, 0.0, 0.0, 0.0]
     finally:

@@ -32,7 +32,7 @@ import numpy as np
 from avis.plant.geometry import N_CHANNELS
 
 from avis import kernels
-from avis.drivers.base import ActuatorCommand, Driver, DriverError
+from avis.drivers.base import ActuatorCommand, Driver, DriverError, DriverTimeoutError
 
 from avis.runtime.bundle import ACTIVE_MODES, ControllerBundle
 from avis.runtime.clock import Clock
@@ -101,7 +101,7 @@ class ControlLoop(LoopCommands):
         self._deadline: float | None = None
         self._t0 = 0.0
         self._last_woke = 0.0
-        self._link_dead = False  # the last read raised: during a ramp, do not wait for the link
+        self._link_dead = False  # the last read found the link down: a ramp does not wait for it
         self._ramp_began: tuple[float, str] | None = None  # (clock time, why) while ramping
         self.last_ramp: dict | None = None
         self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
@@ -179,14 +179,18 @@ class ControlLoop(LoopCommands):
         t = tick * self.period_s  # loop time: the one clock of events, faults and recordings
         frame = None
         if self._link_dead and lim.ramping:
-            # A dead link must not hold up a ramp (each read would wait its timeout): the ramp
-            # is open-loop, the supervisor reads again once the forces are at zero.
+            # A link that is down must not hold up a ramp (each read would wait for its
+            # reconnect attempt): the ramp is open-loop, the supervisor reads again once the
+            # forces are at zero. A link that is up but late (a read timeout) is still read:
+            # the boards answer each command with a sample, and unread samples would shift the
+            # samples against the ticks; the ramp, defined in seconds, ends on time anyway,
+            # within one read timeout.
             status = FRAME_STALE
         else:
             try:
                 frame = self.driver.read()
             except DriverError as exc:
-                self._link_dead = True
+                self._link_dead = not isinstance(exc, DriverTimeoutError)
                 status = sup.frame_missing(tick, t, f"{type(exc).__name__}: {exc}")
             else:
                 self._link_dead = False

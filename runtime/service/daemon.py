@@ -264,6 +264,14 @@ class Daemon:
 
     def handle(self, req: Request) -> dict | bytes:
         """Carry out one validated request; the reply's ``ok`` says whether it was done."""
+        if req.cmd == "status":
+            return self._handle(req)
+        try:
+            return self._handle(req)
+        finally:
+            self.monitor.invalidate()
+
+    def _handle(self, req: Request) -> dict | bytes:
         loop = self.loop
         if loop is None:
             return error_reply("the daemon is not running", req.id)

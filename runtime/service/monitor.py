@@ -57,6 +57,11 @@ class Monitor:
             return self.refresh()
         return snap[1]
 
+    def invalidate(self) -> None:
+        """A command changed the daemon's state: the next status is computed afresh, so a
+        client reads what it has just done (polling clients share that one computation)."""
+        self._snapshot = None
+
     def refresh(self) -> bytes:
         with self._lock:  # one thread computes; the others take its result
             snap = self._snapshot

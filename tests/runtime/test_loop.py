@@ -10,7 +10,7 @@ from avis.runtime.commands import CommandRejected
 from avis.runtime.loop import ControlLoop
 from avis.runtime.recorder import Recorder
 from avis.runtime.session import join_session, read_session
-from avis.drivers.base import DriverTimeoutError
+from avis.drivers.base import DriverOperationError, DriverTimeoutError
 from tests.runtime.conftest import GainController, NoiseDriver, fake_bundle, settings
 
 RATE = 2000.0
@@ -191,7 +191,8 @@ def test_sustained_lost_slots_latch_a_timing_fault_with_the_figures():
 
 
 class DeadLinkDriver(NoiseDriver):
-    """From tick ``dies_at`` every read waits the link's 50 ms timeout (clock time) and fails."""
+    """From tick ``dies_at`` the link is down: every read waits 50 ms (clock time) for a
+    reconnect attempt and fails."""
 
     def __init__(self, clock, dies_at):
         super().__init__()
@@ -202,7 +203,7 @@ class DeadLinkDriver(NoiseDriver):
             self.reads_after_death += 1
             self.k += 1
             self.clock.advance(0.05)
-            raise DriverTimeoutError("dead link (test)")
+            raise DriverOperationError("link down (test)")
         return super()._read()
 
 
@@ -221,6 +222,30 @@ def test_a_dead_link_does_not_slow_the_ramp_forces_are_zero_within_the_ramp_time
     ramp = loop.last_ramp
     assert ramp is not None and ramp["took_s"] <= 0.02 + 2 * DT, ramp
     assert drv.reads_after_death <= 3 + (500 - ramp["tick"])
+
+
+def test_a_late_link_is_still_read_and_the_ramp_ends_within_one_timeout():
+    """Read timeouts (the link is up, the answer late): the loop keeps reading, so samples stay
+    paired with ticks; the ramp, in seconds, is over at the first tick after its time."""
+    clock = SimClock()
+
+    class Late(NoiseDriver):
+        def _read(self):
+            if self.k >= 400:
+                self.k += 1
+                clock.advance(0.05)
+                raise DriverTimeoutError("late (test)")
+            return super()._read()
+
+    drv = Late()
+    drv.activate()
+    loop = ControlLoop(drv, fake_bundle(factory=lambda n: GainController(n, gain=50.0, offset=1.0)), settings(),
+                       clock)
+    loop.set_mode("loop_shaping")
+    loop.run(max_ticks=420)
+    assert loop.supervisor.fault.code == "frame_stale"
+    assert drv.k == 420  # every tick read
+    assert loop.last_ramp["took_s"] <= 0.02 + 0.05 + DT and np.all(drv.forces()[-1] == 0.0)
 
 
 def test_stop_during_a_fault_ramp_keeps_its_end():
