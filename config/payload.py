@@ -11,6 +11,7 @@ import yaml
 from avis.plant import SpringLaw, StaticState, TableParameters, static_state
 
 from avis.config.safe_read import Yaml12Loader, check_structure, read_bounded
+from avis.errors import yaml_problem
 from avis.config.schema import ConfigError, Field, Section, validate
 from avis.config.schema_controllers import CONTROLLERS
 from avis.config.schema_plant import ACTUATORS, GEOMETRY, MASS, SENSORS, SPRINGS
@@ -133,9 +134,8 @@ def parse_payload(text: str, name: str = "<string>") -> PayloadConfig:
     try:
         node = yaml.compose(text, Loader=Yaml12Loader)
     except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        line = mark.line + 1 if mark is not None else None
-        raise ConfigError(f"is not valid YAML: {exc.problem}", name, line) from None
+        message, line = yaml_problem(exc)
+        raise ConfigError(message, name, line) from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"is not valid YAML: {type(exc).__name__}", name) from None
     if node is None:

@@ -23,6 +23,7 @@ import time
 import yaml
 
 from avis.config.schema import ConfigError
+from avis.errors import yaml_problem
 
 #: Largest payload file [bytes]; the shipped ones are ~3 kB.
 MAX_FILE_BYTES = 256 * 1024
@@ -161,7 +162,7 @@ def check_structure(text: str, name: str) -> None:
             elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
                 depth -= 1
     except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        raise ConfigError(f"is not valid YAML: {exc.problem}", name, mark.line + 1 if mark is not None else None) from None
+        message, line = yaml_problem(exc)
+        raise ConfigError(message, name, line) from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"is not valid YAML: {type(exc).__name__}", name) from None

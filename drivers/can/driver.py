@@ -44,10 +44,13 @@ class CanSettings:
 
     Attributes
     ----------
-    interface : str
-        python-can interface name: socketcan, slcan, virtual, pcan, ...
-    channel : str
-        Interface channel: ``can0``, a serial port for slcan, a virtual bus name.
+    interface : str or None
+        python-can interface name: socketcan, slcan, virtual, pcan, ... None (the default):
+        whatever python-can's own configuration says (``CAN_INTERFACE``, ``~/.canrc``,
+        ``can.rc``), exactly as ``can.Bus()`` would open; avis adds no default of its own.
+    channel : str or None
+        Interface channel: ``can0``, a serial port for slcan, a virtual bus name. None: from
+        python-can's configuration.
     bitrate : int or None
         Nominal bit rate [bit/s] passed to the interface (None: leave as configured, e.g. by
         ``ip link`` for socketcan).
@@ -69,8 +72,8 @@ class CanSettings:
         slcan only: serial baud rate of the adapter.
     """
 
-    interface: str = "virtual"
-    channel: str = "avis"
+    interface: str | None = None
+    channel: str | None = None
     bitrate: int | None = None
     data_bitrate: int | None = None
     layout: str = "classic"
@@ -98,7 +101,8 @@ class CanLinkStats(LinkStats):
 
 
 def _interface_kwargs(s: CanSettings) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {"interface": s.interface, "channel": s.channel}
+    # Only what was set: the rest is python-can's configuration (can.util.load_config).
+    kwargs: dict[str, Any] = {k: v for k, v in (("interface", s.interface), ("channel", s.channel)) if v is not None}
     if s.bitrate is not None:
         kwargs["bitrate"] = s.bitrate
     if s.layout == "fd" and s.interface not in ("slcan",):
@@ -150,15 +154,18 @@ class CanDriver(LinkDriver):
 
     @property
     def where(self) -> str:
-        return f"{self.settings.interface} {self.settings.channel!r}"
+        iface = self.settings.interface or "python-can's configured interface"
+        chan = self.settings.channel if self.settings.channel is not None else "python-can's configured channel"
+        return f"{iface} {chan!r}"
 
     # link ------------------------------------------------------------------------------------
     def _open_link(self) -> can.BusABC:
         kwargs = _interface_kwargs(self.settings)
         try:
             bus = self._bus_factory(**kwargs)
-        except (can.CanError, OSError, ValueError, ImportError) as exc:
-            raise DriverInitializationError(f"can: cannot open {self.where}: {exc}") from exc
+        except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+            raise DriverInitializationError(f"can: cannot open {self.where}: {exc} (the bus is not there, or "
+                                            "interface/channel are wrong: --driver-opt interface=... channel=...)") from exc
         if self.settings.interface != "virtual":  # software filtering on virtual would cost per frame
             ids = [s.frame_id for s in self.layout.sensors] + [self._status_id]
             try:
@@ -192,8 +199,9 @@ class CanDriver(LinkDriver):
         self._send_heartbeat(enable=False, resync=True)
 
     def _send_heartbeat(self, enable: bool, resync: bool) -> None:
-        values = {"Counter": self._hb_seq, "Enable": int(enable), "Resync": int(resync)}
-        self._hb_msg.data = bytes(self._hb_spec.encode(values))
+        values: dict[str, float] = {"Counter": self._hb_seq, "Enable": int(enable), "Resync": int(resync)}
+        # python-can declares Message.data a bytearray; bytes are what it deep-copies for free.
+        self._hb_msg.data = bytes(self._hb_spec.encode(values))  # type: ignore[assignment]
         self._send(self._hb_msg, "AMP_HEARTBEAT")
         self._hb_seq = (self._hb_seq + 1) % COUNTER_MODULO
 
@@ -208,7 +216,7 @@ class CanDriver(LinkDriver):
                 values[sig] = lim if f > lim else (-lim if f < -lim else f)
             # Immutable bytes: python-can's virtual bus deep-copies every frame it sends, and a
             # deep copy of bytes is free where one of a bytearray costs microseconds.
-            msg.data = bytes(spec.encode(values))
+            msg.data = bytes(spec.encode(values))  # type: ignore[assignment]
             self._send(msg, spec.name)
 
     # data ----------------------------------------------------------------------------------
@@ -227,7 +235,7 @@ class CanDriver(LinkDriver):
         filled = self._filled
         filled[:] = False
         faults = LinkFault.NONE
-        expected = self._expected
+        expected: int | None = self._expected
         resync = expected is None
         sensors = self.layout.sensors
         index = self._sensor_index
@@ -277,7 +285,7 @@ class CanDriver(LinkDriver):
                 faults |= LinkFault.CORRUPT
                 st.corrupt += 1
                 continue
-            counter = values["Counter"]
+            counter = int(values["Counter"])
             if expected is None:
                 expected = counter
             d = (counter - expected) % COUNTER_MODULO
@@ -318,8 +326,8 @@ class CanDriver(LinkDriver):
         if n_have < n_needed:
             faults |= LinkFault.TIMEOUT | LinkFault.MISSING
             st.timeouts += 1
-            for i in np.flatnonzero(~filled):
-                for sig, ch, kind in sensors[i].channels:
+            for missing in np.flatnonzero(~filled):
+                for sig, ch, kind in sensors[int(missing)].channels:
                     if kind == "accel":
                         valid[ch] = False
                         accel[ch] = 0.0
@@ -333,6 +341,7 @@ class CanDriver(LinkDriver):
         if jumped:
             st.missing_samples += jumped
         self._seq += 1 + jumped
+        assert expected is not None  # n_have > 0: some frame set it
         self._expected = (expected + 1) % COUNTER_MODULO
         st.samples += 1
         f.seq = self._seq - 1

@@ -1,0 +1,146 @@
+"""Loading and validating rig configuration files (``avis-rig/1``, :mod:`avis.config.schema_rig`).
+
+:func:`load_rig` returns a :class:`RigConfig` with the validated values of the rig's section
+(``rig.section``); :func:`avis.tools.identification.rigs.rig_from_config` turns them into the
+nominal rig model (config/ imports nothing of the tools). :func:`is_rig_file` tells a rig file
+from a payload file by its ``format`` key, so the commands can dispatch on the kind.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from avis.config.schema import ConfigError, validate
+from avis.config.schema_rig import RIG_SCHEMA
+
+RIG_FORMAT = "avis-rig/1"
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """A validated rig file.
+
+    Attributes
+    ----------
+    path, name, kind : str
+    values : dict
+        Validated values, defaults filled in.
+    lines : dict
+        ``dotted.key -> line`` for the keys present in the file.
+    input_column, output_column : str
+    base_column : str or None
+    fit : tuple of str
+        Parameters the data update.
+    """
+
+    path: str
+    name: str
+    kind: str
+    values: dict[str, Any] = field(repr=False)
+    lines: dict[str, int] = field(repr=False)
+    input_column: str
+    output_column: str
+    base_column: str | None
+    fit: tuple[str, ...]
+
+    @property
+    def section(self) -> dict[str, Any]:
+        """The validated values of the rig's own section (``single_mount`` or ``actuator``)."""
+        return self.values[self.kind]
+
+    @property
+    def input(self) -> str:
+        return self.values["single_mount"]["input"] if self.kind == "single_mount" else "voltage"
+
+    @property
+    def output(self) -> str:
+        return self.values["single_mount"]["output"] if self.kind == "single_mount" else "force"
+
+    def error(self, key: str, message: str) -> ConfigError:
+        probe, line = key, None
+        while probe and line is None:
+            line = self.lines.get(probe)
+            probe = probe.rpartition(".")[0]
+        return ConfigError(message, self.path, line, key)
+
+
+def is_rig_file(path: str | Path | None) -> bool:
+    """True when ``path`` is a YAML file whose ``format`` is avis-rig/1 (never raises)."""
+    if path is None:
+        return False
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    return isinstance(data, dict) and data.get("format") == RIG_FORMAT
+
+
+def load_rig(path: str | Path) -> RigConfig:
+    """Read and validate a rig file; :class:`ConfigError` names file, line and key."""
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read file: {exc.strerror or exc}", name) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})", name) from None
+    return parse_rig(text, name)
+
+
+def parse_rig(text: str, name: str = "<string>") -> RigConfig:
+    """Validate rig YAML given as text (see :func:`load_rig`)."""
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as exc:
+        line = exc.problem_mark.line + 1 if exc.problem_mark is not None else None
+        raise ConfigError(f"is not valid YAML: {exc.problem}", name, line) from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"is not valid YAML: {exc}", name) from None
+    if node is None:
+        raise ConfigError("is empty", name, 1)
+    if isinstance(node, yaml.MappingNode):
+        # One rig per file: a section of the other kind is refused before its own keys are checked.
+        top = {str(k.value): (k.start_mark.line + 1, v) for k, v in node.value}
+        kind_node = top.get("kind", (None, None))[1]
+        declared = kind_node.value if isinstance(kind_node, yaml.ScalarNode) else None
+        other = {"single_mount": "actuator", "actuator": "single_mount"}.get(declared)
+        if other in top:
+            raise ConfigError(f"does not belong to a rig of kind {declared}; remove it or change 'kind'", name,
+                              top[other][0], other)
+    lines: dict[str, int] = {}
+    v = validate(node, RIG_SCHEMA, name, lines)
+    kind = v["kind"]
+    partial = RigConfig(name, v["rig"], kind, v, lines, "", "", None, ())
+    section = v[kind]
+    if f"{kind}" not in lines:
+        raise partial.error("kind", f"is {kind}, so the file needs a '{kind}:' section with the rig's parameters")
+    fit = tuple(section["fit"])
+    if len(set(fit)) != len(fit):
+        raise partial.error(f"{kind}.fit", "names a parameter twice")
+    sig = v["signals"]
+    if kind == "single_mount":
+        s = section
+        if "k" in fit and "ka" in fit:
+            raise partial.error(f"{kind}.fit", "k and ka act in parallel on one mount: only k + ka is "
+                                "identifiable; fit one of them")
+        if s["input"] == "force" and "m" in fit and "gain" in fit:
+            raise partial.error(f"{kind}.fit", "with force input only gain / m, k / m and Da / m are in the "
+                                "data; fix m (weigh it, or 1 in normalised units) or the gain")
+        if s["spring_stiffness_N_per_m"] + s["actuator_stiffness_N_per_m"] <= 0:
+            raise partial.error(f"{kind}.spring_stiffness_N_per_m", "k + ka must be positive (a mount holds "
+                                "the mass)")
+        output = sig["output"] or ("x1" if s["output"] == "disp" else "y1")
+        base = sig["base"] or ("b1" if s["input"] == "base_accel" else None)
+    else:
+        if {"ma", "ka", "da"} <= set(fit):
+            raise partial.error(f"{kind}.fit", "F/U depends on ka/ma and da/ma only (eq. 31): weigh ma")
+        if "C2" in fit and "R" in fit:
+            raise partial.error(f"{kind}.fit", "C2 and R enter as C2/R: measure R and fit C2")
+        output = sig["output"] or "y1"
+        base = sig["base"]
+    if not fit:
+        raise partial.error(f"{kind}.fit", "names no parameter to update")
+    return RigConfig(name, v["rig"], kind, v, lines, sig["input"], output, base, fit)
