@@ -27,6 +27,10 @@ CONTROLLERS = Section(
                 "rolloff_hz": _opt("float", "corner of the second-order low-pass above the active band [Hz]; "
                                    "null: min(500 Hz, loop rate / 4)", None, gt=0, nullable=True),
                 "rolloff_damping": _opt("float", "damping ratio of the roll-off low-pass", 0.7, gt=0, le=2),
+                "lead_zero_hz": _opt("float", "zero of the phase lead (1 + s/w_z)/(1 + s/w_p) around the crossover "
+                                     "[Hz]; null: no lead", None, gt=0, nullable=True),
+                "lead_pole_hz": _opt("float", "pole of the phase lead [Hz], above lead_zero_hz; null: no lead",
+                                     None, gt=0, nullable=True),
                 "discretization": _opt("str", "tustin (prewarped at the crossover) or zoh", "tustin",
                                        choices=("tustin", "zoh")),
                 "adapt_bandwidth": _opt("bool", "if the design at bandwidth_hz fails a check, lower the bandwidth "

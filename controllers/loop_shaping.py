@@ -4,13 +4,17 @@ Each actuator i is driven by its collocated acceleration, designed on the diagon
 of eq. (39) (by default the rigid-body fit of the four readings at actuator i, which on a rigid
 plate is reading i itself; see :func:`sensor_reconstruction`). The shape, per channel,
 
-    K_i(s) = -c_i * s / (s + w_l)^2 * w_r^2 / (s^2 + 2 zeta_r w_r s + w_r^2)
+    K_i(s) = -c_i * s / (s + w_l)^2 * (1 + s/w_z) / (1 + s/w_p) * w_r^2 / (s^2 + 2 zeta_r w_r s + w_r^2)
 
 is skyhook damping (force = -c * absolute velocity): 1/(s + w_l) is the integrator that turns
 acceleration into velocity, with a leak at w_l so an accelerometer offset cannot make it drift,
 s/(s + w_l) a high-pass at the same corner that removes the offset itself, and the second-order
 low-pass at w_r rolls the loop off above the active band, before the sample-and-hold and the
-one-sample delay eat the phase margin. Above the suspension modes G_sys,ii -> G_ii(inf)
+one-sample delay eat the phase margin. The optional phase lead (zero w_z < pole w_p, unit gain
+at DC, absent unless both are given) buys back, around and above the crossover, the phase that
+hold, delay and roll-off take: with it the loop stays near -60 deg instead of -90 deg where
+|L| ~ 1, so |1 + L| > 1 above the crossover and the table isolates better than passive there
+(avis.controllers.tuning chooses it). Above the suspension modes G_sys,ii -> G_ii(inf)
 = (T_a M^-1 Fu)_ii (the mass line), so the loop gain is c_i G_ii(inf) / s and the crossover is
 w_c = c_i G_ii(inf): that is how ``bandwidth_hz`` sets c_i (unless ``damping_Ns_per_m`` gives
 it directly).
@@ -106,7 +110,13 @@ def channel_zpk(c_Ns_per_m: float, spec: LoopShapingSpec) -> tuple[np.ndarray, n
     wr = 2 * np.pi * spec.rolloff_hz
     zr = spec.rolloff_damping
     lp = np.roots([1.0, 2 * zr * wr, wr**2])
-    return np.array([0.0]), np.concatenate([[-wl, -wl], lp]), -c_Ns_per_m * wr**2
+    zeros, poles, gain = [0.0], [-wl, -wl, *lp], -c_Ns_per_m * wr**2
+    if spec.lead_zero_hz is not None and spec.lead_pole_hz is not None:
+        wz, wp = 2 * np.pi * spec.lead_zero_hz, 2 * np.pi * spec.lead_pole_hz
+        zeros.append(-wz)
+        poles.append(-wp)
+        gain *= wp / wz                  # (1 + s/w_z)/(1 + s/w_p) = (w_p/w_z) (s + w_z)/(s + w_p)
+    return np.array(zeros), np.array(poles), gain
 
 
 def channel_controller(c_Ns_per_m: float, spec: LoopShapingSpec) -> control.TransferFunction:

@@ -48,6 +48,8 @@ class LoopShapingSpec:
     leak_hz: float = _default("loop_shaping", "leak_hz")
     rolloff_hz: float | None = _default("loop_shaping", "rolloff_hz")  # None: see check_specs
     rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
+    lead_zero_hz: float | None = _default("loop_shaping", "lead_zero_hz")
+    lead_pole_hz: float | None = _default("loop_shaping", "lead_pole_hz")
     discretization: str = _default("loop_shaping", "discretization")
     twist_filter: bool = _default("loop_shaping", "twist_filter")
     adapt_bandwidth: bool = _default("loop_shaping", "adapt_bandwidth")
@@ -157,6 +159,18 @@ def check_specs(specs: ControllerSpecs, rate_hz: float, cfg: Any = None) -> Cont
     if not ls.rolloff_hz > 2 * ls.bandwidth_hz:
         raise _err(cfg, f"{base}.rolloff_hz", f"must be above twice bandwidth_hz ({ls.bandwidth_hz} Hz), "
                                               f"got {ls.rolloff_hz}")
+    if (ls.lead_zero_hz is None) != (ls.lead_pole_hz is None):
+        missing = "lead_pole_hz" if ls.lead_pole_hz is None else "lead_zero_hz"
+        raise _err(cfg, f"{base}.{missing}", "is needed too: a lead has a zero and a pole (or give neither)")
+    if ls.lead_zero_hz is not None:
+        for name in ("lead_zero_hz", "lead_pole_hz"):
+            v = getattr(ls, name)
+            if not (np.isfinite(v) and 0 < v < nyq):
+                raise _err(cfg, f"{base}.{name}", f"must be a positive frequency below the Nyquist frequency "
+                                                  f"{nyq} Hz, got {v}")
+        if not ls.lead_pole_hz > ls.lead_zero_hz:
+            raise _err(cfg, f"{base}.lead_pole_hz", f"must be above lead_zero_hz ({ls.lead_zero_hz} Hz): a pole "
+                                                    f"below the zero is a lag, got {ls.lead_pole_hz}")
     if ls.discretization not in ("tustin", "zoh"):
         raise _err(cfg, f"{base}.discretization", f"must be tustin or zoh, got {ls.discretization!r}")
     if not ls.rolloff_damping > 0:

@@ -1,0 +1,280 @@
+"""Tune the decentralized loop shaping to the limit of the sampled loop, per payload.
+
+The structure of :mod:`avis.controllers.loop_shaping` has six free numbers: crossover f_c (it
+sets the skyhook damping c_i), integrator leak f_l, phase lead zero f_z and pole f_p, roll-off
+corner f_r and its damping zeta_r. :func:`tune_loop_shaping` searches them with
+``scipy.optimize.differential_evolution`` (fixed seed, so the same payload always gives the same
+design) against the objectives of :mod:`avis.controllers.objectives` on the sampled loop:
+
+    J = peak_dB + w_hf (excess_30Hz + excess_100Hz) + P
+
+minimising the transmissibility peak over 0.3-400 Hz and the high-frequency excess over passive
+at 30 and 100 Hz, with every constraint a penalty P that is zero only when it holds: the issue's
+targets (peak, 30 dB below passive at the resonance, 3 dB better than passive at 30 Hz, not worse
+at 100 Hz), balanced disk margins per loop and all loops at once, stability on every member of the
+uncertainty set, the sensor-noise force budget and the floor-force budget against the actuator
+force limit. It is run for several weights w_hf; every design evaluated that meets all hard
+constraints (margins, robust stability, budgets) goes into an archive, and the Pareto front of
+that archive over (peak, 30 Hz excess, 100 Hz excess) is reported with the design chosen: the
+one of the run at the default weight.
+
+The leak is kept at or above ``LEAK_FLOOR_HZ``: below it the integrator's bias from an
+accelerometer offset and drift is not yet modelled (the simulator has no drift), so a lower leak
+would be tuned against a sensor that does not exist.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, signal
+
+from avis.plant import TableParameters
+
+from avis.controllers.loop_shaping import (channel_zpk, design_loop_shaping, discretize_zpk, mass_line_gain,
+                                           sensor_reconstruction)
+from avis.controllers.objectives import LoopEvaluator, Objectives, Targets, UncertaintySet
+from avis.controllers.spec import LoopShapingSpec
+
+#: Lowest integrator leak the tuner may choose [Hz] (module docstring).
+LEAK_FLOOR_HZ = 0.02
+#: Weights of the high-frequency excess tried (dB of peak per dB of excess); the first is chosen.
+HF_WEIGHTS = (0.3, 0.1, 1.0)
+#: Penalty per unit of constraint violation (dB, deg / 5, 1e-3 of spectral radius, budget ratio).
+PENALTY = 100.0
+
+
+@dataclass(frozen=True)
+class LoopShapingParameters:
+    """The six numbers the tuner chooses (all [Hz] but the damping ratio)."""
+
+    crossover_hz: float
+    leak_hz: float
+    lead_zero_hz: float
+    lead_pole_hz: float
+    rolloff_hz: float
+    rolloff_damping: float
+
+    def spec(self, base: LoopShapingSpec | None = None) -> LoopShapingSpec:
+        """These values in a :class:`LoopShapingSpec` (other fields from ``base``)."""
+        return dataclasses.replace(base or LoopShapingSpec(), bandwidth_hz=self.crossover_hz, leak_hz=self.leak_hz,
+                                   lead_zero_hz=self.lead_zero_hz, lead_pole_hz=self.lead_pole_hz,
+                                   rolloff_hz=self.rolloff_hz, rolloff_damping=self.rolloff_damping,
+                                   damping_Ns_per_m=None)
+
+    def yaml(self) -> str:
+        """The ``controllers.loop_shaping`` keys, rounded as they go into a payload file."""
+        return "\n".join([f"bandwidth_hz: {self.crossover_hz:.4g}", f"leak_hz: {self.leak_hz:.4g}",
+                          f"lead_zero_hz: {self.lead_zero_hz:.4g}", f"lead_pole_hz: {self.lead_pole_hz:.4g}",
+                          f"rolloff_hz: {self.rolloff_hz:.4g}", f"rolloff_damping: {self.rolloff_damping:.3g}"])
+
+    def summary(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class TuningResult:
+    """What :func:`tune_loop_shaping` chose and what it chose from.
+
+    Attributes
+    ----------
+    parameters : LoopShapingParameters
+    objectives : Objectives
+        Of the chosen design as realised by :func:`design_loop_shaping` (fine grid).
+    met : dict
+        Target -> met, for the chosen design.
+    pareto : tuple of (LoopShapingParameters, Objectives)
+        Non-dominated archive designs over (peak, 30 Hz excess, 100 Hz excess), best peak first.
+    evaluations : int
+    seconds : float
+        Wall time of the search.
+    runs : tuple of dict
+        Per weight: the weight, the best J and its parameters.
+    """
+
+    parameters: LoopShapingParameters
+    objectives: Objectives
+    met: dict
+    pareto: tuple = field(repr=False)
+    evaluations: int = 0
+    seconds: float = 0.0
+    runs: tuple = ()
+
+    @property
+    def all_met(self) -> bool:
+        return all(self.met.values())
+
+    def summary(self, targets: Targets | None = None) -> dict:
+        return {"parameters": self.parameters.summary(), "objectives": self.objectives.summary(targets),
+                "met": self.met, "evaluations": self.evaluations, "seconds": self.seconds, "runs": list(self.runs),
+                "pareto": [{"parameters": q.summary(), "peak_db": o.peak_db, "excess_30hz_db": o.excess_30hz_db,
+                            "excess_100hz_db": o.excess_100hz_db,
+                            "resonance_reduction_db": o.resonance_reduction_db,
+                            "disk_gain_margin_all_db": o.disk_gain_margin_all_db} for q, o in self.pareto]}
+
+
+def _bounds(rate_hz: float) -> list[tuple[float, float]]:
+    """Search box in log10: f_c, f_l, f_z, f_p / f_z, f_r; and zeta_r (linear)."""
+    nyq = rate_hz / 2
+    return [(np.log10(3.0), np.log10(min(80.0, nyq / 10))), (np.log10(LEAK_FLOOR_HZ), np.log10(0.5)),
+            (np.log10(5.0), np.log10(0.3 * nyq)), (np.log10(1.2), np.log10(20.0)),
+            (np.log10(0.1 * nyq), np.log10(0.9 * nyq)), (0.3, 1.2)]
+
+
+def _params(x: np.ndarray) -> LoopShapingParameters:
+    fc, fl, fz, ratio, fr = (10.0 ** v for v in x[:5])
+    return LoopShapingParameters(float(fc), float(fl), float(fz), float(fz * ratio), float(fr), float(x[5]))
+
+
+class _FastLoopShaping:
+    """The loop-shaping controller of given parameters, realised cheaply for the search.
+
+    The same zpk, Tustin map and second-order sections as :func:`design_loop_shaping`, without
+    the python-control objects and the anti-windup gain (which do not change the loop): the
+    state space for the loop's poles and noise, the zpk for the frequency response.
+    """
+
+    def __init__(self, p: TableParameters, rate_hz: float, base: LoopShapingSpec):
+        self.p, self.rate_hz, self.base = p, rate_hz, base
+        self.g_inf = mass_line_gain(p)
+        self.R = sensor_reconstruction(p, np.ones(4, dtype=bool), base.twist_filter)
+
+    def build(self, q: LoopShapingParameters, zf: np.ndarray):
+        spec = q.spec(self.base)
+        c = 2 * np.pi * q.crossover_hz / self.g_inf
+        blocks, Kd = [], np.zeros((len(zf), 4), complex)
+        for i in range(4):
+            z, pz, k = discretize_zpk(*channel_zpk(float(c[i]), spec), self.rate_hz, spec.discretization,
+                                      q.crossover_hz)
+            Kd[:, i] = k * np.prod(zf[:, None] - z[None, :], axis=1) / np.prod(zf[:, None] - pz[None, :], axis=1)
+            blocks.append(_sos_chain(signal.zpk2sos(z, pz, k)))
+        n = sum(b[0].shape[0] for b in blocks)
+        A, B, C, D = np.zeros((n, n)), np.zeros((n, 4)), np.zeros((4, n)), np.zeros((4, 4))
+        o = 0
+        for i, (a, b, cc, d) in enumerate(blocks):
+            m = a.shape[0]
+            A[o:o + m, o:o + m], B[o:o + m, i], C[i, o:o + m], D[i, i] = a, b, cc, d
+            o += m
+        return A, B @ self.R, C, D @ self.R, Kd[:, :, None] * self.R[None, :, :]
+
+
+def _sos_chain(sos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """One SISO state space of the sections in series (each in controllable form, 2 states)."""
+    A = np.zeros((0, 0))
+    B, C, D = np.zeros(0), np.zeros(0), 1.0
+    for sec in sos:
+        a, b, c, d = signal.tf2ss(sec[:3] / sec[3], sec[3:] / sec[3])
+        b, c, d = b[:, 0], c[0], float(d[0, 0])
+        # series: section input is the chain output so far (C x + D u)
+        n0, n1 = A.shape[0], a.shape[0]
+        An = np.zeros((n0 + n1, n0 + n1))
+        An[:n0, :n0], An[n0:, n0:], An[n0:, :n0] = A, a, np.outer(b, C)
+        A = An
+        B = np.concatenate([B, b * D])
+        C = np.concatenate([d * C, c])
+        D = d * D
+    return A, B, C, D
+
+
+#: The tuner aims this far inside each target (dB; the peak 0.02 dB; margins 0.2 dB / 1 deg), so
+#: that the design written to a payload file does not sit on a target's edge where a rounding of
+#: its parameters could cross it.
+SAFETY_DB = 0.1
+
+
+def _penalty(o: Objectives, t: Targets) -> tuple[float, float]:
+    """(hard, soft) constraint violations: hard = margins, robust stability, budgets; soft = targets."""
+    t = dataclasses.replace(t, peak_db=t.peak_db - 0.2 * SAFETY_DB,
+                            resonance_reduction_db=t.resonance_reduction_db + SAFETY_DB,
+                            excess_30hz_db=t.excess_30hz_db - SAFETY_DB, excess_100hz_db=t.excess_100hz_db - SAFETY_DB,
+                            disk_gain_margin_db=t.disk_gain_margin_db + 2 * SAFETY_DB,
+                            disk_phase_margin_deg=t.disk_phase_margin_deg + 1.0)
+    if not o.stable:
+        return 1e3, 0.0
+    hard = (max(0.0, t.disk_gain_margin_db - o.disk_gain_margin_loop_db)
+            + max(0.0, t.disk_phase_margin_deg - o.disk_phase_margin_loop_deg) / 5
+            + max(0.0, t.disk_gain_margin_db - o.disk_gain_margin_all_db)
+            + max(0.0, t.disk_phase_margin_deg - o.disk_phase_margin_all_deg) / 5
+            + sum(max(0.0, r - 0.999999) for r in o.robust_spectral_radius.values()) * 1e3
+            + max(0.0, o.noise_force_N_rms / (t.noise_force_fraction * o.force_limit_N) - 1)
+            + max(0.0, 3 * o.floor_force_N_rms / o.force_limit_N - 1))
+    soft = (max(0.0, o.peak_db - t.peak_db) + max(0.0, t.resonance_reduction_db - o.resonance_reduction_db)
+            + max(0.0, o.excess_30hz_db - t.excess_30hz_db) + max(0.0, o.excess_100hz_db - t.excess_100hz_db))
+    return hard, soft
+
+
+def pareto_front(points: list[tuple[LoopShapingParameters, Objectives]]) -> list[tuple[LoopShapingParameters, Objectives]]:
+    """Non-dominated points over (peak, 30 Hz excess, 100 Hz excess), all minimised; by peak."""
+    F = np.array([[o.peak_db, o.excess_30hz_db, o.excess_100hz_db] for _, o in points]).reshape(-1, 3)
+    keep = []
+    for i in range(len(F)):
+        dominated = np.any(np.all(F <= F[i], axis=1) & np.any(F < F[i], axis=1))
+        if not dominated:
+            keep.append(i)
+    return sorted((points[i] for i in keep), key=lambda qo: qo[1].peak_db)
+
+
+def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
+                      base: LoopShapingSpec | None = None, targets: Targets | None = None,
+                      uncertainty: UncertaintySet | None = None, seed: int = 0, maxiter: int = 40,
+                      popsize: int = 10, weights: tuple[float, ...] = HF_WEIGHTS) -> TuningResult:
+    """Search the loop-shaping parameters for the plant ``p`` (module docstring).
+
+    Parameters
+    ----------
+    p : TableParameters
+    rate_hz : float
+        Loop rate [Hz].
+    force_limit_N : float
+        Actuator force limit [N].
+    sensor_noise_m_per_s2_rms : float
+        Accelerometer noise per sample [m/s^2].
+    base : LoopShapingSpec, optional
+        Fields the tuner does not choose (discretization, twist filter).
+    targets, uncertainty : optional
+        Defaults: :class:`Targets`, :class:`UncertaintySet`.
+    seed, maxiter, popsize : int
+        Of ``differential_evolution`` (one run per weight).
+    weights : tuple of float
+        w_hf per run; the first run's best is the design chosen.
+    """
+    base = base or LoopShapingSpec()
+    targets = targets or Targets()
+    t0 = time.perf_counter()
+    ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400)
+    fast = _FastLoopShaping(p, rate_hz, base)
+    archive: list[tuple[LoopShapingParameters, Objectives]] = []
+    count = [0]
+
+    def objective(x: np.ndarray, w_hf: float) -> float:
+        q = _params(x)
+        if not (q.lead_pole_hz < 0.45 * rate_hz and q.leak_hz < q.crossover_hz / 4
+                and q.rolloff_hz > 2 * q.crossover_hz):
+            return 1e4
+        count[0] += 1
+        A, B, C, D, Kz = fast.build(q, ev.zf)
+        o = ev.evaluate(A, B, C, D, Kz=Kz)
+        hard, soft = _penalty(o, targets)
+        if hard == 0.0:
+            archive.append((q, o))
+        if not o.stable:
+            return 1e4
+        return o.peak_db + w_hf * (o.excess_30hz_db + o.excess_100hz_db) + PENALTY * (hard + soft)
+
+    runs, best = [], None
+    for k, w in enumerate(weights):
+        res = optimize.differential_evolution(objective, _bounds(rate_hz), args=(w,), seed=seed + k, maxiter=maxiter,
+                                              popsize=popsize, tol=1e-6, polish=False, init="sobol")
+        q = _params(res.x)
+        runs.append({"weight": w, "J": float(res.fun), "parameters": q.summary(), "generations": int(res.nit)})
+        if best is None:
+            best = q
+    assert best is not None
+    seconds = time.perf_counter() - t0
+    # The chosen design as the runtime will realise it, on the fine grid.
+    final = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets)
+    d = design_loop_shaping(p, best.spec(base), rate_hz)
+    o = final.evaluate(d.A, d.B, d.C, d.D)
+    return TuningResult(best, o, o.checks(targets), tuple(pareto_front(archive)), count[0], seconds, tuple(runs))
