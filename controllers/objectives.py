@@ -244,8 +244,8 @@ def mu_upper_bound(M: np.ndarray) -> np.ndarray:
     """Upper bound of mu for independent complex scalars on the diagonal, per frequency.
 
     M has shape (nf, n, n). Any positive diagonal D gives mu(M) <= sigma_max(D M D^-1); the
-    smaller of D = I and the Perron scaling d_i = sqrt(v_i / u_i) (right / left Perron vectors
-    of |M|, the classical near-optimal choice) is returned.
+    smaller of D = I and the Perron scaling d_i = sqrt(u_i / v_i) (left / right Perron vectors
+    of |M|, the classical near-optimal choice; Safonov 1982) is returned.
     """
     s_id = np.linalg.norm(M, ord=2, axis=(1, 2))
     # Only where the unscaled bound is near its maximum can scaling change the maximum; elsewhere
@@ -253,16 +253,17 @@ def mu_upper_bound(M: np.ndarray) -> np.ndarray:
     near = s_id > 0.7 * s_id.max()
     out = s_id.copy()
     M = M[near]
-    A = np.abs(M) + 1e-300
-    # Perron vectors by power iteration on |M| and |M|^T (nonnegative, a few dozen steps do).
-    v = np.ones(M.shape[:2])
-    u = np.ones(M.shape[:2])
-    for _ in range(30):
-        v = np.einsum("fij,fj->fi", A, v)
-        v /= v.sum(axis=1, keepdims=True)
-        u = np.einsum("fji,fj->fi", A, u)
-        u /= u.sum(axis=1, keepdims=True)
-    d = np.sqrt(v / u)
+    # Perron vectors of |M| (made irreducible by a tiny positive floor, so they are positive).
+    A = np.abs(M)
+    A = A + 1e-12 * A.max(axis=(1, 2), keepdims=True) + 1e-300
+
+    def perron(X: np.ndarray) -> np.ndarray:
+        lam, vec = np.linalg.eig(X)
+        k = np.argmax(lam.real, axis=1)
+        return np.abs(np.take_along_axis(vec, k[:, None, None], axis=2)[:, :, 0])
+
+    v, u = perron(A), perron(np.swapaxes(A, 1, 2))
+    d = np.sqrt(u / v)                   # D A D^-1 then has equal left and right Perron vectors
     Ms = d[:, :, None] * M / d[:, None, :]
     out[near] = np.minimum(s_id[near], np.linalg.norm(Ms, ord=2, axis=(1, 2)))
     return out
@@ -384,3 +385,24 @@ class LoopEvaluator:
                           at(self.passive_db, self.resonance_hz) - at(tdb, self.resonance_hz),
                           at(tdb, 30.0) - at(self.passive_db, 30.0), at(tdb, 100.0) - at(self.passive_db, 100.0),
                           gl, pl, ga, pa, noise, floor, self.force_limit_N, radii)
+
+
+def design_objectives(designs, p: TableParameters, force_limit_N: float, uncertainty: UncertaintySet | None = None,
+                      targets: Targets | None = None) -> dict[str, Objectives]:
+    """Objectives of every design of a :class:`avis.controllers.design.Designs` that was realised.
+
+    The runtime checks of a design (its acceptance checks) stay in ``design.py``; these are the
+    figures the tuner works against, for ``avis design`` to print beside them.
+    """
+    noise = 1.0e-4
+    out: dict[str, Objectives] = {}
+    ev = None
+    for name in designs.names:
+        d = designs[name]
+        if d.analysis is None:
+            continue
+        noise = d.analysis.sensor_noise_m_per_s2_rms
+        if ev is None:
+            ev = LoopEvaluator(p, designs.rate_hz, force_limit_N, noise, uncertainty, targets)
+        out[name] = ev.evaluate(d.A, d.B, d.C, d.D)
+    return out

@@ -64,6 +64,12 @@ class LoopShapingParameters:
                                    rolloff_hz=self.rolloff_hz, rolloff_damping=self.rolloff_damping,
                                    damping_Ns_per_m=None)
 
+    def rounded(self) -> "LoopShapingParameters":
+        """Four significant digits (three for the damping): the values a payload file carries."""
+        r = lambda v, n=4: float(f"{v:.{n}g}")  # noqa: E731
+        return LoopShapingParameters(r(self.crossover_hz), r(self.leak_hz), r(self.lead_zero_hz), r(self.lead_pole_hz),
+                                     r(self.rolloff_hz), r(self.rolloff_damping, 3))
+
     def yaml(self) -> str:
         """The ``controllers.loop_shaping`` keys, rounded as they go into a payload file."""
         return "\n".join([f"bandwidth_hz: {self.crossover_hz:.4g}", f"leak_hz: {self.leak_hz:.4g}",
@@ -270,10 +276,10 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
         q = _params(res.x)
         runs.append({"weight": w, "J": float(res.fun), "parameters": q.summary(), "generations": int(res.nit)})
         if best is None:
-            best = q
+            best = q.rounded()
     assert best is not None
     seconds = time.perf_counter() - t0
-    # The chosen design as the runtime will realise it, on the fine grid.
+    # The chosen design, rounded as it is written, as the runtime will realise it, on the fine grid.
     final = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets)
     d = design_loop_shaping(p, best.spec(base), rate_hz)
     o = final.evaluate(d.A, d.B, d.C, d.D)

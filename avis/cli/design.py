@@ -2,8 +2,18 @@
 
 Prints margins, closed-loop poles and transmissibility figures of the loop shaping, observer
 (pole placement) and LQG designs on the sampled loop (ZOH + one sample of delay), writes the
-seed's Fig. 13 (passive and controlled transmissibility on one plot) and says where. Exit
-status 0 when every design passes its checks, 2 otherwise (each failure is named).
+seed's Fig. 13 (passive and controlled transmissibility on one plot) and says where, and the
+objectives of :mod:`avis.controllers.objectives` each design achieves against issue 16's targets
+(disk margins, robust stability over the uncertainty set, force budgets). Exit status 0 when
+every design passes its checks, 2 otherwise (each failure is named).
+
+``--tune`` runs :func:`avis.controllers.tuning.tune_loop_shaping` for the payload instead, prints
+the design chosen, what it achieves and the Pareto front it was chosen from, plots passive, the
+payload file's design and the tuned one, and with ``--write`` puts the tuned values into the
+payload file's ``controllers.loop_shaping`` section. Exit status 0 when the tuned design meets
+every target, 1 when it is usable (margins, robust stability and force budgets hold) but misses
+a performance target (said on stderr; still written), 2 when nothing usable came out (not
+written).
 """
 from __future__ import annotations
 
@@ -13,6 +23,7 @@ import sys
 import numpy as np
 
 from avis.cli.common import CommandError, add_config_argument, add_output_argument, fail, load_config, output_dir, print_json
+from avis.jsonable import to_jsonable
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,6 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", metavar="HZ", type=float, default=None,
                         help="loop rate [Hz] (default: the payload's runtime.rate_hz)")
     parser.add_argument("--json", action="store_true", help="print the design report as JSON")
+    parser.add_argument("--tune", action="store_true",
+                        help="tune the loop shaping for this payload (about a minute) instead of checking the file's")
+    parser.add_argument("--write", action="store_true", help="with --tune: write the tuned values into the payload file")
+    parser.add_argument("--seed", type=int, default=0, help="with --tune: seed of the search (default 0)")
+    parser.add_argument("--generations", type=int, default=40,
+                        help="with --tune: generations of each differential-evolution run (default 40)")
     add_output_argument(parser)
 
 
@@ -32,10 +49,18 @@ def run(args: argparse.Namespace) -> int:
     from avis.tools.plots.controllers import plot_design_transmissibility, plot_loop_gains
 
     rate = args.rate if args.rate is not None else float(cfg.section("runtime")["rate_hz"])
+    if args.write and not args.tune:
+        return fail("--write needs --tune")
+    if args.tune:
+        return _run_tune(args, cfg, rate)
     try:
         designs = design_controllers(cfg, rate_hz=rate)
     except DesignError as exc:
         return fail(f"cannot design controllers: {exc}")
+    from avis.controllers.objectives import Targets, design_objectives
+    targets = Targets()
+    objectives = design_objectives(designs, cfg.table, float(cfg.section("actuators")["force_limit_N"]),
+                                   targets=targets)
     curves = {"passive": designs.passive}
     labels = {"loop_shaping": "loop shaping (SISO)", "observer": "observer + pole placement (MIMO)",
               "lqg": "LQG with floor model (MIMO)"}
@@ -60,6 +85,9 @@ def run(args: argparse.Namespace) -> int:
     plot_loop_gains(designs.freqs_hz[shown], loops, png_loops, margins=margins,
                     title=f"Loop 1 broken at actuator 1, other loops closed, payload '{cfg.name}', {rate:g} Hz")
     report = dict(designs.report)
+    report["designs"] = {k: dict(v) for k, v in report["designs"].items()}
+    for name, o in objectives.items():
+        report["designs"][name]["objectives"] = to_jsonable(o.summary(targets))
     report["config"] = cfg.path
     report["plot"] = str(png)
     report["plot_loop_gain"] = str(png_loops)
@@ -122,6 +150,8 @@ def _print_text(r: dict) -> None:
                       f"(min sv {s['controllability_min_sv']:.2e}), rank P = {s['observability_rank']}/"
                       f"{s['n_states']} (min sv {s['observability_min_sv']:.2e}), rank B = {s['rank_B']}, "
                       f"rank C = {s['rank_C']}")
+        if "objectives" in d:
+            print_objectives(d["objectives"], "  ")
         for n in d.get("notes", []):
             print(f"  note: {n}")
         for f in d["failures"]:
@@ -133,3 +163,161 @@ def _fmt(x: float | None, spec: str = ".1f") -> str:
     if x is None or np.isinf(x):
         return "inf"
     return "n/a" if np.isnan(x) else format(x, spec)
+
+
+def print_objectives(o: dict, indent: str = "") -> None:
+    """The objectives block of the report (Objectives.summary with targets), one target a line."""
+    t, met = o["targets"], o["met"]
+
+    def mark(key: str) -> str:
+        return "met" if met[key] else "NOT MET"
+
+    print(f"{indent}objectives (issue 16 targets, sampled loop):")
+    print(f"{indent}  peak {o['peak_db']:+.3f} dB at {o['peak_hz']:.2f} Hz (target <= {t['peak_db']:+g} over "
+          f"{t['band_hz'][0]:g}-{t['band_hz'][1]:g} Hz): {mark('peak')}")
+    print(f"{indent}  at the passive resonance {o['resonance_hz']:.2f} Hz: {o['resonance_reduction_db']:.1f} dB below "
+          f"passive (target >= {t['resonance_reduction_db']:g}): {mark('resonance')}")
+    print(f"{indent}  30 Hz {o['excess_30hz_db']:+.2f} dB vs passive (target <= {t['excess_30hz_db']:+g}): "
+          f"{mark('30 Hz')}; 100 Hz {o['excess_100hz_db']:+.2f} dB (target <= {t['excess_100hz_db']:+g}): "
+          f"{mark('100 Hz')}")
+    print(f"{indent}  disk margin per loop +-{_fmt(o['disk_gain_margin_loop_db'])} dB / "
+          f"+-{_fmt(o['disk_phase_margin_loop_deg'])} deg, all loops at once "
+          f"+-{_fmt(o['disk_gain_margin_all_db'])} dB / +-{_fmt(o['disk_phase_margin_all_deg'])} deg "
+          f"(target +-{t['disk_gain_margin_db']:g} dB / +-{t['disk_phase_margin_deg']:g} deg): "
+          f"{mark('disk margin per loop')} / {mark('disk margin all loops')}")
+    radii = o["robust_spectral_radius"]
+    if radii:
+        worst = max(radii, key=lambda k: radii[k])
+        bad = [k for k, r in radii.items() if r >= 1.0]
+        print(f"{indent}  uncertainty set ({len(radii)} plants): "
+              + (f"UNSTABLE on {', '.join(bad)}" if bad else "stable on all")
+              + f"; largest spectral radius {radii[worst]:.6f} ({worst}): {mark('robust stability')}")
+    print(f"{indent}  force: sensor noise {_fmt(o['noise_force_N_rms'], '.3g')} N rms (budget "
+          f"{t['noise_force_fraction'] * o['force_limit_N']:.3g} N): {mark('noise force')}; design floor "
+          f"{t['floor_level_m_per_s2_rms']:g} m/s^2 rms needs {_fmt(o['floor_force_N_rms'], '.3g')} N rms "
+          f"(3 sigma <= limit {o['force_limit_N']:g} N): {mark('floor force')}")
+
+
+def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
+    """``avis design --tune``: search, print, plot, optionally write (module docstring)."""
+    from avis.config import load_payload
+    from avis.controllers import DesignError
+    from avis.controllers.loop_shaping import design_loop_shaping
+    from avis.controllers.objectives import LoopEvaluator, Targets
+    from avis.controllers.sampled import analyze_loop
+    from avis.controllers.spec import specs_from_config
+    from avis.controllers.tuning import tune_loop_shaping
+    from avis.tools.plots.controllers import plot_design_transmissibility
+
+    try:
+        specs = specs_from_config(cfg, rate)
+    except DesignError as exc:
+        return fail(f"cannot design controllers: {exc}")
+    force_limit = float(cfg.section("actuators")["force_limit_N"])
+    targets = Targets()
+    res = tune_loop_shaping(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, specs.loop_shaping,
+                            targets, seed=args.seed, maxiter=args.generations)
+    tuned = design_loop_shaping(cfg.table, res.parameters.spec(specs.loop_shaping), rate)
+    current = design_loop_shaping(cfg.table, specs.loop_shaping, rate)
+    ev = LoopEvaluator(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, targets=targets)
+    before = ev.evaluate(current.A, current.B, current.C, current.D)
+    summary = to_jsonable(res.summary(targets))
+    summary["before"] = to_jsonable(before.summary(targets))
+    summary["config"] = cfg.path
+    usable = res.objectives.robust_stable and all(
+        res.met[k] for k in ("disk margin per loop", "disk margin all loops", "noise force", "floor force"))
+    f = np.logspace(-1, np.log10(0.499 * rate), 800)
+    curves = {"passive": None, "payload file's loop shaping": current, "tuned loop shaping": tuned}
+    for label, d in list(curves.items()):
+        if d is not None:
+            curves[label] = analyze_loop(cfg.table, rate, d.A, d.B, d.C, d.D, freqs_hz=f).transmissibility
+    from avis.plant import transmissibility
+    curves["passive"] = transmissibility(cfg.table, f)
+    png = output_dir(args.out) / f"tuned_{cfg.name}_{int(round(rate))}hz_transmissibility.png"
+    plot_design_transmissibility(f, curves, png, title=f"Loop shaping tuned for '{cfg.name}', {rate:g} Hz loop "
+                                                       f"(ZOH + 1 sample delay)")
+    summary["plot"] = str(png)
+    if args.write and usable:
+        try:
+            _write_tuned(cfg.path, res.parameters)
+            load_payload(cfg.path)
+        except Exception as exc:  # the file is restored by _write_tuned on a failed re-read
+            return fail(f"could not write the tuned values into {cfg.path}: {exc}")
+        summary["written"] = cfg.path
+    if args.json:
+        print_json(summary)
+    else:
+        q = res.parameters
+        print(f"payload {cfg.name} ({cfg.path}), loop rate {rate:g} Hz: {res.evaluations} designs evaluated in "
+              f"{res.seconds:.1f} s (differential evolution, seed {args.seed}, {len(res.runs)} weights)")
+        print(f"tuned: crossover {q.crossover_hz:.2f} Hz, leak {q.leak_hz:.4f} Hz, lead {q.lead_zero_hz:.1f}/"
+              f"{q.lead_pole_hz:.1f} Hz, roll-off {q.rolloff_hz:.1f} Hz (zeta {q.rolloff_damping:.2f})")
+        print_objectives(summary["objectives"], "")
+        print("the payload file's design, for comparison:")
+        print_objectives(summary["before"], "  ")
+        print(f"Pareto front of the {len(res.pareto)} designs that hold every margin, stability and budget "
+              f"constraint (peak, 30 Hz and 100 Hz excess over passive, all minimised):")
+        print("   peak dB   30 Hz dB  100 Hz dB  resonance dB  disk all dB  crossover  leak    lead         roll-off")
+        step = max(1, len(res.pareto) // 15)
+        for qq, o in res.pareto[::step]:
+            print(f"  {o.peak_db:+8.3f}  {o.excess_30hz_db:+8.2f}  {o.excess_100hz_db:+8.2f}  "
+                  f"{o.resonance_reduction_db:11.1f}  {o.disk_gain_margin_all_db:11.1f}  {qq.crossover_hz:7.1f} Hz "
+                  f"{qq.leak_hz:.3f}  {qq.lead_zero_hz:5.0f}/{qq.lead_pole_hz:4.0f}  {qq.rolloff_hz:5.0f} Hz")
+        print("controllers.loop_shaping values:\n  " + q.yaml().replace("\n", "\n  "))
+        print(f"wrote {png}")
+        if "written" in summary:
+            print(f"wrote the tuned values into {cfg.path}")
+    if not usable:
+        print("avis: error: the tuner found no design that holds the margins, robust stability and force "
+              "budgets; nothing written", file=sys.stderr)
+        return 2
+    if not res.all_met:
+        missed = [k for k, v in res.met.items() if not v]
+        print(f"avis: warning: the tuned design misses: {', '.join(missed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+#: The keys --write sets in controllers.loop_shaping, from LoopShapingParameters.yaml().
+_TUNED_KEYS = ("bandwidth_hz", "leak_hz", "lead_zero_hz", "lead_pole_hz", "rolloff_hz", "rolloff_damping")
+
+
+def _write_tuned(path: str, q) -> None:
+    """Set the tuned keys in the file's ``controllers.loop_shaping`` block, keeping every other line.
+
+    Lines of those keys (also commented-out ones) are replaced in place or added at the end of the
+    block; the section is created when the file has none. The file is re-read by the caller; on a
+    failure here or there the original text is put back.
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    original = p.read_text()
+    values = dict(line.split(": ", 1) for line in q.yaml().splitlines())
+    note = "    # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)"
+    lines = original.splitlines()
+    top = next((i for i, ln in enumerate(lines) if ln.rstrip() == "controllers:"), None)
+    tuned = [note] + [f"    {k}: {values[k]}" for k in _TUNED_KEYS]
+    if top is None:
+        lines += ["", "controllers:", "  loop_shaping:"] + tuned
+    else:
+        end = next((i for i in range(top + 1, len(lines)) if lines[i] and not lines[i].startswith(" ")
+                    and not lines[i].startswith("#")), len(lines))
+        ls = next((i for i in range(top + 1, end) if lines[i].strip().startswith("loop_shaping:")), None)
+        if ls is None:
+            lines[top + 1:top + 1] = ["  loop_shaping:"] + tuned
+        else:
+            stop = next((i for i in range(ls + 1, end) if lines[i].strip() and not lines[i].startswith("    ")
+                         and not lines[i].lstrip().startswith("#")), end)
+            block = [ln for ln in lines[ls + 1:stop]
+                     if ln.strip().lstrip("#").strip().split(":", 1)[0] not in _TUNED_KEYS and ln != note]
+            while block and not block[-1].strip():
+                block.pop()
+            lines[ls + 1:stop] = tuned + block
+    try:
+        p.write_text("\n".join(lines) + "\n")
+        from avis.config import load_payload
+        load_payload(p)
+    except Exception:
+        p.write_text(original)
+        raise
