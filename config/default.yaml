@@ -31,9 +31,14 @@ sensors:
 # controllers: (owned by avis.controllers; defaults apply when absent; docs/controllers.md)
 controllers:
   loop_shaping:            # one skyhook loop per actuator/sensor pair (section 6.2.2)
-    bandwidth_hz: 15       # crossover of each diagonal loop
-    leak_hz: 0.2           # integrator leak and offset high-pass
-    # rolloff_hz: second-order low-pass above the band; default min(500 Hz, rate / 4)
+    # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)
+    bandwidth_hz: 26.77
+    leak_hz: 0.02067
+    lead_zero_hz: 114.1
+    lead_pole_hz: 839.2
+    rolloff_hz: 855.2
+    rolloff_damping: 1.09
+    tuned_for_rate_hz: 2000
     discretization: tustin # prewarped at the crossover
   observer:                # observer + pole placement (section 6.3.3)
     observer_bandwidth_hz: 12   # observer poles on this circle, damping 0.7 to 0.9

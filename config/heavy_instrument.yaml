@@ -27,3 +27,14 @@ actuators:
   damping_Ns_per_m: 20
   force_limit_N: 25
   slew_limit_N_per_s: 20000
+
+controllers:
+  loop_shaping:
+    # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)
+    bandwidth_hz: 12.73
+    leak_hz: 0.02058
+    lead_zero_hz: 17.06
+    lead_pole_hz: 64.94
+    rolloff_hz: 895.8
+    rolloff_damping: 0.356
+    tuned_for_rate_hz: 2000

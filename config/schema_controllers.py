@@ -31,6 +31,10 @@ CONTROLLERS = Section(
                                      "[Hz]; null: no lead", None, gt=0, nullable=True),
                 "lead_pole_hz": _opt("float", "pole of the phase lead [Hz], above lead_zero_hz; null: no lead",
                                      None, gt=0, nullable=True),
+                "tuned_for_rate_hz": _opt("float", "loop rate [Hz] the values were tuned for (avis design --tune); "
+                                          "at another rate bandwidth_hz, leak_hz, lead_*_hz, rolloff_hz and "
+                                          "rolloff_damping fall back to their defaults; null: use them at any rate",
+                                          None, gt=0, nullable=True),
                 "discretization": _opt("str", "tustin (prewarped at the crossover) or zoh", "tustin",
                                        choices=("tustin", "zoh")),
                 "adapt_bandwidth": _opt("bool", "if the design at bandwidth_hz fails a check, lower the bandwidth "

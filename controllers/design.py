@@ -262,6 +262,11 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
                 out[name] = _design(name, spec, realize, finish, enabled, key, factors, feasible)
             except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
                 out[name] = _failed(name, rate_hz, mask, exc)
+    tuned = ls.tuned_for_rate_hz
+    if tuned is not None and abs(tuned - rate_hz) > 1e-9 * rate_hz and "loop_shaping" in out:
+        note = (f"the payload's loop shaping was tuned for {tuned:g} Hz; at {rate_hz:g} Hz the untuned defaults "
+                f"are used (avis design --tune --rate {rate_hz:g} tunes it for this rate)")
+        out["loop_shaping"] = dataclasses.replace(out["loop_shaping"], notes=out["loop_shaping"].notes + (note,))
     passive = transmissibility(p, freqs)  # even when every design failed
     report = build_report(payload, rate_hz, mask, out, passive, freqs)
     return Designs(payload, rate_hz, mask, out, report, freqs, passive)

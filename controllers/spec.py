@@ -50,6 +50,7 @@ class LoopShapingSpec:
     rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
     lead_zero_hz: float | None = _default("loop_shaping", "lead_zero_hz")
     lead_pole_hz: float | None = _default("loop_shaping", "lead_pole_hz")
+    tuned_for_rate_hz: float | None = _default("loop_shaping", "tuned_for_rate_hz")
     discretization: str = _default("loop_shaping", "discretization")
     twist_filter: bool = _default("loop_shaping", "twist_filter")
     adapt_bandwidth: bool = _default("loop_shaping", "adapt_bandwidth")
@@ -91,6 +92,9 @@ class ControllerSpecs:
 
 KEY = "controllers"
 
+#: The loop-shaping keys avis.controllers.tuning chooses (and tuned_for_rate_hz guards).
+TUNED_KEYS = ("bandwidth_hz", "leak_hz", "lead_zero_hz", "lead_pole_hz", "rolloff_hz", "rolloff_damping")
+
 #: Roll-off corner when ``loop_shaping.rolloff_hz`` is not given (capped at rate / 4) [Hz].
 AUTO_ROLLOFF_HZ = 500.0
 
@@ -109,7 +113,14 @@ def specs_from_config(cfg: Any, rate_hz: float) -> ControllerSpecs:
     c = cfg.section("controllers")
     sensors = cfg.section("sensors") if "sensors" in cfg.values else {}
     noise = float(sensors.get("noise_m_per_s2_rms", 1.0e-4) or 1.0e-4)
-    ls = LoopShapingSpec(**c["loop_shaping"])
+    ls_raw = dict(c["loop_shaping"])
+    tuned_rate = ls_raw.get("tuned_for_rate_hz")
+    if tuned_rate is not None and abs(float(tuned_rate) - rate_hz) > 1e-9 * rate_hz:
+        # Tuned values hold for the rate they were tuned at (the hold, the delay and the corners
+        # near Nyquist are part of what was tuned); at another rate the untuned structure stands in.
+        for key in TUNED_KEYS:
+            ls_raw[key] = _default("loop_shaping", key)
+    ls = LoopShapingSpec(**ls_raw)
     ob_raw = dict(c["observer"])
     re, im = ob_raw.pop("observer_poles_z_re"), ob_raw.pop("observer_poles_z_im")
     poles = _explicit_poles(cfg, re, im)

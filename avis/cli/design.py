@@ -239,7 +239,7 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
     summary["plot"] = str(png)
     if args.write and usable:
         try:
-            _write_tuned(cfg.path, res.parameters)
+            _write_tuned(cfg.path, res.parameters, rate)
             load_payload(cfg.path)
         except Exception as exc:  # the file is restored by _write_tuned on a failed re-read
             return fail(f"could not write the tuned values into {cfg.path}: {exc}")
@@ -278,11 +278,12 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
     return 0
 
 
-#: The keys --write sets in controllers.loop_shaping, from LoopShapingParameters.yaml().
-_TUNED_KEYS = ("bandwidth_hz", "leak_hz", "lead_zero_hz", "lead_pole_hz", "rolloff_hz", "rolloff_damping")
+#: The keys --write sets in controllers.loop_shaping: LoopShapingParameters.yaml() and the rate.
+_TUNED_KEYS = ("bandwidth_hz", "leak_hz", "lead_zero_hz", "lead_pole_hz", "rolloff_hz", "rolloff_damping",
+               "tuned_for_rate_hz")
 
 
-def _write_tuned(path: str, q) -> None:
+def _write_tuned(path: str, q, rate_hz: float) -> None:
     """Set the tuned keys in the file's ``controllers.loop_shaping`` block, keeping every other line.
 
     Lines of those keys (also commented-out ones) are replaced in place or added at the end of the
@@ -294,6 +295,7 @@ def _write_tuned(path: str, q) -> None:
     p = Path(path)
     original = p.read_text()
     values = dict(line.split(": ", 1) for line in q.yaml().splitlines())
+    values["tuned_for_rate_hz"] = f"{rate_hz:g}"
     note = "    # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)"
     lines = original.splitlines()
     top = next((i for i, ln in enumerate(lines) if ln.rstrip() == "controllers:"), None)

@@ -19,12 +19,40 @@ def payload_with(block: str) -> str:
     return HEAD + block + "\n"
 
 
-def test_default_file_and_schema_defaults_agree():
-    """default.yaml states the schema defaults; an empty block gives the same specs."""
+def test_default_file_states_its_tuned_loop_shaping_and_the_schema_defaults_otherwise():
+    """default.yaml carries the tuner's loop shaping for its rate and the schema defaults for the
+    rest; an empty block gives exactly the schema defaults."""
     stated = specs_from_config(parse_payload(BASE, "default.yaml"), 2000.0)
     implied = specs_from_config(parse_payload(HEAD, "bare.yaml"), 2000.0)
-    assert stated == implied
-    assert stated.loop_shaping == check_specs(ControllerSpecs(), 2000.0).loop_shaping
+    assert implied == check_specs(ControllerSpecs(), 2000.0)
+    assert (stated.observer, stated.lqg) == (implied.observer, implied.lqg)
+    ls = stated.loop_shaping
+    assert ls.tuned_for_rate_hz == 2000.0 and ls.lead_zero_hz is not None
+    assert ls != implied.loop_shaping
+
+
+def test_tuned_values_fall_back_to_the_defaults_at_another_rate():
+    """A roll-off tuned near the 2 kHz loop's Nyquist frequency would be refused at 1 kHz."""
+    cfg = parse_payload(BASE, "default.yaml")
+    at_1k = specs_from_config(cfg, 1000.0).loop_shaping
+    bare = specs_from_config(parse_payload(HEAD, "bare.yaml"), 1000.0).loop_shaping
+    assert at_1k.bandwidth_hz == bare.bandwidth_hz and at_1k.lead_zero_hz is None
+    assert at_1k.rolloff_hz == bare.rolloff_hz == 250.0
+    ds = design_controllers(cfg, rate_hz=1000.0)
+    assert ds["loop_shaping"].ok and any("tuned for 2000 Hz" in n for n in ds["loop_shaping"].notes)
+
+
+@pytest.mark.parametrize("block, key, words", [
+    ("    lead_zero_hz: 60\n", "controllers.loop_shaping.lead_pole_hz", "is needed too"),
+    ("    lead_pole_hz: 400\n", "controllers.loop_shaping.lead_zero_hz", "is needed too"),
+    ("    lead_zero_hz: 400\n    lead_pole_hz: 60\n", "controllers.loop_shaping.lead_pole_hz", "lag"),
+    ("    lead_zero_hz: 60\n    lead_pole_hz: 1200\n", "controllers.loop_shaping.lead_pole_hz", "Nyquist"),
+])
+def test_bad_lead_is_refused_naming_the_key(block, key, words):
+    cfg = parse_payload(payload_with("controllers:\n  loop_shaping:\n" + block), "bad.yaml")
+    with pytest.raises(DesignError) as exc:
+        design_controllers(cfg, rate_hz=2000.0)
+    assert exc.value.key == key and words in str(exc.value) and "bad.yaml:" in str(exc.value)
 
 
 def test_bandwidth_beyond_nyquist_is_refused_naming_the_key():
