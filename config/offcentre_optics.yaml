@@ -26,3 +26,14 @@ springs:
 actuators:
   stiffness_N_per_m: 8902
   damping_Ns_per_m: 20
+
+controllers:
+  loop_shaping:
+    # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)
+    bandwidth_hz: 25.99
+    leak_hz: 0.02035
+    lead_zero_hz: 121.3
+    lead_pole_hz: 785.5
+    rolloff_hz: 872.4
+    rolloff_damping: 1.09
+    tuned_for_rate_hz: 2000

@@ -10,7 +10,7 @@ from avis.config import list_payloads, load_payload
 from avis.controllers import DesignError, LqgSpec, design_controllers
 from avis.controllers.design import design_all
 from avis.controllers.sampled import discrete_plant
-from avis.controllers.spec import specs_from_config
+from avis.controllers.spec import ControllerSpecs, check_specs, specs_from_config
 from avis.controllers.state_feedback import design_lqg, design_observer, structure
 from avis.plant import state_space
 from avis.cli.common import to_jsonable
@@ -195,7 +195,7 @@ def test_tustin_is_prewarped_at_the_crossover(designs):
         w = 2 * np.pi * fc
         assert complex(Kd(np.exp(1j * w / RATE))) == pytest.approx(complex(K(1j * w)), rel=1e-9)
         # and the loop's crossover is where the spec put it: c * G_ii(inf) = 2 pi bandwidth
-    assert ls.crossover_hz == pytest.approx(15.0)
+    assert ls.crossover_hz == pytest.approx(specs_from_config(load_payload(None), RATE).loop_shaping.bandwidth_hz)
 
 
 def test_fragile_placement_is_refused():
@@ -230,7 +230,7 @@ def test_loop_shaping_bandwidth_adapts_to_the_payload(cfg, adapt):
     import dataclasses
 
     p = cfg.table.with_(com_x_m=0.06)
-    specs = specs_from_config(cfg, RATE)
+    specs = check_specs(ControllerSpecs(), RATE)   # the untuned structure: 15 Hz, no lead
     specs = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, adapt_bandwidth=adapt))
     d = design_all(p, specs, RATE)["loop_shaping"]
     if adapt:

@@ -123,9 +123,13 @@ def test_delay_is_in_the_loop():
     The loop-shaping crossover phase equals the diagonal plant + controller phase minus the
     1.5-sample lag of hold and delay; check the lag by comparing with a rate 4x higher.
     """
-    cfg = load_payload(None)
-    slow = _designs()["loop_shaping"].analysis.diagonal[0]
-    fast = design_controllers(cfg, rate_hz=4 * RATE)["loop_shaping"].analysis.diagonal[0]
+    from avis.controllers.design import design_all
+    from avis.controllers.spec import ControllerSpecs, check_specs
+
+    p = load_payload(None).table
+    # the same (untuned) structure at both rates: 15 Hz crossover, 500 Hz roll-off
+    slow = design_all(p, check_specs(ControllerSpecs(), RATE), RATE)["loop_shaping"].analysis.diagonal[0]
+    fast = design_all(p, check_specs(ControllerSpecs(), 4 * RATE), 4 * RATE)["loop_shaping"].analysis.diagonal[0]
     lag_slow = 360 * fast.gain_crossover_hz * 1.5 / RATE
     lag_fast = 360 * fast.gain_crossover_hz * 1.5 / (4 * RATE)
     assert fast.phase_margin_deg - slow.phase_margin_deg == pytest.approx(lag_slow - lag_fast, abs=1.5)

@@ -74,7 +74,7 @@ def test_rolloff_beyond_nyquist_depends_on_the_rate():
 
 
 def test_rolloff_not_given_follows_the_rate():
-    cfg = parse_payload(BASE, "default.yaml")
+    cfg = parse_payload(HEAD, "bare.yaml")
     assert specs_from_config(cfg, 2000.0).loop_shaping.rolloff_hz == 500.0
     assert specs_from_config(cfg, 800.0).loop_shaping.rolloff_hz == 200.0
     ds = design_controllers(cfg, rate_hz=800.0)  # designs (whether they pass is the checks' say)
