@@ -227,7 +227,12 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
     usable = res.objectives.robust_stable and all(
         res.met[k] for k in ("disk margin per loop", "disk margin all loops", "noise force", "floor force"))
     f = np.logspace(-1, np.log10(0.499 * rate), 800)
-    curves = {"passive": None, "payload file's loop shaping": current, "tuned loop shaping": tuned}
+    def label(head: str, s) -> str:
+        lead = f", lead {s.lead_zero_hz:.3g}/{s.lead_pole_hz:.3g} Hz" if s.lead_zero_hz is not None else ", no lead"
+        return f"{head}: {s.bandwidth_hz:.3g} Hz crossover, {s.leak_hz:.3g} Hz leak{lead}, {s.rolloff_hz:.3g} Hz roll-off"
+
+    curves = {"passive": None, label("before (payload file)", specs.loop_shaping): current,
+              label("tuned", res.parameters.spec(specs.loop_shaping)): tuned}
     for label, d in list(curves.items()):
         if d is not None:
             curves[label] = analyze_loop(cfg.table, rate, d.A, d.B, d.C, d.D, freqs_hz=f).transmissibility
