@@ -185,7 +185,9 @@ class Objectives:
     """What a controller achieves on the sampled loop (see the module docstring). dB, Hz, deg, N.
 
     ``robust_spectral_radius`` maps each uncertainty member to the loop's spectral radius
-    (< 1: stable); ``disk_*_loop`` are the smallest over the four loops.
+    (< 1: stable); ``disk_*_loop`` are the smallest over the four loops. ``peak_db`` is over the
+    target band; ``peak_below_band_db`` the largest value from 0.01 Hz up to the band's lower
+    edge (a slow leak moves the low-frequency bump below 0.3 Hz, where it is still there).
     """
 
     stable: bool
@@ -203,6 +205,7 @@ class Objectives:
     floor_force_N_rms: float
     force_limit_N: float
     robust_spectral_radius: dict[str, float] = field(default_factory=dict)
+    peak_below_band_db: float = float("-inf")
 
     @property
     def robust_stable(self) -> bool:
@@ -358,6 +361,8 @@ class LoopEvaluator:
         f = self.freqs_hz
         tdb = db(Tcl)
         k = int(np.argmax(np.where(self.band, tdb, -np.inf)))
+        below = f < self.targets.band_hz[0]
+        peak_below = float(tdb[below].max()) if below.any() else float("-inf")
 
         def at(x: np.ndarray, fx: float) -> float:
             return float(np.interp(np.log(fx), np.log(f), x))
@@ -384,7 +389,7 @@ class LoopEvaluator:
         return Objectives(stable, float(tdb[k]), float(f[k]), self.resonance_hz,
                           at(self.passive_db, self.resonance_hz) - at(tdb, self.resonance_hz),
                           at(tdb, 30.0) - at(self.passive_db, 30.0), at(tdb, 100.0) - at(self.passive_db, 100.0),
-                          gl, pl, ga, pa, noise, floor, self.force_limit_N, radii)
+                          gl, pl, ga, pa, noise, floor, self.force_limit_N, radii, peak_below)
 
 
 def design_objectives(designs, p: TableParameters, force_limit_N: float, uncertainty: UncertaintySet | None = None,

@@ -6,9 +6,11 @@ corner f_r and its damping zeta_r. :func:`tune_loop_shaping` searches them with
 ``scipy.optimize.differential_evolution`` (fixed seed, so the same payload always gives the same
 design) against the objectives of :mod:`avis.controllers.objectives` on the sampled loop:
 
-    J = peak_dB + w_hf (excess_30Hz + excess_100Hz) + P
+    J = max(peak_dB) + w_hf (excess_30Hz + excess_100Hz) + P
 
-minimising the transmissibility peak over 0.3-400 Hz and the high-frequency excess over passive
+minimising the transmissibility peak (over 0.3-400 Hz as the issue states it, and held under the
+same limit from 0.01 Hz up, since a slow leak moves its bump below 0.3 Hz where a band-edge
+figure would hide it) and the high-frequency excess over passive
 at 30 and 100 Hz, with every constraint a penalty P that is zero only when it holds: the issue's
 targets (peak, 30 dB below passive at the resonance, 3 dB better than passive at 30 Hz, not worse
 at 100 Hz), balanced disk margins per loop and all loops at once, stability on every member of the
@@ -206,7 +208,9 @@ def _penalty(o: Objectives, t: Targets) -> tuple[float, float]:
             + sum(max(0.0, r - 0.999999) for r in o.robust_spectral_radius.values()) * 1e3
             + max(0.0, o.noise_force_N_rms / (t.noise_force_fraction * o.force_limit_N) - 1)
             + max(0.0, 3 * o.floor_force_N_rms / o.force_limit_N - 1))
-    soft = (max(0.0, o.peak_db - t.peak_db) + max(0.0, t.resonance_reduction_db - o.resonance_reduction_db)
+    # The peak is held below the target everywhere, also below the band (module docstring).
+    peak = max(o.peak_db, o.peak_below_band_db)
+    soft = (max(0.0, peak - t.peak_db) + max(0.0, t.resonance_reduction_db - o.resonance_reduction_db)
             + max(0.0, o.excess_30hz_db - t.excess_30hz_db) + max(0.0, o.excess_100hz_db - t.excess_100hz_db))
     return hard, soft
 
@@ -267,7 +271,8 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
             archive.append((q, o))
         if not o.stable:
             return 1e4
-        return o.peak_db + w_hf * (o.excess_30hz_db + o.excess_100hz_db) + PENALTY * (hard + soft)
+        peak = max(o.peak_db, o.peak_below_band_db)
+        return peak + w_hf * (o.excess_30hz_db + o.excess_100hz_db) + PENALTY * (hard + soft)
 
     runs, best = [], None
     for k, w in enumerate(weights):

@@ -173,8 +173,10 @@ def print_objectives(o: dict, indent: str = "") -> None:
         return "met" if met[key] else "NOT MET"
 
     print(f"{indent}objectives (issue 16 targets, sampled loop):")
+    below = o.get("peak_below_band_db")
+    below_text = "" if below is None else f"; below {t['band_hz'][0]:g} Hz at most {below:+.3f} dB"
     print(f"{indent}  peak {o['peak_db']:+.3f} dB at {o['peak_hz']:.2f} Hz (target <= {t['peak_db']:+g} over "
-          f"{t['band_hz'][0]:g}-{t['band_hz'][1]:g} Hz): {mark('peak')}")
+          f"{t['band_hz'][0]:g}-{t['band_hz'][1]:g} Hz): {mark('peak')}{below_text}")
     print(f"{indent}  at the passive resonance {o['resonance_hz']:.2f} Hz: {o['resonance_reduction_db']:.1f} dB below "
           f"passive (target >= {t['resonance_reduction_db']:g}): {mark('resonance')}")
     print(f"{indent}  30 Hz {o['excess_30hz_db']:+.2f} dB vs passive (target <= {t['excess_30hz_db']:+g}): "

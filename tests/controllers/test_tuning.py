@@ -97,3 +97,23 @@ def test_the_tuner_finds_a_design_meeting_every_target_for_the_default_payload()
     r = tune_loop_shaping(cfg.table, RATE, 20.0, spec.sensor_noise_m_per_s2_rms, spec.loop_shaping)
     assert r.all_met, r.met
     assert len(r.pareto) >= 5
+
+
+def test_lqg_weights_search_reports_what_its_design_achieves():
+    """A short LQG search: deterministic, and its figures are the design_lqg design's own."""
+    import warnings
+
+    from avis.controllers.state_feedback import design_lqg
+    from avis.controllers.tuning_lqg import LQG_BOUNDS, tune_lqg
+
+    p = load_payload(None).table
+    a = tune_lqg(p, RATE, 20.0, 1e-4, maxiter=1, popsize=3, seed=2)
+    b = tune_lqg(p, RATE, 20.0, 1e-4, maxiter=1, popsize=3, seed=2)
+    assert a.parameters == b.parameters and a.evaluations > 0
+    x = np.log10([a.parameters.displacement_scale_m, a.parameters.velocity_scale_m_per_s,
+                  a.parameters.floor_corner_hz, a.parameters.floor_accel_noise_m_per_s2, a.parameters.force_noise_N])
+    assert all(lo - 0.01 <= v <= hi + 0.01 for v, (lo, hi) in zip(x, LQG_BOUNDS))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = design_lqg(p, a.parameters.spec(), RATE, 1e-4)
+    assert LoopEvaluator(p, RATE, 20.0, 1e-4).evaluate(d.A, d.B, d.C_k, d.D_k) == a.objectives
