@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     objectives = design_objectives(designs, cfg.table, float(cfg.section("actuators")["force_limit_N"]),
                                    targets=targets)
     curves = {"passive": designs.passive}
-    labels = {"loop_shaping": "loop shaping (SISO)", "observer": "observer + pole placement (MIMO)",
+    labels = {"loop_shaping": "loop shaping (SISO)", "pole_placement": "observer + pole placement (MIMO)",
               "lqg": "LQG with floor model (MIMO)"}
     for name in designs.names:
         d = designs[name]
