@@ -14,7 +14,7 @@ import pytest
 from avis.config import load_payload
 from avis.controllers import design_controllers
 from avis.controllers.sampled import analyze_loop
-from avis.runtime.recorder import read_session
+from avis.runtime.session import read_session
 from avis.tools.identification.transmissibility import measure_transmissibility, select_segments
 
 from conftest import lockstep
