@@ -32,20 +32,26 @@ sensors:
 controllers:
   loop_shaping:            # one skyhook loop per actuator/sensor pair (section 6.2.2)
     # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)
-    bandwidth_hz: 26.77
-    leak_hz: 0.02067
-    lead_zero_hz: 114.1
-    lead_pole_hz: 839.2
-    rolloff_hz: 855.2
-    rolloff_damping: 1.09
+    bandwidth_hz: 22.88
+    leak_hz: 0.02027
+    lead_zero_hz: 86.33
+    lead_pole_hz: 848.7
+    rolloff_hz: 712.8
+    rolloff_damping: 1.18
     tuned_for_rate_hz: 2000
     discretization: tustin # prewarped at the crossover
   observer:                # observer + pole placement (section 6.3.3)
     observer_bandwidth_hz: 12   # observer poles on this circle, damping 0.7 to 0.9
     controller_pole_ratio: 3    # controller poles at one third of the observer's
   lqg:                     # LQR + Kalman filter with the floor motion in its model
-    velocity_scale_m_per_s: 1.0e-3
+    # weights tuned by controllers/tuning_lqg.py (docs/controllers.md); untuned: 1e-2, 1e-3, 4, 1e-4, 1e-4
+    displacement_scale_m: 0.55
+    velocity_scale_m_per_s: 3.2e-6
     force_scale_N: 1.0
-    floor_corner_hz: 4.0
+    floor_corner_hz: 19.8
+    floor_accel_noise_m_per_s2: 3.89e-3
+    force_noise_N: 3.38e-4
+    adapt_weights: false
+    tuned_for_rate_hz: 2000
 
 # runtime / supervisor / simulation: (owned by avis.runtime and drivers.sim; defaults apply)

@@ -77,6 +77,10 @@ CONTROLLERS = Section(
                                       "(x0.7, x0.5, x0.35) and take the first that passes", True),
                 "force_noise_N": _opt("float", "unmodelled force on each actuator [N rms per sample]", 1.0e-4,
                                       gt=0),
+                "tuned_for_rate_hz": _opt("float", "loop rate [Hz] the weights were tuned for "
+                                          "(controllers/tuning_lqg.py); at another rate the five tuned weights "
+                                          "fall back to their defaults; null: use them at any rate", None, gt=0,
+                                          nullable=True),
             },
             required=False,
         ),

@@ -270,6 +270,11 @@ def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, senso
         note = (f"the payload's loop shaping was tuned for {tuned:g} Hz; at {rate_hz:g} Hz the untuned defaults "
                 f"are used (avis design --tune --rate {rate_hz:g} tunes it for this rate)")
         out["loop_shaping"] = dataclasses.replace(out["loop_shaping"], notes=out["loop_shaping"].notes + (note,))
+    tuned = lq.tuned_for_rate_hz
+    if tuned is not None and abs(tuned - rate_hz) > 1e-9 * rate_hz and "lqg" in out:
+        note = (f"the payload's LQG weights were tuned for {tuned:g} Hz; at {rate_hz:g} Hz the untuned defaults "
+                f"are used")
+        out["lqg"] = dataclasses.replace(out["lqg"], notes=out["lqg"].notes + (note,))
     passive = transmissibility(p, freqs)  # even when every design failed
     report = build_report(payload, rate_hz, mask, out, passive, freqs)
     return Designs(payload, rate_hz, mask, out, report, freqs, passive)

@@ -78,6 +78,7 @@ class LqgSpec:
     floor_accel_noise_m_per_s2: float = _default("lqg", "floor_accel_noise_m_per_s2")
     force_noise_N: float = _default("lqg", "force_noise_N")
     adapt_weights: bool = _default("lqg", "adapt_weights")
+    tuned_for_rate_hz: float | None = _default("lqg", "tuned_for_rate_hz")
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,9 @@ KEY = "controllers"
 
 #: The loop-shaping keys avis.controllers.tuning chooses (and tuned_for_rate_hz guards).
 TUNED_KEYS = ("bandwidth_hz", "leak_hz", "lead_zero_hz", "lead_pole_hz", "rolloff_hz", "rolloff_damping")
+#: The LQG weights avis.controllers.tuning_lqg chooses (force_scale_N stays 1 N).
+LQG_TUNED_KEYS = ("displacement_scale_m", "velocity_scale_m_per_s", "floor_corner_hz", "floor_accel_noise_m_per_s2",
+                  "force_noise_N")
 
 #: Roll-off corner when ``loop_shaping.rolloff_hz`` is not given (capped at rate / 4) [Hz].
 AUTO_ROLLOFF_HZ = 500.0
@@ -114,8 +118,7 @@ def specs_from_config(cfg: Any, rate_hz: float) -> ControllerSpecs:
     sensors = cfg.section("sensors") if "sensors" in cfg.values else {}
     noise = float(sensors.get("noise_m_per_s2_rms", 1.0e-4) or 1.0e-4)
     ls_raw = dict(c["loop_shaping"])
-    tuned_rate = ls_raw.get("tuned_for_rate_hz")
-    if tuned_rate is not None and abs(float(tuned_rate) - rate_hz) > 1e-9 * rate_hz:
+    if _tuned_elsewhere(ls_raw, rate_hz):
         # Tuned values hold for the rate they were tuned at (the hold, the delay and the corners
         # near Nyquist are part of what was tuned); at another rate the untuned structure stands in.
         for key in TUNED_KEYS:
@@ -125,8 +128,18 @@ def specs_from_config(cfg: Any, rate_hz: float) -> ControllerSpecs:
     re, im = ob_raw.pop("observer_poles_z_re"), ob_raw.pop("observer_poles_z_im")
     poles = _explicit_poles(cfg, re, im)
     ob = ObserverSpec(**ob_raw, observer_poles_z=poles)
-    lq = LqgSpec(**c["lqg"])
+    lq_raw = dict(c["lqg"])
+    if _tuned_elsewhere(lq_raw, rate_hz):
+        for key in LQG_TUNED_KEYS + ("adapt_weights",):
+            lq_raw[key] = _default("lqg", key)
+    lq = LqgSpec(**lq_raw)
     return check_specs(ControllerSpecs(ls, ob, lq, noise), rate_hz, cfg)
+
+
+def _tuned_elsewhere(section: dict, rate_hz: float) -> bool:
+    """True when a section says it was tuned for a loop rate other than ``rate_hz``."""
+    tuned = section.get("tuned_for_rate_hz")
+    return tuned is not None and abs(float(tuned) - rate_hz) > 1e-9 * rate_hz
 
 
 def _err(cfg: Any, key: str, message: str) -> DesignError:

@@ -75,8 +75,10 @@ def test_design_prints_the_objectives_of_the_tuned_default(tmp_path, capsys):
     assert all(o["met"].values()), o["met"]
     assert o["peak_db"] <= 0.1 and o["resonance_reduction_db"] >= 30 and o["excess_30hz_db"] <= -3
     assert len(o["robust_spectral_radius"]) == 12 and o["robust_stable"]
-    # the MIMO designs are reported against the same targets (and miss some: docs/controllers.md)
-    assert not all(r["designs"]["lqg"]["objectives"]["met"].values())
+    # the LQG's weights are tuned too (controllers/tuning_lqg.py): every target; the seed's pole
+    # placement, reported against the same targets, misses some
+    assert all(r["designs"]["lqg"]["objectives"]["met"].values())
+    assert not all(r["designs"]["pole_placement"]["objectives"]["met"].values())
     assert main(["design", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "disk margin per loop" in out and "uncertainty set (12 plants): stable on all" in out
