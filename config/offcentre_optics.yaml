@@ -30,10 +30,20 @@ actuators:
 controllers:
   loop_shaping:
     # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)
-    bandwidth_hz: 25.99
-    leak_hz: 0.02035
-    lead_zero_hz: 121.3
-    lead_pole_hz: 785.5
-    rolloff_hz: 872.4
-    rolloff_damping: 1.09
+    bandwidth_hz: 24.19
+    leak_hz: 0.02024
+    lead_zero_hz: 116.4
+    lead_pole_hz: 732.1
+    rolloff_hz: 851
+    rolloff_damping: 0.964
+    tuned_for_rate_hz: 2000
+  lqg:
+    # weights tuned by controllers/tuning_lqg.py (docs/controllers.md)
+    displacement_scale_m: 4.46e-3
+    velocity_scale_m_per_s: 3.18e-6
+    force_scale_N: 1.0
+    floor_corner_hz: 17.7
+    floor_accel_noise_m_per_s2: 3.25e-3
+    force_noise_N: 3.1e-4
+    adapt_weights: false
     tuned_for_rate_hz: 2000
