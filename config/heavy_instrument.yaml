@@ -38,3 +38,14 @@ controllers:
     rolloff_hz: 895.8
     rolloff_damping: 0.356
     tuned_for_rate_hz: 2000
+  lqg:
+    # weights tuned by controllers/tuning_lqg.py (15 generations; misses the +0.1 dB peak target
+    # at +0.13 dB, meets the others; docs/controllers.md)
+    displacement_scale_m: 6.09e-3
+    velocity_scale_m_per_s: 3.68e-6
+    force_scale_N: 1.0
+    floor_corner_hz: 16.1
+    floor_accel_noise_m_per_s2: 2.1e-3
+    force_noise_N: 2.15e-6
+    adapt_weights: false
+    tuned_for_rate_hz: 2000
