@@ -76,8 +76,9 @@ def test_lqg_peak_and_margins(designs):
 
 
 def test_lqg_needs_the_floor_in_its_model(cfg):
-    """Without floor motion in the disturbance model the observer reads floor as table motion."""
-    specs = specs_from_config(cfg, RATE)
+    """Without floor motion in the disturbance model the observer reads floor as table motion
+    (untuned weights; the tuned ones put the floor model to even more use)."""
+    specs = check_specs(ControllerSpecs(), RATE)
     p = cfg.table
     with_floor = design_all(p, specs, RATE)["lqg"].analysis.peak_db
     import dataclasses

@@ -18,7 +18,13 @@ RATE = 2000.0
 
 @functools.lru_cache(maxsize=1)
 def _designs():
-    return design_controllers(load_payload(None), rate_hz=RATE)
+    """The untuned designs of the default table (the seed structure, the untuned LQG weights):
+    these tests are about the analysis, and their tolerances are for those loop gains; the tuned
+    designs in the payload files are checked in test_objectives, test_tuning and the HIL tests."""
+    from avis.controllers.design import design_all
+    from avis.controllers.spec import ControllerSpecs, check_specs
+
+    return design_all(load_payload(None).table, check_specs(ControllerSpecs(), RATE), RATE)
 
 
 def test_zero_controller_gives_the_passive_table():

@@ -25,10 +25,11 @@ def test_default_file_states_its_tuned_loop_shaping_and_the_schema_defaults_othe
     stated = specs_from_config(parse_payload(BASE, "default.yaml"), 2000.0)
     implied = specs_from_config(parse_payload(HEAD, "bare.yaml"), 2000.0)
     assert implied == check_specs(ControllerSpecs(), 2000.0)
-    assert (stated.observer, stated.lqg) == (implied.observer, implied.lqg)
+    assert stated.observer == implied.observer
     ls = stated.loop_shaping
     assert ls.tuned_for_rate_hz == 2000.0 and ls.lead_zero_hz is not None
     assert ls != implied.loop_shaping
+    assert stated.lqg.tuned_for_rate_hz == 2000.0 and stated.lqg != implied.lqg
 
 
 def test_tuned_values_fall_back_to_the_defaults_at_another_rate():
