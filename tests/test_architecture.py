@@ -21,6 +21,7 @@ ALLOWED: dict[str, set[str]] = {
     "avis.kernels": {"avis._kernels"},
     "avis.recording": {"avis.errors", "avis.kernels", "avis.archive"},
     "avis.archive": {"avis.errors", "avis.recording"},
+    "avis.client": {"avis.errors"},
     "avis.plant": {"avis.errors"},
     "avis.config": {"avis.plant", "avis.errors"},
     "avis.controllers": {"avis.plant", "avis.config", "avis.errors", "avis.kernels", "avis.jsonable"},

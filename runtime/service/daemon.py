@@ -8,6 +8,7 @@ never on the loop's thread. The main thread only waits and handles signals (see 
 """
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import sys
@@ -26,8 +27,9 @@ from avis.runtime.loop import ControlLoop
 from avis.runtime.service.designer import DesignProcess
 from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
-from avis.runtime.service.sdnotify import notify, watchdog_interval_s
+from avis.runtime.service.sdnotify import notify, reload_done, reloading, watchdog_interval_s
 from avis.runtime.service.server import ControlServer
+from avis.runtime.service.web import WebOptions, WebService
 from avis.runtime.settings import runtime_settings
 
 log = logging.getLogger("avis.daemon")
@@ -58,6 +60,8 @@ class DaemonOptions:
         Control socket; None: no socket.
     realtime : bool or None
         Override ``runtime.realtime`` (None: the file decides).
+    web : WebOptions
+        The live page and the metrics endpoint (off by default).
     """
 
     config: str | None = None
@@ -67,6 +71,7 @@ class DaemonOptions:
     record_dir: str | None = None
     socket_path: str | None = None
     realtime: bool | None = None
+    web: WebOptions = field(default_factory=WebOptions)
 
 
 def open_driver(name: str, cfg: PayloadConfig, rate_hz: float, options: dict[str, Any]) -> Driver:
@@ -97,6 +102,7 @@ class Daemon:
         self.designer = designer
         self.loop: ControlLoop | None = None
         self.server: ControlServer | None = None
+        self.web: WebService | None = None
         self.driver: Driver | None = None
         self.config_path: str | None = options.config
         self._swap_lock = threading.Lock()
@@ -137,6 +143,9 @@ class Daemon:
             self.loop = ControlLoop(driver, bundle, rs, clock, recorder, apply_rt=isinstance(clock, WallClock))
             if o.socket_path:
                 self.server = ControlServer(o.socket_path, self.handle)
+            if o.web.wanted:  # validates the addresses before the loop starts
+                self.web = WebService(o.web, o.socket_path or "", rs.rate_hz, driver.has_base_sensors)
+                self.loop.tap = self.web.tap
         except BaseException:
             driver.close()
             raise
@@ -153,6 +162,14 @@ class Daemon:
         # Serve requests only now: a client that connected earlier waits in the listen backlog
         # instead of reading a loop that has not ticked or having its command time out while
         # the loop thread is still setting up (a refused first mode request in CI).
+        if self.web is not None:  # before the socket serves, so a status shows its addresses
+            try:
+                log.info("web process listening: %s", self.web.start())
+            except OSError:
+                self.shutdown("the web view could not start")
+                self.wait(10.0)
+                self.close()
+                raise
         if self.server is not None:
             self.server.start()
         rt = self.loop.realtime or {}
@@ -215,6 +232,9 @@ class Daemon:
         self._monitor_stop.set()
         for t in self._threads[1:]:
             t.join(2.0)
+        if self.web is not None:
+            self.web.close()
+            self.web = None
         if self.server is not None:
             self.server.close()
             self.server = None
@@ -271,12 +291,16 @@ class Daemon:
             self._swap_lock.release()
 
     def reload(self) -> dict:
-        """SIGHUP: the current payload file again, the same way as a swap."""
-        notify("RELOADING=1")
+        """SIGHUP: the current payload file again, the same way as a swap; systemd learns the
+        outcome (Type=notify-reload: RELOADING=1 + MONOTONIC_USEC, then READY=1 and STATUS=)."""
+        notify(*reloading(f"reloading {self.config_path}"))
         try:
-            return self.swap(self.config_path)
-        finally:
-            notify("READY=1")
+            result = self.swap(self.config_path)
+        except Exception as exc:
+            notify(*reload_done(f"reload rejected, payload unchanged: {exc}", errno.EINVAL))
+            raise
+        notify(*reload_done(f"reloaded {result.get('payload')} ({self.config_path}), mode {result.get('mode')}"))
+        return result
 
     def handle(self, req: Request) -> dict:
         """Carry out one validated request; the reply's ``ok`` says whether it was done."""
@@ -338,5 +362,5 @@ class Daemon:
         st = loop.status() if loop is not None else {}
         st.update(uptime_s=time.monotonic() - self._started_at, pid=os.getpid(), config=self.config_path,
                   socket=self.options.socket_path, loop_error=self.loop_error,
-                  python=sys.version.split()[0])
+                  python=sys.version.split()[0], web=None if self.web is None else self.web.status())
         return st

@@ -65,15 +65,15 @@ def test_format_status_is_readable():
     assert "saturation" in text and "SCHED_OTHER (not permitted)" in text and "+0.300" in text
 
 
-def test_systemd_unit_is_notify_with_watchdog_and_a_valid_command_line():
+def test_systemd_unit_is_notify_reload_with_watchdog_and_a_valid_command_line():
     unit = configparser.ConfigParser(strict=False, interpolation=None)
     unit.read_string((REPO / "config" / "avis.service").read_text().replace("\\\n", " "))
     svc = unit["Service"]
-    assert svc["Type"] == "notify" and svc["WatchdogSec"] and svc["KillSignal"] == "SIGTERM"
-    assert "kill -HUP" in svc["ExecReload"] and svc["UMask"] == "0007"
+    assert svc["Type"] == "notify-reload" and svc["WatchdogSec"] and svc["KillSignal"] == "SIGTERM"
+    assert "ExecReload" not in svc and svc["UMask"] == "0007"  # systemd sends SIGHUP itself
     argv = shlex.split(svc["ExecStart"])
     assert Path(argv[0]).name == "avis" and argv[1] == "run"
     p = argparse.ArgumentParser()
     cmd_run.add_arguments(p)
     args = p.parse_args(argv[2:])
-    assert args.socket == "/run/avis/avis.sock" and args.driver == "sim"
+    assert args.socket == "${RUNTIME_DIRECTORY}/avis.sock" and args.driver == "sim"  # tests/config/test_avis_service.py

@@ -45,12 +45,16 @@ class SingleMountRig:
         Actuator suspension ka [N/m] (0 without an actuator).
     actuator_damping_Ns_per_m : float
         Actuator damping Da [N s/m].
+    input_gain_N_per_unit : float
+        Force per unit of the recorded input (1 when the input is recorded in newtons; the
+        force constant of a voltage-driven rig, or 1 in normalised units).
     """
 
     mass_kg: float = 19.274 / 4
     spring_stiffness_N_per_m: float = 6958.0
     actuator_stiffness_N_per_m: float = 8902.0
     actuator_damping_Ns_per_m: float = 20.0
+    input_gain_N_per_unit: float = 1.0
 
     def __post_init__(self) -> None:
         for key, value in asdict(self).items():
@@ -63,7 +67,7 @@ class SingleMountRig:
 
 
 SINGLE_MOUNT_NAMES = {"m": "mass_kg", "k": "spring_stiffness_N_per_m", "ka": "actuator_stiffness_N_per_m",
-                      "Da": "actuator_damping_Ns_per_m"}
+                      "Da": "actuator_damping_Ns_per_m", "gain": "input_gain_N_per_unit"}
 
 
 def single_mount_frf(p: SingleMountRig, freqs_hz: np.ndarray, input: str = "force", output: str = "accel") -> np.ndarray:
@@ -79,7 +83,7 @@ def single_mount_frf(p: SingleMountRig, freqs_hz: np.ndarray, input: str = "forc
     s = 2j * np.pi * np.asarray(freqs_hz, float)
     ktot = p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m
     Z = p.mass_kg * s**2 + p.actuator_damping_Ns_per_m * s + ktot
-    num = 1.0 if input == "force" else (p.actuator_damping_Ns_per_m * s + ktot)
+    num = p.input_gain_N_per_unit if input == "force" else (p.actuator_damping_Ns_per_m * s + ktot)
     H = num / Z  # displacement per force, or per base displacement
     if input == "base_accel":
         H = H / s**2 if output == "disp" else H  # per base acceleration; accel/accel = disp/disp
@@ -111,10 +115,12 @@ def _fit_dataclass(p0, field_of: dict[str, str], names: Sequence[str], freqs: np
     x0 = np.array([float(getattr(p0, field_of[n])) for n in names])
     scale = np.where(x0 != 0, np.abs(x0), 1.0)
 
-    def params_of(x: np.ndarray):
-        return replace(p0, **{field_of[n]: float(v) for n, v in zip(names, x)})
-
     lo = [(bounds_lo or {}).get(n, 0.0) for n in names]
+
+    def params_of(x: np.ndarray):
+        # Finite differences may step a hair below a bound of 0 (an inductance of -1e-10 H).
+        return replace(p0, **{field_of[n]: max(float(v), b) for n, v, b in zip(names, x, lo)})
+
     hi = [np.inf] * len(names)
     res = fit_frf_model(np.asarray(H), lambda x: frf_fn(params_of(x), freqs), x0, names=names, weights=weights,
                         bounds=(lo, hi), scale=scale)
@@ -133,8 +139,9 @@ def fit_single_mount(freqs_hz: np.ndarray, H: np.ndarray, p0: SingleMountRig, na
     p0 : SingleMountRig
         Start values; parameters not in ``names`` stay fixed at them.
     names : sequence of str
-        Any of ``m``, ``k``, ``ka``, ``Da`` -- but not ``k`` and ``ka`` together: in parallel
-        on one mount only k + ka is identifiable. From base excitation (a ratio of motions)
+        Any of ``m``, ``k``, ``ka``, ``Da``, ``gain`` -- but not ``k`` and ``ka`` together: in
+        parallel on one mount only k + ka is identifiable; nor ``m`` and ``gain`` together under
+        force input: the FRF is gain / (m s^2 + Da s + k + ka), so only ratios to m are in it. From base excitation (a ratio of motions)
         only (k + ka) / m and Da / m are: fix m there.
     weights : ndarray, optional
         Real weights per line (default: relative error, 1 / |H|).
@@ -147,6 +154,9 @@ def fit_single_mount(freqs_hz: np.ndarray, H: np.ndarray, p0: SingleMountRig, na
     names = tuple(names)
     if "k" in names and "ka" in names:
         raise ValueError("single-mount rig: k and ka act in parallel, only k + ka is identifiable; fit one of them")
+    if input == "force" and "m" in names and "gain" in names:
+        raise ValueError("single-mount rig: with force input only gain / m, k / m and Da / m are identifiable; "
+                         "fix m (weigh it, or use 1 in normalised units) or the input gain")
     if input == "base_accel" and "m" in names and len(names) > 1:
         raise ValueError("single-mount rig: base excitation gives only (k + ka) / m and Da / m; fix m (weigh it)")
     return _fit_dataclass(p0, SINGLE_MOUNT_NAMES, names, np.asarray(freqs_hz, float), H,
@@ -208,6 +218,20 @@ def actuator_frf(p: ActuatorRig, freqs_hz: np.ndarray) -> np.ndarray:
     C1, C2, R, L = p.back_emf_V_s_per_m, p.force_constant_N_per_A, p.resistance_ohm, p.inductance_H
     den = m * L * s**3 + (R * m + d * L) * s**2 + (d * R + C1 * C2 + k * L) * s + k * R
     return -m * C2 * s**2 / den
+
+
+def rig_from_config(rig) -> "SingleMountRig | ActuatorRig":
+    """The nominal rig of a validated rig file (:class:`avis.config.RigConfig`)."""
+    s = rig.section
+    if rig.kind == "single_mount":
+        return SingleMountRig(mass_kg=s["mass_kg"], spring_stiffness_N_per_m=s["spring_stiffness_N_per_m"],
+                              actuator_stiffness_N_per_m=s["actuator_stiffness_N_per_m"],
+                              actuator_damping_Ns_per_m=s["actuator_damping_Ns_per_m"],
+                              input_gain_N_per_unit=s["input_gain_N_per_unit"])
+    return ActuatorRig(moving_mass_kg=s["moving_mass_kg"], stiffness_N_per_m=s["stiffness_N_per_m"],
+                       damping_Ns_per_m=s["damping_Ns_per_m"], force_constant_N_per_A=s["force_constant_N_per_A"],
+                       back_emf_V_s_per_m=s["back_emf_V_s_per_m"], resistance_ohm=s["resistance_ohm"],
+                       inductance_H=s["inductance_H"])
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,246 @@
+"""The live web view, the metrics endpoint and the typed client against the real daemon
+(``avis run`` subprocess, wall clock, sim driver with floor excitation).
+
+The page test drives Debian's chromium (``apt-get install chromium``; .ci/run installs it)
+through Playwright with ``executable_path``; it is skipped, saying why, where either is absent.
+It saves the screenshot shown in docs/runtime.md.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO, DaemonProcess
+
+pytestmark = pytest.mark.hil
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--no-first-run"]
+SCREENSHOT = REPO / "docs" / "web_view.png"
+SCREENSHOT_FAULT = REPO / "docs" / "web_view_fault.png"
+
+
+@pytest.fixture(scope="module")
+def web_daemon(tmp_path_factory):
+    d = DaemonProcess(tmp_path_factory.mktemp("web"), "--web", "127.0.0.1:0", "--web-control",
+                      "--metrics", "127.0.0.1:0")
+    d.urls = d.status()["web"]["urls"]
+    yield d
+    d.stop()
+
+
+def _get(url: str, data: bytes | None = None, headers: dict | None = None) -> tuple[int, bytes]:
+    req = urllib.request.Request(url, data=data, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read()
+
+
+def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.05):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        got = pred()
+        if got:
+            return got
+        time.sleep(poll_s)
+    raise AssertionError(f"{what} not within {timeout_s} s")
+
+
+def _browser():
+    if not os.path.exists(CHROMIUM) and shutil.which("chromium") is None:
+        pytest.skip("chromium is not installed (apt-get install -y chromium; .ci/run does it)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+    pw = sync_api.sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium"),
+                                 args=CHROMIUM_FLAGS, headless=True)
+    return pw, browser
+
+
+def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web_daemon):
+    pw, browser = _browser()
+    try:
+        page = browser.new_page(viewport={"width": 1500, "height": 1120})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(web_daemon.urls["web"])
+        # Traces update: the newest sample's loop time advances while we watch.
+        page.wait_for_function("window.avisState && window.avisState.traceUpdates > 2", timeout=30_000)
+        t1 = page.evaluate("window.avisState.lastT")
+        page.wait_for_timeout(1000)
+        t2 = page.evaluate("window.avisState.lastT")
+        # Loop time, not wall time: on a loaded machine without SCHED_FIFO the loop skips slots.
+        assert t2 > t1 + 0.1, (t1, t2)
+        n = page.evaluate("window.avisState.traces.t.length")
+        assert n > 100  # ~200 samples/s of decimated trace
+        # The passive transmissibility appears (2 s segments after 1 s settling), then the active
+        # one after the page itself switches the mode (a command through --web-control).
+        page.wait_for_function("window.avisState.tfCurves.includes('passive')", timeout=60_000)
+        # A few averages (4 s segments) before switching, for a passive curve worth showing.
+        page.wait_for_function("window.avisState.tf.passive.segments >= 4", timeout=60_000)
+        page.click("button[data-mode=loop_shaping]")
+        page.wait_for_function("window.avisState.status && window.avisState.status.mode === 'loop_shaping'",
+                               timeout=30_000)
+        page.wait_for_function("window.avisState.tfCurves.includes('active')", timeout=60_000)
+        page.wait_for_function("window.avisState.model && window.avisState.model.loop_shaping", timeout=60_000)
+        page.wait_for_function("window.avisState.spectraUpdates > 0", timeout=10_000)
+        page.wait_for_timeout(8000)  # more averages for the picture
+        assert page.inner_text("#fault-text") == "no fault latched"
+        SCREENSHOT.parent.mkdir(exist_ok=True)
+        page.screenshot(path=str(SCREENSHOT), full_page=True)
+        # Inject a fault: 300 N of excitation saturates the force limit (supervisor: saturation).
+        reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0)
+        assert reply["ok"], reply
+        fault = _wait(lambda: web_daemon.status()["fault"], 5.0, "the saturation fault", poll_s=0.01)
+        t_fault = time.monotonic()
+        page.wait_for_function("document.getElementById('fault-panel').classList.contains('latched')",
+                               timeout=1000)
+        shown_s = time.monotonic() - t_fault
+        assert fault["code"] in page.inner_text("#fault-text"), fault
+        assert shown_s < 1.0
+        page.wait_for_timeout(600)
+        assert fault["code"] in page.inner_text("#event-log")
+        page.screenshot(path=str(SCREENSHOT_FAULT), full_page=True)
+        assert not errors, errors
+        assert web_daemon.request("fault-reset")["ok"]
+    finally:
+        browser.close()
+        pw.stop()
+
+
+def test_commands_are_validated_like_the_socket_and_limited_to_the_page_set(web_daemon):
+    url = web_daemon.urls["web"] + "api/command"
+    js = {"Content-Type": "application/json"}
+    code, body = _get(url, b'{"cmd": "mode", "mode": "fast"}', js)
+    assert code == 400 and b"must be one of" in body
+    code, body = _get(url, b'{"cmd": "shutdown"}', js)
+    assert code == 403 and b"not offered" in body
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {"Content-Type": "text/plain"})
+    assert code == 415
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {**js, "Origin": "http://evil.example"})
+    assert code == 403 and b"cross-origin" in body
+    # DNS rebinding: a foreign host name pointed at 127.0.0.1 is refused, for reads too.
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {**js, "Host": "evil.example:8765",
+                                                                    "Origin": "http://evil.example:8765"})
+    assert code == 421 and b"this machine only" in body
+    port = url.split(":")[2].split("/")[0]
+    code, body = _get(web_daemon.urls["web"] + "api/status", headers={"Host": f"rebound.example:{port}"})
+    assert code == 421
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', {**js, "Host": f"localhost:{port}"})
+    assert code == 200 and json.loads(body)["ok"]
+    code, body = _get(url, b'{"cmd": "mode", "mode": "passive"}', js)
+    assert code == 200 and json.loads(body)["ok"]
+    assert web_daemon.status()["tick"] > 0  # the daemon carried on
+
+
+def test_metrics_count_ticks_and_faults_in_prometheus_text(web_daemon):
+    from prometheus_client.parser import text_string_to_metric_families
+
+    def scrape() -> dict:
+        code, body = _get(web_daemon.urls["metrics"] + "metrics")
+        assert code == 200
+        out = {}
+        for fam in text_string_to_metric_families(body.decode()):
+            for s in fam.samples:
+                out[(s.name, tuple(sorted(s.labels.items())))] = s.value
+        return out
+
+    first = _wait(lambda: (m := scrape()).get(("avis_up", ())) == 1.0 and m, 10.0, "avis_up 1")
+    time.sleep(1.0)
+    second = scrape()
+    ticks = second[("avis_ticks_total", ())] - first[("avis_ticks_total", ())]
+    assert 500 < ticks < 3000  # ~2000 ticks in a second at 2 kHz (a loaded machine skips some)
+    assert 0 < second[("avis_exec_p50_seconds", ())] < 1e-3
+    faults0 = second[("avis_faults_total", ())]
+    assert web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0)["ok"]
+    _wait(lambda: web_daemon.status()["fault"], 5.0, "the fault")
+    third = _wait(lambda: (m := scrape())[("avis_faults_total", ())] > faults0 and m, 3.0, "faults_total to rise")
+    code = web_daemon.status()["fault"]["code"]
+    assert third[("avis_fault_latched", (("code", code),))] == 1.0
+    assert web_daemon.request("fault-reset")["ok"]
+
+
+def test_read_only_page_on_a_unix_socket_refuses_commands_and_streams(tmp_path):
+    import http.client
+    import socket
+    import stat
+
+    import avis
+
+    path = tmp_path / "web.sock"
+    d = DaemonProcess(tmp_path, "--web", f"unix:{path}")
+    try:
+        assert d.status()["web"]["urls"]["web"] == f"unix:{path}"
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o660
+
+        class Conn(http.client.HTTPConnection):
+            def connect(self):
+                self.sock = socket.socket(socket.AF_UNIX)
+                self.sock.connect(str(path))
+
+        c = Conn("localhost", timeout=30)
+        c.request("POST", "/api/command", b'{"cmd": "mode", "mode": "loop_shaping"}', {"Content-Type": "application/json"})
+        r = c.getresponse()
+        assert r.status == 403 and b"read-only" in r.read()
+        c.request("GET", "/")
+        r = c.getresponse()
+        assert r.status == 200 and b"avis" in r.read()
+        c.close()
+        assert d.status()["mode"] == "passive"
+        with avis.Client(d.socket) as table:
+            msgs = list(table.subscribe(("traces", "status"), limit=6))
+        assert {m.event for m in msgs} == {"traces", "status"}
+    finally:
+        d.stop()
+    assert d.proc.returncode == 0 and not path.exists()  # the socket file goes with the daemon
+
+
+def test_typed_client_drives_the_daemon_and_streams(web_daemon, tmp_path):
+    import avis
+
+    with avis.Client(web_daemon.socket) as table:
+        st = table.status()
+        assert isinstance(st, avis.Status) and st.rate_hz == 2000.0 and st.web_url == web_daemon.urls["web"]
+        assert table.set_mode("loop_shaping")["mode"] == "loop_shaping"
+        assert table.status().mode == "loop_shaping"
+        with pytest.raises(avis.DaemonError, match="must be one of"):
+            table.set_mode("warp")
+        assert table.start_excitation("random", channels=(1, 2), level_N=0.2, f_hi_hz=100.0)["mode"] == "loop_shaping"
+        assert table.status().excitation["channels"] == [1, 2]
+        table.stop_excitation()
+        rec = table.start_recording(tmp_path / "rec")
+        assert rec["recording"] and Path(rec["directory"]) == tmp_path / "rec"
+        assert table.stop_recording()["rows"] > 0
+        swapped = table.swap_payload(REPO / "config" / "heavy_instrument.yaml")
+        assert swapped["payload"] == "heavy_instrument" and table.status().payload == "heavy_instrument"
+        msgs = list(table.subscribe(("traces",), limit=5))
+        assert [m.event for m in msgs] == ["traces"] * 5
+        t = [x for m in msgs for x in m.data["t"]]
+        assert t == sorted(t) and len(t) > 20 and all(len(m.data["y"]) == 4 for m in msgs)
+        table.set_mode("passive")
+        table.swap_payload(REPO / "config" / "default.yaml")
+
+
+def test_ctl_status_watch_refreshes_and_json_follows_the_request(web_daemon):
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "avis", "ctl", "--socket", str(web_daemon.socket), "status"]
+    out = subprocess.run(base + ["--watch", "0.3", "--count", "3"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("avis ctl status --watch") == 3 and "ticks/s" in out.stdout
+    out = subprocess.run(base + ["--json"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and json.loads(out.stdout)["status"]["tick"] > 0
+    out = subprocess.run(base + ["--watch", "0.2", "--count", "2", "--json"], capture_output=True, text=True,
+                         timeout=60)
+    frames = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
+    assert len(frames) == 2 and frames[1]["tick"] > frames[0]["tick"]
