@@ -35,6 +35,7 @@ from scipy import linalg, optimize
 
 from avis.plant import TableParameters, base_response, db, force_response, state_space, transmissibility
 
+from avis.controllers.disk_margins import disk_margin_siso, margins_from_alpha, mu_upper_bound
 from avis.controllers.sampled import (DiscretePlant, _freq_response, _loop_at_a_time, closed_loop_matrix,
                                       discrete_plant, sensor_noise_force_rms)
 
@@ -236,48 +237,6 @@ class Objectives:
             out["targets"] = {k: v for k, v in t.__dict__.items()}
             out["met"] = self.checks(t)
         return out
-
-
-def disk_margin_siso(S: np.ndarray) -> float:
-    """Balanced disk margin alpha = 1 / max |S - 1/2| of a SISO sensitivity on a grid."""
-    return float(1.0 / np.max(np.abs(S - 0.5)))
-
-
-def mu_upper_bound(M: np.ndarray) -> np.ndarray:
-    """Upper bound of mu for independent complex scalars on the diagonal, per frequency.
-
-    M has shape (nf, n, n). Any positive diagonal D gives mu(M) <= sigma_max(D M D^-1); the
-    smaller of D = I and the Perron scaling d_i = sqrt(u_i / v_i) (left / right Perron vectors
-    of |M|, the classical near-optimal choice; Safonov 1982) is returned.
-    """
-    s_id = np.linalg.norm(M, ord=2, axis=(1, 2))
-    # Only where the unscaled bound is near its maximum can scaling change the maximum; elsewhere
-    # s_id itself is kept (still an upper bound).
-    near = s_id > 0.7 * s_id.max()
-    out = s_id.copy()
-    M = M[near]
-    # Perron vectors of |M| (made irreducible by a tiny positive floor, so they are positive).
-    A = np.abs(M)
-    A = A + 1e-12 * A.max(axis=(1, 2), keepdims=True) + 1e-300
-
-    def perron(X: np.ndarray) -> np.ndarray:
-        lam, vec = np.linalg.eig(X)
-        k = np.argmax(lam.real, axis=1)
-        return np.abs(np.take_along_axis(vec, k[:, None, None], axis=2)[:, :, 0])
-
-    v, u = perron(A), perron(np.swapaxes(A, 1, 2))
-    d = np.sqrt(u / v)                   # D A D^-1 then has equal left and right Perron vectors
-    Ms = d[:, :, None] * M / d[:, None, :]
-    out[near] = np.minimum(s_id[near], np.linalg.norm(Ms, ord=2, axis=(1, 2)))
-    return out
-
-
-def margins_from_alpha(alpha: float) -> tuple[float, float]:
-    """(+-gain margin [dB], +-phase margin [deg]) of a balanced disk of size alpha."""
-    if alpha >= 2.0:
-        return float("inf"), float(np.degrees(2 * np.arctan(alpha / 2)))
-    g = (1 + alpha / 2) / (1 - alpha / 2)
-    return float(20 * np.log10(g)), float(np.degrees(2 * np.arctan(alpha / 2)))
 
 
 def passive_resonance_hz(p: TableParameters) -> float:
