@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="loop rate [Hz] (default: the payload's runtime.rate_hz)")
     parser.add_argument("--json", action="store_true", help="print the design report as JSON")
     parser.add_argument("--tune", action="store_true",
-                        help="tune the loop shaping for this payload (about a minute) instead of checking the file's")
+                        help="tune the loop shaping for this payload (3-15 min on a 2-core VM) instead of checking the file's")
     parser.add_argument("--write", action="store_true", help="with --tune: write the tuned values into the payload file")
     parser.add_argument("--seed", type=int, default=0, help="with --tune: seed of the search (default 0)")
     parser.add_argument("--generations", type=int, default=40,
