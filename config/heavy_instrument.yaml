@@ -27,3 +27,25 @@ actuators:
   damping_Ns_per_m: 20
   force_limit_N: 25
   slew_limit_N_per_s: 20000
+
+controllers:
+  loop_shaping:
+    # tuned by `avis design --tune` (controllers/tuning.py; docs/controllers.md)
+    bandwidth_hz: 12.73
+    leak_hz: 0.02058
+    lead_zero_hz: 17.06
+    lead_pole_hz: 64.94
+    rolloff_hz: 895.8
+    rolloff_damping: 0.356
+    tuned_for_rate_hz: 2000
+  lqg:
+    # weights tuned by controllers/tuning_lqg.py (15 generations; misses the +0.1 dB peak target
+    # at +0.13 dB, meets the others; docs/controllers.md)
+    displacement_scale_m: 6.09e-3
+    velocity_scale_m_per_s: 3.68e-6
+    force_scale_N: 1.0
+    floor_corner_hz: 16.1
+    floor_accel_noise_m_per_s2: 2.1e-3
+    force_noise_N: 2.15e-6
+    adapt_weights: false
+    tuned_for_rate_hz: 2000

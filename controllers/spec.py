@@ -48,6 +48,9 @@ class LoopShapingSpec:
     leak_hz: float = _default("loop_shaping", "leak_hz")
     rolloff_hz: float | None = _default("loop_shaping", "rolloff_hz")  # None: see check_specs
     rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
+    lead_zero_hz: float | None = _default("loop_shaping", "lead_zero_hz")
+    lead_pole_hz: float | None = _default("loop_shaping", "lead_pole_hz")
+    tuned_for_rate_hz: float | None = _default("loop_shaping", "tuned_for_rate_hz")
     discretization: str = _default("loop_shaping", "discretization")
     twist_filter: bool = _default("loop_shaping", "twist_filter")
     adapt_bandwidth: bool = _default("loop_shaping", "adapt_bandwidth")
@@ -75,6 +78,7 @@ class LqgSpec:
     floor_accel_noise_m_per_s2: float = _default("lqg", "floor_accel_noise_m_per_s2")
     force_noise_N: float = _default("lqg", "force_noise_N")
     adapt_weights: bool = _default("lqg", "adapt_weights")
+    tuned_for_rate_hz: float | None = _default("lqg", "tuned_for_rate_hz")
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,12 @@ class ControllerSpecs:
 
 
 KEY = "controllers"
+
+#: The loop-shaping keys avis.controllers.tuning chooses (and tuned_for_rate_hz guards).
+TUNED_KEYS = ("bandwidth_hz", "leak_hz", "lead_zero_hz", "lead_pole_hz", "rolloff_hz", "rolloff_damping")
+#: The LQG weights avis.controllers.tuning_lqg chooses (force_scale_N stays 1 N).
+LQG_TUNED_KEYS = ("displacement_scale_m", "velocity_scale_m_per_s", "floor_corner_hz", "floor_accel_noise_m_per_s2",
+                  "force_noise_N")
 
 #: Roll-off corner when ``loop_shaping.rolloff_hz`` is not given (capped at rate / 4) [Hz].
 AUTO_ROLLOFF_HZ = 500.0
@@ -107,13 +117,29 @@ def specs_from_config(cfg: Any, rate_hz: float) -> ControllerSpecs:
     c = cfg.section("controllers")
     sensors = cfg.section("sensors") if "sensors" in cfg.values else {}
     noise = float(sensors.get("noise_m_per_s2_rms", 1.0e-4) or 1.0e-4)
-    ls = LoopShapingSpec(**c["loop_shaping"])
+    ls_raw = dict(c["loop_shaping"])
+    if _tuned_elsewhere(ls_raw, rate_hz):
+        # Tuned values hold for the rate they were tuned at (the hold, the delay and the corners
+        # near Nyquist are part of what was tuned); at another rate the untuned structure stands in.
+        for key in TUNED_KEYS:
+            ls_raw[key] = _default("loop_shaping", key)
+    ls = LoopShapingSpec(**ls_raw)
     ob_raw = dict(c["observer"])
     re, im = ob_raw.pop("observer_poles_z_re"), ob_raw.pop("observer_poles_z_im")
     poles = _explicit_poles(cfg, re, im)
     ob = ObserverSpec(**ob_raw, observer_poles_z=poles)
-    lq = LqgSpec(**c["lqg"])
+    lq_raw = dict(c["lqg"])
+    if _tuned_elsewhere(lq_raw, rate_hz):
+        for key in LQG_TUNED_KEYS + ("adapt_weights",):
+            lq_raw[key] = _default("lqg", key)
+    lq = LqgSpec(**lq_raw)
     return check_specs(ControllerSpecs(ls, ob, lq, noise), rate_hz, cfg)
+
+
+def _tuned_elsewhere(section: dict, rate_hz: float) -> bool:
+    """True when a section says it was tuned for a loop rate other than ``rate_hz``."""
+    tuned = section.get("tuned_for_rate_hz")
+    return tuned is not None and abs(float(tuned) - rate_hz) > 1e-9 * rate_hz
 
 
 def _err(cfg: Any, key: str, message: str) -> DesignError:
@@ -158,6 +184,18 @@ def check_specs(specs: ControllerSpecs, rate_hz: float, cfg: Any = None) -> Cont
     if not ls.rolloff_hz > 2 * ls.bandwidth_hz:
         raise _err(cfg, f"{base}.rolloff_hz", f"must be above twice bandwidth_hz ({ls.bandwidth_hz} Hz), "
                                               f"got {ls.rolloff_hz}")
+    if (ls.lead_zero_hz is None) != (ls.lead_pole_hz is None):
+        missing = "lead_pole_hz" if ls.lead_pole_hz is None else "lead_zero_hz"
+        raise _err(cfg, f"{base}.{missing}", "is needed too: a lead has a zero and a pole (or give neither)")
+    if ls.lead_zero_hz is not None:
+        for name in ("lead_zero_hz", "lead_pole_hz"):
+            v = getattr(ls, name)
+            if not (np.isfinite(v) and 0 < v < nyq):
+                raise _err(cfg, f"{base}.{name}", f"must be a positive frequency below the Nyquist frequency "
+                                                  f"{nyq} Hz, got {v}")
+        if not ls.lead_pole_hz > ls.lead_zero_hz:
+            raise _err(cfg, f"{base}.lead_pole_hz", f"must be above lead_zero_hz ({ls.lead_zero_hz} Hz): a pole "
+                                                    f"below the zero is a lag, got {ls.lead_pole_hz}")
     if ls.discretization not in ("tustin", "zoh"):
         raise _err(cfg, f"{base}.discretization", f"must be tustin or zoh, got {ls.discretization!r}")
     if not ls.rolloff_damping > 0:

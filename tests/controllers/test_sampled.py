@@ -18,7 +18,13 @@ RATE = 2000.0
 
 @functools.lru_cache(maxsize=1)
 def _designs():
-    return design_controllers(load_payload(None), rate_hz=RATE)
+    """The untuned designs of the default table (the seed structure, the untuned LQG weights):
+    these tests are about the analysis, and their tolerances are for those loop gains; the tuned
+    designs in the payload files are checked in test_objectives, test_tuning and the HIL tests."""
+    from avis.controllers.design import design_all
+    from avis.controllers.spec import ControllerSpecs, check_specs
+
+    return design_all(load_payload(None).table, check_specs(ControllerSpecs(), RATE), RATE)
 
 
 def test_zero_controller_gives_the_passive_table():
@@ -123,9 +129,13 @@ def test_delay_is_in_the_loop():
     The loop-shaping crossover phase equals the diagonal plant + controller phase minus the
     1.5-sample lag of hold and delay; check the lag by comparing with a rate 4x higher.
     """
-    cfg = load_payload(None)
-    slow = _designs()["loop_shaping"].analysis.diagonal[0]
-    fast = design_controllers(cfg, rate_hz=4 * RATE)["loop_shaping"].analysis.diagonal[0]
+    from avis.controllers.design import design_all
+    from avis.controllers.spec import ControllerSpecs, check_specs
+
+    p = load_payload(None).table
+    # the same (untuned) structure at both rates: 15 Hz crossover, 500 Hz roll-off
+    slow = design_all(p, check_specs(ControllerSpecs(), RATE), RATE)["loop_shaping"].analysis.diagonal[0]
+    fast = design_all(p, check_specs(ControllerSpecs(), 4 * RATE), 4 * RATE)["loop_shaping"].analysis.diagonal[0]
     lag_slow = 360 * fast.gain_crossover_hz * 1.5 / RATE
     lag_fast = 360 * fast.gain_crossover_hz * 1.5 / (4 * RATE)
     assert fast.phase_margin_deg - slow.phase_margin_deg == pytest.approx(lag_slow - lag_fast, abs=1.5)
