@@ -10,6 +10,7 @@ tick, so a mode change or a payload swap always happens between two ticks.
 from __future__ import annotations
 
 import queue
+from collections import deque
 from concurrent.futures import Future
 from typing import Any, Callable
 
@@ -21,11 +22,14 @@ from avis.plant import actuator_points_m
 from avis.plant.geometry import N_CHANNELS
 
 from avis.runtime.bundle import MODES, ControllerBundle
-from avis.runtime.clock import SimClock
+from avis.runtime.clock import Clock, SimClock
 from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
 from avis.runtime.recorder import Recorder
 from avis.runtime.stats import TimingWatchdog
-from avis.runtime.supervisor import FRAME_OK
+from avis.runtime.limits import ForceLimiter
+from avis.runtime.settings import RuntimeSettings
+from avis.runtime.supervisor import FRAME_OK, Supervisor
+from avis.drivers.base import Driver
 
 
 class CommandRejected(AvisError):
@@ -41,7 +45,30 @@ class LoopCommands:
     """Requests and transitions of :class:`~avis.runtime.loop.ControlLoop` (a mixin: it works on
     the loop's own state, which ControlLoop.__init__ sets up)."""
 
+    # The loop's state this mixin works on, set up by ControlLoop.__init__ (declared here so
+    # the type checker sees one definition of each).
     _queue: "queue.SimpleQueue[tuple[Callable[[], Any], Future]]"
+    driver: Driver
+    settings: RuntimeSettings
+    period_s: float
+    clock: Clock
+    bundle: ControllerBundle
+    limiter: ForceLimiter
+    supervisor: Supervisor
+    recorder: Recorder | None
+    excitation: ExcitationPlayer | None
+    events: deque[dict]
+    exit_reason: str | None
+    mode: str
+    tick: int
+    last_ramp: dict | None
+    _event_n: int
+    _share: np.ndarray
+    _last_y: np.ndarray
+    _faulted: bool
+    _stopping: bool
+    _ramp_began: tuple[float, str] | None
+    _sanitised: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
     # ---------------------------------------------------------------- thread-safe requests
     def submit(self, fn: Callable[[], Any]) -> Future:
@@ -254,6 +281,7 @@ class LoopCommands:
     def _enter_fault(self) -> None:
         self._faulted = True
         f = self.supervisor.fault
+        assert f is not None  # called when the supervisor has latched a fault
         self._start_ramp(f"the {f.code} fault")
         previous = self.mode
         self.ctrl = None

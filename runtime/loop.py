@@ -172,7 +172,7 @@ class ControlLoop(LoopCommands):
 
     def _tick(self) -> None:
         clock, sup, lim = self.clock, self.supervisor, self.limiter
-        deadline = self._deadline
+        deadline: float = self._deadline  # type: ignore[assignment]  # set by run() before the first tick
         woke = clock.wait_until(deadline)
         if not self._queue.empty():
             self._drain_commands()

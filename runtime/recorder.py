@@ -21,7 +21,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -80,6 +80,7 @@ class Recorder:
         shape = (self.capacity, len(self.columns))
         if writer == "process":
             shm_dir = Path("/dev/shm") if Path("/dev/shm").is_dir() else Path(tempfile.gettempdir())
+            self._ring_path: str | None
             fd, self._ring_path = tempfile.mkstemp(prefix="avis-ring-", dir=shm_dir)
             os.close(fd)
             mm = np.memmap(self._ring_path, dtype=np.float64, mode="w+", shape=(shape[0] * shape[1] + 8,))
@@ -113,12 +114,12 @@ class Recorder:
         self._kern = None if kernels.compiled is None else kernels.compiled.rec_new(
             self._ring, len(self.columns), self._iu.start, self._iy.start, -1 if self._ib is None else self._ib.start,
             self._ie.start, self._ifault)
-        self._kern_row = None if kernels.compiled is None else kernels.compiled.rec_row
+        self._kern_row: Callable[..., None] | None = None if kernels.compiled is None else kernels.compiled.rec_row
         if writer == "process":
             ctx = multiprocessing.get_context("spawn")  # never fork a threaded daemon
             self._markers_q = ctx.Queue()
             self._status_q = ctx.Queue()
-            self._proc = ctx.Process(target=writer_process, name="avis-recorder", daemon=True,
+            self._proc: Any = ctx.Process(target=writer_process, name="avis-recorder", daemon=True,
                                      args=(self._ring_path, shape, self.columns, self.rate_hz, str(self.directory),
                                            self.prefix, self.flush_s, self.rotate_bytes, self._markers_q,
                                            self._status_q, os.getpid()))
@@ -209,7 +210,7 @@ class Recorder:
             self._dropping = 0
         slot = head % self.capacity
         copied = False
-        if self._kern is not None:
+        if self._kern_row is not None:
             try:
                 self._kern_row(self._kern, slot, tick, u, y, b, e, fault, seq)
                 copied = True

@@ -88,6 +88,7 @@ class SegmentWriter:
                 idx = np.arange(tail, end) % self.capacity
                 block = self.ring[idx]
                 block[:, 0] = (block[:, 0] - self.seg_tick0) / self.rate_hz
+                assert self.writer is not None  # a segment is open while rows are pending
                 self.writer.write_rows(block)
                 ctrl[ROWS] += end - tail
                 tail = end

@@ -20,7 +20,7 @@ import socketserver
 import stat
 import threading
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from avis.runtime.service.protocol import MAX_LINE_BYTES, ProtocolError, Request, encode, error_reply, parse_request
 from avis.errors import AvisError
@@ -74,7 +74,7 @@ class _Conn(socketserver.StreamRequestHandler):
             try:
                 req = parse_request(line)
             except ProtocolError as exc:
-                reply = error_reply(str(exc))
+                reply: dict[str, Any] | bytes = error_reply(str(exc))
             else:
                 try:
                     reply = self.server.handler(req)
