@@ -10,20 +10,26 @@ tick, so a mode change or a payload swap always happens between two ticks.
 from __future__ import annotations
 
 import queue
+from collections import deque
 from concurrent.futures import Future
 from typing import Any, Callable
 
 import numpy as np
 
+from avis.config.schema_runtime import MAX_RAMP_TIME_S
 from avis.errors import AvisError
 from avis.plant import actuator_points_m
 from avis.plant.geometry import N_CHANNELS
 
 from avis.runtime.bundle import MODES, ControllerBundle
-from avis.runtime.clock import SimClock
+from avis.runtime.clock import Clock, SimClock
 from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
 from avis.runtime.recorder import Recorder
-from avis.runtime.supervisor import FRAME_OK
+from avis.runtime.stats import TimingWatchdog
+from avis.runtime.limits import ForceLimiter
+from avis.runtime.settings import RuntimeSettings
+from avis.runtime.supervisor import FRAME_OK, Supervisor
+from avis.drivers.base import Driver
 
 
 class CommandRejected(AvisError):
@@ -39,7 +45,30 @@ class LoopCommands:
     """Requests and transitions of :class:`~avis.runtime.loop.ControlLoop` (a mixin: it works on
     the loop's own state, which ControlLoop.__init__ sets up)."""
 
+    # The loop's state this mixin works on, set up by ControlLoop.__init__ (declared here so
+    # the type checker sees one definition of each).
     _queue: "queue.SimpleQueue[tuple[Callable[[], Any], Future]]"
+    driver: Driver
+    settings: RuntimeSettings
+    period_s: float
+    clock: Clock
+    bundle: ControllerBundle
+    limiter: ForceLimiter
+    supervisor: Supervisor
+    recorder: Recorder | None
+    excitation: ExcitationPlayer | None
+    events: deque[dict]
+    exit_reason: str | None
+    mode: str
+    tick: int
+    last_ramp: dict | None
+    _event_n: int
+    _share: np.ndarray
+    _last_y: np.ndarray
+    _faulted: bool
+    _stopping: bool
+    _ramp_began: tuple[float, str] | None
+    _sanitised: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
     # ---------------------------------------------------------------- thread-safe requests
     def submit(self, fn: Callable[[], Any]) -> Future:
@@ -66,9 +95,14 @@ class LoopCommands:
     def stop_excitation(self) -> Future:
         return self.submit(self._stop_excitation)
 
-    def attach_recorder(self, recorder: Recorder | None) -> Future:
-        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one."""
-        return self.submit(lambda: self._attach_recorder(recorder))
+    def attach_recorder(self, recorder: Recorder | None, note: str | None = None) -> Future:
+        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one.
+        ``note`` goes into the first segment's sidecar notes."""
+        return self.submit(lambda: self._attach_recorder(recorder, note))
+
+    def post_event(self, kind: str, message: str) -> Future:
+        """Add an event from another thread (it is logged and kept like the loop's own)."""
+        return self.submit(lambda: self._event(kind, message))
 
     def request_stop(self, reason: str = "stop requested") -> None:
         """Ramp the forces to zero, then leave :meth:`run` (callable from any thread or a signal)."""
@@ -170,6 +204,7 @@ class LoopCommands:
         self.bundle = bundle
         self.limiter.set_limits(bundle.limits)
         self.supervisor.configure(bundle.supervisor)
+        self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
         self.supervisor.set_geometry(actuator_points(bundle))
         self._switch(self.mode, ctrl)
         self._event("payload", f"{previous} -> {bundle.name} ({bundle.cfg.path}) in mode {self.mode}")
@@ -203,11 +238,11 @@ class LoopCommands:
         self.excitation.stop()
         return {"stopped": True}
 
-    def _attach_recorder(self, recorder: Recorder | None) -> Recorder | None:
+    def _attach_recorder(self, recorder: Recorder | None, note: str | None = None) -> Recorder | None:
         old = self.recorder
         self.recorder = self._adopt(recorder)
         if recorder is not None:
-            recorder.new_segment(self._meta())
+            recorder.new_segment(self._meta(note.format(tick=self.tick) if note else None))
         return old
 
     def _adopt(self, recorder: Recorder | None) -> Recorder | None:
@@ -216,22 +251,42 @@ class LoopCommands:
             recorder.lossless = isinstance(self.clock, SimClock)
         return recorder
 
+    def _start_ramp(self, why: str) -> None:
+        """Ramp the forces to zero within the ramp time of clock time (never longer than
+        MAX_RAMP_TIME_S, whatever the settings say); a ramp already under way keeps its end."""
+        if self.limiter.ramping:
+            return
+        self.limiter.start_ramp(min(self.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S), self.clock.now())
+        self._ramp_began = (self.clock.now(), why)
+
+    def _ramp_done(self, tick: int) -> None:
+        """The forces reached zero: say how long it took, on the loop's clock."""
+        began = self._ramp_began
+        self._ramp_began = None
+        if began is None:  # pragma: no cover - every ramp is started through _start_ramp
+            return
+        took = self.clock.now() - began[0]
+        self.last_ramp = {"why": began[1], "took_s": took, "tick": tick,
+                          "limit_s": min(self.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S)}
+        self._event("forces-zero", f"forces at zero {took * 1e3:.1f} ms after {began[1]}")
+
     def _begin_stop(self, reason: str) -> None:
         if not self._stopping:
             self._stopping = True
             self.exit_reason = reason
             self.excitation = None
-            self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
+            self._start_ramp("the stop request")
             self._event("stop", f"{reason}: ramping forces to zero")
 
     def _enter_fault(self) -> None:
         self._faulted = True
-        self.limiter.start_ramp(self.supervisor.settings.ramp_time_s)
+        f = self.supervisor.fault
+        assert f is not None  # called when the supervisor has latched a fault
+        self._start_ramp(f"the {f.code} fault")
         previous = self.mode
         self.ctrl = None
         self.mode = "passive"
         self.excitation = None
-        f = self.supervisor.fault
         self._event("fault", f"{f.code}: {f.message} (was {previous}; forces ramp to zero in "
                              f"{self.supervisor.settings.ramp_time_s * 1e3:g} ms)")
         self._segment()

@@ -21,7 +21,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -80,6 +80,7 @@ class Recorder:
         shape = (self.capacity, len(self.columns))
         if writer == "process":
             shm_dir = Path("/dev/shm") if Path("/dev/shm").is_dir() else Path(tempfile.gettempdir())
+            self._ring_path: str | None
             fd, self._ring_path = tempfile.mkstemp(prefix="avis-ring-", dir=shm_dir)
             os.close(fd)
             mm = np.memmap(self._ring_path, dtype=np.float64, mode="w+", shape=(shape[0] * shape[1] + 8,))
@@ -100,6 +101,7 @@ class Recorder:
         self.lossless = False
         self.files: list[Path] = []
         self.error: str | None = None
+        self._reported_death = False
         self._done = False
         self._queues_closed = False
         # column slices for push()
@@ -112,12 +114,12 @@ class Recorder:
         self._kern = None if kernels.compiled is None else kernels.compiled.rec_new(
             self._ring, len(self.columns), self._iu.start, self._iy.start, -1 if self._ib is None else self._ib.start,
             self._ie.start, self._ifault)
-        self._kern_row = None if kernels.compiled is None else kernels.compiled.rec_row
+        self._kern_row: Callable[..., None] | None = None if kernels.compiled is None else kernels.compiled.rec_row
         if writer == "process":
             ctx = multiprocessing.get_context("spawn")  # never fork a threaded daemon
             self._markers_q = ctx.Queue()
             self._status_q = ctx.Queue()
-            self._proc = ctx.Process(target=writer_process, name="avis-recorder", daemon=True,
+            self._proc: Any = ctx.Process(target=writer_process, name="avis-recorder", daemon=True,
                                      args=(self._ring_path, shape, self.columns, self.rate_hz, str(self.directory),
                                            self.prefix, self.flush_s, self.rotate_bytes, self._markers_q,
                                            self._status_q, os.getpid()))
@@ -208,7 +210,7 @@ class Recorder:
             self._dropping = 0
         slot = head % self.capacity
         copied = False
-        if self._kern is not None:
+        if self._kern_row is not None:
             try:
                 self._kern_row(self._kern, slot, tick, u, y, b, e, fault, seq)
                 copied = True
@@ -298,6 +300,35 @@ class Recorder:
             self._stop.set()
             self._wake.set()
             self._thread.join(timeout_s)
+
+    def writer_failure(self) -> str | None:
+        """Why the writer stopped while it should be running (once: later calls give None).
+
+        The writer process can be killed from outside (kill -9, the OOM killer) and a writer
+        thread can die on a full disk; either way rows stop reaching the disk while the loop
+        keeps pushing them, which must not go unnoticed. The reason also becomes :attr:`error`.
+        """
+        if not self._started or self._reported_death:
+            return None
+        self._poll()
+        if self._proc is not None:
+            if self._proc.is_alive() or self._ctrl[STOP]:
+                return None
+            why = f"writer process {self._proc.pid} died (exit code {self._proc.exitcode})"
+        else:
+            if self._thread.is_alive() or self._stop.is_set():
+                return None
+            why = "writer thread stopped"
+        self._reported_death = True
+        self.error = f"{why}{': ' + self.error if self.error else ''}; rows written {self.rows_written} of {self._head}"
+        return self.error
+
+    def first_unwritten_tick(self) -> int | None:
+        """Tick of the first row pushed but never written (None when every row was written)."""
+        tail = int(self._ctrl[TAIL])
+        if tail >= self._head:
+            return None
+        return int(self._ring[tail % self.capacity, 0])
 
     def status(self) -> dict:
         self._poll()

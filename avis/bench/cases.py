@@ -225,6 +225,13 @@ def _rig_rows(quick: bool) -> list[Row]:
     return rig_rows(quick)
 
 
+def web_view_rows(quick: bool) -> list[Row]:
+    """The daemon's tick with the live web view open and streaming, beside without (avis/bench/web.py)."""
+    from avis.bench.web import web_view_rows as rows
+
+    return rows(quick)
+
+
 CASES: dict[str, Callable[[bool], list[Row]]] = {
     "controller": controller_step_rows,
     "tick": full_tick_rows,
@@ -235,6 +242,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "memory": memory_rows,
     "long_recordings": _long_recording_rows,
     "rig": _rig_rows,
+    "web": web_view_rows,
 }
 
 
