@@ -85,7 +85,8 @@ class ArchiveWriter:
         attrs["format"] = FORMAT
         attrs["columns"] = list(columns)
         attrs["sample_rate_hz"] = self.sample_rate_hz
-        sidecar = {"mode": "open_loop", "controller": None, "excitation": [], "payload": None, "notes": ""}
+        sidecar: dict[str, Any] = {"mode": "open_loop", "controller": None, "excitation": [], "payload": None,
+                                   "notes": ""}
         sidecar.update({k: v for k, v in dict(meta or {}).items() if k not in ("format", "sample_rate_hz")})
         attrs["meta_json"] = json.dumps(sidecar, default=str)
         grp = self._f.create_group("signals")

@@ -106,7 +106,7 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
         top = {str(k.value): (k.start_mark.line + 1, v) for k, v in node.value}
         kind_node = top.get("kind", (None, None))[1]
         declared = kind_node.value if isinstance(kind_node, yaml.ScalarNode) else None
-        other = {"single_mount": "actuator", "actuator": "single_mount"}.get(declared)
+        other = {"single_mount": "actuator", "actuator": "single_mount"}.get(str(declared))
         if other in top:
             raise ConfigError(f"does not belong to a rig of kind {declared}; remove it or change 'kind'", name,
                               top[other][0], other)

@@ -316,7 +316,7 @@ EFFECTS: dict[str, type] = {cls.name: cls for cls in (
 MEASUREMENT_EFFECTS: tuple[str, ...] = ("sampling_offset", "sensor_lowpass")
 
 #: Effects the linear model cannot carry: they make the plant integrate with sub-steps.
-NONLINEAR_EFFECTS: tuple[str, ...] = tuple(n for n, c in EFFECTS.items() if c.nonlinear)
+NONLINEAR_EFFECTS: tuple[str, ...] = tuple(n for n, c in EFFECTS.items() if getattr(c, "nonlinear"))
 
 
 def effect_from_mapping(name: str, values: Mapping[str, Any]) -> Effect:

@@ -23,6 +23,7 @@ a different input matrix plus one scalar sampled response per filter pole.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.signal
@@ -69,7 +70,7 @@ class MeasurementChain:
             if self.lowpass_order not in LOWPASS_ORDERS:
                 raise ValueError(f"lowpass_order must be one of {LOWPASS_ORDERS}, got {self.lowpass_order!r}")
 
-    def with_(self, **changes: object) -> "MeasurementChain":
+    def with_(self, **changes: Any) -> "MeasurementChain":
         from dataclasses import replace
 
         return replace(self, **changes)

@@ -6,7 +6,7 @@ Units are part of every field name. Nothing here knows about files: the YAML loa
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -91,7 +91,7 @@ class TableParameters:
         """Mean spring stiffness [N/m], the scalar k of the seed."""
         return float(np.mean(self.springs_N_per_m))
 
-    def with_(self, **changes: object) -> "TableParameters":
+    def with_(self, **changes: Any) -> "TableParameters":
         """Return a copy with some fields changed (validated again)."""
         return replace(self, **changes)
 

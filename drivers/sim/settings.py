@@ -248,8 +248,12 @@ class SimSettings:
         if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or not 1 <= self.substeps <= 64:
             raise ValueError(f"substeps must be an integer 1..64, got {self.substeps!r}")
 
-    def effect(self, name: str) -> tuple[Effect, ...]:
-        """The effects of one name (several for the per-channel gain effects)."""
+    def effect(self, name: str) -> tuple[Any, ...]:
+        """The effects of one name (several for the per-channel gain effects).
+
+        Typed ``Any``: the class follows from the name (``"com_offset"`` gives
+        :class:`~avis.plant.effects.ComOffset`s), which a string lookup cannot tell the checker.
+        """
         return tuple(e for e in self.effects if e.name == name)
 
     @property

@@ -121,10 +121,10 @@ def relative_misfit(H_model: np.ndarray, H_meas: np.ndarray, metric_weights: np.
     return np.sqrt(np.nanmean(np.asarray(e) ** 2))
 
 
-def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, names: Sequence[str],
+def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float] | np.ndarray, *, names: Sequence[str],
                   weights: np.ndarray | None = None, jac: Callable[[np.ndarray], np.ndarray] | None = None,
                   bounds: tuple[Sequence[float], Sequence[float]] | None = None,
-                  scale: Sequence[float] | None = None, lines_per_observation: float = 1.0,
+                  scale: Sequence[float] | np.ndarray | None = None, lines_per_observation: float = 1.0,
                   mask: np.ndarray | None = None, metric_weights: np.ndarray | None = None) -> FitResult:
     """Fit an FRF model to measured FRFs by weighted nonlinear least squares.
 
@@ -162,10 +162,10 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, na
     FitResult
     """
     H_meas = np.asarray(H_meas)
-    x0 = np.asarray(x0, float)
+    x0v = np.asarray(x0, float)
     names = tuple(names)
-    if len(names) != x0.size:
-        raise ValueError(f"{len(names)} names for {x0.size} parameters")
+    if len(names) != x0v.size:
+        raise ValueError(f"{len(names)} names for {x0v.size} parameters")
     if not np.all(np.isfinite(H_meas)):
         raise ValueError("measured FRFs contain non-finite values")
     if weights is None:
@@ -175,9 +175,9 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, na
     if mask is not None:
         w = np.where(np.broadcast_to(mask, H_meas.shape), w, 0.0)
     w[~np.isfinite(w)] = 0.0
-    sc = np.asarray(scale, float) if scale is not None else np.where(x0 != 0, np.abs(x0), 1.0)
+    sc = np.asarray(scale, float) if scale is not None else np.where(x0v != 0, np.abs(x0v), 1.0)
     if bounds is None:
-        lo, hi = np.full(x0.size, -np.inf), np.full(x0.size, np.inf)
+        lo, hi = np.full(x0v.size, -np.inf), np.full(x0v.size, np.inf)
     else:
         lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
 
@@ -200,8 +200,8 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, na
         dH = full_jac(t * sc) * w[None]  # (n_par, ...)
         return np.column_stack([_stack(d) for d in dH]) * sc[None, :]
 
-    H0 = model(x0)
-    t0 = x0 / sc
+    H0 = model(x0v)
+    t0 = x0v / sc
     sol = scipy.optimize.least_squares(fun, t0, jac=dfun, bounds=(lo / sc, hi / sc), x_scale=1.0,
                                        method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
     x = sol.x * sc
@@ -226,7 +226,7 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float], *, na
     chi0 = 2.0 * float(np.sum(np.abs(w * (H0 - H_meas)) ** 2)) / dof
     chi1 = 2.0 * float(np.sum(np.abs(w * (H1 - H_meas)) ** 2)) / dof
     return FitResult(
-        names=names, values=x, values0=x0, std=std, corr=corr, cov=cov, jacobian=J_t / sc[None, :],
+        names=names, values=x, values0=x0v, std=std, corr=corr, cov=cov, jacobian=J_t / sc[None, :],
         H_before=H0, H_after=H1,
         residual_before=float(relative_misfit(H0, H_meas, mw)), residual_after=float(relative_misfit(H1, H_meas, mw)),
         per_frf_before=relative_misfit(H0, H_meas, mw, per_frf=True),

@@ -219,7 +219,7 @@ class EquationErrorFit:
     std: dict[str, float]
     fitted: tuple[str, ...]
     n_lines: int = 0
-    corr: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    corr: np.ndarray | None = field(default=None, repr=False)
     rss: float = float("nan")
 
 
