@@ -19,6 +19,7 @@ event list and the recording's sidecar notes.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import queue
 import threading
@@ -42,6 +43,7 @@ from avis.runtime.settings import RuntimeSettings
 from avis.runtime.stats import LoopStats
 from avis.runtime.supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
 from avis.errors import AvisError
+from avis.jsonable import to_jsonable
 
 N = 4
 
@@ -342,9 +344,13 @@ class ControlLoop:
             notes.append(f"fault {f.code}: {f.message}")
         if note:
             notes.append(note)
+        # The plan says what was injected (identify picks its estimator from it) and the payload's
+        # parameters travel with the data, so a recording identifies without the file it came from.
         return {"mode": "closed_loop" if closed else "open_loop", "controller": self.mode if closed else None,
                 "excitation": excitation, "payload": self.bundle.name, "notes": "; ".join(notes),
-                "runtime_mode": self.mode, "config": self.bundle.cfg.path}
+                "runtime_mode": self.mode, "config": self.bundle.cfg.path,
+                "excitation_plan": None if ex is None else ex.plan(),
+                "payload_parameters": to_jsonable(dataclasses.asdict(self.bundle.cfg.table))}
 
     def _segment(self, note: str | None = None) -> None:
         # Every deliberate change (mode, payload, excitation, fault, reset) passes here.
@@ -425,6 +431,7 @@ class ControlLoop:
             raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
         if self._stopping:
             raise CommandRejected("shutting down")
+        player.start_tick = self.tick
         self.excitation = player
         self._event("excitation", f"start {player.spec.kind} {player.spec.level_N:g} N on {player.columns}")
         self._segment()

@@ -48,6 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
     e.add_argument("--period", type=float, default=None, help="signal period / sweep length [s]")
     e.add_argument("--seed", type=int, default=None)
+    e.add_argument("--periods-per-block", type=int, default=None,
+                   help="whole periods per Hadamard block (multisine, sweep; the first is the transient)")
+    e.add_argument("--no-identify", action="store_true",
+                   help="allow an excitation that cannot identify the 4 x 4 FRF (fewer channels, short period)")
     r = sub.add_parser("recording", help="start or stop recording")
     r.add_argument("action", choices=("start", "stop"))
     r.add_argument("--dir", default=None, help="folder (default: the daemon's --record folder)")
@@ -70,9 +74,12 @@ def build_request(args: argparse.Namespace) -> dict:
             raise SystemExit(f"avis ctl: --channels must be numbers like 1,2,3,4, got {args.channels!r}")
         req = {"cmd": "excitation", "action": "start", "kind": args.kind, "channels": channels, "level_N": args.level}
         for key, val in (("f_lo_hz", args.f_lo), ("f_hi_hz", args.f_hi), ("duration_s", args.duration),
-                         ("period_s", args.period), ("seed", args.seed)):
+                         ("period_s", args.period), ("seed", args.seed),
+                         ("periods_per_block", args.periods_per_block)):
             if val is not None:
                 req[key] = val
+        if args.no_identify:
+            req["identify"] = False
         return req
     if c == "recording":
         req = {"cmd": "recording", "action": args.action}

@@ -16,7 +16,8 @@ cmd                arguments
 ``fault-reset``    none
 ``excitation``     ``action``: start | stop; for start: ``kind`` (random | multisine | sweep),
                    ``channels`` (list of 1..4), ``level_N``, optional ``f_lo_hz``, ``f_hi_hz``,
-                   ``duration_s``, ``period_s``, ``seed``
+                   ``duration_s``, ``period_s``, ``seed``, ``periods_per_block``,
+                   ``identify`` (default true: refused unless it can identify the 4 x 4 FRF)
 ``recording``      ``action``: start | stop; for start optional ``dir``
 ``shutdown``       none: ramp forces to zero and exit 0
 =================  ==========================================================================
@@ -90,7 +91,8 @@ def _excitation(a: dict[str, Any]) -> dict[str, Any]:
         if a:
             raise ProtocolError(f"excitation stop takes no arguments, got {', '.join(sorted(a))}")
         return {"action": "stop"}
-    known = {"kind", "channels", "level_N", "f_lo_hz", "f_hi_hz", "duration_s", "period_s", "seed"}
+    known = {"kind", "channels", "level_N", "f_lo_hz", "f_hi_hz", "duration_s", "period_s", "seed", "identify",
+             "periods_per_block"}
     extra = set(a) - known
     if extra:
         raise ProtocolError(f"unknown excitation argument(s) {', '.join(sorted(extra))}; known: {', '.join(sorted(known))}")
@@ -109,6 +111,12 @@ def _excitation(a: dict[str, Any]) -> dict[str, Any]:
         kw["duration_s"] = _num(a["duration_s"], "duration_s", hi=1e6, positive=True)
     if "seed" in a:
         kw["seed"] = _int(a["seed"], "seed", 0, 2**32 - 1)
+    if "periods_per_block" in a:
+        kw["periods_per_block"] = _int(a["periods_per_block"], "periods_per_block", 1, 1000)
+    if "identify" in a:
+        if not isinstance(a["identify"], bool):
+            raise ProtocolError(f"'identify' must be true or false, got {json.dumps(a['identify'])}")
+        kw["identify"] = a["identify"]
     if "period_s" in kw and kw["period_s"] > 600:
         raise ProtocolError(f"'period_s' must be <= 600 s, got {kw['period_s']:g}")
     try:

@@ -25,7 +25,7 @@ def _ctl_args(*argv: str) -> argparse.Namespace:
 @pytest.mark.parametrize("argv", [
     ("status",), ("mode", "observer"), ("payload", "config/heavy_instrument.yaml"), ("reload",), ("fault-reset",),
     ("shutdown",), ("excitation", "start", "--kind", "sweep", "--channels", "1,3", "--level", "0.5", "--f-lo", "3",
-                    "--f-hi", "90", "--duration", "5"),
+                    "--f-hi", "90", "--duration", "5", "--no-identify"),
     ("excitation", "stop"), ("recording", "start", "--dir", "recs"), ("recording", "stop"),
 ])
 def test_every_ctl_request_is_valid_protocol(argv):

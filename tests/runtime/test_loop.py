@@ -188,7 +188,8 @@ def test_open_loop_excitation_is_the_force_and_is_recorded(tmp_path):
     loop, drv = make_loop()
     rec = Recorder(tmp_path, RATE, True, {}, prefix="exc")
     loop.attach_recorder(rec)
-    spec = ExcitationSpec(kind="multisine", channels=(1, 3), level_N=0.5, f_lo_hz=5, f_hi_hz=100, period_s=1.0)
+    spec = ExcitationSpec(kind="multisine", channels=(1, 3), level_N=0.5, f_lo_hz=5, f_hi_hz=100, period_s=1.0,
+                          identify=False)
     loop.start_excitation(spec)
     loop.run(max_ticks=2000)
     loop.attach_recorder(None)

@@ -649,7 +649,9 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         mask = (sel.multiple_coherence >= min_coherence)[:, :, None]
     res = fit_frf_model(sel.H, lambda x: H_of(params_of(x)), x0, names=names, weights=w, jac=jac,
                         bounds=(lo, hi), scale=sc, mask=mask, metric_weights=sel.coherence,
-                        lines_per_observation=HANN_ENBW_LINES if sel.sample_rate_hz is not None else 1.0)
+                        # Welch/Hann lines are correlated; a periodic estimate's lines are not.
+                        lines_per_observation=HANN_ENBW_LINES if sel.sample_rate_hz is not None
+                        and not sel.line_spectrum else 1.0)
     p1 = params_of(res.values)
     return UpdateResult(
         params=p1, params0=p0, names=names, values=dict(zip(names, map(float, res.values))),

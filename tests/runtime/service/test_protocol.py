@@ -71,7 +71,7 @@ def test_specific_bad_requests_name_the_problem(line, needle):
 
 def test_valid_requests_and_ids():
     r = parse_request(b'{"cmd": "excitation", "action": "start", "kind": "multisine", "channels": [2, 4], '
-                      b'"level_N": 0.5, "f_lo_hz": 5, "f_hi_hz": 80, "id": 7}')
+                      b'"level_N": 0.5, "f_lo_hz": 5, "f_hi_hz": 80, "identify": false, "id": 7}')
     assert r.id == 7 and r.args["spec"].channels == (2, 4) and r.args["spec"].kind == "multisine"
     assert parse_request('{"cmd": "mode", "mode": "observer"}').args == {"mode": "observer"}
     assert parse_request('{"cmd": "recording", "action": "start", "dir": "x"}').args == {"action": "start", "dir": "x"}

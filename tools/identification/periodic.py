@@ -1,0 +1,135 @@
+"""FRFs from periodic excitation in Hadamard-signed blocks (the runtime's multisine and sweep).
+
+The runtime plays one period s_j(t) per actuator j, multiplied in block r by the sign h_rj of
+a 4 x 4 Hadamard matrix, for ``periods_per_block`` whole periods; the first period after each
+block switch is transient and left out (avis.runtime.excitation, the plan in the sidecar). At
+every excited line f the steady periods of block r are averaged synchronously,
+
+    U_r(f) = mean_m DFT(u over period m of block r),   Y_r(f) likewise,
+
+and with U = [U_1 .. U_4] (inputs x blocks), Y = [Y_1 .. Y_4] (outputs x blocks),
+
+    H(f) = Y U^-1.
+
+U = diag(S) H^T up to noise, so its condition number is that of the Hadamard matrix (1). The
+inputs are the recorded forces, not the nominal signals, so whatever the amplifier limiter or a
+running controller added is accounted for: in closed loop both U and Y are the parts locked to
+the injected excitation (the joint input-output method; non-periodic noise averages out of
+both, Pintelon & Schoukens 2012, ch. 2 and 8).
+
+Noise (output-error form, errors-in-variables to first order): the per-period deviations
+d = (Y_rm - Y_r) - H (U_rm - U_r) give sigma^2_i = sum |d_i|^2 / sum_r (M_r - 1) per output,
+and the row of H has covariance Uinv^H diag(sigma^2_i / M_r) Uinv, whose diagonal is H_std^2.
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from avis.tools.identification.frf import FrfEstimate
+
+#: A line counts as excited when every driven channel has this fraction of its largest line.
+LINE_FRACTION = 1e-6
+
+
+def _period_spectra(x: np.ndarray, starts: Sequence[int], P: int, bins: np.ndarray) -> np.ndarray:
+    """DFT at ``bins`` of each period x[s:s+P], shape (n_periods, n_bins, n_channels)."""
+    return np.stack([np.fft.rfft(x[s:s + P], axis=0)[bins] for s in starts])
+
+
+def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, Any], sample_rate_hz: float,
+              start_row: int = 0, input_names: Sequence[str] = ("u1", "u2", "u3", "u4"),
+              output_names: Sequence[str] = ("y1", "y2", "y3", "y4")) -> FrfEstimate:
+    """The 4 x 4 FRF from a recording of Hadamard-block periodic excitation.
+
+    Parameters
+    ----------
+    u, y, e : ndarray, shape (n, 4)
+        Recorded forces [N], accelerations [m/s^2] and injected excitation [N].
+    plan : mapping
+        The sidecar's ``excitation_plan`` (period_samples, periods_per_block,
+        transient_periods, block_signs, channels).
+    sample_rate_hz : float
+    start_row : int
+        Row of the excitation's first sample.
+
+    Raises
+    ------
+    ValueError
+        When the recording does not hold one complete block per sign row, the plan does not
+        drive all four actuators, or the recorded e does not match the plan's block signs.
+    """
+    try:
+        P = int(plan["period_samples"])
+        ppb = int(plan["periods_per_block"])
+        tr = int(plan.get("transient_periods", 1))
+        signs = np.asarray(plan["block_signs"], float)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"the excitation plan lacks {exc} (period_samples, periods_per_block, block_signs)") from None
+    if sorted(plan.get("channels", [])) != [1, 2, 3, 4] or signs.shape != (4, 4):
+        raise ValueError(f"the excitation drove actuators {plan.get('channels')}; the 4 x 4 FRF needs all four")
+    if ppb - tr < 2:
+        raise ValueError(f"{ppb} periods per block with {tr} transient leave fewer than two steady periods")
+    n = u.shape[0]
+    block_n = ppb * P
+    n_blocks = (n - start_row) // block_n
+    if n_blocks < signs.shape[0]:
+        raise ValueError(f"the recording holds {max(n_blocks, 0)} complete excitation blocks of "
+                         f"{block_n / sample_rate_hz:g} s from row {start_row + 2}; the 4 x 4 FRF needs "
+                         f"{signs.shape[0]} (one per Hadamard sign pattern): record the whole excitation")
+    starts_of = {r: [] for r in range(signs.shape[0])}
+    for k in range(n_blocks):
+        b0 = start_row + k * block_n
+        starts_of[k % signs.shape[0]] += [b0 + m * P for m in range(tr, ppb)]
+    first = starts_of[0][0]
+    E0 = np.abs(np.fft.rfft(e[first:first + P], axis=0))
+    peak = E0.max(axis=0)
+    if np.any(peak <= 0):
+        raise ValueError("the recorded excitation e1..e4 is zero on some actuator during the plan")
+    bins = np.flatnonzero(np.all(E0 > LINE_FRACTION * peak[None, :], axis=1) & (np.arange(E0.shape[0]) > 0))
+    if bins.size < 3:
+        raise ValueError(f"only {bins.size} excited lines found in the recorded excitation")
+    freqs = bins * sample_rate_hz / P
+    U_bar, Y_bar, dU, dY, M = [], [], [], [], []
+    for r in range(signs.shape[0]):
+        st = starts_of[r]
+        Ue = _period_spectra(e, st[:1], P, bins)[0]
+        Ue0 = np.fft.rfft(e[first:first + P], axis=0)[bins]
+        # The recorded e must carry the plan's sign pattern in this block (a misaligned plan
+        # would silently mix blocks).
+        ratio = np.real(np.sum(Ue * Ue0.conj(), axis=0) / np.sum(np.abs(Ue0) ** 2, axis=0))
+        if not np.allclose(ratio, signs[r] * signs[0], atol=0.05):
+            raise ValueError(f"the recorded e1..e4 in block {r + 1} has signs {np.round(ratio, 2).tolist()}, the plan "
+                             f"says {(signs[r] * signs[0]).tolist()}: the plan does not match the data")
+        Us, Ys = _period_spectra(u, st, P, bins), _period_spectra(y, st, P, bins)
+        U_bar.append(Us.mean(axis=0))
+        Y_bar.append(Ys.mean(axis=0))
+        dU.append(Us - U_bar[-1])
+        dY.append(Ys - Y_bar[-1])
+        M.append(len(st))
+    Umat = np.stack(U_bar, axis=-1)  # (nl, inputs, blocks)
+    Ymat = np.stack(Y_bar, axis=-1)  # (nl, outputs, blocks)
+    cond = np.linalg.cond(Umat)
+    if np.any(~np.isfinite(cond)) or np.median(cond) > 1e8:
+        raise ValueError("the block input matrix is singular: the recorded forces do not carry the Hadamard pattern")
+    H = np.linalg.solve(np.swapaxes(Umat, 1, 2), np.swapaxes(Ymat, 1, 2)).swapaxes(1, 2)
+    dof = float(sum(m - 1 for m in M))
+    resid = sum(np.sum(np.abs(dy - np.einsum("fij,pfj->pfi", H, du)) ** 2, axis=0) for du, dy in zip(dU, dY))
+    sigma2 = resid / dof  # (nl, outputs)
+    Uinv = np.linalg.inv(Umat)  # (nl, blocks, inputs)
+    inv_diag = np.einsum("frj,r->fj", np.abs(Uinv) ** 2, 1.0 / np.asarray(M, float))
+    H_std = np.sqrt(sigma2[:, :, None] * inv_diag[:, None, :])
+    Yall = np.concatenate([dy + yb[None] for dy, yb in zip(dY, Y_bar)])
+    Uall = np.concatenate([du + ub[None] for du, ub in zip(dU, U_bar)])
+    Pyy = np.mean(np.abs(Yall) ** 2, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mult = np.clip(np.where(Pyy > 0, 1.0 - sigma2 / Pyy, 0.0), 0.0, 1.0)
+    scale = 2.0 / (sample_rate_hz * P)  # one-sided PSD of a boxcar DFT
+    return FrfEstimate(
+        freqs_hz=freqs, H=H, coherence=np.repeat(mult[:, :, None], 4, axis=2), multiple_coherence=mult,
+        n_averages=dof + 4.0, H_std=H_std, input_names=tuple(input_names), output_names=tuple(output_names),
+        output_kind="actuator_accel", sample_rate_hz=float(sample_rate_hz), noise_psd=scale * sigma2,
+        input_psd=scale * np.mean(np.abs(Uall) ** 2, axis=0), n_inputs_rank=4, nperseg=P, window="boxcar",
+        line_spectrum=True,
+    )
