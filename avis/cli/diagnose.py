@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from avis.cli.common import CommandError, add_config_argument, fail, load_config, to_jsonable
+from avis.cli.common import add_config_argument, fail, to_jsonable
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,9 +26,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from avis.errors import InputError
+    from avis.tools.identification.context import checked_payload
+
     try:
-        cfg = load_config(args)
-    except CommandError as exc:
+        # The recording's own payload unless --config overrides it; another payload's file is refused.
+        payload = checked_payload(args.recording, args.config)
+    except InputError as exc:
         return fail(str(exc))
     from avis.tools.diagnosis.diagnose import DiagnosisError, diagnose
 
@@ -36,10 +40,11 @@ def run(args: argparse.Namespace) -> int:
     if out_json.exists() and out_json.is_dir():
         return fail(f"--json {out_json}: is a directory")
     try:
-        diag = diagnose(args.recording, cfg.table, progress=not args.quiet, payload=cfg.name)
+        diag = diagnose(args.recording, payload.table, progress=not args.quiet, payload=payload.name)
     except DiagnosisError as exc:
         return fail(str(exc))
-    diag.json["config"] = cfg.path
+    diag.json["config"] = payload.path
+    diag.json["payload_source"] = payload.source
     tmp_json = None
     try:
         out_json.resolve().parent.mkdir(parents=True, exist_ok=True)

@@ -70,7 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _load_data(path: str, args: argparse.Namespace):
     """(FrfEstimate, transmissibility or None, recording or None) from a CSV recording or a UFF file."""
-    from avis.tools.identification.frf import estimate_transmissibility, frf_from_recording
+    from avis.tools.identification.context import frf_for_recording
+    from avis.tools.identification.frf import estimate_transmissibility
     from avis.recording import RecordingError, read_recording
     from avis.tools.identification.uff import UffError, read_uff
 
@@ -87,18 +88,13 @@ def _load_data(path: str, args: argparse.Namespace):
     u, y = rec.signals("u"), rec.signals("y")
     if u is None or y is None:
         raise CommandError(f"{rec.path}: needs columns u1..u4 and y1..y4 (has {', '.join(rec.columns)})")
-    if rec.meta.get("mode") == "closed_loop" and rec.signals("e") is None:
-        raise CommandError(f"{rec.path}: closed-loop recording without e1..e4: feedback biases the FRFs; record the "
-                           "injected excitation or identify in open loop")
     active = [f"u{j + 1}" for j in range(4) if np.std(u[:, j]) > 0]
     if len(active) < 4:
         idle = sorted(set(f"u{j + 1}" for j in range(4)) - set(active))
         raise CommandError(f"{rec.path}: column(s) {', '.join(idle)} carry no excitation; the 4 x 4 FRF matrix needs "
                            "all four actuators driven (simultaneously by uncorrelated signals, or one after another)")
-    try:
-        frf = frf_from_recording(rec, nperseg=args.nperseg)
-    except ValueError as exc:
-        raise CommandError(f"{rec.path}: {exc}") from None
+    # The estimator the sidecar's excitation plan calls for; closed loop: e as the instrument.
+    frf = frf_for_recording(rec, nperseg=args.nperseg)
     T = None
     b = rec.signals("b")
     if b is not None and np.std(b) > 0:
@@ -235,25 +231,46 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
     return {k: str(out / v) for k, v in figs.items()} | {"index": str(out / "index.md")}
 
 
+def _payload(args: argparse.Namespace, rec, frf):
+    """The payload to identify against (the recording's own unless --config overrides it),
+    refused when the data's mass line says it is another payload."""
+    from avis.tools.identification.context import RecordingPayload, mass_line_check, payload_for_recording
+
+    if rec is None:
+        cfg = load_config(args)
+        payload = RecordingPayload(cfg.table, cfg.name, f"--config {cfg.path}", cfg)
+    else:
+        payload = payload_for_recording(rec.meta, args.config, rec.path)
+    check = mass_line_check(frf, payload, sampling=args.sampling)
+    if not check.passed:
+        raise CommandError(f"{args.data}: {check.message}")
+    if payload.cfg is None and (args.write_config or args.report):
+        raise CommandError(f"{args.data}: the payload comes from the sidecar's parameters, there is no payload file "
+                           "to update or report on; pass --config FILE")
+    return payload
+
+
 def run(args: argparse.Namespace) -> int:
     try:
-        cfg = load_config(args)
         frf, T, rec = _load_data(args.data, args)
+        payload = _payload(args, rec, frf)
     except CommandError as exc:
         return fail(str(exc))
+    cfg = payload.cfg
     from avis.tools.identification.updating import update_parameters
 
     names = tuple(n.strip() for n in args.params.split(",") if n.strip())
     try:
-        result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
+        result = update_parameters(frf, payload.table, names=names, band_hz=args.band, weights=args.weights,
                                    sampling=args.sampling, sensor=args.sensor)
     except ValueError as exc:
         return fail(f"{args.data}: {exc}")
     doc = {
         "format": "avis-identify/1",
         "data": str(args.data),
-        "config": cfg.path,
-        "payload": cfg.name,
+        "config": payload.path,
+        "payload": payload.name,
+        "payload_source": payload.source,
         "frf": {"output_kind": frf.output_kind, "n_averages": frf.n_averages,
                 "resolution_hz": float(frf.freqs_hz[1] - frf.freqs_hz[0]) if frf.freqs_hz.size > 1 else None,
                 "sample_rate_hz": frf.sample_rate_hz,

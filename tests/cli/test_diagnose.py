@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from avis.cli.main import main
+from avis.config import default_config_path
 from avis.tools.diagnosis.concealed import generate
 from avis.recording import standard_columns, write_recording
 
@@ -62,14 +63,19 @@ def test_unusable_recording_exits_2_and_writes_nothing(tmp_path, capsys):
     rec = write_recording(tmp_path / "no_u.csv", standard_columns(("y",)),
                           np.column_stack([np.arange(n) / 2000.0, np.random.default_rng(0).standard_normal((n, 4))]),
                           2000.0)
+    # The sidecar names no payload: refused with what to pass ...
     assert main(["diagnose", str(rec), "--json", str(out), "--report", str(rep), "--quiet"]) == 2
+    assert "pass --config FILE" in capsys.readouterr().err
+    # ... and with one, the data's own problem.
+    assert main(["diagnose", str(rec), "--config", str(default_config_path()), "--json", str(out), "--report",
+                 str(rep), "--quiet"]) == 2
     assert "u1" in capsys.readouterr().err
     _assert_nothing_written(tmp_path, out, rep)
     # Too short for the FRF segments.
     rng = np.random.default_rng(1)
     short = write_recording(tmp_path / "short.csv", standard_columns(("u", "y")),
                             np.column_stack([np.arange(n) / 2000.0, rng.standard_normal((n, 8))]), 2000.0)
-    assert main(["diagnose", str(short), "--json", str(out), "--quiet"]) == 2
+    assert main(["diagnose", str(short), "--config", str(default_config_path()), "--json", str(out), "--quiet"]) == 2
     assert "too short" in capsys.readouterr().err
     # Missing sidecar, and a broken CSV: the reader's message names file and line.
     (tmp_path / "nosidecar.csv").write_text("t,u1\n0,1\n")

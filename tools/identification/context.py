@@ -33,6 +33,8 @@ from avis.tools.identification.updating import table_frf
 #: Largest accepted relative difference of the mass line between recording and payload [-].
 #: A 12 kg instrument on the 19.3 kg table is +62 %; a 10 % error in ka moves the line 0.3 %.
 MASS_LINE_TOLERANCE = 0.15
+#: Below this median multiple coherence over the band the mass line is not judged.
+MIN_COHERENCE = 0.5
 #: The mass line is read this many times above the highest rigid-body mode, up to 100 Hz.
 MASS_LINE_FACTOR = 3.0
 
@@ -122,7 +124,10 @@ class MassLineCheck:
     mass_kg : float
         The payload's mass [kg].
     passed : bool
+        False only for a mismatch the data resolve.
     message : str
+    checked : bool
+        False when the band's coherence was too poor to read the mass line (nothing refused).
     """
 
     ratio: float
@@ -130,6 +135,7 @@ class MassLineCheck:
     mass_kg: float
     passed: bool
     message: str
+    checked: bool = True
 
 
 def mass_line_check(frf: FrfEstimate, payload: RecordingPayload, tolerance: float = MASS_LINE_TOLERANCE,
@@ -152,6 +158,11 @@ def mass_line_check(frf: FrfEstimate, payload: RecordingPayload, tolerance: floa
     model = table_frf(p, f[sel], frf.output_kind, fs)
     meas = frf.H[sel]
     ratio = float(np.median(np.abs(model.sum(axis=(1, 2))) / np.abs(meas.sum(axis=(1, 2)))))
+    coh = float(np.median(frf.multiple_coherence[sel]))
+    if coh < MIN_COHERENCE:
+        return MassLineCheck(ratio, (lo, hi), float(p.mass_kg), True,
+                             f"mass line not checked: median multiple coherence {coh:.2f} over {lo:.0f}-{hi:.0f} Hz "
+                             f"(the data do not resolve it)", checked=False)
     passed = bool(abs(ratio - 1.0) <= tolerance)
     if passed:
         msg = (f"mass line {lo:.0f}-{hi:.0f} Hz: the data show {ratio * p.mass_kg:.2f} kg, payload "
@@ -191,7 +202,7 @@ def frf_for_recording(rec: Recording, nperseg: int | None = None) -> FrfEstimate
     closed = rec.meta.get("mode") == "closed_loop"
     e = rec.signals("e")
     if closed and (e is None or not np.any(e)):
-        raise ContextError(f"{rec.path}: closed-loop recording without the injected excitation e1..e4: feedback "
+        raise ContextError(f"{rec.path}: closed-loop recording without e1..e4 (the injected excitation): feedback "
                            "makes u depend on the sensor noise and biases the FRFs; identify an open-loop (passive) "
                            "recording or one that recorded e1..e4")
     plan = excitation_plan(rec)
@@ -231,3 +242,26 @@ def join_segments(recs: Sequence[Recording]) -> Recording:
     data[:, 0] = np.arange(data.shape[0]) / first.sample_rate_hz
     return Recording(path=first.path, sample_rate_hz=first.sample_rate_hz, columns=first.columns, data=data,
                      meta=dict(first.meta))
+
+
+def checked_payload(path: str, config: str | None) -> RecordingPayload:
+    """The payload of the recording at ``path`` (:func:`payload_for_recording`), refused when its
+    mass line disagrees (:func:`mass_line_check`). A recording whose FRFs cannot be estimated is
+    not checked here: the tool that reads it next says what is wrong with it.
+
+    Raises
+    ------
+    ContextError, avis.recording.RecordingError
+    """
+    from avis.recording import read_recording
+
+    rec = read_recording(path)  # a broken file is reported first, by line and column
+    payload = payload_for_recording(rec.meta, config, path)
+    try:
+        frf = frf_for_recording(rec)
+    except (InputError, ValueError, KeyError):
+        return payload
+    check = mass_line_check(frf, payload)
+    if not check.passed:
+        raise ContextError(f"{path}: {check.message}")
+    return payload

@@ -38,6 +38,33 @@ def _period_spectra(x: np.ndarray, starts: Sequence[int], P: int, bins: np.ndarr
     return np.stack([np.fft.rfft(x[s:s + P], axis=0)[bins] for s in starts])
 
 
+def _whole(plan: Mapping[str, Any], key: str, lo: int, default: int | None = None) -> int:
+    v = plan.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or int(v) < lo:
+        raise ValueError(f"the excitation plan's {key!r} must be a whole number >= {lo}, got {v!r}")
+    return int(v)
+
+
+def _parse_plan(plan: Mapping[str, Any]) -> tuple[int, int, int, np.ndarray, list]:
+    """period_samples, periods_per_block, transient_periods, block_signs (4 x 4 of +-1), channels."""
+    if not isinstance(plan, Mapping):
+        raise ValueError(f"the excitation plan must be a mapping, got {type(plan).__name__}")
+    P = _whole(plan, "period_samples", 8)
+    ppb = _whole(plan, "periods_per_block", 1)
+    tr = _whole(plan, "transient_periods", 0, 1)
+    try:
+        signs = np.asarray(plan.get("block_signs"), float)
+    except (TypeError, ValueError):
+        signs = np.zeros(0)
+    if signs.shape != (4, 4) or not np.all(np.abs(signs) == 1):
+        raise ValueError(f"the excitation plan's 'block_signs' must be a 4 x 4 matrix of +-1, got "
+                         f"{plan.get('block_signs')!r}")
+    ch = plan.get("channels")
+    if not isinstance(ch, list) or not all(isinstance(c, int) and not isinstance(c, bool) for c in ch):
+        raise ValueError(f"the excitation plan's 'channels' must be a list of actuator numbers, got {ch!r}")
+    return P, ppb, tr, signs, sorted(ch)
+
+
 def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, Any], sample_rate_hz: float,
               start_row: int = 0, input_names: Sequence[str] = ("u1", "u2", "u3", "u4"),
               output_names: Sequence[str] = ("y1", "y2", "y3", "y4")) -> FrfEstimate:
@@ -60,15 +87,9 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
         When the recording does not hold one complete block per sign row, the plan does not
         drive all four actuators, or the recorded e does not match the plan's block signs.
     """
-    try:
-        P = int(plan["period_samples"])
-        ppb = int(plan["periods_per_block"])
-        tr = int(plan.get("transient_periods", 1))
-        signs = np.asarray(plan["block_signs"], float)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"the excitation plan lacks {exc} (period_samples, periods_per_block, block_signs)") from None
-    if sorted(plan.get("channels", [])) != [1, 2, 3, 4] or signs.shape != (4, 4):
-        raise ValueError(f"the excitation drove actuators {plan.get('channels')}; the 4 x 4 FRF needs all four")
+    P, ppb, tr, signs, channels = _parse_plan(plan)
+    if channels != [1, 2, 3, 4]:
+        raise ValueError(f"the excitation drove actuators {channels}; the 4 x 4 FRF needs all four")
     if ppb - tr < 2:
         raise ValueError(f"{ppb} periods per block with {tr} transient leave fewer than two steady periods")
     n = u.shape[0]
