@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("avis.cli.simulate", "write a recording of the simulated plant"),
     "identify": ("avis.cli.identify", "FRFs and model updating from a recording or UFF file"),
     "diagnose": ("avis.cli.diagnose", "locate and name the physics a recording shows and the model lacks"),
+    "commission": ("avis.cli.commission", "commission a table against a running daemon: excite, identify, update, "
+                                          "redesign, swap in, verify, report"),
     "emulate": ("avis.cli.emulate", "play the CAN or serial DAQ hardware with the simulated plant behind it"),
     "bench": ("avis.cli.bench", "benchmarks of the hot path, drivers and offline tools"),
 }

@@ -181,6 +181,6 @@ def test_every_kind_identifies_the_4x4_frf(kind, kw):
     err = np.abs(H - model) / np.abs(model).max(axis=0)[None]
     assert np.median(err) < 0.02, (kind, np.median(err))
     assert frf.line_spectrum == (kind != "random")
-    # the estimator's own uncertainty describes its error (within a factor of two)
+    # the estimator's own uncertainty describes its error: E|H - H_true|^2 = H_std^2
     z = np.abs(H - model) / frf.H_std[sel]
-    assert 0.5 < np.sqrt(np.mean(z**2)) < 2.0, (kind, np.sqrt(np.mean(z**2)))
+    assert 0.85 < np.sqrt(np.mean(z**2)) < 1.2, (kind, np.sqrt(np.mean(z**2)))

@@ -17,9 +17,11 @@ running controller added is accounted for: in closed loop both U and Y are the p
 the injected excitation (the joint input-output method; non-periodic noise averages out of
 both, Pintelon & Schoukens 2012, ch. 2 and 8).
 
-Noise (output-error form, errors-in-variables to first order): the per-period deviations
-d = (Y_rm - Y_r) - H (U_rm - U_r) give sigma^2_i = sum |d_i|^2 / sum_r (M_r - 1) per output,
-and the row of H has covariance Uinv^H diag(sigma^2_i / M_r) Uinv, whose diagonal is H_std^2.
+Noise (output-error form, errors-in-variables to first order): on the DFT of each block's whole
+steady run of M periods the excitation occupies every M-th bin, and the bins between carry
+only noise, leakage included; d = Y - H U there gives the noise variance sigma^2_i of the run's
+mean at each line (the non-excited-bins estimate, Pintelon & Schoukens ch. 2), and the row of
+H has covariance Uinv^H diag(sigma^2_i / n_runs) Uinv, whose diagonal is H_std^2.
 """
 from __future__ import annotations
 
@@ -99,11 +101,11 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
         raise ValueError(f"the recording holds {max(n_blocks, 0)} complete excitation blocks of "
                          f"{block_n / sample_rate_hz:g} s from row {start_row + 2}; the 4 x 4 FRF needs "
                          f"{signs.shape[0]} (one per Hadamard sign pattern): record the whole excitation")
-    starts_of = {r: [] for r in range(signs.shape[0])}
+    Ms = ppb - tr  # steady periods per block
+    runs = {r: [] for r in range(signs.shape[0])}  # first row of each block's steady run
     for k in range(n_blocks):
-        b0 = start_row + k * block_n
-        starts_of[k % signs.shape[0]] += [b0 + m * P for m in range(tr, ppb)]
-    first = starts_of[0][0]
+        runs[k % signs.shape[0]].append(start_row + k * block_n + tr * P)
+    first = runs[0][0]
     E0 = np.abs(np.fft.rfft(e[first:first + P], axis=0))
     peak = E0.max(axis=0)
     if np.any(peak <= 0):
@@ -112,45 +114,58 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
     if bins.size < 3:
         raise ValueError(f"only {bins.size} excited lines found in the recorded excitation")
     freqs = bins * sample_rate_hz / P
-    U_bar, Y_bar, dU, dY, M = [], [], [], [], []
+    Ue0 = np.fft.rfft(e[first:first + P], axis=0)[bins]
+    # On the DFT of a whole steady run (Ms periods) the excitation sits on every Ms-th bin; the
+    # bins between hold only noise, with the same leakage as the excited ones. (The spread of
+    # single-period DFTs would overstate the noise of their mean: the leakage at a period's end
+    # cancels against the next period's start.) Noise of the mean: neighbours / Ms^2.
+    offs = np.concatenate([np.arange(-Ms + 1, 0), np.arange(1, Ms)])
+    L = Ms * P
+    nb = L // 2 + 1
+    near = np.clip(Ms * bins[:, None] + offs[None, :], 1, nb - 1)  # (nl, n_offsets)
+    U_bar, Y_bar, noise_U, noise_Y, n_runs = [], [], [], [], []
     for r in range(signs.shape[0]):
-        st = starts_of[r]
-        Ue = _period_spectra(e, st[:1], P, bins)[0]
-        Ue0 = np.fft.rfft(e[first:first + P], axis=0)[bins]
+        Ue = np.fft.rfft(e[runs[r][0]:runs[r][0] + P], axis=0)[bins]
         # The recorded e must carry the plan's sign pattern in this block (a misaligned plan
         # would silently mix blocks).
         ratio = np.real(np.sum(Ue * Ue0.conj(), axis=0) / np.sum(np.abs(Ue0) ** 2, axis=0))
         if not np.allclose(ratio, signs[r] * signs[0], atol=0.05):
             raise ValueError(f"the recorded e1..e4 in block {r + 1} has signs {np.round(ratio, 2).tolist()}, the plan "
                              f"says {(signs[r] * signs[0]).tolist()}: the plan does not match the data")
-        Us, Ys = _period_spectra(u, st, P, bins), _period_spectra(y, st, P, bins)
-        U_bar.append(Us.mean(axis=0))
-        Y_bar.append(Ys.mean(axis=0))
-        dU.append(Us - U_bar[-1])
-        dY.append(Ys - Y_bar[-1])
-        M.append(len(st))
+        UL = np.stack([np.fft.rfft(u[s0:s0 + L], axis=0) for s0 in runs[r]])  # (runs, nb, 4)
+        YL = np.stack([np.fft.rfft(y[s0:s0 + L], axis=0) for s0 in runs[r]])
+        U_bar.append(UL[:, Ms * bins].mean(axis=0) / Ms)
+        Y_bar.append(YL[:, Ms * bins].mean(axis=0) / Ms)
+        noise_U.append(UL[:, near] / Ms)  # (runs, nl, n_offsets, 4)
+        noise_Y.append(YL[:, near] / Ms)
+        n_runs.append(len(runs[r]))
     Umat = np.stack(U_bar, axis=-1)  # (nl, inputs, blocks)
     Ymat = np.stack(Y_bar, axis=-1)  # (nl, outputs, blocks)
     cond = np.linalg.cond(Umat)
     if np.any(~np.isfinite(cond)) or np.median(cond) > 1e8:
         raise ValueError("the block input matrix is singular: the recorded forces do not carry the Hadamard pattern")
     H = np.linalg.solve(np.swapaxes(Umat, 1, 2), np.swapaxes(Ymat, 1, 2)).swapaxes(1, 2)
-    dof = float(sum(m - 1 for m in M))
-    resid = sum(np.sum(np.abs(dy - np.einsum("fij,pfj->pfi", H, du)) ** 2, axis=0) for du, dy in zip(dU, dY))
-    sigma2 = resid / dof  # (nl, outputs)
+    # Output-error noise Y - H U on the neighbouring bins (in closed loop U there is noise too).
+    var_run = []  # per block: variance of one run's mean at each line, (nl, outputs)
+    for nu_, ny_ in zip(noise_U, noise_Y):
+        d = ny_ - np.einsum("fij,rfkj->rfki", H, nu_)
+        var_run.append(np.mean(np.abs(d) ** 2, axis=(0, 2)))
+    sigma2 = np.mean(var_run, axis=0)  # (nl, outputs): noise variance of a block mean (one run)
+    dof = float(sum(n_runs) * offs.size)
     Uinv = np.linalg.inv(Umat)  # (nl, blocks, inputs)
-    inv_diag = np.einsum("frj,r->fj", np.abs(Uinv) ** 2, 1.0 / np.asarray(M, float))
+    inv_diag = np.einsum("frj,r->fj", np.abs(Uinv) ** 2, 1.0 / np.asarray(n_runs, float))
     H_std = np.sqrt(sigma2[:, :, None] * inv_diag[:, None, :])
-    Yall = np.concatenate([dy + yb[None] for dy, yb in zip(dY, Y_bar)])
-    Uall = np.concatenate([du + ub[None] for du, ub in zip(dU, U_bar)])
-    Pyy = np.mean(np.abs(Yall) ** 2, axis=0)
+    Pyy = np.mean([np.abs(yb) ** 2 for yb in Y_bar], axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         mult = np.clip(np.where(Pyy > 0, 1.0 - sigma2 / Pyy, 0.0), 0.0, 1.0)
+    U_all = np.mean([np.abs(ub) ** 2 for ub in U_bar], axis=0)
+    # Per-period equivalents for the PSDs: a run mean has 1/Ms of one period's noise variance.
+    sigma2_period, Uall_period = sigma2 * Ms, U_all
     scale = 2.0 / (sample_rate_hz * P)  # one-sided PSD of a boxcar DFT
     return FrfEstimate(
         freqs_hz=freqs, H=H, coherence=np.repeat(mult[:, :, None], 4, axis=2), multiple_coherence=mult,
         n_averages=dof + 4.0, H_std=H_std, input_names=tuple(input_names), output_names=tuple(output_names),
-        output_kind="actuator_accel", sample_rate_hz=float(sample_rate_hz), noise_psd=scale * sigma2,
-        input_psd=scale * np.mean(np.abs(Uall) ** 2, axis=0), n_inputs_rank=4, nperseg=P, window="boxcar",
+        output_kind="actuator_accel", sample_rate_hz=float(sample_rate_hz), noise_psd=scale * sigma2_period,
+        input_psd=scale * Uall_period, n_inputs_rank=4, nperseg=P, window="boxcar",
         line_spectrum=True,
     )

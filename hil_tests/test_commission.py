@@ -1,0 +1,128 @@
+"""Commissioning end to end in lockstep: the daemon's own request handling against the simulated
+plant whose truth is the seed's pre-update table, starting from config/default.yaml.
+
+Done when (issue 11): parameters within 1 % with the std covering the error, the updated
+controllers pass their checks (on the model and on the measured FRFs), the measured active peak
+transmissibility within 1 dB of the prediction; Ctrl-C leaves the table passive.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from avis.cli.commission_session import STEPS, Options, Session
+from avis.config import load_payload
+from avis.recording import read_recording
+
+from conftest import CONFIG
+from lockstep_table import LockstepTable
+
+pytestmark = pytest.mark.hil
+TRUTH = {"k": 7282.0, "ka": 10200.0, "Da": 20.7}
+TRUTH_YAML = ("\nsimulation:\n  truth:\n    spring_stiffness_N_per_m: 7282\n    actuator_stiffness_N_per_m: 10200\n"
+              "    actuator_damping_Ns_per_m: 20.7\n")
+
+
+def table_config(tmp: Path) -> Path:
+    """config/default.yaml on a table whose truth is the seed's pre-update values."""
+    p = tmp / "table.yaml"
+    p.write_text((CONFIG / "default.yaml").read_text() + TRUTH_YAML)
+    return p
+
+
+@pytest.fixture(scope="module")
+def commissioned(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("commission")
+    table = LockstepTable(table_config(tmp), tmp / "rec")
+    lines: list[str] = []
+    session = Session(table, tmp / "work", Options(), say=lines.append)
+    state = session.run(STEPS)
+    yield {"state": state, "table": table, "work": tmp / "work", "log": lines, "session": session}
+    table.close()
+
+
+def test_parameters_within_1_percent_with_std_covering_the_error(commissioned):
+    ident = commissioned["state"]["identify"]
+    assert ident["passed"], commissioned["log"]
+    for name, true in TRUTH.items():
+        p = ident["parameters"][name]
+        err = p["updated"] - true
+        assert abs(err) < 0.01 * true, (name, p)
+        assert abs(err) < 3.0 * p["std"], (name, p, err / p["std"])
+    # the updated file holds them and the daemon's original file is untouched
+    cfg = load_payload(ident["written_config"])
+    assert cfg.table.actuator_stiffness_N_per_m == pytest.approx(ident["parameters"]["ka"]["updated"], rel=1e-4)
+    assert load_payload(CONFIG / "default.yaml").table.actuator_stiffness_N_per_m == 8902.0
+
+
+def test_the_recording_says_what_was_injected(commissioned):
+    files = commissioned["state"]["excite"]["files"]
+    plans = [read_recording(f).meta["excitation_plan"] for f in files]
+    plan = next(p for p in plans if p)
+    assert plan["kind"] == "multisine" and plan["blocks"] == 4 and plan["transient_periods"] == 1
+    assert plan["channels"] == [1, 2, 3, 4] and plan["seed"] == 1 and plan["lines"]["spacing_hz"] == 0.25
+
+
+def test_updated_controllers_pass_their_checks_on_model_and_measured_frfs(commissioned):
+    d = commissioned["state"]["design"]
+    assert d["model_ok"] and d["on_data"]["passed"], (d["failures"], d["on_data"]["checks"])
+    sv = d["on_data"]["min_return_difference"]
+    assert abs(sv["measured"] - sv["model"]) < 0.15
+
+
+def test_measured_active_peak_within_1_db_of_the_prediction(commissioned):
+    v = commissioned["state"]["verify"]
+    c = v["comparison"]
+    assert v["passed"] and abs(c["peak_difference_db"]) <= 1.0, c
+    # and the table really isolates: the passive mount resonance (+20 dB) is gone
+    assert c["measured_peak_db"] < 3.0
+    table = commissioned["table"]
+    st = table.request("status")["status"]
+    assert st["mode"] == "loop_shaping" and st["payload"]["payload"] == "default" and st["fault"] is None
+    assert Path(st["config"]).resolve() == Path(commissioned["state"]["identify"]["written_config"]).resolve()
+
+
+def test_report_opens_with_the_verdict_and_has_inline_plots(commissioned):
+    text = Path(commissioned["state"]["report"]["index"]).read_text()
+    assert text.index("PASSED") < text.index("Parameters before and after")
+    assert text.count("data:image/png;base64,") == 3
+    assert "predicted" in text and "measured" in text
+
+
+def test_a_step_reruns_alone_from_the_work_folder(commissioned):
+    work = commissioned["work"]
+    before = json.loads((work / "state.json").read_text())["identify"]["parameters"]
+    lines: list[str] = []
+    s = Session(None, work, Options(), say=lines.append)  # offline steps need no daemon
+    s.run(("identify", "report"))
+    after = json.loads((work / "state.json").read_text())["identify"]["parameters"]
+    assert after == before
+    with pytest.raises(Exception, match="talks to the daemon"):
+        Session(None, work, Options(), say=lines.append).run(("verify",))
+
+
+def test_ctrl_c_during_the_excitation_leaves_the_table_passive(tmp_path):
+    table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
+    table.request("mode", mode="loop_shaping")
+    real_advance = table.advance
+
+    def interrupted(seconds, progress=None):
+        real_advance(min(seconds, 5.0))
+        raise KeyboardInterrupt
+
+    table.advance = interrupted
+    session = Session(table, tmp_path / "work", Options(), say=lambda m: None)
+    with pytest.raises(KeyboardInterrupt):
+        session.run(STEPS)
+    try:
+        table.advance = real_advance
+        table.advance(0.1)  # the fade-out
+        st = table.request("status")["status"]
+        assert st["mode"] == "passive" and st["excitation"] is None and st["recording"] is None
+        state = json.loads((tmp_path / "work" / "state.json").read_text())
+        assert state["interrupted"] == "excite" and "excite" not in state
+        assert not list((tmp_path / "work").glob("*.yaml"))  # no half-written payload
+    finally:
+        table.close()
