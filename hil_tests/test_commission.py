@@ -126,3 +126,37 @@ def test_ctrl_c_during_the_excitation_leaves_the_table_passive(tmp_path):
         assert not list((tmp_path / "work").glob("*.yaml"))  # no half-written payload
     finally:
         table.close()
+
+
+def test_the_command_line_reruns_offline_steps_and_refuses_what_it_cannot_do(commissioned, tmp_path, capsys):
+    import shutil
+
+    from avis.cli.main import main
+
+    work = tmp_path / "work"
+    shutil.copytree(commissioned["work"], work)
+    assert main(["commission", "--work", str(work), "--step", "identify,design,report", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "ka:       8902 ->" in out and "+/-" in out and "report:" in out
+    assert main(["commission", "--work", str(tmp_path / "empty"), "--step", "design", "--quiet"]) == 2
+    assert "have not run" in capsys.readouterr().err
+    assert main(["commission", "--work", str(work), "--socket", str(tmp_path / "none.sock"), "--step", "excite",
+                 "--quiet"]) == 2
+    assert "cannot reach the daemon" in capsys.readouterr().err
+
+
+def test_a_fit_that_fails_its_checks_writes_no_payload_and_says_what_next(tmp_path):
+    """Against the heavy instrument's file the default table's recording is refused by its
+    mass line: nothing is written, the later steps do not run, the report says why."""
+    table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
+    try:
+        table.request("payload", path=str(CONFIG / "heavy_instrument.yaml"))
+        lines: list[str] = []
+        state = Session(table, tmp_path / "work", Options(), say=lines.append).run(STEPS)
+    finally:
+        table.close()
+    assert state["identify"]["passed"] is False and state["identify"]["written_config"] is None
+    assert "design" not in state and "swap" not in state
+    assert not (tmp_path / "work" / "updated.yaml").exists()
+    html = Path(state["report"]["index"]).read_text()
+    assert "NOT PASSED" in html and "not the payload on the table" in html
