@@ -160,3 +160,28 @@ def test_a_fit_that_fails_its_checks_writes_no_payload_and_says_what_next(tmp_pa
     assert not (tmp_path / "work" / "updated.yaml").exists()
     html = Path(state["report"]["index"]).read_text()
     assert "NOT PASSED" in html and "not the payload on the table" in html
+
+
+def test_closed_loop_multisine_identifies_the_plant_with_the_excitation_as_instrument(tmp_path):
+    """On top of the running controller u = K y + e: the block estimator's U and Y are both the
+    parts locked to e, so the updated parameters are the plant's, not the loop's."""
+    from avis.tools.identification.commissioning import identify
+    from avis.tools.identification.context import join_segments, payload_for_recording
+
+    table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
+    try:
+        assert table.request("mode", mode="loop_shaping")["ok"]
+        assert table.request("recording", action="start", dir=str(tmp_path / "cl"))["ok"]
+        assert table.request("excitation", action="start", kind="multisine", channels=[1, 2, 3, 4], level_N=1.5,
+                             f_lo_hz=1.0, f_hi_hz=100.0, seed=3)["ok"]
+        table.advance(64.2)
+        files = table.request("recording", action="stop")["files"]
+    finally:
+        table.close()
+    segs = [read_recording(f) for f in files]
+    ex = join_segments([s for s in segs if s.meta.get("excitation_plan")])
+    assert ex.meta["mode"] == "closed_loop" and ex.meta["controller"] == "loop_shaping"
+    ident = identify(ex, payload_for_recording(ex.meta, None, ex.path))
+    for name, true in TRUTH.items():
+        v, s = ident.result.values[name], ident.result.std[name]
+        assert abs(v - true) < 0.01 * true and abs(v - true) < 3 * s, (name, v, s)
