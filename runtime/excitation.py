@@ -36,7 +36,9 @@ import numpy as np
 import scipy.linalg
 from scipy import signal
 
-N = 4
+from avis.plant.geometry import N_CHANNELS
+
+N = N_CHANNELS
 KINDS = ("random", "multisine", "sweep")
 #: Kinds played in Hadamard-signed blocks of whole periods.
 BLOCK_KINDS = ("multisine", "sweep")
