@@ -185,3 +185,17 @@ def test_closed_loop_multisine_identifies_the_plant_with_the_excitation_as_instr
     for name, true in TRUTH.items():
         v, s = ident.result.values[name], ident.result.std[name]
         assert abs(v - true) < 0.01 * true and abs(v - true) < 3 * s, (name, v, s)
+
+
+def test_a_fault_during_the_excitation_stops_commissioning_and_the_report_says_so(tmp_path):
+    table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
+    try:
+        table.daemon.driver.inject_fault("nan", channel=2, at_s=table.loop.tick / 2000.0 + 10.0)
+        state = Session(table, tmp_path / "work", Options(), say=lambda m: None).run(STEPS)
+        st = table.request("status")["status"]
+    finally:
+        table.close()
+    assert state["excite"]["passed"] is False and state["excite"]["fault"]["code"]
+    assert "identify" not in state and st["mode"] == "passive" and st["excitation"] is None
+    html = Path(state["report"]["index"]).read_text()
+    assert "NOT PASSED" in html and "Excitation FAILED" in html and "fault-reset" in html

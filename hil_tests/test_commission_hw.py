@@ -2,8 +2,9 @@
 through the simulated plant driver and through the CAN and serial emulators (the hardware
 path: frames, CRCs, the link), on a table whose truth is the seed's pre-update values.
 
-Slow: each run is about 130 s of loop time on the wall clock (64 s of excitation, 62 s of
-active measurement) plus the design.
+Slow: each run is about 100 s of loop time (64 s of excitation, 32 s of active measurement)
+plus the design; through CAN and serial at 2 kHz on the 2-core VM the loop overruns (the
+emulated plant steps once per tick, so the data stay exact) and a run takes 5-10 minutes.
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ def test_commission_command_through_the_driver(tmp_path, bus):
     work = tmp_path / "work"
     try:
         proc = subprocess.run([sys.executable, "-m", "avis", "commission", "--socket", str(hil.sock), "--work",
-                               str(work), "--quiet"], capture_output=True, text=True, timeout=1200)
+                               str(work), "--measure", "30", "--quiet"], capture_output=True, text=True, timeout=1500)
         st = hil.status()
     finally:
         hil.close()

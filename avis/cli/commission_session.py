@@ -212,9 +212,17 @@ class Session:
                 self._wait(0.05, "fade-out")
         finally:
             stop = self._table().request("recording", action="stop")
+        after = self._ask("status")["status"]
+        fault = after.get("fault")
         self.state["excite"] = {"dir": str(rec_dir), "prefix": rec.get("prefix"), "files": stop.get("files", []),
                                 "config": st.get("config"), "payload": (st.get("payload") or {}).get("payload"),
-                                "rate_hz": st.get("rate_hz"), "excitation": spec, "length_s": length}
+                                "rate_hz": st.get("rate_hz"), "excitation": spec, "length_s": length,
+                                "fault": fault, "passed": fault is None}
+        if fault is not None:
+            # A fault stops the excitation and ramps the forces to zero: the record is incomplete.
+            self.say(f"excite: FAILED, the daemon faulted during the excitation ({fault.get('code')}: "
+                     f"{fault.get('message')}); avis ctl fault-reset, then rerun --step excite")
+            return False
         self.say(f"excite: {length:g} s of {o.kind} at {o.level_N:g} N on all four actuators, recorded in {rec_dir}")
         return True
 
@@ -235,6 +243,8 @@ class Session:
         from avis.tools.identification.context import payload_for_recording
 
         self._need("excite")
+        if self.state["excite"].get("fault"):
+            raise CommissionError("the excitation was cut short by a fault; rerun --step excite after fault-reset")
         rec = self._excite_recording()
         payload = payload_for_recording(rec.meta, self.state["excite"].get("config"), rec.path)
         if payload.cfg is None:
@@ -366,7 +376,7 @@ class Session:
     def _passive_measured(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The passive transmissibility from the excitation recording (open loop, so the forces
         enter as further inputs of the H1 and are not counted as noise)."""
-        from avis.tools.identification.frf import estimate_transmissibility
+        from avis.tools.identification.transmissibility import estimate_transmissibility
 
         try:
             rec = self._excite_recording()

@@ -41,6 +41,12 @@ def verdict(state: dict[str, Any]) -> tuple[bool, list[str], list[str]]:
     if state.get("interrupted"):
         done.append(f"Interrupted in step {state['interrupted']}; the table was returned to passive.")
         todo.append(f"Rerun from that step: avis commission --step {state['interrupted']} (earlier results are kept).")
+    excite = state.get("excite") or {}
+    if excite.get("fault"):
+        f = excite["fault"]
+        done.append(f"Excitation FAILED: the daemon faulted during it ({f.get('code')}: {f.get('message')}).")
+        todo.append("Clear the fault (avis ctl fault-reset), find its cause in the daemon's log (a loaded machine "
+                    "loses frames on a hardware link), and rerun: avis commission --step excite,identify,...")
     if ident is None:
         todo.append("No identification yet: run the excite and identify steps.")
     else:
