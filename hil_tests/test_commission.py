@@ -199,3 +199,20 @@ def test_a_fault_during_the_excitation_stops_commissioning_and_the_report_says_s
     assert "identify" not in state and st["mode"] == "passive" and st["excitation"] is None
     html = Path(state["report"]["index"]).read_text()
     assert "NOT PASSED" in html and "Excitation FAILED" in html and "fault-reset" in html
+
+
+def test_avis_identify_reads_the_plan_and_the_payload_from_the_runtime_recording(commissioned, tmp_path, capsys):
+    from avis.cli.main import main
+
+    files = commissioned["state"]["excite"]["files"]
+    rec = next(f for f in files if read_recording(f).meta.get("excitation_plan"))
+    out = tmp_path / "id.json"
+    assert main(["identify", rec, "--json", str(out)]) == 0, capsys.readouterr().err
+    doc = json.loads(out.read_text())
+    assert "sidecar" in doc["payload_source"] and doc["payload"] == "default"
+    for name, true in TRUTH.items():
+        p = doc["parameters"][name]
+        assert abs(p["updated"] - true) < 0.01 * true and abs(p["updated"] - true) < 3 * p["std"], (name, p)
+    # the same recording against the heavy instrument's file is refused
+    assert main(["identify", rec, "--config", str(CONFIG / "heavy_instrument.yaml")]) == 2
+    assert "does not match payload 'heavy_instrument'" in capsys.readouterr().err

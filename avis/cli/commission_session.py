@@ -300,7 +300,11 @@ class Session:
         rate = float(self.state["excite"]["rate_hz"])
         designs = design_controllers(cfg, rate_hz=rate)
         d = designs[self.opt.mode]
-        loop = measured_loop_checks(d, self._frf(), cfg.table)
+        try:
+            loop = measured_loop_checks(d, self._frf(), cfg.table)
+        except ValueError as exc:
+            raise CommissionError(f"the controller cannot be checked on the measured FRFs: {exc}; excite harder or "
+                                  "longer (--level, --periods-per-block)") from None
         a = d.analysis
         out = {"mode": self.opt.mode, "config": written, "model_checks": [c.summary() for c in d.checks],
                "model_ok": d.ok, "failures": d.failures, "on_data": loop.summary(),

@@ -11,7 +11,8 @@ on is computed here, from recordings and designs, without the runtime:
 * :func:`measured_loop_checks` -- the designed controller K(z) closed around the *measured*
   plant FRF instead of the model: with M = K H (the loop broken at the plant input, the
   recorded u -> y already holding the runtime's timing), the smallest singular value of the
-  return difference I - M over the measured lines and each loop-at-a-time phase margin
+  return difference I - M over the well-measured lines (relative FRF std <= 10 %) and each
+  loop-at-a-time phase margin
   (L_i = -(M_ii + M_io (I - M_oo)^-1 M_oi)), beside the same figures on the identified model.
 * :func:`compare_transmissibility` -- the active transmissibility the design predicts on the
   identified model against the one measured from floor motion: peak [dB] of each and the
@@ -39,6 +40,8 @@ MAX_REL_STD = 0.02
 MIN_RETURN_DIFFERENCE = 0.5
 #: Largest accepted difference of sigma_min(I + L) between measured plant and identified model.
 MAX_RETURN_DIFFERENCE_GAP = 0.15
+#: Measured lines whose FRF matrix is known better than this (relative std) judge the loop.
+MAX_REL_FRF_STD = 0.1
 #: Phase margin every loop must keep on the measured plant [deg] (the design's own minimum).
 MIN_PHASE_MARGIN_DEG = 35.0
 #: Band and coherence of the transmissibility comparison.
@@ -181,11 +184,18 @@ def measured_loop_checks(design: Any, frf: FrfEstimate, identified: TableParamet
     The model figures use the same sampled-data FRF the fit used, on the same lines, so the two
     differ only by what the measurement shows and the model does not.
     """
-    f = frf.freqs_hz
+    # Only lines the measurement resolves judge the loop: below ~3 Hz the accelerance (~ w^2) is
+    # buried in floor motion (relative error 20-80 %), and a noisy sigma there says nothing.
+    rel = np.sqrt(np.sum(frf.H_std ** 2, axis=(1, 2)) / np.sum(np.abs(frf.H) ** 2, axis=(1, 2)))
+    good = rel <= MAX_REL_FRF_STD
+    if np.count_nonzero(good) < 3:
+        raise ValueError(f"only {np.count_nonzero(good)} lines of the measured FRFs have a relative uncertainty below "
+                         f"{100 * MAX_REL_FRF_STD:g} %: nothing to check the controller against")
+    f = frf.freqs_hz[good]
     K = controller_frf(design.A, design.B, design.C, design.D, f, design.rate_hz)
     H_model = table_frf(identified, f, frf.output_kind, frf.sample_rate_hz)
     out = {}
-    for label, H in (("measured", frf.H), ("model", H_model)):
+    for label, H in (("measured", frf.H[good]), ("model", H_model)):
         M = K @ H  # positive-feedback loop at the plant input: v = K y, y = H v
         sv = np.linalg.svd(np.eye(4) - M, compute_uv=False)[:, -1]
         pms = tuple(_phase_margin_on_grid(_loop_at_a_time(M, i), f) for i in range(4))
