@@ -216,3 +216,23 @@ def test_avis_identify_reads_the_plan_and_the_payload_from_the_runtime_recording
     # the same recording against the heavy instrument's file is refused
     assert main(["identify", rec, "--config", str(CONFIG / "heavy_instrument.yaml")]) == 2
     assert "does not match payload 'heavy_instrument'" in capsys.readouterr().err
+
+
+def test_a_fault_during_verification_fails_it_and_leaves_the_table_passive(commissioned, tmp_path):
+    import shutil
+
+    work = tmp_path / "work"
+    shutil.copytree(commissioned["work"], work)
+    table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
+    try:
+        session = Session(table, work, Options(measure_s=10.0), say=lambda m: None)
+        session.run(("swap",))
+        table.daemon.driver.inject_fault("nan", channel=3, at_s=table.loop.tick / 2000.0 + 4.0)
+        state = session.run(("verify", "report"))
+        st = table.request("status")["status"]
+    finally:
+        table.close()
+    assert state["verify"]["passed"] is False and state["verify"]["fault"]["code"]
+    assert st["mode"] == "passive" and not (work / "verify.npz").exists()
+    html = Path(state["report"]["index"]).read_text()
+    assert "NOT PASSED" in html and "Verification FAILED" in html

@@ -357,6 +357,16 @@ class Session:
             self._wait(o.settle_s + o.measure_s, f"measuring active transmissibility ({o.mode})")
         finally:
             stop = self._table().request("recording", action="stop")
+        after = self._ask("status")["status"]
+        if after.get("fault") or after.get("mode") != o.mode:
+            f = after.get("fault") or {}
+            self.state["verify"] = {"files": stop.get("files", []), "fault": f, "passed": False,
+                                    "comparison": None, "mode_after": after.get("mode")}
+            (self.work / "verify.npz").unlink(missing_ok=True)  # no stale curves in the report
+            self.say(f"verify: FAILED, the daemon left {o.mode} during the measurement (now {after.get('mode')}; fault "
+                     f"{f.get('code')}: {f.get('message')}); the table is passive. avis ctl fault-reset, then rerun "
+                     f"--step swap,verify,report")
+            return False
         segs = [read_recording(f) for f in stop.get("files", [])]
         segs = [s for s in segs if s.meta.get("runtime_mode") == o.mode]
         # 0.24 Hz lines: the loop-shaping peak is broad and lies near 1 Hz.

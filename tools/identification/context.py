@@ -190,6 +190,20 @@ def plan_start_row(rec: Recording, plan: Mapping[str, Any]) -> int:
     return int(start) - int(seg)
 
 
+def untrusted_rows(rec: Recording) -> np.ndarray:
+    """Rows whose reading is not the tick's own: a fault latched, or a driver frame sequence
+    (``seq``) that did not advance by one from the row before or to the row after (a lost,
+    stale, repeated or garbled frame on a hardware link)."""
+    bad = np.zeros(rec.n_samples, bool)
+    if rec.has("fault"):
+        bad |= rec.column("fault") != 0
+    if rec.has("seq") and rec.n_samples > 1:
+        step = np.diff(rec.column("seq")) != 1
+        bad[1:] |= step
+        bad[:-1] |= step
+    return bad
+
+
 def frf_for_recording(rec: Recording, nperseg: int | None = None) -> FrfEstimate:
     """The 4 x 4 FRF u -> y by the estimator the recording's excitation calls for.
 
@@ -211,7 +225,7 @@ def frf_for_recording(rec: Recording, nperseg: int | None = None) -> FrfEstimate
             u, y = rec.signals("u"), rec.signals("y")
             if u is None or y is None or e is None:
                 raise ContextError(f"{rec.path}: needs columns u1..u4, y1..y4 and e1..e4")
-            return block_frf(u, y, e, plan, rec.sample_rate_hz, plan_start_row(rec, plan))
+            return block_frf(u, y, e, plan, rec.sample_rate_hz, plan_start_row(rec, plan), bad=untrusted_rows(rec))
         return frf_from_recording(rec, nperseg=nperseg, use_excitation=closed)
     except ValueError as exc:
         raise ContextError(f"{rec.path}: {exc}") from None

@@ -69,7 +69,7 @@ def _parse_plan(plan: Mapping[str, Any]) -> tuple[int, int, int, np.ndarray, lis
 
 def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, Any], sample_rate_hz: float,
               start_row: int = 0, input_names: Sequence[str] = ("u1", "u2", "u3", "u4"),
-              output_names: Sequence[str] = ("y1", "y2", "y3", "y4")) -> FrfEstimate:
+              output_names: Sequence[str] = ("y1", "y2", "y3", "y4"), bad: np.ndarray | None = None) -> FrfEstimate:
     """The 4 x 4 FRF from a recording of Hadamard-block periodic excitation.
 
     Parameters
@@ -82,6 +82,9 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
     sample_rate_hz : float
     start_row : int
         Row of the excitation's first sample.
+    bad : ndarray of bool, shape (n,), optional
+        Rows that cannot be trusted (a frame lost, stale or garbled: the recording's ``seq`` did
+        not advance by one, or a fault); periods holding one are left out.
 
     Raises
     ------
@@ -102,10 +105,34 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
                          f"{block_n / sample_rate_hz:g} s from row {start_row + 2}; the 4 x 4 FRF needs "
                          f"{signs.shape[0]} (one per Hadamard sign pattern): record the whole excitation")
     Ms = ppb - tr  # steady periods per block
-    runs = {r: [] for r in range(signs.shape[0])}  # first row of each block's steady run
+    bad_rows = np.zeros(n, bool) if bad is None else np.asarray(bad, bool)
+    # Each block's steady periods, split where a period holds a bad row (a lost, stale or
+    # garbled frame): the contiguous good pieces of >= 2 periods are used, the rest left out.
+    runs: dict[int, list[tuple[int, int]]] = {r: [] for r in range(signs.shape[0])}  # (first row, periods)
+    dropped = 0
     for k in range(n_blocks):
-        runs[k % signs.shape[0]].append(start_row + k * block_n + tr * P)
-    first = runs[0][0]
+        s0 = start_row + k * block_n + tr * P
+        good = [not bad_rows[s0 + m * P:s0 + (m + 1) * P].any() for m in range(Ms)]
+        m = 0
+        while m < Ms:
+            if not good[m]:
+                dropped += 1
+                m += 1
+                continue
+            m1 = m
+            while m1 < Ms and good[m1]:
+                m1 += 1
+            if m1 - m >= 2:
+                runs[k % signs.shape[0]].append((s0 + m * P, m1 - m))
+            else:
+                dropped += m1 - m
+            m = m1
+    empty = [r + 1 for r in runs if not runs[r]]
+    if empty:
+        raise ValueError(f"block(s) {empty} keep fewer than two consecutive clean steady periods: the recording has "
+                         f"lost, stale or garbled frames there (seq column) or the blocks are incomplete; rerun the "
+                         f"excitation")
+    first = runs[0][0][0]
     E0 = np.abs(np.fft.rfft(e[first:first + P], axis=0))
     peak = E0.max(axis=0)
     if np.any(peak <= 0):
@@ -115,51 +142,59 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
         raise ValueError(f"only {bins.size} excited lines found in the recorded excitation")
     freqs = bins * sample_rate_hz / P
     Ue0 = np.fft.rfft(e[first:first + P], axis=0)[bins]
-    # On the DFT of a whole steady run (Ms periods) the excitation sits on every Ms-th bin; the
-    # bins between hold only noise, with the same leakage as the excited ones. (The spread of
+    # On the DFT of a steady run of M periods the excitation sits on every M-th bin; the bins
+    # between hold only noise, with the same leakage as the excited ones. (The spread of
     # single-period DFTs would overstate the noise of their mean: the leakage at a period's end
-    # cancels against the next period's start.) Noise of the mean: neighbours / Ms^2.
-    offs = np.concatenate([np.arange(-Ms + 1, 0), np.arange(1, Ms)])
-    L = Ms * P
-    nb = L // 2 + 1
-    near = np.clip(Ms * bins[:, None] + offs[None, :], 1, nb - 1)  # (nl, n_offsets)
-    U_bar, Y_bar, noise_U, noise_Y, n_runs = [], [], [], [], []
+    # cancels against the next period's start.) Noise of the run's mean: neighbours / M^2.
+    U_bar, Y_bar, pieces = [], [], []
+    n_noise = 0
     for r in range(signs.shape[0]):
-        Ue = np.fft.rfft(e[runs[r][0]:runs[r][0] + P], axis=0)[bins]
+        Ue = np.fft.rfft(e[runs[r][0][0]:runs[r][0][0] + P], axis=0)[bins]
         # The recorded e must carry the plan's sign pattern in this block (a misaligned plan
         # would silently mix blocks).
         ratio = np.real(np.sum(Ue * Ue0.conj(), axis=0) / np.sum(np.abs(Ue0) ** 2, axis=0))
         if not np.allclose(ratio, signs[r] * signs[0], atol=0.05):
             raise ValueError(f"the recorded e1..e4 in block {r + 1} has signs {np.round(ratio, 2).tolist()}, the plan "
                              f"says {(signs[r] * signs[0]).tolist()}: the plan does not match the data")
-        UL = np.stack([np.fft.rfft(u[s0:s0 + L], axis=0) for s0 in runs[r]])  # (runs, nb, 4)
-        YL = np.stack([np.fft.rfft(y[s0:s0 + L], axis=0) for s0 in runs[r]])
-        U_bar.append(UL[:, Ms * bins].mean(axis=0) / Ms)
-        Y_bar.append(YL[:, Ms * bins].mean(axis=0) / Ms)
-        noise_U.append(UL[:, near] / Ms)  # (runs, nl, n_offsets, 4)
-        noise_Y.append(YL[:, near] / Ms)
-        n_runs.append(len(runs[r]))
+        total = sum(M for _, M in runs[r])
+        Ub, Yb, piece = 0.0, 0.0, []
+        for s0, M in runs[r]:
+            UL, YL = np.fft.rfft(u[s0:s0 + M * P], axis=0), np.fft.rfft(y[s0:s0 + M * P], axis=0)
+            offs = np.concatenate([np.arange(-M + 1, 0), np.arange(1, M)])
+            near = np.clip(M * bins[:, None] + offs[None, :], 1, UL.shape[0] - 1)
+            w = M / total  # the block's mean weights each run by its periods
+            Ub = Ub + w * UL[M * bins] / M
+            Yb = Yb + w * YL[M * bins] / M
+            piece.append((w, UL[near] / M, YL[near] / M))
+            n_noise += offs.size
+        U_bar.append(Ub)
+        Y_bar.append(Yb)
+        pieces.append(piece)
     Umat = np.stack(U_bar, axis=-1)  # (nl, inputs, blocks)
     Ymat = np.stack(Y_bar, axis=-1)  # (nl, outputs, blocks)
     cond = np.linalg.cond(Umat)
     if np.any(~np.isfinite(cond)) or np.median(cond) > 1e8:
         raise ValueError("the block input matrix is singular: the recorded forces do not carry the Hadamard pattern")
     H = np.linalg.solve(np.swapaxes(Umat, 1, 2), np.swapaxes(Ymat, 1, 2)).swapaxes(1, 2)
-    # Output-error noise Y - H U on the neighbouring bins (in closed loop U there is noise too).
-    var_run = []  # per block: variance of one run's mean at each line, (nl, outputs)
-    for nu_, ny_ in zip(noise_U, noise_Y):
-        d = ny_ - np.einsum("fij,rfkj->rfki", H, nu_)
-        var_run.append(np.mean(np.abs(d) ** 2, axis=(0, 2)))
-    sigma2 = np.mean(var_run, axis=0)  # (nl, outputs): noise variance of a block mean (one run)
-    dof = float(sum(n_runs) * offs.size)
+    # Output-error noise Y - H U on the neighbouring bins (in closed loop U there is noise too);
+    # V[r] the noise variance of block r's mean at each line and output.
+    V = []
+    for piece in pieces:
+        v = 0.0
+        for w, nu_, ny_ in piece:
+            d = ny_ - np.einsum("fij,fkj->fki", H, nu_)
+            v = v + w ** 2 * np.mean(np.abs(d) ** 2, axis=1)
+        V.append(v)
+    V = np.stack(V)  # (blocks, nl, outputs)
     Uinv = np.linalg.inv(Umat)  # (nl, blocks, inputs)
-    inv_diag = np.einsum("frj,r->fj", np.abs(Uinv) ** 2, 1.0 / np.asarray(n_runs, float))
-    H_std = np.sqrt(sigma2[:, :, None] * inv_diag[:, None, :])
+    H_std = np.sqrt(np.einsum("frj,rfi->fij", np.abs(Uinv) ** 2, V))
+    sigma2 = V.mean(axis=0)
+    dof = float(n_noise)
     Pyy = np.mean([np.abs(yb) ** 2 for yb in Y_bar], axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         mult = np.clip(np.where(Pyy > 0, 1.0 - sigma2 / Pyy, 0.0), 0.0, 1.0)
     U_all = np.mean([np.abs(ub) ** 2 for ub in U_bar], axis=0)
-    # Per-period equivalents for the PSDs: a run mean has 1/Ms of one period's noise variance.
+    # Per-period equivalents for the PSDs: a block mean of Ms periods has 1/Ms of the noise.
     sigma2_period, Uall_period = sigma2 * Ms, U_all
     scale = 2.0 / (sample_rate_hz * P)  # one-sided PSD of a boxcar DFT
     return FrfEstimate(

@@ -75,7 +75,13 @@ def verdict(state: dict[str, Any]) -> tuple[bool, list[str], list[str]]:
                 if not c["passed"]]))
             todo.append("Do not run it: the plant differs from the model where the measured loop fails; run "
                         "avis diagnose on the excitation recording, or retune the controllers: section.")
-    if verify is not None:
+    if verify is not None and verify.get("comparison") is None:
+        f = verify.get("fault") or {}
+        done.append(f"Verification FAILED: the daemon left the active mode during the measurement (fault "
+                    f"{f.get('code')}: {f.get('message')}); the table is passive.")
+        todo.append("Clear the fault (avis ctl fault-reset), find its cause in the daemon's log, then rerun "
+                    "avis commission --step swap,verify,report.")
+    elif verify is not None:
         c = verify["comparison"]
         line = (f"Measured active peak {c['measured_peak_db']:+.2f} dB at {c['measured_peak_hz']:.2f} Hz against "
                 f"{c['predicted_peak_db']:+.2f} dB at {c['predicted_peak_hz']:.2f} Hz predicted "
@@ -148,6 +154,11 @@ def _fig_return_difference(design: dict | None) -> str | None:
     return _png(fig)
 
 
+def _num(v: Any, fmt: str) -> str:
+    """A figure for the tables; JSON keeps inf (no crossing) as null."""
+    return "no crossing" if v is None or not np.isfinite(v) else format(v, fmt)
+
+
 def _table(rows: list[list[str]], head: list[str]) -> str:
     e = html.escape
     out = "<table><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr>"
@@ -178,14 +189,14 @@ def write_report(state: dict[str, Any], work: str | Path, out_dir: str | Path) -
                   f"{e(ident['mass_line']['message'])}; {ident['frf']['lines']} lines.</p>"]
     design = state.get("design")
     if design and design.get("margins"):
-        rows = [[str(i + 1), f"{m['gain_margin_db']:.1f}", f"{m['phase_margin_deg']:.0f}",
-                 f"{pm:.0f}" if np.isfinite(pm) else "no crossing in band"]
+        rows = [[str(i + 1), _num(m["gain_margin_db"], ".1f"), _num(m["phase_margin_deg"], ".0f"),
+                 f"{pm:.0f}" if pm is not None and np.isfinite(pm) else "no gain crossing on the measured lines"]
                 for i, (m, pm) in enumerate(zip(design["margins"], design["on_data"]["phase_margins_deg"]["measured"]))]
         parts += [f"<h2>Margins of {e(design['mode'])}</h2>",
                   _table(rows, ["loop", "gain margin, model [dB]", "phase margin, model [deg]",
                                 "phase margin, measured plant [deg]"])]
     verify = state.get("verify")
-    if verify:
+    if verify and verify.get("comparison"):
         c = verify["comparison"]
         parts += ["<h2>Transmissibility: predicted vs measured</h2>",
                   f"<p>Peak {c['measured_peak_db']:+.2f} dB measured, {c['predicted_peak_db']:+.2f} dB predicted: "

@@ -162,3 +162,41 @@ def test_closed_loop_random_uses_the_excitation_as_instrument():
     inst = estimate_frf(u, y, fs, references=e, nperseg=1024)
     assert abs(np.median(plain.H[:, 0, 0].real) - 2.0) > 0.3
     assert abs(np.median(inst.H[:, 0, 0].real) - 2.0) < 0.05
+
+
+def test_periods_with_a_garbled_frame_are_left_out_of_the_block_estimate():
+    """A hardware link that delivers one old frame (its seq out of line) puts one wrong reading
+    into the record; the periods holding it are dropped, the estimate stays right."""
+    from dataclasses import replace
+
+    from avis.runtime.excitation import ExcitationSpec
+    from avis.tools.identification.context import frf_for_recording
+    from avis.tools.identification.updating import table_frf
+    from tests.runtime.test_excitation import _record
+
+    spec = ExcitationSpec(kind="multisine", level_N=1.0, f_lo_hz=2.0, f_hi_hz=150.0, seed=7, period_s=4.0,
+                          periods_per_block=4)
+    rec = _record(spec)
+    P = 8000
+    seq = np.arange(rec.n_samples, dtype=float)
+    data = rec.data.copy()
+    row = 4 * P + 3 * P + 1234  # block 2, its last steady period
+    yc = [rec.columns.index(f"y{i}") for i in range(1, 5)]
+    data[row, yc] += 2.0  # an old frame's reading, far off
+    seq[row] -= 5000
+    cols = rec.columns + ("seq",)
+    glitched = replace(rec, columns=cols, data=np.column_stack([data, seq]))
+    frf = frf_for_recording(glitched)
+    sel = (frf.freqs_hz >= 3.0) & (frf.freqs_hz <= 100.0)
+    model = table_frf(load_payload().table, frf.freqs_hz[sel], "actuator_accel", 2000.0)
+    z = np.abs(frf.H[sel] - model) / frf.H_std[sel]
+    assert 0.85 < np.sqrt(np.mean(z**2)) < 1.2
+    # the same glitch unmarked (no seq column): broadband, so the noise estimate grows with it
+    # and stays honest, but the FRFs are several times less precise
+    blind = frf_for_recording(replace(rec, data=data))
+    assert np.median(blind.H_std[sel] / frf.H_std[sel]) > 3.0
+    # a glitch in the middle steady period leaves no two clean consecutive periods in that block
+    seq2 = np.arange(rec.n_samples, dtype=float)
+    seq2[4 * P + 2 * P + 10] -= 5000
+    with pytest.raises(ContextError, match="fewer than two consecutive clean"):
+        frf_for_recording(replace(rec, columns=cols, data=np.column_stack([rec.data, seq2])))
