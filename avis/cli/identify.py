@@ -21,7 +21,7 @@ import numpy as np
 
 from avis.config import ConfigError, PayloadConfig, parse_payload
 
-from avis.cli.common import CommandError, add_config_argument, fail, load_config, output_dir, to_jsonable
+from avis.cli.common import CommandError, add_config_argument, busy, fail, load_config, output_dir, to_jsonable
 
 #: Updating parameter -> dotted key of the payload file that holds it.
 CONFIG_KEYS = {
@@ -66,6 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
                         help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
     parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
+    parser.add_argument("--report-format", choices=("html", "md"), default="html",
+                        help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
 
 
 def _load_data(path: str, args: argparse.Namespace):
@@ -163,7 +165,7 @@ def updated_payload_text(cfg: PayloadConfig, changes: dict[str, float], note: st
                 raise CommandError(f"{cfg.path}: no section {section!r} to put {leaf} into")
             head = cfg.lines[section] - 1
             siblings = [cfg.lines[k] - 1 for k in cfg.lines if k.startswith(section + ".")]
-            indent = re.match(r"^(\s*)", lines[siblings[0]]).group(1) if siblings else "  "
+            indent = lines[siblings[0]][: len(lines[siblings[0]]) - len(lines[siblings[0]].lstrip())] if siblings else "  "
             inserts.setdefault(max(siblings, default=head), []).append(f"{indent}{leaf}: {new}  # avis identify")
     out = []
     for n, line in enumerate(lines):
@@ -231,20 +233,31 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
         Ts = T.select((max(1.0, float(result.freqs_hz[0])), float(result.freqs_hz[-1])))
         curves = {"nominal": transmissibility(result.params0, Ts.freqs_hz), "updated": transmissibility(result.params, Ts.freqs_hz)}
         figs["Measured transmissibility"] = rep.plot_measured_transmissibility(Ts, curves, out / "transmissibility.png").name
-    lines = [f"Data: `{source}`; payload `{cfg.name}` (`{cfg.path}`).", "",
-             "| parameter | start | updated | std | change |", "|---|---|---|---|---|"]
+    from avis.tools.plots.document import Report, Table, write_html, write_markdown
+
+    rows = []
     for n in result.names:
         v0, v, s = result.values0[n], result.values[n], result.std[n]
-        change = f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"
-        lines.append(f"| {n} | {v0:.6g} | {v:.6g} | {s:.2g} | {change} |")
-    lines += ["", f"Misfit (RMS over the FRFs of the coherence-weighted error relative to each FRF's level): "
-                  f"{100 * result.residual_before:.2f} % nominal -> {100 * result.residual_after:.2f} % updated; "
-                  f"chi^2 per degree of freedom {result.chi2_before:.3g} -> {result.chi2_after:.3g} "
-                  f"(about 1 means the model explains the data down to the noise).",
-              f"Fit over {result.freqs_hz[0]:.3g}-{result.freqs_hz[-1]:.4g} Hz, {result.freqs_hz.size} lines, "
-              f"{frf.n_averages:.1f} effective averages."]
-    rep.write_markdown(out / "index.md", "avis identify: model updating report", lines, figs)
-    return {k: str(out / v) for k, v in figs.items()} | {"index": str(out / "index.md")}
+        rows.append((n, f"{v0:.6g}", f"{v:.6g}", f"{s:.2g}", f"{100 * (v - v0) / v0:+.2f} %" if v0 else "n/a"))
+    changes = ", ".join(f"{r[0]} {r[4]}" for r in rows)
+    verdict = (f"Model updating of {', '.join(result.names)}: {changes}; misfit {100 * result.residual_before:.2f} % "
+               f"nominal -> {100 * result.residual_after:.2f} % updated, chi^2 per degree of freedom "
+               f"{result.chi2_before:.3g} -> {result.chi2_after:.3g} (about 1: the model explains the data down to "
+               "the noise).")
+    report = Report(
+        title="avis identify: model updating report", verdict=verdict,
+        ok=bool(result.residual_after <= result.residual_before),
+        paragraphs=(f"Data: {source}; payload {cfg.name} ({cfg.path}).",
+                    f"Fit over {result.freqs_hz[0]:.3g}-{result.freqs_hz[-1]:.4g} Hz, {result.freqs_hz.size} lines, "
+                    f"{frf.n_averages:.1f} effective averages. Misfit: RMS over the FRFs of the coherence-weighted "
+                    "error relative to each FRF's level."),
+        tables=(Table("Parameters", ("parameter", "start", "updated", "std", "change"), rows),),
+        figures=tuple((out / fname, caption) for caption, fname in figs.items()))
+    if getattr(args, "report_format", "html") == "md":
+        index = write_markdown(out / "index.md", report)
+    else:
+        index = write_html(out / "index.html", report)
+    return {k: str(out / v) for k, v in figs.items()} | {"index": str(index)}
 
 
 def _payload(args: argparse.Namespace, rec, frf):
@@ -268,7 +281,8 @@ def _payload(args: argparse.Namespace, rec, frf):
 
 def run(args: argparse.Namespace) -> int:
     try:
-        frf, T, rec = _load_data(args.data, args)
+        with busy(f"reading {Path(args.data).name}", quiet=bool(args.json == "-")):
+            frf, T, rec = _load_data(args.data, args)
         payload = _payload(args, rec, frf)
     except CommandError as exc:
         return fail(str(exc))
@@ -277,8 +291,9 @@ def run(args: argparse.Namespace) -> int:
 
     names = tuple(n.strip() for n in args.params.split(",") if n.strip())
     try:
-        result = update_parameters(frf, payload.table, names=names, band_hz=args.band, weights=args.weights,
-                                   sampling=args.sampling, sensor=args.sensor)
+        with busy("updating the model", quiet=bool(args.json == "-")):
+            result = update_parameters(frf, payload.table, names=names, band_hz=args.band, weights=args.weights,
+                                       sampling=args.sampling, sensor=args.sensor)
     except ValueError as exc:
         return fail(f"{args.data}: {exc}")
     doc = {
@@ -306,7 +321,8 @@ def run(args: argparse.Namespace) -> int:
 
             doc["uff"] = str(write_uff(args.uff_out, frf, description=f"avis identify {Path(args.data).name}"))
         if args.report:
-            doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
+            with busy("writing the report", quiet=bool(args.json == "-")):
+                doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
         if args.write_config:
             doc["written_config"] = str(write_updated_config(cfg, result, args.write_config, str(args.data)))
     except CommandError as exc:

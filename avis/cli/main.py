@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                                           "redesign, swap in, verify, report"),
     "emulate": ("avis.cli.emulate", "play the CAN or serial DAQ hardware with the simulated plant behind it"),
     "bench": ("avis.cli.bench", "benchmarks of the hot path, drivers and offline tools"),
+    "export": ("avis.cli.export", "convert a recording between CSV and the HDF5 archive"),
+    "completion": ("avis.cli.completion", "print the shell completion script (bash, zsh, tcsh)"),
 }
 
 
