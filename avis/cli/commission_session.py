@@ -246,7 +246,11 @@ class Session:
         if self.state["excite"].get("fault"):
             raise CommissionError("the excitation was cut short by a fault; rerun --step excite after fault-reset")
         rec = self._excite_recording()
-        payload = payload_for_recording(rec.meta, self.state["excite"].get("config"), rec.path)
+        # The recording's own sidecar names the daemon's payload file; the status's path is the
+        # fallback when that file is not readable from here.
+        payload = payload_for_recording(rec.meta, None, rec.path)
+        if payload.cfg is None and self.state["excite"].get("config"):
+            payload = payload_for_recording(rec.meta, self.state["excite"]["config"], rec.path)
         if payload.cfg is None:
             raise CommissionError(f"the daemon's payload file {self.state['excite'].get('config')} is not readable here")
         ident = identify(rec, payload, band_hz=self.opt.band_hz)
