@@ -53,7 +53,8 @@ def test_socket_is_0660_and_status_reports_what_the_brief_asks(shared_daemon):
     (b'{"cmd": "mode", "mode": "passive", "extra": 1}', "takes no arguments"),
     (b'{"cmd": "excitation", "action": "start", "kind": "random", "channels": [5], "level_N": 1}', "channels"),
     (b'{"cmd": "excitation", "action": "start", "kind": "random", "channels": [1], "level_N": true}', "level_N"),
-    (b'{"cmd": "excitation", "action": "start", "kind": "sweep", "channels": [1], "level_N": 1, "f_hi_hz": 5000}',
+    (b'{"cmd": "excitation", "action": "start", "kind": "sweep", "channels": [1], "level_N": 1, "f_hi_hz": 5000, '
+      b'"identify": false}',
      "Nyquist"),
     (b'{"cmd": "payload", "path": "/nonexistent/x.yaml"}', "payload not changed"),
     (b'\xff\xfe', "UTF-8"),
