@@ -20,7 +20,7 @@ from avis.cli.common import add_config_argument, busy, fail, to_jsonable
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", metavar="REC.csv", help="recording (avis-recording/1, with its .yaml sidecar)")
-    add_config_argument(parser)
+    add_config_argument(parser)  # a payload file, or a rig file (avis-rig/1)
     parser.add_argument("--json", metavar="OUT.json", default=None,
                         help="write the avis-diagnosis/1 document here ('-': to stdout, nothing else printed there)")
     parser.add_argument("--report", metavar="DIR", default=None, help="write the human report (index.html + PNGs) here")
@@ -28,6 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from avis.config import is_rig_file
+
+    if is_rig_file(args.config):  # a rig configuration (avis-rig/1): one input, one output
+        from avis.cli.rig import run_diagnose
+
+        return run_diagnose(args)
+
     from avis.errors import InputError
     from avis.tools.identification.context import checked_payload
 

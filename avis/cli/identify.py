@@ -280,6 +280,12 @@ def _payload(args: argparse.Namespace, rec, frf):
 
 
 def run(args: argparse.Namespace) -> int:
+    from avis.config import is_rig_file
+
+    if is_rig_file(args.config):  # a rig configuration (avis-rig/1): one input, one output
+        from avis.cli.rig import run_identify
+
+        return run_identify(args)
     try:
         with busy(f"reading {Path(args.data).name}", quiet=bool(args.json == "-")):
             frf, T, rec = _load_data(args.data, args)
