@@ -17,6 +17,9 @@ alone, and writes its results atomically: a file is either the old one or the ne
 
 Ctrl-C (KeyboardInterrupt) at any point stops the excitation, returns the table to passive and
 stops the recording before it propagates; the state file only ever records finished steps.
+
+(Slightly over 400 lines: one method per step around one state file; the computations live in
+avis.tools.identification.commissioning and the report in avis.tools.plots.)
 """
 from __future__ import annotations
 
