@@ -9,6 +9,7 @@ tick, so a mode change or a payload swap always happens between two ticks.
 """
 from __future__ import annotations
 
+import dataclasses
 import queue
 from collections import deque
 from concurrent.futures import Future
@@ -18,6 +19,7 @@ import numpy as np
 
 from avis.config.schema_runtime import MAX_RAMP_TIME_S
 from avis.errors import AvisError
+from avis.jsonable import to_jsonable
 from avis.plant import actuator_points_m
 from avis.plant.geometry import N_CHANNELS
 
@@ -143,9 +145,13 @@ class LoopCommands:
             notes.append(f"fault {f.code}: {f.message}")
         if note:
             notes.append(note)
+        # The plan says what was injected (identify picks its estimator from it) and the payload's
+        # parameters travel with the data, so a recording identifies without the file it came from.
         return {"mode": "closed_loop" if closed else "open_loop", "controller": self.mode if closed else None,
                 "excitation": excitation, "payload": self.bundle.name, "notes": "; ".join(notes),
-                "runtime_mode": self.mode, "config": self.bundle.cfg.path}
+                "runtime_mode": self.mode, "config": self.bundle.cfg.path,
+                "excitation_plan": None if ex is None else ex.plan(),
+                "payload_parameters": to_jsonable(dataclasses.asdict(self.bundle.cfg.table))}
 
     def _segment(self, note: str | None = None) -> None:
         # Every deliberate change (mode, payload, excitation, fault, reset) passes here.
@@ -227,6 +233,7 @@ class LoopCommands:
             raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
         if self._stopping:
             raise CommandRejected("shutting down")
+        player.start_tick = self.tick
         self.excitation = player
         self._event("excitation", f"start {player.spec.kind} {player.spec.level_N:g} N on {player.columns}")
         self._segment()

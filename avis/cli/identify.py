@@ -97,12 +97,21 @@ def _load_data(path: str, args: argparse.Namespace):
     if closed and not stats.has_all([f"e{j}" for j in range(1, 5)]):
         raise CommandError(f"{p}: closed-loop recording without e1..e4: feedback biases the FRFs; record the "
                            "injected excitation or identify in open loop")
+    plan = stats.meta.get("excitation_plan")
     idle = [c for c in u_names if not stats.std_of(c) > 0]
     if idle:
         raise CommandError(f"{p}: column(s) {', '.join(idle)} carry no excitation; the 4 x 4 FRF matrix needs "
                            "all four actuators driven (simultaneously by uncorrelated signals, or one after another)")
     try:
-        frf = frf_from_csv(p, stats, nperseg=args.nperseg)
+        if isinstance(plan, dict) and plan.get("kind") in ("multisine", "sweep"):
+            # The runtime's Hadamard blocks: the block estimator on the whole excitation (minutes
+            # of data at most, read at once); in closed loop u and y both locked to e.
+            from avis.recording import read_recording
+            from avis.tools.identification.context import frf_for_recording
+
+            frf = frf_for_recording(read_recording(p))
+        else:
+            frf = frf_from_csv(p, stats, nperseg=args.nperseg)
     except (ValueError, RecordingError) as exc:
         raise CommandError(f"{p}: {exc}") from None
     T = None
@@ -251,6 +260,25 @@ def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
     return {k: str(out / v) for k, v in figs.items()} | {"index": str(index)}
 
 
+def _payload(args: argparse.Namespace, rec, frf):
+    """The payload to identify against (the recording's own unless --config overrides it),
+    refused when the data's mass line says it is another payload."""
+    from avis.tools.identification.context import RecordingPayload, mass_line_check, payload_for_recording
+
+    if rec is None:
+        cfg = load_config(args)
+        payload = RecordingPayload(cfg.table, cfg.name, f"--config {cfg.path}", cfg)
+    else:
+        payload = payload_for_recording(rec.meta, args.config, rec.path)
+    check = mass_line_check(frf, payload, sampling=args.sampling)
+    if not check.passed:
+        raise CommandError(f"{args.data}: {check.message}")
+    if payload.cfg is None and (args.write_config or args.report):
+        raise CommandError(f"{args.data}: the payload comes from the sidecar's parameters, there is no payload file "
+                           "to update or report on; pass --config FILE")
+    return payload
+
+
 def run(args: argparse.Namespace) -> int:
     from avis.config import is_rig_file
 
@@ -259,25 +287,27 @@ def run(args: argparse.Namespace) -> int:
 
         return run_identify(args)
     try:
-        cfg = load_config(args)
         with busy(f"reading {Path(args.data).name}", quiet=bool(args.json == "-")):
             frf, T, rec = _load_data(args.data, args)
+        payload = _payload(args, rec, frf)
     except CommandError as exc:
         return fail(str(exc))
+    cfg = payload.cfg
     from avis.tools.identification.updating import update_parameters
 
     names = tuple(n.strip() for n in args.params.split(",") if n.strip())
     try:
         with busy("updating the model", quiet=bool(args.json == "-")):
-            result = update_parameters(frf, cfg.table, names=names, band_hz=args.band, weights=args.weights,
+            result = update_parameters(frf, payload.table, names=names, band_hz=args.band, weights=args.weights,
                                        sampling=args.sampling, sensor=args.sensor)
     except ValueError as exc:
         return fail(f"{args.data}: {exc}")
     doc = {
         "format": "avis-identify/1",
         "data": str(args.data),
-        "config": cfg.path,
-        "payload": cfg.name,
+        "config": payload.path,
+        "payload": payload.name,
+        "payload_source": payload.source,
         "frf": {"output_kind": frf.output_kind, "n_averages": frf.n_averages,
                 "resolution_hz": float(frf.freqs_hz[1] - frf.freqs_hz[0]) if frf.freqs_hz.size > 1 else None,
                 "sample_rate_hz": frf.sample_rate_hz,

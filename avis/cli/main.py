@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "identify": ("avis.cli.identify", "FRFs and model updating from a recording or UFF file"),
     "import": ("avis.cli.import_", "turn a CSV file from another acquisition system into a recording"),
     "diagnose": ("avis.cli.diagnose", "locate and name the physics a recording shows and the model lacks"),
+    "commission": ("avis.cli.commission", "commission a table against a running daemon: excite, identify, update, "
+                                          "redesign, swap in, verify, report"),
     "emulate": ("avis.cli.emulate", "play the CAN or serial DAQ hardware with the simulated plant behind it"),
     "bench": ("avis.cli.bench", "benchmarks of the hot path, drivers and offline tools"),
     "export": ("avis.cli.export", "convert a recording between CSV and the HDF5 archive"),

@@ -359,7 +359,9 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         mask = (sel.multiple_coherence >= min_coherence)[:, :, None]
     res = fit_frf_model(sel.H, lambda x: H_of(params_of(x)), x0, names=names, weights=w, jac=jac,
                         bounds=(lo, hi), scale=sc, mask=mask, metric_weights=sel.coherence,
-                        lines_per_observation=HANN_ENBW_LINES if sel.sample_rate_hz is not None else 1.0)
+                        # Welch/Hann lines are correlated; a periodic estimate's lines are not.
+                        lines_per_observation=HANN_ENBW_LINES if sel.sample_rate_hz is not None
+                        and not sel.line_spectrum else 1.0)
     # Never worse than the start: an update that raises the misfit (on the fitted chi^2 or the
     # reported relative misfit) is not used; the start is kept and the result says so.
     kept = bool(res.chi2_after > res.chi2_before or res.residual_after > res.residual_before)
