@@ -242,9 +242,16 @@ class Client:
 
     def start_excitation(self, kind: str = "random", channels: Sequence[int] = (1, 2, 3, 4), level_N: float = 1.0,
                          f_lo_hz: float | None = None, f_hi_hz: float | None = None, duration_s: float | None = None,
-                         period_s: float | None = None, seed: int | None = None) -> dict[str, Any]:
-        """Inject excitation on the actuators (random, multisine or sweep; recorded as e1..e4)."""
-        args: dict[str, Any] = {"kind": kind, "channels": [int(c) for c in channels], "level_N": float(level_N)}
+                         period_s: float | None = None, seed: int | None = None,
+                         identify: bool = True) -> dict[str, Any]:
+        """Inject excitation on the actuators (random, multisine or sweep; recorded as e1..e4).
+
+        ``identify`` (default): the daemon refuses an excitation that cannot identify the 4 x 4
+        FRF and says why; pass False for a test signal on some channels (a fault injection, a
+        check of one actuator).
+        """
+        args: dict[str, Any] = {"kind": kind, "channels": [int(c) for c in channels], "level_N": float(level_N),
+                                "identify": bool(identify)}
         for key, val in (("f_lo_hz", f_lo_hz), ("f_hi_hz", f_hi_hz), ("duration_s", duration_s),
                          ("period_s", period_s), ("seed", seed)):
             if val is not None:

@@ -98,7 +98,8 @@ def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web
         SCREENSHOT.parent.mkdir(exist_ok=True)
         page.screenshot(path=str(SCREENSHOT), full_page=True)
         # Inject a fault: 300 N of excitation saturates the force limit (supervisor: saturation).
-        reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0)
+        reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0,
+                                   identify=False)  # a fault injection, not a measurement
         assert reply["ok"], reply
         fault = _wait(lambda: web_daemon.status()["fault"], 5.0, "the saturation fault", poll_s=0.01)
         t_fault = time.monotonic()
@@ -161,7 +162,8 @@ def test_metrics_count_ticks_and_faults_in_prometheus_text(web_daemon):
     assert 500 < ticks < 3000  # ~2000 ticks in a second at 2 kHz (a loaded machine skips some)
     assert 0 < second[("avis_exec_p50_seconds", ())] < 1e-3
     faults0 = second[("avis_faults_total", ())]
-    assert web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0)["ok"]
+    assert web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0,
+                              identify=False)["ok"]
     _wait(lambda: web_daemon.status()["fault"], 5.0, "the fault")
     third = _wait(lambda: (m := scrape())[("avis_faults_total", ())] > faults0 and m, 3.0, "faults_total to rise")
     code = web_daemon.status()["fault"]["code"]
@@ -214,7 +216,7 @@ def test_typed_client_drives_the_daemon_and_streams(web_daemon, tmp_path):
         assert table.status().mode == "loop_shaping"
         with pytest.raises(avis.DaemonError, match="must be one of"):
             table.set_mode("warp")
-        assert table.start_excitation("random", channels=(1, 2), level_N=0.2, f_hi_hz=100.0)["mode"] == "loop_shaping"
+        assert table.start_excitation("random", channels=(1, 2), level_N=0.2, f_hi_hz=100.0, identify=False)["mode"] == "loop_shaping"
         assert table.status().excitation["channels"] == [1, 2]
         table.stop_excitation()
         rec = table.start_recording(tmp_path / "rec")

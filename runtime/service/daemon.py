@@ -167,6 +167,7 @@ class Daemon:
         if self.web is not None:  # before the socket serves, so a status shows its addresses
             try:
                 log.info("web process listening: %s", self.web.start())
+                self.monitor.invalidate()  # the next status carries the web view's addresses
             except OSError:
                 self.shutdown("the web view could not start")
                 self.wait(10.0)
