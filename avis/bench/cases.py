@@ -189,12 +189,12 @@ def _recording(seconds: float, directory: str) -> str:
 
 
 def offline_rows(quick: bool) -> list[Row]:
-    """Identification and diagnosis time for a 60 s, 2 kHz recording (10 s in quick mode)."""
+    """Identification and diagnosis time for a 60 s, 2 kHz recording (20 s in quick mode)."""
     import subprocess
     import sys
     import tempfile
 
-    seconds = 10.0 if quick else 60.0
+    seconds = 20.0 if quick else 60.0  # identify refuses less than ~20 s: the lines must resolve the modes
     rows = []
     with tempfile.TemporaryDirectory() as d:
         rec = _recording(seconds, d)
@@ -208,8 +208,9 @@ def offline_rows(quick: bool) -> list[Row]:
             note = f"target <= {target:g} s for 60 s; includes interpreter start"
             if proc.returncode != 0:
                 note = f"exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ''}"
-            rows.append(Row(f"avis {name}, {seconds:g} s at 2 kHz, 12 columns", "wall time", value=wall, unit="s",
-                            note=note))
+            # A command that failed is an error row: `avis bench` then exits non-zero (a smoke test).
+            rows.append(Row(f"avis {name}, {seconds:g} s at 2 kHz, 12 columns",
+                            "wall time" if proc.returncode == 0 else "error", value=wall, unit="s", note=note))
     return rows
 
 
