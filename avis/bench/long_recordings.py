@@ -72,8 +72,8 @@ def _archive_row(csv: str, minutes: float, d: str) -> Row:
     if rc != 0:
         note = f"exit {rc}: {msg}; " + note
     Path(h5).unlink()
-    return Row(f"avis identify, {minutes:g} min at 2 kHz, 13 columns (HDF5 archive)", "wall time", value=wall,
-               unit="s", note=note)
+    return Row(f"avis identify, {minutes:g} min at 2 kHz, 13 columns (HDF5 archive)",
+               "wall time" if rc == 0 else "error", value=wall, unit="s", note=note)
 
 
 def long_recording_rows(quick: bool) -> list[Row]:
@@ -92,8 +92,8 @@ def long_recording_rows(quick: bool) -> list[Row]:
                 note = f"exit {rc}: {msg}; " + note
             walls.append(wall)
             peaks.append(peak_mib)
-            rows.append(Row(f"avis identify, {minutes:g} min at 2 kHz, 13 columns (streamed)", "wall time",
-                            value=wall, unit="s", note=note))
+            rows.append(Row(f"avis identify, {minutes:g} min at 2 kHz, 13 columns (streamed)",
+                            "wall time" if rc == 0 else "error", value=wall, unit="s", note=note))
             if minutes == lengths[-1]:
                 rows.append(_archive_row(rec, minutes, d))
             Path(rec).unlink()
