@@ -39,6 +39,7 @@ class LockstepTable:
                             designer=lambda c, r, m: default_designer(c, r, m))
         d.settings = rs
         d.config_path = cfg.path
+        d._overridden = frozenset()  # no command-line overrides of the payload's runtime settings
         d.driver = SimDriver(cfg, rs.rate_hz, seed=seed)
         d.driver.activate()
         d.loop = ControlLoop(d.driver, prepare_bundle(cfg, rs.rate_hz), rs, SimClock())
@@ -57,7 +58,9 @@ class LockstepTable:
             req = parse_request(line)
         except ValueError as exc:
             return {"ok": False, "error": str(exc)}
-        return json.loads(encode(self.daemon.handle(req)))
+        reply = self.daemon.handle(req)
+        # A status comes already encoded (the monitor's snapshot); other replies are dicts.
+        return json.loads(reply if isinstance(reply, bytes) else encode(reply))
 
     def advance(self, seconds: float, progress=None) -> None:
         self.loop.run_for(seconds)

@@ -3,7 +3,7 @@
 * :func:`require_enough_data(frf, p0, band_hz)` refuses FRFs too coarse or too few to resolve
   the modes in the band (the seed's rigid-body modes are lightly damped: half-power bandwidth
   2 zeta f of about 0.6-0.9 Hz): the line spacing must be at most half the narrowest
-  bandwidth, and the estimate needs at least :data:`MIN_AVERAGES` averages. A 2 s recording
+  bandwidth (one bandwidth for a leakage-free periodic estimate), and the estimate needs at least :data:`MIN_AVERAGES` averages. A 2 s recording
   gives 4 Hz lines, which bias k by tens of per cent with a small-looking std.
 * :func:`failed_checks(result) -> list[str]`: why a result must not be written to a payload
   file (kept the start because the update made the misfit worse, did not converge, is not
@@ -32,7 +32,11 @@ def require_enough_data(frf, p0: TableParameters, band_hz: tuple[float, float] |
         return  # analyser data (resolution chosen by the analyser) or no mode to resolve
     df = float(frf.freqs_hz[1] - frf.freqs_hz[0])
     bw = min(2.0 * m.damping_ratio * m.undamped_hz for m in in_band)
-    need_df = bw / 2.0
+    # A Welch estimate smears each line over its neighbours (the window's leakage), which biases
+    # a resonance unless the lines are at most half its bandwidth apart. A periodic excitation
+    # measured over whole periods has no leakage at its lines: one line per bandwidth suffices
+    # to sample the peak.
+    need_df = bw if getattr(frf, "line_spectrum", False) else bw / 2.0
     problems = []
     if df > need_df:
         problems.append(f"its lines are {df:.3g} Hz apart, the modes' narrowest half-power bandwidth is {bw:.2g} Hz "

@@ -25,15 +25,16 @@ DEFAULT = Path(default_config_path())
 HEAVY = DEFAULT.with_name("heavy_instrument.yaml")
 
 
-def _sim(path: Path, cfg_path: Path, seed: int = 2) -> Path:
+def _sim(path: Path, cfg_path: Path, seed: int = 2, duration_s: float = 30.0) -> Path:
     cfg = load_payload(cfg_path)
-    return simulate_recording(cfg, SimSettings.from_config(cfg), 30.0, 2000.0, Excitation(kind="random"), seed, path)
+    return simulate_recording(cfg, SimSettings.from_config(cfg), duration_s, 2000.0, Excitation(kind="random"), seed,
+                              path)
 
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
     d = tmp_path_factory.mktemp("ctx")
-    return {"default": _sim(d / "default.csv", DEFAULT), "heavy": _sim(d / "heavy.csv", HEAVY)}
+    return {"default": _sim(d / "default.csv", DEFAULT), "heavy": _sim(d / "heavy.csv", HEAVY, duration_s=60.0)}  # narrower modes: finer lines
 
 
 def _identify(capsys, *argv):
