@@ -77,6 +77,9 @@ class Diagnosis:
     loc_updated: Localisation | None = field(default=None, repr=False)
     loc_final: Localisation | None = field(default=None, repr=False)
     elapsed_s: float = 0.0
+    #: Per entry of ``json['findings']``: the index in ``steps`` of the fit that added it, or
+    #: None for a measurement-chain finding (fitted in the measurement layer, not a step).
+    finding_steps: list[int | None] = field(default_factory=list, repr=False)
 
 
 def _openblas_handles() -> list[tuple[Any, Any]]:
@@ -288,6 +291,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     for k, fnd in enumerate(findings):
         before = updated if k == 0 else steps[k - 1]
         fnd["evidence"] = _evidence(prob, fnd, before, steps[k])
+    step_of = {id(fnd): k for k, fnd in enumerate(findings)}
     mfind, mdoc = measurement_findings(prob, current, meas)
     findings = sorted(findings + mfind, key=lambda f: -(f["residual_before"] - f["residual_after"]))
     final_ratio = prob.relative(current.chi2) / prob.noise_floor
@@ -345,7 +349,8 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     }
     doc["verdict"] = verdict(doc)
     bar.step("done", 1)
-    return Diagnosis(doc, prob, H_nom, updated, current, steps, loc_nom, loc_upd, loc_fin)
+    return Diagnosis(doc, prob, H_nom, updated, current, steps, loc_nom, loc_upd, loc_fin,
+                     finding_steps=[step_of.get(id(fnd)) for fnd in findings])
 
 
 def _effect_std(fit: Fit, index: int) -> dict[str, float]:

@@ -230,8 +230,11 @@ def write_report(diag, out_dir: str | Path) -> Path:
         plot_residual_bands(diag, tmp / figures[1][0])
         plot_residual_combinations(diag, tmp / figures[2][0])
         for k, fnd in enumerate(diag.json["findings"]):
+            step = diag.finding_steps[k] if k < len(diag.finding_steps) else k
+            if step is None:  # a measurement-chain finding: no physics step to plot before/after
+                continue
             name = f"finding_{k + 1}_{fnd['effect']}.png"
-            plot_finding(diag, k, tmp / name)
+            plot_finding(diag, step, tmp / name)
             ch = f" on channel {fnd['channel']}" if fnd["channel"] else ""
             figures.append((name, f"Finding {k + 1}: {fnd['effect']}{ch}, residual before and after ({EFFECTS[fnd['effect']].signature})"))
         (tmp / "index.html").write_text(_html(diag.json, figures), encoding="utf-8")
