@@ -84,6 +84,24 @@ CONTROLLERS = Section(
             },
             required=False,
         ),
+        "feedforward": Section(
+            {
+                "dc_block_hz": _opt("float", "corner of the DC blocker on each floor reading, so a sensor offset "
+                                    "makes no force [Hz]", 0.05, gt=0),
+                "highpass_hz": _opt("float", "corner of the second-order high-pass that keeps the double "
+                                    "integration of the floor acceleration bounded [Hz]", 0.05, gt=0),
+                "highpass_damping": _opt("float", "damping ratio of that high-pass", 0.7, gt=0, le=2),
+                "delay_samples": _opt("float", "loop delay from the floor sample to the force on the plate that "
+                                      "the feedforward predicts over [samples]", 1.0, ge=0, le=4),
+                "floor_sensor_gains": _opt("float_list", "calibration of floor sensors 1..4 (reading / true "
+                                           "acceleration); the feedforward divides by it", [1.0, 1.0, 1.0, 1.0],
+                                           length=4),
+                "gain": _opt("float", "scale of the feedforward force (1: full cancellation of the floor's "
+                             "spring and damper forces)", 1.0, ge=0, le=2),
+                "discretization": _opt("str", "tustin or zoh", "tustin", choices=("tustin", "zoh")),
+            },
+            required=False,
+        ),
     },
     doc="controller design specifications",
     required=False,

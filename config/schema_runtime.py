@@ -69,6 +69,9 @@ SUPERVISOR = Section(
                                        "latches a timing fault", required=False, default=0.6, gt=0, le=0.9),
         "sensor_fallback": Field("bool", "on one lost sensor, continue with a controller that does not use it "
                                  "instead of ramping down", required=False, default=False),
+        "feedforward_fade_s": Field("float", "time over which the floor feedforward's force fades in when a "
+                                    "+ff mode starts and out when a floor sensor fails [s]", required=False,
+                                    default=0.5, gt=0, le=10),
     },
     required=False,
 )

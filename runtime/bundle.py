@@ -14,7 +14,14 @@ mode               what it is
 ``loop_shaping``   decentralised SISO loop shaping (seed 6.2.2)
 ``pole_placement`` the seed's observer + pole placement (6.3.2-6.3.3)
 ``lqg``            centralised Kalman filter + LQR state feedback
+``X+ff``           feedback X plus the model-based floor feedforward
+                   (avis.controllers.feedforward): the actuators
+                   also cancel the spring and damper forces the
+                   measured floor motion b1..b4 injects
 =================  ==============================================
+
+A ``+ff`` mode needs a driver with floor sensors; when a floor sensor fails the loop fades the
+feedforward out and carries on in the feedback mode X alone (:data:`FEEDFORWARD_MODES`).
 
 ``observer`` is accepted at the socket and the command line as an alias of ``lqg`` (what the
 name meant before modes and designs shared names; :data:`MODE_ALIASES`).
@@ -38,9 +45,16 @@ MODES: dict[str, str | None] = {
     "pole_placement": "pole_placement",
     "lqg": "lqg",
 }
+#: Feedforward mode -> (the feedback mode it runs with, the feedforward's kind).
+FEEDFORWARD_MODES: dict[str, tuple[str, str]] = {
+    f"{fb}+ff": (fb, "model") for fb in ("loop_shaping", "pole_placement", "lqg")
+}
 #: Other names a client may ask for -> the mode they select.
-MODE_ALIASES: dict[str, str] = {"observer": "lqg"}
-ACTIVE_MODES = tuple(m for m, d in MODES.items() if d is not None)
+MODE_ALIASES: dict[str, str] = {"observer": "lqg", "observer+ff": "lqg+ff"}
+#: Every mode a client may select -> the feedback design it runs (None: passive).
+ALL_MODES: dict[str, str | None] = {**MODES, **{m: MODES[fb] for m, (fb, _) in FEEDFORWARD_MODES.items()}}
+ACTIVE_MODES = tuple(m for m, d in ALL_MODES.items() if d is not None)
+FEEDBACK_MODES = tuple(m for m, d in MODES.items() if d is not None)
 
 #: designer(cfg, rate_hz, sensor_mask) -> designs with ``.make(name)``, ``.report``, ``.ok``.
 Designer = Callable[[PayloadConfig, float, "np.ndarray | None"], Any]
@@ -76,6 +90,8 @@ class ControllerBundle:
         (built only when ``supervisor.sensor_fallback`` is on).
     report : dict
         The designs' JSON-able report.
+    feedforward : dict
+        Feedforward kind (``model``) -> its step object, fed with the floor accelerations.
     """
 
     cfg: PayloadConfig
@@ -86,13 +102,16 @@ class ControllerBundle:
     errors: dict[str, str] = field(default_factory=dict)
     fallbacks: dict[tuple[str, int], Any] = field(default_factory=dict)
     report: Any = None
+    feedforward: dict[str, Any] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
         return self.cfg.name
 
     def available(self) -> list[str]:
-        return ["passive"] + [m for m in ACTIVE_MODES if m in self.controllers]
+        return ["passive"] + [m for m in ACTIVE_MODES if m in self.controllers
+                              or (m in FEEDFORWARD_MODES and FEEDFORWARD_MODES[m][0] in self.controllers
+                                  and FEEDFORWARD_MODES[m][1] in self.feedforward)]
 
     def summary(self) -> dict:
         return {"payload": self.cfg.name, "config": self.cfg.path, "rate_hz": self.rate_hz,
@@ -104,7 +123,7 @@ class ControllerBundle:
 
 def _make_all(designs: Any, errors: dict[str, str] | None) -> dict[str, Any]:
     out = {}
-    for mode in ACTIVE_MODES:
+    for mode in FEEDBACK_MODES:
         try:
             out[mode] = designs.make(MODES[mode])
         except Exception as exc:  # DesignError, or a design the package does not offer
@@ -133,6 +152,14 @@ def prepare_bundle(cfg: PayloadConfig, rate_hz: float, designer: Designer = defa
     sup = supervisor_settings(cfg)
     bundle = ControllerBundle(cfg=cfg, rate_hz=rate_hz, limits=limit_settings(cfg), supervisor=sup,
                               controllers=controllers, errors=errors, report=getattr(designs, "report", None))
+    try:
+        from avis.controllers.feedforward import design_feedforward, feedforward_spec
+
+        bundle.feedforward["model"] = design_feedforward(cfg.table, rate_hz, feedforward_spec(cfg))
+    except Exception as exc:  # DesignError: the +ff modes are unavailable, the others run
+        for mode, (_, kind) in FEEDFORWARD_MODES.items():
+            if kind == "model":
+                errors[mode] = f"floor feedforward: {exc}"
     if sup.sensor_fallback:
         for ch in range(1, 5):
             mask = np.ones(4, dtype=bool)

@@ -23,7 +23,7 @@ from avis.jsonable import to_jsonable
 from avis.plant import actuator_points_m
 from avis.plant.geometry import N_CHANNELS
 
-from avis.runtime.bundle import MODES, ControllerBundle
+from avis.runtime.bundle import ALL_MODES, FEEDFORWARD_MODES, MODES, ControllerBundle
 from avis.runtime.clock import Clock, SimClock
 from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
 from avis.runtime.recorder import Recorder
@@ -71,6 +71,11 @@ class LoopCommands:
     _stopping: bool
     _ramp_began: tuple[float, str] | None
     _sanitised: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    ctrl: Any
+    ff: Any
+    _ff_gain: float
+    _ff_target: float
+    _ff_step: float
 
     # ---------------------------------------------------------------- thread-safe requests
     def submit(self, fn: Callable[[], Any]) -> Future:
@@ -162,6 +167,18 @@ class LoopCommands:
     def _pick(self, bundle: ControllerBundle, mode: str) -> Any:
         if mode == "passive":
             return None
+        if mode in FEEDFORWARD_MODES:
+            fb, kind = FEEDFORWARD_MODES[mode]
+            if mode in bundle.errors:
+                raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: {bundle.errors[mode]}")
+            if not self.driver.has_base_sensors:
+                raise CommandRejected(f"mode {mode} needs floor sensors; driver {self.driver.name} has none")
+            if self.supervisor.floor_failed is not None:
+                raise CommandRejected(f"mode {mode}: floor sensors not usable ({self.supervisor.floor_failed}); "
+                                      "send fault-reset once they are repaired")
+            if kind not in bundle.feedforward:
+                raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: no {kind} feedforward")
+            mode = fb
         lost = np.flatnonzero(self.supervisor.ignored)
         if lost.size:
             ctrl = bundle.fallbacks.get((mode, int(lost[0]) + 1))
@@ -174,6 +191,12 @@ class LoopCommands:
         return bundle.controllers[mode]
 
     def _switch(self, mode: str, ctrl: Any) -> None:
+        # The feedforward filter runs on every tick (its state tracks the floor whatever the
+        # mode); the mode only decides whether its force is applied. Its share fades in or out
+        # over feedforward_fade_s so neither entering nor leaving a +ff mode steps the force.
+        self._ff_target = 1.0 if mode in FEEDFORWARD_MODES else 0.0
+        if self._ff_target == 0.0 and self._ff_gain > 0.0 and ctrl is None:
+            self._ff_gain = 0.0  # passive: no force at all, at once
         if ctrl is not None:
             # Bumpless: the new controller starts from the force the actuators hold now and the
             # latest readings (sanitised: _last_y may be the driver's frame array, already
@@ -186,8 +209,8 @@ class LoopCommands:
         self._segment()
 
     def _set_mode(self, mode: str) -> dict:
-        if mode not in MODES:
-            raise CommandRejected(f"unknown mode {mode!r}; known: {', '.join(MODES)}")
+        if mode not in ALL_MODES:
+            raise CommandRejected(f"unknown mode {mode!r}; known: {', '.join(ALL_MODES)}")
         if self.supervisor.fault is not None:
             raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
         if self._stopping:
@@ -212,13 +235,17 @@ class LoopCommands:
         self.supervisor.configure(bundle.supervisor)
         self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
         self.supervisor.set_geometry(actuator_points(bundle))
+        self._adopt_feedforward(bundle)
         self._switch(self.mode, ctrl)
         self._event("payload", f"{previous} -> {bundle.name} ({bundle.cfg.path}) in mode {self.mode}")
         return {"payload": bundle.name, "previous": previous, "mode": self.mode}
 
     def _reset_fault(self) -> dict:
         fault = self.supervisor.fault
+        floor = self.supervisor.floor_failed
         self.supervisor.reset()
+        if floor is not None:
+            self._adopt_feedforward(self.bundle)
         was = self._faulted
         self._faulted = False
         if self.mode != "passive":  # pragma: no cover - a fault always leaves passive
@@ -292,17 +319,43 @@ class LoopCommands:
         self._start_ramp(f"the {f.code} fault")
         previous = self.mode
         self.ctrl = None
+        self._ff_gain = self._ff_target = 0.0
         self.mode = "passive"
         self.excitation = None
         self._event("fault", f"{f.code}: {f.message} (was {previous}; forces ramp to zero in "
                              f"{self.supervisor.settings.ramp_time_s * 1e3:g} ms)")
         self._segment()
 
+    def _adopt_feedforward(self, bundle: ControllerBundle) -> None:
+        """Run the payload's model feedforward filter (from rest) if the driver has floor sensors."""
+        ff = bundle.feedforward.get("model") if self.driver.has_base_sensors else None
+        if ff is not None:
+            ff.reset()
+        self.ff = ff
+        self._ff_step = 1.0 / max(1.0, bundle.supervisor.feedforward_fade_s / self.period_s)
+
+    def _lose_floor(self, tick: int) -> None:
+        """A floor sensor failed (the supervisor says why): the filter stops, its force fades out
+        over feedforward_fade_s from the last value it had, and a +ff mode carries on as its
+        feedback mode alone. Never a fault of the table."""
+        why = self.supervisor.floor_failed
+        self.ff = None
+        previous = self.mode
+        if previous in FEEDFORWARD_MODES:
+            self.mode = FEEDFORWARD_MODES[previous][0]
+            self._ff_target = 0.0
+            self._event("floor-lost", f"{why}: feedforward off, {previous} -> {self.mode} (feedback only; the "
+                                      f"feedforward force fades out in {self.supervisor.settings.feedforward_fade_s:g} s)")
+            self._segment(note=f"floor sensors lost: {why}")
+        else:
+            self._event("floor-lost", f"{why}: the +ff modes are unavailable until fault-reset")
+
     def _lose_channel(self, tick: int, t: float) -> int:
         sup = self.supervisor
         ch = int(np.flatnonzero(sup.bad)[0]) + 1
         if self.ctrl is not None:
-            ctrl = self.bundle.fallbacks.get((self.mode, ch))
+            fb = FEEDFORWARD_MODES[self.mode][0] if self.mode in FEEDFORWARD_MODES else self.mode
+            ctrl = self.bundle.fallbacks.get((fb, ch))
             if ctrl is None:
                 sup.trip("sensor_lost", f"sensor {ch} lost and mode {self.mode} has no design without it", tick, t,
                          channel=ch)

@@ -106,6 +106,16 @@ class ControlLoop(LoopCommands):
         self._ramp_began: tuple[float, str] | None = None  # (clock time, why) while ramping
         self.last_ramp: dict | None = None
         self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
+        # Floor feedforward (avis.controllers.feedforward): the filter, its latest output, the
+        # share of it applied now (fading between 0 and 1) and the buffers of the sum.
+        self.ff: Any = None
+        self._uff = np.zeros(N_CHANNELS)
+        self._ff_part = np.zeros(N_CHANNELS)
+        self._vff = np.zeros(N_CHANNELS)
+        self._ff_gain = 0.0
+        self._ff_target = 0.0
+        self._ff_step = 1.0
+        self._adopt_feedforward(bundle)
 
     # ---------------------------------------------------------------- running
     def run(self, max_ticks: int | None = None) -> None:
@@ -198,6 +208,13 @@ class ControlLoop(LoopCommands):
                 status = sup.check_frame(frame, tick, t)
         if status == FRAME_CHANNELS:
             status = self._lose_channel(tick, t)
+        ff = self.ff
+        if ff is not None and frame is not None and status != FRAME_STALE:
+            base = frame.base_accel_m_per_s2
+            if sup.check_floor(base, tick, t):
+                self._uff = ff.step(base)
+            else:
+                self._lose_floor(tick)
         y = self._y
         if frame is not None and status == FRAME_OK and not sup.any_ignored:
             y = frame.accel_m_per_s2
@@ -236,6 +253,16 @@ class ControlLoop(LoopCommands):
                     sup.trip("controller_error", f"{ctrl.__class__.__name__}.step raised {type(exc).__name__}: {exc}",
                              tick, t)
                     v = lim.out
+                g = self._ff_gain
+                if g != self._ff_target:
+                    g = self._fade()
+                if g > 0.0:
+                    if g == 1.0:
+                        self._ff_part[:] = self._uff
+                    else:
+                        np.multiply(self._uff, g, out=self._ff_part)
+                    np.add(v, self._ff_part, out=self._vff)
+                    v = self._vff
                 if ex is None:
                     request = v
                 else:
@@ -252,6 +279,8 @@ class ControlLoop(LoopCommands):
                 share[:] = out
             else:
                 np.subtract(out, e, out=share)
+            if self._ff_gain > 0.0:
+                share -= self._ff_part  # the feedback's own part (anti-windup)
             if ctrl is not None and sup.fault is None:
                 ctrl.applied(share)
         cmd = self._cmd  # cmd.force_N is lim.out
@@ -294,6 +323,13 @@ class ControlLoop(LoopCommands):
             self.slot += 1
         self._deadline = nxt
 
+    def _fade(self) -> float:
+        """One step of the feedforward's share towards its target (linear, feedforward_fade_s)."""
+        g, target = self._ff_gain, self._ff_target
+        g = min(target, g + self._ff_step) if target > g else max(target, g - self._ff_step)
+        self._ff_gain = g
+        return g
+
     # ---------------------------------------------------------------- status (any thread)
     def _timing(self) -> dict:
         t = self.stats.summary()
@@ -332,6 +368,8 @@ class ControlLoop(LoopCommands):
             "events": list(self.events)[-10:],
             "driver": {"name": self.driver.name, "state": self.driver.state.value},
             "modes": list(ACTIVE_MODES),
+            "feedforward": {"running": self.ff is not None, "applied_share": self._ff_gain,
+                            "floor_failed": self.supervisor.floor_failed},
             "kernels": kernels.describe(),
         }
         return out

@@ -68,6 +68,7 @@ class SupervisorSettings:
     timing_window_s: float = 5.0
     timing_fault_fraction: float = 0.6
     sensor_fallback: bool = False
+    feedforward_fade_s: float = 0.5
     sensor_range_m_per_s2: float = 20.0
 
 

@@ -7,6 +7,10 @@ the least-squares fit lies along the twist vector w (seed eq. 4, seed-notes item
 |y|^2 = |rigid part|^2 + (w . y)^2 because w is orthogonal to every rigid motion, so one dot
 product per tick splits the reading into rigid and non-rigid energy.
 
+Per frame, separately, the floor sensors b1..b4 the feedforward reads (:meth:`Supervisor.check_floor`):
+present, finite, in range, not stuck. A failed floor sensor is never a fault of the table: it
+latches :attr:`Supervisor.floor_failed` (the reason) and the loop carries on with feedback only.
+
 Per command: sustained saturation, and a force envelope that keeps growing (an unstable loop),
 both seen before the limiter clips the request.
 
@@ -112,6 +116,7 @@ class Supervisor:
         self._env_decay = math.exp(-self.period_s / 1.0)
         self._growth_ratio = s.growth_factor ** s.growth_windows
         self._holdoff_ticks = max(1, int(round(0.25 / self.period_s)))
+        self._floor_range = s.range_fraction * s.sensor_range_m_per_s2
         self._twist_alpha = min(1.0, self.period_s / s.twist_time_constant_s)
         self._twist_limit2 = s.twist_limit_m_per_s2 ** 2
         self._twist_ratio2 = s.twist_ratio ** 2
@@ -140,6 +145,10 @@ class Supervisor:
         self._window_left = self._window_ticks
         self._twist2 = 0.0
         self._rigid2 = 0.0
+        self.floor_failed: str | None = None  # why the floor sensors are not used (latched)
+        self.floor_failed_channel: int | None = None
+        self._floor_prev: list[float] | None = None
+        self._floor_reps = [0] * N_CHANNELS
 
     # ------------------------------------------------------------------------------------
     def trip(self, code: str, message: str, tick: int, t_s: float, channel: int | None = None) -> Fault:
@@ -242,6 +251,49 @@ class Supervisor:
                 return FRAME_FAULT
         return FRAME_OK
 
+    def check_floor(self, base: np.ndarray | None, tick: int, t_s: float) -> bool:
+        """Check one frame's floor readings; False (and :attr:`floor_failed` set) when unusable.
+
+        Unusable: no floor readings at all, a non-finite value, a value beyond ``range_fraction``
+        of the sensor range (out of range, or clipped at full scale), or a channel repeating
+        its value for ``freeze_ticks`` readings (stuck, or the floor frame stopped updating).
+        Once failed, the floor stays failed until :meth:`reset`.
+        """
+        if self.floor_failed is not None:
+            return False
+        if base is None:
+            return self._floor_fail("the driver delivers no floor readings", None)
+        vals = base.tolist()
+        b0, b1, b2, b3 = vals
+        r = self._floor_range
+        if not (-r <= b0 <= r and -r <= b1 <= r and -r <= b2 <= r and -r <= b3 <= r):
+            ch = next(i for i, v in enumerate(vals) if not -r <= v <= r)
+            v = vals[ch]
+            why = f"reads {v}" if not math.isfinite(v) else f"reads {v:.4g} m/s^2, beyond {r:.4g}"
+            return self._floor_fail(f"floor sensor {ch + 1} {why}", ch + 1)
+        prev = self._floor_prev
+        n = self.settings.freeze_ticks
+        if n and prev is not None:
+            p0, p1, p2, p3 = prev
+            if b0 == p0 or b1 == p1 or b2 == p2 or b3 == p3:
+                reps = [k + 1 if v == p else 0 for k, v, p in zip(self._floor_reps, vals, prev)]
+                self._floor_reps = reps
+                worst = max(reps)
+                if worst >= n - 1:
+                    ch = reps.index(worst)
+                    stale = " (all four: the floor readings stopped updating)" if min(reps) >= n - 1 else ""
+                    return self._floor_fail(f"floor sensor {ch + 1} repeated {vals[ch]!r} for {worst + 1} "
+                                            f"readings{stale}", ch + 1)
+            elif self._floor_reps != [0, 0, 0, 0]:
+                self._floor_reps = [0] * N_CHANNELS
+        self._floor_prev = vals
+        return True
+
+    def _floor_fail(self, why: str, channel: int | None) -> bool:
+        self.floor_failed = why
+        self.floor_failed_channel = channel
+        return False
+
     def _channel_reason(self, frame: SensorFrame, ch: int) -> tuple[str, str]:
         v = float(frame.accel_m_per_s2[ch])
         if not frame.valid[ch]:
@@ -308,6 +360,7 @@ class Supervisor:
             "faults_total": self.faults_total,
             "recent_faults": [f.to_dict() for f in list(self.history)[-5:]],
             "ignored_channels": [i + 1 for i in range(N_CHANNELS) if self.ignored[i]],
+            "floor_failed": self.floor_failed,
             "twist_rms_m_per_s2": math.sqrt(max(self._twist2, 0.0)),
             # rigid-body part of the readings, rms per sensor over twist_time_constant_s
             "accel_rms_m_per_s2": math.sqrt(max(self._rigid2, 0.0) / N_CHANNELS),

@@ -27,7 +27,7 @@ import sys
 import time
 
 from avis.client import default_socket_path
-from avis.runtime.bundle import MODE_ALIASES, MODES
+from avis.runtime.bundle import ALL_MODES, MODE_ALIASES
 from avis.cli.common import fmt_us
 from avis.runtime.excitation import KINDS
 from avis.runtime.service.server import ControlClient
@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help="refresh every SECONDS (default 1) until Ctrl-C")
     st.add_argument("--count", metavar="N", type=int, default=None, help="with --watch: stop after N refreshes")
     m = sub.add_parser("mode", help="switch mode at a tick boundary (bumpless)")
-    m.add_argument("mode", choices=list(MODES) + list(MODE_ALIASES),
+    m.add_argument("mode", choices=list(ALL_MODES) + list(MODE_ALIASES),
                    help="mode to run; observer is an alias of lqg")
     p = sub.add_parser("payload", help="load, design, check and swap to a payload file")
     p.add_argument("path")

@@ -10,7 +10,7 @@ an error reply and changes nothing.
 cmd                arguments
 =================  ==========================================================================
 ``status``         none
-``mode``           ``mode``: passive | loop_shaping | pole_placement | lqg (``observer``: alias of lqg)
+``mode``           ``mode``: passive | loop_shaping | pole_placement | lqg, each with ``+ff`` (floor feedforward) (``observer``: alias of lqg)
 ``payload``        ``path``: payload YAML to load, design, check and swap to (bumpless)
 ``reload``         none: the current payload file again (as SIGHUP)
 ``fault-reset``    none
@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from avis.runtime.bundle import MODE_ALIASES, MODES
+from avis.runtime.bundle import ALL_MODES, MODE_ALIASES
 from avis.runtime.excitation import KINDS, ExcitationSpec
 from avis.errors import InputError
 
@@ -212,7 +212,7 @@ def _none(a: dict[str, Any]) -> dict[str, Any]:
 
 
 def _mode(a: dict[str, Any]) -> dict[str, Any]:
-    mode = _str(a.pop("mode", None), "mode", tuple(MODES) + tuple(MODE_ALIASES))
+    mode = _str(a.pop("mode", None), "mode", tuple(ALL_MODES) + tuple(MODE_ALIASES))
     _none(a)
     return {"mode": MODE_ALIASES.get(mode, mode)}
 
