@@ -166,8 +166,11 @@ SIMULATION = Section(
         ),
         "fault": Section(
             {
-                "kind": Field("str", "nan, freeze, dropout or stale", choices=("nan", "freeze", "dropout", "stale")),
+                "kind": Field("str", "nan, freeze, dropout, stale or range",
+                              choices=("nan", "freeze", "dropout", "stale", "range")),
                 "channel": Field("int", "sensor 1..4", required=False, default=1, ge=1, le=4),
+                "sensor": Field("str", "plate (y1..y4) or floor (b1..b4)", required=False, default="plate",
+                                choices=("plate", "floor")),
                 "at_s": Field("float", "simulated time the fault starts [s]", required=False, default=0.0, ge=0),
             },
             doc="a sensor fault the sim driver injects (supervisor tests)",

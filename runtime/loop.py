@@ -34,7 +34,7 @@ from avis.plant.geometry import N_CHANNELS
 from avis import kernels
 from avis.drivers.base import ActuatorCommand, Driver, DriverError, DriverTimeoutError
 
-from avis.runtime.bundle import ACTIVE_MODES, ControllerBundle
+from avis.runtime.bundle import ACTIVE_MODES, FEEDFORWARD_MODES, ControllerBundle
 from avis.runtime.clock import Clock
 from avis.runtime.commands import LoopCommands, actuator_points
 from avis.runtime.excitation import ExcitationPlayer
@@ -293,6 +293,10 @@ class ControlLoop(LoopCommands):
         rec, tap = self.recorder, self.tap
         if rec is not None or tap is not None:
             base = None if frame is None else frame.base_accel_m_per_s2
+            if base is not None and sup.floor_failed is not None:
+                # A failed floor sensor may read NaN, which the recording format has no place
+                # for: recorded as 0 (the segment's notes say the floor was lost, and why).
+                base = np.nan_to_num(base, nan=0.0, posinf=0.0, neginf=0.0)
             fl, seq = 1.0 if self._faulted else 0.0, -1 if frame is None else frame.seq
             if rec is not None:
                 rec.push(tick, out, y, base, e, fl, seq)
@@ -322,6 +326,13 @@ class ControlLoop(LoopCommands):
         else:
             self.slot += 1
         self._deadline = nxt
+
+    def _payload_summary(self) -> dict:
+        """The bundle's summary, without the +ff modes when the driver has no floor sensors."""
+        out = self.bundle.summary()
+        if not self.driver.has_base_sensors:
+            out["modes"] = [m for m in out["modes"] if m not in FEEDFORWARD_MODES]
+        return out
 
     def _fade(self) -> float:
         """One step of the feedforward's share towards its target (linear, feedforward_fade_s)."""
@@ -353,7 +364,7 @@ class ControlLoop(LoopCommands):
             "running": self.running,
             "stopping": self._stopping,
             "mode": self.mode,
-            "payload": self.bundle.summary(),
+            "payload": self._payload_summary(),
             "fault": None if fault is None else fault.to_dict(),
             "last_ramp": self.last_ramp,
             "forces_N": self.limiter.out.tolist(),

@@ -280,10 +280,12 @@ class Supervisor:
                 self._floor_reps = reps
                 worst = max(reps)
                 if worst >= n - 1:
+                    if min(reps) >= n - 1:
+                        return self._floor_fail(f"the floor readings stopped updating (all four repeated their "
+                                                f"values for {min(reps) + 1} readings)", None)
                     ch = reps.index(worst)
-                    stale = " (all four: the floor readings stopped updating)" if min(reps) >= n - 1 else ""
                     return self._floor_fail(f"floor sensor {ch + 1} repeated {vals[ch]!r} for {worst + 1} "
-                                            f"readings{stale}", ch + 1)
+                                            f"readings", ch + 1)
             elif self._floor_reps != [0, 0, 0, 0]:
                 self._floor_reps = [0] * N_CHANNELS
         self._floor_prev = vals

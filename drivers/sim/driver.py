@@ -104,15 +104,16 @@ class SimDriver(Driver):
         self._force[:] = 0.0
 
     # faults (for supervisor tests) -------------------------------------------------------
-    def inject_fault(self, kind: str, channel: int = 1, at_s: float | None = None) -> None:
+    def inject_fault(self, kind: str, channel: int = 1, at_s: float | None = None, sensor: str = "plate") -> None:
         """Make sensor ``channel`` fail from simulated time ``at_s`` (default: the next read).
 
-        ``kind`` is ``nan``, ``freeze``, ``dropout`` or ``stale`` (see SensorFault).
+        ``kind`` is ``nan``, ``freeze``, ``dropout``, ``stale`` or ``range``; ``sensor`` is
+        ``plate`` or ``floor`` (see SensorFault).
         """
         if self.plant is None:
             self.configure()
         t = self.plant.t_s + self.plant.period_s if at_s is None else at_s  # type: ignore[union-attr]
-        self._faults = sorted(self._faults + [SensorFault(kind, channel, t)], key=lambda f: f.at_s)
+        self._faults = sorted(self._faults + [SensorFault(kind, channel, t, sensor)], key=lambda f: f.at_s)
 
     def clear_faults(self) -> None:
         """Sensors healthy again from the next read."""
@@ -140,13 +141,34 @@ class SimDriver(Driver):
         while self._faults and self._faults[0].at_s <= t + 1e-12:
             f = self._faults.pop(0)
             self._active_faults.append(f)
-            if f.kind == "freeze":
+            if f.sensor == "floor":
+                base = self._frame.base_accel_m_per_s2
+                assert base is not None  # the sim always has floor sensors
+                chans = range(4) if f.kind == "stale" else (f.channel - 1,)
+                for c in chans:
+                    self._frozen[4 + c] = float(base[c])
+            elif f.kind == "freeze":
                 self._frozen[f.channel - 1] = float(self._frame.accel_m_per_s2[f.channel - 1])
 
     def _apply_faults(self, frame: SensorFrame) -> None:
+        rng = self.plant.range_m_per_s2  # type: ignore[union-attr]
         for f in self._active_faults:
             c = f.channel - 1
-            if f.kind == "nan":
+            if f.sensor == "floor":
+                base = frame.base_accel_m_per_s2
+                assert base is not None
+                if f.kind == "nan":
+                    base[c] = np.nan
+                elif f.kind == "dropout":
+                    base[c] = 0.0
+                elif f.kind == "range":
+                    base[c] = rng
+                else:  # freeze one channel, or stale: all four stop updating
+                    for k in (range(4) if f.kind == "stale" else (c,)):
+                        base[k] = self._frozen[4 + k]
+            elif f.kind == "range":
+                frame.accel_m_per_s2[c] = rng
+            elif f.kind == "nan":
                 frame.accel_m_per_s2[c] = np.nan
             elif f.kind == "freeze":
                 frame.accel_m_per_s2[c] = self._frozen[c]

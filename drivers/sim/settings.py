@@ -167,7 +167,8 @@ class FloorSettings:
         _positive(self.highpass_hz, "floor.highpass_hz")
 
 
-FAULT_KINDS = ("nan", "freeze", "dropout", "stale")
+FAULT_KINDS = ("nan", "freeze", "dropout", "stale", "range")
+FAULT_SENSORS = ("plate", "floor")
 
 
 @dataclass(frozen=True)
@@ -175,16 +176,22 @@ class SensorFault:
     """A sensor fault the simulated driver injects from ``at_s`` on (for supervisor tests).
 
     ``nan``: channel reads NaN; ``freeze``: channel repeats its last value; ``dropout``: channel
-    flagged invalid (value 0); ``stale``: the whole frame stops updating (same seq, same values).
+    flagged invalid (value 0); ``stale``: the whole frame stops updating (same seq, same values);
+    ``range``: channel reads full scale (+range). ``sensor`` says which set fails: ``plate``
+    (y1..y4) or ``floor`` (b1..b4; floor readings carry no valid flag, so a dropout reads 0, and
+    ``stale`` freezes the four floor readings while the plate's go on).
     """
 
     kind: str
     channel: int = 1
     at_s: float = 0.0
+    sensor: str = "plate"
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
             raise ValueError(f"fault kind must be one of {', '.join(FAULT_KINDS)}, got {self.kind!r}")
+        if self.sensor not in FAULT_SENSORS:
+            raise ValueError(f"fault sensor must be plate or floor, got {self.sensor!r}")
         object.__setattr__(self, "channel", _channel(self.channel, "fault.channel"))
         if _finite(self.at_s, "fault.at_s") < 0:
             raise ValueError("fault.at_s must be >= 0")
