@@ -156,8 +156,33 @@ def design_feedforward(p: TableParameters, rate_hz: float, spec: FeedforwardSpec
                               f"controllers.feedforward.{key}")
     sys = _predicted(feedforward_continuous(p, spec), spec.delay_samples / rate_hz)
     sysd = control.c2d(sys, 1.0 / rate_hz, method=spec.discretization)
-    return StepController("feedforward", rate_hz, np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C),
+    ff = FloorFeedforward("feedforward", rate_hz, np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C),
                           np.asarray(sysd.D))
+    # Started from rest on a moving floor, the integrators carry the floor velocity and
+    # displacement of the start as an error that the high-passes remove with their slowest
+    # time constant: ~5 of them (1 %) before the output may be applied.
+    slowest = min(2 * np.pi * spec.dc_block_hz, spec.highpass_damping * 2 * np.pi * spec.highpass_hz)
+    ff.settle_s = 5.0 / slowest
+    return ff
+
+
+class FloorFeedforward(StepController):
+    """The discrete floor feedforward: a step object fed with b1..b4 [m/s^2], forces [N] out.
+
+    Attributes
+    ----------
+    settle_s : float
+        How long the filter must run on the floor readings after starting from rest before its
+        output is the feedforward force (its start transient has decayed to ~1 %) [s].
+    """
+
+    settle_s: float = 0.0
+
+    def same_structure(self, other: object) -> bool:
+        """True when ``other``'s state means the same as this one's (same A and B: the floor
+        estimate does not depend on the plant, only the output matrices do), so it can be copied."""
+        return (isinstance(other, FloorFeedforward) and other.A.shape == self.A.shape
+                and bool(np.array_equal(other.A, self.A)) and bool(np.array_equal(other.B, self.B)))
 
 
 def transmissibility_with_feedforward(p: TableParameters, rate_hz: float, fb: StepController | None,

@@ -179,23 +179,44 @@ class StepController:
             b[:] = 0.0
         self._out[:] = 0.0
 
-    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
-        """Bumpless start: set the state so the next output is as close to ``force_N`` as it can be.
+    #: Ticks over which :meth:`initialize` makes the output stay at the given force (x n_states).
+    HORIZON_PER_STATE = 2
 
-        Solves C s = force - D y (least squares, minimum norm) for the state s, with y the
-        expected next acceleration (zero if not given). Used when the runtime switches from
-        another controller or a payload swap, so the forces do not jump.
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
+        """Bumpless start: the state from which the controller keeps giving ``force_N``.
+
+        With the acceleration y held at its current value (zero if not given), the output j ticks
+        on is C A^j s + sum_{i<j} C A^i B y + D y. The state solves, in the least-squares sense,
+        that this equals ``force_N`` for j = 0 .. N-1 (N = 2 n_states ticks; j = 0 weighted 1e4 times,
+        so the first output is the force to ~1e-8 of it): least squares on the observable part
+        (the rows are the observability matrix [C; CA; CA^2; ...]), minimum norm on the rest.
+        The controller then starts on the trajectory it would run on with this force and this
+        input, and its next outputs do not jump. A state that only meets C s = force (minimum
+        norm) excites the fast modes (lead, roll-off), and the outputs jump on the next ticks.
+        Used when the runtime switches from another controller or in a payload swap.
         """
         f = np.asarray(force_N, dtype=float).reshape(N_CHANNELS)
         y = np.zeros(N_CHANNELS) if accel_m_per_s2 is None else np.asarray(accel_m_per_s2, dtype=float).reshape(N_CHANNELS)
-        s = np.zeros(self.n_states)
-        free = np.ones(self.n_states, dtype=bool)
+        n = self.n_states
+        s = np.zeros(n)
+        free = np.ones(n, dtype=bool)
         if self.held_force_states is not None:
             # The delay register is known exactly: it holds what the actuators apply now.
             s[self.held_force_states] = f
             free[self.held_force_states] = False
-        rhs = f - self.D @ y - self.C @ s
-        s[free], *_ = np.linalg.lstsq(self.C[:, free], rhs, rcond=None)
+        if free.any():
+            horizon = max(2, self.HORIZON_PER_STATE * n)
+            rows, rhs = [], []
+            CA = self.C.copy()              # C A^j
+            forced = self.D @ y             # sum_{i<j} C A^i B y + D y
+            for j in range(horizon):
+                w = 1.0e4 if j == 0 else 1.0
+                rows.append(w * CA[:, free])
+                rhs.append(w * (f - forced - CA[:, ~free] @ s[~free]))
+                forced = forced + CA @ (self.B @ y)
+                CA = CA @ self.A
+            sol, *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)
+            s[free] = sol
         for b in self._bufs:
             b[:] = 0.0
         self._s[:] = s
@@ -205,6 +226,13 @@ class StepController:
     def state(self) -> np.ndarray:
         """Copy of the internal state s[k]."""
         return self._s.copy()
+
+    def load_state(self, state: np.ndarray) -> None:
+        """Set the internal state s[k] (a state of an equivalent realization: the caller checks)."""
+        s = np.asarray(state, dtype=float).reshape(self.n_states)
+        for b in self._bufs:
+            b[:] = 0.0
+        self._s[:] = s
 
     def __repr__(self) -> str:
         return (f"StepController({self.name!r}, rate_hz={self.rate_hz}, states={self.n_states}, "

@@ -132,7 +132,12 @@ def test_failed_floor_sensor_drops_to_feedback_only_bumplessly(tmp_path, kind):
     loop, drv = lockstep(tmp_path)
     loop.run_for(1.0)
     loop.set_mode("loop_shaping+ff")
-    loop.run_for(4.0)
+    loop.run_for(1.0)
+    # the filter started with the loop; its force waits until its start transient has decayed
+    warm = loop.status()["feedforward"]["warming_up_s"]
+    assert 15.0 < warm < 25.0 and loop.status()["feedforward"]["applied_share"] == 0.0
+    loop.run_for(warm + 2.0)
+    assert loop.status()["feedforward"]["applied_share"] == 1.0
     fail_tick = loop.tick + 37
     drv.inject_fault(kind, channel=2, at_s=fail_tick * DT, sensor="floor")
     loop.run_for(3.0)

@@ -62,11 +62,12 @@ def test_payload_swap_while_active_has_no_force_step_beyond_the_slew_limit(tmp_p
     after = np.abs(u[swap_tick:swap_tick + 400]).max()
     assert after <= 3.0 * before + 0.05
     jumps = np.abs(np.diff(u, axis=0)).max(axis=1)
-    # the switch itself is exact; the new controller's next steps start from initialize()'s
-    # minimum-norm state, a transient that the tuned designs' phase lead (4-7x the high-frequency
-    # gain of an unled loop) makes a few mN: bounded at 10 mN, 0.05 % of the force limit
+    # the switch itself is exact, and the new controller starts on the trajectory that keeps
+    # the force (StepController.initialize): its next steps change the force no more than the
+    # running loop did from tick to tick in the second before (measured: 0.03-0.26 mN after,
+    # median 0.44 mN / max 1.4 mN before; a minimum-norm start state made 4-6 mN)
     assert jumps[swap_tick - 1] <= 5 * np.median(jumps[swap_tick - 2000:swap_tick]) + 1e-3
-    assert jumps[swap_tick:swap_tick + 2].max() <= 1e-2
+    assert jumps[swap_tick:swap_tick + 20].max() <= jumps[swap_tick - 2000:swap_tick].max()
 
 
 @pytest.mark.parametrize("kind", ["nan", "freeze", "stale", "dropout"])

@@ -76,6 +76,7 @@ class LoopCommands:
     _ff_gain: float
     _ff_target: float
     _ff_step: float
+    _ff_ready_tick: int
 
     # ---------------------------------------------------------------- thread-safe requests
     def submit(self, fn: Callable[[], Any]) -> Future:
@@ -327,10 +328,20 @@ class LoopCommands:
         self._segment()
 
     def _adopt_feedforward(self, bundle: ControllerBundle) -> None:
-        """Run the payload's model feedforward filter (from rest) if the driver has floor sensors."""
+        """Run the payload's model feedforward filter if the driver has floor sensors.
+
+        A payload swap hands the running filter's floor estimate over when the new filter has the
+        same structure (same corners); otherwise the new one starts from rest and its force is
+        not applied before it has settled (``settle_s``; status ``feedforward.warming_up``).
+        """
         ff = bundle.feedforward.get("model") if self.driver.has_base_sensors else None
+        old = self.ff
         if ff is not None:
             ff.reset()
+            if old is not None and old is not ff and ff.same_structure(old):
+                ff.load_state(old.state)
+            elif old is not ff:
+                self._ff_ready_tick = self.tick + int(round(getattr(ff, "settle_s", 0.0) / self.period_s))
         self.ff = ff
         self._ff_step = 1.0 / max(1.0, bundle.supervisor.feedforward_fade_s / self.period_s)
 

@@ -111,10 +111,12 @@ class ControlLoop(LoopCommands):
         self.ff: Any = None
         self._uff = np.zeros(N_CHANNELS)
         self._ff_part = np.zeros(N_CHANNELS)
+        self._ff_applied = self._ff_part  # the feedforward force added this tick (_uff or _ff_part)
         self._vff = np.zeros(N_CHANNELS)
         self._ff_gain = 0.0
         self._ff_target = 0.0
         self._ff_step = 1.0
+        self._ff_ready_tick = 0  # the filter's start transient has decayed from this tick on
         self._adopt_feedforward(bundle)
 
     # ---------------------------------------------------------------- running
@@ -257,11 +259,11 @@ class ControlLoop(LoopCommands):
                 if g != self._ff_target:
                     g = self._fade()
                 if g > 0.0:
-                    if g == 1.0:
-                        self._ff_part[:] = self._uff
-                    else:
-                        np.multiply(self._uff, g, out=self._ff_part)
-                    np.add(v, self._ff_part, out=self._vff)
+                    part = self._uff
+                    if g != 1.0:
+                        part = np.multiply(part, g, out=self._ff_part)
+                    self._ff_applied = part
+                    np.add(v, part, out=self._vff)
                     v = self._vff
                 if ex is None:
                     request = v
@@ -280,7 +282,7 @@ class ControlLoop(LoopCommands):
             else:
                 np.subtract(out, e, out=share)
             if self._ff_gain > 0.0:
-                share -= self._ff_part  # the feedback's own part (anti-windup)
+                share -= self._ff_applied  # the feedback's own part (anti-windup)
             if ctrl is not None and sup.fault is None:
                 ctrl.applied(share)
         cmd = self._cmd  # cmd.force_N is lim.out
@@ -335,8 +337,11 @@ class ControlLoop(LoopCommands):
         return out
 
     def _fade(self) -> float:
-        """One step of the feedforward's share towards its target (linear, feedforward_fade_s)."""
+        """One step of the feedforward's share towards its target (linear, feedforward_fade_s);
+        a fade-in waits until the filter has settled."""
         g, target = self._ff_gain, self._ff_target
+        if target > g and self.tick < self._ff_ready_tick:
+            return g
         g = min(target, g + self._ff_step) if target > g else max(target, g - self._ff_step)
         self._ff_gain = g
         return g
@@ -380,6 +385,8 @@ class ControlLoop(LoopCommands):
             "driver": {"name": self.driver.name, "state": self.driver.state.value},
             "modes": list(ACTIVE_MODES),
             "feedforward": {"running": self.ff is not None, "applied_share": self._ff_gain,
+                            "warming_up_s": max(0.0, (self._ff_ready_tick - self.tick) * self.period_s)
+                            if self.ff is not None else None,
                             "floor_failed": self.supervisor.floor_failed},
             "kernels": kernels.describe(),
         }

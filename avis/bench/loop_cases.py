@@ -48,7 +48,8 @@ def full_tick_rows(quick: bool) -> list[Row]:
 
     rows = []
     n = 4_000 if quick else 40_000
-    for mode, plain in (("passive", False), ("loop_shaping", False), ("lqg", False), ("lqg", True)):
+    for mode, plain in (("passive", False), ("loop_shaping", False), ("lqg", False), ("lqg", True),
+                        ("loop_shaping+ff", False), ("lqg+ff", False)):
         if plain and kernels.compiled is None:
             continue  # the rows above already ran the Python paths
         with tempfile.TemporaryDirectory() as d:

@@ -82,6 +82,34 @@ def test_initialize_is_bumpless(designs, name):
     np.testing.assert_allclose(ctrl.step(y), f, atol=1e-6 * np.abs(f).max())
 
 
+@pytest.mark.parametrize("name", ["loop_shaping", "pole_placement", "lqg"])
+def test_initialize_starts_on_a_trajectory_that_keeps_the_force(designs, name):
+    """With the input held, the 20 outputs after initialize(f, y) stay within 1 % of |f| (2 %
+    for the observer design, whose estimate settles at its own poles); a state that only
+    reproduces f on the first output (minimum norm, C s = f - D y) swings by 0.25-1.3 N."""
+    ctrl = designs.make(name)
+    f = np.array([1.0, -2.0, 0.5, 1.5])
+    y = np.array([0.01, -0.02, 0.0, 0.005])
+    if name != "loop_shaping":
+        w = np.array([1.0, -1.0, 1.0, -1.0]) / 2
+        f = f - (w @ f) * w
+    ctrl.initialize(f, y)
+    outs = np.array([ctrl.step(y).copy() for _ in range(20)])
+    tol = (0.02 if name == "pole_placement" else 0.01) * np.abs(f).max()
+    assert np.abs(outs - f).max() <= tol
+    # the minimum-norm state for comparison: same first output, then far off
+    s = np.zeros(ctrl.n_states)
+    free = np.ones(ctrl.n_states, dtype=bool)
+    if ctrl.held_force_states is not None:
+        s[ctrl.held_force_states] = f
+        free[ctrl.held_force_states] = False
+    s[free] = np.linalg.lstsq(ctrl.C[:, free], f - ctrl.D @ y - ctrl.C @ s, rcond=None)[0]
+    ctrl.reset()
+    ctrl.load_state(s)
+    naive = np.array([ctrl.step(y).copy() for _ in range(20)])
+    assert np.abs(naive - f).max() > 10 * np.abs(outs - f).max()
+
+
 def test_observer_initialize_writes_held_force(designs):
     ctrl = designs.make("pole_placement")
     f = np.array([0.5, 0.5, 0.5, 0.5])
