@@ -175,3 +175,35 @@ def test_floor_failure_in_feedback_mode_only_disables_the_ff_modes(tmp_path):
     assert loop.supervisor.fault is None and loop.mode == "loop_shaping"
     assert "floor sensor 4 reads nan" in loop.supervisor.floor_failed
     assert [e["kind"] for e in loop.events].count("floor-lost") == 1
+
+
+# ------------------------------------------------------------------ adaptive (loop_shaping+fxlms)
+
+
+@pytest.mark.parametrize("name", ["default", "heavy_instrument", "offcentre_optics"])
+def test_adaptive_feedforward_converges_from_zero_within_60_s(tmp_path, name):
+    """loop_shaping+fxlms learns the cancelling gains from zero weights: 60 s after the mode
+    starts the heave gains are within 10 % of the model's (stiffness) and 30 % (damping:
+    small, and the floor's velocity reference is weakly excited below the band), and the
+    transmissibility measured over the 40-60 s after the start is <= -10 dB from 2 to 8 Hz."""
+    path = tmp_path / "rec"
+    loop, _ = lockstep(path, config=CONFIG / f"{name}.yaml")
+    loop.set_mode("loop_shaping")
+    loop.run_for(30.0)
+    fut = loop.set_mode("loop_shaping+fxlms")
+    loop.run_for(60.0)
+    assert fut.result(timeout=1)["mode"] == "loop_shaping+fxlms"
+    loop.recorder.close()
+    assert loop.supervisor.fault is None and loop.mode == "loop_shaping+fxlms"
+    fx = loop.bundle.feedforward["fxlms"]
+    w, ideal = fx.weights, fx.model_weights
+    print(f"{name}: heave weights after 60 s {w[0].round(1).tolist()} (model {ideal[0].round(1).tolist()})")
+    assert abs(w[0, 0] / ideal[0, 0] - 1) < 0.10
+    assert abs(w[0, 1] / ideal[0, 1] - 1) < 0.30
+    segs = select_segments(read_session(path), lambda m: m["runtime_mode"] == "loop_shaping+fxlms")
+    late = measure_transmissibility(segs, "fxlms", nperseg=8192, skip_s=40.0)
+    assert 19.0 < late.seconds <= 20.0
+    band = (late.freqs_hz >= 2.0) & (late.freqs_hz <= 8.0)
+    worst = float(np.max(20 * np.log10(np.abs(late.T[band]))))
+    print(f"{name}: 2-8 Hz worst over 40-60 s: {worst:.1f} dB")
+    assert worst <= -10.0

@@ -18,6 +18,9 @@ mode               what it is
                    (avis.controllers.feedforward): the actuators
                    also cancel the spring and damper forces the
                    measured floor motion b1..b4 injects
+``loop_shaping     loop shaping plus the adaptive floor feedforward
++fxlms``           (avis.controllers.fxlms): the cancelling gains
+                   learnt online from zero (filtered-x LMS)
 =================  ==============================================
 
 A ``+ff`` mode needs a driver with floor sensors; when a floor sensor fails the loop fades the
@@ -47,7 +50,8 @@ MODES: dict[str, str | None] = {
 }
 #: Feedforward mode -> (the feedback mode it runs with, the feedforward's kind).
 FEEDFORWARD_MODES: dict[str, tuple[str, str]] = {
-    f"{fb}+ff": (fb, "model") for fb in ("loop_shaping", "pole_placement", "lqg")
+    **{f"{fb}+ff": (fb, "model") for fb in ("loop_shaping", "pole_placement", "lqg")},
+    "loop_shaping+fxlms": ("loop_shaping", "fxlms"),
 }
 #: Other names a client may ask for -> the mode they select.
 MODE_ALIASES: dict[str, str] = {"observer": "lqg", "observer+ff": "lqg+ff"}
@@ -155,11 +159,20 @@ def prepare_bundle(cfg: PayloadConfig, rate_hz: float, designer: Designer = defa
     try:
         from avis.controllers.feedforward import design_feedforward, feedforward_spec
 
-        bundle.feedforward["model"] = design_feedforward(cfg.table, rate_hz, feedforward_spec(cfg))
+        spec = feedforward_spec(cfg)
+        bundle.feedforward["model"] = design_feedforward(cfg.table, rate_hz, spec)
     except Exception as exc:  # DesignError: the +ff modes are unavailable, the others run
-        for mode, (_, kind) in FEEDFORWARD_MODES.items():
-            if kind == "model":
-                errors[mode] = f"floor feedforward: {exc}"
+        for mode in FEEDFORWARD_MODES:
+            errors[mode] = f"floor feedforward: {exc}"
+    else:
+        try:
+            from avis.controllers.fxlms import FxlmsFeedforward, FxlmsSpec
+
+            if "loop_shaping" in controllers:
+                bundle.feedforward["fxlms"] = FxlmsFeedforward(cfg.table, rate_hz, controllers["loop_shaping"],
+                                                               FxlmsSpec(prefilter=spec))
+        except Exception as exc:
+            errors["loop_shaping+fxlms"] = f"adaptive feedforward: {exc}"
     if sup.sensor_fallback:
         for ch in range(1, 5):
             mask = np.ones(4, dtype=bool)

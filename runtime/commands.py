@@ -77,6 +77,7 @@ class LoopCommands:
     _ff_target: float
     _ff_step: float
     _ff_ready_tick: int
+    fx: Any
 
     # ---------------------------------------------------------------- thread-safe requests
     def submit(self, fn: Callable[[], Any]) -> Future:
@@ -179,6 +180,11 @@ class LoopCommands:
                                       "send fault-reset once they are repaired")
             if kind not in bundle.feedforward:
                 raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: no {kind} feedforward")
+            if kind == "fxlms" and self._ff_gain > 0.0 and bundle.feedforward.get("fxlms") is not self.fx:
+                # It learns from zero: taking over from the model feedforward's force would step it.
+                raise CommandRejected(f"mode {mode} starts its feedforward from zero: switch to {fb} first and wait "
+                                      f"{self.supervisor.settings.feedforward_fade_s:g} s for the model "
+                                      "feedforward to fade out")
             mode = fb
         lost = np.flatnonzero(self.supervisor.ignored)
         if lost.size:
@@ -196,6 +202,17 @@ class LoopCommands:
         # mode); the mode only decides whether its force is applied. Its share fades in or out
         # over feedforward_fade_s so neither entering nor leaving a +ff mode steps the force.
         self._ff_target = 1.0 if mode in FEEDFORWARD_MODES else 0.0
+        fx = self.bundle.feedforward.get("fxlms") if mode in FEEDFORWARD_MODES and \
+            FEEDFORWARD_MODES[mode][1] == "fxlms" else None
+        if fx is not None and fx is not self.fx:
+            # The adaptive filter starts from the running model filter's floor estimate (so it
+            # needs no settling of its own) and from zero weights: it learns them here.
+            fx.reset()
+            fx.reset_weights()
+            if self.ff is not None:
+                fx.take_floor_estimate(self.ff.state)
+            self._ff_gain = 0.0  # its force starts from zero and grows as it learns
+        self.fx = fx
         if self._ff_target == 0.0 and self._ff_gain > 0.0 and ctrl is None:
             self._ff_gain = 0.0  # passive: no force at all, at once
         if ctrl is not None:
@@ -351,6 +368,7 @@ class LoopCommands:
         feedback mode alone. Never a fault of the table."""
         why = self.supervisor.floor_failed
         self.ff = None
+        self.fx = None
         previous = self.mode
         if previous in FEEDFORWARD_MODES:
             self.mode = FEEDFORWARD_MODES[previous][0]

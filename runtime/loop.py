@@ -109,6 +109,7 @@ class ControlLoop(LoopCommands):
         # Floor feedforward (avis.controllers.feedforward): the filter, its latest output, the
         # share of it applied now (fading between 0 and 1) and the buffers of the sum.
         self.ff: Any = None
+        self.fx: Any = None  # the adaptive feedforward while loop_shaping+fxlms runs
         self._uff = np.zeros(N_CHANNELS)
         self._ff_part = np.zeros(N_CHANNELS)
         self._ff_applied = self._ff_part  # the feedforward force added this tick (_uff or _ff_part)
@@ -215,6 +216,11 @@ class ControlLoop(LoopCommands):
             base = frame.base_accel_m_per_s2
             if sup.check_floor(base, tick, t):
                 self._uff = ff.step(base)
+                fx = self.fx
+                if fx is not None:
+                    # adapts on the plate's latest (clean) readings; not on a bad frame's
+                    self._uff = fx.step(base, frame.accel_m_per_s2 if status == FRAME_OK and not sup.any_ignored
+                                        else None)
             else:
                 self._lose_floor(tick)
         y = self._y
@@ -385,6 +391,7 @@ class ControlLoop(LoopCommands):
             "driver": {"name": self.driver.name, "state": self.driver.state.value},
             "modes": list(ACTIVE_MODES),
             "feedforward": {"running": self.ff is not None, "applied_share": self._ff_gain,
+                            "adaptive_weights": None if self.fx is None else self.fx.weights.tolist(),
                             "warming_up_s": max(0.0, (self._ff_ready_tick - self.tick) * self.period_s)
                             if self.ff is not None else None,
                             "floor_failed": self.supervisor.floor_failed},

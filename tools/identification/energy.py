@@ -84,14 +84,14 @@ def kinetic_energy_J(recordings: Sequence[Recording], table: TableParameters, ba
     if not pieces:
         raise ValueError(f"too little data for segments of {nperseg} samples after skipping {skip_s} s")
     fs = recordings[0].sample_rate_hz
-    f, S = None, 0.0
+    f = np.zeros(0)
+    acc = np.zeros(0, dtype=complex)
     n = 0
     for q in pieces:  # Welch per piece (no spectrum across a seam), weighted by length
         f, Sq = scipy.signal.csd(q[:, None, :], q[:, :, None], fs=fs, nperseg=nperseg, axis=0)
-        S = S + Sq * len(q)
+        acc = Sq * len(q) if n == 0 else acc + Sq * len(q)
         n += len(q)
-    S = np.real(S) / n  # (nf, 3, 3): the real part carries the energy
-    assert f is not None
+    S = np.real(acc) / n  # (nf, 3, 3): the real part carries the energy
     sel = (f >= lo) & (f <= hi)
     w2 = (2 * np.pi * f[sel]) ** 2
     density = 0.5 * np.einsum("ij,fji->f", M, S[sel]) / w2
