@@ -185,15 +185,18 @@ class StepController:
     def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
         """Bumpless start: the state from which the controller keeps giving ``force_N``.
 
-        With the acceleration y held at its current value (zero if not given), the output j ticks
-        on is C A^j s + sum_{i<j} C A^i B y + D y. The state solves, in the least-squares sense,
-        that this equals ``force_N`` for j = 0 .. N-1 (N = 2 n_states ticks; j = 0 weighted 1e4 times,
-        so the first output is the force to ~1e-8 of it): least squares on the observable part
-        (the rows are the observability matrix [C; CA; CA^2; ...]), minimum norm on the rest.
-        The controller then starts on the trajectory it would run on with this force and this
-        input, and its next outputs do not jump. A state that only meets C s = force (minimum
-        norm) excites the fast modes (lead, roll-off), and the outputs jump on the next ticks.
-        Used when the runtime switches from another controller or in a payload swap.
+        With y the current acceleration (zero if not given), the first output is C s + D y and,
+        without further input, the output j ticks on is C A^j s. The state solves, in the
+        least-squares sense, C s = force - D y and C A^j s = force for j = 1 .. N-1 (N = 2 n_states
+        ticks; j = 0 weighted 1e4 times, so the first output is the force to ~1e-8 of it):
+        least squares on the observable part (the rows are the observability matrix
+        [C; CA; CA^2; ...]), minimum norm on the rest. The controller then starts on the
+        trajectory that holds this force, and what it does next is its response to the input
+        that comes. A state that only meets C s = force - D y (minimum norm) excites the fast
+        modes (lead, roll-off) and the outputs jump on the next ticks; one that assumes the
+        input stays at y would wind the integrating states up against an acceleration that
+        in fact oscillates. Used when the runtime switches from another controller or in a
+        payload swap.
         """
         f = np.asarray(force_N, dtype=float).reshape(N_CHANNELS)
         y = np.zeros(N_CHANNELS) if accel_m_per_s2 is None else np.asarray(accel_m_per_s2, dtype=float).reshape(N_CHANNELS)
@@ -207,13 +210,12 @@ class StepController:
         if free.any():
             horizon = max(2, self.HORIZON_PER_STATE * n)
             rows, rhs = [], []
-            CA = self.C.copy()              # C A^j
-            forced = self.D @ y             # sum_{i<j} C A^i B y + D y
+            CA = self.C.copy()  # C A^j
             for j in range(horizon):
                 w = 1.0e4 if j == 0 else 1.0
+                target = f - self.D @ y if j == 0 else f
                 rows.append(w * CA[:, free])
-                rhs.append(w * (f - forced - CA[:, ~free] @ s[~free]))
-                forced = forced + CA @ (self.B @ y)
+                rhs.append(w * (target - CA[:, ~free] @ s[~free]))
                 CA = CA @ self.A
             sol, *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)
             s[free] = sol

@@ -64,7 +64,7 @@ def test_payload_swap_while_active_has_no_force_step_beyond_the_slew_limit(tmp_p
     jumps = np.abs(np.diff(u, axis=0)).max(axis=1)
     # the switch itself is exact, and the new controller starts on the trajectory that keeps
     # the force (StepController.initialize): its next steps change the force no more than the
-    # running loop did from tick to tick in the second before (measured: 0.03-0.26 mN after,
+    # running loop did from tick to tick in the second before (measured: at most 0.42 mN after,
     # median 0.44 mN / max 1.4 mN before; a minimum-norm start state made 4-6 mN)
     assert jumps[swap_tick - 1] <= 5 * np.median(jumps[swap_tick - 2000:swap_tick]) + 1e-3
     assert jumps[swap_tick:swap_tick + 20].max() <= jumps[swap_tick - 2000:swap_tick].max()

@@ -84,18 +84,25 @@ def test_initialize_is_bumpless(designs, name):
 
 @pytest.mark.parametrize("name", ["loop_shaping", "pole_placement", "lqg"])
 def test_initialize_starts_on_a_trajectory_that_keeps_the_force(designs, name):
-    """With the input held, the 20 outputs after initialize(f, y) stay within 1 % of |f| (2 %
-    for the observer design, whose estimate settles at its own poles); a state that only
-    reproduces f on the first output (minimum norm, C s = f - D y) swings by 0.25-1.3 N."""
+    """After initialize(f, y) the first output (input y) is f and the next 19 (no further
+    input: what follows is the response to whatever comes) stay within 1 % of |f| (2 % for the
+    observer designs, whose estimates settle at their own poles); a state that only reproduces f on
+    the first output (minimum norm, C s = f - D y) swings by tenths of a newton."""
     ctrl = designs.make(name)
     f = np.array([1.0, -2.0, 0.5, 1.5])
     y = np.array([0.01, -0.02, 0.0, 0.005])
     if name != "loop_shaping":
         w = np.array([1.0, -1.0, 1.0, -1.0]) / 2
         f = f - (w @ f) * w
+    inputs = [y] + [np.zeros(4)] * 19
+
+    def run() -> np.ndarray:
+        return np.array([ctrl.step(u).copy() for u in inputs])
+
     ctrl.initialize(f, y)
-    outs = np.array([ctrl.step(y).copy() for _ in range(20)])
-    tol = (0.02 if name == "pole_placement" else 0.01) * np.abs(f).max()
+    outs = run()
+    np.testing.assert_allclose(outs[0], f, atol=1e-6 * np.abs(f).max())
+    tol = (0.01 if name == "loop_shaping" else 0.02) * np.abs(f).max()
     assert np.abs(outs - f).max() <= tol
     # the minimum-norm state for comparison: same first output, then far off
     s = np.zeros(ctrl.n_states)
@@ -106,7 +113,7 @@ def test_initialize_starts_on_a_trajectory_that_keeps_the_force(designs, name):
     s[free] = np.linalg.lstsq(ctrl.C[:, free], f - ctrl.D @ y - ctrl.C @ s, rcond=None)[0]
     ctrl.reset()
     ctrl.load_state(s)
-    naive = np.array([ctrl.step(y).copy() for _ in range(20)])
+    naive = run()
     assert np.abs(naive - f).max() > 10 * np.abs(outs - f).max()
 
 
