@@ -110,3 +110,66 @@ def test_fault_latches_first_reason_until_reset():
     assert sup.fault.code == "a" and sup.faults_total == 2
     sup.reset()
     assert sup.fault is None and sup.faults_total == 2
+
+
+# ---------------------------------------------------------------- floor sensors (feedforward)
+
+def _floor(sup, rows):
+    return [sup.check_floor(None if r is None else np.asarray(r, dtype=float), k, k * 5e-4) for k, r in enumerate(rows)]
+
+
+def test_floor_check_passes_moving_readings_and_never_trips_the_table():
+    sup = Supervisor(SupervisorSettings(), 5e-4)
+    rng = np.random.default_rng(3)
+    assert all(_floor(sup, rng.normal(0, 0.01, (200, 4))))
+    assert sup.floor_failed is None and sup.fault is None
+
+
+def test_floor_failures_name_the_sensor_and_latch_until_reset():
+    s = SupervisorSettings()
+    rng = np.random.default_rng(4)
+    cases = {
+        "nan": ([0.0, np.nan, 0.0, 0.0], "floor sensor 2 reads nan"),
+        "range": ([0.0, 0.0, 25.0, 0.0], "floor sensor 3 reads 25 m/s^2, beyond 19.8"),
+    }
+    for kind, (bad, why) in cases.items():
+        sup = Supervisor(s, 5e-4)
+        rows = list(rng.normal(0, 0.01, (10, 4))) + [bad] + list(rng.normal(0, 0.01, (5, 4)))
+        ok = _floor(sup, rows)
+        assert ok[:10] == [True] * 10 and not any(ok[10:]), kind
+        assert sup.floor_failed == why and sup.fault is None
+        sup.reset()
+        assert sup.floor_failed is None and sup.check_floor(np.full(4, 0.001), 0, 0.0)
+    sup = Supervisor(s, 5e-4)
+    assert not sup.check_floor(None, 0, 0.0) and "no floor readings" in sup.floor_failed
+
+
+def test_a_stuck_floor_channel_fails_after_freeze_ticks_and_all_four_read_as_stopped():
+    s = SupervisorSettings(freeze_ticks=5)
+    rng = np.random.default_rng(5)
+    rows = rng.normal(0, 0.01, (12, 4))
+    rows[4:, 1] = rows[4, 1]
+    sup = Supervisor(s, 5e-4)
+    ok = _floor(sup, rows)
+    assert ok.index(False) == 4 + s.freeze_ticks - 1  # the 5th equal reading
+    assert "floor sensor 2 repeated" in sup.floor_failed
+    rows = rng.normal(0, 0.01, (12, 4))
+    rows[4:] = rows[4]
+    sup = Supervisor(s, 5e-4)
+    _floor(sup, rows)
+    assert "stopped updating" in sup.floor_failed and sup.floor_failed_channel is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=4, max_size=4),
+                min_size=1, max_size=30))
+def test_floor_check_never_raises_and_fails_exactly_on_unusable_values(rows):
+    sup = Supervisor(SupervisorSettings(freeze_ticks=0), 5e-4)
+    r = SupervisorSettings().range_fraction * SupervisorSettings().sensor_range_m_per_s2
+    for k, row in enumerate(rows):
+        ok = sup.check_floor(np.asarray(row, dtype=float), k, 0.0)
+        usable = all(-r <= v <= r for v in row)
+        if not usable:
+            assert not ok and sup.floor_failed
+            break
+        assert ok
