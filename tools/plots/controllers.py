@@ -94,3 +94,44 @@ def plot_loop_gains(freqs_hz: np.ndarray, loops: Mapping[str, np.ndarray], path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def plot_feedforward_transmissibility(freqs_hz: np.ndarray, payloads: Mapping[str, Mapping[str, np.ndarray]],
+                                      path: str | Path, band_hz: tuple[float, float] = (2.0, 8.0),
+                                      target_db: float = -10.0) -> Path:
+    """One panel per payload: passive, feedback only and feedback + floor feedforward.
+
+    Parameters
+    ----------
+    freqs_hz : ndarray
+    payloads : mapping
+        Payload name -> (label -> complex transmissibility at ``freqs_hz``).
+    path : str or Path
+        PNG to write.
+    band_hz, target_db
+        The feedforward's target (shaded: <= target_db over band_hz).
+    """
+    n = len(payloads)
+    fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.6), dpi=110, sharey=True, squeeze=False)
+    colors = {"passive": "0.35", "feedback": "tab:blue", "feedback + feedforward": "tab:green"}
+    for ax, (name, curves) in zip(axes[0], payloads.items()):
+        for label, values in curves.items():
+            ls = "--" if label == "passive" else "-"
+            ax.semilogx(freqs_hz, 20 * np.log10(np.abs(values)), ls, label=label, linewidth=1.7,
+                        color=colors.get(label.split(" (")[0]))
+        ax.fill_between(band_hz, target_db, 40, color="tab:red", alpha=0.08, linewidth=0)
+        ax.text(band_hz[0] * 1.05, target_db + 2, f"target <= {target_db:g} dB", color="tab:red", fontsize=8)
+        ax.axhline(0.0, color="0.5", linewidth=0.8, linestyle=":")
+        ax.set_xlim(freqs_hz[0], freqs_hz[-1])
+        ax.set_ylim(-90, 35)
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_title(name)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("transmissibility 4 z_c / sum(d_i) [dB]")
+    axes[0][0].legend(loc="lower left", fontsize=9)
+    fig.suptitle("Floor feedforward on the sampled loop (1 % floor-sensor calibration error)")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
