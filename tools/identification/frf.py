@@ -43,6 +43,9 @@ EMPTY_FRACTION = 1e-14
 OUTPUT_KINDS = ("actuator_accel", "spring_accel", "actuator_disp", "spring_disp")
 
 
+#: Largest median condition number of the inputs' coherence matrix an H1 estimate accepts.
+MAX_INPUT_CONDITION = 1e3
+
 @dataclass(frozen=True)
 class FrfEstimate:
     """An estimated FRF matrix with its statistics.
@@ -299,15 +302,25 @@ def estimate_frf_streaming(source: Callable[[], Iterable[np.ndarray]], n_samples
                                       output_kind=output_kind)
     keep &= excited
     f, G_ur, G_yr, G_yy, G_uu, P_uu = f[keep], G_ur[keep], G_yr[keep], G_yy[keep], G_uu[keep], P_uu[keep]
-    cond = np.linalg.cond(G_ur)
-    if np.any(~np.isfinite(cond)) or np.median(cond) > 1e10:
+    # Conditioning of the inputs' coherence matrix (G_ur scaled to unit diagonal), not of G_ur
+    # itself: unequal levels per actuator are fine, inputs that move together are not. For
+    # independent inputs and n_d averages it stays near 1 + O(q / sqrt(n_d)) (4 for 4 inputs and
+    # 12 averages); a periodic signal on the same lines of every actuator makes it rank one
+    # (1e5 and more), whatever the noise and leakage add.
+    d_r = np.sqrt(np.abs(np.einsum("fii->fi", G_ur))) if G_ur.shape[1] == G_ur.shape[2] else None
+    cond = np.linalg.cond(G_ur if d_r is None else G_ur / (d_r[:, :, None] * d_r[:, None, :] + 1e-300))
+    if np.any(~np.isfinite(cond)) or np.median(cond) > MAX_INPUT_CONDITION:
         if line_spectrum:
             raise ValueError("the input cross-spectral matrix is singular: a periodic excitation repeated "
                              "identically in every segment gives a rank-one G_uu on lines that several inputs "
                              "share; give each actuator its own lines, use several multisine realisations, "
                              "or random excitation")
-        raise ValueError("the input cross-spectral matrix is singular: the inputs are not independent "
-                         "(drive the actuators with uncorrelated signals, or one at a time per recording)")
+        raise ValueError(f"the input cross-spectral matrix is singular (median condition number of the inputs' "
+                         f"coherence matrix {np.median(cond):.3g} over the analysed lines): the inputs are not "
+                         "independent, so the 4 x 4 FRF cannot be separated from this record (a periodic signal on "
+                         "the same lines of every actuator, or correlated drives, does this); drive the actuators "
+                         "with uncorrelated random signals, give each actuator its own multisine lines, or record "
+                         "Hadamard-signed multisine blocks with their plan in the sidecar")
     # H G_ur = G_yr  ->  solve G_ur^T H^T = G_yr^T per line.
     H = np.linalg.solve(np.swapaxes(G_ur, 1, 2), np.swapaxes(G_yr, 1, 2)).swapaxes(1, 2)
     G_yu = G_yr if not with_references else sp.block(yi, ui)[keep]
