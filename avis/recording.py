@@ -18,6 +18,7 @@ import yaml
 
 from avis import kernels
 from avis.errors import LocatedError, yaml_problem
+from avis.units import factor_row, stated_conversion
 
 FORMAT = "avis-recording/1"
 KNOWN_PREFIXES = ("u", "y", "b", "x", "e")
@@ -167,7 +168,8 @@ def read_header(csv_path: str | Path) -> tuple[tuple[str, ...], dict[str, Any]]:
     return columns, meta
 
 
-def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[tuple[int, np.ndarray]]:
+def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS, *, si: bool = False
+                ) -> Iterator[tuple[int, np.ndarray]]:
     """Validated samples of a recording, block by block: ``(first_row_index, block)``.
 
     Every check of :func:`read_recording` is made, across block boundaries too (uniform time
@@ -179,6 +181,9 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[
     csv_path : str or Path
     chunk_rows : int
         Rows per block (the last block may be shorter).
+    si : bool
+        Convert every signal column to SI by the sidecar's ``units`` and ``calibration``
+        (:mod:`avis.units`; a unit that cannot be converted is refused before any row is read).
 
     Yields
     ------
@@ -188,6 +193,12 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[
     """
     if chunk_rows < 2:
         raise ValueError(f"chunk_rows must be >= 2, got {chunk_rows}")
+    if si:
+        columns, meta = read_header(csv_path)
+        row = factor_row(meta, columns, _meta_where(csv_path))
+        for start, block in iter_chunks(csv_path, chunk_rows):
+            yield start, block if row is None else block * row
+        return
     if _is_archive(csv_path):
         from avis.archive import iter_archive_chunks
 
@@ -232,12 +243,17 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS) -> Iterator[
         raise RecordingError("has no samples", name, 2)
 
 
+def _meta_where(path: str | Path) -> str:
+    """Where a recording's metadata lives, for messages: the sidecar, or the archive itself."""
+    return str(path) if _is_archive(path) else str(sidecar_path(path))
+
+
 def _is_archive(path: str | Path) -> bool:
     """An HDF5 archive (avis.archive) rather than CSV + sidecar, by its suffix."""
     return Path(path).suffix.lower() in (".h5", ".hdf5")
 
 
-def read_recording(csv_path: str | Path) -> Recording:
+def read_recording(csv_path: str | Path, *, si: bool = False) -> Recording:
     """Read and validate a recording (CSV + YAML sidecar, or an HDF5 archive: avis.archive).
 
     Parsing runs in numpy's compiled CSV reader block by block (:func:`iter_chunks`); only a
@@ -249,9 +265,20 @@ def read_recording(csv_path: str | Path) -> Recording:
         Naming file, line and column: missing/different format, missing sample rate, header
         without ``t`` first, duplicate columns, non-numeric or non-finite cells, ragged lines,
         time that is not strictly increasing and uniform at 1 / sample_rate_hz.
+    UnitsError
+        With ``si``: a column whose unit the sidecar does not let convert to SI.
+
+    Notes
+    -----
+    With ``si`` every signal column is converted to SI (:func:`iter_chunks`) and the sidecar
+    gains ``si_conversion``, column -> factor applied, for the reports.
     """
     columns, meta = read_header(csv_path)
-    blocks = [block for _, block in iter_chunks(csv_path)]
+    if si:
+        conv = stated_conversion(meta, columns, _meta_where(csv_path))
+        if conv:
+            meta = {**meta, "si_conversion": conv}
+    blocks = [block for _, block in iter_chunks(csv_path, si=si)]
     data = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
     return Recording(path=str(csv_path), sample_rate_hz=meta["sample_rate_hz"], columns=columns, data=data,
                      meta=meta)

@@ -96,3 +96,21 @@ def test_to_si_scales_the_columns_and_says_so(tmp_path):
     assert rec.meta["si_conversion"] == {"u1": 10.0, "y1": pytest.approx(9.80665)}
     plain = read_recording(write_recording(tmp_path / "s.csv", ["t", "u1"], data[:, :2], 100.0, {}))
     assert to_si(plain) is plain
+
+
+def test_streamed_and_whole_reads_convert_alike(tmp_path):
+    from avis.recording import iter_chunks, read_recording, write_recording
+    from avis.units import UnitsError
+
+    rng = np.random.default_rng(0)
+    data = np.column_stack([np.arange(50) / 100.0, rng.standard_normal((50, 2))])
+    p = write_recording(tmp_path / "r.csv", ["t", "u1", "y1"], data, 100.0,
+                        {"units": {"u1": "V", "y1": "mg"}, "calibration": {"u1": 12.5}})
+    whole = read_recording(p, si=True)
+    streamed = np.concatenate([b for _, b in iter_chunks(p, 7, si=True)])
+    assert np.array_equal(whole.data, streamed)
+    assert np.allclose(streamed[:, 1], 12.5 * data[:, 1]) and np.allclose(streamed[:, 2], 9.80665e-3 * data[:, 2])
+    assert np.allclose(read_recording(p).data, data, rtol=1e-6, atol=1e-12)  # without si: the file's own values
+    raw = write_recording(tmp_path / "v.csv", ["t", "y1"], data[:, :2], 100.0, {"units": {"y1": "V"}})
+    with pytest.raises(UnitsError, match=r"v\.yaml: column 'y1'"):
+        next(iter_chunks(raw, si=True))

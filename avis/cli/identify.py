@@ -109,7 +109,7 @@ def _load_data(path: str, args: argparse.Namespace):
             from avis.recording import read_recording
             from avis.tools.identification.context import frf_for_recording
 
-            frf = frf_for_recording(read_recording(p))
+            frf = frf_for_recording(read_recording(p, si=True))
         else:
             frf = frf_from_csv(p, stats, nperseg=args.nperseg)
     except (ValueError, RecordingError) as exc:

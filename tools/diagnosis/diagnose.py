@@ -159,7 +159,7 @@ def diagnose(recording: str | Path | Recording, table: TableParameters, *, progr
     """
     t0 = time.perf_counter()
     try:
-        rec = recording if isinstance(recording, Recording) else read_recording(recording)
+        rec = recording if isinstance(recording, Recording) else read_recording(recording, si=True)
     except RecordingError as exc:
         raise DiagnosisError(str(exc)) from None
     bar = _Progress(progress, 10)

@@ -269,7 +269,7 @@ def checked_payload(path: str, config: str | None) -> RecordingPayload:
     """
     from avis.recording import read_recording
 
-    rec = read_recording(path)  # a broken file is reported first, by line and column
+    rec = read_recording(path, si=True)  # a broken file is reported first, by line and column
     payload = payload_for_recording(rec.meta, config, path)
     try:
         frf = frf_for_recording(rec)

@@ -62,7 +62,7 @@ def column_stats(path: str | Path, chunk_rows: int = CHUNK_ROWS) -> ColumnStats:
     """
     columns, meta = read_header(path)
     n, shift, s1, s2 = 0, None, 0.0, 0.0
-    for _, block in iter_chunks(path, chunk_rows):
+    for _, block in iter_chunks(path, chunk_rows, si=True):
         if shift is None:
             shift = block.mean(axis=0)
         d = block - shift
@@ -89,7 +89,7 @@ def block_source(path: str | Path, columns: Sequence[str], names: Sequence[str],
     idx = np.array([columns.index(c) for c in names])
 
     def source() -> Iterator[np.ndarray]:
-        for _, block in iter_chunks(path, chunk_rows):
+        for _, block in iter_chunks(path, chunk_rows, si=True):
             sel = block[:, idx]
             yield sel if transform is None else transform(sel)
 
