@@ -94,15 +94,22 @@ def generate(out: Path, *, seed=1, fs=2000.0, T=60.0, over=8, levels=(0.5, 1.0, 
     nl = len(levels)
     seg = n // nl
     if multisine:
+        # Random-phase multisines of period P on the same lines for every actuator: one
+        # realisation for the whole record ("fixed"), or a new one every period ("random").
         P = int(fs)  # 1 s period
-        fk = np.arange(1, P // 2) * fs / P
-        sel = (fk >= band[0]) & (fk <= band[1])
+        k = np.arange(1, P // 2)
+        sel = (k * fs / P >= band[0]) & (k * fs / P <= band[1])
         u = np.zeros((n, 4))
-        t = np.arange(n) / fs
+        n_per = -(-n // P)
         for j in range(4):
-            ph = rng.uniform(0, 2 * np.pi, sel.sum())
-            x = np.sum(np.cos(2 * np.pi * fk[sel][:, None] * t[None, :] + ph[:, None]), axis=0)
-            u[:, j] = x / x.std()
+            for m in range(n_per):
+                if m == 0 or multisine == "random":
+                    X = np.zeros(P // 2 + 1, complex)
+                    X[k[sel]] = np.exp(1j * rng.uniform(0, 2 * np.pi, sel.sum()))
+                    x = np.fft.irfft(X, P)
+                    x /= x.std()
+                part = u[m * P:(m + 1) * P, j]
+                part[:] = x[:part.size]
     else:
         sos = sig.butter(4, [band[0], min(band[1], 0.45 * fs)], "bandpass", fs=fs, output="sos")
         u = sig.sosfilt(sos, rng.standard_normal((n + 4000, 4)), axis=0)[4000:]

@@ -310,17 +310,15 @@ def estimate_frf_streaming(source: Callable[[], Iterable[np.ndarray]], n_samples
     d_r = np.sqrt(np.abs(np.einsum("fii->fi", G_ur))) if G_ur.shape[1] == G_ur.shape[2] else None
     cond = np.linalg.cond(G_ur if d_r is None else G_ur / (d_r[:, :, None] * d_r[:, None, :] + 1e-300))
     if np.any(~np.isfinite(cond)) or np.median(cond) > MAX_INPUT_CONDITION:
-        if line_spectrum:
-            raise ValueError("the input cross-spectral matrix is singular: a periodic excitation repeated "
-                             "identically in every segment gives a rank-one G_uu on lines that several inputs "
-                             "share; give each actuator its own lines, use several multisine realisations, "
-                             "or random excitation")
+        # What identifies a 4 x 4 FRF: inputs independent at every analysed line. Per-actuator
+        # line sets (zippered multisines) are not supported: each line would hold one column.
         raise ValueError(f"the input cross-spectral matrix is singular (median condition number of the inputs' "
                          f"coherence matrix {np.median(cond):.3g} over the analysed lines): the inputs are not "
-                         "independent, so the 4 x 4 FRF cannot be separated from this record (a periodic signal on "
-                         "the same lines of every actuator, or correlated drives, does this); drive the actuators "
-                         "with uncorrelated random signals, give each actuator its own multisine lines, or record "
-                         "Hadamard-signed multisine blocks with their plan in the sidecar")
+                         "independent at each line, so the 4 x 4 FRF cannot be separated from this record (one "
+                         "periodic signal per actuator repeated for the whole record, actuators sharing or splitting "
+                         "the lines, or correlated drives do this); drive the actuators with uncorrelated random "
+                         "signals or a new random-phase multisine every period, or record Hadamard-signed multisine "
+                         "blocks with their plan in the sidecar (avis ctl excitation start --kind multisine)")
     # H G_ur = G_yr  ->  solve G_ur^T H^T = G_yr^T per line.
     H = np.linalg.solve(np.swapaxes(G_ur, 1, 2), np.swapaxes(G_yr, 1, 2)).swapaxes(1, 2)
     G_yu = G_yr if not with_references else sp.block(yi, ui)[keep]

@@ -262,5 +262,5 @@ def test_shared_multisine_lines_on_several_inputs_are_refused_with_the_reason():
         spec[np.arange(2, 300, 2)] = np.exp(1j * rng.uniform(0, 2 * np.pi, 149))
         sig.append(np.tile(np.fft.irfft(spec, n=period), 20))
     u = np.column_stack(sig)
-    with pytest.raises(ValueError, match="periodic excitation repeated identically"):
+    with pytest.raises(ValueError, match="not independent at each line.*new random-phase multisine every period"):
         estimate_frf(u, u @ np.array([[1.0, 0.5], [0.2, 1.0]]), fs, nperseg=2 * period)
