@@ -109,3 +109,8 @@ def test_another_sample_rate(recordings, table):
     ka = doc["parameters"]["actuator_stiffness_N_per_m"]
     assert abs(ka["updated"] - 9500.0) < max(3 * ka["std"], 0.01 * 9500.0), ka
     assert np.isfinite(doc["residual"]["final"])
+
+
+def test_a_new_random_phase_multisine_every_period_diagnoses_clean(recordings, table):
+    doc = diagnose(recordings("multisine_random", seed=27, multisine="random"), table).json
+    _clean_verdict(doc)
