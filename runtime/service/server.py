@@ -81,9 +81,8 @@ class _Conn(socketserver.StreamRequestHandler):
                 except Exception as exc:  # a handler bug must not kill the server
                     reply = error_reply(f"internal error: {type(exc).__name__}: {exc}")
                 if req.id is not None:
-                    if isinstance(reply, bytes):
-                        reply = json.loads(reply)
-                    reply = dict(reply, id=req.id)
+                    body: dict[str, Any] = json.loads(reply) if isinstance(reply, bytes) else reply
+                    reply = dict(body, id=req.id)
             if not self._send(reply):
                 return
 

@@ -157,7 +157,9 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
             raise ValueError(f"the recorded e1..e4 in block {r + 1} has signs {np.round(ratio, 2).tolist()}, the plan "
                              f"says {(signs[r] * signs[0]).tolist()}: the plan does not match the data")
         total = sum(M for _, M in runs[r])
-        Ub, Yb, piece = 0.0, 0.0, []
+        Ub: Any = 0.0
+        Yb: Any = 0.0
+        piece = []
         for s0, M in runs[r]:
             UL, YL = np.fft.rfft(u[s0:s0 + M * P], axis=0), np.fft.rfft(y[s0:s0 + M * P], axis=0)
             offs = np.concatenate([np.arange(-M + 1, 0), np.arange(1, M)])
@@ -178,14 +180,14 @@ def block_frf(u: np.ndarray, y: np.ndarray, e: np.ndarray, plan: Mapping[str, An
     H = np.linalg.solve(np.swapaxes(Umat, 1, 2), np.swapaxes(Ymat, 1, 2)).swapaxes(1, 2)
     # Output-error noise Y - H U on the neighbouring bins (in closed loop U there is noise too);
     # V[r] the noise variance of block r's mean at each line and output.
-    V = []
+    V_blocks = []
     for piece in pieces:
-        v = 0.0
+        v: Any = 0.0
         for w, nu_, ny_ in piece:
             d = ny_ - np.einsum("fij,fkj->fki", H, nu_)
             v = v + w ** 2 * np.mean(np.abs(d) ** 2, axis=1)
-        V.append(v)
-    V = np.stack(V)  # (blocks, nl, outputs)
+        V_blocks.append(v)
+    V = np.stack(V_blocks)  # (blocks, nl, outputs)
     Uinv = np.linalg.inv(Umat)  # (nl, blocks, inputs)
     H_std = np.sqrt(np.einsum("frj,rfi->fij", np.abs(Uinv) ** 2, V))
     sigma2 = V.mean(axis=0)

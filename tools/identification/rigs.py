@@ -20,7 +20,7 @@ deviations and correlations from it), so their results read like the table's.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Sequence
+from typing import Sequence, cast
 
 import numpy as np
 import scipy.stats
@@ -294,7 +294,7 @@ def fit_actuator(freqs_hz: np.ndarray, H: np.ndarray, p0: ActuatorRig, names: Se
     # Start L where the pole would sit at a tenth above the top line, if p0 has none.
     start = p0 if p0.inductance_H > 0 else replace(p0, inductance_H=p0.resistance_ohm / (2 * np.pi * 2 * f.max()))
     if base is not None:
-        start = replace(base.params, inductance_H=start.inductance_H)
+        start = replace(cast(ActuatorRig, base.params), inductance_H=start.inductance_H)
     full = _fit_dataclass(start, ACTUATOR_NAMES, names + ("L",), f, H, actuator_frf, weights, lo)
     if base is None:
         return ActuatorFit(**full.__dict__, coil_pole_detected=True)
