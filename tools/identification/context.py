@@ -26,6 +26,7 @@ from avis.config import ConfigError, PayloadConfig, default_config_path, load_pa
 from avis.errors import InputError
 from avis.plant import TableParameters, modes
 from avis.recording import Recording
+from avis.tools.identification.conventions import check_conventions
 from avis.tools.identification.frf import FrfEstimate, frf_from_recording
 from avis.tools.identification.periodic import block_frf
 from avis.tools.identification.updating import table_frf
@@ -157,6 +158,15 @@ def mass_line_check(frf: FrfEstimate, payload: RecordingPayload, tolerance: floa
     fs = frf.sample_rate_hz if sampling != "continuous" else None
     model = table_frf(p, f[sel], frf.output_kind, fs)
     meas = frf.H[sel]
+    if frf.H.shape[1:] == (4, 4) and frf.output_kind == "actuator_accel":
+        # Conventions first: a flipped or renumbered channel would read as a wrong mass.
+        conv = check_conventions(meas, model)
+        if conv.relabelled:
+            return MassLineCheck(float("nan"), (lo, hi), float(p.mass_kg), False,
+                                 f"the recorded channels do not follow the model's conventions: on the mass line "
+                                 f"({lo:.0f}-{hi:.0f} Hz) the FRFs misfit the payload's model by "
+                                 f"{100 * conv.misfit_as_recorded:.0f} % as labelled and by "
+                                 f"{100 * conv.misfit_relabelled:.0f} % relabelled: {conv.describe()}")
     ratio = float(np.median(np.abs(model.sum(axis=(1, 2))) / np.abs(meas.sum(axis=(1, 2)))))
     coh = float(np.median(frf.multiple_coherence[sel]))
     if coh < MIN_COHERENCE:
