@@ -83,7 +83,7 @@ def build(m=19.274, Jxx=0.313, Jyy=0.228, k=6958.0, ka=8902.0, Da=20.0, res=None
 
 def generate(out: Path, *, seed=1, fs=2000.0, T=60.0, over=8, levels=(0.5, 1.0, 2.0), band=(1.0, 400.0),
              floor_rms=5 * 2e-3, noise=20 * 1e-4, delay_fine=0, adc="integrating", aa=None, volts=None,
-             truth=None, res=None, multisine=False):
+             truth=None, res=None, multisine=False, skew_fine=(0, 0, 0, 0)):
     """Write ``out`` (CSV) and its sidecar; see the module docstring for the options."""
     rng = np.random.default_rng(seed)
     n = int(T * fs)
@@ -145,6 +145,10 @@ def generate(out: Path, *, seed=1, fs=2000.0, T=60.0, over=8, levels=(0.5, 1.0, 
     if delay_fine:
         acc_r = np.vstack([np.zeros((delay_fine, 4)), acc_r[:-delay_fine]])
         acc_l = np.vstack([np.zeros((delay_fine, 4)), acc_l[:-delay_fine]])
+    for i, d in enumerate(skew_fine):  # a multiplexed converter reads the channels one after another
+        if d:
+            acc_r[:, i] = np.concatenate([np.zeros(d), acc_r[:-d, i]])
+            acc_l[:, i] = np.concatenate([np.zeros(d), acc_l[:-d, i]])
     # row k read at t_k = k/fs; point = left limit at t_k; integrating = trapezoid mean over [t_{k-1}, t_k]
     if adc == "point":
         y = acc_l[::over][:n]
