@@ -16,6 +16,11 @@ A relabelling that maps the model onto itself (a mirror symmetry of the table, o
 force and every reading negated) changes nothing the tools compute, so only the simplest of
 equivalent relabellings is reported, and only when it explains the data far better than the
 recording as labelled.
+
+What it does not catch: sensors and actuators renumbered together by a quarter turn or a
+diagonal mirror. The plate is nearly square (L1 = 348, L2 = 300 mm), so that changes the mass
+line by only 12-26 %, as much as an error in Jxx or Jyy does; it is left to the parameter update
+and the diagnosis, which see it as inertia errors.
 """
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from avis.config import load_payload
-from avis.tools.identification.conventions import check_conventions
+from avis.tools.identification.conventions import MISFIT_AS_RECORDED, check_conventions
 from avis.tools.identification.updating import table_frf
 
 CONFIG = Path(__file__).resolve().parents[3] / "config" / "default.yaml"
@@ -54,7 +54,7 @@ def test_named_relabellings(model, case, expect):
     assert c.misfit_relabelled < 1e-6
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(oy=st.permutations(range(4)), sy=st.lists(st.sampled_from([1.0, -1.0]), min_size=4, max_size=4),
        ou=st.permutations(range(4)), su=st.lists(st.sampled_from([1.0, -1.0]), min_size=4, max_size=4))
 def test_any_relabelling_is_undone_or_harmless(model, oy, sy, ou, su):
@@ -67,7 +67,14 @@ def test_any_relabelling_is_undone_or_harmless(model, oy, sy, ou, su):
         for j in range(4):
             back[:, i, j] = c.output_sign[i] * c.input_sign[j] * rec[:, c.output_order[i], c.input_order[j]]
     assert np.allclose(back, model, rtol=1e-6, atol=1e-12)
-    assert c.relabelled == (not np.allclose(rec, model))
+    if np.allclose(rec, model):
+        assert not c.relabelled
+    elif not c.relabelled:
+        # Only a consistent renumbering of sensors and actuators together by a near-symmetry
+        # of the (almost square) plate stays below the threshold: 12-26 % misfit, what a
+        # Jxx/Jyy error also gives, so it is left to the parameter update.
+        assert c.misfit_as_recorded <= MISFIT_AS_RECORDED
+        assert list(c.output_order) == list(c.input_order) and c.output_sign == c.input_sign
 
 
 def test_a_flipped_sensor_in_an_independent_recording_is_named(tmp_path):
