@@ -164,6 +164,22 @@ SIMULATION = Section(
             doc="physics the design model leaves out (names as in the diagnosis contract)",
             required=False,
         ),
+        "sensor_lowfreq": Section(
+            {
+                "offset_m_per_s2": Field("float_list", "offset of y1..y4, b1..b4 [m/s^2]", required=False,
+                                         default=None, nullable=True, length=8),
+                "drift_m_per_s2_per_s": Field("float_list", "ramp of each reading's offset [m/s^2 per s]",
+                                              required=False, default=None, nullable=True, length=8),
+                "random_walk_m_per_s2_per_sqrt_s": Field("float", "bias random walk [m/s^2 / sqrt(s)]",
+                                                         required=False, default=None, nullable=True, ge=0),
+                "flicker_m_per_s2_per_sqrt_hz": Field("float", "1/f noise density at 1 Hz [m/s^2 / sqrt(Hz)]",
+                                                      required=False, default=None, nullable=True, ge=0),
+                "flicker_low_hz": Field("float", "lowest corner of the 1/f noise [Hz]", required=False,
+                                        default=None, nullable=True, gt=0),
+            },
+            doc="low-frequency accelerometer errors (avis.drivers.sim.lowfreq); none by default",
+            required=False,
+        ),
         "fault": Section(
             {
                 "kind": Field("str", "nan, freeze, dropout, stale or range",

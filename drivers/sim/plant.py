@@ -31,6 +31,7 @@ import numpy as np
 from avis import kernels
 
 from avis.drivers.sim.floor import FloorGenerator
+from avis.drivers.sim.lowfreq import LowFrequencyErrors
 from avis.drivers.sim.model import AugmentedModel, build_model
 from avis.drivers.sim.nonlinear import NonlinearPath
 from avis.drivers.sim.settings import SimSettings
@@ -202,9 +203,13 @@ class SimulatedPlant:
     def reset(self) -> None:
         """Back to rest at t = 0 with the same seed (the same floor and noise again)."""
         seq = np.random.SeedSequence(self.seed)
-        floor_seq, noise_seq = seq.spawn(2)
+        # (The children of a SeedSequence depend on their index only: the third stream leaves
+        # the floor and the white noise of earlier versions unchanged.)
+        floor_seq, noise_seq, lowfreq_seq = seq.spawn(3)
         self._floor = FloorGenerator(self.settings.floor, self.rate_hz, np.random.default_rng(floor_seq))
         self._noise_rng = np.random.default_rng(noise_seq)
+        lf = self.settings.sensor_lowfreq
+        self._lowfreq = LowFrequencyErrors(lf, self.rate_hz, np.random.default_rng(lowfreq_seq)) if lf.enabled else None
         for b in self._bufs:
             b[:] = 0.0
         self._cur = 0
@@ -223,6 +228,8 @@ class SimulatedPlant:
     def _refill(self) -> None:
         fl = np.ascontiguousarray(self._floor.block(BLOCK), dtype=float)
         nz = self._noise_rng.standard_normal((BLOCK, 8)) * self.noise_m_per_s2_rms
+        if self._lowfreq is not None:
+            nz += self._lowfreq.block(BLOCK)  # offset, drift, 1/f: in the reading like the white noise
         if self._kern is not None:  # bound first: a refusal leaves Python and C on the old blocks
             kernels.compiled.plant_blocks(self._kern, fl, nz)  # type: ignore[union-attr]
         self._fl, self._nz = fl, nz

@@ -24,6 +24,9 @@ from avis.plant.effects import (  # noqa: F401  (re-exported: the simulator's pu
 )
 
 
+from avis.drivers.sim.lowfreq import SensorLowFrequency  # noqa: E402  (re-exported)
+
+
 def _number(text: str, what: str) -> float:
     try:
         return float(text)
@@ -222,6 +225,8 @@ class SimSettings:
         Internal steps per sample when a nonlinear effect is on (linear physics is exact
         without them).
     faults : tuple of SensorFault
+    sensor_lowfreq : SensorLowFrequency
+        Offset, drift and 1/f noise of the accelerometers (avis.drivers.sim.lowfreq); none by default.
     """
 
     floor: FloorSettings = field(default_factory=FloorSettings)
@@ -233,6 +238,7 @@ class SimSettings:
     substeps: int = 2
     faults: tuple[SensorFault, ...] = ()
     adc: str = "integrating"
+    sensor_lowfreq: SensorLowFrequency = field(default_factory=SensorLowFrequency)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "effects", tuple(self.effects))
@@ -305,9 +311,11 @@ class SimSettings:
         for key in ("noise_m_per_s2_rms", "saturation_N", "quantize", "substeps"):
             if sim.get(key) is not None:
                 kwargs[key] = sim[key]
+        lf = {k: (tuple(v) if isinstance(v, list) else v) for k, v in (sim.get("sensor_lowfreq") or {}).items()
+              if v is not None}
         try:
             return cls(floor=FloorSettings(**floor), effects=tuple(effects), truth=TrueParameters(**truth),
-                       faults=tuple(faults), **kwargs)
+                       faults=tuple(faults), sensor_lowfreq=SensorLowFrequency(**lf), **kwargs)
         except ValueError as exc:
             raise cfg.error("simulation", str(exc)) from None
 
