@@ -139,6 +139,9 @@ class FxlmsFeedforward:
     of generalized force (N m/rad ... for the tilts).
     """
 
+    #: Reference power (relative to the strongest mode's) below which a mode is not adapted.
+    QUIET_MODE = 1.0e-3
+
     def __init__(self, p: TableParameters, rate_hz: float, fb: StepController | None,
                  spec: FxlmsSpec = FxlmsSpec()) -> None:
         self.name = "fxlms"
@@ -247,9 +250,13 @@ class FxlmsFeedforward:
                 # Newton-normalized step on the accumulated gradient: R^-1 g per mode, R the
                 # references' covariance (regularized): displacement and velocity references
                 # differ ~(2 pi f)^2 in power and are correlated after the filters.
-                R = self._cov + (sp.regularization * np.trace(self._cov, axis1=1, axis2=2)[:, None, None]
-                                 + 1e-300) * np.eye(2)
+                tr = np.trace(self._cov, axis1=1, axis2=2)
+                R = self._cov + (sp.regularization * tr[:, None, None] + 1e-300) * np.eye(2)
                 step = np.linalg.solve(R, (self._acc / self._nacc)[:, :, None])[:, :, 0]
+                # A mode whose filtered references are 30 dB weaker than the strongest mode's
+                # sees sensor noise, not floor motion (a floor moving all mounts alike has no
+                # tilt): it is not adapted, or its weights would random-walk up.
+                step[tr < self.QUIET_MODE * float(tr.max())] = 0.0
                 w = self.weights
                 w *= (1.0 - sp.step * sp.leakage) ** self._nacc
                 w -= sp.step * self._nacc * step
@@ -258,6 +265,10 @@ class FxlmsFeedforward:
         np.einsum("mj,mj->m", self.weights, o[:, :2], out=self._g)
         np.dot(self._Fu_pinv, self._g, out=self._out)
         return self._out
+
+    def hold_adaptation(self, ticks: int) -> None:
+        """Do not adapt for at least ``ticks`` more ticks (the references are still settling)."""
+        self._warm = max(self._warm, int(ticks))
 
     def take_floor_estimate(self, model_state: np.ndarray) -> None:
         """Start the reference prefilters from the model feedforward's state (per floor channel,

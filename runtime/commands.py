@@ -211,6 +211,7 @@ class LoopCommands:
             fx.reset_weights()
             if self.ff is not None:
                 fx.take_floor_estimate(self.ff.state)
+            fx.hold_adaptation(self._ff_ready_tick - self.tick)  # a cold model filter: not yet
             self._ff_gain = 0.0  # its force starts from zero and grows as it learns
         self.fx = fx
         if self._ff_target == 0.0 and self._ff_gain > 0.0 and ctrl is None:

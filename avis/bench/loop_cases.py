@@ -49,14 +49,16 @@ def full_tick_rows(quick: bool) -> list[Row]:
     rows = []
     n = 4_000 if quick else 40_000
     for mode, plain in (("passive", False), ("loop_shaping", False), ("lqg", False), ("lqg", True),
-                        ("loop_shaping+ff", False), ("lqg+ff", False)):
+                        ("loop_shaping+ff", False), ("lqg+ff", False), ("loop_shaping+fxlms", False)):
         if plain and kernels.compiled is None:
             continue  # the rows above already ran the Python paths
         with tempfile.TemporaryDirectory() as d:
             with _maybe_disabled(plain):
                 loop = _sim_loop(2000.0, mode, d)
+                if "+" in mode:  # past the feedforward's warm-up, with its force applied
+                    loop.run(int(round(loop.bundle.feedforward["model"].settle_s * 2000.0)) + 2000)
             med, p99 = time_calls(loop._tick, n, block=10, warmup=100)
-            ok = loop.supervisor.fault is None
+            ok = loop.supervisor.fault is None and ("+" not in mode or loop._ff_gain == 1.0)
             loop.recorder.close()
             loop.driver.close()
         rows.append(Row("full tick, sim driver, recording", mode + (", numpy paths" if plain else ""), med, p99,
