@@ -36,6 +36,7 @@ class LinkStats:
     reordered: int = 0
     missing_samples: int = 0
     timeouts: int = 0
+    late_frames: int = 0  # samples of ticks already given up on (read timed out), dropped on arrival
     reconnects: int = 0
     amplifier_state: int = -1  # last amplifier state reported, -1 before the first
 
@@ -62,6 +63,10 @@ class LinkDriver(Driver):
     stats: Any
     _frame: SensorFrame  # the frame read() fills in place, made by each link driver
     _expected: int | None  # sample counter being assembled; None = resynchronise
+    _lost_run: int = 0  # ticks given up on (read timed out) since the last accepted sample
+    _late_only_reads: int = 0  # reads in a row that saw only late samples
+    #: Modulus of the sample counter on the link (the serial SEQ is 16 bits).
+    counter_modulo: int = 1 << 16
 
     def __init__(self, cfg: Any, rate_hz: float | None) -> None:
         super().__init__()
@@ -105,6 +110,13 @@ class LinkDriver(Driver):
 
     def _reset_link_state(self) -> None:
         """Forget counters / partial frames after (re)opening."""
+
+    def _is_late(self, counter: int) -> bool:
+        """Whether ``counter`` is the sample of a tick already given up on (see :meth:`_lost_sample`)."""
+        if self._expected is None or not self._lost_run:
+            return False
+        behind = (self._expected - counter) % self.counter_modulo
+        return 0 < behind <= self._lost_run
 
     # lifecycle -------------------------------------------------------------------------------
     def _configure(self) -> None:
@@ -192,10 +204,19 @@ class LinkDriver(Driver):
         When the link delivered something that failed its checks (``faults`` not empty) the
         supervisor must see why: the preallocated frame comes back with every channel invalid
         and the flags set. When nothing at all arrived, :class:`DriverTimeoutError` is raised.
-        Either way the counters resynchronise on the next sample and ``seq`` counts this tick.
+        Either way ``seq`` counts this tick, and the sample counter expected next advances past
+        it: the board owes this tick's sample (lockstep: the command before asked for it; free
+        running: it was taken on time), and when it arrives late, on a loaded machine, it arrives
+        before the next tick's sample. Taking it as the next tick's reading would pair every
+        later reading with the force of the tick before (a one-sample shift that no counter
+        shows afterwards); the driver's ``_read`` drops it as late instead (:meth:`_is_late`),
+        and re-anchors on it only when two reads in a row see nothing newer (a board that never
+        decoded a command is a sample behind the ticks for good).
         """
         self.stats.timeouts += 1
-        self._expected = None
+        if self._expected is not None:
+            self._expected = (self._expected + 1) % self.counter_modulo
+            self._lost_run += 1
         f = self._frame
         f.seq = self._seq
         self._seq += 1

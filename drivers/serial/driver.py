@@ -126,6 +126,7 @@ class SerialDriver(LinkDriver):
 
     def _reset_link_state(self) -> None:
         self._expected: int | None = None
+        self._lost_run = self._late_only_reads = 0
         self._errors_seen = self._decoder.errors
 
     def _send_stop(self) -> None:
@@ -190,6 +191,7 @@ class SerialDriver(LinkDriver):
         deadline = time.monotonic() + self.settings.read_timeout_s
         resync = self._expected is None
         jumped = 0
+        late: p.Frame | None = None
         while True:
             fr = self._next_sensor(port, deadline)
             if fr is None:
@@ -197,6 +199,10 @@ class SerialDriver(LinkDriver):
             st.frames_rx += 1
             if self._expected is None:
                 self._expected = fr.seq
+            if self._is_late(fr.seq):
+                st.late_frames += 1  # its tick was reported lost; this tick's sample follows it
+                late = fr
+                continue
             d = (fr.seq - self._expected) & 0xFFFF
             if d == 0xFFFF:
                 faults |= LinkFault.STALE
@@ -210,6 +216,16 @@ class SerialDriver(LinkDriver):
                 faults |= LinkFault.MISSING | LinkFault.REORDERED
                 jumped = d
             break
+        if fr is None and late is not None:
+            # Only samples of ticks given up on came, nothing newer. Once, that is a second
+            # late tick (its sample comes with the next one); twice running, the board is a
+            # sample behind the ticks (in lockstep, a command it never decoded asked for no
+            # sample): its newest sample re-anchors the counter, held as no reading of this tick.
+            self._late_only_reads += 1
+            if self._late_only_reads >= 2:
+                fr = late
+                self._expected = fr.seq
+                faults |= LinkFault.STALE
         errors = self._decoder.errors
         if errors != self._errors_seen:
             if not resync or fr is None:
@@ -231,6 +247,7 @@ class SerialDriver(LinkDriver):
         st.missing_samples += jumped
         self._seq += 1 + jumped
         self._expected = (fr.seq + 1) & 0xFFFF
+        self._lost_run = self._late_only_reads = 0
         st.samples += 1
         f.seq = self._seq - 1
         f.t_s = f.seq / self.rate_hz

@@ -34,6 +34,8 @@ class Rig:
         self.board = SerialBoardEmulator(make_plant(cfg, RATE, None, seed), RATE, faults=FaultPlan(tuple(faults)))
         self.transport = BoardTransport(self.board, PtyPort(self.link))
         self._stop = threading.Event()
+        self.paused = threading.Event()  # set: the board is descheduled (bytes wait in the pty)
+        self.idle = threading.Event()  # the board has seen `paused`
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
         self.drv = SerialDriver(rate_hz=RATE, settings={"port": str(self.link), "read_timeout_s": 0.2,
@@ -42,6 +44,11 @@ class Rig:
 
     def _serve(self):
         while not self._stop.is_set():
+            if self.paused.is_set():
+                self.idle.set()
+                self._stop.wait(0.002)
+                continue
+            self.idle.clear()
             self.transport.service(0.005)
 
     def close(self):
@@ -80,6 +87,76 @@ def test_lockstep_matches_the_sim_driver(cfg, tmp_path):
     finally:
         rig.close()
     assert rig.board.amps.state is AmpState.DISABLED  # close() disabled the amplifiers
+
+
+@pytest.mark.parametrize("stall", [1, 3])
+def test_a_sample_later_than_the_read_timeout_never_shifts_the_readings_against_the_ticks(cfg, tmp_path, stall):
+    """The board stalls for longer than the read timeout from tick S on (a loaded machine): those
+    ticks' reads time out, and their samples arrive late, together with the next one. A late
+    sample belongs to its own tick, not the next: every later reading must still be the sim
+    driver's of the same tick (a one-sample shift would pair every reading with the previous
+    tick's force, and no counter would show it afterwards)."""
+    S = 30
+    rig = Rig(cfg, tmp_path, read_timeout_s=0.05)
+    sim = SimDriver(cfg, RATE, seed=4)
+    sim.activate()
+    cmd = ActuatorCommand(np.zeros(4))
+    outcome = {}
+    try:
+        for k in range(S + 60):
+            s = sim.read()
+            try:
+                f = rig.drv.read()
+            except DriverTimeoutError:
+                outcome[k] = "timeout"
+            else:
+                outcome[k] = f.link_faults
+                assert f.seq == k
+                np.testing.assert_allclose(f.accel_m_per_s2, s.accel_m_per_s2, atol=TOL, err_msg=f"tick {k}")
+            if k == S - 1:
+                rig.paused.set()  # command S-1, which asks for sample S, waits in the pty
+                assert rig.idle.wait(2)
+            elif k == S + stall - 1:
+                rig.paused.clear()
+            cmd.force_N[:] = force(k)
+            rig.drv.write(cmd)
+            sim.write(cmd)
+    finally:
+        rig.close()
+    lost = range(S, S + stall)
+    assert all(outcome[k] == "timeout" for k in lost)
+    assert all(outcome[k] == LinkFault.NONE for k in outcome if k not in lost)
+    assert rig.drv.stats.late_frames == stall
+
+
+def test_a_board_that_missed_a_command_is_re_anchored_not_timed_out_for_ever(cfg, tmp_path):
+    """A command the board never decoded (bytes torn on the line) asks for no sample: the board
+    is then one sample behind the ticks for good, and every sample after the timeout looks late.
+    One late-only read can be a second late tick; after two in a row the driver takes the newest
+    (held: STALE) and counts on from it, so the link recovers instead of timing out every tick."""
+    S = 20
+    rig = Rig(cfg, tmp_path, read_timeout_s=0.05)
+    cmd = ActuatorCommand(np.zeros(4))
+    outcome = {}
+    try:
+        link = rig.drv._link
+        real_write = link.write
+        for k in range(S + 20):
+            try:
+                f = rig.drv.read()
+                outcome[k] = f.link_faults
+                assert f.seq == k
+            except DriverTimeoutError:
+                outcome[k] = "timeout"
+            if k == S - 1:  # this tick's COMMAND is torn: the board sees a CRC error
+                link.write = lambda data: real_write(data[:-1] + bytes([data[-1] ^ 0xFF]))
+            rig.drv.write(cmd)
+            link.write = real_write
+    finally:
+        rig.close()
+    assert outcome[S] == outcome[S + 1] == "timeout" and outcome[S + 2] == LinkFault.STALE
+    assert all(outcome[k] == LinkFault.NONE for k in outcome if k not in (S, S + 1, S + 2))
+    assert rig.board.decoder.crc_errors == 1 and rig.drv.stats.late_frames == 2
 
 
 # kind -> what the driver reports at the affected sample: a flag set, or "timeout" (read raised)
