@@ -116,7 +116,8 @@ class LinkDriver(Driver):
         if self._expected is None or not self._lost_run:
             return False
         behind = (self._expected - counter) % self.counter_modulo
-        return 0 < behind <= self._lost_run
+        # Within half the counter's range only: beyond it "behind" and "ahead" are one residue.
+        return 0 < behind <= min(self._lost_run, self.counter_modulo // 2 - 1)
 
     # lifecycle -------------------------------------------------------------------------------
     def _configure(self) -> None:

@@ -131,6 +131,7 @@ class CanDriver(LinkDriver):
 
     name = "can"
     options_class = CanSettings
+    counter_modulo = COUNTER_MODULO
 
     def __init__(self, cfg: Any = None, rate_hz: float | None = None,
                  settings: CanSettings | Mapping[str, Any] | None = None,
@@ -182,6 +183,7 @@ class CanDriver(LinkDriver):
 
     def _reset_link_state(self) -> None:
         self._expected: int | None = None  # sample counter being assembled; None = resynchronise
+        self._lost_run = self._late_only_reads = 0
 
     def _send_stop(self) -> None:
         self._send_commands(np.zeros(N_CHANNELS), enable=False)
@@ -248,6 +250,7 @@ class CanDriver(LinkDriver):
         n_needed = len(sensors)
         n_have = 0
         late = 0
+        saw_late = False
         while n_have < n_needed:
             # Past the deadline, frames already queued are still taken (a descheduled reader
             # must not call a sample lost that has arrived), but only a bounded number.
@@ -286,6 +289,10 @@ class CanDriver(LinkDriver):
                 st.corrupt += 1
                 continue
             counter = int(values["Counter"])
+            if self._is_late(counter):
+                st.late_frames += 1  # of a tick whose read timed out: this tick's sample follows
+                saw_late = True
+                continue
             if expected is None:
                 expected = counter
             d = (counter - expected) % COUNTER_MODULO
@@ -322,6 +329,13 @@ class CanDriver(LinkDriver):
                 if kind == "accel" and values[sig]:
                     valid[ch] = False
         if n_have == 0:
+            if saw_late:
+                # Only late samples, twice running: the node is a sample behind the ticks (in
+                # lockstep, a command set it never decoded asked for no sample); resynchronise
+                # on the next complete sample (see LinkDriver._lost_sample).
+                self._late_only_reads += 1
+                if self._late_only_reads >= 2:
+                    self._expected = None
             return self._lost_sample(faults, "no sensor frame")
         if n_have < n_needed:
             faults |= LinkFault.TIMEOUT | LinkFault.MISSING
@@ -343,6 +357,7 @@ class CanDriver(LinkDriver):
         self._seq += 1 + jumped
         assert expected is not None  # n_have > 0: some frame set it
         self._expected = (expected + 1) % COUNTER_MODULO
+        self._lost_run = self._late_only_reads = 0
         st.samples += 1
         f.seq = self._seq - 1
         f.t_s = f.seq / self.rate_hz

@@ -6,7 +6,8 @@ Speaks the framed protocol of :mod:`avis.drivers.serial.protocol` through pyseri
   frame. Its sequence number is checked against the last one: repeated -> STALE, backwards ->
   REORDERED, a gap -> MISSING (and REORDERED: the counter jumped); bytes that were no valid
   frame (garbage, torn frames, CRC failures) -> CORRUPT. Nothing within ``read_timeout_s``
-  raises :class:`DriverTimeoutError`. A port that fails or disappears raises
+  raises :class:`DriverTimeoutError`; the sample of that tick, when it comes late, is dropped
+  (``late_frames``), never taken as the next tick's reading (LinkDriver._lost_sample). A port that fails or disappears raises
   :class:`DriverOperationError`; later reads reopen it every ``reconnect_interval_s``.
 * ``write()``: one COMMAND frame, preceded every heartbeat period by a HEARTBEAT (the board's
   watchdog zeroes the amplifiers when heartbeats stop).

@@ -133,6 +133,43 @@ def test_a_dropped_frame_invalidates_exactly_its_channels(cfg):
         transport.close()
 
 
+@pytest.mark.parametrize("stall", [1, 3])
+def test_a_sample_later_than_the_read_timeout_never_shifts_the_readings_against_the_ticks(cfg, stall):
+    """The nodes answer late from tick S on (a loaded machine: their process was descheduled for
+    longer than the read timeout): those reads time out, and the late samples arrive just before
+    the next one. Each belongs to its own tick: every later reading must still be the sim
+    driver's of the same tick, not the one before (which no counter would show afterwards)."""
+    S = 40
+    drv, emu, transport = rig(cfg)
+    sim = SimDriver(cfg, RATE, seed=3)
+    sim.activate()
+    cmd = ActuatorCommand(np.zeros(4))
+    outcome = {}
+    try:
+        for k in range(S + 40):
+            if not S <= k < S + stall:
+                transport.service(0.0)
+            s = sim.read()
+            try:
+                f = drv.read()
+            except DriverTimeoutError:
+                outcome[k] = "timeout"
+            else:
+                outcome[k] = f.link_faults
+                assert f.seq == k
+                np.testing.assert_allclose(f.accel_m_per_s2, s.accel_m_per_s2, atol=TOL, err_msg=f"tick {k}")
+            cmd.force_N[:] = force(k)
+            drv.write(cmd)
+            sim.write(cmd)
+        lost = range(S, S + stall)
+        assert all(outcome[k] == "timeout" for k in lost)
+        assert all(outcome[k] == LinkFault.NONE for k in outcome if k not in lost)
+        assert drv.stats.late_frames == stall * len(drv.layout.sensors)
+    finally:
+        drv.close()
+        transport.close()
+
+
 def test_duplicate_is_stale_and_delay_is_reordered(cfg):
     drv, emu, transport = rig(cfg, [Fault("duplicate", 10), Fault("delay", 20)])
     cmd = ActuatorCommand(np.zeros(4))
