@@ -146,6 +146,7 @@ class LockstepNode:
         self.silent_until = -np.inf
         self.unplug_request: Fault | None = None
         self._held: list[Any] = []
+        self._late: list[Any] = []
         self._amp_state = self.amps.state
         self.last_accel = np.zeros(N_CHANNELS)
         self.last_base = np.zeros(N_CHANNELS)
@@ -224,8 +225,12 @@ class LockstepNode:
             if err is not None:
                 frames.insert(0, err)
         held, self._held = self._held, []
+        late, self._late = self._late, []
         if plan.active("delay", n):
             self._held, frames = frames, []
+        elif plan.active("late", n):
+            self._late, frames = frames, []
+        self.outbox.extend(late)  # a stalled sample comes first, in order
         self.outbox.extend(frames)
         self.outbox.extend(held)
 
@@ -240,7 +245,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--floor-rms", type=float, default=None,
                         help="floor acceleration [m/s^2 rms] (default: the payload's simulation.floor)")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND:AT[:N|SECONDS]",
-                        help="schedule a fault (drop, corrupt, stale, duplicate, delay, garbage, bus_error, "
+                        help="schedule a fault (drop, corrupt, stale, duplicate, delay, late, garbage, bus_error, "
                              "silent, unplug); repeatable")
     parser.add_argument("--watchdog-wall", type=float, default=0.25, help="amplifier heartbeat timeout, wall clock [s]")
     parser.add_argument("--events", default=None, help="append a JSON line per injected fault to this file")

@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-FAULT_KINDS = ("drop", "corrupt", "stale", "duplicate", "delay", "garbage", "bus_error", "silent", "unplug")
+FAULT_KINDS = ("drop", "corrupt", "stale", "duplicate", "delay", "late", "garbage", "bus_error", "silent", "unplug")
 
 
 @dataclass(frozen=True)
@@ -23,7 +23,9 @@ class Fault:
     kind : str
         drop (first frame of a sample not sent), corrupt (one bit flipped after the checksum),
         stale (counter / sequence not advanced), duplicate (sample sent twice), delay (sample
-        held back and sent after the next one), garbage (random bytes on the line / a frame of
+        held back and sent after the next one), late (sample held back and sent just before
+        the next one: a node or link stalled for longer than the host's read timeout, which
+        keeps the order), garbage (random bytes on the line / a frame of
         random bytes), bus_error (CAN error frame), silent (no answers for ``seconds``),
         unplug (port closed for ``seconds``, then a new one at the same path).
     at_sample : int

@@ -8,7 +8,7 @@ resync bit produces a sample too, and every heartbeat is answered with a STATUS 
 
 :class:`BoardTransport` puts it on the master side of a pseudo-terminal published at a stable
 path, so the driver opens the slave side with pyserial across processes. Faults (drop,
-corrupt, stale, duplicate, delay, garbage, silent, unplug) are scheduled by sample number.
+corrupt, stale, duplicate, delay, late, garbage, silent, unplug) are scheduled by sample number.
 
 Run as a process: ``python -m avis.drivers.emulators.serial --link /tmp/avis-serial ...`` or
 ``avis emulate serial ...``.

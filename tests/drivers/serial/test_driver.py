@@ -197,6 +197,31 @@ def test_each_fault_is_reported_at_its_sample_and_clears(cfg, tmp_path, kind):
     assert all(seen[k] == LinkFault.NONE for k in range(S + 2, S + 15))
 
 
+def test_a_late_sample_costs_its_own_tick_only(cfg, tmp_path):
+    """The emulator's ``late`` fault (sample held, sent just before the next): its tick times
+    out, the late sample is dropped, and the readings stay the sim driver's tick for tick."""
+    rig = Rig(cfg, tmp_path, [Fault("late", 25), Fault("late", 40, count=2)], read_timeout_s=0.05)
+    sim = SimDriver(cfg, RATE, seed=4)
+    sim.activate()
+    cmd = ActuatorCommand(np.zeros(4))
+    timeouts = []
+    try:
+        for k in range(60):
+            s = sim.read()
+            try:
+                f = rig.drv.read()
+                assert f.link_faults == LinkFault.NONE and f.seq == k
+                np.testing.assert_allclose(f.accel_m_per_s2, s.accel_m_per_s2, atol=TOL, err_msg=f"tick {k}")
+            except DriverTimeoutError:
+                timeouts.append(k)
+            cmd.force_N[:] = force(k)
+            rig.drv.write(cmd)
+            sim.write(cmd)
+    finally:
+        rig.close()
+    assert timeouts == [25, 40, 41] and rig.drv.stats.late_frames == 3
+
+
 def test_duplicate_is_stale_delay_is_reordered(cfg, tmp_path):
     rig = Rig(cfg, tmp_path, [Fault("duplicate", 10), Fault("delay", 20)], read_timeout_s=0.05)
     cmd = ActuatorCommand(np.zeros(4))
