@@ -264,7 +264,8 @@ class ControlLoop(LoopCommands):
         rec, tap = self.recorder, self.tap
         if rec is not None or tap is not None:
             base = None if frame is None else frame.base_accel_m_per_s2
-            fl, seq = 1.0 if self._faulted else 0.0, -1 if frame is None else frame.seq
+            # seq -1: this row has no reading of its own (none came, or a stale one was held).
+            fl, seq = 1.0 if self._faulted else 0.0, -1 if frame is None or status == FRAME_STALE else frame.seq
             if rec is not None:
                 rec.push(tick, out, y, base, e, fl, seq)
             if tap is not None:  # the live view's ring (runtime/service/web_tap.py)
