@@ -12,7 +12,10 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+
+from avis.recording import read_recording
 
 from test_can_hil import Hil
 from test_commission import TRUTH, table_config
@@ -20,13 +23,23 @@ from test_commission import TRUTH, table_config
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
 
 
-@pytest.mark.parametrize("bus", ["sim", "can", pytest.param("serial", marks=pytest.mark.xfail(
-    reason="through the serial emulator the identification is refused (chi^2/dof 79 and 1.1e5 in two runs): the "
-           "readings do not line up with the forces as through sim and CAN; not diagnosed (docs/runtime.md)",
-    strict=False))])
+@pytest.mark.parametrize("bus", ["sim", "can", "serial"])
 def test_commission_command_through_the_driver(tmp_path, bus):
     cfg = table_config(tmp_path)
-    hil = Hil(tmp_path / bus, bus, config=cfg)
+    # The timing watchdog at its most lenient, as in the other HIL tests (test_can_hil's
+    # hil_payload): the daemon and the emulator in lockstep on a loaded 2-core VM skip most
+    # slots (73 % in one run), which the lockstep makes harmless to the data; this test is
+    # about the commissioning through the link, not about the machine's timing.
+    cfg.write_text(cfg.read_text() + "\nsupervisor:\n  timing_fault_fraction: 0.9\n")
+    # Three samples during the excitation come later than the read timeout (a stalled node or
+    # link, order kept): each costs its tick (untrusted, so the estimator drops its period), and
+    # none may pair a later reading with an earlier force (the serial path's refused fits before
+    # the drivers dropped late samples). The emulators count samples, so the faults are
+    # deterministic; the excitation (4 blocks of 4 periods of 8000 samples, period 0 transient)
+    # starts at sample S, 2000-6200 in the runs seen. With S < 12000 these land in period 0 or 1
+    # of blocks 0, 2 and 3, each of which keeps two consecutive clean steady periods (2 and 3).
+    faults = () if bus == "sim" else ("late:12000", "late:76000", "late:108000")
+    hil = Hil(tmp_path / bus, bus, config=cfg, faults=faults)
     work = tmp_path / "work"
     try:
         proc = subprocess.run([sys.executable, "-m", "avis", "commission", "--socket", str(hil.sock), "--work",
@@ -44,4 +57,8 @@ def test_commission_command_through_the_driver(tmp_path, bus):
     assert abs(state["verify"]["comparison"]["peak_difference_db"]) <= 1.0, state["verify"]
     assert st["mode"] == "loop_shaping" and st["fault"] is None
     assert "PASSED" in (work / "report" / "index.html").read_text()
+    if faults:  # injected, inside the excitation, each one tick without a reading of its own
+        assert [e["sample"] for e in hil.injected() if e["kind"] == "late"] == [12000, 76000, 108000]
+        seq = np.concatenate([read_recording(f).column("seq") for f in state["excite"]["files"]])
+        assert np.count_nonzero(seq < 0) == len(faults), np.flatnonzero(seq < 0)
     print(f"{bus}: " + proc.stdout.strip().replace("\n", " | "))
