@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
@@ -64,10 +65,20 @@ class ArchiveWriter:
         The sidecar keys (mode, controller, excitation, payload, notes, ...).
     compression_level : int
         deflate level 0-9 (4: most of the gain at a fraction of level 9's time).
+    chunk_samples : int
+        Samples per chunk (CHUNK_SAMPLES by default).
+    whole_chunks : bool
+        Write only whole chunks to the file and keep the rest until the next call or
+        :meth:`close` (a writer that flushes every fraction of a second). A compressed chunk
+        written partly and then again is stored anew each time: flushing every 250 rows made a
+        file 9 times the size of one written at once (943 against 103 bytes a row, 19 columns of
+        noise). Then :meth:`flush` makes durable all but the last partial chunk
+        (:attr:`rows_pending`, fewer than ``chunk_samples``).
     """
 
     def __init__(self, path: str | Path, columns: Sequence[str], sample_rate_hz: float,
-                 meta: Mapping[str, Any] | None = None, compression_level: int = 4):
+                 meta: Mapping[str, Any] | None = None, compression_level: int = 4,
+                 chunk_samples: int = CHUNK_SAMPLES, whole_chunks: bool = False):
         import h5py
 
         columns = tuple(columns)
@@ -89,26 +100,51 @@ class ArchiveWriter:
                                    "notes": ""}
         sidecar.update({k: v for k, v in dict(meta or {}).items() if k not in ("format", "sample_rate_hz")})
         attrs["meta_json"] = json.dumps(sidecar, default=str)
+        # Who writes it: a file left open by a writer that is gone can be repaired (repair()).
+        attrs["writer_pid"] = os.getpid()
         grp = self._f.create_group("signals")
-        self._ds = [grp.create_dataset(c, shape=(0,), maxshape=(None,), dtype="f8", chunks=(CHUNK_SAMPLES,),
+        if chunk_samples < 1:
+            raise ValueError(f"chunk_samples must be >= 1, got {chunk_samples}")
+        self.chunk_samples = int(chunk_samples)
+        self._ds = [grp.create_dataset(c, shape=(0,), maxshape=(None,), dtype="f8", chunks=(self.chunk_samples,),
                                        shuffle=True, compression="gzip", compression_opts=compression_level)
                     for c in columns]
         self._f.swmr_mode = True
-        self.rows_written = 0
+        self.rows_written = 0  # rows accepted (write_rows)
+        self._stored = 0  # rows in the datasets
+        self._whole = whole_chunks
+        self._pending: list[np.ndarray] = []
+
+    @property
+    def rows_pending(self) -> int:
+        """Rows accepted but kept back until their chunk is whole (``whole_chunks``)."""
+        return self.rows_written - self._stored
 
     def write_rows(self, rows: np.ndarray) -> None:
         """Append samples, shape (n, len(columns))."""
         rows = np.atleast_2d(np.asarray(rows, dtype=float))
         if rows.shape[1] != len(self.columns):
             raise ValueError(f"rows have {rows.shape[1]} columns, the archive has {len(self.columns)}")
-        n = rows.shape[0]
-        if n == 0:
+        if rows.shape[0] == 0:
             return
-        end = self.rows_written + n
+        self.rows_written += rows.shape[0]
+        if not self._whole:
+            self._store(rows)
+            return
+        self._pending.append(rows.copy())
+        pending = self.rows_pending
+        whole = pending - (self.rows_written % self.chunk_samples)
+        if whole > 0:
+            block = np.concatenate(self._pending)
+            self._store(block[:whole])
+            self._pending = [block[whole:]] if whole < pending else []
+
+    def _store(self, rows: np.ndarray) -> None:
+        end = self._stored + rows.shape[0]
         for j, ds in enumerate(self._ds):
             ds.resize((end,))
-            ds[self.rows_written:end] = rows[:, j]
-        self.rows_written = end
+            ds[self._stored:end] = rows[:, j]
+        self._stored = end
 
     def flush(self) -> None:
         for ds in self._ds:
@@ -117,6 +153,9 @@ class ArchiveWriter:
 
     def close(self) -> None:
         if self._f.id.valid:
+            if self._pending:
+                self._store(np.concatenate(self._pending))
+                self._pending = []
             self.flush()
             self._f.close()
 
@@ -125,6 +164,49 @@ class ArchiveWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def needs_repair(path: str | Path) -> bool:
+    """Whether ``path`` is an archive whose writer died before closing it.
+
+    A writer in SWMR mode marks the file open for writing; until it closes the file, a plain
+    ``h5py.File(path)`` (and MATLAB's ``h5read``) refuses it ("file is already open for write"),
+    while SWMR readers, avis's own included, read it up to the last flush.
+    """
+    import h5py
+
+    try:
+        with h5py.File(path, "r"):
+            return False
+    except OSError as exc:
+        return "already open for write" in str(exc)
+
+
+def repair(path: str | Path) -> int:
+    """Rewrite an archive left open by a dead writer as a closed one (readable by any HDF5 reader).
+
+    The samples up to the writer's last flush are copied into ``NAME.h5.repair`` and that file
+    atomically replaces ``path``, so a crash during the repair leaves the original. Only for a
+    file whose writer is gone: the caller knows (a live writer's file would lose what it writes
+    after the copy).
+
+    Returns
+    -------
+    int
+        Samples kept.
+    """
+    name = str(path)
+    tmp = Path(name + ".repair")
+    with _open(path) as f:
+        columns, meta, n = _header(f, name)
+        meta = {k: v for k, v in meta.items() if k not in ("format", "sample_rate_hz")}
+        sig = f["signals"]
+        with ArchiveWriter(tmp, columns, float(f.attrs["sample_rate_hz"]), meta) as w:
+            for start in range(0, n, 16 * CHUNK_SAMPLES):
+                stop = min(n, start + 16 * CHUNK_SAMPLES)
+                w.write_rows(np.column_stack([sig[c][start:stop] for c in columns]))
+    tmp.replace(path)
+    return n
 
 
 def _open(path: str | Path) -> Any:

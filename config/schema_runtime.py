@@ -31,6 +31,11 @@ RUNTIME = Section(
                                   default=64.0, gt=0, le=4096),
         "record_buffer_s": Field("float", "ring buffer between the loop and the writer thread [s of samples]",
                                  required=False, default=4.0, gt=0, le=600),
+        "record_format": Field("str", "file format of avis run --record: csv (the interchange format) or h5 "
+                                      "(the compressed HDF5 archive)", required=False, default="csv",
+                               choices=("csv", "h5")),
+        "record_rotate_s": Field("float", "also start a new recording file after this many seconds (null: by "
+                                          "size only)", required=False, default=None, nullable=True, gt=0),
     },
     required=False,
 )

@@ -235,3 +235,120 @@ def _wait(d: DaemonProcess, pred, what: str, timeout_s: float = 60.0) -> dict:
             return st
         time.sleep(0.05)
     raise AssertionError(f"{what}: not within {timeout_s} s; {d.output()[-2000:]}")
+
+
+def _ring_files(pid: int) -> list[str]:
+    """The recorder's shared ring (/dev/shm/avis-ring-*) a writer process maps, to clean up after
+    it was killed (a killed writer cannot unlink it)."""
+    try:
+        maps = Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return []
+    return sorted({line.split()[-1] for line in maps.splitlines() if "avis-ring-" in line})
+
+
+@pytest.mark.parametrize("killed", ["daemon", "daemon+writer"])
+def test_an_h5_archive_survives_kill_9_with_at_most_the_last_second_lost(daemon_factory, killed):
+    """``avis run --record DIR --format h5`` killed with SIGKILL: the daemon alone (its writer
+    process sees it and closes the file), or the daemon and its writer at once (the file is left
+    open: SWMR readers read it up to its last flush, at most ``record_flush_s`` = 0.25 s old, and
+    the next daemon in that folder rewrites it closed for plain HDF5 readers). Either way every
+    row up to one second before the kill is there, in order, and every tool reads it."""
+    from avis.cli.main import main
+    from avis.recording import read_recording
+    from avis.runtime.session import session_files
+
+    d = daemon_factory("--format", "h5", "--rotate-s", "2")
+    st = d.wait_ticks(9000, timeout_s=120)
+    writer = st["recording"]["writer_pid"]
+    assert st["recording"]["format"] == "h5"
+    rings = _ring_files(writer)
+    before = d.status()["tick"]
+    os.kill(d.proc.pid, signal.SIGKILL)
+    if killed == "daemon+writer":
+        os.kill(writer, signal.SIGKILL)
+    d.wait_exit(10)
+    end = time.monotonic() + 10
+    while Path(f"/proc/{writer}").exists() and time.monotonic() < end:  # the writer closing its file
+        time.sleep(0.05)
+    for ring in rings:
+        Path(ring).unlink(missing_ok=True)
+    files = session_files(d.record)
+    assert len(files) >= 3 and all(f.suffix == ".h5" for f in files)  # 4.5 s rotated every 2 s of loop time
+    segs = read_session(d.record)
+    t = np.concatenate([s.meta["start_time_s"] + s.t for s in segs])
+    rate = segs[0].sample_rate_hz
+    seq = np.concatenate([s.column("seq") for s in segs])
+    assert np.allclose(np.diff(t), 1 / rate) and t[0] == 0.0 and np.array_equal(seq, np.arange(len(seq)))
+    lost_s = (before - len(t)) / rate
+    print(f"kill -9 of the {killed}: {len(t)} rows on disk, status tick {before} just before: "
+          f"{max(lost_s, 0.0):.3f} s lost")
+    assert len(t) >= before - rate * 1.0, (len(t), before)
+    if killed == "daemon":
+        assert len(t) >= before  # the writer outlived the daemon and wrote all it had
+    from avis.archive import needs_repair
+    assert needs_repair(files[-1]) == (killed == "daemon+writer")
+    # avis's readers take it as it is; a new daemon in the folder closes it for everyone else
+    out = d.record.parent / "last.csv"
+    assert main(["export", str(files[-1]), str(out)]) == 0
+    assert read_recording(out).n_samples == segs[-1].n_samples
+    d2 = daemon_factory("--format", "h5", "--record", str(d.record))  # (the last --record wins)
+    d2.stop()
+    if killed == "daemon+writer":
+        assert "was left open by a writer that died; rewritten as a closed file" in d2.output()
+    import h5py
+    with h5py.File(files[-1], "r") as f:  # plain HDF5, what pandas and MATLAB use
+        assert f["signals"]["t"].shape == (segs[-1].n_samples,)
+
+
+def test_every_state_change_a_user_looks_for_later_is_a_log_line(tmp_path):
+    """The daemon's log (under journald: with syslog priorities, ``journalctl -p warning``)
+    says when recordings start and stop and why (an ad-hoc one runs beside the archive, which
+    continues), each payload swap accepted or rejected with the reason, mode changes, a fault
+    and its clearing."""
+    tmp = tmp_path / "logs"
+    tmp.mkdir()
+    log = tmp / "daemon.log"
+    log.touch()
+    st = os.stat(log)  # the daemon's stderr is this file: it takes it for the journal
+    d = DaemonProcess(tmp, "--format", "h5", config=_payload(tmp_path, "p.yaml", DEFAULT_TEXT),
+                      env={"JOURNAL_STREAM": f"{st.st_dev}:{st.st_ino}"})
+    try:
+        assert d.set_mode("loop_shaping")["ok"]
+        d.wait_ticks(400)
+        d.signal(signal.SIGSTOP)  # a timing fault (as in test_a_stopped_loop_latches_a_timing_fault)
+        time.sleep(3.5)
+        d.signal(signal.SIGCONT)
+        _wait(d, lambda s: s["fault"] is not None, "timing fault")
+        assert d.request("fault-reset")["ok"]
+        nb = tmp_path / "nb"
+        start = d.request("recording", action="start", dir=str(nb))
+        assert start["ok"] and start["archive"] == str(d.record), start
+        bad = _payload(tmp_path, "rate.yaml", DEFAULT_TEXT + "\nruntime:\n  rate_hz: 1000\n")
+        assert not d.request("payload", path=str(bad))["ok"]
+        assert d.request("payload", path=str(CONFIG / "default.yaml"))["ok"]
+        d.wait_ticks(200)
+        stop = d.request("recording", action="stop")
+        assert stop["ok"] and stop["recording"] and stop["files"], stop  # the archive still records
+        archive_rows = d.status()["recording"]["rows_written"]
+        assert d.request("shutdown")["ok"] and d.wait_exit(30) == 0
+    finally:
+        d.stop()
+    text = log.read_text()
+    lines = text.splitlines()
+
+    def line(prio: int, *parts: str) -> str:
+        hits = [ln for ln in lines if ln.startswith(f"<{prio}>avis: ") and all(p in ln for p in parts)]
+        assert hits, (prio, parts, text[-4000:])
+        return hits[0]
+
+    line(6, "recording: archive started", str(d.record), "(h5, rotating at 64 MB)")
+    line(6, "mode: passive -> loop_shaping")
+    line(4, "fault: timing")
+    line(6, "fault-reset: cleared timing")
+    line(6, "recording: started", str(nb), "beside the archive", "(which continues)")
+    line(4, "payload swap rejected", "rate.yaml", "runtime.rate_hz (2000.0 -> 1000.0) cannot change")
+    line(6, "payload swap accepted: default", "default.yaml")
+    line(6, "recording: stopped", str(nb), "requested over the control socket", "the archive", "continues")
+    line(6, "recording: archive", "stopped: the daemon is stopping")
+    assert archive_rows > 0 and "Traceback" not in text

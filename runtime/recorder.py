@@ -2,8 +2,9 @@
 
 The loop's only cost is copying one row into a preallocated ring (no I/O, no lock, never
 blocks); a writer thread drains the ring into files of the interchange format
-(shared/docs/recording-format.md, via avis.recording.RecordingWriter) and flushes at least
-every ``flush_s`` (<= 0.5 s), so a crash loses at most that much. When the disk is too slow and
+(shared/docs/recording-format.md, via avis.recording.RecordingWriter) or of the HDF5 archive
+(``fmt="h5"``, avis.archive) and flushes at least every ``flush_s`` (<= 0.5 s), so a crash
+loses at most that much. When the disk is too slow and
 the ring is full, rows are dropped and counted, and the next row starts a new file (the format
 needs uniform time, so a gap is never written into one file).
 
@@ -26,7 +27,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from avis import kernels
-from avis.runtime.session import HEAD, ROWS, STOP, TAIL, SegmentWriter, session_columns, writer_process
+from avis.runtime.session import FORMATS, HEAD, ROWS, STOP, TAIL, SegmentWriter, session_columns, writer_process
 
 
 
@@ -49,6 +50,11 @@ class Recorder:
         Longest time between flushes [s].
     rotate_bytes : int
         Start a new segment when a file grows beyond this.
+    rotate_s : float, optional
+        Also start a new segment when a file holds this many seconds of samples (loop time).
+    fmt : str
+        ``csv`` (the interchange format, default) or ``h5`` (the HDF5 archive: chunked,
+        shuffle + deflate compressed datasets, the sidecar's keys as attributes).
     buffer_s : float
         Ring capacity [s of samples].
     start : bool
@@ -62,9 +68,16 @@ class Recorder:
 
     def __init__(self, directory: str | Path, rate_hz: float, has_base: bool, meta: Mapping[str, Any],
                  prefix: str | None = None, flush_s: float = 0.25, rotate_bytes: int = 64 << 20,
-                 buffer_s: float = 4.0, start: bool = True, writer: str = "thread") -> None:
+                 buffer_s: float = 4.0, start: bool = True, writer: str = "thread", fmt: str = "csv",
+                 rotate_s: float | None = None) -> None:
         if not 0 < flush_s <= 0.5:
             raise ValueError(f"flush_s must be in (0, 0.5] s, got {flush_s}")
+        if fmt not in FORMATS:
+            raise ValueError(f"recording format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        if rotate_s is not None and not rotate_s > 0:
+            raise ValueError(f"rotate_s must be > 0 s, got {rotate_s}")
+        self.fmt = fmt
+        self.rotate_s = rotate_s
         if writer not in ("thread", "process"):
             raise ValueError(f"writer must be thread or process, got {writer!r}")
         self.directory = Path(directory)
@@ -122,12 +135,12 @@ class Recorder:
             self._proc: Any = ctx.Process(target=writer_process, name="avis-recorder", daemon=True,
                                      args=(self._ring_path, shape, self.columns, self.rate_hz, str(self.directory),
                                            self.prefix, self.flush_s, self.rotate_bytes, self._markers_q,
-                                           self._status_q, os.getpid()))
+                                           self._status_q, os.getpid(), fmt, rotate_s))
             self._post_marker(0, dict(meta))
             self._thread = None
         else:
             self._sw = SegmentWriter(self._ring, self._ctrl, self.columns, self.rate_hz, self.directory, self.prefix,
-                                      self.rotate_bytes, on_file=self.files.append)
+                                      self.rotate_bytes, on_file=self.files.append, fmt=fmt, rotate_s=rotate_s)
             self._sw.markers.append((0, dict(meta)))
             self._stop = threading.Event()
             self._wake = threading.Event()
@@ -332,7 +345,7 @@ class Recorder:
 
     def status(self) -> dict:
         self._poll()
-        return {"directory": str(self.directory), "prefix": self.prefix, "writer": self.mode,
+        return {"directory": str(self.directory), "prefix": self.prefix, "writer": self.mode, "format": self.fmt,
                 "writer_pid": self._proc.pid if self._proc is not None else None,
                 "files": [str(p) for p in self.files[-3:]], "segments": len(self.files),
                 "rows_written": self.rows_written, "pending_rows": self.pending_rows,

@@ -31,7 +31,7 @@ ALLOWED: dict[str, set[str]] = {
     "avis.drivers.emulators": {"avis.drivers", "avis.plant", "avis.config", "avis.errors", "avis.kernels",
                                "avis.recording", "avis.jsonable"},
     "avis.runtime": {"avis.plant", "avis.controllers", "avis.config", "avis.drivers", "avis.recording",
-                     "avis.kernels", "avis.errors", "avis.jsonable"},
+                     "avis.archive", "avis.kernels", "avis.errors", "avis.jsonable"},
     "avis.tools": {"avis.plant", "avis.controllers", "avis.config", "avis.drivers",
                    "avis.recording", "avis.errors", "avis.jsonable", "avis.kernels"},
     "avis.cli": {"avis"},

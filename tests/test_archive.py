@@ -102,3 +102,52 @@ def test_a_writer_killed_with_sigkill_leaves_everything_up_to_its_last_flush(tmp
     rec = read_recording(path)
     assert rec.n_samples >= flushed
     assert np.allclose(np.diff(rec.t), 1 / 2000.0)
+
+
+def test_an_archive_left_open_by_a_killed_writer_is_repaired_for_plain_hdf5_readers(tmp_path):
+    """SWMR readers (avis's) read a killed writer's file; a plain h5py.File, MATLAB's h5read,
+    refuse it until it is closed: repair() rewrites it closed, with every flushed sample."""
+    from avis.archive import needs_repair, repair
+
+    path = tmp_path / "k.h5"
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+    flushed = 0
+    try:
+        while flushed < 5_000:
+            flushed = int(proc.stdout.readline())
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = read_recording(path)
+    assert needs_repair(path)
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+    assert repair(path) == before.n_samples >= flushed
+    assert not needs_repair(path) and not (tmp_path / "k.h5.repair").exists()
+    with h5py.File(path, "r") as f:  # plain, no SWMR
+        np.testing.assert_array_equal(f["signals"]["t"][:], before.t)
+    np.testing.assert_array_equal(read_recording(path).data, before.data)
+
+
+@_settings
+@given(blocks=st.lists(st.integers(0, 300), min_size=1, max_size=12), chunk=st.integers(1, 97), data=st.data())
+def test_whole_chunk_writing_keeps_every_row_exactly_property(tmp_path_factory, blocks, chunk, data):
+    """``whole_chunks``: whatever the block sizes, the datasets hold only whole chunks until
+    close, and the file then holds every row bit for bit."""
+    n = sum(blocks)
+    values = np.array(data.draw(st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=n, max_size=n)))
+    rows = np.column_stack([np.arange(n) / 100.0, values])
+    path = tmp_path_factory.mktemp("wc") / "w.h5"
+    w = ArchiveWriter(path, ["t", "y1"], 100.0, chunk_samples=chunk, whole_chunks=True)
+    at = 0
+    for b in blocks:
+        w.write_rows(rows[at:at + b])
+        at += b
+        w.flush()
+        assert w.rows_written == at and w.rows_pending == at % chunk
+        assert read_archive_header(path)[2] == at - at % chunk
+    w.close()
+    if n:
+        np.testing.assert_array_equal(read_recording(path).data, rows)
+    else:
+        assert read_archive_header(path)[2] == 0

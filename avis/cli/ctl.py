@@ -64,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="whole periods per Hadamard block (multisine, sweep; the first is the transient)")
     e.add_argument("--no-identify", action="store_true",
                    help="allow an excitation that cannot identify the 4 x 4 FRF (fewer channels, short period)")
-    r = sub.add_parser("recording", help="start or stop recording")
+    r = sub.add_parser("recording", help="start or stop an ad-hoc recording (beside the --record archive, which "
+                                         "continues; stop with none running stops the archive)")
     r.add_argument("action", choices=("start", "stop"))
     r.add_argument("--dir", default=None, help="folder (default: the daemon's --record folder)")
     raw = sub.add_parser("raw", help="send one JSON request line as is")
@@ -126,9 +127,9 @@ def format_status(st: dict) -> str:
         e = st["excitation"]
         lines.append(f"excitation: {e['kind']} {e['level_N']} N on {e['channels']}")
     if st.get("recording"):
-        r = st["recording"]
-        lines.append(f"recording: {r['directory']}/{r['prefix']}_*.csv, {r['rows_written']} rows, "
-                     f"{r['dropped_rows']} dropped")
+        for r in st["recording"].get("recorders") or [st["recording"]]:  # an ad-hoc one beside the archive
+            lines.append(f"{r.get('role', 'recording')}: {r['directory']}/{r['prefix']}_*.{r.get('format', 'csv')}, "
+                         f"{r['rows_written']} rows, {r['dropped_rows']} dropped")
     return "\n".join(lines)
 
 

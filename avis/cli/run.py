@@ -46,7 +46,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", default=None, help="payload YAML (default: the embedded default)")
     add_driver_arguments(parser)
     parser.add_argument("--rate", metavar="HZ", type=float, default=None, help="loop rate (default: runtime.rate_hz)")
-    parser.add_argument("--record", metavar="DIR", default=None, help="record from the start into DIR")
+    parser.add_argument("--record", metavar="DIR", default=None,
+                        help="record from the start into DIR (the always-on archive; 'avis ctl recording start' "
+                             "records beside it)")
+    parser.add_argument("--format", dest="record_format", choices=("csv", "h5"), default=None,
+                        help="file format of --record: csv (the interchange format) or h5 (the compressed HDF5 "
+                             "archive, about a third of the size); default: runtime.record_format of the payload, csv")
+    parser.add_argument("--rotate-s", dest="record_rotate_s", metavar="SECONDS", type=float, default=None,
+                        help="start a new --record file after SECONDS too (default: runtime.record_rotate_s; "
+                             "files rotate by size, runtime.record_rotate_mb, in any case)")
     parser.add_argument("--socket", metavar="PATH", default=None,
                         help=f"control socket (default: {default_socket_path()})")
     parser.add_argument("--no-socket", action="store_true", help="run without a control socket")
@@ -73,8 +81,11 @@ def options_from_args(args: argparse.Namespace) -> DaemonOptions:
     socket_path = None if args.no_socket else str(args.socket or default_socket_path())
     web = WebOptions(args.web, args.metrics, args.web_control)
     web.validate(socket_path)  # a bad address is refused before anything starts
+    if args.record_rotate_s is not None and not args.record_rotate_s > 0:
+        raise ValueError(f"--rotate-s must be > 0 s, got {args.record_rotate_s}")
     return DaemonOptions(config=args.config, driver=args.driver, driver_options=parse_driver_options(args.driver_opt),
-                         rate_hz=args.rate, record_dir=args.record, socket_path=socket_path,
+                         rate_hz=args.rate, record_dir=args.record, record_format=args.record_format,
+                         record_rotate_s=args.record_rotate_s, socket_path=socket_path,
                          realtime=args.realtime, web=web)
 
 

@@ -193,6 +193,7 @@ class SerialDriver(LinkDriver):
         resync = self._expected is None
         jumped = 0
         late: p.Frame | None = None
+        fr: p.Frame | None = None
         while True:
             fr = self._next_sensor(port, deadline)
             if fr is None:

@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from avis.config import ConfigError, PayloadConfig, load_payload
@@ -28,6 +29,7 @@ from avis.runtime.service.designer import DesignProcess
 from avis.runtime.service.monitor import Monitor
 from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
+from avis.runtime.service.recordings import Recordings
 from avis.runtime.service.redact import redacted
 from avis.runtime.service.sdnotify import notify, reload_done, reloading
 from avis.runtime.service.server import ControlServer
@@ -57,7 +59,12 @@ class DaemonOptions:
     rate_hz : float or None
         Loop rate overriding ``runtime.rate_hz``.
     record_dir : str or None
-        Record from the start into this folder; also the default folder of ``recording start``.
+        Record from the start into this folder (the always-on archive); also the default folder
+        of ``recording start``, whose recordings run beside it.
+    record_format : str or None
+        ``csv`` or ``h5`` for ``record_dir`` (None: ``runtime.record_format`` of the payload).
+    record_rotate_s : float or None
+        Rotate the ``record_dir`` files after this many seconds too (None: ``runtime.record_rotate_s``).
     socket_path : str or None
         Control socket; None: no socket.
     realtime : bool or None
@@ -71,6 +78,8 @@ class DaemonOptions:
     driver_options: dict[str, str] = field(default_factory=dict)
     rate_hz: float | None = None
     record_dir: str | None = None
+    record_format: str | None = None
+    record_rotate_s: float | None = None
     socket_path: str | None = None
     realtime: bool | None = None
     web: WebOptions = field(default_factory=WebOptions)
@@ -110,6 +119,7 @@ class Daemon:
         self._swap_lock = threading.Lock()
         self._designs = DesignProcess()
         self._rec_lock = threading.Lock()
+        self.recordings = Recordings(self._new_recorder, self._attach_recorder)
         self._done = threading.Event()
         self.monitor = Monitor(self)
         self._started_at = time.monotonic()
@@ -141,7 +151,10 @@ class Daemon:
         driver.activate()
         self.driver = driver
         try:
-            recorder = self._new_recorder(o.record_dir) if o.record_dir else None
+            recorder = None
+            if o.record_dir:
+                recorder = self.recordings.start_archive(o.record_dir, o.record_format or rs.record_format,
+                                                         o.record_rotate_s or rs.record_rotate_s)
             clock = self._clock_arg or WallClock(rs.spin_s)
             self.loop = ControlLoop(driver, bundle, rs, clock, recorder, apply_rt=isinstance(clock, WallClock))
             if o.socket_path:
@@ -219,9 +232,8 @@ class Daemon:
             self.server.close()
             self.server = None
         self._designs.close()
-        loop = self.loop
-        if loop is not None and loop.recorder is not None:
-            loop.recorder.close()
+        self.recordings.close("the daemon is stopping" if not self.loop_error else
+                              f"the daemon is stopping (control loop died: {self.loop_error})")
         if self.driver is not None:
             try:
                 self.driver.close()
@@ -232,14 +244,24 @@ class Daemon:
         return 0
 
     # ------------------------------------------------------------------ recording
-    def _new_recorder(self, directory: str | None) -> Recorder:
+    def _new_recorder(self, directory: str | None, fmt: str = "csv", rotate_s: float | None = None) -> Recorder:
         rs = self.settings
         d = directory or self.options.record_dir or "avis-recordings"
         meta = {"mode": "open_loop", "payload": None}
-        # A writer process: CSV formatting in a thread would hold the GIL against the loop.
+        # One session per prefix: an ad-hoc recording started within the second of another in
+        # the same folder (the archive's, by default) must not write into its files.
+        taken = {r.prefix for r in self.recordings.members() if Path(r.directory) == Path(d)}
+        prefix, n = time.strftime("avis_%Y%m%dT%H%M%S"), 0
+        while prefix in taken or any(Path(d).glob(f"{prefix}_*")):
+            n += 1
+            prefix = time.strftime("avis_%Y%m%dT%H%M%S") + f"-{n}"
+        # A writer process: CSV formatting or compression in a thread would hold the GIL against the loop.
         return Recorder(d, rs.rate_hz, self.driver.has_base_sensors if self.driver else True, meta,
                         flush_s=rs.record_flush_s, rotate_bytes=int(rs.record_rotate_mb * 1e6),
-                        buffer_s=rs.record_buffer_s, writer="process")
+                        buffer_s=rs.record_buffer_s, writer="process", fmt=fmt, rotate_s=rotate_s, prefix=prefix)
+
+    def _attach_recorder(self, slot: Any, note: str | None) -> Any:
+        return self._loop_call(self.loop.attach_recorder(slot, note=note))  # type: ignore[union-attr]
 
     # ------------------------------------------------------------------ requests
     def _loop_call(self, fut) -> Any:
@@ -254,26 +276,36 @@ class Daemon:
             raise CommandRejected("a payload swap is already in progress")
         try:
             try:
-                cfg = load_payload(path)  # one bounded read; the design uses these bytes
-            except ConfigError as exc:
-                log.warning("payload swap refused: %s", exc)
-                raise CommandRejected(f"payload not changed: {redacted(exc)}") from None
-            fixed = fixed_settings_changed(self.settings, cfg, self._overridden)
-            if fixed:
-                raise CommandRejected(f"payload not changed: {cfg.path}: {fixed} cannot change while the daemon "
-                                      "runs (the loop was set up for them at start); restart the daemon to change it")
-            designer = self._designs.designer() if self.designer is default_designer else self.designer
-            try:
-                bundle = prepare_bundle(cfg, self.settings.rate_hz, designer)
-            except SwapError as exc:
-                raise CommandRejected(f"payload not changed: {exc}") from None
-            result = self._loop_call(self.loop.install(bundle))  # type: ignore[union-attr]
-            self.config_path = cfg.path
-            if bundle.errors:
-                result["unavailable"] = dict(bundle.errors)
+                result = self._swap(path)
+            except CommandRejected as exc:
+                log.warning("payload swap rejected (%s): %s", path or "the embedded default", exc)
+                raise
+            log.info("payload swap accepted: %s (%s) in mode %s%s", result.get("payload"), self.config_path,
+                     result.get("mode"), "".join(f"; mode {m} unavailable: {why}"
+                                                 for m, why in result.get("unavailable", {}).items()))
             return result
         finally:
             self._swap_lock.release()
+
+    def _swap(self, path: str | None) -> dict:
+        try:
+            cfg = load_payload(path)  # one bounded read; the design uses these bytes
+        except ConfigError as exc:
+            raise CommandRejected(f"payload not changed: {redacted(exc)}") from None
+        fixed = fixed_settings_changed(self.settings, cfg, self._overridden)
+        if fixed:
+            raise CommandRejected(f"payload not changed: {cfg.path}: {fixed} cannot change while the daemon "
+                                  "runs (the loop was set up for them at start); restart the daemon to change it")
+        designer = self._designs.designer() if self.designer is default_designer else self.designer
+        try:
+            bundle = prepare_bundle(cfg, self.settings.rate_hz, designer)
+        except SwapError as exc:
+            raise CommandRejected(f"payload not changed: {exc}") from None
+        result = self._loop_call(self.loop.install(bundle))  # type: ignore[union-attr]
+        self.config_path = cfg.path
+        if bundle.errors:
+            result["unavailable"] = dict(bundle.errors)
+        return result
 
     def reload(self) -> dict:
         """SIGHUP: the current payload file again, the same way as a swap; systemd learns the
@@ -332,23 +364,22 @@ class Daemon:
         return error_reply(f"command {req.cmd!r} not handled")  # pragma: no cover - protocol lists them all
 
     def _recording(self, a: dict) -> dict:
-        loop = self.loop
+        recs = self.recordings
         with self._rec_lock:
             if a["action"] == "stop":
-                old = self._loop_call(loop.attach_recorder(None))  # type: ignore[union-attr]
+                old = recs.stop()
                 if old is None:
                     return {"ok": True, "recording": False, "was_recording": False}
-                old.close()
-                return {"ok": True, "recording": False, "files": [str(p) for p in old.files],
-                        "rows": old.rows_written, "dropped_rows": old.dropped_rows}
+                return {"ok": True, "recording": recs.archive is not None, "files": [str(p) for p in old.files],
+                        "rows": old.rows_written, "dropped_rows": old.dropped_rows,
+                        "archive": None if recs.archive is None else str(recs.archive.directory)}
             try:
-                rec = self._new_recorder(a.get("dir"))
+                rec = recs.start(a.get("dir") or self.options.record_dir or "avis-recordings")
             except OSError as exc:
+                log.warning("recording: cannot record into %s: %s", a.get("dir"), exc)
                 return error_reply(f"cannot record into {a.get('dir')}: {exc}")
-            old = self._loop_call(loop.attach_recorder(rec))  # type: ignore[union-attr]
-            if old is not None:
-                old.close()
-            return {"ok": True, "recording": True, "directory": str(rec.directory), "prefix": rec.prefix}
+            return {"ok": True, "recording": True, "directory": str(rec.directory), "prefix": rec.prefix,
+                    "archive": None if recs.archive is None else str(recs.archive.directory)}
 
     def restart_recording(self, old: Recorder, why: str, lost_from: int | None) -> None:
         """The recorder's writer died while recording (the monitor saw it): say so everywhere and
@@ -361,15 +392,8 @@ class Daemon:
         gap = "" if lost_from is None else f"ticks {lost_from} to {{tick}} were not recorded: "
         note = f"{gap}the writer of session {old.prefix} died ({why.split(';')[0]})"
         with self._rec_lock:
-            try:
-                rec = self._new_recorder(str(old.directory))
-            except OSError as exc:
-                log.error("recording cannot restart: %s", exc)
-                self._loop_call(loop.attach_recorder(None))
-                loop.post_event("recorder", f"recording stopped: cannot restart the writer: {exc}")
-                old.close(timeout_s=1.0)
-                return
-            self._loop_call(loop.attach_recorder(rec, note=note))
+            if self.recordings.replace(old, note) is None:
+                loop.post_event("recorder", "recording stopped: cannot restart the writer")
         old.close(timeout_s=1.0)
 
     def status(self) -> dict:

@@ -99,12 +99,13 @@ class Monitor:
                 log.error("monitor: %s: %s", type(exc).__name__, exc)
 
     def _check_writer(self, loop: Any) -> None:
-        rec = loop.recorder
-        if rec is None:
+        slot = loop.recorder
+        if slot is None:
             return
-        why = rec.writer_failure()
-        if why is None:
-            return
-        lost_from = rec.first_unwritten_tick()
-        self.daemon.restart_recording(rec, why, lost_from)
-        self.writer_restarts += 1
+        for rec in getattr(slot, "members", (slot,)):  # the archive and an ad-hoc recording beside it
+            why = rec.writer_failure()
+            if why is None:
+                continue
+            lost_from = rec.first_unwritten_tick()
+            self.daemon.restart_recording(rec, why, lost_from)
+            self.writer_restarts += 1

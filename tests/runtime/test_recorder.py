@@ -111,3 +111,61 @@ def test_lossless_recorder_waits_for_the_writer_instead_of_dropping(tmp_path):
     assert rec.dropped_rows == 0
     t, cols = join_session(read_session(tmp_path, prefix="ll"))
     assert len(t) == n and np.array_equal(cols["u1"], np.arange(n, dtype=float))
+
+
+@WRITERS
+def test_the_archive_format_holds_the_same_session_bit_for_bit(tmp_path, writer):
+    """``fmt="h5"``: the same segments as CSV (a sidecar change starts one), each file an
+    avis-archive/1 that every reader takes, values bit for bit (CSV keeps 9 digits), and a
+    plain h5py read (what pandas and MATLAB's h5read see) gives the same table without avis."""
+    import h5py
+    rec = Recorder(tmp_path, RATE, True, {"mode": "open_loop", "payload": "default"}, prefix="a", writer=writer,
+                   fmt="h5")
+    z = np.zeros(4)
+    rng = np.random.default_rng(5)
+    u = rng.standard_normal((800, 4))
+    for k in range(800):
+        if k == 300:
+            rec.new_segment({"mode": "closed_loop", "controller": "loop_shaping", "payload": "default"})
+        rec.push(k, u[k], u[k] * np.pi, z, z, 0.0, k)
+    rec.close()
+    files = session_files(tmp_path)
+    assert [f.name for f in files] == ["a_000.h5", "a_001.h5"] and rec.status()["format"] == "h5"
+    segs = read_session(tmp_path)
+    assert [s.meta["mode"] for s in segs] == ["open_loop", "closed_loop"]
+    assert segs[1].meta["controller"] == "loop_shaping" and segs[1].meta["start_tick"] == 300
+    t, cols = join_session(segs)
+    np.testing.assert_array_equal(np.column_stack([cols[f"u{i}"] for i in range(1, 5)]), u)
+    np.testing.assert_array_equal(cols["y3"], u[:, 2] * np.pi)
+    with h5py.File(files[1], "r") as f:
+        assert f.attrs["format"] == "avis-archive/1" and f.attrs["sample_rate_hz"] == RATE
+        ds = f["signals"]["u1"]
+        assert ds.compression == "gzip" and ds.shuffle and ds.chunks is not None
+        table = {str(c): f["signals"][c][:] for c in f.attrs["columns"]}
+    assert list(table) == session_columns(True) and len(table["t"]) == 500
+    np.testing.assert_array_equal(table["u2"], u[300:, 1])
+    np.testing.assert_array_equal(table["t"], np.arange(500) / RATE)
+    pd = pytest.importorskip("pandas")  # not a dependency of avis; the docs' recipe where it is installed
+    assert pd.DataFrame(table).shape == (500, len(table))
+
+
+@pytest.mark.parametrize("fmt", ["csv", "h5"])
+def test_rotation_by_time_cuts_files_of_exactly_that_length(tmp_path, fmt):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop", "notes": "n"}, prefix="t", rotate_s=0.1,
+                   fmt=fmt, start=False)
+    _push(rec, 0, 1000)  # all in the ring before the writer starts: one drain cuts every file
+    rec.close()
+    segs = read_session(tmp_path)
+    assert [s.n_samples for s in segs] == [200] * 5
+    assert [s.meta["start_tick"] for s in segs] == [0, 200, 400, 600, 800]
+    assert segs[0].meta["notes"] == "n"
+    assert all(s.meta["notes"] == "n (continued after time rotation)" for s in segs[1:])
+    t, cols = join_session(segs)
+    assert np.allclose(t, np.arange(1000) / RATE) and np.array_equal(cols["seq"], np.arange(1000))
+
+
+def test_a_bad_format_or_rotation_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="format must be one of csv, h5, got 'mat'"):
+        Recorder(tmp_path, RATE, False, {}, fmt="mat", start=False)
+    with pytest.raises(ValueError, match="rotate_s must be > 0"):
+        Recorder(tmp_path, RATE, False, {}, rotate_s=0.0, start=False)

@@ -1,0 +1,138 @@
+"""The daemon's recordings: the always-on archive of ``avis run --record`` and an ad-hoc
+recording beside it (``avis ctl recording start``), each started, stopped and replaced with a
+log line that says why.
+
+``recording start`` never stops the archive: the loop feeds both (avis.runtime.recorders), so a
+week-long archive has no gap where a measurement was taken. ``recording stop`` stops the ad-hoc
+recording, or the archive when no ad-hoc one runs. A writer that died is replaced by a new
+session of the same kind (directory, format, rotation) whose first sidecar names the lost ticks.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Any, Callable
+
+from avis.runtime.recorder import Recorder
+from avis.runtime.recorders import RecorderTee
+from avis.runtime.session import repair_dead_archives
+
+log = logging.getLogger("avis.daemon")
+
+
+def describe(rec: Recorder) -> str:
+    """``DIR/PREFIX_NNN.h5 (h5, rotating at 64 MB or every 3600 s)`` for log lines."""
+    rotate = f"{rec.rotate_bytes / 1e6:g} MB" + ("" if rec.rotate_s is None else f" or every {rec.rotate_s:g} s")
+    return f"{rec.directory}/{rec.prefix}_NNN.{rec.fmt} ({rec.fmt}, rotating at {rotate})"
+
+
+def summary(rec: Recorder) -> str:
+    """What a stopped recorder wrote, for log lines."""
+    dropped = f", {rec.dropped_rows} rows dropped (ring full)" if rec.dropped_rows else ""
+    error = f", writer error: {rec.error}" if rec.error else ""
+    return f"{rec.rows_written} rows in {len(rec.files)} files{dropped}{error}"
+
+
+class Recordings:
+    """Which recorders run, and what the loop's recorder slot holds.
+
+    Parameters
+    ----------
+    make : callable
+        ``(directory, fmt, rotate_s) -> Recorder`` (the daemon's, with its settings).
+    attach : callable
+        ``(slot, note) -> old slot``: puts a recorder, a tee or None in the loop at a tick boundary.
+    """
+
+    def __init__(self, make: Callable[[str, str, float | None], Recorder],
+                 attach: Callable[[Any, str | None], Any]) -> None:
+        self._make, self._attach = make, attach
+        self.archive: Recorder | None = None
+        self.adhoc: Recorder | None = None
+
+    def slot(self, fresh: tuple[Recorder, ...] = ()) -> Recorder | RecorderTee | None:
+        """What the loop records into: the ad-hoc recorder first, then the archive."""
+        if self.archive is None:
+            return self.adhoc
+        members = [r for r in (self.adhoc, self.archive) if r is not None]
+        roles = ["recording", "archive"] if self.adhoc is not None else ["archive"]
+        return RecorderTee(members, fresh, roles)
+
+    def start_archive(self, directory: str, fmt: str, rotate_s: float | None) -> Recorder:
+        """The archive of ``--record`` (before the loop exists: the loop takes :meth:`slot`)."""
+        self.archive = self._make(directory, fmt, rotate_s)
+        for path, n in repair_dead_archives(directory):
+            log.warning("recording: %s was left open by a writer that died; rewritten as a closed file with its "
+                        "%d samples up to the last flush", path, n)
+        log.info("recording: archive started, %s, from the first tick", describe(self.archive))
+        return self.archive
+
+    def start(self, directory: str, fmt: str = "csv") -> Recorder:
+        """An ad-hoc recording beside the archive (replacing an ad-hoc one that runs)."""
+        rec = self._make(directory, fmt, None)
+        old, self.adhoc = self.adhoc, rec
+        try:
+            self._attach(self.slot(fresh=(rec,)), None)
+        except BaseException:  # the loop did not take it: nothing changed
+            self.adhoc = old
+            rec.close(timeout_s=1.0)
+            raise
+        beside = "" if self.archive is None else f" beside the archive {self.archive.directory}/{self.archive.prefix} " \
+                                                 "(which continues)"
+        log.info("recording: started %s%s, requested over the control socket", describe(rec), beside)
+        if old is not None:
+            old.close()
+            log.info("recording: stopped %s/%s: replaced by the recording in %s; %s", old.directory, old.prefix,
+                     rec.directory, summary(old))
+        return rec
+
+    def stop(self, why: str = "requested over the control socket") -> Recorder | None:
+        """Stop the ad-hoc recording, or the archive when none runs; the stopped one (closed)."""
+        if self.adhoc is not None:
+            old, self.adhoc = self.adhoc, None
+            self._attach(self.slot(), None)
+            old.close()
+            rest = "" if self.archive is None else f"; the archive {self.archive.directory}/{self.archive.prefix} continues"
+            log.info("recording: stopped %s/%s: %s; %s%s", old.directory, old.prefix, why, summary(old), rest)
+            return old
+        if self.archive is not None:
+            old, self.archive = self.archive, None
+            self._attach(None, None)
+            old.close()
+            log.warning("recording: archive %s/%s stopped: %s (no ad-hoc recording was running); %s", old.directory,
+                        old.prefix, why, summary(old))
+            return old
+        return None
+
+    def replace(self, old: Recorder, note: str) -> Recorder | None:
+        """A new session in place of ``old``, whose writer died; None if it cannot start (logged)."""
+        is_archive = old is self.archive
+        try:
+            new = self._make(str(old.directory), old.fmt, old.rotate_s)
+        except OSError as exc:
+            log.error("recording: cannot restart the writer of %s/%s: %s; that recording stopped", old.directory,
+                      old.prefix, exc)
+            if is_archive:
+                self.archive = None
+            else:
+                self.adhoc = None
+            self._attach(self.slot(), None)
+            return None
+        if is_archive:
+            self.archive = new
+        else:
+            self.adhoc = new
+        self._attach(self.slot(fresh=(new,)), note)
+        log.warning("recording: %s continues in a new session %s", "archive" if is_archive else "recording",
+                    describe(new))
+        return new
+
+    def members(self) -> tuple[Recorder, ...]:
+        return tuple(r for r in (self.adhoc, self.archive) if r is not None)
+
+    def close(self, why: str = "the daemon is stopping") -> None:
+        """Close every recorder (after the loop stopped), each with its log line."""
+        for role, rec in (("recording", self.adhoc), ("archive", self.archive)):
+            if rec is not None:
+                rec.close()
+                log.info("recording: %s %s/%s stopped: %s; %s", role, rec.directory, rec.prefix, why, summary(rec))
+        self.adhoc = self.archive = None
