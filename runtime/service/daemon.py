@@ -15,7 +15,6 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 from avis.config import ConfigError, PayloadConfig, load_payload
@@ -248,13 +247,7 @@ class Daemon:
         rs = self.settings
         d = directory or self.options.record_dir or "avis-recordings"
         meta = {"mode": "open_loop", "payload": None}
-        # One session per prefix: an ad-hoc recording started within the second of another in
-        # the same folder (the archive's, by default) must not write into its files.
-        taken = {r.prefix for r in self.recordings.members() if Path(r.directory) == Path(d)}
-        prefix, n = time.strftime("avis_%Y%m%dT%H%M%S"), 0
-        while prefix in taken or any(Path(d).glob(f"{prefix}_*")):
-            n += 1
-            prefix = time.strftime("avis_%Y%m%dT%H%M%S") + f"-{n}"
+        prefix = self.recordings.unique_prefix(d)
         # A writer process: CSV formatting or compression in a thread would hold the GIL against the loop.
         return Recorder(d, rs.rate_hz, self.driver.has_base_sensors if self.driver else True, meta,
                         flush_s=rs.record_flush_s, rotate_bytes=int(rs.record_rotate_mb * 1e6),

@@ -10,6 +10,8 @@ session of the same kind (directory, format, rotation) whose first sidecar names
 from __future__ import annotations
 
 import logging
+import time
+from pathlib import Path
 from typing import Any, Callable
 
 from avis.runtime.recorder import Recorder
@@ -125,6 +127,17 @@ class Recordings:
         log.warning("recording: %s continues in a new session %s", "archive" if is_archive else "recording",
                     describe(new))
         return new
+
+    def unique_prefix(self, directory: str) -> str:
+        """``avis_<now>``, made unique in ``directory``: an ad-hoc recording started within the
+        second of another in the same folder (the archive's, by default) must not write into
+        its files."""
+        taken = {r.prefix for r in self.members() if Path(r.directory) == Path(directory)}
+        prefix, n = time.strftime("avis_%Y%m%dT%H%M%S"), 0
+        while prefix in taken or any(Path(directory).glob(f"{prefix}_*")):
+            n += 1
+            prefix = time.strftime("avis_%Y%m%dT%H%M%S") + f"-{n}"
+        return prefix
 
     def members(self) -> tuple[Recorder, ...]:
         return tuple(r for r in (self.adhoc, self.archive) if r is not None)

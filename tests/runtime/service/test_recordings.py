@@ -61,3 +61,10 @@ def test_a_dead_writer_is_replaced_by_the_same_kind_and_the_other_recording_goes
     assert _members(slot) == [nb, new] and note == "ticks 5 to {tick} were not recorded"
     assert "recording: archive continues in a new session" in caplog.text
     archive.close()
+
+
+def test_two_recordings_in_one_folder_never_share_a_prefix(recs, tmp_path):
+    archive = recs.start_archive(str(tmp_path), "h5", None)
+    (tmp_path / f"{recs.unique_prefix(str(tmp_path))}_000.csv").write_text("t\n")  # a file of that second
+    first = recs.unique_prefix(str(tmp_path))
+    assert first != archive.prefix and not list(tmp_path.glob(f"{first}_*"))
