@@ -38,6 +38,7 @@ class Monitor:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._snapshot: tuple[float, bytes] | None = None
+        self._generation = 0  # +1 per invalidate(): a status computed across one is not kept
         self.writer_restarts = 0
         self._thread = threading.Thread(target=self._run, name="avis-monitor", daemon=True)
 
@@ -60,6 +61,7 @@ class Monitor:
     def invalidate(self) -> None:
         """A command changed the daemon's state: the next status is computed afresh, so a
         client reads what it has just done (polling clients share that one computation)."""
+        self._generation += 1
         self._snapshot = None
 
     def refresh(self) -> bytes:
@@ -67,10 +69,14 @@ class Monitor:
             snap = self._snapshot
             if snap is not None and time.monotonic() - snap[0] < PERIOD_S / 2:
                 return snap[1]
+            generation = self._generation
             status = self.daemon.status()
             status["writer_restarts"] = self.writer_restarts
             reply = encode({"ok": True, "status": status})
-            self._snapshot = (time.monotonic(), reply)
+            # Kept only if no command changed the state meanwhile: a status begun before a mode
+            # change and stored after it would be served to the client that made the change.
+            if generation == self._generation:
+                self._snapshot = (time.monotonic(), reply)
             return reply
 
     # ---------------------------------------------------------------- the thread
