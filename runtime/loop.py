@@ -305,7 +305,8 @@ class ControlLoop(LoopCommands):
                 # A failed floor sensor may read NaN, which the recording format has no place
                 # for: recorded as 0 (the segment's notes say the floor was lost, and why).
                 base = np.nan_to_num(base, nan=0.0, posinf=0.0, neginf=0.0)
-            fl, seq = 1.0 if self._faulted else 0.0, -1 if frame is None else frame.seq
+            # seq -1: this row has no reading of its own (none came, or a stale one was held).
+            fl, seq = 1.0 if self._faulted else 0.0, -1 if frame is None or status == FRAME_STALE else frame.seq
             if rec is not None:
                 rec.push(tick, out, y, base, e, fl, seq)
             if tap is not None:  # the live view's ring (runtime/service/web_tap.py)

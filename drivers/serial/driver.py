@@ -6,7 +6,8 @@ Speaks the framed protocol of :mod:`avis.drivers.serial.protocol` through pyseri
   frame. Its sequence number is checked against the last one: repeated -> STALE, backwards ->
   REORDERED, a gap -> MISSING (and REORDERED: the counter jumped); bytes that were no valid
   frame (garbage, torn frames, CRC failures) -> CORRUPT. Nothing within ``read_timeout_s``
-  raises :class:`DriverTimeoutError`. A port that fails or disappears raises
+  raises :class:`DriverTimeoutError`; the sample of that tick, when it comes late, is dropped
+  (``late_frames``), never taken as the next tick's reading (LinkDriver._lost_sample). A port that fails or disappears raises
   :class:`DriverOperationError`; later reads reopen it every ``reconnect_interval_s``.
 * ``write()``: one COMMAND frame, preceded every heartbeat period by a HEARTBEAT (the board's
   watchdog zeroes the amplifiers when heartbeats stop).
@@ -126,6 +127,7 @@ class SerialDriver(LinkDriver):
 
     def _reset_link_state(self) -> None:
         self._expected: int | None = None
+        self._lost_run = self._late_only_reads = 0
         self._errors_seen = self._decoder.errors
 
     def _send_stop(self) -> None:
@@ -190,6 +192,8 @@ class SerialDriver(LinkDriver):
         deadline = time.monotonic() + self.settings.read_timeout_s
         resync = self._expected is None
         jumped = 0
+        late: p.Frame | None = None
+        fr: p.Frame | None = None
         while True:
             fr = self._next_sensor(port, deadline)
             if fr is None:
@@ -197,6 +201,10 @@ class SerialDriver(LinkDriver):
             st.frames_rx += 1
             if self._expected is None:
                 self._expected = fr.seq
+            if self._is_late(fr.seq):
+                st.late_frames += 1  # its tick was reported lost; this tick's sample follows it
+                late = fr
+                continue
             d = (fr.seq - self._expected) & 0xFFFF
             if d == 0xFFFF:
                 faults |= LinkFault.STALE
@@ -210,6 +218,16 @@ class SerialDriver(LinkDriver):
                 faults |= LinkFault.MISSING | LinkFault.REORDERED
                 jumped = d
             break
+        if fr is None and late is not None:
+            # Only samples of ticks given up on came, nothing newer. Once, that is a second
+            # late tick (its sample comes with the next one); twice running, the board is a
+            # sample behind the ticks (in lockstep, a command it never decoded asked for no
+            # sample): its newest sample re-anchors the counter, held as no reading of this tick.
+            self._late_only_reads += 1
+            if self._late_only_reads >= 2:
+                fr = late
+                self._expected = fr.seq
+                faults |= LinkFault.STALE
         errors = self._decoder.errors
         if errors != self._errors_seen:
             if not resync or fr is None:
@@ -231,6 +249,7 @@ class SerialDriver(LinkDriver):
         st.missing_samples += jumped
         self._seq += 1 + jumped
         self._expected = (fr.seq + 1) & 0xFFFF
+        self._lost_run = self._late_only_reads = 0
         st.samples += 1
         f.seq = self._seq - 1
         f.t_s = f.seq / self.rate_hz
