@@ -32,7 +32,7 @@ import numpy as np
 import scipy.signal
 import scipy.stats
 
-from avis.tools.identification.spectra import cross_spectra, default_nperseg, effective_averages, leakage_kernel
+from avis.tools.identification.spectra import CrossSpectra, cross_spectra, default_nperseg, effective_averages, leakage_kernel
 
 #: A line counts as excited when every input has at least this fraction of its largest auto
 #: spectrum in the band there (a multisine's empty lines sit ~1e-20 below).
@@ -261,10 +261,44 @@ def estimate_frf_streaming(source: Callable[[], Iterable[np.ndarray]], n_samples
         raise ValueError(f"{n} samples are too few for segments of {nperseg} (need at least two)")
     noverlap = int(round(overlap * nperseg))
     off = nu if with_references else 0
+    sp = cross_spectra(source(), off + nu + ny, sample_rate_hz, nperseg, noverlap, window, detrend)
+    est = frf_from_cross_spectra(sp, n, nu, ny, sample_rate_hz, with_references=with_references, band_hz=band_hz,
+                                 input_names=input_names, output_names=output_names, output_kind=output_kind)
+    if est is None:
+        # Empty lines between excited ones: a periodic excitation (multisine) with a whole
+        # number of periods per segment. Any smooth window spreads each of its lines onto the
+        # neighbours, where the ratio then reports H of the excited line at the wrong
+        # frequency; the rectangular window without overlap has no leakage for such signals.
+        return estimate_frf_streaming(source, n, nu, ny, sample_rate_hz, with_references=with_references,
+                                      nperseg=nperseg, overlap=0.0, window="boxcar", detrend=detrend,
+                                      band_hz=band_hz, input_names=input_names, output_names=output_names,
+                                      output_kind=output_kind)
+    return est
+
+
+def frf_from_cross_spectra(sp: CrossSpectra, n_samples: int, n_inputs: int, n_outputs: int, sample_rate_hz: float, *,
+                           with_references: bool = False, band_hz: tuple[float, float] | None = None,
+                           input_names: Sequence[str] | None = None, output_names: Sequence[str] | None = None,
+                           output_kind: str = "actuator_accel") -> FrfEstimate | None:
+    """The H1 estimate of :func:`estimate_frf_streaming` from already accumulated spectra.
+
+    For a caller that accumulates several estimates in one pass over a file (the diagnosis:
+    per level and per half). ``sp`` holds the channels [r,] u, y in that order.
+
+    Returns
+    -------
+    FrfEstimate, or None
+        None when the spectra show a line spectrum (periodic excitation) measured with a
+        smooth window: estimate again with ``window="boxcar"`` and no overlap.
+    """
+    n, nu, ny = int(n_samples), int(n_inputs), int(n_outputs)
+    if output_kind not in OUTPUT_KINDS:
+        raise ValueError(f"unknown output_kind {output_kind!r}; known: {', '.join(OUTPUT_KINDS)}")
+    nperseg, noverlap, window = sp.nperseg, sp.noverlap, sp.window
+    off = nu if with_references else 0
     ri, ui, yi = np.arange(nu), np.arange(off, off + nu), np.arange(off + nu, off + nu + ny)
     if not with_references:
         ri = ui
-    sp = cross_spectra(source(), off + nu + ny, sample_rate_hz, nperseg, noverlap, window, detrend)
     f = sp.freqs_hz
     G_ur, G_yr = sp.block(ui, ri), sp.block(yi, ri)
     G_yy, P_uu, G_uu = sp.auto(yi), sp.auto(ui), sp.block(ui, ui)
@@ -289,14 +323,7 @@ def estimate_frf_streaming(source: Callable[[], Iterable[np.ndarray]], n_samples
     empty = np.any(R_rr < EMPTY_FRACTION * peak[None, :], axis=1) & keep & between
     line_spectrum = bool(np.count_nonzero(empty) > 0.2 * np.count_nonzero(keep & between))
     if line_spectrum and window != "boxcar":
-        # Empty lines between excited ones: a periodic excitation (multisine) with a whole
-        # number of periods per segment. Any smooth window spreads each of its lines onto the
-        # neighbours, where the ratio then reports H of the excited line at the wrong
-        # frequency; the rectangular window without overlap has no leakage for such signals.
-        return estimate_frf_streaming(source, n, nu, ny, sample_rate_hz, with_references=with_references,
-                                      nperseg=nperseg, overlap=0.0, window="boxcar", detrend=detrend,
-                                      band_hz=band_hz, input_names=input_names, output_names=output_names,
-                                      output_kind=output_kind)
+        return None
     keep &= excited
     f, G_ur, G_yr, G_yy, G_uu, P_uu = f[keep], G_ur[keep], G_yr[keep], G_yy[keep], G_uu[keep], P_uu[keep]
     cond = np.linalg.cond(G_ur)
