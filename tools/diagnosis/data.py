@@ -20,6 +20,8 @@ not). This module
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import scipy.signal
@@ -102,11 +104,27 @@ def find_levels(u: np.ndarray, fs: float, window_s: float = 0.5, jump: float = 1
     step's transient), segments shorter than ``min_length_s`` are dropped.
     """
     n = u.shape[0]
-    w = max(int(window_s * fs), 8)
+    w = level_window(fs, window_s)
     nwin = n // w
     if nwin < 2:
         raise DiagnosisInputError(f"recording of {n / fs:.2f} s is too short to diagnose")
     rms = np.sqrt(np.mean(u[: nwin * w].reshape(nwin, w, -1) ** 2, axis=(1, 2)))
+    return segments_from_rms(rms, w, n, fs, lambda a, b: float(np.sqrt(np.mean(u[a:b] ** 2))), jump, min_length_s)
+
+
+def level_window(fs: float, window_s: float = 0.5) -> int:
+    """Samples per rms window of :func:`find_levels`."""
+    return max(int(window_s * fs), 8)
+
+
+def segments_from_rms(rms: np.ndarray, w: int, n: int, fs: float, segment_rms: Callable[[int, int], float],
+                      jump: float = 1.25, min_length_s: float = 4.0) -> list[Segment]:
+    """The level segments of :func:`find_levels` from the force rms per window of ``w`` samples.
+
+    ``segment_rms(start, stop)`` gives the rms force over samples [start, stop) (a streamed
+    reader computes it from running sums instead of the samples).
+    """
+    nwin = rms.shape[0]
     if not np.all(rms > 0):
         raise DiagnosisInputError("the actuator forces u1..u4 are zero in part of the recording: nothing excites "
                                   "the table there (diagnosis needs random force on all four actuators)")
@@ -122,16 +140,19 @@ def find_levels(u: np.ndarray, fs: float, window_s: float = 0.5, jump: float = 1
         a2 = a + (1 if a > 0 else 0)  # drop the transition window
         if (b - a2) * w >= min_length_s * fs:
             stop = b * w if b < nwin else n
-            seg_u = u[a2 * w: stop]
-            segs.append(Segment(a2 * w, stop, float(np.sqrt(np.mean(seg_u**2)))))
+            segs.append(Segment(a2 * w, stop, segment_rms(a2 * w, stop)))
     if not segs:
         raise DiagnosisInputError(f"too short: no stretch of constant excitation level lasts {min_length_s:g} s "
                                   f"(recording {n / fs:.1f} s)")
     return segs
 
 
-def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray) -> list[Segment] | None:
-    """Level segments from the sidecar key ``levels_s: [[start, stop], ...]`` (seconds), if present."""
+def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray | None) -> list[Segment] | None:
+    """Level segments from the sidecar key ``levels_s: [[start, stop], ...]`` (seconds), if present.
+
+    With ``u`` None (a streamed reader, which has not read the samples yet) the segments'
+    ``force_rms_N`` is NaN, for the caller to fill in.
+    """
     spec = meta.get("levels_s")
     if spec is None and isinstance(meta.get("level_segments"), list):
         # The form `avis simulate` writes: [{start_s, end_s, ...}, ...].
@@ -152,7 +173,7 @@ def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray) -> list[Seg
         a, b = max(a, 0), min(b, n)
         if b - a < 8:
             raise DiagnosisInputError(f"sidecar key levels_s[{k}] = {item!r} selects no samples")
-        segs.append(Segment(a, b, float(np.sqrt(np.mean(u[a:b] ** 2)))))
+        segs.append(Segment(a, b, float("nan") if u is None else float(np.sqrt(np.mean(u[a:b] ** 2)))))
     return segs
 
 
@@ -164,16 +185,26 @@ def _half_spectra(u: np.ndarray, y: np.ndarray, fs: float, nperseg: int,
     _, Gyy = cross_spectral_matrix(y, y, fs, nperseg, noverlap)
     keep = np.isin(f, est.freqs_hz)
     Guu, Gyu, Gyy = Gzu[keep, :4, :], Gzu[keep, 4:, :], Gyy[keep]
-    H = est.H
+    n_d = effective_averages(u.shape[0], nperseg, noverlap)
+    A, Luu, Gnn = whitening(est.H, Guu, Gyu, Gyy, n_d)
+    return est.freqs_hz, est.H, A, Luu, Gnn, Guu, n_d
+
+
+def whitening(H: np.ndarray, Guu: np.ndarray, Gyu: np.ndarray, Gyy: np.ndarray,
+              n_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``A``, ``B`` = L_uu and G_nn of :class:`FrfData` for one H1 estimate (module docstring).
+
+    All arrays per line, shape (nf, 4, 4): H the H1 estimate, G_uu, G_yu, G_yy its spectra;
+    ``n_d`` the effective averages.
+    """
     # Output noise cross-spectral matrix: what the inputs do not explain (the H1 residual).
     Gnn = Gyy - np.einsum("fij,fkj->fik", Gyu, H.conj())
     Gnn = 0.5 * (Gnn + np.conj(np.swapaxes(Gnn, 1, 2)))
     ridge = 1e-9 * np.real(np.einsum("fii->f", Gnn))[:, None, None] * np.eye(4)
     Lnn = np.linalg.cholesky(Gnn + ridge)
     Luu = np.linalg.cholesky(0.5 * (Guu + np.conj(np.swapaxes(Guu, 1, 2))))
-    n_d = effective_averages(u.shape[0], nperseg, noverlap)
     A = np.linalg.inv(Lnn) * np.sqrt(max(n_d - 4.0, 1.0))
-    return est.freqs_hz, H, A, Luu, Gnn, Guu, n_d
+    return A, Luu, Gnn
 
 
 def level_stats(u: np.ndarray, y: np.ndarray, b: np.ndarray | None, fs: float, segments: list[Segment],
@@ -187,83 +218,162 @@ def level_stats(u: np.ndarray, y: np.ndarray, b: np.ndarray | None, fs: float, s
     divided by w^4 and w^2 over ``band_hz`` (the band that carries the deflection; below it the
     integration would only amplify noise).
     """
+    points = level_points(p)
+    sd, sv = [], []
+    for seg in segments:
+        zs, za = points(y[seg.start:seg.stop], None if b is None else b[seg.start:seg.stop])
+        nper = level_nperseg(zs.shape[0])
+        f, Ps = scipy.signal.welch(zs.T, fs=fs, nperseg=nper, axis=-1)
+        _, Pa = scipy.signal.welch(za.T, fs=fs, nperseg=nper, axis=-1)
+        d, v = deflection_velocity(f, Ps, Pa, band_hz)
+        sd.append(d)
+        sv.append(v)
+    return LevelStats(np.array(sd), np.array(sv), np.array([s.force_rms_N for s in segments]))
+
+
+def level_nperseg(n_samples: int) -> int:
+    """Welch segment of the level statistics: 4096 samples, or the whole level if shorter."""
+    return min(4096, n_samples)
+
+
+def level_points(p: TableParameters) -> Callable[[np.ndarray, np.ndarray | None],
+                                                 tuple[np.ndarray, np.ndarray]]:
+    """``(y, b) -> (spring-point, actuator-point)`` accelerations relative to the floor, row by row.
+
+    The rigid-body accelerations by least squares over the four sensors (seed notes item 5),
+    mapped to the points by eqs. (5)-(12); without floor sensors (b None) the floor is taken
+    as still.
+    """
     act = actuator_points_m(p.L1_m, p.L2_m, p.a_m)
     S = sensor_to_generalized(act)
     Ts, Ta = point_map(spring_points_m(p.L1_m, p.L2_m)), point_map(act)
     P = interpolation_matrix(p.L1_m, p.a_m)
-    sd, sv = [], []
-    for seg in segments:
-        q = y[seg.start:seg.stop] @ S.T
+
+    def points(y: np.ndarray, b: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        q = y @ S.T
         zs, za = q @ Ts.T, q @ Ta.T
         if b is not None:
-            bb = b[seg.start:seg.stop]
-            zs, za = zs - bb, za - bb @ P.T
-        nper = min(4096, zs.shape[0])
-        f, Ps = scipy.signal.welch(zs.T, fs=fs, nperseg=nper, axis=-1)
-        _, Pa = scipy.signal.welch(za.T, fs=fs, nperseg=nper, axis=-1)
-        sel = (f >= band_hz[0]) & (f <= band_hz[1])
-        w = 2 * np.pi * f[sel]
-        df = f[1] - f[0]
-        sd.append(np.sqrt(np.sum(Ps[:, sel] / w**4, axis=1) * df))
-        sv.append(np.sqrt(np.sum(Pa[:, sel] / w**2, axis=1) * df))
-    return LevelStats(np.array(sd), np.array(sv), np.array([s.force_rms_N for s in segments]))
+            zs, za = zs - b, za - b @ P.T
+        return zs, za
+
+    return points
 
 
-def prepare(rec: Recording, p: TableParameters, *, nperseg: int | None = None,
+def deflection_velocity(f: np.ndarray, Ps: np.ndarray, Pa: np.ndarray,
+                        band_hz: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """rms spring deflection [m] and actuator velocity [m/s] per point from acceleration PSDs.
+
+    ``Ps``, ``Pa``: shape (4, nf) [(m/s^2)^2/Hz] at the spring and actuator points, divided by
+    w^4 and w^2 and integrated over ``band_hz``.
+    """
+    sel = (f >= band_hz[0]) & (f <= band_hz[1])
+    w = 2 * np.pi * f[sel]
+    df = f[1] - f[0]
+    return np.sqrt(np.sum(Ps[:, sel] / w**4, axis=1) * df), np.sqrt(np.sum(Pa[:, sel] / w**2, axis=1) * df)
+
+
+def prepare(rec: Recording | str | Path, p: TableParameters, *, nperseg: int | None = None,
             band_hz: tuple[float, float] | None = None) -> FrfData:
     """FRFs per level and half, noise, and level statistics of a recording.
+
+    Parameters
+    ----------
+    rec : Recording, or the path of a recording (CSV or HDF5 archive)
+        A path is read block by block (:func:`avis.tools.diagnosis.streamed.prepare_file`), in
+        memory that does not grow with the recording's length; the numbers are the same.
+    p : TableParameters
+    nperseg : int, optional
+        FRF segment length (default one second: 1 Hz lines).
+    band_hz : (float, float), optional
 
     Raises
     ------
     DiagnosisInputError
         Missing u1..u4 / y1..y4, a recording too short for the FRF segments, or no excitation.
     """
+    if not isinstance(rec, Recording):
+        from avis.tools.diagnosis.streamed import prepare_file
+
+        return prepare_file(rec, p, nperseg=nperseg, band_hz=band_hz)
+    stated = check_recording(rec.path, rec.columns, rec.meta)
     u, y = rec.signals("u"), rec.signals("y")
-    if u is None or y is None:
-        missing = [c for c in [f"u{i}" for i in range(1, 5)] + [f"y{i}" for i in range(1, 5)] if not rec.has(c)]
-        raise DiagnosisInputError(f"{rec.path}: needs columns u1..u4 and y1..y4; missing {', '.join(missing)}")
-    if rec.meta.get("mode") == "closed_loop":
-        # Feedback correlates u with the sensor noise: the H1 estimate and its noise model
-        # (which the whole judgement rests on) would be biased.
-        raise DiagnosisInputError(f"{rec.path}: recorded in closed loop (sidecar mode: closed_loop); the diagnosis "
-                                  "needs an open-loop recording (controller off, random force on all four actuators)")
+    assert u is not None and y is not None  # check_recording
     fs = rec.sample_rate_hz
-    # How a reading relates to the continuous signal: the simulator's (and an anti-aliased
-    # DAQ's) mean over the sample interval unless the sidecar says ``adc: point``.
-    stated = stated_chain(rec.meta, rec.path)
-    adc = stated.get("adc", "integrating")
     try:
         segs = segments_from_meta(rec.meta, fs, rec.n_samples, u) or find_levels(u, fs)
     except DiagnosisInputError as exc:
         raise DiagnosisInputError(f"{rec.path}: {exc}") from None
-    nper = nperseg or int(round(fs))  # 1 Hz lines: many averages per half; the fit models the leakage
-    band = band_hz or (0.9 * fs / nper, 0.4 * fs)
-    H, A, B, N, U, Hl, Hs = [], [], [], [], [], [], []
-    n_avg = np.inf
-    freqs = None
+    nper, band = frf_settings(fs, nperseg, band_hz)
+    halves, wholes = [], []
     for seg in segs:
-        n = seg.stop - seg.start
-        if n < 8 * nper:
-            raise DiagnosisInputError(f"{rec.path}: level segment {seg.start / fs:.1f}-{seg.stop / fs:.1f} s is "
-                                      f"too short for {nper / fs:.2f} s FRF segments (need {8 * nper / fs:.1f} s)")
-        mid = seg.start + n // 2
+        check_segment(rec.path, seg, fs, nper)
         per = []
-        for a, b in ((seg.start, mid), (mid, seg.stop)):
+        for a, b in half_bounds(seg):
             try:
                 per.append(_half_spectra(u[a:b], y[a:b], fs, nper, band))
             except (ValueError, np.linalg.LinAlgError) as exc:
                 raise DiagnosisInputError(f"{rec.path}: cannot estimate FRFs in {a / fs:.1f}-{b / fs:.1f} s: {exc}") from None
-        freqs = per[0][0]
-        H.append([x[1] for x in per]); A.append([x[2] for x in per]); B.append([x[3] for x in per])
-        N.append([x[4] for x in per]); U.append([x[5] for x in per])
-        n_avg = min(n_avg, per[0][6], per[1][6])
-        whole = estimate_frf(u[seg.start:seg.stop], y[seg.start:seg.stop], fs, nperseg=nper, band_hz=band)
-        Hl.append(whole.H); Hs.append(whole.H_std)
-    b = rec.signals("b")
-    levels = level_stats(u, y, b, fs, segs, p)
-    return FrfData(freqs_hz=freqs, H=np.array(H), A=np.array(A), B=np.array(B), noise=np.array(N), Suu=np.array(U),
-                   H_level=np.array(Hl), H_level_std=np.array(Hs), n_averages=float(n_avg), segments=tuple(segs),
-                   levels=levels, sample_rate_hz=fs, nperseg=nper, adc=adc, stated=stated)
+        halves.append(per)
+        wholes.append(estimate_frf(u[seg.start:seg.stop], y[seg.start:seg.stop], fs, nperseg=nper, band_hz=band))
+    levels = level_stats(u, y, rec.signals("b"), fs, segs, p)
+    return assemble(halves, wholes, segs, levels, fs, nper, stated)
+
+
+#: The columns the diagnosis needs.
+NEEDED = tuple(f"u{i}" for i in range(1, 5)) + tuple(f"y{i}" for i in range(1, 5))
+
+
+def check_recording(path: str, columns: tuple[str, ...], meta: dict) -> dict:
+    """Refuse what cannot be diagnosed; return the measurement chain the sidecar states.
+
+    Raises
+    ------
+    DiagnosisInputError
+        Missing u1..u4 / y1..y4, a closed-loop recording, a bad measurement-chain key.
+    """
+    missing = [c for c in NEEDED if c not in columns]
+    if missing:
+        raise DiagnosisInputError(f"{path}: needs columns u1..u4 and y1..y4; missing {', '.join(missing)}")
+    if meta.get("mode") == "closed_loop":
+        # Feedback correlates u with the sensor noise: the H1 estimate and its noise model
+        # (which the whole judgement rests on) would be biased.
+        raise DiagnosisInputError(f"{path}: recorded in closed loop (sidecar mode: closed_loop); the diagnosis "
+                                  "needs an open-loop recording (controller off, random force on all four actuators)")
+    # How a reading relates to the continuous signal: the simulator's (and an anti-aliased
+    # DAQ's) mean over the sample interval unless the sidecar says ``adc: point``.
+    return stated_chain(meta, path)
+
+
+def frf_settings(fs: float, nperseg: int | None, band_hz: tuple[float, float] | None) -> tuple[int, tuple[float, float]]:
+    """FRF segment length and band: 1 Hz lines (many averages per half; the fit models the leakage)."""
+    nper = nperseg or int(round(fs))
+    return nper, band_hz or (0.9 * fs / nper, 0.4 * fs)
+
+
+def check_segment(path: str, seg: Segment, fs: float, nper: int) -> None:
+    """A level must hold 8 FRF segments (4 per half)."""
+    if seg.stop - seg.start < 8 * nper:
+        raise DiagnosisInputError(f"{path}: level segment {seg.start / fs:.1f}-{seg.stop / fs:.1f} s is "
+                                  f"too short for {nper / fs:.2f} s FRF segments (need {8 * nper / fs:.1f} s)")
+
+
+def half_bounds(seg: Segment) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Sample ranges of the two time halves of a level."""
+    mid = seg.start + (seg.stop - seg.start) // 2
+    return (seg.start, mid), (mid, seg.stop)
+
+
+def assemble(halves: list, wholes: list, segs: list[Segment], levels: LevelStats, fs: float, nper: int,
+             stated: dict) -> FrfData:
+    """:class:`FrfData` from the per-half tuples ``(freqs, H, A, B, G_nn, G_uu, n_d)`` and the
+    whole-level FRF estimates, per level."""
+    n_avg = min(min(h[0][6], h[1][6]) for h in halves)
+    return FrfData(freqs_hz=halves[0][0][0], H=np.array([[x[1] for x in h] for h in halves]),
+                   A=np.array([[x[2] for x in h] for h in halves]), B=np.array([[x[3] for x in h] for h in halves]),
+                   noise=np.array([[x[4] for x in h] for h in halves]), Suu=np.array([[x[5] for x in h] for h in halves]),
+                   H_level=np.array([w.H for w in wholes]), H_level_std=np.array([w.H_std for w in wholes]),
+                   n_averages=float(n_avg), segments=tuple(segs), levels=levels, sample_rate_hz=fs, nperseg=nper,
+                   adc=stated.get("adc", "integrating"), stated=stated)
 
 
 #: Sidecar keys that state the measurement chain (avis.plant.measurement).

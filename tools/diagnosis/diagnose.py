@@ -37,7 +37,7 @@ from avis.tools.diagnosis.localise import (
 from avis.tools.diagnosis.measurement import apply_offset_statement, fit_measurement, recheck_adc
 from avis.tools.diagnosis.report_text import measurement_findings, verdict
 from avis.tools.diagnosis.select import BASE_SET, MASS_SET, Candidate, Fit, Problem, all_single_effects, param_prefix
-from avis.recording import Recording, RecordingError, read_recording
+from avis.recording import Recording
 from avis.errors import InputError
 
 FORMAT = "avis-diagnosis/1"
@@ -158,10 +158,8 @@ def diagnose(recording: str | Path | Recording, table: TableParameters, *, progr
         Unusable input: unreadable recording, missing columns, too short, no excitation.
     """
     t0 = time.perf_counter()
-    try:
-        rec = recording if isinstance(recording, Recording) else read_recording(recording)
-    except RecordingError as exc:
-        raise DiagnosisError(str(exc)) from None
+    # A path is read block by block (data.prepare): memory independent of the recording's length.
+    rec = recording if isinstance(recording, Recording) else str(recording)
     bar = _Progress(progress, 10)
     try:
         with single_thread_blas():
@@ -183,7 +181,7 @@ def diagnose_rig(recording: str | Path | Recording, rig: Any):
         return run_rig(recording, rig, error=DiagnosisError)
 
 
-def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
+def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagnosis:
     try:
         data = prepare(rec, table)
     except DiagnosisInputError as exc:
@@ -319,7 +317,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
     parameter_errors.sort(key=lambda e: -abs(e["relative_change"]))
     doc = {
         "format": FORMAT,
-        "recording": rec.path,
+        "recording": rec if isinstance(rec, str) else rec.path,
         "residual": {"nominal": prob.relative(chi_nom), "parameters_updated": prob.relative(updated.chi2),
                      "final": prob.relative(current.chi2), "noise_floor": prob.noise_floor, "metric": METRIC},
         "parameters": params,
