@@ -268,11 +268,20 @@ def checked_payload(path: str, config: str | None) -> RecordingPayload:
     ContextError, avis.recording.RecordingError
     """
     from avis.recording import read_recording
+    from avis.tools.identification.streaming import column_stats, frf_from_csv
 
-    rec = read_recording(path)  # a broken file is reported first, by line and column
-    payload = payload_for_recording(rec.meta, config, path)
+    stats = column_stats(path)  # a broken file is reported first, by line and column
+    payload = payload_for_recording(stats.meta, config, path)
+    plan = stats.meta.get("excitation_plan")
     try:
-        frf = frf_for_recording(rec)
+        if stats.meta.get("mode") == "closed_loop" or (isinstance(plan, dict) and plan.get("kind") in ("multisine",
+                                                                                                         "sweep")):
+            # The block estimator and the closed-loop checks hold the recording (the runtime's
+            # excitation runs last minutes).
+            frf = frf_for_recording(read_recording(path))
+        else:
+            # Plain open-loop H1, streamed: memory independent of the recording's length.
+            frf = frf_from_csv(path, stats)
     except (InputError, ValueError, KeyError):
         return payload
     check = mass_line_check(frf, payload)
