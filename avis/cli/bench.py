@@ -1,20 +1,18 @@
-"""``avis bench [--quick] [--json OUT] [--case NAME ...]``: the benchmark table (tools/bench.py)."""
+"""``avis bench [--quick] [--json OUT | --json -] [--case NAME ...]``: the benchmark table (tools/bench.py)."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
-from avis.cli.common import to_jsonable
+from avis.cli.common import add_json_argument, json_to_stdout, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from avis.bench.cases import CASES
 
     parser.add_argument("--quick", action="store_true", help="short runs: a smoke test (under a minute)")
-    parser.add_argument("--json", metavar="OUT", help="also write the rows as JSON")
+    add_json_argument(parser, "the rows (beside the table; with '-' the table goes to stderr)")
     parser.add_argument("--case", action="append", choices=sorted(CASES), help="run only this case (repeatable)")
 
 
@@ -32,12 +30,13 @@ def run(args: argparse.Namespace) -> int:
             rows.extend(run_cases([name], quick=args.quick))
     elapsed = time.perf_counter() - t0
     machine = machine_description()
-    print(f"machine: {machine}")
-    print(f"mode: {'quick' if args.quick else 'full'}; {elapsed:.1f} s")
-    print(format_table(rows))
+    out = sys.stderr if json_to_stdout(args) else sys.stdout  # stdout is the JSON's alone then
+    print(f"machine: {machine}", file=out)
+    print(f"mode: {'quick' if args.quick else 'full'}; {elapsed:.1f} s", file=out)
+    print(format_table(rows), file=out)
     if args.json:
-        Path(args.json).write_text(json.dumps(to_jsonable({"machine": machine, "quick": args.quick,
-                                                           "elapsed_s": elapsed, "rows": rows_to_json(rows)}),
-                                              indent=2))
-        print(f"wrote {args.json}")
+        written = write_json({"machine": machine, "quick": args.quick, "elapsed_s": elapsed,
+                              "rows": rows_to_json(rows)}, args.json)
+        if written is not None:
+            print(f"wrote {written}")
     return 1 if any(r.variant == "error" for r in rows) else 0

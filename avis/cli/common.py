@@ -46,6 +46,56 @@ def print_json(obj: Any) -> None:
     sys.stdout.write("\n")
 
 
+def add_json_argument(parser: argparse.ArgumentParser, what: str, *, bare: bool = False) -> None:
+    """``--json OUT``: ``what`` as JSON into the file OUT, or with ``-`` to stdout (and nothing else
+    there: messages and progress go to stderr). ``bare``: ``--json`` without a value means stdout
+    too (the commands whose flag printed JSON before it took a file)."""
+    kw: dict[str, Any] = {"nargs": "?", "const": "-"} if bare else {}
+    parser.add_argument("--json", metavar="OUT", default=None, **kw,
+                        help=f"write {what} as JSON to OUT ('-'{' or no value' if bare else ''}: to stdout, "
+                             "nothing else printed there)")
+
+
+def json_to_stdout(args: argparse.Namespace) -> bool:
+    """``--json -``: stdout carries the JSON document alone."""
+    return getattr(args, "json", None) == "-"
+
+
+def write_json(obj: Any, dest: str | Path) -> Path | None:
+    """Write ``obj`` as JSON to ``dest``: ``-`` is stdout (returns None), else a file written
+    under a temporary name and moved into place (never half-written; returns its path).
+
+    Raises
+    ------
+    CommandError
+        The file cannot be written (the message names it).
+    """
+    if str(dest) == "-":
+        print_json(obj)
+        return None
+    import os
+    import tempfile
+
+    path = Path(dest)
+    if path.is_dir():
+        raise CommandError(f"--json {path}: is a directory")
+    tmp = None
+    try:
+        path.resolve().parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.resolve().parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(to_jsonable(obj), fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        raise CommandError(f"--json {path}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
 def fmt_us(value: float | None, digits: int = 1) -> str:
     """A timing figure in microseconds for people; ``n/a`` before the loop has measured it."""
     return "n/a" if value is None else f"{value:.{digits}f}"

@@ -70,8 +70,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     raw = sub.add_parser("raw", help="send one JSON request line as is")
     raw.add_argument("line")
     for p in sub.choices.values():
-        # SUPPRESS: an absent --json after the request leaves the one before it standing.
-        p.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="print the reply as JSON")
+        # SUPPRESS: an absent --json after the request leaves the one before it standing. After
+        # the request the flag also takes '-' (stdout, where the reply goes), as every command's
+        # --json does; before it a value would be taken for the request.
+        p.add_argument("--json", metavar="-", nargs="?", const=True, type=_stdout_only, default=argparse.SUPPRESS,
+                       help="print the reply as JSON (to stdout: '--json' or '--json -')")
+
+
+def _stdout_only(value: str) -> str:
+    if value != "-":
+        raise argparse.ArgumentTypeError(f"avis ctl prints its reply to stdout: --json takes '-' or nothing, "
+                                         f"got {value!r} (redirect stdout to keep it in a file)")
+    return value
 
 
 def build_request(args: argparse.Namespace) -> dict:

@@ -22,7 +22,10 @@ import sys
 
 import numpy as np
 
-from avis.cli.common import CommandError, add_config_argument, add_output_argument, fail, load_config, output_dir, print_json
+from avis.cli.common import (
+    CommandError, add_config_argument, add_json_argument, add_output_argument, fail, json_to_stdout, load_config,
+    output_dir, print_json, write_json,
+)
 from avis.jsonable import to_jsonable
 
 
@@ -30,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_argument(parser)
     parser.add_argument("--rate", metavar="HZ", type=float, default=None,
                         help="loop rate [Hz] (default: the payload's runtime.rate_hz)")
-    parser.add_argument("--json", action="store_true", help="print the design report as JSON")
+    add_json_argument(parser, "the design report (with --tune: the tuning summary)", bare=True)
     parser.add_argument("--tune", action="store_true",
                         help="tune the loop shaping for this payload (3-15 min on a 2-core VM) instead of checking the file's")
     parser.add_argument("--write", action="store_true", help="with --tune: write the tuned values into the payload file")
@@ -91,12 +94,14 @@ def run(args: argparse.Namespace) -> int:
     report["config"] = cfg.path
     report["plot"] = str(png)
     report["plot_loop_gain"] = str(png_loops)
-    if args.json:
+    if json_to_stdout(args):
         print_json(report)
         return 0 if designs.ok else 2
     _print_text(report)
     print(f"wrote {png}")
     print(f"wrote {png_loops}")
+    if args.json:
+        print(f"wrote {write_json(report, args.json)}")
     if not designs.ok:
         bad = [n for n in designs.names if not designs[n].ok]
         for n in bad:
@@ -251,9 +256,11 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
         except Exception as exc:  # the file is restored by _write_tuned on a failed re-read
             return fail(f"could not write the tuned values into {cfg.path}: {exc}")
         summary["written"] = cfg.path
-    if args.json:
+    if json_to_stdout(args):
         print_json(summary)
     else:
+        if args.json:
+            print(f"wrote {write_json(summary, args.json)}")
         q = res.parameters
         print(f"payload {cfg.name} ({cfg.path}), loop rate {rate:g} Hz: {res.evaluations} designs evaluated in "
               f"{res.seconds:.1f} s (differential evolution, seed {args.seed}, {len(res.runs)} weights)")

@@ -1,4 +1,4 @@
-"""``avis diagnose REC.csv [--config CONFIG.yaml] [--json OUT.json | --json -] [--report DIR]``.
+"""``avis diagnose REC.csv [--config CONFIG.yaml] [--json OUT.json | --json -] [--report DIR [--report-format md]]``.
 
 Follows shared/docs/diagnosis-contract.md: exit status 0 when the diagnosis ran (whatever it
 found), 2 for unusable input with a message saying what and where; nothing is written on
@@ -23,7 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_argument(parser)  # a payload file, or a rig file (avis-rig/1)
     parser.add_argument("--json", metavar="OUT.json", default=None,
                         help="write the avis-diagnosis/1 document here ('-': to stdout, nothing else printed there)")
-    parser.add_argument("--report", metavar="DIR", default=None, help="write the human report (index.html + PNGs) here")
+    parser.add_argument("--report", metavar="DIR", default=None,
+                        help="write the human report here: one self-contained index.html (images inline), PNGs beside")
+    parser.add_argument("--report-format", choices=("html", "md"), default="html",
+                        help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
 
 
@@ -69,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
             from avis.tools.plots.diagnosis_report import write_report
 
             with busy("writing the report", quiet=args.quiet):
-                index = write_report(diag, args.report)
+                index = write_report(diag, args.report, args.report_format)
         if out_json is not None and tmp_json is not None:
             os.replace(tmp_json, out_json)
             tmp_json = None

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import re
 from pathlib import Path
 
@@ -21,7 +20,7 @@ import numpy as np
 
 from avis.config import ConfigError, PayloadConfig, parse_payload
 
-from avis.cli.common import CommandError, add_config_argument, busy, fail, load_config, output_dir, to_jsonable
+from avis.cli.common import CommandError, add_config_argument, busy, fail, load_config, output_dir, write_json
 
 #: Updating parameter -> dotted key of the payload file that holds it.
 CONFIG_KEYS = {
@@ -50,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", metavar="REC.csv|FRF.uff", help="a recording (with REC.yaml beside it) or a UFF 58 file")
     add_config_argument(parser)
     parser.add_argument("--json", metavar="OUT", default=None, help="write the result as JSON to OUT ('-' for stdout)")
-    parser.add_argument("--report", metavar="DIR", default=None, help="write plots and index.md into DIR")
+    parser.add_argument("--report", metavar="DIR", default=None, help="write the report here: one self-contained index.html (images inline), PNGs beside")
     parser.add_argument("--write-config", metavar="NEW.yaml", default=None,
                         help="write the payload file with the updated values (comments kept)")
     parser.add_argument("--params", default="k,ka,Da",
@@ -341,11 +340,11 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         return fail(f"cannot write output: {exc}")
     if args.json:
-        text = json.dumps(to_jsonable(doc), indent=2)
-        if args.json == "-":
-            print(text)
-            return 0
-        Path(args.json).write_text(text + "\n", encoding="utf-8")
+        try:
+            if write_json(doc, args.json) is None:  # '-': the document alone on stdout
+                return 0
+        except CommandError as exc:
+            return fail(str(exc))
     _print(doc, result)
     return 0
 

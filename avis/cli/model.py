@@ -8,13 +8,16 @@ import numpy as np
 
 from avis.plant import db, modes, transmissibility
 
-from avis.cli.common import add_config_argument, add_output_argument, load_config, output_dir, print_json
+from avis.cli.common import (
+    add_config_argument, add_json_argument, add_output_argument, json_to_stdout, load_config, output_dir, print_json,
+    write_json,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_argument(parser)
     add_output_argument(parser)
-    parser.add_argument("--json", action="store_true", help="print a JSON document instead of text")
+    add_json_argument(parser, "the model report", bare=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
                              "at_100hz_db": float(db(transmissibility(p, np.array([100.0])))[0])},
         "plot": str(png),
     }
-    if args.json:
+    if json_to_stdout(args):
         print_json(report)
         return 0
     print(f"payload {cfg.name} ({cfg.path}): m = {p.mass_kg:.3f} kg, "
@@ -60,4 +63,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"passive transmissibility: peak {t['peak_db']:+.1f} dB at {t['peak_hz']:.2f} Hz, "
           f"{t['at_30hz_db']:+.1f} dB at 30 Hz, {t['at_100hz_db']:+.1f} dB at 100 Hz")
     print(f"wrote {png}")
+    if args.json:
+        print(f"wrote {write_json(report, args.json)}")
     return 0

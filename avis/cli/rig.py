@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from avis.cli.common import CommandError, fail, print_json, to_jsonable
+from avis.cli.common import CommandError, fail, to_jsonable, write_json
 
 #: Rig fit name -> key of the rig file it updates.
 SINGLE_MOUNT_KEYS = {"m": "mass_kg", "k": "spring_stiffness_N_per_m", "ka": "actuator_stiffness_N_per_m",
@@ -89,10 +89,7 @@ def run_identify(args: argparse.Namespace) -> int:
             Path(args.write_config).write_text(updated_payload_text(rig, changes, note), encoding="utf-8")
             doc["written_config"] = str(args.write_config)
         if args.json:
-            if args.json == "-":
-                print_json(doc)
-            else:
-                Path(args.json).write_text(json.dumps(to_jsonable(doc), indent=2) + "\n", encoding="utf-8")
+            write_json(doc, args.json)  # '-': stdout
     except CommandError as exc:
         return fail(str(exc))
     except OSError as exc:
@@ -141,7 +138,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         if args.report:
             from avis.tools.plots.rig_report import write_rig_report
 
-            index = write_rig_report(diag, args.report)
+            index = write_rig_report(diag, args.report, getattr(args, "report_format", "html"))
         if out_json is not None and tmp is not None:
             os.replace(tmp, out_json)
             tmp = None

@@ -44,11 +44,21 @@ def test_diagnose_writes_contract_json_and_report(flex_recording, tmp_path):
     assert {"frequency_hz", "damping_ratio"} <= set(top["parameters"])
     assert all({"value", "std"} <= set(p) for p in top["parameters"].values())
     # The report reads top to bottom: the verdict comes before any plot.
+    # One self-contained file: every figure inline (the PNGs also beside it, for slides).
     index = (rep / "index.html").read_text()
     assert index.index('class="verdict"') < index.index("<img")
-    for png in ("frf_fit.png", "residual_bands.png", "residual_combinations.png", "finding_1_plate_flex.png"):
+    pngs = ("frf_fit.png", "residual_bands.png", "residual_combinations.png", "finding_1_plate_flex.png")
+    for png in pngs:
         assert (rep / png).stat().st_size > 10_000
-        assert png in index
+    assert index.count('<img src="data:image/png;base64,') == len(pngs) and 'src="finding' not in index
+
+
+def test_diagnose_report_in_markdown_on_request(flex_recording, tmp_path):
+    rep = tmp_path / "report"
+    assert main(["diagnose", str(flex_recording), "--report", str(rep), "--report-format", "md", "--quiet"]) == 0
+    md = (rep / "index.md").read_text()
+    assert not (rep / "index.html").exists()
+    assert md.index("**") < md.index("![") and "(finding_1_plate_flex.png)" in md
 
 
 def _assert_nothing_written(tmp_path: Path, out: Path, rep: Path) -> None:

@@ -53,7 +53,7 @@ def test_import_identify_diagnose_end_to_end(messy_csv, capsys):
     assert CONTRACT_KEYS <= set(diag) and diag["format"] == "avis-diagnosis/1"
     assert diag["findings"][0]["effect"] == "cubic_stiffness"
     assert {m["where"] for m in diag["mismatch"]} == {"x1"}
-    assert (rep / "index.md").exists() and (rep / "time_domain.png").exists() and (rep / "bla.png").exists()
+    assert (rep / "index.html").exists() and (rep / "time_domain.png").exists() and (rep / "bla.png").exists()
     assert "cubic_stiffness" in capsys.readouterr().out
     assert diag["parameters"]["spring_stiffness_N_per_m"]["final"] == pytest.approx(K, rel=0.02)
 

@@ -1,4 +1,5 @@
-"""The diagnosis report: a directory with index.html (verdict first, then tables, then plots).
+"""The diagnosis report: one self-contained index.html (verdict first, then tables, then plots
+inline; :mod:`avis.tools.plots.document`), or index.md on request, with the PNGs beside it.
 
 The plots (PNG, matplotlib Agg) are the proof the contract asks for:
 
@@ -12,7 +13,6 @@ The plots (PNG, matplotlib Agg) are the proof the contract asks for:
 """
 from __future__ import annotations
 
-import html
 import os
 import shutil
 import tempfile
@@ -23,6 +23,7 @@ import numpy as np
 
 from avis.tools.diagnosis.effects import EFFECTS
 from avis.tools.diagnosis.localise import COMBINATIONS, localise
+from avis.tools.plots.document import Report, Table, write_html, write_markdown
 
 COLOURS = {"measured": "0.15", "nominal": "tab:red", "updated": "tab:orange", "final": "tab:blue"}
 
@@ -166,58 +167,58 @@ def _fmt(v: float) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{v:.5g}"
 
 
-def _html(doc: dict, figures: list[tuple[str, str]]) -> str:
-    e = html.escape
+def report_document(doc: dict, figures: list[tuple[Path, str]]) -> Report:
+    """The avis-diagnosis/1 document as a :class:`~avis.tools.plots.document.Report`: verdict,
+    context, residual, findings, parameters, mismatch, then the figures ``(png, caption)``."""
     r = doc["residual"]
     nf = r["noise_floor"]
-    rows = [f"<tr><td>{e(k)}</td><td>{_fmt(v['nominal'])}</td><td>{_fmt(v['updated'])}</td><td>{_fmt(v['std'])}</td>"
-            f"<td>{'yes' if v.get('fitted') else 'no'}</td></tr>" for k, v in doc["parameters"].items()]
+    frf = doc.get("frf", {})
+    paragraphs = [f"Recording {doc['recording']}" + (f"; payload {doc['payload']}" if doc.get("payload") else "")
+                  + (f" ({doc['config']})" if doc.get("config") else "") + "."]
+    if frf:
+        paragraphs.append(f"FRFs: {frf['lines']} lines of {frf['resolution_hz']:g} Hz over {frf['band_hz'][0]:g}-"
+                          f"{frf['band_hz'][1]:g} Hz, {frf['averages_per_half']:.1f} effective averages per time half; "
+                          f"{len(doc.get('levels', []))} excitation level(s).")
+    paragraphs += [f"Unexplained: {u['where']}, {u['band_hz'][0]:g}-{u['band_hz'][1]:g} Hz, "
+                   f"{u['ratio_to_noise']:.2f} x the noise floor. {u['evidence']}" for u in doc.get("unexplained", [])]
+    residual = Table("Residual", ("nominal", "parameters updated", "final", "noise floor"),
+                     [(f"{_fmt(r['nominal'])} ({r['nominal'] / nf:.2f} x)",
+                       f"{_fmt(r['parameters_updated'])} ({r['parameters_updated'] / nf:.2f} x)",
+                       f"{_fmt(r['final'])} ({r['final'] / nf:.2f} x)", _fmt(nf))], note=r["metric"])
     finds = []
     for i, fnd in enumerate(doc["findings"], 1):
-        pars = ", ".join(f"{e(k)} = {_fmt(p['value'])} &plusmn; {_fmt(p['std'])}" for k, p in fnd["parameters"].items())
-        alike = ", ".join(e(a["effect"]) for a in fnd["indistinguishable_from"]) or "none"
-        finds.append(f"<tr><td>{i}</td><td><b>{e(fnd['effect'])}</b></td><td>{fnd['channel'] or '-'}</td><td>{pars}</td>"
-                     f"<td>{fnd['residual_before'] / nf:.2f} &rarr; {fnd['residual_after'] / nf:.2f}</td>"
-                     f"<td>{alike}</td><td>{e(fnd['evidence'])}</td></tr>")
-    mism = [f"<tr><td>{e(m['where'])}</td><td>{m['band_hz'][0]:g}-{m['band_hz'][1]:g}</td><td>{m['share']:.2f}</td>"
-            f"<td>{m['ratio_to_noise']:.2f}</td></tr>" for m in doc["mismatch"]]
-    figs = "\n".join(f'<figure><img src="{e(fn)}" alt="{e(cap)}" style="max-width:100%"><figcaption>{e(cap)}</figcaption></figure>'
-                     for fn, cap in figures)
-    find_table = ("<table><tr><th>#</th><th>effect</th><th>channel</th><th>parameters</th>"
-                  "<th>residual / noise before &rarr; after</th><th>indistinguishable from</th><th>evidence</th></tr>"
-                  + "".join(finds) + "</table>") if finds else "<p>No effect found: nothing left out.</p>"
-    mism_table = ("<table><tr><th>where</th><th>band [Hz]</th><th>share of excess</th><th>residual/noise (power)</th></tr>"
-                  + "".join(mism) + "</table>") if mism else "<p>After parameter updating no combination or band exceeds the noise floor by 30 %.</p>"
-    return f"""<!doctype html>
-<html><head><meta charset="utf-8"><title>avis diagnosis: {e(Path(doc['recording']).name)}</title>
-<style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;line-height:1.4}}
-table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 8px;text-align:left}}
-.verdict{{font-size:1.15em;background:#eef4ff;padding:1em;border-left:5px solid #3366cc}}</style></head><body>
-<h1>Diagnosis of {e(doc['recording'])}</h1>
-<p class="verdict">{e(doc['verdict'])}</p>
-<h2>Residual</h2>
-<table><tr><th>nominal</th><th>parameters updated</th><th>final</th><th>noise floor</th></tr>
-<tr><td>{_fmt(r['nominal'])} ({r['nominal'] / nf:.2f} x)</td><td>{_fmt(r['parameters_updated'])} ({r['parameters_updated'] / nf:.2f} x)</td>
-<td>{_fmt(r['final'])} ({r['final'] / nf:.2f} x)</td><td>{_fmt(nf)}</td></tr></table>
-<p><small>{e(r['metric'])}</small></p>
-<h2>Findings (named physics)</h2>
-{find_table}
-<h2>Parameters (layer 1: updating)</h2>
-<table><tr><th>parameter</th><th>nominal</th><th>updated</th><th>std</th><th>fitted</th></tr>{''.join(rows)}</table>
-<h2>Where the mismatch was after parameter updating</h2>
-{mism_table}
-<h2>Plots</h2>
-{figs}
-</body></html>
-"""
+        pars = ", ".join(f"{k} = {_fmt(p['value'])} \u00b1 {_fmt(p['std'])}" for k, p in fnd["parameters"].items())
+        alike = ", ".join(a["effect"] for a in fnd["indistinguishable_from"]) or "none"
+        finds.append((str(i), fnd["effect"], fnd["channel"] or "-", pars,
+                      f"{fnd['residual_before'] / nf:.2f} \u2192 {fnd['residual_after'] / nf:.2f}", alike, fnd["evidence"]))
+    findings = (Table("Findings (named physics)", ("#", "effect", "channel", "parameters",
+                                                   "residual / noise before \u2192 after", "indistinguishable from",
+                                                   "evidence"), finds) if finds
+                else Table("Findings (named physics)", ("result",), [("No effect found: nothing left out.",)]))
+    params = Table("Parameters (layer 1: updating)", ("parameter", "nominal", "updated", "std", "fitted"),
+                   [(k, _fmt(v["nominal"]), _fmt(v["updated"]), _fmt(v["std"]), "yes" if v.get("fitted") else "no")
+                    for k, v in doc["parameters"].items()])
+    mism = [(m["where"], f"{m['band_hz'][0]:g}-{m['band_hz'][1]:g}", f"{m['share']:.2f}", f"{m['ratio_to_noise']:.2f}")
+            for m in doc["mismatch"]]
+    mismatch = (Table("Where the mismatch was after parameter updating",
+                      ("where", "band [Hz]", "share of excess", "residual/noise (power)"), mism) if mism
+                else Table("Where the mismatch was after parameter updating", ("result",),
+                           [("After parameter updating no combination or band exceeds the noise floor by 30 %.",)]))
+    return Report(title=f"Diagnosis of {Path(doc['recording']).name}", verdict=doc["verdict"],
+                  ok=bool(doc.get("explains_data", True)), paragraphs=tuple(paragraphs),
+                  tables=(residual, findings, params, mismatch), figures=tuple(figures))
 
 
-def write_report(diag, out_dir: str | Path) -> Path:
-    """Write the report directory (replacing it); returns the path of index.html.
+def write_report(diag, out_dir: str | Path, fmt: str = "html") -> Path:
+    """Write the report directory (replacing it); returns the path of its index.
 
+    ``fmt``: ``html``, one self-contained ``index.html`` (images inline, the PNGs also beside
+    it), or ``md``, ``index.md`` referencing the PNGs (:mod:`avis.tools.plots.document`).
     Written into a temporary sibling first and moved into place, so a failure leaves no
     half-written report.
     """
+    if fmt not in ("html", "md"):
+        raise ValueError(f"report format must be html or md, got {fmt!r}")
     out = Path(out_dir)
     parent = out.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
@@ -237,11 +238,13 @@ def write_report(diag, out_dir: str | Path) -> Path:
             plot_finding(diag, step, tmp / name)
             ch = f" on channel {fnd['channel']}" if fnd["channel"] else ""
             figures.append((name, f"Finding {k + 1}: {fnd['effect']}{ch}, residual before and after ({EFFECTS[fnd['effect']].signature})"))
-        (tmp / "index.html").write_text(_html(diag.json, figures), encoding="utf-8")
+        report = report_document(diag.json, [(tmp / name, caption) for name, caption in figures])
+        index = (write_html(tmp / "index.html", report) if fmt == "html"
+                 else write_markdown(tmp / "index.md", report)).name
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out / "index.html"
+    return out / index

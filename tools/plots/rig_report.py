@@ -1,4 +1,5 @@
-"""The rig diagnosis report: ``index.md`` (verdict first, then tables) and its PNG plots.
+"""The rig diagnosis report: one self-contained ``index.html`` (verdict first, then tables, the
+plots inline; :mod:`avis.tools.plots.document`), or ``index.md`` on request, and its PNG plots.
 
 * ``time_domain.png`` -- the fit judged in time: on the held-out part of the record, the
   measured output against the final model's simulation (a zoom), the simulation error of the
@@ -17,6 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.signal  # noqa: E402
+
+from avis.tools.plots.document import Report, Table, write_html, write_markdown  # noqa: E402
 
 COLOURS = {"measured": "0.15", "nominal": "tab:red", "updated_linear": "tab:orange", "final": "tab:blue"}
 LABELS = {"nominal": "nominal", "updated_linear": "updated linear", "final": "final"}
@@ -112,48 +115,49 @@ def _unit(doc: dict) -> str:
     return (doc.get("channel", {}).get("units") or {}).get(doc.get("channel", {}).get("output"), "recorded units")
 
 
-def _md(doc: dict, figures: list[str]) -> str:
+def report_document(doc: dict, figures: list[tuple[Path, str]]) -> Report:
+    """The rig diagnosis document as a :class:`~avis.tools.plots.document.Report`: verdict,
+    context, parameters, findings, held-out errors, then the figures ``(png, caption)``."""
+    title = f"Rig diagnosis: {doc['rig']}"
     if "time_domain" not in doc:  # an FRF-based rig diagnosis (tools/diagnosis/rig_frf.py)
-        rows = [f"| {k} | {v['nominal']:.6g} | {v['updated']:.6g} | {v['std']:.2g} |"
-                for k, v in doc["parameters"].items()]
-        return "\n".join([f"# Rig diagnosis: {doc['rig']}", "", doc["verdict"], "",
-                          "| parameter | nominal | updated | std |", "|---|---|---|---|", *rows]) + "\n"
+        rows = [(k, f"{v['nominal']:.6g}", f"{v['updated']:.6g}", f"{v['std']:.2g}") for k, v in doc["parameters"].items()]
+        return Report(title=title, verdict=doc["verdict"], ok=not doc.get("unexplained"),
+                      tables=(Table("Parameters", ("parameter", "nominal", "updated", "std"), rows),),
+                      figures=tuple(figures))
     r, td = doc["residual"], doc["time_domain"]
-    lines = [f"# Rig diagnosis: {doc['rig']}", "", f"Recording `{doc['recording']}`, rig file `{doc['config']}`.", "",
-             doc["verdict"], "", "## Parameters (updated linear, and inside the final model)", "",
-             "| parameter | nominal | updated linear | std | final model | std |", "|---|---|---|---|---|---|"]
-    for k, v in doc["parameters"].items():
-        lines.append(f"| {k} | {v['nominal']:.6g} | {v['updated']:.6g} | {v['std']:.2g} | {v['final']:.6g} | "
-                     f"{v['final_std']:.2g} |")
-    lines += ["", "## Findings", ""]
-    if doc["findings"]:
-        lines += ["| effect | parameter | value | std | NRMSE before | after |", "|---|---|---|---|---|---|"]
-        for f in doc["findings"]:
-            for key, pv in f["parameters"].items():
-                lines.append(f"| {f['effect']} | {key} | {pv['value']:.5g} | {pv['std']:.2g} | "
-                             f"{100 * f['residual_before']:.2f} % | {100 * f['residual_after']:.2f} % |")
-    else:
-        lines.append("None.")
-    lines += ["", "## Held-out simulation error", "", f"Held out: {td['held_out_s'][0]:.1f}-{td['held_out_s'][1]:.1f} s.",
-              "", "| model | rms | NRMSE |", "|---|---|---|"]
-    for name in ("nominal", "updated_linear", "final"):
-        lines.append(f"| {LABELS[name]} | {td[name]['rms']:.4g} | {100 * td[name]['nrmse']:.2f} % |")
-    lines += ["", f"Noise floor: {100 * r['noise_floor']:.2f} % ({r['noise_floor_method']}).", ""]
-    if doc["unexplained"]:
-        lines += ["## Unexplained", ""] + [f"- {u['band_hz']} Hz: {u['ratio_to_noise']:.1f} x noise. {u['evidence']}"
-                                          for u in doc["unexplained"]] + [""]
-    lines += [f"![{f}]({f})" for f in figures]
-    return "\n".join(lines) + "\n"
+    paragraphs = [f"Recording {doc['recording']}, rig file {doc['config']}.",
+                  f"Held out: {td['held_out_s'][0]:.1f}-{td['held_out_s'][1]:.1f} s; noise floor "
+                  f"{100 * r['noise_floor']:.2f} % ({r['noise_floor_method']})."]
+    paragraphs += [f"Unexplained: {u['band_hz']} Hz, {u['ratio_to_noise']:.1f} x noise. {u['evidence']}"
+                   for u in doc["unexplained"]]
+    params = Table("Parameters (updated linear, and inside the final model)",
+                   ("parameter", "nominal", "updated linear", "std", "final model", "std"),
+                   [(k, f"{v['nominal']:.6g}", f"{v['updated']:.6g}", f"{v['std']:.2g}", f"{v['final']:.6g}",
+                     f"{v['final_std']:.2g}") for k, v in doc["parameters"].items()])
+    finds = [(f["effect"], key, f"{pv['value']:.5g}", f"{pv['std']:.2g}", f"{100 * f['residual_before']:.2f} %",
+              f"{100 * f['residual_after']:.2f} %") for f in doc["findings"] for key, pv in f["parameters"].items()]
+    findings = (Table("Findings", ("effect", "parameter", "value", "std", "NRMSE before", "after"), finds) if finds
+                else Table("Findings", ("result",), [("None.",)]))
+    errors = Table("Held-out simulation error", ("model", "rms", "NRMSE"),
+                   [(LABELS[n], f"{td[n]['rms']:.4g}", f"{100 * td[n]['nrmse']:.2f} %")
+                    for n in ("nominal", "updated_linear", "final")])
+    return Report(title=title, verdict=doc["verdict"], ok=not doc["unexplained"],
+                  paragraphs=tuple(paragraphs), tables=(params, findings, errors), figures=tuple(figures))
 
 
-def write_rig_report(diag, out_dir: str | Path) -> Path:
-    """Write ``index.md`` and the plots into ``out_dir``; returns the index path."""
+def write_rig_report(diag, out_dir: str | Path, fmt: str = "html") -> Path:
+    """Write the report into ``out_dir``: ``index.html`` (self-contained, images inline) or, with
+    ``fmt="md"``, ``index.md``; the PNGs beside it either way. Returns the index path."""
+    if fmt not in ("html", "md"):
+        raise ValueError(f"report format must be html or md, got {fmt!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    figures = [plot_time_domain(diag, out / "time_domain.png").name] if diag.errors else []
+    figures = []
+    if diag.errors:
+        figures.append((plot_time_domain(diag, out / "time_domain.png"),
+                        "Held-out output: measured against the models' simulations, their errors and error spectra"))
     if diag.bla is not None:
-        figures.append(plot_bla(diag, out / "bla.png").name)
-    index = out / "index.md"
-    index.write_text(_md(diag.json, figures), encoding="utf-8")
-    return index
-
+        figures.append((plot_bla(diag, out / "bla.png"),
+                        "Best linear approximation with its noise level and the distortion at non-excited lines"))
+    report = report_document(diag.json, figures)
+    return write_html(out / "index.html", report) if fmt == "html" else write_markdown(out / "index.md", report)
