@@ -19,23 +19,26 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from avis.bench.rows import Row
 
-#: Runs ``avis`` in-process and prints its own peak resident size [KiB] as JSON on stderr.
+#: Runs ``avis`` in-process and prints its own peak resident size [KiB] and CPU time [s] (user +
+#: system, all threads) as JSON on stderr.
 _PROBE = ("import json, resource, sys\n"
           "from avis.cli.main import main\n"
           "rc = main(sys.argv[1:])\n"
-          "print(json.dumps({'maxrss_kib': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}), file=sys.stderr)\n"
+          "r = resource.getrusage(resource.RUSAGE_SELF)\n"
+          "print(json.dumps({'maxrss_kib': r.ru_maxrss, 'cpu_s': r.ru_utime + r.ru_stime}), file=sys.stderr)\n"
           "sys.exit(rc)\n")
 RATE_HZ = 2000.0
 #: Force levels [N rms per actuator], each held for a third of the recording.
 LEVELS_N = (0.5, 1.0, 2.0)
 #: Bump when the generated recording changes: cached files of another version are not reused.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 #: Samples simulated and written per block.
 BLOCK = 65536
 #: Peak resident size the streamed tools must stay under [MiB].
@@ -53,7 +56,7 @@ def cache_dir() -> Path:
 def long_recording(minutes: float, directory: str | Path | None = None, seed: int = 1) -> tuple[Path, Path]:
     """CSV and HDF5 archive of one simulated recording of ``minutes``, generated if not cached.
 
-    Generated block by block (:data:`BLOCK` samples: the plant's state runs on from block to
+    The archive holds the CSV's values (as ``avis export`` converts). Generated block by block (:data:`BLOCK` samples: the plant's state runs on from block to
     block), so memory does not grow with the length; written under temporary names and renamed
     when complete, so an interrupted generation is never taken for a recording.
     """
@@ -61,7 +64,7 @@ def long_recording(minutes: float, directory: str | Path | None = None, seed: in
     from avis.config import load_payload
     from avis.drivers.sim.plant import SimulatedPlant
     from avis.drivers.sim.settings import SimSettings
-    from avis.recording import RecordingWriter, sidecar_path, standard_columns
+    from avis.recording import RecordingWriter, iter_chunks, sidecar_path, standard_columns
 
     d = Path(directory) if directory is not None else cache_dir()
     stem = f"long_{minutes:g}min_seed{seed}_v{GENERATOR_VERSION}"
@@ -85,34 +88,62 @@ def long_recording(minutes: float, directory: str | Path | None = None, seed: in
     tmp_csv, tmp_h5 = d / f".{stem}.partial.csv", d / f".{stem}.partial.h5"
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x4C4F4E47]))
     levels = np.asarray(LEVELS_N)
-    with RecordingWriter(tmp_csv, columns, RATE_HZ, meta) as wc, ArchiveWriter(tmp_h5, columns, RATE_HZ, meta) as wa:
+    with RecordingWriter(tmp_csv, columns, RATE_HZ, meta) as wc:
         for c0 in range(0, n, BLOCK):
             c1 = min(n, c0 + BLOCK)
             level = levels[np.searchsorted(bounds, np.arange(c0, c1), side="right") - 1]
             u = rng.standard_normal((c1 - c0, 4)) * level[:, None]
             np.clip(u, -plant.saturation_N, plant.saturation_N, out=u)
             y, b = plant.run(u)
-            rows = np.column_stack([np.arange(c0, c1) / RATE_HZ, u, y, b])
-            wc.write_rows(rows)
-            wa.write_rows(rows)
+            wc.write_rows(np.column_stack([np.arange(c0, c1) / RATE_HZ, u, y, b]))
+    # The archive from the CSV, as `avis export` makes it: the same values (the CSV's 10
+    # significant digits), so both formats are the same recording.
+    with ArchiveWriter(tmp_h5, columns, RATE_HZ, meta) as wa:
+        for _, block in iter_chunks(tmp_csv, BLOCK):
+            wa.write_rows(block)
     os.replace(sidecar_path(tmp_csv), sidecar_path(csv))
     os.replace(tmp_csv, csv)
     os.replace(tmp_h5, h5)
     return csv, h5
 
 
-def run_measured(argv: list[str]) -> tuple[float, float, int, str]:
-    """Wall time [s], peak resident size [MiB], exit status and last message of ``avis ARGV``."""
+@dataclass(frozen=True)
+class Measured:
+    """One ``avis`` run in its own process.
+
+    Attributes
+    ----------
+    wall_s : float
+    cpu_s : float
+        User + system time of the process (all threads): on a shared machine less disturbed
+        by the other processes than the wall time.
+    peak_mib : float
+        Peak resident size (``ru_maxrss``).
+    returncode : int
+    message : str
+        The last line on stderr that is not the probe's.
+    """
+
+    wall_s: float
+    cpu_s: float
+    peak_mib: float
+    returncode: int
+    message: str
+
+
+def run_measured(argv: list[str]) -> Measured:
+    """Run ``avis ARGV`` in a fresh interpreter and measure it."""
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _PROBE, *argv], capture_output=True, text=True)
     wall = time.perf_counter() - t0
     lines = proc.stderr.strip().splitlines()
     try:
-        peak_mib = json.loads(lines[-1])["maxrss_kib"] / 1024.0
+        probe = json.loads(lines[-1])
+        peak_mib, cpu = probe["maxrss_kib"] / 1024.0, float(probe["cpu_s"])
     except (IndexError, ValueError, KeyError):
-        peak_mib = float("nan")
+        peak_mib = cpu = float("nan")
     tail = [ln for ln in lines if not ln.startswith("{")][-1:] or [""]
-    return wall, peak_mib, proc.returncode, tail[0]
+    return Measured(wall, cpu, peak_mib, proc.returncode, tail[0])
 
 
 def _argv(tool: str, rec: Path, out: Path) -> list[str]:
@@ -128,35 +159,39 @@ def long_recording_rows(quick: bool, directory: str | Path | None = None) -> lis
 
     lengths = (1.0, 2.0) if quick else (10.0, 60.0)
     rows: list[Row] = []
-    walls: dict[tuple[str, str], list[float]] = {}
-    peaks: list[float] = []
+    runs: dict[tuple[str, str], list[Measured]] = {}
     with tempfile.TemporaryDirectory() as out:
         for minutes in lengths:
             csv, h5 = long_recording(minutes, directory)
             for fmt, rec in (("CSV", csv), ("HDF5 archive", h5)):
                 size = rec.stat().st_size
                 for tool in ("identify", "diagnose"):
-                    wall, peak, rc, msg = run_measured(_argv(tool, rec, Path(out) / f"{tool}.json"))
+                    m = run_measured(_argv(tool, rec, Path(out) / f"{tool}.json"))
                     note = (f"{size / 1e6:.0f} MB {fmt} ({size / (minutes * 60 * RATE_HZ):.0f} bytes/row); peak "
-                            f"resident {peak:.0f} MiB (target < {PEAK_TARGET_MIB:.0f} MiB); "
-                            f"{wall / minutes:.2f} s per minute of recording")
-                    ok = rc == 0 and peak < PEAK_TARGET_MIB
-                    if rc != 0:
-                        note = f"exit {rc}: {msg}; " + note
+                            f"resident {m.peak_mib:.0f} MiB (target < {PEAK_TARGET_MIB:.0f} MiB); CPU {m.cpu_s:.1f} s; "
+                            f"{m.wall_s / minutes:.2f} s wall per minute of recording")
+                    ok = m.returncode == 0 and m.peak_mib < PEAK_TARGET_MIB
+                    if m.returncode != 0:
+                        note = f"exit {m.returncode}: {m.message}; " + note
                     elif not ok:
                         note = "peak over target; " + note
                     rows.append(Row(f"avis {tool}, {minutes:g} min at 2 kHz, 13 columns ({fmt})",
-                                    "wall time" if ok else "error", value=wall, unit="s", note=note))
-                    walls.setdefault((tool, fmt), []).append(wall)
-                    peaks.append(peak)
+                                    "wall time" if ok else "error", value=m.wall_s, unit="s", note=note))
+                    runs.setdefault((tool, fmt), []).append(m)
     a, b = lengths
-    for (tool, fmt), (wa, wb) in walls.items():
-        # Linear in length: the time per minute of recording at the longer length over that at
-        # the shorter (1.0: linear; below 1: the fixed part, start-up and the fit, weighs less).
-        ratio = (wb / b) / (wa / a)
-        rows.append(Row(f"avis {tool}, time against length ({fmt})", "per-minute ratio", value=ratio, unit="",
-                        note=f"{wa / a:.2f} s/min at {a:g} min, {wb / b:.2f} s/min at {b:g} min; "
-                             f"{b / a:g}x the length took {wb / wa:.2f}x the time"))
+    for (tool, fmt), (ma, mb) in runs.items():
+        # Linear in length: the CPU time per minute of recording at the longer length over that
+        # at the shorter (1.0: linear; below 1: the fixed part, start-up and the fit, weighs
+        # less). CPU rather than wall time: other processes on a shared machine stretch the wall.
+        ratio = (mb.cpu_s / b) / (ma.cpu_s / a)
+        # The line through both runs: what each further minute costs and the fixed part.
+        marginal = (mb.cpu_s - ma.cpu_s) / (b - a)
+        rows.append(Row(f"avis {tool}, time against length ({fmt})", "CPU s/min ratio", value=ratio, unit="",
+                        note=f"CPU {marginal:.2f} s per further minute + {ma.cpu_s - marginal * a:.1f} s fixed; "
+                             f"CPU {ma.cpu_s / a:.2f} s/min at {a:g} min, {mb.cpu_s / b:.2f} s/min at {b:g} min "
+                             f"(wall {ma.wall_s / a:.2f}, {mb.wall_s / b:.2f} s/min); {b / a:g}x the length took "
+                             f"{mb.cpu_s / ma.cpu_s:.2f}x the CPU time, {mb.wall_s / ma.wall_s:.2f}x the wall time"))
+    peaks = [m.peak_mib for ms in runs.values() for m in ms]
     rows.append(Row("long recordings, peak resident size", "max over runs", value=max(peaks), unit="MiB",
                     note=f"{min(peaks):.0f}-{max(peaks):.0f} MiB over {a:g}-{b:g} min, CSV and archive, identify "
                          "and diagnose"))
