@@ -38,7 +38,7 @@ RATE_HZ = 2000.0
 #: Force levels [N rms per actuator], each held for a third of the recording.
 LEVELS_N = (0.5, 1.0, 2.0)
 #: Bump when the generated recording changes: cached files of another version are not reused.
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 1
 #: Samples simulated and written per block.
 BLOCK = 65536
 #: Peak resident size the streamed tools must stay under [MiB].
@@ -56,7 +56,8 @@ def cache_dir() -> Path:
 def long_recording(minutes: float, directory: str | Path | None = None, seed: int = 1) -> tuple[Path, Path]:
     """CSV and HDF5 archive of one simulated recording of ``minutes``, generated if not cached.
 
-    The archive holds the CSV's values (as ``avis export`` converts). Generated block by block (:data:`BLOCK` samples: the plant's state runs on from block to
+    The archive holds the samples bit for bit, the CSV to its 9 significant digits. Generated
+    block by block (:data:`BLOCK` samples: the plant's state runs on from block to
     block), so memory does not grow with the length; written under temporary names and renamed
     when complete, so an interrupted generation is never taken for a recording.
     """
@@ -64,7 +65,7 @@ def long_recording(minutes: float, directory: str | Path | None = None, seed: in
     from avis.config import load_payload
     from avis.drivers.sim.plant import SimulatedPlant
     from avis.drivers.sim.settings import SimSettings
-    from avis.recording import RecordingWriter, iter_chunks, sidecar_path, standard_columns
+    from avis.recording import RecordingWriter, sidecar_path, standard_columns
 
     d = Path(directory) if directory is not None else cache_dir()
     stem = f"long_{minutes:g}min_seed{seed}_v{GENERATOR_VERSION}"
@@ -88,19 +89,19 @@ def long_recording(minutes: float, directory: str | Path | None = None, seed: in
     tmp_csv, tmp_h5 = d / f".{stem}.partial.csv", d / f".{stem}.partial.h5"
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x4C4F4E47]))
     levels = np.asarray(LEVELS_N)
-    with RecordingWriter(tmp_csv, columns, RATE_HZ, meta) as wc:
+    # Both formats from the same samples, as a recorder writes them: the archive keeps the
+    # float64 values bit for bit (the ADC's quantised readings compress well), the CSV prints
+    # 9 significant digits (t 10).
+    with RecordingWriter(tmp_csv, columns, RATE_HZ, meta) as wc, ArchiveWriter(tmp_h5, columns, RATE_HZ, meta) as wa:
         for c0 in range(0, n, BLOCK):
             c1 = min(n, c0 + BLOCK)
             level = levels[np.searchsorted(bounds, np.arange(c0, c1), side="right") - 1]
             u = rng.standard_normal((c1 - c0, 4)) * level[:, None]
             np.clip(u, -plant.saturation_N, plant.saturation_N, out=u)
             y, b = plant.run(u)
-            wc.write_rows(np.column_stack([np.arange(c0, c1) / RATE_HZ, u, y, b]))
-    # The archive from the CSV, as `avis export` makes it: the same values (the CSV's 10
-    # significant digits), so both formats are the same recording.
-    with ArchiveWriter(tmp_h5, columns, RATE_HZ, meta) as wa:
-        for _, block in iter_chunks(tmp_csv, BLOCK):
-            wa.write_rows(block)
+            rows = np.column_stack([np.arange(c0, c1) / RATE_HZ, u, y, b])
+            wc.write_rows(rows)
+            wa.write_rows(rows)
     os.replace(sidecar_path(tmp_csv), sidecar_path(csv))
     os.replace(tmp_csv, csv)
     os.replace(tmp_h5, h5)

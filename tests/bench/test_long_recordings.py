@@ -1,5 +1,5 @@
 """The long-recording benchmark's generator (avis/bench/long_recordings.py): block by block, the
-CSV and the archive hold the same samples, the levels are where the sidecar says, and a cached
+CSV and the archive hold the same samples (to the 9 digits the CSV prints), the levels are where the sidecar says, and a cached
 recording is reused rather than made again."""
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ def test_generated_recording_is_streamed_cached_and_the_same_in_both_formats(tmp
     csv, h5 = lr.long_recording(0.25, tmp_path)  # 30 000 samples
     rec = read_recording(csv)
     arch = np.concatenate([b for _, b in iter_chunks(h5)])
-    np.testing.assert_array_equal(rec.data, arch)
+    np.testing.assert_allclose(rec.data, arch, rtol=1e-8, atol=0)  # the CSV prints 9 significant digits
     assert rec.n_samples == 30_000 and read_header(h5)[0] == rec.columns
     # Three levels of a third each, as the sidecar says.
     segs = rec.meta["level_segments"]
