@@ -2,7 +2,9 @@
 
 An hour at 2 kHz is 7.2 million rows (1.6 GB of CSV); the in-memory path would hold all of it
 several times over. Here the recording (CSV or HDF5 archive) is read twice with
-:func:`avis.recording.iter_chunks`, every check of the reader kept:
+:func:`avis.recording.iter_chunks`, every check of the reader kept, in SI by the sidecar's
+``units`` and ``calibration`` (:mod:`avis.units`, as ``read_recording(si=True)`` for the
+in-memory path):
 
 1. the force rms per level window (running sums of u^2) -> the level segments of
    :func:`~avis.tools.diagnosis.data.find_levels` (or the sidecar's ``levels_s``), and the
@@ -26,6 +28,7 @@ import numpy as np
 from avis.plant import TableParameters
 
 from avis.recording import CHUNK_ROWS, RecordingError, iter_chunks, read_header
+from avis.units import UnitsError
 from avis.tools.diagnosis.data import (
     NEEDED, DiagnosisInputError, FrfData, Segment, assemble, check_recording, check_segment, deflection_velocity,
     frf_settings, half_bounds, level_nperseg, level_points, level_window, segments_from_meta, segments_from_rms,
@@ -75,7 +78,7 @@ def prepare_file(path: str | Path, p: TableParameters, *, nperseg: int | None = 
         for seg in segs:
             check_segment(name, seg, fs, nper)
         return _accumulate(path, p, segs, fs, nper, band, stated, iu, iy, ib, chunk_rows)
-    except RecordingError as exc:
+    except (RecordingError, UnitsError) as exc:
         raise DiagnosisInputError(str(exc)) from None
 
 
@@ -85,7 +88,7 @@ def _segments(path: str | Path, meta: dict, fs: float, iu: np.ndarray, chunk_row
     sums: list[np.ndarray] = []  # sum of u^2 over each complete window
     carry = np.empty(0)  # per-row sums of u^2 of a window not yet complete
     n = 0
-    for _, block in iter_chunks(path, chunk_rows):
+    for _, block in iter_chunks(path, chunk_rows, si=True):
         r = np.concatenate([carry, np.einsum("ij,ij->i", block[:, iu], block[:, iu])])
         k = r.shape[0] // w
         sums.append(r[: k * w].reshape(k, w).sum(axis=1))
@@ -147,7 +150,7 @@ def _accumulate(path: str | Path, p: TableParameters, segs: list[Segment], fs: f
         stats.append(CrossSpectraAccumulator(8, fs, lp, lp // 2))  # scipy.signal.welch's defaults
         spans.append(_Span(seg.start, seg.stop, "points", stats[-1].add))
         spans.append(_Span(seg.start, seg.stop, "u", _adder(force_sq, k)))
-    for c0, block in iter_chunks(path, chunk_rows):
+    for c0, block in iter_chunks(path, chunk_rows, si=True):
         c1 = c0 + block.shape[0]
         views: dict[str, np.ndarray] = {}
         for sp in spans:

@@ -86,7 +86,7 @@ def _assert_same(a, b):
 def test_streamed_matches_in_memory_with_levels_found_from_the_force(tmp_path, archive):
     table = load_payload().table
     path = _write(tmp_path, _signals(), {"adc": "point"}, archive)
-    memory = prepare(read_recording(path), table)
+    memory = prepare(read_recording(path, si=True), table)
     assert memory.n_levels == 3
     # 4097-row blocks: boundaries inside Welch segments, halves and level windows.
     streamed = prepare_file(path, table, chunk_rows=4097)
@@ -105,7 +105,7 @@ def test_streamed_matches_in_memory_with_levels_from_the_sidecar(tmp_path):
     # paths then refuse alike.
     meta = {"levels_s": [[0.0, 19.5], [20.3, 40.0], [40.2, 60.0]]}
     path = _write(tmp_path, _signals(seed=5, seconds=20.0), meta)
-    memory_rec = read_recording(path)
+    memory_rec = read_recording(path, si=True)
     for nper in (400, 301, 303):
         try:
             memory = prepare(memory_rec, table, nperseg=nper)
@@ -119,13 +119,31 @@ def test_streamed_matches_in_memory_with_levels_from_the_sidecar(tmp_path):
         _assert_same(streamed, memory)
 
 
+def test_streamed_reads_in_si_units_as_the_in_memory_path(tmp_path):
+    """Forces recorded in mN and accelerations in g (sidecar units): the same FrfData as the
+    recording in SI."""
+    table = load_payload().table
+    si = _signals(seed=7)
+    (tmp_path / "si").mkdir()
+    ref = prepare_file(_write(tmp_path / "si", si), table)
+    scaled = si.copy()
+    scaled[:, 1:5] *= 1e3
+    scaled[:, 5:13] /= 9.80665
+    units = {**{f"u{i}": "mN" for i in range(1, 5)}, **{f"{p}{i}": "g" for p in "yb" for i in range(1, 5)}}
+    path = _write(tmp_path, scaled, {"units": units})
+    streamed = prepare_file(path, table, chunk_rows=3001)
+    _assert_same(streamed, prepare(read_recording(path, si=True), table))
+    np.testing.assert_allclose(streamed.H, ref.H, rtol=1e-6, atol=1e-6 * np.abs(ref.H).max())  # the CSV prints 9 digits
+    np.testing.assert_allclose(streamed.levels.force_rms_N, ref.levels.force_rms_N, rtol=1e-6)
+
+
 def test_streamed_refuses_what_the_in_memory_path_refuses(tmp_path):
     table = load_payload().table
     data = _signals()
     path = _write(tmp_path, data[:, :9], None)  # no floor columns: fine
     assert prepare_file(path, table).n_levels == 3
     short = _write(tmp_path, _signals(seconds=5.0))
-    for fn in (lambda: prepare(read_recording(short), table), lambda: prepare_file(short, table)):
+    for fn in (lambda: prepare(read_recording(short, si=True), table), lambda: prepare_file(short, table)):
         with pytest.raises(DiagnosisInputError, match="too short"):
             fn()
     closed = _write(tmp_path, data, {"mode": "closed_loop"})
