@@ -27,8 +27,8 @@ import numpy as np
 
 from avis.plant import TableParameters
 
-from avis.recording import CHUNK_ROWS, RecordingError, iter_chunks, read_header
-from avis.units import UnitsError
+from avis.errors import LocatedError
+from avis.recording import CHUNK_ROWS, iter_chunks, read_header
 from avis.tools.diagnosis.data import (
     NEEDED, DiagnosisInputError, FrfData, Segment, assemble, check_recording, check_segment, deflection_velocity,
     frf_settings, half_bounds, level_nperseg, level_points, level_window, segments_from_meta, segments_from_rms,
@@ -78,7 +78,7 @@ def prepare_file(path: str | Path, p: TableParameters, *, nperseg: int | None = 
         for seg in segs:
             check_segment(name, seg, fs, nper)
         return _accumulate(path, p, segs, fs, nper, band, stated, iu, iy, ib, chunk_rows)
-    except (RecordingError, UnitsError) as exc:
+    except LocatedError as exc:  # the reader's (file, line, column) and the units' (sidecar, column)
         raise DiagnosisInputError(str(exc)) from None
 
 

@@ -156,5 +156,9 @@ def test_streamed_refuses_what_the_in_memory_path_refuses(tmp_path):
     bad.write_text("\n".join(lines) + "\n")
     with pytest.raises(DiagnosisInputError, match=r"rec\.csv.*5001"):
         prepare_file(bad, table)
+    (tmp_path / "volts").mkdir()
+    volts = _write(tmp_path / "volts", data, {"units": {"u1": "V"}})  # volts without a calibration factor
+    with pytest.raises(DiagnosisInputError, match=r"rec\.yaml.*u1"):
+        prepare_file(volts, table)
     with pytest.raises(DiagnosisInputError, match="nosuch"):
         prepare_file(tmp_path / "nosuch.csv", table)
