@@ -19,6 +19,7 @@ not). This module
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -368,10 +369,25 @@ def assemble(halves: list, wholes: list, segs: list[Segment], levels: LevelStats
     """:class:`FrfData` from the per-half tuples ``(freqs, H, A, B, G_nn, G_uu, n_d)`` and the
     whole-level FRF estimates, per level."""
     n_avg = min(min(h[0][6], h[1][6]) for h in halves)
-    return FrfData(freqs_hz=halves[0][0][0], H=np.array([[x[1] for x in h] for h in halves]),
-                   A=np.array([[x[2] for x in h] for h in halves]), B=np.array([[x[3] for x in h] for h in halves]),
-                   noise=np.array([[x[4] for x in h] for h in halves]), Suu=np.array([[x[5] for x in h] for h in halves]),
-                   H_level=np.array([w.H for w in wholes]), H_level_std=np.array([w.H_std for w in wholes]),
+    # The estimator keeps the lines where the force has power; at the edge of a band-limited
+    # excitation that set can differ by a line or two between levels and halves. The fit needs
+    # one grid: the lines every estimate kept.
+    grids = [x[0] for h in halves for x in h] + [w.freqs_hz for w in wholes]
+    freqs = functools.reduce(np.intersect1d, grids)
+    if freqs.size < 0.5 * min(g.size for g in grids):
+        raise DiagnosisInputError(f"the excited lines differ between levels and time halves (only {freqs.size} of "
+                                  f"{max(g.size for g in grids)} in common): the excitation's spectrum changes over "
+                                  "the record; the diagnosis needs one stationary spectrum per level")
+
+    def on(f: np.ndarray, a: np.ndarray) -> np.ndarray:
+        return a[np.isin(f, freqs)]
+
+    def per_half(k: int) -> np.ndarray:
+        return np.array([[on(x[0], x[k]) for x in h] for h in halves])
+
+    return FrfData(freqs_hz=freqs, H=per_half(1), A=per_half(2), B=per_half(3), noise=per_half(4), Suu=per_half(5),
+                   H_level=np.array([on(w.freqs_hz, w.H) for w in wholes]),
+                   H_level_std=np.array([on(w.freqs_hz, w.H_std) for w in wholes]),
                    n_averages=float(n_avg), segments=tuple(segs), levels=levels, sample_rate_hz=fs, nperseg=nper,
                    adc=stated.get("adc", "integrating"), stated=stated)
 

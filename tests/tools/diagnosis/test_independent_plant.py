@@ -114,3 +114,14 @@ def test_another_sample_rate(recordings, table):
 def test_a_new_random_phase_multisine_every_period_diagnoses_clean(recordings, table):
     doc = diagnose(recordings("multisine_random", seed=27, multisine="random"), table).json
     _clean_verdict(doc)
+
+
+@pytest.mark.slow
+def test_five_kilohertz_with_a_sample_of_latency(recordings, table):
+    # Band-limited force (1-400 Hz) at 5 kHz: the excited lines end inside the analysed band,
+    # where each level and half keeps a slightly different set.
+    doc = diagnose(recordings("fs5k", seed=12, fs=5000.0, delay_fine=8), table).json
+    assert [f for f in doc["findings"] if f["effect"] not in ("sampling_offset", "time_delay")] == []
+    assert doc["measurement"]["timing_offset_samples"]["value"] == pytest.approx(1.0, abs=0.05)
+    r = doc["residual"]
+    assert r["final"] <= 1.5 * r["noise_floor"], r
