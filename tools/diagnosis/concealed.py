@@ -61,6 +61,9 @@ CHAINS: dict[str, dict[str, Any]] = {
     "offset+5": {"timing_offset_samples": 5.0},
     "point": {"adc": "point"},
     "aa700": {"antialias_hz": 700.0, "antialias_order": 4},
+    # A sigma-delta DAQ: converter latency and an anti-aliasing filter together (the filter's
+    # group delay, 1.19 samples, trades off against the offset at low frequency).
+    "offset+2+aa700": {"timing_offset_samples": 2.0, "antialias_hz": 700.0, "antialias_order": 4},
 }
 #: Main parameter of each effect as the sim names it (for the scoring).
 MAIN = {n: EFFECTS[n].main for n in CONCEALED}
@@ -77,15 +80,30 @@ class Generated:
 
 
 def forces(seed: int, levels_N: Sequence[float] = LEVELS_N, level_s: float = LEVEL_S,
-           rate_hz: float = RATE_HZ) -> np.ndarray:
-    """White Gaussian force on each actuator, independent, at rising rms levels, shape (n, 4)."""
+           rate_hz: float = RATE_HZ, band_hz: tuple[float, float] | None = None) -> np.ndarray:
+    """Gaussian force on each actuator, independent, at rising rms levels, shape (n, 4).
+
+    White, or (``band_hz``) band-limited by a 4th-order Butterworth band-pass and rescaled to
+    the level's rms: a shaker amplifier's or a DAQ generator's excitation, with no force (so
+    little information) above the band.
+    """
+    import scipy.signal
+
     rng = np.random.default_rng([seed, 7])
     n_l = int(round(level_s * rate_hz))
-    return np.vstack([lv * rng.standard_normal((n_l, 4)) for lv in levels_N])
+    if band_hz is None:
+        return np.vstack([lv * rng.standard_normal((n_l, 4)) for lv in levels_N])
+    # 1 s of filter start-up discarded, so every level has the stationary spectrum.
+    n0 = int(rate_hz)
+    sos = scipy.signal.butter(4, band_hz, "bandpass", fs=rate_hz, output="sos")
+    w = scipy.signal.sosfilt(sos, rng.standard_normal((n_l * len(levels_N) + n0, 4)), axis=0)[n0:]
+    w /= np.std(w, axis=0)
+    return np.vstack([lv * w[i * n_l:(i + 1) * n_l] for i, lv in enumerate(levels_N)])
 
 
 def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_values: dict | None = None,
-             floor: Any = None, chain: dict | None = None, state_chain: bool | Sequence[str] = True) -> Generated:
+             floor: Any = None, chain: dict | None = None, state_chain: bool | Sequence[str] = True,
+             band_hz: tuple[float, float] | None = None, noise_m_per_s2_rms: float | None = None) -> Generated:
     """Write one concealed-effect recording (``case`` an effect name, ``clean`` or ``mass``).
 
     ``mass``: the payload is 8 % heavier than the configuration says (inertias with it), a
@@ -95,6 +113,8 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
     ..., "antialias_hz": ..., "antialias_order": ...}`` (any subset; default the simulator's:
     integrating, 0, none). ``state_chain``: write it into the sidecar (as a DAQ's datasheet
     would give it), or only the keys named, or (False) leave the diagnosis to find it.
+    ``band_hz``: band-limited instead of white force (:func:`forces`); ``noise_m_per_s2_rms``:
+    accelerometer noise (default the payload's).
     """
     from avis.config import load_payload
     from avis.drivers.sim.plant import SimulatedPlant
@@ -122,10 +142,12 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
     if ch["antialias_hz"]:
         effects += (effect_from_mapping("sensor_lowpass", {"corner_hz": ch["antialias_hz"],
                                                            "order": ch["antialias_order"] or 4}),)
-    settings = SimSettings(effects=effects, truth=TrueParameters(**truth), substeps=2, adc=ch["adc"],
-                           **({} if floor is None else {"floor": floor}))
+    extra: dict[str, Any] = {} if floor is None else {"floor": floor}
+    if noise_m_per_s2_rms is not None:
+        extra["noise_m_per_s2_rms"] = noise_m_per_s2_rms
+    settings = SimSettings(effects=effects, truth=TrueParameters(**truth), substeps=2, adc=ch["adc"], **extra)
     plant = SimulatedPlant(cfg, RATE_HZ, settings, seed=seed)
-    u = forces(seed)
+    u = forces(seed, band_hz=band_hz)
     y, b = plant.run(u)
     t = np.arange(u.shape[0]) / RATE_HZ
     out = Path(out_dir)

@@ -8,8 +8,10 @@ readings (fractions and whole samples, both signs) and a sensor-side anti-aliasi
 1. for each convention, the offset on a coarse grid (a phase linear in frequency wraps, so a
    local fit from 0 would not find +5 samples), then a least-squares fit of k, ka, Da and the
    offset; the convention with the smaller chi^2 wins (same number of parameters);
-2. a low-pass: orders x corners on a grid (the offset compensated by the filter's group
-   delay), the best fitted, kept only if its held-out gain passes the acceptance threshold;
+2. a low-pass: a grid over order x corner x offset (a filter's group delay and an offset
+   trade off at low frequency; the roll-off near the corner separates them), the best orders
+   fitted locally, kept only if the held-out gain passes the acceptance threshold and the
+   corner is below Nyquist;
 3. what the sidecar states (``adc``, ``timing_offset_samples``, ``antialias_hz``,
    ``antialias_order``) is checked against that. A stated offset is held when the data agree
    with it or show *more* delay than stated: by time invariance a timing offset and a
@@ -27,16 +29,22 @@ from typing import Any
 
 import numpy as np
 
-from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain, lowpass_group_delay_s
+from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain
 
 from avis.tools.diagnosis.candidates import Candidate, Fit, param_prefix
-from avis.tools.diagnosis.effects import EffectInstance, frf
+from avis.tools.diagnosis.effects import EffectInstance
 
 BASE_SET = ("k", "ka", "Da")
 OFFSET = ("sampling_offset", None)
 LOWPASS = ("sensor_lowpass", None)
 #: Coarse offset grid [samples]: both signs, whole and half samples.
 OFFSET_GRID = np.arange(-0.75, 12.01, 0.25)
+#: Fine offset grid of the low-pass search [samples] (profiled by phase, cheap).
+OFFSET_GRID_FINE = np.arange(-1.0, 13.0, 0.01)
+#: Corners of the low-pass search, as fractions of the sample rate. An anti-aliasing filter
+#: sits below Nyquist; a "filter" above it shows in the band as a delay plus a roll-off of a
+#: few per mille that the data cannot tell from a timing offset, so none is accepted there.
+CORNER_MIN, CORNER_MAX = 0.08, 0.5
 #: A stated offset agrees with the data within max(3 std, this) [samples].
 OFFSET_TOLERANCE = 0.05
 #: A stated corner agrees within max(3 std, this fraction).
@@ -116,17 +124,17 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
 
     # 2. Anti-aliasing low-pass.
     lowpass_order = None
-    o_cur = _values(current, "sampling_offset")["offset_samples"]
     orders = (stated["antialias_order"],) if stated.get("antialias_order") else LOWPASS_ORDERS
-    per_order = _screen_lowpass(prob, current, orders, stated.get("antialias_hz"), o_cur)
+    per_order = _grid_lowpass(prob, orders, stated.get("antialias_hz"))
     if per_order:
-        # Fit every screened order from its best grid corner (order and corner trade off, so
-        # the grid's best order is not always the fit's), then keep the best by chi^2.
+        # Fit the grid's best orders locally (order and corner trade off, so the grid's best
+        # order is not always the fit's), from the nominal parameters: the offset-only fit's
+        # k, ka, Da have absorbed the filter's phase where there is one. Keep the best by chi^2.
         cand = Candidate(BASE_SET, (OFFSET, LOWPASS))
         tried = []
-        for order, (c2, o, lag) in sorted(per_order.items(), key=lambda t: t[1][0])[:3]:
+        for c2, order, fc, o in per_order[:3]:
             prob.chain = MeasurementChain(adc=adc, lowpass_order=order)
-            v0 = np.array(list(current.x[:3]) + [o, lag])
+            v0 = np.array([0.0, 0.0, 0.0, o, 1.0 / (2 * np.pi * fc)])
             tried.append((prob.fit_candidate(cand, v0, nominal, heldout=False), order))
         lp_fit, lp_order = min(tried, key=lambda t: t[0].chi2)
         prob.chain = MeasurementChain(adc=adc, lowpass_order=lp_order)
@@ -137,7 +145,7 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
         lag_fit = _values(lp_fit, "sensor_lowpass").get("lag_s", 0.0)
         # A "filter" far above Nyquist is only a delay in the band (the offset's job), not an
         # anti-aliasing filter.
-        in_reach = lag_fit > 0 and 1.0 / (2 * np.pi * lag_fit) <= 1.5 * fs
+        in_reach = lag_fit > 0 and 1.0 / (2 * np.pi * lag_fit) <= CORNER_MAX * fs
         if stated.get("antialias_hz") or (gain > threshold and in_reach):
             lp_fit.heldout_chi2, lp_fit.fold_x = with_lp.heldout_chi2, with_lp.fold_x
             current, lowpass_order = lp_fit, lp_order
@@ -176,59 +184,44 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
     return MeasurementFit(current, start, chain, doc, notes)
 
 
-def _screen_lowpass(prob, current: Fit, orders, stated_hz: float | None,
-                    o_cur: float) -> dict[int, tuple[float, float, float]]:
-    """Best corner per order from the magnitudes alone: ``order -> (magnitude misfit, offset, lag)``.
+def _grid_lowpass(prob, orders, stated_hz: float | None) -> list[tuple[float, int, float, float]]:
+    """Coarse search over (order, corner, offset): ``[(chi2, order, corner_hz, offset), ...]``,
+    the best per order, best first.
 
-    A timing offset changes only the phase, so the filter's shape is screened on the ratio
-    rho(f) = |H_meas| / |H_model| of the current model (least squares over pairs and levels)
-    against |L(f)|^2 = 1 / (1 + (f / f_c)^(2 n)) of a Butterworth (a sharp minimum in corner
-    and order that a chi^2 grid with the phase free would step over); the offset then starts
-    from the current one less the filter's group delay.
+    A low-pass's group delay and a timing offset trade off at low frequency (both a phase
+    linear in f); only the filter's magnitude roll-off and its non-linear phase near the corner
+    separate them, so order, corner and offset are searched jointly. The model (nominal k, ka,
+    Da) is evaluated once per (order, corner); the offset is profiled on a fine grid by its
+    phase e^{-j 2 pi f d T} per line on the compressed residual,
+    chi^2(d) = 2 (c + sum |q|^2 + sum |g|^2 - 2 Re sum_f e^{-j w_f d T} <q_f, g_f>),
+    g = R vec(H), which is exact for whole samples and first order in the fractional part
+    (the local fit that follows is exact).
     """
     d = prob.data
+    fs = d.sample_rate_hz
     f = d.freqs_hz
-    Hm = prob.model(current.base, current.effects)
-    Hm = np.broadcast_to(Hm, (d.n_levels,) + Hm.shape[1:])
-    Hd = d.H_level
-    num = np.sum(np.abs(Hd) * np.abs(Hm), axis=(0, 2, 3))
-    den = np.sum(np.abs(Hm) ** 2, axis=(0, 2, 3))
-    rho = num / np.maximum(den, 1e-300)
-    sel = f > 0.1 * d.sample_rate_hz
-    if not np.any(sel):
-        return {}
-    idx = np.flatnonzero(sel)[:: max(1, int(np.count_nonzero(sel) // 60))]
-    lr, fl = np.log(np.maximum(rho[idx], 1e-12)), f[idx]
-    wts = den[idx] / den[idx].max()
-    # The sampled model's own magnitude ratio with / without the filter (images above Nyquist
-    # are filtered differently from the band, so it is not |L(f)|), on a few lines.
-    H0 = frf(prob.table, current.base, current.effects, fl, None, prob.geometry, d.sample_rate_hz,
-             chain=MeasurementChain(adc=prob.chain.adc))[0]
-    p0 = np.sum(np.abs(H0) ** 2, axis=(1, 2))
-
-    def err(order: int, fc: float) -> float:
-        effs = list(current.effects) + [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})]
-        H1 = frf(prob.table, current.base, effs, fl, None, prob.geometry, d.sample_rate_hz,
-                 chain=MeasurementChain(adc=prob.chain.adc, lowpass_order=order))[0]
-        lm = np.log(np.maximum(np.sum(np.abs(H1) * np.abs(H0), axis=(1, 2)) / p0, 1e-12))
-        return float(np.sum(wts * (lr - lm) ** 2))
-
-    out: dict[int, tuple[float, float, float]] = {}
+    R, qy, c = prob.compressed((0, 1), True)
+    const = c + float(np.sum(np.abs(qy) ** 2))
+    offsets = OFFSET_GRID_FINE
+    ph = np.exp(-2j * np.pi * np.outer(offsets, f) / fs)  # (n_offsets, nf)
+    corners = [float(stated_hz)] if stated_hz else list(np.geomspace(CORNER_MIN, CORNER_MAX, 14) * fs)
+    adc = prob.chain.adc
+    out = []
     for order in orders:
-        if stated_hz:
-            fc = float(stated_hz)
-        else:
-            coarse = np.geomspace(0.1, 3.0, 24) * d.sample_rate_hz
-            e = [err(order, c) for c in coarse]
-            k = int(np.argmin(e))
-            fine = np.geomspace(coarse[max(k - 1, 0)], coarse[min(k + 1, coarse.size - 1)], 9)
-            fc = float(fine[int(np.argmin([err(order, c) for c in fine]))])
-        prob.chain = MeasurementChain(adc=prob.chain.adc, lowpass_order=order)
-        o = o_cur - lowpass_group_delay_s(fc, order) * d.sample_rate_hz
-        lag = 1.0 / (2 * np.pi * fc)
-        out[order] = (err(order, fc), o, lag)
-    prob.chain = MeasurementChain(adc=prob.chain.adc)
-    return out
+        prob.chain = MeasurementChain(adc=adc, lowpass_order=order)
+        best: tuple[float, int, float, float] | None = None
+        for fc in corners:
+            H = prob.model(prob.nominal, [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})])
+            g = np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
+            cross = np.sum(np.conj(qy) * g, axis=(0, 2))  # (nf,)
+            chi = 2.0 * (const + float(np.sum(np.abs(g) ** 2)) - 2.0 * (ph @ cross).real)
+            k = int(np.argmin(chi))
+            if best is None or chi[k] < best[0]:
+                best = (float(chi[k]), int(order), fc, float(offsets[k]))
+        if best is not None:
+            out.append(best)
+    prob.chain = MeasurementChain(adc=adc)
+    return sorted(out)
 
 
 def recheck_adc(prob, final: Fit, meas: MeasurementFit, threshold: float) -> Fit:
