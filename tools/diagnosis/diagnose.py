@@ -34,7 +34,7 @@ from avis.tools.diagnosis.effects import BASE_KEYS, EFFECTS, report_parameters
 from avis.tools.diagnosis.localise import (
     COMBINATIONS, UNEXPLAINED_ABOVE, Localisation, localise, mismatch_table, strongest_pairs, unexplained,
 )
-from avis.tools.diagnosis.measurement import apply_offset_statement, fit_measurement, recheck_adc
+from avis.tools.diagnosis.measurement import apply_offset_statement, fit_measurement, recheck_adc, recheck_lowpass
 from avis.tools.diagnosis.report_text import measurement_findings, verdict
 from avis.tools.diagnosis.select import BASE_SET, MASS_SET, Candidate, Fit, Problem, all_single_effects, param_prefix
 from avis.recording import Recording, RecordingError, read_recording
@@ -283,6 +283,8 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         })
         steps.append(best_full)
         current = best_full
+    if steps:
+        current = recheck_lowpass(prob, current, thresh, meas)
     current = recheck_adc(prob, current, meas, thresh)
     bar.step("localisation")
     H_upd = prob.model(updated.base, updated.effects)

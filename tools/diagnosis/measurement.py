@@ -5,10 +5,11 @@ sampling convention (``point`` or ``integrating``), a signed timing offset betwe
 readings (fractions and whole samples, both signs) and a sensor-side anti-aliasing low-pass
 (Butterworth, corner and order 2..8) -- is fitted jointly with the parameter update (k, ka, Da):
 
-1. for each convention, the offset on a coarse grid (a phase linear in frequency wraps, so a
-   local fit from 0 would not find +5 samples), then a least-squares fit of k, ka, Da and the
+1. for each convention, the offset on a fine grid, profiled by its phase
+   (:mod:`avis.tools.identification.chain`, shared with ``avis identify``; a phase linear in
+   frequency wraps, so a local fit from 0 would not find +5 samples), then a least-squares fit of k, ka, Da and the
    offset; the convention with the smaller chi^2 wins (same number of parameters);
-2. a low-pass: a grid over order x corner x offset (a filter's group delay and an offset
+2. a low-pass: a grid over order x corner x offset (the same module) (a filter's group delay and an offset
    trade off at low frequency; the roll-off near the corner separates them), the best orders
    fitted locally, kept only if the held-out gain passes the acceptance threshold and the
    corner is below Nyquist;
@@ -33,14 +34,11 @@ from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain
 
 from avis.tools.diagnosis.candidates import Candidate, Fit, param_prefix
 from avis.tools.diagnosis.effects import EffectInstance
+from avis.tools.identification.chain import best_offset, search_lowpass
 
 BASE_SET = ("k", "ka", "Da")
 OFFSET = ("sampling_offset", None)
 LOWPASS = ("sensor_lowpass", None)
-#: Coarse offset grid [samples]: both signs, whole and half samples.
-OFFSET_GRID = np.arange(-0.75, 12.01, 0.25)
-#: Fine offset grid of the low-pass search [samples] (profiled by phase, cheap).
-OFFSET_GRID_FINE = np.arange(-1.0, 13.0, 0.01)
 #: Corners of the low-pass search, as fractions of the sample rate. An anti-aliasing filter
 #: sits below Nyquist; a "filter" above it shows in the band as a delay plus a roll-off of a
 #: few per mille that the data cannot tell from a timing offset, so none is accepted there.
@@ -99,10 +97,13 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
     per_adc: dict[str, Fit] = {}
     for adc in ("integrating", "point"):
         prob.chain = MeasurementChain(adc=adc)
-        grid = list(OFFSET_GRID) + ([s_off] if s_off is not None else [])
-        chi = [prob.chi2(prob.model(nominal, [EffectInstance("sampling_offset", None, {"offset_samples": o})]))
-               for o in grid]
-        o0 = float(grid[int(np.argmin(chi))])
+        # The offset profiled by its phase on a fine grid from one model evaluation
+        # (avis.tools.identification.chain): a phase that wraps is found where a local fit
+        # from 0 would not find it.
+        R, qy, _ = prob.compressed((0, 1), True)
+        H = prob.model(nominal, [])
+        g = np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
+        o0, _ = best_offset(qy, g, prob.data.freqs_hz, fs, line_axis=1)
         cand = Candidate(BASE_SET, (OFFSET,))
         per_adc[adc] = prob.fit_candidate(cand, np.array([0.0, 0.0, 0.0, o0]), nominal, heldout=False)
     chi_adc = {a: f.chi2 for a, f in per_adc.items()}
@@ -186,42 +187,25 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
 
 def _grid_lowpass(prob, orders, stated_hz: float | None) -> list[tuple[float, int, float, float]]:
     """Coarse search over (order, corner, offset): ``[(chi2, order, corner_hz, offset), ...]``,
-    the best per order, best first.
-
-    A low-pass's group delay and a timing offset trade off at low frequency (both a phase
-    linear in f); only the filter's magnitude roll-off and its non-linear phase near the corner
-    separate them, so order, corner and offset are searched jointly. The model (nominal k, ka,
-    Da) is evaluated once per (order, corner); the offset is profiled on a fine grid by its
-    phase e^{-j 2 pi f d T} per line on the compressed residual,
-    chi^2(d) = 2 (c + sum |q|^2 + sum |g|^2 - 2 Re sum_f e^{-j w_f d T} <q_f, g_f>),
-    g = R vec(H), which is exact for whole samples and first order in the fractional part
-    (the local fit that follows is exact).
-    """
+    the best per order, best first (:func:`avis.tools.identification.chain.search_lowpass` on
+    the compressed residual, nominal k, ka, Da: a filter's group delay and an offset trade off
+    at low frequency, the roll-off near the corner separates them)."""
     d = prob.data
-    fs = d.sample_rate_hz
-    f = d.freqs_hz
     R, qy, c = prob.compressed((0, 1), True)
-    const = c + float(np.sum(np.abs(qy) ** 2))
-    offsets = OFFSET_GRID_FINE
-    ph = np.exp(-2j * np.pi * np.outer(offsets, f) / fs)  # (n_offsets, nf)
-    corners = [float(stated_hz)] if stated_hz else list(np.geomspace(CORNER_MIN, CORNER_MAX, 14) * fs)
+    corners = [float(stated_hz)] if stated_hz else list(np.geomspace(CORNER_MIN, CORNER_MAX, 14) * d.sample_rate_hz)
     adc = prob.chain.adc
-    out = []
-    for order in orders:
+
+    def weighted(order: int, fc: float) -> np.ndarray:
         prob.chain = MeasurementChain(adc=adc, lowpass_order=order)
-        best: tuple[float, int, float, float] | None = None
-        for fc in corners:
-            H = prob.model(prob.nominal, [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})])
-            g = np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
-            cross = np.sum(np.conj(qy) * g, axis=(0, 2))  # (nf,)
-            chi = 2.0 * (const + float(np.sum(np.abs(g) ** 2)) - 2.0 * (ph @ cross).real)
-            k = int(np.argmin(chi))
-            if best is None or chi[k] < best[0]:
-                best = (float(chi[k]), int(order), fc, float(offsets[k]))
-        if best is not None:
-            out.append(best)
-    prob.chain = MeasurementChain(adc=adc)
-    return sorted(out)
+        H = prob.model(prob.nominal, [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})])
+        return np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
+
+    try:
+        found = search_lowpass(weighted, qy, d.freqs_hz, d.sample_rate_hz, orders, corners, line_axis=1)
+    finally:
+        prob.chain = MeasurementChain(adc=adc)
+    # chi^2 of the compressed residual: 2 (c + |Q^H y - R h|^2).
+    return [(2.0 * (c + chi), order, fc, off) for chi, order, fc, off in found]
 
 
 def recheck_adc(prob, final: Fit, meas: MeasurementFit, threshold: float) -> Fit:
@@ -276,3 +260,40 @@ def apply_offset_statement(prob, fit: Fit, meas: MeasurementFit) -> Fit:
     held = prob.fit_candidate(cand, prob.start_vector(cand, fit, {}), prob.nominal, heldout=True, full=True)
     meas.json["timing_offset_samples"] = {"value": float(s_off), "std": 0.0, "held_at_sidecar": True}
     return held
+
+
+def recheck_lowpass(prob, final: Fit, threshold: float, meas: MeasurementFit) -> Fit:
+    """The anti-aliasing low-pass judged again once the physics is in the model. Returns the fit used.
+
+    Layer 0 accepted it against a model without the physics, which a missing effect can pull
+    (a resonance's phase looks like delay and roll-off); the physics fits move its corner too.
+    It stays only by the rule every finding passes -- held-out gain above ``threshold`` -- and
+    with its corner below Nyquist (:data:`CORNER_MAX`); otherwise the model without it, the
+    offset refitted, is used and the note says so.
+    """
+    if LOWPASS not in final.candidate.effects or meas.json["stated_in_sidecar"].get("antialias_hz"):
+        return final
+    fs = prob.data.sample_rate_hz
+    lag = _values(final, "sensor_lowpass").get("lag_s", 0.0)
+    corner = 1.0 / (2 * np.pi * lag) if lag > 0 else float("inf")
+    chain = prob.chain
+    cand = Candidate(final.candidate.base, tuple(e for e in final.candidate.effects if e != LOWPASS))
+    idx = [i for i, n in enumerate(prob.layout(final.candidate)[0]) if not n.startswith("sensor_lowpass.")]
+    v0 = np.asarray(final.x)[idx]
+    prob.chain = chain.with_(lowpass_order=None)
+    without = prob.fit_candidate(cand, v0, prob.nominal, heldout=True, full=False)
+    prob.chain = chain
+    with_lp = final
+    if not np.isfinite(with_lp.heldout_chi2):
+        with_lp = prob.fit_candidate(final.candidate, final.x, prob.nominal, heldout=True, full=False)
+    gain = without.score(prob.penalty) - with_lp.score(prob.penalty)
+    if gain > threshold and corner <= CORNER_MAX * fs:
+        return final
+    prob.chain = chain.with_(lowpass_order=None)
+    out = prob.fit_candidate(cand, np.mean(without.fold_x, axis=0), prob.nominal, heldout=False)
+    out.heldout_chi2, out.fold_x = without.heldout_chi2, without.fold_x
+    why = (f"its corner {corner:.4g} Hz is above Nyquist" if corner > CORNER_MAX * fs
+           else f"its held-out gain {gain:.4g} is below the threshold {threshold:.4g}")
+    meas.json["notes"].append(f"the low-pass of the measurement layer was dropped once the physics was in the "
+                              f"model: {why}")
+    return out

@@ -125,7 +125,8 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float] | np.n
                   weights: np.ndarray | None = None, jac: Callable[[np.ndarray], np.ndarray] | None = None,
                   bounds: tuple[Sequence[float], Sequence[float]] | None = None,
                   scale: Sequence[float] | np.ndarray | None = None, lines_per_observation: float = 1.0,
-                  mask: np.ndarray | None = None, metric_weights: np.ndarray | None = None) -> FitResult:
+                  mask: np.ndarray | None = None, metric_weights: np.ndarray | None = None,
+                  start: Sequence[float] | np.ndarray | None = None) -> FitResult:
     """Fit an FRF model to measured FRFs by weighted nonlinear least squares.
 
     Parameters
@@ -156,6 +157,10 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float] | np.n
     metric_weights : ndarray, optional
         Weights m of the reported misfit :func:`relative_misfit` (e.g. the coherence); they do
         not change the fit.
+    start : sequence of float, optional
+        The values the result's *before* figures and ``values0`` refer to (default ``x0``): the
+        solver may begin from a grid search's best point, the result is judged against the
+        model the user started from.
 
     Returns
     -------
@@ -200,7 +205,10 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float] | np.n
         dH = full_jac(t * sc) * w[None]  # (n_par, ...)
         return np.column_stack([_stack(d) for d in dH]) * sc[None, :]
 
-    H0 = model(x0v)
+    xs = x0v if start is None else np.asarray(start, float)
+    if xs.shape != x0v.shape:
+        raise ValueError(f"start has {xs.size} values for {x0v.size} parameters")
+    H0 = model(xs)
     t0 = x0v / sc
     sol = scipy.optimize.least_squares(fun, t0, jac=dfun, bounds=(lo / sc, hi / sc), x_scale=1.0,
                                        method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
@@ -226,7 +234,7 @@ def fit_frf_model(H_meas: np.ndarray, model: ModelFn, x0: Sequence[float] | np.n
     chi0 = 2.0 * float(np.sum(np.abs(w * (H0 - H_meas)) ** 2)) / dof
     chi1 = 2.0 * float(np.sum(np.abs(w * (H1 - H_meas)) ** 2)) / dof
     return FitResult(
-        names=names, values=x, values0=x0v, std=std, corr=corr, cov=cov, jacobian=J_t / sc[None, :],
+        names=names, values=x, values0=xs, std=std, corr=corr, cov=cov, jacobian=J_t / sc[None, :],
         H_before=H0, H_after=H1,
         residual_before=float(relative_misfit(H0, H_meas, mw)), residual_after=float(relative_misfit(H1, H_meas, mw)),
         per_frf_before=relative_misfit(H0, H_meas, mw, per_frf=True),

@@ -25,6 +25,7 @@ from avis.plant.sampled import sampled_frf as plant_sampled_frf
 from avis.tools.identification.fitting import (  # noqa: F401  (re-exported)
     NOISE_SMOOTHING_LINES, FitResult, ModelFn, fit_frf_model, frf_weights, relative_misfit,
 )
+from avis.tools.identification.chain import best_offset
 from avis.tools.identification.checks import failed_checks, require_enough_data
 from avis.tools.identification.frf import FrfEstimate, leakage_kernel
 
@@ -44,6 +45,9 @@ _ALIASES = {v: k for k, v in PARAMETER_NAMES.items()} | {"mass": "m", "D_a": "Da
 #: Hann window: equivalent noise bandwidth in lines; neighbouring lines of a Welch estimate
 #: are correlated, so N lines carry about N / 1.5 independent observations.
 HANN_ENBW_LINES = 1.5
+#: Bounds of a fitted timing offset [samples]: half a sample early (readings at the instant
+#: the new command acts) to a sigma-delta converter's latency with margin.
+OFFSET_BOUNDS = (-1.0, 16.0)
 
 # --------------------------------------------------------------------------------------------
 # The table's FRF model
@@ -113,7 +117,7 @@ def sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, freq
 
 
 def table_frf(p: TableParameters, freqs_hz: np.ndarray, output_kind: str = "actuator_accel",
-              sample_rate_hz: float | None = None, sensor: str = "average") -> np.ndarray:
+              sample_rate_hz: float | None = None, sensor: str = "average", delay_s: float = 0.0) -> np.ndarray:
     """FRFs u_j -> output_i of the table model, shape (nf, 4, 4).
 
     Parameters
@@ -129,13 +133,17 @@ def table_frf(p: TableParameters, freqs_hz: np.ndarray, output_kind: str = "actu
         seed-notes item 1 applied).
     sensor : str
         How the readings are sampled, ``average`` (default) or ``point`` (:func:`sampled_frf`).
+    delay_s : float
+        Timing offset between commands and readings [s] (sampled model only).
     """
     f = np.asarray(freqs_hz, float)
     if sample_rate_hz is None:
+        if delay_s:
+            raise ValueError("a timing offset needs the sampled model (FRFs from a recording)")
         return force_response(p, f, output_kind)
     ss = state_space(p)
     C, Dfull = ss.output(output_kind)
-    return sampled_frf(ss.A, ss.B_u, C, Dfull[:, :4], f, sample_rate_hz, sensor)
+    return sampled_frf(ss.A, ss.B_u, C, Dfull[:, :4], f, sample_rate_hz, sensor, delay_s=delay_s)
 
 
 def table_frf_jacobian(p: TableParameters, names: Sequence[str], freqs_hz: np.ndarray,
@@ -197,6 +205,15 @@ class UpdateResult:
         d residual / d parameter at the solution.
     fit : FitResult
         Everything the generic fitter returned.
+    kept_start : bool
+        The update made the misfit worse; the starting values are returned.
+    timing_offset_samples, timing_offset_std : float
+        Timing offset between commands and readings the model was read with [samples], and
+        its standard deviation (0 when held).
+    timing_offset_start : float
+        The offset the fit started from and is judged against (the stated one).
+    timing_offset_fitted : bool
+        Whether the offset was fitted (``update_parameters(..., timing_offset="fit")``).
     """
 
     params: TableParameters
@@ -218,6 +235,10 @@ class UpdateResult:
     jacobian: np.ndarray = field(repr=False)
     fit: FitResult = field(repr=False)
     kept_start: bool = False
+    timing_offset_samples: float = 0.0
+    timing_offset_std: float = 0.0
+    timing_offset_start: float = 0.0
+    timing_offset_fitted: bool = False
 
     @property
     def values0(self) -> dict[str, float]:
@@ -238,6 +259,8 @@ class UpdateResult:
             "converged": self.fit.success,
             "identifiable": self.fit.identifiable,
             "kept_start": self.kept_start,
+            "timing_offset_samples": {"start": self.timing_offset_start, "value": self.timing_offset_samples,
+                                      "std": self.timing_offset_std, "fitted": self.timing_offset_fitted},
             "failed_checks": failed_checks(self),
         }
 
@@ -267,7 +290,8 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
                       model: Callable[[TableParameters, np.ndarray], np.ndarray] | None = None,
                       band_hz: tuple[float, float] | None = (1.0, 100.0),
                       weights: str | np.ndarray | None = None, sampling: str = "auto",
-                      min_coherence: float = 0.0, sensor: str = "average", leakage: bool | None = None) -> UpdateResult:
+                      min_coherence: float = 0.0, sensor: str = "average", leakage: bool | None = None,
+                      timing_offset: float | str = 0.0) -> UpdateResult:
     """Update table parameters to measured FRFs (response function method, seed section 5).
 
     Parameters
@@ -302,6 +326,13 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         resolution bias of the lightly damped modes (about +0.3 % on Da otherwise). Default:
         when the FRFs say their segment length (estimates from recordings) and the excitation
         was not a line spectrum (a multisine periodic in the segment has no leakage).
+    timing_offset : float or ``"fit"``
+        Timing offset between commands and readings [samples] (+ = readings later than the
+        model assumes: converter latency; -0.5 = readings taken as the new command acts),
+        held at this value, or ``"fit"``: fitted jointly with the parameters, from the best
+        point of a fine grid (:func:`avis.tools.identification.chain.best_offset`), judged
+        against the model with offset 0. In the default band a sensor's anti-aliasing
+        low-pass is a delay too (its group delay); the fitted offset includes it.
 
     Returns
     -------
@@ -328,18 +359,31 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     f = sel.freqs_hz
     kind = sel.output_kind
 
-    def base(p: TableParameters, freqs: np.ndarray) -> np.ndarray:
-        return model(p, freqs) if model is not None else table_frf(p, freqs, kind, fs, sensor)
+    fit_offset = isinstance(timing_offset, str)
+    if fit_offset and timing_offset != "fit":
+        raise ValueError(f"timing_offset must be a number of samples or 'fit', got {timing_offset!r}")
+    off0 = 0.0 if fit_offset else float(timing_offset)
+    if not np.isfinite(off0):
+        raise ValueError(f"timing_offset must be finite, got {timing_offset!r}")
+    if (fit_offset or off0) and (fs is None or model is not None):
+        raise ValueError("a timing offset needs the sampled table model (FRFs from a recording, no custom model)")
+
+    def base(p: TableParameters, freqs: np.ndarray, offset: float = off0) -> np.ndarray:
+        if model is not None:
+            return model(p, freqs)
+        return table_frf(p, freqs, kind, fs, sensor, delay_s=offset / fs if fs else 0.0)
 
     if leakage is None:
         leakage = sel.nperseg is not None and sel.sample_rate_hz is not None and not sel.line_spectrum
-    smeared = windowed(base, sel) if leakage else base
+    n_par = len(names)
 
-    def H_of(p: TableParameters) -> np.ndarray:
-        return smeared(p, f)
+    def H_of(p: TableParameters, offset: float = off0) -> np.ndarray:
+        def at(q: TableParameters, freqs: np.ndarray) -> np.ndarray:
+            return base(q, freqs, offset)
+        return (windowed(at, sel) if leakage else at)(p, f)
 
     def params_of(x: np.ndarray) -> TableParameters:
-        return set_parameters(p0, dict(zip(names, x)))
+        return set_parameters(p0, dict(zip(names, x[:n_par])))
 
     x0 = np.array([get_parameter(p0, n) for n in names])
     jac = None
@@ -357,8 +401,23 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     mask = None
     if min_coherence > 0:
         mask = (sel.multiple_coherence >= min_coherence)[:, :, None]
-    res = fit_frf_model(sel.H, lambda x: H_of(params_of(x)), x0, names=names, weights=w, jac=jac,
-                        bounds=(lo, hi), scale=sc, mask=mask, metric_weights=sel.coherence,
+
+    def model_of(x: np.ndarray) -> np.ndarray:
+        return H_of(params_of(x), float(x[n_par]) if fit_offset else off0)
+
+    start = None
+    x_init = x0
+    fit_names: tuple[str, ...] = names
+    if fit_offset:
+        # The offset's phase wraps at the top of the band for a few samples: start the local
+        # fit from the best point of a fine grid (nominal parameters, offset profiled).
+        wm = w if mask is None else np.where(np.broadcast_to(mask, w.shape), w, 0.0)
+        o_grid, _ = best_offset(wm * sel.H, wm * H_of(p0, 0.0), f, fs)  # type: ignore[arg-type]
+        x_init, start = np.append(x0, o_grid), np.append(x0, off0)
+        fit_names = names + ("timing_offset_samples",)
+        lo.append(OFFSET_BOUNDS[0]), hi.append(OFFSET_BOUNDS[1]), sc.append(1.0)
+    res = fit_frf_model(sel.H, model_of, x_init, names=fit_names, weights=w, jac=jac,
+                        bounds=(lo, hi), scale=sc, mask=mask, metric_weights=sel.coherence, start=start,
                         # Welch/Hann lines are correlated; a periodic estimate's lines are not.
                         lines_per_observation=HANN_ENBW_LINES if sel.sample_rate_hz is not None
                         and not sel.line_spectrum else 1.0)
@@ -367,9 +426,13 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     kept = bool(res.chi2_after > res.chi2_before or res.residual_after > res.residual_before)
     xv = res.values0 if kept else res.values
     p1 = params_of(xv)
+    off = float(xv[n_par]) if fit_offset else off0
+    off_std = float(res.std[n_par]) if fit_offset and not kept else 0.0
     return UpdateResult(
-        params=p1, params0=p0, names=names, values=dict(zip(names, map(float, xv))), kept_start=kept,
-        std=dict(zip(names, map(float, res.std))), corr=res.corr,
+        params=p1, params0=p0, names=names, values=dict(zip(names, map(float, xv[:n_par]))), kept_start=kept,
+        std=dict(zip(names, map(float, res.std[:n_par]))), corr=res.corr[:n_par, :n_par],
+        timing_offset_samples=off, timing_offset_std=off_std, timing_offset_start=off0,
+        timing_offset_fitted=fit_offset,
         residual_before=res.residual_before, residual_after=res.residual_before if kept else res.residual_after,
         per_frf_before=res.per_frf_before, per_frf_after=res.per_frf_before if kept else res.per_frf_after,
         chi2_before=res.chi2_before, chi2_after=res.chi2_before if kept else res.chi2_after,

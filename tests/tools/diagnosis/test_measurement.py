@@ -25,6 +25,7 @@ CHAINS = {
     "point": {"adc": "point"},
     "point+2": {"adc": "point", "timing_offset_samples": 2.0},
     "aa700": {"antialias_hz": 700.0, "antialias_order": 4},
+    "offset+2+aa700": {"timing_offset_samples": 2.0, "antialias_hz": 700.0, "antialias_order": 4},
 }
 _CACHE: dict = {}
 
@@ -96,7 +97,25 @@ def _check_effect(doc, case):
     assert r["final"] <= 1.5 * r["noise_floor"], doc["verdict"]
 
 
-@pytest.mark.parametrize("case,chain", [("plate_flex", "offset-0.5"), ("sensor_gain", "offset+0.4"),
+def test_offset_and_filter_together_are_told_apart_with_band_limited_force(tmp_path):
+    """A sigma-delta DAQ: +2 samples latency and a 4th-order 700 Hz anti-aliasing filter, the
+    force band-limited to 1-400 Hz and 20 x the sensor noise. The filter's group delay (1.19
+    samples) and the offset are one linear phase at low frequency; only the roll-off and the
+    non-linear phase near 700 Hz, where there is little force, tell them apart. A search over
+    order and corner from the offset-only fit took an order-3 filter at +2.29 samples with Da
+    +18 % (1.9 x the noise floor)."""
+    cfg = load_payload()
+    g = generate("clean", tmp_path, SEED, cfg, chain=CHAINS["offset+2+aa700"], state_chain=False,
+                 band_hz=(1.0, 400.0), noise_m_per_s2_rms=2e-3)
+    doc = diagnose(g.path, cfg.table).json
+    _check_chain(doc, "offset+2+aa700")
+    assert _physics(doc) == [], doc["verdict"]
+    assert doc["parameter_errors"] == [] or all(abs(e["relative_change"]) < 0.06 for e in doc["parameter_errors"])
+    r = doc["residual"]
+    assert r["final"] <= 1.5 * r["noise_floor"], doc["verdict"]
+
+
+@pytest.mark.parametrize("case,chain", [("plate_flex", "offset+2+aa700"), ("plate_flex", "offset-0.5"), ("sensor_gain", "offset+0.4"),
                                         ("coulomb_friction", "aa700")])
 def test_concealed_effect_still_named_under_an_unstated_chain(run, case, chain):
     g, doc = run(case, chain)

@@ -1,0 +1,95 @@
+"""The measurement chain's timing offset and anti-aliasing low-pass, searched on a grid.
+
+Shared by model updating (``avis identify``, :mod:`avis.tools.identification.updating`) and the
+diagnosis's measurement layer (:mod:`avis.tools.diagnosis.measurement`), so both find the same
+chain from the same data.
+
+A timing offset of d samples between commands and readings multiplies each line's model FRF by
+e^{-j w_f d T} (exact for whole samples, first order in the fractional part: the hold's
+response to a fractional delay is not a pure phase, which the local fit that follows models
+exactly). For a weighted residual y_f - e^{-j w_f d T} g_f (y the weighted measured FRFs, g the
+weighted model's) the misfit is then, for every d at once,
+
+    chi^2(d) = sum |y|^2 + sum |g|^2 - 2 Re sum_f e^{-j w_f d T} <y_f, g_f>,
+
+one model evaluation and a matrix product over a fine grid of d: the offset is profiled
+without evaluating the model per grid point, and a phase linear in frequency that wraps (a
+whole-sample offset of several samples) is found where a local fit from 0 would not be.
+
+A low-pass's group delay and an offset trade off at low frequency (both a phase linear in f);
+only the filter's roll-off and its non-linear phase near the corner separate them, so
+:func:`search_lowpass` searches order, corner and offset jointly: the model once per
+(order, corner), the offset profiled.
+"""
+from __future__ import annotations
+
+from typing import Callable, Iterable
+
+import numpy as np
+
+#: Offsets of the grid search [samples]: both signs, up to a sigma-delta converter's latency.
+OFFSET_GRID = np.arange(-1.0, 13.0, 0.01)
+
+
+def offset_profile(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
+                   offsets: np.ndarray = OFFSET_GRID, line_axis: int = 0) -> np.ndarray:
+    """chi^2 = sum |y - e^{-j w d T} g|^2 for every offset d of ``offsets`` (module docstring).
+
+    Parameters
+    ----------
+    y, g : ndarray, complex, same shape
+        Weighted measured and model FRFs (any layout), the lines along ``line_axis``.
+    freqs_hz : ndarray, shape (nf,)
+        The lines.
+    sample_rate_hz : float
+    offsets : ndarray
+        Offsets [samples].
+
+    Returns
+    -------
+    ndarray, shape (len(offsets),)
+    """
+    y = np.moveaxis(np.asarray(y), line_axis, 0)
+    g = np.moveaxis(np.asarray(g), line_axis, 0)
+    if y.shape != g.shape:
+        raise ValueError(f"measured and model arrays differ in shape: {y.shape} and {g.shape}")
+    f = np.asarray(freqs_hz, float)
+    if f.size != y.shape[0]:
+        raise ValueError(f"{f.size} lines for {y.shape[0]} FRF lines")
+    cross = np.sum((np.conj(y) * g).reshape(f.size, -1), axis=1)
+    const = float(np.sum(np.abs(y) ** 2) + np.sum(np.abs(g) ** 2))
+    ph = np.exp(-2j * np.pi * np.outer(np.asarray(offsets, float), f) / float(sample_rate_hz))
+    return const - 2.0 * (ph @ cross).real
+
+
+def best_offset(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
+                offsets: np.ndarray = OFFSET_GRID, line_axis: int = 0) -> tuple[float, float]:
+    """The grid offset [samples] with the smallest :func:`offset_profile`, and that chi^2."""
+    chi = offset_profile(y, g, freqs_hz, sample_rate_hz, offsets, line_axis)
+    k = int(np.argmin(chi))
+    return float(np.asarray(offsets)[k]), float(chi[k])
+
+
+def search_lowpass(weighted_model: Callable[[int, float], np.ndarray], y: np.ndarray, freqs_hz: np.ndarray,
+                   sample_rate_hz: float, orders: Iterable[int], corners_hz: Iterable[float],
+                   offsets: np.ndarray = OFFSET_GRID,
+                   line_axis: int = 0) -> list[tuple[float, int, float, float]]:
+    """Grid over (order, corner, offset): ``[(chi2, order, corner_hz, offset_samples), ...]``,
+    the best point of each order, best first.
+
+    ``weighted_model(order, corner_hz)`` returns the weighted model FRFs g (shape of ``y``) of
+    the model read through a Butterworth low-pass of that order and corner and no offset;
+    the offset is profiled (:func:`offset_profile`).
+    """
+    corners = [float(c) for c in corners_hz]
+    out = []
+    for order in orders:
+        best: tuple[float, int, float, float] | None = None
+        for fc in corners:
+            chi = offset_profile(y, weighted_model(int(order), fc), freqs_hz, sample_rate_hz, offsets, line_axis)
+            k = int(np.argmin(chi))
+            if best is None or chi[k] < best[0]:
+                best = (float(chi[k]), int(order), fc, float(np.asarray(offsets)[k]))
+        if best is not None:
+            out.append(best)
+    return sorted(out)
