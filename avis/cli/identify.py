@@ -2,9 +2,12 @@
 
     avis identify REC.csv|FRF.uff --config FILE [--json OUT] [--report DIR] [--write-config NEW.yaml]
                   [--params k,ka,Da] [--band LO,HI] [--nperseg N] [--sampling auto|continuous|zoh]
-                  [--sensor average|point] [--weights coherence|relative|uniform] [--uff-out FRF.uff]
+                  [--sensor average|point] [--timing-offset SAMPLES|fit]
+                  [--weights coherence|relative|uniform] [--uff-out FRF.uff]
 
-Prints the updated parameters with their standard deviations and the fit improvement; writes
+Prints the updated parameters with their standard deviations, the measurement chain (sampling
+convention and timing offset between commands and readings: fitted for a recording unless the
+sidecar or the command line states it) and the fit improvement; writes
 the plots (measured vs nominal vs updated FRFs, magnitude and phase as the seed's Fig. 12) and,
 on request, the payload YAML with the updated values (original text, comments kept). Exit
 status 0 on success, 2 for unusable input with a message naming the file, line and column.
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import math
 import re
 from pathlib import Path
 
@@ -46,6 +50,37 @@ def _pair(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _offset(text: str) -> float | str:
+    if text.strip() == "fit":
+        return "fit"
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of samples or 'fit', got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"the timing offset must be finite, got {text!r}")
+    return v
+
+
+def _chain(args: argparse.Namespace, frf, stats) -> tuple[str, float | str]:
+    """(sensor sampling, timing offset) from the command line, else the sidecar, else the defaults:
+    average sampling, and the offset fitted where the FRFs come from a recording."""
+    meta = getattr(stats, "meta", None) or {}
+    sensor = args.sensor
+    if sensor is None:
+        adc = meta.get("adc")
+        sensor = "point" if adc == "point" else "average"
+    offset = args.timing_offset
+    if offset is None:
+        stated = meta.get("timing_offset_samples")
+        if isinstance(stated, (int, float)) and not isinstance(stated, bool) and math.isfinite(stated):
+            offset = float(stated)
+        else:
+            sampled = frf.sample_rate_hz is not None and args.sampling != "continuous"
+            offset = "fit" if sampled else 0.0
+    return sensor, offset
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", metavar="REC.csv|FRF.uff", help="a recording (with REC.yaml beside it) or a UFF 58 file")
     add_config_argument(parser)
@@ -60,9 +95,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nperseg", type=int, default=None, help="Welch segment length (default ~0.12 Hz lines)")
     parser.add_argument("--sampling", choices=("auto", "continuous", "zoh"), default="auto",
                         help="model of the data: sampled (recordings) or continuous (analyser data); default auto")
-    parser.add_argument("--sensor", choices=("average", "point"), default="average",
+    parser.add_argument("--sensor", choices=("average", "point"), default=None,
                         help="how the recording's readings were sampled: mean over the interval (integrating ADC, "
-                             "the simulated plant) or at the instant (default average)")
+                             "the simulated plant) or at the instant (default: the sidecar's adc, else average)")
+    parser.add_argument("--timing-offset", type=_offset, default=None, metavar="SAMPLES|fit",
+                        help="timing offset between commands and readings [samples] (converter latency; -0.5: "
+                             "readings at the instant the command acts), held, or 'fit' (default: the sidecar's "
+                             "timing_offset_samples, else fitted for a recording)")
     parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
                         help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
     parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
@@ -296,10 +335,11 @@ def run(args: argparse.Namespace) -> int:
     from avis.tools.identification.updating import update_parameters
 
     names = tuple(n.strip() for n in args.params.split(",") if n.strip())
+    sensor, offset = _chain(args, frf, rec)
     try:
         with busy("updating the model", quiet=bool(args.json == "-")):
             result = update_parameters(frf, payload.table, names=names, band_hz=args.band, weights=args.weights,
-                                       sampling=args.sampling, sensor=args.sensor)
+                                       sampling=args.sampling, sensor=sensor, timing_offset=offset)
     except ValueError as exc:
         return fail(f"{args.data}: {exc}")
     doc = {
@@ -313,6 +353,7 @@ def run(args: argparse.Namespace) -> int:
                 "sample_rate_hz": frf.sample_rate_hz,
                 "median_multiple_coherence": float(np.median(frf.select(args.band).multiple_coherence))},
         **result.summary(),
+        "sensor": sensor,
     }
     try:
         if T is not None:
@@ -361,6 +402,10 @@ def _print(doc: dict, result) -> None:
     r = doc["residual"]
     print(f"  misfit {100 * r['before']:.2f} % -> {100 * r['after']:.2f} %, chi^2/dof {r['chi2_before']:.3g} -> "
           f"{r['chi2_after']:.3g}{'' if doc['converged'] else '  (solver did not converge)'}")
+    off = doc["timing_offset_samples"]
+    how = (f"fitted, +- {off['std']:.2g}" if off["fitted"] and not doc["kept_start"] else
+           "kept at the start" if off["fitted"] else "held")
+    print(f"  measurement chain: {doc['sensor']} sampling, timing offset {off['value']:+.3f} samples ({how})")
     for why in doc.get("failed_checks", []):
         print(f"  WARNING: {why}")
     if len(result.names) > 1:

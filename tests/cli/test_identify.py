@@ -216,3 +216,45 @@ def test_rewritten_payload_text_loads_with_the_new_values_property(k, ka, Da, m,
     original = Path(cfg.path).read_text().splitlines()
     assert sum(line.strip().startswith("#") for line in text.splitlines()) >= sum(
         line.strip().startswith("#") for line in original)
+
+
+def test_a_converter_latency_is_fitted_not_refused(tmp_path, capsys):
+    """Issue 17: readings 2 samples late (a sigma-delta converter's latency), unstated. Held at 0
+    the sampled model cannot explain the phase and the checks refuse the fit; fitted jointly, the
+    offset and k, ka, Da come out right and the JSON reports the chain."""
+    from avis.drivers.sim.settings import effect_from_mapping
+
+    cfg = load_payload()
+    settings = SimSettings.from_config(cfg)
+    settings = settings.with_(
+        truth=TrueParameters(spring_stiffness_N_per_m=PRE_UPDATE["k"], actuator_stiffness_N_per_m=PRE_UPDATE["ka"],
+                             actuator_damping_Ns_per_m=PRE_UPDATE["Da"]),
+        noise_m_per_s2_rms=1e-3, effects=(effect_from_mapping("sampling_offset", {"offset_samples": 2.0}),))
+    rec = simulate_recording(cfg, settings, 60.0, 2000.0, Excitation(), 9, tmp_path / "late.csv")
+    held = tmp_path / "held.json"
+    rc, out, err = _identify(capsys, str(rec), "--timing-offset", "0", "--json", str(held))
+    assert rc == 0, err
+    doc = json.loads(held.read_text())
+    assert doc["failed_checks"] and doc["timing_offset_samples"]["fitted"] is False
+    fitted = tmp_path / "fit.json"
+    rc, out, err = _identify(capsys, str(rec), "--json", str(fitted))
+    assert rc == 0, err
+    doc = json.loads(fitted.read_text())
+    off = doc["timing_offset_samples"]
+    assert off["fitted"] is True and off["value"] == pytest.approx(2.0, abs=0.02)
+    assert doc["failed_checks"] == [], doc["failed_checks"]
+    for name, true in PRE_UPDATE.items():
+        assert doc["parameters"][name]["updated"] == pytest.approx(true, rel=0.02), name
+    assert "timing offset +2.0" in out
+
+
+def test_a_stated_timing_offset_is_held(pre_update_recording, tmp_path, capsys):
+    out_json = tmp_path / "id.json"
+    rc, out, err = _identify(capsys, str(pre_update_recording), "--timing-offset", "0.0", "--json", str(out_json))
+    assert rc == 0, err
+    off = json.loads(out_json.read_text())["timing_offset_samples"]
+    assert off == {"start": 0.0, "value": 0.0, "std": 0.0, "fitted": False}
+    assert "(held)" in out
+    with pytest.raises(SystemExit) as exc:  # argparse's usage error, status 2
+        _identify(capsys, str(pre_update_recording), "--timing-offset", "late")
+    assert exc.value.code == 2 and "samples or 'fit'" in capsys.readouterr().err

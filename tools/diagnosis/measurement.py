@@ -34,7 +34,7 @@ from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain
 
 from avis.tools.diagnosis.candidates import Candidate, Fit, param_prefix
 from avis.tools.diagnosis.effects import EffectInstance
-from avis.tools.identification.chain import best_offset, search_lowpass
+from avis.tools.identification.chain import LOCAL_OFFSETS, best_offset, search_lowpass
 
 BASE_SET = ("k", "ka", "Da")
 OFFSET = ("sampling_offset", None)
@@ -126,7 +126,7 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
     # 2. Anti-aliasing low-pass.
     lowpass_order = None
     orders = (stated["antialias_order"],) if stated.get("antialias_order") else LOWPASS_ORDERS
-    per_order = _grid_lowpass(prob, orders, stated.get("antialias_hz"))
+    per_order = _grid_lowpass(prob, orders, stated.get("antialias_hz"), threshold)
     if per_order:
         # Fit the grid's best orders locally (order and corner trade off, so the grid's best
         # order is not always the fit's), from the nominal parameters: the offset-only fit's
@@ -185,25 +185,39 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
     return MeasurementFit(current, start, chain, doc, notes)
 
 
-def _grid_lowpass(prob, orders, stated_hz: float | None) -> list[tuple[float, int, float, float]]:
+def _grid_lowpass(prob, orders, stated_hz: float | None, threshold: float) -> list[tuple[float, int, float, float]]:
     """Coarse search over (order, corner, offset): ``[(chi2, order, corner_hz, offset), ...]``,
     the best per order, best first (:func:`avis.tools.identification.chain.search_lowpass` on
     the compressed residual, nominal k, ka, Da: a filter's group delay and an offset trade off
-    at low frequency, the roll-off near the corner separates them)."""
+    at low frequency, the roll-off near the corner separates them). Empty when no filter on
+    the grid beats none (by half the acceptance ``threshold``, chi^2 /2 of the compressed
+    residual) at the same parameters: a screen, the decision is the held-out fit's."""
     d = prob.data
     R, qy, c = prob.compressed((0, 1), True)
-    corners = [float(stated_hz)] if stated_hz else list(np.geomspace(CORNER_MIN, CORNER_MAX, 14) * d.sample_rate_hz)
+    corners = [float(stated_hz)] if stated_hz else list(np.geomspace(CORNER_MIN, CORNER_MAX, 10) * d.sample_rate_hz)
     adc = prob.chain.adc
 
-    def weighted(order: int, fc: float) -> np.ndarray:
-        prob.chain = MeasurementChain(adc=adc, lowpass_order=order)
+    def weighted(order: int, fc: float, offset: float) -> np.ndarray:
+        prob.chain = MeasurementChain(adc=adc, lowpass_order=order, offset_samples=offset)
         H = prob.model(prob.nominal, [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})])
         return np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
 
     try:
         found = search_lowpass(weighted, qy, d.freqs_hz, d.sample_rate_hz, orders, corners, line_axis=1)
+        # The same two-pass profile without a filter: where no filter does better at the
+        # nominal parameters, there is nothing for the local fits to find.
+        prob.chain = MeasurementChain(adc=adc)
+        H = prob.model(prob.nominal, [])
+        o1, _ = best_offset(qy, np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16)),
+                            d.freqs_hz, d.sample_rate_hz, line_axis=1)
+        prob.chain = MeasurementChain(adc=adc, offset_samples=o1)
+        H = prob.model(prob.nominal, [])
+        _, none = best_offset(qy, np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16)),
+                              d.freqs_hz, d.sample_rate_hz, LOCAL_OFFSETS, line_axis=1)
     finally:
         prob.chain = MeasurementChain(adc=adc)
+    if not stated_hz and (not found or found[0][0] >= none - threshold / 2.0):
+        return []
     # chi^2 of the compressed residual: 2 (c + |Q^H y - R h|^2).
     return [(2.0 * (c + chi), order, fc, off) for chi, order, fc, off in found]
 

@@ -28,7 +28,9 @@ from typing import Callable, Iterable
 import numpy as np
 
 #: Offsets of the grid search [samples]: both signs, up to a sigma-delta converter's latency.
-OFFSET_GRID = np.arange(-1.0, 13.0, 0.01)
+OFFSET_GRID = np.arange(-1.0, 13.0, 0.02)
+#: Remainders of the second, local profile [samples].
+LOCAL_OFFSETS = np.arange(-0.1, 0.1001, 0.005)
 
 
 def offset_profile(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
@@ -58,8 +60,24 @@ def offset_profile(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_ra
         raise ValueError(f"{f.size} lines for {y.shape[0]} FRF lines")
     cross = np.sum((np.conj(y) * g).reshape(f.size, -1), axis=1)
     const = float(np.sum(np.abs(y) ** 2) + np.sum(np.abs(g) ** 2))
-    ph = np.exp(-2j * np.pi * np.outer(np.asarray(offsets, float), f) / float(sample_rate_hz))
-    return const - 2.0 * (ph @ cross).real
+    return const - 2.0 * (_phases(np.asarray(offsets, float), f, float(sample_rate_hz)) @ cross).real
+
+
+_PHASES: dict[tuple[bytes, bytes, float], np.ndarray] = {}
+
+
+def _phases(offsets: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float) -> np.ndarray:
+    """e^{-j 2 pi f d / fs}, shape (n_offsets, nf), kept for the last few grids: a search calls
+    the profile once per (order, corner) on the same lines, and the exponentials cost more
+    than the product."""
+    key = (offsets.tobytes(), freqs_hz.tobytes(), sample_rate_hz)
+    ph = _PHASES.get(key)
+    if ph is None:
+        if len(_PHASES) >= 4:
+            _PHASES.pop(next(iter(_PHASES)))
+        ph = np.exp(-2j * np.pi * np.outer(offsets, freqs_hz) / sample_rate_hz)
+        _PHASES[key] = ph
+    return ph
 
 
 def best_offset(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
@@ -70,26 +88,42 @@ def best_offset(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_
     return float(np.asarray(offsets)[k]), float(chi[k])
 
 
-def search_lowpass(weighted_model: Callable[[int, float], np.ndarray], y: np.ndarray, freqs_hz: np.ndarray,
+def search_lowpass(weighted_model: Callable[[int, float, float], np.ndarray], y: np.ndarray, freqs_hz: np.ndarray,
                    sample_rate_hz: float, orders: Iterable[int], corners_hz: Iterable[float],
                    offsets: np.ndarray = OFFSET_GRID,
                    line_axis: int = 0) -> list[tuple[float, int, float, float]]:
     """Grid over (order, corner, offset): ``[(chi2, order, corner_hz, offset_samples), ...]``,
     the best point of each order, best first.
 
-    ``weighted_model(order, corner_hz)`` returns the weighted model FRFs g (shape of ``y``) of
-    the model read through a Butterworth low-pass of that order and corner and no offset;
-    the offset is profiled (:func:`offset_profile`).
+    The corner is refined around the coarse grid's best for each order before the orders are
+    ranked. ``weighted_model(order, corner_hz, offset_samples)`` returns the weighted model FRFs g
+    (shape of ``y``) read through a Butterworth low-pass of that order and corner with that
+    timing offset. Per (order, corner) the offset is profiled twice: from the model at offset
+    0 over ``offsets``, then from the model at that offset over +-:data:`LOCAL_OFFSETS`. The
+    profile is only first order in a fractional offset, and how good that order is depends on
+    the filter (a filter smooths the held force's jump, which a pure phase does not model), so
+    ranking orders on the first profile alone would favour filters; the second is exact to
+    first order in a small remainder.
     """
-    corners = [float(c) for c in corners_hz]
+    corners = sorted(float(c) for c in corners_hz)
+
+    def at(order: int, fc: float) -> tuple[float, int, float, float]:
+        o1, _ = best_offset(y, weighted_model(order, fc, 0.0), freqs_hz, sample_rate_hz, offsets, line_axis)
+        d, chi = best_offset(y, weighted_model(order, fc, o1), freqs_hz, sample_rate_hz, LOCAL_OFFSETS, line_axis)
+        return chi, order, fc, o1 + d
+
     out = []
     for order in orders:
-        best: tuple[float, int, float, float] | None = None
-        for fc in corners:
-            chi = offset_profile(y, weighted_model(int(order), fc), freqs_hz, sample_rate_hz, offsets, line_axis)
-            k = int(np.argmin(chi))
-            if best is None or chi[k] < best[0]:
-                best = (float(chi[k]), int(order), fc, float(np.asarray(offsets)[k]))
-        if best is not None:
-            out.append(best)
+        pts = [at(int(order), fc) for fc in corners]
+        if not pts:
+            continue
+        k = min(range(len(pts)), key=lambda i: pts[i][0])
+        best = pts[k]
+        if len(corners) > 2:
+            # Order and corner trade off: rank the orders on a refined corner, not the coarse
+            # grid's (four more corners between the best one's neighbours, geometrically).
+            lo_c, hi_c = corners[max(k - 1, 0)], corners[min(k + 1, len(corners) - 1)]
+            for fc in np.geomspace(lo_c, hi_c, 6)[1:-1]:
+                best = min(best, at(int(order), float(fc)))
+        out.append(best)
     return sorted(out)

@@ -413,9 +413,33 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         # fit from the best point of a fine grid (nominal parameters, offset profiled).
         wm = w if mask is None else np.where(np.broadcast_to(mask, w.shape), w, 0.0)
         o_grid, _ = best_offset(wm * sel.H, wm * H_of(p0, 0.0), f, fs)  # type: ignore[arg-type]
-        x_init, start = np.append(x0, o_grid), np.append(x0, off0)
+        # A point reading at a whole-sample offset sits on the jump of the held force's direct
+        # term (the reading is the left limit, so the model is continuous from above only):
+        # also try just above the whole sample next to the grid's point.
+        tries = [o_grid] + ([float(np.round(o_grid)) + 1e-3] if abs(o_grid - np.round(o_grid)) < 0.1 else [])
+
+        def chi_at(o: float) -> float:
+            return float(np.sum(np.abs(wm * (H_of(p0, o) - sel.H)) ** 2))
+        o_start = min(tries, key=chi_at)
+        x_init, start = np.append(x0, o_start), np.append(x0, off0)
         fit_names = names + ("timing_offset_samples",)
         lo.append(OFFSET_BOUNDS[0]), hi.append(OFFSET_BOUNDS[1]), sc.append(1.0)
+
+        def jac(x: np.ndarray) -> np.ndarray:
+            # Central differences for the parameters, a forward one for the offset (the side on
+            # which the point-sampled model is continuous at whole samples).
+            cols = []
+            for i in range(x.size):
+                h = (1e-6 if i < n_par else 1e-4) * sc[i]
+                xp = x.copy()
+                xp[i] += h
+                if i < n_par:
+                    xm = x.copy()
+                    xm[i] -= h
+                    cols.append((model_of(xp) - model_of(xm)) / (2 * h))
+                else:
+                    cols.append((model_of(xp) - model_of(x)) / h)
+            return np.stack(cols)
     res = fit_frf_model(sel.H, model_of, x_init, names=fit_names, weights=w, jac=jac,
                         bounds=(lo, hi), scale=sc, mask=mask, metric_weights=sel.coherence, start=start,
                         # Welch/Hann lines are correlated; a periodic estimate's lines are not.

@@ -38,17 +38,37 @@ def _sampled_data(truth, adc: str, offset_samples: float, slope: float, rel_nois
 @settings(max_examples=12, deadline=None)
 @given(adc=st.sampled_from(["point", "integrating"]), offset=st.floats(-0.5, 3.0),
        slope=st.floats(-1.0, 1.0), noise=st.floats(1e-3, 0.1), seed=st.integers(0, 2**16),
-       assumed=st.sampled_from(["average", "point"]))
-def test_never_returns_a_misfit_above_the_start(adc, offset, slope, noise, seed, assumed):
+       assumed=st.sampled_from(["average", "point"]), fit_offset=st.booleans())
+def test_never_returns_a_misfit_above_the_start(adc, offset, slope, noise, seed, assumed, fit_offset):
     """Whatever convention and timing the data have and whatever spectrum the excitation had,
-    the result is never worse than where it started, on either measure, and says so."""
+    the result is never worse than where it started, on either measure, and says so; also when
+    the timing offset is fitted (from a grid's best point, judged against offset 0)."""
     data = _sampled_data(SEED_PRE_UPDATE, adc, offset, slope, noise, seed)
-    res = update_parameters(data, SEED_UPDATED, sensor=assumed, leakage=False)
+    res = update_parameters(data, SEED_UPDATED, sensor=assumed, leakage=False,
+                            timing_offset="fit" if fit_offset else 0.0)
+    assert res.timing_offset_start == 0.0
     assert res.residual_after <= res.residual_before
     assert res.chi2_after <= res.chi2_before
     if res.kept_start:
-        assert res.values == res.values0
+        assert res.values == res.values0 and res.timing_offset_samples == 0.0
         assert any("worse" in why for why in failed_checks(res))
+
+
+@pytest.mark.parametrize("adc,offset", [("integrating", -0.5), ("integrating", 2.0), ("point", 5.0), ("point", 0.0)])
+def test_the_timing_offset_is_fitted_with_the_parameters(adc, offset):
+    """Readings early or late by fractions or several samples (a phase that wraps within the
+    band): fitted jointly, the offset and k, ka, Da are recovered and the fit passes its checks;
+    held at 0 the same data fail them."""
+    data = _sampled_data(SEED_PRE_UPDATE, adc, offset, 0.0, 0.01, 7)
+    sensor = "point" if adc == "point" else "average"
+    res = update_parameters(data, SEED_UPDATED, sensor=sensor, leakage=False, timing_offset="fit")
+    assert res.timing_offset_fitted and res.timing_offset_samples == pytest.approx(offset, abs=0.01)
+    assert res.timing_offset_std < 0.01
+    assert failed_checks(res) == []
+    for name, true in (("k", 7282.0), ("ka", 10200.0), ("Da", 20.7)):
+        assert res.values[name] == pytest.approx(true, rel=0.005), name
+    if offset:
+        assert failed_checks(update_parameters(data, SEED_UPDATED, sensor=sensor, leakage=False))
 
 
 def test_a_wrong_timing_convention_is_not_written():
