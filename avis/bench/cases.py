@@ -226,6 +226,12 @@ def _rig_rows(quick: bool) -> list[Row]:
     return rig_rows(quick)
 
 
+def _diagnosis_effect_rows(quick: bool) -> list[Row]:
+    from avis.bench.diagnosis_cases import diagnosis_effect_rows
+
+    return diagnosis_effect_rows(quick)
+
+
 def web_view_rows(quick: bool) -> list[Row]:
     """The daemon's tick with the live web view open and streaming, beside without (avis/bench/web.py)."""
     from avis.bench.web import web_view_rows as rows
@@ -240,6 +246,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "drivers": driver_rows,
     "timing": loop_timing_rows,
     "offline": offline_rows,
+    "diagnose_effects": _diagnosis_effect_rows,
     "memory": memory_rows,
     "long_recordings": _long_recording_rows,
     "rig": _rig_rows,

@@ -69,6 +69,21 @@ class Fit:
         return self.heldout_chi2 + penalty_per_param * self.candidate.n_params
 
 
+_LAST_QR: list[tuple[np.ndarray, np.ndarray]] = []
+
+
+def _orthonormal(Jc: np.ndarray) -> np.ndarray:
+    """Q of the QR decomposition of Jc, reused while the same array comes back: a selection
+    round scores every candidate against one current model's Jacobian (tens of calls), and the
+    decomposition of its tall matrix costs more than the projection. The array itself is kept
+    with its Q, so an identity match is the same data."""
+    if _LAST_QR and _LAST_QR[0][0] is Jc:
+        return _LAST_QR[0][1]
+    Q, _ = np.linalg.qr(Jc)
+    _LAST_QR[:] = [(Jc, Q)]
+    return Q
+
+
 def _projected_reduction(r: np.ndarray, Jc: np.ndarray, Je: np.ndarray, with_step: bool = False):
     """chi^2 reduction r^T P Je (Je^T P Je)^-1 Je^T P r with P projecting off Jc's span.
 
@@ -76,7 +91,7 @@ def _projected_reduction(r: np.ndarray, Jc: np.ndarray, Je: np.ndarray, with_ste
     columns' finite-difference steps), which starts the fit near the answer.
     """
     if Jc.shape[1]:
-        Q, _ = np.linalg.qr(Jc)
+        Q = _orthonormal(Jc)
         Je = Je - Q @ (Q.T @ Je)
         r = r - Q @ (Q.T @ r)
     g = Je.T @ r

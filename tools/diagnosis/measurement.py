@@ -222,19 +222,53 @@ def _grid_lowpass(prob, orders, stated_hz: float | None, threshold: float) -> li
     return [(2.0 * (c + chi), order, fc, off) for chi, order, fc, off in found]
 
 
+def _profiled_offset(prob, base: dict[str, float], effects: list[EffectInstance]) -> float:
+    """The offset [samples] that best fits ``effects`` (any sampling_offset left out) under the
+    current chain, by the two-pass phase profile of :mod:`avis.tools.identification.chain`."""
+    R, qy, _ = prob.compressed((0, 1), True)
+    rest = [e for e in effects if e.name != "sampling_offset"]
+    chain0 = prob.chain
+    o = 0.0
+    try:
+        for grid in (None, LOCAL_OFFSETS):
+            prob.chain = chain0.with_(offset_samples=chain0.offset_samples + o)
+            H = prob.model(base, rest)
+            if H.shape[0] != 1:
+                H = H[:1]
+            g = np.einsum("gfab,gfb->gfa", R, H.reshape(1, H.shape[1], 16))
+            d, _ = best_offset(qy, g, prob.data.freqs_hz, prob.data.sample_rate_hz,
+                               *(() if grid is None else (grid,)), line_axis=1)
+            o = float(np.round(o + d, 9))
+    finally:
+        prob.chain = chain0
+    return o
+
+
 def recheck_adc(prob, final: Fit, meas: MeasurementFit, threshold: float) -> Fit:
-    """The other sampling convention, refitted with the final model: kept if it fits better by more
-    than ``threshold`` (then the statement, if any, disagrees with the data). Returns the fit used."""
+    """The other sampling convention, refitted with the final model, its offset started from the
+    phase profile (point and integrating readings differ by about half a sample of delay).
+
+    The convention of the sidecar, or else avis's own (integrating), is preferred: the other is
+    used only when it fits better by more than ``threshold`` (then a statement disagrees with
+    the data). Layer 0 chose before the physics was in the model, so its choice is judged
+    again here by the same rule. Returns the fit used.
+    """
     mine = prob.chain.adc
     other = "point" if mine == "integrating" else "integrating"
+    stated = meas.json["stated_in_sidecar"].get("adc")
+    preferred = stated or "integrating"
     prob.chain = prob.chain.with_(adc=other)
-    alt = prob.fit_candidate(final.candidate, final.x, prob.nominal, heldout=False)
+    x0 = np.array(final.x, float)
+    if OFFSET in final.candidate.effects:
+        names = prob.layout(final.candidate)[0]
+        x0[names.index(param_prefix(*OFFSET) + "offset_samples")] = _profiled_offset(prob, final.base, final.effects)
+    alt = prob.fit_candidate(final.candidate, x0, prob.nominal, heldout=False)
     gain = final.chi2 - alt.chi2
     meas.json["chi2_by_adc"] = {mine: final.chi2, other: alt.chi2}
-    if gain > threshold:
+    switch = gain > threshold if mine == preferred else gain > -threshold
+    if switch:
         alt.heldout_chi2, alt.fold_x = final.heldout_chi2, final.fold_x
         meas.json["adc"] = other
-        stated = meas.json["stated_in_sidecar"].get("adc")
         if stated is not None and stated != other:
             meas.json["agrees_with_sidecar"] = False
             note = (f"the sidecar states adc: {stated}, but {other} fits the data better by {gain:.4g} chi^2 "

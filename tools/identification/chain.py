@@ -28,9 +28,9 @@ from typing import Callable, Iterable
 import numpy as np
 
 #: Offsets of the grid search [samples]: both signs, up to a sigma-delta converter's latency.
-OFFSET_GRID = np.arange(-1.0, 13.0, 0.02)
+OFFSET_GRID = np.round(np.arange(-1.0, 13.0, 0.02), 9)  # rounded: exactly 0, not 9e-16
 #: Remainders of the second, local profile [samples].
-LOCAL_OFFSETS = np.arange(-0.1, 0.1001, 0.005)
+LOCAL_OFFSETS = np.round(np.arange(-0.1, 0.1001, 0.005), 9)
 
 
 def offset_profile(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
@@ -85,7 +85,9 @@ def best_offset(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_
     """The grid offset [samples] with the smallest :func:`offset_profile`, and that chi^2."""
     chi = offset_profile(y, g, freqs_hz, sample_rate_hz, offsets, line_axis)
     k = int(np.argmin(chi))
-    return float(np.asarray(offsets)[k]), float(chi[k])
+    # Rounded: a start a rounding error away from a whole sample (9e-16) is not a whole sample
+    # to the hold's split into whole samples and a fraction, and stalls a finite-difference fit.
+    return float(np.round(np.asarray(offsets)[k], 9)), float(chi[k])
 
 
 def search_lowpass(weighted_model: Callable[[int, float, float], np.ndarray], y: np.ndarray, freqs_hz: np.ndarray,
@@ -110,7 +112,7 @@ def search_lowpass(weighted_model: Callable[[int, float, float], np.ndarray], y:
     def at(order: int, fc: float) -> tuple[float, int, float, float]:
         o1, _ = best_offset(y, weighted_model(order, fc, 0.0), freqs_hz, sample_rate_hz, offsets, line_axis)
         d, chi = best_offset(y, weighted_model(order, fc, o1), freqs_hz, sample_rate_hz, LOCAL_OFFSETS, line_axis)
-        return chi, order, fc, o1 + d
+        return chi, order, fc, float(np.round(o1 + d, 9))
 
     out = []
     for order in orders:
