@@ -5,23 +5,27 @@ levels, drifted parameters, floor motion, one effect each, the simulator's chain
 the sigma-delta chain (offset +2 samples with a 4th-order 700 Hz low-pass, unstated) on clean
 data. Each row is the median over ``repeats`` of the in-process diagnosis time
 (``Diagnosis.elapsed_s``: reading, FRFs, all three layers; no interpreter start), against the
-issue-17 target of 10 s. The recordings are generated once per case, outside the timing.
+issue-17 target of 10 s, and the median CPU time of the process over the same call (the
+diagnosis runs single-threaded, so on a machine shared with other work the CPU time is what
+the wall time would be on an idle core). The recordings are generated once per case, outside
+the timing.
 """
 from __future__ import annotations
 
 import tempfile
+import time
 
 import numpy as np
 
 from avis.bench.rows import Row
 
-#: Cases of the quick run (the slowest ones seen, plus clean).
-QUICK = ("clean", "sensor_gain", "plate_flex")
+#: Case of the quick run (the slowest seen).
+QUICK = ("sensor_gain",)
 TARGET_S = 10.0
 
 
 def diagnosis_effect_rows(quick: bool) -> list[Row]:
-    """Median diagnosis time per concealed effect (3 repeats; 1 repeat of 3 cases in quick mode)."""
+    """Median diagnosis time per concealed effect (3 repeats; one repeat of sensor_gain in quick mode)."""
     from avis.config import load_payload
     from avis.tools.diagnosis.concealed import CASES, CHAINS, generate
     from avis.tools.diagnosis.diagnose import diagnose
@@ -33,17 +37,20 @@ def diagnosis_effect_rows(quick: bool) -> list[Row]:
     with tempfile.TemporaryDirectory() as d:
         for case, chain in cases:
             g = generate(case, d, 0, cfg, chain=CHAINS[chain], state_chain=chain == "default")
-            times = []
+            times, cpu = [], []
             named = "-"
             for _ in range(repeats):
+                c0 = time.process_time()
                 out = diagnose(g.path, cfg.table)
+                cpu.append(time.process_time() - c0)
                 times.append(out.elapsed_s)
                 phys = [f["effect"] for f in out.json["findings"]]
                 named = ", ".join(phys) if phys else "none"
             med = float(np.median(times))
             rows.append(Row(f"diagnose {case}" + ("" if chain == "default" else f" ({chain} chain)"),
                             f"median of {repeats}", value=med, unit="s",
-                            note=f"target <= {TARGET_S:g} s; range {min(times):.1f}-{max(times):.1f} s; named: {named}"))
+                            note=f"target <= {TARGET_S:g} s; CPU {float(np.median(cpu)):.1f} s; wall range "
+                                 f"{min(times):.1f}-{max(times):.1f} s; named: {named}"))
             g.path.unlink()
             g.path.with_suffix(".yaml").unlink()
     return rows
