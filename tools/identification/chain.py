@@ -1,0 +1,131 @@
+"""The measurement chain's timing offset and anti-aliasing low-pass, searched on a grid.
+
+Shared by model updating (``avis identify``, :mod:`avis.tools.identification.updating`) and the
+diagnosis's measurement layer (:mod:`avis.tools.diagnosis.measurement`), so both find the same
+chain from the same data.
+
+A timing offset of d samples between commands and readings multiplies each line's model FRF by
+e^{-j w_f d T} (exact for whole samples, first order in the fractional part: the hold's
+response to a fractional delay is not a pure phase, which the local fit that follows models
+exactly). For a weighted residual y_f - e^{-j w_f d T} g_f (y the weighted measured FRFs, g the
+weighted model's) the misfit is then, for every d at once,
+
+    chi^2(d) = sum |y|^2 + sum |g|^2 - 2 Re sum_f e^{-j w_f d T} <y_f, g_f>,
+
+one model evaluation and a matrix product over a fine grid of d: the offset is profiled
+without evaluating the model per grid point, and a phase linear in frequency that wraps (a
+whole-sample offset of several samples) is found where a local fit from 0 would not be.
+
+A low-pass's group delay and an offset trade off at low frequency (both a phase linear in f);
+only the filter's roll-off and its non-linear phase near the corner separate them, so
+:func:`search_lowpass` searches order, corner and offset jointly: the model once per
+(order, corner), the offset profiled.
+"""
+from __future__ import annotations
+
+from typing import Callable, Iterable
+
+import numpy as np
+
+#: Offsets of the grid search [samples]: both signs, up to a sigma-delta converter's latency.
+OFFSET_GRID = np.round(np.arange(-1.0, 13.0, 0.02), 9)  # rounded: exactly 0, not 9e-16
+#: Remainders of the second, local profile [samples].
+LOCAL_OFFSETS = np.round(np.arange(-0.1, 0.1001, 0.005), 9)
+
+
+def offset_profile(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
+                   offsets: np.ndarray = OFFSET_GRID, line_axis: int = 0) -> np.ndarray:
+    """chi^2 = sum |y - e^{-j w d T} g|^2 for every offset d of ``offsets`` (module docstring).
+
+    Parameters
+    ----------
+    y, g : ndarray, complex, same shape
+        Weighted measured and model FRFs (any layout), the lines along ``line_axis``.
+    freqs_hz : ndarray, shape (nf,)
+        The lines.
+    sample_rate_hz : float
+    offsets : ndarray
+        Offsets [samples].
+
+    Returns
+    -------
+    ndarray, shape (len(offsets),)
+    """
+    y = np.moveaxis(np.asarray(y), line_axis, 0)
+    g = np.moveaxis(np.asarray(g), line_axis, 0)
+    if y.shape != g.shape:
+        raise ValueError(f"measured and model arrays differ in shape: {y.shape} and {g.shape}")
+    f = np.asarray(freqs_hz, float)
+    if f.size != y.shape[0]:
+        raise ValueError(f"{f.size} lines for {y.shape[0]} FRF lines")
+    cross = np.sum((np.conj(y) * g).reshape(f.size, -1), axis=1)
+    const = float(np.sum(np.abs(y) ** 2) + np.sum(np.abs(g) ** 2))
+    return const - 2.0 * (_phases(np.asarray(offsets, float), f, float(sample_rate_hz)) @ cross).real
+
+
+_PHASES: dict[tuple[bytes, bytes, float], np.ndarray] = {}
+
+
+def _phases(offsets: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float) -> np.ndarray:
+    """e^{-j 2 pi f d / fs}, shape (n_offsets, nf), kept for the last few grids: a search calls
+    the profile once per (order, corner) on the same lines, and the exponentials cost more
+    than the product."""
+    key = (offsets.tobytes(), freqs_hz.tobytes(), sample_rate_hz)
+    ph = _PHASES.get(key)
+    if ph is None:
+        if len(_PHASES) >= 4:
+            _PHASES.pop(next(iter(_PHASES)))
+        ph = np.exp(-2j * np.pi * np.outer(offsets, freqs_hz) / sample_rate_hz)
+        _PHASES[key] = ph
+    return ph
+
+
+def best_offset(y: np.ndarray, g: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
+                offsets: np.ndarray = OFFSET_GRID, line_axis: int = 0) -> tuple[float, float]:
+    """The grid offset [samples] with the smallest :func:`offset_profile`, and that chi^2."""
+    chi = offset_profile(y, g, freqs_hz, sample_rate_hz, offsets, line_axis)
+    k = int(np.argmin(chi))
+    # Rounded: a start a rounding error away from a whole sample (9e-16) is not a whole sample
+    # to the hold's split into whole samples and a fraction, and stalls a finite-difference fit.
+    return float(np.round(np.asarray(offsets)[k], 9)), float(chi[k])
+
+
+def search_lowpass(weighted_model: Callable[[int, float, float], np.ndarray], y: np.ndarray, freqs_hz: np.ndarray,
+                   sample_rate_hz: float, orders: Iterable[int], corners_hz: Iterable[float],
+                   offsets: np.ndarray = OFFSET_GRID,
+                   line_axis: int = 0) -> list[tuple[float, int, float, float]]:
+    """Grid over (order, corner, offset): ``[(chi2, order, corner_hz, offset_samples), ...]``,
+    the best point of each order, best first.
+
+    The corner is refined around the coarse grid's best for each order before the orders are
+    ranked. ``weighted_model(order, corner_hz, offset_samples)`` returns the weighted model FRFs g
+    (shape of ``y``) read through a Butterworth low-pass of that order and corner with that
+    timing offset. Per (order, corner) the offset is profiled twice: from the model at offset
+    0 over ``offsets``, then from the model at that offset over +-:data:`LOCAL_OFFSETS`. The
+    profile is only first order in a fractional offset, and how good that order is depends on
+    the filter (a filter smooths the held force's jump, which a pure phase does not model), so
+    ranking orders on the first profile alone would favour filters; the second is exact to
+    first order in a small remainder.
+    """
+    corners = sorted(float(c) for c in corners_hz)
+
+    def at(order: int, fc: float) -> tuple[float, int, float, float]:
+        o1, _ = best_offset(y, weighted_model(order, fc, 0.0), freqs_hz, sample_rate_hz, offsets, line_axis)
+        d, chi = best_offset(y, weighted_model(order, fc, o1), freqs_hz, sample_rate_hz, LOCAL_OFFSETS, line_axis)
+        return chi, order, fc, float(np.round(o1 + d, 9))
+
+    out = []
+    for order in orders:
+        pts = [at(int(order), fc) for fc in corners]
+        if not pts:
+            continue
+        k = min(range(len(pts)), key=lambda i: pts[i][0])
+        best = pts[k]
+        if len(corners) > 2:
+            # Order and corner trade off: rank the orders on a refined corner, not the coarse
+            # grid's (four more corners between the best one's neighbours, geometrically).
+            lo_c, hi_c = corners[max(k - 1, 0)], corners[min(k + 1, len(corners) - 1)]
+            for fc in np.geomspace(lo_c, hi_c, 6)[1:-1]:
+                best = min(best, at(int(order), float(fc)))
+        out.append(best)
+    return sorted(out)
