@@ -5,11 +5,14 @@ sampling convention (``point`` or ``integrating``), a signed timing offset betwe
 readings (fractions and whole samples, both signs) and a sensor-side anti-aliasing low-pass
 (Butterworth, corner and order 2..8) -- is fitted jointly with the parameter update (k, ka, Da):
 
-1. for each convention, the offset on a coarse grid (a phase linear in frequency wraps, so a
-   local fit from 0 would not find +5 samples), then a least-squares fit of k, ka, Da and the
+1. for each convention, the offset on a fine grid, profiled by its phase
+   (:mod:`avis.tools.identification.chain`, shared with ``avis identify``; a phase linear in
+   frequency wraps, so a local fit from 0 would not find +5 samples), then a least-squares fit of k, ka, Da and the
    offset; the convention with the smaller chi^2 wins (same number of parameters);
-2. a low-pass: orders x corners on a grid (the offset compensated by the filter's group
-   delay), the best fitted, kept only if its held-out gain passes the acceptance threshold;
+2. a low-pass: a grid over order x corner x offset (the same module) (a filter's group delay and an offset
+   trade off at low frequency; the roll-off near the corner separates them), the best orders
+   fitted locally, kept only if the held-out gain passes the acceptance threshold and the
+   corner is below Nyquist;
 3. what the sidecar states (``adc``, ``timing_offset_samples``, ``antialias_hz``,
    ``antialias_order``) is checked against that. A stated offset is held when the data agree
    with it or show *more* delay than stated: by time invariance a timing offset and a
@@ -27,16 +30,19 @@ from typing import Any
 
 import numpy as np
 
-from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain, lowpass_group_delay_s
+from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain
 
 from avis.tools.diagnosis.candidates import Candidate, Fit, param_prefix
-from avis.tools.diagnosis.effects import EffectInstance, frf
+from avis.tools.diagnosis.effects import EffectInstance
+from avis.tools.identification.chain import LOCAL_OFFSETS, best_offset, search_lowpass
 
 BASE_SET = ("k", "ka", "Da")
 OFFSET = ("sampling_offset", None)
 LOWPASS = ("sensor_lowpass", None)
-#: Coarse offset grid [samples]: both signs, whole and half samples.
-OFFSET_GRID = np.arange(-0.75, 12.01, 0.25)
+#: Corners of the low-pass search, as fractions of the sample rate. An anti-aliasing filter
+#: sits below Nyquist; a "filter" above it shows in the band as a delay plus a roll-off of a
+#: few per mille that the data cannot tell from a timing offset, so none is accepted there.
+CORNER_MIN, CORNER_MAX = 0.08, 0.5
 #: A stated offset agrees with the data within max(3 std, this) [samples].
 OFFSET_TOLERANCE = 0.05
 #: A stated corner agrees within max(3 std, this fraction).
@@ -91,10 +97,13 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
     per_adc: dict[str, Fit] = {}
     for adc in ("integrating", "point"):
         prob.chain = MeasurementChain(adc=adc)
-        grid = list(OFFSET_GRID) + ([s_off] if s_off is not None else [])
-        chi = [prob.chi2(prob.model(nominal, [EffectInstance("sampling_offset", None, {"offset_samples": o})]))
-               for o in grid]
-        o0 = float(grid[int(np.argmin(chi))])
+        # The offset profiled by its phase on a fine grid from one model evaluation
+        # (avis.tools.identification.chain): a phase that wraps is found where a local fit
+        # from 0 would not find it.
+        R, qy, _ = prob.compressed((0, 1), True)
+        H = prob.model(nominal, [])
+        g = np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
+        o0, _ = best_offset(qy, g, prob.data.freqs_hz, fs, line_axis=1)
         cand = Candidate(BASE_SET, (OFFSET,))
         per_adc[adc] = prob.fit_candidate(cand, np.array([0.0, 0.0, 0.0, o0]), nominal, heldout=False)
     chi_adc = {a: f.chi2 for a, f in per_adc.items()}
@@ -116,17 +125,17 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
 
     # 2. Anti-aliasing low-pass.
     lowpass_order = None
-    o_cur = _values(current, "sampling_offset")["offset_samples"]
     orders = (stated["antialias_order"],) if stated.get("antialias_order") else LOWPASS_ORDERS
-    per_order = _screen_lowpass(prob, current, orders, stated.get("antialias_hz"), o_cur)
+    per_order = _grid_lowpass(prob, orders, stated.get("antialias_hz"), threshold)
     if per_order:
-        # Fit every screened order from its best grid corner (order and corner trade off, so
-        # the grid's best order is not always the fit's), then keep the best by chi^2.
+        # Fit the grid's best orders locally (order and corner trade off, so the grid's best
+        # order is not always the fit's), from the nominal parameters: the offset-only fit's
+        # k, ka, Da have absorbed the filter's phase where there is one. Keep the best by chi^2.
         cand = Candidate(BASE_SET, (OFFSET, LOWPASS))
         tried = []
-        for order, (c2, o, lag) in sorted(per_order.items(), key=lambda t: t[1][0])[:3]:
+        for c2, order, fc, o in per_order[:3]:
             prob.chain = MeasurementChain(adc=adc, lowpass_order=order)
-            v0 = np.array(list(current.x[:3]) + [o, lag])
+            v0 = np.array([0.0, 0.0, 0.0, o, 1.0 / (2 * np.pi * fc)])
             tried.append((prob.fit_candidate(cand, v0, nominal, heldout=False), order))
         lp_fit, lp_order = min(tried, key=lambda t: t[0].chi2)
         prob.chain = MeasurementChain(adc=adc, lowpass_order=lp_order)
@@ -137,7 +146,7 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
         lag_fit = _values(lp_fit, "sensor_lowpass").get("lag_s", 0.0)
         # A "filter" far above Nyquist is only a delay in the band (the offset's job), not an
         # anti-aliasing filter.
-        in_reach = lag_fit > 0 and 1.0 / (2 * np.pi * lag_fit) <= 1.5 * fs
+        in_reach = lag_fit > 0 and 1.0 / (2 * np.pi * lag_fit) <= CORNER_MAX * fs
         if stated.get("antialias_hz") or (gain > threshold and in_reach):
             lp_fit.heldout_chi2, lp_fit.fold_x = with_lp.heldout_chi2, with_lp.fold_x
             current, lowpass_order = lp_fit, lp_order
@@ -176,74 +185,90 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
     return MeasurementFit(current, start, chain, doc, notes)
 
 
-def _screen_lowpass(prob, current: Fit, orders, stated_hz: float | None,
-                    o_cur: float) -> dict[int, tuple[float, float, float]]:
-    """Best corner per order from the magnitudes alone: ``order -> (magnitude misfit, offset, lag)``.
-
-    A timing offset changes only the phase, so the filter's shape is screened on the ratio
-    rho(f) = |H_meas| / |H_model| of the current model (least squares over pairs and levels)
-    against |L(f)|^2 = 1 / (1 + (f / f_c)^(2 n)) of a Butterworth (a sharp minimum in corner
-    and order that a chi^2 grid with the phase free would step over); the offset then starts
-    from the current one less the filter's group delay.
-    """
+def _grid_lowpass(prob, orders, stated_hz: float | None, threshold: float) -> list[tuple[float, int, float, float]]:
+    """Coarse search over (order, corner, offset): ``[(chi2, order, corner_hz, offset), ...]``,
+    the best per order, best first (:func:`avis.tools.identification.chain.search_lowpass` on
+    the compressed residual, nominal k, ka, Da: a filter's group delay and an offset trade off
+    at low frequency, the roll-off near the corner separates them). Empty when no filter on
+    the grid beats none (by half the acceptance ``threshold``, chi^2 /2 of the compressed
+    residual) at the same parameters: a screen, the decision is the held-out fit's."""
     d = prob.data
-    f = d.freqs_hz
-    Hm = prob.model(current.base, current.effects)
-    Hm = np.broadcast_to(Hm, (d.n_levels,) + Hm.shape[1:])
-    Hd = d.H_level
-    num = np.sum(np.abs(Hd) * np.abs(Hm), axis=(0, 2, 3))
-    den = np.sum(np.abs(Hm) ** 2, axis=(0, 2, 3))
-    rho = num / np.maximum(den, 1e-300)
-    sel = f > 0.1 * d.sample_rate_hz
-    if not np.any(sel):
-        return {}
-    idx = np.flatnonzero(sel)[:: max(1, int(np.count_nonzero(sel) // 60))]
-    lr, fl = np.log(np.maximum(rho[idx], 1e-12)), f[idx]
-    wts = den[idx] / den[idx].max()
-    # The sampled model's own magnitude ratio with / without the filter (images above Nyquist
-    # are filtered differently from the band, so it is not |L(f)|), on a few lines.
-    H0 = frf(prob.table, current.base, current.effects, fl, None, prob.geometry, d.sample_rate_hz,
-             chain=MeasurementChain(adc=prob.chain.adc))[0]
-    p0 = np.sum(np.abs(H0) ** 2, axis=(1, 2))
+    R, qy, c = prob.compressed((0, 1), True)
+    corners = [float(stated_hz)] if stated_hz else list(np.geomspace(CORNER_MIN, CORNER_MAX, 10) * d.sample_rate_hz)
+    adc = prob.chain.adc
 
-    def err(order: int, fc: float) -> float:
-        effs = list(current.effects) + [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})]
-        H1 = frf(prob.table, current.base, effs, fl, None, prob.geometry, d.sample_rate_hz,
-                 chain=MeasurementChain(adc=prob.chain.adc, lowpass_order=order))[0]
-        lm = np.log(np.maximum(np.sum(np.abs(H1) * np.abs(H0), axis=(1, 2)) / p0, 1e-12))
-        return float(np.sum(wts * (lr - lm) ** 2))
+    def weighted(order: int, fc: float, offset: float) -> np.ndarray:
+        prob.chain = MeasurementChain(adc=adc, lowpass_order=order, offset_samples=offset)
+        H = prob.model(prob.nominal, [EffectInstance("sensor_lowpass", None, {"lag_s": 1.0 / (2 * np.pi * fc)})])
+        return np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
 
-    out: dict[int, tuple[float, float, float]] = {}
-    for order in orders:
-        if stated_hz:
-            fc = float(stated_hz)
-        else:
-            coarse = np.geomspace(0.1, 3.0, 24) * d.sample_rate_hz
-            e = [err(order, c) for c in coarse]
-            k = int(np.argmin(e))
-            fine = np.geomspace(coarse[max(k - 1, 0)], coarse[min(k + 1, coarse.size - 1)], 9)
-            fc = float(fine[int(np.argmin([err(order, c) for c in fine]))])
-        prob.chain = MeasurementChain(adc=prob.chain.adc, lowpass_order=order)
-        o = o_cur - lowpass_group_delay_s(fc, order) * d.sample_rate_hz
-        lag = 1.0 / (2 * np.pi * fc)
-        out[order] = (err(order, fc), o, lag)
-    prob.chain = MeasurementChain(adc=prob.chain.adc)
-    return out
+    try:
+        found = search_lowpass(weighted, qy, d.freqs_hz, d.sample_rate_hz, orders, corners, line_axis=1)
+        # The same two-pass profile without a filter: where no filter does better at the
+        # nominal parameters, there is nothing for the local fits to find.
+        prob.chain = MeasurementChain(adc=adc)
+        H = prob.model(prob.nominal, [])
+        o1, _ = best_offset(qy, np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16)),
+                            d.freqs_hz, d.sample_rate_hz, line_axis=1)
+        prob.chain = MeasurementChain(adc=adc, offset_samples=o1)
+        H = prob.model(prob.nominal, [])
+        _, none = best_offset(qy, np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16)),
+                              d.freqs_hz, d.sample_rate_hz, LOCAL_OFFSETS, line_axis=1)
+    finally:
+        prob.chain = MeasurementChain(adc=adc)
+    if not stated_hz and (not found or found[0][0] >= none - threshold / 2.0):
+        return []
+    # chi^2 of the compressed residual: 2 (c + |Q^H y - R h|^2).
+    return [(2.0 * (c + chi), order, fc, off) for chi, order, fc, off in found]
+
+
+def _profiled_offset(prob, base: dict[str, float], effects: list[EffectInstance]) -> float:
+    """The offset [samples] that best fits ``effects`` (any sampling_offset left out) under the
+    current chain, by the two-pass phase profile of :mod:`avis.tools.identification.chain`."""
+    R, qy, _ = prob.compressed((0, 1), True)
+    rest = [e for e in effects if e.name != "sampling_offset"]
+    chain0 = prob.chain
+    o = 0.0
+    try:
+        for grid in (None, LOCAL_OFFSETS):
+            prob.chain = chain0.with_(offset_samples=chain0.offset_samples + o)
+            H = prob.model(base, rest)
+            if H.shape[0] != 1:
+                H = H[:1]
+            g = np.einsum("gfab,gfb->gfa", R, H.reshape(1, H.shape[1], 16))
+            d, _ = best_offset(qy, g, prob.data.freqs_hz, prob.data.sample_rate_hz,
+                               *(() if grid is None else (grid,)), line_axis=1)
+            o = float(np.round(o + d, 9))
+    finally:
+        prob.chain = chain0
+    return o
 
 
 def recheck_adc(prob, final: Fit, meas: MeasurementFit, threshold: float) -> Fit:
-    """The other sampling convention, refitted with the final model: kept if it fits better by more
-    than ``threshold`` (then the statement, if any, disagrees with the data). Returns the fit used."""
+    """The other sampling convention, refitted with the final model, its offset started from the
+    phase profile (point and integrating readings differ by about half a sample of delay).
+
+    The convention of the sidecar, or else avis's own (integrating), is preferred: the other is
+    used only when it fits better by more than ``threshold`` (then a statement disagrees with
+    the data). Layer 0 chose before the physics was in the model, so its choice is judged
+    again here by the same rule. Returns the fit used.
+    """
     mine = prob.chain.adc
     other = "point" if mine == "integrating" else "integrating"
+    stated = meas.json["stated_in_sidecar"].get("adc")
+    preferred = stated or "integrating"
     prob.chain = prob.chain.with_(adc=other)
-    alt = prob.fit_candidate(final.candidate, final.x, prob.nominal, heldout=False)
+    x0 = np.array(final.x, float)
+    if OFFSET in final.candidate.effects:
+        names = prob.layout(final.candidate)[0]
+        x0[names.index(param_prefix(*OFFSET) + "offset_samples")] = _profiled_offset(prob, final.base, final.effects)
+    alt = prob.fit_candidate(final.candidate, x0, prob.nominal, heldout=False)
     gain = final.chi2 - alt.chi2
     meas.json["chi2_by_adc"] = {mine: final.chi2, other: alt.chi2}
-    if gain > threshold:
+    switch = gain > threshold if mine == preferred else gain > -threshold
+    if switch:
         alt.heldout_chi2, alt.fold_x = final.heldout_chi2, final.fold_x
         meas.json["adc"] = other
-        stated = meas.json["stated_in_sidecar"].get("adc")
         if stated is not None and stated != other:
             meas.json["agrees_with_sidecar"] = False
             note = (f"the sidecar states adc: {stated}, but {other} fits the data better by {gain:.4g} chi^2 "
@@ -283,3 +308,40 @@ def apply_offset_statement(prob, fit: Fit, meas: MeasurementFit) -> Fit:
     held = prob.fit_candidate(cand, prob.start_vector(cand, fit, {}), prob.nominal, heldout=True, full=True)
     meas.json["timing_offset_samples"] = {"value": float(s_off), "std": 0.0, "held_at_sidecar": True}
     return held
+
+
+def recheck_lowpass(prob, final: Fit, threshold: float, meas: MeasurementFit) -> Fit:
+    """The anti-aliasing low-pass judged again once the physics is in the model. Returns the fit used.
+
+    Layer 0 accepted it against a model without the physics, which a missing effect can pull
+    (a resonance's phase looks like delay and roll-off); the physics fits move its corner too.
+    It stays only by the rule every finding passes -- held-out gain above ``threshold`` -- and
+    with its corner below Nyquist (:data:`CORNER_MAX`); otherwise the model without it, the
+    offset refitted, is used and the note says so.
+    """
+    if LOWPASS not in final.candidate.effects or meas.json["stated_in_sidecar"].get("antialias_hz"):
+        return final
+    fs = prob.data.sample_rate_hz
+    lag = _values(final, "sensor_lowpass").get("lag_s", 0.0)
+    corner = 1.0 / (2 * np.pi * lag) if lag > 0 else float("inf")
+    chain = prob.chain
+    cand = Candidate(final.candidate.base, tuple(e for e in final.candidate.effects if e != LOWPASS))
+    idx = [i for i, n in enumerate(prob.layout(final.candidate)[0]) if not n.startswith("sensor_lowpass.")]
+    v0 = np.asarray(final.x)[idx]
+    prob.chain = chain.with_(lowpass_order=None)
+    without = prob.fit_candidate(cand, v0, prob.nominal, heldout=True, full=False)
+    prob.chain = chain
+    with_lp = final
+    if not np.isfinite(with_lp.heldout_chi2):
+        with_lp = prob.fit_candidate(final.candidate, final.x, prob.nominal, heldout=True, full=False)
+    gain = without.score(prob.penalty) - with_lp.score(prob.penalty)
+    if gain > threshold and corner <= CORNER_MAX * fs:
+        return final
+    prob.chain = chain.with_(lowpass_order=None)
+    out = prob.fit_candidate(cand, np.mean(without.fold_x, axis=0), prob.nominal, heldout=False)
+    out.heldout_chi2, out.fold_x = without.heldout_chi2, without.fold_x
+    why = (f"its corner {corner:.4g} Hz is above Nyquist" if corner > CORNER_MAX * fs
+           else f"its held-out gain {gain:.4g} is below the threshold {threshold:.4g}")
+    meas.json["notes"].append(f"the low-pass of the measurement layer was dropped once the physics was in the "
+                              f"model: {why}")
+    return out
