@@ -38,6 +38,10 @@ def _positive(value: float, what: str) -> float:
     return value
 
 
+#: Largest skew of one channel against the others [samples] (a multiplexer's is below one).
+SKEW_LIMIT_SAMPLES = 8.0
+
+
 def _channel(value: int, what: str) -> int:
     if isinstance(value, bool) or int(value) != value or not 1 <= int(value) <= 4:
         raise ValueError(f"{what} must be a channel number 1..4, got {value!r}")
@@ -283,6 +287,39 @@ class SamplingOffset:
             raise ValueError(f"sampling_offset.offset_samples must be in (-1, 64], got {v!r}")
 
 
+
+@dataclass(frozen=True)
+class ChannelSkew:
+    """Accelerometer ``channel`` is read ``offset_samples`` later (+) or earlier (-) than the
+    other channels: a multiplexed converter that reads the sensors one after another, or one
+    channel on a converter with a different latency.
+
+    The reading of channel i is that channel's continuous signal shifted by tau_i, so in the
+    sampled FRF row i alone is read through the chain with ``offset_samples`` more offset (for a
+    band-limited signal, row i times exp(-j w tau_i)). Skew is relative: a shift common to all
+    four channels is the measurement chain's ``sampling_offset``, so at most three channels carry
+    one. Reported under the contract's name ``sampling_offset`` with ``channel`` set
+    (:data:`CONTRACT_NAMES`).
+    """
+
+    channel: int
+    offset_samples: float
+    name: ClassVar[str] = "channel_skew"
+    per_channel: ClassVar[bool] = True
+    nonlinear: ClassVar[bool] = False
+    main: ClassVar[str] = "offset_samples"
+    null: ClassVar[dict[str, float]] = {"offset_samples": 0.0}
+    signature: ClassVar[str] = ("one row of the FRF matrix with a phase linear in frequency against the others, "
+                                "magnitude unchanged; rigid motion leaks into twist towards Nyquist")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "channel", _channel(self.channel, "sampling_offset.channel"))
+        v = _finite(self.offset_samples, "sampling_offset.offset_samples")
+        if not -SKEW_LIMIT_SAMPLES <= v <= SKEW_LIMIT_SAMPLES:
+            raise ValueError(f"sampling_offset.offset_samples of one channel must be within +-{SKEW_LIMIT_SAMPLES:g} "
+                             f"samples of the others, got {v!r}")
+
+
 @dataclass(frozen=True)
 class SensorLowpass:
     """An anti-aliasing or decimation filter in the sensor chain: Butterworth low-pass of
@@ -304,12 +341,17 @@ class SensorLowpass:
         object.__setattr__(self, "order", int(self.order))
 
 Effect = (ComOffset | PlateFlex | SensorGain | ActuatorGain | ActuatorLag | TimeDelay | SensorHighpass
-          | CubicStiffness | CoulombFriction | PayloadResonance | ActuatorSaturation | SamplingOffset | SensorLowpass)
+          | CubicStiffness | CoulombFriction | PayloadResonance | ActuatorSaturation | SamplingOffset | ChannelSkew
+          | SensorLowpass)
 
 #: Effect name (diagnosis contract) -> class.
 EFFECTS: dict[str, type] = {cls.name: cls for cls in (
     ComOffset, PlateFlex, SensorGain, ActuatorGain, ActuatorLag, TimeDelay, SensorHighpass, CubicStiffness,
-    CoulombFriction, PayloadResonance, ActuatorSaturation, SamplingOffset, SensorLowpass)}
+    CoulombFriction, PayloadResonance, ActuatorSaturation, SamplingOffset, ChannelSkew, SensorLowpass)}
+
+#: Catalogue name -> the contract's effect name where they differ: a per-channel timing offset
+#: is the contract's ``sampling_offset`` with ``channel`` set.
+CONTRACT_NAMES: dict[str, str] = {"channel_skew": "sampling_offset"}
 
 #: Effects of the measurement chain (plant.measurement), not of the plant: the diagnosis fits
 #: them before naming physics.
@@ -321,6 +363,9 @@ NONLINEAR_EFFECTS: tuple[str, ...] = tuple(n for n, c in EFFECTS.items() if geta
 
 def effect_from_mapping(name: str, values: Mapping[str, Any]) -> Effect:
     """Build one effect from its name and parameters; errors name the effect and the key."""
+    if name == "sampling_offset" and values.get("channel") is not None:
+        # The contract's shape of a per-channel offset: {"effect": "sampling_offset", "channel": 3, ...}.
+        name = "channel_skew"
     try:
         cls = EFFECTS[name]
     except KeyError:
@@ -343,4 +388,5 @@ def effect_from_mapping(name: str, values: Mapping[str, Any]) -> Effect:
 def effect_to_dict(effect: Effect) -> dict[str, Any]:
     """``{"effect": name, "channel": ..., "parameters": {...}}``, the contract's finding shape."""
     params = {k: v for k, v in asdict(effect).items() if k != "channel" and v is not None}
-    return {"effect": effect.name, "channel": getattr(effect, "channel", None), "parameters": params}
+    return {"effect": CONTRACT_NAMES.get(effect.name, effect.name), "channel": getattr(effect, "channel", None),
+            "parameters": params}

@@ -149,14 +149,17 @@ def generate(out: Path, *, seed=1, fs=2000.0, T=60.0, over=8, levels=(0.5, 1.0, 
         if d:
             acc_r[:, i] = np.concatenate([np.zeros(d), acc_r[:-d, i]])
             acc_l[:, i] = np.concatenate([np.zeros(d), acc_l[:-d, i]])
-    # row k read at t_k = k/fs; point = left limit at t_k; integrating = trapezoid mean over [t_{k-1}, t_k]
+    # row k read at t_k = k/fs; point = left limit at t_k; integrating = trapezoid mean over [t_{k-1}, t_k],
+    # one trapezoid per fine step from its right limit at the start to its left limit at the end: a delayed
+    # or skewed channel's force jump falls inside the interval, and a trapezoid of left limits there would
+    # read the feedthrough half a fine step late.
     if adc == "point":
         y = acc_l[::over][:n]
     else:
         j0 = np.arange(n - 1) * over
-        tot = 0.5 * acc_r[j0] + 0.5 * acc_l[j0 + over]
-        for m in range(1, over):
-            tot += acc_l[j0 + m]
+        tot = np.zeros((n - 1, 4))
+        for m in range(over):
+            tot += 0.5 * (acc_r[j0 + m] + acc_l[j0 + m + 1])
         y = np.vstack([np.zeros((1, 4)), tot / over])
     y = y + noise * rng.standard_normal(y.shape)
     b = yf[::over, 4:][:n] + 1e-5 * rng.standard_normal((n, 4))

@@ -30,6 +30,7 @@ import numpy as np
 from avis.plant import TableParameters
 
 from avis.tools.diagnosis.data import DiagnosisInputError, prepare
+from avis.plant.effects import CONTRACT_NAMES
 from avis.tools.diagnosis.effects import BASE_KEYS, EFFECTS, report_parameters
 from avis.tools.diagnosis.localise import (
     COMBINATIONS, UNEXPLAINED_ABOVE, Localisation, localise, mismatch_table, strongest_pairs, unexplained,
@@ -229,6 +230,10 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         for name, ch in pool:
             if (name, ch) in have or any(n == name and (ch is None or c is None) for n, c in have):
                 continue
+            if name == "channel_skew" and sum(n == name for n, _ in have) >= 4 - 1:
+                # Skew is relative: a shift of all four channels is the chain's common offset,
+                # so one channel (the reference) never carries one.
+                continue
             red, init = prob.score_test(current, name, ch)
             scored.append((red, name, ch, init))
         scored.sort(key=lambda s: -s[0])
@@ -270,11 +275,11 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
             diff = other.score(prob.penalty) - best.score(prob.penalty)
             if diff < max(2.0 * prob.penalty, 4.0 * math.sqrt(max(d2, 0.0))):
                 name, ch = other.candidate.effects[-1]
-                alike.append({"effect": name, "channel": ch, "heldout_gain": other_gain,
+                alike.append({"effect": CONTRACT_NAMES.get(name, name), "channel": ch, "heldout_gain": other_gain,
                               "parameters": report_parameters(of.effects[-1], _effect_std(of, -1))})
         name, ch = best.candidate.effects[-1]
         findings.append({
-            "effect": name, "channel": ch,
+            "effect": CONTRACT_NAMES.get(name, name), "channel": ch, "catalogue": name,
             "parameters": report_parameters(best_full.effects[-1], _effect_std(best_full, -1)),
             "residual_before": prob.relative(current.chi2), "residual_after": prob.relative(best_full.chi2),
             "heldout_gain": gain,
@@ -295,6 +300,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         fnd["evidence"] = _evidence(prob, fnd, before, steps[k])
     step_of = {id(fnd): k for k, fnd in enumerate(findings)}
     mfind, mdoc = measurement_findings(prob, current, meas)
+    mdoc["channel_skew_samples"] = skew_summary(findings, current, mdoc)
     findings = sorted(findings + mfind, key=lambda f: -(f["residual_before"] - f["residual_after"]))
     final_ratio = prob.relative(current.chi2) / prob.noise_floor
     tried = ("tried: " + ", ".join(sorted({c["effect"] for r in rounds for c in r["candidates"]}))
@@ -370,7 +376,7 @@ def _evidence(prob: Problem, fnd: dict, before: Fit, after: Fit) -> str:
     gain = (lb.combination_band - la.combination_band) * counts[None, :]  # chi^2 explained per cell
     c, b = np.unravel_index(np.argmax(gain), gain.shape)
     lo, hi = max(lb.bands_hz[b][0], f[0]), min(lb.bands_hz[b][1], f[-1])
-    spec = EFFECTS[fnd["effect"]]
+    spec = EFFECTS[fnd.get("catalogue", fnd["effect"])]
     lev = ""
     if spec.nonlinear:
         lev = (" Per level the residual power went from " + ", ".join(f"{x:.2f}" for x in lb.level_ratio)
@@ -378,6 +384,28 @@ def _evidence(prob: Problem, fnd: dict, before: Fit, after: Fit) -> str:
     return (f"Signature: {spec.signature}. Held-out chi^2 improvement {fnd['heldout_gain']:.4g} (acceptance "
             f"threshold {prob_threshold(prob):.4g}). Largest gain in the {COMBINATIONS[c]} combination at {lo:g}-{hi:g} Hz, "
             f"residual power {lb.combination_band[c, b]:.2f} -> {la.combination_band[c, b]:.2f} x noise." + lev)
+
+
+def skew_summary(findings: list[dict[str, Any]], final: Fit, mdoc: dict[str, Any]) -> dict[str, Any]:
+    """Per-channel timing of the readings from the ``channel_skew`` findings (updated in place).
+
+    Each finding's ``offset_samples`` is its channel's skew against the channels without one
+    (the reference, read at the chain's common offset); ``absolute_offset_samples`` adds the
+    common offset, the channel's whole timing against the model. Returns ``{channel: {"value",
+    "std"}}`` of the skews for the ``measurement`` entry.
+    """
+    common = float(mdoc["timing_offset_samples"]["value"])
+    skews = {e.channel: e.values["offset_samples"] for e in final.effects if e.name == "channel_skew"}
+    out: dict[str, Any] = {}
+    for fnd in findings:
+        if fnd.get("catalogue") != "channel_skew" or fnd["channel"] not in skews:
+            continue
+        ch = fnd["channel"]
+        sd = final.std.get(param_prefix("channel_skew", ch) + "offset_samples", float("nan"))
+        fnd["parameters"] = {"offset_samples": {"value": skews[ch], "std": sd},
+                             "absolute_offset_samples": {"value": common + skews[ch], "std": sd}}
+        out[str(ch)] = {"value": skews[ch], "std": sd}
+    return out
 
 
 def prob_threshold(prob: Problem) -> float:

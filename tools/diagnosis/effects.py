@@ -14,6 +14,7 @@ actuator_gain  column j times g                                              one
 actuator_lag   all columns times 1 / (1 + j w tau), tau = 1 / (2 pi f_c)     roll-off, phase lag
 time_delay     all columns times exp(-j w tau)                               phase linear in f
 sensor_highpass all rows times (j f / f_c) / (1 + j f / f_c)                 low end only
+channel_skew   row i read through the chain with tau_i more offset           one row's phase
 cubic_stiffness spring k -> k + 3 k3 sigma_d^2 per excitation level          stiffens with level
 coulomb_friction actuator damping + F_c sqrt(2/pi) / sigma_v per level       damps more at low level
 ============== ============================================================ =====================
@@ -40,7 +41,7 @@ import numpy as np
 
 from avis.plant import TableParameters, actuator_points_m, point_map, spring_points_m, twist_residual_vector
 from avis.plant.augmented import LinearEffects, augmented_model, force_path, twist_shape
-from avis.plant.effects import EFFECTS as CATALOGUE
+from avis.plant.effects import EFFECTS as CATALOGUE, SKEW_LIMIT_SAMPLES
 from avis.plant.measurement import MeasurementChain, chain_frf
 
 from avis.tools.identification.updating import PARAMETER_NAMES
@@ -115,6 +116,7 @@ FIT_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "actuator_saturation": (ParamSpec("inv_force_per_N", 0.0, 0.0, 20.0, 0.01),),
     "sampling_offset": (ParamSpec("offset_samples", 0.0, -0.999, 64.0, 0.01),),
     "sensor_lowpass": (ParamSpec("lag_s", 0.0, 0.0, 0.01, 2e-6),),
+    "channel_skew": (ParamSpec("offset_samples", 0.0, -SKEW_LIMIT_SAMPLES, SKEW_LIMIT_SAMPLES, 0.01),),
 }
 if set(FIT_PARAMS) != set(CATALOGUE):  # one catalogue: the diagnosis fits every effect the simulator has
     raise ImportError(f"diagnosis fit parameters {sorted(FIT_PARAMS)} differ from the catalogue {sorted(CATALOGUE)}")
@@ -240,6 +242,10 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
     if "sensor_lowpass" in ev and ev["sensor_lowpass"].values["lag_s"] > 0:
         ch = ch.with_(lowpass_hz=1.0 / (2 * np.pi * ev["sensor_lowpass"].values["lag_s"]),
                       lowpass_order=ch.lowpass_order or 4)
+    skews: dict[int, float] = {}
+    for e in effects:
+        if e.name == "channel_skew" and e.channel is not None and e.values["offset_samples"] != 0.0:
+            skews[e.channel - 1] = skews.get(e.channel - 1, 0.0) + e.values["offset_samples"]
     out = np.empty((n_lev, f.size, 4, 4), dtype=complex)
     for lev in range(n_lev):
         k_i = k_springs.copy()
@@ -274,9 +280,17 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
             out[lev] = np.nan
             continue
         if sample_rate_hz is None:
+            if skews:
+                raise ValueError("channel_skew is a timing offset in samples: it needs sample_rate_hz")
             out[lev] = _continuous_frf(A, B, C, Dm, f, delay)
         else:
             out[lev] = chain_frf(A, B, C, Dm, f, sample_rate_hz, ch, delay_s=delay)
+            for i, tau in skews.items():
+                # Channel i's reading is its own signal shifted by tau samples: its row alone is
+                # read through the chain with that much more offset (exact with the images above
+                # Nyquist and the feedthrough of the held force, unlike a phase factor).
+                out[lev][:, i] = chain_frf(A, B, C[i:i + 1], Dm[i:i + 1], f, sample_rate_hz,
+                                           ch.with_(offset_samples=ch.offset_samples + tau), delay_s=delay)[:, 0]
         if "actuator_saturation" in ev and levels is not None:
             # Statistical linearisation of a clip at +-F for a Gaussian command of rms sigma:
             # E[f(u) u] / E[u^2] = erf(F / (sqrt 2 sigma)) (every column, per level).

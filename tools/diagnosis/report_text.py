@@ -86,7 +86,10 @@ def verdict(doc: dict) -> str:
         stated = m.get("agrees_with_sidecar")
         check = ("" if stated is None else " (agrees with the sidecar)" if stated
                  else " (DISAGREES with the sidecar: " + "; ".join(m.get("notes", [])) + ")")
-        parts.append(f"Measurement chain: {m['adc']} ADC, timing offset {off['value']:+.3f} samples{lp}{check}.")
+        skew = m.get("channel_skew_samples") or {}
+        sk = ("; channel skew " + ", ".join(f"y{c} {v['value']:+.3f}" for c, v in sorted(skew.items()))
+              + " samples against the other channels") if skew else ""
+        parts.append(f"Measurement chain: {m['adc']} ADC, timing offset {off['value']:+.3f} samples{lp}{sk}{check}.")
     perr = doc["parameter_errors"]
     if perr:
         parts.append("Parameter updating changed " + ", ".join(

@@ -236,7 +236,7 @@ def write_report(diag, out_dir: str | Path) -> Path:
             name = f"finding_{k + 1}_{fnd['effect']}.png"
             plot_finding(diag, step, tmp / name)
             ch = f" on channel {fnd['channel']}" if fnd["channel"] else ""
-            figures.append((name, f"Finding {k + 1}: {fnd['effect']}{ch}, residual before and after ({EFFECTS[fnd['effect']].signature})"))
+            figures.append((name, f"Finding {k + 1}: {fnd['effect']}{ch}, residual before and after ({EFFECTS[fnd.get('catalogue', fnd['effect'])].signature})"))
         (tmp / "index.html").write_text(_html(diag.json, figures), encoding="utf-8")
         if out.exists():
             shutil.rmtree(out)
