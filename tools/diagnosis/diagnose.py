@@ -268,7 +268,7 @@ def _run(rec: Recording, table: TableParameters, bar: _Progress) -> Diagnosis:
         alike = []
         for other, _ in fits[1:]:
             other_gain = current.score(prob.penalty) - other.score(prob.penalty)
-            if other_gain <= thresh:
+            if other_gain <= thresh or _same_skew_family(best.candidate, other.candidate):
                 continue
             of = prob.fit_candidate(other.candidate, np.mean(other.fold_x, axis=0), nominal, heldout=False)
             d2 = prob.distance2(prob.model(of.base, of.effects), H_best)
@@ -384,6 +384,15 @@ def _evidence(prob: Problem, fnd: dict, before: Fit, after: Fit) -> str:
     return (f"Signature: {spec.signature}. Held-out chi^2 improvement {fnd['heldout_gain']:.4g} (acceptance "
             f"threshold {prob_threshold(prob):.4g}). Largest gain in the {COMBINATIONS[c]} combination at {lo:g}-{hi:g} Hz, "
             f"residual power {lb.combination_band[c, b]:.2f} -> {la.combination_band[c, b]:.2f} x noise." + lev)
+
+
+def _same_skew_family(a: Candidate, b: Candidate) -> bool:
+    """Both candidates end in skews of three of the four channels with the common offset free:
+    the same model (any channel can be the reference), not two explanations."""
+    def skewed(c: Candidate) -> set[int | None]:
+        return {ch for n, ch in c.effects if n == "channel_skew"}
+    return (a.effects[-1][0] == b.effects[-1][0] == "channel_skew" and len(skewed(a)) == len(skewed(b)) == 3
+            and ("sampling_offset", None) in a.effects and ("sampling_offset", None) in b.effects)
 
 
 def skew_summary(findings: list[dict[str, Any]], final: Fit, mdoc: dict[str, Any]) -> dict[str, Any]:
