@@ -34,6 +34,7 @@ from avis.drivers.sim.floor import FloorGenerator
 from avis.drivers.sim.model import AugmentedModel, build_model
 from avis.drivers.sim.nonlinear import NonlinearPath
 from avis.drivers.sim.settings import SimSettings
+from avis.drivers.sim.skew import ReadingSkew
 from avis.drivers.sim.step_map import StepMap, delay_segments
 from avis.drivers.sim.truth import plant_frf, truth_report
 
@@ -190,7 +191,8 @@ class SimulatedPlant:
         # The compiled step (avis.kernels) for the linear plant without delay: saturation,
         # the step and the readings in one call instead of ~9 numpy calls (~5 us -> ~1 us).
         self._kern = None
-        if kernels.compiled is not None and not self._delayed and not self._nl:
+        self._skew = ReadingSkew.of(self, segments) if s.effect("channel_skew") else None
+        if kernels.compiled is not None and not self._delayed and not self._nl and self._skew is None:
             self._kern = kernels.compiled.plant_new(
                 np.ascontiguousarray(self._W2), self._bufs[0], self._bufs[1], self._reading, self.in_range,
                 n + 12, sl["new"].start, sl["a1"].start, n + 4, self.saturation_N, self._quantize, self._qinv,
@@ -211,6 +213,8 @@ class SimulatedPlant:
         self._v = self._bufs[0]
         self._o8 = self._o8_nl
         self._ring[:] = 0.0
+        if self._skew is not None:
+            self._skew.ring[:] = 0.0
         if self._nonlinear is not None:
             self._nonlinear.reset()
         self.n = 0
@@ -348,6 +352,8 @@ class SimulatedPlant:
             a0[:] = a1
         else:
             self._W2_dot(buf, out=self._swap().out)  # the bound method skips np.dot's dispatch (~0.1 us)
+            if self._skew is not None:
+                self._skew.read(buf, n, self._o8)
         self._measure(i)
 
     @property

@@ -19,7 +19,7 @@ from avis.plant.effects import (  # noqa: F401  (re-exported)
 )
 from avis.plant.effects import (  # noqa: F401  (re-exported: the simulator's public names)
     EFFECTS, NONLINEAR_EFFECTS, ActuatorGain, ActuatorLag, ComOffset, CoulombFriction, CubicStiffness, Effect,
-    PlateFlex, SensorGain, SensorHighpass, TimeDelay, _channel, _finite, _positive, effect_from_mapping,
+    ChannelSkew, PlateFlex, SensorGain, SensorHighpass, TimeDelay, _channel, _finite, _positive, effect_from_mapping,
     effect_to_dict,
 )
 
@@ -245,13 +245,6 @@ class SimSettings:
             _positive(self.saturation_N, "saturation_N")
         if self.adc not in ("integrating", "point"):
             raise ValueError(f"adc must be integrating or point, got {self.adc!r}")
-        if any(e.name == "channel_skew" for e in self.effects):
-            # The diagnosis fits it (avis.tools.diagnosis); the sample step reads every channel
-            # at the same instant, and silently simulating no skew would be a wrong recording.
-            raise ValueError("effects: sampling_offset with a channel (channel skew) is not simulated; "
-                             "the simulator offsets all four channels together (sampling_offset without channel)")
-        if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or not 1 <= self.substeps <= 64:
-            raise ValueError(f"substeps must be an integer 1..64, got {self.substeps!r}")
 
     def effect(self, name: str) -> tuple[Any, ...]:
         """The effects of one name (several for the per-channel gain effects).

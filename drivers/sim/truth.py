@@ -44,8 +44,18 @@ def plant_frf(plant: "SimulatedPlant", freqs_hz: np.ndarray, source: str = "forc
         cols, hold, delay = IN_A, "foh", 0.0
     else:
         raise ValueError(f"source must be force or floor, got {source!r}")
-    return sampled_frf(mdl.A, mdl.B[:, cols], C, D[:, cols], np.asarray(freqs_hz, dtype=float), plant.rate_hz,
-                       delay_s=delay, adc=plant.settings.adc, hold=hold)
+    f = np.asarray(freqs_hz, dtype=float)
+    H = sampled_frf(mdl.A, mdl.B[:, cols], C, D[:, cols], f, plant.rate_hz, delay_s=delay, adc=plant.settings.adc,
+                    hold=hold)
+    for e in plant.settings.effect("channel_skew"):
+        if source != "force":
+            raise ValueError("the floor FRF is given without channel skew")
+        # A reading d samples late is, by time invariance, that much more delay on the forces.
+        i = e.channel - 1
+        H[:, i] = sampled_frf(mdl.A, mdl.B[:, cols], C[i:i + 1], D[i:i + 1, cols], f, plant.rate_hz,
+                              delay_s=delay + e.offset_samples * plant.period_s, adc=plant.settings.adc,
+                              hold=hold)[:, 0]
+    return H
 
 
 def truth_report(plant: "SimulatedPlant") -> dict[str, Any]:
