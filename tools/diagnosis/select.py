@@ -40,6 +40,8 @@ BASE_SET = ("k", "ka", "Da")
 MASS_SET = ("m", "Jxx", "Jyy")
 #: Lines below this get the leakage kernel (the rigid-body modes and their skirts).
 KERNEL_BELOW_HZ = 45.0
+#: Skews the score test of ``channel_skew`` tries [samples] (a multiplexer's are fractions).
+SKEW_GRID_SAMPLES = tuple(sorted({sg * t for t in (0.125, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0) for sg in (-1, 1)}))
 #: Typical relative change of the layer-1 parameters, for the optimiser's scaling.
 BASE_SCALE = 0.01
 
@@ -308,6 +310,19 @@ class Problem:
             best, best_init = 0.0, {}
             for mult in (1.0, 1.5, 2.0, 3.0, 5.0):
                 init = {"inv_force_per_N": 1.0 / (mult * top)}
+                H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel, init)])
+                red = _projected_reduction(r0, Jc, self._column(H1 - H0, pooled)[:, None])
+                if red > best:
+                    best, best_init = red, init
+            return best, best_init
+        if name == "channel_skew":
+            # A skew of half a sample turns the phase of its row by 1.3 rad at 800 Hz: the
+            # derivative at 0 underrates it against effects that are linear in their
+            # parameter, so score finite skews (chords) on a grid of both signs.
+            H0 = self.model(current.base, current.effects)
+            best, best_init = 0.0, {}
+            for tau in SKEW_GRID_SAMPLES:
+                init = {"offset_samples": float(tau)}
                 H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel, init)])
                 red = _projected_reduction(r0, Jc, self._column(H1 - H0, pooled)[:, None])
                 if red > best:

@@ -104,7 +104,7 @@ def test_report_parameters_convert_to_contract_keys():
     assert set(out) >= {"frequency_hz", "damping_ratio"} and out["modal_mass_kg"]["value"] == pytest.approx(2.0)
     assert set(EFFECTS) == {"com_offset", "plate_flex", "sensor_gain", "actuator_gain", "actuator_lag",
                             "time_delay", "sensor_highpass", "cubic_stiffness", "coulomb_friction",
-                            "payload_resonance", "actuator_saturation", "sampling_offset", "sensor_lowpass"}
+                            "payload_resonance", "actuator_saturation", "sampling_offset", "sensor_lowpass", "channel_skew"}
     out = report_parameters(null_instance("actuator_saturation", inv_force_per_N=0.25), {})
     assert out["force_N"]["value"] == pytest.approx(4.0)
     out = report_parameters(null_instance("sensor_lowpass", lag_s=1 / (2 * np.pi * 700.0)), {})

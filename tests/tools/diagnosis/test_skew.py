@@ -146,3 +146,26 @@ def test_a_multiplexer_reading_the_channels_in_turn_is_three_skews_and_the_commo
     assert doc["unexplained"] == []
     r = doc["residual"]
     assert r["final"] <= 1.5 * r["noise_floor"], r
+
+
+def test_the_simulators_skew_is_found_first_not_explained_by_gains(tmp_path, table):
+    # Twenty times less sensor noise than the independent plant: a score test linear at zero
+    # skew ranked com_offset and sensor_gain above it, and the greedy selection kept them.
+    from avis.drivers.sim.plant import SimulatedPlant
+    from avis.drivers.sim.settings import SimSettings
+    from avis.recording import standard_columns, write_recording
+    from avis.tools.diagnosis.concealed import RATE_HZ, forces
+
+    cfg = load_payload(CONFIG)
+    plant = SimulatedPlant(cfg, RATE_HZ, SimSettings(effects=(ChannelSkew(3, 0.5),)), seed=5)
+    u = forces(5)
+    y, b = plant.run(u)
+    path = tmp_path / "sim_skew.csv"
+    write_recording(path, standard_columns(("u", "y", "b")),
+                    np.column_stack([np.arange(len(u)) / RATE_HZ, u, y, b]), RATE_HZ,
+                    {"mode": "open_loop", "excitation": [f"u{i}" for i in range(1, 5)], "payload": cfg.name})
+    doc = diagnose(path, cfg.table).json
+    assert [(f["effect"], f["channel"]) for f in doc["findings"]] == [("sampling_offset", 3)]
+    assert doc["findings"][0]["parameters"]["offset_samples"]["value"] == pytest.approx(0.5, abs=0.01)
+    r = doc["residual"]
+    assert r["final"] <= 1.5 * r["noise_floor"], r
