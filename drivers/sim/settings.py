@@ -245,6 +245,8 @@ class SimSettings:
             _positive(self.saturation_N, "saturation_N")
         if self.adc not in ("integrating", "point"):
             raise ValueError(f"adc must be integrating or point, got {self.adc!r}")
+        if isinstance(self.substeps, bool) or int(self.substeps) != self.substeps or not 1 <= self.substeps <= 64:
+            raise ValueError(f"substeps must be an integer 1..64, got {self.substeps!r}")
 
     def effect(self, name: str) -> tuple[Any, ...]:
         """The effects of one name (several for the per-channel gain effects).

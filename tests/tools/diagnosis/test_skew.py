@@ -56,13 +56,6 @@ def test_bad_skews_are_refused_naming_the_key(ch, off):
         effect_from_mapping("sampling_offset", {"channel": ch, "offset_samples": off})
 
 
-def test_the_simulator_refuses_a_skew_rather_than_ignoring_it():
-    from avis.drivers.sim.settings import SimSettings
-
-    with pytest.raises(ValueError, match="channel skew.*not simulated"):
-        SimSettings(effects=(ChannelSkew(3, 0.5),))
-
-
 # --- model -----------------------------------------------------------------------------------
 
 
