@@ -19,7 +19,7 @@ from avis.plant.effects import (  # noqa: F401  (re-exported)
 )
 from avis.plant.effects import (  # noqa: F401  (re-exported: the simulator's public names)
     EFFECTS, NONLINEAR_EFFECTS, ActuatorGain, ActuatorLag, ComOffset, CoulombFriction, CubicStiffness, Effect,
-    PlateFlex, SensorGain, SensorHighpass, TimeDelay, _channel, _finite, _positive, effect_from_mapping,
+    ChannelSkew, PlateFlex, SensorGain, SensorHighpass, TimeDelay, _channel, _finite, _positive, effect_from_mapping,
     effect_to_dict,
 )
 

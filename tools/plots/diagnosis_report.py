@@ -237,7 +237,8 @@ def write_report(diag, out_dir: str | Path, fmt: str = "html") -> Path:
             name = f"finding_{k + 1}_{fnd['effect']}.png"
             plot_finding(diag, step, tmp / name)
             ch = f" on channel {fnd['channel']}" if fnd["channel"] else ""
-            figures.append((name, f"Finding {k + 1}: {fnd['effect']}{ch}, residual before and after ({EFFECTS[fnd['effect']].signature})"))
+            figures.append((name, f"Finding {k + 1}: {fnd['effect']}{ch}, residual before and after "
+                                  f"({EFFECTS[fnd.get('catalogue', fnd['effect'])].signature})"))
         report = report_document(diag.json, [(tmp / name, caption) for name, caption in figures])
         index = (write_html(tmp / "index.html", report) if fmt == "html"
                  else write_markdown(tmp / "index.md", report)).name
