@@ -39,5 +39,10 @@ def test_report_plots_each_physics_finding_and_no_chain_finding(diag, tmp_path):
     pngs = sorted(p.name for p in index.parent.glob("finding_*.png"))
     physics = [(k, f["effect"]) for k, f in enumerate(diag.json["findings"]) if f["effect"] not in MEASUREMENT_EFFECTS]
     assert pngs == sorted(f"finding_{k + 1}_{e}.png" for k, e in physics)
-    assert all(p in html for p in pngs)
+    # The page is self-contained: each figure is inline, under its caption.
+    assert html.count("data:image/png;base64,") >= len(pngs) + 1
+    for k, e in physics:
+        assert f"Finding {k + 1}: {e}" in html
+    chain = [k for k, f in enumerate(diag.json["findings"]) if f["effect"] in MEASUREMENT_EFFECTS]
+    assert all(f"Finding {k + 1}: " not in html for k in chain)
     assert "sensor_lowpass" in html
