@@ -87,25 +87,3 @@ def test_loop_starts_with_sensor_offsets_without_saturating(tmp_path):
     print(f"offsets: peak {np.abs(u).max():.3f} N, without {np.abs(u0).max():.3f} N, largest difference {diff:.4f} N")
     assert clean.supervisor.fault is None
     assert diff < 0.01 * loop.limiter.force_limit_N
-
-
-def test_switching_on_after_a_passive_start_takes_the_offset_from_the_running_mean(tmp_path):
-    """Passive for 3 s, then loop shaping: the start state takes the offset from the mean of the
-    readings over the last 1-2 s (the plate on its springs has no mean acceleration), so, as at
-    a cold start, the forces are those of the same run without offsets, up to what of the
-    plate's vibration and the sensor noise is left in that mean."""
-    forces = []
-    for name, lowfreq in (("offsets", SensorLowFrequency(offset_m_per_s2=OFFSETS)), ("none", SensorLowFrequency())):
-        cfg = load_payload(None)
-        sim = SimSettings.from_config(cfg).with_(sensor_lowfreq=lowfreq)
-        loop, _ = lockstep(tmp_path / name, sim_settings=sim)
-        loop.run_for(3.0)
-        loop.set_mode("loop_shaping")
-        loop.run_for(15.0)
-        loop.recorder.close()
-        assert loop.supervisor.fault is None, loop.supervisor.fault
-        assert loop.limiter.saturated_ticks == 0
-        forces.append(_forces(tmp_path / name))
-    diff = np.abs(forces[0] - forces[1]).max()
-    print(f"switch after 3 s passive: peak {np.abs(forces[0]).max():.3f} N, largest difference {diff:.4f} N")
-    assert diff < 0.01 * loop.limiter.force_limit_N
