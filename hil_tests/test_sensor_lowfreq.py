@@ -38,17 +38,7 @@ def _run(tmp_path, mode, lowfreq, seconds=300.0):
     return loop
 
 
-FF_RANDOM_WALK = ("known: the floor sensors' bias random walk (1e-4 m/s^2/sqrt(s)) goes through the feedforward's "
-                  "double integration as a displacement error of variance ~q / w^5 at the 0.05 Hz corners: ~5.7 N rms "
-                  "per actuator (predicted), which on top of the feedback's ~4.7 N drift force saturates (~98 s). "
-                  "The drift ramp itself gives no lasting force any more (second-order DC blocker, "
-                  "tests/controllers/test_feedforward.py). Needs higher corners (0.1 Hz: ~1.0 N rms, 2-8 Hz "
-                  "-22.2 -> -16.6 dB predicted) or a floor-motion estimate that does not integrate the bias; not done")
-
-
-@pytest.mark.parametrize("mode", ["loop_shaping",
-                                  pytest.param("loop_shaping+ff",
-                                               marks=pytest.mark.xfail(strict=True, reason=FF_RANDOM_WALK))])
+@pytest.mark.parametrize("mode", ["loop_shaping", "loop_shaping+ff"])
 def test_loop_stays_bounded_with_drift_random_walk_and_flicker(tmp_path, mode):
     """300 s of simulated time: no fault, no saturation, and the slow force the errors cause (the
     10 s mean of each actuator's force) stays below half the 20 N limit. Not small: the 0.02 Hz
