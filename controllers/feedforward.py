@@ -12,16 +12,11 @@ floor has no path left to the plate and the feedback sees nothing to correct.
 The floor sensors read acceleration b = d''. The displacement and velocity come from a double
 integration made causal and drift-free by high-passes far below the band: per channel
 
-    d = H(s) b / s^2,   H(s) = s^2 / (s + w1)^2 * s^2 / (s^2 + 2 zeta wc s + wc^2)
+    d = H(s) b / s^2,   H(s) = s / (s + w1) * s^2 / (s^2 + 2 zeta wc s + wc^2)
 
-(a second-order DC blocker and a second-order high-pass, so the integrated displacement stays
-bounded). The DC blocker is second order because a real floor sensor drifts: for a reading
-ramp b = r t (1/s^2) the final value of d is lim s H r / s^4, which is r / (w1 wc^2) with a
-first-order blocker (~3 mm for 1e-4 m/s^2/s at 0.05 Hz corners, ~50 N through the mounts'
-stiffness) and zero with a second-order one; an offset (1/s) gives zero either way. The price
-is the blocker's second pole: about w1 / w more phase lead, 2.9 deg at 1 Hz, 1.4 deg at 2 Hz
-(0.05 Hz corner). Below the corners the feedforward fades out; at f >> fc its relative error
-is about (2 w1 + 2 zeta wc) / w.
+(a first-order DC blocker, so a sensor offset gives no force, and a second-order high-pass, so
+the integrated displacement stays bounded). Below the corners the feedforward fades out; at
+f >> fc its relative error is about (w1 + 2 zeta wc) / w.
 
 The loop adds delay between the floor sample and the force acting on the plate (one sample of
 computation, half a sample of zero-order hold, the converter's averaging). The filter
@@ -57,8 +52,7 @@ class FeedforwardSpec:
     Attributes
     ----------
     dc_block_hz : float
-        Corner (double pole) of the second-order DC blocker on each floor reading [Hz] (sensor
-        offset and drift).
+        Corner of the first-order DC blocker on each floor reading [Hz] (sensor offset).
     highpass_hz : float
         Corner of the second-order high-pass of the double integration [Hz].
     highpass_damping : float
@@ -117,42 +111,23 @@ def cancelling_matrices(p: TableParameters) -> tuple[np.ndarray, np.ndarray]:
     return -Fu_pinv @ m.Fd, -Fu_pinv @ m.Fdd
 
 
-def floor_integrator(spec: FeedforwardSpec) -> tuple[np.ndarray, np.ndarray]:
-    """(a, b) of one channel's integration b -> [h1, h2, d, d'] (module docstring, H(s) / s^2).
+def feedforward_continuous(p: TableParameters, spec: FeedforwardSpec = FeedforwardSpec()) -> control.StateSpace:
+    """The continuous filter floor acceleration [m/s^2] (4) -> feedforward force [N] (4), no delay.
 
-    h1 = b / (s + w1) and h2 = b / (s + w1)^2 are the DC blocker's states, its output
-    b_hp = b - 2 w1 h1 + w1^2 h2 = s^2 / (s + w1)^2 b, and d'' = b_hp - 2 zeta wc d' - wc^2 d.
-    Shared with the adaptive feedforward's prefilter (avis.controllers.fxlms), whose state is
-    started from this one's.
+    States per channel: [h, d, d'] with h the DC blocker's state (b_hp = b - w1 h, h' = b - w1 h
+    ... written as h' = -w1 h + b) and d'' = b_hp - 2 zeta wc d' - wc^2 d.
     """
     w1 = 2 * np.pi * spec.dc_block_hz
     wc = 2 * np.pi * spec.highpass_hz
     z = spec.highpass_damping
-    a = np.array([[-w1, 0.0, 0.0, 0.0],
-                  [1.0, -w1, 0.0, 0.0],
-                  [0.0, 0.0, 0.0, 1.0],
-                  [-2 * w1, w1**2, -wc**2, -2 * z * wc]])
-    b = np.array([[1.0], [0.0], [0.0], [1.0]])
-    return a, b
-
-
-#: Per channel, the rows of the displacement d and velocity d' in :func:`floor_integrator`'s state.
-PICK_D = np.array([[0.0, 0.0, 1.0, 0.0]])
-PICK_V = np.array([[0.0, 0.0, 0.0, 1.0]])
-
-
-def feedforward_continuous(p: TableParameters, spec: FeedforwardSpec = FeedforwardSpec()) -> control.StateSpace:
-    """The continuous filter floor acceleration [m/s^2] (4) -> feedforward force [N] (4), no delay.
-
-    States per channel: [h1, h2, d, d'] (:func:`floor_integrator`).
-    """
-    a, b = floor_integrator(spec)
+    a = np.array([[-w1, 0.0, 0.0], [0.0, 0.0, 1.0], [-w1, -wc**2, -2 * z * wc]])
+    b = np.array([[1.0], [0.0], [1.0]])
     A = np.kron(np.eye(N_CHANNELS), a)
     cal = np.diag(1.0 / np.asarray(spec.floor_sensor_gains))
     B = np.kron(np.eye(N_CHANNELS), b) @ cal
     Kd, Kdd = cancelling_matrices(p)
-    pick_d = np.kron(np.eye(N_CHANNELS), PICK_D)
-    pick_v = np.kron(np.eye(N_CHANNELS), PICK_V)
+    pick_d = np.kron(np.eye(N_CHANNELS), np.array([[0.0, 1.0, 0.0]]))
+    pick_v = np.kron(np.eye(N_CHANNELS), np.array([[0.0, 0.0, 1.0]]))
     C = spec.gain * (Kd @ pick_d + Kdd @ pick_v)
     return control.ss(A, B, C, np.zeros((N_CHANNELS, N_CHANNELS)))
 
@@ -185,10 +160,9 @@ def design_feedforward(p: TableParameters, rate_hz: float, spec: FeedforwardSpec
                           np.asarray(sysd.D))
     # Started from rest on a moving floor, the integrators carry the floor velocity and
     # displacement of the start as an error that the high-passes remove with their slowest
-    # time constant: ~5 of them (e^-5 < 1 %) before the output may be applied; the DC blocker's
-    # double pole decays as (1 + w1 t) e^(-w1 t), below 1 % after w1 t = 6.64.
-    ff.settle_s = max(6.64 / (2 * np.pi * spec.dc_block_hz),
-                      5.0 / (spec.highpass_damping * 2 * np.pi * spec.highpass_hz))
+    # time constant: ~5 of them (1 %) before the output may be applied.
+    slowest = min(2 * np.pi * spec.dc_block_hz, spec.highpass_damping * 2 * np.pi * spec.highpass_hz)
+    ff.settle_s = 5.0 / slowest
     return ff
 
 

@@ -71,8 +71,6 @@ class LoopCommands:
     _stopping: bool
     _ramp_began: tuple[float, str] | None
     _sanitised: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    _offset_estimate: Callable[[], np.ndarray | None]
-    _prime: bool
     ctrl: Any
     ff: Any
     _ff_gain: float
@@ -222,13 +220,9 @@ class LoopCommands:
             # Bumpless: the new controller starts from the force the actuators hold now and the
             # latest readings (sanitised: _last_y may be the driver's frame array, already
             # holding this tick's reading of a channel that just failed).
-            # The readings' offset (their running mean) is part of the start state, or a slow
-            # high-pass would see it as a step; before any reading, the first tick's reading.
             accel = self._sanitised(self._last_y, np.empty(N_CHANNELS))
-            offset = self._offset_estimate()
             ctrl.reset()
-            ctrl.initialize(self._share.copy(), accel, offset)
-            self._prime = offset is None
+            ctrl.initialize(self._share.copy(), accel)
         self.ctrl = ctrl
         self.mode = mode
         self._segment()

@@ -96,15 +96,6 @@ class ControlLoop(LoopCommands):
         self._share = np.zeros(N_CHANNELS)  # the controller's part of the applied force (anti-windup)
         self._y = np.zeros(N_CHANNELS)  # sanitised sensor values (controller input, recording)
         self._last_y = np.zeros(N_CHANNELS)
-        # Running mean of the readings, the sensors' offset estimate for a controller's start
-        # (StepController.initialize: the plate on its springs has no mean acceleration): sums
-        # over blocks of 1 s, the last complete block kept. Before any reading, the first one.
-        self._ysum = np.zeros(N_CHANNELS)
-        self._yn = 0
-        self._yblock = max(1, int(round(1.0 / self.period_s)))
-        self._yprev = np.zeros(N_CHANNELS)
-        self._yprev_n = 0
-        self._prime = False  # a controller started before any reading: take its offset from the first
         self._queue: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
         self._faulted = False
         self._stopping = False
@@ -240,14 +231,6 @@ class ControlLoop(LoopCommands):
             self._last_y = y = self._sanitised(frame.accel_m_per_s2, y)
         else:
             y = self._last_y
-        if frame is not None and status != FRAME_STALE:
-            np.add(self._ysum, y, out=self._ysum)
-            self._yn += 1
-            if self._yn == self._yblock:
-                self._yprev[:] = self._ysum
-                self._yprev_n = self._yn
-                self._ysum[:] = 0.0
-                self._yn = 0
         ex = self.excitation
         e = self._zero if ex is None else ex.next()
         enable = True
@@ -272,9 +255,6 @@ class ControlLoop(LoopCommands):
                 request = lim.out  # no new data: hold the last force
                 v = self._share
             else:
-                if self._prime:
-                    self._prime = False
-                    ctrl.initialize(self._share.copy(), y, y)
                 try:
                     v = ctrl.step(y)
                 except Exception as exc:
@@ -355,11 +335,6 @@ class ControlLoop(LoopCommands):
         else:
             self.slot += 1
         self._deadline = nxt
-
-    def _offset_estimate(self) -> np.ndarray | None:
-        """Mean of the readings over the last 1-2 s [m/s^2], None before the first reading."""
-        n = self._yn + self._yprev_n
-        return None if n == 0 else (self._ysum + self._yprev) / n
 
     def _payload_summary(self) -> dict:
         """The bundle's summary, without the +ff modes when the driver has no floor sensors."""

@@ -38,8 +38,7 @@ def test_cancelling_forces_undo_the_floors_spring_and_damper_forces(setup):
 
 
 def test_continuous_filter_is_the_double_integral_above_its_corners(setup):
-    """At f >> the corners, u_ff / b = Kd / (jw)^2 + Kdd / (jw) to within (2 w1 + 2 zeta wc) / w
-    (the second-order DC blocker's two poles and the high-pass's)."""
+    """At f >> the corners, u_ff / b = Kd / (jw)^2 + Kdd / (jw) to within (w1 + 2 zeta wc) / w."""
     cfg, _ = setup
     spec = FeedforwardSpec()
     sys = feedforward_continuous(cfg.table, spec)
@@ -49,7 +48,7 @@ def test_continuous_filter_is_the_double_integral_above_its_corners(setup):
         H = np.asarray(sys(1j * w))
         ideal = Kd / (1j * w) ** 2 + Kdd / (1j * w)
         err = np.abs(H - ideal).max() / np.abs(ideal).max()
-        bound = (2 * 2 * np.pi * spec.dc_block_hz + 2 * spec.highpass_damping * 2 * np.pi * spec.highpass_hz) / w
+        bound = (2 * np.pi * spec.dc_block_hz + 2 * spec.highpass_damping * 2 * np.pi * spec.highpass_hz) / w
         assert err <= 1.2 * bound, (f, err, bound)
 
 
@@ -74,25 +73,6 @@ def test_a_floor_sensor_offset_makes_no_lasting_force(setup):
     out = [ff.step(b).copy() for _ in range(int(200 * RATE))]
     assert np.abs(out[-1]).max() < 1e-3 * np.abs(np.array(out)).max()
     assert ff.settle_s == pytest.approx(5 / (0.7 * 2 * np.pi * 0.05))
-
-
-def test_a_floor_sensor_drift_makes_no_lasting_force(setup):
-    """A reading ramp r t (a drifting sensor): with the second-order DC blocker the final value
-    of the integrated displacement, lim s H(s) r / s^4, is zero; a first-order blocker would
-    leave r / (w1 wc^2) ~ 3 mm for r = 1e-4 m/s^2/s, tens of newtons through the mounts."""
-    cfg, _ = setup
-    ff = design_feedforward(cfg.table, RATE)
-    r = 1e-4
-    t = np.arange(int(300 * RATE)) / RATE
-    out = np.array([ff.step(np.full(4, r * tk)).copy() for tk in t])
-    Kd, _ = cancelling_matrices(cfg.table)
-    first_order = np.abs(Kd @ np.full(4, r / ((2 * np.pi * 0.05) * (2 * np.pi * 0.05) ** 2))).max()
-    assert first_order > 10.0  # what the drift would cost without the second pole
-    # The ramp's start (a kink at t = 0) is a transient, peaking ~10 s in and mostly gone by the
-    # time the runtime applies the output (settle_s); what stays is the final value, zero.
-    peak = np.abs(out).max()
-    assert np.abs(out[t >= ff.settle_s]).max() < 0.1 * peak
-    assert np.abs(out[t >= 290.0]).max() < 1e-6 * first_order
 
 
 @settings(max_examples=40, deadline=None)
