@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from avis.drivers.sim.model import IN_G
+from avis.drivers.sim.model import IN_A, IN_F, IN_G
 from avis.drivers.sim.settings import SimSettings
 from avis.drivers.sim.step_map import Segment, StepMap
 
@@ -51,6 +51,9 @@ class NonlinearPath:
                  rate_hz: float):
         s, mdl = settings, step_map.model
         self._S8, self.rate_hz = S8, float(rate_hz)
+        #: Point ADC: the readings are the signals at the sample instant (just before the next
+        #: force acts) instead of their mean over the interval just ended.
+        self._point = s.adc == "point"
         #: Friction's regularisation velocity [m/s] (None without friction).
         self.stick_velocity_m_per_s: float | None = None
         cubic = s.effect("cubic_stiffness")
@@ -112,6 +115,15 @@ class NonlinearPath:
         self._last_w: list[float] = [0.0] * len(chans)
         self._s8 = np.zeros(8)
         self._n = step_map.n
+        if self._point:
+            # y = C x + D [f; a; g]: the held force, the floor sample and the nonlinear point
+            # forces at the instant all reach the accelerations directly (eq. 19's M^-1 terms).
+            sl = step_map.slots
+            self._C8 = np.vstack([mdl.C_y, mdl.C_b])
+            D8 = np.vstack([mdl.D_y, mdl.D_b])
+            self._D8_fa = D8[:, np.r_[IN_F, IN_A]]
+            self._fa = np.r_[sl["new"], sl["a1"]]
+            self._D8_w = D8[:, IN_G][:, self._nl_chans]
 
 
     def _forces(self, vals: list[float]) -> tuple[list[float], list[float], float]:
@@ -196,6 +208,11 @@ class NonlinearPath:
             v[:n] = M1[:n]
             sig[:] = M1[n:]
         self._last_w = w_avg
+        if self._point:
+            w_end = self._forces(sig.tolist())[0]
+            np.dot(self._C8, v[:n], out=o8)
+            o8 += self._D8_fa @ v[self._fa] + self._D8_w @ np.array(w_end)
+            return
         s8 = np.dot(self._S8, v[:n])
         np.subtract(s8, self._s8, out=o8)
         o8 *= self.rate_hz

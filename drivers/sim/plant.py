@@ -144,9 +144,7 @@ class SimulatedPlant:
         L = self._map.compose(segments)
         Sx = np.hstack([self._S8, np.zeros((8, 16))])
         if s.adc == "point":
-            if s.nonlinear:
-                raise ValueError("adc: point is not simulated with cubic_stiffness or coulomb_friction")
-            # The signals just before the next force acts: C x(t_n+1) + D w with the newest held
+            # (The nonlinear path samples its own readings the same way.) The signals just before the next force acts: C x(t_n+1) + D w with the newest held
             # force and the floor at t_n+1.
             from avis.drivers.sim.model import IN_A, IN_F
 

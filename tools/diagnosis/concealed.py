@@ -60,6 +60,7 @@ CHAINS: dict[str, dict[str, Any]] = {
     "offset+2": {"timing_offset_samples": 2.0},
     "offset+5": {"timing_offset_samples": 5.0},
     "point": {"adc": "point"},
+    "point+2": {"adc": "point", "timing_offset_samples": 2.0},
     "aa700": {"antialias_hz": 700.0, "antialias_order": 4},
     # A sigma-delta DAQ: converter latency and an anti-aliasing filter together (the filter's
     # group delay, 1.19 samples, trades off against the offset at low frequency).

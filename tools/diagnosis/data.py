@@ -30,6 +30,7 @@ import scipy.signal
 from avis.plant import TableParameters, actuator_points_m, interpolation_matrix, point_map, sensor_to_generalized, spring_points_m
 
 from avis.tools.diagnosis.effects import LevelStats
+from avis.tools.identification.chain import ALIGN_FROM_SAMPLES, latency_samples
 from avis.tools.identification.frf import cross_spectral_matrix, effective_averages, estimate_frf
 from avis.recording import Recording
 from avis.errors import InputError
@@ -90,6 +91,10 @@ class FrfData:
     nperseg: int
     adc: str = "integrating"
     stated: dict = field(default_factory=dict)
+    #: Whole samples by which the readings were advanced against the forces before the FRFs
+    #: were estimated (row n holds u[n] and y[n + K]; :func:`reading_lag`). The model FRFs are
+    #: multiplied by e^{+j w K T} to match, so every offset the fit reports stays absolute.
+    aligned_samples: int = 0
 
     @property
     def n_levels(self) -> int:
@@ -305,6 +310,11 @@ def prepare(rec: Recording | str | Path, p: TableParameters, *, nperseg: int | N
     except DiagnosisInputError as exc:
         raise DiagnosisInputError(f"{rec.path}: {exc}") from None
     nper, band = frf_settings(fs, nperseg, band_hz)
+    lag = reading_lag(u, y, fs, nper, band)
+    floor = rec.signals("b")
+    if lag:
+        y, floor = shifted_rows(y, lag), (None if floor is None else shifted_rows(floor, lag))
+        segs = clip_segments(segs, lag, u.shape[0])
     halves, wholes = [], []
     for seg in segs:
         check_segment(rec.path, seg, fs, nper)
@@ -316,8 +326,8 @@ def prepare(rec: Recording | str | Path, p: TableParameters, *, nperseg: int | N
                 raise DiagnosisInputError(f"{rec.path}: cannot estimate FRFs in {a / fs:.1f}-{b / fs:.1f} s: {exc}") from None
         halves.append(per)
         wholes.append(estimate_frf(u[seg.start:seg.stop], y[seg.start:seg.stop], fs, nperseg=nper, band_hz=band))
-    levels = level_stats(u, y, rec.signals("b"), fs, segs, p)
-    return assemble(halves, wholes, segs, levels, fs, nper, stated)
+    levels = level_stats(u, y, floor, fs, segs, p)
+    return assemble(halves, wholes, segs, levels, fs, nper, stated, lag)
 
 
 #: The columns the diagnosis needs.
@@ -365,7 +375,7 @@ def half_bounds(seg: Segment) -> tuple[tuple[int, int], tuple[int, int]]:
 
 
 def assemble(halves: list, wholes: list, segs: list[Segment], levels: LevelStats, fs: float, nper: int,
-             stated: dict) -> FrfData:
+             stated: dict, aligned_samples: int = 0) -> FrfData:
     """:class:`FrfData` from the per-half tuples ``(freqs, H, A, B, G_nn, G_uu, n_d)`` and the
     whole-level FRF estimates, per level."""
     n_avg = min(min(h[0][6], h[1][6]) for h in halves)
@@ -389,7 +399,47 @@ def assemble(halves: list, wholes: list, segs: list[Segment], levels: LevelStats
                    H_level=np.array([on(w.freqs_hz, w.H) for w in wholes]),
                    H_level_std=np.array([on(w.freqs_hz, w.H_std) for w in wholes]),
                    n_averages=float(n_avg), segments=tuple(segs), levels=levels, sample_rate_hz=fs, nperseg=nper,
-                   adc=stated.get("adc", "integrating"), stated=stated)
+                   adc=stated.get("adc", "integrating"), stated=stated, aligned_samples=int(aligned_samples))
+
+
+#: Seconds of the recording from which the readings' latency is estimated.
+LATENCY_WINDOW_S = 60.0
+
+
+def reading_lag(u: np.ndarray, y: np.ndarray, fs: float, nper: int, band: tuple[float, float]) -> int:
+    """Whole samples K to advance the readings by before the FRFs (0 when |K| is below
+    :data:`~avis.tools.identification.chain.ALIGN_FROM_SAMPLES`).
+
+    K is the collocated pairs' lag (:func:`~avis.tools.identification.chain.latency_samples`,
+    on the first :data:`LATENCY_WINDOW_S`) less the recording format's own one row. The mass
+    line is looked at from 20 Hz, above the suspension modes.
+    """
+    n = min(u.shape[0], int(LATENCY_WINDOW_S * fs))
+    if n < 2 * nper:
+        return 0
+    f, G = cross_spectral_matrix(u[:n], y[:n], fs, nper, nper // 2)
+    S = np.stack([G[:, i, i] for i in range(4)], axis=1)
+    k = latency_samples(S, f, fs, (max(band[0], 20.0), band[1])) - 1
+    return k if abs(k) >= ALIGN_FROM_SAMPLES else 0
+
+
+def shifted_rows(a: np.ndarray, lag: int) -> np.ndarray:
+    """a[n + lag] in row n; the rows without a partner are NaN (:func:`clip_segments` keeps
+    every analysis away from them)."""
+    out = np.full_like(np.asarray(a, float), np.nan)
+    if abs(lag) >= a.shape[0]:
+        return out
+    if lag >= 0:
+        out[: a.shape[0] - lag] = a[lag:]
+    else:
+        out[-lag:] = a[: a.shape[0] + lag]
+    return out
+
+
+def clip_segments(segs: list[Segment], lag: int, n: int) -> list[Segment]:
+    """The level segments inside the rows that have both a force and its realigned reading."""
+    lo, hi = max(0, -lag), n - max(0, lag)
+    return [Segment(max(s.start, lo), min(s.stop, hi), s.force_rms_N) for s in segs if min(s.stop, hi) > max(s.start, lo)]
 
 
 #: Sidecar keys that state the measurement chain (avis.plant.measurement).

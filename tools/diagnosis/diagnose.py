@@ -35,7 +35,8 @@ from avis.tools.diagnosis.effects import BASE_KEYS, EFFECTS, report_parameters
 from avis.tools.diagnosis.localise import (
     COMBINATIONS, UNEXPLAINED_ABOVE, Localisation, localise, mismatch_table, strongest_pairs, unexplained,
 )
-from avis.tools.diagnosis.measurement import apply_offset_statement, fit_measurement, recheck_adc, recheck_lowpass
+from avis.tools.diagnosis.measurement import (apply_offset_statement, fit_measurement, recheck_adc, recheck_lowpass,
+                                             repolish_offset)
 from avis.tools.diagnosis.report_text import measurement_findings, verdict
 from avis.tools.diagnosis.select import BASE_SET, MASS_SET, Candidate, Fit, Problem, all_single_effects, param_prefix
 from avis.recording import Recording
@@ -217,6 +218,9 @@ def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagno
     mass_gain = fit0.score(prob.penalty) - fit1.score(prob.penalty) if fit1 is not None else 0.0
     updated = fit1 if (fit1 is not None and mass_gain > thresh and fit1.chi2 <= fit0.chi2) else fit0
     updated = apply_offset_statement(prob, updated, meas)
+    # The offset again from the neighbouring whole samples, now that the mass properties are
+    # in: the physics layer must not start in the wrong basin (measurement.repolish_offset).
+    updated = repolish_offset(prob, updated)
     current = updated
     steps: list[Fit] = []
     findings: list[dict[str, Any]] = []
@@ -288,7 +292,16 @@ def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagno
         current = best_full
     if steps:
         current = recheck_lowpass(prob, current, thresh, meas)
+    current = repolish_offset(prob, current)
     current = recheck_adc(prob, current, meas, thresh)
+    if steps and current is not steps[-1]:
+        # The rechecks refitted the whole model (offset basin, convention, low-pass): the
+        # findings report its values, not the round's.
+        for fnd in findings:
+            key = (fnd["catalogue"], fnd["channel"])
+            if key in current.candidate.effects:
+                i = current.candidate.effects.index(key)
+                fnd["parameters"] = report_parameters(current.effects[i], _effect_std(current, i))
     bar.step("localisation")
     H_upd = prob.model(updated.base, updated.effects)
     H_fin = prob.model(current.base, current.effects)

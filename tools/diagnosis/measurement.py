@@ -181,7 +181,10 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
            "timing_offset_samples": {"value": offset_value, "std": offset_std, "held_at_sidecar": held},
            "antialias_hz": lp_hz, "antialias_order": lowpass_order if lp_hz else None,
            "stated_in_sidecar": stated, "agrees_with_sidecar": (agrees if stated else None),
-           "chi2_by_adc": chi_adc, "notes": notes}
+           "chi2_by_adc": chi_adc, "notes": notes,
+           # Whole samples the readings were advanced by before the FRFs (data.reading_lag);
+           # the offsets above are absolute, this only keeps the Welch segments coherent.
+           "readings_aligned_samples": int(prob.data.aligned_samples)}
     return MeasurementFit(current, start, chain, doc, notes)
 
 
@@ -242,6 +245,36 @@ def _profiled_offset(prob, base: dict[str, float], effects: list[EffectInstance]
     finally:
         prob.chain = chain0
     return o
+
+
+def repolish_offset(prob, final: Fit) -> Fit:
+    """The final model refitted from the neighbouring whole-sample offsets and from its own
+    phase profile; the best by chi^2 (never worse than ``final``).
+
+    The fitted offset has a local minimum one whole sample away: the actuator damping Da adds
+    a phase nearly linear in frequency over the band (the actuator's force c v leads), so an
+    offset one sample off with Da +20-35 % fits within a few per cent of chi^2, and a fit that
+    starts there (layer 0 before the physics was in the model) stays. With the physics now in
+    the model, the starts are tried again.
+    """
+    if OFFSET not in final.candidate.effects:
+        return final
+    names = prob.layout(final.candidate)[0]
+    i = names.index(param_prefix(*OFFSET) + "offset_samples")
+    o_now = float(final.x[i])
+    starts = {round(o_now - 1.0, 6), round(o_now + 1.0, 6), round(_profiled_offset(prob, final.base, final.effects), 6)}
+    best = final
+    for o in sorted(starts):
+        if abs(o - o_now) < 0.25:
+            continue
+        x0 = np.array(final.x, float)
+        x0[i] = o
+        alt = prob.fit_candidate(final.candidate, x0, prob.nominal, heldout=False)
+        if alt.chi2 < best.chi2:
+            best = alt
+    if best is not final:
+        best.heldout_chi2, best.fold_x = final.heldout_chi2, final.fold_x
+    return best
 
 
 def recheck_adc(prob, final: Fit, meas: MeasurementFit, threshold: float) -> Fit:

@@ -84,6 +84,10 @@ class Problem:
                 idx.append(np.flatnonzero(np.abs(self.f - fr) < half))
         return np.unique(np.concatenate(idx))
 
+    def _advance(self, grid: np.ndarray) -> np.ndarray:
+        """e^{+j w K T} on the frequency grid for the readings' realignment K."""
+        return np.exp(2j * np.pi * grid * (self.data.aligned_samples / self.data.sample_rate_hz))
+
     def model(self, base: dict[str, float], effects: Sequence[EffectInstance]) -> np.ndarray:
         """Expected H1 of a model at the lines, leakage included, shape (L or 1, nf, 4, 4)."""
         self.evaluations += 1
@@ -92,6 +96,8 @@ class Problem:
         grid = np.concatenate([self.f, fk])
         H = frf(self.table, base, effects, grid, self.data.levels, self.geometry, self.data.sample_rate_hz,
                 chain=self.chain)
+        if self.data.aligned_samples:  # the readings were advanced by K samples (FrfData.aligned_samples)
+            H = H * self._advance(grid)[None, :, None, None]
         out = H[:, : self.n_lines].copy()
         Hk = H[:, self.n_lines:].reshape(H.shape[0], kl.size, self.k_nu.size, 4, 4)
         out[:, kl] = np.einsum("lfmij,m->lfij", Hk, self.k_c)

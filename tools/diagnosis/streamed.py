@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -30,9 +30,9 @@ from avis.plant import TableParameters
 from avis.errors import LocatedError
 from avis.recording import CHUNK_ROWS, iter_chunks, read_header
 from avis.tools.diagnosis.data import (
-    NEEDED, DiagnosisInputError, FrfData, Segment, assemble, check_recording, check_segment, deflection_velocity,
-    frf_settings, half_bounds, level_nperseg, level_points, level_window, segments_from_meta, segments_from_rms,
-    whitening,
+    LATENCY_WINDOW_S, NEEDED, DiagnosisInputError, FrfData, Segment, assemble, check_recording, check_segment,
+    clip_segments, deflection_velocity, frf_settings, half_bounds, level_nperseg, level_points, level_window,
+    reading_lag, segments_from_meta, segments_from_rms, whitening,
 )
 from avis.tools.diagnosis.effects import LevelStats
 from avis.tools.identification.frf import FrfEstimate, frf_from_cross_spectra
@@ -73,22 +73,34 @@ def prepare_file(path: str | Path, p: TableParameters, *, nperseg: int | None = 
         iy = np.array([col[c] for c in NEEDED[4:]])
         b_names = [f"b{i}" for i in range(1, 5)]
         ib = np.array([col[c] for c in b_names]) if all(c in col for c in b_names) else None
-        segs = _segments(path, meta, fs, iu, chunk_rows)
+        head: list[np.ndarray] = []
+        segs, n = _segments(path, meta, fs, iu, chunk_rows, head, iy)
         nper, band = frf_settings(fs, nperseg, band_hz)
+        first = np.concatenate(head)
+        lag = reading_lag(first[:, :4], first[:, 4:], fs, nper, band)
+        if lag:
+            segs = clip_segments(segs, lag, n)
         for seg in segs:
             check_segment(name, seg, fs, nper)
-        return _accumulate(path, p, segs, fs, nper, band, stated, iu, iy, ib, chunk_rows)
+        return _accumulate(path, p, segs, fs, nper, band, stated, iu, iy, ib, chunk_rows, lag)
     except LocatedError as exc:  # the reader's (file, line, column) and the units' (sidecar, column)
         raise DiagnosisInputError(str(exc)) from None
 
 
-def _segments(path: str | Path, meta: dict, fs: float, iu: np.ndarray, chunk_rows: int) -> list[Segment]:
-    """Pass 1: the level segments from the force rms per window (or the sidecar's)."""
+def _segments(path: str | Path, meta: dict, fs: float, iu: np.ndarray, chunk_rows: int, head: list[np.ndarray],
+              iy: np.ndarray) -> tuple[list[Segment], int]:
+    """Pass 1: the level segments from the force rms per window (or the sidecar's), and the
+    number of rows; the first :data:`LATENCY_WINDOW_S` of u and y appended to ``head`` (for
+    :func:`~avis.tools.diagnosis.data.reading_lag`)."""
+    want = int(LATENCY_WINDOW_S * fs)
+    uy = np.concatenate([iu, iy])
     w = level_window(fs)
     sums: list[np.ndarray] = []  # sum of u^2 over each complete window
     carry = np.empty(0)  # per-row sums of u^2 of a window not yet complete
     n = 0
     for _, block in iter_chunks(path, chunk_rows, si=True):
+        if n < want:
+            head.append(block[: want - n, uy])
         r = np.concatenate([carry, np.einsum("ij,ij->i", block[:, iu], block[:, iu])])
         k = r.shape[0] // w
         sums.append(r[: k * w].reshape(k, w).sum(axis=1))
@@ -102,7 +114,7 @@ def _segments(path: str | Path, meta: dict, fs: float, iu: np.ndarray, chunk_row
     except DiagnosisInputError as exc:
         raise DiagnosisInputError(f"{name}: {exc}") from None
     if from_meta:
-        return from_meta  # force_rms_N filled in by pass 2
+        return from_meta, n  # force_rms_N filled in by pass 2
     if win.shape[0] < 2:
         raise DiagnosisInputError(f"{name}: recording of {n / fs:.2f} s is too short to diagnose")
     nwin = win.shape[0]
@@ -113,15 +125,47 @@ def _segments(path: str | Path, meta: dict, fs: float, iu: np.ndarray, chunk_row
         return float(np.sqrt(total / (4 * (b - a))))
 
     try:
-        return segments_from_rms(np.sqrt(win / (4 * w)), w, n, fs, segment_rms)
+        return segments_from_rms(np.sqrt(win / (4 * w)), w, n, fs, segment_rms), n
     except DiagnosisInputError as exc:
         raise DiagnosisInputError(f"{name}: {exc}") from None
 
 
+def _realigned(chunks: Iterator[tuple[int, np.ndarray]], cols: np.ndarray, lag: int) -> Iterator[tuple[int, np.ndarray]]:
+    """Blocks with the columns ``cols`` (the readings) taken ``lag`` rows later, labelled by
+    the force's row: row n holds u[n] and y[n + lag], as
+    :func:`~avis.tools.diagnosis.data.shifted_rows` does in memory. Rows without a partner are
+    not yielded.
+
+    A positive lag delays the other columns by ``lag`` rows (the reading arrives later), a
+    negative one the readings by ``-lag``; either way ``|lag|`` rows are carried between blocks.
+    """
+    d = abs(lag)
+    if d == 0:
+        yield from chunks
+        return
+    delayed: np.ndarray | None = None
+    carry: np.ndarray | None = None
+    for j0, block in chunks:
+        if delayed is None:
+            delayed = np.setdiff1d(np.arange(block.shape[1]), cols) if lag > 0 else np.asarray(cols)
+            carry = np.empty((0, delayed.size))
+        assert carry is not None
+        g = np.concatenate([carry, block[:, delayed]])  # rows [j0 - len(carry), j0 + m)
+        m = block.shape[0]
+        base = j0 - carry.shape[0]
+        start = max(j0, d)  # the first input row whose delayed partner exists
+        if start < j0 + m:
+            out = block[start - j0:].copy()
+            out[:, delayed] = g[start - d - base: j0 + m - d - base]
+            yield (start - d if lag > 0 else start), out
+        carry = g[max(g.shape[0] - d, 0):]
+
+
 def _accumulate(path: str | Path, p: TableParameters, segs: list[Segment], fs: float, nper: int,
                 band: tuple[float, float], stated: dict, iu: np.ndarray, iy: np.ndarray, ib: np.ndarray | None,
-                chunk_rows: int) -> FrfData:
-    """Pass 2: spectra per level and half, level statistics, and the force rms per level."""
+                chunk_rows: int, lag: int = 0) -> FrfData:
+    """Pass 2: spectra per level and half, level statistics, and the force rms per level
+    (the readings realigned by ``lag`` rows, :func:`_realigned`)."""
     name = str(path)
     uy = np.concatenate([iu, iy])
     points = level_points(p)
@@ -150,7 +194,8 @@ def _accumulate(path: str | Path, p: TableParameters, segs: list[Segment], fs: f
         stats.append(CrossSpectraAccumulator(8, fs, lp, lp // 2))  # scipy.signal.welch's defaults
         spans.append(_Span(seg.start, seg.stop, "points", stats[-1].add))
         spans.append(_Span(seg.start, seg.stop, "u", _adder(force_sq, k)))
-    for c0, block in iter_chunks(path, chunk_rows, si=True):
+    readings = iy if ib is None else np.concatenate([iy, ib])
+    for c0, block in _realigned(iter_chunks(path, chunk_rows, si=True), readings, lag):
         c1 = c0 + block.shape[0]
         views: dict[str, np.ndarray] = {}
         for sp in spans:
@@ -183,7 +228,7 @@ def _accumulate(path: str | Path, p: TableParameters, segs: list[Segment], fs: f
         sd.append(d)
         sv.append(v)
     levels = LevelStats(np.array(sd), np.array(sv), np.array([s.force_rms_N for s in segs]))
-    return assemble(out_halves, out_wholes, segs, levels, fs, nper, stated)
+    return assemble(out_halves, out_wholes, segs, levels, fs, nper, stated, lag)
 
 
 def _adder(total: np.ndarray, k: int) -> Callable[[np.ndarray], None]:

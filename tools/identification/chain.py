@@ -129,3 +129,45 @@ def search_lowpass(weighted_model: Callable[[int, float, float], np.ndarray], y:
                 best = min(best, at(int(order), float(fc)))
         out.append(best)
     return sorted(out)
+
+
+#: Latencies up to this many samples (either sign) are looked for before FRFs are estimated.
+MAX_LATENCY_SAMPLES = 64
+#: Readings are realigned only from this latency on: below it the Welch segments' loss of
+#: coherence, 1 - gamma^2 ~ (pi d / N)^2 / 3 for a Hann window, is far below the noise.
+ALIGN_FROM_SAMPLES = 2
+
+
+def latency_samples(S: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
+                    band_hz: tuple[float, float]) -> int:
+    """Whole-sample lag of the readings behind the forces, by the phase transform (GCC-PHAT).
+
+    The lag is in rows of the recording: a reading in row n follows the force of row n - 1
+    (recording format), so a chain with no latency gives 1.
+
+    ``S``: cross spectra of the collocated pairs, G_{y_i u_i}, shape (nf, 4) on the rfft lines
+    ``freqs_hz`` of one Welch segment. Above the suspension resonances a collocated accelerance
+    is a mass line (phase 0 or pi, eqs. 5-19), so what is left of each pair's phase is the
+    chain's delay: the inverse transform of e^{j arg G} over ``band_hz`` peaks at it. Magnitudes
+    are summed over the pairs, so a sensor's sign convention does not matter.
+
+    Why this matters: a latency of d samples inside Hann-windowed Welch segments of N samples
+    decorrelates u and y by 1 - gamma^2 ~ (pi d / N)^2 / 3 of the output power; at the table's
+    signal-to-noise ratio (1e4 in amplitude) five samples at N = 2000 inflate the H1's noise
+    estimate about twofold and hide weak physics. Readings realigned by the whole-sample
+    latency (the model multiplied by e^{+j w K T}) keep the noise estimate honest.
+    """
+    f = np.asarray(freqs_hz, float)
+    nseg = 2 * (f.size - 1)
+    keep = (f >= band_hz[0]) & (f <= band_hz[1])
+    X = np.zeros(S.shape, complex)
+    mag = np.abs(S)
+    ok = keep[:, None] & (mag > 0)
+    X[ok] = S[ok] / mag[ok]
+    # G_yu = E[Y conj(U)] ~ e^{-j w d T} for readings d samples behind: its inverse transform
+    # peaks at lag d.
+    r = np.abs(np.fft.irfft(X, n=nseg, axis=0)).sum(axis=1)
+    lim = min(MAX_LATENCY_SAMPLES, nseg // 4)
+    lags = np.r_[np.arange(0, lim + 1), np.arange(-lim, 0)]
+    vals = np.r_[r[: lim + 1], r[nseg - lim:]]
+    return int(lags[int(np.argmax(vals))])

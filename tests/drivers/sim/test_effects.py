@@ -295,18 +295,23 @@ def test_nonlinear_path_reproduces_the_linear_one_with_every_linear_effect(null_
     np.testing.assert_allclose(b1, b0, rtol=0, atol=1e-9 * np.abs(b0).max())
 
 
+@pytest.mark.parametrize("adc", ["integrating", "point"])
 @pytest.mark.parametrize("effect, tol", [(CubicStiffness(5e10), 1e-3),
                                          (CoulombFriction(0.1, stick_velocity_m_per_s=2e-5), 5e-3)])
-def test_nonlinear_step_against_an_independent_ode_solver(effect, tol):
+def test_nonlinear_step_against_an_independent_ode_solver(effect, tol, adc):
     """The sub-stepped exponential integrator (default 2 sub-steps) against scipy's LSODA on
     the same continuous model x' = A x + B [u, 0, g(x)], force held per sample, readings the
-    mean acceleration over each interval (tight tolerances: the reference is exact to ~1e-9).
-    The error is measured on the *effect* (nonlinear minus linear response), what a diagnosis
-    has to estimate."""
+    mean acceleration over each interval (integrating ADC) or the acceleration at the end of
+    it with the held force and the nonlinear forces of that instant (point ADC); tight
+    tolerances: the reference is exact to ~1e-9. The error is measured on the *effect*
+    (nonlinear minus linear response), what a diagnosis has to estimate."""
+    import dataclasses
+
     import scipy.integrate
     from avis.drivers.sim.model import IN_F, IN_G
 
-    p = SimulatedPlant(CFG, RATE, QUIET.with_effects(effect))
+    quiet = dataclasses.replace(QUIET, adc=adc)
+    p = SimulatedPlant(CFG, RATE, quiet.with_effects(effect))
     u = np.random.default_rng(1).standard_normal((400, 4)) * 4
     y, _ = p.run(u)
     mdl = p.model
@@ -333,7 +338,11 @@ def test_nonlinear_step_against_an_independent_ode_solver(effect, tol):
             return mdl.A @ x + mdl.B @ w
 
         xn = scipy.integrate.solve_ivp(rhs, (0, T), x, method="LSODA", rtol=1e-10, atol=1e-14).y[:, -1]
-        ref[k + 1] = (mdl.S_y @ xn - mdl.S_y @ x) / T
+        if adc == "point":
+            w[IN_G] = g(xn)
+            ref[k + 1] = mdl.C_y @ xn + mdl.D_y @ w
+        else:
+            ref[k + 1] = (mdl.S_y @ xn - mdl.S_y @ x) / T
         x = xn
-    y_lin, _ = SimulatedPlant(CFG, RATE, QUIET).run(u)
+    y_lin, _ = SimulatedPlant(CFG, RATE, quiet).run(u)
     assert np.std(y - ref) / np.std(ref - y_lin) < tol
