@@ -8,7 +8,10 @@ then averaged along the predicted path with their exact antiderivatives, which i
 for the cubic spring and gets the friction impulse right when a velocity changes sign inside a
 step; stuck channels keep the implicit force, so sticking does not chatter. Against scipy's
 LSODA on the same continuous model (tests) the error on the effect itself is 1.4e-4 (cubic)
-and 1.6e-3 (friction) at the default 2 sub-steps.
+and 1.6e-3 (friction) at the default 2 sub-steps. Readings: the mean of each signal over the
+interval (integrating ADC, from the signals' time integrals) or, for ``adc: point``, the
+signal at the sample instant with the held force and the nonlinear forces of that instant
+fed through (y = C x + D [f; a; g], the same check against LSODA).
 """
 from __future__ import annotations
 
