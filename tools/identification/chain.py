@@ -138,6 +138,25 @@ MAX_LATENCY_SAMPLES = 64
 ALIGN_FROM_SAMPLES = 2
 
 
+def phase_lag(X: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
+              max_lag: int = MAX_LATENCY_SAMPLES) -> int:
+    """The whole-sample lag d whose phase e^{-j w d T} best explains the FRFs or cross spectra
+    ``X`` (shape (nf, k), any line grid), by the phase transform: each column normalised to
+    unit magnitude, r(d) = sum_k |sum_f X_k(f) e^{+j w_f d T}|, the argmax over |d| <= max_lag.
+
+    The magnitude per column makes it blind to each column's sign (a sensor counted the other
+    way), and the unit magnitude to the excitation's spectrum. Columns should have a phase that
+    is flat but for the delay (a mass line).
+    """
+    f = np.asarray(freqs_hz, float)
+    mag = np.abs(X)
+    U = np.where(mag > 0, X / np.where(mag > 0, mag, 1.0), 0.0)
+    lags = np.arange(-max_lag, max_lag + 1)
+    E = np.exp(2j * np.pi * np.outer(lags, f) / float(sample_rate_hz))  # (lags, nf)
+    r = np.abs(E @ U).sum(axis=1)
+    return int(lags[int(np.argmax(r))])
+
+
 def latency_samples(S: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
                     band_hz: tuple[float, float]) -> int:
     """Whole-sample lag of the readings behind the forces, by the phase transform (GCC-PHAT).
@@ -145,29 +164,17 @@ def latency_samples(S: np.ndarray, freqs_hz: np.ndarray, sample_rate_hz: float,
     The lag is in rows of the recording: a reading in row n follows the force of row n - 1
     (recording format), so a chain with no latency gives 1.
 
-    ``S``: cross spectra of the collocated pairs, G_{y_i u_i}, shape (nf, 4) on the rfft lines
-    ``freqs_hz`` of one Welch segment. Above the suspension resonances a collocated accelerance
-    is a mass line (phase 0 or pi, eqs. 5-19), so what is left of each pair's phase is the
-    chain's delay: the inverse transform of e^{j arg G} over ``band_hz`` peaks at it. Magnitudes
-    are summed over the pairs, so a sensor's sign convention does not matter.
+    ``S``: cross spectra of the collocated pairs, G_{y_i u_i}, shape (nf, 4). Above the
+    suspension resonances a collocated accelerance is a mass line (phase 0 or pi, eqs. 5-19),
+    so what is left of each pair's phase over ``band_hz`` is the chain's delay
+    (:func:`phase_lag`).
 
     Why this matters: a latency of d samples inside Hann-windowed Welch segments of N samples
     decorrelates u and y by 1 - gamma^2 ~ (pi d / N)^2 / 3 of the output power; at the table's
     signal-to-noise ratio (1e4 in amplitude) five samples at N = 2000 inflate the H1's noise
-    estimate about twofold and hide weak physics. Readings realigned by the whole-sample
+    estimate 15-35 times above 20 Hz and hide weak physics. Readings realigned by the whole-sample
     latency (the model multiplied by e^{+j w K T}) keep the noise estimate honest.
     """
     f = np.asarray(freqs_hz, float)
-    nseg = 2 * (f.size - 1)
     keep = (f >= band_hz[0]) & (f <= band_hz[1])
-    X = np.zeros(S.shape, complex)
-    mag = np.abs(S)
-    ok = keep[:, None] & (mag > 0)
-    X[ok] = S[ok] / mag[ok]
-    # G_yu = E[Y conj(U)] ~ e^{-j w d T} for readings d samples behind: its inverse transform
-    # peaks at lag d.
-    r = np.abs(np.fft.irfft(X, n=nseg, axis=0)).sum(axis=1)
-    lim = min(MAX_LATENCY_SAMPLES, nseg // 4)
-    lags = np.r_[np.arange(0, lim + 1), np.arange(-lim, 0)]
-    vals = np.r_[r[: lim + 1], r[nseg - lim:]]
-    return int(lags[int(np.argmax(vals))])
+    return phase_lag(S[keep], f[keep], sample_rate_hz)

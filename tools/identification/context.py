@@ -26,6 +26,7 @@ from avis.config import ConfigError, PayloadConfig, default_config_path, load_pa
 from avis.errors import InputError
 from avis.plant import TableParameters, modes
 from avis.recording import Recording
+from avis.tools.identification.chain import phase_lag
 from avis.tools.identification.conventions import check_conventions
 from avis.tools.identification.frf import FrfEstimate, frf_from_recording
 from avis.tools.identification.periodic import block_frf
@@ -139,6 +140,19 @@ class MassLineCheck:
     checked: bool = True
 
 
+def excess_lag(frf: FrfEstimate, p: TableParameters, lo_hz: float) -> int:
+    """Whole samples by which the measured collocated FRFs lag the payload's sampled model
+    above ``lo_hz`` (up to 0.4 fs), by :func:`~avis.tools.identification.chain.phase_lag` on
+    both: the chain's latency beyond the model's own convention."""
+    f, fs = frf.freqs_hz, frf.sample_rate_hz
+    band = (f >= lo_hz) & (f <= 0.4 * fs)
+    if np.count_nonzero(band) < 3:
+        return 0
+    diag = np.arange(4)
+    model = table_frf(p, f[band], frf.output_kind, fs)
+    return phase_lag(frf.H[band][:, diag, diag], f[band], fs) - phase_lag(model[:, diag, diag], f[band], fs)
+
+
 def mass_line_check(frf: FrfEstimate, payload: RecordingPayload, tolerance: float = MASS_LINE_TOLERANCE,
                     sampling: str = "auto") -> MassLineCheck:
     """Compare the collocated mass line of measured FRFs with the payload's model.
@@ -159,7 +173,12 @@ def mass_line_check(frf: FrfEstimate, payload: RecordingPayload, tolerance: floa
     model = table_frf(p, f[sel], frf.output_kind, fs)
     meas = frf.H[sel]
     if frf.H.shape[1:] == (4, 4) and frf.output_kind == "actuator_accel":
-        # Conventions first: a flipped or renumbered channel would read as a wrong mass.
+        # Conventions first: a flipped or renumbered channel would read as a wrong mass. A
+        # converter's latency turns the mass line's phase (0.3 rad per sample at 100 Hz and
+        # 2 kHz) and would read as a sign: the whole samples it adds to the model's are taken
+        # out first, from the collocated phase above the suspension modes.
+        if fs is not None:
+            meas = meas * np.exp(2j * np.pi * f[sel] * (excess_lag(frf, p, lo) / fs))[:, None, None]
         conv = check_conventions(meas, model)
         if conv.relabelled:
             return MassLineCheck(float("nan"), (lo, hi), float(p.mass_kg), False,

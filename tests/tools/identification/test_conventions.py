@@ -94,3 +94,26 @@ def test_a_flipped_sensor_in_an_independent_recording_is_named(tmp_path):
     meta = p.with_suffix(".yaml")
     meta.write_text(meta.read_text() + "calibration: {y3: -1}\n")
     assert checked_payload(str(p), str(CONFIG)).table.mass_kg == pytest.approx(19.274)
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_a_converter_latency_is_not_read_as_a_sign(tmp_path, flip):
+    """20 samples of latency turn the mass line's phase by 1.3-3.1 rad over 40-100 Hz: read as
+    it is, that looked like every force with the opposite sign. The whole samples beyond the
+    model's own are taken out first; a flipped sensor under the same latency is still named."""
+    from avis.errors import InputError
+    from avis.tools.identification.context import checked_payload
+    from tests.independent_plant import generate
+
+    p = generate(tmp_path / "r.csv", T=20.0, seed=3, levels=(1.0,), delay_fine=160)
+    if not flip:
+        assert checked_payload(str(p), str(CONFIG)).table.mass_kg == pytest.approx(19.274)
+        return
+    lines = p.read_text().splitlines()
+    head, rows = lines[0], [r.split(",") for r in lines[1:]]
+    col = head.split(",").index("y3")
+    for r in rows:
+        r[col] = repr(-float(r[col]))
+    p.write_text("\n".join([head] + [",".join(r) for r in rows]) + "\n")
+    with pytest.raises(InputError, match=r"y3 read\(s\) with the opposite sign"):
+        checked_payload(str(p), str(CONFIG))
