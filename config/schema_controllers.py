@@ -86,10 +86,14 @@ CONTROLLERS = Section(
         ),
         "feedforward": Section(
             {
-                "dc_block_hz": _opt("float", "corner of the DC blocker on each floor reading, so a sensor offset "
-                                    "makes no force [Hz]", 0.05, gt=0),
+                # 0.1 Hz: the floor sensors' bias random walk reaches the force through the double
+                # integration with an rms that scales as corner^-2.5 (controllers/feedforward.py):
+                # 5.7 N per actuator at 0.05 Hz (saturates with the feedback's drift force), 1.0 N
+                # at 0.1 Hz, for 1e-4 m/s^2/sqrt(s); lower corners cancel better near 1-2 Hz.
+                "dc_block_hz": _opt("float", "corner (double pole) of the second-order DC blocker on each floor "
+                                    "reading, so a sensor offset or drift makes no lasting force [Hz]", 0.1, gt=0),
                 "highpass_hz": _opt("float", "corner of the second-order high-pass that keeps the double "
-                                    "integration of the floor acceleration bounded [Hz]", 0.05, gt=0),
+                                    "integration of the floor acceleration bounded [Hz]", 0.1, gt=0),
                 "highpass_damping": _opt("float", "damping ratio of that high-pass", 0.7, gt=0, le=2),
                 "delay_samples": _opt("float", "loop delay from the floor sample to the force on the plate that "
                                       "the feedforward predicts over [samples]", 1.0, ge=0, le=4),

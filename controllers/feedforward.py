@@ -12,11 +12,28 @@ floor has no path left to the plate and the feedback sees nothing to correct.
 The floor sensors read acceleration b = d''. The displacement and velocity come from a double
 integration made causal and drift-free by high-passes far below the band: per channel
 
-    d = H(s) b / s^2,   H(s) = s / (s + w1) * s^2 / (s^2 + 2 zeta wc s + wc^2)
+    d = H(s) b / s^2,   H(s) = s^2 / (s + w1)^2 * s^2 / (s^2 + 2 zeta wc s + wc^2)
 
-(a first-order DC blocker, so a sensor offset gives no force, and a second-order high-pass, so
-the integrated displacement stays bounded). Below the corners the feedforward fades out; at
-f >> fc its relative error is about (w1 + 2 zeta wc) / w.
+(a second-order DC blocker and a second-order high-pass, so the integrated displacement stays
+bounded). The DC blocker is second order because a real floor sensor drifts: for a reading
+ramp b = r t (1/s^2) the final value of d is lim s H r / s^4, which is r / (w1 wc^2) with a
+first-order blocker (~3 mm for 1e-4 m/s^2/s at 0.05 Hz corners, ~50 N through the mounts'
+stiffness) and zero with a second-order one; an offset (1/s) gives zero either way. The price
+is the blocker's second pole: about w1 / w more phase lead, 2.9 deg at 1 Hz, 1.4 deg at 2 Hz
+(0.05 Hz corner). Below the corners the feedforward fades out; at f >> fc its relative error
+is about (2 w1 + 2 zeta wc) / w.
+
+The corners are 0.1 Hz by default, not lower, because of the floor sensors' bias random walk
+(rms change sigma sqrt(t), one-sided PSD 2 sigma^2 / w^2 of the reading): through d = H b / s^2
+the displacement's spectrum is 2 sigma^2 |H|^2 / w^6, which rises as w^2 below the corners
+(|H| ~ w^4 / (w1^2 wc^2)) and falls as w^-6 above them, so its variance is set at the corners
+and scales as sigma^2 / wc^5: the force's rms goes as wc^-2.5. For sigma = 1e-4 m/s^2/sqrt(s)
+(a good MEMS sensor) :func:`random_walk_force_rms` gives 5.7 N rms per actuator at 0.05 Hz
+corners (with the feedback's own ~5 N drift force, the 20 N actuators saturate within ~100 s),
+1.0 N at 0.1 Hz and 0.37 N at 0.15 Hz. The price of 0.1 Hz: the filter's phase lead against
+the ideal double integral, about (2 w1 + 2 zeta wc) / w rad, is 19.5 deg at 1 Hz and 9.7 deg at
+2 Hz (9.7 and 4.9 deg at 0.05 Hz), which alone caps the cancellation at -9.5 dB at 1 Hz and
+-15.4 dB at 2 Hz (-15.4 / -21.4 dB at 0.05 Hz; docs/controllers.md).
 
 The loop adds delay between the floor sample and the force acting on the plate (one sample of
 computation, half a sample of zero-order hold, the converter's averaging). The filter
@@ -52,7 +69,8 @@ class FeedforwardSpec:
     Attributes
     ----------
     dc_block_hz : float
-        Corner of the first-order DC blocker on each floor reading [Hz] (sensor offset).
+        Corner (double pole) of the second-order DC blocker on each floor reading [Hz] (sensor
+        offset and drift).
     highpass_hz : float
         Corner of the second-order high-pass of the double integration [Hz].
     highpass_damping : float
@@ -67,8 +85,8 @@ class FeedforwardSpec:
         ``tustin`` or ``zoh`` (python-control ``c2d``).
     """
 
-    dc_block_hz: float = 0.05
-    highpass_hz: float = 0.05
+    dc_block_hz: float = 0.1
+    highpass_hz: float = 0.1
     highpass_damping: float = 0.7
     delay_samples: float = 1.0
     floor_sensor_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
@@ -111,23 +129,42 @@ def cancelling_matrices(p: TableParameters) -> tuple[np.ndarray, np.ndarray]:
     return -Fu_pinv @ m.Fd, -Fu_pinv @ m.Fdd
 
 
-def feedforward_continuous(p: TableParameters, spec: FeedforwardSpec = FeedforwardSpec()) -> control.StateSpace:
-    """The continuous filter floor acceleration [m/s^2] (4) -> feedforward force [N] (4), no delay.
+def floor_integrator(spec: FeedforwardSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(a, b) of one channel's integration b -> [h1, h2, d, d'] (module docstring, H(s) / s^2).
 
-    States per channel: [h, d, d'] with h the DC blocker's state (b_hp = b - w1 h, h' = b - w1 h
-    ... written as h' = -w1 h + b) and d'' = b_hp - 2 zeta wc d' - wc^2 d.
+    h1 = b / (s + w1) and h2 = b / (s + w1)^2 are the DC blocker's states, its output
+    b_hp = b - 2 w1 h1 + w1^2 h2 = s^2 / (s + w1)^2 b, and d'' = b_hp - 2 zeta wc d' - wc^2 d.
+    Shared with the adaptive feedforward's prefilter (avis.controllers.fxlms), whose state is
+    started from this one's.
     """
     w1 = 2 * np.pi * spec.dc_block_hz
     wc = 2 * np.pi * spec.highpass_hz
     z = spec.highpass_damping
-    a = np.array([[-w1, 0.0, 0.0], [0.0, 0.0, 1.0], [-w1, -wc**2, -2 * z * wc]])
-    b = np.array([[1.0], [0.0], [1.0]])
+    a = np.array([[-w1, 0.0, 0.0, 0.0],
+                  [1.0, -w1, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 1.0],
+                  [-2 * w1, w1**2, -wc**2, -2 * z * wc]])
+    b = np.array([[1.0], [0.0], [0.0], [1.0]])
+    return a, b
+
+
+#: Per channel, the rows of the displacement d and velocity d' in :func:`floor_integrator`'s state.
+PICK_D = np.array([[0.0, 0.0, 1.0, 0.0]])
+PICK_V = np.array([[0.0, 0.0, 0.0, 1.0]])
+
+
+def feedforward_continuous(p: TableParameters, spec: FeedforwardSpec = FeedforwardSpec()) -> control.StateSpace:
+    """The continuous filter floor acceleration [m/s^2] (4) -> feedforward force [N] (4), no delay.
+
+    States per channel: [h1, h2, d, d'] (:func:`floor_integrator`).
+    """
+    a, b = floor_integrator(spec)
     A = np.kron(np.eye(N_CHANNELS), a)
     cal = np.diag(1.0 / np.asarray(spec.floor_sensor_gains))
     B = np.kron(np.eye(N_CHANNELS), b) @ cal
     Kd, Kdd = cancelling_matrices(p)
-    pick_d = np.kron(np.eye(N_CHANNELS), np.array([[0.0, 1.0, 0.0]]))
-    pick_v = np.kron(np.eye(N_CHANNELS), np.array([[0.0, 0.0, 1.0]]))
+    pick_d = np.kron(np.eye(N_CHANNELS), PICK_D)
+    pick_v = np.kron(np.eye(N_CHANNELS), PICK_V)
     C = spec.gain * (Kd @ pick_d + Kdd @ pick_v)
     return control.ss(A, B, C, np.zeros((N_CHANNELS, N_CHANNELS)))
 
@@ -160,10 +197,29 @@ def design_feedforward(p: TableParameters, rate_hz: float, spec: FeedforwardSpec
                           np.asarray(sysd.D))
     # Started from rest on a moving floor, the integrators carry the floor velocity and
     # displacement of the start as an error that the high-passes remove with their slowest
-    # time constant: ~5 of them (1 %) before the output may be applied.
-    slowest = min(2 * np.pi * spec.dc_block_hz, spec.highpass_damping * 2 * np.pi * spec.highpass_hz)
-    ff.settle_s = 5.0 / slowest
+    # time constant: ~5 of them (e^-5 < 1 %) before the output may be applied; the DC blocker's
+    # double pole decays as (1 + w1 t) e^(-w1 t), below 1 % after w1 t = 6.64.
+    ff.settle_s = max(6.64 / (2 * np.pi * spec.dc_block_hz),
+                      5.0 / (spec.highpass_damping * 2 * np.pi * spec.highpass_hz))
     return ff
+
+
+def random_walk_force_rms(ff: StepController, random_walk_m_per_s2_per_sqrt_s: float,
+                          band_hz: tuple[float, float] | None = None) -> np.ndarray:
+    """RMS force [N] per actuator that independent bias random walks on the four floor sensors
+    cause through the discrete feedforward ``ff`` (module docstring).
+
+    A random walk with rms change sigma sqrt(t) has the one-sided PSD 2 sigma^2 / w^2; the force
+    variance is the integral of sum_j |F_ij(e^(jwT))|^2 2 sigma^2 / w^2 over ``band_hz``
+    (default 1e-5 Hz to Nyquist; F has a zero of order >= 2 at DC, so the integral converges).
+    """
+    rate = ff.rate_hz
+    lo, hi = band_hz if band_hz is not None else (1e-5, rate / 2)
+    f = np.logspace(np.log10(lo), np.log10(hi), 4000)
+    F = _freq_response(ff.A, ff.B, ff.C, ff.D, np.exp(2j * np.pi * f / rate))
+    psd = 2 * random_walk_m_per_s2_per_sqrt_s**2 / (2 * np.pi * f) ** 2
+    var = np.trapezoid((np.abs(F) ** 2).sum(axis=2) * psd[:, None], f, axis=0)
+    return np.sqrt(var)
 
 
 class FloorFeedforward(StepController):

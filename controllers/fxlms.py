@@ -44,7 +44,7 @@ from avis.plant import TableParameters, actuator_points_m
 from avis.plant.geometry import N_CHANNELS, sensor_to_generalized, spring_points_m
 from avis.plant.model import build_matrices
 
-from avis.controllers.feedforward import FeedforwardSpec, cancelling_matrices
+from avis.controllers.feedforward import PICK_D, PICK_V, FeedforwardSpec, cancelling_matrices, floor_integrator
 from avis.controllers.sampled import closed_loop_matrix, discrete_plant
 from avis.controllers.spec import DesignError
 from avis.controllers.step import StepController
@@ -152,9 +152,8 @@ class FxlmsFeedforward:
         self._Ta, self._Fu_pinv = Ta, Fu_pinv
         # Prefilter per mode: b_m -> [d_m, d'_m] (the model feedforward's integration, no delay).
         ps = spec.prefilter
-        w1, wc, z = 2 * np.pi * ps.dc_block_hz, 2 * np.pi * ps.highpass_hz, ps.highpass_damping
-        a = np.array([[-w1, 0.0, 0.0], [0.0, 0.0, 1.0], [-w1, -wc**2, -2 * z * wc]])
-        pre = control.ss(a, [[1.0], [0.0], [1.0]], [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [[0.0], [0.0]])
+        a, b = floor_integrator(ps)
+        pre = control.ss(a, b, np.vstack([PICK_D, PICK_V]), np.zeros((2, 1)))
         pre_d = control.c2d(pre, T, method=ps.discretization)
         S = secondary_path(p, rate_hz, fb)
         # The gradient is taken in the band the cancellation is for: the same band-pass on the
@@ -272,7 +271,7 @@ class FxlmsFeedforward:
 
     def take_floor_estimate(self, model_state: np.ndarray) -> None:
         """Start the reference prefilters from the model feedforward's state (per floor channel,
-        [h, d, d'] each, the same discretized filter): modal states are the rigid fit of the
+        [h1, h2, d, d'] each, the same discretized filter): modal states are the rigid fit of the
         channels' (the filter is linear and the same on every channel). The filtered references
         start from rest; their transient only perturbs the gradient for a moment."""
         per_channel = np.asarray(model_state, dtype=float).reshape(N_CHANNELS, -1)

@@ -38,19 +38,15 @@ def _run(tmp_path, mode, lowfreq, seconds=300.0):
     return loop
 
 
-FF_DRIFT = ("known: the feedforward's first-order DC blocker and 0.05 Hz high-pass pass a floor-sensor ramp "
-            "into the double integration as a constant displacement drift / (w1 wc^2) ~ 3 mm, i.e. ~50 N: the "
-            "forces saturate as soon as the feedforward fades in (~23 s). Needs a second-order DC blocker (a ramp "
-            "then gives no force) or higher corners; not done")
-
-
-@pytest.mark.parametrize("mode", ["loop_shaping",
-                                  pytest.param("loop_shaping+ff", marks=pytest.mark.xfail(strict=True, reason=FF_DRIFT))])
+@pytest.mark.parametrize("mode", ["loop_shaping", "loop_shaping+ff"])
 def test_loop_stays_bounded_with_drift_random_walk_and_flicker(tmp_path, mode):
     """300 s of simulated time: no fault, no saturation, and the slow force the errors cause (the
     10 s mean of each actuator's force) stays below half the 20 N limit. Not small: the 0.02 Hz
     offset high-pass and leak turn the 1e-4 m/s^2/s drift into a constant skyhook "velocity"
-    of ~drift * tau^2 (tau = 8 s), measured ~6.7 N after 300 s with the random walk on top."""
+    of ~drift * tau^2 (tau = 8 s), measured ~6.7 N after 300 s with the random walk on top. With
+    the feedforward, the floor sensors' drift gives no lasting force (second-order DC blocker) and
+    their random walk ~1 N rms per actuator at the 0.1 Hz corners (5.7 N at 0.05 Hz, which
+    saturated at ~98 s; avis.controllers.feedforward.random_walk_force_rms)."""
     loop = _run(tmp_path, mode, DRIFTING)
     assert loop.supervisor.fault is None, loop.supervisor.fault
     assert loop.supervisor.floor_failed is None

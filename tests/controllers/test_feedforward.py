@@ -9,7 +9,7 @@ from avis.config import load_payload
 from avis.controllers import design_controllers
 from avis.controllers.feedforward import (FeedforwardSpec, cancelling_matrices, design_feedforward,
                                           feedforward_continuous, feedforward_spec,
-                                          transmissibility_with_feedforward)
+                                          random_walk_force_rms, transmissibility_with_feedforward)
 from avis.controllers.sampled import analyze_loop
 from avis.controllers.spec import DesignError
 from avis.plant import db
@@ -38,7 +38,8 @@ def test_cancelling_forces_undo_the_floors_spring_and_damper_forces(setup):
 
 
 def test_continuous_filter_is_the_double_integral_above_its_corners(setup):
-    """At f >> the corners, u_ff / b = Kd / (jw)^2 + Kdd / (jw) to within (w1 + 2 zeta wc) / w."""
+    """At f >> the corners, u_ff / b = Kd / (jw)^2 + Kdd / (jw) to within (2 w1 + 2 zeta wc) / w
+    (the second-order DC blocker's two poles and the high-pass's)."""
     cfg, _ = setup
     spec = FeedforwardSpec()
     sys = feedforward_continuous(cfg.table, spec)
@@ -48,11 +49,14 @@ def test_continuous_filter_is_the_double_integral_above_its_corners(setup):
         H = np.asarray(sys(1j * w))
         ideal = Kd / (1j * w) ** 2 + Kdd / (1j * w)
         err = np.abs(H - ideal).max() / np.abs(ideal).max()
-        bound = (2 * np.pi * spec.dc_block_hz + 2 * spec.highpass_damping * 2 * np.pi * spec.highpass_hz) / w
+        bound = (2 * 2 * np.pi * spec.dc_block_hz + 2 * spec.highpass_damping * 2 * np.pi * spec.highpass_hz) / w
         assert err <= 1.2 * bound, (f, err, bound)
 
 
 def test_predicted_transmissibility_targets_with_a_1_percent_calibration_error(setup):
+    """Issue 16: <= -10 dB over 2-8 Hz. With the 0.1 Hz corners the worst is at 2 Hz, -16.6 dB
+    (the filter's phase lead there alone allows -15.4 dB; 0.05 Hz corners gave -22 dB but let the
+    floor sensors' random walk saturate the actuators): asserted with 1 dB of margin to that."""
     cfg, fb = setup
     f = np.logspace(np.log10(0.3), np.log10(390.0), 500)
     T_fb = transmissibility_with_feedforward(cfg.table, RATE, fb, None, f)
@@ -62,7 +66,7 @@ def test_predicted_transmissibility_targets_with_a_1_percent_calibration_error(s
     ff = design_feedforward(cfg.table, RATE, FeedforwardSpec(floor_sensor_gains=(1.01, 0.99, 1.01, 0.99)))
     T = transmissibility_with_feedforward(cfg.table, RATE, fb, ff, f)
     band = (f >= 2) & (f <= 8)
-    assert db(T[band]).max() <= -20.0
+    assert db(T[band]).max() <= -15.5
     assert np.all(db(T) <= db(T_fb) + 1e-9)  # 0.3-390 Hz: never worse than feedback alone
 
 
@@ -72,7 +76,50 @@ def test_a_floor_sensor_offset_makes_no_lasting_force(setup):
     b = np.full(4, 0.05)  # 0.05 m/s^2 offset on every floor sensor
     out = [ff.step(b).copy() for _ in range(int(200 * RATE))]
     assert np.abs(out[-1]).max() < 1e-3 * np.abs(np.array(out)).max()
-    assert ff.settle_s == pytest.approx(5 / (0.7 * 2 * np.pi * 0.05))
+    w = 2 * np.pi * FeedforwardSpec().dc_block_hz
+    # the DC blocker's double pole decays as (1 + w t) e^(-w t): below 1 % after w t = 6.64
+    assert ff.settle_s == pytest.approx(max(6.64 / w, 5 / (0.7 * 2 * np.pi * FeedforwardSpec().highpass_hz)))
+
+
+def test_a_floor_sensor_drift_makes_no_lasting_force(setup):
+    """A reading ramp r t (a drifting sensor): with the second-order DC blocker the final value
+    of the integrated displacement, lim s H(s) r / s^4, is zero; a first-order blocker would
+    leave r / (w1 wc^2) ~ 3 mm for r = 1e-4 m/s^2/s, tens of newtons through the mounts."""
+    cfg, _ = setup
+    ff = design_feedforward(cfg.table, RATE)
+    r = 1e-4
+    t = np.arange(int(300 * RATE)) / RATE
+    out = np.array([ff.step(np.full(4, r * tk)).copy() for tk in t])
+    Kd, _ = cancelling_matrices(cfg.table)
+    spec = FeedforwardSpec()
+    w1, wc = 2 * np.pi * spec.dc_block_hz, 2 * np.pi * spec.highpass_hz
+    first_order = np.abs(Kd @ np.full(4, r / (w1 * wc**2))).max()
+    assert first_order > 5.0  # what the drift would cost without the second pole
+    # The ramp's start (a kink at t = 0) is a transient, peaking ~10 s in and mostly gone by the
+    # time the runtime applies the output (settle_s); what stays is the final value, zero.
+    peak = np.abs(out).max()
+    assert np.abs(out[t >= ff.settle_s]).max() < 0.1 * peak
+    assert np.abs(out[t >= 290.0]).max() < 1e-6 * first_order
+
+
+def test_random_walk_force_scales_with_the_corners_to_the_minus_2_5(setup):
+    """The floor sensors' bias random walk through the double integration: force rms linear in
+    sigma and ~ corner^-2.5 (variance sigma^2 / wc^5, set at the corners); at the 0.1 Hz default
+    about 1 N per actuator for 1e-4 m/s^2/sqrt(s), at 0.05 Hz over 5 N."""
+    cfg, _ = setup
+    lo = design_feedforward(cfg.table, RATE, FeedforwardSpec(dc_block_hz=0.05, highpass_hz=0.05))
+    hi = design_feedforward(cfg.table, RATE, FeedforwardSpec(dc_block_hz=0.1, highpass_hz=0.1))
+    f_lo, f_hi = random_walk_force_rms(lo, 1e-4), random_walk_force_rms(hi, 1e-4)
+    np.testing.assert_allclose(f_lo / f_hi, 2**2.5, rtol=0.03)
+    np.testing.assert_allclose(random_walk_force_rms(hi, 2e-4), 2 * f_hi, rtol=1e-9)
+    assert 0.5 < f_hi.max() < 2.0 and f_lo.min() > 5.0
+    # and the simulation agrees: 200 s of a random walk through the filter, rms after settling
+    rng = np.random.default_rng(5)
+    n = int(400 * RATE)
+    b = np.cumsum(rng.normal(scale=1e-4 / np.sqrt(RATE), size=(n, 4)), axis=0)
+    out = np.array([hi.step(bk).copy() for bk in b])
+    rms = np.sqrt((out[int(50 * RATE):] ** 2).mean(axis=0))
+    assert np.all(np.abs(rms / f_hi - 1) < 0.5), (rms, f_hi)
 
 
 @settings(max_examples=40, deadline=None)
