@@ -8,7 +8,10 @@ plate is reading i itself; see :func:`sensor_reconstruction`). The shape, per ch
 
 is skyhook damping (force = -c * absolute velocity): 1/(s + w_l) is the integrator that turns
 acceleration into velocity, with a leak at w_l so an accelerometer offset cannot make it drift,
-s/(s + w_l) a high-pass at the same corner that removes the offset itself, and the second-order
+s/(s + w_l) a high-pass at the same corner that removes the offset itself (in steady state: at
+switch-on the offset is a step to it, which at w_l = 0.02 Hz saturates the actuators, so the
+runtime starts the controller in the offset's steady state, StepController.initialize with the
+offset avis.runtime.offset measured while passive), and the second-order
 low-pass at w_r rolls the loop off above the active band, before the sample-and-hold and the
 one-sample delay eat the phase margin. The optional phase lead (zero w_z < pole w_p, unit gain
 at DC, absent unless both are given) buys back, around and above the crossover, the phase that

@@ -36,7 +36,8 @@ class StepControllerLike(Protocol):
 
     def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray: ...
     def reset(self) -> None: ...
-    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None: ...
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                   offset_m_per_s2: np.ndarray | None = None) -> None: ...
     def applied(self, force_N: np.ndarray) -> None: ...
 
 
@@ -182,7 +183,8 @@ class StepController:
     #: Ticks over which :meth:`initialize` makes the output stay at the given force (x n_states).
     HORIZON_PER_STATE = 2
 
-    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                   offset_m_per_s2: np.ndarray | None = None) -> None:
         """Bumpless start: the state from which the controller keeps giving ``force_N``.
 
         With y the current acceleration (zero if not given), the first output is C s + D y and,
@@ -197,15 +199,28 @@ class StepController:
         input stays at y would wind the integrating states up against an acceleration that
         in fact oscillates. Used when the runtime switches from another controller or in a
         payload swap.
+
+        ``offset_m_per_s2`` is the readings' constant part (an accelerometer offset: the plate
+        on its springs has no mean acceleration, so the mean of the readings is the sensors'
+        offset). The controller starts in the steady state that this input has had forever,
+        s_o = (I - A)^-1 B y_o with output K(1) y_o = C s_o + D y_o (zero for a design that
+        blocks DC, such as loop shaping's offset high-pass), plus the trajectory above for
+        force - K(1) y_o with input y - y_o. Without it a slow high-pass and leaky integrator
+        (0.02 Hz, 8 s) would see the offset as a step at the start and turn a 1-2 cm/s^2 offset
+        into a skyhook force that saturates. A design with an integrator (I - A singular: no
+        steady state for a constant input) ignores the offset.
         """
         f = np.asarray(force_N, dtype=float).reshape(N_CHANNELS)
         y = np.zeros(N_CHANNELS) if accel_m_per_s2 is None else np.asarray(accel_m_per_s2, dtype=float).reshape(N_CHANNELS)
         n = self.n_states
+        s_o, f_o, y_o = np.zeros(n), np.zeros(N_CHANNELS), np.zeros(N_CHANNELS)
+        if offset_m_per_s2 is not None and n:
+            s_o, f_o, y_o = self._offset_steady_state(np.asarray(offset_m_per_s2, dtype=float).reshape(N_CHANNELS))
         s = np.zeros(n)
         free = np.ones(n, dtype=bool)
         if self.held_force_states is not None:
             # The delay register is known exactly: it holds what the actuators apply now.
-            s[self.held_force_states] = f
+            s[self.held_force_states] = f - s_o[self.held_force_states]
             free[self.held_force_states] = False
         if free.any():
             horizon = max(2, self.HORIZON_PER_STATE * n)
@@ -213,7 +228,7 @@ class StepController:
             CA = self.C.copy()  # C A^j
             for j in range(horizon):
                 w = 1.0e4 if j == 0 else 1.0
-                target = f - self.D @ y if j == 0 else f
+                target = f - f_o - self.D @ (y - y_o) if j == 0 else f - f_o
                 rows.append(w * CA[:, free])
                 rhs.append(w * (target - CA[:, ~free] @ s[~free]))
                 CA = CA @ self.A
@@ -221,8 +236,25 @@ class StepController:
             s[free] = sol
         for b in self._bufs:
             b[:] = 0.0
-        self._s[:] = s
+        self._s[:] = s + s_o
         self._out[:] = f
+
+    def _offset_steady_state(self, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s_o, K(1) y_o, y_o) for a constant input y_o (:meth:`initialize`); zeros where the
+        design has no steady state for it (an eigenvalue of A at 1) or the offset is not finite."""
+        n = self.n_states
+        none = np.zeros(n), np.zeros(N_CHANNELS), np.zeros(N_CHANNELS)
+        if not np.all(np.isfinite(offset)) or not offset.any():
+            return none
+        # Lost channels read nothing the design uses (their columns of B and D are zero).
+        offset = np.where(self.sensor_mask, offset, 0.0)
+        I_A = np.eye(n) - self.A
+        if np.min(np.abs(np.linalg.eigvals(self.A) - 1.0)) < 1e-9:
+            return none
+        s_o = np.linalg.solve(I_A, self.B @ offset)
+        if not np.all(np.isfinite(s_o)):
+            return none
+        return s_o, self.C @ s_o + self.D @ offset, offset
 
     @property
     def state(self) -> np.ndarray:
@@ -262,7 +294,8 @@ class PassiveController:
     def reset(self) -> None:
         self._out[:] = 0.0
 
-    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                   offset_m_per_s2: np.ndarray | None = None) -> None:
         """A passive controller cannot hold a force; the next output is zero."""
         self._out[:] = 0.0
 

@@ -110,8 +110,8 @@ class _Flipped:
     def reset(self):
         self.inner.reset()
 
-    def initialize(self, force_N, accel_m_per_s2=None):
-        self.inner.initialize(force_N / self.gain, accel_m_per_s2)
+    def initialize(self, force_N, accel_m_per_s2=None, offset_m_per_s2=None):
+        self.inner.initialize(force_N / self.gain, accel_m_per_s2, offset_m_per_s2)
 
     def applied(self, force_N):
         np.divide(force_N, self.gain, out=self._back)

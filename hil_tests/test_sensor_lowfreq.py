@@ -59,10 +59,78 @@ def test_loop_stays_bounded_with_drift_random_walk_and_flicker(tmp_path, mode):
     assert np.abs(slow).max() < 10.0
 
 
-@pytest.mark.xfail(strict=True, reason="known: a 1-2 cm/s^2 sensor offset present when the loop starts reaches the "
-                   "loop shaping as a step; its offset high-pass and leaky integrator (both 0.02 Hz, 8 s) turn it "
-                   "into a skyhook 'velocity' of ~0.1 m/s and the forces saturate within ~2 s. Needs the start "
-                   "state to include the offset's steady state (a running mean of the readings), not done")
+def _forces(directory):
+    _, cols = join_session(read_session(directory))
+    return np.column_stack([cols[f"u{i}"] for i in range(1, 5)])
+
+
+def _notes(directory):
+    return [r.meta.get("notes", "") for r in read_session(directory)]
+
+
+#: Passive time before the switch-on: the estimator's 3 s settling and its 10 s window, and a
+#: little (avis.runtime.offset).
+QUIET_S = 14.0
+
+
 def test_loop_starts_with_sensor_offsets_without_saturating(tmp_path):
-    loop = _run(tmp_path, "loop_shaping", SensorLowFrequency(offset_m_per_s2=OFFSETS), seconds=20.0)
+    """Passive for 14 s, then loop shaping with 1-2 cm/s^2 offsets on every sensor: the controller
+    starts in the offsets' steady state, taken from a quiet passive window (the plate on its
+    springs has no mean acceleration), so the forces are those of the same run without offsets,
+    up to the window's mean of the true acceleration (~3e-5 m/s^2). Started without it, the
+    0.02 Hz high-pass and leak see the offset as a step and the 20 N actuators saturate in ~2 s."""
+    runs = {}
+    for name, lowfreq in (("offsets", SensorLowFrequency(offset_m_per_s2=OFFSETS)), ("none", SensorLowFrequency())):
+        cfg = load_payload(None)
+        sim = SimSettings.from_config(cfg).with_(sensor_lowfreq=lowfreq)
+        loop, _ = lockstep(tmp_path / name, sim_settings=sim)
+        loop.run_for(QUIET_S)
+        loop.set_mode("loop_shaping")
+        loop.run_for(20.0)
+        loop.recorder.close()
+        assert loop.supervisor.fault is None, loop.supervisor.fault
+        assert loop.limiter.saturated_ticks == 0
+        runs[name] = loop
+    est = runs["offsets"].offsets.estimate
+    assert est is not None
+    err = np.abs(est.offset_m_per_s2 - np.asarray(OFFSETS[:4])).max()
+    assert err < 2e-4, est
+    assert any("steady state of the sensor offsets" in n for n in _notes(tmp_path / "offsets"))
+    u, u0 = _forces(tmp_path / "offsets"), _forces(tmp_path / "none")
+    diff = np.abs(u - u0).max()
+    print(f"offsets: estimate error {err:.2e} m/s^2, peak {np.abs(u).max():.3f} N, "
+          f"without {np.abs(u0).max():.3f} N, largest difference {diff:.4f} N")
+    assert diff < 0.01 * runs["offsets"].limiter.force_limit_N
+
+
+def test_switch_on_at_start_has_no_estimate_and_says_so(tmp_path):
+    """At t = 0 nothing quiet has been seen: the controller starts without an offset (as before
+    the estimator existed) and the segment's notes say so; with offsets that saturates, which is
+    why the daemon should be left passive for the estimator's window first."""
+    loop = _run(tmp_path, "loop_shaping", SensorLowFrequency(), seconds=1.0)
+    assert loop.offsets.estimate is None
+    assert any("no quiet offset estimate" in n for n in _notes(tmp_path))
+
+
+def test_an_excitation_freezes_the_estimate(tmp_path):
+    """Commissioning's pattern: quiet, then a multisine with 0.25 Hz lines while passive, then the
+    switch-on right after it. The estimate is the one from before the excitation, never a mean
+    over the injected motion (which made the commissioning verification saturate)."""
+    from avis.runtime.excitation import ExcitationSpec
+    cfg = load_payload(None)
+    sim = SimSettings.from_config(cfg).with_(sensor_lowfreq=SensorLowFrequency(offset_m_per_s2=OFFSETS))
+    loop, _ = lockstep(tmp_path, sim_settings=sim)
+    loop.run_for(QUIET_S)
+    before = loop.offsets.estimate
+    assert before is not None
+    loop.start_excitation(ExcitationSpec(kind="multisine", level_N=1.5, channels=(1, 2, 3, 4), f_lo_hz=1.0, f_hi_hz=100.0,
+                                         period_s=4.0, periods_per_block=1, seed=1, identify=False))
+    loop.run_for(8.0)
+    assert loop.offsets.estimate is before  # frozen while exciting
+    loop.stop_excitation()
+    loop.set_mode("loop_shaping")
+    loop.run_for(10.0)
+    loop.recorder.close()
+    assert loop.offsets.estimate is before
     assert loop.supervisor.fault is None, loop.supervisor.fault
+    assert loop.limiter.saturated_ticks == 0

@@ -29,6 +29,7 @@ from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
 from avis.runtime.recorder import Recorder
 from avis.runtime.stats import TimingWatchdog
 from avis.runtime.limits import ForceLimiter
+from avis.runtime.offset import OffsetEstimator
 from avis.runtime.settings import RuntimeSettings
 from avis.runtime.supervisor import FRAME_OK, Supervisor
 from avis.drivers.base import Driver
@@ -71,6 +72,7 @@ class LoopCommands:
     _stopping: bool
     _ramp_began: tuple[float, str] | None
     _sanitised: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    offsets: OffsetEstimator
     ctrl: Any
     ff: Any
     _ff_gain: float
@@ -216,16 +218,21 @@ class LoopCommands:
         self.fx = fx
         if self._ff_target == 0.0 and self._ff_gain > 0.0 and ctrl is None:
             self._ff_gain = 0.0  # passive: no force at all, at once
+        note = None
         if ctrl is not None:
             # Bumpless: the new controller starts from the force the actuators hold now and the
             # latest readings (sanitised: _last_y may be the driver's frame array, already
-            # holding this tick's reading of a channel that just failed).
+            # holding this tick's reading of a channel that just failed), in the steady state
+            # of the sensor offsets where a quiet passive window measured them (else without:
+            # the segment's notes say which).
             accel = self._sanitised(self._last_y, np.empty(N_CHANNELS))
+            est = self.offsets.estimate
             ctrl.reset()
-            ctrl.initialize(self._share.copy(), accel)
+            ctrl.initialize(self._share.copy(), accel, None if est is None else est.offset_m_per_s2.copy())
+            note = self.offsets.describe(self.tick)
         self.ctrl = ctrl
         self.mode = mode
-        self._segment()
+        self._segment(note)
 
     def _set_mode(self, mode: str) -> dict:
         if mode not in ALL_MODES:

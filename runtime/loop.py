@@ -43,6 +43,7 @@ from avis.runtime.realtime import apply_realtime
 from avis.runtime.recorder import Recorder
 from avis.runtime.settings import RuntimeSettings
 from avis.runtime.stats import LoopStats, TimingWatchdog
+from avis.runtime.offset import OffsetEstimator
 from avis.runtime.supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
 
 
@@ -96,6 +97,7 @@ class ControlLoop(LoopCommands):
         self._share = np.zeros(N_CHANNELS)  # the controller's part of the applied force (anti-windup)
         self._y = np.zeros(N_CHANNELS)  # sanitised sensor values (controller input, recording)
         self._last_y = np.zeros(N_CHANNELS)
+        self.offsets = OffsetEstimator(1.0 / self.period_s)  # the plate sensors' offsets, quiet windows only
         self._queue: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
         self._faulted = False
         self._stopping = False
@@ -232,6 +234,13 @@ class ControlLoop(LoopCommands):
         else:
             y = self._last_y
         ex = self.excitation
+        # The sensor offset for a controller's start, only from ticks on which nothing but the
+        # floor drives the plate (avis.runtime.offset: a mean over motion is not an offset).
+        if self.ctrl is None and ex is None and self._ff_gain == 0.0 and sup.fault is None and not self._stopping:
+            if frame is not None and status == FRAME_OK and not sup.any_ignored:
+                self.offsets.quiet(y, tick)
+        else:
+            self.offsets.busy()
         e = self._zero if ex is None else ex.next()
         enable = True
         if sup.fault is not None or self._stopping:

@@ -117,6 +117,50 @@ def test_initialize_starts_on_a_trajectory_that_keeps_the_force(designs, name):
     assert np.abs(naive - f).max() > 10 * np.abs(outs - f).max()
 
 
+@pytest.mark.parametrize("name", ["loop_shaping", "pole_placement", "lqg"])
+def test_initialize_with_an_offset_starts_in_its_steady_state(designs, name):
+    """Superposition: started with offset y_o, the controller fed y_o + e gives K(1) y_o plus what
+    it gives for e started without one (initialize(f - K(1) y_o, e_0)). For loop shaping K(1) = 0
+    (its offset high-pass): the offset makes no force at all, where started without it the
+    0.02 Hz high-pass and leak see it as a step and the force grows by newtons."""
+    ctrl = designs.make(name)
+    f = np.array([1.0, -2.0, 0.5, 1.5])
+    if name != "loop_shaping":
+        w = np.array([1.0, -1.0, 1.0, -1.0]) / 2
+        f = f - (w @ f) * w
+    y_o = np.array([0.01, -0.02, 0.015, 0.005])
+    e = np.random.default_rng(3).normal(scale=1e-3, size=(4000, 4))
+    ctrl.initialize(f, y_o + e[0], y_o)
+    got = np.array([ctrl.step(y_o + ek).copy() for ek in e])
+    n = ctrl.n_states
+    s_o = np.linalg.solve(np.eye(n) - ctrl.A, ctrl.B @ y_o)
+    K1 = ctrl.C @ s_o + ctrl.D @ y_o
+    if name == "loop_shaping":
+        assert np.abs(K1).max() < 1e-6
+    ctrl.reset()
+    ctrl.initialize(f - K1, e[0])
+    ref = np.array([ctrl.step(ek).copy() for ek in e]) + K1
+    np.testing.assert_allclose(got[0], f, atol=1e-6 * np.abs(f).max())
+    np.testing.assert_allclose(got, ref, atol=1e-6 * np.abs(f).max())
+    # without the offset in the start state the offset is a step: 2 s later newtons apart
+    ctrl.reset()
+    ctrl.initialize(f, y_o + e[0])
+    naive = np.array([ctrl.step(y_o + ek).copy() for ek in e])
+    if name == "loop_shaping":
+        assert np.abs(naive - got).max() > 1.0
+
+
+def test_initialize_ignores_an_offset_an_integrator_has_no_steady_state_for():
+    """A pure integrator (eigenvalue 1) has no steady state for a constant input: the offset is
+    ignored and the start is the plain bumpless one."""
+    A = np.eye(4)
+    B = np.eye(4) / 2000.0
+    ctrl = StepController("integrator", 2000.0, A, B, np.eye(4), np.zeros((4, 4)))
+    f = np.array([1.0, 2.0, 3.0, 4.0])
+    ctrl.initialize(f, np.full(4, 0.1), np.full(4, 0.1))
+    np.testing.assert_allclose(ctrl.state, f)
+
+
 def test_observer_initialize_writes_held_force(designs):
     ctrl = designs.make("pole_placement")
     f = np.array([0.5, 0.5, 0.5, 0.5])

@@ -85,7 +85,8 @@ class GainController:
         self._acc[:] = 0.0
         self._bias[:] = 0.0
 
-    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None) -> None:
+    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                   offset_m_per_s2: np.ndarray | None = None) -> None:
         self.initialized_with = np.array(force_N, dtype=float)
         self._bias[:] = force_N
 
