@@ -55,6 +55,14 @@ SENSORS = Section(
                                 default=20.0, gt=0, le=1000),
         "noise_m_per_s2_rms": Field("float", "broadband noise of each accelerometer [m/s^2 rms]", required=False,
                                     default=1e-4, ge=0),
+        # Defaults: a good MEMS (or piezo-electric with charge amplifier) accelerometer, the values
+        # of hil_tests/test_sensor_lowfreq.py; avis design states the force they cost at low
+        # frequency (avis.controllers.noise_force).
+        "flicker_m_per_s2_per_sqrt_hz": Field("float", "1/f noise amplitude density of each accelerometer at "
+                                              "1 Hz [m/s^2/sqrt(Hz)]", required=False, default=1e-5, ge=0),
+        "random_walk_m_per_s2_per_sqrt_s": Field("float", "bias random walk of each accelerometer: rms change of "
+                                                 "its offset after t / sqrt(t) [m/s^2/sqrt(s)]", required=False,
+                                                 default=1e-4, ge=0),
         "adc_bits": Field("int", "ADC resolution [bits]", required=False, default=24, ge=8, le=32),
     },
     doc="collocated accelerometers, seed section 6.2.2",

@@ -23,7 +23,10 @@ loop of :mod:`avis.controllers.sampled` (zero-order hold, one sample of computat
 * **force budgets**: the rms force per actuator that white sensor noise causes (discrete
   Lyapunov equation, :func:`avis.controllers.sampled.sensor_noise_force_rms`), and the rms force a
   stated floor (band-limited white floor acceleration, the simulator's default shape at a
-  design level) asks of each actuator, three times which must stay under the force limit.
+  design level) asks of each actuator, three times which must stay under the force limit;
+  and the rms force the accelerometers' white, 1/f and random-walk noise causes over a low band
+  (0.01-1 Hz) and overall (0.01 Hz to Nyquist; :mod:`avis.controllers.noise_force`), the low
+  band's within :attr:`Targets.lowfreq_noise_force_fraction` of the limit.
 """
 from __future__ import annotations
 
@@ -35,6 +38,7 @@ from scipy import linalg, optimize
 
 from avis.plant import TableParameters, base_response, db, force_response, state_space, transmissibility
 
+from avis.controllers.noise_force import SensorNoise, force_per_sensor_noise, noise_force_rms
 from avis.controllers.disk_margins import disk_margin_siso, margins_from_alpha, mu_upper_bound
 from avis.controllers.sampled import (DiscretePlant, _freq_response, _loop_at_a_time, closed_loop_matrix,
                                       discrete_plant, sensor_noise_force_rms)
@@ -167,6 +171,15 @@ class Targets:
         (10x the simulator's default floor); 3 sigma of the force it needs must fit the limit.
     band_hz : tuple of float
         Band of the peak [Hz].
+    lowfreq_band_hz : tuple of float
+        Low band of the sensor-noise force [Hz] (1/f and random walk dominate there).
+    lowfreq_noise_force_fraction : float
+        Its rms per actuator at most this fraction of the force limit. 0.1: that force is slow
+        (a wandering bias on each actuator, seconds to minutes), so it adds to whatever the floor
+        asks at the same time; at 3 sigma it takes 30 % of the range, leaving 70 % for the floor
+        and the drift of the offsets (the design floor's 3 sigma force is 5-21 % of the limit
+        for the designs of the payloads in config/; the tuned loop's response to the
+        simulator's 1e-4 m/s^2/s drift, ~6.7 N after 300 s, is 34 %).
     """
 
     peak_db: float = 0.1
@@ -179,6 +192,8 @@ class Targets:
     floor_level_m_per_s2_rms: float = 0.1
     floor_band_hz: tuple[float, float] = (1.0, 200.0)
     band_hz: tuple[float, float] = (0.3, 400.0)
+    lowfreq_band_hz: tuple[float, float] = (0.01, 1.0)
+    lowfreq_noise_force_fraction: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -189,6 +204,9 @@ class Objectives:
     (< 1: stable); ``disk_*_loop`` are the smallest over the four loops. ``peak_db`` is over the
     target band; ``peak_below_band_db`` the largest value from 0.01 Hz up to the band's lower
     edge (a slow leak moves the low-frequency bump below 0.3 Hz, where it is still there).
+    ``noise_force_lowfreq_N_rms`` / ``noise_force_total_N_rms``: the largest per actuator of the
+    rms force from white + 1/f + random-walk sensor noise over the low band and from 0.01 Hz to
+    Nyquist (:mod:`avis.controllers.noise_force`).
     """
 
     stable: bool
@@ -207,6 +225,8 @@ class Objectives:
     force_limit_N: float
     robust_spectral_radius: dict[str, float] = field(default_factory=dict)
     peak_below_band_db: float = float("-inf")
+    noise_force_lowfreq_N_rms: float = 0.0
+    noise_force_total_N_rms: float = 0.0
 
     @property
     def robust_stable(self) -> bool:
@@ -227,6 +247,8 @@ class Objectives:
             "robust stability": self.robust_stable,
             "noise force": self.noise_force_N_rms <= t.noise_force_fraction * self.force_limit_N,
             "floor force": 3 * self.floor_force_N_rms <= self.force_limit_N,
+            "low-frequency noise force": self.noise_force_lowfreq_N_rms <= t.lowfreq_noise_force_fraction
+            * self.force_limit_N,
         }
 
     def summary(self, t: Targets | None = None) -> dict:
@@ -264,12 +286,18 @@ class LoopEvaluator:
     targets : Targets, optional
     n_freqs : int
         Points of the log grid from 0.01 Hz to just below Nyquist.
+    sensor_noise : SensorNoise, optional
+        The accelerometers' 1/f and random-walk terms for the low-frequency noise force (default:
+        :class:`SensorNoise`'s); its white term is ``sensor_noise_m_per_s2_rms`` whatever it says.
     """
 
     def __init__(self, p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
-                 uncertainty: UncertaintySet | None = None, targets: Targets | None = None, n_freqs: int = 700):
+                 uncertainty: UncertaintySet | None = None, targets: Targets | None = None, n_freqs: int = 700,
+                 sensor_noise: SensorNoise | None = None):
         self.p, self.rate_hz, self.force_limit_N = p, float(rate_hz), float(force_limit_N)
         self.noise = float(sensor_noise_m_per_s2_rms)
+        sn = sensor_noise or SensorNoise()
+        self.sensor_noise = SensorNoise(self.noise, sn.flicker_m_per_s2_per_sqrt_hz, sn.random_walk_m_per_s2_per_sqrt_s)
         self.uncertainty = uncertainty or UncertaintySet()
         self.targets = targets or Targets()
         T = 1.0 / rate_hz
@@ -291,6 +319,7 @@ class LoopEvaluator:
         self.band = (f >= lo) & (f <= min(hi, 0.499 * rate_hz))
         flo, fhi = self.targets.floor_band_hz
         self.floor_sel = (f >= flo) & (f <= min(fhi, 0.499 * rate_hz))
+        self.noise_psd = self.sensor_noise.psd(f, rate_hz)
 
     def responses(self, Kz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(transmissibility, force per floor acceleration (nf, 4), input loop M (nf, 4, 4)) from the
@@ -338,8 +367,11 @@ class LoopEvaluator:
             sel = self.floor_sel
             psd = self.targets.floor_level_m_per_s2_rms**2 / (f[sel][-1] - f[sel][0])
             floor = float(np.max(np.sqrt(np.trapezoid(np.abs(Wa[sel]) ** 2 * psd, f[sel], axis=0))))
+            V = force_per_sensor_noise(Kz, M)
+            low = float(np.max(noise_force_rms(V, f, self.noise_psd, self.targets.lowfreq_band_hz)))
+            total = float(np.max(noise_force_rms(V, f, self.noise_psd, (f[0], f[-1]))))
         else:
-            noise = floor = float("inf")
+            noise = floor = low = total = float("inf")
             gl = pl = ga = pa = 0.0
         radii = {}
         if robust:
@@ -348,11 +380,11 @@ class LoopEvaluator:
         return Objectives(stable, float(tdb[k]), float(f[k]), self.resonance_hz,
                           at(self.passive_db, self.resonance_hz) - at(tdb, self.resonance_hz),
                           at(tdb, 30.0) - at(self.passive_db, 30.0), at(tdb, 100.0) - at(self.passive_db, 100.0),
-                          gl, pl, ga, pa, noise, floor, self.force_limit_N, radii, peak_below)
+                          gl, pl, ga, pa, noise, floor, self.force_limit_N, radii, peak_below, low, total)
 
 
 def design_objectives(designs, p: TableParameters, force_limit_N: float, uncertainty: UncertaintySet | None = None,
-                      targets: Targets | None = None) -> dict[str, Objectives]:
+                      targets: Targets | None = None, sensor_noise: SensorNoise | None = None) -> dict[str, Objectives]:
     """Objectives of every design of a :class:`avis.controllers.design.Designs` that was realised.
 
     The runtime checks of a design (its acceptance checks) stay in ``design.py``; these are the
@@ -367,6 +399,7 @@ def design_objectives(designs, p: TableParameters, force_limit_N: float, uncerta
             continue
         noise = d.analysis.sensor_noise_m_per_s2_rms
         if ev is None:
-            ev = LoopEvaluator(p, designs.rate_hz, force_limit_N, noise, uncertainty, targets)
+            ev = LoopEvaluator(p, designs.rate_hz, force_limit_N, noise, uncertainty, targets,
+                               sensor_noise=sensor_noise)
         out[name] = ev.evaluate(d.A, d.B, d.C, d.D)
     return out

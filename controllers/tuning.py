@@ -37,6 +37,7 @@ from avis.plant import TableParameters
 
 from avis.controllers.loop_shaping import (channel_zpk, design_loop_shaping, discretize_zpk, mass_line_gain,
                                            sensor_reconstruction)
+from avis.controllers.noise_force import SensorNoise
 from avis.controllers.objectives import LoopEvaluator, Objectives, Targets, UncertaintySet
 from avis.controllers.spec import LoopShapingSpec
 
@@ -207,7 +208,8 @@ def _penalty(o: Objectives, t: Targets) -> tuple[float, float]:
             + max(0.0, t.disk_phase_margin_deg - o.disk_phase_margin_all_deg) / 5
             + sum(max(0.0, r - 0.999999) for r in o.robust_spectral_radius.values()) * 1e3
             + max(0.0, o.noise_force_N_rms / (t.noise_force_fraction * o.force_limit_N) - 1)
-            + max(0.0, 3 * o.floor_force_N_rms / o.force_limit_N - 1))
+            + max(0.0, 3 * o.floor_force_N_rms / o.force_limit_N - 1)
+            + max(0.0, o.noise_force_lowfreq_N_rms / (t.lowfreq_noise_force_fraction * o.force_limit_N) - 1))
     # The peak is held below the target everywhere, also below the band (module docstring).
     peak = max(o.peak_db, o.peak_below_band_db)
     soft = (max(0.0, peak - t.peak_db) + max(0.0, t.resonance_reduction_db - o.resonance_reduction_db)
@@ -229,7 +231,8 @@ def pareto_front(points: list[tuple[LoopShapingParameters, Objectives]]) -> list
 def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
                       base: LoopShapingSpec | None = None, targets: Targets | None = None,
                       uncertainty: UncertaintySet | None = None, seed: int = 0, maxiter: int = 40,
-                      popsize: int = 10, weights: tuple[float, ...] = HF_WEIGHTS) -> TuningResult:
+                      popsize: int = 10, weights: tuple[float, ...] = HF_WEIGHTS,
+                      sensor_noise: SensorNoise | None = None) -> TuningResult:
     """Search the loop-shaping parameters for the plant ``p`` (module docstring).
 
     Parameters
@@ -249,11 +252,14 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
         Of ``differential_evolution`` (one run per weight).
     weights : tuple of float
         w_hf per run; the first run's best is the design chosen.
+    sensor_noise : SensorNoise, optional
+        1/f and random-walk terms of the accelerometers for the low-frequency noise-force budget.
     """
     base = base or LoopShapingSpec()
     targets = targets or Targets()
     t0 = time.perf_counter()
-    ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400)
+    ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400,
+                       sensor_noise=sensor_noise)
     fast = _FastLoopShaping(p, rate_hz, base)
     archive: list[tuple[LoopShapingParameters, Objectives]] = []
     count = [0]
@@ -285,7 +291,8 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
     assert best is not None
     seconds = time.perf_counter() - t0
     # The chosen design, rounded as it is written, as the runtime will realise it, on the fine grid.
-    final = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets)
+    final = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets,
+                          sensor_noise=sensor_noise)
     d = design_loop_shaping(p, best.spec(base), rate_hz)
     o = final.evaluate(d.A, d.B, d.C, d.D)
     return TuningResult(best, o, o.checks(targets), tuple(pareto_front(archive)), count[0], seconds, tuple(runs))

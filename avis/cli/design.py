@@ -60,10 +60,11 @@ def run(args: argparse.Namespace) -> int:
         designs = design_controllers(cfg, rate_hz=rate)
     except DesignError as exc:
         return fail(f"cannot design controllers: {exc}")
+    from avis.controllers.noise_force import sensor_noise_from_config
     from avis.controllers.objectives import Targets, design_objectives
     targets = Targets()
     objectives = design_objectives(designs, cfg.table, float(cfg.section("actuators")["force_limit_N"]),
-                                   targets=targets)
+                                   targets=targets, sensor_noise=sensor_noise_from_config(cfg.section("sensors")))
     curves = {"passive": designs.passive}
     labels = {"loop_shaping": "loop shaping (SISO)", "pole_placement": "observer + pole placement (MIMO)",
               "lqg": "LQG with floor model (MIMO)"}
@@ -203,6 +204,11 @@ def print_objectives(o: dict, indent: str = "") -> None:
           f"{t['noise_force_fraction'] * o['force_limit_N']:.3g} N): {mark('noise force')}; design floor "
           f"{t['floor_level_m_per_s2_rms']:g} m/s^2 rms needs {_fmt(o['floor_force_N_rms'], '.3g')} N rms "
           f"(3 sigma <= limit {o['force_limit_N']:g} N): {mark('floor force')}")
+    lo, hi = t["lowfreq_band_hz"]
+    print(f"{indent}  low-frequency force on sensor noise (white + 1/f + random walk): "
+          f"{_fmt(o['noise_force_lowfreq_N_rms'], '.3g')} N rms over {lo:g}-{hi:g} Hz (budget "
+          f"{t['lowfreq_noise_force_fraction'] * o['force_limit_N']:.3g} N): {mark('low-frequency noise force')}; "
+          f"{_fmt(o['noise_force_total_N_rms'], '.3g')} N rms from {lo:g} Hz to Nyquist")
 
 
 def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
@@ -222,17 +228,21 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
         return fail(f"cannot design controllers: {exc}")
     force_limit = float(cfg.section("actuators")["force_limit_N"])
     targets = Targets()
+    from avis.controllers.noise_force import sensor_noise_from_config
+    noise = sensor_noise_from_config(cfg.section("sensors"))
     res = tune_loop_shaping(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, specs.loop_shaping,
-                            targets, seed=args.seed, maxiter=args.generations)
+                            targets, seed=args.seed, maxiter=args.generations, sensor_noise=noise)
     tuned = design_loop_shaping(cfg.table, res.parameters.spec(specs.loop_shaping), rate)
     current = design_loop_shaping(cfg.table, specs.loop_shaping, rate)
-    ev = LoopEvaluator(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, targets=targets)
+    ev = LoopEvaluator(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, targets=targets,
+                       sensor_noise=noise)
     before = ev.evaluate(current.A, current.B, current.C, current.D)
     summary = to_jsonable(res.summary(targets))
     summary["before"] = to_jsonable(before.summary(targets))
     summary["config"] = cfg.path
     usable = res.objectives.robust_stable and all(
-        res.met[k] for k in ("disk margin per loop", "disk margin all loops", "noise force", "floor force"))
+        res.met[k] for k in ("disk margin per loop", "disk margin all loops", "noise force", "floor force",
+                             "low-frequency noise force"))
     f = np.logspace(-1, np.log10(0.499 * rate), 800)
     def label(head: str, s) -> str:
         lead = f", lead {s.lead_zero_hz:.3g}/{s.lead_pole_hz:.3g} Hz" if s.lead_zero_hz is not None else ", no lead"
