@@ -235,8 +235,10 @@ class ControlLoop(LoopCommands):
             y = self._last_y
         ex = self.excitation
         # The sensor offset for a controller's start, only from ticks on which nothing but the
-        # floor drives the plate (avis.runtime.offset: a mean over motion is not an offset).
-        if self.ctrl is None and ex is None and self._ff_gain == 0.0 and sup.fault is None and not self._stopping:
+        # floor drives the plate (avis.runtime.offset: a mean over motion is not an offset): no
+        # controller, no excitation, no feedforward, and no force left on the actuators.
+        if self.ctrl is None and ex is None and self._ff_gain == 0.0 and sup.fault is None and not self._stopping \
+                and not lim.out.any():
             if frame is not None and status == FRAME_OK and not sup.any_ignored:
                 self.offsets.quiet(y, tick)
         else:

@@ -9,8 +9,8 @@ a window of T seconds is the offset plus (v(T) - v(0)) / T, the change of the pl
 over the window divided by T. That bound holds only while nothing drives the plate but the
 floor:
 
-- the loop is passive (no controller force; a running controller's own force moves the plate
-  and may hold it against a wrongly estimated offset), and
+- the loop is passive and the actuators hold no force (a running controller's own force moves
+  the plate and may hold it against a wrongly estimated offset), and
 - nothing is injected (no excitation, no commissioning multisine: a multisine with 0.25 Hz lines
   moves the plate at a few mm/s at its lowest lines, which a 1 s mean takes for an offset --
   that is how an earlier running-mean estimate made commissioning saturate after its swap), and
