@@ -21,8 +21,13 @@ from lockstep_table import LockstepTable
 
 pytestmark = pytest.mark.hil
 TRUTH = {"k": 7282.0, "ka": 10200.0, "Da": 20.7}
+#: Accelerometer offsets of a MEMS sensor (1-2 cm/s^2): the swapped-in controller must start in
+#: their steady state (avis.runtime.offset, the swap's quiet window), or its 0.02 Hz high-pass
+#: and leak see a step and the forces saturate within seconds.
+OFFSETS = [0.01, -0.02, 0.015, 0.005, -0.01, 0.02, 0.005, -0.015]
 TRUTH_YAML = ("\nsimulation:\n  truth:\n    spring_stiffness_N_per_m: 7282\n    actuator_stiffness_N_per_m: 10200\n"
-              "    actuator_damping_Ns_per_m: 20.7\n")
+              "    actuator_damping_Ns_per_m: 20.7\n"
+              f"  sensor_lowfreq:\n    offset_m_per_s2: {OFFSETS}\n")
 
 
 def table_config(tmp: Path) -> Path:
@@ -170,6 +175,9 @@ def test_closed_loop_multisine_identifies_the_plant_with_the_excitation_as_instr
 
     table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
     try:
+        # Passive and quiet first: the controller starts in the sensor offsets' steady state
+        # (switched on at t = 0 it would see them as a step and saturate).
+        table.advance(Options().quiet_s)
         assert table.request("mode", mode="loop_shaping")["ok"]
         assert table.request("recording", action="start", dir=str(tmp_path / "cl"))["ok"]
         assert table.request("excitation", action="start", kind="multisine", channels=[1, 2, 3, 4], level_N=1.5,
@@ -236,3 +244,13 @@ def test_a_fault_during_verification_fails_it_and_leaves_the_table_passive(commi
     assert st["mode"] == "passive" and not (work / "verify.npz").exists()
     html = Path(state["report"]["index"]).read_text()
     assert "NOT PASSED" in html and "Verification FAILED" in html
+
+
+def test_the_swap_starts_the_new_controller_from_the_measured_sensor_offsets(commissioned):
+    """The swap's quiet passive window measured the accelerometers' offsets (1-2 cm/s^2 here)
+    to well under a mm/s^2, and the active table never saturated with them."""
+    loop = commissioned["table"].loop
+    est = loop.offsets.estimate
+    assert est is not None
+    assert est.offset_m_per_s2 == pytest.approx(OFFSETS[:4], abs=5e-4)
+    assert loop.limiter.saturated_ticks == 0

@@ -62,6 +62,11 @@ class OffsetEstimate:
         return (tick - self.end_tick) * period_s
 
 
+#: Default window of the estimate [s] and quiet time before one may start [s] (module docstring).
+WINDOW_S = 10.0
+SETTLE_S = 3.0
+
+
 class OffsetEstimator:
     """Mean of the plate readings over quiet windows (module docstring).
 
@@ -75,7 +80,7 @@ class OffsetEstimator:
         Quiet time after any injection before a window may start [s].
     """
 
-    def __init__(self, rate_hz: float, window_s: float = 10.0, settle_s: float = 3.0) -> None:
+    def __init__(self, rate_hz: float, window_s: float = WINDOW_S, settle_s: float = SETTLE_S) -> None:
         if not (rate_hz > 0 and window_s > 0 and settle_s >= 0):
             raise ValueError(f"need rate_hz > 0, window_s > 0, settle_s >= 0; got {rate_hz}, {window_s}, {settle_s}")
         self.period_s = 1.0 / rate_hz

@@ -10,7 +10,8 @@ alone, and writes its results atomically: a file is either the old one or the ne
              written only when every check passed;
 ``design``   the controllers for the updated payload, their own checks on the model, and the
              chosen one closed around the measured FRFs;
-``swap``     the updated payload into the daemon, then the active mode;
+``swap``     passive and quiet for ``quiet_s`` (the sensor offsets for the new controller's start,
+             avis.runtime.offset), the updated payload into the daemon, then the active mode;
 ``verify``   record the active table under floor motion, measure its transmissibility and
              compare it with the one the design predicts on the identified model;
 ``report``   one HTML file, verdict first (avis.tools.plots.commissioning_report).
@@ -34,6 +35,7 @@ import numpy as np
 
 from avis.errors import InputError
 from avis.jsonable import to_jsonable
+from avis.runtime.offset import SETTLE_S as OFFSET_SETTLE_S, WINDOW_S as OFFSET_WINDOW_S
 
 STEPS = ("excite", "identify", "design", "swap", "verify", "report")
 
@@ -95,6 +97,10 @@ class Options:
     settle_s: float = 2.0
     measure_s: float = 60.0
     write_config: str | None = None
+    #: Passive and quiet before the swap [s]: the loop's settling and one window of its offset
+    #: estimator (avis.runtime.offset), so the new controller starts in the sensor offsets'
+    #: steady state; the excitation just before it moved the plate, which no estimate may use.
+    quiet_s: float = OFFSET_SETTLE_S + OFFSET_WINDOW_S + 0.25
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -341,6 +347,9 @@ class Session:
         if not self.state["design"]["passed"]:
             raise CommissionError("the design did not pass its checks; not swapping it in")
         path = str(Path(self.state["design"]["config"]).resolve())
+        if self.opt.quiet_s > 0:
+            self._ask("mode", mode="passive")
+            self._wait(self.opt.quiet_s, "passive and quiet: the sensor offsets for the new controller's start")
         reply = self._ask("payload", path=path)
         mode = self._ask("mode", mode=self.opt.mode)
         self.state["swap"] = {"payload": reply.get("payload"), "config": path, "mode": mode.get("mode")}
