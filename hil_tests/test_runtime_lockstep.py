@@ -206,3 +206,18 @@ def test_with_fallback_enabled_a_lost_sensor_keeps_the_table_isolated(tmp_path):
     three = measure_transmissibility(lost, "three sensors")
     iso = isolation_at_resonance(passive, three)
     assert iso["reduction_db"] >= 10.0, iso  # still isolating on three sensors
+
+
+@pytest.mark.parametrize("mode", ["loop_shaping", "lqg"])
+def test_strong_floor_motion_does_not_trip_the_oscillation_detector(tmp_path, mode):
+    """0.2 m/s^2 rms of floor motion (five times the other tests'): the force builds up as the
+    floor starts and bursts with it; the envelope once tripped the detector 0.8 s in."""
+    from avis.drivers.sim.settings import FloorSettings, SimSettings
+
+    cfg = load_payload(None)
+    sim = SimSettings.from_config(cfg).with_(floor=FloorSettings(kind="random", level_m_per_s2_rms=0.2))
+    loop, _ = lockstep(tmp_path, sim_settings=sim, record=False)
+    loop.set_mode(mode)
+    loop.run_for(20.0)
+    assert loop.supervisor.fault is None, loop.supervisor.fault
+    assert loop.limiter.saturated_ticks == 0

@@ -97,6 +97,15 @@ def test_growing_oscillation_trips_steady_one_does_not():
     assert growing[k] < 19.0 and np.all(growing[:k] < 19.0)  # caught before it reaches the limit
 
 
+def test_a_single_burst_of_force_is_not_an_instability():
+    """Strong floor motion: the force envelope jumps x3 within one 10 ms window and stays there
+    (a burst, or the force building up as the floor starts). One horizon of growth is not an
+    unstable loop; only growth sustained over two successive horizons is."""
+    t = np.arange(4000) * DT
+    burst = np.where(t < 0.8, 0.8, 3.0) * np.abs(np.sin(2 * np.pi * 40 * t))
+    assert _drive(Supervisor(SupervisorSettings(), DT, PTS), burst) is None
+
+
 def test_sustained_saturation_trips_after_saturation_time():
     sup = Supervisor(SupervisorSettings(saturation_time_s=0.025), DT, PTS)
     k = _drive(sup, np.full(200, 30.0))
