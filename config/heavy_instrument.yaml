@@ -39,13 +39,14 @@ controllers:
     rolloff_damping: 0.356
     tuned_for_rate_hz: 2000
   lqg:
-    # weights tuned by controllers/tuning_lqg.py (15 generations; misses the +0.1 dB peak target
-    # at +0.13 dB, meets the others; docs/controllers.md)
-    displacement_scale_m: 6.09e-3
-    velocity_scale_m_per_s: 3.68e-6
+    # weights tuned by controllers/tuning_lqg.py (60 generations, seed 1, weight 0.1 on the
+    # 30/100 Hz excess; seeds 0 and 1 both end at +0.106 dB: misses the +0.1 dB peak target,
+    # meets the others; docs/controllers.md)
+    displacement_scale_m: 0.187
+    velocity_scale_m_per_s: 3.16e-6
     force_scale_N: 1.0
-    floor_corner_hz: 16.1
-    floor_accel_noise_m_per_s2: 2.1e-3
-    force_noise_N: 2.15e-6
+    floor_corner_hz: 13.9
+    floor_accel_noise_m_per_s2: 2.18e-3
+    force_noise_N: 9.74e-5
     adapt_weights: false
     tuned_for_rate_hz: 2000
