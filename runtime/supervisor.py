@@ -115,9 +115,6 @@ class Supervisor:
         # one raises it; the detector compares it with its value growth_windows windows ago.
         self._env_decay = math.exp(-self.period_s / 1.0)
         self._growth_ratio = s.growth_factor ** s.growth_windows
-        hist = getattr(self, "_env_hist", None)
-        if hist is not None and hist.maxlen != 2 * s.growth_windows:
-            self._env_hist = deque(hist, maxlen=2 * s.growth_windows)
         self._holdoff_ticks = max(1, int(round(0.25 / self.period_s)))
         self._floor_range = s.range_fraction * s.sensor_range_m_per_s2
         self._twist_alpha = min(1.0, self.period_s / s.twist_time_constant_s)
@@ -354,7 +351,8 @@ class Supervisor:
             # burst of floor motion (or the force building up as the floor starts, 0.8 s in at
             # 0.1 m/s^2 rms) raises the peak-hold envelope once, then it decays. So the growth
             # must hold over two successive horizons, not one.
-            mid = hist[s.growth_windows] if len(hist) == hist.maxlen else 0.0
+            # (The middle of the history, not growth_windows: a payload swap keeps the history.)
+            mid = hist[len(hist) // 2] if len(hist) == hist.maxlen else 0.0
             if len(hist) == hist.maxlen and env > s.growth_floor_fraction * force_limit_N \
                     and env > self._growth_ratio * mid and mid > self._growth_ratio * hist[0]:
                 self.trip("oscillation", f"controller force envelope grew x{env / max(hist[0], 1e-12):.2g} in "
