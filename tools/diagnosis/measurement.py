@@ -34,7 +34,7 @@ from avis.plant.measurement import LOWPASS_ORDERS, MeasurementChain
 
 from avis.tools.diagnosis.candidates import Candidate, Fit, param_prefix
 from avis.tools.diagnosis.effects import EffectInstance
-from avis.tools.identification.chain import LOCAL_OFFSETS, OFFSET_GRID, best_offset, search_lowpass
+from avis.tools.identification.chain import LOCAL_OFFSETS, best_offset, offset_grid, search_lowpass
 
 BASE_SET = ("k", "ka", "Da")
 OFFSET = ("sampling_offset", None)
@@ -85,15 +85,10 @@ def _std(fit: Fit, name: str, key: str) -> float:
     return float(fit.std.get(param_prefix(name, None) + key, float("nan")))
 
 
-def offset_grid(prob) -> np.ndarray:
-    """The offsets profiled [samples]: :data:`OFFSET_GRID` (-1..13) moved to the readings'
-    realignment K (data.reading_lag), from K - 4 (a low-pass's group delay is part of the
-    measured lag, not of the offset) but never below -1: a converter's latency of 20-40
-    samples is then searched where it is."""
-    k = int(prob.data.aligned_samples)
-    if k <= 0:
-        return OFFSET_GRID
-    return np.round(np.arange(max(-1.0, k - 4.0), k + 13.0, 0.02), 9)
+def _grid(prob) -> np.ndarray:
+    """The offsets profiled, around the readings' realignment (data.reading_lag): a converter's
+    latency of 20-40 samples is searched where it is."""
+    return offset_grid(prob.data.aligned_samples)
 
 
 def fit_measurement(prob, threshold: float) -> MeasurementFit:
@@ -114,7 +109,7 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
         R, qy, _ = prob.compressed((0, 1), True)
         H = prob.model(nominal, [])
         g = np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
-        o0, _ = best_offset(qy, g, prob.data.freqs_hz, fs, offset_grid(prob), line_axis=1)
+        o0, _ = best_offset(qy, g, prob.data.freqs_hz, fs, _grid(prob), line_axis=1)
         cand = Candidate(BASE_SET, (OFFSET,))
         per_adc[adc] = prob.fit_candidate(cand, np.array([0.0, 0.0, 0.0, o0]), nominal, heldout=False)
     chi_adc = {a: f.chi2 for a, f in per_adc.items()}
@@ -217,14 +212,14 @@ def _grid_lowpass(prob, orders, stated_hz: float | None, threshold: float) -> li
         return np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16))
 
     try:
-        found = search_lowpass(weighted, qy, d.freqs_hz, d.sample_rate_hz, orders, corners, offset_grid(prob),
+        found = search_lowpass(weighted, qy, d.freqs_hz, d.sample_rate_hz, orders, corners, _grid(prob),
                                line_axis=1)
         # The same two-pass profile without a filter: where no filter does better at the
         # nominal parameters, there is nothing for the local fits to find.
         prob.chain = MeasurementChain(adc=adc)
         H = prob.model(prob.nominal, [])
         o1, _ = best_offset(qy, np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16)),
-                            d.freqs_hz, d.sample_rate_hz, offset_grid(prob), line_axis=1)
+                            d.freqs_hz, d.sample_rate_hz, _grid(prob), line_axis=1)
         prob.chain = MeasurementChain(adc=adc, offset_samples=o1)
         H = prob.model(prob.nominal, [])
         _, none = best_offset(qy, np.einsum("gfab,gfb->gfa", R, H.reshape(H.shape[0], H.shape[1], 16)),
@@ -252,7 +247,7 @@ def _profiled_offset(prob, base: dict[str, float], effects: list[EffectInstance]
                 H = H[:1]
             g = np.einsum("gfab,gfb->gfa", R, H.reshape(1, H.shape[1], 16))
             d, _ = best_offset(qy, g, prob.data.freqs_hz, prob.data.sample_rate_hz,
-                               offset_grid(prob) if grid is None else grid, line_axis=1)
+                               _grid(prob) if grid is None else grid, line_axis=1)
             o = float(np.round(o + d, 9))
     finally:
         prob.chain = chain0

@@ -27,8 +27,18 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-#: Offsets of the grid search [samples]: both signs, up to a sigma-delta converter's latency.
-OFFSET_GRID = np.round(np.arange(-1.0, 13.0, 0.02), 9)  # rounded: exactly 0, not 9e-16
+def offset_grid(latency_samples: int = 0) -> np.ndarray:
+    """Offsets of the grid search [samples], 0.02 apart: -1..13 (both signs, up to a
+    sigma-delta converter's latency), or, around a measured whole-sample latency K > 0,
+    K - 4..K + 13 (a low-pass's group delay is part of the measured lag, not of the offset),
+    never below -1. Rounded: exactly 0, not 9e-16."""
+    k = int(latency_samples)
+    lo = max(-1.0, k - 4.0) if k > 0 else -1.0
+    return np.round(np.arange(lo, max(k, 0) + 13.0, 0.02), 9)
+
+
+#: The grid without a measured latency.
+OFFSET_GRID = offset_grid()
 #: Remainders of the second, local profile [samples].
 LOCAL_OFFSETS = np.round(np.arange(-0.1, 0.1001, 0.005), 9)
 
