@@ -38,11 +38,25 @@ class DaemonError(AvisError):
 
 
 def default_socket_path() -> Path:
-    """The socket a client talks to: ``$AVIS_SOCKET``; else the system service's
-    ``/run/avis/avis.sock`` when it exists; else ``$XDG_RUNTIME_DIR/avis.sock``; else
-    ``/tmp/avis-UID.sock`` (the last two are where ``avis run`` listens by default)."""
+    """The control socket: the one rule the daemon (where it listens) and every client (where it
+    looks) share.
+
+    In order: ``$AVIS_SOCKET``; ``$RUNTIME_DIRECTORY/avis.sock`` (systemd sets the variable
+    from the unit's ``RuntimeDirectory=avis``, so the system service's daemon listens at
+    ``/run/avis/avis.sock``); the system service's :data:`SYSTEM_SOCKET` when it exists (a
+    client on the same machine finds that daemon; a second daemon started by hand finds the
+    socket taken and says so instead of fighting it for the hardware);
+    ``$XDG_RUNTIME_DIR/avis.sock``; ``/tmp/avis-UID.sock``.
+
+    Returns
+    -------
+    Path
+        The socket's path (it need not exist).
+    """
     if os.environ.get("AVIS_SOCKET"):
         return Path(os.environ["AVIS_SOCKET"])
+    if os.environ.get("RUNTIME_DIRECTORY"):
+        return Path(os.environ["RUNTIME_DIRECTORY"].split(":")[0]) / "avis.sock"
     if SYSTEM_SOCKET.exists():
         return SYSTEM_SOCKET
     if os.environ.get("XDG_RUNTIME_DIR"):
@@ -199,19 +213,82 @@ class Client:
         self._id = 0
 
     # -- protocol ------------------------------------------------------------------------
-    def request(self, cmd: str, **args: Any) -> dict[str, Any]:
-        """Send one request; the reply without ``ok``. Raises DaemonError when refused."""
-        self._id += 1
-        line = json.dumps({"cmd": cmd, **args, "id": self._id}).encode() + b"\n"
+    def send_line(self, line: bytes) -> dict[str, Any]:
+        """Send one raw request line as the daemon receives it; its whole reply, refused or not.
+
+        Parameters
+        ----------
+        line : bytes
+            One JSON object (a newline is added when missing); what `avis ctl raw` and the
+            hardening tests send, malformed on purpose or not.
+
+        Returns
+        -------
+        dict
+            The reply as the daemon sent it (``ok``, ``error`` when refused, ``id``).
+
+        Raises
+        ------
+        DaemonError
+            When the connection fails, the daemon closes it, or the reply is not JSON.
+        """
         try:
-            self._file.write(line)
+            self._file.write(line if line.endswith(b"\n") else line + b"\n")
             self._file.flush()
             reply_line = self._file.readline()
         except OSError as exc:
-            raise DaemonError(f"{cmd}: connection to {self.socket_path} failed: {exc}") from None
+            raise DaemonError(f"connection to {self.socket_path} failed: {exc}") from None
         if not reply_line:
-            raise DaemonError(f"{cmd}: the daemon closed the connection")
-        reply = json.loads(reply_line)
+            raise DaemonError(f"the daemon at {self.socket_path} closed the connection")
+        try:
+            reply = json.loads(reply_line)
+        except ValueError:
+            raise DaemonError(f"the daemon at {self.socket_path} replied with something that is not JSON: "
+                              f"{reply_line[:80]!r}") from None
+        if not isinstance(reply, dict):
+            raise DaemonError(f"the daemon at {self.socket_path} replied with a JSON {type(reply).__name__}, "
+                              "not an object")
+        return reply
+
+    def call(self, cmd: str, **args: Any) -> dict[str, Any]:
+        """Send one request; the daemon's whole reply (``ok`` and ``error`` included), never raising on a refusal.
+
+        Parameters
+        ----------
+        cmd : str
+            The command (``status``, ``mode``, ``payload``, ...: avis/runtime/service/protocol.py).
+        **args
+            Its arguments, as the protocol names them (units in the names).
+
+        Returns
+        -------
+        dict
+            The reply; ``reply["ok"]`` says whether the daemon did it.
+        """
+        self._id += 1
+        return self.send_line(json.dumps({"cmd": cmd, **args, "id": self._id}).encode())
+
+    def request(self, cmd: str, **args: Any) -> dict[str, Any]:
+        """Send one request; the reply without ``ok`` and ``id``.
+
+        Parameters
+        ----------
+        cmd : str
+            The command.
+        **args
+            Its arguments.
+
+        Returns
+        -------
+        dict
+            What the daemon answered.
+
+        Raises
+        ------
+        DaemonError
+            When the daemon refused (its reason in the message) or cannot be reached.
+        """
+        reply = self.call(cmd, **args)
         if not reply.get("ok"):
             raise DaemonError(f"{cmd}: {reply.get('error')}")
         return {k: v for k, v in reply.items() if k not in ("ok", "id")}

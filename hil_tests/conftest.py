@@ -18,7 +18,7 @@ from avis.runtime.bundle import prepare_bundle
 from avis.runtime.clock import SimClock
 from avis.runtime.loop import ControlLoop
 from avis.runtime.recorder import Recorder
-from avis.runtime.service.server import ControlClient
+from avis.client import Client
 from avis.runtime.settings import runtime_settings
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,8 +54,8 @@ class DaemonProcess:
         raise AssertionError(f"daemon not ready after {timeout_s} s:\n{self.output()}")
 
     def request(self, cmd: str, **args) -> dict:
-        with ControlClient(self.socket, timeout_s=60.0) as c:
-            return c.request(cmd, **args)
+        with Client(self.socket, timeout_s=60.0) as c:
+            return c.call(cmd, **args)
 
     def status(self) -> dict:
         return self.request("status")["status"]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from avis.cli.commission_session import STEPS, Options, Session
+from avis.workflows.commissioning import STEPS, Options, Session
 from avis.config import load_payload
 from avis.recording import read_recording
 

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avis.runtime.service.server import BACKLOG, MAX_CONNECTIONS, ControlClient
+from avis.client import Client
+from avis.runtime.service.server import BACKLOG, MAX_CONNECTIONS
 from avis.runtime.session import read_session
 
 from conftest import CONFIG, DaemonProcess
@@ -104,7 +105,7 @@ def test_runtime_settings_in_a_swap_are_refused_with_the_reason(daemon, tmp_path
 
 
 def test_requests_that_broke_the_parser_get_error_replies_on_a_live_connection(daemon):
-    with ControlClient(daemon.socket) as c:
+    with Client(daemon.socket) as c:
         reply = c.send_line(b'{"cmd":"status","cmd":"shutdown"}')
         assert not reply["ok"] and "appears twice" in reply["error"]
         reply = c.send_line(b'{"cmd":"status","id":' + b"9" * 5000 + b"}")

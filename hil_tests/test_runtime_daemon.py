@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from avis.runtime.service.protocol import ProtocolError, parse_request
 from avis.runtime.session import join_session, read_session
-from avis.runtime.service.server import ControlClient
+from avis.client import Client
 
 from conftest import CONFIG, DaemonProcess
 
@@ -60,10 +60,10 @@ def test_socket_is_0660_and_status_reports_what_the_brief_asks(shared_daemon):
     (b'\xff\xfe', "UTF-8"),
 ])
 def test_malformed_and_bad_requests_get_error_replies(shared_daemon, line, needle):
-    with ControlClient(shared_daemon.socket) as c:
+    with Client(shared_daemon.socket) as c:
         reply = c.send_line(line)
         assert reply["ok"] is False and needle in reply["error"], reply
-        assert c.request("status")["ok"]  # the connection and the daemon carry on
+        assert c.call("status")["ok"]  # the connection and the daemon carry on
 
 
 def test_broken_payload_swap_changes_nothing(shared_daemon, tmp_path):
@@ -100,8 +100,8 @@ def test_fuzzed_requests_never_disturb_the_loop(shared_daemon, line):
         valid = True
     except ProtocolError:
         valid = False
-    with ControlClient(shared_daemon.socket) as c:
-        before = c.request("status")["status"]["tick"]
+    with Client(shared_daemon.socket) as c:
+        before = c.call("status")["status"]["tick"]
         reply = c.send_line(line)
         assert isinstance(reply, dict) and isinstance(reply.get("ok"), bool)
         if not valid:
@@ -109,10 +109,10 @@ def test_fuzzed_requests_never_disturb_the_loop(shared_daemon, line):
         # Unprivileged (SCHED_OTHER) on a shared machine the loop can be descheduled for a few
         # ms, so "keeps advancing" is: it advances again within a second.
         end = time.monotonic() + 1.0
-        after = c.request("status")["status"]
+        after = c.call("status")["status"]
         while after["tick"] <= before and time.monotonic() < end:
             time.sleep(0.005)
-            after = c.request("status")["status"]
+            after = c.call("status")["status"]
     assert after["tick"] > before, "the loop stopped ticking"
     assert after["running"]
 

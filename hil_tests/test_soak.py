@@ -24,7 +24,7 @@ import pytest
 
 from avis.recording import read_recording
 from avis.runtime.service.daemon import Daemon, DaemonOptions
-from avis.runtime.service.server import ControlClient
+from avis.client import Client
 
 from conftest import CONFIG
 
@@ -75,7 +75,7 @@ def test_soak(tmp_path):
     swaps = refusals = 0
     unexpected: list[dict] = []
     try:
-        with ControlClient(sock) as c:
+        with Client(sock) as c:
             modes = ("loop_shaping", "lqg", "pole_placement")
             payloads = (str(CONFIG / "heavy_instrument.yaml"), str(CONFIG / "default.yaml"))
             t0 = time.monotonic()
@@ -85,26 +85,26 @@ def test_soak(tmp_path):
                 now = time.monotonic()
                 if now >= next_fault:
                     kind = KINDS[len(ramps) % len(KINDS)]
-                    st = c.request("status")["status"]
+                    st = c.call("status")["status"]
                     if st["fault"] is not None:  # not one of ours (e.g. timing, on a loaded VM)
                         unexpected.append(st["fault"])
-                        assert c.request("fault-reset")["ok"]
+                        assert c.call("fault-reset")["ok"]
                     if st["mode"] == "passive" or st["fault"] is not None:
-                        assert c.request("mode", mode="loop_shaping")["ok"]
+                        assert c.call("mode", mode="loop_shaping")["ok"]
                     d.driver.inject_fault(kind, channel=1 + len(ramps) % 4)
                     st = _wait(c, lambda s: s["fault"] is not None and s["last_ramp"] is not None
                                and s["last_ramp"]["tick"] >= s["fault"]["tick"])
                     ramps.append({"kind": kind, "code": st["fault"]["code"], **st["last_ramp"]})
                     d.driver.clear_faults()
                     time.sleep(0.05)
-                    assert c.request("fault-reset")["ok"]
+                    assert c.call("fault-reset")["ok"]
                     next_fault = now + FAULT_EVERY_S
                 if now >= next_mode:
-                    c.request("mode", mode=modes[k % len(modes)])
+                    c.call("mode", mode=modes[k % len(modes)])
                     k += 1
                     next_mode = now + 5.0
                 if now >= next_swap:
-                    reply = c.request("payload", path=payloads[swaps % 2])
+                    reply = c.call("payload", path=payloads[swaps % 2])
                     swaps += 1
                     refusals += not reply["ok"]
                     next_swap = now + 20.0
@@ -112,7 +112,7 @@ def test_soak(tmp_path):
                     rss.append((now - t0, _rss_mib()))
                     next_rss = now + 10.0
                 time.sleep(0.2)
-            final = c.request("status")["status"]
+            final = c.call("status")["status"]
         polled = json.loads(pollers.communicate(timeout=60)[0])
     finally:
         if pollers.poll() is None:
@@ -145,10 +145,10 @@ def test_soak(tmp_path):
     assert polled["errors"] == 0 and refusals == 0, report
 
 
-def _wait(c: ControlClient, pred, timeout_s: float = 30.0) -> dict:
+def _wait(c: Client, pred, timeout_s: float = 30.0) -> dict:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        st = c.request("status")["status"]
+        st = c.call("status")["status"]
         if pred(st):
             return st
         time.sleep(0.02)

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -41,6 +43,7 @@ def test_status_from_a_daemon_reply():
 
 
 def test_default_socket_order(monkeypatch, tmp_path):
+    monkeypatch.delenv("RUNTIME_DIRECTORY", raising=False)
     monkeypatch.setenv("AVIS_SOCKET", str(tmp_path / "a.sock"))
     assert client.default_socket_path() == tmp_path / "a.sock"
     monkeypatch.delenv("AVIS_SOCKET")
@@ -49,18 +52,44 @@ def test_default_socket_order(monkeypatch, tmp_path):
     assert client.default_socket_path() == tmp_path / "xdg" / "avis.sock"
     (tmp_path / "system.sock").touch()
     assert client.default_socket_path() == tmp_path / "system.sock"  # the system service wins
+    monkeypatch.setenv("RUNTIME_DIRECTORY", str(tmp_path / "rt"))  # systemd's, in the service's daemon
+    assert client.default_socket_path() == tmp_path / "rt" / "avis.sock"
+    monkeypatch.delenv("XDG_RUNTIME_DIR")
+    monkeypatch.delenv("RUNTIME_DIRECTORY")
+    (tmp_path / "system.sock").unlink()
+    assert client.default_socket_path() == Path(f"/tmp/avis-{os.getuid()}.sock")
 
 
-def test_the_daemon_listens_where_the_client_looks(monkeypatch, tmp_path):
-    from avis.runtime.service.server import default_socket_path as daemon_default
+def test_one_socket_rule_for_the_daemon_and_every_client(monkeypatch):
+    """The daemon's default listening path and every client's default come from one function."""
+    import avis.cli.ctl as ctl
+    import avis.cli.run as run
 
+    assert run.default_socket_path is ctl.default_socket_path is client.default_socket_path
     monkeypatch.delenv("AVIS_SOCKET", raising=False)
     monkeypatch.setenv("RUNTIME_DIRECTORY", "/run/avis")  # what systemd sets from RuntimeDirectory=avis
-    assert daemon_default() == client.SYSTEM_SOCKET
-    monkeypatch.delenv("RUNTIME_DIRECTORY")
-    monkeypatch.setattr(client, "SYSTEM_SOCKET", tmp_path / "none.sock")
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
-    assert daemon_default() == client.default_socket_path()
+    assert client.default_socket_path() == client.SYSTEM_SOCKET
+
+
+#: Files that may open a Unix socket: the client itself, the server that listens, and systemd's
+#: notification datagram (sd_notify), which is not the control socket.
+NOT_CONTROL_CLIENTS = {"avis/client.py", "runtime/service/server.py", "runtime/service/sdnotify.py"}
+
+
+def test_no_second_client_of_the_socket():
+    """avis.Client is the one client: nothing else in the package opens the control socket."""
+    import ast
+
+    root = Path(avis.__file__).resolve().parent.parent
+    offenders = []
+    for top in ("avis", "runtime", "tools", "drivers", "controllers", "config", "plant"):
+        for path in (root / top).rglob("*.py"):
+            if str(path.relative_to(root)) in NOT_CONTROL_CLIENTS:
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Attribute) and node.attr == "AF_UNIX":
+                    offenders.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert not offenders, offenders
 
 
 def test_an_absent_daemon_is_a_clear_error(tmp_path):

@@ -131,12 +131,12 @@ def loop_timing_rows(quick: bool) -> list[Row]:
 
 def memory_rows(quick: bool) -> list[Row]:
     """Resident size of the daemon while it records (sim driver, loop shaping active)."""
-    import json
     import signal
-    import socket
     import subprocess
     import sys
     import tempfile
+
+    from avis.client import Client
 
     seconds = 10.0 if quick else 600.0
     with tempfile.TemporaryDirectory() as d:
@@ -148,10 +148,8 @@ def memory_rows(quick: bool) -> list[Row]:
             t_end = time.monotonic() + 30
             while not os.path.exists(sock) and time.monotonic() < t_end:
                 time.sleep(0.1)
-            with socket.socket(socket.AF_UNIX) as s:
-                s.connect(sock)
-                s.sendall(b'{"cmd": "mode", "mode": "loop_shaping"}\n')
-                s.recv(65536)
+            with Client(sock) as c:
+                c.call("mode", mode="loop_shaping")
             samples = []
             t0 = time.monotonic()
             while time.monotonic() - t0 < seconds and proc.poll() is None:
@@ -159,10 +157,8 @@ def memory_rows(quick: bool) -> list[Row]:
                 with open(f"/proc/{proc.pid}/status") as fh:
                     rss = next(int(ln.split()[1]) for ln in fh if ln.startswith("VmRSS"))
                 samples.append((time.monotonic() - t0, rss / 1024))
-            with socket.socket(socket.AF_UNIX) as s:
-                s.connect(sock)
-                s.sendall(b'{"cmd": "status"}\n')
-                status = json.loads(s.makefile().readline()).get("status", {})
+            with Client(sock) as c:
+                status = c.call("status").get("status", {})
         finally:
             proc.send_signal(signal.SIGTERM)
             proc.wait(timeout=30)

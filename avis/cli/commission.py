@@ -5,7 +5,7 @@
                     [--period S] [--periods-per-block N] [--duration S] [--measure S]
                     [--write-config NEW.yaml] [--quiet]
 
-Against a running daemon (``avis run``, any driver): the steps of avis.cli.commission_session
+Against a running daemon (``avis run``, any driver): the steps of avis.workflows.commissioning
 in order, or only those named by ``--step`` (each reads the earlier ones' results from the work
 folder). Progress is shown on the terminal; the report is ``WORK/report/index.html``.
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from avis.cli.commission_session import STEPS, CommissionError, Options, Session, SocketTable
+from avis.workflows.commissioning import STEPS, CommissionError, Options, Session, SocketTable
 from avis.runtime.bundle import ACTIVE_MODES
 from avis.runtime.excitation import KINDS
 
@@ -66,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from avis.runtime.service.server import default_socket_path
+    from avis.client import default_socket_path
 
     opt = Options(mode=args.mode, kind=args.excitation, level_N=args.level, band_hz=args.band, period_s=args.period,
                   periods_per_block=args.periods_per_block, random_s=args.duration, seed=args.seed,

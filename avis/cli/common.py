@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 
+from avis.atomic import write_json_atomic
 from avis.jsonable import to_jsonable
 from avis.config import ConfigError, PayloadConfig, default_config_path, load_payload
 from avis.errors import InputError
@@ -73,26 +74,13 @@ def write_json(obj: Any, dest: str | Path) -> Path | None:
     if str(dest) == "-":
         print_json(obj)
         return None
-    import os
-    import tempfile
-
     path = Path(dest)
     if path.is_dir():
         raise CommandError(f"--json {path}: is a directory")
-    tmp = None
     try:
-        path.resolve().parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.resolve().parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(to_jsonable(obj), fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
-        tmp = None
+        return write_json_atomic(path, obj)
     except OSError as exc:
         raise CommandError(f"--json {path}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 

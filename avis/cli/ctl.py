@@ -26,11 +26,10 @@ import os
 import sys
 import time
 
-from avis.client import default_socket_path
+from avis.client import Client, DaemonError, default_socket_path
 from avis.runtime.bundle import ALL_MODES, MODE_ALIASES
 from avis.cli.common import fmt_us
 from avis.runtime.excitation import KINDS
-from avis.runtime.service.server import ControlClient
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -149,9 +148,9 @@ def watch(path: str, args: argparse.Namespace) -> int:
     n = 0
     last: dict | None = None
     try:
-        with ControlClient(path, timeout_s=args.timeout) as client:
+        with Client(path, timeout_s=args.timeout) as client:
             while args.count is None or n < args.count:
-                reply = client.request("status")
+                reply = client.call("status")
                 if not reply.get("ok"):
                     print(f"avis ctl: {reply.get('error')}", file=sys.stderr)
                     return 1
@@ -175,7 +174,7 @@ def watch(path: str, args: argparse.Namespace) -> int:
                     time.sleep(args.watch)
     except KeyboardInterrupt:
         return 0
-    except (OSError, ConnectionError) as exc:
+    except (OSError, DaemonError) as exc:
         print(f"avis ctl: lost the daemon at {path}: {exc}", file=sys.stderr)
         return 2
     return 0
@@ -190,10 +189,10 @@ def run(args: argparse.Namespace) -> int:
         return watch(str(path), args)
     try:
         line = args.line.encode() if args.ctl == "raw" else json.dumps(build_request(args)).encode()
-        with ControlClient(path, timeout_s=args.timeout) as client:
+        with Client(path, timeout_s=args.timeout) as client:
             reply = client.send_line(line)
-    except (OSError, ConnectionError) as exc:
-        print(f"avis ctl: cannot reach the daemon at {path}: {exc}", file=sys.stderr)
+    except DaemonError as exc:
+        print(f"avis ctl: {exc}", file=sys.stderr)
         return 2
     if args.json or args.ctl == "raw":
         json.dump(reply, sys.stdout, indent=2)

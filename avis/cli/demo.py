@@ -33,7 +33,7 @@ from avis.runtime.bundle import ACTIVE_MODES, MODE_ALIASES, SwapError
 from avis.cli.common import fail, fmt_us, output_dir
 from avis.runtime.service.daemon import Daemon, DaemonOptions
 from avis.runtime.session import read_session
-from avis.runtime.service.server import ControlClient
+from avis.client import Client, DaemonError
 
 log = logging.getLogger("avis.demo")
 
@@ -98,8 +98,8 @@ class _StatusLine:
             self.bar.close()
 
 
-def _request(client: ControlClient, cmd: str, **args) -> dict:
-    reply = client.request(cmd, **args)
+def _request(client: Client, cmd: str, **args) -> dict:
+    reply = client.call(cmd, **args)
     if not reply.get("ok"):
         raise RuntimeError(f"daemon refused {cmd}: {reply.get('error')}")
     return reply
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     phase = "passive"
     swap_result: dict = {}
     try:
-        with ControlClient(sock) as client:
+        with Client(sock) as client:
             t0 = time.monotonic()
             done_active = done_swap = False
             while True:
@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
                 line.update(t, phase, st)
                 time.sleep(0.1)
             _request(client, "shutdown")
-    except (RuntimeError, OSError, ConnectionError) as exc:
+    except (RuntimeError, OSError, DaemonError) as exc:
         line.close()
         daemon.shutdown("demo failed")
         daemon.wait(5.0)

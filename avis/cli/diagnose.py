@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
+from avis.atomic import write_json_atomic
 from avis.cli.common import add_config_argument, busy, fail, to_jsonable
 
 
@@ -59,28 +58,17 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
     diag.json["config"] = payload.path
     diag.json["payload_source"] = payload.source
-    tmp_json = None
-    try:
-        if out_json is not None:
-            out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp_json = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                json.dump(to_jsonable(diag.json), fh, indent=2)
-                fh.write("\n")
-        index = None
+    index = None
+    try:  # the JSON lands last, and whole: a failed report leaves no JSON that claims one
         if args.report:
             from avis.tools.plots.diagnosis_report import write_report
 
             with busy("writing the report", quiet=args.quiet):
                 index = write_report(diag, args.report, args.report_format)
-        if out_json is not None and tmp_json is not None:
-            os.replace(tmp_json, out_json)
-            tmp_json = None
+        if out_json is not None:
+            write_json_atomic(out_json, diag.json)
     except OSError as exc:
         return fail(f"cannot write the diagnosis: {exc}")
-    finally:
-        if tmp_json is not None and os.path.exists(tmp_json):
-            os.unlink(tmp_json)
     if to_stdout:
         json.dump(to_jsonable(diag.json), sys.stdout, indent=2)
         sys.stdout.write("\n")

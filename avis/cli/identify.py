@@ -15,29 +15,15 @@ status 0 on success, 2 for unusable input with a message naming the file, line a
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import math
 import re
 from pathlib import Path
 
 import numpy as np
 
-from avis.config import ConfigError, PayloadConfig, parse_payload
+from avis.config import ConfigError
 
 from avis.cli.common import CommandError, add_config_argument, busy, fail, load_config, output_dir, write_json
-
-#: Updating parameter -> dotted key of the payload file that holds it.
-CONFIG_KEYS = {
-    "k": "springs.stiffness_N_per_m",
-    "ka": "actuators.stiffness_N_per_m",
-    "Da": "actuators.damping_Ns_per_m",
-    "m": "mass.mass_kg",
-    "Jxx": "mass.inertia_xx_kgm2",
-    "Jyy": "mass.inertia_yy_kgm2",
-    "com_x": "mass.com_x_m",
-    "com_y": "mass.com_y_m",
-}
-
 
 def _pair(text: str) -> tuple[float, float]:
     try:
@@ -162,95 +148,6 @@ def _load_data(path: str, args: argparse.Namespace):
     return frf, T, stats
 
 
-def _format_value(v: float) -> str:
-    """Six significant digits, with a mantissa dot so YAML 1.1 readers (PyYAML) see a number."""
-    text = f"{v:.6g}"
-    if "e" in text and "." not in text.split("e")[0]:
-        mantissa, exponent = text.split("e")
-        text = f"{mantissa}.0e{exponent}"
-    return text
-
-
-def updated_payload_text(cfg: PayloadConfig, changes: dict[str, float], note: str) -> str:
-    """The payload file's text with some values replaced, everything else (comments) kept.
-
-    Parameters
-    ----------
-    cfg : PayloadConfig
-        The loaded file (its ``lines`` say where each key is).
-    changes : dict
-        Dotted key -> new value.
-    note : str
-        A comment line put at the top of the file.
-    """
-    text = Path(cfg.path).read_text(encoding="utf-8")
-    lines = text.splitlines()
-    inserts: dict[int, list[str]] = {}
-    for key, value in changes.items():
-        section, _, leaf = key.rpartition(".")
-        new = _format_value(value)
-        if key in cfg.lines:
-            n = cfg.lines[key] - 1
-            m = re.match(rf"^(\s*{re.escape(leaf)}\s*:\s*)([^#]*?)(\s*#.*)?$", lines[n])
-            if m is None:
-                raise CommandError(f"{cfg.path}:{n + 1}: cannot rewrite key {key} in place")
-            comment = m.group(3) or ""
-            was = m.group(2).strip()
-            comment = (comment + f" (was {was}; avis identify)") if comment else f"  # avis identify (was {was})"
-            lines[n] = m.group(1) + new + comment
-        else:
-            if section not in cfg.lines:
-                raise CommandError(f"{cfg.path}: no section {section!r} to put {leaf} into")
-            head = cfg.lines[section] - 1
-            siblings = [cfg.lines[k] - 1 for k in cfg.lines if k.startswith(section + ".")]
-            indent = lines[siblings[0]][: len(lines[siblings[0]]) - len(lines[siblings[0]].lstrip())] if siblings else "  "
-            inserts.setdefault(max(siblings, default=head), []).append(f"{indent}{leaf}: {new}  # avis identify")
-    out = []
-    for n, line in enumerate(lines):
-        out.append(line)
-        out.extend(inserts.get(n, []))
-    return f"# {note}\n" + "\n".join(out) + "\n"
-
-
-def _config_changes(cfg: PayloadConfig, result) -> dict[str, float]:
-    """Dotted keys and values for the updated parameters (``k`` scales the spring law)."""
-    changes: dict[str, float] = {}
-    for name in result.names:
-        key = CONFIG_KEYS[name]
-        if name == "k":
-            factor = result.values["k"] / result.values0["k"]
-            s = cfg.section("springs")
-            changes[key] = s["stiffness_N_per_m"] * factor
-            if s.get("slope_N_per_m"):
-                # k(F) = k0 + slope ln(F / F_ref): scaling both scales k at every load alike.
-                changes["springs.slope_N_per_m"] = s["slope_N_per_m"] * factor
-        else:
-            changes[key] = result.values[name]
-    return changes
-
-
-def write_updated_config(cfg: PayloadConfig, result, out: str | Path, source: str) -> Path:
-    """Write and re-validate the updated payload file; refuse to write one that would not load."""
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    note = (f"Updated by avis identify from {source} on {stamp}: "
-            + ", ".join(f"{n} = {_format_value(result.values[n])} +/- {result.std[n]:.2g}" for n in result.names))
-    text = updated_payload_text(cfg, _config_changes(cfg, result), note)
-    try:
-        check = parse_payload(text, str(out))
-    except ConfigError as exc:
-        raise CommandError(f"the updated configuration would not load: {exc}") from None
-    for name in result.names:
-        from avis.tools.identification.updating import get_parameter
-
-        got, want = get_parameter(check.table, name), result.values[name]
-        if not np.isclose(got, want, rtol=1e-4, atol=1e-9):
-            raise CommandError(f"the updated configuration gives {name} = {got}, expected {want}")
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text, encoding="utf-8")
-    return out
-
-
 def _report(args, cfg, frf, T, result, source: str) -> dict[str, str]:
     from avis.plant import transmissibility
     from avis.tools.plots import identification_report as rep
@@ -371,12 +268,13 @@ def run(args: argparse.Namespace) -> int:
                 doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
         if args.write_config:
             from avis.tools.identification.checks import failed_checks
+            from avis.tools.identification.payload_update import write_updated_config
 
             bad = failed_checks(result)
             if bad:  # a fit that failed its own checks is never written into a payload file
                 raise CommandError(f"{args.data}: refusing to write {args.write_config}: " + "; ".join(bad))
             doc["written_config"] = str(write_updated_config(cfg, result, args.write_config, str(args.data)))
-    except CommandError as exc:
+    except (CommandError, ConfigError) as exc:
         return fail(str(exc))
     except OSError as exc:
         return fail(f"cannot write output: {exc}")

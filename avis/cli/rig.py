@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from avis.atomic import write_json_atomic, write_text_atomic
 from avis.cli.common import CommandError, fail, to_jsonable, write_json
 
 #: Rig fit name -> key of the rig file it updates.
@@ -47,7 +46,8 @@ def _load(args: argparse.Namespace):
 
 def run_identify(args: argparse.Namespace) -> int:
     """``avis identify REC.csv --config RIG.yaml``."""
-    from avis.cli.identify import updated_payload_text
+    from avis.config import ConfigError
+    from avis.config.rewrite import updated_payload_text
     from avis.tools.diagnosis.rig_frf import calibration, fit_rig_frf, rig_frf
 
     try:
@@ -86,11 +86,11 @@ def run_identify(args: argparse.Namespace) -> int:
                 raise CommandError("refusing --write-config: the fit did not improve on the start values")
             changes = {f"{rig.kind}.{keys[n]}": fit.values[n] for n in fit.names}
             note = f"updated by avis identify from {Path(args.data).name}"
-            Path(args.write_config).write_text(updated_payload_text(rig, changes, note), encoding="utf-8")
+            write_text_atomic(args.write_config, updated_payload_text(rig, changes, note))
             doc["written_config"] = str(args.write_config)
         if args.json:
             write_json(doc, args.json)  # '-': stdout
-    except CommandError as exc:
+    except (CommandError, ConfigError) as exc:
         return fail(str(exc))
     except OSError as exc:
         return fail(f"cannot write: {exc}")
@@ -126,27 +126,16 @@ def run_diagnose(args: argparse.Namespace) -> int:
         diag = diagnose_rig(args.recording, rig)
     except (ConfigError, DiagnosisError) as exc:
         return fail(str(exc))
-    tmp = None
     index = None
-    try:
-        if out_json is not None:
-            out_json.resolve().parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{out_json.name}-", dir=out_json.resolve().parent)
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                json.dump(to_jsonable(diag.json), fh, indent=2)
-                fh.write("\n")
+    try:  # the JSON lands last, and whole: a failed report leaves no JSON that claims one
         if args.report:
             from avis.tools.plots.rig_report import write_rig_report
 
             index = write_rig_report(diag, args.report, getattr(args, "report_format", "html"))
-        if out_json is not None and tmp is not None:
-            os.replace(tmp, out_json)
-            tmp = None
+        if out_json is not None:
+            write_json_atomic(out_json, diag.json)
     except OSError as exc:
         return fail(f"cannot write the diagnosis: {exc}")
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
     if to_stdout:  # the document alone on stdout, so it can be piped
         json.dump(to_jsonable(diag.json), sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -20,7 +20,8 @@ from avis.runtime.bundle import SwapError
 from avis.cli.common import fail
 from avis.runtime.service.daemon import Daemon, DaemonOptions
 from avis.runtime.commands import CommandRejected
-from avis.runtime.service.server import SocketInUse, default_socket_path
+from avis.client import default_socket_path
+from avis.runtime.service.server import SocketInUse
 from avis.runtime.service.sdnotify import configure_logging
 from avis.runtime.service.web import DEFAULT_WEB_ADDR, WebOptions
 

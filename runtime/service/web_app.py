@@ -35,7 +35,7 @@ from avis.runtime.service.protocol import ProtocolError, encode, parse_request
 from avis.runtime.service.web_analysis import (OnlineTransmissibility, TraceDecimator, amplitude_spectra,
                                                geometry_points, model_curves)
 from avis.runtime.service.web import is_loopback
-from avis.runtime.service.web_link import StatusLink, control_request
+from avis.runtime.service.web_link import DaemonError, StatusLink, control_request
 from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
 
 log = logging.getLogger("avis.web")
@@ -88,7 +88,7 @@ class Hub:
                 if reply.get("ok"):
                     self.status, self.status_time, self.status_error = reply["status"], time.monotonic(), None
                     self._on_status(self.status, time.monotonic() - t_start)
-            except (OSError, ConnectionError, ValueError) as exc:
+            except (OSError, ValueError, DaemonError) as exc:
                 self.status_error = f"control socket {self.socket_path}: {exc}"
             self.publish("status", self.page_status())
             await asyncio.sleep(STATUS_PERIOD_S)
@@ -253,7 +253,7 @@ async def api_command(request: web.Request) -> web.Response:
     loop = asyncio.get_running_loop()
     try:
         reply = await loop.run_in_executor(None, control_request, hub.socket_path, body.strip(), 60.0)
-    except (OSError, ConnectionError, ValueError) as exc:
+    except (OSError, ValueError, DaemonError) as exc:
         return _refuse(502, f"control socket {hub.socket_path}: {exc}")
     return web.Response(body=encode(reply), status=200 if reply.get("ok") else 409, content_type="application/json")
 

@@ -1,25 +1,31 @@
-"""The web process's link to the daemon: requests over the control socket (JSON lines,
-avis/runtime/service/protocol.py), the same path every socket client takes."""
+"""The web process's link to the daemon: requests over the control socket through
+:class:`avis.Client`, the one client every caller of the socket uses."""
 from __future__ import annotations
 
-import json
-import socket
 from typing import Any
 
+from avis.client import Client, DaemonError
 
-def control_request(path: str, line: bytes, timeout_s: float) -> dict:
-    """One request over the control socket (blocking; run in an executor thread)."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout_s)
-        s.connect(path)
-        s.sendall(line if line.endswith(b"\n") else line + b"\n")
-        buf = b""
-        while not buf.endswith(b"\n"):
-            chunk = s.recv(1 << 16)
-            if not chunk:
-                raise ConnectionError("the daemon closed the connection")
-            buf += chunk
-    return json.loads(buf)
+
+def control_request(path: str, line: bytes, timeout_s: float) -> dict[str, Any]:
+    """One request over a new connection (blocking; run in an executor thread).
+
+    Parameters
+    ----------
+    path : str
+        The control socket.
+    line : bytes
+        The request line, as the page posted it (already validated by the protocol's parser).
+    timeout_s : float
+        Longest wait for the reply [s].
+
+    Returns
+    -------
+    dict
+        The daemon's whole reply (``ok`` false when refused).
+    """
+    with Client(path, timeout_s=timeout_s) as client:
+        return client.send_line(line)
 
 
 class StatusLink:
@@ -28,30 +34,34 @@ class StatusLink:
 
     def __init__(self, path: str) -> None:
         self.path = path
-        self._sock: socket.socket | None = None
-        self._file: Any = None
+        self._client: Client | None = None
 
-    def status(self, timeout_s: float = 5.0) -> dict:
+    def status(self, timeout_s: float = 5.0) -> dict[str, Any]:
+        """The daemon's whole ``status`` reply.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait for the reply [s] (used when the connection is made).
+
+        Raises
+        ------
+        DaemonError
+            When the daemon cannot be reached; the next call connects anew.
+        """
         try:
-            if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-                self._sock.settimeout(timeout_s)
-                self._sock.connect(self.path)
-                self._file = self._sock.makefile("rwb")
-            self._file.write(b'{"cmd":"status"}\n')
-            self._file.flush()
-            line = self._file.readline()
-            if not line:
-                raise ConnectionError("the daemon closed the connection")
-            return json.loads(line)
+            if self._client is None:
+                self._client = Client(self.path, timeout_s=timeout_s)
+            return self._client.send_line(b'{"cmd":"status"}')
         except BaseException:
             self.close()
             raise
 
     def close(self) -> None:
-        if self._sock is not None:
-            try:
-                self._file.close()
-            finally:
-                self._sock.close()
-        self._sock = self._file = None
+        """Close the connection (the next :meth:`status` connects again)."""
+        if self._client is not None:
+            self._client.close()
+        self._client = None
+
+
+__all__ = ["DaemonError", "StatusLink", "control_request"]

@@ -197,7 +197,7 @@ def test_rewritten_payload_text_loads_with_the_new_values_property(k, ka, Da, m,
     """Property of the YAML rewriting: any values put in come out of load/parse (6 digits),
     keys missing from the file (com_x_m) are inserted in their section, comments survive."""
     from avis.config import ConfigError, parse_payload
-    from avis.cli.identify import updated_payload_text
+    from avis.config.rewrite import updated_payload_text
 
     cfg = load_payload(Path(default_config_path()).with_name(cfg_name))
     changes = {"springs.stiffness_N_per_m": k, "actuators.stiffness_N_per_m": ka, "actuators.damping_Ns_per_m": Da,

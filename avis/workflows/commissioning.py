@@ -19,13 +19,16 @@ alone, and writes its results atomically: a file is either the old one or the ne
 Ctrl-C (KeyboardInterrupt) at any point stops the excitation, returns the table to passive and
 stops the recording before it propagates; the state file only ever records finished steps.
 
+The workflow lives in the library (``avis commission`` only parses arguments and prints): a
+notebook, a test or another front end runs the same :class:`Session`. It talks to the daemon
+through :class:`avis.Client`, the one client of the control socket.
+
 (Slightly over 400 lines: one method per step around one state file; the computations live in
 avis.tools.identification.commissioning and the report in avis.tools.plots.)
 """
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,8 +36,9 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from avis.atomic import write_atomic, write_json_atomic
+from avis.client import Client, DaemonError
 from avis.errors import InputError
-from avis.jsonable import to_jsonable
 from avis.runtime.offset import SETTLE_S as OFFSET_SETTLE_S, WINDOW_S as OFFSET_WINDOW_S
 
 STEPS = ("excite", "identify", "design", "swap", "verify", "report")
@@ -56,17 +60,15 @@ class SocketTable:
     """A daemon behind its control socket; waiting polls the loop's own clock (loop_time_s)."""
 
     def __init__(self, path: str | Path, timeout_s: float = 60.0, poll_s: float = 0.25) -> None:
-        from avis.runtime.service.server import ControlClient
-
         try:
-            self._client = ControlClient(path, timeout_s)
-        except OSError as exc:
-            raise CommissionError(f"cannot reach the daemon on {path}: {exc.strerror or exc} (is avis run going?)") \
-                from None
+            self._client = Client(path, timeout_s)
+        except DaemonError as exc:
+            raise CommissionError(f"{exc} (is avis run going?)") from None
         self.poll_s = poll_s
 
     def request(self, cmd: str, **args: Any) -> dict:
-        return self._client.request(cmd, **args)
+        """One request; the daemon's whole reply (``ok`` false when refused)."""
+        return self._client.call(cmd, **args)
 
     def advance(self, seconds: float, progress: Callable[[float], None] | None = None) -> None:
         t0 = self.request("status")["status"]["loop_time_s"]
@@ -103,17 +105,8 @@ class Options:
     quiet_s: float = OFFSET_SETTLE_S + OFFSET_WINDOW_S + 0.25
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def _atomic_npz(path: Path, **arrays: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: np.savez(tmp, **arrays), suffix=".npz")
 
 
 class Session:
@@ -132,7 +125,7 @@ class Session:
 
     # ------------------------------------------------------------------ plumbing
     def _save(self) -> None:
-        _atomic_write(self.state_path, json.dumps(to_jsonable(self.state), indent=2) + "\n")
+        write_json_atomic(self.state_path, self.state)
 
     def _need(self, *steps: str) -> None:
         missing = [s for s in steps if s not in self.state]
@@ -274,12 +267,10 @@ class Session:
             if not c.passed:
                 self.say(f"  FAILED: {c.name} = {c.value:.4g} (needs {c.limit})")
         if ident.passed:
-            from avis.cli.identify import write_updated_config
+            from avis.tools.identification.payload_update import write_updated_config
 
             target = Path(self.opt.write_config) if self.opt.write_config else self.work / "updated.yaml"
-            tmp = target.with_name(f".{target.name}.tmp")
-            write_updated_config(payload.cfg, r, tmp, f"avis commission ({rec.path})")
-            os.replace(tmp, target)
+            write_updated_config(payload.cfg, r, target, f"avis commission ({rec.path})")  # atomic
             out["written_config"] = str(target.resolve())
             self.say(f"  wrote {target}")
         else:

@@ -1,0 +1,62 @@
+"""Files written whole or not at all: a temporary name beside the target, then ``os.replace``.
+
+A reader (another process, a crash, a Ctrl-C half way) only ever sees the old file or the new
+one. One home for what the command line, commissioning and the reports all need.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+
+from avis.jsonable import to_jsonable
+
+
+def write_atomic(path: str | Path, write: Callable[[Path], None], suffix: str = "") -> Path:
+    """Write a file through ``write(tmp_path)`` and move it into place.
+
+    Parameters
+    ----------
+    path : str or Path
+        The target; its folder is created when missing.
+    write : callable
+        Writes the whole content to the temporary path it is given.
+    suffix : str
+        The temporary file's ending (``.npz`` for numpy, which adds it when missing).
+
+    Returns
+    -------
+    Path
+        The target.
+
+    Raises
+    ------
+    OSError
+        When the folder or the file cannot be written; the target is then unchanged and no
+        temporary file is left behind.
+    """
+    path = Path(path)
+    folder = path.resolve().parent
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", suffix=suffix, dir=folder)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically (:func:`write_atomic`)."""
+    return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def write_json_atomic(path: str | Path, obj: Any) -> Path:
+    """Write ``obj`` as indented JSON (numpy values and dataclasses converted) atomically."""
+    return write_text_atomic(path, json.dumps(to_jsonable(obj), indent=2) + "\n")
