@@ -14,7 +14,7 @@ from typing import Any, Callable
 from avis.jsonable import to_jsonable
 
 
-def write_atomic(path: str | Path, write: Callable[[Path], None], suffix: str = "") -> Path:
+def write_atomic(path: str | Path, write: Callable[[Path], object], suffix: str = "") -> Path:
     """Write a file through ``write(tmp_path)`` and move it into place.
 
     Parameters

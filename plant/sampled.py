@@ -146,6 +146,7 @@ def sampled_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, freq
     if adc == "integrating":
         H = (H + E2[None] + E1[None] * zi[:, None, None]) * zi[:, None, None]
     else:
+        assert Dz is not None  # set for point sampling above
         H = H + Dz[None] * zi[:, None, None]
     if lead:
         # The FOH "new" sample is w[k+1] = z w[k], the "old" one w[k]: everything above was

@@ -137,7 +137,7 @@ class Recorder:
                                            self.prefix, self.flush_s, self.rotate_bytes, self._markers_q,
                                            self._status_q, os.getpid(), fmt, rotate_s))
             self._post_marker(0, dict(meta))
-            self._thread = None
+            self._thread: threading.Thread | None = None
         else:
             self._sw = SegmentWriter(self._ring, self._ctrl, self.columns, self.rate_hz, self.directory, self.prefix,
                                       self.rotate_bytes, on_file=self.files.append, fmt=fmt, rotate_s=rotate_s)
@@ -158,6 +158,7 @@ class Recorder:
         if self._proc is not None:
             self._proc.start()
         else:
+            assert self._thread is not None  # a thread writer has one
             self._thread.start()
 
     @property
@@ -306,12 +307,14 @@ class Recorder:
                 q.close()
                 q.join_thread()
             try:
-                os.unlink(self._ring_path)
+                if self._ring_path is not None:
+                    os.unlink(self._ring_path)
             except OSError:
                 pass
         else:
             self._stop.set()
             self._wake.set()
+            assert self._thread is not None
             self._thread.join(timeout_s)
 
     def writer_failure(self) -> str | None:
@@ -329,6 +332,7 @@ class Recorder:
                 return None
             why = f"writer process {self._proc.pid} died (exit code {self._proc.exitcode})"
         else:
+            assert self._thread is not None
             if self._thread.is_alive() or self._stop.is_set():
                 return None
             why = "writer thread stopped"

@@ -105,7 +105,7 @@ class Options:
     quiet_s: float = OFFSET_SETTLE_S + OFFSET_WINDOW_S + 0.25
 
 
-def _atomic_npz(path: Path, **arrays: np.ndarray) -> None:
+def _atomic_npz(path: Path, **arrays: Any) -> None:
     write_atomic(path, lambda tmp: np.savez(tmp, **arrays), suffix=".npz")
 
 

@@ -71,7 +71,7 @@ class RecordingPayload:
 
 def _table_from(params: Mapping[str, Any]) -> TableParameters:
     names = {f.name for f in fields(TableParameters)}
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items() if k in names}
+    kw: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items() if k in names}
     return TableParameters(**kw)
 
 
@@ -145,6 +145,7 @@ def excess_lag(frf: FrfEstimate, p: TableParameters, lo_hz: float) -> int:
     above ``lo_hz`` (up to 0.4 fs), by :func:`~avis.tools.identification.chain.phase_lag` on
     both: the chain's latency beyond the model's own convention."""
     f, fs = frf.freqs_hz, frf.sample_rate_hz
+    assert fs is not None, "a measured FRF carries its sample rate"
     band = (f >= lo_hz) & (f <= 0.4 * fs)
     if np.count_nonzero(band) < 3:
         return 0

@@ -394,9 +394,13 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
     for n, v in zip(names, x0):
         if n in ("com_x", "com_y"):
             half = (p0.L1_m if n == "com_x" else p0.L2_m) / 2
-            lo.append(-0.95 * half), hi.append(0.95 * half), sc.append(0.1 * half)
+            lo.append(-0.95 * half)
+            hi.append(0.95 * half)
+            sc.append(0.1 * half)
         else:
-            lo.append(1e-3 * abs(v) if v > 0 else 0.0), hi.append(max(1e3 * abs(v), 1.0)), sc.append(abs(v) or 1.0)
+            lo.append(1e-3 * abs(v) if v > 0 else 0.0)
+            hi.append(max(1e3 * abs(v), 1.0))
+            sc.append(abs(v) or 1.0)
     w = frf_weights(sel, weights)
     mask = None
     if min_coherence > 0:
@@ -423,7 +427,9 @@ def update_parameters(frf: FrfEstimate, p0: TableParameters, names: Sequence[str
         o_start = min(tries, key=chi_at)
         x_init, start = np.append(x0, o_start), np.append(x0, off0)
         fit_names = names + ("timing_offset_samples",)
-        lo.append(OFFSET_BOUNDS[0]), hi.append(OFFSET_BOUNDS[1]), sc.append(1.0)
+        lo.append(OFFSET_BOUNDS[0])
+        hi.append(OFFSET_BOUNDS[1])
+        sc.append(1.0)
 
         def jac(x: np.ndarray) -> np.ndarray:
             # Central differences for the parameters, a forward one for the offset (the side on
