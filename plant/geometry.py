@@ -23,7 +23,20 @@ TWIST_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])
 
 
 def spring_points_m(L1_m: float, L2_m: float) -> np.ndarray:
-    """(x, y) of springs 1..4 [m], shape (4, 2), from eqs. (5)-(8)."""
+    """(x, y) of springs 1..4 [m], shape (4, 2), from eqs. (5)-(8).
+
+    Parameters
+    ----------
+    L1_m : float
+        Spring spacing along x, L1 [m] (seed: 0.348).
+    L2_m : float
+        Spring spacing along y, L2 [m] (seed: 0.300).
+
+    Returns
+    -------
+    points : (4, 2) array [m]
+        Row i is (x, y) of spring i + 1 in the seed frame, origin at the plate centroid.
+    """
     hx, hy = L1_m / 2.0, L2_m / 2.0
     return np.array([[hx, -hy], [-hx, -hy], [-hx, hy], [hx, hy]])
 
@@ -32,6 +45,18 @@ def interpolation_matrix(L1_m: float, a_m: float) -> np.ndarray:
     """P with z* = P z: actuator-point motion from spring-point motion, eqs. (9)-(12).
 
     The same matrix maps base motion d to d* (the seed's 'identical set of relations').
+
+    Parameters
+    ----------
+    L1_m : float
+        Spring spacing along x, L1 [m].
+    a_m : float
+        Distance of each actuator from its spring along x, a [m].
+
+    Returns
+    -------
+    P : (4, 4) array [-]
+        Interpolation weights 1 - a/L1 and a/L1; each row sums to one.
     """
     r = a_m / L1_m
     return np.array(
@@ -45,7 +70,22 @@ def interpolation_matrix(L1_m: float, a_m: float) -> np.ndarray:
 
 
 def actuator_points_m(L1_m: float, L2_m: float, a_m: float) -> np.ndarray:
-    """(x, y) of actuators 1..4 [m], shape (4, 2): eqs. (9)-(12) applied to the spring points."""
+    """(x, y) of actuators 1..4 [m], shape (4, 2): eqs. (9)-(12) applied to the spring points.
+
+    Parameters
+    ----------
+    L1_m : float
+        Spring spacing along x, L1 [m].
+    L2_m : float
+        Spring spacing along y, L2 [m].
+    a_m : float
+        Distance of each actuator from its spring along x, a [m].
+
+    Returns
+    -------
+    points : (4, 2) array [m]
+        Row i is (x, y) of actuator i + 1 in the seed frame.
+    """
     return interpolation_matrix(L1_m, a_m) @ spring_points_m(L1_m, L2_m)
 
 
@@ -53,6 +93,17 @@ def point_map(points_m: np.ndarray) -> np.ndarray:
     """T with z_points = T q for q = [z_c, phi_x, phi_y]; rows [1, y, x], shape (n, 3).
 
     Its transpose maps point forces to generalised forces [F, M_x, M_y] (eq. 19).
+
+    Parameters
+    ----------
+    points_m : (n, 2) array [m]
+        (x, y) of the points in the seed frame, origin at the plate centroid.
+
+    Returns
+    -------
+    T : (n, 3) array
+        Vertical point motion [m] per generalised coordinate: 1 [-] for z_c, y and x [m/rad]
+        for phi_x and phi_y (small angles, eqs. 5-8).
     """
     points_m = np.asarray(points_m, dtype=float)
     return np.column_stack([np.ones(len(points_m)), points_m[:, 1], points_m[:, 0]])
@@ -63,6 +114,17 @@ def sensor_to_generalized(points_m: np.ndarray) -> np.ndarray:
 
     Four collocated sensors over-determine three rigid-body coordinates (seed-notes item 5);
     this is the pseudo-inverse of :func:`point_map`.
+
+    Parameters
+    ----------
+    points_m : (4, 2) array [m]
+        (x, y) of the four sensors in the seed frame.
+
+    Returns
+    -------
+    S : (3, 4) array
+        q = S y: [z_c, phi_x, phi_y] from the four readings; [-] in the z_c row (1/4 each on
+        the seed's layout, eq. 1), [1/m] in the tilt rows (eqs. 2-3 on the seed's layout).
     """
     return np.linalg.pinv(point_map(points_m))
 
@@ -72,6 +134,17 @@ def twist_residual_vector(points_m: np.ndarray) -> np.ndarray:
 
     ``w @ y`` is the residual of the least-squares fit of y by rigid-body motion. For the
     symmetric layout of the seed it is proportional to the twist pattern (+,-,+,-).
+
+    Parameters
+    ----------
+    points_m : (4, 2) array [m]
+        (x, y) of the four sensors in the seed frame; not collinear.
+
+    Returns
+    -------
+    w : (4,) array [-]
+        Unit vector of the left null space of :func:`point_map`, oriented so that
+        ``w @ TWIST_PATTERN >= 0``.
     """
     T = point_map(points_m)
     # The left null space of T (4x3) is one-dimensional for four non-collinear points.
@@ -86,10 +159,10 @@ def rigid_fit(readings: np.ndarray, points_m: np.ndarray) -> tuple[np.ndarray, n
 
     Parameters
     ----------
-    readings : ndarray, shape (4,) or (n, 4)
-        Point readings (displacement, velocity or acceleration, any unit).
-    points_m : ndarray, shape (4, 2)
-        Where the readings were taken [m].
+    readings : (4,) or (n, 4) array [any unit]
+        Point readings (displacement, velocity or acceleration); the outputs carry their unit.
+    points_m : (4, 2) array [m]
+        Where the readings were taken, (x, y) in the seed frame.
 
     Returns
     -------

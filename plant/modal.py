@@ -39,7 +39,20 @@ class Mode:
 
 
 def modes(p: TableParameters) -> list[Mode]:
-    """The three rigid-body modes, sorted by frequency."""
+    """The three rigid-body modes, sorted by frequency.
+
+    Parameters
+    ----------
+    p : TableParameters
+        The table model; its matrices of eq. (20) give the undamped modes (K phi = w^2 M phi)
+        and its state space (eq. 35) the damped ones.
+
+    Returns
+    -------
+    list of Mode
+        Three modes by increasing undamped frequency, each named after the coordinate that
+        dominates its kinetic energy.
+    """
     m = build_matrices(p)
     w2, phi = scipy.linalg.eigh(m.K, m.M)
     lam = np.linalg.eigvals(state_space(p).A)

@@ -49,13 +49,35 @@ def mass_matrix(p: TableParameters) -> np.ndarray:
 
     The CoM moves by t . q with t = [1, y_c, x_c]; the kinetic energy
     1/2 m (t . q')^2 + 1/2 (Jxx phi_x'^2 + Jyy phi_y'^2) gives M = m t t^T + diag(0, Jxx, Jyy).
+
+    Parameters
+    ----------
+    p : TableParameters
+        Mass, inertias about the centre of mass and its offset from the centroid.
+
+    Returns
+    -------
+    M : (3, 3) array
+        Mass matrix for q = [z_c, phi_x, phi_y]: [kg] on the heave diagonal, [kg m^2] on the
+        tilt diagonal, [kg m] in the heave-tilt coupling.
     """
     t = np.array([1.0, p.com_y_m, p.com_x_m])
     return p.mass_kg * np.outer(t, t) + np.diag([0.0, p.inertia_xx_kgm2, p.inertia_yy_kgm2])
 
 
 def build_matrices(p: TableParameters) -> TableMatrices:
-    """Assemble M, D, K, Fu, Fd, Fdd from the geometry (eqs. 13-26)."""
+    """Assemble M, D, K, Fu, Fd, Fdd from the geometry (eqs. 13-26).
+
+    Parameters
+    ----------
+    p : TableParameters
+        Geometry, mass, inertias, spring and actuator constants.
+
+    Returns
+    -------
+    TableMatrices
+        The matrices of eq. (20) and the point maps they were built from.
+    """
     Ts = point_map(spring_points_m(p.L1_m, p.L2_m))
     Ta = point_map(actuator_points_m(p.L1_m, p.L2_m, p.a_m))
     P = interpolation_matrix(p.L1_m, p.a_m)

@@ -92,7 +92,18 @@ class TableParameters:
         return float(np.mean(self.springs_N_per_m))
 
     def with_(self, **changes: Any) -> "TableParameters":
-        """Return a copy with some fields changed (validated again)."""
+        """Return a copy with some fields changed (validated again).
+
+        Parameters
+        ----------
+        **changes : Any
+            New values by field name, in the fields' units (``mass_kg=25.0``).
+
+        Returns
+        -------
+        TableParameters
+            The copy; a non-physical value raises ValueError as in the constructor.
+        """
         return replace(self, **changes)
 
 

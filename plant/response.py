@@ -50,17 +50,64 @@ def _to_output(q: np.ndarray, m, freqs_hz: np.ndarray, output: str) -> np.ndarra
 
 
 def G(p: TableParameters, freqs_hz: np.ndarray) -> np.ndarray:
-    """Transfer matrix of eq. (34): displacement at the spring points per actuator force [m/N]."""
+    """Transfer matrix of eq. (34): displacement at the spring points per actuator force [m/N].
+
+    Parameters
+    ----------
+    p : TableParameters
+        The table model.
+    freqs_hz : (nf,) array [Hz]
+        Frequencies at which G(s) is evaluated, s = j 2 pi f.
+
+    Returns
+    -------
+    (nf, 4, 4) complex array [m/N]
+        G[k, i, j]: displacement Z_i of spring point i per actuator force U_j at freqs_hz[k].
+    """
     return force_response(p, freqs_hz, "spring_disp")
 
 
 def G_sys(p: TableParameters, freqs_hz: np.ndarray) -> np.ndarray:
-    """G_sys(s) = s^2 G*_sys(s) of eq. (39): collocated acceleration per force [m/s^2/N]."""
+    """G_sys(s) = s^2 G*_sys(s) of eq. (39): collocated acceleration per force [m/s^2/N].
+
+    Parameters
+    ----------
+    p : TableParameters
+        The table model.
+    freqs_hz : (nf,) array [Hz]
+        Frequencies at which G_sys(s) is evaluated, s = j 2 pi f.
+
+    Returns
+    -------
+    (nf, 4, 4) complex array [m/s^2/N]
+        G_sys[k, i, j]: acceleration Y_i at actuator point i per actuator force U_j.
+    """
     return force_response(p, freqs_hz, "actuator_accel")
 
 
 def base_response(p: TableParameters, freqs_hz: np.ndarray, output: str = "generalized_disp") -> np.ndarray:
-    """Response to base displacement d at the four springs, shape (nf, n_out, 4) [output / m]."""
+    """Response to base displacement d at the four springs, shape (nf, n_out, 4) [output / m].
+
+    The base acts through the springs and the actuator suspensions (Fd d + Fdd d', eq. 20,
+    with d' = s d).
+
+    Parameters
+    ----------
+    p : TableParameters
+        The table model.
+    freqs_hz : (nf,) array [Hz]
+        Frequencies at which the response is evaluated, s = j 2 pi f.
+    output : str
+        Output set, as in :func:`force_response`: ``generalized_disp`` ([m/m] for z_c,
+        [rad/m] for the tilts), ``spring_disp``/``actuator_disp`` ([m/m]) or the ``_accel``
+        variants ([m/s^2 / m], [rad/s^2 / m]).
+
+    Returns
+    -------
+    (nf, n_out, 4) complex array [output / m]
+        Response per unit base displacement under spring j; n_out is 3 for ``generalized_*``
+        and 4 otherwise.
+    """
     m = build_matrices(p)
     f = np.asarray(freqs_hz, dtype=float)
     s = 2j * np.pi * f
@@ -75,11 +122,34 @@ def transmissibility(p: TableParameters, freqs_hz: np.ndarray) -> np.ndarray:
     Evaluated for equal base motion under all four springs, where the ratio is well defined;
     measured with accelerometers it is the same ratio of accelerations (seed-notes item 8).
     z_c is the centroid heave (eq. 1).
+
+    Parameters
+    ----------
+    p : TableParameters
+        The table model.
+    freqs_hz : (nf,) array [Hz]
+        Frequencies at which the transmissibility is evaluated.
+
+    Returns
+    -------
+    (nf,) complex array [-]
+        Heave transmissibility; take :func:`db` of it for the seed's plots.
     """
     q = base_response(p, freqs_hz, "generalized_disp")
     return q[:, 0, :].sum(axis=1)  # z_c for d = (1,1,1,1); 4 z_c / sum(d) = z_c / 1
 
 
 def db(x: np.ndarray) -> np.ndarray:
-    """Magnitude in decibels, 20 log10 |x|."""
+    """Magnitude in decibels, 20 log10 |x|.
+
+    Parameters
+    ----------
+    x : array [any unit]
+        Real or complex values, typically a transfer function or a ratio.
+
+    Returns
+    -------
+    array [dB]
+        Decibels relative to 1 in the unit of x, same shape as x.
+    """
     return 20.0 * np.log10(np.abs(x))

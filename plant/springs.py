@@ -36,7 +36,18 @@ class SpringLaw:
             raise ValueError("spring law needs positive stiffness and reference load")
 
     def stiffness(self, load_N: np.ndarray | float) -> np.ndarray:
-        """Working-point stiffness [N/m] at static load(s) [N]."""
+        """Working-point stiffness [N/m] at static load(s) [N].
+
+        Parameters
+        ----------
+        load_N : float or array [N]
+            Static force carried by the spring(s); positive for the logarithmic law.
+
+        Returns
+        -------
+        array [N/m]
+            Stiffness k(F) of section 4.2, same shape as load_N.
+        """
         load = np.asarray(load_N, dtype=float)
         if self.law == "constant":
             return np.full_like(load, self.stiffness_N_per_m)
@@ -75,6 +86,21 @@ def static_state(p: TableParameters, law: SpringLaw | None = None, iterations: i
     With a load-dependent law the stiffness and the load distribution are iterated to a fixed
     point. The actuator suspensions are assumed to be re-centred and carry no static load (the
     seed neglects the static weight in the dynamics, section 3.2).
+
+    Parameters
+    ----------
+    p : TableParameters
+        Mass, centre-of-mass offset, geometry and (when no law is given) spring stiffnesses.
+    law : SpringLaw or None
+        Load-dependent stiffness of every spring (section 4.2); None keeps the stiffnesses
+        of p.
+    iterations : int
+        Most fixed-point iterations of stiffness and load distribution with a law [-].
+
+    Returns
+    -------
+    StaticState
+        Loads [N], deflections [m] and working-point stiffnesses [N/m] of the four springs.
     """
     Ts = point_map(spring_points_m(p.L1_m, p.L2_m))
     W = p.mass_kg * STANDARD_GRAVITY_M_PER_S2 * np.array([1.0, p.com_y_m, p.com_x_m])

@@ -62,6 +62,19 @@ class TableStateSpace:
 
         Accelerations come from q'' = M^-1 (-K q - D q' + Fu u + Fd d + Fdd d') (eq. 20), so
         they have feedthrough from all inputs; displacements have none.
+
+        Parameters
+        ----------
+        name : str
+            One of OUTPUT_NAMES: ``<where>_<kind>`` with where ``actuator``, ``spring`` or
+            ``generalized`` and kind ``accel`` or ``disp``.
+
+        Returns
+        -------
+        C : (n_out, 6) array
+            State to output; n_out is 3 for ``generalized_*`` and 4 otherwise.
+        D : (n_out, 12) array
+            Feedthrough from [u [N], d [m], d' [m/s]]; zero for displacements.
         """
         m = self.matrices
         maps = {"actuator": m.T_actuator, "spring": m.T_spring, "generalized": np.eye(3)}
@@ -74,7 +87,23 @@ class TableStateSpace:
         return T @ self.A[3:, :], T @ self.B[3:, :]
 
     def to_control(self, output: str = "actuator_accel", inputs: tuple[str, ...] = ("u",)) -> control.StateSpace:
-        """A python-control StateSpace for the chosen inputs and output set, with signal names."""
+        """A python-control StateSpace for the chosen inputs and output set, with signal names.
+
+        Parameters
+        ----------
+        output : str
+            Output set, one of OUTPUT_NAMES (see :meth:`output`).
+        inputs : tuple of str
+            Input groups in order: ``u`` actuator forces [N], ``d`` base displacement [m],
+            ``dd`` base velocity [m/s] under the springs, four channels each.
+
+        Returns
+        -------
+        control.StateSpace
+            Six states; inputs named ``u1``..``u4`` (``d1``.., ``dd1``..), outputs ``y1``..
+            for ``actuator_accel``, ``ys1``.. for ``spring_accel``, ``qdd1``.. for
+            ``generalized_accel`` and the output set's name with the index otherwise.
+        """
         C, Dfull = self.output(output)
         cols = {"u": slice(0, 4), "d": slice(4, 8), "dd": slice(8, 12)}
         blocks = {"u": self.B_u, "d": self.B_d, "dd": self.B_dd}
@@ -87,7 +116,18 @@ class TableStateSpace:
 
 
 def state_space(p: TableParameters) -> TableStateSpace:
-    """Build the state-space model of eq. (35) with the inverse mass matrix applied."""
+    """Build the state-space model of eq. (35) with the inverse mass matrix applied.
+
+    Parameters
+    ----------
+    p : TableParameters
+        The table model.
+
+    Returns
+    -------
+    TableStateSpace
+        A = [[0, I], [-M^-1 K, -M^-1 D]] and B_u, B_d, B_dd = [0; M^-1 F] (seed-notes item 1).
+    """
     m = build_matrices(p)
     Minv = np.linalg.inv(m.M)
     A = np.block([[np.zeros((3, 3)), np.eye(3)], [-Minv @ m.K, -Minv @ m.D]])
