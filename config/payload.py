@@ -12,7 +12,7 @@ from avis.plant import SpringLaw, StaticState, TableParameters, static_state
 
 from avis.config.safe_read import Yaml12Loader, check_structure, read_bounded
 from avis.errors import yaml_problem
-from avis.config.schema import ConfigError, Field, Section, validate
+from avis.config.schema import ConfigError, Field, Section, line_of, validate
 from avis.config.schema_controllers import CONTROLLERS
 from avis.config.schema_plant import ACTUATORS, GEOMETRY, MASS, SENSORS, SPRINGS
 from avis.config.schema_runtime import RUNTIME, SIMULATION, SUPERVISOR
@@ -71,25 +71,53 @@ class PayloadConfig:
     text: str = field(default="", repr=False)
 
     def section(self, name: str) -> dict[str, Any]:
-        """The validated values of one top-level section."""
+        """The validated values of one top-level section.
+
+        Parameters
+        ----------
+        name : str
+            A top-level key of :data:`PAYLOAD_SCHEMA` (``geometry``, ``controllers``, ...).
+
+        Returns
+        -------
+        dict
+            The section's values, defaults filled in; KeyError for a name the schema lacks.
+        """
         return self.values[name]
 
     def where(self, key: str) -> str:
-        """``file:line`` of a dotted key (or of its nearest parent that is in the file)."""
-        probe = key
-        while probe:
-            if probe in self.lines:
-                return f"{self.path}:{self.lines[probe]}"
-            probe = probe.rpartition(".")[0]
-        return self.path
+        """``file:line`` of a dotted key (or of its nearest parent that is in the file).
+
+        Parameters
+        ----------
+        key : str
+            Dotted key such as ``geometry.a_m``.
+
+        Returns
+        -------
+        str
+            ``path:line``, or ``path`` alone when neither the key nor a parent is in the file
+            (a default filled in by the schema).
+        """
+        line = line_of(self.lines, key)
+        return self.path if line is None else f"{self.path}:{line}"
 
     def error(self, key: str, message: str) -> ConfigError:
-        """A ConfigError for a dotted key of this file, e.g. for checks across keys."""
-        probe, line = key, None
-        while probe and line is None:
-            line = self.lines.get(probe)
-            probe = probe.rpartition(".")[0]
-        return ConfigError(message, self.path, line, key)
+        """A ConfigError for a dotted key of this file, e.g. for checks across keys.
+
+        Parameters
+        ----------
+        key : str
+            Dotted key the message is about; its line (or its nearest parent's) is looked up.
+        message : str
+            What is wrong and what to do, without the file or the key (the error adds them).
+
+        Returns
+        -------
+        ConfigError
+            The error, for the caller to raise.
+        """
+        return ConfigError(message, self.path, line_of(self.lines, key), key)
 
 
 def default_config_path() -> Path:
@@ -129,7 +157,26 @@ def load_payload(path: str | Path | None = None) -> PayloadConfig:
 
 
 def parse_payload(text: str, name: str = "<string>") -> PayloadConfig:
-    """Validate payload YAML given as text (see :func:`load_payload`)."""
+    """Validate payload YAML given as text (see :func:`load_payload`).
+
+    Parameters
+    ----------
+    text : str
+        The payload's YAML (``format: avis-payload/1``), already decoded; kept as ``text``.
+    name : str
+        Where the text came from (a path, or ``<string>``): errors name it and it becomes
+        ``PayloadConfig.path``.
+
+    Returns
+    -------
+    PayloadConfig
+        The validated payload, its table at the working point and ``text`` kept.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`load_payload`, for everything but reading the file.
+    """
     check_structure(text, name)  # depth and size first: the composer recurses per level
     try:
         node = yaml.compose(text, Loader=Yaml12Loader)

@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from avis.config.schema import ConfigError, validate
+from avis.config.schema import ConfigError, line_of, validate
 from avis.config.schema_rig import RIG_SCHEMA
 
 RIG_FORMAT = "avis-rig/1"
@@ -53,22 +53,49 @@ class RigConfig:
 
     @property
     def input(self) -> str:
+        """The rig's input signal: the single mount's ``input`` key, ``voltage`` for an actuator."""
         return self.values["single_mount"]["input"] if self.kind == "single_mount" else "voltage"
 
     @property
     def output(self) -> str:
+        """The rig's output signal: the single mount's ``output`` key, ``force`` for an actuator."""
         return self.values["single_mount"]["output"] if self.kind == "single_mount" else "force"
 
     def error(self, key: str, message: str) -> ConfigError:
-        probe, line = key, None
-        while probe and line is None:
-            line = self.lines.get(probe)
-            probe = probe.rpartition(".")[0]
-        return ConfigError(message, self.path, line, key)
+        """A ConfigError naming this rig file, the line of ``key`` and the key.
+
+        Used by :func:`parse_rig` for checks across keys (which fit parameters the data can
+        identify), like :meth:`avis.config.PayloadConfig.error` for payloads.
+
+        Parameters
+        ----------
+        key : str
+            Dotted key to blame, e.g. ``single_mount.fit``; the line is the key's or, for a
+            key left at its default, its nearest parent's (:func:`~avis.config.schema.line_of`).
+        message : str
+            The complaint and the fix; the error prefixes file, line and key.
+
+        Returns
+        -------
+        ConfigError
+            Not raised here: the caller raises it.
+        """
+        return ConfigError(message, self.path, line_of(self.lines, key), key)
 
 
 def is_rig_file(path: str | Path | None) -> bool:
-    """True when ``path`` is a YAML file whose ``format`` is avis-rig/1 (never raises)."""
+    """True when ``path`` is a YAML file whose ``format`` is avis-rig/1 (never raises).
+
+    Parameters
+    ----------
+    path : str, Path or None
+        The file to look at; None, an unreadable file or invalid YAML give False.
+
+    Returns
+    -------
+    bool
+        Whether the commands should treat the file as a rig file rather than a payload.
+    """
     if path is None:
         return False
     try:
@@ -79,7 +106,23 @@ def is_rig_file(path: str | Path | None) -> bool:
 
 
 def load_rig(path: str | Path) -> RigConfig:
-    """Read and validate a rig file; :class:`ConfigError` names file, line and key."""
+    """Read and validate a rig file; :class:`ConfigError` names file, line and key.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``avis-rig/1`` YAML file.
+
+    Returns
+    -------
+    RigConfig
+        The validated rig.
+
+    Raises
+    ------
+    ConfigError
+        For an unreadable or non-UTF-8 file and everything :func:`parse_rig` refuses.
+    """
     name = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -91,7 +134,26 @@ def load_rig(path: str | Path) -> RigConfig:
 
 
 def parse_rig(text: str, name: str = "<string>") -> RigConfig:
-    """Validate rig YAML given as text (see :func:`load_rig`)."""
+    """Validate rig YAML given as text (see :func:`load_rig`).
+
+    Parameters
+    ----------
+    text : str
+        The rig's YAML (``format: avis-rig/1``, one rig ``kind`` per file).
+    name : str
+        Its file name, for the errors and ``RigConfig.path``.
+
+    Returns
+    -------
+    RigConfig
+        The validated rig, signal columns resolved from ``signals`` or the rig's defaults.
+
+    Raises
+    ------
+    ConfigError
+        For YAML errors, schema violations, a section of the other rig kind, and fit
+        parameters the data cannot identify.
+    """
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.MarkedYAMLError as exc:

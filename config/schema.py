@@ -24,6 +24,30 @@ class ConfigError(LocatedError):
         super().__init__(message, file, line, item_label="key", item=key)
 
 
+def line_of(lines: Mapping[str, int], key: str) -> int | None:
+    """The line of a dotted key, or of its nearest parent that is in the file.
+
+    Parameters
+    ----------
+    lines : mapping of str to int
+        ``dotted.key -> line`` as :func:`validate` records it for the keys present in a file.
+    key : str
+        Dotted key such as ``geometry.a_m``.
+
+    Returns
+    -------
+    int or None
+        The 1-based line; None when neither the key nor a parent is in the file (a default
+        filled in by the schema).
+    """
+    probe = key
+    while probe:
+        if probe in lines:
+            return lines[probe]
+        probe = probe.rpartition(".")[0]
+    return None
+
+
 @dataclass(frozen=True)
 class Field:
     """One leaf value.
