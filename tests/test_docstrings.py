@@ -76,6 +76,16 @@ def _problems(fn: Callable[..., Any], where: str, doc: str | None) -> list[str]:
     return out
 
 
+def constructor_doc(cls: type, init: Callable[..., Any]) -> str:
+    """The text that documents a constructor: ``__init__``'s docstring and the class's.
+
+    numpydoc lets the class docstring hold the constructor's Parameters. Each part is
+    dedented on its own: joined first, a class docstring whose summary line is unindented
+    would keep its sections indented and hide them from :func:`documented`.
+    """
+    return inspect.cleandoc(init.__doc__ or "") + "\n\n" + inspect.cleandoc(cls.__doc__ or "")
+
+
 def _api() -> Iterator[tuple[str, Any]]:
     for pkg in PUBLIC:
         mod = importlib.import_module(pkg)
@@ -95,7 +105,7 @@ def _checks() -> Iterator[tuple[str, Callable[[], list[str]]]]:
             if not dataclasses.is_dataclass(obj) and "__init__" in vars(obj):
                 init = vars(obj)["__init__"]
                 yield f"{where}()", lambda obj=obj, init=init, where=where: _problems(
-                    init, f"{where}()", (init.__doc__ or "") + "\n" + (obj.__doc__ or ""))
+                    init, f"{where}()", constructor_doc(obj, init))
             for mname, meth in vars(obj).items():
                 if mname.startswith("_") or not inspect.isfunction(meth):
                     continue
@@ -151,3 +161,20 @@ def test_the_check_finds_an_undocumented_or_unitless_parameter():
     assert any("'gain' states no unit" in p for p in probs)
     assert any("documents 'other'" in p for p in probs)
     assert not any("rate_hz" in p for p in probs)
+
+
+def test_a_constructor_may_be_documented_in_its_class_docstring():
+    class Documented:
+        """Summary on the first line, as everywhere in the package.
+
+        Parameters
+        ----------
+        rate_hz : float
+            Rate.
+        """
+
+        def __init__(self, rate_hz: float, gain: float) -> None:
+            pass
+
+    probs = _problems(Documented.__init__, "Documented()", constructor_doc(Documented, Documented.__init__))
+    assert probs == ["Documented(): parameter 'gain' is not documented"]
