@@ -294,27 +294,86 @@ class Client:
         return {k: v for k, v in reply.items() if k not in ("ok", "id")}
 
     def status(self) -> Status:
+        """The daemon's status snapshot (``avis ctl status``), typed; raises DaemonError if refused."""
         return Status.from_dict(self.request("status")["status"])
 
     def set_mode(self, mode: str) -> dict[str, Any]:
-        """Switch mode at a tick boundary (passive, loop_shaping, observer, pole_placement)."""
+        """Switch mode at a tick boundary (passive, loop_shaping, observer, pole_placement).
+
+        Parameters
+        ----------
+        mode : str
+            A mode the daemon knows (avis/runtime/service/protocol.py): ``passive``,
+            ``loop_shaping``, ``pole_placement``, ``lqg`` (alias ``observer``), each active one
+            also with ``+ff`` (floor feedforward), and ``loop_shaping+fxlms``.
+
+        Returns
+        -------
+        dict
+            The reply without ``ok`` and ``id``: the mode now running and whether it changed.
+
+        Raises
+        ------
+        DaemonError
+            When the daemon refuses (unknown mode, latched fault, shutting down) or is gone.
+        """
         return self.request("mode", mode=mode)
 
     def swap_payload(self, path: str | Path) -> dict[str, Any]:
-        """Load, design, check and swap to a payload file (bumpless); nothing changes on failure."""
+        """Load, design, check and swap to a payload file (bumpless); nothing changes on failure.
+
+        Parameters
+        ----------
+        path : str or Path
+            The payload YAML; sent resolved to an absolute path, since the daemon's working
+            directory is not the caller's.
+
+        Returns
+        -------
+        dict
+            The reply without ``ok`` and ``id``: the new payload's name, the previous one, the
+            mode it runs in and the modes its designs could not provide.
+
+        Raises
+        ------
+        DaemonError
+            When the file is refused (invalid, a design or check fails) or the daemon is gone.
+        """
         return self.request("payload", path=str(Path(path).resolve()))
 
     def reload(self) -> dict[str, Any]:
+        """Load the current payload file again, as SIGHUP does; the reply as :meth:`swap_payload`."""
         return self.request("reload")
 
     def fault_reset(self) -> dict[str, Any]:
+        """Clear a latched fault (once its cause is repaired); raises DaemonError if refused."""
         return self.request("fault-reset")
 
     def start_recording(self, directory: str | Path | None = None) -> dict[str, Any]:
+        """Start recording the loop's signals.
+
+        Parameters
+        ----------
+        directory : str, Path or None
+            Where to write (sent resolved to an absolute path); None: the daemon's
+            record directory (``avis run --record DIR``), else ``avis-recordings`` in its working
+            directory.
+
+        Returns
+        -------
+        dict
+            The reply without ``ok`` and ``id``: the directory and the file prefix recorded to.
+
+        Raises
+        ------
+        DaemonError
+            When the daemon cannot record there or is gone.
+        """
         args = {} if directory is None else {"dir": str(Path(directory).resolve())}
         return self.request("recording", action="start", **args)
 
     def stop_recording(self) -> dict[str, Any]:
+        """Stop recording; the reply names the files and counts the rows written and dropped."""
         return self.request("recording", action="stop")
 
     def start_excitation(self, kind: str = "random", channels: Sequence[int] = (1, 2, 3, 4), level_N: float = 1.0,
@@ -326,6 +385,40 @@ class Client:
         ``identify`` (default): the daemon refuses an excitation that cannot identify the 4 x 4
         FRF and says why; pass False for a test signal on some channels (a fault injection, a
         check of one actuator).
+
+        Parameters
+        ----------
+        kind : str
+            ``random`` (band-limited noise), ``multisine`` or ``sweep`` (logarithmic sine
+            sweep), as avis/runtime/excitation.py builds them.
+        channels : sequence of int
+            Actuators 1..4 to drive, each at most once.
+        level_N : float
+            RMS per channel for ``random`` and ``multisine``, amplitude for ``sweep`` [N].
+        f_lo_hz, f_hi_hz : float or None
+            Band edges [Hz]; None: the daemon's defaults (2 and 200 Hz). f_hi_hz must lie
+            below the loop's Nyquist frequency.
+        duration_s : float or None
+            Stop by itself after this long [s]; None: a block kind with ``identify`` plays its
+            four Hadamard blocks once, otherwise it runs until :meth:`stop_excitation`.
+        period_s : float or None
+            Period of the multisine or sweep (line spacing 1 / period_s), or the length of
+            the random realisation when open-ended [s]; None: the daemon's default (4 s).
+        seed : int or None
+            Seed of the random amplitudes and phases; None: the daemon's default (0).
+        identify : bool
+            Whether the daemon must refuse an excitation that cannot identify the 4 x 4 FRF.
+
+        Returns
+        -------
+        dict
+            The reply without ``ok`` and ``id``: the excitation as the daemon will play it
+            and the mode it runs on top of.
+
+        Raises
+        ------
+        DaemonError
+            When the daemon refuses the excitation (and says why) or is gone.
         """
         args: dict[str, Any] = {"kind": kind, "channels": [int(c) for c in channels], "level_N": float(level_N),
                                 "identify": bool(identify)}
@@ -336,6 +429,7 @@ class Client:
         return self.request("excitation", action="start", **args)
 
     def stop_excitation(self) -> dict[str, Any]:
+        """Fade the excitation out; the reply says whether one was running."""
         return self.request("excitation", action="stop")
 
     # -- live stream ---------------------------------------------------------------------
@@ -383,6 +477,7 @@ class Client:
 
     # -- lifecycle -----------------------------------------------------------------------
     def close(self) -> None:
+        """Close the connection (the daemon keeps running)."""
         try:
             self._file.close()
         finally:
