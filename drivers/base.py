@@ -220,7 +220,21 @@ class Driver:
         return self._read()
 
     def write(self, command: ActuatorCommand) -> None:
-        """Send forces to the amplifiers."""
+        """Send forces to the amplifiers.
+
+        Parameters
+        ----------
+        command : ActuatorCommand
+            Forces of actuators 1..4 [N], the tick's sequence number and the enable flag; the
+            caller owns the array (a driver copies or encodes it before returning).
+
+        Raises
+        ------
+        DriverStateError
+            When the driver is not active.
+        DriverOperationError
+            When the link fails while sending.
+        """
         if self._state is not DriverState.ACTIVE:
             raise DriverStateError(f"{self.name}: write() needs an active driver (state {self._state.value})")
         self._write(command)
@@ -254,7 +268,24 @@ DRIVERS: dict[str, str] = {
 
 
 def driver_class(name: str) -> type[Driver]:
-    """Look a driver class up by name."""
+    """Look a driver class up by name.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`DRIVERS` (``sim``, ``can``, ``serial``); its module is imported now.
+
+    Returns
+    -------
+    type of Driver
+        The class; build it with :meth:`Driver.from_options`.
+
+    Raises
+    ------
+    DriverInitializationError
+        For an unknown name (the message lists the known ones) or a driver whose module,
+        or a vendor library it needs, cannot be imported.
+    """
     try:
         target = DRIVERS[name]
     except KeyError:

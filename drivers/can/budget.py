@@ -26,7 +26,21 @@ FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 
 def classic_frame_bits(n_bytes: int, worst_case_stuffing: bool = True) -> int:
-    """Bit times of one classic CAN data frame with an 11-bit identifier."""
+    """Bit times of one classic CAN data frame with an 11-bit identifier.
+
+    Parameters
+    ----------
+    n_bytes : int
+        Data bytes of the frame, 0..8.
+    worst_case_stuffing : bool
+        Add the most stuff bits the SOF..CRC region can need, floor((34 + 8 n - 1) / 4);
+        False counts none.
+
+    Returns
+    -------
+    int
+        Bit times, 47 + 8 n plus the stuff bits (135 for 8 bytes, worst case).
+    """
     if not 0 <= n_bytes <= 8:
         raise ValueError(f"classic CAN carries 0..8 data bytes, got {n_bytes}")
     stuffed_region = 34 + 8 * n_bytes
@@ -36,7 +50,25 @@ def classic_frame_bits(n_bytes: int, worst_case_stuffing: bool = True) -> int:
 
 def fd_frame_time_s(n_bytes: int, nominal_bitrate: float, data_bitrate: float,
                     worst_case_stuffing: bool = True) -> float:
-    """Duration [s] of one CAN FD frame with bit-rate switch and an 11-bit identifier."""
+    """Duration [s] of one CAN FD frame with bit-rate switch and an 11-bit identifier.
+
+    Parameters
+    ----------
+    n_bytes : int
+        Data bytes, one of :data:`FD_LENGTHS` (0..8, 12, 16, 20, 24, 32, 48, 64).
+    nominal_bitrate : float
+        Arbitration-phase bit rate [bit/s], for SOF..BRS and the tail.
+    data_bitrate : float
+        Data-phase bit rate [bit/s], for ESI, DLC, data, stuff count and CRC.
+    worst_case_stuffing : bool
+        Add the most dynamic stuff bits the frame can need; False counts only the CRC's
+        fixed stuff bits.
+
+    Returns
+    -------
+    float
+        Bus time of the frame [s].
+    """
     if n_bytes not in FD_LENGTHS:
         raise ValueError(f"CAN FD carries one of {FD_LENGTHS} data bytes, got {n_bytes}")
     arbitration = 17  # SOF, ID 11, RRS, IDE, FDF, res, BRS
@@ -71,11 +103,34 @@ class BusBudget:
     periodic_time_per_s: float
 
     def load(self, rate_hz: float) -> float:
-        """Fraction of the bus busy at a loop rate (1.0 = saturated)."""
+        """Fraction of the bus busy at a loop rate (1.0 = saturated).
+
+        Parameters
+        ----------
+        rate_hz : float
+            Loop rate [Hz]: one set of :attr:`frames_per_tick` frames per tick.
+
+        Returns
+        -------
+        float
+            Busy time per second [-], heartbeat and status included.
+        """
         return self.tick_time_s * rate_hz + self.periodic_time_per_s
 
     def max_rate_hz(self, load_limit: float) -> float:
-        """Highest loop rate [Hz] that keeps the load at or under ``load_limit``."""
+        """Highest loop rate [Hz] that keeps the load at or under ``load_limit``.
+
+        Parameters
+        ----------
+        load_limit : float
+            Largest acceptable bus load as a fraction [-] (docs/can.md: 0.7 for classic CAN,
+            0.5 for CAN FD).
+
+        Returns
+        -------
+        float
+            The rate [Hz]; 0 when heartbeat and status alone exceed the limit.
+        """
         return max(0.0, (load_limit - self.periodic_time_per_s) / self.tick_time_s)
 
 

@@ -125,6 +125,8 @@ class CanDriver(LinkDriver):
     rate_hz : float, optional
         Loop rate [Hz]; sets the sample clock ``t_s = seq / rate_hz`` and the heartbeat period.
     settings : CanSettings or mapping of option name -> value, optional
+        Interface, channel, bit rates, layout and timeouts (:class:`CanSettings`); a mapping
+        is converted and checked like ``--driver-opt``. Default: every option's default.
     bus_factory : callable, optional
         ``(**kwargs) -> can.BusABC``; ``can.Bus`` by default (tests may wrap it).
     """

@@ -51,7 +51,21 @@ def crc8_update(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
 
 
 def crc8_j1850(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
-    """CRC-8/SAE-J1850 of ``data`` (check value of b"123456789" is 0x4B)."""
+    """CRC-8/SAE-J1850 of ``data`` (check value of b"123456789" is 0x4B).
+
+    Parameters
+    ----------
+    data : bytes-like
+        The bytes to check.
+    crc : int
+        Register to start from: 0xFF (the standard's init), or :func:`crc8_update` of the
+        bytes before ``data`` to continue a CRC.
+
+    Returns
+    -------
+    int
+        The CRC, 0..255, with the final xor 0xFF applied.
+    """
     return crc8_update(data, crc) ^ 0xFF
 
 
@@ -88,13 +102,36 @@ class FrameSpec:
     crc_seed: int = 0xFF  # CRC register after crc_prefix
 
     def encode(self, values: dict[str, float]) -> bytearray:
-        """Encode signal values with cantools and seal the checksum (``Checksum`` is ignored)."""
+        """Encode signal values with cantools and seal the checksum (``Checksum`` is ignored).
+
+        Parameters
+        ----------
+        values : dict of str to float
+            Physical value of every signal of the message by DBC name, in the DBC's units
+            [N for Force*, m/s^2 for Accel* and Floor*, - for counters, states and flags];
+            its ``Checksum`` entry is set to 0 in place.
+
+        Returns
+        -------
+        bytearray
+            The frame's :attr:`length` bytes, checksum in byte 0.
+        """
         values["Checksum"] = 0
         data = bytearray(self.message.encode(values, scaling=True, padding=False, strict=False))
         return seal(self, data)
 
     def decode(self, data: bytes | bytearray) -> dict[str, float | int]:
         """Check length and checksum, then decode with cantools.
+
+        Parameters
+        ----------
+        data : bytes or bytearray
+            The received frame's payload.
+
+        Returns
+        -------
+        dict of str to float or int
+            Physical value of every signal by DBC name, in the DBC's units.
 
         Raises
         ------

@@ -83,6 +83,8 @@ class SerialDriver(LinkDriver):
     rate_hz : float, optional
         Loop rate [Hz] (sample clock ``t_s = seq / rate_hz``, heartbeat period).
     settings : SerialSettings or mapping of option name -> value, optional
+        Port, baud rate, floor sensors and timeouts (:class:`SerialSettings`); a mapping is
+        converted and checked like ``--driver-opt``. Default: every option's default.
     port_factory : callable, optional
         ``(port, baudrate) -> serial.Serial``; ``serial.serial_for_url`` by default.
     """

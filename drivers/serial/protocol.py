@@ -64,7 +64,21 @@ _CRC16 = _crc16_table()
 
 
 def crc16_ccitt(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE (check value of b"123456789" is 0x29B1)."""
+    """CRC-16/CCITT-FALSE (check value of b"123456789" is 0x29B1).
+
+    Parameters
+    ----------
+    data : bytes-like
+        The bytes to check: a frame's LEN, SEQ, TYPE and PAYLOAD.
+    crc : int
+        Register to start from: 0xFFFF (the standard's init), or the result over the bytes
+        before ``data`` to continue a CRC (there is no final xor).
+
+    Returns
+    -------
+    int
+        The CRC, 0..0xFFFF; a frame carries it little-endian after the payload.
+    """
     table = _CRC16
     for b in data:
         crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ b]
@@ -72,7 +86,27 @@ def crc16_ccitt(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
 
 
 def encode_frame(msg_type: int, seq: int, payload: bytes) -> bytes:
-    """One complete frame."""
+    """One complete frame.
+
+    Parameters
+    ----------
+    msg_type : int
+        Message type, ``SENSOR``, ``STATUS``, ``COMMAND`` or ``HEARTBEAT`` (not checked here).
+    seq : int
+        Sequence number; written modulo 2**16.
+    payload : bytes
+        The packed payload, at most :data:`MAX_PAYLOAD` bytes.
+
+    Returns
+    -------
+    bytes
+        SYNC, LEN, SEQ, TYPE, PAYLOAD and the CRC-16 over LEN..PAYLOAD.
+
+    Raises
+    ------
+    ValueError
+        For a payload longer than :data:`MAX_PAYLOAD`.
+    """
     if len(payload) > MAX_PAYLOAD:
         raise ValueError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
     head = HEADER.pack(SYNC, len(payload), seq & 0xFFFF, msg_type)
@@ -82,7 +116,17 @@ def encode_frame(msg_type: int, seq: int, payload: bytes) -> bytes:
 
 @dataclass(frozen=True)
 class Frame:
-    """A frame that passed every check."""
+    """A frame that passed every check.
+
+    Attributes
+    ----------
+    msg_type : int
+        Message type (``SENSOR``, ``STATUS``, ``COMMAND``, ``HEARTBEAT``).
+    seq : int
+        Its u16 sequence number.
+    payload : bytes
+        The payload, of the type's length.
+    """
 
     msg_type: int
     seq: int
@@ -117,6 +161,13 @@ def encode_status(seq: int, amp_state: int, rejected: int, crc_errors: int) -> b
 class StreamDecoder:
     """Frames out of a byte stream, with resynchronisation.
 
+    Parameters
+    ----------
+    accept : tuple of int or None
+        Message types to accept (a host reads ``SENSOR`` and ``STATUS``, the board
+        ``COMMAND`` and ``HEARTBEAT``); a header of another type counts as a false SYNC.
+        None: every type of the protocol.
+
     Attributes
     ----------
     garbage_bytes : int
@@ -144,12 +195,21 @@ class StreamDecoder:
 
     @property
     def buffered(self) -> int:
+        """Bytes fed and not yet consumed by :meth:`next_frame`."""
         return len(self._buf)
 
     def reset(self) -> None:
+        """Drop the buffered bytes (when the link is opened again); the counters are kept."""
         self._buf.clear()
 
     def feed(self, data: bytes | bytearray | memoryview) -> None:
+        """Append received bytes; :meth:`next_frame` takes the frames out.
+
+        Parameters
+        ----------
+        data : bytes-like
+            Bytes as they came off the port, frames whole, torn or mixed with garbage.
+        """
         self._buf.extend(data)
 
     def next_frame(self) -> Frame | None:
