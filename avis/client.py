@@ -298,7 +298,7 @@ class Client:
         return Status.from_dict(self.request("status")["status"])
 
     def set_mode(self, mode: str) -> dict[str, Any]:
-        """Switch mode at a tick boundary (passive, loop_shaping, observer, pole_placement).
+        """Switch mode at a tick boundary (the modes below; the daemon lists them when refusing).
 
         Parameters
         ----------
