@@ -4,7 +4,12 @@ Owned by the runtime (avis.runtime) and the simulated plant driver; every key op
 """
 from __future__ import annotations
 
+from dataclasses import asdict
+from typing import Iterator, Mapping
+
 from avis.config.schema import Field, Section
+from avis.plant.effects import EFFECTS
+from avis.plant.effects.registry import SchemaField
 
 #: Longest fault / stop ramp [s]: the forces must be at zero this soon after a fault, whatever
 #: the payload file says (a ramp of minutes would leave the table driven by a faulted loop).
@@ -82,17 +87,37 @@ SUPERVISOR = Section(
 )
 
 
-def _gain_fields(what: str, ratio: str) -> dict:
-    # One channel (channel + gain, the contract's form) or all four at once (gains).
-    return {"channel": Field("int", f"{what} 1..4", required=False, default=None, ge=1, le=4, nullable=True),
-            "gain": Field("float", ratio, required=False, default=None, gt=0, nullable=True),
-            "gains": Field("float_list", f"{ratio} for {what}s 1..4", required=False, default=None, length=4, gt=0,
-                           nullable=True)}
-
-
-def _effect(fields: dict, doc: str) -> Section:
+def _effect(fields: Mapping[str, SchemaField], doc: str) -> Section:
     # Parameters are required once the effect's mapping is present; an absent mapping is off.
-    return Section(fields, doc=doc, required=False)
+    return Section({key: Field(**asdict(f)) for key, f in fields.items()}, doc=doc, required=False)
+
+
+class _EffectFields(Mapping[str, Section]):
+    """The entries of ``simulation.effects``: one per registered effect that declares a schema
+    (in its own module, avis.plant.effects), in registry order, read from the registry at every
+    look-up (an effect registered after this module's import is validated too)."""
+
+    def __init__(self) -> None:
+        self._cache: dict[str, tuple[type, Section]] = {}
+
+    def _names(self) -> list[str]:
+        return [name for name, cls in EFFECTS.items() if cls.schema is not None]
+
+    def __getitem__(self, name: str) -> Section:
+        cls = EFFECTS[name] if name in self._names() else None
+        if cls is None:
+            raise KeyError(name)
+        hit = self._cache.get(name)
+        if hit is None or hit[0] is not cls:
+            hit = (cls, _effect(cls.schema or {}, cls.schema_doc))
+            self._cache[name] = hit
+        return hit[1]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
 
 
 SIMULATION = Section(
@@ -139,36 +164,8 @@ SIMULATION = Section(
             doc="true plant parameters where they differ from this file",
             required=False,
         ),
-        "effects": Section(
-            {
-                "com_offset": _effect({"x_m": Field("float", "true CoM x [m]"),
-                                       "y_m": Field("float", "true CoM y [m]")}, "true centre of mass"),
-                "plate_flex": _effect({
-                    "frequency_hz": Field("float", "twist mode frequency [Hz]", gt=0),
-                    "damping_ratio": Field("float", "twist mode damping ratio", ge=0, lt=1),
-                    "modal_mass_kg": Field("float", "modal mass (default m / 9) [kg]", required=False, default=None,
-                                           gt=0, nullable=True)}, "first twist mode of the plate"),
-                "sensor_gain": _effect(_gain_fields("sensor", "reading / true"),
-                                       "sensor gain errors: channel + gain, or gains for all four"),
-                "actuator_gain": _effect(_gain_fields("actuator", "delivered / commanded"),
-                                         "actuator gain errors: channel + gain, or gains for all four"),
-                "actuator_lag": _effect({"corner_hz": Field("float", "first-order corner [Hz]", gt=0)},
-                                        "force lags the command"),
-                "time_delay": _effect({"delay_s": Field("float", "transport delay [s]", ge=0)},
-                                      "delay between command and force"),
-                "sensor_highpass": _effect({"corner_hz": Field("float", "AC coupling corner [Hz]", gt=0)},
-                                           "sensor low-frequency roll-off"),
-                "cubic_stiffness": _effect({"k3_N_per_m3": Field("float", "cubic spring coefficient [N/m^3]")},
-                                           "hardening springs"),
-                "coulomb_friction": _effect({
-                    "force_N": Field("float", "dry friction per actuator [N]", ge=0),
-                    "stick_velocity_m_per_s": Field("float", "regularisation velocity (default: automatic) [m/s]",
-                                                    required=False, default=None, gt=0, nullable=True)},
-                    "dry friction in the actuators"),
-            },
-            doc="physics the design model leaves out (names as in the diagnosis contract)",
-            required=False,
-        ),
+        "effects": Section(_EffectFields(), doc="physics the design model leaves out (names as in the diagnosis "
+                                                "contract)", required=False),
         "sensor_lowfreq": Section(
             {
                 "offset_m_per_s2": Field("float_list", "offset of y1..y4, b1..b4 [m/s^2]", required=False,

@@ -27,6 +27,20 @@ def _levels(text: str) -> tuple[float, ...]:
     return levels
 
 
+def _effect_names() -> list[str]:
+    """The effects the simulator knows, from the registry at call time (avis.plant.effects)."""
+    from avis.plant.effects import EFFECTS, contract_names
+
+    return list(dict.fromkeys([*EFFECTS, *contract_names().values()]))
+
+
+def _effect_arg(text: str) -> str:
+    name = text.partition(":")[0].strip()
+    if name not in _effect_names():
+        raise argparse.ArgumentTypeError(f"unknown effect {name!r} (choose from {', '.join(_effect_names())})")
+    return text
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_argument(parser)
     parser.add_argument("--out", metavar="REC.csv", required=True, help="recording to write (REC.yaml beside it)")
@@ -41,8 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--floor", choices=("random", "sine", "sweep", "none"), default=None,
                         help="floor excitation (default: the payload's simulation.floor.kind)")
     parser.add_argument("--floor-rms", metavar="A", type=float, default=None, help="floor acceleration [m/s^2 rms]")
-    parser.add_argument("--effect", action="append", default=[], metavar="NAME:key=value,...",
-                        help="switch on an effect, e.g. time_delay:delay_s=0.0013 (repeatable)")
+    parser.add_argument("--effect", action="append", default=[], metavar="NAME:key=value,...", type=_effect_arg,
+                        help="switch on an effect, e.g. time_delay:delay_s=0.0013 (repeatable); NAME one of "
+                             + ", ".join(_effect_names()))
     parser.add_argument("--true", metavar="k=...,ka=...", default=None,
                         help="true parameters differing from the payload (k, ka, Da, m, Jxx, Jyy)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

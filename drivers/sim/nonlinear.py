@@ -1,6 +1,7 @@
-"""The simulated plant's nonlinear path: cubic springs and dry friction, integrated in sub-steps.
+"""The simulated plant's nonlinear path: point-force laws (cubic springs, dry friction, ...) in sub-steps.
 
-Nonlinear effects (avis.plant.effects: ``cubic_stiffness``, ``coulomb_friction``) integrate with
+The substepped effects of the registry (avis.plant.effects; their ``point_force`` hook gives the
+law, e.g. ``cubic_stiffness``, ``coulomb_friction``) integrate with
 ``settings.substeps`` predictor-corrector steps per sample: the linear part exactly (the step
 maps of :mod:`avis.drivers.sim.step_map`); the nonlinear point forces predicted (held
 explicitly, or linearly implicit where they feed back strongly, the friction's stick band) and
@@ -19,6 +20,9 @@ import math
 from typing import Sequence
 
 import numpy as np
+
+from avis.plant.effects import EFFECTS
+from avis.plant.effects.terms import SIGNAL_ROWS, PointForce
 
 from avis.drivers.sim.model import IN_A, IN_F, IN_G
 from avis.drivers.sim.settings import SimSettings
@@ -57,15 +61,22 @@ class NonlinearPath:
         #: Point ADC: the readings are the signals at the sample instant (just before the next
         #: force acts) instead of their mean over the interval just ended.
         self._point = s.adc == "point"
-        #: Friction's regularisation velocity [m/s] (None without friction).
-        self.stick_velocity_m_per_s: float | None = None
-        cubic = s.effect("cubic_stiffness")
-        fric = s.effect("coulomb_friction")
-        chans = (list(range(0, 4)) if cubic else []) + (list(range(4, 8)) if fric else [])
+        # The force laws of the substepped effects, in registry order (the signal channels of
+        # C_nl they read: spring deflections 0..3, actuator velocities 4..7).
+        rank = list(EFFECTS)
+        self._laws: list[PointForce] = []
+        for e in sorted((e for e in s.effects if e.substepped), key=lambda e: rank.index(e.name)):
+            law = e.point_force()
+            if law is None:
+                raise TypeError(f"effect {e.name} is substepped but gives no point_force")
+            self._laws.append(law)
+        chans: list[int] = []
+        self._slices: list[tuple[PointForce, int, int]] = []
+        for law in self._laws:
+            rows = SIGNAL_ROWS[law.signals]
+            self._slices.append((law, len(chans), len(chans) + len(rows)))
+            chans.extend(rows)
         self._nl_chans = np.array(chans)
-        self._k3 = cubic[0].k3_N_per_m3 if cubic else 0.0
-        self._n_cubic = 4 if cubic else 0
-        self._fc = fric[0].force_N if fric else 0.0
         n, nq = step_map.n, mdl.n_q
         C_act = mdl.C_nl[self._nl_chans]
         # Point forces act on the plate only through the nq generalised forces g = Tt w
@@ -98,17 +109,12 @@ class NonlinearPath:
                 # |w'| times it small, an explicit step is as good as the implicit one.
                 g0_norm = max(g0_norm, float(np.abs(U @ Tt).sum(axis=1).max()))
                 h_min = min(h_min, (b1 - b0) * step_map.period_s)
-        if fric:
-            vs = fric[0].stick_velocity_m_per_s
-            # Default stick band: the velocity change one sub-step of full friction gives the
-            # lightest actuator point, so an explicit overshoot lands inside the implicit band.
-            self.stick_velocity_m_per_s = vs if vs is not None else max(
-                1e-9, self._fc * h_min / float(np.min(mdl.point_mass_kg)))
         self._g0_norm = g0_norm
-        # Constants of the friction law per sub-step: v_s^2 and the stiffness above which a
-        # channel counts as stuck (implicit force).
-        self._vs2 = None if self.stick_velocity_m_per_s is None else self.stick_velocity_m_per_s ** 2
+        # The stiffness above which a channel counts as stuck (implicit force), and the laws'
+        # constants that depend on the sub-steps (friction's default stick band).
         self._stiff_limit = STIFF_ABOVE / g0_norm if g0_norm > 0 else math.inf
+        for law in self._laws:
+            law.bind(h_min, mdl.point_mass_kg, self._stiff_limit)
         self._sig = np.zeros(len(chans))
         self._r = np.zeros(len(chans))
         self._eye_q = np.eye(nq).ravel()
@@ -135,46 +141,20 @@ class NonlinearPath:
         call overhead)."""
         w: list[float] = []
         dw: list[float] = []
-        k3 = self._k3
-        for d in vals[: self._n_cubic]:
-            w.append(-k3 * d * d * d)  # spring force -(k d + k3 d^3): the k3 part
-            dw.append(-3.0 * k3 * d * d)
-        if len(vals) > self._n_cubic:
-            fc, vs2 = self._fc, self._vs2
-            for v in vals[self._n_cubic:]:
-                r2 = v * v + vs2
-                r = math.sqrt(r2)
-                w.append(-fc * v / r)
-                dw.append(-fc * vs2 / (r2 * r))
+        for law, a, b in self._slices:
+            law.forces(vals[a:b], w, dw)
         return w, dw, max(abs(d) for d in dw)
 
     def _path_average(self, s0: list[float], s1: list[float], w_stiff: list[float]) -> list[float]:
         """Mean of each nonlinear force along the straight path s0 -> s1 over a sub-step.
 
-        Exact for a linear path, from the forces' antiderivatives: cubic -k3 (d0^3 + d0^2 d1 +
-        d0 d1^2 + d1^3) / 4; friction -F_c (sqrt(v1^2 + v_s^2) - sqrt(v0^2 + v_s^2)) / (v1 - v0),
-        which gets the impulse right when the velocity changes sign inside the step (a held
-        force would be wrong by up to 2 F_c h there). Channels that start and end the step inside
-        the friction's stiff stick band (stuck) keep the implicit force ``w_stiff``: an explicit
-        average there would chatter.
+        Each law averages from its antiderivative (exact for a linear path: second order for
+        the cubic spring, the friction impulse right when a velocity changes sign inside the
+        step); channels that stay in a stiff stick band keep the implicit force ``w_stiff``.
         """
         out: list[float] = []
-        k3, nc = self._k3, self._n_cubic
-        for c in range(nc):
-            d0, d1 = s0[c], s1[c]
-            out.append(-k3 * (d0 * d0 * d0 + d0 * d0 * d1 + d0 * d1 * d1 + d1 * d1 * d1) / 4.0)
-        if len(s0) > nc:
-            fc, vs2, limit = self._fc, self._vs2, self._stiff_limit
-            for c in range(nc, len(s0)):
-                v0, v1 = s0[c], s1[c]
-                r0, r1 = math.sqrt(v0 * v0 + vs2), math.sqrt(v1 * v1 + vs2)
-                # |w'(v)| = F_c v_s^2 / r^3: large only inside the stick band.
-                if fc * vs2 / (r0 * r0 * r0) > limit and fc * vs2 / (r1 * r1 * r1) > limit:
-                    out.append(w_stiff[c])
-                elif abs(v1 - v0) > 1e-9 * (r0 + r1):
-                    out.append(-fc * (r1 - r0) / (v1 - v0))
-                else:
-                    out.append(-fc * v0 / r0)
+        for law, a, b in self._slices:
+            law.path_average(s0[a:b], s1[a:b], w_stiff[a:b], out)
         return out
 
     def step(self, v: np.ndarray, o8: np.ndarray) -> None:
@@ -226,6 +206,13 @@ class NonlinearPath:
         self._last_w = [0.0] * self._m_nl
         self._sig[:] = 0.0
         self._s8[:] = 0.0
+
+    def truth(self) -> dict[str, float]:
+        """What the force laws resolved (e.g. friction's regularisation velocity [m/s])."""
+        out: dict[str, float] = {}
+        for law in self._laws:
+            out.update(law.truth())
+        return out
 
     @property
     def last_w(self) -> np.ndarray:

@@ -32,7 +32,7 @@ from avis import kernels
 
 from avis.drivers.sim.floor import FloorGenerator
 from avis.drivers.sim.lowfreq import LowFrequencyErrors
-from avis.drivers.sim.model import AugmentedModel, build_model
+from avis.drivers.sim.model import AugmentedModel, build_model, sim_terms
 from avis.drivers.sim.nonlinear import NonlinearPath
 from avis.drivers.sim.settings import SimSettings
 from avis.drivers.sim.skew import ReadingSkew
@@ -89,7 +89,9 @@ class SimulatedPlant:
         self.period_s = 1.0 / self.rate_hz
         self.seed = int(seed)
         try:
-            self.model: AugmentedModel = build_model(cfg, self.settings)
+            #: What the effects ask of the simulator (each effect's ``simulate`` hook).
+            self.terms = sim_terms(self.settings)
+            self.model: AugmentedModel = build_model(cfg, self.settings, self.terms)
         except ValueError as exc:
             raise _located(cfg, exc) from None
         s = self.settings
@@ -99,16 +101,16 @@ class SimulatedPlant:
         self.range_m_per_s2 = float(sensors["range_m_per_s2"])
         self.adc_step_m_per_s2 = 2.0 * self.range_m_per_s2 / 2.0 ** int(sensors["adc_bits"])
         self.saturation_N = float(s.saturation_N if s.saturation_N is not None else actuators["force_limit_N"])
-        for e in s.effect("actuator_saturation"):  # the coil or amplifier clips below the configured limit
-            self.saturation_N = min(self.saturation_N, e.force_N)
+        # The coil or amplifier clips below the configured limit (``actuator_saturation``).
+        self.saturation_N = min(self.saturation_N, self.terms.force_limit_N)
 
         # Delay tau = K T + frac: forces u[n-K-1] on [0, frac), u[n-K] on [frac, T).
-        tau = sum(e.delay_s for e in s.effect("time_delay"))
+        tau = self.terms.delay_s
         # A timing offset of the readings is, by time invariance, that much more delay on the
         # forces (the floor realisation shifts with it, which changes nothing statistical).
         # A negative one (readings before the model's instant) is recorded one row early:
         # run() labels the reading taken after force n as row n (self.row_advance).
-        offset = sum(e.offset_samples for e in s.effect("sampling_offset"))
+        offset = self.terms.offset_samples
         #: Rows by which run() moves the readings earlier (1 for a negative timing offset).
         self.row_advance = 1 if offset < 0 else 0
         self.offset_samples = offset
@@ -163,9 +165,8 @@ class SimulatedPlant:
         # Nonlinear set-up.
         self._nl = s.nonlinear
         self._nonlinear = NonlinearPath(self._map, s, segments, self._S8, self.rate_hz) if self._nl else None
-        #: Friction's regularisation velocity [m/s] (None without friction).
-        self.stick_velocity_m_per_s: float | None = (
-            self._nonlinear.stick_velocity_m_per_s if self._nonlinear is not None else None)
+        #: What the nonlinear force laws resolved (e.g. friction's regularisation velocity), for the truth report.
+        self.nonlinear_truth: dict[str, float] = self._nonlinear.truth() if self._nonlinear is not None else {}
         self._ring = np.zeros((K + 2, 4))  # commanded (saturated) forces, newest at index n % (K+2)
         self._o8_nl = np.zeros(8)  # readings of the nonlinear path (and at reset)
         self._o8 = self._o8_nl
@@ -190,7 +191,7 @@ class SimulatedPlant:
         # The compiled step (avis.kernels) for the linear plant without delay: saturation,
         # the step and the readings in one call instead of ~9 numpy calls (~5 us -> ~1 us).
         self._kern = None
-        self._skew = ReadingSkew.of(self, segments) if s.effect("channel_skew") else None
+        self._skew = ReadingSkew.of(self, segments) if self.terms.skews else None
         if kernels.compiled is not None and not self._delayed and not self._nl and self._skew is None:
             self._kern = kernels.compiled.plant_new(
                 np.ascontiguousarray(self._W2), self._bufs[0], self._bufs[1], self._reading, self.in_range,
@@ -323,7 +324,7 @@ class SimulatedPlant:
         self.n += 1
         return self.accel_m_per_s2, self.base_accel_m_per_s2
 
-    def _swap(self) -> tuple:
+    def _swap(self) -> _Views:
         """The other buffer becomes the current one (the step wrote its result there)."""
         self._cur = nxt = 1 - self._cur
         views = self._views[nxt]

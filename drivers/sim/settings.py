@@ -118,8 +118,9 @@ def parse_truth(text: str) -> TrueParameters:
     return TrueParameters(**values)
 
 
-#: Effects integrated by the sub-stepped nonlinear path (avis.drivers.sim.nonlinear).
-SUBSTEPPED = ("cubic_stiffness", "coulomb_friction")
+#: Effects integrated by the sub-stepped nonlinear path (avis.drivers.sim.nonlinear): the
+#: built-in ones (the live answer is each class's ``substepped`` flag).
+SUBSTEPPED = tuple(n for n, c in EFFECTS.items() if c.substepped)
 
 FLOOR_KINDS = ("random", "sine", "sweep", "none")
 
@@ -272,7 +273,7 @@ class SimSettings:
     @property
     def nonlinear(self) -> bool:
         """True when an effect needs the sub-stepped path (a saturation is a clip of the held force)."""
-        return any(e.name in SUBSTEPPED for e in self.effects)
+        return any(e.substepped for e in self.effects)
 
     def with_(self, **changes: Any) -> "SimSettings":
         return replace(self, **changes)
@@ -288,7 +289,7 @@ class SimSettings:
         floor = dict(sim.get("floor") or {})
         floor = {k: (tuple(v) if isinstance(v, list) else v) for k, v in floor.items() if v is not None}
         truth = {k: v for k, v in (sim.get("truth") or {}).items() if v is not None}
-        effects = []
+        effects: list[Effect] = []
         for name, values in (sim.get("effects") or {}).items():
             values = {k: v for k, v in (values or {}).items() if v is not None}
             if not values:
@@ -311,8 +312,8 @@ class SimSettings:
         for key in ("noise_m_per_s2_rms", "saturation_N", "quantize", "substeps"):
             if sim.get(key) is not None:
                 kwargs[key] = sim[key]
-        lf = {k: (tuple(v) if isinstance(v, list) else v) for k, v in (sim.get("sensor_lowfreq") or {}).items()
-              if v is not None}
+        lf: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
+                              for k, v in (sim.get("sensor_lowfreq") or {}).items() if v is not None}
         try:
             return cls(floor=FloorSettings(**floor), effects=tuple(effects), truth=TrueParameters(**truth),
                        faults=tuple(faults), sensor_lowfreq=SensorLowFrequency(**lf), **kwargs)

@@ -55,10 +55,10 @@ class ReadingSkew:
                              "with the sub-stepped effects (cubic_stiffness, coulomb_friction, actuator_saturation)")
         mdl, smap, sl = plant.model, plant._map, plant._sl
         chans, rows, lags = [], [], []
-        for e in s.effect("channel_skew"):
-            d = float(e.offset_samples)
+        for chan, offset_samples in plant.terms.skews:
+            d = float(offset_samples)
             if d < 0:
-                raise ValueError(f"simulation.effects: sampling_offset channel {e.channel}: the simulator reads a "
+                raise ValueError(f"simulation.effects: sampling_offset channel {chan}: the simulator reads a "
                                  f"channel later than the others, not earlier (got {d:g}); add a common "
                                  "sampling_offset and skew the other channels instead")
             K = int(np.floor(d + 1e-9))
@@ -66,7 +66,7 @@ class ReadingSkew:
             frac = 0.0 if frac < 1e-9 else frac
             alpha = 1.0 - frac
             L = smap.compose(clip_segments(segments, alpha))  # x at fraction alpha, on v
-            i = e.channel - 1
+            i = chan - 1
             if s.adc == "point":
                 row = mdl.C_y[i] @ L
                 held = clip_segments(segments, alpha)[-1][2]  # the force acting just before alpha

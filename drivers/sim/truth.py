@@ -47,13 +47,13 @@ def plant_frf(plant: "SimulatedPlant", freqs_hz: np.ndarray, source: str = "forc
     f = np.asarray(freqs_hz, dtype=float)
     H = sampled_frf(mdl.A, mdl.B[:, cols], C, D[:, cols], f, plant.rate_hz, delay_s=delay, adc=plant.settings.adc,
                     hold=hold)
-    for e in plant.settings.effect("channel_skew"):
+    for chan, skew_samples in plant.terms.skews:
         if source != "force":
             raise ValueError("the floor FRF is given without channel skew")
         # A reading d samples late is, by time invariance, that much more delay on the forces.
-        i = e.channel - 1
+        i = chan - 1
         H[:, i] = sampled_frf(mdl.A, mdl.B[:, cols], C[i:i + 1], D[i:i + 1, cols], f, plant.rate_hz,
-                              delay_s=delay + e.offset_samples * plant.period_s, adc=plant.settings.adc,
+                              delay_s=delay + skew_samples * plant.period_s, adc=plant.settings.adc,
                               hold=hold)[:, 0]
     return H
 
@@ -73,13 +73,11 @@ def truth_report(plant: "SimulatedPlant") -> dict[str, Any]:
     d["sensors"] = {"noise_m_per_s2_rms": plant.noise_m_per_s2_rms, "adc_step_m_per_s2": plant.adc_step_m_per_s2,
                     "range_m_per_s2": plant.range_m_per_s2, "quantize": settings.quantize}
     d["saturation_N"] = plant.saturation_N
-    lp = settings.effect("sensor_lowpass")
     d["measurement"] = {"adc": settings.adc, "timing_offset_samples": plant.offset_samples,
-                        "antialias_hz": lp[0].corner_hz if lp else None, "antialias_order": lp[0].order if lp else None}
+                        "antialias_hz": plant.terms.antialias_hz, "antialias_order": plant.terms.antialias_order}
     if plant.model.flex_modal_mass_kg is not None:
         d["plate_flex_modal_mass_kg"] = plant.model.flex_modal_mass_kg
-    if plant.stick_velocity_m_per_s is not None:
-        d["friction_stick_velocity_m_per_s"] = plant.stick_velocity_m_per_s
+    d.update(plant.nonlinear_truth)  # what the force laws resolved (friction's stick velocity)
     d["floor"] = {"kind": settings.floor.kind, "level_m_per_s2_rms": settings.floor.level_m_per_s2_rms,
                   "pattern": settings.floor.pattern}
     return d

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from avis.plant.effects import MEASUREMENT_EFFECTS
-from avis.tools.diagnosis.effects import EFFECTS, EffectInstance
+from avis.plant.effects import measurement_names
+from avis.tools.diagnosis.effects import FIT_MODELS, EffectInstance
 
 def param_prefix(name: str, channel: int | None) -> str:
     """Prefix of an effect's variable names (and Fit.std keys): ``name[ch].`` or ``name.``."""
@@ -28,7 +28,7 @@ class Candidate:
 
     @property
     def n_params(self) -> int:
-        return len(self.base) + sum(len(EFFECTS[n].params) for n, _ in self.effects)
+        return len(self.base) + sum(len(FIT_MODELS[n].params) for n, _ in self.effects)
 
     def with_effect(self, name: str, channel: int | None) -> "Candidate":
         return Candidate(self.base, self.effects + ((name, channel),))
@@ -108,8 +108,8 @@ def all_single_effects() -> list[tuple[str, int | None]]:
     """Every physics effect of the library once, per-channel effects once per channel (the
     measurement chain's effects are fitted before, in layer 0)."""
     out: list[tuple[str, int | None]] = []
-    for name, spec in EFFECTS.items():
-        if name in MEASUREMENT_EFFECTS:
+    for name, spec in FIT_MODELS.items():
+        if name in measurement_names():
             continue
         if spec.per_channel:
             out += [(name, ch) for ch in range(1, 5)]

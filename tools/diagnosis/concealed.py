@@ -28,8 +28,8 @@ import numpy as np
 
 from avis.jsonable import to_jsonable
 
-from avis.plant.effects import MEASUREMENT_EFFECTS
-from avis.tools.diagnosis.effects import EFFECTS
+from avis.plant.effects import measurement_names, standard_cases
+from avis.tools.diagnosis.effects import FIT_MODELS
 from avis.recording import write_recording, standard_columns
 
 #: Force levels [N rms per actuator] and their durations [s].
@@ -38,20 +38,10 @@ LEVEL_S = 20.0
 RATE_HZ = 2000.0
 DRIFT = 0.04
 
-#: The concealed effects: sim settings parameters; channels where the effect has one.
-CONCEALED: dict[str, dict[str, Any]] = {
-    "com_offset": {"x_m": 0.004, "y_m": -0.003},
-    "plate_flex": {"frequency_hz": 330.0, "damping_ratio": 0.02, "modal_mass_kg": 200.0},
-    "sensor_gain": {"channel": 3, "gain": 0.995},
-    "actuator_gain": {"channel": 2, "gain": 1.01},
-    "actuator_lag": {"corner_hz": 1500.0},
-    "time_delay": {"delay_s": 1.5e-4},  # 0.3 samples: the hold is split inside the interval
-    "sensor_highpass": {"corner_hz": 0.8},
-    "cubic_stiffness": {"k3_N_per_m3": 8.0e10},
-    "coulomb_friction": {"force_N": 0.01},
-    "payload_resonance": {"frequency_hz": 45.0, "damping_ratio": 0.03, "mass_kg": 0.5},
-    "actuator_saturation": {"force_N": 4.0},  # 2 x the top level's rms: ~5 % of the force clipped there
-}
+#: The concealed effects: sim settings parameters; channels where the effect has one. Each
+#: effect's standard size is declared in its own module (``standard``, avis.plant.effects);
+#: this is the built-in set, :func:`avis.plant.effects.standard_cases` the live one.
+CONCEALED: dict[str, dict[str, Any]] = standard_cases()
 #: Measurement chains of issue 17 (unstated in the sidecar unless the sweep says so).
 CHAINS: dict[str, dict[str, Any]] = {
     "default": {},
@@ -67,7 +57,7 @@ CHAINS: dict[str, dict[str, Any]] = {
     "offset+2+aa700": {"timing_offset_samples": 2.0, "antialias_hz": 700.0, "antialias_order": 4},
 }
 #: Main parameter of each effect as the sim names it (for the scoring).
-MAIN = {n: EFFECTS[n].main for n in CONCEALED}
+MAIN = {n: FIT_MODELS[n].main for n in CONCEALED}
 CASES = ("clean", "mass") + tuple(CONCEALED)
 
 
@@ -128,15 +118,16 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
     truth = dict(spring_stiffness_N_per_m=p.mean_spring_stiffness_N_per_m * drift[0],
                  actuator_stiffness_N_per_m=p.actuator_stiffness_N_per_m * drift[1],
                  actuator_damping_Ns_per_m=p.actuator_damping_Ns_per_m * drift[2])
-    effects = ()
+    effects: tuple[Any, ...] = ()
     if case == "mass":
         truth.update(mass_kg=p.mass_kg * 1.08, inertia_xx_kgm2=p.inertia_xx_kgm2 * 1.08,
                      inertia_yy_kgm2=p.inertia_yy_kgm2 * 1.08)
     elif case != "clean":
-        if case not in CONCEALED:
-            raise ValueError(f"unknown case {case!r}; known: {', '.join(CASES)}")
-        effects = (effect_from_mapping(case, effect_values or CONCEALED[case]),)
-    ch = {"adc": "integrating", "timing_offset_samples": 0.0, "antialias_hz": None, "antialias_order": None}
+        cases = standard_cases()
+        if case not in cases:
+            raise ValueError(f"unknown case {case!r}; known: {', '.join(('clean', 'mass') + tuple(cases))}")
+        effects = (effect_from_mapping(case, effect_values or cases[case]),)
+    ch: dict[str, Any] = {"adc": "integrating", "timing_offset_samples": 0.0, "antialias_hz": None, "antialias_order": None}
     ch.update(chain or {})
     if ch["timing_offset_samples"]:
         effects += (effect_from_mapping("sampling_offset", {"offset_samples": ch["timing_offset_samples"]}),)
@@ -168,7 +159,7 @@ def generate(case: str, out_dir: str | Path, seed: int = 0, cfg=None, effect_val
 
 def score(case: str, truth: dict, doc: dict) -> dict[str, Any]:
     """Did the diagnosis name the right thing? Main-parameter error for concealed effects."""
-    physics = [f for f in doc["findings"] if f["effect"] not in MEASUREMENT_EFFECTS]
+    physics = [f for f in doc["findings"] if f["effect"] not in measurement_names()]
     named = physics[0]["effect"] if physics else "none"
     ch = physics[0]["channel"] if physics else None
     res = {"case": case, "named": named, "channel": ch, "rel_error": None,

@@ -30,8 +30,8 @@ import numpy as np
 from avis.plant import TableParameters
 
 from avis.tools.diagnosis.data import DiagnosisInputError, prepare
-from avis.plant.effects import CONTRACT_NAMES
-from avis.tools.diagnosis.effects import BASE_KEYS, EFFECTS, report_parameters
+from avis.plant.effects import EFFECTS as CATALOGUE, contract_names
+from avis.tools.diagnosis.effects import BASE_KEYS, FIT_MODELS, report_parameters
 from avis.tools.diagnosis.localise import (
     COMBINATIONS, UNEXPLAINED_ABOVE, Localisation, localise, mismatch_table, strongest_pairs, unexplained,
 )
@@ -90,7 +90,7 @@ def _openblas_handles() -> list[tuple[Any, Any]]:
 
     out = []
     for pkg, suffixes in ((np, ("64_", "")), (scipy, ("", "64_"))):
-        for lib in glob.glob(os.path.join(os.path.dirname(pkg.__file__) + ".libs", "libscipy_openblas*.so")):
+        for lib in glob.glob(os.path.join(os.path.dirname(str(pkg.__file__)) + ".libs", "libscipy_openblas*.so")):
             try:
                 handle = ctypes.CDLL(lib)
             except OSError:
@@ -232,9 +232,9 @@ def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagno
         for name, ch in pool:
             if (name, ch) in have or any(n == name and (ch is None or c is None) for n, c in have):
                 continue
-            if name == "channel_skew" and sum(n == name for n, _ in have) >= 4 - 1:
-                # Skew is relative: a shift of all four channels is the chain's common offset,
-                # so one channel (the reference) never carries one.
+            if sum(n == name for n, _ in have) >= CATALOGUE[name].max_channels:
+                # E.g. skew is relative: a shift of all four channels is the chain's common
+                # offset, so one channel (the reference) never carries one.
                 continue
             red, init = prob.score_test(current, name, ch)
             scored.append((red, name, ch, init))
@@ -277,11 +277,11 @@ def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagno
             diff = other.score(prob.penalty) - best.score(prob.penalty)
             if diff < max(2.0 * prob.penalty, 4.0 * math.sqrt(max(d2, 0.0))):
                 name, ch = other.candidate.effects[-1]
-                alike.append({"effect": CONTRACT_NAMES.get(name, name), "channel": ch, "heldout_gain": other_gain,
+                alike.append({"effect": contract_names().get(name, name), "channel": ch, "heldout_gain": other_gain,
                               "parameters": report_parameters(of.effects[-1], _effect_std(of, -1))})
         name, ch = best.candidate.effects[-1]
         findings.append({
-            "effect": CONTRACT_NAMES.get(name, name), "channel": ch, "catalogue": name,
+            "effect": contract_names().get(name, name), "channel": ch, "catalogue": name,
             "parameters": report_parameters(best_full.effects[-1], _effect_std(best_full, -1)),
             "residual_before": prob.relative(current.chi2), "residual_after": prob.relative(best_full.chi2),
             "heldout_gain": gain,
@@ -298,9 +298,9 @@ def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagno
         # The rechecks refitted the whole model (offset basin, convention, low-pass): the
         # findings report its values, not the round's.
         for fnd in findings:
-            key = (fnd["catalogue"], fnd["channel"])
-            if key in current.candidate.effects:
-                i = current.candidate.effects.index(key)
+            ident = (fnd["catalogue"], fnd["channel"])
+            if ident in current.candidate.effects:
+                i = current.candidate.effects.index(ident)
                 fnd["parameters"] = report_parameters(current.effects[i], _effect_std(current, i))
     bar.step("localisation")
     H_upd = prob.model(updated.base, updated.effects)
@@ -328,7 +328,7 @@ def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagno
         params[cname] = {"nominal": nominal[key], "updated": current.base[key],
                          "std": current.std.get(key, 0.0) if key in current.candidate.base else 0.0,
                          "fitted": key in current.candidate.base}
-    parameter_errors = []
+    parameter_errors: list[dict[str, Any]] = []
     for key in current.candidate.base:
         nom, val, sd = nominal[key], current.base[key], current.std.get(key, 0.0)
         rel = (val - nom) / nom
@@ -387,7 +387,7 @@ def _evidence(prob: Problem, fnd: dict, before: Fit, after: Fit) -> str:
     gain = (lb.combination_band - la.combination_band) * counts[None, :]  # chi^2 explained per cell
     c, b = np.unravel_index(np.argmax(gain), gain.shape)
     lo, hi = max(lb.bands_hz[b][0], f[0]), min(lb.bands_hz[b][1], f[-1])
-    spec = EFFECTS[fnd.get("catalogue", fnd["effect"])]
+    spec = FIT_MODELS[fnd.get("catalogue", fnd["effect"])]
     lev = ""
     if spec.nonlinear:
         lev = (" Per level the residual power went from " + ", ".join(f"{x:.2f}" for x in lb.level_ratio)

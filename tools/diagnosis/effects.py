@@ -33,15 +33,16 @@ delay 0, lag time 0, ...): the diagnosis linearises around the null to rank cand
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Iterator, Mapping, Sequence
 
 import numpy as np
 
 from avis.plant import TableParameters, actuator_points_m, point_map, spring_points_m, twist_residual_vector
 from avis.plant.augmented import LinearEffects, augmented_model, force_path, twist_shape
-from avis.plant.effects import EFFECTS as CATALOGUE, SKEW_LIMIT_SAMPLES
+from avis.plant.effects import EFFECTS as CATALOGUE
+from avis.plant.effects.registry import ParamSpec
+from avis.plant.effects.terms import FrfTerms, LevelTerms
 from avis.plant.measurement import MeasurementChain, chain_frf
 
 from avis.tools.identification.updating import PARAMETER_NAMES
@@ -52,41 +53,18 @@ BASE_KEYS: dict[str, str] = {k: PARAMETER_NAMES[k] for k in ("k", "ka", "Da", "m
 
 
 @dataclass(frozen=True)
-class ParamSpec:
-    """One internal parameter of an effect.
-
-    Attributes
-    ----------
-    key : str
-        Internal name (SI unit in the name).
-    null : float
-        Value at which the effect vanishes (or its neutral starting value).
-    lower, upper : float
-        Physical bounds used by the fit.
-    scale : float
-        Typical magnitude of a change, for the optimiser's variable scaling.
-    """
-
-    key: str
-    null: float
-    lower: float
-    upper: float
-    scale: float
-
-
-@dataclass(frozen=True)
-class Effect:
-    """The diagnosis's view of one catalogue effect (avis.plant.effects): how it is fitted.
+class FitModel:
+    """The diagnosis's view of one registered effect (avis.plant.effects): how it is fitted.
 
     Attributes
     ----------
     name : str
-        Contract name (``com_offset``, ``plate_flex``, ...).
+        Registry name (``com_offset``, ``plate_flex``, ...).
     params : tuple of ParamSpec
         Internal parameters, first the one that switches the effect on; chosen so that the
         effect vanishes at a finite null (a score test linearises there).
     per_channel, nonlinear, main, signature
-        As the catalogue says (:mod:`avis.plant.effects`).
+        As the registry says (:mod:`avis.plant.effects`).
     """
 
     name: str
@@ -97,33 +75,35 @@ class Effect:
     signature: str
 
 
-#: Internal fit parameters of every catalogue effect (null, bounds, scale).
-FIT_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
-    "com_offset": (ParamSpec("x_m", 0.0, -0.15, 0.15, 0.01), ParamSpec("y_m", 0.0, -0.13, 0.13, 0.01)),
-    "plate_flex": (ParamSpec("inv_modal_mass_per_kg", 0.0, 0.0, 50.0, 0.05),
-                   ParamSpec("frequency_hz", 300.0, 15.0, 990.0, 5.0),
-                   ParamSpec("damping_ratio", 0.02, 1e-3, 0.3, 0.005)),
-    "sensor_gain": (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),),
-    "actuator_gain": (ParamSpec("gain", 1.0, 0.5, 2.0, 0.01),),
-    "actuator_lag": (ParamSpec("lag_time_s", 0.0, 0.0, 0.02, 1e-4),),
-    "time_delay": (ParamSpec("delay_s", 0.0, 0.0, 0.02, 1e-4),),
-    "sensor_highpass": (ParamSpec("corner_hz", 0.0, 0.0, 30.0, 0.1),),
-    "cubic_stiffness": (ParamSpec("k3_N_per_m3", 0.0, -1e13, 1e13, 1e10),),
-    "coulomb_friction": (ParamSpec("force_N", 0.0, 0.0, 100.0, 0.01),),
-    "payload_resonance": (ParamSpec("mass_kg", 0.0, 0.0, 10.0, 0.05),
-                          ParamSpec("frequency_hz", 30.0, 2.0, 950.0, 0.5),
-                          ParamSpec("damping_ratio", 0.03, 1e-3, 0.5, 0.005)),
-    "actuator_saturation": (ParamSpec("inv_force_per_N", 0.0, 0.0, 20.0, 0.01),),
-    "sampling_offset": (ParamSpec("offset_samples", 0.0, -0.999, 64.0, 0.01),),
-    "sensor_lowpass": (ParamSpec("lag_s", 0.0, 0.0, 0.01, 2e-6),),
-    "channel_skew": (ParamSpec("offset_samples", 0.0, -SKEW_LIMIT_SAMPLES, SKEW_LIMIT_SAMPLES, 0.01),),
-}
-if set(FIT_PARAMS) != set(CATALOGUE):  # one catalogue: the diagnosis fits every effect the simulator has
-    raise ImportError(f"diagnosis fit parameters {sorted(FIT_PARAMS)} differ from the catalogue {sorted(CATALOGUE)}")
+class _FitModels(Mapping[str, FitModel]):
+    """Registry name -> FitModel, read from the registry at every look-up (so an effect
+    registered later, a test's toy effect, is fitted too)."""
 
-EFFECTS: dict[str, Effect] = {
-    name: Effect(name, FIT_PARAMS[name], cls.per_channel, cls.nonlinear, cls.main, cls.signature)
-    for name, cls in CATALOGUE.items()}
+    def __init__(self) -> None:
+        self._cache: dict[str, tuple[type, FitModel]] = {}
+
+    def __getitem__(self, name: str) -> FitModel:
+        cls = CATALOGUE[name]
+        hit = self._cache.get(name)
+        if hit is None or hit[0] is not cls:
+            hit = (cls, FitModel(name, tuple(cls.fit), cls.per_channel, cls.nonlinear, cls.main, cls.signature))
+            self._cache[name] = hit
+        return hit[1]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(list(CATALOGUE))
+
+    def __len__(self) -> int:
+        return len(CATALOGUE)
+
+
+#: The fit model of every registered effect (internal parameters with null, bounds and scale).
+FIT_MODELS: Mapping[str, FitModel] = _FitModels()
+
+
+def fit_params(name: str) -> tuple[ParamSpec, ...]:
+    """Internal fit parameters of a registered effect."""
+    return tuple(CATALOGUE[name].fit)
 
 
 @dataclass(frozen=True)
@@ -225,52 +205,32 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
     """
     g = geometry or Geometry.of(p)
     f = np.asarray(freqs_hz, dtype=float)
-    ev = {e.name: e for e in effects if e.channel is None}
-    n_lev = levels.n_levels if (levels is not None and any(EFFECTS[e.name].nonlinear for e in effects)) else 1
-    cx, cy = p.com_x_m, p.com_y_m
-    if "com_offset" in ev:
-        cx, cy = ev["com_offset"].values["x_m"], ev["com_offset"].values["y_m"]
+    classes = [CATALOGUE[e.name] for e in effects]
+    # One instance per name of the global effects (the last wins), every instance of the
+    # per-channel ones; each effect's own hooks put it into the terms (avis.plant.effects).
+    ev = {e.name: e for e, c in zip(effects, classes) if e.channel is None and not c.per_channel}
+    n_lev = levels.n_levels if (levels is not None and any(c.nonlinear for c in classes)) else 1
+    terms = FrfTerms(com_x_m=p.com_x_m, com_y_m=p.com_y_m, wa_norm2=g.wa_norm2,
+                     chain=chain if chain is not None else MeasurementChain(adc=adc))
+    for e in ev.values():
+        CATALOGUE[e.name].fit_frf(e.values, None, terms)
+    for e, c in zip(effects, classes):
+        if c.per_channel:
+            c.fit_frf(e.values, e.channel, terms)
     k_springs = p.springs_N_per_m * (base["k"] / p.mean_spring_stiffness_N_per_m)
-    delay = ev["time_delay"].values["delay_s"] if "time_delay" in ev else 0.0
-    lag = ev["actuator_lag"].values["lag_time_s"] if "actuator_lag" in ev else 0.0
-    hp = ev["sensor_highpass"].values["corner_hz"] if "sensor_highpass" in ev else 0.0
-    flex = ev["plate_flex"].values if "plate_flex" in ev else None
-    pay = ev["payload_resonance"].values if "payload_resonance" in ev else None
-    ch = chain if chain is not None else MeasurementChain(adc=adc)
-    if "sampling_offset" in ev:
-        ch = ch.with_(offset_samples=ch.offset_samples + ev["sampling_offset"].values["offset_samples"])
-    if "sensor_lowpass" in ev and ev["sensor_lowpass"].values["lag_s"] > 0:
-        ch = ch.with_(lowpass_hz=1.0 / (2 * np.pi * ev["sensor_lowpass"].values["lag_s"]),
-                      lowpass_order=ch.lowpass_order or 4)
-    skews: dict[int, float] = {}
-    for e in effects:
-        if e.name == "channel_skew" and e.channel is not None and e.values["offset_samples"] != 0.0:
-            skews[e.channel - 1] = skews.get(e.channel - 1, 0.0) + e.values["offset_samples"]
+    delay, ch, skews = terms.delay_s, terms.chain, terms.skews
     out = np.empty((n_lev, f.size, 4, 4), dtype=complex)
     for lev in range(n_lev):
-        k_i = k_springs.copy()
-        c_i = None
-        if "cubic_stiffness" in ev and levels is not None:
-            k_i = k_i + 3.0 * ev["cubic_stiffness"].values["k3_N_per_m3"] * levels.spring_deflection_rms_m[lev] ** 2
-        if "coulomb_friction" in ev and levels is not None:
-            sv = np.maximum(levels.actuator_velocity_rms_m_per_s[lev], 1e-12)
-            c_i = base["Da"] + ev["coulomb_friction"].values["force_N"] * math.sqrt(2.0 / math.pi) / sv
-        fx = LinearEffects(
-            flex_frequency_hz=flex["frequency_hz"] if flex else None,
-            flex_damping_ratio=flex["damping_ratio"] if flex else 0.0,
-            # Internal amplitude: inverse modal mass for the unit twist vector at the sensors;
-            # the augmented model's twist coordinate is +-1 at the spring corners.
-            flex_inv_modal_mass_per_kg=flex["inv_modal_mass_per_kg"] / g.wa_norm2 if flex else None,
-            lag_corner_hz=1.0 / (2 * np.pi * lag) if lag > 0 else None,
-            highpass_corner_hz=hp if hp > 0 else None,
-            actuator_damping_Ns_per_m=tuple(c_i.tolist()) if c_i is not None else None,
-            payload_frequency_hz=pay["frequency_hz"] if pay else None,
-            payload_damping_ratio=pay["damping_ratio"] if pay else 0.0,
-            payload_mass_kg=pay["mass_kg"] if pay else 0.0)
+        lt = LevelTerms(level=lev, levels=levels, base=base, k_springs_N_per_m=k_springs.copy())
+        for e in ev.values():
+            CATALOGUE[e.name].fit_level(e.values, lt)
+        k_i, c_i = lt.k_springs_N_per_m, lt.actuator_damping_Ns_per_m
+        fx = LinearEffects(**terms.linear,
+                           actuator_damping_Ns_per_m=tuple(c_i.tolist()) if c_i is not None else None)
         try:
             pl = p.with_(spring_stiffness_N_per_m=tuple(k_i.tolist()), actuator_stiffness_N_per_m=base["ka"],
                          actuator_damping_Ns_per_m=base["Da"], mass_kg=base["m"], inertia_xx_kgm2=base["Jxx"],
-                         inertia_yy_kgm2=base["Jyy"], com_x_m=cx, com_y_m=cy)
+                         inertia_yy_kgm2=base["Jyy"], com_x_m=terms.com_x_m, com_y_m=terms.com_y_m)
         except ValueError:  # a fit wandering into non-physical values (a softening spring below 0)
             out[lev] = np.nan
             continue
@@ -291,20 +251,9 @@ def frf(p: TableParameters, base: Mapping[str, float], effects: Sequence[EffectI
                 # Nyquist and the feedthrough of the held force, unlike a phase factor).
                 out[lev][:, i] = chain_frf(A, B, C[i:i + 1], Dm[i:i + 1], f, sample_rate_hz,
                                            ch.with_(offset_samples=ch.offset_samples + tau), delay_s=delay)[:, 0]
-        if "actuator_saturation" in ev and levels is not None:
-            # Statistical linearisation of a clip at +-F for a Gaussian command of rms sigma:
-            # E[f(u) u] / E[u^2] = erf(F / (sqrt 2 sigma)) (every column, per level).
-            inv_f = ev["actuator_saturation"].values["inv_force_per_N"]
-            sig = max(float(levels.force_rms_N[min(lev, levels.force_rms_N.size - 1)]), 1e-12)
-            out[lev] *= math.erf(1.0 / (math.sqrt(2.0) * sig * inv_f)) if inv_f > 0 else 1.0
-    col = np.ones(4)
-    row = np.ones(4)
-    for e in effects:
-        if e.name == "actuator_gain":
-            col[e.channel - 1] *= e.values["gain"]
-        elif e.name == "sensor_gain":
-            row[e.channel - 1] *= e.values["gain"]
-    return out * row[None, None, :, None] * col[None, None, None, :]
+        for gain in lt.gains:  # level-dependent factors of the whole FRF (a force clip)
+            out[lev] *= gain
+    return out * terms.row[None, None, :, None] * terms.col[None, None, None, :]
 
 
 def _continuous_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, f: np.ndarray,
@@ -318,34 +267,12 @@ def _continuous_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, 
 
 def null_instance(name: str, channel: int | None = None, **overrides: float) -> EffectInstance:
     """An effect at its null values (where it vanishes), with some values overridden."""
-    spec = EFFECTS[name]
-    vals = {ps.key: ps.null for ps in spec.params}
+    vals = {ps.key: ps.null for ps in fit_params(name)}
     vals.update(overrides)
     return EffectInstance(name, channel, vals)
 
 
 def report_parameters(inst: EffectInstance, std: Mapping[str, float]) -> dict[str, dict[str, float]]:
-    """Contract keys with value and std (SI units), converted from the internal parameters."""
-    v = inst.values
-    if inst.name == "actuator_lag":
-        tau, st = v["lag_time_s"], std.get("lag_time_s", float("nan"))
-        fc = 1.0 / (2 * np.pi * tau) if tau > 0 else float("inf")
-        return {"corner_hz": {"value": fc, "std": fc * st / tau if tau > 0 else float("nan")},
-                "lag_time_s": {"value": tau, "std": st}}
-    if inst.name == "plate_flex":
-        a, sa = v["inv_modal_mass_per_kg"], std.get("inv_modal_mass_per_kg", float("nan"))
-        return {"frequency_hz": {"value": v["frequency_hz"], "std": std.get("frequency_hz", float("nan"))},
-                "damping_ratio": {"value": v["damping_ratio"], "std": std.get("damping_ratio", float("nan"))},
-                "modal_mass_kg": {"value": 1.0 / a if a > 0 else float("inf"),
-                                  "std": sa / a**2 if a > 0 else float("nan")}}
-    if inst.name == "actuator_saturation":
-        a, sa = v["inv_force_per_N"], std.get("inv_force_per_N", float("nan"))
-        return {"force_N": {"value": 1.0 / a if a > 0 else float("inf"), "std": sa / a**2 if a > 0 else float("nan")}}
-    if inst.name == "sensor_lowpass":
-        tau, st = v["lag_s"], std.get("lag_s", float("nan"))
-        fc = 1.0 / (2 * np.pi * tau) if tau > 0 else float("inf")
-        out = {"corner_hz": {"value": fc, "std": fc * st / tau if tau > 0 else float("nan")}}
-        if "order" in v:
-            out["order"] = {"value": float(v["order"]), "std": 0.0}
-        return out
-    return {k: {"value": float(val), "std": float(std.get(k, float("nan")))} for k, val in v.items()}
+    """Contract keys with value and std (SI units), converted from the internal parameters
+    (each effect's own ``report`` hook)."""
+    return CATALOGUE[inst.name].report(inst.values, std)

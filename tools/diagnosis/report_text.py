@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from avis.tools.diagnosis.effects import EFFECTS, EffectInstance, report_parameters
+from avis.plant.effects import measurement_names
+from avis.tools.diagnosis.effects import FIT_MODELS, EffectInstance, report_parameters
 from avis.tools.diagnosis.localise import UNEXPLAINED_ABOVE
 
 #: A timing offset is named when it exceeds max(3 std, this) [samples].
@@ -52,7 +53,7 @@ def measurement_findings(prob, final, meas) -> tuple[list[dict[str, Any]], dict[
         out.append({"effect": "sampling_offset", "channel": None,
                     "parameters": {"offset_samples": {"value": value, "std": std}},
                     "residual_before": before, "residual_after": chi_final,
-                    "evidence": (f"Signature: {EFFECTS['sampling_offset'].signature}. Readings "
+                    "evidence": (f"Signature: {FIT_MODELS['sampling_offset'].signature}. Readings "
                                  f"{'later' if value > 0 else 'earlier'} than the model assumes by {abs(value):.3f} "
                                  f"samples ({'as the sidecar states' if held else 'fitted, ' + doc['adc'] + ' ADC'})."),
                     "indistinguishable_from": alike})
@@ -65,7 +66,7 @@ def measurement_findings(prob, final, meas) -> tuple[list[dict[str, Any]], dict[
         before = prob.relative(prob.chi2(prob.model(final.base, _without(effs, "sensor_lowpass"))))
         out.append({"effect": "sensor_lowpass", "channel": None, "parameters": params,
                     "residual_before": before, "residual_after": chi_final,
-                    "evidence": (f"Signature: {EFFECTS['sensor_lowpass'].signature}. Butterworth order "
+                    "evidence": (f"Signature: {FIT_MODELS['sensor_lowpass'].signature}. Butterworth order "
                                  f"{prob.chain.lowpass_order} at {params['corner_hz']['value']:.4g} Hz, fitted "
                                  "with the timing offset and k, ka, Da."),
                     "indistinguishable_from": []})
@@ -100,12 +101,12 @@ def verdict(doc: dict) -> str:
     for note in doc.get("never_worse", []):
         parts.append(f"Note: {note}.")
     unexpl = doc.get("unexplained") or []
-    physics = [f for f in doc["findings"] if f["effect"] not in ("sampling_offset", "sensor_lowpass")]
+    physics = [f for f in doc["findings"] if f["effect"] not in measurement_names()]
     if physics:
         names = []
         for fnd in physics:
             ch = f" on channel {fnd['channel']}" if fnd["channel"] else ""
-            main = EFFECTS[fnd["effect"]].main
+            main = FIT_MODELS[fnd["effect"]].main
             pv = fnd["parameters"].get(main, {})
             val = f" ({main} = {pv.get('value', float('nan')):.4g} +- {pv.get('std', float('nan')):.2g})" if pv else ""
             alike = "; indistinguishable from " + ", ".join(a["effect"] for a in fnd["indistinguishable_from"]) \

@@ -32,7 +32,8 @@ from avis.tools.diagnosis.candidates import (  # noqa: F401  (re-exported)
     Candidate, Fit, _projected_reduction, all_single_effects, param_prefix,
 )
 from avis.tools.diagnosis.data import FrfData
-from avis.tools.diagnosis.effects import EFFECTS, EffectInstance, Geometry, base_values, frf
+from avis.plant.effects import EFFECTS as CATALOGUE
+from avis.tools.diagnosis.effects import FIT_MODELS, EffectInstance, Geometry, base_values, frf
 from avis.tools.identification.frf import leakage_kernel
 from avis.tools.identification.updating import HANN_ENBW_LINES
 
@@ -40,8 +41,6 @@ BASE_SET = ("k", "ka", "Da")
 MASS_SET = ("m", "Jxx", "Jyy")
 #: Lines below this get the leakage kernel (the rigid-body modes and their skirts).
 KERNEL_BELOW_HZ = 45.0
-#: Skews the score test of ``channel_skew`` tries [samples] (a multiplexer's are fractions).
-SKEW_GRID_SAMPLES = tuple(sorted({sg * t for t in (0.125, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0) for sg in (-1, 1)}))
 #: Typical relative change of the layer-1 parameters, for the optimiser's scaling.
 BASE_SCALE = 0.01
 
@@ -78,9 +77,9 @@ class Problem:
     def _kernel_lines(self, effects: Sequence[EffectInstance]) -> np.ndarray:
         idx = [self.low]
         for e in effects:
-            if e.name == "plate_flex":
-                fr, z = e.values["frequency_hz"], e.values["damping_ratio"]
-                half = max(4.0 * self.df, 12.0 * z * fr)
+            band = CATALOGUE[e.name].kernel_band(e.values, self.df)
+            if band is not None:  # a sharp resonance of the effect (plate_flex)
+                fr, half = band
                 idx.append(np.flatnonzero(np.abs(self.f - fr) < half))
         return np.unique(np.concatenate(idx))
 
@@ -175,7 +174,7 @@ class Problem:
         for k in cand.base:
             names.append(k); sc.append(BASE_SCALE); lo.append(-1.0); hi.append(1.0)  # log ratio
         for n, ch in cand.effects:
-            for ps in EFFECTS[n].params:
+            for ps in FIT_MODELS[n].params:
                 names.append(param_prefix(n, ch) + ps.key)
                 sc.append(ps.scale); lo.append(ps.lower); hi.append(ps.upper)
         return names, np.array(sc), np.array(lo), np.array(hi)
@@ -189,7 +188,7 @@ class Problem:
         effs = []
         for n, ch in cand.effects:
             vals = {}
-            for ps in EFFECTS[n].params:
+            for ps in FIT_MODELS[n].params:
                 vals[ps.key] = float(v[i]); i += 1
             effs.append(EffectInstance(n, ch, vals))
         return base, effs
@@ -254,7 +253,7 @@ class Problem:
         for k in cand.base:
             out[k] = float(base0[k] * math.exp(v[i]) * sd[i]); i += 1
         for n, ch in cand.effects:
-            for ps in EFFECTS[n].params:
+            for ps in FIT_MODELS[n].params:
                 out[param_prefix(n, ch) + ps.key] = float(sd[i]); i += 1
         return out
 
@@ -270,7 +269,7 @@ class Problem:
             v.append(prior_vals.get(k, 0.0))
         for n, ch in cand.effects:
             init = inits.get((n, ch), {})
-            for ps in EFFECTS[n].params:
+            for ps in FIT_MODELS[n].params:
                 key = param_prefix(n, ch) + ps.key
                 val = prior_vals.get(key, init.get(ps.key, ps.null))
                 if val <= ps.lower:
@@ -288,58 +287,27 @@ class Problem:
         a frequency grid and the best frequency returned as the fit's start.
         """
         base0 = self.nominal
-        pooled = self._pooled(current) and not EFFECTS[name].nonlinear
+        pooled = self._pooled(current) and not FIT_MODELS[name].nonlinear
         r0 = self.residual_fn(current.candidate, base0, (0, 1), pooled)(current.x)
         Jc = self._jac(current.candidate, current.x, base0, pooled)
-        if name in ("plate_flex", "payload_resonance"):
-            # Resonances enter nonlinearly in frequency: score the amplitude on a frequency grid
-            # (the null model is the current one, evaluated once).
-            amp, lo_hz, grid_n, zetas = (("inv_modal_mass_per_kg", 20.0, 40, (0.005, 0.03)) if name == "plate_flex"
-                                         else ("mass_kg", 3.0, 40, (0.02,)))
-            step = next(ps.scale for ps in EFFECTS[name].params if ps.key == amp)
+        grid = CATALOGUE[name].score_grid(self.data.sample_rate_hz, self.data.levels.force_rms_N)
+        if grid is not None:
+            # The effect's own finite trials (avis.plant.effects: a resonance's frequency grid,
+            # a clip level, a skew), scored as chords from the current model (evaluated once).
             H0 = self.model(current.base, current.effects)
             best, best_init = 0.0, {}
-            for fr in np.geomspace(lo_hz, 0.45 * self.data.sample_rate_hz, grid_n):
-                for z in zetas:
-                    init = {"frequency_hz": float(fr), "damping_ratio": z, amp: 0.0}
-                    H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel,
-                                                                                          dict(init, **{amp: step}))])
-                    red = _projected_reduction(r0, Jc, self._column(H1 - H0, pooled)[:, None])
-                    if red > best:
-                        best, best_init = red, init if name == "plate_flex" else dict(init, **{amp: step})
-            return best, best_init
-        if name == "actuator_saturation":
-            # Every derivative of erf(1 / (sqrt 2 sigma x)) vanishes at x = 0: score finite
-            # steps to clip levels of 1..5 times the top level's rms force instead.
-            top = float(np.max(self.data.levels.force_rms_N))
-            H0 = self.model(current.base, current.effects)
-            best, best_init = 0.0, {}
-            for mult in (1.0, 1.5, 2.0, 3.0, 5.0):
-                init = {"inv_force_per_N": 1.0 / (mult * top)}
-                H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel, init)])
+            for trial, init in grid:
+                H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel, trial)])
                 red = _projected_reduction(r0, Jc, self._column(H1 - H0, pooled)[:, None])
                 if red > best:
                     best, best_init = red, init
             return best, best_init
-        if name == "channel_skew":
-            # A skew of half a sample turns the phase of its row by 1.3 rad at 800 Hz: the
-            # derivative at 0 underrates it against effects that are linear in their
-            # parameter, so score finite skews (chords) on a grid of both signs.
-            H0 = self.model(current.base, current.effects)
-            best, best_init = 0.0, {}
-            for tau in SKEW_GRID_SAMPLES:
-                init = {"offset_samples": float(tau)}
-                H1 = self.model(current.base, list(current.effects) + [EffectInstance(name, channel, init)])
-                red = _projected_reduction(r0, Jc, self._column(H1 - H0, pooled)[:, None])
-                if red > best:
-                    best, best_init = red, init
-            return best, best_init
-        keys = [ps.key for ps in EFFECTS[name].params]
+        keys = [ps.key for ps in FIT_MODELS[name].params]
         cols = self._effect_columns(current, name, channel, {}, keys, pooled)
         red, step = _projected_reduction(r0, Jc, cols, with_step=True)
         # Gauss-Newton: minimise |r + J d|^2, d = -(J^T J)^-1 J^T r, columns per ps.scale.
         init = {}
-        for ps, k in zip(EFFECTS[name].params, step):
+        for ps, k in zip(FIT_MODELS[name].params, step):
             init[ps.key] = float(np.clip(ps.null - k * ps.scale, ps.lower, ps.upper))
         return red, init
 
@@ -374,7 +342,7 @@ class Problem:
 
     def _effect_columns(self, current: Fit, name: str, channel: int | None, init: dict[str, float],
                         keys: list[str], pooled: bool) -> np.ndarray:
-        spec = EFFECTS[name]
+        spec = FIT_MODELS[name]
         vals = {ps.key: init.get(ps.key, ps.null) for ps in spec.params}
         base = current.base
         effs0 = list(current.effects)
@@ -398,4 +366,4 @@ class Problem:
         return math.sqrt(2.0) * np.concatenate([d.real.ravel(), d.imag.ravel()])
 
     def _pooled(self, fit: "Fit") -> bool:
-        return not any(EFFECTS[n].nonlinear for n, _ in fit.candidate.effects)
+        return not any(FIT_MODELS[n].nonlinear for n, _ in fit.candidate.effects)

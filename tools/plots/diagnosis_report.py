@@ -21,7 +21,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from avis.tools.diagnosis.effects import EFFECTS
+from avis.tools.diagnosis.effects import FIT_MODELS
 from avis.tools.diagnosis.localise import COMBINATIONS, localise
 from avis.tools.plots.document import Report, Table, write_html, write_markdown
 
@@ -238,7 +238,7 @@ def write_report(diag, out_dir: str | Path, fmt: str = "html") -> Path:
             plot_finding(diag, step, tmp / name)
             ch = f" on channel {fnd['channel']}" if fnd["channel"] else ""
             figures.append((name, f"Finding {k + 1}: {fnd['effect']}{ch}, residual before and after "
-                                  f"({EFFECTS[fnd.get('catalogue', fnd['effect'])].signature})"))
+                                  f"({FIT_MODELS[fnd.get('catalogue', fnd['effect'])].signature})"))
         report = report_document(diag.json, [(tmp / name, caption) for name, caption in figures])
         index = (write_html(tmp / "index.html", report) if fmt == "html"
                  else write_markdown(tmp / "index.md", report)).name

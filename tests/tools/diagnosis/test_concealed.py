@@ -11,7 +11,7 @@ import pytest
 
 from avis.config import load_payload
 from avis.tools.diagnosis.concealed import CONCEALED, MAIN, generate
-from avis.tools.diagnosis.effects import EFFECTS
+from avis.tools.diagnosis.effects import FIT_MODELS
 from avis.tools.diagnosis.diagnose import diagnose
 
 SEED = 1
@@ -46,7 +46,7 @@ def test_concealed_effect_is_the_top_finding(diagnosed, case):
     assert top["channel"] == want.get("channel")
     key = MAIN[case]
     got = top["parameters"][key]["value"]
-    tol = 0.20 if EFFECTS[case].nonlinear else 0.15
+    tol = 0.20 if FIT_MODELS[case].nonlinear else 0.15
     assert abs(got - want[key]) <= tol * abs(want[key]), f"{case}: {key} = {got}, true {want[key]}"
     assert top["parameters"][key]["std"] > 0
     r = doc["residual"]

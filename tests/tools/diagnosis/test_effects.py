@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from avis.plant import SEED_UPDATED, TableParameters, force_response
-from avis.tools.diagnosis.effects import (EFFECTS, EffectInstance, Geometry, LevelStats, base_values, frf, null_instance,
+from avis.tools.diagnosis.effects import (FIT_MODELS, EffectInstance, Geometry, LevelStats, base_values, frf, null_instance,
                                      report_parameters)
 from avis.tools.diagnosis.localise import combination_matrix
 from avis.tools.identification.updating import table_frf
@@ -102,7 +102,7 @@ def test_report_parameters_convert_to_contract_keys():
     assert out["corner_hz"]["value"] == pytest.approx(500.0)
     out = report_parameters(null_instance("plate_flex", inv_modal_mass_per_kg=0.5), {})
     assert set(out) >= {"frequency_hz", "damping_ratio"} and out["modal_mass_kg"]["value"] == pytest.approx(2.0)
-    assert set(EFFECTS) == {"com_offset", "plate_flex", "sensor_gain", "actuator_gain", "actuator_lag",
+    assert set(FIT_MODELS) == {"com_offset", "plate_flex", "sensor_gain", "actuator_gain", "actuator_lag",
                             "time_delay", "sensor_highpass", "cubic_stiffness", "coulomb_friction",
                             "payload_resonance", "actuator_saturation", "sampling_offset", "sensor_lowpass", "channel_skew"}
     out = report_parameters(null_instance("actuator_saturation", inv_force_per_N=0.25), {})
