@@ -22,7 +22,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import scipy.signal
@@ -184,7 +184,7 @@ def segments_from_meta(meta: dict, fs: float, n: int, u: np.ndarray | None) -> l
 
 
 def _half_spectra(u: np.ndarray, y: np.ndarray, fs: float, nperseg: int,
-                  band: tuple[float, float]) -> tuple[np.ndarray, ...]:
+                  band: tuple[float, float]) -> tuple[Any, ...]:
     est = estimate_frf(u, y, fs, nperseg=nperseg, band_hz=band)
     noverlap = nperseg // 2
     f, Gzu = cross_spectral_matrix(u, np.hstack([u, y]), fs, nperseg, noverlap)

@@ -16,6 +16,7 @@ flexible mode or gain error clearly.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -109,7 +110,7 @@ def unexplained(loc: Localisation, tried: str, limit: int = 6) -> list[dict]:
     :data:`UNEXPLAINED_ABOVE`. ``level`` is ``all`` when every excitation level shows it, else
     the levels that do (1 = lowest). ``tried`` goes into the evidence text.
     """
-    out = []
+    out: list[dict[str, Any]] = []
     f = loc.freqs_hz
     ratio = np.sqrt(loc.combination_band)
     for c, b in zip(*np.unravel_index(np.argsort(-ratio, axis=None), ratio.shape)):
@@ -141,7 +142,7 @@ def mismatch_table(loc: Localisation, threshold: float = 1.3, min_share: float =
     counts = np.array([np.count_nonzero((f >= lo) & (f < hi)) for lo, hi in loc.bands_hz])
     excess = np.maximum(loc.combination_band - 1.0, 0.0) * counts[None, :]
     total = float(excess.sum())
-    out = []
+    out: list[dict[str, Any]] = []
     if total <= 0:
         return out
     for c, b in zip(*np.unravel_index(np.argsort(-excess, axis=None), excess.shape)):

@@ -179,7 +179,7 @@ def fit_measurement(prob, threshold: float) -> MeasurementFit:
         if s_off is not None else []
     start = Fit(Candidate(()), np.zeros(0), dict(nominal), start_effs)
     start.chi2 = prob.chi2(prob.model(nominal, start_effs))
-    offset_value = float(s_off) if held else o_fit
+    offset_value = float(s_off) if held and s_off is not None else o_fit
     offset_std = 0.0 if held else o_std
     lp = _values(current, "sensor_lowpass")
     lp_hz = 1.0 / (2 * np.pi * lp["lag_s"]) if lp.get("lag_s", 0) > 0 else None

@@ -37,7 +37,7 @@ from avis.tools.identification.excitation import (Bla, best_linear_approximation
 from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
                                                choose_oversample, fit_equation_error, held_out_error,
                                                record_lines)
-from avis.tools.identification.rigs import rig_from_config
+from avis.tools.identification.rigs import SingleMountRig, rig_from_config
 from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf
 
 FORMAT = "avis-diagnosis/1"
@@ -192,6 +192,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     n = u.size
     ne = (2 * n) // 3
     p = rig_from_config(rig)
+    assert isinstance(p, SingleMountRig)  # the other rigs were diagnosed from their FRF above
     nominal = RigModel(p.mass_kg, p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m,
                        p.actuator_damping_Ns_per_m, p.input_gain_N_per_unit)
     free = sorted({FIT_FIELDS[f] for f in rig.fit}, key=lambda nm: list(PARAM_KEYS).index(nm))

@@ -25,7 +25,7 @@ import scipy.signal
 
 from avis.tools.identification.excitation import best_linear_approximation, detect_period
 from avis.tools.identification.rigs import (ACTUATOR_NAMES, SINGLE_MOUNT_NAMES, actuator_frf, fit_actuator,
-                                            fit_single_mount, rig_from_config, single_mount_frf)
+                                            SingleMountRig, fit_single_mount, rig_from_config, single_mount_frf)
 
 METRIC = ("relative FRF misfit sqrt(sum |H_model - H|^2 / sum |H|^2) over the excited lines; noise_floor is the same "
           "ratio for the FRF's standard deviations")
@@ -77,7 +77,7 @@ def fit_rig_frf(rig, frf: dict[str, Any], coil: str = "auto"):
     """Fit the rig file's model to a measured FRF; returns (fit, model function, name map)."""
     p0 = rig_from_config(rig)
     weights = 1.0 / np.maximum(frf["std"], 1e-12 * np.abs(frf["H"]).max())
-    if rig.kind == "single_mount":
+    if isinstance(p0, SingleMountRig):  # rig.kind == "single_mount"
         fit = fit_single_mount(frf["freqs_hz"], frf["H"], p0, names=rig.fit, input=rig.input, output=rig.output,
                                weights=weights)
         return fit, (lambda p, f: single_mount_frf(p, f, rig.input, rig.output)), SINGLE_MOUNT_NAMES
@@ -99,7 +99,7 @@ def diagnose_rig_frf(rec, rig, where: str) -> dict[str, Any]:
     p0 = rig_from_config(rig)
     linear, model, names = fit_rig_frf(rig, frf, coil="without")
     final = linear
-    findings = []
+    findings: list[dict[str, Any]] = []
     if rig.kind == "actuator":
         with_coil, _, _ = fit_rig_frf(rig, frf, coil="auto")
         if with_coil.coil_pole_detected:
@@ -115,10 +115,11 @@ def diagnose_rig_frf(rec, rig, where: str) -> dict[str, Any]:
                 "evidence": f"the coil inductance (eq. 27, neglected by the seed) is significant: F-test p = "
                             f"{with_coil.p_value:.2g}", "indistinguishable_from": []})
     floor = float(np.sqrt(np.sum(std**2) / np.sum(np.abs(H) ** 2)))
-    res = {"nominal": _misfit(model(p0, f), H), "parameters_updated": _misfit(model(linear.params, f), H),
-           "final": _misfit(model(final.params, f), H), "noise_floor": floor, "metric": METRIC}
-    params = {names[n]: {"nominal": float(getattr(p0, names[n])), "updated": linear.values[n], "std": linear.std[n]}
-              for n in linear.names}
+    res: dict[str, Any] = {"nominal": _misfit(model(p0, f), H), "parameters_updated": _misfit(model(linear.params, f), H),
+                           "final": _misfit(model(final.params, f), H), "noise_floor": floor, "metric": METRIC}
+    params: dict[str, dict[str, float]] = {
+        names[n]: {"nominal": float(getattr(p0, names[n])), "updated": linear.values[n], "std": linear.std[n]}
+        for n in linear.names}
     err = np.abs(model(final.params, f) - H) ** 2
     edges = np.geomspace(max(f.min(), 1e-3), f.max() * 1.0001, 9)
     mismatch, unexplained = [], []

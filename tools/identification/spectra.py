@@ -137,7 +137,7 @@ def cross_spectra(blocks: Iterable[np.ndarray], n_channels: int, sample_rate_hz:
 
 
 def leakage_kernel(nperseg: int, sample_rate_hz: float, window: str = "hann", oversample: int = 2,
-                   half_width_lines: int = 2) -> tuple[np.ndarray, np.ndarray]:
+                   half_width_lines: float = 2) -> tuple[np.ndarray, np.ndarray]:
     """The window's spectral kernel: what a Welch estimate does to a sharp resonance.
 
     For an input with a flat spectrum across a few lines, the expected cross spectrum at line f
