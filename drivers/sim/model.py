@@ -28,7 +28,18 @@ discretize = hold_blocks
 
 def sim_terms(settings: SimSettings) -> SimTerms:
     """What the settings' effects ask of the simulator: each effect's own ``simulate`` hook
-    (avis.plant.effects), in the order the settings list them."""
+    (avis.plant.effects), in the order the settings list them.
+
+    Parameters
+    ----------
+    settings : SimSettings
+
+    Returns
+    -------
+    SimTerms
+        Table changes, augmented-model fields, delay [s], offset [samples], force clip [N],
+        reading skews.
+    """
     terms = SimTerms()
     for e in settings.effects:
         e.simulate(terms)

@@ -12,7 +12,8 @@ package). The class says everything the system knows of the effect:
   of the acquisition chain, not of the plant: timing, skew, anti-aliasing filter),
   ``contract_name`` (the name reported where it differs);
 * text: ``main`` (main reported key), ``null`` (contract values where it vanishes),
-  ``signature`` (where it shows in the FRF matrix), ``caption`` (plot / report label);
+  ``signature`` (where it shows in the FRF matrix: the report's evidence text and the plots'
+  caption);
 * ``schema`` / ``schema_doc``: its entry of the payload file's ``simulation.effects``;
 * ``standard``: the concealed-effect generator's standard-size values (None: not a case);
 * the simulator's realisation: :meth:`EffectBase.simulate` (fills SimTerms) and
@@ -104,7 +105,6 @@ class EffectBase:
     main: ClassVar[str]
     null: ClassVar[dict[str, float]]
     signature: ClassVar[str]
-    caption: ClassVar[str] = ""
     standard: ClassVar[dict[str, Any] | None] = None
     schema: ClassVar[dict[str, SchemaField] | None] = None
     schema_doc: ClassVar[str] = ""
@@ -115,21 +115,52 @@ class EffectBase:
     # --- the simulator's realisation (time domain) ---------------------------------------
 
     def simulate(self, terms: "SimTerms") -> None:
-        """Add this effect to the simulator's terms (nothing by default)."""
+        """Add this effect to the simulator's terms (nothing by default).
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place).
+        """
 
     def point_force(self) -> "PointForce | None":
-        """The sub-stepper's force law (``substepped`` effects only)."""
+        """The sub-stepper's force law (``substepped`` effects only).
+
+        Returns
+        -------
+        PointForce or None
+            Point forces [N] as functions of the augmented model's nonlinear signals.
+        """
         return None
 
     # --- the diagnosis's model (frequency domain) ----------------------------------------
 
     @classmethod
     def fit_frf(cls, values: Mapping[str, float], channel: int | None, terms: "FrfTerms") -> None:
-        """Add an instance with internal parameters ``values`` to the FRF terms."""
+        """Add an instance with internal parameters ``values`` to the FRF terms.
+
+        Parameters
+        ----------
+        values : mapping
+            Internal fit parameters (keys of ``fit``) [SI].
+        channel : int or None
+            Channel 1..4 of a per-channel effect, None for a global one.
+        terms : FrfTerms
+            The candidate's FRF terms (updated in place).
+        """
 
     @classmethod
     def fit_level(cls, values: Mapping[str, float], terms: "LevelTerms") -> None:
-        """Add its equivalent linearisation at one excitation level (nonlinear effects)."""
+        """Add its equivalent linearisation at one excitation level (nonlinear effects).
+
+        Parameters
+        ----------
+        values : mapping
+            Internal fit parameters [SI].
+        terms : LevelTerms
+            The level's spring stiffness [N/m], actuator damping [N s/m] and FRF gains
+            (updated in place).
+        """
 
     @classmethod
     def score_grid(cls, sample_rate_hz: float, force_rms_N: np.ndarray) -> list[tuple[dict[str, float],
@@ -150,12 +181,31 @@ class EffectBase:
     @classmethod
     def kernel_band(cls, values: Mapping[str, float], df_hz: float) -> tuple[float, float] | None:
         """(centre, half width) [Hz] of the lines that need the leakage kernel near this effect
-        (a sharp resonance), or None."""
+        (a sharp resonance), or None.
+
+        Parameters
+        ----------
+        values : mapping
+            Internal fit parameters [SI].
+        df_hz : float
+            Line spacing of the FRF [Hz].
+        """
         return None
 
     @classmethod
     def report(cls, values: Mapping[str, float], std: Mapping[str, float]) -> dict[str, dict[str, float]]:
-        """Contract keys with value and std [SI], from the internal parameters (default: the same keys)."""
+        """Contract keys with value and std [SI], from the internal parameters.
+
+        Parameters
+        ----------
+        values, std : mapping
+            Internal fit parameters and their standard deviations [SI].
+
+        Returns
+        -------
+        dict
+            ``{contract key: {"value": v, "std": s}}`` (default: the internal keys as they are).
+        """
         return {k: {"value": float(val), "std": float(std.get(k, float("nan")))} for k, val in values.items()}
 
 
@@ -220,7 +270,23 @@ E = TypeVar("E", bound=type[EffectBase])
 
 
 def register(cls: E) -> E:
-    """Register an effect class (a decorator); keeps :data:`EFFECTS` in ``rank`` order."""
+    """Register an effect class (a decorator); keeps :data:`EFFECTS` in ``rank`` order.
+
+    Parameters
+    ----------
+    cls : type
+        A frozen dataclass deriving from :class:`EffectBase` with a ``name`` not yet registered.
+
+    Returns
+    -------
+    type
+        ``cls``.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Not an effect class; the name is taken by another class.
+    """
     if not (is_dataclass(cls) and issubclass(cls, EffectBase)):
         raise TypeError(f"{cls!r} is not a dataclass deriving from EffectBase")
     name = cls.name
@@ -236,7 +302,13 @@ def register(cls: E) -> E:
 
 
 def unregister(name: str) -> None:
-    """Remove an effect (tests that register a toy effect)."""
+    """Remove an effect (tests that register a toy effect).
+
+    Parameters
+    ----------
+    name : str
+        Registered name.
+    """
     EFFECTS.pop(name)
 
 
@@ -269,7 +341,26 @@ def standard_cases() -> dict[str, dict[str, Any]]:
 
 
 def effect_from_mapping(name: str, values: Mapping[str, Any]) -> Any:
-    """Build one effect from its name and parameters; errors name the effect and the key."""
+    """Build one effect from its name and parameters; errors name the effect and the key.
+
+    Parameters
+    ----------
+    name : str
+        Registered name, or a contract name with ``channel`` (``sampling_offset`` + channel is
+        ``channel_skew``).
+    values : mapping
+        The effect's parameters (contract keys, SI units).
+
+    Returns
+    -------
+    EffectBase
+        The validated effect.
+
+    Raises
+    ------
+    ValueError
+        Unknown effect or key, a missing key, or a value the effect refuses.
+    """
     if values.get("channel") is not None:
         # The contract's shape of a per-channel variant, e.g. {"effect": "sampling_offset",
         # "channel": 3, ...}: the registered effect reported under that contract name.
@@ -290,7 +381,18 @@ def effect_from_mapping(name: str, values: Mapping[str, Any]) -> Any:
 
 
 def effect_to_dict(effect: Any) -> dict[str, Any]:
-    """``{"effect": name, "channel": ..., "parameters": {...}}``, the contract's finding shape."""
+    """``{"effect": name, "channel": ..., "parameters": {...}}``, the contract's finding shape.
+
+    Parameters
+    ----------
+    effect : EffectBase
+        An effect instance.
+
+    Returns
+    -------
+    dict
+        Contract name, channel (or None) and the parameters that are set [SI].
+    """
     params = {k: v for k, v in asdict(effect).items() if k != "channel" and v is not None}
     return {"effect": effect.contract_name or effect.name, "channel": getattr(effect, "channel", None),
             "parameters": params}

@@ -2,7 +2,11 @@
 
 Every effect of the diagnosis contract (shared/docs/diagnosis-contract.md) is a function of
 frequency that modifies the collocated accelerance G_sys(s) = s^2 T_a (s^2 M + s D + K)^-1 T_a^T
-of seed eq. (39) (built from eqs. 20-26 via avis.plant's point maps):
+of seed eq. (39) (built from eqs. 20-26 via avis.plant's point maps). Each effect's own module
+of the registry (avis.plant.effects.<name>) declares its fit parameters (``fit``: ParamSpec
+with null, bounds, scale) and puts an instance into the FRF terms (``fit_frf``, ``fit_level``);
+:func:`frf` evaluates the terms of any registered effect, :data:`FIT_MODELS` lists them. The
+built-in ones:
 
 ============== ============================================================ =====================
 effect         what it does to H (rows = sensors y_i, columns = forces u_j)  signature
