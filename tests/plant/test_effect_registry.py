@@ -1,5 +1,6 @@
 """The effect registry: a toy effect registered from this test module, and nowhere else, is
-simulated, validated, fitted, listed by ``avis simulate --effect`` and reported.
+simulated, validated, fitted, listed by ``avis simulate --effect`` and reported; a toy point
+force runs through the simulator's sub-stepped path.
 
 The toy is a gain error shared by accelerometers 1 and 2 (one amplifier for two channels): the
 simulator realises it in the augmented state space (the sensor gains of avis.plant.augmented),
@@ -165,3 +166,85 @@ def test_toy_is_diagnosed_and_reported(toy, tmp_path):
     assert abs(physics[0]["parameters"]["gain"]["value"] - 1.02) < 0.004
     assert ToyPairGain.signature in physics[0]["evidence"]
     assert f"{TOY} (gain = 1.02" in verdict(doc)
+
+
+class ToyViscousForce:
+    """F = -c v on the four actuator relative velocities: a point force the sub-stepper integrates."""
+
+    signals = "actuator_velocity"
+
+    def __init__(self, c: float):
+        self.c = c
+
+    def bind(self, h_min_s, point_mass_kg, stiff_limit):
+        pass
+
+    def forces(self, vals, w, dw):
+        for v in vals:
+            w.append(-self.c * v)
+            dw.append(-self.c)
+
+    def path_average(self, s0, s1, w_stiff, out):
+        for v0, v1 in zip(s0, s1):
+            out.append(-self.c * (v0 + v1) / 2.0)
+
+    def truth(self):
+        return {}
+
+
+@dataclass(frozen=True)
+class ToyViscous(EffectBase):
+    """Extra viscous damping ``c_Ns_per_m`` in every actuator, as a point force (toy)."""
+
+    c_Ns_per_m: float
+    name: ClassVar[str] = "toy_viscous"
+    nonlinear: ClassVar[bool] = True
+    substepped: ClassVar[bool] = True
+    main: ClassVar[str] = "c_Ns_per_m"
+    null: ClassVar[dict[str, float]] = {"c_Ns_per_m": 0.0}
+    signature: ClassVar[str] = "every resonance more damped (toy)"
+    fit: ClassVar[tuple[ParamSpec, ...]] = (ParamSpec("c_Ns_per_m", 0.0, 0.0, 100.0, 0.1),)
+
+    def point_force(self):
+        return ToyViscousForce(self.c_Ns_per_m)
+
+    @classmethod
+    def fit_level(cls, values, terms):
+        terms.actuator_damping_Ns_per_m = np.full(4, terms.base["Da"] + values["c_Ns_per_m"])
+
+
+@pytest.fixture
+def toy_viscous():
+    register(ToyViscous)
+    try:
+        yield ToyViscous
+    finally:
+        unregister("toy_viscous")
+
+
+def test_toy_point_force_is_integrated_by_the_sub_stepper(toy_viscous):
+    """A point force registered from here runs through the sub-stepped path; a viscous one is
+    linear, so the exact linear plant with that much more actuator damping checks it."""
+    from avis.drivers.sim import FloorSettings, SimSettings, SimulatedPlant, TrueParameters
+    from avis.tools.diagnosis.effects import EffectInstance, LevelStats, base_values, frf
+
+    c = 5.0
+    da = CFG.table.actuator_damping_Ns_per_m
+    quiet = SimSettings(noise_m_per_s2_rms=0.0, quantize=False, floor=FloorSettings(kind="none"))
+    u = np.random.default_rng(4).standard_normal((4000, 4))
+    plant = SimulatedPlant(CFG, 2000.0, quiet.with_effects(ToyViscous(c)), seed=1)
+    assert plant.settings.nonlinear
+    y_nl, _ = plant.run(u)
+    y_lin, _ = SimulatedPlant(CFG, 2000.0, quiet.with_(truth=TrueParameters(actuator_damping_Ns_per_m=da + c)),
+                              seed=1).run(u)
+    y0, _ = SimulatedPlant(CFG, 2000.0, quiet, seed=1).run(u)
+    err = np.abs(y_nl - y_lin).max() / np.abs(y_lin - y0).max()
+    assert err < 1e-3, err  # the error on the effect itself (4.4e-5 at 2 sub-steps)
+    # The diagnosis's view: the same damping through its level hook.
+    p = CFG.table
+    f = np.linspace(2.0, 400.0, 40)
+    lv = LevelStats(np.ones((1, 4)), np.ones((1, 4)))
+    H = frf(p, base_values(p), [EffectInstance("toy_viscous", None, {"c_Ns_per_m": c})], f, lv, sample_rate_hz=2000.0)
+    Hl = frf(p.with_(actuator_damping_Ns_per_m=da + c), dict(base_values(p), Da=da + c), [], f,
+             sample_rate_hz=2000.0)
+    np.testing.assert_allclose(H[0], Hl[0], rtol=1e-9, atol=1e-12 * np.abs(Hl).max())
