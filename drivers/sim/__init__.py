@@ -2,9 +2,10 @@
 
 ``SimulatedPlant`` (plant.py) is the core, advanced one sample per :meth:`step`, used by the
 sim driver, the CAN/serial hardware emulators and the recording generator. ``SimDriver``
-(driver.py, registered as ``sim``) wraps it in the driver contract. ``SimSettings`` and the
-effect dataclasses (settings.py) say what is simulated; model.py builds the augmented
-continuous-time model and its exact discretisation; floor.py makes the floor excitation;
+(driver.py, registered as ``sim``) wraps it in the driver contract. ``SimSettings`` (settings.py)
+and the registered effects (avis.plant.effects, re-exported there) say what is simulated;
+model.py collects the effects' ``simulate`` terms and builds the augmented continuous-time
+model and its exact discretisation; floor.py makes the floor excitation;
 recording.py writes open-loop recordings in the interchange format (``avis simulate``).
 """
 from avis.drivers.sim.settings import (

@@ -1,7 +1,7 @@
 """What the simulated plant simulates: floor excitation, truth overrides and switchable physics.
 
-The switchable physics are the effects of the catalogue in avis.plant.effects (one home for the
-simulator and the diagnosis: fields named exactly as the diagnosis contract's effect table, so
+The switchable physics are the effects of the registry in avis.plant.effects (one module per
+effect, one home for the simulator and the diagnosis: fields named exactly as the diagnosis contract's effect table, so
 a recording's ``truth`` can be compared key by key with what ``avis diagnose`` reports).
 :class:`SimSettings` collects them; :meth:`SimSettings.from_config` reads the payload file's
 ``simulation:`` section (schema in avis.config.schema_runtime) and :func:`parse_effect` /
@@ -263,7 +263,9 @@ class SimSettings:
             raise ValueError(f"substeps must be an integer 1..64, got {self.substeps!r}")
 
     def effect(self, name: str) -> tuple[Any, ...]:
-        """The effects of one name (several for the per-channel gain effects).
+        """The effects of one name (several for the per-channel gain effects). The simulator
+        itself never looks effects up by name (it reads each effect's ``simulate`` terms);
+        this is for callers that want one kind.
 
         Typed ``Any``: the class follows from the name (``"com_offset"`` gives
         :class:`~avis.plant.effects.ComOffset`s), which a string lookup cannot tell the checker.
