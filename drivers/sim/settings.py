@@ -1,7 +1,7 @@
 """What the simulated plant simulates: floor excitation, truth overrides and switchable physics.
 
-The switchable physics are the effects of the catalogue in avis.plant.effects (one home for the
-simulator and the diagnosis: fields named exactly as the diagnosis contract's effect table, so
+The switchable physics are the effects of the registry in avis.plant.effects (one module per
+effect, one home for the simulator and the diagnosis: fields named exactly as the diagnosis contract's effect table, so
 a recording's ``truth`` can be compared key by key with what ``avis diagnose`` reports).
 :class:`SimSettings` collects them; :meth:`SimSettings.from_config` reads the payload file's
 ``simulation:`` section (schema in avis.config.schema_runtime) and :func:`parse_effect` /
@@ -118,8 +118,9 @@ def parse_truth(text: str) -> TrueParameters:
     return TrueParameters(**values)
 
 
-#: Effects integrated by the sub-stepped nonlinear path (avis.drivers.sim.nonlinear).
-SUBSTEPPED = ("cubic_stiffness", "coulomb_friction")
+#: Effects integrated by the sub-stepped nonlinear path (avis.drivers.sim.nonlinear): the
+#: built-in ones (the live answer is each class's ``substepped`` flag).
+SUBSTEPPED = tuple(n for n, c in EFFECTS.items() if c.substepped)
 
 FLOOR_KINDS = ("random", "sine", "sweep", "none")
 
@@ -262,7 +263,9 @@ class SimSettings:
             raise ValueError(f"substeps must be an integer 1..64, got {self.substeps!r}")
 
     def effect(self, name: str) -> tuple[Any, ...]:
-        """The effects of one name (several for the per-channel gain effects).
+        """The effects of one name (several for the per-channel gain effects). The simulator
+        itself never looks effects up by name (it reads each effect's ``simulate`` terms);
+        this is for callers that want one kind.
 
         Typed ``Any``: the class follows from the name (``"com_offset"`` gives
         :class:`~avis.plant.effects.ComOffset`s), which a string lookup cannot tell the checker.
@@ -272,7 +275,7 @@ class SimSettings:
     @property
     def nonlinear(self) -> bool:
         """True when an effect needs the sub-stepped path (a saturation is a clip of the held force)."""
-        return any(e.name in SUBSTEPPED for e in self.effects)
+        return any(e.substepped for e in self.effects)
 
     def with_(self, **changes: Any) -> "SimSettings":
         return replace(self, **changes)
@@ -288,7 +291,7 @@ class SimSettings:
         floor = dict(sim.get("floor") or {})
         floor = {k: (tuple(v) if isinstance(v, list) else v) for k, v in floor.items() if v is not None}
         truth = {k: v for k, v in (sim.get("truth") or {}).items() if v is not None}
-        effects = []
+        effects: list[Effect] = []
         for name, values in (sim.get("effects") or {}).items():
             values = {k: v for k, v in (values or {}).items() if v is not None}
             if not values:
@@ -311,8 +314,8 @@ class SimSettings:
         for key in ("noise_m_per_s2_rms", "saturation_N", "quantize", "substeps"):
             if sim.get(key) is not None:
                 kwargs[key] = sim[key]
-        lf = {k: (tuple(v) if isinstance(v, list) else v) for k, v in (sim.get("sensor_lowfreq") or {}).items()
-              if v is not None}
+        lf: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
+                              for k, v in (sim.get("sensor_lowfreq") or {}).items() if v is not None}
         try:
             return cls(floor=FloorSettings(**floor), effects=tuple(effects), truth=TrueParameters(**truth),
                        faults=tuple(faults), sensor_lowfreq=SensorLowFrequency(**lf), **kwargs)

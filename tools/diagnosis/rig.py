@@ -192,7 +192,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     n = u.size
     ne = (2 * n) // 3
     p = rig_from_config(rig)
-    assert isinstance(p, SingleMountRig)  # a force-driven single mount (the other rigs returned above)
+    assert isinstance(p, SingleMountRig)  # the other rigs were diagnosed from their FRF above
     nominal = RigModel(p.mass_kg, p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m,
                        p.actuator_damping_Ns_per_m, p.input_gain_N_per_unit)
     free = sorted({FIT_FIELDS[f] for f in rig.fit}, key=lambda nm: list(PARAM_KEYS).index(nm))
