@@ -48,11 +48,34 @@ class Field:
 
 @dataclass(frozen=True)
 class Section:
-    """A mapping of named fields and subsections. Unknown keys are errors."""
+    """A mapping of named fields and subsections. Unknown keys are errors.
+
+    ``deferred``: the subsections are registered by a layer above config (the controller designs
+    register theirs in :data:`avis.config.schema_controllers.CONTROLLERS`), so a subsection not
+    (yet) registered is kept as :class:`Deferred` instead of refused, and checked by
+    :func:`complete` once the layer that registers it has been imported.
+    """
 
     fields: Mapping[str, "Field | Section"]
     doc: str = ""
     required: bool = True
+    deferred: bool = False
+
+
+@dataclass(frozen=True)
+class Deferred:
+    """A subsection of a ``deferred`` section that had no schema when its file was read.
+
+    Attributes
+    ----------
+    node : yaml.Node
+        The subsection's composed node (it keeps its line marks).
+    path : str
+        Its dotted key.
+    """
+
+    node: yaml.Node
+    path: str
 
 
 _YAML11_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
@@ -175,6 +198,9 @@ def validate(node: yaml.Node, schema: Section, file: str, lines: dict[str, int],
             raise ConfigError("appears twice", file, line, path)
         seen.add(key)
         lines[path] = line
+        if key not in schema.fields and schema.deferred:
+            out[key] = Deferred(vnode, path)
+            continue
         if key not in schema.fields:
             known = ", ".join(sorted(schema.fields))
             raise ConfigError(f"unknown key (known here: {known})", file, line, path)
@@ -190,5 +216,57 @@ def validate(node: yaml.Node, schema: Section, file: str, lines: dict[str, int],
         path = f"{prefix}.{name}" if prefix else name
         if spec.required:
             raise ConfigError("is missing" + (f" ({spec.doc})" if spec.doc else ""), file, here, path)
+        out[name] = _defaults(spec) if isinstance(spec, Section) else spec.default
+    return out
+
+
+def complete(values: dict[str, Any], schema: Section, file: str, lines: dict[str, int], prefix: str) -> dict[str, Any]:
+    """The values of a ``deferred`` section with every subsection checked against ``schema`` now.
+
+    Subsections kept as :class:`Deferred` are validated (an unknown one is refused as
+    :func:`validate` would have), registered subsections the file does not have get their
+    defaults. ``values`` is not changed.
+
+    Parameters
+    ----------
+    values : dict
+        The section's values as :func:`validate` returned them.
+    schema : Section
+        The section's schema, its registered subsections complete.
+    file : str
+        File name for messages.
+    lines : dict
+        ``dotted.key -> line``, filled for the keys seen now.
+    prefix : str
+        Dotted path of the section (``controllers``).
+
+    Returns
+    -------
+    dict
+        Plain values of every registered subsection, defaults filled in.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown subsection or a bad value in one, naming file, line and key.
+    """
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, Deferred):
+            spec = schema.fields.get(key)
+            if spec is None:
+                known = ", ".join(sorted(schema.fields))
+                raise ConfigError(f"unknown key (known here: {known})", file, lines.get(value.path), value.path)
+            if isinstance(spec, Section):
+                value = validate(value.node, spec, file, lines, value.path)
+            else:
+                value = _leaf(value.node, spec, _located(file, value.node.start_mark.line + 1, value.path))
+        out[key] = value
+    for name, spec in schema.fields.items():
+        if name in out:
+            continue
+        if spec.required:
+            raise ConfigError("is missing" + (f" ({spec.doc})" if spec.doc else ""), file, lines.get(prefix),
+                              f"{prefix}.{name}")
         out[name] = _defaults(spec) if isinstance(spec, Section) else spec.default
     return out

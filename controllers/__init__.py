@@ -8,16 +8,18 @@ sampled loop (ZOH + one sample of delay) and realized as fused state-space step 
     ctrl = designs.make("lqg")          # DesignError if that design failed its checks
     force = ctrl.step(accel)            # preallocated ndarray(4) [N]
 """
-from avis.controllers.design import NAMES, Check, ControllerDesign, Designs, design_all, design_controllers
+from avis.controllers import feedforward as _feedforward  # noqa: F401  (registers controllers.feedforward)
+from avis.controllers.design import Check, ControllerDesign, Designs, design_all, design_controllers, names
 from avis.controllers.sampled import (DiscretePlant, LoopAnalysis, LoopMargins, analyze_controller, analyze_loop, discrete_plant,
                       zoh_plant)
+from avis.controllers.registry import DesignEntry, entry, register, unregister
 from avis.controllers.spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
 from avis.controllers.step import PassiveController, StepController
 
 __all__ = [
-    "NAMES", "Check", "ControllerDesign", "Designs", "design_all", "design_controllers",
+    "names", "Check", "ControllerDesign", "Designs", "design_all", "design_controllers",
     "DiscretePlant", "LoopAnalysis", "LoopMargins", "analyze_controller", "analyze_loop", "discrete_plant",
     "zoh_plant",
     "ControllerSpecs", "DesignError", "LoopShapingSpec", "LqgSpec", "ObserverSpec", "specs_from_config",
-    "PassiveController", "StepController",
+    "PassiveController", "StepController", "DesignEntry", "entry", "register", "unregister",
 ]

@@ -9,46 +9,27 @@ from __future__ import annotations
 import dataclasses
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from avis.jsonable import to_jsonable
 from avis.plant import TableParameters, db, transmissibility
 
-from avis.controllers.loop_shaping import LoopShapingDesign, design_loop_shaping
+from avis.controllers import registry
+from avis.controllers.checks import MIN_GAIN_MARGIN_DB, MIN_PHASE_MARGIN_DEG, Check, margin_checks, stability_check
+from avis.controllers.registry import DesignContext, DesignEntry, Realization
 from avis.controllers.sampled import LoopAnalysis, analyze_loop, default_freqs_hz, discrete_plant
 from avis.controllers.spec import ControllerSpecs, DesignError, specs_from_config
-from avis.controllers.state_feedback import ObserverDesign, design_lqg, design_observer
-from avis.controllers.step import PassiveController, StepController
+from avis.controllers.step import PassiveController, StepControllerLike
 
-NAMES = ("loop_shaping", "pole_placement", "lqg")
-#: design name -> its section under ``controllers:`` in the payload file (the pole-placement
-#: design is configured by its observer poles, so its section is ``controllers.observer``).
-SPEC_SECTION = {"loop_shaping": "loop_shaping", "pole_placement": "observer", "lqg": "lqg"}
-
-#: Acceptance thresholds. Loop shaping: peak <= +3 dB, 30/100 Hz no worse than
-#: passive + 1 dB. Observer (pole placement): peak below passive. LQG: peak <= +6 dB. Every
-#: design: stable, and every SISO loop (broken at one actuator, the others closed) GM >= 6 dB
-#: and PM >= 35 deg (the issue asks it of loop shaping; nothing runs on a table without it).
-LOOP_SHAPING_PEAK_DB = 3.0
-LOOP_SHAPING_EXCESS_DB = 1.0
-MIN_GAIN_MARGIN_DB = 6.0
-MIN_PHASE_MARGIN_DEG = 35.0
-LQG_PEAK_DB = 6.0
+__all__ = ["MIN_GAIN_MARGIN_DB", "MIN_PHASE_MARGIN_DEG", "Check", "ControllerDesign", "Designs", "build_report",
+           "checks_for", "design_all", "design_controllers", "margin_checks", "names"]
 
 
-@dataclass(frozen=True)
-class Check:
-    """One acceptance check: what, the measured value, the limit, passed or not."""
-
-    name: str
-    value: float
-    limit: str
-    passed: bool
-
-    def summary(self) -> dict:
-        return {"name": self.name, "value": self.value, "limit": self.limit, "passed": self.passed}
+def names() -> tuple[str, ...]:
+    """The registered designs' names, in order (``loop_shaping``, ``pole_placement``, ``lqg``, ...)."""
+    return registry.names()
 
 
 @dataclass(frozen=True)
@@ -68,6 +49,7 @@ class ControllerDesign:
     details: Any = field(repr=False, default=None)
     error: str | None = None
     notes: tuple[str, ...] = ()
+    held_force_states: slice | None = None
 
     @property
     def ok(self) -> bool:
@@ -78,49 +60,29 @@ class ControllerDesign:
         out = [self.error] if self.error else []
         return out + [f"{c.name} = {c.value:.4g} (needs {c.limit})" for c in self.checks if not c.passed]
 
-    def make(self, force_limit_N: float | None = None) -> StepController:
+    def make(self, force_limit_N: float | None = None) -> StepControllerLike:
+        """A fresh real-time step object of this design (its entry's ``make_step``).
+
+        Parameters
+        ----------
+        force_limit_N : float, optional
+            Clip of the output [N] (the step object then runs its own anti-windup).
+
+        Raises
+        ------
+        DesignError
+            If the design failed any of its checks (the message lists them).
+        """
+        e = registry.entry(self.name)
         if not self.ok:
             raise DesignError(f"design '{self.name}' failed its checks: {'; '.join(self.failures)}",
-                              f"controllers.{SPEC_SECTION.get(self.name, self.name)}")
-        held = slice(self.A.shape[0] - 4, self.A.shape[0]) if isinstance(self.details, ObserverDesign) else None
-        return StepController(self.name, self.rate_hz, self.A, self.B, self.C, self.D, self.B_w,
-                              self.sensor_mask, force_limit_N, held)
-
-
-def _margin_checks(a: LoopAnalysis) -> list[Check]:
-    out = []
-    for i, m in enumerate(a.loop_at_a_time):
-        out.append(Check(f"loop {i + 1} gain margin [dB]", m.gain_margin_db, f">= {MIN_GAIN_MARGIN_DB}",
-                         m.gain_margin_db >= MIN_GAIN_MARGIN_DB))
-        out.append(Check(f"loop {i + 1} phase margin [deg]", m.phase_margin_deg, f">= {MIN_PHASE_MARGIN_DEG}",
-                         m.phase_margin_deg >= MIN_PHASE_MARGIN_DEG))
-    return out
+                              f"controllers.{e.section}")
+        return e.make_step(self, force_limit_N)
 
 
 def checks_for(name: str, a: LoopAnalysis) -> tuple[Check, ...]:
-    """The acceptance checks of design ``name`` on its analysis."""
-    passive_peak = float(db(a.passive).max())
-    c = [Check("spectral radius of the sampled loop", a.spectral_radius, "< 1", a.stable)]
-    if name == "loop_shaping":
-        c.append(Check("peak transmissibility [dB]", a.peak_db, f"<= {LOOP_SHAPING_PEAK_DB}",
-                       a.peak_db <= LOOP_SHAPING_PEAK_DB))
-        for f in (30.0, 100.0):
-            excess = a.at_db(f) - a.passive_at_db(f)
-            c.append(Check(f"transmissibility at {f:g} Hz above passive [dB]", excess,
-                           f"<= {LOOP_SHAPING_EXCESS_DB}", excess <= LOOP_SHAPING_EXCESS_DB))
-        c += _margin_checks(a)
-    elif name == "pole_placement":
-        c.append(Check("peak transmissibility [dB]", a.peak_db, f"< passive {passive_peak:.2f}",
-                       a.peak_db < passive_peak))
-        # Placement alone is fragile (a faster observer loses the margins first): nothing runs
-        # on the table without them.
-        c += _margin_checks(a)
-    elif name == "lqg":
-        c.append(Check("peak transmissibility [dB]", a.peak_db, f"<= {LQG_PEAK_DB}", a.peak_db <= LQG_PEAK_DB))
-        # LQG has no guaranteed margins (Doyle 1978); it is the robust alternative to placement
-        # only if it is checked to be one.
-        c += _margin_checks(a)
-    return tuple(c)
+    """The acceptance checks of design ``name`` on its analysis: stability, then the design's own."""
+    return (stability_check(a), *registry.entry(name).checks(a))
 
 
 @dataclass(frozen=True)
@@ -130,7 +92,7 @@ class Designs:
     Attributes
     ----------
     names : tuple of str
-        ``("loop_shaping", "pole_placement", "lqg")``.
+        The registered designs, in order (``("loop_shaping", "pole_placement", "lqg")`` built in).
     designs : dict
         name -> :class:`ControllerDesign`.
     report : dict
@@ -145,7 +107,7 @@ class Designs:
     report: dict[str, Any] = field(repr=False)
     freqs_hz: np.ndarray = field(repr=False)
     passive: np.ndarray = field(repr=False)
-    names: tuple[str, ...] = NAMES
+    names: tuple[str, ...] = field(default_factory=names)
 
     @property
     def ok(self) -> bool:
@@ -158,7 +120,7 @@ class Designs:
         except KeyError:
             raise DesignError(f"no design named {name!r}; known: {', '.join(self.names)}") from None
 
-    def make(self, name: str, force_limit_N: float | None = None) -> StepController | PassiveController:
+    def make(self, name: str, force_limit_N: float | None = None) -> StepControllerLike:
         """A fresh step object of design ``name`` (or ``passive``).
 
         Raises
@@ -171,33 +133,30 @@ class Designs:
         return self[name].make(force_limit_N)
 
 
-def _finish(name: str, p: TableParameters, rate_hz: float, mask: np.ndarray, A, B, C, D, B_w, details,
-            freqs: np.ndarray, plant, noise: float) -> ControllerDesign:
-    a = analyze_loop(p, rate_hz, A, B, C, D, freqs_hz=freqs, plant=plant, sensor_noise_m_per_s2_rms=noise)
-    return ControllerDesign(name, rate_hz, mask, A, B, C, D, B_w, a, checks_for(name, a), details)
+def _finish(entry: DesignEntry, ctx: DesignContext, r: Realization, freqs: np.ndarray, plant: Any) -> ControllerDesign:
+    a = analyze_loop(ctx.table, ctx.rate_hz, r.A, r.B, r.C, r.D, freqs_hz=freqs, plant=plant,
+                     sensor_noise_m_per_s2_rms=ctx.sensor_noise_m_per_s2_rms)
+    held = None if entry.held_force_states is None else entry.held_force_states(r)
+    return ControllerDesign(entry.name, ctx.rate_hz, ctx.sensor_mask, r.A, r.B, r.C, r.D, r.B_w, a,
+                            checks_for(entry.name, a), r.details, held_force_states=held)
 
 
-#: Loop shaping: bandwidth factors tried in turn when the requested one fails (adapt_bandwidth).
-LOOP_SHAPING_FACTORS = tuple(0.9**k for k in range(1, 9))
-#: Observer: radius factors tried in turn (placement margins are not monotonic in the radius).
-OBSERVER_FACTORS = (0.85, 1.2, 0.7, 1.4, 0.6, 1.7)
-#: LQG: velocity-scale factors tried in turn (smaller: more skyhook, lower peak) (adapt_weights).
-LQG_FACTORS = (0.7, 0.5, 0.35)
-
-
-def _adapted(name: str, first: ControllerDesign, spec: Any, key: str, factors: tuple[float, ...],
-             feasible: Any, build: Any) -> ControllerDesign:
-    """First design that passes every check with ``spec.<key>`` scaled by one of ``factors``.
+def _adapted(entry: DesignEntry, first: ControllerDesign, spec: Any, rate_hz: float,
+             build: Callable[[Any], ControllerDesign]) -> ControllerDesign:
+    """First design that passes every check with ``spec.<key>`` scaled by one of the factors of
+    the entry's adaptation.
 
     ``first`` is the design at the requested value; it is returned (with its failures) when
     none of the alternatives passes. The design taken carries a note saying what was changed.
     """
-    if first.ok:
+    ad = entry.adaptation
+    if first.ok or ad is None:
         return first
+    key = ad.key
     base = getattr(spec, key)
-    for f in factors:
+    for f in ad.factors:
         value = base * f
-        if not feasible(value):
+        if not ad.feasible(spec, value, rate_hz):
             continue
         d = build(dataclasses.replace(spec, **{key: value}))
         if d.ok:
@@ -207,17 +166,16 @@ def _adapted(name: str, first: ControllerDesign, spec: Any, key: str, factors: t
     return first
 
 
-def _design(name: str, spec: Any, realize: Any, finish: Any, enabled: bool, key: str,
-            factors: tuple[float, ...], feasible: Any) -> ControllerDesign:
-    """Realize ``spec``, analyse and check it; if it fails and adaptation is ``enabled``, try
-    ``spec.<key>`` scaled by ``factors`` (see :func:`_adapted`)."""
+def _design(entry: DesignEntry, ctx: DesignContext, spec: Any, freqs: np.ndarray, plant: Any) -> ControllerDesign:
+    """Realize ``spec``, analyse and check it; if it fails and its adaptation is enabled, retry
+    (see :func:`_adapted`)."""
     def build(s: Any) -> ControllerDesign:
-        det = realize(s)
-        C, D = (det.C, det.D) if isinstance(det, LoopShapingDesign) else (det.C_k, det.D_k)
-        return finish(name, det.A, det.B, C, D, det.B_w, det)
+        return _finish(entry, ctx, entry.design(ctx, s), freqs, plant)
 
     first = build(spec)
-    return _adapted(name, first, spec, key, factors, feasible, build) if enabled else first
+    if entry.adaptation is not None and entry.adaptation.enabled(spec):
+        return _adapted(entry, first, spec, ctx.rate_hz, build)
+    return first
 
 
 def _failed(name: str, rate_hz: float, mask: np.ndarray, exc: Exception) -> ControllerDesign:
@@ -228,56 +186,31 @@ def _failed(name: str, rate_hz: float, mask: np.ndarray, exc: Exception) -> Cont
 
 def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, sensor_mask: np.ndarray | None = None,
                payload: str = "", freqs_hz: np.ndarray | None = None) -> Designs:
-    """Design and check all three controllers for the plant ``p`` (see :func:`design_controllers`)."""
+    """Design and check every registered controller for the plant ``p`` (see :func:`design_controllers`)."""
     mask = np.ones(4, dtype=bool) if sensor_mask is None else np.asarray(sensor_mask, dtype=bool).copy()
     if mask.shape != (4,) or mask.sum() < 3:
         raise DesignError(f"sensor_mask must have four entries with at least three sensors, got {mask.tolist()}")
     mask.setflags(write=False)
     freqs = default_freqs_hz(rate_hz) if freqs_hz is None else np.asarray(freqs_hz, dtype=float)
     plant = discrete_plant(p, rate_hz)
+    ctx = DesignContext(p, rate_hz, mask, specs.sensor_noise_m_per_s2_rms)
+    entries = registry.designs()
     out: dict[str, ControllerDesign] = {}
     with warnings.catch_warnings():
         # place_poles' robustness iteration may stop early; the poles are still exact (checked).
         warnings.simplefilter("ignore", UserWarning)
-        noise = specs.sensor_noise_m_per_s2_rms
-        ls, ob, lq = specs.loop_shaping, specs.observer, specs.lqg
-
-        def finish(name: str, A, B, C, D, B_w, det) -> ControllerDesign:
-            return _finish(name, p, rate_hz, mask, A, B, C, D, B_w, det, freqs, plant, noise)
-
-        # name: (spec, realize, adapt?, key varied, factors, feasible value). Why these keys:
-        # loop shaping - the 30/100 Hz targets bound the crossover from above, where depends
-        # on the payload, and a lower crossover is still ample damping; pole placement -
-        # margins move erratically with the poles, so radii on both sides are tried; LQG - a
-        # heavier payload needs more skyhook (a smaller velocity scale) to keep the peak down.
-        plans = {
-            "loop_shaping": (ls, lambda s: design_loop_shaping(p, s, rate_hz, mask),
-                             ls.adapt_bandwidth and ls.damping_Ns_per_m is None, "bandwidth_hz",
-                             LOOP_SHAPING_FACTORS, lambda bw: ls.leak_hz < bw / 4 and ls.rolloff_hz > 2 * bw),
-            "pole_placement": (ob, lambda s: design_observer(p, s, rate_hz, mask),
-                               ob.adapt_bandwidth and ob.observer_poles_z is None, "observer_bandwidth_hz",
-                               OBSERVER_FACTORS, lambda f: f < rate_hz / 4),
-            "lqg": (lq, lambda s: design_lqg(p, s, rate_hz, noise, mask), lq.adapt_weights,
-                    "velocity_scale_m_per_s", LQG_FACTORS, lambda v: True),
-        }
-        for name, (spec, realize, enabled, key, factors, feasible) in plans.items():
+        for e in entries:
             try:
-                out[name] = _design(name, spec, realize, finish, enabled, key, factors, feasible)
+                out[e.name] = _design(e, ctx, getattr(specs, e.section), freqs, plant)
             except (DesignError, ValueError, np.linalg.LinAlgError) as exc:
-                out[name] = _failed(name, rate_hz, mask, exc)
-    tuned = ls.tuned_for_rate_hz
-    if tuned is not None and abs(tuned - rate_hz) > 1e-9 * rate_hz and "loop_shaping" in out:
-        note = (f"the payload's loop shaping was tuned for {tuned:g} Hz; at {rate_hz:g} Hz the untuned defaults "
-                f"are used (avis design --tune --rate {rate_hz:g} tunes it for this rate)")
-        out["loop_shaping"] = dataclasses.replace(out["loop_shaping"], notes=out["loop_shaping"].notes + (note,))
-    tuned = lq.tuned_for_rate_hz
-    if tuned is not None and abs(tuned - rate_hz) > 1e-9 * rate_hz and "lqg" in out:
-        note = (f"the payload's LQG weights were tuned for {tuned:g} Hz; at {rate_hz:g} Hz the untuned defaults "
-                f"are used")
-        out["lqg"] = dataclasses.replace(out["lqg"], notes=out["lqg"].notes + (note,))
+                out[e.name] = _failed(e.name, rate_hz, mask, exc)
+    for e in entries:
+        note = None if e.rate_note is None else e.rate_note(getattr(specs, e.section), rate_hz)
+        if note is not None:
+            out[e.name] = dataclasses.replace(out[e.name], notes=out[e.name].notes + (note,))
     passive = transmissibility(p, freqs)  # even when every design failed
     report = build_report(payload, rate_hz, mask, out, passive, freqs)
-    return Designs(payload, rate_hz, mask, out, report, freqs, passive)
+    return Designs(payload, rate_hz, mask, out, report, freqs, passive, tuple(e.name for e in entries))
 
 
 def design_controllers(cfg: Any, rate_hz: float = 2000.0, sensor_mask: np.ndarray | None = None) -> Designs:
@@ -316,20 +249,8 @@ def build_report(payload: str, rate_hz: float, mask: np.ndarray, out: dict[str, 
         if d.analysis is not None:
             r.update(d.analysis.summary())
             r["n_states"] = int(d.A.shape[0])
-        r.update(_details(d.details))
+        report = registry.entry(name).report
+        if report is not None and d.details is not None:
+            r.update(report(d.details))
         rep["designs"][name] = r
     return to_jsonable(rep)
-
-
-def _details(det: Any) -> dict[str, Any]:
-    if isinstance(det, LoopShapingDesign):
-        return {"design": {"bandwidth_hz": det.bandwidth_hz, "damping_Ns_per_m": det.damping_Ns_per_m,
-                           "crossover_hz": det.crossover_hz,
-                           "discretization": det.method, "sos": [s.tolist() for s in det.sos]}}
-    if isinstance(det, ObserverDesign):
-        zc, zo = np.asarray(det.controller_poles_z), np.asarray(det.observer_poles_z)
-        return {"design": {"structure": det.structure.summary(),
-                           "structure_continuous": det.continuous_structure.summary(),
-                           "controller_poles_z": {"re": zc.real, "im": zc.imag},
-                           "observer_poles_z": {"re": zo.real, "im": zo.imag}}}
-    return {}

@@ -53,6 +53,8 @@ import control
 import numpy as np
 from scipy import linalg
 
+from avis.config.schema import Section
+from avis.config.schema_controllers import controllers_values, opt, register_section
 from avis.plant import TableParameters, base_response, force_response, transmissibility
 from avis.plant.geometry import N_CHANNELS
 from avis.plant.model import build_matrices
@@ -60,6 +62,31 @@ from avis.plant.model import build_matrices
 from avis.controllers.sampled import DiscretePlant, _freq_response, discrete_plant
 from avis.controllers.spec import DesignError
 from avis.controllers.step import StepController
+
+
+#: The payload's ``controllers.feedforward`` section (registered with the controllers' schema).
+SCHEMA = Section(
+    {
+        # 0.1 Hz: the floor sensors' bias random walk reaches the force through the double
+        # integration with an rms that scales as corner^-2.5 (this module's docstring): 5.7 N
+        # per actuator at 0.05 Hz (saturates with the feedback's drift force), 1.0 N at 0.1 Hz,
+        # for 1e-4 m/s^2/sqrt(s); lower corners cancel better near 1-2 Hz.
+        "dc_block_hz": opt("float", "corner (double pole) of the second-order DC blocker on each floor reading, so "
+                           "a sensor offset or drift makes no lasting force [Hz]", 0.1, gt=0),
+        "highpass_hz": opt("float", "corner of the second-order high-pass that keeps the double integration of the "
+                           "floor acceleration bounded [Hz]", 0.1, gt=0),
+        "highpass_damping": opt("float", "damping ratio of that high-pass", 0.7, gt=0, le=2),
+        "delay_samples": opt("float", "loop delay from the floor sample to the force on the plate that the "
+                             "feedforward predicts over [samples]", 1.0, ge=0, le=4),
+        "floor_sensor_gains": opt("float_list", "calibration of floor sensors 1..4 (reading / true acceleration); "
+                                  "the feedforward divides by it", [1.0, 1.0, 1.0, 1.0], length=4),
+        "gain": opt("float", "scale of the feedforward force (1: full cancellation of the floor's spring and damper "
+                    "forces)", 1.0, ge=0, le=2),
+        "discretization": opt("str", "tustin or zoh", "tustin", choices=("tustin", "zoh")),
+    },
+    required=False,
+)
+register_section("feedforward", SCHEMA)
 
 
 @dataclass(frozen=True)
@@ -113,7 +140,7 @@ class FeedforwardSpec:
 
 def feedforward_spec(cfg: Any) -> FeedforwardSpec:
     """The ``controllers.feedforward`` section of a validated payload (defaults where absent)."""
-    raw = dict(cfg.section("controllers").get("feedforward") or {})
+    raw = dict(controllers_values(cfg).get("feedforward") or {})
     raw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in raw.items() if v is not None}
     try:
         return FeedforwardSpec(**raw)

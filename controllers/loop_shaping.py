@@ -29,6 +29,7 @@ one block-diagonal state space for the step object.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import control
 import numpy as np
@@ -36,7 +37,8 @@ from scipy import signal
 
 from avis.plant import TableParameters, build_matrices
 
-from avis.controllers.spec import LoopShapingSpec
+if TYPE_CHECKING:
+    from avis.controllers.designs.loop_shaping import LoopShapingSpec
 
 
 @dataclass(frozen=True)

@@ -1,251 +1,131 @@
 """Design specifications read from a payload's ``controllers`` section, checked against the rate.
 
-The schema (:mod:`avis.config.schema_controllers`) checks each key alone; here the checks that
-need the loop rate or several keys together are made, and each refusal is a
+Each design's section is declared by its module (avis.controllers.designs.<name>): the schema
+checks each key alone when the file is read; here every registered design reads its spec from
+its section and checks what needs the loop rate or several keys together, and each refusal is a
 :class:`DesignError` naming the key (and, through the payload file, its line).
 """
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
-import numpy as np
+from avis.config.schema_controllers import controllers_values
 
-from avis.config.schema_controllers import CONTROLLERS
-from avis.errors import InputError
+from avis.controllers import registry
+from avis.controllers.designs.loop_shaping import AUTO_ROLLOFF_HZ, TUNED_KEYS, LoopShapingSpec
+from avis.controllers.designs.lqg import LQG_TUNED_KEYS, LqgSpec
+from avis.controllers.designs.pole_placement import ObserverSpec
+from avis.controllers.registry import KEY, DesignError, config_error
+
+__all__ = ["AUTO_ROLLOFF_HZ", "KEY", "LQG_TUNED_KEYS", "TUNED_KEYS", "ControllerSpecs", "DesignError",
+           "LoopShapingSpec", "LqgSpec", "ObserverSpec", "check_specs", "specs_from_config"]
+
+#: Sensor noise when the payload states none [m/s^2 rms].
+DEFAULT_SENSOR_NOISE_M_PER_S2_RMS = 1.0e-4
 
 
-def _default(section: str, key: str) -> Any:
-    """The schema's default (the one source of truth for defaults)."""
-    return CONTROLLERS.fields[section].fields[key].default  # type: ignore[union-attr]
+class ControllerSpecs:
+    """The spec of every registered design (by its payload section) plus the sensor noise.
 
+    ``specs.loop_shaping`` is the spec of section ``loop_shaping``; sections not given are the
+    design's defaults (``spec_type()``). Immutable: :meth:`replace` returns a changed copy.
 
-class DesignError(InputError, ValueError):
-    """A controller cannot be designed or failed its checks.
-
-    Attributes
+    Parameters
     ----------
-    key : str or None
-        Dotted configuration key the problem is about (``controllers.loop_shaping.bandwidth_hz``).
-    reason : str
-        The message without the location.
+    sensor_noise_m_per_s2_rms : float
+        The accelerometers' noise [m/s^2 rms].
+    **sections
+        Section name -> spec.
     """
 
-    def __init__(self, reason: str, key: str | None = None, where: str | None = None):
-        self.key, self.reason, self.where = key, reason, where
-        head = f"{where}: " if where else ""
-        what = f"key '{key}': " if key else ""
-        super().__init__(f"{head}{what}{reason}")
+    __slots__ = ("_sections", "sensor_noise_m_per_s2_rms")
 
+    def __init__(self, sensor_noise_m_per_s2_rms: float = DEFAULT_SENSOR_NOISE_M_PER_S2_RMS, **sections: Any) -> None:
+        known = {e.section: e for e in registry.designs()}
+        unknown = set(sections) - set(known)
+        if unknown:
+            raise TypeError(f"no design has section {', '.join(sorted(unknown))}; known: {', '.join(known)}")
+        specs = {s: sections[s] if s in sections else e.spec_type() for s, e in known.items()}
+        object.__setattr__(self, "_sections", specs)
+        object.__setattr__(self, "sensor_noise_m_per_s2_rms", sensor_noise_m_per_s2_rms)
 
-@dataclass(frozen=True)
-class LoopShapingSpec:
-    """Decentralized skyhook loop shaping (section 6.2.2); see docs/controllers.md."""
+    @property
+    def sections(self) -> Mapping[str, Any]:
+        """Section name -> spec, in the designs' order."""
+        return dict(self._sections)
 
-    bandwidth_hz: float = _default("loop_shaping", "bandwidth_hz")
-    damping_Ns_per_m: float | None = _default("loop_shaping", "damping_Ns_per_m")
-    leak_hz: float = _default("loop_shaping", "leak_hz")
-    rolloff_hz: float | None = _default("loop_shaping", "rolloff_hz")  # None: see check_specs
-    rolloff_damping: float = _default("loop_shaping", "rolloff_damping")
-    lead_zero_hz: float | None = _default("loop_shaping", "lead_zero_hz")
-    lead_pole_hz: float | None = _default("loop_shaping", "lead_pole_hz")
-    tuned_for_rate_hz: float | None = _default("loop_shaping", "tuned_for_rate_hz")
-    discretization: str = _default("loop_shaping", "discretization")
-    twist_filter: bool = _default("loop_shaping", "twist_filter")
-    adapt_bandwidth: bool = _default("loop_shaping", "adapt_bandwidth")
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return object.__getattribute__(self, "_sections")[name]
+        except KeyError:
+            raise AttributeError(name) from None
 
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("ControllerSpecs is immutable; use replace()")
 
-@dataclass(frozen=True)
-class ObserverSpec:
-    """Observer + pole-placement state feedback (sections 6.3.2-6.3.3)."""
+    def replace(self, **changes: Any) -> "ControllerSpecs":
+        """A copy with some sections' specs (or ``sensor_noise_m_per_s2_rms``) changed."""
+        noise = changes.pop("sensor_noise_m_per_s2_rms", self.sensor_noise_m_per_s2_rms)
+        return ControllerSpecs(noise, **{**self._sections, **changes})
 
-    observer_bandwidth_hz: float = _default("observer", "observer_bandwidth_hz")
-    observer_damping: float = _default("observer", "observer_damping")
-    controller_pole_ratio: float = _default("observer", "controller_pole_ratio")
-    adapt_bandwidth: bool = _default("observer", "adapt_bandwidth")
-    observer_poles_z: tuple[complex, ...] | None = None
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ControllerSpecs) and self._sections == other._sections \
+            and self.sensor_noise_m_per_s2_rms == other.sensor_noise_m_per_s2_rms
 
+    __hash__ = None  # type: ignore[assignment]
 
-@dataclass(frozen=True)
-class LqgSpec:
-    """LQR + Kalman filter with floor motion in the disturbance model."""
-
-    displacement_scale_m: float = _default("lqg", "displacement_scale_m")
-    velocity_scale_m_per_s: float = _default("lqg", "velocity_scale_m_per_s")
-    force_scale_N: float = _default("lqg", "force_scale_N")
-    floor_corner_hz: float = _default("lqg", "floor_corner_hz")
-    floor_accel_noise_m_per_s2: float = _default("lqg", "floor_accel_noise_m_per_s2")
-    force_noise_N: float = _default("lqg", "force_noise_N")
-    adapt_weights: bool = _default("lqg", "adapt_weights")
-    tuned_for_rate_hz: float | None = _default("lqg", "tuned_for_rate_hz")
-
-
-@dataclass(frozen=True)
-class ControllerSpecs:
-    """All three design specifications plus the sensor noise they use."""
-
-    loop_shaping: LoopShapingSpec = LoopShapingSpec()
-    observer: ObserverSpec = ObserverSpec()
-    lqg: LqgSpec = LqgSpec()
-    sensor_noise_m_per_s2_rms: float = 1.0e-4
-
-
-KEY = "controllers"
-
-#: The loop-shaping keys avis.controllers.tuning chooses (and tuned_for_rate_hz guards).
-TUNED_KEYS = ("bandwidth_hz", "leak_hz", "lead_zero_hz", "lead_pole_hz", "rolloff_hz", "rolloff_damping")
-#: The LQG weights avis.controllers.tuning_lqg chooses (force_scale_N stays 1 N).
-LQG_TUNED_KEYS = ("displacement_scale_m", "velocity_scale_m_per_s", "floor_corner_hz", "floor_accel_noise_m_per_s2",
-                  "force_noise_N")
-
-#: Roll-off corner when ``loop_shaping.rolloff_hz`` is not given (capped at rate / 4) [Hz].
-AUTO_ROLLOFF_HZ = 500.0
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{k}={v!r}" for k, v in self._sections.items())
+        return f"ControllerSpecs({inner}, sensor_noise_m_per_s2_rms={self.sensor_noise_m_per_s2_rms!r})"
 
 
 def specs_from_config(cfg: Any, rate_hz: float) -> ControllerSpecs:
     """Read and check the ``controllers`` section of a :class:`avis.config.PayloadConfig`.
+
+    Parameters
+    ----------
+    cfg : PayloadConfig
+        The payload.
+    rate_hz : float
+        Loop rate [Hz].
+
+    Returns
+    -------
+    ControllerSpecs
+        Every registered design's spec, checked.
 
     Raises
     ------
     DesignError
         Naming the key, for specs that cannot work at ``rate_hz`` (a corner beyond Nyquist,
         a discrete pole on or outside the unit circle, ...).
+    ConfigError
+        For a subsection the file could not be checked against when it was read.
     """
+    import numpy as np
+
     if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise DesignError(f"loop rate must be a positive number of Hz, got {rate_hz}", "runtime.rate_hz")
-    c = cfg.section("controllers")
+    c = controllers_values(cfg)
     sensors = cfg.section("sensors") if "sensors" in cfg.values else {}
-    noise = float(sensors.get("noise_m_per_s2_rms", 1.0e-4) or 1.0e-4)
-    ls_raw = dict(c["loop_shaping"])
-    if _tuned_elsewhere(ls_raw, rate_hz):
-        # Tuned values hold for the rate they were tuned at (the hold, the delay and the corners
-        # near Nyquist are part of what was tuned); at another rate the untuned structure stands in.
-        for key in TUNED_KEYS:
-            ls_raw[key] = _default("loop_shaping", key)
-    ls = LoopShapingSpec(**ls_raw)
-    ob_raw = dict(c["observer"])
-    re, im = ob_raw.pop("observer_poles_z_re"), ob_raw.pop("observer_poles_z_im")
-    poles = _explicit_poles(cfg, re, im)
-    ob = ObserverSpec(**ob_raw, observer_poles_z=poles)
-    lq_raw = dict(c["lqg"])
-    if _tuned_elsewhere(lq_raw, rate_hz):
-        for key in LQG_TUNED_KEYS + ("adapt_weights",):
-            lq_raw[key] = _default("lqg", key)
-    lq = LqgSpec(**lq_raw)
-    return check_specs(ControllerSpecs(ls, ob, lq, noise), rate_hz, cfg)
-
-
-def _tuned_elsewhere(section: dict, rate_hz: float) -> bool:
-    """True when a section says it was tuned for a loop rate other than ``rate_hz``."""
-    tuned = section.get("tuned_for_rate_hz")
-    return tuned is not None and abs(float(tuned) - rate_hz) > 1e-9 * rate_hz
-
-
-def _err(cfg: Any, key: str, message: str) -> DesignError:
-    where = cfg.where(key) if cfg is not None and hasattr(cfg, "where") else None
-    return DesignError(message, key, where)
-
-
-def _explicit_poles(cfg: Any, re: list[float] | None, im: list[float] | None) -> tuple[complex, ...] | None:
-    key = f"{KEY}.observer.observer_poles_z"
-    if re is None and im is None:
-        return None
-    if re is None or im is None:
-        missing = "re" if re is None else "im"
-        raise _err(cfg, f"{key}_{missing}", "is needed too: give real and imaginary parts together")
-    poles = tuple(complex(a, b) for a, b in zip(re, im))
-    return poles
+    noise = float(sensors.get("noise_m_per_s2_rms", DEFAULT_SENSOR_NOISE_M_PER_S2_RMS)
+                  or DEFAULT_SENSOR_NOISE_M_PER_S2_RMS)
+    specs = {e.section: e.spec_from(c[e.section], cfg, rate_hz) for e in registry.designs()}
+    return check_specs(ControllerSpecs(noise, **specs), rate_hz, cfg)
 
 
 def check_specs(specs: ControllerSpecs, rate_hz: float, cfg: Any = None) -> ControllerSpecs:
-    """Check specs against the loop rate; returns them unchanged or raises :class:`DesignError`."""
-    nyq = rate_hz / 2.0
-    ls = specs.loop_shaping
-    base = f"{KEY}.loop_shaping"
-    if ls.rolloff_hz is None:
-        # Not given: 500 Hz, or a quarter of the rate for slow loops (never at Nyquist).
-        ls = dataclasses.replace(ls, rolloff_hz=min(AUTO_ROLLOFF_HZ, rate_hz / 4.0))
-        specs = dataclasses.replace(specs, loop_shaping=ls)
-    assert ls.rolloff_hz is not None
-    for name in ("bandwidth_hz", "leak_hz", "rolloff_hz"):
-        v = getattr(ls, name)
-        if not (np.isfinite(v) and v > 0):
-            raise _err(cfg, f"{base}.{name}", f"must be a positive frequency, got {v}")
-        if v >= nyq:
-            raise _err(cfg, f"{base}.{name}", f"{v} Hz is at or beyond the Nyquist frequency {nyq} Hz of the "
-                                              f"{rate_hz} Hz loop")
-    if ls.damping_Ns_per_m is not None and not ls.damping_Ns_per_m > 0:
-        raise _err(cfg, f"{base}.damping_Ns_per_m", f"must be > 0 (a negative skyhook gain destabilizes), "
-                                                    f"got {ls.damping_Ns_per_m}")
-    if not ls.leak_hz < ls.bandwidth_hz / 4:
-        raise _err(cfg, f"{base}.leak_hz", f"must be below a quarter of bandwidth_hz ({ls.bandwidth_hz} Hz) so "
-                                           f"the skyhook acts in the active band, got {ls.leak_hz}")
-    if not ls.rolloff_hz > 2 * ls.bandwidth_hz:
-        raise _err(cfg, f"{base}.rolloff_hz", f"must be above twice bandwidth_hz ({ls.bandwidth_hz} Hz), "
-                                              f"got {ls.rolloff_hz}")
-    if (ls.lead_zero_hz is None) != (ls.lead_pole_hz is None):
-        missing = "lead_pole_hz" if ls.lead_pole_hz is None else "lead_zero_hz"
-        raise _err(cfg, f"{base}.{missing}", "is needed too: a lead has a zero and a pole (or give neither)")
-    if ls.lead_zero_hz is not None:
-        for name in ("lead_zero_hz", "lead_pole_hz"):
-            v = getattr(ls, name)
-            if not (np.isfinite(v) and 0 < v < nyq):
-                raise _err(cfg, f"{base}.{name}", f"must be a positive frequency below the Nyquist frequency "
-                                                  f"{nyq} Hz, got {v}")
-        if not ls.lead_pole_hz > ls.lead_zero_hz:
-            raise _err(cfg, f"{base}.lead_pole_hz", f"must be above lead_zero_hz ({ls.lead_zero_hz} Hz): a pole "
-                                                    f"below the zero is a lag, got {ls.lead_pole_hz}")
-    if ls.discretization not in ("tustin", "zoh"):
-        raise _err(cfg, f"{base}.discretization", f"must be tustin or zoh, got {ls.discretization!r}")
-    if not ls.rolloff_damping > 0:
-        raise _err(cfg, f"{base}.rolloff_damping", f"must be > 0, got {ls.rolloff_damping}")
-    ob = specs.observer
-    base = f"{KEY}.observer"
-    if not (ob.observer_bandwidth_hz > 0 and ob.observer_bandwidth_hz < nyq / 2):
-        raise _err(cfg, f"{base}.observer_bandwidth_hz", f"must be in (0, {nyq / 2}) Hz (a quarter of the loop "
-                                                         f"rate), got {ob.observer_bandwidth_hz}")
-    if not 0 < ob.observer_damping <= 1:
-        raise _err(cfg, f"{base}.observer_damping", f"must be in (0, 1], got {ob.observer_damping}")
-    if not ob.controller_pole_ratio > 1:
-        raise _err(cfg, f"{base}.controller_pole_ratio", f"must be > 1 (the observer must be faster than the "
-                                                         f"state feedback), got {ob.controller_pole_ratio}")
-    if ob.observer_poles_z is not None:
-        p = np.asarray(ob.observer_poles_z)
-        for i, z in enumerate(p):
-            if not abs(z) < 1:
-                key = f"{base}.observer_poles_z_re"
-                raise _err(cfg, key, f"pole {i} = {z:.4g} has |z| = {abs(z):.4g} >= 1: a discrete pole on or "
-                                     f"outside the unit circle is unstable")
-        for i, z in enumerate(p):
-            mult = int(np.sum(np.abs(p - z) < 1e-9))
-            if mult > 3:
-                raise _err(cfg, f"{base}.observer_poles_z_re", f"pole {i} = {z:.4g} is repeated {mult} times; "
-                                                               f"multiplicity may not exceed rank C = 3 (seed 6.3.3)")
-        if not _conjugate_closed(p):
-            raise _err(cfg, f"{base}.observer_poles_z_im", "complex poles must come in conjugate pairs")
-    lq = specs.lqg
-    base = f"{KEY}.lqg"
-    for name in ("displacement_scale_m", "velocity_scale_m_per_s", "force_scale_N", "floor_corner_hz",
-                 "floor_accel_noise_m_per_s2", "force_noise_N"):
-        v = getattr(lq, name)
-        if not (np.isfinite(v) and v > 0):
-            raise _err(cfg, f"{base}.{name}", f"must be > 0, got {v}")
-    if lq.floor_corner_hz >= nyq / 10:
-        raise _err(cfg, f"{base}.floor_corner_hz", f"must be well below Nyquist ({nyq} Hz), got {lq.floor_corner_hz}")
+    """Check specs against the loop rate; returns them (resolved) or raises :class:`DesignError`.
+
+    Parameters
+    ----------
+    specs : ControllerSpecs
+    rate_hz : float
+        Loop rate [Hz].
+    cfg : PayloadConfig, optional
+        For the ``file:line`` of a refused key.
+    """
+    checked = {e.section: e.checked(getattr(specs, e.section), rate_hz, cfg) for e in registry.designs()}
     if not specs.sensor_noise_m_per_s2_rms > 0:
-        raise _err(cfg, "sensors.noise_m_per_s2_rms", "must be > 0 for the Kalman filter")
-    return specs
-
-
-def _conjugate_closed(p: np.ndarray) -> bool:
-    remaining = list(p)
-    while remaining:
-        z = remaining.pop(0)
-        if abs(z.imag) < 1e-12:
-            continue
-        j = int(np.argmin([abs(w - np.conj(z)) for w in remaining])) if remaining else -1
-        if j < 0 or abs(remaining[j] - np.conj(z)) > 1e-9 * max(1.0, abs(z)):
-            return False
-        remaining.pop(j)
-    return True
+        raise config_error(cfg, "sensors.noise_m_per_s2_rms", "must be > 0 for the Kalman filter")
+    return ControllerSpecs(specs.sensor_noise_m_per_s2_rms, **checked)

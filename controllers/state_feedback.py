@@ -28,6 +28,7 @@ exactly the requested poles. For LQG, [K1, K2] is dlqr's gain of the delay-augme
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import control
 import numpy as np
@@ -36,7 +37,11 @@ from scipy import linalg
 from avis.plant import TableParameters, build_matrices, state_space
 
 from avis.controllers.sampled import discrete_plant
-from avis.controllers.spec import DesignError, LqgSpec, ObserverSpec
+from avis.controllers.registry import DesignError
+
+if TYPE_CHECKING:
+    from avis.controllers.designs.lqg import LqgSpec
+    from avis.controllers.designs.pole_placement import ObserverSpec
 
 
 @dataclass(frozen=True)
@@ -143,6 +148,21 @@ class ObserverDesign:
     def L(self) -> np.ndarray:
         """Predictor-form observer gain, eig(Ad - L C) = observer poles."""
         return self.Ad @ self.M
+
+
+    @property
+    def held_force_states(self) -> slice:
+        """The last four states: the observer's copy of the force the actuators hold now."""
+        n = self.A.shape[0]
+        return slice(n - 4, n)
+
+    def report(self) -> dict[str, Any]:
+        """What the design report says of an observer-based design (structure and poles)."""
+        zc, zo = np.asarray(self.controller_poles_z), np.asarray(self.observer_poles_z)
+        return {"design": {"structure": self.structure.summary(),
+                           "structure_continuous": self.continuous_structure.summary(),
+                           "controller_poles_z": {"re": zc.real, "im": zc.imag},
+                           "observer_poles_z": {"re": zo.real, "im": zo.imag}}}
 
 
 def realize(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, M: np.ndarray, K1: np.ndarray,

@@ -82,7 +82,7 @@ def test_lqg_needs_the_floor_in_its_model(cfg):
     p = cfg.table
     with_floor = design_all(p, specs, RATE)["lqg"].analysis.peak_db
     import dataclasses
-    weak = dataclasses.replace(specs, lqg=dataclasses.replace(specs.lqg, floor_accel_noise_m_per_s2=1e-7,
+    weak = specs.replace(lqg=dataclasses.replace(specs.lqg, floor_accel_noise_m_per_s2=1e-7,
                                                               adapt_weights=False))
     without = design_all(p, weak, RATE)["lqg"].analysis.peak_db
     assert with_floor <= 6.0 < without
@@ -172,7 +172,7 @@ def test_failing_design_is_never_handed_out(cfg):
     """An over-aggressive loop shaping passes the spec but fails its margins: make refuses."""
     import dataclasses
     specs = specs_from_config(cfg, RATE)
-    hot = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, bandwidth_hz=150.0,
+    hot = specs.replace(loop_shaping=dataclasses.replace(specs.loop_shaping, bandwidth_hz=150.0,
                                                                       rolloff_hz=900.0, adapt_bandwidth=False))
     ds = design_all(cfg.table, hot, RATE)
     d = ds["loop_shaping"]
@@ -205,7 +205,7 @@ def test_fragile_placement_is_refused():
 
     cfg = load_payload(next(p for p in list_payloads() if p.stem == "offcentre_optics"))
     specs = specs_from_config(cfg, RATE)
-    fast = dataclasses.replace(specs, observer=dataclasses.replace(specs.observer, observer_bandwidth_hz=20.0,
+    fast = specs.replace(observer=dataclasses.replace(specs.observer, observer_bandwidth_hz=20.0,
                                                                    observer_damping=0.5, adapt_bandwidth=False))
     ds = design_all(cfg.table, fast, RATE)
     d = ds["pole_placement"]
@@ -232,7 +232,7 @@ def test_loop_shaping_bandwidth_adapts_to_the_payload(cfg, adapt):
 
     p = cfg.table.with_(com_x_m=0.06)
     specs = check_specs(ControllerSpecs(), RATE)   # the untuned structure: 15 Hz, no lead
-    specs = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, adapt_bandwidth=adapt))
+    specs = specs.replace(loop_shaping=dataclasses.replace(specs.loop_shaping, adapt_bandwidth=adapt))
     d = design_all(p, specs, RATE)["loop_shaping"]
     if adapt:
         assert d.ok and d.notes and "bandwidth_hz changed from 15" in d.notes[0]

@@ -197,7 +197,7 @@ def test_plate_twist_mode_cannot_destabilize_loop_shaping(twist_filter, stable):
 
     cfg = load_payload(None)
     specs = specs_from_config(cfg, RATE)
-    specs = dataclasses.replace(specs, loop_shaping=dataclasses.replace(specs.loop_shaping, twist_filter=twist_filter))
+    specs = specs.replace(loop_shaping=dataclasses.replace(specs.loop_shaping, twist_filter=twist_filter))
     d = design_all(cfg.table, specs, RATE)["loop_shaping"]
     assert d.ok  # the rigid design model cannot tell the two apart
     flex = SimSettings.from_config(cfg).with_effects(parse_effect("plate_flex:frequency_hz=400,damping_ratio=0.005"))
