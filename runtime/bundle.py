@@ -5,23 +5,12 @@ mode (designed and checked by avis.controllers), the force limits and the superv
 The loop installs a finished bundle at a tick boundary; building one never touches the loop,
 so a payload swap whose design fails changes nothing.
 
-Modes and the designs behind them: every active mode runs the design of the same name.
-
-=================  ==============================================
-mode               what it is
-=================  ==============================================
-``passive``        forces zero, the passive mounts alone
-``loop_shaping``   decentralised SISO loop shaping (seed 6.2.2)
-``pole_placement`` the seed's observer + pole placement (6.3.2-6.3.3)
-``lqg``            centralised Kalman filter + LQR state feedback
-``X+ff``           feedback X plus the model-based floor feedforward
-                   (avis.controllers.feedforward): the actuators
-                   also cancel the spring and damper forces the
-                   measured floor motion b1..b4 injects
-``loop_shaping     loop shaping plus the adaptive floor feedforward
-+fxlms``           (avis.controllers.fxlms): the cancelling gains
-                   learnt online from zero (filtered-x LMS)
-=================  ==============================================
+Modes (avis.runtime.modes): ``passive`` (forces zero, the passive mounts alone), every
+registered design alone (the mode has the design's name: ``loop_shaping``, ``pole_placement``,
+``lqg``, ...) and every design composed with a chained stage kind of avis.runtime.stages
+(``X+ff``: feedback X plus the model-based floor feedforward; ``loop_shaping+fxlms``: loop
+shaping plus the adaptive floor feedforward learnt online from zero). The tables below are
+re-exported live views of those registries.
 
 A ``+ff`` mode needs a driver with floor sensors; when a floor sensor fails the loop fades the
 feedforward out and carries on in the feedback mode X alone (:data:`FEEDFORWARD_MODES`).
@@ -38,27 +27,13 @@ import numpy as np
 
 from avis.config import PayloadConfig
 
+from avis.runtime.modes import (ACTIVE_MODES, ALL_MODES, FEEDBACK_MODES, FEEDFORWARD_MODES, MODE_ALIASES, MODES,
+                                modes, stage_kinds)
 from avis.runtime.settings import LimitSettings, SupervisorSettings, limit_settings, supervisor_settings
 from avis.errors import AvisError
 
-#: mode -> design name in avis.controllers (None: no controller).
-MODES: dict[str, str | None] = {
-    "passive": None,
-    "loop_shaping": "loop_shaping",
-    "pole_placement": "pole_placement",
-    "lqg": "lqg",
-}
-#: Feedforward mode -> (the feedback mode it runs with, the feedforward's kind).
-FEEDFORWARD_MODES: dict[str, tuple[str, str]] = {
-    **{f"{fb}+ff": (fb, "model") for fb in ("loop_shaping", "pole_placement", "lqg")},
-    "loop_shaping+fxlms": ("loop_shaping", "fxlms"),
-}
-#: Other names a client may ask for -> the mode they select.
-MODE_ALIASES: dict[str, str] = {"observer": "lqg", "observer+ff": "lqg+ff"}
-#: Every mode a client may select -> the feedback design it runs (None: passive).
-ALL_MODES: dict[str, str | None] = {**MODES, **{m: MODES[fb] for m, (fb, _) in FEEDFORWARD_MODES.items()}}
-ACTIVE_MODES = tuple(m for m, d in ALL_MODES.items() if d is not None)
-FEEDBACK_MODES = tuple(m for m, d in MODES.items() if d is not None)
+__all__ = ["ACTIVE_MODES", "ALL_MODES", "FEEDBACK_MODES", "FEEDFORWARD_MODES", "MODES", "MODE_ALIASES",
+           "ControllerBundle", "Designer", "SwapError", "default_designer", "prepare_bundle"]
 
 #: designer(cfg, rate_hz, sensor_mask) -> designs with ``.make(name)``, ``.report``, ``.ok``.
 Designer = Callable[[PayloadConfig, float, "np.ndarray | None"], Any]
@@ -113,9 +88,16 @@ class ControllerBundle:
         return self.cfg.name
 
     def available(self) -> list[str]:
-        return ["passive"] + [m for m in ACTIVE_MODES if m in self.controllers
-                              or (m in FEEDFORWARD_MODES and FEEDFORWARD_MODES[m][0] in self.controllers
-                                  and FEEDFORWARD_MODES[m][1] in self.feedforward)]
+        """The modes this payload can run: passive, each design that passed, each composed stage built."""
+        out = ["passive"]
+        for name, m in modes().items():
+            if m.design is None:
+                continue
+            if m.stage is None and name in self.controllers:
+                out.append(name)
+            elif m.stage is not None and m.design in self.controllers and m.stage.kind in self.feedforward:
+                out.append(name)
+        return out
 
     def summary(self) -> dict:
         return {"payload": self.cfg.name, "config": self.cfg.path, "rate_hz": self.rate_hz,
@@ -127,12 +109,12 @@ class ControllerBundle:
 
 def _make_all(designs: Any, errors: dict[str, str] | None) -> dict[str, Any]:
     out = {}
-    for mode in FEEDBACK_MODES:
+    for mode in FEEDBACK_MODES:  # a design alone: the mode has the design's name
         try:
-            out[mode] = designs.make(MODES[mode])
+            out[mode] = designs.make(mode)
         except Exception as exc:  # DesignError, or a design the package does not offer
             if errors is not None:
-                errors[mode] = f"design {MODES[mode]!r}: {exc}"
+                errors[mode] = f"design {mode!r}: {exc}"
     return out
 
 
@@ -156,23 +138,7 @@ def prepare_bundle(cfg: PayloadConfig, rate_hz: float, designer: Designer = defa
     sup = supervisor_settings(cfg)
     bundle = ControllerBundle(cfg=cfg, rate_hz=rate_hz, limits=limit_settings(cfg), supervisor=sup,
                               controllers=controllers, errors=errors, report=getattr(designs, "report", None))
-    try:
-        from avis.controllers.feedforward import design_feedforward, feedforward_spec
-
-        spec = feedforward_spec(cfg)
-        bundle.feedforward["model"] = design_feedforward(cfg.table, rate_hz, spec)
-    except Exception as exc:  # DesignError: the +ff modes are unavailable, the others run
-        for mode in FEEDFORWARD_MODES:
-            errors[mode] = f"floor feedforward: {exc}"
-    else:
-        try:
-            from avis.controllers.fxlms import FxlmsFeedforward, FxlmsSpec
-
-            if "loop_shaping" in controllers:
-                bundle.feedforward["fxlms"] = FxlmsFeedforward(cfg.table, rate_hz, controllers["loop_shaping"],
-                                                               FxlmsSpec(prefilter=spec))
-        except Exception as exc:
-            errors["loop_shaping+fxlms"] = f"adaptive feedforward: {exc}"
+    _build_stages(bundle, cfg, rate_hz)
     if sup.sensor_fallback:
         for ch in range(1, 5):
             mask = np.ones(4, dtype=bool)
@@ -184,3 +150,34 @@ def prepare_bundle(cfg: PayloadConfig, rate_hz: float, designer: Designer = defa
             for mode, ctrl in _make_all(fb, None).items():
                 bundle.fallbacks[(mode, ch)] = ctrl
     return bundle
+
+
+def _build_stages(bundle: ControllerBundle, cfg: PayloadConfig, rate_hz: float) -> None:
+    """Build every chained stage kind for the payload; a kind that cannot be built makes its
+    modes (and those of the kinds that need it) unavailable, saying why."""
+    failed: set[str] = set()
+    all_modes = modes()
+    for stage in stage_kinds():
+        if any(k in failed or k not in bundle.feedforward for k in stage.needs):
+            if any(k in failed for k in stage.needs):
+                failed.add(stage.kind)
+            continue
+        try:
+            built = stage.build(cfg, rate_hz, bundle.controllers, bundle.feedforward)
+        except Exception as exc:  # DesignError: these modes are unavailable, the others run
+            failed.add(stage.kind)
+            for name, m in all_modes.items():
+                if m.stage is not None and _depends(m.stage.kind, stage.kind):
+                    bundle.errors[name] = f"{stage.what}: {exc}"
+            continue
+        if built is not None:
+            bundle.feedforward[stage.kind] = built
+
+
+def _depends(kind: str, on: str) -> bool:
+    """True when stage kind ``kind`` is ``on`` or needs it (through other kinds)."""
+    if kind == on:
+        return True
+    by_kind = {s.kind: s for s in stage_kinds()}
+    s = by_kind.get(kind)
+    return s is not None and any(_depends(k, on) for k in s.needs)

@@ -1,7 +1,7 @@
 """``avis design``: design and check every controller for a payload at the loop rate.
 
-Prints margins, closed-loop poles and transmissibility figures of the loop shaping, observer
-(pole placement) and LQG designs on the sampled loop (ZOH + one sample of delay), writes the
+Prints margins, closed-loop poles and transmissibility figures of every registered design
+(avis.controllers.registry: loop shaping, observer + pole placement and LQG built in) on the sampled loop (ZOH + one sample of delay), writes the
 seed's Fig. 13 (passive and controlled transmissibility on one plot) and says where, and the
 objectives of :mod:`avis.controllers.objectives` each design achieves against issue 16's targets
 (disk margins, robust stability over the uncertainty set, force budgets). Exit status 0 when
@@ -66,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
     objectives = design_objectives(designs, cfg.table, float(cfg.section("actuators")["force_limit_N"]),
                                    targets=targets, sensor_noise=sensor_noise_from_config(cfg.section("sensors")))
     curves = {"passive": designs.passive}
-    labels = {"loop_shaping": "loop shaping (SISO)", "pole_placement": "observer + pole placement (MIMO)",
-              "lqg": "LQG with floor model (MIMO)"}
+    from avis.controllers.registry import entry
+
+    labels = {name: entry(name).label for name in designs.names}  # every registered design, at call time
     for name in designs.names:
         d = designs[name]
         if d.analysis is not None:
