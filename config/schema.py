@@ -51,15 +51,15 @@ class Section:
     """A mapping of named fields and subsections. Unknown keys are errors.
 
     ``deferred``: the subsections are registered by a layer above config (the controller designs
-    register theirs in :data:`avis.config.schema_controllers.CONTROLLERS`), so a subsection not
-    (yet) registered is kept as :class:`Deferred` instead of refused, and checked by
-    :func:`complete` once the layer that registers it has been imported.
+    register theirs in :data:`avis.config.schema_controllers.CONTROLLERS`); while
+    ``deferred()`` is true (that layer not imported yet) a subsection not registered is kept as
+    :class:`Deferred` instead of refused, and checked by :func:`complete` once it is.
     """
 
     fields: Mapping[str, "Field | Section"]
     doc: str = ""
     required: bool = True
-    deferred: bool = False
+    deferred: Callable[[], bool] | None = None
 
 
 @dataclass(frozen=True)
@@ -198,7 +198,7 @@ def validate(node: yaml.Node, schema: Section, file: str, lines: dict[str, int],
             raise ConfigError("appears twice", file, line, path)
         seen.add(key)
         lines[path] = line
-        if key not in schema.fields and schema.deferred:
+        if key not in schema.fields and schema.deferred is not None and schema.deferred():
             out[key] = Deferred(vnode, path)
             continue
         if key not in schema.fields:

@@ -19,10 +19,21 @@ from avis.config.schema import Field, Section, complete
 
 #: subsection name -> its schema, filled by :func:`register_section`.
 _SECTIONS: dict[str, Field | Section] = {}
+#: Set by :func:`sections_complete` once the controllers have registered every built-in section.
+_complete = [False]
 
 #: The payload schema's ``controllers`` section (avis.config.payload); its fields are the live
-#: registry above, so a subsection registered later is known to every later read.
-CONTROLLERS = Section(_SECTIONS, doc="controller design specifications", required=False, deferred=True)
+#: registry above, so a subsection registered later is known to every later read. Until the
+#: controllers are imported a subsection the registry lacks is deferred; afterwards it is an
+#: unknown key, as any other.
+CONTROLLERS = Section(_SECTIONS, doc="controller design specifications", required=False,
+                      deferred=lambda: not _complete[0])
+
+
+def sections_complete() -> None:
+    """Say that every built-in subsection is registered (avis.controllers, on import): from now on
+    a payload file's unknown subsection is refused when the file is read."""
+    _complete[0] = True
 
 
 def opt(kind: str, doc: str, default: object, **bounds: object) -> Field:

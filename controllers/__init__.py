@@ -8,11 +8,10 @@ sampled loop (ZOH + one sample of delay) and realized as fused state-space step 
     ctrl = designs.make("lqg")          # DesignError if that design failed its checks
     force = ctrl.step(accel)            # preallocated ndarray(4) [N]
 """
-from avis.controllers import feedforward as _feedforward  # noqa: F401  (registers controllers.feedforward)
 from avis.controllers.design import Check, ControllerDesign, Designs, design_all, design_controllers, names
 from avis.controllers.sampled import (DiscretePlant, LoopAnalysis, LoopMargins, analyze_controller, analyze_loop, discrete_plant,
                       zoh_plant)
-from avis.controllers.registry import DesignEntry, entry, register, unregister
+from avis.controllers.registry import DesignEntry, discover, entry, register, unregister
 from avis.controllers.spec import ControllerSpecs, DesignError, LoopShapingSpec, LqgSpec, ObserverSpec, specs_from_config
 from avis.controllers.step import PassiveController, StepController
 
@@ -23,3 +22,5 @@ __all__ = [
     "ControllerSpecs", "DesignError", "LoopShapingSpec", "LqgSpec", "ObserverSpec", "specs_from_config",
     "PassiveController", "StepController", "DesignEntry", "entry", "register", "unregister",
 ]
+
+discover()  # every built-in design and section registered: the payload schema is complete

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from avis.config.schema import Section
-from avis.config.schema_controllers import register_section, unregister_section
+from avis.config.schema_controllers import register_section, sections_complete, unregister_section
 from avis.errors import InputError
 from avis.plant import TableParameters
 
@@ -269,16 +269,21 @@ def unregister(name: str) -> None:
         unregister_section(entry.section)
 
 
-def _discover() -> None:
+def discover() -> None:
+    """Import every design module (avis.controllers.designs) and the feedforward's section once;
+    the payload schema then knows every built-in ``controllers`` subsection."""
     global _discovered
     if not _discovered:
         _discovered = True
         import avis.controllers.designs  # noqa: F401  (each module there registers itself)
+        import avis.controllers.feedforward  # noqa: F401  (registers controllers.feedforward)
+
+        sections_complete()
 
 
 def designs() -> tuple[DesignEntry, ...]:
     """Every registered design, in their ``order`` (then registration order)."""
-    _discover()
+    discover()
     return tuple(sorted(_ENTRIES.values(), key=lambda e: e.order))
 
 
@@ -295,7 +300,7 @@ def entry(name: str) -> DesignEntry:
     DesignError
         For a name no design has.
     """
-    _discover()
+    discover()
     try:
         return _ENTRIES[name]
     except KeyError:
