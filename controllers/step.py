@@ -28,17 +28,36 @@ from avis.plant.geometry import N_CHANNELS
 
 
 class StepControllerLike(Protocol):
-    """What the runtime relies on (both :class:`StepController` and :class:`PassiveController`)."""
+    """A controller as the loop runs it: a lifecycle around a per-tick step.
+
+    In the spirit of ros2_control's controller interface (configure / activate / update /
+    deactivate) and simple-pid's bumpless start: the loop calls :meth:`activate` when the
+    controller takes over (from the force the actuators hold, the latest reading and the sensor
+    offsets), then once per tick :meth:`step` and :meth:`applied` (the force really applied after
+    the limits, so the controller does not wind up), and :meth:`deactivate` when it hands over.
+    :class:`StepController` and :class:`PassiveController` implement it.
+    """
 
     name: str
     rate_hz: float
     sensor_mask: np.ndarray
 
-    def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray: ...
-    def reset(self) -> None: ...
-    def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
-                   offset_m_per_s2: np.ndarray | None = None) -> None: ...
-    def applied(self, force_N: np.ndarray) -> None: ...
+    def activate(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                 offset_m_per_s2: np.ndarray | None = None) -> None:
+        """Take over bumplessly: the next outputs hold ``force_N`` [N] (readings [m/s^2])."""
+        ...
+
+    def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
+        """One tick: accelerations [m/s^2] in, commanded forces [N] out."""
+        ...
+
+    def applied(self, force_N: np.ndarray) -> None:
+        """Anti-windup: the force [N] really applied for the last commanded one."""
+        ...
+
+    def deactivate(self) -> None:
+        """The loop no longer steps it (another controller, or none, took over)."""
+        ...
 
 
 def _mask(sensor_mask: np.ndarray | None) -> np.ndarray:
@@ -174,6 +193,16 @@ class StepController:
             self._out[:] = force_N
 
     # -- off the hot path ----------------------------------------------------------------------
+    def activate(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                 offset_m_per_s2: np.ndarray | None = None) -> None:
+        """Bumpless take-over: :meth:`reset`, then :meth:`initialize` from ``force_N`` [N], the
+        readings [m/s^2] and the sensor offsets [m/s^2]."""
+        self.reset()
+        self.initialize(force_N, accel_m_per_s2, offset_m_per_s2)
+
+    def deactivate(self) -> None:
+        """Nothing to release: the state stays as it was (the next :meth:`activate` resets it)."""
+
     def reset(self) -> None:
         """Zero the internal state and the last output."""
         for b in self._bufs:
@@ -292,12 +321,22 @@ class PassiveController:
         """Nothing to wind up."""
 
     def reset(self) -> None:
+        """Zero the last output."""
         self._out[:] = 0.0
 
     def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
                    offset_m_per_s2: np.ndarray | None = None) -> None:
         """A passive controller cannot hold a force; the next output is zero."""
         self._out[:] = 0.0
+
+    def activate(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                 offset_m_per_s2: np.ndarray | None = None) -> None:
+        """The next output is zero (a passive controller holds no force)."""
+        self.reset()
+        self.initialize(force_N, accel_m_per_s2, offset_m_per_s2)
+
+    def deactivate(self) -> None:
+        """Nothing to release."""
 
     def __repr__(self) -> str:
         return f"PassiveController(rate_hz={self.rate_hz})"

@@ -117,6 +117,13 @@ class _Flipped:
         np.divide(force_N, self.gain, out=self._back)
         self.inner.applied(self._back)
 
+    def activate(self, force_N, accel_m_per_s2=None, offset_m_per_s2=None):
+        self.reset()
+        self.initialize(force_N, accel_m_per_s2, offset_m_per_s2)
+
+    def deactivate(self):
+        self.inner.deactivate()
+
 
 def test_unstable_controller_is_caught_before_the_actuators_saturate_for_50_ms(tmp_path):
     def designer(cfg, rate_hz, mask):

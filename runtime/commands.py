@@ -1,38 +1,38 @@
 """What the control loop does between two ticks: the requests of other threads (mode, payload
 swap, fault reset, excitation, recording, stop) and the loop's own transitions (fault, lost
-sensor), each run on the loop thread at a tick boundary.
+sensor, lost floor), each run on the loop thread at a tick boundary.
 
-:class:`LoopCommands` is the part of :class:`~avis.runtime.loop.ControlLoop` that changes what
-the loop runs; the tick itself (the hot path) is in avis.runtime.loop. Other threads call the
-public methods, which only queue a function and return a Future: nothing here runs inside a
-tick, so a mode change or a payload swap always happens between two ticks.
+Every function here takes the :class:`~avis.runtime.loop.ControlLoop` whose state it changes as
+its first argument (the loop owns all of its state; nothing here keeps any). Other threads call
+the loop's public request methods, which only queue one of these functions and return a Future:
+nothing here runs inside a tick, so a mode change or a payload swap always happens between two
+ticks.
 """
 from __future__ import annotations
 
 import dataclasses
 import queue
-from collections import deque
-from concurrent.futures import Future
-from typing import Any, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from avis.config.schema_runtime import MAX_RAMP_TIME_S
+from avis.controllers.step import StepControllerLike
 from avis.errors import AvisError
 from avis.jsonable import to_jsonable
 from avis.plant import actuator_points_m
 from avis.plant.geometry import N_CHANNELS
 
-from avis.runtime.bundle import ALL_MODES, FEEDFORWARD_MODES, MODES, ControllerBundle
-from avis.runtime.clock import Clock, SimClock
-from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
+from avis.runtime.bundle import ControllerBundle
+from avis.runtime.clock import SimClock
+from avis.runtime.excitation import ExcitationPlayer
+from avis.runtime.modes import PASSIVE, modes
 from avis.runtime.recorder import Recorder
 from avis.runtime.stats import TimingWatchdog
-from avis.runtime.limits import ForceLimiter
-from avis.runtime.offset import OffsetEstimator
-from avis.runtime.settings import RuntimeSettings
-from avis.runtime.supervisor import FRAME_OK, Supervisor
-from avis.drivers.base import Driver
+from avis.runtime.supervisor import FRAME_OK
+
+if TYPE_CHECKING:
+    from avis.runtime.loop import ControlLoop
 
 
 class CommandRejected(AvisError):
@@ -40,367 +40,314 @@ class CommandRejected(AvisError):
 
 
 def actuator_points(bundle: ControllerBundle) -> np.ndarray:
+    """The actuators' points on the plate [m] from the payload's geometry."""
     g = bundle.cfg.section("geometry")
     return actuator_points_m(g["L1_m"], g["L2_m"], g["a_m"])
 
 
-class LoopCommands:
-    """Requests and transitions of :class:`~avis.runtime.loop.ControlLoop` (a mixin: it works on
-    the loop's own state, which ControlLoop.__init__ sets up)."""
-
-    # The loop's state this mixin works on, set up by ControlLoop.__init__ (declared here so
-    # the type checker sees one definition of each).
-    _queue: "queue.SimpleQueue[tuple[Callable[[], Any], Future]]"
-    driver: Driver
-    settings: RuntimeSettings
-    period_s: float
-    clock: Clock
-    bundle: ControllerBundle
-    limiter: ForceLimiter
-    supervisor: Supervisor
-    recorder: Recorder | None
-    excitation: ExcitationPlayer | None
-    events: deque[dict]
-    exit_reason: str | None
-    mode: str
-    tick: int
-    last_ramp: dict | None
-    _event_n: int
-    _share: np.ndarray
-    _last_y: np.ndarray
-    _faulted: bool
-    _stopping: bool
-    _ramp_began: tuple[float, str] | None
-    _sanitised: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    offsets: OffsetEstimator
-    ctrl: Any
-    ff: Any
-    _ff_gain: float
-    _ff_target: float
-    _ff_step: float
-    _ff_ready_tick: int
-    fx: Any
-
-    # ---------------------------------------------------------------- thread-safe requests
-    def submit(self, fn: Callable[[], Any]) -> Future:
-        """Run ``fn()`` on the loop thread at the next tick boundary; its result or exception
-        lands in the returned Future."""
-        fut: Future = Future()
-        self._queue.put((fn, fut))
-        return fut
-
-    def set_mode(self, mode: str) -> Future:
-        return self.submit(lambda: self._set_mode(mode))
-
-    def install(self, bundle: ControllerBundle) -> Future:
-        """Swap to a prepared payload at a tick boundary (bumpless)."""
-        return self.submit(lambda: self._install(bundle))
-
-    def reset_fault(self) -> Future:
-        return self.submit(self._reset_fault)
-
-    def start_excitation(self, spec: ExcitationSpec) -> Future:
-        player = ExcitationPlayer(spec, self.settings.rate_hz)  # built here, off the loop thread
-        return self.submit(lambda: self._start_excitation(player))
-
-    def stop_excitation(self) -> Future:
-        return self.submit(self._stop_excitation)
-
-    def attach_recorder(self, recorder: Recorder | None, note: str | None = None) -> Future:
-        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one.
-        ``note`` goes into the first segment's sidecar notes."""
-        return self.submit(lambda: self._attach_recorder(recorder, note))
-
-    def post_event(self, kind: str, message: str) -> Future:
-        """Add an event from another thread (it is logged and kept like the loop's own)."""
-        return self.submit(lambda: self._event(kind, message))
-
-    def request_stop(self, reason: str = "stop requested") -> None:
-        """Ramp the forces to zero, then leave :meth:`run` (callable from any thread or a signal)."""
-        self._queue.put((lambda: self._begin_stop(reason), Future()))
-
-    # ---------------------------------------------------------------- loop-thread handlers
-    def _drain_commands(self) -> None:
-        while True:
-            try:
-                fn, fut = self._queue.get_nowait()
-            except queue.Empty:
-                return
-            try:
-                result = fn()
-            except Exception as exc:
-                fut.set_exception(exc)
-            else:
-                fut.set_result(result)
-
-    def _event(self, kind: str, message: str) -> None:
-        self._event_n += 1
-        self.events.append({"n": self._event_n, "tick": self.tick, "t_s": self.tick * self.period_s, "kind": kind,
-                            "message": message})
-
-    def _meta(self, note: str | None = None) -> dict:
-        closed = self.ctrl is not None
-        ex = self.excitation
-        excitation: list[str] = []
-        if ex is not None:
-            excitation = ex.columns if closed else [f"u{c}" for c in ex.spec.channels]
-        notes = [f"avis runtime, driver {self.driver.name}"]
-        if ex is not None:
-            notes.append(f"excitation {ex.spec.kind} {ex.spec.level_N:g} N on {ex.columns}")
-        if self.supervisor.any_ignored:
-            notes.append("sensors ignored: " + ", ".join(str(i + 1) for i in np.flatnonzero(self.supervisor.ignored)))
-        if self.supervisor.fault is not None:
-            f = self.supervisor.fault
-            notes.append(f"fault {f.code}: {f.message}")
-        if note:
-            notes.append(note)
-        # The plan says what was injected (identify picks its estimator from it) and the payload's
-        # parameters travel with the data, so a recording identifies without the file it came from.
-        return {"mode": "closed_loop" if closed else "open_loop", "controller": self.mode if closed else None,
-                "excitation": excitation, "payload": self.bundle.name, "notes": "; ".join(notes),
-                "runtime_mode": self.mode, "config": self.bundle.cfg.path,
-                "excitation_plan": None if ex is None else ex.plan(),
-                "payload_parameters": to_jsonable(dataclasses.asdict(self.bundle.cfg.table))}
-
-    def _segment(self, note: str | None = None) -> None:
-        # Every deliberate change (mode, payload, excitation, fault, reset) passes here.
-        self.supervisor.hold_off()
-        if self.recorder is not None:
-            self.recorder.new_segment(self._meta(note))
-
-    def _pick(self, bundle: ControllerBundle, mode: str) -> Any:
-        if mode == "passive":
-            return None
-        if mode in FEEDFORWARD_MODES:
-            fb, kind = FEEDFORWARD_MODES[mode]
-            if mode in bundle.errors:
-                raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: {bundle.errors[mode]}")
-            if not self.driver.has_base_sensors:
-                raise CommandRejected(f"mode {mode} needs floor sensors; driver {self.driver.name} has none")
-            if self.supervisor.floor_failed is not None:
-                raise CommandRejected(f"mode {mode}: floor sensors not usable ({self.supervisor.floor_failed}); "
-                                      "send fault-reset once they are repaired")
-            if kind not in bundle.feedforward:
-                raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: no {kind} feedforward")
-            if kind == "fxlms" and self._ff_gain > 0.0 and bundle.feedforward.get("fxlms") is not self.fx:
-                # It learns from zero: taking over from the model feedforward's force would step it.
-                raise CommandRejected(f"mode {mode} starts its feedforward from zero: switch to {fb} first and wait "
-                                      f"{self.supervisor.settings.feedforward_fade_s:g} s for the model "
-                                      "feedforward to fade out")
-            mode = fb
-        lost = np.flatnonzero(self.supervisor.ignored)
-        if lost.size:
-            ctrl = bundle.fallbacks.get((mode, int(lost[0]) + 1))
-            if ctrl is None:
-                raise CommandRejected(f"mode {mode} has no design without sensor {int(lost[0]) + 1}")
-            return ctrl
-        if mode not in bundle.controllers:
-            raise CommandRejected(f"mode {mode} is not available for payload {bundle.name}: "
-                                  f"{bundle.errors.get(mode, 'no such design')}")
-        return bundle.controllers[mode]
-
-    def _switch(self, mode: str, ctrl: Any) -> None:
-        # The feedforward filter runs on every tick (its state tracks the floor whatever the
-        # mode); the mode only decides whether its force is applied. Its share fades in or out
-        # over feedforward_fade_s so neither entering nor leaving a +ff mode steps the force.
-        self._ff_target = 1.0 if mode in FEEDFORWARD_MODES else 0.0
-        fx = self.bundle.feedforward.get("fxlms") if mode in FEEDFORWARD_MODES and \
-            FEEDFORWARD_MODES[mode][1] == "fxlms" else None
-        if fx is not None and fx is not self.fx:
-            # The adaptive filter starts from the running model filter's floor estimate (so it
-            # needs no settling of its own) and from zero weights: it learns them here.
-            fx.reset()
-            fx.reset_weights()
-            if self.ff is not None:
-                fx.take_floor_estimate(self.ff.state)
-            fx.hold_adaptation(self._ff_ready_tick - self.tick)  # a cold model filter: not yet
-            self._ff_gain = 0.0  # its force starts from zero and grows as it learns
-        self.fx = fx
-        if self._ff_target == 0.0 and self._ff_gain > 0.0 and ctrl is None:
-            self._ff_gain = 0.0  # passive: no force at all, at once
-        note = None
-        if ctrl is not None:
-            # Bumpless: the new controller starts from the force the actuators hold now and the
-            # latest readings (sanitised: _last_y may be the driver's frame array, already
-            # holding this tick's reading of a channel that just failed), in the steady state
-            # of the sensor offsets where a quiet passive window measured them (else without:
-            # the segment's notes say which).
-            accel = self._sanitised(self._last_y, np.empty(N_CHANNELS))
-            est = self.offsets.estimate
-            ctrl.reset()
-            ctrl.initialize(self._share.copy(), accel, None if est is None else est.offset_m_per_s2.copy())
-            note = self.offsets.describe(self.tick)
-        self.ctrl = ctrl
-        self.mode = mode
-        self._segment(note)
-
-    def _set_mode(self, mode: str) -> dict:
-        if mode not in ALL_MODES:
-            raise CommandRejected(f"unknown mode {mode!r}; known: {', '.join(ALL_MODES)}")
-        if self.supervisor.fault is not None:
-            raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
-        if self._stopping:
-            raise CommandRejected("shutting down")
-        if mode == self.mode:
-            return {"mode": mode, "changed": False}
-        ctrl = self._pick(self.bundle, mode)
-        previous = self.mode
-        self._switch(mode, ctrl)
-        self._event("mode", f"{previous} -> {mode}")
-        return {"mode": mode, "changed": True, "previous": previous}
-
-    def _install(self, bundle: ControllerBundle) -> dict:
-        if abs(bundle.rate_hz - self.settings.rate_hz) > 1e-9 * self.settings.rate_hz:
-            raise CommandRejected(f"payload designed for {bundle.rate_hz} Hz, the loop runs at {self.settings.rate_hz} Hz")
-        if self._stopping:
-            raise CommandRejected("shutting down")
-        ctrl = self._pick(bundle, self.mode)
-        previous = self.bundle.name
-        self.bundle = bundle
-        self.limiter.set_limits(bundle.limits)
-        self.supervisor.configure(bundle.supervisor)
-        self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
-        self.supervisor.set_geometry(actuator_points(bundle))
-        self._adopt_feedforward(bundle)
-        self._switch(self.mode, ctrl)
-        self._event("payload", f"{previous} -> {bundle.name} ({bundle.cfg.path}) in mode {self.mode}")
-        return {"payload": bundle.name, "previous": previous, "mode": self.mode}
-
-    def _reset_fault(self) -> dict:
-        fault = self.supervisor.fault
-        floor = self.supervisor.floor_failed
-        self.supervisor.reset()
-        if floor is not None:
-            self._adopt_feedforward(self.bundle)
-        was = self._faulted
-        self._faulted = False
-        if self.mode != "passive":  # pragma: no cover - a fault always leaves passive
-            self._switch("passive", None)
-        if was:
-            self._event("fault-reset", f"cleared {fault.code if fault else 'fault'}; mode passive")
-            self._segment(note="after fault reset")
-        return {"cleared": None if fault is None else fault.to_dict(), "mode": self.mode}
-
-    def _start_excitation(self, player: ExcitationPlayer) -> dict:
-        if self.supervisor.fault is not None:
-            raise CommandRejected(f"fault latched ({self.supervisor.fault.code}): send fault-reset first")
-        if self._stopping:
-            raise CommandRejected("shutting down")
-        player.start_tick = self.tick
-        self.excitation = player
-        self._event("excitation", f"start {player.spec.kind} {player.spec.level_N:g} N on {player.columns}")
-        self._segment()
-        return {"excitation": player.spec.to_dict(), "mode": self.mode}
-
-    def _stop_excitation(self) -> dict:
-        if self.excitation is None:
-            return {"stopped": False}
-        self.excitation.stop()
-        return {"stopped": True}
-
-    def _attach_recorder(self, recorder: Recorder | None, note: str | None = None) -> Recorder | None:
-        old = self.recorder
-        self.recorder = self._adopt(recorder)
-        if recorder is not None:
-            recorder.new_segment(self._meta(note.format(tick=self.tick) if note else None))
-        return old
-
-    def _adopt(self, recorder: Recorder | None) -> Recorder | None:
-        # Simulated time can wait for the writer; the wall clock cannot (see Recorder.push).
-        if recorder is not None:
-            recorder.lossless = isinstance(self.clock, SimClock)
-        return recorder
-
-    def _start_ramp(self, why: str) -> None:
-        """Ramp the forces to zero within the ramp time of clock time (never longer than
-        MAX_RAMP_TIME_S, whatever the settings say); a ramp already under way keeps its end."""
-        if self.limiter.ramping:
+def drain(loop: "ControlLoop") -> None:
+    """Run every queued request; each one's result or exception goes into its Future."""
+    while True:
+        try:
+            fn, fut = loop.queue.get_nowait()
+        except queue.Empty:
             return
-        self.limiter.start_ramp(min(self.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S), self.clock.now())
-        self._ramp_began = (self.clock.now(), why)
-
-    def _ramp_done(self, tick: int) -> None:
-        """The forces reached zero: say how long it took, on the loop's clock."""
-        began = self._ramp_began
-        self._ramp_began = None
-        if began is None:  # pragma: no cover - every ramp is started through _start_ramp
-            return
-        took = self.clock.now() - began[0]
-        self.last_ramp = {"why": began[1], "took_s": took, "tick": tick,
-                          "limit_s": min(self.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S)}
-        self._event("forces-zero", f"forces at zero {took * 1e3:.1f} ms after {began[1]}")
-
-    def _begin_stop(self, reason: str) -> None:
-        if not self._stopping:
-            self._stopping = True
-            self.exit_reason = reason
-            self.excitation = None
-            self._start_ramp("the stop request")
-            self._event("stop", f"{reason}: ramping forces to zero")
-
-    def _enter_fault(self) -> None:
-        self._faulted = True
-        f = self.supervisor.fault
-        assert f is not None  # called when the supervisor has latched a fault
-        self._start_ramp(f"the {f.code} fault")
-        previous = self.mode
-        self.ctrl = None
-        self._ff_gain = self._ff_target = 0.0
-        self.mode = "passive"
-        self.excitation = None
-        self._event("fault", f"{f.code}: {f.message} (was {previous}; forces ramp to zero in "
-                             f"{self.supervisor.settings.ramp_time_s * 1e3:g} ms)")
-        self._segment()
-
-    def _adopt_feedforward(self, bundle: ControllerBundle) -> None:
-        """Run the payload's model feedforward filter if the driver has floor sensors.
-
-        A payload swap hands the running filter's floor estimate over when the new filter has the
-        same structure (same corners); otherwise the new one starts from rest and its force is
-        not applied before it has settled (``settle_s``; status ``feedforward.warming_up``).
-        """
-        ff = bundle.feedforward.get("model") if self.driver.has_base_sensors else None
-        old = self.ff
-        if ff is not None:
-            ff.reset()
-            if old is not None and old is not ff and ff.same_structure(old):
-                ff.load_state(old.state)
-            elif old is not ff:
-                self._ff_ready_tick = self.tick + int(round(getattr(ff, "settle_s", 0.0) / self.period_s))
-        self.ff = ff
-        self._ff_step = 1.0 / max(1.0, bundle.supervisor.feedforward_fade_s / self.period_s)
-
-    def _lose_floor(self, tick: int) -> None:
-        """A floor sensor failed (the supervisor says why): the filter stops, its force fades out
-        over feedforward_fade_s from the last value it had, and a +ff mode carries on as its
-        feedback mode alone. Never a fault of the table."""
-        why = self.supervisor.floor_failed
-        self.ff = None
-        self.fx = None
-        previous = self.mode
-        if previous in FEEDFORWARD_MODES:
-            self.mode = FEEDFORWARD_MODES[previous][0]
-            self._ff_target = 0.0
-            self._event("floor-lost", f"{why}: feedforward off, {previous} -> {self.mode} (feedback only; the "
-                                      f"feedforward force fades out in {self.supervisor.settings.feedforward_fade_s:g} s)")
-            self._segment(note=f"floor sensors lost: {why}")
+        try:
+            result = fn()
+        except Exception as exc:
+            fut.set_exception(exc)
         else:
-            self._event("floor-lost", f"{why}: the +ff modes are unavailable until fault-reset")
+            fut.set_result(result)
 
-    def _lose_channel(self, tick: int, t: float) -> int:
-        sup = self.supervisor
-        ch = int(np.flatnonzero(sup.bad)[0]) + 1
-        if self.ctrl is not None:
-            fb = FEEDFORWARD_MODES[self.mode][0] if self.mode in FEEDFORWARD_MODES else self.mode
-            ctrl = self.bundle.fallbacks.get((fb, ch))
-            if ctrl is None:
-                sup.trip("sensor_lost", f"sensor {ch} lost and mode {self.mode} has no design without it", tick, t,
-                         channel=ch)
-                return FRAME_OK
-            sup.ignore(ch)
-            self._switch(self.mode, ctrl)
-        else:
-            sup.ignore(ch)
-        self._event("sensor-lost", f"sensor {ch} lost: continuing in {self.mode} without it")
-        self._segment(note=f"sensor {ch} lost")
-        return FRAME_OK
+
+def event(loop: "ControlLoop", kind: str, message: str) -> None:
+    """Add an event to the loop's list (kept, shown in the status)."""
+    loop.event_n += 1
+    loop.events.append({"n": loop.event_n, "tick": loop.tick, "t_s": loop.tick * loop.period_s, "kind": kind,
+                        "message": message})
+
+
+def meta(loop: "ControlLoop", note: str | None = None) -> dict:
+    """A recording segment's sidecar metadata for what the loop runs now."""
+    closed = loop.ctrl is not None
+    ex = loop.excitation
+    excitation: list[str] = []
+    if ex is not None:
+        excitation = ex.columns if closed else [f"u{c}" for c in ex.spec.channels]
+    notes = [f"avis runtime, driver {loop.driver.name}"]
+    if ex is not None:
+        notes.append(f"excitation {ex.spec.kind} {ex.spec.level_N:g} N on {ex.columns}")
+    if loop.supervisor.any_ignored:
+        notes.append("sensors ignored: " + ", ".join(str(i + 1) for i in np.flatnonzero(loop.supervisor.ignored)))
+    if loop.supervisor.fault is not None:
+        f = loop.supervisor.fault
+        notes.append(f"fault {f.code}: {f.message}")
+    if note:
+        notes.append(note)
+    # The plan says what was injected (identify picks its estimator from it) and the payload's
+    # parameters travel with the data, so a recording identifies without the file it came from.
+    return {"mode": "closed_loop" if closed else "open_loop", "controller": loop.mode if closed else None,
+            "excitation": excitation, "payload": loop.bundle.name, "notes": "; ".join(notes),
+            "runtime_mode": loop.mode, "config": loop.bundle.cfg.path,
+            "excitation_plan": None if ex is None else ex.plan(),
+            "payload_parameters": to_jsonable(dataclasses.asdict(loop.bundle.cfg.table))}
+
+
+def segment(loop: "ControlLoop", note: str | None = None) -> None:
+    """Start a new recording segment (every deliberate change passes here)."""
+    loop.supervisor.hold_off()
+    if loop.recorder is not None:
+        loop.recorder.new_segment(meta(loop, note))
+
+
+def pick(loop: "ControlLoop", bundle: ControllerBundle, name: str) -> StepControllerLike | None:
+    """The feedback controller mode ``name`` runs with ``bundle`` (None: passive).
+
+    Raises
+    ------
+    CommandRejected
+        When the mode is not available (with the reason).
+    """
+    m = modes().get(name)
+    if m is None:
+        raise CommandRejected(f"mode {name} is not available for payload {bundle.name}: no such design")
+    if m.design is None:
+        return None
+    if m.stage is not None:
+        stage = m.stage
+        if name in bundle.errors:
+            raise CommandRejected(f"mode {name} is not available for payload {bundle.name}: {bundle.errors[name]}")
+        if not loop.driver.has_base_sensors:
+            raise CommandRejected(f"mode {name} needs floor sensors; driver {loop.driver.name} has none")
+        if loop.supervisor.floor_failed is not None:
+            raise CommandRejected(f"mode {name}: floor sensors not usable ({loop.supervisor.floor_failed}); "
+                                  "send fault-reset once they are repaired")
+        if stage.kind not in bundle.feedforward:
+            raise CommandRejected(f"mode {name} is not available for payload {bundle.name}: no {stage.kind} "
+                                  "feedforward")
+        if stage.adaptive and loop.floor.gain > 0.0 and bundle.feedforward.get(stage.kind) is not loop.floor.fx:
+            # It learns from zero: taking over from the model feedforward's force would step it.
+            raise CommandRejected(f"mode {name} starts its feedforward from zero: switch to {m.design} first and "
+                                  f"wait {loop.supervisor.settings.feedforward_fade_s:g} s for the model "
+                                  "feedforward to fade out")
+    fb = m.design
+    lost = np.flatnonzero(loop.supervisor.ignored)
+    if lost.size:
+        ctrl = bundle.fallbacks.get((fb, int(lost[0]) + 1))
+        if ctrl is None:
+            raise CommandRejected(f"mode {fb} has no design without sensor {int(lost[0]) + 1}")
+        return ctrl
+    if fb not in bundle.controllers:
+        raise CommandRejected(f"mode {fb} is not available for payload {bundle.name}: "
+                              f"{bundle.errors.get(fb, 'no such design')}")
+    return bundle.controllers[fb]
+
+
+def switch(loop: "ControlLoop", name: str, ctrl: StepControllerLike | None) -> None:
+    """Run mode ``name`` with feedback ``ctrl`` from the next tick on (bumpless)."""
+    m = modes().get(name)
+    stage = None if m is None else m.stage
+    adaptive = loop.bundle.feedforward.get(stage.kind) if stage is not None and stage.adaptive else None
+    loop.floor.switch(stage is not None, adaptive, ctrl is None, loop.tick)
+    note = None
+    old = loop.ctrl
+    if old is not None and old is not ctrl:
+        old.deactivate()
+    if ctrl is not None:
+        # Bumpless: the new controller starts from the force the actuators hold now and the
+        # latest readings (sanitised: last_y may be the driver's frame array, already holding
+        # this tick's reading of a channel that just failed), in the steady state of the sensor
+        # offsets where a quiet passive window measured them (else without: the segment's
+        # notes say which).
+        accel = loop.sanitised(loop.last_y, np.empty(N_CHANNELS))
+        est = loop.offsets.estimate
+        ctrl.activate(loop.share.copy(), accel, None if est is None else est.offset_m_per_s2.copy())
+        note = loop.offsets.describe(loop.tick)
+    loop.ctrl = ctrl
+    loop.mode = name
+    segment(loop, note)
+
+
+def set_mode(loop: "ControlLoop", name: str) -> dict:
+    """Switch to mode ``name`` (refused in a fault, while stopping, or when not available)."""
+    known = modes()
+    if name not in known:
+        raise CommandRejected(f"unknown mode {name!r}; known: {', '.join(known)}")
+    if loop.supervisor.fault is not None:
+        raise CommandRejected(f"fault latched ({loop.supervisor.fault.code}): send fault-reset first")
+    if loop.stopping:
+        raise CommandRejected("shutting down")
+    if name == loop.mode:
+        return {"mode": name, "changed": False}
+    ctrl = pick(loop, loop.bundle, name)
+    previous = loop.mode
+    switch(loop, name, ctrl)
+    event(loop, "mode", f"{previous} -> {name}")
+    return {"mode": name, "changed": True, "previous": previous}
+
+
+def install(loop: "ControlLoop", bundle: ControllerBundle) -> dict:
+    """Swap to a prepared payload, keeping the mode."""
+    if abs(bundle.rate_hz - loop.settings.rate_hz) > 1e-9 * loop.settings.rate_hz:
+        raise CommandRejected(f"payload designed for {bundle.rate_hz} Hz, the loop runs at {loop.settings.rate_hz} Hz")
+    if loop.stopping:
+        raise CommandRejected("shutting down")
+    ctrl = pick(loop, bundle, loop.mode)
+    previous = loop.bundle.name
+    loop.bundle = bundle
+    loop.limiter.set_limits(bundle.limits)
+    loop.supervisor.configure(bundle.supervisor)
+    loop.watchdog = TimingWatchdog(bundle.supervisor, loop.period_s)
+    loop.supervisor.set_geometry(actuator_points(bundle))
+    adopt_feedforward(loop, bundle)
+    switch(loop, loop.mode, ctrl)
+    event(loop, "payload", f"{previous} -> {bundle.name} ({bundle.cfg.path}) in mode {loop.mode}")
+    return {"payload": bundle.name, "previous": previous, "mode": loop.mode}
+
+
+def reset_fault(loop: "ControlLoop") -> dict:
+    """Clear a latched fault (and a lost floor); the loop stays passive."""
+    fault = loop.supervisor.fault
+    floor = loop.supervisor.floor_failed
+    loop.supervisor.reset()
+    if floor is not None:
+        adopt_feedforward(loop, loop.bundle)
+    was = loop.faulted
+    loop.faulted = False
+    if loop.mode != PASSIVE:  # pragma: no cover - a fault always leaves passive
+        switch(loop, PASSIVE, None)
+    if was:
+        event(loop, "fault-reset", f"cleared {fault.code if fault else 'fault'}; mode passive")
+        segment(loop, note="after fault reset")
+    return {"cleared": None if fault is None else fault.to_dict(), "mode": loop.mode}
+
+
+def start_excitation(loop: "ControlLoop", player: ExcitationPlayer) -> dict:
+    """Play ``player`` from the next tick on (on top of the controller, or open loop)."""
+    if loop.supervisor.fault is not None:
+        raise CommandRejected(f"fault latched ({loop.supervisor.fault.code}): send fault-reset first")
+    if loop.stopping:
+        raise CommandRejected("shutting down")
+    player.start_tick = loop.tick
+    loop.excitation = player
+    event(loop, "excitation", f"start {player.spec.kind} {player.spec.level_N:g} N on {player.columns}")
+    segment(loop)
+    return {"excitation": player.spec.to_dict(), "mode": loop.mode}
+
+
+def stop_excitation(loop: "ControlLoop") -> dict:
+    """End the excitation (it fades out as its spec says)."""
+    if loop.excitation is None:
+        return {"stopped": False}
+    loop.excitation.stop()
+    return {"stopped": True}
+
+
+def attach_recorder(loop: "ControlLoop", recorder: Recorder | None, note: str | None = None) -> Recorder | None:
+    """Record into ``recorder`` from now on (None: stop); returns the previous one."""
+    old = loop.recorder
+    loop.recorder = adopt_recorder(loop, recorder)
+    if recorder is not None:
+        recorder.new_segment(meta(loop, note.format(tick=loop.tick) if note else None))
+    return old
+
+
+def adopt_recorder(loop: "ControlLoop", recorder: Recorder | None) -> Recorder | None:
+    """``recorder``, lossless on a simulated clock (simulated time can wait for the writer; the
+    wall clock cannot, see Recorder.push)."""
+    if recorder is not None:
+        recorder.lossless = isinstance(loop.clock, SimClock)
+    return recorder
+
+
+def start_ramp(loop: "ControlLoop", why: str) -> None:
+    """Ramp the forces to zero within the ramp time of clock time (never longer than
+    MAX_RAMP_TIME_S, whatever the settings say); a ramp already under way keeps its end."""
+    if loop.limiter.ramping:
+        return
+    loop.limiter.start_ramp(min(loop.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S), loop.clock.now())
+    loop.ramp_began = (loop.clock.now(), why)
+
+
+def ramp_done(loop: "ControlLoop", tick: int) -> None:
+    """The forces reached zero: say how long it took, on the loop's clock."""
+    began = loop.ramp_began
+    loop.ramp_began = None
+    if began is None:  # pragma: no cover - every ramp is started through start_ramp
+        return
+    took = loop.clock.now() - began[0]
+    loop.last_ramp = {"why": began[1], "took_s": took, "tick": tick,
+                      "limit_s": min(loop.supervisor.settings.ramp_time_s, MAX_RAMP_TIME_S)}
+    event(loop, "forces-zero", f"forces at zero {took * 1e3:.1f} ms after {began[1]}")
+
+
+def begin_stop(loop: "ControlLoop", reason: str) -> None:
+    """Ramp the forces to zero, then leave the run loop."""
+    if not loop.stopping:
+        loop.stopping = True
+        loop.exit_reason = reason
+        loop.excitation = None
+        start_ramp(loop, "the stop request")
+        event(loop, "stop", f"{reason}: ramping forces to zero")
+
+
+def enter_fault(loop: "ControlLoop") -> None:
+    """The supervisor latched a fault: controller off, forces ramp to zero, mode passive."""
+    loop.faulted = True
+    f = loop.supervisor.fault
+    assert f is not None  # called when the supervisor has latched a fault
+    start_ramp(loop, f"the {f.code} fault")
+    previous = loop.mode
+    if loop.ctrl is not None:
+        loop.ctrl.deactivate()
+    loop.ctrl = None
+    loop.floor.stop()
+    loop.mode = PASSIVE
+    loop.excitation = None
+    event(loop, "fault", f"{f.code}: {f.message} (was {previous}; forces ramp to zero in "
+                         f"{loop.supervisor.settings.ramp_time_s * 1e3:g} ms)")
+    segment(loop)
+
+
+def adopt_feedforward(loop: "ControlLoop", bundle: ControllerBundle) -> None:
+    """Run the payload's model feedforward filter if the driver has floor sensors."""
+    loop.floor.adopt(bundle, loop.driver.has_base_sensors, loop.tick, loop.period_s)
+
+
+def lose_floor(loop: "ControlLoop", tick: int) -> None:
+    """A floor sensor failed (the supervisor says why): the filter stops, its force fades out
+    over feedforward_fade_s from the last value it had, and a +ff mode carries on as its
+    feedback mode alone. Never a fault of the table."""
+    why = loop.supervisor.floor_failed
+    loop.floor.lose_floor()
+    previous = loop.mode
+    m = modes().get(previous)
+    if m is not None and m.stage is not None:
+        loop.mode = m.feedback_mode
+        event(loop, "floor-lost", f"{why}: feedforward off, {previous} -> {loop.mode} (feedback only; the "
+                                  f"feedforward force fades out in {loop.supervisor.settings.feedforward_fade_s:g} s)")
+        segment(loop, note=f"floor sensors lost: {why}")
+    else:
+        event(loop, "floor-lost", f"{why}: the +ff modes are unavailable until fault-reset")
+
+
+def lose_channel(loop: "ControlLoop", tick: int, t: float) -> int:
+    """A plate sensor failed: carry on with the design that does without it, or trip."""
+    sup = loop.supervisor
+    ch = int(np.flatnonzero(sup.bad)[0]) + 1
+    if loop.ctrl is not None:
+        m = modes().get(loop.mode)
+        fb = m.feedback_mode if m is not None else loop.mode
+        ctrl = loop.bundle.fallbacks.get((fb, ch))
+        if ctrl is None:
+            sup.trip("sensor_lost", f"sensor {ch} lost and mode {loop.mode} has no design without it", tick, t,
+                     channel=ch)
+            return FRAME_OK
+        sup.ignore(ch)
+        switch(loop, loop.mode, ctrl)
+    else:
+        sup.ignore(ch)
+    event(loop, "sensor-lost", f"sensor {ch} lost: continuing in {loop.mode} without it")
+    segment(loop, note=f"sensor {ch} lost")
+    return FRAME_OK
+

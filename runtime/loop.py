@@ -3,7 +3,14 @@
 One thread runs :meth:`ControlLoop.run`; everything else talks to it through :meth:`submit`,
 which queues a function the loop executes at the next tick boundary (so a mode change or a
 payload swap always happens between two ticks, never inside one) and returns a Future. What
-those functions do is in avis.runtime.commands; this module is the tick.
+those functions do is in avis.runtime.commands (functions of the loop, which holds all the
+state); this module is the loop object and its tick.
+
+The tick runs a chain of stages: the feedback controller (a
+:class:`~avis.controllers.step.StepControllerLike` with its activate / step / applied /
+deactivate lifecycle, in the slot :attr:`ControlLoop.ctrl`), then the floor feedforward
+(:class:`~avis.runtime.feedforward_stage.FloorFeedforward`, with the FxLMS filter as its
+adaptation step), then the excitation, the force limiter and the supervisor's command check.
 
 Timing: deadlines are absolute, ``D[k+1] = D[k] + T``. A tick that ends after the next
 deadline is an *overrun*: the loop skips every slot that has already passed and waits for the
@@ -31,14 +38,17 @@ import numpy as np
 
 from avis.plant.geometry import N_CHANNELS
 
-from avis import kernels
-from avis.drivers.base import ActuatorCommand, Driver, DriverError, DriverTimeoutError
+from avis.controllers.step import StepControllerLike
+from avis.drivers.base import ActuatorCommand, Driver, DriverError, DriverTimeoutError, SensorFrame
 
-from avis.runtime.bundle import ACTIVE_MODES, FEEDFORWARD_MODES, ControllerBundle
+from avis.runtime import commands
+from avis.runtime.bundle import ControllerBundle
 from avis.runtime.clock import Clock
-from avis.runtime.commands import LoopCommands, actuator_points
-from avis.runtime.excitation import ExcitationPlayer
+from avis.runtime.commands import actuator_points
+from avis.runtime.excitation import ExcitationPlayer, ExcitationSpec
+from avis.runtime.feedforward_stage import FloorFeedforward
 from avis.runtime.limits import ForceLimiter
+from avis.runtime.loop_status import loop_status
 from avis.runtime.realtime import apply_realtime
 from avis.runtime.recorder import Recorder
 from avis.runtime.settings import RuntimeSettings
@@ -47,8 +57,8 @@ from avis.runtime.offset import OffsetEstimator
 from avis.runtime.supervisor import FRAME_CHANNELS, FRAME_OK, FRAME_STALE, Supervisor
 
 
-class ControlLoop(LoopCommands):
-    """The real-time loop and its state.
+class ControlLoop:
+    """The real-time loop and all of its state.
 
     Parameters
     ----------
@@ -76,15 +86,16 @@ class ControlLoop(LoopCommands):
         self.limiter = ForceLimiter(bundle.limits, self.period_s)
         self.supervisor = Supervisor(bundle.supervisor, self.period_s, actuator_points(bundle))
         self.stats = LoopStats(settings.jitter_window, self.period_s)
-        self.recorder = self._adopt(recorder)
+        self.recorder: Recorder | None = None
         self.tap: Any = None  # a StreamTap while a live view or metrics process reads the ticks
         self.apply_rt = apply_rt
         self.realtime: dict | None = None
         self.mode = "passive"
-        self.ctrl: Any = None
+        self.ctrl: StepControllerLike | None = None  # the feedback stage (None: passive)
+        self.floor = FloorFeedforward()              # the floor-feedforward stage
         self.excitation: ExcitationPlayer | None = None
         self.events: deque[dict] = deque(maxlen=64)
-        self._event_n = 0
+        self.event_n = 0
         self.tick = 0
         self.slot = 0
         self.running = False
@@ -94,33 +105,64 @@ class ControlLoop(LoopCommands):
         self._cmd = ActuatorCommand(self.limiter.out, 0, True)
         self._zero = np.zeros(N_CHANNELS)
         self._req = np.zeros(N_CHANNELS)
-        self._share = np.zeros(N_CHANNELS)  # the controller's part of the applied force (anti-windup)
+        self.share = np.zeros(N_CHANNELS)  # the controller's part of the applied force (anti-windup)
         self._y = np.zeros(N_CHANNELS)  # sanitised sensor values (controller input, recording)
-        self._last_y = np.zeros(N_CHANNELS)
+        self.last_y = np.zeros(N_CHANNELS)
         self.offsets = OffsetEstimator(1.0 / self.period_s)  # the plate sensors' offsets, quiet windows only
-        self._queue: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
-        self._faulted = False
-        self._stopping = False
+        self.queue: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
+        self.faulted = False
+        self.stopping = False
         self._deadline: float | None = None
         self._t0 = 0.0
         self._last_woke = 0.0
-        self._link_dead = False  # the last read found the link down: a ramp does not wait for it
-        self._ramp_began: tuple[float, str] | None = None  # (clock time, why) while ramping
+        self.link_dead = False  # the last read found the link down: a ramp does not wait for it
+        self.ramp_began: tuple[float, str] | None = None  # (clock time, why) while ramping
         self.last_ramp: dict | None = None
-        self._watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
-        # Floor feedforward (avis.controllers.feedforward): the filter, its latest output, the
-        # share of it applied now (fading between 0 and 1) and the buffers of the sum.
-        self.ff: Any = None
-        self.fx: Any = None  # the adaptive feedforward while loop_shaping+fxlms runs
-        self._uff = np.zeros(N_CHANNELS)
-        self._ff_part = np.zeros(N_CHANNELS)
-        self._ff_applied = self._ff_part  # the feedforward force added this tick (_uff or _ff_part)
-        self._vff = np.zeros(N_CHANNELS)
-        self._ff_gain = 0.0
-        self._ff_target = 0.0
-        self._ff_step = 1.0
-        self._ff_ready_tick = 0  # the filter's start transient has decayed from this tick on
-        self._adopt_feedforward(bundle)
+        self.watchdog = TimingWatchdog(bundle.supervisor, self.period_s)
+        self.recorder = commands.adopt_recorder(self, recorder)
+        commands.adopt_feedforward(self, bundle)
+
+    # ---------------------------------------------------------------- thread-safe requests
+    def submit(self, fn: Callable[[], Any]) -> Future:
+        """Run ``fn()`` on the loop thread at the next tick boundary; its result or exception
+        lands in the returned Future."""
+        fut: Future = Future()
+        self.queue.put((fn, fut))
+        return fut
+
+    def set_mode(self, mode: str) -> Future:
+        """Switch to ``mode`` at a tick boundary (bumpless)."""
+        return self.submit(lambda: commands.set_mode(self, mode))
+
+    def install(self, bundle: ControllerBundle) -> Future:
+        """Swap to a prepared payload at a tick boundary (bumpless)."""
+        return self.submit(lambda: commands.install(self, bundle))
+
+    def reset_fault(self) -> Future:
+        """Clear a latched fault at a tick boundary."""
+        return self.submit(lambda: commands.reset_fault(self))
+
+    def start_excitation(self, spec: ExcitationSpec) -> Future:
+        """Play an excitation from the next tick boundary on."""
+        player = ExcitationPlayer(spec, self.settings.rate_hz)  # built here, off the loop thread
+        return self.submit(lambda: commands.start_excitation(self, player))
+
+    def stop_excitation(self) -> Future:
+        """End the excitation at a tick boundary."""
+        return self.submit(lambda: commands.stop_excitation(self))
+
+    def attach_recorder(self, recorder: Recorder | None, note: str | None = None) -> Future:
+        """Start recording into ``recorder`` (or stop, with None); the Future gives the old one.
+        ``note`` goes into the first segment's sidecar notes."""
+        return self.submit(lambda: commands.attach_recorder(self, recorder, note))
+
+    def post_event(self, kind: str, message: str) -> Future:
+        """Add an event from another thread (it is logged and kept like the loop's own)."""
+        return self.submit(lambda: commands.event(self, kind, message))
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ramp the forces to zero, then leave :meth:`run` (callable from any thread or a signal)."""
+        self.queue.put((lambda: commands.begin_stop(self, reason), Future()))
 
     # ---------------------------------------------------------------- running
     def run(self, max_ticks: int | None = None) -> None:
@@ -132,7 +174,7 @@ class ControlLoop(LoopCommands):
         if self._deadline is None:
             self._t0 = self._deadline = self.clock.now()
             self._last_woke = self._t0 - self.period_s
-            self._segment()
+            commands.segment(self)
         end = None if max_ticks is None else self.tick + max_ticks
         try:
             while self.running and (end is None or self.tick < end):
@@ -175,9 +217,9 @@ class ControlLoop(LoopCommands):
         try:
             self.driver.write(self._cmd)
         except Exception as exc:  # nothing more can be done from here; say it
-            self._event("error", f"could not write zero forces: {exc}")
+            commands.event(self, "error", f"could not write zero forces: {exc}")
 
-    def _sanitised(self, accel: np.ndarray, out: np.ndarray) -> np.ndarray:
+    def sanitised(self, accel: np.ndarray, out: np.ndarray) -> np.ndarray:
         """``accel`` into ``out`` with NaN and inf as 0 and the ignored channels at 0: what a
         controller may read when a frame is not clean."""
         np.copyto(out, accel)
@@ -186,15 +228,61 @@ class ControlLoop(LoopCommands):
         return out
 
     def _tick(self) -> None:
-        clock, sup, lim = self.clock, self.supervisor, self.limiter
+        """One tick of the chain: wait, read, supervise, feedback + feedforward, limit, write, record."""
+        sup, lim, floor = self.supervisor, self.limiter, self.floor
         deadline: float = self._deadline  # type: ignore[assignment]  # set by run() before the first tick
-        woke = clock.wait_until(deadline)
-        if not self._queue.empty():
-            self._drain_commands()
+        woke = self.clock.wait_until(deadline)
+        if not self.queue.empty():
+            commands.drain(self)
         tick = self.tick
         t = tick * self.period_s  # loop time: the one clock of events, faults and recordings
+        frame, status = self._read(tick, t)
+        fresh = frame is not None and status != FRAME_STALE
+        clean = fresh and status == FRAME_OK and not sup.any_ignored
+        if fresh and floor.ff is not None and not floor.sense(frame, clean, sup.check_floor, tick, t):
+            commands.lose_floor(self, tick)
+        if clean:
+            self.last_y = y = frame.accel_m_per_s2  # type: ignore[union-attr]
+        elif fresh:
+            self.last_y = y = self.sanitised(frame.accel_m_per_s2, self._y)  # type: ignore[union-attr]
+        else:
+            y = self.last_y
+        ex = self.excitation
+        # The sensor offset for a controller's start, only from ticks on which nothing but the
+        # floor drives the plate (avis.runtime.offset: a mean over motion is not an offset): no
+        # controller, no excitation, no feedforward, and no force left on the actuators.
+        if self.ctrl is None and ex is None and floor.gain == 0.0 and sup.fault is None and not self.stopping \
+                and not lim.out.any():
+            if clean:
+                self.offsets.quiet(y, tick)
+        else:
+            self.offsets.busy()
+        e = self._zero if ex is None else ex.next()
+        if sup.fault is not None or self.stopping:
+            e = self._zero
+            out, enable = self._wind_down(tick)
+        else:
+            out, enable = self._control(status, y, e, ex, tick, t), True
+        cmd = self._cmd  # cmd.force_N is lim.out
+        cmd.seq = tick
+        cmd.enable = enable
+        try:
+            self.driver.write(cmd)
+        except DriverError as exc:
+            sup.trip("driver_write", f"{type(exc).__name__}: {exc}", tick, t)
+        if self.recorder is not None or self.tap is not None:
+            self._record(tick, out, y, frame, status, e)
+        if ex is not None and ex.done:
+            self.excitation = None
+            commands.event(self, "excitation", "excitation finished")
+            commands.segment(self)
+        self._pace(woke, deadline, tick, t, ex)
+
+    def _read(self, tick: int, t: float) -> tuple[SensorFrame | None, int]:
+        """This tick's frame (None when none came) and the supervisor's verdict on it."""
+        sup = self.supervisor
         frame = None
-        if self._link_dead and lim.ramping:
+        if self.link_dead and self.limiter.ramping:
             # A link that is down must not hold up a ramp (each read would wait for its
             # reconnect attempt): the ramp is open-loop, the supervisor reads again once the
             # forces are at zero. A link that is up but late (a read timeout) is still read:
@@ -206,127 +294,88 @@ class ControlLoop(LoopCommands):
             try:
                 frame = self.driver.read()
             except DriverError as exc:
-                self._link_dead = not isinstance(exc, DriverTimeoutError)
+                self.link_dead = not isinstance(exc, DriverTimeoutError)
                 status = sup.frame_missing(tick, t, f"{type(exc).__name__}: {exc}")
             else:
-                self._link_dead = False
+                self.link_dead = False
                 status = sup.check_frame(frame, tick, t)
         if status == FRAME_CHANNELS:
-            status = self._lose_channel(tick, t)
-        ff = self.ff
-        if ff is not None and frame is not None and status != FRAME_STALE:
-            base = frame.base_accel_m_per_s2
-            if sup.check_floor(base, tick, t):
-                self._uff = ff.step(base)
-                fx = self.fx
-                if fx is not None:
-                    # adapts on the plate's latest (clean) readings; not on a bad frame's
-                    self._uff = fx.step(base, frame.accel_m_per_s2 if status == FRAME_OK and not sup.any_ignored
-                                        else None)
-            else:
-                self._lose_floor(tick)
-        y = self._y
-        if frame is not None and status == FRAME_OK and not sup.any_ignored:
-            y = frame.accel_m_per_s2
-            self._last_y = y
-        elif frame is not None and status != FRAME_STALE:
-            self._last_y = y = self._sanitised(frame.accel_m_per_s2, y)
+            status = commands.lose_channel(self, tick, t)
+        return frame, status
+
+    def _wind_down(self, tick: int) -> tuple[np.ndarray, bool]:
+        """A fault or a stop: the forces ramp to zero, then the actuators are disabled."""
+        lim = self.limiter
+        if self.supervisor.fault is not None and not self.faulted:
+            commands.enter_fault(self)
+        if lim.ramping:
+            out = lim.ramp(self.clock.now())
+            if not lim.ramping:
+                commands.ramp_done(self, tick)
+            return out, True
+        if self.stopping:
+            self.running = False
+        return lim.out, False
+
+    def _control(self, status: int, y: np.ndarray, e: np.ndarray, ex: ExcitationPlayer | None, tick: int,
+                 t: float) -> np.ndarray:
+        """The chain's force: feedback, + feedforward, + excitation, limited; then anti-windup."""
+        sup, lim, ctrl, floor = self.supervisor, self.limiter, self.ctrl, self.floor
+        if ctrl is None:
+            request = e
+        elif status == FRAME_STALE:
+            request = lim.out  # no new data: hold the last force
+            v = self.share
         else:
-            y = self._last_y
-        ex = self.excitation
-        # The sensor offset for a controller's start, only from ticks on which nothing but the
-        # floor drives the plate (avis.runtime.offset: a mean over motion is not an offset): no
-        # controller, no excitation, no feedforward, and no force left on the actuators.
-        if self.ctrl is None and ex is None and self._ff_gain == 0.0 and sup.fault is None and not self._stopping \
-                and not lim.out.any():
-            if frame is not None and status == FRAME_OK and not sup.any_ignored:
-                self.offsets.quiet(y, tick)
-        else:
-            self.offsets.busy()
-        e = self._zero if ex is None else ex.next()
-        enable = True
-        if sup.fault is not None or self._stopping:
-            if sup.fault is not None and not self._faulted:
-                self._enter_fault()
-            e = self._zero
-            if lim.ramping:
-                out = lim.ramp(clock.now())
-                if not lim.ramping:
-                    self._ramp_done(tick)
-            else:
-                out = lim.out
-                enable = False
-                if self._stopping:
-                    self.running = False
-        else:
-            ctrl = self.ctrl
-            if ctrl is None:
-                request = e
-            elif status == FRAME_STALE:
-                request = lim.out  # no new data: hold the last force
-                v = self._share
-            else:
-                try:
-                    v = ctrl.step(y)
-                except Exception as exc:
-                    sup.trip("controller_error", f"{ctrl.__class__.__name__}.step raised {type(exc).__name__}: {exc}",
-                             tick, t)
-                    v = lim.out
-                g = self._ff_gain
-                if g != self._ff_target:
-                    g = self._fade()
-                if g > 0.0:
-                    part = self._uff
-                    if g != 1.0:
-                        part = np.multiply(part, g, out=self._ff_part)
-                    self._ff_applied = part
-                    np.add(v, part, out=self._vff)
-                    v = self._vff
-                if ex is None:
-                    request = v
-                else:
-                    np.add(v, e, out=self._req)
-                    request = self._req
-            out = lim.apply(request)
-            if ex is None or ctrl is None:
-                ctrl_peak = lim.request_peak_N if ctrl is not None else 0.0
-            else:
-                ctrl_peak = float(np.abs(v).max())
-            sup.check_command(ctrl_peak, lim.saturated, lim.force_limit_N, tick, t)
-            share = self._share
+            try:
+                v = ctrl.step(y)
+            except Exception as exc:
+                sup.trip("controller_error", f"{ctrl.__class__.__name__}.step raised {type(exc).__name__}: {exc}",
+                         tick, t)
+                v = lim.out
+            if floor.gain > 0.0 or floor.target != floor.gain:
+                v = floor.add(v, tick)
             if ex is None:
-                share[:] = out
+                request = v
             else:
-                np.subtract(out, e, out=share)
-            if self._ff_gain > 0.0:
-                share -= self._ff_applied  # the feedback's own part (anti-windup)
-            if ctrl is not None and sup.fault is None:
-                ctrl.applied(share)
-        cmd = self._cmd  # cmd.force_N is lim.out
-        cmd.seq = tick
-        cmd.enable = enable
-        try:
-            self.driver.write(cmd)
-        except DriverError as exc:
-            sup.trip("driver_write", f"{type(exc).__name__}: {exc}", tick, t)
+                np.add(v, e, out=self._req)
+                request = self._req
+        out = lim.apply(request)
+        if ex is None or ctrl is None:
+            ctrl_peak = lim.request_peak_N if ctrl is not None else 0.0
+        else:
+            ctrl_peak = float(np.abs(v).max())
+        sup.check_command(ctrl_peak, lim.saturated, lim.force_limit_N, tick, t)
+        share = self.share
+        if ex is None:
+            share[:] = out
+        else:
+            np.subtract(out, e, out=share)
+        if floor.gain > 0.0:
+            floor.remove(share)  # the feedback's own part (anti-windup)
+        if ctrl is not None and sup.fault is None:
+            ctrl.applied(share)
+        return out
+
+    def _record(self, tick: int, out: np.ndarray, y: np.ndarray, frame: SensorFrame | None, status: int,
+                e: np.ndarray) -> None:
+        """One row into the recording and the live view's ring."""
+        base = None if frame is None else frame.base_accel_m_per_s2
+        if base is not None and self.supervisor.floor_failed is not None:
+            # A failed floor sensor may read NaN, which the recording format has no place
+            # for: recorded as 0 (the segment's notes say the floor was lost, and why).
+            base = np.nan_to_num(base, nan=0.0, posinf=0.0, neginf=0.0)
+        # seq -1: this row has no reading of its own (none came, or a stale one was held).
+        fl, seq = 1.0 if self.faulted else 0.0, -1 if frame is None or status == FRAME_STALE else frame.seq
         rec, tap = self.recorder, self.tap
-        if rec is not None or tap is not None:
-            base = None if frame is None else frame.base_accel_m_per_s2
-            if base is not None and sup.floor_failed is not None:
-                # A failed floor sensor may read NaN, which the recording format has no place
-                # for: recorded as 0 (the segment's notes say the floor was lost, and why).
-                base = np.nan_to_num(base, nan=0.0, posinf=0.0, neginf=0.0)
-            # seq -1: this row has no reading of its own (none came, or a stale one was held).
-            fl, seq = 1.0 if self._faulted else 0.0, -1 if frame is None or status == FRAME_STALE else frame.seq
-            if rec is not None:
-                rec.push(tick, out, y, base, e, fl, seq)
-            if tap is not None:  # the live view's ring (runtime/service/web_tap.py)
-                tap.push(tick, out, y, base, e, fl, seq)
-        if ex is not None and ex.done:
-            self.excitation = None
-            self._event("excitation", "excitation finished")
-            self._segment()
-        now = clock.now()
+        if rec is not None:
+            rec.push(tick, out, y, base, e, fl, seq)
+        if tap is not None:  # the live view's ring (runtime/service/web_tap.py)
+            tap.push(tick, out, y, base, e, fl, seq)
+
+    def _pace(self, woke: float, deadline: float, tick: int, t: float, ex: ExcitationPlayer | None) -> None:
+        """Timing statistics and the next deadline (skipping the slots an overrun has passed)."""
+        now = self.clock.now()
         self.stats.record(woke - deadline, woke - self._last_woke, now - woke)
         self._last_woke = woke
         self.tick = tick + 1
@@ -340,73 +389,13 @@ class ControlLoop(LoopCommands):
             # the loop controls nothing, and a slow start-up (design and writer processes
             # importing numpy beside it) is no fault.
             if self.ctrl is not None or ex is not None:
-                lost = self._watchdog.lost(skipped, self.slot, tick)
-                if lost is not None and sup.fault is None:
-                    sup.trip("timing", lost, tick, t)
+                lost = self.watchdog.lost(skipped, self.slot, tick)
+                if lost is not None and self.supervisor.fault is None:
+                    self.supervisor.trip("timing", lost, tick, t)
         else:
             self.slot += 1
         self._deadline = nxt
 
-    def _payload_summary(self) -> dict:
-        """The bundle's summary, without the +ff modes when the driver has no floor sensors."""
-        out = self.bundle.summary()
-        if not self.driver.has_base_sensors:
-            out["modes"] = [m for m in out["modes"] if m not in FEEDFORWARD_MODES]
-        return out
-
-    def _fade(self) -> float:
-        """One step of the feedforward's share towards its target (linear, feedforward_fade_s);
-        a fade-in waits until the filter has settled."""
-        g, target = self._ff_gain, self._ff_target
-        if target > g and self.tick < self._ff_ready_tick:
-            return g
-        g = min(target, g + self._ff_step) if target > g else max(target, g - self._ff_step)
-        self._ff_gain = g
-        return g
-
-    # ---------------------------------------------------------------- status (any thread)
-    def _timing(self) -> dict:
-        t = self.stats.summary()
-        spun = getattr(self.clock, "spun_s", None)
-        if spun is not None and self.stats.elapsed_s > 0:
-            # Measured share of the time the loop thread is runnable (ticks + spinning): under
-            # SCHED_FIFO it must stay below the kernel's RT budget or the thread is throttled.
-            busy = (self.stats.busy_s + spun) / self.stats.elapsed_s
-            t["busy_fraction"] = busy
-            frac = (self.realtime or {}).get("rt_fraction")
-            t["rt_throttling_risk"] = bool(frac is not None and busy > 0.9 * frac)
-        return t
-
-
     def status(self) -> dict:
-        fault = self.supervisor.fault
-        out = {
-            "tick": self.tick,
-            "slot": self.slot,
-            "loop_time_s": self.tick * self.period_s,
-            "running": self.running,
-            "stopping": self._stopping,
-            "mode": self.mode,
-            "payload": self._payload_summary(),
-            "fault": None if fault is None else fault.to_dict(),
-            "last_ramp": self.last_ramp,
-            "forces_N": self.limiter.out.tolist(),
-            "limits": {"force_limit_N": self.limiter.force_limit_N, "slew_step_N": self.limiter.max_step_N,
-                       "saturated_ticks": self.limiter.saturated_ticks, "slewed_ticks": self.limiter.slewed_ticks},
-            "supervisor": self.supervisor.status(),
-            "timing": self._timing(),
-            "rate_hz": self.settings.rate_hz,
-            "realtime": self.realtime,
-            "excitation": None if self.excitation is None else self.excitation.spec.to_dict(),
-            "recording": None if self.recorder is None else self.recorder.status(),
-            "events": list(self.events)[-10:],
-            "driver": {"name": self.driver.name, "state": self.driver.state.value},
-            "modes": list(ACTIVE_MODES),
-            "feedforward": {"running": self.ff is not None, "applied_share": self._ff_gain,
-                            "adaptive_weights": None if self.fx is None else self.fx.weights.tolist(),
-                            "warming_up_s": max(0.0, (self._ff_ready_tick - self.tick) * self.period_s)
-                            if self.ff is not None else None,
-                            "floor_failed": self.supervisor.floor_failed},
-            "kernels": kernels.describe(),
-        }
-        return out
+        """The loop's status (any thread; avis.runtime.loop_status)."""
+        return loop_status(self)

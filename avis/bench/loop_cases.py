@@ -58,7 +58,7 @@ def full_tick_rows(quick: bool) -> list[Row]:
                 if "+" in mode:  # past the feedforward's warm-up, with its force applied
                     loop.run(int(round(loop.bundle.feedforward["model"].settle_s * 2000.0)) + 2000)
             med, p99 = time_calls(loop._tick, n, block=10, warmup=100)
-            ok = loop.supervisor.fault is None and ("+" not in mode or loop._ff_gain == 1.0)
+            ok = loop.supervisor.fault is None and ("+" not in mode or loop.floor.gain == 1.0)
             loop.recorder.close()
             loop.driver.close()
         rows.append(Row("full tick, sim driver, recording", mode + (", numpy paths" if plain else ""), med, p99,

@@ -127,7 +127,7 @@ def test_toy_runs_as_a_mode_in_the_lockstep_loop(toy):
         f = np.array(loop.limiter.out)
         assert np.abs(f).max() > 0.0
         # After the bumpless start's hand-over the force is -gain * the reading (within the limits).
-        np.testing.assert_allclose(f, -GAIN_KG * loop._last_y, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(f, -GAIN_KG * loop.last_y, rtol=1e-9, atol=1e-12)
     finally:
         drv.close()
 

@@ -94,6 +94,14 @@ class GainController:
         if len(self.applied_log) < 10:
             self.applied_log.append(force_N.copy())
 
+    def activate(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
+                 offset_m_per_s2: np.ndarray | None = None) -> None:
+        self.reset()
+        self.initialize(force_N, accel_m_per_s2, offset_m_per_s2)
+
+    def deactivate(self) -> None:
+        pass
+
 
 class FakeDesigns:
     def __init__(self, factory: Callable[[str], GainController], fail: tuple[str, ...] = ()) -> None:
