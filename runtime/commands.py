@@ -235,6 +235,13 @@ def start_excitation(loop: "ControlLoop", player: ExcitationPlayer) -> dict:
     return {"excitation": player.spec.to_dict(), "mode": loop.mode}
 
 
+def excitation_done(loop: "ControlLoop") -> None:
+    """The excitation has played out (on the loop's own tick): a new segment without it."""
+    loop.excitation = None
+    event(loop, "excitation", "excitation finished")
+    segment(loop)
+
+
 def stop_excitation(loop: "ControlLoop") -> dict:
     """End the excitation (it fades out as its spec says)."""
     if loop.excitation is None:

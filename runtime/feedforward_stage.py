@@ -9,7 +9,7 @@ only decides whether the force is applied: its share fades linearly between 0 an
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -21,6 +21,11 @@ MODEL = "model"
 
 class FloorFeedforward:
     """State and per-tick work of the floor feedforward (one per loop).
+
+    Parameters
+    ----------
+    check_floor : callable
+        The supervisor's ``check_floor(base, tick, t)``: False when the floor readings are unusable.
 
     Attributes
     ----------
@@ -36,7 +41,8 @@ class FloorFeedforward:
         Tick from which the model filter's start transient has decayed.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, check_floor: Callable[[Any, int, float], bool]) -> None:
+        self._check_floor = check_floor  # the supervisor's check of the floor readings
         self.ff: Any = None
         self.fx: Any = None
         self.uff = np.zeros(N_CHANNELS)   # the filter's latest output [N]
@@ -49,7 +55,7 @@ class FloorFeedforward:
         self.ready_tick = 0
 
     # ---------------------------------------------------------------- per tick
-    def sense(self, frame: Any, plate_clean: bool, check_floor: Any, tick: int, t: float) -> bool:
+    def sense(self, frame: Any, plate_clean: bool, tick: int, t: float) -> bool:
         """Step the filters on this tick's floor reading; False when the floor sensors failed.
 
         Parameters
@@ -58,14 +64,12 @@ class FloorFeedforward:
             This tick's frame (not stale).
         plate_clean : bool
             The plate's readings are clean (the adaptive filter adapts on them only).
-        check_floor : callable
-            The supervisor's ``check_floor(base, tick, t)``.
         tick : int
         t : float
             Loop time [s].
         """
         base = frame.base_accel_m_per_s2
-        if not check_floor(base, tick, t):
+        if not self._check_floor(base, tick, t):
             return False
         self.uff = self.ff.step(base)
         fx = self.fx

@@ -92,7 +92,7 @@ class ControlLoop:
         self.realtime: dict | None = None
         self.mode = "passive"
         self.ctrl: StepControllerLike | None = None  # the feedback stage (None: passive)
-        self.floor = FloorFeedforward()              # the floor-feedforward stage
+        self.floor = FloorFeedforward(self.supervisor.check_floor)  # the floor-feedforward stage
         self.excitation: ExcitationPlayer | None = None
         self.events: deque[dict] = deque(maxlen=64)
         self.event_n = 0
@@ -239,7 +239,7 @@ class ControlLoop:
         frame, status = self._read(tick, t)
         fresh = frame is not None and status != FRAME_STALE
         clean = fresh and status == FRAME_OK and not sup.any_ignored
-        if fresh and floor.ff is not None and not floor.sense(frame, clean, sup.check_floor, tick, t):
+        if fresh and floor.ff is not None and not floor.sense(frame, clean, tick, t):
             commands.lose_floor(self, tick)
         if clean:
             self.last_y = y = frame.accel_m_per_s2  # type: ignore[union-attr]
@@ -255,14 +255,15 @@ class ControlLoop:
                 and not lim.out.any():
             if clean:
                 self.offsets.quiet(y, tick)
-        else:
+        elif not self.offsets.restarted:
             self.offsets.busy()
         e = self._zero if ex is None else ex.next()
+        enable = True
         if sup.fault is not None or self.stopping:
             e = self._zero
             out, enable = self._wind_down(tick)
         else:
-            out, enable = self._control(status, y, e, ex, tick, t), True
+            out = self._control(status, y, e, ex, tick, t)
         cmd = self._cmd  # cmd.force_N is lim.out
         cmd.seq = tick
         cmd.enable = enable
@@ -270,13 +271,29 @@ class ControlLoop:
             self.driver.write(cmd)
         except DriverError as exc:
             sup.trip("driver_write", f"{type(exc).__name__}: {exc}", tick, t)
-        if self.recorder is not None or self.tap is not None:
-            self._record(tick, out, y, frame, status, e)
+        rec, tap = self.recorder, self.tap
+        if rec is not None or tap is not None:
+            # seq -1: this row has no reading of its own (none came, or a stale one was held).
+            base = None if frame is None else frame.base_accel_m_per_s2
+            if base is not None and sup.floor_failed is not None:
+                base = self._recordable(base)
+            fl, seq = 1.0 if self.faulted else 0.0, -1 if frame is None or status == FRAME_STALE else frame.seq
+            if rec is not None:
+                rec.push(tick, out, y, base, e, fl, seq)
+            if tap is not None:  # the live view's ring (runtime/service/web_tap.py)
+                tap.push(tick, out, y, base, e, fl, seq)
         if ex is not None and ex.done:
-            self.excitation = None
-            commands.event(self, "excitation", "excitation finished")
-            commands.segment(self)
-        self._pace(woke, deadline, tick, t, ex)
+            commands.excitation_done(self)
+        now = self.clock.now()
+        self.stats.record(woke - deadline, woke - self._last_woke, now - woke)
+        self._last_woke = woke
+        self.tick = tick + 1
+        nxt = deadline + self.period_s
+        if now > nxt:
+            nxt = self._overrun(now, nxt, tick, t, ex)
+        else:
+            self.slot += 1
+        self._deadline = nxt
 
     def _read(self, tick: int, t: float) -> tuple[SensorFrame | None, int]:
         """This tick's frame (None when none came) and the supervisor's verdict on it."""
@@ -357,44 +374,27 @@ class ControlLoop:
             ctrl.applied(share)
         return out
 
-    def _record(self, tick: int, out: np.ndarray, y: np.ndarray, frame: SensorFrame | None, status: int,
-                e: np.ndarray) -> None:
-        """One row into the recording and the live view's ring."""
-        base = None if frame is None else frame.base_accel_m_per_s2
-        if base is not None and self.supervisor.floor_failed is not None:
-            # A failed floor sensor may read NaN, which the recording format has no place
-            # for: recorded as 0 (the segment's notes say the floor was lost, and why).
-            base = np.nan_to_num(base, nan=0.0, posinf=0.0, neginf=0.0)
-        # seq -1: this row has no reading of its own (none came, or a stale one was held).
-        fl, seq = 1.0 if self.faulted else 0.0, -1 if frame is None or status == FRAME_STALE else frame.seq
-        rec, tap = self.recorder, self.tap
-        if rec is not None:
-            rec.push(tick, out, y, base, e, fl, seq)
-        if tap is not None:  # the live view's ring (runtime/service/web_tap.py)
-            tap.push(tick, out, y, base, e, fl, seq)
+    @staticmethod
+    def _recordable(base: np.ndarray) -> np.ndarray:
+        """The floor readings as recorded after a floor failure: a failed floor sensor may read
+        NaN, which the recording format has no place for, so 0 for NaN and inf (the segment's
+        notes say the floor was lost, and why)."""
+        return np.nan_to_num(base, nan=0.0, posinf=0.0, neginf=0.0)
 
-    def _pace(self, woke: float, deadline: float, tick: int, t: float, ex: ExcitationPlayer | None) -> None:
-        """Timing statistics and the next deadline (skipping the slots an overrun has passed)."""
-        now = self.clock.now()
-        self.stats.record(woke - deadline, woke - self._last_woke, now - woke)
-        self._last_woke = woke
-        self.tick = tick + 1
-        nxt = deadline + self.period_s
-        if now > nxt:
-            skipped = int(math.floor((now - nxt) / self.period_s)) + 1
-            nxt += skipped * self.period_s
-            self.stats.overrun(skipped)
-            self.slot += skipped + 1
-            # Counted while forces are commanded (a controller or an excitation runs): passive,
-            # the loop controls nothing, and a slow start-up (design and writer processes
-            # importing numpy beside it) is no fault.
-            if self.ctrl is not None or ex is not None:
-                lost = self.watchdog.lost(skipped, self.slot, tick)
-                if lost is not None and self.supervisor.fault is None:
-                    self.supervisor.trip("timing", lost, tick, t)
-        else:
-            self.slot += 1
-        self._deadline = nxt
+    def _overrun(self, now: float, nxt: float, tick: int, t: float, ex: ExcitationPlayer | None) -> float:
+        """The tick ended after the next deadline: skip the slots already passed; the next deadline."""
+        skipped = int(math.floor((now - nxt) / self.period_s)) + 1
+        nxt += skipped * self.period_s
+        self.stats.overrun(skipped)
+        self.slot += skipped + 1
+        # Counted while forces are commanded (a controller or an excitation runs): passive,
+        # the loop controls nothing, and a slow start-up (design and writer processes
+        # importing numpy beside it) is no fault.
+        if self.ctrl is not None or ex is not None:
+            lost = self.watchdog.lost(skipped, self.slot, tick)
+            if lost is not None and self.supervisor.fault is None:
+                self.supervisor.trip("timing", lost, tick, t)
+        return nxt
 
     def status(self) -> dict:
         """The loop's status (any thread; avis.runtime.loop_status)."""

@@ -91,6 +91,9 @@ class OffsetEstimator:
         self._sum = np.zeros(N_CHANNELS)
         self._n = 0
         self.estimate: OffsetEstimate | None = None
+        #: True while the window and the settling stand restarted (a further :meth:`busy` would
+        #: change nothing): the loop skips the call on the hot path then.
+        self.restarted = True
 
     def busy(self) -> None:
         """Something drives the plate this tick: restart the window and the settling."""
@@ -98,9 +101,11 @@ class OffsetEstimator:
         if self._n:
             self._n = 0
             self._sum[:] = 0.0
+        self.restarted = True
 
     def quiet(self, accel_m_per_s2: np.ndarray, tick: int) -> None:
         """A clean reading of a tick on which nothing drove the plate (hot path)."""
+        self.restarted = False
         if self._hold:
             self._hold -= 1
             return
