@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 from scipy import optimize, signal
@@ -83,13 +84,24 @@ class LoopShapingParameters:
         return dataclasses.asdict(self)
 
 
+class TunedParameters(Protocol):
+    """What a tuner chooses (LoopShapingParameters; LqgParameters of avis.controllers.tuning_lqg)."""
+
+    def summary(self) -> dict:
+        """The values, JSON-able."""
+        ...
+
+
+P = TypeVar("P", bound=TunedParameters)
+
+
 @dataclass(frozen=True)
-class TuningResult:
-    """What :func:`tune_loop_shaping` chose and what it chose from.
+class TuningResult(Generic[P]):
+    """What :func:`tune_loop_shaping` (or the LQG tuner) chose and what it chose from.
 
     Attributes
     ----------
-    parameters : LoopShapingParameters
+    parameters : LoopShapingParameters or LqgParameters
     objectives : Objectives
         Of the chosen design as realised by :func:`design_loop_shaping` (fine grid).
     met : dict
@@ -103,7 +115,7 @@ class TuningResult:
         Per weight: the weight, the best J and its parameters.
     """
 
-    parameters: LoopShapingParameters
+    parameters: P
     objectives: Objectives
     met: dict
     pareto: tuple = field(repr=False)
@@ -217,7 +229,7 @@ def _penalty(o: Objectives, t: Targets) -> tuple[float, float]:
     return hard, soft
 
 
-def pareto_front(points: list[tuple[LoopShapingParameters, Objectives]]) -> list[tuple[LoopShapingParameters, Objectives]]:
+def pareto_front(points: list[tuple[P, Objectives]]) -> list[tuple[P, Objectives]]:
     """Non-dominated points over (peak, 30 Hz excess, 100 Hz excess), all minimised; by peak."""
     F = np.array([[o.peak_db, o.excess_30hz_db, o.excess_100hz_db] for _, o in points]).reshape(-1, 3)
     keep = []
@@ -232,7 +244,7 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
                       base: LoopShapingSpec | None = None, targets: Targets | None = None,
                       uncertainty: UncertaintySet | None = None, seed: int = 0, maxiter: int = 40,
                       popsize: int = 10, weights: tuple[float, ...] = HF_WEIGHTS,
-                      sensor_noise: SensorNoise | None = None) -> TuningResult:
+                      sensor_noise: SensorNoise | None = None) -> TuningResult[LoopShapingParameters]:
     """Search the loop-shaping parameters for the plant ``p`` (module docstring).
 
     Parameters

@@ -61,7 +61,7 @@ def _params(x: np.ndarray) -> LqgParameters:
 
 def tune_lqg(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
              base: LqgSpec | None = None, targets: Targets | None = None, uncertainty: UncertaintySet | None = None,
-             seed: int = 0, maxiter: int = 30, popsize: int = 8, weight: float = 0.3) -> TuningResult:
+             seed: int = 0, maxiter: int = 30, popsize: int = 8, weight: float = 0.3) -> TuningResult[LqgParameters]:
     """Search the LQG weights for the plant ``p`` (module docstring); one run at ``weight``."""
     targets = targets or Targets()
     t0 = time.perf_counter()

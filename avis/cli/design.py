@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -245,17 +246,15 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
         res.met[k] for k in ("disk margin per loop", "disk margin all loops", "noise force", "floor force",
                              "low-frequency noise force"))
     f = np.logspace(-1, np.log10(0.499 * rate), 800)
-    def label(head: str, s) -> str:
+    def label(head: str, s: Any) -> str:
         lead = f", lead {s.lead_zero_hz:.3g}/{s.lead_pole_hz:.3g} Hz" if s.lead_zero_hz is not None else ", no lead"
         return f"{head}: {s.bandwidth_hz:.3g} Hz crossover, {s.leak_hz:.3g} Hz leak{lead}, {s.rolloff_hz:.3g} Hz roll-off"
 
-    curves = {"passive": None, label("before (payload file)", specs.loop_shaping): current,
-              label("tuned", res.parameters.spec(specs.loop_shaping)): tuned}
-    for label, d in list(curves.items()):
-        if d is not None:
-            curves[label] = analyze_loop(cfg.table, rate, d.A, d.B, d.C, d.D, freqs_hz=f).transmissibility
     from avis.plant import transmissibility
-    curves["passive"] = transmissibility(cfg.table, f)
+    curves: dict[str, np.ndarray] = {"passive": transmissibility(cfg.table, f)}
+    for name, d in ((label("before (payload file)", specs.loop_shaping), current),
+                    (label("tuned", res.parameters.spec(specs.loop_shaping)), tuned)):
+        curves[name] = analyze_loop(cfg.table, rate, d.A, d.B, d.C, d.D, freqs_hz=f).transmissibility
     png = output_dir(args.out) / f"tuned_{cfg.name}_{int(round(rate))}hz_transmissibility.png"
     plot_design_transmissibility(f, curves, png, title=f"Loop shaping tuned for '{cfg.name}', {rate:g} Hz loop "
                                                        f"(ZOH + 1 sample delay)")
