@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from avis.runtime.feedforward_stage import MODEL
 from avis.runtime.modes import StageKind, register_stage
 
 
@@ -17,4 +18,4 @@ def build(cfg: Any, rate_hz: float, controllers: dict[str, Any], built: dict[str
     return design_feedforward(cfg.table, rate_hz, feedforward_spec(cfg))
 
 
-STAGE = register_stage(StageKind(suffix="ff", kind="model", what="floor feedforward", build=build, order=10))
+STAGE = register_stage(StageKind(suffix="ff", kind=MODEL, what="floor feedforward", build=build, order=10))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from avis.runtime.feedforward_stage import MODEL
 from avis.runtime.modes import StageKind, register_stage
 
 FEEDBACK = "loop_shaping"
@@ -24,4 +25,4 @@ def build(cfg: Any, rate_hz: float, controllers: dict[str, Any], built: dict[str
 
 
 STAGE = register_stage(StageKind(suffix="fxlms", kind="fxlms", what="adaptive feedforward", build=build,
-                                 feedback=(FEEDBACK,), needs=("model",), adaptive=True, order=20))
+                                 feedback=(FEEDBACK,), needs=(MODEL,), adaptive=True, order=20))
