@@ -1,7 +1,7 @@
 """``avis design``: design and check every controller for a payload at the loop rate.
 
-Prints margins, closed-loop poles and transmissibility figures of the loop shaping, observer
-(pole placement) and LQG designs on the sampled loop (ZOH + one sample of delay), writes the
+Prints margins, closed-loop poles and transmissibility figures of every registered design
+(avis.controllers.registry: loop shaping, observer + pole placement and LQG built in) on the sampled loop (ZOH + one sample of delay), writes the
 seed's Fig. 13 (passive and controlled transmissibility on one plot) and says where, and the
 objectives of :mod:`avis.controllers.objectives` each design achieves against issue 16's targets
 (disk margins, robust stability over the uncertainty set, force budgets). Exit status 0 when
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -66,8 +67,9 @@ def run(args: argparse.Namespace) -> int:
     objectives = design_objectives(designs, cfg.table, float(cfg.section("actuators")["force_limit_N"]),
                                    targets=targets, sensor_noise=sensor_noise_from_config(cfg.section("sensors")))
     curves = {"passive": designs.passive}
-    labels = {"loop_shaping": "loop shaping (SISO)", "pole_placement": "observer + pole placement (MIMO)",
-              "lqg": "LQG with floor model (MIMO)"}
+    from avis.controllers.registry import entry
+
+    labels = {name: entry(name).label for name in designs.names}  # every registered design, at call time
     for name in designs.names:
         d = designs[name]
         if d.analysis is not None:
@@ -244,17 +246,15 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
         res.met[k] for k in ("disk margin per loop", "disk margin all loops", "noise force", "floor force",
                              "low-frequency noise force"))
     f = np.logspace(-1, np.log10(0.499 * rate), 800)
-    def label(head: str, s) -> str:
+    def label(head: str, s: Any) -> str:
         lead = f", lead {s.lead_zero_hz:.3g}/{s.lead_pole_hz:.3g} Hz" if s.lead_zero_hz is not None else ", no lead"
         return f"{head}: {s.bandwidth_hz:.3g} Hz crossover, {s.leak_hz:.3g} Hz leak{lead}, {s.rolloff_hz:.3g} Hz roll-off"
 
-    curves = {"passive": None, label("before (payload file)", specs.loop_shaping): current,
-              label("tuned", res.parameters.spec(specs.loop_shaping)): tuned}
-    for label, d in list(curves.items()):
-        if d is not None:
-            curves[label] = analyze_loop(cfg.table, rate, d.A, d.B, d.C, d.D, freqs_hz=f).transmissibility
     from avis.plant import transmissibility
-    curves["passive"] = transmissibility(cfg.table, f)
+    curves: dict[str, np.ndarray] = {"passive": transmissibility(cfg.table, f)}
+    for name, d in ((label("before (payload file)", specs.loop_shaping), current),
+                    (label("tuned", res.parameters.spec(specs.loop_shaping)), tuned)):
+        curves[name] = analyze_loop(cfg.table, rate, d.A, d.B, d.C, d.D, freqs_hz=f).transmissibility
     png = output_dir(args.out) / f"tuned_{cfg.name}_{int(round(rate))}hz_transmissibility.png"
     plot_design_transmissibility(f, curves, png, title=f"Loop shaping tuned for '{cfg.name}', {rate:g} Hz loop "
                                                        f"(ZOH + 1 sample delay)")
