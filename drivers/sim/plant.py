@@ -298,6 +298,13 @@ class SimulatedPlant:
     def step(self, force_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hold ``force_N`` (4 commanded forces [N]) for one sample and return the next readings.
 
+        Parameters
+        ----------
+        force_N : ndarray, shape (4,)
+            Commanded forces u1..u4 [N] (anything ``np.asarray`` reads as four floats): clipped
+            at ``saturation_N``, held over the interval (ZOH) and, with a delay, acting
+            ``delay_s`` later (the module docstring's timing).
+
         Returns
         -------
         accel_m_per_s2, base_accel_m_per_s2 : ndarray, shape (4,)
@@ -371,6 +378,23 @@ class SimulatedPlant:
         """Step through ``forces_N`` (shape (n, 4)): readings before each force, shape (n, 4) twice.
 
         Row i holds the readings at t_i (taken before force i acts), as a recorder writes them.
+
+        Parameters
+        ----------
+        forces_N : ndarray, shape (n, 4)
+            Commanded forces [N], one row per sample, each passed to :meth:`step`.
+
+        Returns
+        -------
+        accel_m_per_s2, base_accel_m_per_s2 : ndarray, shape (n, 4)
+            Plate accelerations y1..y4 and floor accelerations b1..b4 [m/s^2] of each row (new
+            arrays). With a negative timing offset (readings taken early) row i is the
+            reading taken just after force i.
+
+        Raises
+        ------
+        ValueError
+            ``forces_N`` is not of shape (n, 4).
         """
         forces_N = np.asarray(forces_N, dtype=float)
         if forces_N.ndim != 2 or forces_N.shape[1] != 4:
@@ -391,7 +415,31 @@ class SimulatedPlant:
 
     def frf(self, freqs_hz: np.ndarray, source: str = "force") -> np.ndarray:
         """Exact frequency response of the sampled linear plant, shape (nf, 8, 4):
-        :func:`avis.drivers.sim.truth.plant_frf`."""
+        :func:`avis.drivers.sim.truth.plant_frf`.
+
+        The response :meth:`run` produces, row by row, without noise, quantization and
+        saturation; nonlinear forces are left out.
+
+        Parameters
+        ----------
+        freqs_hz : ndarray, shape (nf,)
+            Frequencies [Hz].
+        source : str
+            ``"force"``: from the commanded forces u1..u4; ``"floor"``: from the floor
+            acceleration samples under the four springs (given only for the integrating ADC
+            without a negative timing offset or a channel skew).
+
+        Returns
+        -------
+        ndarray, complex, shape (nf, 8, 4)
+            Readings [y1..y4, b1..b4] per input: [(m/s^2)/N] from the forces, [-] (m/s^2 per
+            m/s^2) from the floor.
+
+        Raises
+        ------
+        ValueError
+            An unknown ``source``, or the floor response where it is not given.
+        """
         return plant_frf(self, freqs_hz, source)
 
     def truth(self) -> dict[str, Any]:

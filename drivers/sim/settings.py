@@ -38,6 +38,24 @@ def parse_effect(text: str) -> Effect:
     """Parse ``NAME:key=value,...`` (the ``--effect`` option), e.g. ``time_delay:delay_s=0.0013``.
 
     ``channel`` is read as an integer, everything else as a float.
+
+    Parameters
+    ----------
+    text : str
+        A registered effect name (or a contract name with ``channel``, e.g.
+        ``sampling_offset:channel=3,...``), then after ``:`` its parameters as comma-separated
+        ``key=value`` in the effect's units (the keys name them: ``delay_s``, ``corner_hz``).
+
+    Returns
+    -------
+    EffectBase
+        The validated effect (:func:`avis.plant.effects.effect_from_mapping`).
+
+    Raises
+    ------
+    ValueError
+        An item without ``=``, a key given twice, a value that is no number, a channel that is
+        no integer, or what the effect itself refuses (unknown name or key, missing key).
     """
     name, sep, rest = text.strip().partition(":")
     name = name.strip()
@@ -91,16 +109,48 @@ class TrueParameters:
                     raise ValueError(f"true {f.name} must be {'>= 0' if f.name.startswith('actuator') else '> 0'}, got {v!r}")
 
     def apply(self, table: TableParameters) -> TableParameters:
-        """The configured table with these overrides applied."""
+        """The configured table with these overrides applied.
+
+        Parameters
+        ----------
+        table : TableParameters
+            The payload file's table.
+
+        Returns
+        -------
+        TableParameters
+            A copy with every field that is set here replaced (validated again by
+            :meth:`TableParameters.with_`); ``table`` itself when none is set.
+        """
         changes = {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
         return table.with_(**changes) if changes else table
 
     def as_dict(self) -> dict[str, float]:
+        """The overrides that are set, field name -> value [SI] (a recording's ``truth:``)."""
         return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
 
 
 def parse_truth(text: str) -> TrueParameters:
-    """Parse ``k=7282,ka=10200,Da=20.7`` (the ``--true`` option); long names work too."""
+    """Parse ``k=7282,ka=10200,Da=20.7`` (the ``--true`` option); long names work too.
+
+    Parameters
+    ----------
+    text : str
+        Comma-separated ``key=value``: a key is a seed symbol of :attr:`TrueParameters.ALIASES`
+        (``k``, ``ka``, ``Da``, ``m``, ``Jxx``, ``Jyy``) or a field name, a value in the SI unit
+        of its field name (``ka`` in N/m, not the seed's N/mm). Empty: nothing overridden.
+
+    Returns
+    -------
+    TrueParameters
+        The overrides given; the others None (as configured).
+
+    Raises
+    ------
+    ValueError
+        An unknown key or an item without ``=``, a key given twice (also as symbol and long
+        name), a value that is no number or that TrueParameters refuses.
+    """
     values: dict[str, float] = {}
     names = {f.name for f in fields(TrueParameters)}
     for item in (text or "").split(","):
@@ -269,6 +319,17 @@ class SimSettings:
 
         Typed ``Any``: the class follows from the name (``"com_offset"`` gives
         :class:`~avis.plant.effects.ComOffset`s), which a string lookup cannot tell the checker.
+
+        Parameters
+        ----------
+        name : str
+            A registered effect name (``EffectBase.name``, e.g. ``"sensor_gain"``).
+
+        Returns
+        -------
+        tuple
+            The switched-on effects of that name, in the settings' order; empty when it is off
+            (also for a name that is not registered).
         """
         return tuple(e for e in self.effects if e.name == name)
 
@@ -278,15 +339,58 @@ class SimSettings:
         return any(e.substepped for e in self.effects)
 
     def with_(self, **changes: Any) -> "SimSettings":
+        """A copy with some fields changed (validated again).
+
+        Parameters
+        ----------
+        **changes : Any
+            New values by field name, in the fields' units (``noise_m_per_s2_rms=0.0``,
+            ``floor=FloorSettings(kind="none")``).
+
+        Returns
+        -------
+        SimSettings
+            The copy; a value the settings refuse raises ValueError as in the constructor.
+        """
         return replace(self, **changes)
 
     def with_effects(self, *effects: Effect) -> "SimSettings":
-        """A copy with more effects switched on."""
+        """A copy with more effects switched on.
+
+        Parameters
+        ----------
+        *effects : EffectBase
+            Registered effects (e.g. ``TimeDelay(delay_s=1e-3)``), appended after the ones
+            already on.
+
+        Returns
+        -------
+        SimSettings
+            The copy; an effect whose name (and channel, for a per-channel effect) is on
+            already raises ValueError.
+        """
         return replace(self, effects=self.effects + tuple(effects))
 
     @classmethod
     def from_config(cls, cfg: Any) -> "SimSettings":
-        """Read a validated payload's ``simulation:`` section (all keys optional)."""
+        """Read a validated payload's ``simulation:`` section (all keys optional).
+
+        Parameters
+        ----------
+        cfg : avis.config.PayloadConfig
+            The validated payload file (schema in avis.config.schema_runtime).
+
+        Returns
+        -------
+        SimSettings
+            The section's floor, truth, effects (a ``gains`` list: one effect per channel whose
+            gain is not 1), fault and sensor settings; defaults for what it leaves out.
+
+        Raises
+        ------
+        avis.config.ConfigError
+            A value the settings or an effect refuse, naming the file's line and key.
+        """
         sim = dict(cfg.section("simulation") or {})
         floor = dict(sim.get("floor") or {})
         floor = {k: (tuple(v) if isinstance(v, list) else v) for k, v in floor.items() if v is not None}

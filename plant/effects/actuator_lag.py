@@ -34,6 +34,21 @@ class ActuatorLag(EffectBase):
         positive(self.corner_hz, "actuator_lag.corner_hz")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Ask the augmented model for the force lag: ``terms.linear["lag_corner_hz"]``.
+
+        avis.plant.augmented then adds four force states, f' = 2 pi corner_hz (g u - f) (g:
+        the actuator gains), and the plate sees f instead of the held command. Physically the
+        coil's inductance: with the back-EMF neglected (C_1 = 0, as the seed's identification
+        assumes), eqs. (27) and (29) give F = C_2 U_a / (R + s L), a lag with corner R / (2 pi L)
+        that the seed's model leaves out (section 4.3 neglects L).
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            its ``linear`` mapping (avis.plant.augmented.LinearEffects keywords) gets
+            ``lag_corner_hz`` [Hz].
+        """
         terms.linear["lag_corner_hz"] = self.corner_hz  # 4 first-order force states
 
     @classmethod

@@ -34,6 +34,19 @@ class ComOffset(EffectBase):
         finite(self.y_m, "com_offset.y_m")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Move the true table's centre of mass: ``terms.table["com_x_m"]``, ``["com_y_m"]``.
+
+        avis.drivers.sim.model.true_table puts them into the true TableParameters, whose mass
+        matrix is eq. (21) with the CoM term, M = m t t^T + diag(0, Jxx, Jyy), t = [1, y_m, x_m]
+        (avis.plant.model.mass_matrix): heave and the tilts couple. With a load-dependent
+        spring law every spring moves to its own working point (section 4.2).
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            its ``table`` changes get ``com_x_m`` and ``com_y_m`` [m].
+        """
         # Eq. (21) with the CoM term of avis.plant.model.mass_matrix: the true table's CoM.
         terms.table["com_x_m"], terms.table["com_y_m"] = self.x_m, self.y_m
 

@@ -51,6 +51,22 @@ class PlateFlex(EffectBase):
             positive(self.modal_mass_kg, "plate_flex.modal_mass_kg")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Ask the augmented model for the twist mode: ``terms.linear["flex_*"]``.
+
+        avis.plant.augmented then adds the twist coordinate as a fourth generalised coordinate
+        (eqs. (13)-(19) with one more column, the class's shape w at the spring and actuator
+        points: constraint (4) released) with modal stiffness (2 pi frequency_hz)^2 m_f and damping
+        2 damping_ratio (2 pi frequency_hz) m_f at least; building the model raises ValueError
+        when ``frequency_hz`` is below the twist frequency the springs alone give.
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            its ``linear`` mapping (avis.plant.augmented.LinearEffects keywords) gets
+            ``flex_frequency_hz`` [Hz], ``flex_damping_ratio`` [-] and ``flex_modal_mass_kg``
+            [kg] (None: m / 9).
+        """
         terms.linear.update(flex_frequency_hz=self.frequency_hz, flex_damping_ratio=self.damping_ratio,
                             flex_modal_mass_kg=self.modal_mass_kg)
 

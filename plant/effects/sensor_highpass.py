@@ -30,6 +30,20 @@ class SensorHighpass(EffectBase):
         positive(self.corner_hz, "sensor_highpass.corner_hz")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Ask the augmented model for the AC coupling: ``terms.linear["highpass_corner_hz"]``.
+
+        avis.plant.augmented then adds, per plate sensor, a state h' = y - w_c h and its
+        integral (w_c = 2 pi corner_hz, y its true acceleration Y_i = s^2 Z_i^* of eq. (39)): the
+        signal read is y - w_c h = s / (s + w_c) y, and the integrating ADC averages it through
+        the integral. The floor sensors stay DC-coupled.
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            its ``linear`` mapping (avis.plant.augmented.LinearEffects keywords) gets
+            ``highpass_corner_hz`` [Hz].
+        """
         terms.linear["highpass_corner_hz"] = self.corner_hz  # 4 AC-coupling states and their integrals
 
     @classmethod

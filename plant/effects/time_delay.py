@@ -31,6 +31,18 @@ class TimeDelay(EffectBase):
             raise ValueError(f"time_delay.delay_s must be >= 0, got {self.delay_s!r}")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Add the transport delay of the force commands: ``terms.delay_s``.
+
+        The simulated plant writes the total delay tau (a reading timing offset included) as
+        K T + frac and holds u[n-K-1] on [0, frac) and u[n-K] on [frac, T) of each sample
+        interval T (avis.drivers.sim.step_map), so a fraction of a sample is exact.
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            ``delay_s`` [s] grows by this effect's ``delay_s``.
+        """
         # The simulator splits the sample interval at the delay (avis.drivers.sim.step_map).
         terms.delay_s += self.delay_s
 
