@@ -41,6 +41,18 @@ class ActuatorSaturation(EffectBase):
         positive(self.force_N, "actuator_saturation.force_N")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Lower the clip of the delivered force: ``terms.force_limit_N``.
+
+        The simulated plant clips every held force at the smaller of this and the amplifier's
+        limit (SimSettings.saturation_N, else the payload's ``actuators.force_limit_N``); no
+        sub-steps: the clipped force is constant over each interval.
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            ``force_limit_N`` [N] becomes at most ``force_N``.
+        """
         # A clip of the held force (no sub-steps): below the configured limit it wins.
         terms.force_limit_N = min(terms.force_limit_N, self.force_N)
 

@@ -63,6 +63,17 @@ class ChannelSkew(EffectBase):
                              f"samples of the others, got {v!r}")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Shift one plate reading in time: ``terms.skews``.
+
+        The simulated plant reads that channel at its own fraction of the sample interval with
+        the step's exact map (avis.drivers.sim.skew); the floor readings are not skewed.
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            ``skews`` gets ``(channel, offset_samples)`` (channel 1..4, [samples]).
+        """
         terms.skews.append((self.channel, self.offset_samples))  # avis.drivers.sim.skew reads it late
 
     @classmethod

@@ -46,6 +46,21 @@ class PayloadResonance(EffectBase):
         positive(self.mass_kg, "payload_resonance.mass_kg")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Ask the augmented model for the mounted mass: ``terms.linear["payload_*"]``.
+
+        avis.plant.augmented then adds its heave coordinate z_p,
+        m_p z_p'' = -k_p (z_p - z_c) - c_p (z_p' - z_c'), with k_p = m_p w_p^2,
+        c_p = 2 damping_ratio w_p m_p and w_p = 2 pi frequency_hz, and the opposite force on
+        the plate at the centroid (in the heave balance (15) only: no moment in (19)).
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            its ``linear`` mapping (avis.plant.augmented.LinearEffects keywords) gets
+            ``payload_frequency_hz`` [Hz], ``payload_damping_ratio`` [-] and
+            ``payload_mass_kg`` [kg].
+        """
         terms.linear.update(payload_frequency_hz=self.frequency_hz, payload_damping_ratio=self.damping_ratio,
                             payload_mass_kg=self.mass_kg)
 

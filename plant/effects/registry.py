@@ -230,6 +230,18 @@ class ChannelGain(EffectBase):
         validate.positive(self.gain, f"{self.name}.gain")
 
     def simulate(self, terms: "SimTerms") -> None:
+        """Scale this channel's entry of the gains the subclass names (``sim_gains``).
+
+        avis.plant.augmented applies ``actuator_gains`` to the input columns (delivered =
+        gain x commanded force) and ``sensor_gains`` to the output rows (reading = gain x true
+        acceleration) of the augmented model.
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            ``terms.<sim_gains>[channel - 1]`` [-] is multiplied by ``gain``.
+        """
         getattr(terms, self.sim_gains)[self.channel - 1] *= self.gain
 
     @classmethod

@@ -31,6 +31,17 @@ class SamplingOffset(EffectBase):
             raise ValueError(f"sampling_offset.offset_samples must be in (-1, 64], got {v!r}")
 
     def simulate(self, terms: SimTerms) -> None:
+        """Add the timing offset of every reading: ``terms.offset_samples``.
+
+        By time invariance the simulated plant realises it as that much more delay of the force
+        commands (a negative offset: the readings one row earlier and offset + 1 samples of delay).
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            ``offset_samples`` [samples] grows by this effect's ``offset_samples``.
+        """
         terms.offset_samples += self.offset_samples
 
     @classmethod

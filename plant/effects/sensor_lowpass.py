@@ -37,6 +37,20 @@ class SensorLowpass(EffectBase):
         object.__setattr__(self, "order", int(self.order))
 
     def simulate(self, terms: SimTerms) -> None:
+        """Ask the augmented model for the anti-aliasing filter: ``terms.linear["lowpass_*"]``.
+
+        avis.plant.augmented then adds Butterworth states on all eight sensor signals (plate
+        and floor) and the integrals of the filtered signals, which the integrating ADC reads;
+        the truth report's ``measurement`` states the filter too.
+
+        Parameters
+        ----------
+        terms : SimTerms
+            What the switched-on effects ask of the time-domain simulator (updated in place):
+            its ``linear`` mapping (avis.plant.augmented.LinearEffects keywords) gets
+            ``lowpass_hz`` [Hz] and ``lowpass_order``; ``antialias_hz`` [Hz] and
+            ``antialias_order`` are set.
+        """
         terms.linear.update(lowpass_hz=self.corner_hz, lowpass_order=self.order)
         terms.antialias_hz, terms.antialias_order = self.corner_hz, self.order
 
