@@ -143,6 +143,45 @@ def test_commands_are_validated_like_the_socket_and_limited_to_the_page_set(web_
     assert web_daemon.status()["tick"] > 0  # the daemon carried on
 
 
+#: The Host forms a red-team pass sent through the old prefix check (issue 26), port appended.
+REBINDING_HOSTS = ["127.0.0.1.rebind.attacker.example:{port}", "127.attacker.example:{port}", "[::1].evil:{port}",
+                   "127.0.0.1 evil:{port}", "127.0.0.1:{port}@evil", "127.0.0.2:{port}"]
+
+
+@pytest.mark.parametrize("form", REBINDING_HOSTS)
+def test_dns_rebinding_cannot_command_or_read_the_table(web_daemon, form):
+    """With --web-control, a foreign Host (and its matching Origin) is refused on the page and on
+    /metrics; the mode is unchanged and no excitation starts."""
+    url = web_daemon.urls["web"]
+    port = url.split(":")[2].split("/")[0]
+    host = form.format(port=port)
+    js = {"Content-Type": "application/json", "Host": host, "Origin": f"http://{host}"}
+    before = web_daemon.status()
+    for body in (b'{"cmd":"mode","mode":"lqg"}',
+                 b'{"cmd":"excitation","action":"start","kind":"random","channels":[1],"level_N":0.1,'
+                 b'"identify":false}'):
+        code, reply = _get(url + "api/command", body, js)
+        assert code == 421, (host, code, reply)
+    code, _ = _get(url + "api/status", headers={"Host": host})
+    assert code == 421
+    mport = web_daemon.urls["metrics"].split(":")[2].split("/")[0]
+    code, _ = _get(web_daemon.urls["metrics"] + "metrics", headers={"Host": form.format(port=mport)})
+    assert code == 421
+    after = web_daemon.status()
+    assert after["mode"] == before["mode"] and not after.get("excitation")
+
+
+def test_origin_is_checked_against_the_server_not_the_host(web_daemon):
+    url = web_daemon.urls["web"]
+    port = url.split(":")[2].split("/")[0]
+    js = {"Content-Type": "application/json", "Host": f"127.0.0.1:{port}"}
+    code, body = _get(url + "api/command", b'{"cmd": "mode", "mode": "passive"}',
+                      {**js, "Origin": f"http://127.0.0.1.rebind.attacker.example:{port}"})
+    assert code == 403 and b"cross-origin" in body
+    code, body = _get(url + "api/command", b'{"cmd": "mode", "mode": "passive"}', {**js, "Origin": f"http://localhost:{port}"})
+    assert code == 200 and json.loads(body)["ok"]
+
+
 def test_metrics_count_ticks_and_faults_in_prometheus_text(web_daemon):
     from prometheus_client.parser import text_string_to_metric_families
 

@@ -68,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "machine only); read-only unless --web-control")
     parser.add_argument("--web-control", action="store_true",
                         help="let the page change mode, reset faults and start/stop excitation")
+    parser.add_argument("--web-host", metavar="NAME", action="append", default=[],
+                        help="a further name the page and metrics are reached as (this PC's DNS name, a "
+                             "reverse proxy's); repeatable. Every other Host header is refused (DNS rebinding)")
     parser.add_argument("--metrics", metavar="ADDR", default=None,
                         help="serve Prometheus metrics at http://ADDR/metrics (HOST:PORT or unix:PATH)")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -80,7 +83,7 @@ def setup_logging(level: str) -> None:
 
 def options_from_args(args: argparse.Namespace) -> DaemonOptions:
     socket_path = None if args.no_socket else str(args.socket or default_socket_path())
-    web = WebOptions(args.web, args.metrics, args.web_control)
+    web = WebOptions(args.web, args.metrics, args.web_control, tuple(args.web_host))
     web.validate(socket_path)  # a bad address is refused before anything starts
     if args.record_rotate_s is not None and not args.record_rotate_s > 0:
         raise ValueError(f"--rotate-s must be > 0 s, got {args.record_rotate_s}")

@@ -20,6 +20,7 @@ import logging
 import multiprocessing
 import os
 import queue
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,6 +31,9 @@ from avis.runtime.service.web_tap import StreamTap, TapSpec
 log = logging.getLogger("avis.web")
 
 DEFAULT_WEB_ADDR = "127.0.0.1:8765"
+#: What --web-host accepts: a DNS name or an IPv4 literal, or an IPv6 literal in brackets.
+HOST_NAME = re.compile(r"(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                       r"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*|\[[0-9A-Fa-f:.]+\]")
 START_TIMEOUT_S = 60.0  # the child imports numpy, scipy and aiohttp; a loaded 2-core CI machine is slow
 
 
@@ -88,11 +92,15 @@ class WebOptions:
         ``/metrics`` address (None: no metrics; the page serves ``/metrics`` too).
     control : bool
         Accept commands from the page (mode, fault-reset, excitation).
+    host_names : tuple of str
+        Further names the page and metrics are reached as (``--web-host``: a DNS name of the
+        controller PC, a reverse proxy's public name); every other Host is refused.
     """
 
     web_addr: str | None = None
     metrics_addr: str | None = None
     control: bool = False
+    host_names: tuple[str, ...] = ()
 
     @property
     def wanted(self) -> bool:
@@ -106,6 +114,12 @@ class WebOptions:
             raise AddressError("--web and --metrics read the daemon through its control socket: drop --no-socket")
         if self.control and web is None:
             raise AddressError("--web-control needs --web")
+        for name in self.host_names:
+            if not HOST_NAME.fullmatch(name):
+                raise AddressError(f"--web-host {name!r}: a host name (letters, digits, '-', '.'), an IPv4 address "
+                                   "or an [IPv6] address, without port")
+        if self.host_names and not (web or met):
+            raise AddressError("--web-host needs --web or --metrics")
         if web and met and web == met and not (web[0] == "tcp" and web[2] == 0):
             raise AddressError(f"--web and --metrics both ask for {self.web_addr}; use one (the page serves "
                                "/metrics too) or two addresses")
@@ -113,12 +127,12 @@ class WebOptions:
 
 
 def _child(socket_path: str, tap: TapSpec | None, web_addr: tuple | None, metrics_addr: tuple | None,
-           control: bool, report_q: Any, parent_pid: int) -> None:
+           control: bool, report_q: Any, parent_pid: int, host_names: tuple[str, ...] = ()) -> None:
     from avis.runtime.service.web_app import serve
 
     configure_logging(logging.WARNING, "avis-web")
     try:
-        asyncio.run(serve(socket_path, tap, web_addr, metrics_addr, control, report_q.put, parent_pid))
+        asyncio.run(serve(socket_path, tap, web_addr, metrics_addr, control, report_q.put, parent_pid, host_names))
     except KeyboardInterrupt:
         pass
 
@@ -149,7 +163,8 @@ class WebService:
         self._report: Any = ctx.Queue()
         self._proc = ctx.Process(target=_child, name="avis-web", daemon=True,
                                  args=(socket_path, None if self.tap is None else self.tap.spec, self.web_addr,
-                                       self.metrics_addr, options.control, self._report, os.getpid()))
+                                       self.metrics_addr, options.control, self._report, os.getpid(),
+                                       tuple(options.host_names)))
 
     def start(self) -> dict[str, str]:
         """Start the process and wait until it listens. Returns ``{"web": URL, "metrics": URL}``.

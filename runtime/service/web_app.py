@@ -34,7 +34,7 @@ from avis.runtime.service import metrics
 from avis.runtime.service.protocol import ProtocolError, encode, parse_request
 from avis.runtime.service.web_analysis import (OnlineTransmissibility, TraceDecimator, amplitude_spectra,
                                                geometry_points, model_curves)
-from avis.runtime.service.web import is_loopback
+from avis.runtime.service.web_guard import HostGuard
 from avis.runtime.service.web_link import DaemonError, StatusLink, control_request
 from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
 
@@ -189,6 +189,8 @@ class Hub:
 
 # -- handlers --------------------------------------------------------------------------
 HUB = web.AppKey("hub", Hub)
+#: The site's guard, set once it listens (the port is known only then); None on a Unix socket.
+GUARD = web.AppKey("guard", dict)
 
 
 async def index(request: web.Request) -> web.StreamResponse:
@@ -239,8 +241,8 @@ async def api_command(request: web.Request) -> web.Response:
     if not hub.control:
         return _refuse(403, "the web view is read-only: start the daemon with --web-control to allow commands")
     origin = request.headers.get("Origin")
-    if origin is not None and origin.split("://", 1)[-1] != request.host:
-        return _refuse(403, f"cross-origin command refused (Origin {origin}, host {request.host})")
+    if not _guard(request).origin_ok(origin):  # the server's own origins, never the request's Host
+        return _refuse(403, f"cross-origin command refused (Origin {origin!r} is not this server)")
     if request.content_type != "application/json":
         return _refuse(415, "commands are JSON: Content-Type: application/json")
     body = await request.read()
@@ -267,25 +269,31 @@ def _static_dir() -> Any:
     return resources.files("avis.runtime.service") / "web"
 
 
-LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "[::1]", "::1")
+def _guard(request: web.Request) -> HostGuard:
+    guard = request.app[GUARD].get("guard")
+    if guard is None:  # not listening yet, or a Unix socket: only the operator's names are origins
+        guard = request.app[GUARD].get("unix") or HostGuard(frozenset(), frozenset())
+    return guard
 
 
 @web.middleware
-async def loopback_host_only(request: web.Request, handler: Any) -> web.StreamResponse:
-    """On a loopback address, answer only requests addressed to a loopback name: a web page
-    elsewhere that rebinds its own host name to 127.0.0.1 (DNS rebinding) sends its own name
-    in Host and is refused, so it can neither read the status nor send commands."""
-    host = (request.host or "").lower()
-    name = host.rsplit(":", 1)[0] if not host.startswith("[") else host.split("]")[0] + "]"
-    if name not in LOOPBACK_HOSTS and not name.startswith("127."):
-        return web.json_response({"ok": False, "error": f"host {request.host!r} refused: the page is served to "
-                                  "this machine only (use localhost or 127.0.0.1)"}, status=421)
+async def host_guard(request: web.Request, handler: Any) -> web.StreamResponse:
+    """Answer only requests addressed to one of this server's own names (web_guard): a page
+    elsewhere that rebinds its host name to this address sends its own name in Host and is
+    refused, so it can neither read the status nor send commands. A Unix-socket site is
+    reached only through its file and checks no Host."""
+    guard = request.app[GUARD].get("guard")
+    if guard is not None and not guard.host_ok(request.headers.get("Host")):
+        return web.json_response({"ok": False, "error": f"host {request.headers.get('Host')!r} refused: this "
+                                  f"server answers {guard.describe()} (this machine only, unless started with "
+                                  "--web-host NAME)"}, status=421)
     return await handler(request)
 
 
-def page_app(hub: Hub, loopback: bool = False) -> web.Application:
-    app = web.Application(client_max_size=64 * 1024, middlewares=[loopback_host_only] if loopback else [])
+def page_app(hub: Hub) -> web.Application:
+    app = web.Application(client_max_size=64 * 1024, middlewares=[host_guard])
     app[HUB] = hub
+    app[GUARD] = {}
     app.router.add_get("/", index)
     app.router.add_get("/api/info", api_info)
     app.router.add_get("/api/status", api_status)
@@ -296,28 +304,36 @@ def page_app(hub: Hub, loopback: bool = False) -> web.Application:
     return app
 
 
-def metrics_app(hub: Hub, loopback: bool = False) -> web.Application:
-    app = web.Application(client_max_size=1024, middlewares=[loopback_host_only] if loopback else [])
+def metrics_app(hub: Hub) -> web.Application:
+    app = web.Application(client_max_size=1024, middlewares=[host_guard])
     app[HUB] = hub
+    app[GUARD] = {}
     app.router.add_get("/metrics", metrics_handler)
     return app
 
 
-async def _site(runner: web.AppRunner, addr: tuple) -> str:
-    """Start ``runner`` on ``("tcp", host, port)`` or ``("unix", path)``; the URL it serves."""
+async def _site(runner: web.AppRunner, addr: tuple, names: tuple[str, ...] = ()) -> str:
+    """Start ``runner`` on ``("tcp", host, port)`` or ``("unix", path)``; the URL it serves.
+
+    The app's guard is set from the bound port (known only now when port 0 was asked for)."""
+    slot = runner.app[GUARD]
     if addr[0] == "unix":
         site: web.BaseSite = web.UnixSite(runner, addr[1])
         await site.start()
         os.chmod(addr[1], 0o660)
+        if names:  # behind a reverse proxy: its public names are the only browser origins
+            origins = {f"{scheme}://{n.lower()}" for n in names for scheme in ("http", "https")}
+            slot["unix"] = HostGuard(frozenset(), frozenset(origins))
         return f"unix:{addr[1]}"
     site = web.TCPSite(runner, addr[1], addr[2], reuse_address=True)
     await site.start()
     host, port = site._server.sockets[0].getsockname()[:2]  # type: ignore[union-attr]
+    slot["guard"] = HostGuard.for_site(addr[1], port, names)
     return f"http://{'[' + host + ']' if ':' in host else host}:{port}/"
 
 
 async def serve(socket_path: str, tap: TapSpec | None, web_addr: tuple | None, metrics_addr: tuple | None,
-                control: bool, report: Any, parent_pid: int) -> None:
+                control: bool, report: Any, parent_pid: int, host_names: tuple[str, ...] = ()) -> None:
     """Run until the parent daemon goes away; ``report(dict)`` once with the bound URLs or an error."""
     hub = Hub(socket_path, tap, control)
     runners = []
@@ -326,12 +342,10 @@ async def serve(socket_path: str, tap: TapSpec | None, web_addr: tuple | None, m
         for name, addr, make in (("web", web_addr, page_app), ("metrics", metrics_addr, metrics_app)):
             if addr is None:
                 continue
-            # A TCP loopback bind checks Host (a Unix socket is reached only through the file).
-            loopback = addr[0] == "tcp" and is_loopback(addr)
-            runner = web.AppRunner(make(hub, loopback), access_log=None, handle_signals=False)
+            runner = web.AppRunner(make(hub), access_log=None, handle_signals=False)
             await runner.setup()
             runners.append(runner)
-            urls[name] = await _site(runner, addr)
+            urls[name] = await _site(runner, addr, host_names)
     except OSError as exc:
         report({"error": f"cannot listen on {addr}: {exc}"})
         return

@@ -117,3 +117,18 @@ def test_avis_run_refuses_a_web_view_without_a_socket_with_exit_2(capsys):
     assert "--no-socket" in capsys.readouterr().err
     assert main(["run", "--web", "nonsense"]) == 2
     assert "HOST:PORT" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["lab-pc", "lab-pc.example.org", "192.0.2.7", "[2001:db8::7]"])
+def test_web_host_names_are_accepted(name):
+    from avis.runtime.service.web import WebOptions
+
+    WebOptions("127.0.0.1:0", None, False, (name,)).validate("/tmp/x.sock")
+
+
+@pytest.mark.parametrize("name", ["evil:80", "a b", "x@y", "", "-lead", "a/b", "127.0.0.1:28765@evil"])
+def test_web_host_names_that_are_not_names_are_refused(name):
+    from avis.runtime.service.web import AddressError, WebOptions
+
+    with pytest.raises(AddressError, match="--web-host"):
+        WebOptions("127.0.0.1:0", None, False, (name,)).validate("/tmp/x.sock")
