@@ -29,8 +29,10 @@ RUNTIME = Section(
                                 required=False, default=0.25, gt=0, le=0.5),
         "record_rotate_mb": Field("float", "start a new recording file beyond this size [MB]", required=False,
                                   default=64.0, gt=0, le=4096),
-        "record_buffer_s": Field("float", "ring buffer between the loop and the writer thread [s of samples]",
-                                 required=False, default=4.0, gt=0, le=600),
+        "record_buffer_s": Field("float", "ring buffer between the loop and the recording's writer [s of "
+                                          "samples]: how long a writer starved by other work on the PC may "
+                                          "stall without a row lost (60 s at 2 kHz, 19 columns: 18 MB)",
+                                 required=False, default=60.0, gt=0, le=600),
         "record_format": Field("str", "file format of avis run --record: csv (the interchange format) or h5 "
                                       "(the compressed HDF5 archive)", required=False, default="csv",
                                choices=("csv", "h5")),

@@ -129,6 +129,60 @@ def test_ctrl_c_during_the_excitation_leaves_the_table_passive(tmp_path):
         state = json.loads((tmp_path / "work" / "state.json").read_text())
         assert state["interrupted"] == "excite" and "excite" not in state
         assert not list((tmp_path / "work").glob("*.yaml"))  # no half-written payload
+        # Every stop names the recording the session started: a late or repeated one never ends
+        # the daemon's --record archive (issue 26: Ctrl-C during excite had stopped it).
+        stops = [r for r in table.requests if r["cmd"] == "recording" and r["action"] == "stop"]
+        started = [r for r in table.requests if r["cmd"] == "recording" and r["action"] == "start"]
+        assert stops and started and all(r.get("prefix") for r in stops)
+    finally:
+        table.close()
+
+
+def _dropping(table, times: int):
+    """The table's replies, with ``times`` recording stops saying the recorder dropped rows."""
+    real, left = table.request, [times]
+
+    def request(cmd, **args):
+        reply = real(cmd, **args)
+        if cmd == "recording" and args.get("action") == "stop" and left[0] > 0:
+            left[0] -= 1
+            reply = {**reply, "dropped_rows": 1221, "drops": [{"first_tick": 8000, "last_tick": 9220, "rows": 1221}]}
+        return reply
+    return request
+
+
+def test_a_recording_with_dropped_rows_is_taken_again_and_the_report_says_so(tmp_path):
+    table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
+    table.request = _dropping(table, 1)
+    lines: list[str] = []
+    try:
+        session = Session(table, tmp_path / "work", Options(), say=lines.append)
+        assert session.step_excite()
+        ex = session.state["excite"]
+        assert ex["passed"] and ex["dropped_rows"] == 0 and len(ex["earlier_attempts_lost"]) == 1
+        assert any("1221 rows dropped by the recorder (ticks 8000..9220)" in ln and "recording again" in ln
+                   for ln in lines)
+        from avis.tools.plots.commissioning_report import verdict
+
+        _, done, _ = verdict(session.state)
+        assert any("discarded and taken again" in d for d in done) and any("every row recorded" in d for d in done)
+    finally:
+        table.close()
+
+
+def test_recordings_that_keep_losing_rows_fail_the_step_saying_why(tmp_path):
+    table = LockstepTable(table_config(tmp_path), tmp_path / "rec")
+    table.request = _dropping(table, 5)
+    lines: list[str] = []
+    try:
+        session = Session(table, tmp_path / "work", Options(), say=lines.append)
+        assert not session.step_excite()
+        assert not session.state["excite"]["passed"] and session.state["excite"]["dropped_rows"] == 1221
+        assert any("FAILED" in ln and "never identified" in ln for ln in lines)
+        from avis.tools.plots.commissioning_report import verdict
+
+        passed, done, todo = verdict(session.state)
+        assert not passed and any("lost 1221 rows" in d for d in done) and any("less busy" in t for t in todo)
     finally:
         table.close()
 

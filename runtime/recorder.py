@@ -20,6 +20,7 @@ import os
 import queue
 import tempfile
 import threading
+import logging
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -28,6 +29,8 @@ import numpy as np
 
 from avis import kernels
 from avis.runtime.session import FORMATS, HEAD, ROWS, STOP, TAIL, SegmentWriter, session_columns, writer_process
+
+log = logging.getLogger("avis.recorder")
 
 
 
@@ -68,7 +71,7 @@ class Recorder:
 
     def __init__(self, directory: str | Path, rate_hz: float, has_base: bool, meta: Mapping[str, Any],
                  prefix: str | None = None, flush_s: float = 0.25, rotate_bytes: int = 64 << 20,
-                 buffer_s: float = 4.0, start: bool = True, writer: str = "thread", fmt: str = "csv",
+                 buffer_s: float = 60.0, start: bool = True, writer: str = "thread", fmt: str = "csv",
                  rotate_s: float | None = None) -> None:
         if not 0 < flush_s <= 0.5:
             raise ValueError(f"flush_s must be in (0, 0.5] s, got {flush_s}")
@@ -147,6 +150,11 @@ class Recorder:
             self._thread = threading.Thread(target=self._run, name="avis-recorder", daemon=True)
             self._proc = None
         self._started = False
+        #: The writer has started and done its imports (a thread writer: at once).
+        self.ready = writer == "thread"
+        #: Drop episodes: (first tick, last tick, rows) of each run of rows the full ring lost.
+        self.drops: list[tuple[int, int, int]] = []
+        self._drop_first = self._drop_last = -1
         if start:
             self.start()
 
@@ -160,6 +168,34 @@ class Recorder:
         else:
             assert self._thread is not None  # a thread writer has one
             self._thread.start()
+
+    def wait_ready(self, timeout_s: float = 60.0) -> bool:
+        """Wait until the writer runs with its imports done (a spawned process imports numpy and
+        h5py, which a busy machine can take seconds for); True when it does.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait [s].
+
+        Returns
+        -------
+        bool
+            False when the writer did not come up in time or died (:attr:`error` says why).
+        """
+        self.start()
+        end = time.monotonic() + timeout_s
+        while not self.ready:
+            self._poll()
+            if self.ready:
+                break
+            if self.error is not None or not self._writer_alive() or time.monotonic() > end:
+                if self.error is None:
+                    self.error = (f"the writer did not start within {timeout_s:g} s" if self._writer_alive()
+                                  else "the writer process exited before it was ready")
+                return False
+            time.sleep(0.01)
+        return True
 
     @property
     def rows_written(self) -> int:
@@ -210,6 +246,9 @@ class Recorder:
             if pending >= self.capacity:
                 if not (self.lossless and self._wait_for_space(head)):
                     self.dropped_rows += 1
+                    if not self._dropping:
+                        self._drop_first = tick
+                    self._drop_last = tick
                     self._dropping += 1
                     return
             elif pending == self._half and self.lossless:
@@ -217,11 +256,7 @@ class Recorder:
                 # writer's flush period: wake it at half full so the loop never waits for it.
                 self._kick()
         if self._dropping:
-            meta = dict(self._meta)
-            meta["notes"] = f"{meta.get('notes') or ''} (recorder ring overflowed: {self._dropping} rows dropped " \
-                            f"before this segment)".strip()
-            self._post_marker(head, meta)
-            self._dropping = 0
+            self._end_drop_episode(head)
         slot = head % self.capacity
         copied = False
         if self._kern_row is not None:
@@ -245,6 +280,19 @@ class Recorder:
             row[self._ifault + 1] = seq
         self._head = head + 1
         self._ctrl[HEAD] = head + 1  # published after the row is complete
+
+    def _end_drop_episode(self, head: int) -> None:
+        """The ring has room again: a new segment whose sidecar names the lost ticks, and one log
+        line (rare: once per episode, never per row)."""
+        first, last, n = self._drop_first, self._drop_last, self._dropping
+        self.drops.append((first, last, n))
+        meta = dict(self._meta)
+        meta["notes"] = f"{meta.get('notes') or ''} (recorder ring overflowed: {n} rows dropped before this " \
+                        f"segment, ticks {first}..{last})".strip()
+        self._post_marker(head, meta)
+        self._dropping = 0
+        log.warning("recording %s/%s: %d rows dropped, ticks %d..%d: the writer fell %.3g s behind (ring full; "
+                    "runtime.record_buffer_s)", self.directory, self.prefix, n, first, last, self.capacity / self.rate_hz)
 
     def new_segment(self, meta: Mapping[str, Any]) -> None:
         """From the next pushed row on, write a new file with this sidecar (loop thread, rare)."""
@@ -281,7 +329,9 @@ class Recorder:
                 kind, value = self._status_q.get_nowait()
             except (queue.Empty, EOFError, OSError):
                 return
-            if kind == "file":
+            if kind == "ready":
+                self.ready = True
+            elif kind == "file":
                 self.files.append(Path(value))
             elif kind == "error":
                 self.error = value
@@ -290,6 +340,12 @@ class Recorder:
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Write everything pushed so far, close the files, stop the writer (not the loop thread)."""
+        if self._dropping:  # the recording ends inside a drop episode: it still counts, and is said
+            first, last, n = self._drop_first, self._drop_last, self._dropping
+            self.drops.append((first, last, n))
+            self._dropping = 0
+            log.warning("recording %s/%s: %d rows dropped, ticks %d..%d: the last ones before it closed (ring full; "
+                        "runtime.record_buffer_s)", self.directory, self.prefix, n, first, last)
         self.start()  # never started: drain once and close
         if self._proc is not None:
             self._ctrl[STOP] = 1

@@ -158,6 +158,10 @@ def writer_process(ring_path: str, shape: tuple[int, int], columns: list[str], r
     ctrl = mm[shape[0] * shape[1]:].view(np.int64)
     w = SegmentWriter(ring, ctrl, columns, rate_hz, Path(directory), prefix, rotate_bytes,
                        on_file=lambda path: status_q.put(("file", str(path))), fmt=fmt, rotate_s=rotate_s)
+    if fmt == "h5":
+        import h5py  # noqa: F401  (the first file's open must not wait for the import on a busy machine)
+    # Imports done, the ring mapped: the recorder reports the recording started only after this.
+    status_q.put(("ready", os.getpid()))
     try:
         while True:
             stop = bool(ctrl[STOP]) or os.getppid() != parent_pid  # the daemon died: save what is there

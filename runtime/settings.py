@@ -25,7 +25,7 @@ class RuntimeSettings:
     jitter_window: int = 4096
     record_flush_s: float = 0.25
     record_rotate_mb: float = 64.0
-    record_buffer_s: float = 4.0
+    record_buffer_s: float = 60.0
     record_format: str = "csv"
     record_rotate_s: float | None = None
 

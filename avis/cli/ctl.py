@@ -7,7 +7,7 @@
     avis ctl reload | fault-reset | shutdown
     avis ctl excitation start --kind random --channels 1,2,3,4 --level 1.0 [--f-lo 2 --f-hi 200]
     avis ctl excitation stop
-    avis ctl recording start [--dir DIR] | recording stop
+    avis ctl recording start [--dir DIR] | recording stop [--prefix P | --archive]
     avis ctl raw '{"cmd": "status"}'
 
 ``--json`` may stand before or after the request (``avis ctl --json status`` or
@@ -64,9 +64,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e.add_argument("--no-identify", action="store_true",
                    help="allow an excitation that cannot identify the 4 x 4 FRF (fewer channels, short period)")
     r = sub.add_parser("recording", help="start or stop an ad-hoc recording (beside the --record archive, which "
-                                         "continues; stop with none running stops the archive)")
+                                         "continues; the archive stops only with stop --archive)")
     r.add_argument("action", choices=("start", "stop"))
     r.add_argument("--dir", default=None, help="folder (default: the daemon's --record folder)")
+    r.add_argument("--prefix", default=None, help="stop: only the recording started under this prefix")
+    r.add_argument("--archive", action="store_true", help="stop: the --record archive itself")
     raw = sub.add_parser("raw", help="send one JSON request line as is")
     raw.add_argument("line")
     for p in sub.choices.values():
@@ -110,6 +112,10 @@ def build_request(args: argparse.Namespace) -> dict:
         req = {"cmd": "recording", "action": args.action}
         if args.action == "start" and args.dir:
             req["dir"] = os.path.abspath(args.dir)
+        if args.action == "stop" and args.archive:
+            req["target"] = "archive"
+        if args.action == "stop" and args.prefix:
+            req["prefix"] = args.prefix
         return req
     return {"cmd": c}
 

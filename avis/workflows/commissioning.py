@@ -42,6 +42,8 @@ from avis.errors import InputError
 from avis.runtime.offset import SETTLE_S as OFFSET_SETTLE_S, WINDOW_S as OFFSET_WINDOW_S
 
 STEPS = ("excite", "identify", "design", "swap", "verify", "report")
+#: Recordings tried before a step gives up on rows the recorder dropped (a busy PC).
+RECORD_ATTEMPTS = 2
 
 
 class CommissionError(InputError):
@@ -122,6 +124,9 @@ class Session:
         self.bar = bar
         self.state_path = self.work / "state.json"
         self.state: dict[str, Any] = json.loads(self.state_path.read_text()) if self.state_path.exists() else {}
+        #: The prefix of the recording this session started and has not stopped: a stop names
+        #: it, so a late or repeated stop (Ctrl-C) never ends the daemon's --record archive.
+        self._recording: str | None = None
 
     # ------------------------------------------------------------------ plumbing
     def _save(self) -> None:
@@ -153,16 +158,43 @@ class Session:
                 b.update(round(t, 1) - b.n)
             self._table().advance(seconds, progress)
 
+    def _start_recording(self, directory: Path) -> dict:
+        rec = self._ask("recording", action="start", dir=str(directory))
+        self._recording = rec.get("prefix")
+        return rec
+
+    def _stop_recording(self) -> dict:
+        """Stop the recording this session started (only that one); the daemon's reply."""
+        args: dict[str, Any] = {"action": "stop"}
+        if self._recording is not None:
+            args["prefix"] = self._recording
+        reply = self._table().request("recording", **args)
+        self._recording = None
+        return reply
+
+    @staticmethod
+    def _drops(stop: dict) -> str | None:
+        """What the recorder lost (None: every row), from a ``recording stop`` reply."""
+        n = int(stop.get("dropped_rows") or 0)
+        if not n:
+            return None
+        ranges = ", ".join(f"ticks {d['first_tick']}..{d['last_tick']}" for d in stop.get("drops") or [])
+        return f"{n} rows dropped by the recorder ({ranges or 'ring full'}): the controller PC was too busy for " \
+               f"the recording's writer"
+
     def make_passive(self) -> None:
-        """Stop the excitation, passive mode, stop recording; never raises (Ctrl-C path)."""
+        """Stop the excitation, passive mode, stop this session's recording; never raises (Ctrl-C path)."""
         if self.table is None:
             return
-        for cmd, args in (("excitation", {"action": "stop"}), ("mode", {"mode": "passive"}),
-                          ("recording", {"action": "stop"})):
+        steps: list[tuple[str, dict[str, Any]]] = [("excitation", {"action": "stop"}), ("mode", {"mode": "passive"})]
+        if self._recording is not None:  # only the one it started: never the archive
+            steps.append(("recording", {"action": "stop", "prefix": self._recording}))
+        for cmd, args in steps:
             try:
                 self.table.request(cmd, **args)
             except Exception as exc:  # the table may be gone; say it and go on with the rest
                 self.say(f"  could not send {cmd} while stopping: {exc}")
+        self._recording = None
 
     def run(self, steps: tuple[str, ...] = STEPS, on_step: Callable[[str], Any] | None = None) -> dict:
         """Run ``steps`` in order; stops at the first failed judgement (later steps need it),
@@ -196,7 +228,6 @@ class Session:
             raise CommissionError(f"the daemon has a latched fault ({st['fault'].get('code')}): avis ctl fault-reset first")
         self._ask("mode", mode="passive")
         rec_dir = (self.work / "excite").resolve()
-        rec = self._ask("recording", action="start", dir=str(rec_dir))
         spec: dict[str, Any] = {"kind": o.kind, "channels": [1, 2, 3, 4], "level_N": o.level_N,
                                 "f_lo_hz": o.band_hz[0], "f_hi_hz": o.band_hz[1], "seed": o.seed}
         if o.kind == "random":
@@ -205,21 +236,37 @@ class Session:
         else:
             spec.update(period_s=o.period_s, periods_per_block=o.periods_per_block)
             length = 4 * o.periods_per_block * o.period_s
-        try:
-            self._ask("excitation", action="start", **spec)
-            self._wait(length + 0.1, f"exciting ({o.kind}, passive)")
-            for _ in range(50):  # the fade-out ends it within a few ticks
-                if self._ask("status")["status"].get("excitation") is None:
-                    break
-                self._wait(0.05, "fade-out")
-        finally:
-            stop = self._table().request("recording", action="stop")
+        drops: list[str] = []
+        for attempt in range(1, RECORD_ATTEMPTS + 1):
+            rec = self._start_recording(rec_dir)
+            try:
+                self._ask("excitation", action="start", **spec)
+                self._wait(length + 0.1, f"exciting ({o.kind}, passive)")
+                for _ in range(50):  # the fade-out ends it within a few ticks
+                    if self._ask("status")["status"].get("excitation") is None:
+                        break
+                    self._wait(0.05, "fade-out")
+            finally:
+                stop = self._stop_recording()
+            lost = self._drops(stop)
+            if lost is None or self._ask("status")["status"].get("fault"):
+                break
+            drops.append(lost)
+            self.say(f"excite: attempt {attempt}: {lost}; " + ("recording again" if attempt < RECORD_ATTEMPTS
+                                                               else "giving up"))
         after = self._ask("status")["status"]
         fault = after.get("fault")
+        lost = self._drops(stop)
         self.state["excite"] = {"dir": str(rec_dir), "prefix": rec.get("prefix"), "files": stop.get("files", []),
                                 "config": st.get("config"), "payload": (st.get("payload") or {}).get("payload"),
                                 "rate_hz": st.get("rate_hz"), "excitation": spec, "length_s": length,
-                                "fault": fault, "passed": fault is None}
+                                "fault": fault, "dropped_rows": int(stop.get("dropped_rows") or 0),
+                                "earlier_attempts_lost": drops, "passed": fault is None and lost is None}
+        if fault is None and lost is not None:
+            self.say(f"excite: FAILED, {RECORD_ATTEMPTS} recordings lost rows ({'; '.join(drops)}); a record with gaps "
+                     "is never identified. Run commissioning when the PC is less busy, or give the daemon more "
+                     "priority (Nice= in its systemd unit) or a longer runtime.record_buffer_s")
+            return False
         if fault is not None:
             # A fault stops the excitation and ramps the forces to zero: the record is incomplete.
             self.say(f"excite: FAILED, the daemon faulted during the excitation ({fault.get('code')}: "
@@ -359,15 +406,30 @@ class Session:
             raise CommissionError(f"the daemon is in mode {st.get('mode')} (fault {st.get('fault')}), not the swapped-in "
                                   f"{self.state['swap']['mode']}: rerun --step swap")
         rec_dir = (self.work / "verify").resolve()
-        self._ask("recording", action="start", dir=str(rec_dir))
-        try:
-            self._wait(o.settle_s + o.measure_s, f"measuring active transmissibility ({o.mode})")
-        finally:
-            stop = self._table().request("recording", action="stop")
+        drops: list[str] = []
+        for attempt in range(1, RECORD_ATTEMPTS + 1):
+            self._start_recording(rec_dir)
+            try:
+                self._wait(o.settle_s + o.measure_s, f"measuring active transmissibility ({o.mode})")
+            finally:
+                stop = self._stop_recording()
+            lost = self._drops(stop)
+            if lost is None:
+                break
+            drops.append(lost)
+            self.say(f"verify: attempt {attempt}: {lost}; " + ("recording again" if attempt < RECORD_ATTEMPTS
+                                                              else "giving up"))
+        if lost is not None:
+            self.state["verify"] = {"files": stop.get("files", []), "fault": None, "passed": False, "comparison": None,
+                                    "dropped_rows": int(stop.get("dropped_rows") or 0), "earlier_attempts_lost": drops}
+            (self.work / "verify.npz").unlink(missing_ok=True)
+            self.say(f"verify: FAILED, {RECORD_ATTEMPTS} recordings lost rows ({'; '.join(drops)}); rerun --step "
+                     "verify,report when the PC is less busy")
+            return False
         after = self._ask("status")["status"]
         if after.get("fault") or after.get("mode") != o.mode:
             f = after.get("fault") or {}
-            self.state["verify"] = {"files": stop.get("files", []), "fault": f, "passed": False,
+            self.state["verify"] = {"files": stop.get("files", []), "fault": f, "passed": False, "dropped_rows": 0,
                                     "comparison": None, "mode_after": after.get("mode")}
             (self.work / "verify.npz").unlink(missing_ok=True)  # no stale curves in the report
             self.say(f"verify: FAILED, the daemon left {o.mode} during the measurement (now {after.get('mode')}; fault "
@@ -387,7 +449,7 @@ class Session:
         _atomic_npz(self.work / "verify.npz", **arrays)
         passed = abs(cmp.peak_difference_db) <= 1.0
         self.state["verify"] = {"files": stop.get("files", []), "seconds": meas.seconds, "comparison": cmp.summary(),
-                                "passed": passed}
+                                "passed": passed, "dropped_rows": 0, "earlier_attempts_lost": drops}
         self.say(f"verify: measured active peak {cmp.measured_peak_db:+.2f} dB at {cmp.measured_peak_hz:.2f} Hz, "
                  f"predicted {cmp.predicted_peak_db:+.2f} dB at {cmp.predicted_peak_hz:.2f} Hz "
                  f"({cmp.peak_difference_db:+.2f} dB; largest difference {cmp.max_difference_db:.2f} dB over "

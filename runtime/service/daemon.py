@@ -41,6 +41,8 @@ log = logging.getLogger("avis.daemon")
 #: right after start the loop thread may still be locking memory and the recorder's writer
 #: process importing numpy, which takes seconds on a loaded 2-core machine.
 COMMAND_TIMEOUT_S = 15.0
+#: Longest wait for a recording's writer process to start and import numpy/h5py [s] (seconds on a busy PC).
+WRITER_READY_TIMEOUT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -249,9 +251,16 @@ class Daemon:
         meta = {"mode": "open_loop", "payload": None}
         prefix = self.recordings.unique_prefix(d)
         # A writer process: CSV formatting or compression in a thread would hold the GIL against the loop.
-        return Recorder(d, rs.rate_hz, self.driver.has_base_sensors if self.driver else True, meta,
-                        flush_s=rs.record_flush_s, rotate_bytes=int(rs.record_rotate_mb * 1e6),
-                        buffer_s=rs.record_buffer_s, writer="process", fmt=fmt, rotate_s=rotate_s, prefix=prefix)
+        rec = Recorder(d, rs.rate_hz, self.driver.has_base_sensors if self.driver else True, meta,
+                       flush_s=rs.record_flush_s, rotate_bytes=int(rs.record_rotate_mb * 1e6),
+                       buffer_s=rs.record_buffer_s, writer="process", fmt=fmt, rotate_s=rotate_s, prefix=prefix)
+        # Started only once its writer runs with its imports done: a spawned writer on a busy PC
+        # took longer than the ring held, and the first seconds of every recording were lost.
+        if not rec.wait_ready(WRITER_READY_TIMEOUT_S):
+            why = rec.error
+            rec.close(timeout_s=1.0)
+            raise OSError(f"the recording's writer did not come up: {why}")
+        return rec
 
     def _attach_recorder(self, slot: Any, note: str | None) -> Any:
         return self._loop_call(self.loop.attach_recorder(slot, note=note))  # type: ignore[union-attr]
@@ -360,12 +369,23 @@ class Daemon:
         recs = self.recordings
         with self._rec_lock:
             if a["action"] == "stop":
-                old = recs.stop()
+                target = a.get("target", "recording")
+                old = recs.stop(prefix=a.get("prefix"), target=target)
+                archive = None if recs.archive is None else str(recs.archive.directory)
                 if old is None:
-                    return {"ok": True, "recording": False, "was_recording": False}
-                return {"ok": True, "recording": recs.archive is not None, "files": [str(p) for p in old.files],
-                        "rows": old.rows_written, "dropped_rows": old.dropped_rows,
-                        "archive": None if recs.archive is None else str(recs.archive.directory)}
+                    running = recs.adhoc.prefix if recs.adhoc is not None else None
+                    why = (f"recording {a['prefix']} is not running" + (f" (the running one is {running})"
+                                                                         if running else "")) if a.get("prefix") \
+                        else f"no {'archive' if target == 'archive' else 'ad-hoc recording'} is running"
+                    return {"ok": True, "recording": recs.adhoc is not None or archive is not None,
+                            "was_recording": False, "note": why + (f"; the archive {archive} continues"
+                                                                   if archive and target != "archive" else ""),
+                            "archive": archive}
+                return {"ok": True, "recording": recs.adhoc is not None or archive is not None,
+                        "files": [str(p) for p in old.files], "rows": old.rows_written,
+                        "dropped_rows": old.dropped_rows,
+                        "drops": [{"first_tick": f, "last_tick": l, "rows": n} for f, l, n in old.drops],
+                        "archive": archive}
             try:
                 rec = recs.start(a.get("dir") or self.options.record_dir or "avis-recordings")
             except OSError as exc:

@@ -18,7 +18,10 @@ cmd                arguments
                    ``channels`` (list of 1..4), ``level_N``, optional ``f_lo_hz``, ``f_hi_hz``,
                    ``duration_s``, ``period_s``, ``seed``, ``periods_per_block``,
                    ``identify`` (default true: refused unless it can identify the 4 x 4 FRF)
-``recording``      ``action``: start | stop; for start optional ``dir``
+``recording``      ``action``: start | stop; for start optional ``dir``; for stop optional
+                   ``prefix`` (stop only the recording started under that prefix: what a
+                   start replied) or ``target`` (``recording``, the default: the ad-hoc
+                   recording; ``archive``: the ``--record`` archive, only ever on purpose)
 ``shutdown``       none: ramp forces to zero and exit 0
 =================  ==========================================================================
 """
@@ -133,12 +136,18 @@ def _excitation(a: dict[str, Any]) -> dict[str, Any]:
 
 def _recording(a: dict[str, Any]) -> dict[str, Any]:
     action = _str(a.pop("action", None), "action", ("start", "stop"))
-    extra = set(a) - ({"dir"} if action == "start" else set())
+    extra = set(a) - ({"dir"} if action == "start" else {"prefix", "target"})
     if extra:
         raise ProtocolError(f"unknown recording argument(s) {', '.join(sorted(extra))}")
     out: dict[str, Any] = {"action": action}
     if "dir" in a:
         out["dir"] = _str(a["dir"], "dir")
+    if "prefix" in a:
+        out["prefix"] = _str(a["prefix"], "prefix")
+    if "target" in a:
+        out["target"] = _str(a["target"], "target", ("recording", "archive"))
+    if "prefix" in out and out.get("target") == "archive":
+        raise ProtocolError("recording stop: give prefix or target=archive, not both")
     return out
 
 

@@ -3,8 +3,10 @@ recording beside it (``avis ctl recording start``), each started, stopped and re
 log line that says why.
 
 ``recording start`` never stops the archive: the loop feeds both (avis.runtime.recorders), so a
-week-long archive has no gap where a measurement was taken. ``recording stop`` stops the ad-hoc
-recording, or the archive when no ad-hoc one runs. A writer that died is replaced by a new
+week-long archive has no gap where a measurement was taken. Recordings have owners:
+``recording stop`` stops the ad-hoc recording (with ``prefix``: only if it is the one that
+client started, so a late or repeated stop never ends someone else's), and the archive stops
+only on an explicit ``target=archive``. A writer that died is replaced by a new
 session of the same kind (directory, format, rotation) whose first sidecar names the lost ticks.
 """
 from __future__ import annotations
@@ -87,23 +89,39 @@ class Recordings:
                      rec.directory, summary(old))
         return rec
 
-    def stop(self, why: str = "requested over the control socket") -> Recorder | None:
-        """Stop the ad-hoc recording, or the archive when none runs; the stopped one (closed)."""
-        if self.adhoc is not None:
+    def stop(self, why: str = "requested over the control socket", prefix: str | None = None,
+             target: str = "recording") -> Recorder | None:
+        """Stop one recording; the stopped one (closed), or None when nothing of that was running.
+
+        Parameters
+        ----------
+        why : str
+            For the log line.
+        prefix : str, optional
+            Stop the ad-hoc recording only if it is this one (the prefix its start replied).
+        target : str
+            ``recording`` (the ad-hoc one) or ``archive`` (the ``--record`` archive: only ever
+            stopped when asked for by name).
+        """
+        if target == "archive":
+            return self._stop_archive(why)
+        if self.adhoc is not None and (prefix is None or self.adhoc.prefix == prefix):
             old, self.adhoc = self.adhoc, None
             self._attach(self.slot(), None)
             old.close()
             rest = "" if self.archive is None else f"; the archive {self.archive.directory}/{self.archive.prefix} continues"
             log.info("recording: stopped %s/%s: %s; %s%s", old.directory, old.prefix, why, summary(old), rest)
             return old
-        if self.archive is not None:
-            old, self.archive = self.archive, None
-            self._attach(None, None)
-            old.close()
-            log.warning("recording: archive %s/%s stopped: %s (no ad-hoc recording was running); %s", old.directory,
-                        old.prefix, why, summary(old))
-            return old
         return None
+
+    def _stop_archive(self, why: str) -> Recorder | None:
+        if self.archive is None:
+            return None
+        old, self.archive = self.archive, None
+        self._attach(self.slot(), None)
+        old.close()
+        log.warning("recording: archive %s/%s stopped: %s; %s", old.directory, old.prefix, why, summary(old))
+        return old
 
     def replace(self, old: Recorder, note: str) -> Recorder | None:
         """A new session in place of ``old``, whose writer died; None if it cannot start (logged)."""

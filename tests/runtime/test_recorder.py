@@ -73,6 +73,7 @@ def test_a_full_ring_drops_rows_counts_them_and_starts_a_new_valid_file(tmp_path
     segs = read_session(tmp_path)  # strict reader: no file has a time gap inside
     assert rec.rows_written == 69 and len(segs) == 2
     assert "ring overflowed: 10 rows dropped" in segs[1].meta["notes"] and segs[1].meta["start_tick"] == 74
+    assert "ticks 64..73" in segs[1].meta["notes"] and rec.drops == [(64, 73, 10)]
     t, _ = join_session(segs)
     assert np.allclose(t[[0, 63, 64]], np.array([0, 63, 74]) / RATE)
 
@@ -169,3 +170,39 @@ def test_a_bad_format_or_rotation_is_refused(tmp_path):
         Recorder(tmp_path, RATE, False, {}, fmt="mat", start=False)
     with pytest.raises(ValueError, match="rotate_s must be > 0"):
         Recorder(tmp_path, RATE, False, {}, rotate_s=0.0, start=False)
+
+
+def test_each_drop_episode_is_one_log_line_with_its_ticks(tmp_path, caplog):
+    import logging
+
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="d", buffer_s=0.032, start=False)
+    with caplog.at_level(logging.WARNING, logger="avis.recorder"):
+        _push(rec, 0, 64)
+        _push(rec, 64, 30)  # dropped: one episode of 30 rows, no log line per row
+        assert not [r for r in caplog.records if "dropped" in r.getMessage()]  # said when it ends
+        rec.start()
+        deadline = time.monotonic() + 10
+        while rec.pending_rows and time.monotonic() < deadline:
+            time.sleep(0.01)
+        _push(rec, 94, 2)
+        _push(rec, 96, 100)  # may overflow again (the writer runs): a second episode is a second line
+        rec.close()
+    lines = [r.getMessage() for r in caplog.records if "rows dropped" in r.getMessage()]
+    assert lines[0].endswith("(ring full; runtime.record_buffer_s)") and "30 rows dropped, ticks 64..93" in lines[0]
+    assert len(lines) == len(rec.drops) and sum(n for _, _, n in rec.drops) == rec.dropped_rows
+
+
+def test_a_process_writer_is_ready_before_the_recording_counts_as_started(tmp_path):
+    rec = Recorder(tmp_path, RATE, False, {"mode": "open_loop"}, prefix="r", writer="process")
+    try:
+        assert rec.wait_ready(60.0) and rec.ready and rec.error is None
+    finally:
+        rec.close()
+    assert Recorder(tmp_path, RATE, False, {}, prefix="t").ready  # a thread writer: at once
+
+
+def test_the_default_ring_holds_a_minute():
+    rec = Recorder.__init__.__defaults__  # the signature's default, as the daemon's settings
+    from avis.runtime.settings import RuntimeSettings
+
+    assert RuntimeSettings().record_buffer_s == 60.0 and 60.0 in rec

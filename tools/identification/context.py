@@ -278,8 +278,16 @@ def join_segments(recs: Sequence[Recording]) -> Recording:
         if r.columns != first.columns or r.sample_rate_hz != first.sample_rate_hz:
             raise ContextError(f"{r.path}: columns or rate differ from {first.path}")
         if r.meta.get("start_tick") != next_tick:
-            raise ContextError(f"{r.path}: starts at tick {r.meta.get('start_tick')}, expected {next_tick} "
-                               f"(not consecutive with the segment before)")
+            start = r.meta.get("start_tick")
+            gap = start - next_tick if isinstance(start, int) else None
+            notes = str(r.meta.get("notes") or "")
+            cause = ("the recorder dropped them: its ring was full (" + notes[notes.index("recorder ring"):].rstrip(")")
+                     + "), the PC was too busy for its writer" if "recorder ring overflowed" in notes
+                     else "a gap in the recording")
+            raise ContextError(f"{r.path}: starts at tick {start}, expected {next_tick}: "
+                               + (f"{gap} rows are missing before it, {cause}" if gap and gap > 0
+                                  else "not consecutive with the segment before")
+                               + "; a record with gaps cannot be joined into one excitation")
         rows.append(r.data)
         next_tick += r.n_samples
     data = np.vstack(rows)

@@ -47,6 +47,17 @@ def verdict(state: dict[str, Any]) -> tuple[bool, list[str], list[str]]:
         done.append(f"Excitation FAILED: the daemon faulted during it ({f.get('code')}: {f.get('message')}).")
         todo.append("Clear the fault (avis ctl fault-reset), find its cause in the daemon's log (a loaded machine "
                     "loses frames on a hardware link), and rerun: avis commission --step excite,identify,...")
+    for step in ("excite", "verify"):
+        rec = state.get(step) or {}
+        for lost in rec.get("earlier_attempts_lost") or []:
+            done.append(f"{step.capitalize()}: a recording was discarded and taken again: {lost}.")
+        if rec.get("dropped_rows") and not rec.get("passed"):
+            done.append(f"{step.capitalize()} FAILED: its recording lost {rec['dropped_rows']} rows (the recorder's "
+                        "ring was full); a record with gaps is never used.")
+            todo.append("Commission when the controller PC is less busy, or give the daemon priority (Nice= in its "
+                        f"systemd unit) or a longer runtime.record_buffer_s, then rerun from the {step} step.")
+        elif rec.get("passed"):
+            done.append(f"{step.capitalize()}: every row recorded ({rec.get('dropped_rows') or 0} dropped).")
     if ident is None:
         todo.append("No identification yet: run the excite and identify steps.")
     else:
@@ -75,7 +86,9 @@ def verdict(state: dict[str, Any]) -> tuple[bool, list[str], list[str]]:
                 if not c["passed"]]))
             todo.append("Do not run it: the plant differs from the model where the measured loop fails; run "
                         "avis diagnose on the excitation recording, or retune the controllers: section.")
-    if verify is not None and verify.get("comparison") is None:
+    if verify is not None and verify.get("comparison") is None and verify.get("dropped_rows"):
+        pass  # said above
+    elif verify is not None and verify.get("comparison") is None:
         f = verify.get("fault") or {}
         done.append(f"Verification FAILED: the daemon left the active mode during the measurement (fault "
                     f"{f.get('code')}: {f.get('message')}); the table is passive.")

@@ -119,3 +119,17 @@ def test_fuzz_json_shaped_lines_give_a_request_or_a_protocol_error_quickly(text,
         else:
             assert req.cmd in COMMANDS
             assert json.dumps(req.args, default=str)
+
+
+def test_recording_stop_names_what_it_stops():
+    from avis.runtime.service.protocol import parse_request
+
+    assert parse_request('{"cmd": "recording", "action": "stop", "prefix": "avis_1"}').args == \
+        {"action": "stop", "prefix": "avis_1"}
+    assert parse_request('{"cmd": "recording", "action": "stop", "target": "archive"}').args == \
+        {"action": "stop", "target": "archive"}
+    for bad, why in (('{"cmd": "recording", "action": "stop", "target": "all"}', "must be one of"),
+                     ('{"cmd": "recording", "action": "stop", "prefix": "a", "target": "archive"}', "not both"),
+                     ('{"cmd": "recording", "action": "start", "prefix": "a"}', "unknown recording argument")):
+        with pytest.raises(ProtocolError, match=why):
+            parse_request(bad)

@@ -1,0 +1,88 @@
+"""Nothing lost when the controller PC is busy, and recordings that have owners (issue 26),
+through the real daemon (``avis run`` subprocess, wall clock, sim driver).
+
+A writer starved by other work is reproduced exactly, not by hoping a CPU burner starves it:
+the recording's writer process is stopped (SIGSTOP) for longer than the old 4 s ring held and
+then continued, which is what a busy scheduler does to it, only longer.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from avis.recording import read_recording
+from avis.tools.identification.context import ContextError, join_segments
+from conftest import CONFIG, DaemonProcess
+
+pytestmark = pytest.mark.hil
+
+
+def _writer_pid(d: DaemonProcess, role: str) -> int:
+    rec = d.status()["recording"]
+    for r in rec.get("recorders") or [rec]:
+        if r.get("role", "recording") == role:
+            return int(r["writer_pid"])
+    raise AssertionError(f"no {role} recorder in {rec}")
+
+
+def _stall(pid: int, seconds: float) -> None:
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(seconds)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
+def test_a_writer_stalled_for_ten_seconds_loses_no_row_and_stops_only_its_own_recording(tmp_path):
+    d = DaemonProcess(tmp_path)
+    try:
+        start = d.request("recording", action="start", dir=str(tmp_path / "adhoc"))
+        assert start["ok"] and start["prefix"], start
+        d.wait_ticks(1000)
+        _stall(_writer_pid(d, "recording"), 10.0)  # 20 000 rows at 2 kHz: 5 x the old 4 s ring
+        d.wait_ticks(2000)
+        stop = d.request("recording", action="stop", prefix=start["prefix"])
+        assert stop["ok"] and stop["dropped_rows"] == 0 and stop["drops"] == [], stop
+        recs = [read_recording(f) for f in stop["files"]]
+        joined = join_segments(recs)  # consecutive ticks, no gap
+        assert joined.n_samples == stop["rows"] >= 20000  # the 10 s stall alone is 20 000 ticks
+        # A late or repeated stop (Ctrl-C of a client) never ends the archive.
+        again = d.request("recording", action="stop", prefix=start["prefix"])
+        assert again["ok"] and not again["was_recording"] and "is not running" in again["note"], again
+        plain = d.request("recording", action="stop")
+        assert plain["ok"] and not plain["was_recording"] and plain["recording"], plain
+        assert d.status()["recording"] is not None  # the archive records on
+        arch = d.request("recording", action="stop", target="archive")
+        assert arch["ok"] and arch["files"] and not arch["recording"], arch
+        assert d.status()["recording"] is None
+    finally:
+        d.stop()
+
+
+def test_every_drop_is_logged_with_its_ticks_and_a_gap_is_named_by_its_cause(tmp_path):
+    """A ring smaller than the stall: the rows are lost, but said so in the log (once per episode,
+    with the ticks), in the stop reply, in the next segment's sidecar, and join_segments names
+    the cause instead of only the symptom."""
+    cfg = tmp_path / "small_ring.yaml"
+    cfg.write_text((CONFIG / "default.yaml").read_text() + "\nruntime:\n  record_buffer_s: 1.0\n")
+    d = DaemonProcess(tmp_path, config=cfg)
+    try:
+        start = d.request("recording", action="start", dir=str(tmp_path / "adhoc"))
+        d.wait_ticks(1000)
+        _stall(_writer_pid(d, "recording"), 4.0)  # 8000 ticks against a 2000-row ring
+        d.wait_ticks(2000)
+        stop = d.request("recording", action="stop", prefix=start["prefix"])
+        assert stop["dropped_rows"] > 1000 and len(stop["drops"]) == 1, stop
+        first, last = stop["drops"][0]["first_tick"], stop["drops"][0]["last_tick"]
+        assert last - first + 1 == stop["drops"][0]["rows"] == stop["dropped_rows"]
+        recs = [read_recording(f) for f in stop["files"]]
+        with pytest.raises(ContextError, match="rows are missing before it, the recorder dropped them"):
+            join_segments(recs)
+    finally:
+        d.stop()
+    log = d.output()
+    hits = [ln for ln in log.splitlines() if "rows dropped, ticks" in ln]
+    assert len(hits) == 1 and f"ticks {first}..{last}" in hits[0], log[-3000:]
