@@ -28,7 +28,7 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 
 from avis.errors import LocatedError
-from avis.recording import RecordingError, check_time
+from avis.recording import MAX_COLUMNS, RecordingError, check_time, open_regular
 
 FORMAT = "avis-archive/1"
 SUFFIXES = (".h5", ".hdf5")
@@ -213,6 +213,8 @@ def _open(path: str | Path) -> Any:
     import h5py
 
     name = str(path)
+    # A regular file only (links resolved): HDF5 would block on a FIFO and read a device forever.
+    open_regular(path, "recording archive").close()
     try:
         # SWMR read: an archive whose writer is still running (or died) reads up to its last flush.
         return h5py.File(path, "r", libver="latest", swmr=True)
@@ -228,6 +230,8 @@ def read_archive_header(path: str | Path) -> tuple[tuple[str, ...], dict[str, An
 
 
 def _header(f: Any, name: str) -> tuple[tuple[str, ...], dict[str, Any], int]:
+    import h5py
+
     attrs = f.attrs
     fmt = attrs.get("format")
     fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
@@ -241,11 +245,21 @@ def _header(f: Any, name: str) -> tuple[tuple[str, ...], dict[str, Any], int]:
         raise ArchiveError(f"attribute 'columns' must start with 't', got {list(columns)}", name)
     if "signals" not in f:
         raise ArchiveError("has no group 'signals'", name)
+    if len(columns) > MAX_COLUMNS:
+        raise ArchiveError(f"has {len(columns)} columns; a recording may have at most {MAX_COLUMNS}", name)
     lengths = set()
     for c in columns:
         if c not in f["signals"]:
             raise ArchiveError("is listed in 'columns' but missing", name, f"signals/{c}")
-        ds = f["signals"][c]
+        link = f["signals"].get(c, getlink=True)
+        if not isinstance(link, h5py.HardLink):
+            # A soft or external link reads another file or place than the one given (an
+            # external one: any file the reader can open). An archive holds its own data.
+            raise ArchiveError(f"is a {type(link).__name__}, not a dataset of this file", name, f"signals/{c}")
+        try:
+            ds = f["signals"][c]
+        except (KeyError, OSError, RuntimeError) as exc:
+            raise ArchiveError(f"cannot be read: {exc}", name, f"signals/{c}") from None
         if ds.ndim != 1 or ds.dtype.kind != "f":
             raise ArchiveError(f"must be a 1-D float dataset, got shape {ds.shape} of {ds.dtype}", name, f"signals/{c}")
         lengths.add(ds.shape[0])
@@ -272,7 +286,11 @@ def iter_archive_chunks(path: str | Path, chunk_rows: int) -> Iterator[tuple[int
         last_t = None
         for start in range(0, n, chunk_rows):
             stop = min(n, start + chunk_rows)
-            block = np.column_stack([sig[c][start:stop] for c in columns])
+            try:
+                block = np.column_stack([sig[c][start:stop] for c in columns])
+            except (OSError, KeyError, RuntimeError, ValueError) as exc:  # a truncated or corrupted file
+                raise ArchiveError(f"cannot read samples {start}..{stop}: {exc} (a truncated or damaged file?)",
+                                   name) from None
             finite = np.isfinite(block)
             if not finite.all():
                 r, c = map(int, np.argwhere(~finite)[0])

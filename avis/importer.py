@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +26,10 @@ from typing import Mapping
 import numpy as np
 
 from avis.errors import InputError, LocatedError
-from avis.recording import FORMAT, TIME_STEP_RTOL, write_recording
+from avis.recording import FORMAT, TIME_STEP_RTOL, RecordingError, open_regular, write_recording
+
+#: Largest source file `avis import` reads [bytes] (it holds the text and the samples at once).
+MAX_IMPORT_BYTES = 1 << 30
 
 #: Destination names: a letter prefix and a channel number (u1, x1, y3, b1), or any word.
 _DEST = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
@@ -135,7 +139,16 @@ def import_csv(src: str | Path, dest: str | Path, spec: ImportSpec) -> Path:
     """
     name = str(src)
     try:
-        text = Path(src).read_text(encoding="utf-8-sig")
+        fh = open_regular(src, "CSV to import")
+    except RecordingError as exc:
+        raise ImportCsvError(exc.reason, name) from None
+    try:
+        with fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size > MAX_IMPORT_BYTES:
+                raise ImportCsvError(f"is {size / 2**30:.2f} GiB; avis import reads at most "
+                                     f"{MAX_IMPORT_BYTES / 2**30:g} GiB at once: split the file", name)
+            text = fh.read(MAX_IMPORT_BYTES + 1).decode("utf-8-sig")
     except OSError as exc:
         raise ImportCsvError(f"cannot read: {exc.strerror or exc}", name) from None
     except UnicodeDecodeError as exc:

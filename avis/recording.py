@@ -7,8 +7,11 @@ runtime's recorder can append blocks and flush without holding a whole recording
 """
 from __future__ import annotations
 
+import io
 import itertools
 import math
+import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -32,6 +35,76 @@ class RecordingError(LocatedError):
     def __init__(self, message: str, file: str, line: int | None = None, column: str | None = None):
         self.column = column
         super().__init__(message, file, line, item_label="column", item=column)
+
+
+#: Most columns a recording may have (the table's full set is 19; other rigs a few dozen).
+MAX_COLUMNS = 4096
+#: Longest line of a recording [characters]: a header of MAX_COLUMNS names, or a row of them.
+MAX_LINE_CHARS = 64 * MAX_COLUMNS
+#: Largest sidecar [bytes] (the runtime's are under 2 kB).
+MAX_SIDECAR_BYTES = 1 << 20
+#: Largest recording read whole into memory [bytes of file] (8 bytes a value: about half of a
+#: CSV's text). Longer ones stream (avis identify and diagnose do) or go to HDF5 (avis export).
+MAX_IN_MEMORY_BYTES = 4 << 30
+
+
+def open_regular(path: str | Path, what: str = "recording") -> io.BufferedReader:
+    """A regular file opened for reading, after links are resolved, without ever blocking.
+
+    A FIFO would block the reader forever and ``/dev/zero`` (or a link to it) would never end:
+    both, devices, directories and sockets are refused before a byte is read.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    what : str
+        What it is, for the message.
+
+    Returns
+    -------
+    io.BufferedReader
+        The open file (binary; wrap it for text).
+
+    Raises
+    ------
+    RecordingError
+        Naming the file and what it is instead of a regular file.
+    """
+    name = str(path)
+    try:
+        # O_NONBLOCK: opening a FIFO without a writer returns at once instead of waiting.
+        fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0))
+    except OSError as exc:
+        raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                    or stat.S_ISBLK(st.st_mode) else "a directory" if stat.S_ISDIR(st.st_mode)
+                    else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+            raise RecordingError(f"is {kind}: a {what} must be a regular file", name)
+        os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _text(path: str | Path) -> io.TextIOWrapper:
+    """A recording's CSV as text (a spreadsheet's byte-order mark is fine), opened by :func:`open_regular`."""
+    return io.TextIOWrapper(open_regular(path), encoding="utf-8-sig", newline=None)
+
+
+def _bounded_lines(fh: io.TextIOWrapper, name: str, first_line: int) -> Iterator[str]:
+    """The file's lines, each at most :data:`MAX_LINE_CHARS` (a longer one is refused, never read whole)."""
+    n = first_line
+    while line := fh.readline(MAX_LINE_CHARS + 1):
+        if len(line) > MAX_LINE_CHARS:
+            raise RecordingError(f"is longer than {MAX_LINE_CHARS} characters (at most {MAX_COLUMNS} columns of a "
+                                 "number each)", name, n)
+        yield line
+        n += 1
 
 
 @dataclass(frozen=True)
@@ -97,9 +170,21 @@ def read_meta(csv_path: str | Path) -> dict[str, Any]:
     ypath = sidecar_path(csv_path)
     name = str(ypath)
     try:
-        text = ypath.read_text(encoding="utf-8")
+        fh = open_regular(ypath, "sidecar")
+    except RecordingError as exc:
+        if not ypath.exists():
+            raise RecordingError(f"cannot read the recording's sidecar: {exc.reason.removeprefix('cannot read: ')}",
+                                 name) from None
+        raise
+    try:
+        with fh:
+            raw = fh.read(MAX_SIDECAR_BYTES + 1)
     except OSError as exc:
         raise RecordingError(f"cannot read the recording's sidecar: {exc.strerror or exc}", name) from None
+    if len(raw) > MAX_SIDECAR_BYTES:
+        raise RecordingError(f"is larger than {MAX_SIDECAR_BYTES} bytes: not a recording's sidecar", name)
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name) from None
     try:
@@ -110,6 +195,8 @@ def read_meta(csv_path: str | Path) -> dict[str, Any]:
         raise RecordingError(message, name, line) from None
     except yaml.YAMLError as exc:
         raise RecordingError(f"is not valid YAML: {exc}", name) from None
+    except RecursionError:
+        raise RecordingError("nests too deep to be a recording's sidecar", name) from None
     if not isinstance(meta, dict):
         raise RecordingError("must be a mapping of keys", name, 1)
     lines = {str(k.value): k.start_mark.line + 1 for k, _ in node.value} if node is not None else {}
@@ -147,8 +234,8 @@ def read_header(csv_path: str | Path) -> tuple[tuple[str, ...], dict[str, Any]]:
         return columns, meta
     name = str(csv_path)
     try:
-        with open(csv_path, encoding="utf-8-sig") as fh:  # a spreadsheet's byte-order mark is fine
-            first = fh.readline()
+        with _text(csv_path) as fh:
+            first = next(_bounded_lines(fh, name, 1), "")
     except OSError as exc:
         # The CSV first: a missing recording is reported as missing, not as a missing sidecar.
         raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
@@ -158,6 +245,8 @@ def read_header(csv_path: str | Path) -> tuple[tuple[str, ...], dict[str, Any]]:
     if not first.strip():
         raise RecordingError("has no header line", name, 1)
     columns = tuple(c.strip() for c in first.rstrip("\r\n").split(","))
+    if len(columns) > MAX_COLUMNS:
+        raise RecordingError(f"has {len(columns)} columns; a recording may have at most {MAX_COLUMNS}", name, 1)
     if columns[0] != "t":
         raise RecordingError(f"the first column must be 't', got {columns[0]!r}", name, 1, columns[0])
     for i, c in enumerate(columns):
@@ -211,9 +300,10 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS, *, si: bool 
     start, last_t = 0, None
     blank_at: int | None = None  # row index of a blank line that only more samples would make inner
     try:
-        with open(csv_path, encoding="utf-8-sig", newline=None) as fh:
-            fh.readline()
-            while lines := list(itertools.islice(fh, chunk_rows)):
+        with _text(csv_path) as fh:
+            fh.readline(MAX_LINE_CHARS + 1)  # the header, checked by read_header
+            rows = _bounded_lines(fh, name, 2)
+            while lines := list(itertools.islice(rows, chunk_rows)):
                 # Trailing empty lines are tolerated (an editor's final newline); inside, not.
                 tail = len(lines)
                 while tail and not lines[tail - 1].strip():
@@ -274,6 +364,12 @@ def read_recording(csv_path: str | Path, *, si: bool = False) -> Recording:
     gains ``si_conversion``, column -> factor applied, for the reports.
     """
     columns, meta = read_header(csv_path)
+    if not _is_archive(csv_path):
+        size = os.stat(csv_path).st_size
+        if size > MAX_IN_MEMORY_BYTES:
+            raise RecordingError(f"is {size / 2**30:.1f} GiB; read whole it would take about {size / 2**31:.1f} GiB of "
+                                 f"memory (the limit is {MAX_IN_MEMORY_BYTES / 2**30:g} GiB of file): split it, or "
+                                 "use a tool that streams it (avis identify, avis diagnose)", str(csv_path))
     if si:
         conv = stated_conversion(meta, columns, _meta_where(csv_path))
         if conv:
