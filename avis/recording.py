@@ -11,7 +11,6 @@ import io
 import itertools
 import math
 import os
-import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -21,6 +20,7 @@ import yaml
 
 from avis import kernels
 from avis.errors import LocatedError, yaml_problem
+from avis.files import NotRegularFile, open_regular_fd
 from avis.units import factor_row, stated_conversion
 
 FORMAT = "avis-recording/1"
@@ -71,24 +71,10 @@ def open_regular(path: str | Path, what: str = "recording") -> io.BufferedReader
     RecordingError
         Naming the file and what it is instead of a regular file.
     """
-    name = str(path)
     try:
-        # O_NONBLOCK: opening a FIFO without a writer returns at once instead of waiting.
-        fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0))
-    except OSError as exc:
-        raise RecordingError(f"cannot read: {exc.strerror or exc}", name) from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
-                    or stat.S_ISBLK(st.st_mode) else "a directory" if stat.S_ISDIR(st.st_mode)
-                    else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-            raise RecordingError(f"is {kind}: a {what} must be a regular file", name)
-        os.set_blocking(fd, True)
-        return os.fdopen(fd, "rb")
-    except BaseException:
-        os.close(fd)
-        raise
+        return os.fdopen(open_regular_fd(path, f"a {what}"), "rb")
+    except NotRegularFile as exc:
+        raise RecordingError(exc.reason.replace("cannot read file:", "cannot read:"), str(path)) from None
 
 
 def _text(path: str | Path) -> io.TextIOWrapper:

@@ -17,13 +17,13 @@ from __future__ import annotations
 import errno
 import os
 import re
-import stat
 import time
 
 import yaml
 
 from avis.config.schema import ConfigError
 from avis.errors import yaml_problem
+from avis.files import NotRegularFile, open_regular_fd
 
 #: Largest payload file [bytes]; the shipped ones are ~3 kB.
 MAX_FILE_BYTES = 256 * 1024
@@ -50,19 +50,14 @@ def read_bounded(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES, timeo
     """
     name = os.fspath(path)
     try:
-        # O_NONBLOCK: opening a FIFO without a writer returns at once instead of waiting.
-        fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0))
-    except OSError as exc:
-        raise ConfigError(f"cannot read file: {exc.strerror or exc}", name) from None
+        fd = open_regular_fd(name, "a payload")
+    except NotRegularFile as exc:
+        raise ConfigError(exc.reason, name) from None
     try:
         st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
-                    or stat.S_ISBLK(st.st_mode) else "a directory" if stat.S_ISDIR(st.st_mode)
-                    else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-            raise ConfigError(f"is {kind}: a payload must be a regular file", name)
         if st.st_size > max_bytes:
             raise ConfigError(f"is {st.st_size} bytes; a payload file may be at most {max_bytes} bytes", name)
+        os.set_blocking(fd, False)  # a read that would wait counts against the timeout below
         deadline = time.monotonic() + timeout_s
         chunks: list[bytes] = []
         total = 0
