@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,7 +63,14 @@ def _str(v: Any, key: str, choices: tuple[str, ...] | None = None) -> str:
         raise ProtocolError(f"'{key}' must be a non-empty string, got {json.dumps(v)}")
     if choices is not None and v not in choices:
         raise ProtocolError(f"'{key}' must be one of {', '.join(choices)}, got {json.dumps(v)}")
+    if _CONTROL.search(v):
+        # A NUL in a path is a ValueError deep in the file system calls; a newline in a name
+        # forges a log line: neither reaches the daemon.
+        raise ProtocolError(f"'{key}' must not contain control characters (NUL, newline, ...), got {json.dumps(v)}")
     return v
+
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
 
 def _num(v: Any, key: str, lo: float | None = None, hi: float | None = None, positive: bool = False) -> float:

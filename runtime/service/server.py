@@ -18,7 +18,9 @@ import os
 import socket
 import socketserver
 import stat
+import struct
 import threading
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -31,6 +33,13 @@ Handler = Callable[[Request], "dict | bytes"]
 MAX_CONNECTIONS = 32
 #: Pending connects the kernel queues before refusing (socketserver's default is 5).
 BACKLOG = 128
+#: A connection with no request for this long is closed [s] (idle clients cannot hold every slot).
+IDLE_TIMEOUT_S = 120.0
+#: A request line must be complete this long after its first byte [s] (a client trickling bytes).
+LINE_TIMEOUT_S = 10.0
+#: Slots beyond MAX_CONNECTIONS kept for the daemon's own user and root (a local administrator's
+#: ``avis ctl`` gets in when every ordinary slot is taken).
+ADMIN_SLOTS = 2
 
 
 class SocketInUse(AvisError, OSError):
@@ -58,18 +67,54 @@ def _prepare_path(path: Path) -> None:
 class _Conn(socketserver.StreamRequestHandler):
     server: "_Server"
 
-    def handle(self) -> None:
+    def _lines(self):
+        """Request lines, each complete within LINE_TIMEOUT_S of its first byte; the connection
+        ends after IDLE_TIMEOUT_S without a request. A line longer than MAX_LINE_BYTES is yielded
+        cut (the caller refuses it)."""
+        sock: socket.socket = self.request
+        buf = b""
+        started = 0.0
         while True:
+            nl = buf.find(b"\n")
+            if nl >= 0:
+                line, buf = buf[:nl + 1], buf[nl + 1:]
+                started = time.monotonic() if buf else 0.0
+                yield line
+                continue
+            if len(buf) > MAX_LINE_BYTES:
+                yield buf[:MAX_LINE_BYTES + 1]
+                return
+            if buf:
+                left = LINE_TIMEOUT_S - (time.monotonic() - started)
+                if left <= 0:
+                    self._send(error_reply(f"request line not complete within {LINE_TIMEOUT_S:g} s; closing the "
+                                           "connection"))
+                    return
+                sock.settimeout(left)
+            else:
+                sock.settimeout(IDLE_TIMEOUT_S)
             try:
-                line = self.rfile.readline(MAX_LINE_BYTES + 1)
+                chunk = sock.recv(65536)
+            except socket.timeout:
+                if buf:
+                    continue  # the line's deadline, said above
+                return  # idle: close quietly
             except OSError:
                 return
-            if not line:
+            if not chunk:
                 return
+            if not buf:
+                started = time.monotonic()
+            buf += chunk
+
+    def handle(self) -> None:
+        for line in self._lines():
             if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
                 self._send(error_reply(f"request longer than {MAX_LINE_BYTES} bytes; closing the connection"))
                 return
             if not line.strip():
+                if not self._send(error_reply("empty request line: send one JSON object per line")):
+                    return
                 continue
             try:
                 req = parse_request(line)
@@ -95,6 +140,17 @@ class _Conn(socketserver.StreamRequestHandler):
             return False
 
 
+def _is_admin(conn: socket.socket) -> bool:
+    """The peer runs as root or as the daemon's own user (SO_PEERCRED: the kernel says, the
+    client cannot claim it)."""
+    try:
+        _pid, uid, _gid = struct.unpack("3i", conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                               struct.calcsize("3i")))
+    except (OSError, AttributeError):
+        return False
+    return uid in (0, os.getuid())
+
+
 class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
     daemon_threads = True
     allow_reuse_address = False
@@ -111,6 +167,8 @@ class _Server(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
     def process_request(self, request, client_address) -> None:
         with self._lock:
             full = self._active >= self.max_connections
+            if full and self._active < self.max_connections + ADMIN_SLOTS and _is_admin(request):
+                full = False
             if full:
                 self.refused += 1
             else:
