@@ -11,6 +11,7 @@ import io
 import itertools
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -303,6 +304,14 @@ def iter_chunks(csv_path: str | Path, chunk_rows: int = CHUNK_ROWS, *, si: bool 
                     blank_at = start + tail
                 if not tail:
                     continue
+                if not lines[tail - 1].endswith(("\n", "\r")) and _cut(lines[tail - 1], ncol):
+                    # Only the file's last line can lack its newline: a writer stopped mid-line (a
+                    # full disk, a kill). The rows before it are good; the cut one is dropped, said.
+                    warnings.warn(f"{name}:{start + tail + 1}: the last line is cut ({len(lines[tail - 1])} "
+                                  "characters, no newline): ignored, the rows before it are read", stacklevel=2)
+                    tail -= 1
+                    if not tail:
+                        continue
                 block = _parse_block(lines[:tail], columns, name, start)
                 if last_t is None:
                     check_time(block[:, 0], rate, name, first_line=start + 2)
@@ -364,6 +373,19 @@ def read_recording(csv_path: str | Path, *, si: bool = False) -> Recording:
     data = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
     return Recording(path=str(csv_path), sample_rate_hz=meta["sample_rate_hz"], columns=columns, data=data,
                      meta=meta)
+
+
+def _cut(line: str, ncol: int) -> bool:
+    """A final line that is not a whole row: too few cells, or a last cell that is no number
+    (too many cells is no cut: that row is refused as ragged)."""
+    cells = line.split(",")
+    if len(cells) != ncol:
+        return len(cells) < ncol
+    try:
+        float(cells[-1])
+    except ValueError:
+        return True
+    return False
 
 
 def _parse_block(lines: list[str], columns: Sequence[str], name: str, start: int) -> np.ndarray:

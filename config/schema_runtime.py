@@ -9,6 +9,9 @@ from avis.config.schema import Field, Section
 #: Longest fault / stop ramp [s]: the forces must be at zero this soon after a fault, whatever
 #: the payload file says (a ramp of minutes would leave the table driven by a faulted loop).
 MAX_RAMP_TIME_S = 0.2
+#: Shortest one [s]: a ramp is a few ticks at least (1e-300 s was an instant force step, the
+#: jolt the ramp exists to avoid; 1 ms is 2 ticks at 2 kHz, 10 at 10 kHz).
+MIN_RAMP_TIME_S = 1e-3
 
 RUNTIME = Section(
     {
@@ -45,7 +48,7 @@ RUNTIME = Section(
 SUPERVISOR = Section(
     {
         "ramp_time_s": Field("float", "time to ramp forces to zero on a fault or a stop [s of wall time]",
-                             required=False, default=0.02, gt=0, le=MAX_RAMP_TIME_S),
+                             required=False, default=0.02, ge=MIN_RAMP_TIME_S, le=MAX_RAMP_TIME_S),
         "stale_ticks": Field("int", "ticks without a new sensor frame before a fault", required=False, default=3,
                              ge=1, le=100),
         "freeze_ticks": Field("int", "identical readings in a row that mean a frozen sensor",

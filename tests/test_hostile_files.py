@@ -139,3 +139,17 @@ def test_any_sidecar_text_gives_a_recording_error_property(tmp_path_factory, tex
         read_meta(p)
     except RecordingError:
         pass
+
+
+def test_a_last_line_cut_by_a_full_disk_loses_only_that_row(tmp_path):
+    p = _rec(tmp_path, "cut")
+    text = p.read_text()
+    p.write_text(text + "0.2,0.19866")  # a row cut mid-line, no newline
+    with pytest.warns(UserWarning, match="cut.csv:202: the last line is cut"):
+        rec = read_recording(p)
+    assert rec.n_samples == 200
+    p.write_text(text.rstrip("\n"))  # a whole last row without its newline is a row
+    assert read_recording(p).n_samples == 200
+    p.write_text(text + "0.2,x,1\n0.201,1,1\n")  # inside the file a bad row is still refused
+    with pytest.raises(RecordingError, match="cut.csv:202"):
+        read_recording(p)

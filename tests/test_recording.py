@@ -252,6 +252,10 @@ def test_any_ragged_line_is_located_property(tmp_path_factory, row, delta):
     cells = cells[:delta] if delta < 0 else cells + ["0"] * delta
     lines[row + 1] = ",".join(cells)
     path = _write(tmp_path_factory.mktemp("rag"), "\n".join(lines))
+    if row == 9 and delta < 0:  # the last line, short and without its newline: a cut row (issue 26)
+        with pytest.warns(UserWarning, match="the last line is cut"):
+            assert read_recording(path).n_samples == 9
+        return
     with pytest.raises(RecordingError, match="ragged") as info:
         read_recording(path)
     assert info.value.line == row + 2

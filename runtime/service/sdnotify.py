@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import socket
 import sys
 import time
@@ -95,7 +96,21 @@ def under_journald(stream: Any) -> bool:
     return st.st_dev == int(dev) and st.st_ino == int(ino)
 
 
-class JournalFormatter(logging.Formatter):
+_CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f]")
+
+
+class EscapingFormatter(logging.Formatter):
+    """Control characters of a message escaped (``\\n``, ``\\x1b``): a payload named with a
+    newline, a path a client sent, cannot forge a second log line or drive the terminal. The
+    traceback appended to an error keeps its lines."""
+
+    def formatMessage(self, record: logging.LogRecord) -> str:
+        record.message = _CONTROL.sub(lambda m: m.group(0).encode("unicode_escape").decode("ascii"),
+                                      record.message)
+        return super().formatMessage(record)
+
+
+class JournalFormatter(EscapingFormatter):
     """``<priority>message`` on every line, no timestamp: journald stamps each entry itself
     and files it under that priority (``journalctl -p warning`` shows faults)."""
 
@@ -109,7 +124,7 @@ def log_formatter(stream: Any, name: str = "avis") -> logging.Formatter:
     """Journal format under journald, else one timestamp and the level name."""
     if under_journald(stream):
         return JournalFormatter(f"{name}: %(message)s")
-    return logging.Formatter(f"%(asctime)s {name} %(levelname)s %(message)s")
+    return EscapingFormatter(f"%(asctime)s {name} %(levelname)s %(message)s")
 
 
 def configure_logging(level: str | int, name: str = "avis", stream: Any = None) -> None:

@@ -77,3 +77,20 @@ def test_systemd_unit_is_notify_reload_with_watchdog_and_a_valid_command_line():
     cmd_run.add_arguments(p)
     args = p.parse_args(argv[2:])
     assert args.socket == "${RUNTIME_DIRECTORY}/avis.sock" and args.driver == "sim"  # tests/config/test_avis_service.py
+
+
+def test_a_closed_pipe_is_no_traceback(monkeypatch):
+    """``avis ... | head -1``: the reader closes the pipe early; exit 141, no BrokenPipeError."""
+    import io
+    import os
+
+    from avis.cli.main import main
+
+    r, w = os.pipe()
+    os.close(r)  # the reader is gone: every write fails with EPIPE
+    out = io.TextIOWrapper(os.fdopen(w, "wb", buffering=0), write_through=True)
+    monkeypatch.setattr("sys.stdout", out)
+    try:
+        assert main(["completion", "bash"]) == 141
+    finally:
+        out.close()

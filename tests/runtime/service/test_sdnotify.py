@@ -74,7 +74,16 @@ def test_journal_lines_carry_the_syslog_priority_and_no_timestamp(tmp_path, monk
     rec = lambda lvl, msg: logging.LogRecord("avis.daemon", lvl, __file__, 1, msg, None, None)  # noqa: E731
     assert fmt.format(rec(logging.WARNING, "[tick 5] fault: saturation")) == "<4>avis: [tick 5] fault: saturation"
     assert fmt.format(rec(logging.ERROR, "control loop died")) == "<3>avis: control loop died"
-    assert fmt.format(rec(logging.INFO, "two\nlines")) == "<6>avis: two\n<6>lines"
+    # A newline in a message is escaped (a logged name cannot forge a line, issue 26); the lines
+    # of a traceback each carry the priority.
+    assert fmt.format(rec(logging.INFO, "two\nlines")) == "<6>avis: two\\nlines"
+    try:
+        raise ValueError("boom")
+    except ValueError:
+        import sys
+
+        tb = logging.LogRecord("avis.daemon", logging.ERROR, __file__, 1, "died", None, sys.exc_info())
+    assert all(ln.startswith("<3>") for ln in fmt.format(tb).splitlines())
     out.close()
 
 
@@ -84,3 +93,28 @@ def test_outside_the_journal_one_timestamp_and_the_level(tmp_path, monkeypatch):
         assert not sdnotify.under_journald(out)
         line = sdnotify.log_formatter(out).format(logging.LogRecord("x", logging.WARNING, __file__, 1, "m", None, None))
     assert line.count(":") == 2 and line.endswith("avis WARNING m")  # HH:MM:SS once
+
+
+def test_a_newline_in_a_logged_name_cannot_forge_a_line():
+    import io
+    import logging
+
+    from avis.runtime.service.sdnotify import log_formatter
+
+    out = io.StringIO()
+    h = logging.StreamHandler(out)
+    h.setFormatter(log_formatter(out, "avis"))
+    lg = logging.getLogger("avis.test.escape")
+    lg.addHandler(h)
+    lg.propagate = False
+    try:
+        lg.warning("payload swap accepted: %s", "evil\n2026-12-25 avis ERROR forged\x1b[2J")
+        try:
+            raise ValueError("boom")
+        except ValueError:
+            lg.exception("with a traceback")
+    finally:
+        lg.removeHandler(h)
+    lines = out.getvalue().splitlines()
+    assert "evil\\n2026-12-25 avis ERROR forged\\x1b[2J" in lines[0] and "forged" not in "".join(lines[1:2])
+    assert any(ln.startswith("Traceback") for ln in lines)  # a traceback keeps its lines
