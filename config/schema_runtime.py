@@ -14,6 +14,9 @@ from avis.plant.effects.registry import SchemaField
 #: Longest fault / stop ramp [s]: the forces must be at zero this soon after a fault, whatever
 #: the payload file says (a ramp of minutes would leave the table driven by a faulted loop).
 MAX_RAMP_TIME_S = 0.2
+#: Shortest one [s]: a ramp is a few ticks at least (1e-300 s was an instant force step, the
+#: jolt the ramp exists to avoid; 1 ms is 2 ticks at 2 kHz, 10 at 10 kHz).
+MIN_RAMP_TIME_S = 1e-3
 
 RUNTIME = Section(
     {
@@ -34,8 +37,10 @@ RUNTIME = Section(
                                 required=False, default=0.25, gt=0, le=0.5),
         "record_rotate_mb": Field("float", "start a new recording file beyond this size [MB]", required=False,
                                   default=64.0, gt=0, le=4096),
-        "record_buffer_s": Field("float", "ring buffer between the loop and the writer thread [s of samples]",
-                                 required=False, default=4.0, gt=0, le=600),
+        "record_buffer_s": Field("float", "ring buffer between the loop and the recording's writer [s of "
+                                          "samples]: how long a writer starved by other work on the PC may "
+                                          "stall without a row lost (60 s at 2 kHz, 19 columns: 18 MB)",
+                                 required=False, default=60.0, gt=0, le=600),
         "record_format": Field("str", "file format of avis run --record: csv (the interchange format) or h5 "
                                       "(the compressed HDF5 archive)", required=False, default="csv",
                                choices=("csv", "h5")),
@@ -48,7 +53,7 @@ RUNTIME = Section(
 SUPERVISOR = Section(
     {
         "ramp_time_s": Field("float", "time to ramp forces to zero on a fault or a stop [s of wall time]",
-                             required=False, default=0.02, gt=0, le=MAX_RAMP_TIME_S),
+                             required=False, default=0.02, ge=MIN_RAMP_TIME_S, le=MAX_RAMP_TIME_S),
         "stale_ticks": Field("int", "ticks without a new sensor frame before a fault", required=False, default=3,
                              ge=1, le=100),
         "freeze_ticks": Field("int", "identical readings in a row that mean a frozen sensor",

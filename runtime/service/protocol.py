@@ -18,7 +18,10 @@ cmd                arguments
                    ``channels`` (list of 1..4), ``level_N``, optional ``f_lo_hz``, ``f_hi_hz``,
                    ``duration_s``, ``period_s``, ``seed``, ``periods_per_block``,
                    ``identify`` (default true: refused unless it can identify the 4 x 4 FRF)
-``recording``      ``action``: start | stop; for start optional ``dir``
+``recording``      ``action``: start | stop; for start optional ``dir``; for stop optional
+                   ``prefix`` (stop only the recording started under that prefix: what a
+                   start replied) or ``target`` (``recording``, the default: the ad-hoc
+                   recording; ``archive``: the ``--record`` archive, only ever on purpose)
 ``shutdown``       none: ramp forces to zero and exit 0
 =================  ==========================================================================
 """
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,7 +63,14 @@ def _str(v: Any, key: str, choices: tuple[str, ...] | None = None) -> str:
         raise ProtocolError(f"'{key}' must be a non-empty string, got {json.dumps(v)}")
     if choices is not None and v not in choices:
         raise ProtocolError(f"'{key}' must be one of {', '.join(choices)}, got {json.dumps(v)}")
+    if _CONTROL.search(v):
+        # A NUL in a path is a ValueError deep in the file system calls; a newline in a name
+        # forges a log line: neither reaches the daemon.
+        raise ProtocolError(f"'{key}' must not contain control characters (NUL, newline, ...), got {json.dumps(v)}")
     return v
+
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
 
 def _num(v: Any, key: str, lo: float | None = None, hi: float | None = None, positive: bool = False) -> float:
@@ -133,12 +144,18 @@ def _excitation(a: dict[str, Any]) -> dict[str, Any]:
 
 def _recording(a: dict[str, Any]) -> dict[str, Any]:
     action = _str(a.pop("action", None), "action", ("start", "stop"))
-    extra = set(a) - ({"dir"} if action == "start" else set())
+    extra = set(a) - ({"dir"} if action == "start" else {"prefix", "target"})
     if extra:
         raise ProtocolError(f"unknown recording argument(s) {', '.join(sorted(extra))}")
     out: dict[str, Any] = {"action": action}
     if "dir" in a:
         out["dir"] = _str(a["dir"], "dir")
+    if "prefix" in a:
+        out["prefix"] = _str(a["prefix"], "prefix")
+    if "target" in a:
+        out["target"] = _str(a["target"], "target", ("recording", "archive"))
+    if "prefix" in out and out.get("target") == "archive":
+        raise ProtocolError("recording stop: give prefix or target=archive, not both")
     return out
 
 
