@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from avis.bench.cases import Row
+from avis.bench.rows import Row
 
 
 def _daemon(tmp: str, web: bool) -> tuple[subprocess.Popen, str]:
