@@ -25,6 +25,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from avis.controllers.checks import MIN_PHASE_MARGIN_DEG, Check
 from avis.plant import TableParameters, db
 from avis.recording import Recording
 from avis.tools.identification.context import (MassLineCheck, RecordingPayload, frf_for_recording,
@@ -42,24 +43,11 @@ MIN_RETURN_DIFFERENCE = 0.5
 MAX_RETURN_DIFFERENCE_GAP = 0.15
 #: Measured lines whose FRF matrix is known better than this (relative std) judge the loop.
 MAX_REL_FRF_STD = 0.1
-#: Phase margin every loop must keep on the measured plant [deg] (the design's own minimum).
-MIN_PHASE_MARGIN_DEG = 35.0
+#: Phase margin every loop must keep on the measured plant [deg]: the design's own minimum
+#: (MIN_PHASE_MARGIN_DEG of avis.controllers.checks, imported above), the same judgement on data.
 #: Band and coherence of the transmissibility comparison.
 COMPARE_BAND_HZ = (0.5, 40.0)
 MIN_T_COHERENCE = 0.9
-
-
-@dataclass(frozen=True)
-class Check:
-    """One pass/fail judgement with its figure and limit."""
-
-    name: str
-    value: float
-    limit: str
-    passed: bool
-
-    def as_dict(self) -> dict:
-        return {"name": self.name, "value": self.value, "limit": self.limit, "passed": self.passed}
 
 
 @dataclass(frozen=True)
@@ -85,7 +73,7 @@ class Identification:
             "mass_line": {"ratio": self.mass.ratio, "band_hz": list(self.mass.band_hz), "message": self.mass.message},
             "frf": {"lines": int(self.frf.freqs_hz.size), "averages": self.frf.n_averages,
                     "line_spectrum": self.frf.line_spectrum},
-            "checks": [c.as_dict() for c in self.checks],
+            "checks": [c.summary() for c in self.checks],
         }
 
 
@@ -175,7 +163,7 @@ class LoopOnData:
                                           "model": float(self.return_difference_model.min())},
                 "phase_margins_deg": {"measured": [m for m, _ in self.phase_margins_measured],
                                       "model": [m for m, _ in self.phase_margins_model]},
-                "checks": [c.as_dict() for c in self.checks]}
+                "checks": [c.summary() for c in self.checks]}
 
 
 def measured_loop_checks(design: Any, frf: FrfEstimate, identified: TableParameters) -> LoopOnData:
