@@ -86,3 +86,24 @@ def test_every_drop_is_logged_with_its_ticks_and_a_gap_is_named_by_its_cause(tmp
     log = d.output()
     hits = [ln for ln in log.splitlines() if "rows dropped, ticks" in ln]
     assert len(hits) == 1 and f"ticks {first}..{last}" in hits[0], log[-3000:]
+
+
+def test_a_recording_target_is_checked_before_the_reply(tmp_path):
+    """``--dir /proc`` answered ``{"recording": true}`` and the writer then died every 20 s;
+    a root daemon created any folder it was given. Now refused at once, and nothing created."""
+    from pathlib import Path
+
+    d = DaemonProcess(tmp_path)
+    try:
+        for where, why in (("/proc/avis-rec", "not written under /proc"), ("/etc/avis-evil/rec", "under /etc"),
+                           (str(tmp_path / "a" / "b" / "c" / "d" / "e"), "would create")):
+            reply = d.request("recording", action="start", dir=where)
+            assert not reply["ok"] and why in reply["error"], reply
+        assert not Path("/etc/avis-evil").exists()
+        st = d.status()
+        running = st["recording"].get("recorders") or [st["recording"]]
+        assert [r["directory"] for r in running] == [str(d.record)]  # only the archive: no dead writer behind a "true"
+        ok = d.request("recording", action="start", dir=str(tmp_path / "fine"))
+        assert ok["ok"] and ok["recording"]
+    finally:
+        d.stop()

@@ -22,6 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from avis.archive import ArchiveWriter
+
+#: Permissions of the runtime's recording files: owner read/write, group read, nobody else.
+RECORDING_MODE = 0o640
 from avis.recording import Recording, RecordingWriter, read_recording
 
 #: Recording file formats the recorder writes, by name -> file suffix.
@@ -85,6 +88,10 @@ class SegmentWriter:
                                         chunk_samples=max(16, int(round(H5_CHUNK_S * self.rate_hz))), whole_chunks=True)
         else:
             self.writer = RecordingWriter(path, self.columns, self.rate_hz, full)
+        # The owner and the group (the socket's, 0660) read a recording; the world does not.
+        for p in (path, path.with_suffix(".yaml")):
+            if p.exists():
+                os.chmod(p, RECORDING_MODE)
         self.seg_tick0, self.seg_meta, self.last_file = tick0, meta if base is None else base, path
         self.on_file(path)
 

@@ -28,7 +28,7 @@ from avis.runtime.service.designer import DesignProcess
 from avis.runtime.service.monitor import Monitor
 from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
-from avis.runtime.service.recordings import Recordings
+from avis.runtime.service.recordings import Recordings, check_target
 from avis.runtime.service.redact import redacted
 from avis.runtime.service.sdnotify import notify, reload_done, reloading
 from avis.runtime.service.server import ControlServer
@@ -247,7 +247,7 @@ class Daemon:
     # ------------------------------------------------------------------ recording
     def _new_recorder(self, directory: str | None, fmt: str = "csv", rotate_s: float | None = None) -> Recorder:
         rs = self.settings
-        d = directory or self.options.record_dir or "avis-recordings"
+        d = str(check_target(directory or self.options.record_dir or "avis-recordings"))  # OSError says why
         meta = {"mode": "open_loop", "payload": None}
         prefix = self.recordings.unique_prefix(d)
         # A writer process: CSV formatting or compression in a thread would hold the GIL against the loop.

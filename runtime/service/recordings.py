@@ -12,6 +12,9 @@ session of the same kind (directory, format, rotation) whose first sidecar names
 from __future__ import annotations
 
 import logging
+import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -21,6 +24,64 @@ from avis.runtime.recorders import RecorderTee
 from avis.runtime.session import repair_dead_archives
 
 log = logging.getLogger("avis.daemon")
+
+#: Trees a recording is never written to: pseudo file systems and the system's own folders (a
+#: daemon running as root would otherwise create any folder a client names, /etc/... included).
+FORBIDDEN_ROOTS = ("/proc", "/sys", "/dev", "/run", "/boot", "/etc", "/usr", "/bin", "/sbin", "/lib", "/lib32",
+                   "/lib64", "/libx32", "/snap")
+#: Folders a start may create below the nearest existing one (commissioning's WORK/excite is 1-2).
+MAX_NEW_LEVELS = 3
+#: Free space a recording needs to start, and below which a dead writer is not restarted [bytes]:
+#: a full disk stops the recording with one clear line instead of a writer respawning forever.
+MIN_FREE_BYTES = 64 << 20
+#: Restarts of one recording's writer within RESTART_WINDOW_S before it is given up.
+MAX_RESTARTS = 3
+RESTART_WINDOW_S = 60.0
+
+
+def check_target(directory: str | Path) -> Path:
+    """The folder a recording may be written to, created; refuses, before anything is
+    started, what cannot work or must not be written.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The folder a client asked for (absolute, or relative to the daemon's working folder).
+
+    Returns
+    -------
+    Path
+        The resolved folder (it exists afterwards).
+
+    Raises
+    ------
+    OSError
+        Naming the folder and the reason: a system or pseudo file system tree, more than
+        :data:`MAX_NEW_LEVELS` new folders, not a directory, not writable (a probe file is
+        written and removed), less than :data:`MIN_FREE_BYTES` free.
+    """
+    path = Path(directory).expanduser().resolve()
+    for root in FORBIDDEN_ROOTS:
+        if path == Path(root) or Path(root) in path.parents:
+            raise OSError(f"{path}: recordings are not written under {root} (a system folder)")
+    existing, new = path, 0
+    while not existing.exists():
+        existing, new = existing.parent, new + 1
+    if new > MAX_NEW_LEVELS:
+        raise OSError(f"{path}: would create {new} new folders below {existing}; create the folder first")
+    if not existing.is_dir():
+        raise OSError(f"{existing}: is not a directory")
+    free = shutil.disk_usage(existing).free
+    if free < MIN_FREE_BYTES:
+        raise OSError(f"{path}: only {free / 2**20:.0f} MiB free (a recording needs {MIN_FREE_BYTES >> 20} MiB to start)")
+    path.mkdir(parents=True, exist_ok=True)
+    try:  # writable in fact, not only by its mode bits (a read-only mount, /proc-like trees)
+        fd, probe = tempfile.mkstemp(prefix=".avis-probe-", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OSError(f"{path}: cannot write there: {exc.strerror or exc}") from None
+    return path
 
 
 def describe(rec: Recorder) -> str:
@@ -52,6 +113,7 @@ class Recordings:
         self._make, self._attach = make, attach
         self.archive: Recorder | None = None
         self.adhoc: Recorder | None = None
+        self._restarts: dict[str, list[float]] = {"archive": [], "recording": []}
 
     def slot(self, fresh: tuple[Recorder, ...] = ()) -> Recorder | RecorderTee | None:
         """What the loop records into: the ad-hoc recorder first, then the archive."""
@@ -126,7 +188,21 @@ class Recordings:
     def replace(self, old: Recorder, note: str) -> Recorder | None:
         """A new session in place of ``old``, whose writer died; None if it cannot start (logged)."""
         is_archive = old is self.archive
+        role = "archive" if is_archive else "recording"
+        now = time.monotonic()
+        recent = [t for t in self._restarts[role] if now - t < RESTART_WINDOW_S] + [now]
+        self._restarts[role] = recent
         try:
+            free = shutil.disk_usage(old.directory).free
+        except OSError:
+            free = 0
+        try:
+            if free < MIN_FREE_BYTES:
+                raise OSError(f"only {free / 2**20:.0f} MiB free on its disk (a full disk); start it again once there "
+                              "is space")
+            if len(recent) > MAX_RESTARTS:
+                raise OSError(f"its writer died {len(recent)} times within {RESTART_WINDOW_S:g} s ({old.error}); not "
+                              "restarting it again")
             new = self._make(str(old.directory), old.fmt, old.rotate_s)
         except OSError as exc:
             log.error("recording: cannot restart the writer of %s/%s: %s; that recording stopped", old.directory,
