@@ -123,6 +123,19 @@ class Designs:
     def make(self, name: str, force_limit_N: float | None = None) -> StepControllerLike:
         """A fresh step object of design ``name`` (or ``passive``).
 
+        Parameters
+        ----------
+        name : str
+            A registered design's name (:attr:`names`), or ``passive`` for zero force.
+        force_limit_N : float, optional
+            Clip of the output [N] (the step object then runs its own anti-windup); not
+            used by ``passive``.
+
+        Returns
+        -------
+        StepControllerLike
+            Not yet activated: the loop calls its ``activate`` when it takes over.
+
         Raises
         ------
         DesignError
@@ -186,7 +199,39 @@ def _failed(name: str, rate_hz: float, mask: np.ndarray, exc: Exception) -> Cont
 
 def design_all(p: TableParameters, specs: ControllerSpecs, rate_hz: float, sensor_mask: np.ndarray | None = None,
                payload: str = "", freqs_hz: np.ndarray | None = None) -> Designs:
-    """Design and check every registered controller for the plant ``p`` (see :func:`design_controllers`)."""
+    """Design and check every registered controller for the plant ``p`` (see :func:`design_controllers`).
+
+    Each registered design (avis.controllers.registry) is realized from its spec (loop shaping
+    6.2.2, observer + pole placement 6.3, LQG), analysed on the sampled loop (ZOH + one sample
+    of delay, avis.controllers.sampled) and checked; a design that raises or fails a check is
+    kept with its reasons (:meth:`Designs.make` refuses it) and does not stop the others.
+
+    Parameters
+    ----------
+    p : TableParameters
+        The plant at the payload's working point.
+    specs : ControllerSpecs
+        Every design's spec, checked for ``rate_hz`` (:func:`specs_from_config`), and the
+        sensor noise.
+    rate_hz : float
+        Loop rate [Hz] the designs are discretized for.
+    sensor_mask : (4,) array of bool [-], optional
+        False for a lost accelerometer (at most one); the designs then do not read it.
+        Default: all four.
+    payload : str
+        Payload name, for the report.
+    freqs_hz : ndarray, optional
+        Grid for margins and transmissibility [Hz] (default :func:`default_freqs_hz`).
+
+    Returns
+    -------
+    Designs
+
+    Raises
+    ------
+    DesignError
+        For a sensor mask that is not four entries with at least three sensors.
+    """
     mask = np.ones(4, dtype=bool) if sensor_mask is None else np.asarray(sensor_mask, dtype=bool).copy()
     if mask.shape != (4,) or mask.sum() < 3:
         raise DesignError(f"sensor_mask must have four entries with at least three sensors, got {mask.tolist()}")
@@ -223,8 +268,14 @@ def design_controllers(cfg: Any, rate_hz: float = 2000.0, sensor_mask: np.ndarra
     rate_hz : float
         Loop rate [Hz]; every design is discretized for it and analysed with ZOH + one
         sample of delay.
-    sensor_mask : ndarray of bool, shape (4,), optional
-        False for a lost accelerometer: the designs then do not read it.
+    sensor_mask : (4,) array of bool [-], optional
+        False for a lost accelerometer (at most one): the designs then do not read it.
+        Default: all four.
+
+    Returns
+    -------
+    Designs
+        Every registered design with its sampled-loop analysis, checks and report.
 
     Raises
     ------

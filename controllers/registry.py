@@ -230,13 +230,51 @@ class DesignEntry:
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
     def spec_from(self, values: dict, cfg: Any, rate_hz: float) -> Any:
-        """The spec of validated section ``values`` (see ``read_spec``)."""
+        """The spec of validated section ``values`` (see ``read_spec``).
+
+        Parameters
+        ----------
+        values : dict
+            The design's section under ``controllers:``, validated against :attr:`schema`
+            (key -> value, the schema's defaults filled in).
+        cfg : PayloadConfig or None
+            The payload the section is from (for :func:`config_error`'s ``file:line``).
+        rate_hz : float
+            The loop rate designed for [Hz] (a section tuned for another rate may fall back to
+            its defaults).
+
+        Returns
+        -------
+        object
+            An instance of :attr:`spec_type`.
+        """
         if self.read_spec is not None:
             return self.read_spec(values, cfg, rate_hz)
         return self.spec_type(**values)
 
     def checked(self, spec: Any, rate_hz: float, cfg: Any = None) -> Any:
-        """``spec`` checked against the loop rate (see ``check_spec``)."""
+        """``spec`` checked against the loop rate (see ``check_spec``).
+
+        Parameters
+        ----------
+        spec : object
+            An instance of :attr:`spec_type` (from :meth:`spec_from`).
+        rate_hz : float
+            The loop rate designed for [Hz] (corners beyond Nyquist, discrete poles on or
+            outside the unit circle are refused).
+        cfg : PayloadConfig, optional
+            The payload, so that a refusal names the key's ``file:line``.
+
+        Returns
+        -------
+        object
+            The spec, or the resolved spec ``check_spec`` returned.
+
+        Raises
+        ------
+        DesignError
+            Naming the key, for a spec that cannot work at ``rate_hz``.
+        """
         return spec if self.check_spec is None else self.check_spec(spec, rate_hz, cfg)
 
 
@@ -246,6 +284,20 @@ _discovered = False
 
 def register(entry: DesignEntry) -> DesignEntry:
     """Register a design (and the schema of its payload section); returns it.
+
+    Called at import by each module of avis.controllers.designs (found by :func:`discover`),
+    or by a test for a design of its own. Registering the same entry again is a no-op.
+
+    Parameters
+    ----------
+    entry : DesignEntry
+        The design; ``entry.schema`` becomes section ``controllers.<entry.section>`` of the
+        payload schema.
+
+    Returns
+    -------
+    DesignEntry
+        ``entry`` (so a module can write ``ENTRY = register(DesignEntry(...))``).
 
     Raises
     ------
@@ -263,7 +315,13 @@ def register(entry: DesignEntry) -> DesignEntry:
 
 
 def unregister(name: str) -> None:
-    """Forget design ``name`` and its payload section (a design a test registered)."""
+    """Forget design ``name`` and its payload section (a design a test registered).
+
+    Parameters
+    ----------
+    name : str
+        The design's name; a name no design has is ignored.
+    """
     entry = _ENTRIES.pop(name, None)
     if entry is not None:
         unregister_section(entry.section)
@@ -294,6 +352,15 @@ def names() -> tuple[str, ...]:
 
 def entry(name: str) -> DesignEntry:
     """The registered design ``name``.
+
+    Parameters
+    ----------
+    name : str
+        Design name (``loop_shaping``, ``pole_placement``, ``lqg``, or one registered since).
+
+    Returns
+    -------
+    DesignEntry
 
     Raises
     ------

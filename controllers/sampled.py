@@ -63,7 +63,25 @@ class DiscretePlant:
 
 
 def discrete_plant(p: TableParameters, rate_hz: float) -> DiscretePlant:
-    """ZOH discretization (control.c2d) of the force -> collocated acceleration model."""
+    """ZOH discretization (control.c2d) of the force -> collocated acceleration model.
+
+    The continuous model is the state space of eqs. (35)-(36) with the four collocated
+    actuator accelerations as outputs; the zero-order hold is the amplifier holding each force
+    for one sample (the module docstring's loop).
+
+    Parameters
+    ----------
+    p : TableParameters
+        The table at the payload's working point.
+    rate_hz : float
+        Loop rate [Hz]; the sample period is 1 / rate_hz.
+
+    Returns
+    -------
+    DiscretePlant
+        x[k+1] = Ad x[k] + Bd w[k], y[k] = C x[k] + D w[k]; forces [N] in, accelerations
+        [m/s^2] out.
+    """
     return zoh_plant(state_space(p).to_control("actuator_accel", ("u",)), rate_hz)
 
 
@@ -72,6 +90,22 @@ def zoh_plant(sys: control.StateSpace, rate_hz: float) -> DiscretePlant:
 
     For checking a controller against a richer plant than the design model (an identified
     model, a flexible plate, actuator dynamics), with ``analyze_loop(..., plant=...)``.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Continuous model, 4 force inputs [N] -> 4 collocated acceleration outputs [m/s^2].
+    rate_hz : float
+        Loop rate [Hz]; the hold lasts one sample, 1 / rate_hz.
+
+    Returns
+    -------
+    DiscretePlant
+
+    Raises
+    ------
+    ValueError
+        If ``sys`` is not 4 x 4.
     """
     if sys.ninputs != 4 or sys.noutputs != 4:
         raise ValueError(f"plant must have 4 force inputs and 4 acceleration outputs, got {sys.ninputs}x{sys.noutputs}")
@@ -121,10 +155,28 @@ class LoopAnalysis:
         return float(self.freqs_hz[int(np.argmax(np.abs(self.transmissibility)))])
 
     def at_db(self, f_hz: float) -> float:
-        """Closed-loop transmissibility at ``f_hz`` [dB] (interpolated on the log grid)."""
+        """Closed-loop transmissibility 4 z_c / sum(d_i) (6.2.2) at ``f_hz`` [dB].
+
+        Parameters
+        ----------
+        f_hz : float
+            Frequency [Hz], within :attr:`freqs_hz` (outside it the end value is returned).
+
+        Returns
+        -------
+        float
+            20 log10 |T(f)| [dB], interpolated linearly in log frequency on the grid.
+        """
         return float(np.interp(np.log(f_hz), np.log(self.freqs_hz), db(self.transmissibility)))
 
     def passive_at_db(self, f_hz: float) -> float:
+        """As :meth:`at_db`, for the passive table (the mounts alone, no control) [dB].
+
+        Parameters
+        ----------
+        f_hz : float
+            Frequency [Hz] (interpolated as in :meth:`at_db`).
+        """
         return float(np.interp(np.log(f_hz), np.log(self.freqs_hz), db(self.passive)))
 
     @property
@@ -377,7 +429,23 @@ def analyze_controller(p: TableParameters, ctrl, freqs_hz: np.ndarray | None = N
 
     For a payload swap: check that a controller (the one designed for the new payload, or the
     one running now) is stable with margins on the new plant before the loop may run it.
-    A :class:`~avis.controllers.step.PassiveController` gives the passive table.
+    A :class:`~avis.controllers.step.PassiveController` gives the passive table. The loop
+    analysed is the sampled one of the module docstring: ZOH plant plus one sample of
+    computation delay (:func:`analyze_loop`).
+
+    Parameters
+    ----------
+    p : TableParameters
+        The plant to check against (the new payload's working point).
+    ctrl : StepController or PassiveController
+        The step object: its ``rate_hz`` and fused matrices ``A, B, C, D`` are read (an
+        object with no states and no ``A`` counts as zero force).
+    freqs_hz : ndarray, optional
+        Grid for margins and transmissibility (default :func:`default_freqs_hz`).
+
+    Returns
+    -------
+    LoopAnalysis
     """
     if getattr(ctrl, "n_states", 0) == 0 and not hasattr(ctrl, "A"):
         z = np.zeros((0, 0))

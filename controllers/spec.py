@@ -64,7 +64,18 @@ class ControllerSpecs:
         raise AttributeError("ControllerSpecs is immutable; use replace()")
 
     def replace(self, **changes: Any) -> "ControllerSpecs":
-        """A copy with some sections' specs (or ``sensor_noise_m_per_s2_rms``) changed."""
+        """A copy with some sections' specs (or ``sensor_noise_m_per_s2_rms``) changed.
+
+        Parameters
+        ----------
+        **changes
+            Section name -> its new spec (``loop_shaping=LoopShapingSpec(...)``), or
+            ``sensor_noise_m_per_s2_rms`` -> the accelerometers' noise [m/s^2 rms].
+
+        Returns
+        -------
+        ControllerSpecs
+        """
         noise = changes.pop("sensor_noise_m_per_s2_rms", self.sensor_noise_m_per_s2_rms)
         return ControllerSpecs(noise, **{**self._sections, **changes})
 

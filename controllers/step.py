@@ -44,15 +44,42 @@ class StepControllerLike(Protocol):
 
     def activate(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
                  offset_m_per_s2: np.ndarray | None = None) -> None:
-        """Take over bumplessly: the next outputs hold ``force_N`` [N] (readings [m/s^2])."""
+        """Take over bumplessly: the next outputs continue the force the actuators hold.
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force the actuators hold now.
+        accel_m_per_s2 : (4,) array [m/s^2], optional
+            The latest reading (zero if omitted).
+        offset_m_per_s2 : (4,) array [m/s^2], optional
+            The readings' constant part (the accelerometers' offsets); None: no offset.
+        """
         ...
 
     def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
-        """One tick: accelerations [m/s^2] in, commanded forces [N] out."""
+        """One tick: accelerations in, commanded forces out.
+
+        Parameters
+        ----------
+        accel_m_per_s2 : (4,) array [m/s^2]
+            The four collocated accelerations of this tick.
+
+        Returns
+        -------
+        (4,) array [N]
+            The commanded forces (may be a preallocated array the next call overwrites).
+        """
         ...
 
     def applied(self, force_N: np.ndarray) -> None:
-        """Anti-windup: the force [N] really applied for the last commanded one."""
+        """Anti-windup: the force really applied for the last commanded one.
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force after saturation and slew limits.
+        """
         ...
 
     def deactivate(self) -> None:
@@ -82,8 +109,9 @@ class StepController:
         [m/s^2], outputs forces [N].
     B_w : ndarray, shape (n, 4), optional
         Anti-windup gain from (applied - commanded) force [N] into the state; zero if omitted.
-    sensor_mask : ndarray of bool, shape (4,), optional
-        Channels the design uses; the columns of B and D for lost channels must be zero.
+    sensor_mask : (4,) array of bool [-], optional
+        Channels the design uses (False: a lost accelerometer); the columns of B and D for
+        lost channels must be zero. Default: all four.
     force_limit_N : float, optional
         If given, ``step`` clips its output to +-force_limit_N and runs the anti-windup path
         itself (as if :meth:`applied` had been called with the clipped force).
@@ -154,7 +182,20 @@ class StepController:
     def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
         """One tick: accelerations y[k] [m/s^2] in, commanded forces v[k] [N] out.
 
-        Returns the controller's preallocated output array (overwritten by the next call).
+        [s[k+1]; v[k]] = [[A, B], [C, D]] [s[k]; y[k]] (the fused realization of the module
+        docstring); with ``force_limit_N`` set, v[k] is clipped and :meth:`applied` is run
+        with the clipped force.
+
+        Parameters
+        ----------
+        accel_m_per_s2 : (4,) array [m/s^2]
+            The four collocated accelerations y[k] of this tick (lost channels are not read).
+
+        Returns
+        -------
+        (4,) array [N]
+            The commanded forces v[k]: the controller's preallocated output array,
+            overwritten by the next call (copy it to keep a value).
         """
         k = 1 - self._k
         view = self._views[k]  # [s[k+1]; v[k]] goes into the other buffer
@@ -176,10 +217,18 @@ class StepController:
         return out
 
     def applied(self, force_N: np.ndarray) -> None:
-        """Anti-windup: the force really applied for the last commanded one [N].
+        """Anti-windup: the force really applied for the last commanded one.
 
         Call after :meth:`step` when saturation or slew limits changed the command; the
-        state is corrected by B_w (applied - commanded) so the controller does not wind up.
+        state is corrected by B_w (applied - commanded) so the controller does not wind up
+        (for the observer designs that is writing the applied force into the one-sample delay
+        register, which is exact). The output array then holds the applied force.
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force the actuators really apply for the last command of :meth:`step`
+            (after saturation and slew limits).
         """
         if self._register is not None:
             self._register[:] = force_N
@@ -195,8 +244,22 @@ class StepController:
     # -- off the hot path ----------------------------------------------------------------------
     def activate(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
                  offset_m_per_s2: np.ndarray | None = None) -> None:
-        """Bumpless take-over: :meth:`reset`, then :meth:`initialize` from ``force_N`` [N], the
-        readings [m/s^2] and the sensor offsets [m/s^2]."""
+        """Bumpless take-over: :meth:`reset`, then :meth:`initialize`.
+
+        Called by the loop when this controller takes over (from another controller, from
+        passive, or after a payload swap): the next outputs continue the force the actuators
+        hold instead of jumping.
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force the actuators hold now; the first output is this force.
+        accel_m_per_s2 : (4,) array [m/s^2], optional
+            The latest reading y (zero if omitted).
+        offset_m_per_s2 : (4,) array [m/s^2], optional
+            The readings' constant part (the accelerometers' offsets); the controller starts
+            in the steady state of that input (see :meth:`initialize`). None: no offset.
+        """
         self.reset()
         self.initialize(force_N, accel_m_per_s2, offset_m_per_s2)
 
@@ -220,8 +283,8 @@ class StepController:
         without further input, the output j ticks on is C A^j s. The state solves, in the
         least-squares sense, C s = force - D y and C A^j s = force for j = 1 .. N-1 (N = 2 n_states
         ticks; j = 0 weighted 1e4 times, so the first output is the force to ~1e-8 of it):
-        least squares on the observable part (the rows are the observability matrix
-        [C; CA; CA^2; ...]), minimum norm on the rest. The controller then starts on the
+        least squares on the observable part (the rows are the controller's observability
+        matrix [C; CA; CA^2; ...], the matrix of the seed's eq. 41), minimum norm on the rest. The controller then starts on the
         trajectory that holds this force, and what it does next is its response to the input
         that comes. A state that only meets C s = force - D y (minimum norm) excites the fast
         modes (lead, roll-off) and the outputs jump on the next ticks; one that assumes the
@@ -238,6 +301,16 @@ class StepController:
         (0.02 Hz, 8 s) would see the offset as a step at the start and turn a 1-2 cm/s^2 offset
         into a skyhook force that saturates. A design with an integrator (I - A singular: no
         steady state for a constant input) ignores the offset.
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force to keep giving: the force the actuators hold now.
+        accel_m_per_s2 : (4,) array [m/s^2], optional
+            The current reading y (zero if omitted).
+        offset_m_per_s2 : (4,) array [m/s^2], optional
+            The readings' constant part y_o (sensor offsets); None or all zero: no offset.
+            Lost channels' entries are ignored.
         """
         f = np.asarray(force_N, dtype=float).reshape(N_CHANNELS)
         y = np.zeros(N_CHANNELS) if accel_m_per_s2 is None else np.asarray(accel_m_per_s2, dtype=float).reshape(N_CHANNELS)
@@ -291,7 +364,14 @@ class StepController:
         return self._s.copy()
 
     def load_state(self, state: np.ndarray) -> None:
-        """Set the internal state s[k] (a state of an equivalent realization: the caller checks)."""
+        """Set the internal state s[k] (a state of an equivalent realization: the caller checks).
+
+        Parameters
+        ----------
+        state : (n_states,) array [realization's state units]
+            The new state s[k], in this realization's coordinates (its states mix units;
+            :attr:`state` of a controller with the same realization gives one).
+        """
         s = np.asarray(state, dtype=float).reshape(self.n_states)
         for b in self._bufs:
             b[:] = 0.0
@@ -303,7 +383,17 @@ class StepController:
 
 
 class PassiveController:
-    """Always zero force: the passive mounts alone. Same interface as :class:`StepController`."""
+    """Always zero force: the passive mounts alone. Same interface as :class:`StepController`.
+
+    Parameters
+    ----------
+    rate_hz : float
+        The loop rate it runs at [Hz] (it has no dynamics; :func:`analyze_controller` and the
+        loop read it).
+    sensor_mask : (4,) array of bool [-], optional
+        Channels that read (False: a lost accelerometer); it reads none of them, kept for the
+        interface. Default: all four.
+    """
 
     def __init__(self, rate_hz: float = 2000.0, sensor_mask: np.ndarray | None = None) -> None:
         self.name = "passive"
@@ -313,12 +403,29 @@ class PassiveController:
         self._out = np.zeros(N_CHANNELS)
 
     def step(self, accel_m_per_s2: np.ndarray) -> np.ndarray:
-        """Return zero force [N] (the same preallocated array every call)."""
+        """Return zero force (the same preallocated array every call).
+
+        Parameters
+        ----------
+        accel_m_per_s2 : (4,) array [m/s^2]
+            The four accelerations of this tick (not read).
+
+        Returns
+        -------
+        (4,) array [N]
+            Zeros, the same preallocated array every call.
+        """
         self._out[:] = 0.0
         return self._out
 
     def applied(self, force_N: np.ndarray) -> None:
-        """Nothing to wind up."""
+        """Nothing to wind up: a passive controller has no state.
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force really applied for the last command (ignored).
+        """
 
     def reset(self) -> None:
         """Zero the last output."""
@@ -326,12 +433,32 @@ class PassiveController:
 
     def initialize(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
                    offset_m_per_s2: np.ndarray | None = None) -> None:
-        """A passive controller cannot hold a force; the next output is zero."""
+        """A passive controller cannot hold a force; the next output is zero.
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force the actuators hold now (not kept: the next output is zero).
+        accel_m_per_s2 : (4,) array [m/s^2], optional
+            The current reading (ignored).
+        offset_m_per_s2 : (4,) array [m/s^2], optional
+            The sensor offsets (ignored).
+        """
         self._out[:] = 0.0
 
     def activate(self, force_N: np.ndarray, accel_m_per_s2: np.ndarray | None = None,
                  offset_m_per_s2: np.ndarray | None = None) -> None:
-        """The next output is zero (a passive controller holds no force)."""
+        """Take over: the next output is zero (a passive controller holds no force).
+
+        Parameters
+        ----------
+        force_N : (4,) array [N]
+            The force the actuators hold now (not kept: a passive take-over is not bumpless).
+        accel_m_per_s2 : (4,) array [m/s^2], optional
+            The latest reading (ignored).
+        offset_m_per_s2 : (4,) array [m/s^2], optional
+            The sensor offsets (ignored).
+        """
         self.reset()
         self.initialize(force_N, accel_m_per_s2, offset_m_per_s2)
 
