@@ -194,8 +194,9 @@ class StepController:
         Returns
         -------
         (4,) array [N]
-            The commanded forces v[k]: the controller's preallocated output array,
-            overwritten by the next call (copy it to keep a value).
+            The commanded forces v[k] (clipped to +-force_limit_N when that is set): the
+            controller's preallocated output array, overwritten by the next call (copy it to
+            keep a value).
         """
         k = 1 - self._k
         view = self._views[k]  # [s[k+1]; v[k]] goes into the other buffer
