@@ -53,14 +53,19 @@ def _with(old: str, new: str) -> str:
 
 def test_payloads_with_no_end_are_refused_and_the_next_swap_works(daemon, tmp_path):
     rss0 = _rss_mib(daemon.proc.pid)
-    reply = daemon.request("payload", path="/dev/zero")
-    assert not reply["ok"] and "is a device" in reply["error"], reply
+    # One answer for a device, a FIFO, a file too large and a missing one: the reply is no probe of
+    # files the client cannot see (issue 26); the daemon's log has the exact reason.
     fifo = tmp_path / "fifo.yaml"
     os.mkfifo(fifo)
-    reply = daemon.request("payload", path=str(fifo))  # no writer: would block forever before
-    assert not reply["ok"] and "is a FIFO" in reply["error"], reply
     big = _payload(tmp_path, "big.yaml", DEFAULT_TEXT + "#" * 300_000 + "\n")
-    assert "may be at most" in daemon.request("payload", path=str(big))["error"]
+    answers = set()
+    for path in ("/dev/zero", str(fifo), str(big), str(tmp_path / "missing.yaml")):  # a FIFO: would block before
+        reply = daemon.request("payload", path=path)
+        assert not reply["ok"] and "cannot load this as a payload file" in reply["error"], reply
+        answers.add(reply["error"].replace(path, "PATH"))
+    assert len(answers) == 1, answers
+    log = daemon.output()
+    assert "is a device" in log and "is a FIFO" in log and "may be at most" in log
     assert _rss_mib(daemon.proc.pid) < rss0 + 50  # /dev/zero grew the daemon 0.5 GB/s before
     reply = daemon.request("payload", path=str(CONFIG / "default.yaml"))
     assert reply["ok"], reply  # not "a payload swap is already in progress"

@@ -107,3 +107,27 @@ def test_a_recording_target_is_checked_before_the_reply(tmp_path):
         assert ok["ok"] and ok["recording"]
     finally:
         d.stop()
+
+
+def test_back_to_back_recording_starts_each_answer_and_keep_their_rows(tmp_path):
+    """Three starts in a row (each replacing the one before) blocked > 10 s each, ended "0 rows
+    in 0 files" and logged a SemLock._rebuild traceback: a writer closed before it had started.
+    Now each start waits for its writer, and each replaced recording keeps what it recorded."""
+    d = DaemonProcess(tmp_path)
+    try:
+        prefixes = []
+        for k in range(3):
+            t0 = time.monotonic()
+            reply = d.request("recording", action="start", dir=str(tmp_path / f"r{k}"))
+            assert reply["ok"] and time.monotonic() - t0 < 10.0, reply
+            prefixes.append(reply["prefix"])
+            d.wait_ticks(400)
+        stop = d.request("recording", action="stop", prefix=prefixes[-1])
+        assert stop["ok"] and stop["rows"] > 0 and stop["dropped_rows"] == 0, stop
+    finally:
+        d.stop()
+    log = d.output()
+    assert "Traceback" not in log and "SemLock" not in log, log[-3000:]
+    for k in range(2):  # the replaced ones were closed with their rows
+        assert any("replaced by the recording" in ln and f"r{k + 1}" in ln and " 0 rows" not in ln
+                   for ln in log.splitlines()), log[-3000:]

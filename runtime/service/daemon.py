@@ -293,6 +293,8 @@ class Daemon:
         try:
             cfg = load_payload(path)  # one bounded read; the design uses these bytes
         except ConfigError as exc:
+            # The log (read by the administrator) has the exact reason; the reply does not.
+            log.info("payload %s not loaded: %s", path, exc)
             raise CommandRejected(f"payload not changed: {redacted(exc)}") from None
         fixed = fixed_settings_changed(self.settings, cfg, self._overridden)
         if fixed:

@@ -9,6 +9,8 @@ the file. The person who may read the file gets the full message with
 """
 from __future__ import annotations
 
+import re
+
 from avis.config import ConfigError
 from avis.config.payload import PAYLOAD_SCHEMA
 from avis.config.schema import Section
@@ -33,8 +35,21 @@ def _reason(reason: str) -> str:
     return reason[:cut].rstrip(" ,:(")
 
 
+#: Reasons about the file itself rather than its contents (safe_read.read_bounded's).
+_FILE_LEVEL = ("cannot read file", "is a ", "is not a regular", "could not be read within", "is more than")
+_FILE_SIZE = re.compile(r"^is \d+ bytes")
+
+
 def redacted(exc: ConfigError) -> str:
-    """``FILE:LINE: key 'k': reason`` of a payload error, without anything read from the file."""
+    """``FILE:LINE: key 'k': reason`` of a payload error, without anything read from the file.
+
+    Whether the file exists, is unreadable to the daemon, is a FIFO or a device, or how large it
+    is, is not said either: one answer for all of them, so the socket is no probe of files the
+    client cannot see (the daemon's log has the exact reason).
+    """
+    if exc.line is None and exc.key is None and (exc.reason.startswith(_FILE_LEVEL) or _FILE_SIZE.match(exc.reason)):
+        return (f"{exc.file}: the daemon cannot load this as a payload file (missing, not readable to it, or not a "
+                "regular file of at most 256 kB); `avis model --config FILE` shows why")
     where = exc.file if exc.line is None else f"{exc.file}:{exc.line}"
     key = exc.key
     if key and _known_key(key):
