@@ -199,6 +199,35 @@ class LinkDriver(Driver):
     def _heartbeat_due(self, tick: int) -> bool:
         return tick % self._hb_every == 0
 
+    def _took_sample(self, faults: LinkFault, jumped: int, expected_next: int) -> SensorFrame:
+        """A sample was read into the preallocated frame: count it, number it, expect the next.
+
+        Parameters
+        ----------
+        faults : LinkFault
+            What the link noticed while assembling it.
+        jumped : int
+            Samples the board's counter skipped before this one [samples] (lost on the link).
+        expected_next : int
+            The board's counter value of the next sample (modulo :attr:`counter_modulo`).
+
+        Returns
+        -------
+        SensorFrame
+            The frame, ``seq`` counting this tick and the skipped ones.
+        """
+        self.stats.missing_samples += jumped
+        self._seq += 1 + jumped
+        self._expected = expected_next
+        self._lost_run = self._late_only_reads = 0
+        self.stats.samples += 1
+        f = self._frame
+        f.seq = self._seq - 1
+        f.t_s = f.seq / self.rate_hz
+        f.link_faults = faults
+        self.last_faults = faults
+        return f
+
     def _lost_sample(self, faults: LinkFault, what: str) -> SensorFrame:
         """No usable sample within the read timeout.
 

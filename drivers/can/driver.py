@@ -354,18 +354,8 @@ class CanDriver(LinkDriver):
             # was already reported when it happened.
             faults &= ~(LinkFault.REORDERED | LinkFault.MISSING)
             jumped = 0
-        if jumped:
-            st.missing_samples += jumped
-        self._seq += 1 + jumped
         assert expected is not None  # n_have > 0: some frame set it
-        self._expected = (expected + 1) % COUNTER_MODULO
-        self._lost_run = self._late_only_reads = 0
-        st.samples += 1
-        f.seq = self._seq - 1
-        f.t_s = f.seq / self.rate_hz
-        f.link_faults = faults
-        self.last_faults = faults
-        return f
+        return self._took_sample(faults, jumped, (expected + 1) % COUNTER_MODULO)
 
     def _on_status(self, msg: can.Message) -> None:
         try:

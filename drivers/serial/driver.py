@@ -248,16 +248,7 @@ class SerialDriver(LinkDriver):
         if resync:
             faults &= ~(LinkFault.MISSING | LinkFault.REORDERED)
             jumped = 0
-        st.missing_samples += jumped
-        self._seq += 1 + jumped
-        self._expected = (fr.seq + 1) & 0xFFFF
-        self._lost_run = self._late_only_reads = 0
-        st.samples += 1
-        f.seq = self._seq - 1
-        f.t_s = f.seq / self.rate_hz
-        f.link_faults = faults
-        self.last_faults = faults
-        return f
+        return self._took_sample(faults, jumped, (fr.seq + 1) & 0xFFFF)
 
     def _on_status(self, fr: p.Frame) -> None:
         state, _rejected, crc_errors = p.decode_status(fr)
