@@ -1,9 +1,10 @@
 """The control loop's status, as the socket's ``status`` request and the live view read it."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from avis import kernels
+from avis.drivers.base import DriverState, LinkFault
 
 from avis.runtime.bundle import ACTIVE_MODES, FEEDFORWARD_MODES
 
@@ -30,6 +31,33 @@ def _timing(loop: "ControlLoop") -> dict:
         frac = (loop.realtime or {}).get("rt_fraction")
         t["rt_throttling_risk"] = bool(frac is not None and busy > 0.9 * frac)
     return t
+
+
+def driver_status(driver: Any) -> dict:
+    """The driver's name and state, true to its link.
+
+    Parameters
+    ----------
+    driver : Driver
+        The loop's driver; a link driver (CAN, serial) also reports its link.
+
+    Returns
+    -------
+    dict
+        ``name``, ``state`` (the lifecycle's, but ``link_down`` while an active link driver has
+        no link or its last read timed out or saw bus errors: "active" there was untrue), and
+        ``link`` for a link driver (``up``, ``last_faults``, counters).
+    """
+    out: dict[str, Any] = {"name": driver.name, "state": driver.state.value}
+    link_status = getattr(driver, "link_status", None)
+    if callable(link_status):
+        link = link_status()
+        faults = getattr(driver, "last_faults", LinkFault.NONE)
+        down = not link.get("up", True) or bool(faults & (LinkFault.TIMEOUT | LinkFault.BUS_ERROR))
+        out["link"] = link
+        if driver.state is DriverState.ACTIVE and down:
+            out["state"] = "link_down"
+    return out
 
 
 def loop_status(loop: "ControlLoop") -> dict:
@@ -66,7 +94,7 @@ def loop_status(loop: "ControlLoop") -> dict:
         "excitation": None if loop.excitation is None else loop.excitation.spec.to_dict(),
         "recording": None if loop.recorder is None else loop.recorder.status(),
         "events": list(loop.events)[-10:],
-        "driver": {"name": loop.driver.name, "state": loop.driver.state.value},
+        "driver": driver_status(loop.driver),
         "modes": list(ACTIVE_MODES),
         "feedforward": loop.floor.status(loop.supervisor.floor_failed, loop.tick, loop.period_s),
         "kernels": kernels.describe(),

@@ -389,3 +389,23 @@ def test_spin_is_capped_under_fifo_so_the_rt_budget_never_throttles(scheduler, r
     loop._cap_spin_under_fifo()
     assert loop.clock.spin_s == pytest.approx(expected_spin_s)
     assert ("spin_capped" in loop.realtime) == (expected_spin_s < 2e-4)
+
+
+def test_the_driver_state_is_true_to_its_link():
+    """A link driver whose link is down (or whose last read timed out) is not reported "active"."""
+    from types import SimpleNamespace
+
+    from avis.drivers.base import DriverState, LinkFault
+    from avis.runtime.loop_status import driver_status
+
+    def drv(up: bool, faults: LinkFault, state=DriverState.ACTIVE):
+        return SimpleNamespace(name="serial", state=state, last_faults=faults,
+                               link_status=lambda: {"up": up, "last_faults": str(faults)})
+
+    assert driver_status(drv(True, LinkFault.NONE))["state"] == "active"
+    assert driver_status(drv(False, LinkFault.NONE))["state"] == "link_down"
+    assert driver_status(drv(True, LinkFault.TIMEOUT | LinkFault.MISSING))["state"] == "link_down"
+    assert driver_status(drv(True, LinkFault.CORRUPT))["state"] == "active"  # a bad frame is not a dead link
+    assert driver_status(drv(False, LinkFault.NONE, DriverState.INACTIVE))["state"] == "inactive"
+    sim = SimpleNamespace(name="sim", state=DriverState.ACTIVE)
+    assert driver_status(sim) == {"name": "sim", "state": "active"}
