@@ -131,3 +131,27 @@ def test_back_to_back_recording_starts_each_answer_and_keep_their_rows(tmp_path)
     for k in range(2):  # the replaced ones were closed with their rows
         assert any("replaced by the recording" in ln and f"r{k + 1}" in ln and " 0 rows" not in ln
                    for ln in log.splitlines()), log[-3000:]
+
+
+@pytest.mark.parametrize("fmt", ["csv", "h5"])
+def test_the_ticks_up_to_the_stop_are_in_the_archive(tmp_path, fmt):
+    """SIGTERM: the forces ramp to zero and the loop stops; every tick it ran, the ramp included,
+    is in the archive (the last row's forces are zero)."""
+    import numpy as np
+
+    from avis.runtime.session import read_session
+
+    d = DaemonProcess(tmp_path, "--format", fmt)
+    try:
+        assert d.set_mode("loop_shaping")["ok"]
+        before = d.wait_ticks(2000)["tick"]
+        d.signal(signal.SIGTERM)
+        assert d.wait_exit(30) == 0
+    finally:
+        d.stop()
+    segs = read_session(d.record)
+    last = segs[-1]
+    ticks = last.meta["start_tick"] + last.n_samples
+    u = np.column_stack([last[f"u{i}"] for i in range(1, 5)])
+    assert ticks >= before + 40, (ticks, before)  # the 20 ms ramp (40 ticks) after the last status at least
+    assert np.all(u[-1] == 0.0), u[-5:]  # the ramp reached zero, and that row was written
