@@ -155,3 +155,52 @@ def test_the_ticks_up_to_the_stop_are_in_the_archive(tmp_path, fmt):
     u = np.column_stack([last[f"u{i}"] for i in range(1, 5)])
     assert ticks >= before + 40, (ticks, before)  # the 20 ms ramp (40 ticks) after the last status at least
     assert np.all(u[-1] == 0.0), u[-5:]  # the ramp reached zero, and that row was written
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 66 MiB tmpfs (root only; skipped where mounting is not permitted)."""
+    import subprocess
+
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=66m", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.strip()}")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_full_disk_stops_the_recording_once_and_leaves_its_rows_readable(tmp_path, small_disk):
+    """On a full disk the writer respawned every 5-8 s forever, and the last CSV row was cut
+    mid-line so that every tool refused the whole file. Now: one error line, no respawn, and the
+    rows written before the disk filled are read (the cut last line dropped with a warning)."""
+    import warnings
+
+    from avis.runtime.session import session_files
+
+    d = DaemonProcess(tmp_path)
+    try:
+        start = d.request("recording", action="start", dir=str(small_disk / "rec"))
+        assert start["ok"], start
+        d.wait_ticks(2000)
+        free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
+        with open(small_disk / "filler", "wb") as fh:  # leave ~100 kB: the writer fills it within a second
+            fh.write(b"\0" * max(0, free - 100_000))
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "that recording stopped" not in d.output():
+            time.sleep(0.5)
+        time.sleep(12.0)  # long enough for two more respawns at the old 5-8 s pace
+        log = d.output()
+    finally:
+        d.stop()
+    stopped = [ln for ln in log.splitlines() if "cannot restart the writer of" in ln]
+    assert len(stopped) == 1 and "a full disk" in stopped[0], log[-3000:]
+    assert "recording continues in a new session" not in log and "Traceback" not in log, log[-3000:]
+    files = session_files(small_disk / "rec")
+    assert files
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rows = sum(read_recording(f).n_samples for f in files if f.stat().st_size > 0
+                   and f.with_suffix(".yaml").stat().st_size > 0)
+    assert rows >= 1000

@@ -193,6 +193,8 @@ def writer_process(ring_path: str, shape: tuple[int, int], columns: list[str], r
     finally:
         try:
             w.close()
+        except Exception as exc:  # a full disk fails the last flush too: said once, no traceback
+            status_q.put(("error", f"{type(exc).__name__}: {exc} (closing the file)"))
         finally:
             status_q.put(("done", None))
             try:

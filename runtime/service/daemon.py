@@ -403,12 +403,13 @@ class Daemon:
         if loop is None:
             return
         log.error("recording: %s; starting a new session", why)
-        loop.post_event("recorder", f"{why}; recording continues in a new session")
         gap = "" if lost_from is None else f"ticks {lost_from} to {{tick}} were not recorded: "
         note = f"{gap}the writer of session {old.prefix} died ({why.split(';')[0]})"
         with self._rec_lock:
-            if self.recordings.replace(old, note) is None:
-                loop.post_event("recorder", "recording stopped: cannot restart the writer")
+            restarted = self.recordings.replace(old, note) is not None
+        # The event says what happened, after it happened (a full disk: no new session).
+        loop.post_event("recorder", f"{why}; " + ("recording continues in a new session" if restarted
+                                                  else "recording stopped: cannot restart the writer"))
         old.close(timeout_s=1.0)
 
     def status(self) -> dict:
