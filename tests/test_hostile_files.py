@@ -153,3 +153,26 @@ def test_a_last_line_cut_by_a_full_disk_loses_only_that_row(tmp_path):
     p.write_text(text + "0.2,x,1\n0.201,1,1\n")  # inside the file a bad row is still refused
     with pytest.raises(RecordingError, match="cut.csv:202"):
         read_recording(p)
+
+
+def test_a_sample_too_large_to_square_is_refused_by_identify_and_diagnose(tmp_path):
+    rec = tmp_path / "rec.csv"
+    assert _avis("simulate", "--out", str(rec), "--duration", "20").returncode == 0
+    lines = rec.read_text().splitlines()
+    cells = lines[100].split(",")
+    cells[5] = "1e308"  # finite, so the format allows it; its square is not
+    lines[100] = ",".join(cells)
+    rec.write_text("\n".join(lines) + "\n")
+    for cmd in ("identify", "diagnose"):
+        r = _avis(cmd, str(rec), timeout_s=300)
+        assert r.returncode == 2 and "too large to square" in r.stderr and "Traceback" not in r.stderr, r.stderr[-600:]
+
+
+def test_a_million_columns_are_refused_by_the_command_line(tmp_path):
+    wide = tmp_path / "wide.csv"
+    wide.write_text("t," + ",".join(f"c{i}" for i in range(10 ** 6)) + "\n0," + ",".join(["0"] * 10 ** 6) + "\n")
+    (tmp_path / "wide.yaml").write_text(SIDECAR)
+    t0 = time.monotonic()
+    r = _avis("identify", str(wide))
+    assert r.returncode == 2 and "wide.csv:1" in r.stderr and "Traceback" not in r.stderr, r.stderr[-600:]
+    assert time.monotonic() - t0 < 50

@@ -19,6 +19,8 @@ from typing import Iterable
 import numpy as np
 import scipy.signal
 
+from avis.errors import InputError
+
 #: Samples (segments x channels x segment length) transformed at once: bounds the working set
 #: to ~32 MB of float64 whatever the record's length.
 _BATCH_SAMPLES = 1 << 22
@@ -56,6 +58,10 @@ class CrossSpectra:
     def auto(self, rows: slice | np.ndarray) -> np.ndarray:
         """Auto spectra (real) of the channels ``rows``, shape (nf, n)."""
         return np.real(np.einsum("fii->fi", self.S))[:, rows]
+
+
+class SpectraOverflow(InputError):
+    """Samples so large that their spectra overflow float64: the recording holds no measurement there."""
 
 
 class CrossSpectraAccumulator:
@@ -110,7 +116,8 @@ class CrossSpectraAccumulator:
             if self.detrend:
                 seg = scipy.signal.detrend(seg, axis=-1, type=self.detrend)
             X = np.fft.rfft(seg * self._win, axis=-1)
-            self._sum += np.einsum("saf,sbf->fab", X, X.conj())
+            with np.errstate(over="ignore", invalid="ignore"):  # an absurd sample: refused in result()
+                self._sum += np.einsum("saf,sbf->fab", X, X.conj())
         self.n_segments += n_seg
         self._tail = buf[n_seg * self._step:].copy()
 
@@ -118,7 +125,13 @@ class CrossSpectraAccumulator:
         """The average over the segments fed so far."""
         if self.n_segments == 0:
             raise ValueError(f"{self.n_samples} samples are fewer than one segment of {self.nperseg}")
-        S = self._sum * (self._scale / self.n_segments)
+        with np.errstate(over="ignore", invalid="ignore"):
+            S = self._sum * (self._scale / self.n_segments)
+        if not np.isfinite(S).all():
+            bad = [i + 1 for i in range(S.shape[1]) if not np.isfinite(S[:, i, i]).all()]
+            raise SpectraOverflow(f"the spectra of signal(s) {', '.join(map(str, bad))} of {S.shape[1]} (the inputs, "
+                                  "then the outputs) are not finite: a sample too large to square (about 1e154 or "
+                                  "more) is no measurement")
         # One-sided: every line but DC (and Nyquist for an even segment) carries both halves.
         last = -1 if self.nperseg % 2 == 0 else None
         S[1:last] *= 2.0
