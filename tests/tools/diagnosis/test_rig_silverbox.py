@@ -1,4 +1,4 @@
-"""The real Silverbox recording end to end (slow; skipped where ../shared/data/silverbox is absent)."""
+"""The real Silverbox recording end to end (slow; the recording is in tests/data/silverbox)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,7 +10,7 @@ from avis.importer import ImportSpec, import_csv
 from avis.tools.diagnosis.diagnose import diagnose_rig
 
 ROOT = Path(__file__).resolve().parents[3]
-SOURCE = ROOT.parent / "shared" / "data" / "silverbox" / "Schroeder80mV.csv"
+SOURCE = ROOT / "tests" / "data" / "silverbox" / "Schroeder80mV.csv"
 
 
 @pytest.mark.slow
