@@ -27,7 +27,7 @@ class Table:
 
     title: str
     header: Sequence[str]
-    rows: Sequence[Sequence[str]]
+    rows: Sequence[Sequence[object]]  # any cell is rendered as str(cell), escaped
     note: str = ""
 
 
@@ -69,7 +69,7 @@ def render_html(report: Report) -> str:
     parts += [f"<p>{e(p)}</p>" for p in report.paragraphs]
     for t in report.tables:
         head = "".join(f"<th>{e(h)}</th>" for h in t.header)
-        body = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in row) + "</tr>" for row in t.rows)
+        body = "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in row) + "</tr>" for row in t.rows)
         parts.append(f"<h2>{e(t.title)}</h2><table><tr>{head}</tr>{body}</table>")
         if t.note:
             parts.append(f"<p><small>{e(t.note)}</small></p>")
@@ -94,7 +94,7 @@ def write_markdown(path: str | Path, report: Report) -> Path:
     out = [f"# {report.title}", "", f"**{report.verdict}**", ""] + [p + "\n" for p in report.paragraphs]
     for t in report.tables:
         out += [f"## {t.title}", "", "| " + " | ".join(t.header) + " |", "|" + "---|" * len(t.header)]
-        out += ["| " + " | ".join(row) + " |" for row in t.rows]
+        out += ["| " + " | ".join(str(c) for c in row) + " |" for row in t.rows]
         out += ["", t.note, ""] if t.note else [""]
     for png, caption in report.figures:
         out += [f"## {caption}", "", f"![{caption}]({Path(png).name})", ""]

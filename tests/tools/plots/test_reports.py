@@ -79,3 +79,12 @@ def test_rig_report_html_and_markdown(tmp_path):
     _check_html(index.read_text(encoding="utf-8"), diag.json["verdict"], 2)
     md = write_rig_report(diag, tmp_path / "md", "md").read_text(encoding="utf-8")
     assert md.index(diag.json["verdict"]) < md.index("![") and "(time_domain.png)" in md
+
+
+def test_a_table_cell_that_is_a_number_renders(tmp_path):
+    """A channel number in a findings row crashed the whole HTML report (html.escape of an int)."""
+    from avis.tools.plots.document import Report, Table, render_html, write_markdown
+
+    rep = Report("t", "v", True, (), (Table("x", ("a", "b"), [(2, "<b>")]),))
+    assert "<td>2</td><td>&lt;b&gt;</td>" in render_html(rep)
+    assert "| 2 | <b> |" in write_markdown(tmp_path / "r.md", rep).read_text()
