@@ -172,6 +172,31 @@ class Session:
         self._recording = None
         return reply
 
+    def _record_whole(self, step: str, directory: Path, body: Callable[[], None],
+                      give_up: Callable[[], bool] = lambda: False) -> tuple[dict, dict, list[str]]:
+        """Record while ``body`` runs; again, up to RECORD_ATTEMPTS times, while the recorder
+        dropped rows (unless ``give_up`` says the attempt cannot be repeated, e.g. a fault).
+
+        Returns
+        -------
+        tuple
+            The last recording's start and stop replies, and what each discarded attempt lost.
+        """
+        drops: list[str] = []
+        for attempt in range(1, RECORD_ATTEMPTS + 1):
+            rec = self._start_recording(directory)
+            try:
+                body()
+            finally:
+                stop = self._stop_recording()
+            lost = self._drops(stop)
+            if lost is None or give_up():
+                break
+            drops.append(lost)
+            self.say(f"{step}: attempt {attempt}: {lost}; " + ("recording again" if attempt < RECORD_ATTEMPTS
+                                                              else "giving up"))
+        return rec, stop, drops
+
     @staticmethod
     def _drops(stop: dict) -> str | None:
         """What the recorder lost (None: every row), from a ``recording stop`` reply."""
@@ -236,24 +261,17 @@ class Session:
         else:
             spec.update(period_s=o.period_s, periods_per_block=o.periods_per_block)
             length = 4 * o.periods_per_block * o.period_s
-        drops: list[str] = []
-        for attempt in range(1, RECORD_ATTEMPTS + 1):
-            rec = self._start_recording(rec_dir)
-            try:
-                self._ask("excitation", action="start", **spec)
-                self._wait(length + 0.1, f"exciting ({o.kind}, passive)")
-                for _ in range(50):  # the fade-out ends it within a few ticks
-                    if self._ask("status")["status"].get("excitation") is None:
-                        break
-                    self._wait(0.05, "fade-out")
-            finally:
-                stop = self._stop_recording()
-            lost = self._drops(stop)
-            if lost is None or self._ask("status")["status"].get("fault"):
-                break
-            drops.append(lost)
-            self.say(f"excite: attempt {attempt}: {lost}; " + ("recording again" if attempt < RECORD_ATTEMPTS
-                                                               else "giving up"))
+
+        def excite() -> None:
+            self._ask("excitation", action="start", **spec)
+            self._wait(length + 0.1, f"exciting ({o.kind}, passive)")
+            for _ in range(50):  # the fade-out ends it within a few ticks
+                if self._ask("status")["status"].get("excitation") is None:
+                    break
+                self._wait(0.05, "fade-out")
+
+        rec, stop, drops = self._record_whole("excite", rec_dir, excite,
+                                              give_up=lambda: bool(self._ask("status")["status"].get("fault")))
         after = self._ask("status")["status"]
         fault = after.get("fault")
         lost = self._drops(stop)
@@ -406,20 +424,10 @@ class Session:
             raise CommissionError(f"the daemon is in mode {st.get('mode')} (fault {st.get('fault')}), not the swapped-in "
                                   f"{self.state['swap']['mode']}: rerun --step swap")
         rec_dir = (self.work / "verify").resolve()
-        drops: list[str] = []
-        for attempt in range(1, RECORD_ATTEMPTS + 1):
-            self._start_recording(rec_dir)
-            try:
-                self._wait(o.settle_s + o.measure_s, f"measuring active transmissibility ({o.mode})")
-            finally:
-                stop = self._stop_recording()
-            lost = self._drops(stop)
-            if lost is None:
-                break
-            drops.append(lost)
-            self.say(f"verify: attempt {attempt}: {lost}; " + ("recording again" if attempt < RECORD_ATTEMPTS
-                                                              else "giving up"))
-        if lost is not None:
+        _, stop, drops = self._record_whole(
+            "verify", rec_dir, lambda: self._wait(o.settle_s + o.measure_s,
+                                                  f"measuring active transmissibility ({o.mode})"))
+        if self._drops(stop) is not None:
             self.state["verify"] = {"files": stop.get("files", []), "fault": None, "passed": False, "comparison": None,
                                     "dropped_rows": int(stop.get("dropped_rows") or 0), "earlier_attempts_lost": drops}
             (self.work / "verify.npz").unlink(missing_ok=True)
