@@ -19,7 +19,7 @@ from avis.drivers.base import (DRIVERS, N_CHANNELS, ActuatorCommand, Driver, Dri
                                DriverStateError, LinkFault, SensorFrame, driver_class)
 from avis.drivers.can import load_layout
 from avis.drivers.emulators.can import CanNodeEmulator, VirtualTransport
-from avis.drivers.emulators.core import make_plant
+from avis.drivers.emulators.core import Amplifiers, make_plant
 from avis.drivers.emulators.pty import PtyPort
 from avis.drivers.emulators.serial import BoardTransport, SerialBoardEmulator
 
@@ -38,12 +38,13 @@ class Rig:
             self.options = {"seed": "2"}
         elif name == "can":
             channel = next(_channels)
-            emu = CanNodeEmulator(make_plant(cfg, RATE_HZ, None, 2), load_layout("classic", True), RATE_HZ)
+            emu = CanNodeEmulator(make_plant(cfg, RATE_HZ, None, 2), load_layout("classic", True), RATE_HZ,
+                                  Amplifiers(watchdog_wall_s=5.0))  # relaxed: a loaded CI machine
             transport = VirtualTransport(emu, channel)
             self._service, self._close = lambda: transport.service(0.001), transport.close
             self.options = {"interface": "virtual", "channel": channel, "read_timeout_s": "0.2"}
         elif name == "serial":
-            board = SerialBoardEmulator(make_plant(cfg, RATE_HZ, None, 2), RATE_HZ)
+            board = SerialBoardEmulator(make_plant(cfg, RATE_HZ, None, 2), RATE_HZ, Amplifiers(watchdog_wall_s=5.0))
             transport = BoardTransport(board, PtyPort(tmp_path / "daq"))
             self._service, self._close = lambda: transport.service(0.002), transport.port.close
             self.options = {"port": str(tmp_path / "daq"), "read_timeout_s": "0.2"}

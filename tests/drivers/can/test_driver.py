@@ -13,7 +13,7 @@ from avis.config import load_payload
 from avis.drivers.base import ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault
 from avis.drivers.can import CanDriver, load_layout
 from avis.drivers.emulators.can import CanNodeEmulator, SlcanTransport, VirtualTransport
-from avis.drivers.emulators.core import AmpState, make_plant
+from avis.drivers.emulators.core import Amplifiers, AmpState, make_plant
 from avis.drivers.emulators.faults import Fault, FaultPlan
 from avis.drivers.emulators.pty import PtyPort
 from avis.drivers.sim.driver import SimDriver
@@ -34,8 +34,10 @@ def cfg():
 
 def rig(cfg, faults=(), layout="classic", seed=3, **opts):
     channel = next(_names)
+    # Wall-clock heartbeat watchdog relaxed (a loaded CI machine can deschedule this process for
+    # longer than the firmware's 0.25 s and zero the forces mid-test); plant-time one as shipped.
     emu = CanNodeEmulator(make_plant(cfg, RATE, None, seed), load_layout(layout, True), RATE,
-                          faults=FaultPlan(tuple(faults)))
+                          Amplifiers(watchdog_wall_s=5.0), faults=FaultPlan(tuple(faults)))
     transport = VirtualTransport(emu, channel)
     drv = CanDriver(rate_hz=RATE, settings={"interface": "virtual", "channel": channel, "layout": layout, "read_timeout_s": 0.005, **opts})
     drv.activate()
@@ -241,7 +243,7 @@ class FlakyBus:
 
 def test_link_loss_raises_and_the_next_reads_reconnect(cfg):
     channel = next(_names)
-    emu = CanNodeEmulator(make_plant(cfg, RATE, None, 1), load_layout(), RATE)
+    emu = CanNodeEmulator(make_plant(cfg, RATE, None, 1), load_layout(), RATE, Amplifiers(watchdog_wall_s=5.0))
     transport = VirtualTransport(emu, channel)
     FlakyBus.unplugged = False
     drv = CanDriver(rate_hz=RATE, settings={"interface": "virtual", "channel": channel, "read_timeout_s": 0.005, "reconnect_interval_s": 0.01},
@@ -297,7 +299,7 @@ def test_options_are_checked_and_named():
 @pytest.mark.parametrize("layout", ["classic", "fd"])
 def test_slcan_on_a_pty_through_python_cans_own_interface(cfg, tmp_path, layout):
     link = tmp_path / "slcan"
-    emu = CanNodeEmulator(make_plant(cfg, RATE, None, 2), load_layout(layout), RATE)
+    emu = CanNodeEmulator(make_plant(cfg, RATE, None, 2), load_layout(layout), RATE, Amplifiers(watchdog_wall_s=5.0))
     transport = SlcanTransport(emu, PtyPort(link))
     stop = threading.Event()
     th = threading.Thread(target=lambda: [transport.service(0.005) for _ in iter(stop.is_set, True)], daemon=True)

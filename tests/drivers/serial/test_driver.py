@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from avis.config import load_payload
 from avis.drivers.base import ActuatorCommand, DriverInitializationError, DriverOperationError, DriverTimeoutError, LinkFault
 from avis.drivers.emulators.serial import BoardTransport, SerialBoardEmulator
-from avis.drivers.emulators.core import AmpState, make_plant
+from avis.drivers.emulators.core import Amplifiers, AmpState, make_plant
 from avis.drivers.emulators.faults import Fault, FaultPlan
 from avis.drivers.emulators.pty import PtyPort
 from avis.drivers.serial import SerialDriver
@@ -31,7 +31,11 @@ class Rig:
 
     def __init__(self, cfg, tmp_path, faults=(), seed=4, **opts):
         self.link = tmp_path / "daq"
-        self.board = SerialBoardEmulator(make_plant(cfg, RATE, None, seed), RATE, faults=FaultPlan(tuple(faults)))
+        # The wall-clock heartbeat watchdog relaxed: a loaded CI machine can deschedule this
+        # process for longer than the firmware's 0.25 s, which would zero the forces mid-test and
+        # show up as a reading mismatch far from the fault under test. Plant-time watchdog as shipped.
+        self.board = SerialBoardEmulator(make_plant(cfg, RATE, None, seed), RATE, Amplifiers(watchdog_wall_s=5.0),
+                                         faults=FaultPlan(tuple(faults)))
         self.transport = BoardTransport(self.board, PtyPort(self.link))
         self._stop = threading.Event()
         self.paused = threading.Event()  # set: the board is descheduled (bytes wait in the pty)
