@@ -3,7 +3,9 @@
 
 The page test drives Debian's chromium (``apt-get install chromium``; .ci/run installs it)
 through Playwright with ``executable_path``; it is skipped, saying why, where either is absent.
-It saves the screenshot shown in docs/runtime.md.
+Its screenshots go to the test's temporary folder; the ones shown in docs/runtime.md are made by
+the explicit command ``AVIS_DOCS_FIGURES=docs pytest hil_tests/test_runtime_web.py -k page``
+(a test run never rewrites tracked files).
 """
 from __future__ import annotations
 
@@ -24,8 +26,13 @@ pytestmark = pytest.mark.hil
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run"]
-SCREENSHOT = REPO / "docs" / "web_view.png"
-SCREENSHOT_FAULT = REPO / "docs" / "web_view_fault.png"
+
+
+def _screenshot_dir(tmp_path: Path) -> Path:
+    """Where the page test saves its screenshots: ``$AVIS_DOCS_FIGURES`` (relative to the
+    repository) when the docs' figures are being made on purpose, else the test's tmp folder."""
+    chosen = os.environ.get("AVIS_DOCS_FIGURES")
+    return (REPO / chosen) if chosen else tmp_path
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +73,7 @@ def _browser():
     return pw, browser
 
 
-def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web_daemon):
+def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web_daemon, tmp_path):
     pw, browser = _browser()
     try:
         page = browser.new_page(viewport={"width": 1500, "height": 1120})
@@ -95,8 +102,9 @@ def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web
         page.wait_for_function("window.avisState.spectraUpdates > 0", timeout=10_000)
         page.wait_for_timeout(8000)  # more averages for the picture
         assert page.inner_text("#fault-text") == "no fault latched"
-        SCREENSHOT.parent.mkdir(exist_ok=True)
-        page.screenshot(path=str(SCREENSHOT), full_page=True)
+        shots = _screenshot_dir(tmp_path)
+        shots.mkdir(exist_ok=True)
+        page.screenshot(path=str(shots / "web_view.png"), full_page=True)
         # Inject a fault: 300 N of excitation saturates the force limit (supervisor: saturation).
         reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0,
                                    identify=False)  # a fault injection, not a measurement
@@ -110,7 +118,7 @@ def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web
         assert shown_s < 1.0
         page.wait_for_timeout(600)
         assert fault["code"] in page.inner_text("#event-log")
-        page.screenshot(path=str(SCREENSHOT_FAULT), full_page=True)
+        page.screenshot(path=str(shots / "web_view_fault.png"), full_page=True)
         assert not errors, errors
         assert web_daemon.request("fault-reset")["ok"]
     finally:
