@@ -5,7 +5,7 @@ import argparse
 import sys
 import time
 
-from avis.cli.common import add_json_argument, json_to_stdout, write_json
+from avis.cli.common import add_json_argument, json_to_stdout, progress_wanted, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     names = args.case or list(CASES)
     t0 = time.perf_counter()
     rows = []
-    with tqdm(names, desc="bench", unit="case", file=sys.stderr, leave=False) as bar:
+    with tqdm(names, desc="bench", unit="case", file=sys.stderr, leave=False, disable=not progress_wanted()) as bar:
         for name in bar:
             bar.set_postfix_str(name)
             rows.extend(run_cases([name], quick=args.quick))

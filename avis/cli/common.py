@@ -94,10 +94,30 @@ def fail(message: str) -> int:
     return 2
 
 
+def progress_wanted(quiet: bool = False) -> bool:
+    """Whether to draw a progress bar: only on a terminal, and never with ``--quiet``.
+
+    A bar redraws with carriage returns; into a captured log (stderr a file or a pipe) it is
+    hundreds of lines of noise, so a non-terminal stderr gets none (the result lines still come).
+
+    Parameters
+    ----------
+    quiet : bool
+        The command's ``--quiet`` (or an output that owns the terminal, e.g. ``--json -``).
+
+    Returns
+    -------
+    bool
+        True when stderr is a terminal and the command is not quiet.
+    """
+    return not quiet and sys.stderr.isatty()
+
+
 @contextlib.contextmanager
 def busy(what: str, quiet: bool) -> Iterator[None]:
-    """A progress line with the elapsed time for a step of unknown length, cleared when done."""
-    if quiet:
+    """A progress line with the elapsed time for a step of unknown length, cleared when done
+    (drawn only where :func:`progress_wanted` says so)."""
+    if not progress_wanted(quiet):
         yield
         return
     import threading

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from avis.atomic import write_json_atomic
-from avis.cli.common import add_config_argument, busy, fail, to_jsonable
+from avis.cli.common import add_config_argument, busy, fail, progress_wanted, to_jsonable
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     if out_json is not None and out_json.exists() and out_json.is_dir():
         return fail(f"--json {out_json}: is a directory")
     try:
-        diag = diagnose(args.recording, payload.table, progress=not args.quiet, payload=payload.name)
+        diag = diagnose(args.recording, payload.table, progress=progress_wanted(args.quiet), payload=payload.name)
     except DiagnosisError as exc:
         return fail(str(exc))
     diag.json["config"] = payload.path

@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from avis.cli.common import CommandError
+from avis.cli.common import CommandError, progress_wanted
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     writer = ArchiveWriter(tmp, columns, rate, rest) if is_archive(dst) else RecordingWriter(tmp, columns, rate, rest)
     try:
         with writer, tqdm(total=total, unit="rows", unit_scale=True, desc=f"export {src.name}", file=sys.stderr,
-                          leave=False) as bar:
+                          leave=False, disable=not progress_wanted()) as bar:
             for _, block in iter_chunks(src):
                 writer.write_rows(block)
                 bar.update(block.shape[0])
