@@ -297,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.sweep:
         summary = sweep(args.sweep, out, tuple(args.case) if args.case else CASES, first_seed=args.first_seed,
                         rows_file=f"sweep_rows_{args.first_seed}.jsonl" if args.first_seed else "sweep_rows.jsonl",
-                        chain=args.chain)
+                        chain=args.chain, progress=sys.stderr.isatty())  # a bar only on a terminal
         out.mkdir(parents=True, exist_ok=True)
         (out / "sweep.json").write_text(json.dumps(summary, indent=2, default=float))
         md = markdown(summary)
