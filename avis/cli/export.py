@@ -1,7 +1,8 @@
 """``avis export IN OUT``: convert a recording between the CSV interchange format and the HDF5
-archive (avis.archive), by the files' suffixes, block by block (any length, bounded memory).
+archive (avis.archive), by the files' suffixes, block by block (any length, bounded memory); or
+write a recording or a UFF 58 FRF file as a MATLAB file (``OUT.mat``: avis.matfile).
 
-CSV -> archive -> CSV gives the same text: values are stored bit for bit.
+CSV -> archive -> CSV gives the same text: values are stored bit for bit; so does the MAT file.
 """
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ from avis.cli.common import CommandError, progress_wanted
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("source", metavar="IN", help="NAME.csv (with NAME.yaml) or NAME.h5")
-    parser.add_argument("dest", metavar="OUT", help="NAME.h5 or NAME.csv (NAME.yaml is written beside it)")
+    parser.add_argument("source", metavar="IN", help="NAME.csv (with NAME.yaml), NAME.h5, or FRF.uff (to .mat only)")
+    parser.add_argument("dest", metavar="OUT", help="NAME.h5, NAME.csv (NAME.yaml is written beside it) or NAME.mat (MATLAB)")
     parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
 
 
@@ -26,10 +27,12 @@ def run(args: argparse.Namespace) -> int:
     from avis.recording import RecordingWriter, iter_chunks, read_header
 
     src, dst = Path(args.source), Path(args.dest)
-    if is_archive(src) == is_archive(dst):
-        raise CommandError(f"{dst}: give one CSV and one archive (.h5/.hdf5), got {src.suffix} -> {dst.suffix}")
     if dst.exists() and not args.force:
         raise CommandError(f"{dst}: exists (pass --force to replace it)")
+    if dst.suffix.lower() == ".mat":
+        return _to_mat(src, dst)
+    if is_archive(src) == is_archive(dst):
+        raise CommandError(f"{dst}: give one CSV and one archive (.h5/.hdf5), or OUT.mat, got {src.suffix} -> {dst.suffix}")
     t0 = time.perf_counter()
     columns, meta = read_header(src)
     total = read_archive_header(src)[2] if is_archive(src) else None
@@ -52,4 +55,23 @@ def run(args: argparse.Namespace) -> int:
                 p.unlink()
     print(f"wrote {dst} ({writer.rows_written} rows, {dst.stat().st_size / 1e6:.1f} MB; "
           f"{time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def _to_mat(src: Path, dst: Path) -> int:
+    """A recording or a UFF 58 FRF file as MAT v5."""
+    t0 = time.perf_counter()
+    if src.suffix.lower() in (".uff", ".unv"):
+        from avis.tools.identification.frf_mat import write_frf_mat
+        from avis.tools.identification.uff import read_uff
+
+        frf = read_uff(src)
+        write_frf_mat(dst, frf)
+        what = f"FRF {frf.H.shape[1]} x {frf.H.shape[2]}, {frf.freqs_hz.size} lines"
+    else:
+        from avis.matfile import write_recording_mat
+
+        rows = write_recording_mat(src, dst)[1]
+        what = f"{rows} rows"
+    print(f"wrote {dst} ({what}, {dst.stat().st_size / 1e6:.1f} MB; {time.perf_counter() - t0:.1f} s)")
     return 0

@@ -90,6 +90,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
                         help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
     parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
+    parser.add_argument("--mat-out", metavar="FRF.mat", default=None,
+                        help="also write the measured FRFs as a MATLAB file (f_hz, H, H_std, coherence, names)")
     parser.add_argument("--report-format", choices=("html", "md"), default="html",
                         help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
 
@@ -263,6 +265,10 @@ def run(args: argparse.Namespace) -> int:
             from avis.tools.identification.uff import write_uff
 
             doc["uff"] = str(write_uff(args.uff_out, frf, description=f"avis identify {Path(args.data).name}"))
+        if args.mat_out:
+            from avis.tools.identification.frf_mat import write_frf_mat
+
+            doc["mat"] = str(write_frf_mat(args.mat_out, frf))
         if args.report:
             with busy("writing the report", quiet=bool(args.json == "-")):
                 doc["report"] = _report(args, cfg, frf, T, result, str(args.data))
