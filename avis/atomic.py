@@ -14,6 +14,27 @@ from typing import Any, Callable
 from avis.jsonable import to_jsonable
 
 
+def current_umask() -> int:
+    """The process's umask, read without changing it (``/proc/self/status``; where that is
+    missing, set and restored at once).
+
+    Returns
+    -------
+    int
+        The umask bits (e.g. ``0o022``).
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o077)  # pragma: no cover - not Linux: a brief, restrictive window
+    os.umask(mask)
+    return mask
+
+
 def write_atomic(path: str | Path, write: Callable[[Path], object], suffix: str = "") -> Path:
     """Write a file through ``write(tmp_path)`` and move it into place.
 
@@ -44,6 +65,9 @@ def write_atomic(path: str | Path, write: Callable[[Path], object], suffix: str 
     os.close(fd)
     try:
         write(Path(tmp))
+        # mkstemp makes the file 0600; a file written by a command gets the user's umask, as one
+        # opened with open() would (a JSON beside a 0644 report must not be private alone).
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Iterator
@@ -77,11 +78,64 @@ def write_json(obj: Any, dest: str | Path) -> Path | None:
     path = Path(dest)
     if path.is_dir():
         raise CommandError(f"--json {path}: is a directory")
+    _writable_dir(path.absolute().parent, "--json", path)
     try:
         return write_json_atomic(path, obj)
     except OSError as exc:
         raise CommandError(f"--json {path}: cannot write: {exc.strerror or exc}") from None
     return path
+
+
+#: Options that name a file a command writes, and options that name a folder it fills.
+OUTPUT_FILE_OPTIONS = {"json": "--json", "write_config": "--write-config", "uff_out": "--uff-out",
+                       "mat_out": "--mat-out"}
+OUTPUT_DIR_OPTIONS = {"report": "--report"}
+
+
+def _writable_dir(folder: Path, option: str, path: Path) -> None:
+    if not folder.is_dir():
+        raise CommandError(f"{option} {path}: the directory {folder} does not exist (create it first: "
+                           "avis writes into directories that are there, it does not make them up)")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise CommandError(f"{option} {path}: the directory {folder} is not writable by this user")
+
+
+def check_output_paths(args: argparse.Namespace) -> None:
+    """Check every output path of a command before it does its work.
+
+    A file option (:data:`OUTPUT_FILE_OPTIONS`) must name a file in a folder that exists and is
+    writable (never a folder; ``-`` is stdout); a folder option (:data:`OUTPUT_DIR_OPTIONS`) a
+    writable folder, or a new one in a folder that exists. Found here, an unwritable ``--json``
+    costs nothing instead of a fit's minutes, and a typo in a path never creates a tree of folders.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line; options it lacks are skipped.
+
+    Raises
+    ------
+    CommandError
+        Naming the option, the path and what is wrong.
+    """
+    for attr, option in OUTPUT_FILE_OPTIONS.items():
+        value = getattr(args, attr, None)
+        if not isinstance(value, str) or value in ("", "-"):
+            continue
+        path = Path(value)
+        if path.is_dir():
+            raise CommandError(f"{option} {path}: is a directory (give a file name)")
+        if path.exists() and not os.access(path, os.W_OK):
+            raise CommandError(f"{option} {path}: exists and is not writable")
+        _writable_dir(path.absolute().parent, option, path)
+    for attr, option in OUTPUT_DIR_OPTIONS.items():
+        value = getattr(args, attr, None)
+        if not isinstance(value, str) or not value:
+            continue
+        path = Path(value)
+        if path.exists() and not path.is_dir():
+            raise CommandError(f"{option} {path}: exists and is not a directory")
+        _writable_dir(path if path.is_dir() else path.absolute().parent, option, path)
 
 
 def fmt_us(value: float | None, digits: int = 1) -> str:

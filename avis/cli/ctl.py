@@ -72,6 +72,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     raw = sub.add_parser("raw", help="send one JSON request line as is")
     raw.add_argument("line")
     for p in sub.choices.values():
+        p.allow_abbrev = False  # as every avis parser (main.build_parser says why)
+        # --socket and --timeout after the request too (`avis ctl status --socket PATH`), as a
+        # user types them; SUPPRESS keeps the value given before the request when absent here.
+        p.add_argument("--socket", metavar="PATH", default=argparse.SUPPRESS, help="control socket")
+        p.add_argument("--timeout", type=float, default=argparse.SUPPRESS, help="seconds to wait for a reply")
         # SUPPRESS: an absent --json after the request leaves the one before it standing. After
         # the request the flag also takes '-' (stdout, where the reply goes), as every command's
         # --json does; before it a value would be taken for the request.
@@ -148,6 +153,39 @@ def format_status(st: dict) -> str:
     return "\n".join(lines)
 
 
+def _flat(prefix: str, value: object) -> list[tuple[str, str]]:
+    if isinstance(value, dict):
+        return [kv for k, v in value.items() for kv in _flat(f"{prefix}.{k}" if prefix else str(k), v)] or [(prefix, "-")]
+    if isinstance(value, (list, tuple)):
+        if all(not isinstance(v, (dict, list, tuple)) for v in value):
+            return [(prefix, ", ".join(str(v) for v in value) or "-")]
+        return [kv for i, v in enumerate(value) for kv in _flat(f"{prefix}[{i}]", v)]
+    if isinstance(value, float):
+        return [(prefix, f"{value:.6g}")]
+    return [(prefix, "-" if value is None else str(value))]
+
+
+def format_reply(request: str, reply: dict) -> str:
+    """A daemon's successful reply as text for people: ``avis ctl REQUEST: done`` and one
+    ``key: value`` line per field (nested fields dotted); ``--json`` gives the reply itself.
+
+    Parameters
+    ----------
+    request : str
+        The ctl request (``mode``, ``fault-reset``, ``recording`` ...).
+    reply : dict
+        The daemon's reply (``ok`` true).
+
+    Returns
+    -------
+    str
+        The text, one line per field.
+    """
+    rows = [kv for k, v in reply.items() if k != "ok" for kv in _flat(k, v)]
+    width = max((len(k) for k, _ in rows), default=0)
+    return "\n".join([f"avis ctl {request}: done"] + [f"  {k.ljust(width)}  {v}" for k, v in rows])
+
+
 def watch(path: str, args: argparse.Namespace) -> int:
     """``status --watch``: the status view refreshed in place (a TTY) or appended (a pipe)."""
     tty = sys.stdout.isatty()
@@ -208,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.ctl == "status":
         print(format_status(reply["status"]))
     else:
-        print(json.dumps({k: v for k, v in reply.items() if k != "ok"}))
+        print(format_reply(args.ctl, reply))
     if not reply.get("ok"):
         print(f"avis ctl: {reply.get('error')}", file=sys.stderr)
         return 1

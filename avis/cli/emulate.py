@@ -12,8 +12,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     sub = parser.add_subparsers(dest="bus", metavar="BUS", required=True)
     emulator_can.add_arguments(sub.add_parser("can", help="sensor node + amplifiers on CAN (slcan on a pty, "
-                                                          "or python-can's virtual bus)"))
-    emulator_serial.add_arguments(sub.add_parser("serial", help="the serial DAQ board on a pty"))
+                                                          "or python-can's virtual bus)", allow_abbrev=False))
+    emulator_serial.add_arguments(sub.add_parser("serial", help="the serial DAQ board on a pty", allow_abbrev=False))
 
 
 def run(args: argparse.Namespace) -> int:

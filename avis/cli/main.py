@@ -12,7 +12,7 @@ import os
 import sys
 from typing import Sequence
 
-from avis.cli.common import fail
+from avis.cli.common import check_output_paths, fail
 from avis.errors import InputError
 
 #: name -> (module, one-line help). Modules live in the package that does the work.
@@ -45,12 +45,15 @@ def _version() -> str:
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
-    parser = argparse.ArgumentParser(prog="avis", description="Controller runtime for an active vibration isolation table.")
+    # allow_abbrev=False everywhere: `avis run --rat 2000` must be an error, not --rate (an option
+    # added later would silently change what an abbreviation in a lab's script means).
+    parser = argparse.ArgumentParser(prog="avis", description="Controller runtime for an active vibration isolation table.",
+                                     allow_abbrev=False)
     parser.add_argument("--version", action="version", version=f"avis {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers = {}
     for name, (_, help_text) in COMMANDS.items():
-        subparsers[name] = sub.add_parser(name, help=help_text, description=help_text)
+        subparsers[name] = sub.add_parser(name, help=help_text, description=help_text, allow_abbrev=False)
     return parser, subparsers
 
 
@@ -84,8 +87,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         raise
     module.add_arguments(subparsers[name])
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # the command's own usage, not the top level's: that is where the option belongs
+        subparsers[name].error(f"unrecognized arguments: {' '.join(extra)}")
     try:
+        check_output_paths(args)  # before the work: a fit must not run for an unwritable --json
         return int(module.run(args) or 0)
     except InputError as exc:
         return fail(str(exc))

@@ -25,6 +25,7 @@ def test_model_json_to_stdout(flag, tmp_path, capsys):
 
 def test_model_json_to_a_file_keeps_the_text(tmp_path, capsys):
     out = tmp_path / "sub" / "model.json"
+    (tmp_path / "sub").mkdir()  # issue 29: a missing folder is refused, never made (test_conventions)
     assert main(["model", "--json", str(out), "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "modes:" in text and f"wrote {out}" in text
