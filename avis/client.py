@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import http.client
 import json
+import numbers
 import os
 import socket
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 from urllib.parse import urlsplit
 
 from avis.errors import AvisError
+from avis.request_rules import excitation_start_args
 
 #: Where the systemd unit's daemon listens (RuntimeDirectory=avis in config/avis.service).
 SYSTEM_SOCKET = Path("/run/avis/avis.sock")
@@ -35,6 +37,18 @@ SYSTEM_SOCKET = Path("/run/avis/avis.sock")
 
 class DaemonError(AvisError):
     """The daemon refused a request or cannot be reached; the message says why."""
+
+
+def _plain(v: Any) -> Any:
+    """numpy's numbers as the JSON numbers they are (an int stays an int, so the rules can
+    still refuse a float where a whole number is needed); anything else unchanged."""
+    if isinstance(v, bool):
+        return v
+    if isinstance(v, numbers.Integral):
+        return int(v)
+    if isinstance(v, numbers.Real):
+        return float(v)
+    return v
 
 
 def default_socket_path() -> Path:
@@ -379,7 +393,7 @@ class Client:
     def start_excitation(self, kind: str = "random", channels: Sequence[int] = (1, 2, 3, 4), level_N: float = 1.0,
                          f_lo_hz: float | None = None, f_hi_hz: float | None = None, duration_s: float | None = None,
                          period_s: float | None = None, seed: int | None = None,
-                         identify: bool = True) -> dict[str, Any]:
+                         identify: bool = True, saturate: bool = False) -> dict[str, Any]:
         """Inject excitation on the actuators (random, multisine or sweep; recorded as e1..e4).
 
         ``identify`` (default): the daemon refuses an excitation that cannot identify the 4 x 4
@@ -408,6 +422,9 @@ class Client:
             Seed of the random amplitudes and phases; None: the daemon's default (0).
         identify : bool
             Whether the daemon must refuse an excitation that cannot identify the 4 x 4 FRF.
+        saturate : bool
+            Play it even when its peak exceeds the payload's force limit (a deliberate fault
+            injection); by default the daemon refuses it with the level that fits.
 
         Returns
         -------
@@ -417,15 +434,22 @@ class Client:
 
         Raises
         ------
+        RequestError
+            Before anything is sent, for an argument the daemon's rules refuse (the same rules
+            and message: avis.request_rules).
         DaemonError
-            When the daemon refuses the excitation (and says why) or is gone.
+            When the daemon refuses the excitation (and says why: e.g. a peak over the force
+            limit, an excitation that cannot identify) or is gone.
         """
-        args: dict[str, Any] = {"kind": kind, "channels": [int(c) for c in channels], "level_N": float(level_N),
-                                "identify": bool(identify)}
+        args: dict[str, Any] = {"kind": kind, "channels": [_plain(c) for c in channels], "level_N": _plain(level_N),
+                                "identify": identify}
         for key, val in (("f_lo_hz", f_lo_hz), ("f_hi_hz", f_hi_hz), ("duration_s", duration_s),
                          ("period_s", period_s), ("seed", seed)):
             if val is not None:
-                args[key] = val
+                args[key] = _plain(val)
+        if saturate:
+            args["saturate"] = True
+        excitation_start_args(dict(args))  # the daemon's own rules, here first
         return self.request("excitation", action="start", **args)
 
     def stop_excitation(self) -> dict[str, Any]:

@@ -106,7 +106,7 @@ def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web
         shots.mkdir(exist_ok=True)
         page.screenshot(path=str(shots / "web_view.png"), full_page=True)
         # Inject a fault: 300 N of excitation saturates the force limit (supervisor: saturation).
-        reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0,
+        reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0, saturate=True,
                                    identify=False)  # a fault injection, not a measurement
         assert reply["ok"], reply
         fault = _wait(lambda: web_daemon.status()["fault"], 5.0, "the saturation fault", poll_s=0.01)
@@ -209,7 +209,7 @@ def test_metrics_count_ticks_and_faults_in_prometheus_text(web_daemon):
     assert 500 < ticks < 3000  # ~2000 ticks in a second at 2 kHz (a loaded machine skips some)
     assert 0 < second[("avis_exec_p50_seconds", ())] < 1e-3
     faults0 = second[("avis_faults_total", ())]
-    assert web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0,
+    assert web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0, saturate=True,
                               identify=False)["ok"]
     _wait(lambda: web_daemon.status()["fault"], 5.0, "the fault")
     third = _wait(lambda: (m := scrape())[("avis_faults_total", ())] > faults0 and m, 3.0, "faults_total to rise")

@@ -228,6 +228,14 @@ def start_excitation(loop: "ControlLoop", player: ExcitationPlayer) -> dict:
         raise CommandRejected(f"fault latched ({loop.supervisor.fault.code}): send fault-reset first")
     if loop.stopping:
         raise CommandRejected("shutting down")
+    limit = loop.limiter.force_limit_N
+    if player.peak_N > limit and not player.spec.saturate:
+        # Accepted, it would clip at once and latch a saturation fault: refuse it with the
+        # level that fits instead (the controller's own force comes on top of this peak).
+        fits = player.spec.level_N * limit / player.peak_N
+        raise CommandRejected(f"the excitation's peak {player.peak_N:.3g} N exceeds the payload's force limit "
+                              f"{limit:g} N ({loop.bundle.name}): give level_N below {fits:.3g} N "
+                              "(saturate true only for a deliberate fault injection)")
     player.start_tick = loop.tick
     loop.excitation = player
     event(loop, "excitation", f"start {player.spec.kind} {player.spec.level_N:g} N on {player.columns}")

@@ -86,6 +86,9 @@ class ExcitationSpec:
     resolution_hz : float
         Finest line spacing the identification needs [Hz]: the table's modes have half-power
         bandwidths of 0.6-0.9 Hz, so lines 0.25 Hz apart put several lines on each peak.
+    saturate : bool
+        Play it even when its peak exceeds the payload's force limit (a deliberate fault
+        injection); by default such an excitation is refused before it starts.
     """
 
     kind: str = "random"
@@ -100,6 +103,7 @@ class ExcitationSpec:
     identify: bool = True
     periods_per_block: int = 4
     resolution_hz: float = 0.25
+    saturate: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -268,6 +272,8 @@ class ExcitationPlayer:
         self._ppb = sig.periods_per_block
         # Computed here, off the loop thread: plan() runs on it at every segment change.
         self._levels = [float(v) for v in np.sqrt(np.mean(sig.base ** 2, axis=0))]
+        #: Largest force the signal commands on any channel [N] (the Hadamard signs are +-1).
+        self.peak_N = float(np.max(np.abs(sig.base))) if sig.base.size else 0.0
         self.out = np.zeros(N)
         self._i = 0
         self._period = 0

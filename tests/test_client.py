@@ -118,3 +118,59 @@ def test_the_stream_parser_reads_back_what_the_web_process_sends(events):
 def test_multi_line_data_and_defaults():
     got = list(client.parse_sse(["data: a\n", "data:b\r\n", "\n", "event: x\n", "\n", "id: 3\n", "data: c\n", "\n"]))
     assert got == [("message", "a\nb"), ("message", "c")]
+
+
+class _Capture(client.Client):
+    """A client that records what it would send (no daemon)."""
+
+    def __init__(self) -> None:  # no socket
+        self.sent: list[tuple[str, dict]] = []
+
+    def request(self, cmd, **args):  # type: ignore[override]
+        self.sent.append((cmd, args))
+        return {}
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"level_N": -1.0}, "'level_N' must be > 0"),
+    ({"channels": (5,)}, "channels[]"),
+    ({"channels": (1, 1)}, "twice"),
+    ({"level_N": float("nan")}, "finite"),
+    ({"seed": 1.5}, "'seed' must be an integer"),
+    ({"duration_s": 0.0}, "'duration_s' must be > 0"),
+])
+def test_the_client_refuses_by_the_daemons_rules_before_sending(kwargs, needle):
+    from avis.request_rules import RequestError
+
+    c = _Capture()
+    with pytest.raises(RequestError) as exc:
+        c.start_excitation("random", **kwargs)
+    assert needle in str(exc.value)
+    assert c.sent == []  # nothing reached the socket
+
+
+def test_the_docs_client_example_is_accepted_by_the_daemons_parser():
+    """docs/runtime.md's start_excitation call, as written, passes the client's rules and the
+    daemon's full parse (the spec's identification check included): it was refused before."""
+    import re
+
+    from avis.runtime.service.protocol import parse_request
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "runtime.md").read_text()
+    call = re.search(r"table\.(start_excitation\(.*\))\n", text).group(1)
+    c = _Capture()
+    eval("c." + call, {"c": c})
+    (cmd, args), = c.sent
+    req = parse_request(json.dumps({"cmd": cmd, "action": "start", **{k: v for k, v in args.items() if k != "action"}}))
+    assert req.args["spec"].identify and req.args["spec"].duration_s == 60
+
+
+def test_numpy_numbers_go_out_as_json_numbers():
+    import numpy as np
+
+    c = _Capture()
+    c.start_excitation("random", channels=np.arange(1, 5), level_N=np.float32(0.5), duration_s=np.int64(60))
+    (_, args), = c.sent
+    assert args["channels"] == [1, 2, 3, 4] and type(args["channels"][0]) is int
+    assert type(args["level_N"]) is float and args["duration_s"] == 60
+    json.dumps(args)

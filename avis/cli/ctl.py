@@ -63,6 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="whole periods per Hadamard block (multisine, sweep; the first is the transient)")
     e.add_argument("--no-identify", action="store_true",
                    help="allow an excitation that cannot identify the 4 x 4 FRF (fewer channels, short period)")
+    e.add_argument("--saturate", action="store_true",
+                   help="play it even when its peak exceeds the force limit (a deliberate fault injection only)")
     r = sub.add_parser("recording", help="start or stop an ad-hoc recording (beside the --record archive, which "
                                          "continues; the archive stops only with stop --archive)")
     r.add_argument("action", choices=("start", "stop"))
@@ -112,6 +114,8 @@ def build_request(args: argparse.Namespace) -> dict:
                 req[key] = val
         if args.no_identify:
             req["identify"] = False
+        if args.saturate:
+            req["saturate"] = True
         return req
     if c == "recording":
         req = {"cmd": "recording", "action": args.action}

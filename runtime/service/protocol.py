@@ -17,7 +17,9 @@ cmd                arguments
 ``excitation``     ``action``: start | stop; for start: ``kind`` (random | multisine | sweep),
                    ``channels`` (list of 1..4), ``level_N``, optional ``f_lo_hz``, ``f_hi_hz``,
                    ``duration_s``, ``period_s``, ``seed``, ``periods_per_block``,
-                   ``identify`` (default true: refused unless it can identify the 4 x 4 FRF)
+                   ``identify`` (default true: refused unless it can identify the 4 x 4 FRF),
+                   ``saturate`` (default false: refused when the signal's peak exceeds the
+                   payload's force limit; true only for a deliberate fault injection)
 ``recording``      ``action``: start | stop; for start optional ``dir``; for stop optional
                    ``prefix`` (stop only the recording started under that prefix: what a
                    start replied) or ``target`` (``recording``, the default: the ad-hoc
@@ -29,13 +31,12 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from dataclasses import dataclass, field
 from typing import Any
 
 from avis.runtime.bundle import ALL_MODES, MODE_ALIASES
 from avis.runtime.excitation import KINDS, ExcitationSpec
-from avis.errors import InputError
+from avis.request_rules import RequestError, excitation_start_args, str_arg
 
 #: Longest request line [bytes]; the longest valid request (an excitation start with every
 #: argument, or a payload path of PATH_MAX) is well under it.
@@ -45,8 +46,8 @@ MAX_LINE_BYTES = 8192
 MAX_NUMBER_CHARS = 40
 
 
-class ProtocolError(InputError, ValueError):
-    """A request that is not acceptable; the message says which part and why."""
+#: A request that is not acceptable (the message says which part and why): the rules' error.
+ProtocolError = RequestError
 
 
 @dataclass(frozen=True)
@@ -58,47 +59,8 @@ class Request:
     id: Any = None
 
 
-def _str(v: Any, key: str, choices: tuple[str, ...] | None = None) -> str:
-    if not isinstance(v, str) or not v:
-        raise ProtocolError(f"'{key}' must be a non-empty string, got {json.dumps(v)}")
-    if choices is not None and v not in choices:
-        raise ProtocolError(f"'{key}' must be one of {', '.join(choices)}, got {json.dumps(v)}")
-    if _CONTROL.search(v):
-        # A NUL in a path is a ValueError deep in the file system calls; a newline in a name
-        # forges a log line: neither reaches the daemon.
-        raise ProtocolError(f"'{key}' must not contain control characters (NUL, newline, ...), got {json.dumps(v)}")
-    return v
-
-
-_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
-
-
-def _num(v: Any, key: str, lo: float | None = None, hi: float | None = None, positive: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ProtocolError(f"'{key}' must be a finite number, got {json.dumps(v)}")
-    v = float(v)
-    if positive and not v > 0:
-        raise ProtocolError(f"'{key}' must be > 0, got {v:g}")
-    if lo is not None and v < lo:
-        raise ProtocolError(f"'{key}' must be >= {lo:g}, got {v:g}")
-    if hi is not None and v > hi:
-        raise ProtocolError(f"'{key}' must be <= {hi:g}, got {v:g}")
-    return v
-
-
-def _int(v: Any, key: str, lo: int, hi: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        raise ProtocolError(f"'{key}' must be an integer in [{lo}, {hi}], got {json.dumps(v)}")
-    return v
-
-
-def _channels(v: Any) -> tuple[int, ...]:
-    if not isinstance(v, list) or not v or len(v) > 4:
-        raise ProtocolError(f"'channels' must be a list of 1 to 4 actuator numbers, got {json.dumps(v)}")
-    out = tuple(_int(c, "channels[]", 1, 4) for c in v)
-    if len(set(out)) != len(out):
-        raise ProtocolError(f"'channels' lists an actuator twice: {list(out)}")
-    return out
+# The argument rules are shared with avis.Client (avis/request_rules.py): one home, one message.
+_str = str_arg
 
 
 def _excitation(a: dict[str, Any]) -> dict[str, Any]:
@@ -107,34 +69,7 @@ def _excitation(a: dict[str, Any]) -> dict[str, Any]:
         if a:
             raise ProtocolError(f"excitation stop takes no arguments, got {', '.join(sorted(a))}")
         return {"action": "stop"}
-    known = {"kind", "channels", "level_N", "f_lo_hz", "f_hi_hz", "duration_s", "period_s", "seed", "identify",
-             "periods_per_block"}
-    extra = set(a) - known
-    if extra:
-        raise ProtocolError(f"unknown excitation argument(s) {', '.join(sorted(extra))}; known: {', '.join(sorted(known))}")
-    for req in ("kind", "channels", "level_N"):
-        if req not in a:
-            raise ProtocolError(f"excitation start needs '{req}'")
-    kw: dict[str, Any] = {
-        "kind": _str(a["kind"], "kind", KINDS),
-        "channels": _channels(a["channels"]),
-        "level_N": _num(a["level_N"], "level_N", hi=1e3, positive=True),
-    }
-    for key in ("f_lo_hz", "f_hi_hz", "period_s"):
-        if key in a:
-            kw[key] = _num(a[key], key, hi=1e6, positive=True)
-    if "duration_s" in a and a["duration_s"] is not None:
-        kw["duration_s"] = _num(a["duration_s"], "duration_s", hi=1e6, positive=True)
-    if "seed" in a:
-        kw["seed"] = _int(a["seed"], "seed", 0, 2**32 - 1)
-    if "periods_per_block" in a:
-        kw["periods_per_block"] = _int(a["periods_per_block"], "periods_per_block", 1, 1000)
-    if "identify" in a:
-        if not isinstance(a["identify"], bool):
-            raise ProtocolError(f"'identify' must be true or false, got {json.dumps(a['identify'])}")
-        kw["identify"] = a["identify"]
-    if "period_s" in kw and kw["period_s"] > 600:
-        raise ProtocolError(f"'period_s' must be <= 600 s, got {kw['period_s']:g}")
+    kw = excitation_start_args(a, KINDS)
     try:
         spec = ExcitationSpec(**kw)
     except ValueError as exc:

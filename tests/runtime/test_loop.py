@@ -409,3 +409,28 @@ def test_the_driver_state_is_true_to_its_link():
     assert driver_status(drv(False, LinkFault.NONE, DriverState.INACTIVE))["state"] == "inactive"
     sim = SimpleNamespace(name="sim", state=DriverState.ACTIVE)
     assert driver_status(sim) == {"name": "sim", "state": "active"}
+
+
+def test_an_excitation_over_the_force_limit_is_refused_with_the_level_that_fits():
+    """Issue 29: 300 N rms against a 20 N limit used to be accepted and latch a saturation
+    fault at once. The peak of the very signal that would play is compared with the limit."""
+    loop, drv = make_loop()
+    limit = loop.limiter.force_limit_N
+    spec = ExcitationSpec(kind="multisine", channels=(1, 2, 3, 4), level_N=limit, f_lo_hz=5, f_hi_hz=100,
+                          period_s=1.0, identify=False)
+    fut = loop.start_excitation(spec)
+    loop.run(max_ticks=2)
+    with pytest.raises(CommandRejected, match="exceeds the payload's force limit") as exc:
+        fut.result(1)
+    fits = float(str(exc.value).split("level_N below ")[1].split(" N")[0])
+    assert 0.2 * limit < fits < limit  # a multisine's crest factor is above 1
+    assert loop.excitation is None and loop.supervisor.fault is None
+    ok = loop.start_excitation(ExcitationSpec(kind="multisine", channels=(1, 2, 3, 4), level_N=0.95 * fits,
+                                              f_lo_hz=5, f_hi_hz=100, period_s=1.0, identify=False))
+    loop.run(max_ticks=1500)
+    assert ok.result(1)["excitation"]["level_N"] == pytest.approx(0.95 * fits)
+    assert loop.supervisor.fault is None and np.abs(drv.forces()).max() <= limit
+    forced = loop.start_excitation(ExcitationSpec(kind="random", channels=(1, 2, 3, 4), level_N=300.0,
+                                                  identify=False, saturate=True))
+    loop.run(max_ticks=200)
+    assert forced.result(1)["excitation"]["saturate"] is True  # a deliberate fault injection plays
