@@ -86,7 +86,10 @@ class Hil:
                                              env=env)
             self._wait(lambda: self.link.exists(), 30, "emulator pty")
         opts = {"sim": [f"seed={seed}"],
-                "can": ["interface=slcan", f"channel={self.link}", f"read_timeout_s={READ_TIMEOUT_S}"],
+                # emulated_bus: slcan on a pty has no bit rate; at 2 kHz the classic layout with
+                # floor sensors would need 163 % of a real 1 Mbit/s bus (refused without it).
+                "can": ["interface=slcan", f"channel={self.link}", f"read_timeout_s={READ_TIMEOUT_S}",
+                        "emulated_bus=true"],
                 "serial": [f"port={self.link}", f"read_timeout_s={READ_TIMEOUT_S}"]}[bus]
         cmd = [py, "-m", "avis", "run", "--config", str(self.config), "--driver", bus, "--record", str(self.rec),
                "--socket", str(self.sock), "--no-realtime", "--log-level", "WARNING"]

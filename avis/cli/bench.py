@@ -11,7 +11,7 @@ from avis.cli.common import add_json_argument, json_to_stdout, progress_wanted, 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from avis.bench.cases import CASES
 
-    parser.add_argument("--quick", action="store_true", help="short runs: a smoke test (under a minute)")
+    parser.add_argument("--quick", action="store_true", help="short runs: a smoke test (1.5-2 min on a quiet 2-core machine)")
     add_json_argument(parser, "the rows (beside the table; with '-' the table goes to stderr)")
     parser.add_argument("--case", action="append", choices=sorted(CASES), help="run only this case (repeatable)")
 

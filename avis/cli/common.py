@@ -20,9 +20,12 @@ class CommandError(InputError):
     """A command cannot do its job; the message says why. Exit status 2."""
 
 
-def add_config_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help=f"payload YAML (default: the embedded {default_config_path().name})")
+def add_config_argument(parser: argparse.ArgumentParser, from_recording: bool = False) -> None:
+    """``--config FILE``; ``from_recording``: a command on a recording, whose default is the
+    payload its sidecar names (not the embedded default), as identify and diagnose do."""
+    default = ("the payload the recording's sidecar names; a rig file (avis-rig/1) for a rig" if from_recording
+               else f"the embedded {default_config_path().name}")
+    parser.add_argument("--config", metavar="FILE", default=None, help=f"payload YAML (default: {default})")
 
 
 def add_output_argument(parser: argparse.ArgumentParser, default: str = "avis-out") -> None:

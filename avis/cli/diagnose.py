@@ -19,7 +19,7 @@ from avis.cli.common import add_config_argument, busy, fail, progress_wanted, to
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", metavar="REC.csv", help="recording (avis-recording/1, with its .yaml sidecar)")
-    add_config_argument(parser)  # a payload file, or a rig file (avis-rig/1)
+    add_config_argument(parser, from_recording=True)  # a payload file, or a rig file (avis-rig/1)
     parser.add_argument("--json", metavar="OUT.json", default=None,
                         help="write the avis-diagnosis/1 document here ('-': to stdout, nothing else printed there)")
     parser.add_argument("--report", metavar="DIR", default=None,

@@ -68,7 +68,7 @@ def _chain(args: argparse.Namespace, frf, stats) -> tuple[str, float | str]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", metavar="REC.csv|FRF.uff", help="a recording (with REC.yaml beside it) or a UFF 58 file")
-    add_config_argument(parser)
+    add_config_argument(parser, from_recording=True)
     parser.add_argument("--json", metavar="OUT", default=None, help="write the result as JSON to OUT ('-' for stdout)")
     parser.add_argument("--report", metavar="DIR", default=None, help="write the report here: one self-contained index.html (images inline), PNGs beside")
     parser.add_argument("--write-config", metavar="NEW.yaml", default=None,

@@ -22,6 +22,7 @@ emulator answers each command set with one sample and would otherwise wait forev
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -36,6 +37,8 @@ from avis.drivers.base import (
 from avis.drivers.link import LinkDriver, LinkStats, check_link_settings
 from avis.drivers.options import settings_from_options
 from avis.drivers.can.protocol import COUNTER_MODULO, LAYOUTS, FrameError, load_layout, signal_limit
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,9 @@ class CanSettings:
         slcan only: settle time after opening the serial port [s] (python-can's default is 2 s).
     tty_baudrate : int
         slcan only: serial baud rate of the adapter.
+    emulated_bus : bool
+        The link has no physical bit rate (an emulator on a pty, python-can's virtual bus): the
+        start-up bus-load check then warns instead of refusing a layout a real bus cannot carry.
     """
 
     interface: str | None = None
@@ -83,6 +89,7 @@ class CanSettings:
     reconnect_interval_s: float = 0.2
     sleep_after_open_s: float = 0.0
     tty_baudrate: int = 115200
+    emulated_bus: bool = False
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
@@ -154,6 +161,33 @@ class CanDriver(LinkDriver):
         self._hb_msg = self._hb_spec.can_message()
         lo, hi = signal_limit(self.layout.commands[0], self.layout.commands[0].channels[0][0])
         self.force_limit_N = min(-lo, hi)
+        self.bus_load = self._check_bus_load()
+
+    def _check_bus_load(self) -> float:
+        """Worst-case bus load of this layout at this rate (drivers/can/budget.py), checked at
+        start, before anything is designed or opened: over 100 % the samples cannot all arrive
+        in a tick (refused on a real bus; python-can's virtual bus has no bit rate, so a
+        warning there, and with ``emulated_bus``), over 70 % (docs/can.md's design rule) a warning."""
+        from avis.drivers.can.budget import budget
+
+        s = self.settings
+        nominal = float(s.bitrate or 1e6)  # unset: the classic maximum, the most lenient case
+        data = float(s.data_bitrate or 5e6)
+        bb = budget(self.layout, nominal, data, s.heartbeat_hz)
+        load = bb.load(self.rate_hz)
+        what = (f"can: layout {s.layout}{' with floor sensors' if s.floor_sensors else ''} at {self.rate_hz:g} Hz "
+                f"needs {100 * load:.0f} % of a {nominal / 1e6:g} Mbit/s bus"
+                + (f" ({data / 1e6:g} Mbit/s data phase)" if s.layout == "fd" else "") + " (worst-case stuffing)")
+        rate = f"--rate <= {bb.max_rate_hz(1.0):.0f} Hz ({bb.max_rate_hz(0.7):.0f} Hz for 70 %)"
+        fix = (f"--driver-opt layout=fd, --driver-opt floor_sensors=false, or {rate}" if s.layout == "classic"
+               else f"a higher --driver-opt data_bitrate=..., floor_sensors=false, or {rate}")
+        emulated = s.emulated_bus or s.interface == "virtual"
+        if load > 1.0 and not emulated:
+            raise DriverInitializationError(f"{what}: the samples of a tick cannot all arrive within it; use {fix}")
+        if load > 0.7:
+            log.warning("%s: over the 70 %% design rule of docs/can.md%s; consider %s", what,
+                        " (an emulated bus has no bit rate: a real one would not keep up)" if load > 1.0 else "", fix)
+        return load
 
     @property
     def where(self) -> str:

@@ -144,27 +144,35 @@ class Daemon:
             rs = replace(rs, realtime=o.realtime)
         self.settings = rs
         self._overridden = frozenset(k for k, v in (("rate_hz", o.rate_hz), ("realtime", o.realtime)) if v is not None)
-        log.info("payload %s (%s): designing controllers for %.0f Hz", cfg.name, cfg.path, rs.rate_hz)
-        bundle = prepare_bundle(cfg, rs.rate_hz, self.designer)
-        for mode, why in bundle.errors.items():
-            log.warning("mode %s unavailable: %s", mode, why)
+        # Start-up errors first (the bus, the ports, the socket): each names the option to
+        # change, found before the controllers' design, which takes seconds.
         driver = self._driver_arg or open_driver(o.driver, cfg, rs.rate_hz, o.driver_options)
-        driver.activate()
-        self.driver = driver
         try:
+            if o.web.wanted:
+                o.web.check_free()
+            driver.configure()  # opens the link: a bus or port that is not there is said now
+            if o.socket_path:
+                self.server = ControlServer(o.socket_path, self.handle)  # bound; serves only once ticking
+            log.info("payload %s (%s): designing controllers for %.0f Hz", cfg.name, cfg.path, rs.rate_hz)
+            bundle = prepare_bundle(cfg, rs.rate_hz, self.designer)
+            for mode, why in bundle.errors.items():
+                log.warning("mode %s unavailable: %s", mode, why)
+            driver.activate()
+            self.driver = driver
             recorder = None
             if o.record_dir:
                 recorder = self.recordings.start_archive(o.record_dir, o.record_format or rs.record_format,
                                                          o.record_rotate_s or rs.record_rotate_s)
             clock = self._clock_arg or WallClock(rs.spin_s)
             self.loop = ControlLoop(driver, bundle, rs, clock, recorder, apply_rt=isinstance(clock, WallClock))
-            if o.socket_path:
-                self.server = ControlServer(o.socket_path, self.handle)
             if o.web.wanted:  # validates the addresses before the loop starts
                 self.web = WebService(o.web, o.socket_path or "", rs.rate_hz, driver.has_base_sensors)
                 self.loop.tap = self.web.tap
         except BaseException:
             driver.close()
+            if self.server is not None:
+                self.server.close()
+                self.server = None
             raise
         loop_thread = threading.Thread(target=self._run_loop, name="avis-loop", daemon=True)
         loop_thread.start()

@@ -15,12 +15,14 @@ logged as a warning; the page is read-only unless ``--web-control``.
 from __future__ import annotations
 
 import asyncio
+import errno
 import ipaddress
 import logging
 import multiprocessing
 import os
 import queue
 import re
+import socket
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,6 +68,52 @@ def parse_address(text: str, option: str = "--web") -> tuple:
     if not port.isdigit() or not 0 <= int(port) <= 65535:
         raise AddressError(f"{option} {text!r}: port must be a number 0..65535, got {port!r}")
     return ("tcp", host, int(port))
+
+
+def check_free(addr: tuple, option: str, text: str) -> None:
+    """Refuse a TCP address another program already listens on, before the daemon designs its
+    controllers (seconds) and starts the web process (which would find it only then).
+
+    Parameters
+    ----------
+    addr : tuple
+        From :func:`parse_address`; Unix sockets and port 0 (any free port) always pass.
+    option : str
+        ``--web`` or ``--metrics``, for the message.
+    text : str
+        The address as given.
+
+    Raises
+    ------
+    AddressError
+        Naming the option, the address and the option to change.
+    """
+    if addr[0] != "tcp" or addr[2] == 0:
+        return
+    host, port = addr[1], addr[2]
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise AddressError(f"{option} {text}: cannot resolve {host!r} ({exc.strerror}); give an address of this "
+                           f"machine, e.g. {option} 127.0.0.1:{port}") from None
+    family, kind, proto, _, where = infos[0]
+    probe = socket.socket(family, kind, proto)
+    try:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds: TIME_WAIT is no conflict
+        probe.bind(where)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            why = "the address is in use (another avis, or another program, listens there)"
+        elif exc.errno == errno.EACCES:
+            why = "permission denied (ports below 1024 need privileges)"
+        elif exc.errno == errno.EADDRNOTAVAIL:
+            why = "not an address of this machine"
+        else:
+            why = exc.strerror or str(exc)
+        raise AddressError(f"{option} {text}: {why}; choose another with {option} HOST:PORT "
+                           f"({option} {host}:0 takes any free port)") from None
+    finally:
+        probe.close()
 
 
 def is_loopback(addr: tuple) -> bool:
@@ -124,6 +172,12 @@ class WebOptions:
             raise AddressError(f"--web and --metrics both ask for {self.web_addr}; use one (the page serves "
                                "/metrics too) or two addresses")
         return web, met
+
+    def check_free(self) -> None:
+        """:func:`check_free` for both addresses (the daemon calls it before its design)."""
+        for option, text in (("--web", self.web_addr), ("--metrics", self.metrics_addr)):
+            if text is not None:
+                check_free(parse_address(text, option), option, text)
 
 
 def _child(socket_path: str, tap: TapSpec | None, web_addr: tuple | None, metrics_addr: tuple | None,

@@ -371,3 +371,28 @@ def test_no_bus_is_a_clear_start_up_error(monkeypatch, tmp_path):
     drv = CanDriver(rate_hz=RATE, settings={"interface": "socketcan", "channel": "avis-no-such-can9"})
     with pytest.raises(DriverInitializationError, match="socketcan 'avis-no-such-can9'"):
         drv.activate()
+
+
+@pytest.mark.parametrize("layout, floor, rate, interface, outcome", [
+    ("classic", True, 2000.0, "slcan", "refused"),  # 163 % of a 1 Mbit/s bus
+    ("classic", True, 2000.0, "virtual", "warned"),  # no bit rate on the virtual bus
+    ("classic", True, 1000.0, "slcan", "warned"),  # 82 %: over the 70 % rule
+    ("classic", False, 500.0, "slcan", "quiet"),  # 29 %
+    ("fd", True, 2000.0, "slcan", "quiet"),  # 37 %
+])
+def test_the_bus_load_is_checked_at_start_before_anything_opens(layout, floor, rate, interface, outcome, caplog):
+    opened = []
+    settings = {"interface": interface, "channel": "nowhere", "layout": layout, "floor_sensors": floor}
+    with caplog.at_level("WARNING", logger="avis.drivers.can.driver"):
+        if outcome == "refused":
+            with pytest.raises(DriverInitializationError) as exc:
+                CanDriver(rate_hz=rate, settings=settings, bus_factory=lambda **kw: opened.append(kw))
+            msg = str(exc.value)
+            assert "163 %" in msg and "--rate <= 1216 Hz" in msg and "layout=fd" in msg
+        else:
+            drv = CanDriver(rate_hz=rate, settings=settings, bus_factory=lambda **kw: opened.append(kw))
+            assert (drv.bus_load > 0.7) == (outcome == "warned")
+    assert opened == []  # found before the bus was touched
+    assert any("design rule" in r.message for r in caplog.records) == (outcome == "warned")
+    if outcome == "refused":  # the same layout on an emulated link: warned, not refused
+        CanDriver(rate_hz=rate, settings={**settings, "emulated_bus": True}, bus_factory=lambda **kw: None)
