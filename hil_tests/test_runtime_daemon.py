@@ -131,7 +131,7 @@ def test_sigterm_ramps_down_exits_0_and_leaves_a_complete_readable_recording(dae
     assert len(t) == ticks  # every tick is in the files: nothing lost on a clean stop
     u = np.column_stack([cols[f"u{i}"] for i in range(1, 5)])
     assert np.all(u[-1] == 0.0) and np.abs(u[:-200]).max() > 0  # it was active, then ramped to zero
-    assert segs[-1].meta["controller"] == "loop_shaping"
+    assert segs[-1].meta["controller"] == "loop_shaping", [(s.meta.get("controller"), s.meta.get("notes")) for s in segs]
 
 
 def test_kill_9_loses_at_most_half_a_second_of_recording(daemon_factory):
