@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from avis.config import ConfigError, PayloadConfig, load_payload
-from avis.drivers.base import Driver, DriverError, driver_class
+from avis.drivers.base import Driver, DriverError, DriverInitializationError, driver_class
 
 from avis.runtime.bundle import Designer, SwapError, default_designer, prepare_bundle
 from avis.runtime.clock import Clock, WallClock
@@ -183,6 +183,7 @@ class Daemon:
         # (the loop records its scheduling before its first tick, so two ticks imply it)
         while self.loop.tick < 2 and not self._done.is_set() and time.monotonic() < t_end:
             time.sleep(0.002)
+        self._refuse_a_silent_link()
         # Serve requests only now: a client that connected earlier waits in the listen backlog
         # instead of reading a loop that has not ticked or having its command time out while
         # the loop thread is still setting up (a refused first mode request in CI).
@@ -205,6 +206,34 @@ class Daemon:
             self._designs.start()  # now, so a swap costs only its design
         notify("READY=1", f"STATUS=running {cfg.name} passive at {rs.rate_hz:.0f} Hz")
         return self
+
+    def _refuse_a_silent_link(self) -> None:
+        """A link driver that has not delivered one sample while its first ticks already latched
+        a fault (a virtual bus with no node on it, an emulator not started, a board not powered)
+        is a start-up error, not a daemon that runs faulted from tick 2."""
+        loop, driver = self.loop, self.driver
+        stats = getattr(driver, "stats", None)
+        if loop is None or stats is None or not hasattr(stats, "samples"):
+            return  # the simulated plant, or a driver without link counters
+
+        def heard() -> bool:
+            return bool(stats.samples or stats.frames_rx)
+
+        # The fault may latch a few reads after tick 2: wait for a sample or a fault.
+        end = time.monotonic() + 1.0 + 5 * float(getattr(getattr(driver, "settings", None), "read_timeout_s", 0.1))
+        while not heard() and loop.supervisor.fault is None and not self._done.is_set() and time.monotonic() < end:
+            time.sleep(0.005)
+        fault = loop.supervisor.fault
+        if fault is None or heard():
+            return
+        where = getattr(driver, "where", driver.name if driver is not None else "?")
+        self.shutdown("no answer from the hardware")
+        self.wait(10.0)
+        self.close()
+        raise DriverInitializationError(
+            f"{where}: no answer in the first ticks ({fault.code}: {fault.message}); is the node powered and on "
+            f"this bus / port (for the emulator: avis emulate {driver.name if driver is not None else '...'}), "
+            "or are --driver-opt interface/channel/port wrong?")
 
     def _run_loop(self) -> None:
         try:

@@ -64,3 +64,13 @@ def test_a_can_layout_the_bus_cannot_carry_is_refused_before_the_design(tmp_path
                                       "--driver-opt", "interface=socketcan", "--driver-opt", "channel=can0"],
                                      caplog, capsys)
     assert "163 %" in err and "layout=fd" in err
+
+
+def test_a_bus_with_no_node_on_it_is_a_start_up_error_not_a_daemon_faulted_from_tick_2(tmp_path, capsys):
+    rc = main(["run", "--socket", str(tmp_path / "s.sock"), "--driver", "can", "--rate", "500", "--no-realtime",
+               "--driver-opt", "interface=virtual", "--driver-opt", "channel=nobody-listens-here",
+               "--log-level", "ERROR"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "virtual 'nobody-listens-here': no answer in the first ticks" in err and "avis emulate can" in err
+    assert not (tmp_path / "s.sock").exists()
