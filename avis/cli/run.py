@@ -24,6 +24,7 @@ from avis.client import default_socket_path
 from avis.runtime.service.server import SocketInUse
 from avis.runtime.service.sdnotify import configure_logging
 from avis.runtime.service.web import DEFAULT_WEB_ADDR, WebOptions
+from avis.runtime.service.epics import EpicsOptions
 
 log = logging.getLogger("avis.daemon")
 
@@ -73,6 +74,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "reverse proxy's); repeatable. Every other Host header is refused (DNS rebinding)")
     parser.add_argument("--metrics", metavar="ADDR", default=None,
                         help="serve Prometheus metrics at http://ADDR/metrics (HOST:PORT or unix:PATH)")
+    parser.add_argument("--epics", metavar="PREFIX", default=None,
+                        help="serve EPICS Channel Access process variables named PREFIX... (e.g. AVIS:T1:); "
+                             "read-only unless --epics-control; interfaces and ports from EPICS_CAS_INTF_ADDR_LIST "
+                             "and EPICS_CA_SERVER_PORT")
+    parser.add_argument("--epics-control", action="store_true",
+                        help="let CA clients change mode, reset faults and start/stop excitation (separate from "
+                             "--web-control: CA answers the whole network and has no authentication)")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 
@@ -85,12 +93,14 @@ def options_from_args(args: argparse.Namespace) -> DaemonOptions:
     socket_path = None if args.no_socket else str(args.socket or default_socket_path())
     web = WebOptions(args.web, args.metrics, args.web_control, tuple(args.web_host))
     web.validate(socket_path)  # a bad address is refused before anything starts
+    epics = EpicsOptions(args.epics, args.epics_control)
+    epics.validate(socket_path)
     if args.record_rotate_s is not None and not args.record_rotate_s > 0:
         raise ValueError(f"--rotate-s must be > 0 s, got {args.record_rotate_s}")
     return DaemonOptions(config=args.config, driver=args.driver, driver_options=parse_driver_options(args.driver_opt),
                          rate_hz=args.rate, record_dir=args.record, record_format=args.record_format,
                          record_rotate_s=args.record_rotate_s, socket_path=socket_path,
-                         realtime=args.realtime, web=web)
+                         realtime=args.realtime, web=web, epics=epics)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -25,6 +25,7 @@ from avis.runtime.clock import Clock, WallClock
 from avis.runtime.commands import CommandRejected
 from avis.runtime.loop import ControlLoop
 from avis.runtime.service.designer import DesignProcess
+from avis.runtime.service.epics import EpicsOptions, EpicsService
 from avis.runtime.service.monitor import Monitor
 from avis.runtime.service.protocol import Request, error_reply
 from avis.runtime.recorder import Recorder
@@ -72,6 +73,8 @@ class DaemonOptions:
         Override ``runtime.realtime`` (None: the file decides).
     web : WebOptions
         The live page and the metrics endpoint (off by default).
+    epics : EpicsOptions
+        The EPICS Channel Access server (off by default).
     """
 
     config: str | None = None
@@ -84,6 +87,7 @@ class DaemonOptions:
     socket_path: str | None = None
     realtime: bool | None = None
     web: WebOptions = field(default_factory=WebOptions)
+    epics: EpicsOptions = field(default_factory=EpicsOptions)
 
 
 def open_driver(name: str, cfg: PayloadConfig, rate_hz: float, options: dict[str, Any]) -> Driver:
@@ -115,6 +119,7 @@ class Daemon:
         self.loop: ControlLoop | None = None
         self.server: ControlServer | None = None
         self.web: WebService | None = None
+        self.epics: EpicsService | None = None
         self.driver: Driver | None = None
         self.config_path: str | None = options.config
         self._swap_lock = threading.Lock()
@@ -163,6 +168,10 @@ class Daemon:
             if o.web.wanted:  # validates the addresses before the loop starts
                 self.web = WebService(o.web, o.socket_path or "", rs.rate_hz, driver.has_base_sensors)
                 self.loop.tap = self.web.tap
+            if o.epics.wanted:  # one ring for both readers: the loop copies each tick once
+                self.epics = EpicsService(o.epics, o.socket_path or "", rs.rate_hz, driver.has_base_sensors,
+                                          tap=self.web.tap if self.web is not None else None)
+                self.loop.tap = self.epics.tap
         except BaseException:
             driver.close()
             raise
@@ -178,6 +187,15 @@ class Daemon:
         # Serve requests only now: a client that connected earlier waits in the listen backlog
         # instead of reading a loop that has not ticked or having its command time out while
         # the loop thread is still setting up (a refused first mode request in CI).
+        if self.epics is not None:  # before the web process, which removes the shared ring's file once mapped
+            try:
+                log.info("EPICS process serving: %s", self.epics.start())
+                self.monitor.invalidate()
+            except OSError:
+                self.shutdown("the EPICS server could not start")
+                self.wait(10.0)
+                self.close()
+                raise
         if self.web is not None:  # before the socket serves, so a status shows its addresses
             try:
                 log.info("web process listening: %s", self.web.start())
@@ -226,6 +244,9 @@ class Daemon:
     def close(self) -> int:
         """After the loop stopped: close socket, recorder, driver. Returns the exit status."""
         self.monitor.stop()
+        if self.epics is not None:
+            self.epics.close()
+            self.epics = None
         if self.web is not None:
             self.web.close()
             self.web = None
@@ -417,5 +438,6 @@ class Daemon:
         st = loop.status() if loop is not None else {}
         st.update(uptime_s=time.monotonic() - self._started_at, pid=os.getpid(), config=self.config_path,
                   socket=self.options.socket_path, loop_error=self.loop_error,
-                  python=sys.version.split()[0], web=None if self.web is None else self.web.status())
+                  python=sys.version.split()[0], web=None if self.web is None else self.web.status(),
+                  epics=None if self.epics is None else self.epics.status())
         return st

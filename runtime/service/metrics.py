@@ -1,9 +1,14 @@
-"""The daemon's timing and fault counters in the Prometheus text exposition format.
+"""The daemon's timing and fault counters and the table's physical signals in the Prometheus
+text exposition format.
 
 Served (opt-in, ``avis run --metrics ADDR``) by the web process at ``/metrics`` through
 prometheus_client, from the status snapshot that process polls over the control socket, so a
 scrape costs the loop nothing. Units follow Prometheus conventions (seconds, ``_total`` for
 counters). ``avis_up`` is 0 when the snapshot is older than ``stale_s`` (daemon unreachable).
+
+The physical signals (:mod:`avis.runtime.service.signals`: plate rms by band, forces, the
+isolation figures of the online transmissibility) come in the source's extra dict under
+``signals`` when the web process reads the tap; the forces of the status are always there.
 """
 from __future__ import annotations
 
@@ -13,6 +18,8 @@ from typing import Any, Iterator
 from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
+
+from avis.runtime.service.signals import ISOLATION_BAND_HZ, Signals, band_label
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 
@@ -83,6 +90,48 @@ class StatusCollector(Collector):
             g = GaugeMetricFamily(name, doc)
             g.add_metric([], float(value or 0))
             yield g
+        forces = GaugeMetricFamily("avis_force_newtons", "actuator force of the newest tick in the status",
+                                   labels=["actuator"])
+        for i, v in enumerate(st.get("forces_N") or ()):
+            forces.add_metric([str(i + 1)], float("nan") if v is None else float(v))
+        yield forces
+        signals = extra.get("signals")
+        if signals is not None:
+            yield from physical(signals)
+
+
+def physical(sig: Signals) -> Iterator[Metric]:
+    """The physical signals' gauges (NaN where not measured yet)."""
+    rms = GaugeMetricFamily("avis_plate_acceleration_rms_meters_per_second_squared",
+                            "plate acceleration rms per sensor and band over the last seconds",
+                            labels=["sensor", "band_hz"])
+    for band, values in sig.plate_rms_m_per_s2.items():
+        for i, v in enumerate(values):
+            rms.add_metric([f"y{i + 1}", band_label(band)], v)
+    yield rms
+    frms = GaugeMetricFamily("avis_force_rms_newtons", "actuator force rms over the last seconds",
+                             labels=["actuator"])
+    for i, v in enumerate(sig.force_rms_N):
+        frms.add_metric([str(i + 1)], v)
+    yield frms
+    iso_band = band_label(ISOLATION_BAND_HZ)
+    families = (
+        ("avis_transmissibility_band_db",
+         "floor-to-plate transmissibility, mean over band_hz (log-frequency weighted), dB",
+         lambda iso: iso.band_db, True),
+        ("avis_transmissibility_coherence", "mean coherence of the transmissibility over band_hz",
+         lambda iso: iso.coherence, True),
+        ("avis_transmissibility_peak_db", "largest floor-to-plate transmissibility 1-200 Hz, dB",
+         lambda iso: iso.peak_db, False),
+        ("avis_transmissibility_peak_hz", "frequency of the largest transmissibility", lambda iso: iso.peak_hz, False),
+        ("avis_transmissibility_segments", "averages behind the transmissibility estimate",
+         lambda iso: float(iso.segments), False),
+    )
+    for name, doc, get, banded in families:
+        g = GaugeMetricFamily(name, doc, labels=["side", "band_hz"] if banded else ["side"])
+        for side, iso in sig.isolation.items():
+            g.add_metric([side, iso_band] if banded else [side], get(iso))
+        yield g
 
 
 def exposition(source: Any, stale_s: float = 2.0) -> bytes:

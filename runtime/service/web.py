@@ -157,7 +157,8 @@ class WebService:
             if addr is not None and not is_loopback(addr):
                 log.warning("%s listens on %s:%s, reachable from other machines%s", name, addr[1], addr[2],
                             "; commands are enabled" if options.control and name == "web view" else "")
-        self.tap = StreamTap(rate_hz, has_base) if self.web_addr is not None else None
+        # The page and /metrics (its physical signals) read the loop's ticks from the tap.
+        self.tap = StreamTap(rate_hz, has_base)
         self.urls: dict[str, str] = {}
         ctx = multiprocessing.get_context("spawn")
         self._report: Any = ctx.Queue()

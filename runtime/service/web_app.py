@@ -34,6 +34,7 @@ from avis.runtime.service import metrics
 from avis.runtime.service.protocol import ProtocolError, encode, parse_request
 from avis.runtime.service.web_analysis import (OnlineTransmissibility, TraceDecimator, amplitude_spectra,
                                                geometry_points, model_curves)
+from avis.runtime.service.signals import physical_signals
 from avis.runtime.service.web_guard import HostGuard
 from avis.runtime.service.web_link import DaemonError, StatusLink, control_request
 from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
@@ -184,7 +185,10 @@ class Hub:
         self.messages_sent += 1
 
     def snapshot(self) -> tuple[dict | None, float, dict]:
-        return self.status, self.status_time, {"lost_rows": self.reader.lost_rows if self.reader else 0}
+        extra: dict[str, Any] = {"lost_rows": self.reader.lost_rows if self.reader else 0}
+        if self.reader is not None:  # the physical signals of /metrics, from what the page shows
+            extra["signals"] = physical_signals(self.history(), float(self.rate_hz), self.tf)  # type: ignore[arg-type]
+        return self.status, self.status_time, extra
 
 
 # -- handlers --------------------------------------------------------------------------

@@ -1,7 +1,10 @@
-"""The web process's link to the daemon: requests over the control socket through
-:class:`avis.Client`, the one client every caller of the socket uses."""
+"""The web and EPICS processes' link to the daemon: requests over the control socket through
+:class:`avis.Client`, the one client every caller of the socket uses, and the wait that ends
+a child when its daemon goes away."""
 from __future__ import annotations
 
+import asyncio
+import os
 from typing import Any
 
 from avis.client import Client, DaemonError
@@ -64,4 +67,28 @@ class StatusLink:
         self._client = None
 
 
-__all__ = ["DaemonError", "StatusLink", "control_request"]
+async def while_parent_lives(tasks: list[asyncio.Task], parent_pid: int, poll_s: float = 0.5) -> None:
+    """Return when the daemon ``parent_pid`` is gone (the child is re-parented), raise the
+    first error of ``tasks``; the tasks are cancelled either way.
+
+    Parameters
+    ----------
+    tasks : list of asyncio.Task
+        The child's work (servers, pollers).
+    parent_pid : int
+        The daemon's process id.
+    poll_s : float
+        How often the parent is checked [s].
+    """
+    try:
+        while os.getppid() == parent_pid:
+            await asyncio.sleep(poll_s)
+            for t in tasks:
+                if t.done() and not t.cancelled() and t.exception() is not None:
+                    raise t.exception()  # type: ignore[misc]
+    finally:
+        for t in tasks:
+            t.cancel()
+
+
+__all__ = ["DaemonError", "StatusLink", "control_request", "while_parent_lives"]
