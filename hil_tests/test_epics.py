@@ -27,7 +27,9 @@ def ioc(tmp_path_factory):
     env = ca_env()
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the client in this process searches where the daemon's server listens
-    d = DaemonProcess(tmp_path_factory.mktemp("epics"), "--epics", P, "--epics-control", env=env)
+    # /metrics beside it: two readers of the one tick ring, the same physical signals.
+    d = DaemonProcess(tmp_path_factory.mktemp("epics"), "--epics", P, "--epics-control", "--metrics", "127.0.0.1:0",
+                      env=env)
     yield d
     d.stop()
     for k, v in saved.items():
@@ -85,12 +87,36 @@ def test_every_group_reads_physical_values_in_passive(ioc):
     assert get("PLATE:Y1:RMS:1_10HZ", "control").metadata.units == b"m/s^2"
     # The passive transmissibility: the mounts' resonance (model: 9.15 Hz, +22.8 dB) and
     # isolation above it (model: -18.9 dB mean over 10-100 Hz).
-    wait_for(lambda: value("ISO:PASSIVE:AVG") >= 1, 20.0, "a passive transmissibility average")
+    # 1 s settling + 8192 ticks; a loaded 2-core machine runs the loop at half speed (skipped slots).
+    wait_for(lambda: value("ISO:PASSIVE:AVG") >= 1, 60.0, "a passive transmissibility average")
     assert 7.5 < value("ISO:PASSIVE:PEAK_HZ") < 11.0 and value("ISO:PASSIVE:PEAK") > 12.0
     assert -30.0 < value("ISO:PASSIVE:T:10_100HZ") < -8.0
     assert value("ISO:PASSIVE:COH") > 0.5
     assert math.isnan(value("ISO:ACTIVE:PEAK"))  # not measured: NaN with an INVALID alarm, not 0
     assert get("ISO:ACTIVE:PEAK", "time").metadata.severity == AlarmSeverity.INVALID_ALARM
+    # /metrics (the web process, its own reader of the ring) carries the same physical signals.
+    # The web process started after the EPICS one: wait for its first passive average too.
+    m = wait_for(lambda: (lambda m: m[("avis_transmissibility_segments", (("side", "passive"),))] >= 1 and m)(
+        metrics(ioc)), 30.0, "a passive average in /metrics", poll_s=0.5)
+    rms = m[("avis_plate_acceleration_rms_meters_per_second_squared", (("band_hz", "10-100"), ("sensor", "y1")))]
+    assert rms == pytest.approx(value("PLATE:Y1:RMS:10_100HZ"), rel=0.5)  # two windows a moment apart
+    assert m[("avis_force_newtons", (("actuator", "1"),))] == 0.0
+    assert m[("avis_force_rms_newtons", (("actuator", "4"),))] == 0.0
+    peak_hz = m[("avis_transmissibility_peak_hz", (("side", "passive"),))]
+    assert 7.5 < peak_hz < 11.0, peak_hz
+    assert -30.0 < m[("avis_transmissibility_band_db", (("band_hz", "10-100"), ("side", "passive")))] < -8.0
+
+
+def metrics(d) -> dict:
+    import urllib.request
+
+    from prometheus_client.parser import text_string_to_metric_families
+
+    url = d.status()["web"]["urls"]["metrics"] + "metrics"
+    with urllib.request.urlopen(url, timeout=30) as r:
+        body = r.read().decode()
+    return {(s.name, tuple(sorted(s.labels.items()))): s.value
+            for fam in text_string_to_metric_families(body) for s in fam.samples}
 
 
 def test_mode_follows_the_socket_and_a_put_switches_or_is_refused(ioc):
