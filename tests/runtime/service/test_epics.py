@@ -161,3 +161,14 @@ def test_puts_are_validated_before_anything_is_sent(tmp_path, loopback_ca):
         ca.write("UT:FAULT:RESET", 0, notify=True, timeout=5, repeater=False)  # the idle value: nothing to do
     finally:
         served.close()
+
+
+def test_interfaces_other_than_loopback_count_as_exposed(monkeypatch):
+    from avis.runtime.service.epics import interfaces_exposed
+
+    monkeypatch.delenv("EPICS_CAS_INTF_ADDR_LIST", raising=False)
+    assert interfaces_exposed()  # caproto's default: every interface
+    for value, exposed in (("127.0.0.1", False), ("127.0.0.1 ::1", False), ("127.0.0.1 192.0.2.4", True),
+                           ("0.0.0.0", True), ("lab-pc", True)):
+        monkeypatch.setenv("EPICS_CAS_INTF_ADDR_LIST", value)
+        assert interfaces_exposed() is exposed, value
