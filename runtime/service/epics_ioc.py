@@ -193,7 +193,7 @@ class Ioc:
         self.prefix = prefix
         self.control = control
         self.reader = TapReader(tap)
-        self.tracker = SignalTracker(tap.rate_hz)
+        self.tracker = SignalTracker(tap.rate_hz, has_base=self.reader.has_base)
         self.ch: dict[str, Any] = {}
         for spec in PVS:
             chan = _channel(spec)

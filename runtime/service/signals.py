@@ -174,10 +174,13 @@ class SignalTracker:
         Loop rate [Hz].
     window_s : float
         Seconds of rows kept.
+    has_base : bool
+        The driver has floor sensors; without, there is no transmissibility (its figures stay NaN).
     """
 
-    def __init__(self, rate_hz: float, window_s: float = WINDOW_S) -> None:
+    def __init__(self, rate_hz: float, window_s: float = WINDOW_S, has_base: bool = True) -> None:
         self.rate_hz = float(rate_hz)
+        self.has_base = has_base
         self._hist = np.zeros((max(256, int(window_s * rate_hz)), NCOLS))  # preallocated ring
         self._n = 0
         self.tf: OnlineTransmissibility | None = None
@@ -193,7 +196,7 @@ class SignalTracker:
         """A status reply: the payload's geometry (once per payload file) and the regime."""
         pay = st.get("payload") or {}
         config = pay.get("config")
-        if config and config != self._config:
+        if config and config != self._config and self.has_base:
             from avis.config import load_payload
 
             try:

@@ -187,7 +187,8 @@ class Hub:
     def snapshot(self) -> tuple[dict | None, float, dict]:
         extra: dict[str, Any] = {"lost_rows": self.reader.lost_rows if self.reader else 0}
         if self.reader is not None:  # the physical signals of /metrics, from what the page shows
-            extra["signals"] = physical_signals(self.history(), float(self.rate_hz), self.tf)  # type: ignore[arg-type]
+            tf = self.tf if self.reader.has_base else None  # no floor sensors: no transmissibility
+            extra["signals"] = physical_signals(self.history(), float(self.rate_hz), tf)  # type: ignore[arg-type]
         return self.status, self.status_time, extra
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -93,6 +94,16 @@ def test_tracker_keeps_the_window_and_reports_forces():
     np.testing.assert_allclose(sig.force_rms_N, [1.0, 2.0, 0.0, 3.0])
     assert sig.seconds == pytest.approx(4.0)
     assert math.isnan(physical_signals(np.empty((0, NCOLS)), FS, None).forces_N[0])
+
+
+def test_tracker_without_floor_sensors_has_no_transmissibility():
+    config = Path(__file__).resolve().parents[3] / "config" / "default.yaml"
+    st = {"mode": "passive", "payload": {"payload": "default", "config": str(config)}}
+    with_floor, without = SignalTracker(FS), SignalTracker(FS, has_base=False)
+    for tr in (with_floor, without):
+        tr.on_status(st)
+    assert with_floor.tf is not None and without.tf is None
+    assert math.isnan(without.signals().isolation["passive"].band_db)
 
 
 def _samples(body: bytes) -> dict:
