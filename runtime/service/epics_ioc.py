@@ -392,7 +392,8 @@ async def serve(socket_path: str, tap: TapSpec, prefix: str, control: bool, repo
     if not started.is_set():
         waiter.cancel()
         why = server.exception()
-        report({"error": f"cannot serve Channel Access: {type(why).__name__}: {why}"})
+        report({"error": f"cannot serve Channel Access on {' '.join(ctx.interfaces)} (EPICS_CAS_INTF_ADDR_LIST), "
+                          f"port {ctx.ca_server_port} (EPICS_CA_SERVER_PORT): {type(why).__name__}: {why}"})
         return
     report({"prefix": prefix, "port": ctx.port, "interfaces": list(ctx.interfaces), "pvs": len(ioc.pvdb)})
     await while_parent_lives([server, asyncio.create_task(ioc.poll_status()), asyncio.create_task(ioc.pump())],

@@ -172,3 +172,21 @@ def test_interfaces_other_than_loopback_count_as_exposed(monkeypatch):
                            ("0.0.0.0", True), ("lab-pc", True)):
         monkeypatch.setenv("EPICS_CAS_INTF_ADDR_LIST", value)
         assert interfaces_exposed() is exposed, value
+
+
+def test_an_interface_that_cannot_be_bound_is_reported_not_served(tmp_path, loopback_ca, monkeypatch):
+    pytest.importorskip("caproto")
+    import os
+
+    from avis.runtime.service.epics_ioc import serve
+    from avis.runtime.service.web_tap import StreamTap
+
+    monkeypatch.setenv("EPICS_CAS_INTF_ADDR_LIST", "192.0.2.1")  # TEST-NET-1: never this machine's
+    tap = StreamTap(2000.0, True)
+    reports: list[dict] = []
+    try:
+        asyncio.run(asyncio.wait_for(serve(str(tmp_path / "absent.sock"), tap.spec, "E:", False, reports.append,
+                                           os.getpid()), 10))
+    finally:
+        tap.close()
+    assert len(reports) == 1 and "cannot serve Channel Access" in reports[0]["error"], reports
