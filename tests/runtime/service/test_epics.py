@@ -190,3 +190,25 @@ def test_an_interface_that_cannot_be_bound_is_reported_not_served(tmp_path, loop
     finally:
         tap.close()
     assert len(reports) == 1 and "cannot serve Channel Access" in reports[0]["error"], reports
+
+
+def test_the_service_reads_the_web_ring_or_owns_one(tmp_path):
+    import os
+
+    from avis.runtime.service.epics import EpicsService
+    from avis.runtime.service.web_tap import StreamTap
+
+    web_tap = StreamTap(2000.0, True)
+    try:
+        shared = EpicsService(EpicsOptions("A:"), str(tmp_path / "s.sock"), 2000.0, True, tap=web_tap)
+        assert shared.tap is web_tap  # one ring: the loop copies each tick once
+        shared.close()  # not started; the web process's ring is not its to remove
+        assert os.path.exists(web_tap.path)
+    finally:
+        web_tap.close()
+    own = EpicsService(EpicsOptions("A:"), str(tmp_path / "s.sock"), 2000.0, False)
+    assert own.tap.spec.rate_hz == 2000.0 and os.path.exists(own.tap.path)
+    own.close()
+    assert not os.path.exists(own.tap.path)
+    with pytest.raises(EpicsOptionError, match="--no-socket"):
+        EpicsService(EpicsOptions("A:"), "", 2000.0, True)
