@@ -161,7 +161,7 @@ class FxlmsFeedforward:
         # power near the integration's corners, where the closed loop's slow dynamics (the
         # feedback's leak) would make the adaptation's effective delay seconds long.
         lo, hi = spec.band_hz
-        bp = control.ss(control.c2d(control.tf(*_butter_bandpass(lo, hi)), T, method="tustin"))
+        bp = control.ss(control.c2d(control.tf(*_butter_bandpass(lo, hi)), T, method="tustin"), method="scipy")
         blocks = []
         for m in range(N_MODES):
             Smm = S[m, m]

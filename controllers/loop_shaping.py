@@ -154,7 +154,8 @@ def _sos_to_ss(sos: np.ndarray, dt: float) -> control.StateSpace:
     sys = None
     for sec in sos:
         b, a = sec[:3], sec[3:]
-        s = control.ss(control.tf(b, a, dt))
+        # scipy's realization, with or without slycot (its td04ad would pick other states).
+        s = control.ss(control.tf(b, a, dt), method="scipy")
         sys = s if sys is None else control.series(sys, s)
     return sys
 

@@ -312,7 +312,9 @@ def design_lqg(p: TableParameters, spec: LqgSpec, rate_hz: float, sensor_noise_m
     a = spec.floor_accel_noise_m_per_s2
     QN = linalg.block_diag(np.eye(4) * spec.force_noise_N**2, np.diag([a**2, (a / hy) ** 2, (a / hx) ** 2]))
     RN = np.eye(int(used.sum())) * sensor_noise_m_per_s2**2
-    Lp, P, Eo = control.dlqe(Ad, np.hstack([Bd, Gd]), C, QN, RN)
+    # scipy's Riccati solvers, with or without slycot: slycot's sb02md refuses this
+    # ill-conditioned problem ("dimension of the solution does not equal N").
+    Lp, P, Eo = control.dlqe(Ad, np.hstack([Bd, Gd]), C, QN, RN, method="scipy")
     M = P @ C.T @ np.linalg.inv(C @ P @ C.T + RN)
     # LQR on the delay-augmented plant [x; floor; w], weights on the table's absolute motion only.
     d, v = spec.displacement_scale_m, spec.velocity_scale_m_per_s
@@ -323,7 +325,7 @@ def design_lqg(p: TableParameters, spec: LqgSpec, rate_hz: float, sensor_noise_m
     Ba = np.vstack([np.zeros((n, 4)), np.eye(4)])
     Ra = np.eye(4) / spec.force_scale_N**2
     try:
-        Ka, _, Ec = control.dlqr(Aa, Ba, Qa, Ra)
+        Ka, _, Ec = control.dlqr(Aa, Ba, Qa, Ra, method="scipy")
     except Exception as exc:  # noqa: BLE001 - slycot/scipy raise different types
         raise DesignError(f"LQR design failed: {exc}", "controllers.lqg") from None
     K1, K2 = Ka[:, :n], Ka[:, n:]
