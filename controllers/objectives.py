@@ -14,9 +14,10 @@ loop of :mod:`avis.controllers.sampled` (zero-order hold, one sample of computat
   +-2 atan(alpha/2). All loops at once: alpha = 1 / max_w mu(S - I/2) for independent complex
   perturbations on the four channels; mu is bounded above by the singular value of the
   diagonally scaled matrix (D at identity and at the Perron scaling of |S - I/2|, the smaller
-  taken), so the figure reported is a guaranteed (conservative) margin. python-control's
-  ``disk_margins`` needs slycot for the MIMO case, which is not installed here; its SISO
-  formula is the one used (checked against it in the tests);
+  taken), a guaranteed (conservative) margin; with slycot installed (the ``robust`` extra)
+  python-control's MIMO ``disk_margins`` gives the exact value, which is used, and both are
+  reported (:mod:`avis.controllers.disk_margins`). The SISO formula is disk_margins' own
+  (checked against it in the tests);
 * **robust stability** over an :class:`UncertaintySet` (mass, spring and actuator stiffness,
   extra transport delay, actuator lag, one sensor's gain): the spectral radius of the sampled
   loop with each member's plant;
@@ -39,9 +40,10 @@ from scipy import linalg, optimize
 from avis.plant import TableParameters, base_response, db, force_response, state_space, transmissibility
 
 from avis.controllers.noise_force import SensorNoise, force_per_sensor_noise, noise_force_rms
-from avis.controllers.disk_margins import disk_margin_siso, margins_from_alpha, mu_upper_bound
-from avis.controllers.sampled import (DiscretePlant, _freq_response, _loop_at_a_time, closed_loop_matrix,
-                                      discrete_plant, sensor_noise_force_rms)
+from avis.controllers.disk_margins import (BOUND_NO_SLYCOT, all_loops_disk_margin, disk_margin_siso,
+                                           margins_from_alpha, mu_upper_bound)  # noqa: F401 (re-exported)
+from avis.controllers.sampled import (DiscretePlant, _freq_response, _input_loop, _loop_at_a_time,
+                                      closed_loop_matrix, discrete_plant, sensor_noise_force_rms)
 
 
 @dataclass(frozen=True)
@@ -206,7 +208,9 @@ class Objectives:
     edge (a slow leak moves the low-frequency bump below 0.3 Hz, where it is still there).
     ``noise_force_lowfreq_N_rms`` / ``noise_force_total_N_rms``: the largest per actuator of the
     rms force from white + 1/f + random-walk sensor noise over the low band and from 0.01 Hz to
-    Nyquist (:mod:`avis.controllers.noise_force`).
+    Nyquist (:mod:`avis.controllers.noise_force`). ``disk_*_all_*`` are the exact all-loops margin
+    where slycot is installed, else the bound; ``disk_*_all_bound_*`` always the bound, and
+    ``disk_margin_all_method`` says which the first is (avis.controllers.disk_margins).
     """
 
     stable: bool
@@ -227,6 +231,9 @@ class Objectives:
     peak_below_band_db: float = float("-inf")
     noise_force_lowfreq_N_rms: float = 0.0
     noise_force_total_N_rms: float = 0.0
+    disk_gain_margin_all_bound_db: float = float("nan")
+    disk_phase_margin_all_bound_deg: float = float("nan")
+    disk_margin_all_method: str = BOUND_NO_SLYCOT
 
     @property
     def robust_stable(self) -> bool:
@@ -289,15 +296,19 @@ class LoopEvaluator:
     sensor_noise : SensorNoise, optional
         The accelerometers' 1/f and random-walk terms for the low-frequency noise force (default:
         :class:`SensorNoise`'s); its white term is ``sensor_noise_m_per_s2_rms`` whatever it says.
+    exact_disk_margins : bool
+        Exact all-loops disk margins where slycot is installed (default); False: the bound only.
     """
 
     def __init__(self, p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
                  uncertainty: UncertaintySet | None = None, targets: Targets | None = None, n_freqs: int = 700,
-                 sensor_noise: SensorNoise | None = None):
+                 sensor_noise: SensorNoise | None = None, exact_disk_margins: bool = True):
         self.p, self.rate_hz, self.force_limit_N = p, float(rate_hz), float(force_limit_N)
         self.noise = float(sensor_noise_m_per_s2_rms)
         sn = sensor_noise or SensorNoise()
         self.sensor_noise = SensorNoise(self.noise, sn.flicker_m_per_s2_per_sqrt_hz, sn.random_walk_m_per_s2_per_sqrt_s)
+        #: All-loops disk margin exact (slycot) or the bound only (the module docstring).
+        self.exact_disk_margins = bool(exact_disk_margins)
         self.uncertainty = uncertainty or UncertaintySet()
         self.targets = targets or Targets()
         T = 1.0 / rate_hz
@@ -358,9 +369,13 @@ class LoopEvaluator:
         # Disk margins: one loop at a time and all at once (module docstring).
         a_loop = min(disk_margin_siso(1.0 / (1.0 + _loop_at_a_time(M, i))) for i in range(4))
         Sm = np.linalg.inv(np.eye(4) - M)                  # (I + L)^-1 with L = -M
-        a_all = float(1.0 / np.max(mu_upper_bound(Sm - 0.5 * np.eye(4))))
+        loop = None
+        if self.exact_disk_margins:
+            loop = -control.ss(*_input_loop(self.plant, A, B, C, D), 1.0 / self.rate_hz)  # L = -M
+        dm = all_loops_disk_margin(Sm - 0.5 * np.eye(4), loop, 2 * np.pi * f, exact=self.exact_disk_margins)
         gl, pl = margins_from_alpha(a_loop)
-        ga, pa = margins_from_alpha(a_all)
+        ga, pa = margins_from_alpha(dm.alpha)
+        gb, pb = margins_from_alpha(dm.alpha_bound)
         if stable:
             noise = float(np.max(sensor_noise_force_rms(self.plant, A, B, C, D, self.noise)))
             # Floor force: flat acceleration PSD over the floor band with the design rms.
@@ -372,7 +387,7 @@ class LoopEvaluator:
             total = float(np.max(noise_force_rms(V, f, self.noise_psd, (f[0], f[-1]))))
         else:
             noise = floor = low = total = float("inf")
-            gl = pl = ga = pa = 0.0
+            gl = pl = ga = pa = gb = pb = 0.0
         radii = {}
         if robust:
             for name, plant in self.members:
@@ -380,7 +395,8 @@ class LoopEvaluator:
         return Objectives(stable, float(tdb[k]), float(f[k]), self.resonance_hz,
                           at(self.passive_db, self.resonance_hz) - at(tdb, self.resonance_hz),
                           at(tdb, 30.0) - at(self.passive_db, 30.0), at(tdb, 100.0) - at(self.passive_db, 100.0),
-                          gl, pl, ga, pa, noise, floor, self.force_limit_N, radii, peak_below, low, total)
+                          gl, pl, ga, pa, noise, floor, self.force_limit_N, radii, peak_below, low, total,
+                          gb, pb, dm.method)
 
 
 def design_objectives(designs, p: TableParameters, force_limit_N: float, uncertainty: UncertaintySet | None = None,

@@ -270,8 +270,10 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
     base = base or LoopShapingSpec()
     targets = targets or Targets()
     t0 = time.perf_counter()
+    # The search works against the guaranteed all-loops bound (cheap, never above the exact
+    # margin); the final evaluation below reports the exact one where slycot is installed.
     ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400,
-                       sensor_noise=sensor_noise)
+                       sensor_noise=sensor_noise, exact_disk_margins=False)
     fast = _FastLoopShaping(p, rate_hz, base)
     archive: list[tuple[LoopShapingParameters, Objectives]] = []
     count = [0]

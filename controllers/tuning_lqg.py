@@ -65,7 +65,9 @@ def tune_lqg(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_no
     """Search the LQG weights for the plant ``p`` (module docstring); one run at ``weight``."""
     targets = targets or Targets()
     t0 = time.perf_counter()
-    ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400)
+    # The search against the all-loops bound (as tuning.tune_loop_shaping), the final figure exact.
+    ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400,
+                       exact_disk_margins=False)
     archive: list[tuple[LqgParameters, Objectives]] = []
     count = [0]
 

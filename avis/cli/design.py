@@ -193,7 +193,7 @@ def print_objectives(o: dict, indent: str = "") -> None:
     print(f"{indent}  disk margin per loop +-{_fmt(o['disk_gain_margin_loop_db'])} dB / "
           f"+-{_fmt(o['disk_phase_margin_loop_deg'])} deg, all loops at once "
           f"+-{_fmt(o['disk_gain_margin_all_db'])} dB / +-{_fmt(o['disk_phase_margin_all_deg'])} deg "
-          f"(target +-{t['disk_gain_margin_db']:g} dB / +-{t['disk_phase_margin_deg']:g} deg): "
+          f"[{o.get('disk_margin_all_method', 'bound')}] (target +-{t['disk_gain_margin_db']:g} dB / +-{t['disk_phase_margin_deg']:g} deg): "
           f"{mark('disk margin per loop')} / {mark('disk margin all loops')}")
     radii = o["robust_spectral_radius"]
     if radii:
