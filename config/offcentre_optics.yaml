@@ -47,3 +47,14 @@ controllers:
     force_noise_N: 3.1e-4
     adapt_weights: false
     tuned_for_rate_hz: 2000
+  hinf:                    # H-infinity with the floor model (needs slycot: the robust extra)
+    # weights chosen in issue 30 (docs/controllers.md): synthesised on the light member of the
+    # uncertainty set (mass x0.3) with its +1.5 ms delay, so every pair of perturbations is stable
+    floor_corner_hz: 19.8
+    floor_accel_noise_m_per_s2: 3.9e-3
+    force_noise_N: 5.0e-3
+    sensor_noise_m_per_s2: 3.0e-4
+    velocity_scale_m_per_s: 3.2e-6
+    design_mass_factor: 0.3
+    extra_delay_s: 1.5e-3
+    reduced_order: 12

@@ -1,8 +1,8 @@
 """The designs side by side on one payload: the same objectives, pair robustness, order, tick cost.
 
 What docs/controllers.md's comparison table is generated from (:func:`compare`, then
-:func:`markdown_rows`): every design of :func:`avis.controllers.design.design_controllers` plus
-the H-infinity design (avis.controllers.hinf), each judged by
+:func:`markdown_rows`): every design of :func:`avis.controllers.design.design_controllers` (loop
+shaping, pole placement, LQG, H-infinity), each judged by
 :class:`avis.controllers.objectives.LoopEvaluator` (exact all-loops disk margins where slycot is
 installed), by the spectral radius over every pair of perturbations
 (avis.controllers.robust_pairs) and by the median cost of one compiled step of its
@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from avis.controllers.design import design_controllers
-from avis.controllers.hinf import HinfSpec, design_hinf
 from avis.controllers.noise_force import sensor_noise_from_config
 from avis.controllers.objectives import LoopEvaluator, Objectives, Targets
 from avis.controllers.robust_pairs import pair_spectral_radii
@@ -62,9 +61,8 @@ def step_cost_us(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, rat
     return float(np.median(batches))
 
 
-def compare(cfg: Any, rate_hz: float = 2000.0, hinf_spec: HinfSpec | None = None,
-            timing_calls: int = 20000) -> list[DesignFigures]:
-    """Every design of payload ``cfg`` plus the H-infinity design, on the same objectives.
+def compare(cfg: Any, rate_hz: float = 2000.0, timing_calls: int = 20000) -> list[DesignFigures]:
+    """Every design of payload ``cfg`` (the H-infinity one among them), on the same objectives.
 
     Parameters
     ----------
@@ -72,15 +70,14 @@ def compare(cfg: Any, rate_hz: float = 2000.0, hinf_spec: HinfSpec | None = None
         The payload.
     rate_hz : float
         Loop rate [Hz].
-    hinf_spec : HinfSpec, optional
-        The H-infinity weights (default :class:`HinfSpec`).
     timing_calls : int
         Steps timed per design (0: no timing, ``step_us`` is nan).
 
     Returns
     -------
     list of DesignFigures
-        In the registry's order, H-infinity last (left out without slycot).
+        In the registry's order (a design that could not be realized, H-infinity without slycot,
+        is left out).
     """
     designs = design_controllers(cfg, rate_hz=rate_hz)
     force_limit = float(cfg.section("actuators")["force_limit_N"])
@@ -90,11 +87,6 @@ def compare(cfg: Any, rate_hz: float = 2000.0, hinf_spec: HinfSpec | None = None
                        sensor_noise=sensor_noise_from_config(cfg.section("sensors")))
     mats = [(n, designs[n].A, designs[n].B, designs[n].C, designs[n].D) for n in designs.names
             if designs[n].analysis is not None]
-    from avis.controllers.disk_margins import slycot_available
-
-    if slycot_available():
-        h = design_hinf(cfg.table, hinf_spec or HinfSpec(), rate_hz)
-        mats.append(("hinf", h.A, h.B, h.C, h.D))
     out = []
     for name, A, B, C, D in mats:
         o = ev.evaluate(A, B, C, D)

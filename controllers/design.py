@@ -150,8 +150,11 @@ def _finish(entry: DesignEntry, ctx: DesignContext, r: Realization, freqs: np.nd
     a = analyze_loop(ctx.table, ctx.rate_hz, r.A, r.B, r.C, r.D, freqs_hz=freqs, plant=plant,
                      sensor_noise_m_per_s2_rms=ctx.sensor_noise_m_per_s2_rms)
     held = None if entry.held_force_states is None else entry.held_force_states(r)
+    checks = checks_for(entry.name, a)
+    if entry.plant_checks is not None and a.stable:
+        checks = checks + tuple(entry.plant_checks(ctx, r))
     return ControllerDesign(entry.name, ctx.rate_hz, ctx.sensor_mask, r.A, r.B, r.C, r.D, r.B_w, a,
-                            checks_for(entry.name, a), r.details, held_force_states=held)
+                            checks, r.details, held_force_states=held)
 
 
 def _adapted(entry: DesignEntry, first: ControllerDesign, spec: Any, rate_hz: float,

@@ -26,6 +26,7 @@ infinity), the 4 x 4 controller is reduced with ``control.balred`` and discretiz
 """
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -45,18 +46,26 @@ EXTRA = "robust"
 
 @dataclass(frozen=True)
 class HinfSpec:
-    """Weights of the H-infinity design (units in the names; see the module docstring)."""
+    """Weights of the H-infinity design (units in the names; see the module docstring).
+
+    ``design_mass_factor`` and ``extra_delay_s`` say which plant of the uncertainty set the
+    synthesis is run on: the light payload (mass and inertias x0.3, where the loop gain is 3.3x
+    the nominal) with the set's extra transport delay on top of the loop's 1.5 samples. That corner
+    is the one the nominal designs lose (docs/controllers.md); a controller made for it keeps the
+    nominal, heavier plant at a lower crossover, with the margins to spare.
+    """
 
     floor_corner_hz: float = 19.8
     floor_accel_noise_m_per_s2: float = 3.9e-3
-    force_noise_N: float = 3.4e-4
-    sensor_noise_m_per_s2: float = 1.0e-4
+    force_noise_N: float = 5.0e-3
+    sensor_noise_m_per_s2: float = 3.0e-4
     displacement_scale_m: float = 0.55
     velocity_scale_m_per_s: float = 3.2e-6
     force_scale_N: float = 1.0
     gamma_backoff: float = 1.3
     reduced_order: int = 12
-    delay_samples: float = 1.5
+    design_mass_factor: float = 0.3
+    extra_delay_s: float = 1.5e-3
 
 
 @dataclass(frozen=True)
@@ -121,7 +130,7 @@ def generalized_plant(p: TableParameters, spec: HinfSpec, rate_hz: float, Tu: np
     """
     T = 1.0 / rate_hz
     Ac, Bu, Gf, Ca, Du = floor_augmented(p, spec.floor_corner_hz)
-    num, den = control.pade(spec.delay_samples * T, 1)
+    num, den = control.pade(1.5 * T + spec.extra_delay_s, 1)   # hold + computation + extra
     pd = control.ss(control.tf(num, den))
     I3 = np.eye(3)
     Ap, Bp, Cp, Dp = (np.kron(I3, np.asarray(x, dtype=float)) for x in (pd.A, pd.B, pd.C, pd.D))
@@ -178,9 +187,21 @@ def synthesize(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, ncon:
     if start is None:
         raise DesignError("H-infinity synthesis found no stabilizing controller for any gamma up to 1e8",
                           "controllers.hinf")
-    g_opt = float(sb10ad(n, m, p_, ncon, nmeas, start, As, Bs, C, D, job=1, gtol=1e-3)[0])
+    try:
+        g_opt = float(sb10ad(n, m, p_, ncon, nmeas, start, As, Bs, C, D, job=1, gtol=1e-3)[0])
+    except Exception:  # noqa: BLE001 - the bisection can fail where job 4 did not: keep the decade
+        g_opt = start
     g_use = backoff * g_opt
-    out = sb10ad(n, m, p_, ncon, nmeas, g_use, As, Bs, C, D, job=4)
+    while True:
+        try:
+            out = sb10ad(n, m, p_, ncon, nmeas, g_use, As, Bs, C, D, job=4)
+            break
+        except Exception:  # noqa: BLE001 - near the optimum the Riccati solutions may not exist
+            if g_use >= start:
+                out = sb10ad(n, m, p_, ncon, nmeas, start, As, Bs, C, D, job=4)
+                g_use = start
+                break
+            g_use = min(1.5 * g_use, start)
     Ak, Bk, Ck, Dk = out[1:5]
     return control.ss(Ak * w, Bk * w, Ck, Dk), g_opt, g_use
 
@@ -195,8 +216,18 @@ def design_hinf(p: TableParameters, spec: HinfSpec, rate_hz: float, sensor_mask:
     """
     require_slycot()
     mask = np.ones(4, dtype=bool) if sensor_mask is None else np.asarray(sensor_mask, dtype=bool)
-    Tu, Ty = modal_maps(p, mask)
-    A, B, C, D = generalized_plant(p, spec, rate_hz, Tu, Ty)
+    return _design_cached(p, spec, float(rate_hz), tuple(bool(x) for x in mask))
+
+
+@functools.lru_cache(maxsize=32)
+def _design_cached(p: TableParameters, spec: HinfSpec, rate_hz: float, used: tuple[bool, ...]) -> HinfDesign:
+    """:func:`design_hinf` for hashable arguments: a payload is designed once per process (the
+    synthesis takes ~0.3-2 s; the runtime, ``avis design`` and the tests ask for the same plants)."""
+    mask = np.array(used, dtype=bool)
+    f = spec.design_mass_factor
+    q = p.with_(mass_kg=p.mass_kg * f, inertia_xx_kgm2=p.inertia_xx_kgm2 * f, inertia_yy_kgm2=p.inertia_yy_kgm2 * f)
+    Tu, Ty = modal_maps(q, mask)
+    A, B, C, D = generalized_plant(q, spec, rate_hz, Tu, Ty)
     K, g_opt, g_use = synthesize(A, B, C, D, 3, 3, spec.gamma_backoff, 2 * np.pi * 10.0)
     K4 = control.ss([], [], [], Tu) * K * control.ss([], [], [], Ty)
     full = K4.nstates
@@ -212,4 +243,6 @@ def design_hinf(p: TableParameters, spec: HinfSpec, rate_hz: float, sensor_mask:
     Ad, Bd, Cd, Dd = (np.asarray(x, dtype=float) for x in (Kd.A, Kd.B, Kd.C, Kd.D))
     Bd[:, ~mask] = 0.0
     Dd[:, ~mask] = 0.0
+    for M in (Ad, Bd, Cd, Dd):
+        M.setflags(write=False)   # shared by the cache
     return HinfDesign(Ad, Bd, Cd, Dd, np.zeros((Ad.shape[0], 4)), g_opt, g_use, full, Ad.shape[0], notes)

@@ -206,6 +206,9 @@ class DesignEntry:
     held_force_states : callable, optional
         ``held_force_states(realization) -> slice or None``: the states that hold the applied
         force (a bumpless start sets them exactly; StepController).
+    plant_checks : callable, optional
+        ``plant_checks(ctx, realization) -> list of Check``: acceptance checks that need the plant
+        (robust stability over pairs of perturbations, MIMO disk margins), after ``checks``.
     make_step : callable
         ``make_step(design, force_limit_N) -> StepControllerLike``; default :func:`fused_step`.
     order : int
@@ -225,6 +228,7 @@ class DesignEntry:
     report: Callable[[Any], dict] | None = None
     rate_note: Callable[[Any, float], "str | None"] | None = None
     held_force_states: Callable[[Realization], "slice | None"] | None = None
+    plant_checks: Callable[[DesignContext, Realization], list[Check]] | None = None
     make_step: Callable[["ControllerDesign", "float | None"], Any] = fused_step
     order: int = 100
     extra: dict[str, Any] = field(default_factory=dict, compare=False)

@@ -8,6 +8,7 @@ is no plant) and gives the sampled loop's spectral radius with each.
 """
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -54,8 +55,10 @@ def perturbations(u: UncertaintySet) -> list[Perturbation]:
     return out
 
 
+@functools.lru_cache(maxsize=512)
 def perturbed_plant(p: TableParameters, rate_hz: float, parts: tuple[Perturbation, ...]) -> DiscretePlant:
-    """The sampled plant with every perturbation of ``parts`` applied at once.
+    """The sampled plant with every perturbation of ``parts`` applied at once (cached: the pairs of
+    one payload are the same for every design and sensor mask).
 
     Parameters
     ----------

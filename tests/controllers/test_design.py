@@ -29,7 +29,7 @@ def designs(cfg):
 
 
 def test_default_payload_passes_every_check(designs):
-    assert designs.names == ("loop_shaping", "pole_placement", "lqg")
+    assert designs.names == ("loop_shaping", "pole_placement", "lqg", "hinf")
     assert designs.ok, designs.report
 
 
@@ -252,4 +252,9 @@ def test_observer_and_lqg_adapt_to_a_heavy_off_centre_payload(cfg):
     d = ds["pole_placement"]
     assert d.ok and d.notes and "observer_bandwidth_hz changed from 12" in d.notes[0]
     assert "gain margin" in d.notes[0]
-    assert ds.ok
+    assert all(ds[n].ok for n in ("loop_shaping", "pole_placement", "lqg"))
+    # The H-infinity weights of the default payload are not made for a payload three times as heavy
+    # and off centre: it stays stable but misses the all-loops disk margin (8.5 dB of 12), and says so.
+    h = ds["hinf"]
+    assert h.analysis.stable and not h.ok
+    assert any(f.startswith("disk gain margin all loops") for f in h.failures)
