@@ -7,8 +7,9 @@ read as table motion. It is written in the three modal coordinates (heave, roll,
 four collocated readings are fitted by the rigid plate (T_actuator^+), the controller commands a
 modal acceleration a_c and the actuators apply f = Fu^+ M a_c (the minimum-norm forces; the
 fourth, twist direction is neither sensed nor driven, as loop shaping's twist filter does). The
-runtime's one-sample computation delay plus the hold (1.5 samples of delay in all) is a
-first-order Pade approximant on each modal input.
+runtime's one-sample computation delay plus the hold (1.5 samples of delay in all) and
+``extra_delay_s`` are a first-order Pade approximant on each modal input, and the plant is the
+payload with mass and inertias scaled by ``design_mass_factor`` (robustness: HinfSpec).
 
     exogenous w : floor acceleration (3, scaled by ``floor_accel_noise_m_per_s2``), force noise on
                   the actuators (3, ``force_noise_N``), sensor noise (3, ``sensor_noise``)
@@ -16,7 +17,7 @@ first-order Pade approximant on each modal input.
                   velocity_scale (the skyhook objective), forces / force_scale
     measurement y : the modal accelerations, control u : the modal acceleration command
 
-The weights are the Bryson scales of the LQG (isolation goals: absolute velocity for the
+The weights are Bryson scales as the LQG's (isolation goals: absolute velocity for the
 transmissibility from the floor, forces and sensor noise for the force budgets); the H-infinity
 criterion bounds the worst case over the floor's spectrum instead of its average. SB10AD (what
 ``control.hinfsyn`` calls) is run with a starting gamma found by decades (hinfsyn starts at

@@ -367,8 +367,8 @@ def test_status_is_json_serialisable_and_complete():
     loop, _ = _active_loop()
     st = json.loads(encode({"ok": True, "status": loop.status()}))["status"]
     assert st["mode"] == "loop_shaping" and st["payload"]["payload"] == "default"
-    assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "pole_placement", "lqg",
-                                           "loop_shaping+ff", "pole_placement+ff", "lqg+ff"}
+    assert set(st["payload"]["modes"]) == {"passive", "loop_shaping", "pole_placement", "lqg", "hinf",
+                                           "loop_shaping+ff", "pole_placement+ff", "lqg+ff", "hinf+ff"}
     assert st["timing"]["ticks"] == 100 and st["fault"] is None
 
 
