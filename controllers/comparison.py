@@ -109,7 +109,7 @@ def markdown_rows(payload: str, rows: list[DesignFigures], targets: Targets | No
             f"{o.excess_100hz_db:+.2f} | +-{o.disk_gain_margin_loop_db:.1f} dB / +-{o.disk_phase_margin_loop_deg:.0f} deg | "
             f"+-{o.disk_gain_margin_all_db:.1f} dB / +-{o.disk_phase_margin_all_deg:.0f} deg | "
             f"{max(o.robust_spectral_radius.values()):.5f} | {r.worst_pair_radius:.5f} ({r.worst_pair}) | "
-            f"{r.n_states} | {r.step_us:.2f} | {', '.join(missed) if missed else 'all'} |")
+            f"{r.n_states} | {r.step_us:.2f} | {', '.join(missed) if missed else 'none'} |")
     return lines
 
 

@@ -39,7 +39,8 @@ def controller_step_rows(quick: bool) -> list[Row]:
     compiled = CompiledStateSpace.build()
     rng = np.random.default_rng(0)
     rows: list[Row] = []
-    for name in ("loop_shaping", "lqg"):
+    # hinf (issue 30) when it was designed (slycot installed): its step must stay within 2x loop shaping's.
+    for name in [n for n in ("loop_shaping", "lqg", "hinf") if n in designs.names and designs[n].ok]:
         with kernels.disabled():
             plain = designs.make(name)
         ctrl: Any = designs.make(name)  # an active design: a StepController
