@@ -79,9 +79,20 @@ def test_design_prints_the_objectives_of_the_tuned_default(tmp_path, capsys):
     # placement, reported against the same targets, misses some
     assert all(r["designs"]["lqg"]["objectives"]["met"].values())
     assert not all(r["designs"]["pole_placement"]["objectives"]["met"].values())
+    # Issue 30: the exact all-loops disk margin where slycot is installed, the bound beside it,
+    # and which one the figure is; the H-infinity design is in the report.
+    from avis.controllers.disk_margins import slycot_available
+
+    for name in ("loop_shaping", "pole_placement", "lqg"):
+        oo = r["designs"][name]["objectives"]
+        assert oo["disk_margin_all_method"] == ("exact (control.disk_margins, slycot)" if slycot_available()
+                                                else "bound (slycot absent)")
+        assert oo["disk_gain_margin_all_bound_db"] <= oo["disk_gain_margin_all_db"] + 1e-6
+    assert r["designs"]["hinf"]["ok"] == slycot_available()
     assert main(["design", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "disk margin per loop" in out and "uncertainty set (12 plants): stable on all" in out
+    assert "[exact (control.disk_margins, slycot)]" in out or not slycot_available()
 
 
 def test_write_needs_tune(tmp_path, capsys):

@@ -118,3 +118,18 @@ def test_without_slycot_the_registered_design_fails_alone_and_says_why(cfg, monk
     assert all(ds[n].ok for n in ds.names if n != "hinf")
     with pytest.raises(DesignError, match="failed its checks"):
         ds.make("hinf")
+
+
+@pytest.mark.slow
+def test_comparison_table_rows_for_every_design():
+    """The generator of docs/controllers.md's table: four designs, H-infinity stable on every pair."""
+    from avis.controllers.comparison import HEADER, compare, markdown_rows
+
+    cfg = load_payload(None)
+    rows = compare(cfg, timing_calls=2000)
+    assert [r.name for r in rows] == ["loop_shaping", "pole_placement", "lqg", "hinf"]
+    by = {r.name: r for r in rows}
+    assert by["hinf"].worst_pair_radius < 1.0 < by["loop_shaping"].worst_pair_radius
+    assert by["hinf"].step_us > 0 and by["hinf"].n_states == 12
+    lines = markdown_rows(cfg.name, rows)
+    assert len(lines) == 4 and all(line.count("|") == HEADER.splitlines()[0].count("|") for line in lines)
