@@ -37,7 +37,7 @@ import control
 import numpy as np
 from scipy import linalg, optimize
 
-from avis.plant import TableParameters, base_response, db, force_response, state_space, transmissibility
+from avis.plant import TableParameters, base_response, db, force_response, transmissibility
 
 from avis.controllers.noise_force import SensorNoise, force_per_sensor_noise, noise_force_rms
 from avis.controllers.disk_margins import (BOUND_NO_SLYCOT, all_loops_disk_margin, disk_margin_siso,
@@ -71,32 +71,14 @@ class UncertaintySet:
     sensor_gain: float = 0.8
 
     def members(self, p: TableParameters, rate_hz: float) -> list[tuple[str, DiscretePlant]]:
-        """(name, sampled plant) of every member; the nominal plant is not among them."""
-        out = []
-        for f in self.mass_factors:
-            q = p.with_(mass_kg=p.mass_kg * f, inertia_xx_kgm2=p.inertia_xx_kgm2 * f,
-                        inertia_yy_kgm2=p.inertia_yy_kgm2 * f)
-            out.append((f"mass x{f:g}", discrete_plant(q, rate_hz)))
-        for f in self.stiffness_factors:
-            q = p.with_(spring_stiffness_N_per_m=tuple(p.springs_N_per_m * f))
-            out.append((f"k x{f:g}", discrete_plant(q, rate_hz)))
-            q = p.with_(actuator_stiffness_N_per_m=p.actuator_stiffness_N_per_m * f)
-            out.append((f"ka x{f:g}", discrete_plant(q, rate_hz)))
-        sys = state_space(p).to_control("actuator_accel", ("u",))
-        if self.extra_delay_s > 0:
-            out.append((f"+{self.extra_delay_s * 1e3:g} ms delay", delayed_zoh_plant(sys, rate_hz, self.extra_delay_s)))
-        if self.actuator_lag_hz > 0:
-            wa = 2 * np.pi * self.actuator_lag_hz
-            lag = control.ss(-wa * np.eye(4), wa * np.eye(4), np.eye(4), np.zeros((4, 4)))
-            out.append((f"{self.actuator_lag_hz:g} Hz actuator lag", delayed_zoh_plant(sys * lag, rate_hz, 0.0)))
-        if self.sensor_gain != 1.0:
-            nom = discrete_plant(p, rate_hz)
-            for i in range(4):
-                g = np.ones(4)
-                g[i] = self.sensor_gain
-                out.append((f"sensor {i + 1} gain {self.sensor_gain:g}",
-                            DiscretePlant(nom.Ad, nom.Bd, g[:, None] * nom.C, g[:, None] * nom.D, rate_hz)))
-        return out
+        """(name, sampled plant) of every member; the nominal plant is not among them.
+
+        Each member is one :class:`~avis.controllers.robust_pairs.Perturbation` applied alone
+        (the same construction as the pairs of avis.controllers.robust_pairs; plants cached).
+        """
+        from avis.controllers.robust_pairs import perturbations, perturbed_plant
+
+        return [(x.name, perturbed_plant(p, rate_hz, (x,))) for x in perturbations(self)]
 
     def summary(self) -> dict:
         return {"mass_factors": list(self.mass_factors), "stiffness_factors": list(self.stiffness_factors),

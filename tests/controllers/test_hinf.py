@@ -12,7 +12,6 @@ from avis.controllers.hinf import HinfSpec, design_hinf
 from avis.controllers.objectives import LoopEvaluator, UncertaintySet
 from avis.controllers.registry import DesignError
 from avis.controllers.robust_pairs import pair_spectral_radii, perturbations, perturbed_plant
-from avis.controllers.sampled import closed_loop_matrix
 
 RATE = 2000.0
 needs_slycot = pytest.mark.skipif(not slycot_available(), reason="slycot (the robust extra) is not installed")
@@ -78,11 +77,12 @@ def test_a_pair_of_one_kind_is_never_formed_and_single_members_match_the_set(cfg
     members = dict(u.members(cfg.table, RATE))
     assert [x.name for x in parts] == list(members)
     d = designs["loop_shaping"]
-    for x in parts:
-        got = closed_loop_matrix(perturbed_plant(cfg.table, RATE, (x,)), d.A, d.B, d.C, d.D)
-        want = closed_loop_matrix(members[x.name], d.A, d.B, d.C, d.D)
-        assert np.max(np.abs(np.linalg.eigvals(got))) == pytest.approx(np.max(np.abs(np.linalg.eigvals(want))),
-                                                                      abs=1e-9), x.name
+    # A pair is both members at once: mass x0.3 with sensor 1 at 0.8 is the light plant read low.
+    light = members["mass x0.3"]
+    both = perturbed_plant(cfg.table, RATE, (parts[0], parts[-4]))
+    np.testing.assert_allclose(both.Ad, light.Ad)
+    np.testing.assert_allclose(both.C[0], 0.8 * light.C[0])
+    np.testing.assert_allclose(both.C[1:], light.C[1:])
     radii = pair_spectral_radii(cfg.table, RATE, d.A, d.B, d.C, d.D, u)
     assert len(radii) == 66 - 3                     # 12 members, mass/k/ka pairs of one kind left out
     assert "mass x0.3 + mass x3" not in radii
