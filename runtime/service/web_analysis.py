@@ -1,16 +1,23 @@
 """What the live view shows, computed from the tap's rows in the web process (off the hot path).
 
-- :class:`TraceDecimator`: the four plate accelerations y and forces u for scrolling traces,
-  low-pass filtered (Butterworth, state carried across blocks) and kept every ``factor``-th
-  sample, so a trace at 200 samples/s shows no aliased content from the 2 kHz loop.
+- :class:`TraceDecimator`: every recorded signal for the scope (plate y1..y4, floor b1..b4,
+  forces u1..u4, excitation e1..e4, the fault flag) and the plate's rigid-body coordinates
+  (heave z_c and tilts phi_x, phi_y by the least-squares fit of seed eq. 4, and the twist: the
+  residual no rigid motion produces), low-pass filtered (Butterworth, state carried across
+  blocks) and kept every ``factor``-th sample, so a trace at 200 samples/s shows no aliased
+  content from the 2 kHz loop.
 - :func:`amplitude_spectra`: Welch amplitude spectral densities of y and u over the last
   seconds, thinned onto a log grid for plotting.
 - :class:`OnlineTransmissibility`: the floor-to-plate transmissibility 4 z_c / sum(d_i) (seed
   section 6.2.2, measured as accelerations, seed-notes item 8) estimated online with the H1
   estimator: each new Hann-windowed segment (50 % overlap) adds its cross and auto spectra to
-  the running sums of the current regime (mode + payload). A regime change starts a new
-  estimate after a settling time; the last passive and the last active estimate are kept side
-  by side. z_c is the least-squares rigid-body fit of the four sensors (seed eq. 4); the
+  the running sums of the current regime: mode, payload and what drives the table (the floor
+  only, or the actuators' excitation on top). A regime change starts a new estimate after a
+  settling time; the last estimate of each side (passive / active, floor only / excited) is
+  kept, so a commissioning excitation never replaces the clean floor-driven curve (with the
+  actuators driving the plate, plate over floor heave is no transmissibility: it read 25 dB
+  below the model above 100 Hz). A floor-only regime also drops any row whose excitation
+  column is non-zero (the status that names the regime lags the loop by up to 0.25 s). z_c is the least-squares rigid-body fit of the four sensors (seed eq. 4); the
   floor heave is the mean of b1..b4. Rows with a latched fault are left out.
 - :func:`model_curves`: the model's prediction for the same ratio, passive and per active mode,
   from the controller designs' sampled-loop analysis (avis.controllers).
@@ -23,12 +30,29 @@ from typing import Any
 import numpy as np
 import scipy.signal
 
-from avis.plant import actuator_points_m, sensor_to_generalized
-from avis.runtime.service.web_tap import _IB, _IFAULT, _IU, _IY
+from avis.plant import actuator_points_m, sensor_to_generalized, twist_residual_vector
+from avis.runtime.service.web_tap import _IB, _IE, _IFAULT, _IU, _IY
+
+#: Signal groups of a trace message, four channels each, in the tap's column order.
+GROUPS = {"u": _IU, "y": _IY, "b": _IB, "e": _IE}
+#: The plate's rigid-body and twist coordinates (``g``), with their units.
+GENERALIZED = (("heave", "m/s^2"), ("tilt_x", "rad/s^2"), ("tilt_y", "rad/s^2"), ("twist", "m/s^2"))
+
+
+def generalized_map(points_m: np.ndarray) -> np.ndarray:
+    """(4, 4) map from y1..y4 to [z_c, phi_x, phi_y, twist]: the rigid-body least-squares fit
+    (seed eq. 4, :func:`avis.plant.sensor_to_generalized`) and the twist residual.
+
+    Parameters
+    ----------
+    points_m : ndarray, shape (4, 2)
+        Sensor points [m].
+    """
+    return np.vstack([sensor_to_generalized(points_m), twist_residual_vector(points_m)[None, :]])
 
 
 class TraceDecimator:
-    """Anti-aliased decimation of y1..y4 and u1..u4 for display.
+    """Anti-aliased decimation of every recorded signal for display.
 
     Parameters
     ----------
@@ -46,20 +70,35 @@ class TraceDecimator:
         self._sos = scipy.signal.butter(4, 0.4 * self.out_rate_hz, fs=rate_hz, output="sos") if self.factor > 1 else None
         self._zi: np.ndarray | None = None
         self._phase = 0
+        self._cols = np.concatenate([np.arange(i, i + 4) for i in GROUPS.values()])
+        #: y -> [z_c, phi_x, phi_y, twist] once the payload's geometry is known (None before).
+        self.gmap: np.ndarray | None = None
+
+    def set_geometry(self, points_m: np.ndarray) -> None:
+        """The payload's sensor points [m] (4, 2): from now on messages carry ``g``."""
+        self.gmap = generalized_map(points_m)
 
     def feed(self, rows: np.ndarray) -> dict[str, Any]:
-        """Decimated ``t`` [s], ``y`` (4 lists) and ``u`` (4 lists) of the new rows."""
-        if rows.shape[0] == 0:
-            return {"t": [], "y": [[] for _ in range(4)], "u": [[] for _ in range(4)]}
-        x = np.hstack([rows[:, _IY:_IY + 4], rows[:, _IU:_IU + 4]])
-        if self._sos is not None:
-            if self._zi is None:
-                self._zi = scipy.signal.sosfilt_zi(self._sos)[:, :, None] * x[0]
-            x, self._zi = scipy.signal.sosfilt(self._sos, x, axis=0, zi=self._zi)
+        """Decimated ``t`` [s] and, four lists each, ``y``, ``u``, ``b``, ``e`` and (with a
+        geometry) ``g``; ``fault`` (1 while latched) at the same samples."""
         keep = np.arange((-self._phase) % self.factor, rows.shape[0], self.factor)
-        self._phase = (self._phase + rows.shape[0]) % self.factor
-        sel = x[keep]
-        return {"t": (rows[keep, 0] / self.rate_hz).tolist(), "y": sel[:, :4].T.tolist(), "u": sel[:, 4:].T.tolist()}
+        if rows.shape[0] == 0:
+            sel = np.zeros((0, 16))
+        else:
+            x = rows[:, self._cols]
+            if self._sos is not None:
+                if self._zi is None:
+                    self._zi = scipy.signal.sosfilt_zi(self._sos)[:, :, None] * x[0]
+                x, self._zi = scipy.signal.sosfilt(self._sos, x, axis=0, zi=self._zi)
+            self._phase = (self._phase + rows.shape[0]) % self.factor
+            sel = x[keep]
+        out: dict[str, Any] = {"t": (rows[keep, 0] / self.rate_hz).tolist()}
+        for k, name in enumerate(GROUPS):
+            out[name] = sel[:, 4 * k:4 * k + 4].T.tolist()
+        if self.gmap is not None:  # linear in y, so the filtered y give the filtered coordinates
+            out["g"] = (sel[:, 4:8] @ self.gmap.T).T.tolist()
+        out["fault"] = (rows[keep, _IFAULT] != 0).astype(int).tolist()
+        return out
 
 
 def log_thin(freqs: np.ndarray, n: int = 300) -> np.ndarray:
@@ -106,6 +145,16 @@ class _Estimate:
                 "seconds": (self.segments + 1) * nperseg / 2 / rate_hz if self.segments else 0.0}
 
 
+#: The estimates kept side by side: by mode (passive or any active one) and by drive.
+SIDES = ("passive", "active", "passive_excited", "active_excited")
+
+
+def side_of(regime: tuple) -> str:
+    """The side (:data:`SIDES`) a regime ``(mode, payload, excited)`` belongs to."""
+    side = "passive" if regime[0] == "passive" else "active"
+    return side + "_excited" if regime[2] else side
+
+
 @dataclass
 class OnlineTransmissibility:
     """Streaming H1 estimate of plate heave over floor heave, per regime.
@@ -146,16 +195,27 @@ class OnlineTransmissibility:
         self._idx = log_thin(f, 400)
         self._idx = self._idx[(f[self._idx] >= self.band_hz[0]) & (f[self._idx] <= self.band_hz[1])]
 
-    def set_regime(self, mode: str, payload: str) -> None:
-        """The loop's mode and payload now; a change restarts the estimate of that side."""
-        regime = (mode, payload)
+    def set_regime(self, mode: str, payload: str, excited: bool = False) -> None:
+        """The loop's mode and payload now, and whether the actuators' excitation is on; a
+        change restarts the estimate of that side.
+
+        Parameters
+        ----------
+        mode, payload : str
+        excited : bool
+            An excitation drives the actuators (the status's ``excitation``): the estimate goes
+            to the ``*_excited`` side, never to the floor-only one.
+        """
+        regime = (mode, payload, bool(excited))
         if regime == self._regime:
             return
         self._regime = regime
         self._buf = np.empty((0, 2))
         self._skip = int(self.settle_s * self.rate_hz)
         n = self.freqs_hz.size
-        self._current = _Estimate(f"{mode} ({payload})", regime, np.zeros(n), np.zeros(n, complex), np.zeros(n))
+        drive = "actuator excitation" if excited else "floor only"
+        self._current = _Estimate(f"{mode} ({payload}, {drive})", regime, np.zeros(n), np.zeros(n, complex),
+                                  np.zeros(n))
 
     def feed(self, rows: np.ndarray) -> None:
         """New tap rows (after :meth:`set_regime`); a fault row ends the current segment."""
@@ -166,6 +226,8 @@ class OnlineTransmissibility:
             rows = rows[drop:]
             self._skip -= drop
         faulted = rows[:, _IFAULT] != 0
+        if not self._regime[2]:  # floor only: an excited row (status not caught up yet) is no floor data
+            faulted |= np.any(rows[:, _IE:_IE + 4] != 0, axis=1)
         if faulted.any():  # keep only what follows the last faulted row, contiguously
             rows = rows[np.flatnonzero(faulted)[-1] + 1:]
             self._buf = np.empty((0, 2))
@@ -184,14 +246,14 @@ class OnlineTransmissibility:
             est.segments += 1
             start += hop
         self._buf = buf[start:]
-        side = "passive" if est.regime[0] == "passive" else "active"
+        side = side_of(est.regime)
         if est.segments >= self.min_segments or (est.segments and side not in self.estimates):
             # The side's previous estimate (e.g. passive before a fault) stays on show until
             # the new regime has a few averages of its own.
             self.estimates[side] = est
 
     def to_dict(self) -> dict[str, Any]:
-        """Frequencies and, per side (passive, active), |T| [dB], coherence, segments, seconds."""
+        """Frequencies and, per side (:data:`SIDES`), |T| [dB], coherence, segments, seconds."""
         out: dict[str, Any] = {"f": self.freqs_hz[self._idx].tolist(),
                                "resolution_hz": self.rate_hz / self.nperseg}
         for side, est in self.estimates.items():

@@ -111,11 +111,13 @@ class Hub:
                 self._geometry_key = config
                 old = self.tf.estimates if self.tf is not None else {}
                 self.tf = OnlineTransmissibility(self.rate_hz, geometry_points(cfg))
+                if self.decimator is not None:
+                    self.decimator.set_geometry(geometry_points(cfg))
                 self.tf.estimates.update(old)  # the previous payload's curves stay until replaced
                 loop = asyncio.get_running_loop()
                 loop.run_in_executor(None, self._design_model, cfg, loop)
         if self.tf is not None:
-            self.tf.set_regime(str(st.get("mode")), str(pay.get("payload")))
+            self.tf.set_regime(str(st.get("mode")), str(pay.get("payload")), st.get("excitation") is not None)
 
     def _design_model(self, cfg: Any, loop: asyncio.AbstractEventLoop) -> None:
         """In an executor thread (a design takes seconds); the result is published on the loop."""

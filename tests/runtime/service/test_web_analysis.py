@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.signal
 
 from avis.plant import actuator_points_m
@@ -102,3 +103,70 @@ def test_log_thin_is_sorted_unique_and_spans_the_range():
     f = np.fft.rfftfreq(8192, 1 / FS)
     idx = log_thin(f, 300)
     assert np.all(np.diff(idx) > 0) and f[idx[0]] == f[1] and f[idx[-1]] == f[-1] and len(idx) <= 300
+
+
+def test_an_excitation_never_replaces_the_floor_only_curve():
+    """Commissioning drives the actuators while the floor moves: plate over floor heave is then
+    no transmissibility. It goes to its own side; the clean passive curve stays, and rows whose
+    excitation column is on are kept out of a floor-only regime the status has not left yet."""
+    pts = actuator_points_m(0.6, 0.4, 0.05)
+    rng = np.random.default_rng(2)
+    n = int(12 * FS)
+    w0, zeta = 2 * np.pi * 9.0, 0.05
+    bz, az = scipy.signal.bilinear([2 * zeta * w0, w0 ** 2], [1, 2 * zeta * w0, w0 ** 2], FS)
+
+    def block(excited: bool) -> np.ndarray:
+        b = rng.standard_normal(n)
+        z = scipy.signal.lfilter(bz, az, b)
+        rows = _rows(np.repeat(z[:, None], 4, axis=1), np.repeat(b[:, None], 4, axis=1))
+        if excited:  # the actuators shake the plate and, through the mounts' reaction, the floor
+            e = rng.standard_normal(n)
+            rows[:, 13:17] = e[:, None]
+            rows[:, 5:9] += 30 * e[:, None]
+            rows[:, 9:13] -= 3 * e[:, None]
+        return rows
+
+    tf = OnlineTransmissibility(FS, pts, nperseg=2048, settle_s=0.0)
+    tf.set_regime("passive", "default")
+    for chunk in np.array_split(block(False), 20):
+        tf.feed(chunk)
+    clean = tf.to_dict()["passive"]
+    # The excitation has started but the status still says floor only: those rows are dropped.
+    tf.feed(block(True))
+    assert tf.to_dict()["passive"]["segments"] == clean["segments"]
+    tf.set_regime("passive", "default", excited=True)
+    for chunk in np.array_split(block(True), 20):
+        tf.feed(chunk)
+    d = tf.to_dict()
+    assert d["passive"] == clean and "actuator excitation" in d["passive_excited"]["label"]
+    f = np.array(d["f"])
+    sel = (f > 100) & (f < 200)
+    # Excited, the ratio is nowhere near the mount's (it is what the issue saw: far off above 100 Hz) ...
+    _, h = scipy.signal.freqz(bz, az, worN=f, fs=FS)
+    model = 20 * np.log10(np.abs(h))
+    assert np.median(np.abs(np.array(d["passive_excited"]["db"])[sel] - model[sel])) > 10
+    # ... while the floor-only curve still follows it.
+    assert np.median(np.abs(np.array(d["passive"]["db"])[sel] - model[sel])) < 1.5
+
+
+def test_traces_carry_every_channel_and_the_rigid_body_coordinates():
+    pts = actuator_points_m(0.6, 0.4, 0.05)
+    dec = TraceDecimator(FS, 200.0)
+    dec.set_geometry(pts)
+    # A pure heave of 1 m/s^2 (all four sensors alike), floor 2, forces 3, excitation 4, faulted.
+    rows = _rows(np.ones((4000, 4)), 2 * np.ones((4000, 4)), 3 * np.ones((4000, 4)))
+    rows[:, 13:17] = 4.0
+    rows[2000:, 17] = 1.0
+    m = dec.feed(rows)
+    assert len(m["t"]) == 400 and {k: len(m[k]) for k in "yube g".replace(" ", "")} == dict.fromkeys("yubeg", 4)
+    for key, want in (("y", 1.0), ("b", 2.0), ("u", 3.0), ("e", 4.0)):
+        np.testing.assert_allclose(np.array(m[key])[:, -1], want, rtol=1e-6)
+    g = np.array(m["g"])[:, -1]
+    np.testing.assert_allclose(g, [1.0, 0.0, 0.0, 0.0], atol=1e-9)  # heave only: no tilt, no twist
+    # A twist pattern (+,-,+,-) on the seed's symmetric layout is no rigid motion: twist only.
+    dec2 = TraceDecimator(FS, 200.0)
+    dec2.set_geometry(pts)
+    g2 = np.array(dec2.feed(_rows(np.tile([1.0, -1.0, 1.0, -1.0], (4000, 1)), np.zeros((4000, 4))))["g"])[:, -1]
+    np.testing.assert_allclose(g2[:3], 0.0, atol=1e-9)
+    assert abs(g2[3]) == pytest.approx(2.0, rel=1e-6)  # |w . y| with w = (+,-,+,-)/2
+    assert m["fault"][0] == 0 and m["fault"][-1] == 1
