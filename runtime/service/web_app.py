@@ -10,7 +10,11 @@ Runs in a child process of the daemon (see :mod:`avis.runtime.service.web`). It 
 
 Everything reaches the page as server-sent events on ``GET /api/stream`` (``status``,
 ``traces``, ``spectra``, ``transmissibility``, ``model``); each client has a bounded queue and
-a client that falls behind loses messages rather than slowing the others. Commands
+a client that falls behind loses messages rather than slowing the others. The scope's
+windows: the web process keeps the last :data:`RECENT_S` of decimated traces
+(:class:`TraceRing`), sent first on connect (``/api/stream?backlog=SECONDS``) so a page shows
+data at once, and ``GET /api/history?seconds=S&points=N`` reads a bounded window of the running
+archive back (:mod:`avis.runtime.service.web_history`; one read at a time). Commands
 (``POST /api/command``, JSON body) are accepted only when the daemon was started with
 ``--web-control``, only ``mode``, ``fault-reset`` and ``excitation``, validated by the control
 protocol's own parser and then sent over the control socket: the page can do nothing a socket
@@ -35,6 +39,7 @@ from avis.runtime.service.protocol import ProtocolError, encode, parse_request
 from avis.runtime.service.web_analysis import (OnlineTransmissibility, TraceDecimator, amplitude_spectra,
                                                geometry_points, model_curves)
 from avis.runtime.service.web_guard import HostGuard
+from avis.runtime.service.web_history import MAX_POINTS, MAX_SECONDS, ArchiveSource, HistoryError, read_window
 from avis.runtime.service.web_link import DaemonError, StatusLink, control_request
 from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
 
@@ -48,6 +53,58 @@ SPECTRA_SECONDS = 8.0
 TIMING_HISTORY = 240  # status samples kept for the timing trends (60 s at 4 Hz)
 QUEUE_MESSAGES = 64
 WEB_COMMANDS = ("mode", "fault-reset", "excitation")
+RECENT_S = 300.0  # the scope's longest live time base: 5 min of decimated traces in the web process
+BACKLOG_POINTS = 6000  # a longer backlog is thinned to this many samples (JSON a page parses at once)
+TRACE_GROUPS = ("y", "u", "b", "e", "g")
+
+
+class TraceRing:
+    """The last ``seconds`` of decimated trace messages as one array (t, y, u, b, e, g, fault).
+
+    Parameters
+    ----------
+    rate_hz : float
+        Samples per second of the decimated traces.
+    seconds : float
+    """
+
+    WIDTH = 1 + 4 * len(TRACE_GROUPS) + 1
+
+    def __init__(self, rate_hz: float, seconds: float = RECENT_S) -> None:
+        self._a = np.zeros((max(16, int(rate_hz * seconds)), self.WIDTH))
+        self._n = 0
+
+    def add(self, msg: dict) -> None:
+        """Append a :class:`TraceDecimator` message (``g`` zeros until the geometry is known)."""
+        k = len(msg["t"])
+        if not k:
+            return
+        block = np.zeros((k, self.WIDTH))
+        block[:, 0] = msg["t"]
+        for j, g in enumerate(TRACE_GROUPS):
+            if g in msg:
+                block[:, 1 + 4 * j:5 + 4 * j] = np.asarray(msg[g]).T
+        block[:, -1] = msg["fault"]
+        cap = self._a.shape[0]
+        if self._n and block[0, 0] < self._a[(self._n - 1) % cap, 0]:
+            self._n = 0  # the loop's time went back (a new daemon run): the old traces are another run
+        idx = (self._n + np.arange(k)) % cap
+        self._a[idx] = block
+        self._n += k
+
+    def window(self, seconds: float, max_points: int = BACKLOG_POINTS) -> dict:
+        """The last ``seconds`` as one message, thinned by stride to at most ``max_points``."""
+        cap = self._a.shape[0]
+        rows = self._a[:self._n] if self._n <= cap else np.roll(self._a, -(self._n % cap), axis=0)
+        if rows.shape[0]:
+            rows = rows[rows[:, 0] >= rows[-1, 0] - seconds]
+        step = max(1, -(-rows.shape[0] // max(1, max_points)))
+        rows = rows[::-1][::step][::-1]  # the newest sample always kept
+        out: dict[str, Any] = {"t": rows[:, 0].tolist(), "backlog": True, "step": step}
+        for j, g in enumerate(TRACE_GROUPS):
+            out[g] = rows[:, 1 + 4 * j:5 + 4 * j].T.tolist()
+        out["fault"] = rows[:, -1].astype(int).tolist()
+        return out
 
 
 def _sse(event: str, data: Any) -> bytes:
@@ -68,6 +125,8 @@ class Hub:
         self.timing: collections.deque[dict] = collections.deque(maxlen=TIMING_HISTORY)
         self.subscribers: set[asyncio.Queue] = set()
         self.decimator = TraceDecimator(self.rate_hz) if self.rate_hz else None
+        self.recent = TraceRing(self.decimator.out_rate_hz) if self.decimator is not None else None
+        self.history_busy = asyncio.Lock()
         # The last SPECTRA_SECONDS of ticks, a preallocated ring (no per-read reallocation).
         self._hist = np.zeros((int(SPECTRA_SECONDS * (self.rate_hz or 1)), NCOLS))
         self._hist_n = 0
@@ -141,7 +200,9 @@ class Hub:
                 self._remember(rows)
                 if self.tf is not None:
                     self.tf.feed(rows)
-                self.publish("traces", self.decimator.feed(rows))  # type: ignore[union-attr]
+                msg = self.decimator.feed(rows)  # type: ignore[union-attr]
+                self.recent.add(msg)  # type: ignore[union-attr]
+                self.publish("traces", msg)
             now = time.monotonic()
             if now >= next_spec:
                 next_spec = now + SPECTRA_PERIOD_S
@@ -216,9 +277,17 @@ async def api_stream(request: web.Request) -> web.StreamResponse:
                                        "X-Accel-Buffering": "no"})
     await resp.prepare(request)
     q: asyncio.Queue = asyncio.Queue(QUEUE_MESSAGES)
+    try:
+        backlog_s = min(float(request.query.get("backlog", 0)), RECENT_S)
+    except ValueError:
+        backlog_s = 0.0
+    # The backlog and the subscription in one step of the event loop: no message lost between them.
+    backlog = hub.recent.window(backlog_s) if backlog_s > 0 and hub.recent is not None else None
     hub.subscribers.add(q)
     try:
         await resp.write(_sse("status", hub.page_status()))
+        if backlog is not None:
+            await resp.write(_sse("traces", backlog))
         if hub.model is not None:
             await resp.write(_sse("model", hub.model))
         while True:
@@ -232,6 +301,34 @@ async def api_stream(request: web.Request) -> web.StreamResponse:
     finally:
         hub.subscribers.discard(q)
     return resp
+
+
+async def api_history(request: web.Request) -> web.Response:
+    """A bounded window of the running archive: ``?seconds=S`` (<= MAX_SECONDS) ``&points=N``."""
+    hub = request.app[HUB]
+    try:
+        seconds = float(request.query.get("seconds", "60"))
+        points = int(request.query.get("points", "2000"))
+    except ValueError:
+        return _refuse(400, f"history: seconds and points are numbers (seconds <= {MAX_SECONDS:g}, "
+                            f"points <= {MAX_POINTS})")
+    if not (0 < seconds <= MAX_SECONDS) or not (10 <= points <= MAX_POINTS):
+        return _refuse(400, f"history: seconds must be in (0, {MAX_SECONDS:g}] and points in [10, {MAX_POINTS}]")
+    if hub.history_busy.locked():  # one archive read at a time: a page cannot pile them up
+        return _refuse(429, "history: a read of the archive is already running; try again")
+    async with hub.history_busy:
+        try:
+            source = ArchiveSource.from_status((hub.status or {}).get("recording"))
+            gmap = hub.decimator.gmap if hub.decimator is not None else None
+            out = await asyncio.get_running_loop().run_in_executor(None, read_window, source, seconds, points, gmap)
+        except HistoryError as exc:
+            return _refuse(404, f"history: {exc}")
+    return web.Response(body=encode(dict(out, ok=True)), content_type="application/json")
+
+
+async def favicon(request: web.Request) -> web.StreamResponse:
+    return web.FileResponse(_static_dir() / "favicon.svg", headers={"Content-Type": "image/svg+xml",
+                                                                    "Cache-Control": "max-age=86400"})
 
 
 def _refuse(status: int, message: str) -> web.Response:
@@ -300,6 +397,8 @@ def page_app(hub: Hub) -> web.Application:
     app.router.add_get("/api/info", api_info)
     app.router.add_get("/api/status", api_status)
     app.router.add_get("/api/stream", api_stream)
+    app.router.add_get("/api/history", api_history)
+    app.router.add_get("/favicon.ico", favicon)
     app.router.add_post("/api/command", api_command)
     app.router.add_get("/metrics", metrics_handler)
     app.router.add_static("/static/", str(_static_dir()))

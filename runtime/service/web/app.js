@@ -2,11 +2,9 @@
 "use strict";
 
 const COLORS = ["#2563eb", "#ea580c", "#16a34a", "#dc2626"];
-const TRACE_S = 10;
 const state = {            // also read by the browser test (window.avisState)
   info: null, status: null, traceUpdates: 0, lastT: null, tfCurves: [], faultShownAt: null,
   events: new Map(), timing: [], model: null, tf: null, spectraUpdates: 0,
-  traces: {t: [], y: [[], [], [], []], u: [[], [], [], []]},
 };
 window.avisState = state;
 const $ = (id) => document.getElementById(id);
@@ -34,12 +32,6 @@ const decades = (u, v) => v.map((x) => (x == null ? "" : (v.length > 7 && Math.r
   x.toExponential(0))));
 
 const plots = {
-  y: makePlot("p-y", chan("y"), {scales: {x: {time: false}}, axes: [
-    {stroke: "#4b5563", grid: {stroke: "#eef0f3"}, label: "loop time [s]", labelSize: 18},
-    {stroke: "#4b5563", grid: {stroke: "#eef0f3"}, size: 62}]}),
-  u: makePlot("p-u", chan("u"), {scales: {x: {time: false}}, axes: [
-    {stroke: "#4b5563", grid: {stroke: "#eef0f3"}, label: "loop time [s]", labelSize: 18},
-    {stroke: "#4b5563", grid: {stroke: "#eef0f3"}, size: 62}]}),
   sy: makePlot("p-sy", chan("y"), {scales: Object.assign({y: {distr: 3, log: 10}}, logx), axes: [
     {stroke: "#4b5563", grid: {stroke: "#eef0f3"}, label: "frequency [Hz]", labelSize: 18},
     {stroke: "#4b5563", grid: {stroke: "#eef0f3"}, size: 62, values: decades}]}),
@@ -49,6 +41,8 @@ const plots = {
   tf: makePlot("p-tf", [
     {label: "measured passive", stroke: "#475569", width: 2},
     {label: "measured active", stroke: "#ea580c", width: 2},
+    {label: "passive, excited", stroke: "#94a3b8", width: 1, dash: [2, 3]},
+    {label: "active, excited", stroke: "#fdba74", width: 1, dash: [2, 3]},
     {label: "model passive", stroke: "#475569", width: 1.2, dash: [6, 4]},
     {label: "model active", stroke: "#ea580c", width: 1.2, dash: [6, 4]},
   ], {scales: Object.assign({y: {range: [-60, 30]}}, logx), axes: [
@@ -138,34 +132,20 @@ function addTiming(p) {
 }
 
 // ---------------------------------------------------------------------------------- traces
-let drawPending = false;
 function addTraces(m) {
   if (!m.t.length) return;
-  const tr = state.traces;
-  if (tr.t.length && m.t[0] < tr.t[tr.t.length - 1]) { tr.t = []; tr.y = [[], [], [], []]; tr.u = [[], [], [], []]; }
-  tr.t.push(...m.t);
-  for (let i = 0; i < 4; i++) { tr.y[i].push(...m.y[i]); tr.u[i].push(...m.u[i]); }
-  const tEnd = tr.t[tr.t.length - 1];
-  let cut = 0;
-  while (cut < tr.t.length && tr.t[cut] < tEnd - TRACE_S) cut++;
-  if (cut) { tr.t.splice(0, cut); for (let i = 0; i < 4; i++) { tr.y[i].splice(0, cut); tr.u[i].splice(0, cut); } }
   state.traceUpdates++;
-  state.lastT = tEnd;
-  if (!drawPending) {
-    drawPending = true;
-    requestAnimationFrame(() => {
-      drawPending = false;
-      plots.y.setData([tr.t, ...tr.y]);
-      plots.u.setData([tr.t, ...tr.u]);
-    });
-  }
+  state.lastT = m.t[m.t.length - 1];
+  window.scopeAdd(m);
 }
 
 function showSpectra(m) {
   plots.sy.setData([m.f, ...m.y]);
   plots.su.setData([m.f, ...m.u]);
   state.spectraUpdates++;
-  $("spec-note").textContent = `Welch over the last ${m.seconds.toFixed(1)} s, ${m.resolution_hz.toFixed(2)} Hz lines`;
+  const st = state.status;
+  const regime = st ? `${st.mode}, ${st.excitation ? `actuator excitation (${st.excitation.kind})` : "floor only"}` : "";
+  $("spec-note").textContent = `${regime}; Welch over the last ${m.seconds.toFixed(1)} s, ${m.resolution_hz.toFixed(2)} Hz lines`;
 }
 
 // ------------------------------------------------------------------------ transmissibility
@@ -184,20 +164,23 @@ function interpLog(fx, fy, x) {  // fy(fx) at x, linear in log f; null outside
   return out;
 }
 
+const SIDES = ["passive", "active", "passive_excited", "active_excited"];
+
 function drawTf() {
   const m = state.model && !state.model.error ? state.model : null;
   const tf = state.tf;
   const x = m ? m.f : (tf ? tf.f : []);
   if (!x.length) return;
   const measured = (side) => (tf && tf[side] ? interpLog(tf.f, tf[side].db, x) : x.map(() => null));
-  const activeMode = tf && tf.active ? tf.active.label.split(" ")[0] :
+  const activeMode = tf && tf.active ? tf.active.label.split(" ")[0] : tf && tf.active_excited ? tf.active_excited.label.split(" ")[0] :
     (state.status && state.status.mode !== "passive" ? state.status.mode : "loop_shaping");
-  const series = [x, measured("passive"), measured("active"), m ? m.passive : x.map(() => null),
+  const series = [x, measured("passive"), measured("active"), measured("passive_excited"),
+    measured("active_excited"), m ? m.passive : x.map(() => null),
     m && m[activeMode] ? m[activeMode] : x.map(() => null)];
   plots.tf.setData(series);
-  state.tfCurves = ["passive", "active"].filter((s) => tf && tf[s]);
+  state.tfCurves = SIDES.filter((s) => tf && tf[s]);
   const parts = [];
-  for (const s of ["passive", "active"]) {
+  for (const s of SIDES) {
     if (tf && tf[s]) parts.push(`${tf[s].label}: ${tf[s].seconds.toFixed(0)} s, ${tf[s].segments} average${tf[s].segments === 1 ? "" : "s"}`);
   }
   if (tf && tf.has_base === false) parts.push("no floor sensors: cannot estimate");
@@ -255,7 +238,8 @@ async function start() {
   $("control-note").textContent = state.info.control ? "(enabled)" : "read-only: start the daemon with --web-control";
   if (state.info.model) state.model = state.info.model;
   for (const p of state.info.timing_history || []) addTiming(p);
-  const es = new EventSource("/api/stream");
+  // The recent window first (the web process keeps it), so the first view shows data at once.
+  const es = new EventSource(`/api/stream?backlog=${Math.max(30, window.avisScope.timebase)}`);
   const on = (name, fn) => es.addEventListener(name, (ev) => fn(JSON.parse(ev.data)));
   on("status", showStatus);
   on("traces", addTraces);
@@ -264,4 +248,5 @@ async function start() {
   on("model", (m) => { state.model = m; drawTf(); });
   es.onerror = () => { $("conn-dot").className = "dot dead"; $("conn").textContent = "stream lost, retrying"; };
 }
+window.scopeInit();
 start();
