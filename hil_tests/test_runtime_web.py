@@ -5,12 +5,13 @@ The page test drives Debian's chromium (``apt-get install chromium``; .ci/run in
 through Playwright with ``executable_path``; it is skipped, saying why, where either is absent.
 Its screenshots go to the test's temporary folder; the ones shown in docs/runtime.md are made by
 the explicit command ``AVIS_DOCS_FIGURES=docs pytest hil_tests/test_runtime_web.py -k page``
-(a test run never rewrites tracked files).
+(a test run never rewrites tracked files). ``-k page`` selects the one browser session.
 """
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import time
 import urllib.error
@@ -73,22 +74,93 @@ def _browser():
     return pw, browser
 
 
-def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web_daemon, tmp_path):
+def _scope_shown(page) -> dict:
+    """What the scope's first lane draws now: its last time and a checksum of its samples."""
+    return page.evaluate("""() => { const u = avisScope.plots[0];
+        return {last: avisScope.shownLast, n: avisScope.shownSamples, draws: avisScope.draws,
+                sum: u.data.slice(1).reduce((s, x) => s + x.reduce((a, v) => a + (v || 0), 0), 0)}; }""")
+
+
+def _download(page, selector: str, dest: Path):
+    with page.expect_download(timeout=10_000) as dl:
+        page.click(selector)
+    path = dest / dl.value.suggested_filename
+    dl.value.save_as(path)
+    return path
+
+
+def _scope_checks(page, web_daemon, tmp_path: Path) -> None:
+    """Pause holds, zoom on both axes, the archive's history, CSV and PNG export (one browser
+    session with the rest of the page test; every wait is on a state, not a time)."""
+    # Pause: the data keep arriving (trace messages counted) but what is drawn does not change.
+    page.click("#sc-run")
+    held = _scope_shown(page)
+    n0 = page.evaluate("avisState.traceUpdates")
+    page.wait_for_function(f"avisState.traceUpdates >= {n0 + 5}", timeout=10_000)  # a second of new data
+    assert _scope_shown(page) | {"draws": 0} == held | {"draws": 0}
+    assert page.evaluate("avisScope.buf.t[avisScope.buf.t.length - 1]") > held["last"]
+    page.click("#sc-run")  # run again: the traces move on
+    page.wait_for_function(f"avisScope.shownLast > {held['last']}", timeout=10_000)
+    # Zoom: a drag over the first lane narrows both axes and pauses; a double-click fits again.
+    lane = page.locator("#scope-plots .lane").first.locator(".u-over")
+    box = lane.bounding_box()
+    y_before = page.evaluate("(() => { const s = avisScope.plots[0].scales.y; return s.max - s.min; })()")
+    page.mouse.move(box["x"] + box["width"] * 0.4, box["y"] + box["height"] * 0.3)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.6, box["y"] + box["height"] * 0.6, steps=5)
+    page.mouse.up()
+    zoom = page.evaluate("(() => { const p = avisScope.plots; return {z: avisScope.zoomed, paused: avisScope.paused,"
+                         " y: p[0].scales.y.max - p[0].scales.y.min, x: p[0].scales.x.max - p[0].scales.x.min,"
+                         " x1: p[p.length - 1].scales.x.max - p[p.length - 1].scales.x.min}; })()")
+    assert zoom["z"] and zoom["paused"] and zoom["y"] < 0.6 * y_before, (zoom, y_before)
+    assert zoom["x"] < 0.3 * 10 and abs(zoom["x1"] - zoom["x"]) < 1e-6  # the other lanes follow in time
+    page.click("#sc-run")
+    # History: the archive's newest rows (the daemon records with --record) drawn in place.
+    page.click("#sc-hist")
+    page.wait_for_function("avisScope.source === 'history' || avisScope.historyError", timeout=20_000)
+    hist = page.evaluate("avisScope.historyError || {n: avisScope.history.t.length, files: avisScope.history.files,"
+                         " t0: avisScope.history.t[0], t1: avisScope.history.t[avisScope.history.t.length - 1],"
+                         " shown: avisScope.shownSamples}")
+    assert isinstance(hist, dict), hist
+    assert hist["n"] > 500 and hist["shown"] == hist["n"] and 2.0 < hist["t1"] - hist["t0"] <= 10.0
+    assert all(Path(f).parent == web_daemon.record for f in hist["files"]), hist
+    assert abs(hist["t1"] - web_daemon.status()["loop_time_s"]) < 5.0  # the newest rows, not old ones
+    # Export: the shown window as CSV (t and the picked channels) and the plots as PNG.
+    csv_path = _download(page, "#sc-csv", tmp_path)
+    lines = csv_path.read_text().splitlines()
+    assert lines[0] == "t,y1,y2,y3,y4,b1,u1,u2,u3,u4" and len(lines) - 1 == hist["n"]
+    t = [float(x.split(",")[0]) for x in lines[1:]]
+    assert t == sorted(t) and abs(t[-1] - hist["t1"]) < 1e-4
+    png = _download(page, "#sc-png", tmp_path)
+    assert png.suffix == ".png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    page.click("#sc-run")  # back to live
+
+
+def test_page_is_a_scope_with_live_transmissibility_and_a_fault_within_a_second(web_daemon, tmp_path):
     pw, browser = _browser()
     try:
         page = browser.new_page(viewport={"width": 1500, "height": 1120})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
+        missing: list[str] = []
+        page.on("response", lambda r: missing.append(f"{r.status} {r.url}") if r.status >= 400 else None)
+        _wait(lambda: web_daemon.status()["loop_time_s"] > 2.0, 30.0, "2 s of loop time")
         page.goto(web_daemon.urls["web"])
+        # The first view: the recent window arrives first, so the scope has data at once.
+        page.wait_for_function("window.avisState && window.avisState.firstTraces", timeout=30_000)
+        first = page.evaluate("window.avisState.firstTraces")
+        assert first["backlog"] and first["samples"] >= 100, first
         # Traces update: the newest sample's loop time advances while we watch.
-        page.wait_for_function("window.avisState && window.avisState.traceUpdates > 2", timeout=30_000)
+        page.wait_for_function("window.avisState.traceUpdates > 2", timeout=30_000)
         t1 = page.evaluate("window.avisState.lastT")
-        page.wait_for_timeout(1000)
-        t2 = page.evaluate("window.avisState.lastT")
+        page.wait_for_function(f"window.avisState.lastT > {t1 + 0.1}", timeout=5_000)
         # Loop time, not wall time: on a loaded machine without SCHED_FIFO the loop skips slots.
-        assert t2 > t1 + 0.1, (t1, t2)
-        n = page.evaluate("window.avisState.traces.t.length")
-        assert n > 100  # ~200 samples/s of decimated trace
+        assert page.evaluate("window.avisScope.shownSamples") > 100  # ~200 samples/s of decimated trace
+        # The force axis is the forces' (zero in passive: a small span around 0, not 0..100 N).
+        f_span = page.evaluate("(() => { const u = avisScope.plots.find((p) => p._unit === 'N'); "
+                               "return [u.scales.y.min, u.scales.y.max]; })()")
+        assert f_span[0] < 0 < f_span[1] and f_span[1] - f_span[0] < 1.0, f_span
+        _scope_checks(page, web_daemon, tmp_path)
         # The passive transmissibility appears (2 s segments after 1 s settling), then the active
         # one after the page itself switches the mode (a command through --web-control).
         page.wait_for_function("window.avisState.tfCurves.includes('passive')", timeout=60_000)
@@ -100,11 +172,22 @@ def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web
         page.wait_for_function("window.avisState.tfCurves.includes('active')", timeout=60_000)
         page.wait_for_function("window.avisState.model && window.avisState.model.loop_shaping", timeout=60_000)
         page.wait_for_function("window.avisState.spectraUpdates > 0", timeout=10_000)
-        page.wait_for_timeout(8000)  # more averages for the picture
+        figures = bool(os.environ.get("AVIS_DOCS_FIGURES"))
+        if figures:
+            page.wait_for_timeout(8000)  # more averages for the docs' picture
         assert page.inner_text("#fault-text") == "no fault latched"
         shots = _screenshot_dir(tmp_path)
         shots.mkdir(exist_ok=True)
         page.screenshot(path=str(shots / "web_view.png"), full_page=True)
+        # A single shot on a fault, 2 s time base: armed before the fault is injected.
+        for ch in ("b1", "b2", "b3", "b4"):
+            page.uncheck(f"#sc-channels input[value={ch}]")
+        for ch in ("heave", "e1", "fault"):
+            page.check(f"#sc-channels input[value={ch}]")
+        page.select_option("#sc-timebase", "2")
+        page.select_option("#sc-trig-src", "fault")
+        page.click("#sc-single")
+        assert page.evaluate("avisScope.trig.armed")
         # Inject a fault: 300 N of excitation saturates the force limit (supervisor: saturation).
         reply = web_daemon.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0,
                                    identify=False)  # a fault injection, not a measurement
@@ -116,10 +199,28 @@ def test_page_shows_live_traces_transmissibility_and_a_fault_within_a_second(web
         shown_s = time.monotonic() - t_fault
         assert fault["code"] in page.inner_text("#fault-text"), fault
         assert shown_s < 1.0
+        # The trigger fired on the fault's first row and froze 0.5 s before, 1.5 s after it.
+        page.wait_for_function("avisScope.trig.fired && avisScope.trig.waitUntil == null && avisScope.paused",
+                               timeout=15_000)
+        shot = page.evaluate("({t: avisScope.trig.fired.t, win: avisScope.shownWindow, faults: "
+                             "avisScope.plots.find((p) => p._unit === 'flag').data[1]})")
+        assert abs(shot["t"] - fault["t_s"]) < 0.05, (shot["t"], fault)
+        assert shot["win"][0] == pytest.approx(shot["t"] - 0.5) and shot["win"][1] == pytest.approx(shot["t"] + 1.5)
+        assert shot["faults"][0] == 0 and shot["faults"][-1] == 1
+        # Cursors on the shot: A at the trigger's left, B to its right; the readout gives the time between.
+        lane = page.locator("#scope-plots .lane").first.locator(".u-over")
+        box = lane.bounding_box()
+        lane.click(position={"x": box["width"] * 0.2, "y": box["height"] / 2})
+        lane.click(position={"x": box["width"] * 0.45, "y": box["height"] / 2}, modifiers=["Shift"])
+        readout = page.inner_text("#sc-readout")
+        gap = re.search(r"B-A (-?[0-9.]+) s", readout)
+        assert readout.startswith("A ") and gap and abs(float(gap.group(1)) - 0.5) < 0.02, readout
+        page.locator("#scope").screenshot(path=str(shots / "web_scope.png"))
         page.wait_for_timeout(600)
         assert fault["code"] in page.inner_text("#event-log")
         page.screenshot(path=str(shots / "web_view_fault.png"), full_page=True)
         assert not errors, errors
+        assert not missing, missing  # the favicon included
         assert web_daemon.request("fault-reset")["ok"]
     finally:
         browser.close()
@@ -172,11 +273,28 @@ def test_dns_rebinding_cannot_command_or_read_the_table(web_daemon, form):
         assert code == 421, (host, code, reply)
     code, _ = _get(url + "api/status", headers={"Host": host})
     assert code == 421
+    code, _ = _get(url + "api/history?seconds=1", headers={"Host": host})  # the archive's rows too
+    assert code == 421
     mport = web_daemon.urls["metrics"].split(":")[2].split("/")[0]
     code, _ = _get(web_daemon.urls["metrics"] + "metrics", headers={"Host": form.format(port=mport)})
     assert code == 421
     after = web_daemon.status()
     assert after["mode"] == before["mode"] and not after.get("excitation")
+
+
+def test_history_reads_the_archive_within_its_bounds(web_daemon):
+    url = web_daemon.urls["web"] + "api/history"
+    code, body = _get(url + "?seconds=2&points=100")
+    got = json.loads(body)
+    assert code == 200 and got["ok"] and 0 < len(got["t"]) <= 100 and len(got["y"]) == 4 and len(got["g"]) == 4
+    assert all(Path(f).parent == web_daemon.record for f in got["files"])
+    assert got["t"] == sorted(got["t"]) and got["t"][-1] - got["t"][0] <= 2.0
+    for query, status in (("?seconds=1e9", 400), ("?seconds=abc", 400), ("?seconds=1&points=1", 400),
+                          ("?seconds=-1", 400)):
+        code, body = _get(url + query)
+        assert code == status and (b"seconds must be" in body or b"numbers" in body), (query, code, body)
+    code, body = _get(web_daemon.urls["web"] + "favicon.ico")
+    assert code == 200 and body.startswith(b"<svg")
 
 
 def test_origin_is_checked_against_the_server_not_the_host(web_daemon):

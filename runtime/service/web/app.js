@@ -134,6 +134,7 @@ function addTiming(p) {
 // ---------------------------------------------------------------------------------- traces
 function addTraces(m) {
   if (!m.t.length) return;
+  if (!state.firstTraces) state.firstTraces = {ms: performance.now(), backlog: !!m.backlog, samples: m.t.length};
   state.traceUpdates++;
   state.lastT = m.t[m.t.length - 1];
   window.scopeAdd(m);

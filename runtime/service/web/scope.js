@@ -76,8 +76,9 @@ function checkTrigger(from) {
   const tr = scope.trig, buf = scope.buf;
   if (tr.fired && tr.waitUntil != null && buf.t[buf.t.length - 1] >= tr.waitUntil) {
     tr.waitUntil = null;  // the post-trigger part is in: freeze the shot
-    setPaused(true, "triggered");
+    setPaused(true, "single shot");
     scope.shown = shotWindow();
+    showTrig();
     drawNow();
     return;
   }
@@ -159,7 +160,7 @@ function buildPlots() {
     const el = document.createElement("div");
     el.className = "lane";
     box.appendChild(el);
-    const h = unit === "flag" ? 90 : Math.max(150, Math.min(230, 460 / units.length));
+    const h = unit === "flag" ? 125 : Math.max(150, Math.min(230, 460 / units.length));
     const u = new uPlot({
       width: w, height: h, plugins: [cursorPlugin()],
       series: [{label: "t", value: (u, v) => v == null ? "-" : v.toFixed(3) + " s"}].concat(keys.map((k) => ({
@@ -167,10 +168,11 @@ function buildPlots() {
         value: (u, v) => v == null ? "-" : v.toPrecision(4)}))),
       scales: {x: {time: false}, y: {range: yRange(unit)}},
       legend: {show: true, live: true},
-      cursor: {drag: {x: true, y: true, uni: 30}, sync: {key: "scope", setSeries: false}},
+      cursor: {y: false, drag: {x: true, y: true, uni: 30}, sync: {key: "scope", setSeries: false}},
       axes: [{stroke: "#4b5563", grid: {stroke: "#eef0f3"}, label: units[units.length - 1] === unit ? "loop time [s]" : "",
               labelSize: units[units.length - 1] === unit ? 18 : 0},
              {stroke: "#4b5563", grid: {stroke: "#eef0f3"}, size: 66, label: LANES.find((l) => l[0] === unit)[1],
+              splits: unit === "flag" ? () => [0, 1] : undefined,
               labelSize: 18, labelFont: "12px sans-serif"}],
       hooks: {setSelect: [(u) => { if (u.select.width > 2) onZoom(u); }]},
     }, [[]].concat(keys.map(() => [])), el);
@@ -245,7 +247,7 @@ function drawNow() {
   scope.draws++;
   document.getElementById("sc-info").textContent = (scope.source === "history" ?
     `archive: ${scope.history.seconds.toFixed(1)} s, ${scope.history.t.length} samples (every ${scope.history.step} rows of ${scope.history.rate_hz} Hz)${scope.history.cut ? ", older rows beyond the read limit" : ""}; ${scope.history.files.map((f) => f.split("/").pop()).join(", ")}` :
-    `live, ${(i1 - i0)} samples of ${scope.buf.t.length} held`) + (scope.paused ? " — paused" : "");
+    `live, ${(i1 - i0)} samples of ${scope.buf.t.length} held`) + (scope.paused ? ` — ${scope.pauseReason === "single shot" ? "single shot" : "paused"}` : "");
   showReadout();
 }
 
