@@ -1,4 +1,6 @@
-"""The scope's history: a bounded window of the running archive's rows, read back for the page.
+"""The scope's windows: the recent decimated traces the web process keeps (:class:`TraceRing`,
+sent first to a page that connects) and a bounded window of the running archive's rows, read
+back for the page (:func:`read_window`).
 
 ``avis run --record DIR`` writes the archive as segments ``PREFIX_000.csv`` (or ``.h5``),
 ``PREFIX_001...`` (avis.runtime.session); each segment's time column starts at 0 and its
@@ -220,3 +222,57 @@ def read_window(source: ArchiveSource, seconds: float, max_points: int = 2000,
     out.update(files=[str(p[0]) for p in reversed(picked)], rate_hz=rate, step=step,
                seconds=total / rate, cut=bool(cut))
     return out
+
+
+RECENT_S = 300.0  # the scope's longest live time base: 5 min of decimated traces in the web process
+BACKLOG_POINTS = 6000  # a longer backlog is thinned to this many samples (JSON a page parses at once)
+TRACE_GROUPS = ("y", "u", "b", "e", "g")
+
+
+class TraceRing:
+    """The last ``seconds`` of decimated trace messages as one array (t, y, u, b, e, g, fault).
+
+    Parameters
+    ----------
+    rate_hz : float
+        Samples per second of the decimated traces.
+    seconds : float
+    """
+
+    WIDTH = 1 + 4 * len(TRACE_GROUPS) + 1
+
+    def __init__(self, rate_hz: float, seconds: float = RECENT_S) -> None:
+        self._a = np.zeros((max(16, int(rate_hz * seconds)), self.WIDTH))
+        self._n = 0
+
+    def add(self, msg: dict) -> None:
+        """Append a :class:`TraceDecimator` message (``g`` zeros until the geometry is known)."""
+        k = len(msg["t"])
+        if not k:
+            return
+        block = np.zeros((k, self.WIDTH))
+        block[:, 0] = msg["t"]
+        for j, g in enumerate(TRACE_GROUPS):
+            if g in msg:
+                block[:, 1 + 4 * j:5 + 4 * j] = np.asarray(msg[g]).T
+        block[:, -1] = msg["fault"]
+        cap = self._a.shape[0]
+        if self._n and block[0, 0] < self._a[(self._n - 1) % cap, 0]:
+            self._n = 0  # the loop's time went back (a new daemon run): the old traces are another run
+        idx = (self._n + np.arange(k)) % cap
+        self._a[idx] = block
+        self._n += k
+
+    def window(self, seconds: float, max_points: int = BACKLOG_POINTS) -> dict:
+        """The last ``seconds`` as one message, thinned by stride to at most ``max_points``."""
+        cap = self._a.shape[0]
+        rows = self._a[:self._n] if self._n <= cap else np.roll(self._a, -(self._n % cap), axis=0)
+        if rows.shape[0]:
+            rows = rows[rows[:, 0] >= rows[-1, 0] - seconds]
+        step = max(1, -(-rows.shape[0] // max(1, max_points)))
+        rows = rows[::-1][::step][::-1]  # the newest sample always kept
+        out: dict[str, Any] = {"t": rows[:, 0].tolist(), "backlog": True, "step": step}
+        for j, g in enumerate(TRACE_GROUPS):
+            out[g] = rows[:, 1 + 4 * j:5 + 4 * j].T.tolist()
+        out["fault"] = rows[:, -1].astype(int).tolist()
+        return out

@@ -47,8 +47,14 @@ function scopeAdd(m) {
   if (!m.t.length) return;
   const b = scope.buf;
   if (b.t.length && m.t[0] < b.t[b.t.length - 1] - 1e-9) {
-    if (m.backlog) return;  // a reconnect's backlog overlaps what we hold
-    scope.buf = emptyBuf();  // loop time went back: a new daemon run
+    const last = b.t[b.t.length - 1];
+    if (m.backlog && m.t[m.t.length - 1] >= last) {  // a reconnect's backlog: only what we lack
+      const k = bisect(m.t, last + 1e-9);
+      const cut = (x) => (x ? x.slice(k) : x), whole = m;
+      m = {t: cut(whole.t), fault: cut(whole.fault)};
+      for (const g of ["y", "u", "b", "e", "g"]) if (whole[g]) m[g] = whole[g].map(cut);
+      if (!m.t.length) return;
+    } else scope.buf = emptyBuf();  // loop time went back: a new daemon run
   }
   const buf = scope.buf;
   const prevLen = buf.t.length;
@@ -156,7 +162,9 @@ function buildPlots() {
   const units = laneUnits();
   const w = Math.max(400, box.clientWidth - 8);
   for (const unit of units) {
-    const keys = scope.picked.filter((k) => CH[k].unit === unit);
+    // Floor and excitation first: drawn underneath, the plate and the forces on top of them.
+    const under = (k) => (CH[k].g === "b" || CH[k].g === "e" ? 0 : 1);
+    const keys = scope.picked.filter((k) => CH[k].unit === unit).sort((a, b) => under(a) - under(b));
     const el = document.createElement("div");
     el.className = "lane";
     box.appendChild(el);
@@ -165,7 +173,7 @@ function buildPlots() {
       width: w, height: h, plugins: [cursorPlugin()],
       series: [{label: "t", value: (u, v) => v == null ? "-" : v.toFixed(3) + " s"}].concat(keys.map((k) => ({
         label: k, stroke: CH[k].color, width: 1.2, dash: CH[k].dash || undefined,
-        value: (u, v) => v == null ? "-" : v.toPrecision(4)}))),
+        value: (u, v) => fmtV(v)}))),
       scales: {x: {time: false}, y: {range: yRange(unit)}},
       legend: {show: true, live: true},
       cursor: {y: false, drag: {x: true, y: true, uni: 30}, sync: {key: "scope", setSeries: false}},
@@ -200,6 +208,9 @@ function placeCursor(u, ev) {
   for (const p of scope.plots) p.redraw(false);
   showReadout();
 }
+
+// Values for the readouts: 4 digits; a force ramped to zero (1e-33 N) reads 0.
+function fmtV(v) { return v == null ? "-" : Math.abs(v) < 1e-15 ? "0" : v.toPrecision(4); }
 
 function bisect(t, x) { let lo = 0, hi = t.length; while (lo < hi) { const m = (lo + hi) >> 1; if (t[m] < x) lo = m + 1; else hi = m; } return lo; }
 
@@ -261,7 +272,7 @@ function valueAt(key, t) {
 function showReadout() {
   const c = scope.cursors, el = document.getElementById("sc-readout");
   if (c.a == null) { el.textContent = "click a plot to place cursor A, then B (shift-click moves B); drag to zoom x and y, double-click to fit"; return; }
-  const fmt = (t) => scope.picked.map((k) => { const v = valueAt(k, t); return `${k} ${v == null ? "-" : v.toPrecision(4)}`; }).join("  ");
+  const fmt = (t) => scope.picked.map((k) => `${k} ${fmtV(valueAt(k, t))}`).join("  ");
   let s = `A ${c.a.toFixed(4)} s: ${fmt(c.a)}`;
   if (c.b != null) {
     const dt = c.b - c.a;

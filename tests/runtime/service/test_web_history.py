@@ -79,3 +79,24 @@ def test_csv_tail_returns_exactly_the_newest_rows(tmp_path_factory, n, seconds, 
     w = read_window(ArchiveSource(str(d), "p", "csv"), seconds, max_points=5000)
     want = min(n, int(round(seconds * FS)))
     assert w["y"][0] == list(map(float, range(n - want, n)))
+
+
+def test_the_recent_ring_gives_the_newest_window_thinned_and_starts_over_with_a_new_run():
+    from avis.runtime.service.web_history import TraceRing
+
+    ring = TraceRing(200.0, seconds=10.0)  # 2000 samples
+
+    def msg(t0, n):
+        t = (t0 + np.arange(n)) / 200.0
+        return {"t": t.tolist(), "y": [t.tolist()] * 4, "u": [[0.0] * n] * 4, "b": [[1.0] * n] * 4,
+                "e": [[0.0] * n] * 4, "fault": [0] * (n - 1) + [1]}  # no "g": no geometry yet
+
+    for k in range(75):  # 15 s of 40-sample messages: the ring wraps
+        ring.add(msg(40 * k, 40))
+    w = ring.window(5.0, max_points=5000)
+    assert len(w["t"]) in (1000, 1001) and w["t"][-1] == pytest.approx(2999 / 200) and w["backlog"]
+    assert w["y"][2] == w["t"] and set(w["b"][0]) == {1.0} and set(w["g"][0]) == {0.0}
+    thin = ring.window(100.0, max_points=100)  # all it holds (10 s), every 20th, the newest kept
+    assert len(thin["t"]) == 100 and thin["step"] == 20 and thin["t"][-1] == w["t"][-1] and thin["fault"][-1] == 1
+    ring.add(msg(0, 40))  # loop time went back: a new daemon run
+    assert len(ring.window(100.0)["t"]) == 40
