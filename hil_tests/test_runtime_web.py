@@ -115,6 +115,20 @@ def _scope_checks(page, web_daemon, tmp_path: Path) -> None:
     assert zoom["z"] and zoom["paused"] and zoom["y"] < 0.6 * y_before, (zoom, y_before)
     assert zoom["x"] < 0.3 * 10 and abs(zoom["x1"] - zoom["x"]) < 1e-6  # the other lanes follow in time
     page.click("#sc-run")
+    # A single shot on a level: y1 rising through 0 on a 1 s time base (the floor keeps it moving).
+    page.select_option("#sc-timebase", "1")
+    page.select_option("#sc-trig-src", "y1")
+    page.select_option("#sc-trig-edge", "rising")
+    page.fill("#sc-trig-level", "0")
+    page.click("#sc-single")
+    page.wait_for_function("avisScope.trig.fired && avisScope.trig.waitUntil == null && avisScope.paused",
+                           timeout=15_000)
+    edge = page.evaluate("(() => { const b = avisScope.buf, t = avisScope.trig.fired.t, k = b.t.indexOf(t);"
+                         " return {before: b.y[0][k - 1], at: b.y[0][k], win: avisScope.shownWindow, t}; })()")
+    assert edge["before"] < 0 <= edge["at"], edge
+    assert edge["win"][0] == pytest.approx(edge["t"] - 0.25) and edge["win"][1] == pytest.approx(edge["t"] + 0.75)
+    page.select_option("#sc-timebase", "10")
+    page.click("#sc-run")
     # History: the archive's newest rows (the daemon records with --record) drawn in place.
     page.click("#sc-hist")
     page.wait_for_function("avisScope.source === 'history' || avisScope.historyError", timeout=20_000)
