@@ -307,6 +307,10 @@ def test_history_reads_the_archive_within_its_bounds(web_daemon):
                           ("?seconds=-1", 400)):
         code, body = _get(url + query)
         assert code == status and (b"seconds must be" in body or b"numbers" in body), (query, code, body)
+    code, body = _get(web_daemon.urls["web"] + "api/recent?seconds=3")  # the web process's own window
+    recent = json.loads(body)
+    assert code == 200 and 300 < len(recent["t"]) <= 601 and len(recent["b"]) == 4 and recent["step"] == 1
+    assert _get(web_daemon.urls["web"] + "api/recent?seconds=1e6")[0] == 400
     code, body = _get(web_daemon.urls["web"] + "favicon.ico")
     assert code == 200 and body.startswith(b"<svg")
 

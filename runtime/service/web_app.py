@@ -11,9 +11,10 @@ Runs in a child process of the daemon (see :mod:`avis.runtime.service.web`). It 
 Everything reaches the page as server-sent events on ``GET /api/stream`` (``status``,
 ``traces``, ``spectra``, ``transmissibility``, ``model``); each client has a bounded queue and
 a client that falls behind loses messages rather than slowing the others. The scope's
-windows: the web process keeps the last :data:`RECENT_S` of decimated traces
-(:class:`TraceRing`), sent first on connect (``/api/stream?backlog=SECONDS``) so a page shows
-data at once, and ``GET /api/history?seconds=S&points=N`` reads a bounded window of the running
+windows: the web process keeps the last ``RECENT_S`` (5 min) of decimated traces
+(``web_history.TraceRing``), sent first on connect (``/api/stream?backlog=SECONDS``) so a page
+shows data at once, and on request (``GET /api/recent?seconds=S``: a page that widens its time
+base); ``GET /api/history?seconds=S&points=N`` reads a bounded window of the running
 archive back (:mod:`avis.runtime.service.web_history`; one read at a time). Commands
 (``POST /api/command``, JSON body) are accepted only when the daemon was started with
 ``--web-control``, only ``mode``, ``fault-reset`` and ``excitation``, validated by the control
@@ -273,6 +274,20 @@ async def api_history(request: web.Request) -> web.Response:
     return web.Response(body=encode(dict(out, ok=True)), content_type="application/json")
 
 
+async def api_recent(request: web.Request) -> web.Response:
+    """The web process's recent traces: ``?seconds=S`` (<= RECENT_S), thinned to BACKLOG_POINTS."""
+    hub = request.app[HUB]
+    try:
+        seconds = float(request.query.get("seconds", "30"))
+    except ValueError:
+        seconds = float("nan")
+    if not 0 < seconds <= RECENT_S:
+        return _refuse(400, f"recent: seconds must be in (0, {RECENT_S:g}]")
+    if hub.recent is None:
+        return _refuse(404, "recent: this web process has no live traces (no tap)")
+    return web.Response(body=encode(hub.recent.window(seconds)), content_type="application/json")
+
+
 async def favicon(request: web.Request) -> web.StreamResponse:
     return web.FileResponse(_static_dir() / "favicon.svg", headers={"Content-Type": "image/svg+xml",
                                                                     "Cache-Control": "max-age=86400"})
@@ -345,6 +360,7 @@ def page_app(hub: Hub) -> web.Application:
     app.router.add_get("/api/status", api_status)
     app.router.add_get("/api/stream", api_stream)
     app.router.add_get("/api/history", api_history)
+    app.router.add_get("/api/recent", api_recent)
     app.router.add_get("/favicon.ico", favicon)
     app.router.add_post("/api/command", api_command)
     app.router.add_get("/metrics", metrics_handler)

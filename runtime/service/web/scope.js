@@ -298,6 +298,21 @@ function currentWindowLive() {
   return [t[t.length - 1] - scope.timebase, t[t.length - 1]];
 }
 
+// A wider time base than the page holds: the older part from the web process's recent window.
+async function fillBack(seconds) {
+  const b = scope.buf;
+  if (!b.t.length || b.t[0] <= b.t[b.t.length - 1] - seconds + 1) return;
+  try {
+    const m = await (await fetch(`/api/recent?seconds=${seconds}`)).json();
+    const k = bisect(m.t, scope.buf.t[0] - 1e-9);  // only what is older than what we hold
+    if (!k || scope.buf !== b) return;
+    b.t.unshift(...m.t.slice(0, k)); b.fault.unshift(...m.fault.slice(0, k));
+    for (const g of ["y", "u", "b", "e", "g"]) for (let i = 0; i < 4; i++) b[g][i].unshift(...m[g][i].slice(0, k));
+    scope.filledBack = k;
+    if (!scope.paused) requestDraw();
+  } catch (e) { /* the live data keep coming; the wider window fills as they do */ }
+}
+
 async function loadHistory() {
   const el = document.getElementById("sc-info");
   el.textContent = "reading the archive ...";
@@ -379,6 +394,7 @@ function scopeInit() {
   const $s = (id) => document.getElementById(id);
   $s("sc-timebase").onchange = (ev) => {
     scope.timebase = Number(ev.target.value);
+    fillBack(scope.timebase);
     if (scope.source === "live") { scope.shown = scope.paused ? currentWindowLive() : null; scope.zoomed = false; drawNow(); }
   };
   $s("sc-run").onclick = () => {
