@@ -307,9 +307,14 @@ def test_history_reads_the_archive_within_its_bounds(web_daemon):
                           ("?seconds=-1", 400)):
         code, body = _get(url + query)
         assert code == status and (b"seconds must be" in body or b"numbers" in body), (query, code, body)
-    code, body = _get(web_daemon.urls["web"] + "api/recent?seconds=3")  # the web process's own window
-    recent = json.loads(body)
-    assert code == 200 and 300 < len(recent["t"]) <= 601 and len(recent["b"]) == 4 and recent["step"] == 1
+    def recent() -> dict | None:  # the web process's own window, filling from its start
+        code, body = _get(web_daemon.urls["web"] + "api/recent?seconds=3")
+        assert code == 200, body
+        got = json.loads(body)
+        return got if len(got["t"]) > 500 else None
+
+    got = _wait(recent, 30.0, "3 s of recent traces")
+    assert len(got["t"]) <= 601 and len(got["b"]) == 4 and got["step"] == 1 and got["t"][-1] - got["t"][0] <= 3.0
     assert _get(web_daemon.urls["web"] + "api/recent?seconds=1e6")[0] == 400
     code, body = _get(web_daemon.urls["web"] + "favicon.ico")
     assert code == 200 and body.startswith(b"<svg")
