@@ -10,7 +10,12 @@ Runs in a child process of the daemon (see :mod:`avis.runtime.service.web`). It 
 
 Everything reaches the page as server-sent events on ``GET /api/stream`` (``status``,
 ``traces``, ``spectra``, ``transmissibility``, ``model``); each client has a bounded queue and
-a client that falls behind loses messages rather than slowing the others. Commands
+a client that falls behind loses messages rather than slowing the others. The scope's
+windows: the web process keeps the last ``RECENT_S`` (5 min) of decimated traces
+(``web_history.TraceRing``), sent first on connect (``/api/stream?backlog=SECONDS``) so a page
+shows data at once, and on request (``GET /api/recent?seconds=S``: a page that widens its time
+base); ``GET /api/history?seconds=S&points=N`` reads a bounded window of the running
+archive back (:mod:`avis.runtime.service.web_history`; one read at a time). Commands
 (``POST /api/command``, JSON body) are accepted only when the daemon was started with
 ``--web-control``, only ``mode``, ``fault-reset`` and ``excitation``, validated by the control
 protocol's own parser and then sent over the control socket: the page can do nothing a socket
@@ -36,6 +41,8 @@ from avis.runtime.service.web_analysis import (OnlineTransmissibility, TraceDeci
                                                geometry_points, model_curves)
 from avis.runtime.service.signals import physical_signals
 from avis.runtime.service.web_guard import HostGuard
+from avis.runtime.service.web_history import (MAX_POINTS, MAX_SECONDS, RECENT_S, ArchiveSource, HistoryError,
+                                              TraceRing, read_window)
 from avis.runtime.service.web_link import DaemonError, StatusLink, control_request
 from avis.runtime.service.web_tap import NCOLS, TapReader, TapSpec
 
@@ -49,8 +56,6 @@ SPECTRA_SECONDS = 8.0
 TIMING_HISTORY = 240  # status samples kept for the timing trends (60 s at 4 Hz)
 QUEUE_MESSAGES = 64
 WEB_COMMANDS = ("mode", "fault-reset", "excitation")
-
-
 def _sse(event: str, data: Any) -> bytes:
     return f"event: {event}\ndata: ".encode() + encode(data).rstrip(b"\n") + b"\n\n"
 
@@ -69,6 +74,8 @@ class Hub:
         self.timing: collections.deque[dict] = collections.deque(maxlen=TIMING_HISTORY)
         self.subscribers: set[asyncio.Queue] = set()
         self.decimator = TraceDecimator(self.rate_hz) if self.rate_hz else None
+        self.recent = TraceRing(self.decimator.out_rate_hz) if self.decimator is not None else None
+        self.history_busy = asyncio.Lock()
         # The last SPECTRA_SECONDS of ticks, a preallocated ring (no per-read reallocation).
         self._hist = np.zeros((int(SPECTRA_SECONDS * (self.rate_hz or 1)), NCOLS))
         self._hist_n = 0
@@ -112,11 +119,13 @@ class Hub:
                 self._geometry_key = config
                 old = self.tf.estimates if self.tf is not None else {}
                 self.tf = OnlineTransmissibility(self.rate_hz, geometry_points(cfg))
+                if self.decimator is not None:
+                    self.decimator.set_geometry(geometry_points(cfg))
                 self.tf.estimates.update(old)  # the previous payload's curves stay until replaced
                 loop = asyncio.get_running_loop()
                 loop.run_in_executor(None, self._design_model, cfg, loop)
         if self.tf is not None:
-            self.tf.set_regime(str(st.get("mode")), str(pay.get("payload")))
+            self.tf.set_regime(str(st.get("mode")), str(pay.get("payload")), st.get("excitation") is not None)
 
     def _design_model(self, cfg: Any, loop: asyncio.AbstractEventLoop) -> None:
         """In an executor thread (a design takes seconds); the result is published on the loop."""
@@ -140,7 +149,9 @@ class Hub:
                 self._remember(rows)
                 if self.tf is not None:
                     self.tf.feed(rows)
-                self.publish("traces", self.decimator.feed(rows))  # type: ignore[union-attr]
+                msg = self.decimator.feed(rows)  # type: ignore[union-attr]
+                self.recent.add(msg)  # type: ignore[union-attr]
+                self.publish("traces", msg)
             now = time.monotonic()
             if now >= next_spec:
                 next_spec = now + SPECTRA_PERIOD_S
@@ -219,9 +230,17 @@ async def api_stream(request: web.Request) -> web.StreamResponse:
                                        "X-Accel-Buffering": "no"})
     await resp.prepare(request)
     q: asyncio.Queue = asyncio.Queue(QUEUE_MESSAGES)
+    try:
+        backlog_s = min(float(request.query.get("backlog", 0)), RECENT_S)
+    except ValueError:
+        backlog_s = 0.0
+    # The backlog and the subscription in one step of the event loop: no message lost between them.
+    backlog = hub.recent.window(backlog_s) if backlog_s > 0 and hub.recent is not None else None
     hub.subscribers.add(q)
     try:
         await resp.write(_sse("status", hub.page_status()))
+        if backlog is not None:
+            await resp.write(_sse("traces", backlog))
         if hub.model is not None:
             await resp.write(_sse("model", hub.model))
         while True:
@@ -235,6 +254,48 @@ async def api_stream(request: web.Request) -> web.StreamResponse:
     finally:
         hub.subscribers.discard(q)
     return resp
+
+
+async def api_history(request: web.Request) -> web.Response:
+    """A bounded window of the running archive: ``?seconds=S`` (<= MAX_SECONDS) ``&points=N``."""
+    hub = request.app[HUB]
+    try:
+        seconds = float(request.query.get("seconds", "60"))
+        points = int(request.query.get("points", "2000"))
+    except ValueError:
+        return _refuse(400, f"history: seconds and points are numbers (seconds <= {MAX_SECONDS:g}, "
+                            f"points <= {MAX_POINTS})")
+    if not (0 < seconds <= MAX_SECONDS) or not (10 <= points <= MAX_POINTS):
+        return _refuse(400, f"history: seconds must be in (0, {MAX_SECONDS:g}] and points in [10, {MAX_POINTS}]")
+    if hub.history_busy.locked():  # one archive read at a time: a page cannot pile them up
+        return _refuse(429, "history: a read of the archive is already running; try again")
+    async with hub.history_busy:
+        try:
+            source = ArchiveSource.from_status((hub.status or {}).get("recording"))
+            gmap = hub.decimator.gmap if hub.decimator is not None else None
+            out = await asyncio.get_running_loop().run_in_executor(None, read_window, source, seconds, points, gmap)
+        except HistoryError as exc:
+            return _refuse(404, f"history: {exc}")
+    return web.Response(body=encode(dict(out, ok=True)), content_type="application/json")
+
+
+async def api_recent(request: web.Request) -> web.Response:
+    """The web process's recent traces: ``?seconds=S`` (<= RECENT_S), thinned to BACKLOG_POINTS."""
+    hub = request.app[HUB]
+    try:
+        seconds = float(request.query.get("seconds", "30"))
+    except ValueError:
+        seconds = float("nan")
+    if not 0 < seconds <= RECENT_S:
+        return _refuse(400, f"recent: seconds must be in (0, {RECENT_S:g}]")
+    if hub.recent is None:
+        return _refuse(404, "recent: this web process has no live traces (no tap)")
+    return web.Response(body=encode(hub.recent.window(seconds)), content_type="application/json")
+
+
+async def favicon(request: web.Request) -> web.StreamResponse:
+    return web.FileResponse(_static_dir() / "favicon.svg", headers={"Content-Type": "image/svg+xml",
+                                                                    "Cache-Control": "max-age=86400"})
 
 
 def _refuse(status: int, message: str) -> web.Response:
@@ -303,6 +364,9 @@ def page_app(hub: Hub) -> web.Application:
     app.router.add_get("/api/info", api_info)
     app.router.add_get("/api/status", api_status)
     app.router.add_get("/api/stream", api_stream)
+    app.router.add_get("/api/history", api_history)
+    app.router.add_get("/api/recent", api_recent)
+    app.router.add_get("/favicon.ico", favicon)
     app.router.add_post("/api/command", api_command)
     app.router.add_get("/metrics", metrics_handler)
     app.router.add_static("/static/", str(_static_dir()))
