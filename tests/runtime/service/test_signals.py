@@ -56,7 +56,7 @@ def test_isolation_figures_read_the_online_estimate():
     tf.feed(_rows(np.tile(0.1 * b[:, None], 4), np.tile(b[:, None], 4)))
     iso = isolation_figures(tf)
     p = iso["passive"]
-    assert p.segments >= 10 and p.label == "passive (default)"
+    assert p.segments >= 10 and p.label == "passive (default, floor only)"  # the scope groups by what drives the table
     assert p.band_db == pytest.approx(-20.0, abs=0.05) and p.peak_db == pytest.approx(-20.0, abs=0.05)
     assert p.coherence == pytest.approx(1.0, abs=1e-6)
     assert math.isnan(iso["active"].band_db) and iso["active"].segments == 0  # not measured: NaN, not 0
