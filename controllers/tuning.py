@@ -27,9 +27,10 @@ would be tuned against a sensor that does not exist.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass, field
-from typing import Generic, Protocol, TypeVar
+from typing import Callable, Generic, Protocol, TypeVar
 
 import numpy as np
 from scipy import optimize, signal
@@ -240,11 +241,119 @@ def pareto_front(points: list[tuple[P, Objectives]]) -> list[tuple[P, Objectives
     return sorted((points[i] for i in keep), key=lambda qo: qo[1].peak_db)
 
 
+@dataclass(frozen=True)
+class Evaluation(Generic[P]):
+    """What one candidate of the search gave: its J and what the archive keeps.
+
+    Attributes
+    ----------
+    J : float
+        The objective the search minimises (module docstring).
+    parameters : LoopShapingParameters or LqgParameters
+    objectives : Objectives or None
+        None when no design was realised (outside the structural limits, or the design failed).
+    feasible : bool
+        Every hard constraint holds (margins, robust stability, budgets): an archive member.
+    """
+
+    J: float
+    parameters: P
+    objectives: Objectives | None = None
+    feasible: bool = False
+
+    @property
+    def realised(self) -> bool:
+        """A design was built and evaluated (what ``TuningResult.evaluations`` counts)."""
+        return self.objectives is not None
+
+
+def search(evaluate: Callable[..., Evaluation[P]], bounds, args: tuple = (), *, seed: int, maxiter: int,
+           popsize: int, map_: Callable | None = None) -> tuple[optimize.OptimizeResult, list[tuple[P, Objectives]], int]:
+    """One differential-evolution run over ``evaluate``; (result, archive, evaluations).
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``evaluate(x, *args) -> Evaluation`` (a candidates object's bound method, picklable).
+        Pure: the same x gives the same Evaluation wherever it runs (a batch worker, this process).
+    bounds : sequence of (float, float)
+    args : tuple
+        Extra arguments of ``evaluate`` (the weight w_hf).
+    seed, maxiter, popsize : int
+        Of ``scipy.optimize.differential_evolution``.
+    map_ : callable, optional
+        ``map_(fn, items) -> results in the order of items`` (the built-in ``map``, or
+        :class:`avis.tools.batch.DaskMap` for a cluster). None: one candidate at a time in this
+        process, the population updated as each candidate improves on its parent (scipy's
+        ``updating='immediate'``, how the shipped designs were tuned). Given: each generation
+        evaluated at once through it (``updating='deferred'``); every such map, serial or on a
+        cluster, gives the same result for the same seed.
+    """
+    archive: list[tuple[P, Objectives]] = []
+    count = [0]
+
+    def keep(e: Evaluation[P]) -> float:
+        if e.realised:
+            count[0] += 1
+        if e.feasible:
+            assert e.objectives is not None
+            archive.append((e.parameters, e.objectives))
+        return e.J
+
+    de = dict(seed=seed, maxiter=maxiter, popsize=popsize, tol=1e-6, polish=False, init="sobol")
+    if map_ is None:
+        res = optimize.differential_evolution(lambda x, *a: keep(evaluate(x, *a)), bounds, args=args, **de)
+    else:
+        run = functools.partial(_evaluate_with, evaluate, args)
+
+        def workers(_scalar: Callable, population) -> list[float]:
+            # scipy hands its scalar wrapper of the objective; the archive needs each candidate's
+            # objectives too, so the whole Evaluation is computed and only J handed back, in order.
+            return [keep(e) for e in map_(run, list(population))]
+
+        res = optimize.differential_evolution(lambda x, *a: keep(evaluate(x, *a)), bounds, args=args,
+                                              updating="deferred", workers=workers, **de)
+    return res, archive, count[0]
+
+
+def _evaluate_with(evaluate: Callable[..., Evaluation[P]], args: tuple, x: np.ndarray) -> Evaluation[P]:
+    """``evaluate(x, *args)``: a module-level function, so a batch worker can unpickle it."""
+    return evaluate(x, *args)
+
+
+class LoopShapingCandidates:
+    """The loop-shaping candidates of one payload: J and objectives of a point of the search box.
+
+    Pure and picklable (the evaluator and the fast realisation are plain arrays), so a batch
+    worker can evaluate candidates and give exactly what this process would.
+    """
+
+    def __init__(self, ev: LoopEvaluator, fast: "_FastLoopShaping", targets: Targets):
+        self.ev, self.fast, self.targets = ev, fast, targets
+
+    def evaluate(self, x: np.ndarray, w_hf: float) -> Evaluation[LoopShapingParameters]:
+        """The candidate at search coordinates ``x`` (:func:`_bounds`) with weight ``w_hf``."""
+        q = _params(x)
+        rate_hz = self.fast.rate_hz
+        if not (q.lead_pole_hz < 0.45 * rate_hz and q.leak_hz < q.crossover_hz / 4
+                and q.rolloff_hz > 2 * q.crossover_hz):
+            return Evaluation(1e4, q)
+        A, B, C, D, Kz = self.fast.build(q, self.ev.zf)
+        o = self.ev.evaluate(A, B, C, D, Kz=Kz)
+        hard, soft = _penalty(o, self.targets)
+        if not o.stable:
+            return Evaluation(1e4, q, o, hard == 0.0)
+        peak = max(o.peak_db, o.peak_below_band_db)
+        return Evaluation(peak + w_hf * (o.excess_30hz_db + o.excess_100hz_db) + PENALTY * (hard + soft), q, o,
+                          hard == 0.0)
+
+
 def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
                       base: LoopShapingSpec | None = None, targets: Targets | None = None,
                       uncertainty: UncertaintySet | None = None, seed: int = 0, maxiter: int = 40,
                       popsize: int = 10, weights: tuple[float, ...] = HF_WEIGHTS,
-                      sensor_noise: SensorNoise | None = None) -> TuningResult[LoopShapingParameters]:
+                      sensor_noise: SensorNoise | None = None,
+                      map_: Callable | None = None) -> TuningResult[LoopShapingParameters]:
     """Search the loop-shaping parameters for the plant ``p`` (module docstring).
 
     Parameters
@@ -266,36 +375,23 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
         w_hf per run; the first run's best is the design chosen.
     sensor_noise : SensorNoise, optional
         1/f and random-walk terms of the accelerometers for the low-frequency noise-force budget.
+    map_ : callable, optional
+        Evaluate each generation at once through this map (:func:`search`; a cluster's map).
     """
     base = base or LoopShapingSpec()
     targets = targets or Targets()
     t0 = time.perf_counter()
     ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400,
                        sensor_noise=sensor_noise)
-    fast = _FastLoopShaping(p, rate_hz, base)
+    candidates = LoopShapingCandidates(ev, _FastLoopShaping(p, rate_hz, base), targets)
     archive: list[tuple[LoopShapingParameters, Objectives]] = []
-    count = [0]
-
-    def objective(x: np.ndarray, w_hf: float) -> float:
-        q = _params(x)
-        if not (q.lead_pole_hz < 0.45 * rate_hz and q.leak_hz < q.crossover_hz / 4
-                and q.rolloff_hz > 2 * q.crossover_hz):
-            return 1e4
-        count[0] += 1
-        A, B, C, D, Kz = fast.build(q, ev.zf)
-        o = ev.evaluate(A, B, C, D, Kz=Kz)
-        hard, soft = _penalty(o, targets)
-        if hard == 0.0:
-            archive.append((q, o))
-        if not o.stable:
-            return 1e4
-        peak = max(o.peak_db, o.peak_below_band_db)
-        return peak + w_hf * (o.excess_30hz_db + o.excess_100hz_db) + PENALTY * (hard + soft)
-
+    count = 0
     runs, best = [], None
     for k, w in enumerate(weights):
-        res = optimize.differential_evolution(objective, _bounds(rate_hz), args=(w,), seed=seed + k, maxiter=maxiter,
-                                              popsize=popsize, tol=1e-6, polish=False, init="sobol")
+        res, kept, n = search(candidates.evaluate, _bounds(rate_hz), (w,), seed=seed + k, maxiter=maxiter, popsize=popsize,
+                              map_=map_)
+        archive += kept
+        count += n
         q = _params(res.x)
         runs.append({"weight": w, "J": float(res.fun), "parameters": q.summary(), "generations": int(res.nit)})
         if best is None:
@@ -307,4 +403,4 @@ def tune_loop_shaping(p: TableParameters, rate_hz: float, force_limit_N: float, 
                           sensor_noise=sensor_noise)
     d = design_loop_shaping(p, best.spec(base), rate_hz)
     o = final.evaluate(d.A, d.B, d.C, d.D)
-    return TuningResult(best, o, o.checks(targets), tuple(pareto_front(archive)), count[0], seconds, tuple(runs))
+    return TuningResult(best, o, o.checks(targets), tuple(pareto_front(archive)), count, seconds, tuple(runs))

@@ -15,6 +15,7 @@ import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy import optimize
@@ -24,7 +25,7 @@ from avis.plant import TableParameters
 from avis.controllers.objectives import LoopEvaluator, Objectives, Targets, UncertaintySet
 from avis.controllers.spec import DesignError, LqgSpec
 from avis.controllers.state_feedback import design_lqg
-from avis.controllers.tuning import PENALTY, TuningResult, _penalty, pareto_front
+from avis.controllers.tuning import PENALTY, Evaluation, TuningResult, _penalty, pareto_front, search
 
 #: Search box, log10 of: displacement scale [m], velocity scale [m/s], floor corner [Hz],
 #: floor acceleration [m/s^2 rms per sample], force noise [N rms per sample].
@@ -59,36 +60,48 @@ def _params(x: np.ndarray) -> LqgParameters:
     return LqgParameters(*(float(10.0**v) for v in x))
 
 
-def tune_lqg(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
-             base: LqgSpec | None = None, targets: Targets | None = None, uncertainty: UncertaintySet | None = None,
-             seed: int = 0, maxiter: int = 30, popsize: int = 8, weight: float = 0.3) -> TuningResult[LqgParameters]:
-    """Search the LQG weights for the plant ``p`` (module docstring); one run at ``weight``."""
-    targets = targets or Targets()
-    t0 = time.perf_counter()
-    ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400)
-    archive: list[tuple[LqgParameters, Objectives]] = []
-    count = [0]
+class LqgCandidates:
+    """The LQG candidates of one payload: each point of the search box realised by :func:`design_lqg`.
 
-    def objective(x: np.ndarray) -> float:
+    Pure and picklable, so a batch worker evaluates a candidate exactly as this process would.
+    """
+
+    def __init__(self, p: TableParameters, rate_hz: float, sensor_noise_m_per_s2_rms: float, base: LqgSpec | None,
+                 ev: LoopEvaluator, targets: Targets, weight: float):
+        self.p, self.rate_hz, self.noise, self.base = p, rate_hz, sensor_noise_m_per_s2_rms, base
+        self.ev, self.targets, self.weight = ev, targets, weight
+
+    def evaluate(self, x: np.ndarray) -> Evaluation[LqgParameters]:
+        """The candidate at search coordinates ``x`` (log10 of :class:`LqgParameters`, :data:`LQG_BOUNDS`)."""
         q = _params(x)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                d = design_lqg(p, q.spec(base), rate_hz, sensor_noise_m_per_s2_rms)
+                d = design_lqg(self.p, q.spec(self.base), self.rate_hz, self.noise)
         except (DesignError, ValueError, np.linalg.LinAlgError):
-            return 1e4
-        count[0] += 1
-        o = ev.evaluate(d.A, d.B, d.C_k, d.D_k)
+            return Evaluation(1e4, q)
+        o = self.ev.evaluate(d.A, d.B, d.C_k, d.D_k)
         if not o.stable:
-            return 1e4
-        hard, soft = _penalty(o, targets)
-        if hard == 0.0:
-            archive.append((q, o))
+            return Evaluation(1e4, q, o)
+        hard, soft = _penalty(o, self.targets)
         peak = max(o.peak_db, o.peak_below_band_db)
-        return peak + weight * (o.excess_30hz_db + o.excess_100hz_db) + PENALTY * (hard + soft)
+        return Evaluation(peak + self.weight * (o.excess_30hz_db + o.excess_100hz_db) + PENALTY * (hard + soft), q, o,
+                          hard == 0.0)
 
-    res = optimize.differential_evolution(objective, LQG_BOUNDS, seed=seed, maxiter=maxiter, popsize=popsize,
-                                          tol=1e-6, polish=False, init="sobol")
+
+def tune_lqg(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_noise_m_per_s2_rms: float,
+             base: LqgSpec | None = None, targets: Targets | None = None, uncertainty: UncertaintySet | None = None,
+             seed: int = 0, maxiter: int = 30, popsize: int = 8, weight: float = 0.3,
+             map_: Callable | None = None) -> TuningResult[LqgParameters]:
+    """Search the LQG weights for the plant ``p`` (module docstring); one run at ``weight``.
+
+    ``map_``: evaluate each generation at once through it (:func:`avis.controllers.tuning.search`).
+    """
+    targets = targets or Targets()
+    t0 = time.perf_counter()
+    ev = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets, n_freqs=400)
+    candidates = LqgCandidates(p, rate_hz, sensor_noise_m_per_s2_rms, base, ev, targets, weight)
+    res, archive, count = search(candidates.evaluate, LQG_BOUNDS, seed=seed, maxiter=maxiter, popsize=popsize, map_=map_)
     best = _params(res.x).rounded()
     seconds = time.perf_counter() - t0
     final = LoopEvaluator(p, rate_hz, force_limit_N, sensor_noise_m_per_s2_rms, uncertainty, targets)
@@ -97,4 +110,4 @@ def tune_lqg(p: TableParameters, rate_hz: float, force_limit_N: float, sensor_no
         d = design_lqg(p, best.spec(base), rate_hz, sensor_noise_m_per_s2_rms)
     o = final.evaluate(d.A, d.B, d.C_k, d.D_k)
     runs = ({"weight": weight, "J": float(res.fun), "parameters": best.summary(), "generations": int(res.nit)},)
-    return TuningResult(best, o, o.checks(targets), tuple(pareto_front(archive)), count[0], seconds, runs)
+    return TuningResult(best, o, o.checks(targets), tuple(pareto_front(archive)), count, seconds, runs)

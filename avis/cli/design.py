@@ -13,11 +13,16 @@ payload file's design and the tuned one, and with ``--write`` puts the tuned val
 payload file's ``controllers.loop_shaping`` section. Exit status 0 when the tuned design meets
 every target, 1 when it is usable (margins, robust stability and force budgets hold) but misses
 a performance target (said on stderr; still written), 2 when nothing usable came out (not
-written).
+written). With ``--scheduler``/``--workers`` (or ``DASK_SCHEDULER_ADDRESS`` set) each generation's
+candidates are evaluated at once on dask.distributed (docs/batch.md).
+
+``--certify N`` certifies every design on the uncertainty set's members, their pairs and N
+random plants on dask.distributed (:mod:`avis.cli.certify`).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from typing import Any
 
@@ -41,6 +46,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="with --tune: seed of the search (default 0)")
     parser.add_argument("--generations", type=int, default=40,
                         help="with --tune: generations of each differential-evolution run (default 40)")
+    parser.add_argument("--certify", metavar="N", type=int, default=None,
+                        help="certify every design on the uncertainty set: its members, every pair of them and N "
+                             "random plants (seed --seed); exit 1 when any plant fails")
+    parser.add_argument("--max-peak-db", metavar="DB", type=float, default=None,
+                        help="with --certify: a plant also fails when the transmissibility peak exceeds DB")
+    from avis.cli.batch_options import add_batch_arguments
+
+    add_batch_arguments(parser, "with --tune or --certify: run the candidates or plants")
     add_output_argument(parser)
 
 
@@ -55,8 +68,14 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate if args.rate is not None else float(cfg.section("runtime")["rate_hz"])
     if args.write and not args.tune:
         return fail("--write needs --tune")
+    if args.tune and args.certify is not None:
+        return fail("--tune and --certify are separate runs: give one")
     if args.tune:
         return _run_tune(args, cfg, rate)
+    if args.certify is not None:
+        from avis.cli.certify import run_certify
+
+        return run_certify(args, cfg, rate)
     try:
         designs = design_controllers(cfg, rate_hz=rate)
     except DesignError as exc:
@@ -232,8 +251,14 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
     targets = Targets()
     from avis.controllers.noise_force import sensor_noise_from_config
     noise = sensor_noise_from_config(cfg.section("sensors"))
-    res = tune_loop_shaping(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, specs.loop_shaping,
-                            targets, seed=args.seed, maxiter=args.generations, sensor_noise=noise)
+    from avis.cli.batch_options import open_map, wants_cluster
+
+    # On a cluster each generation is evaluated at once (updating='deferred'): its own, equally
+    # seeded path, the same on any cluster and serially (docs/batch.md).
+    with open_map(args, "tuning") if wants_cluster(args) else contextlib.nullcontext() as m:
+        where = m.where.describe() if m is not None else "this process"
+        res = tune_loop_shaping(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, specs.loop_shaping,
+                                targets, seed=args.seed, maxiter=args.generations, sensor_noise=noise, map_=m)
     tuned = design_loop_shaping(cfg.table, res.parameters.spec(specs.loop_shaping), rate)
     current = design_loop_shaping(cfg.table, specs.loop_shaping, rate)
     ev = LoopEvaluator(cfg.table, rate, force_limit, specs.sensor_noise_m_per_s2_rms, targets=targets,
@@ -242,6 +267,7 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
     summary = to_jsonable(res.summary(targets))
     summary["before"] = to_jsonable(before.summary(targets))
     summary["config"] = cfg.path
+    summary["ran_on"] = where
     usable = res.objectives.robust_stable and all(
         res.met[k] for k in ("disk margin per loop", "disk margin all loops", "noise force", "floor force",
                              "low-frequency noise force"))
@@ -273,7 +299,7 @@ def _run_tune(args: argparse.Namespace, cfg, rate: float) -> int:
             print(f"wrote {write_json(summary, args.json)}")
         q = res.parameters
         print(f"payload {cfg.name} ({cfg.path}), loop rate {rate:g} Hz: {res.evaluations} designs evaluated in "
-              f"{res.seconds:.1f} s (differential evolution, seed {args.seed}, {len(res.runs)} weights)")
+              f"{res.seconds:.1f} s (differential evolution, seed {args.seed}, {len(res.runs)} weights, {where})")
         print(f"tuned: crossover {q.crossover_hz:.2f} Hz, leak {q.leak_hz:.4f} Hz, lead {q.lead_zero_hz:.1f}/"
               f"{q.lead_pole_hz:.1f} Hz, roll-off {q.rolloff_hz:.1f} Hz (zeta {q.rolloff_damping:.2f})")
         print_objectives(summary["objectives"], "")

@@ -4,6 +4,9 @@ Follows shared/docs/diagnosis-contract.md: exit status 0 when the diagnosis ran 
 found), 2 for unusable input with a message saying what and where; nothing is written on
 failure except the message (the JSON and the report are written to temporary files and moved
 into place only when everything succeeded).
+
+``avis diagnose DIR/ [--scheduler ADDRESS] [--workers N]``: every recording of the folder, one task
+per file on dask.distributed, and a summary table (:mod:`avis.cli.diagnose_folder`).
 """
 from __future__ import annotations
 
@@ -18,7 +21,8 @@ from avis.cli.common import add_config_argument, busy, fail, to_jsonable
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", metavar="REC.csv", help="recording (avis-recording/1, with its .yaml sidecar)")
+    parser.add_argument("recording", metavar="REC.csv", help="recording (avis-recording/1, with its .yaml sidecar), "
+                                                           "or a folder: every recording in it")
     add_config_argument(parser)  # a payload file, or a rig file (avis-rig/1)
     parser.add_argument("--json", metavar="OUT.json", default=None,
                         help="write the avis-diagnosis/1 document here ('-': to stdout, nothing else printed there)")
@@ -27,9 +31,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report-format", choices=("html", "md"), default="html",
                         help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
+    from avis.cli.batch_options import add_batch_arguments
+
+    add_batch_arguments(parser, "with a folder: diagnose its files")
 
 
 def run(args: argparse.Namespace) -> int:
+    if Path(args.recording).is_dir():
+        from avis.cli.diagnose_folder import run_folder
+
+        return run_folder(args)
     from avis.config import is_rig_file
 
     if is_rig_file(args.config):  # a rig configuration (avis-rig/1): one input, one output
