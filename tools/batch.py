@@ -39,6 +39,9 @@ from avis.errors import InputError
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 #: The scheduler words that are not addresses.
 SERIAL, LOCAL = "serial", "local"
+#: Tasks a map sends per worker thread by default: few, since each costs the scheduler a round of
+#: messages, but more than one, so that a slow group does not hold a whole generation alone.
+TASKS_PER_THREAD = 2
 
 
 @dataclass(frozen=True)
@@ -154,9 +157,9 @@ class DaskMap:
 
     ``fn`` is sent to the cluster once per distinct function object (scattered to every worker,
     so a large evaluator is not pickled into each task). The items go out in consecutive groups
-    of ``chunk`` (one task each, its key ending in the group's index; default: about four tasks
-    per worker thread, so the scheduler's cost per task is paid a few times per worker, not once
-    per item); the results are put back in item order. Completion order drives only the progress
+    of ``chunk`` (one task each, its key ending in the group's index; default:
+    :data:`TASKS_PER_THREAD` tasks per worker thread, so the scheduler's cost per task is paid a
+    few times per worker, not once per item); the results are put back in item order. Completion order drives only the progress
     bar.
 
     Parameters
@@ -197,7 +200,7 @@ class DaskMap:
         if not items:
             return []
         remote = self._remote(fn)
-        chunk = self.chunk or max(1, -(-len(items) // (4 * self.threads())))
+        chunk = self.chunk or max(1, -(-len(items) // (TASKS_PER_THREAD * self.threads())))
         groups = [items[i:i + chunk] for i in range(0, len(items), chunk)]
         prefix = f"avis-{self.label}-{next(self._calls):05d}-{uuid.uuid4().hex[:8]}"
         keys = [f"{prefix}-{i:07d}" for i in range(len(groups))]

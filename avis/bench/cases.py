@@ -14,6 +14,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from avis import kernels
+from avis.bench.cluster_scaling import cluster_scaling_rows
 from avis.bench.loop_cases import full_tick_rows, lockstep_rows, loop_timing_rows, memory_rows
 from avis.bench.rows import Row, format_table, machine_description, rows_to_json, time_calls
 
@@ -251,6 +252,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "long_recordings": _long_recording_rows,
     "rig": _rig_rows,
     "web": web_view_rows,
+    "cluster_scaling": cluster_scaling_rows,
 }
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from avis.cli.main import main
 from avis.errors import InputError
@@ -91,8 +93,8 @@ def test_where_a_batch_runs_comes_from_the_option_then_the_environment(monkeypat
     monkeypatch.delenv(SCHEDULER_ENV, raising=False)
     assert resolve(None, 3) == Where("local", workers=3)
     assert resolve("serial").kind == "serial" and resolve(None, default="serial").kind == "serial"
-    monkeypatch.setenv(SCHEDULER_ENV, "tcp://10.1.2.3:8786")
-    assert resolve(None) == Where("address", "tcp://10.1.2.3:8786")
+    monkeypatch.setenv(SCHEDULER_ENV, "tcp://127.0.0.1:8786")
+    assert resolve(None) == Where("address", "tcp://127.0.0.1:8786")
     assert resolve("local", 2).kind == "local"  # the option wins over the environment
     for bad, words in (("tcp://h:1", "applies to a local cluster"), ("nonsense", "neither serial, local")):
         with pytest.raises(InputError, match=words):
@@ -101,10 +103,23 @@ def test_where_a_batch_runs_comes_from_the_option_then_the_environment(monkeypat
         resolve("local", 0)
 
 
+@given(st.text(max_size=40), st.one_of(st.none(), st.integers(-3, 64)))
+@settings(max_examples=200, deadline=None)
+def test_any_scheduler_text_is_a_place_or_a_clear_error(text, workers):
+    try:
+        w = resolve(text, workers)
+    except InputError as exc:
+        assert str(exc).startswith(("--scheduler", "--workers"))
+        return
+    assert w.kind in ("serial", "local", "address")
+    assert (w.address == text.strip()) == (w.kind == "address") and (w.kind != "address" or ":" in text)
+    assert w.kind != "local" or w.workers == (workers or os.cpu_count())
+
+
 def test_results_come_in_item_order_without_progress_noise_off_a_terminal(dask_map, capsys):
     items = list(range(40))
     assert dask_map(_square, items) == [i * i for i in items] == SerialMap(progress=None)(_square, items)
-    assert dask_map(_square, []) == [] and dask_map.tasks == 8  # 5 items a task: 4 per worker
+    assert dask_map(_square, []) == [] and dask_map.tasks == 4  # 10 items a task: 2 per worker
     assert capsys.readouterr().err == ""  # stderr is not a terminal here: no bar
     assert worker_count(dask_map) == 2
 
