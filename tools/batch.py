@@ -148,6 +148,16 @@ class SerialMap:
         self.tasks += len(items)
         return out
 
+    def each(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
+        """As calling the map, but a failed item gives its exception in its place instead of raising."""
+        def guarded(item: Any) -> Any:
+            try:
+                return fn(item)
+            except Exception as exc:
+                return exc
+
+        return self(guarded, items)
+
     def close(self) -> None:
         self._bar.close()
 
@@ -193,7 +203,18 @@ class DaskMap:
         return max(1, sum(self.client.nthreads().values()))
 
     def __call__(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
-        """``[fn(item) for item in items]`` on the cluster (class docstring)."""
+        """``[fn(item) for item in items]`` on the cluster (class docstring); a task's error is raised."""
+        return self._run(fn, items, keep_errors=False)
+
+    def each(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
+        """As calling the map, but a failed task's items give its exception in their places.
+
+        What a task raises, and ``KilledWorker`` (a task whose workers died more often than the
+        scheduler allows), end only that task: every other item still has its result.
+        """
+        return self._run(fn, items, keep_errors=True)
+
+    def _run(self, fn: Callable[[Any], Any], items: Iterable[Any], keep_errors: bool) -> list[Any]:
         from distributed import as_completed
 
         items = list(items)
@@ -210,8 +231,14 @@ class DaskMap:
         try:
             for f in as_completed(futures):
                 self._bar.done(sizes[f.key])
-            # Ordered by the index in the key, never by completion; raises a task's own exception.
-            out = [r for group in self.client.gather(futures) for r in group]
+            # Ordered by the index in the key, never by completion.
+            if not keep_errors:
+                out = [r for group in self.client.gather(futures) for r in group]  # raises a task's error
+            else:
+                out = []
+                for f, g in zip(futures, groups):
+                    exc = f.exception() if f.status == "error" else None
+                    out += [exc] * len(g) if exc is not None else f.result()
         finally:
             for f in futures:
                 f.release()

@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tune", action="store_true",
                         help="tune the loop shaping for this payload (3-15 min on a 2-core VM) instead of checking the file's")
     parser.add_argument("--write", action="store_true", help="with --tune: write the tuned values into the payload file")
-    parser.add_argument("--seed", type=int, default=0, help="with --tune: seed of the search (default 0)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the search (--tune) or of the random plants (--certify); default 0")
     parser.add_argument("--generations", type=int, default=40,
                         help="with --tune: generations of each differential-evolution run (default 40)")
     parser.add_argument("--certify", metavar="N", type=int, default=None,

@@ -26,7 +26,8 @@ def run_folder(args: argparse.Namespace) -> int:
     from avis.config import is_rig_file
     from avis.errors import InputError
     from avis.jsonable import to_jsonable
-    from avis.tools.diagnosis.folder import FolderDiagnoser, folder_summary, recordings_in, summary_table
+    from avis.tools.diagnosis.folder import (FileDiagnosis, FolderDiagnoser, folder_summary, recordings_in,
+                                            summary_table)
 
     if args.report:
         return fail(f"--report writes one recording's report; for the folder {args.recording} use --json")
@@ -43,7 +44,10 @@ def run_folder(args: argparse.Namespace) -> int:
         return fail(str(exc))
     with open_map(args, "diagnose", quiet=args.quiet, chunk=1) as m:  # one task per file
         where = m.where.describe()
-        rows = m(FolderDiagnoser(args.config), [str(f) for f in files])
+        # A file whose task failed outright (its workers lost too often) is its row's error.
+        got = m.each(FolderDiagnoser(args.config), [str(f) for f in files])
+    rows = [r if isinstance(r, FileDiagnosis) else FileDiagnosis(str(f), error=f"the task failed: {type(r).__name__}: {r}")
+            for f, r in zip(files, got)]
     doc = folder_summary(rows, where)
     if out_json is not None:
         try:

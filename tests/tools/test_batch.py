@@ -124,9 +124,13 @@ def test_results_come_in_item_order_without_progress_noise_off_a_terminal(dask_m
     assert worker_count(dask_map) == 2
 
 
-def test_a_task_error_is_raised_not_retried(dask_map):
+def test_a_task_error_is_raised_not_retried_or_kept_in_its_place(dask_map):
     with pytest.raises(ZeroDivisionError):
         dask_map(lambda x: 1 / x, [1, 0, 2])
+    one = DaskMap(dask_map.client, dask_map.where, "each", chunk=1)
+    got = one.each(lambda x: 1 / x, [1, 0, 4])
+    assert got[0] == 1.0 and isinstance(got[1], ZeroDivisionError) and got[2] == 0.25
+    assert SerialMap().each(lambda x: 1 / x, [0, 2])[1] == 0.5
 
 
 def test_tuning_on_the_cluster_is_the_serial_deferred_search(dask_map):
