@@ -169,8 +169,8 @@ class DaskMap:
     so a large evaluator is not pickled into each task). The items go out in consecutive groups
     of ``chunk`` (one task each, its key ending in the group's index; default:
     :data:`TASKS_PER_THREAD` tasks per worker thread, so the scheduler's cost per task is paid a
-    few times per worker, not once per item); the results are put back in item order. Completion order drives only the progress
-    bar.
+    few times per worker, not once per item); the results are put back in item order.
+    Completion order drives only the progress bar.
 
     Parameters
     ----------

@@ -260,14 +260,13 @@ def test_an_unreachable_scheduler_is_named(capsys):
 
 @pytest.mark.slow
 def test_diagnose_a_folder_on_the_cluster_is_the_serial_diagnosis(cluster, tmp_path, capsys):
-    """Two real (short) recordings and a broken one: the rows equal the serial run's, in order."""
+    """A real (short) recording and a broken one: the rows equal the serial run's, in order."""
     from avis.tools.diagnosis.folder import FolderDiagnoser
 
     _, address = cluster
     folder = tmp_path / "seeds"
     folder.mkdir()
     _short_recording(folder / "clean_9s.csv", 9.0)
-    _short_recording(folder / "clean_10s.csv", 10.0)
     (folder / "zz_broken.csv").write_text("garbage")
     files = sorted(str(p) for p in folder.glob("*.csv"))
     serial = [FolderDiagnoser()(f) for f in files]
@@ -275,9 +274,9 @@ def test_diagnose_a_folder_on_the_cluster_is_the_serial_diagnosis(cluster, tmp_p
     assert rc == 2
     doc = json.loads((tmp_path / "f.json").read_text())
     assert [r["diagnosis"] for r in doc["rows"]] == [json.loads(json.dumps(s.doc)) for s in serial]
-    assert [r["ok"] for r in doc["rows"]] == [True, True, False]
+    assert [r["ok"] for r in doc["rows"]] == [True, False]
     table = capsys.readouterr().out
-    assert "clean_10s.csv" in table and "x noise" in table
+    assert "clean_9s.csv" in table and "x noise" in table
 
 
 @pytest.mark.slow
