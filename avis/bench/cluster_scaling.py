@@ -10,7 +10,9 @@ tuning is 3 weights x 40 generations of the same generations) is timed
 * on a ``LocalCluster`` of 1, 2 and all local worker processes (one thread each; start-up timed
   apart, not in the run);
 
-and the cluster's cost is measured apart with no-op tasks on the one-worker cluster: the round
+with the workers' own compute time of the tasks (Dask's task stream: a candidate slower there
+than serially is CPU contention, not the cluster's overhead), and the cluster's cost is
+measured apart with no-op tasks on the one-worker cluster: the round
 trip of one map (one generation's barrier: submit, wait, gather) and the cost per extra task.
 From those the time of one generation on w workers is projected as
 
@@ -102,8 +104,13 @@ def cluster_scaling_rows(quick: bool) -> list[Row]:
             m = DaskMap(client, Where("local", workers=w), "bench", progress=False)
             # Warm-up: the workers import the tuner once (what a long run pays once, not per generation).
             client.run(importlib.import_module, "avis.controllers.tuning")
-            res, wall = tune(m)
+            from distributed import get_task_stream
+
+            with get_task_stream(client) as stream:
+                res, wall = tune(m)
             walls[w] = wall
+            compute = sum(ss["stop"] - ss["start"] for t in stream.data for ss in t.get("startstops", ())
+                          if ss.get("action") == "compute")
             same = (res.parameters, res.objectives, res.runs, res.evaluations) == (
                 ref.parameters, ref.objectives, ref.runs, ref.evaluations)
             if w == 1:
@@ -111,8 +118,9 @@ def cluster_scaling_rows(quick: bool) -> list[Row]:
             m.close()
         label = f"LocalCluster, {w} worker" + ("s" if w > 1 else "") + (" (all local)" if w == cpus else "")
         rows.append(Row("cluster_scaling: tuning", label, value=wall, unit="s",
-                        note=f"{walls[1] / wall:.2f}x one worker, {t_serial / wall:.2f}x serial; start-up {start:.1f} s "
-                             f"(not in the run); identical to serial: {'yes' if same else 'NO'}"))
+                        note=f"{walls[1] / wall:.2f}x one worker, {t_serial / wall:.2f}x serial; the workers computed "
+                             f"{compute:.1f} s ({compute / n_tasks * 1e3:.1f} ms a candidate; serial {t_task * 1e3:.1f}); "
+                             f"start-up {start:.1f} s (not in the run); identical to serial: {'yes' if same else 'NO'}"))
     rows.append(Row("cluster_scaling: overhead", "per map round trip (one generation's barrier)",
                     median_us=h * 1e6, note=f"per extra task {o * 1e3:.2f} ms (no-op tasks, one worker)"))
     rows.append(_projection(t_task, fixed, h, o, per_gen))
