@@ -222,21 +222,21 @@ def _short_recording(path: Path, seconds: float) -> Path:
     return path
 
 
-def test_diagnose_a_folder_reports_every_file_in_name_order_and_loses_none(cluster, tmp_path, capsys):
-    _, address = cluster
+def test_diagnose_a_folder_reports_every_file_in_name_order_and_loses_none(tmp_path, capsys):
+    """Serially here (the workers' import of the diagnosis costs seconds); on the cluster: the slow test below."""
     folder = tmp_path / "week"
     folder.mkdir()
     _short_recording(folder / "a_short.csv", 2.0)
     (folder / "b_broken.csv").write_text("t,u1\n0,1\n")          # no sidecar
     (folder / "notes.txt").write_text("not a recording")           # not looked at
     out = tmp_path / "folder.json"
-    rc = main(["diagnose", str(folder), "--scheduler", address, "--json", str(out)])
+    rc = main(["diagnose", str(folder), "--scheduler", "serial", "--json", str(out)])
     cap = capsys.readouterr()
     assert rc == 2
     lines = cap.out.splitlines()
     assert lines[0].split() == ["file", "verdict", "findings", "final", "residual"]
     assert [ln.split()[:2] for ln in lines[2:4]] == [["a_short.csv", "ERROR"], ["b_broken.csv", "ERROR"]]
-    assert "too short" in lines[2] and f"0 of 2 recordings diagnosed on scheduler {address}" in cap.out
+    assert "too short" in lines[2] and "0 of 2 recordings diagnosed on serial (this process)" in cap.out
     assert cap.err.count("avis: error:") == 2 and "b_broken.csv" in cap.err
     doc = json.loads(out.read_text())
     assert doc["format"] == "avis-diagnosis-folder/1" and doc["errors"] == 2
