@@ -178,7 +178,7 @@ def test_design_certify_prints_the_summary_and_its_exit_status_says_if_any_plant
     out = capsys.readouterr().out
     assert "5 plants (uncertainty-set members, their pairs, 2 random, seed 0) on serial" in out
     rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[2:]}
-    assert set(rows) == {"loop_shaping", "pole_placement", "lqg"} and all(r[1] == "100.0%" for r in rows.values())
+    assert set(rows) == {"loop_shaping", "pole_placement", "lqg", "hinf"} and all(r[1] == "100.0%" for r in rows.values())
     # The untuned pole placement peaks at +2.4 dB on the nominal table already.
     assert main(["design", "--certify", "2", "--scheduler", "serial", "--max-peak-db", "1"]) == 1
     err = capsys.readouterr().err
