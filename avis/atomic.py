@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
@@ -40,6 +39,8 @@ def write_atomic(path: str | Path, write: Callable[[Path], object], suffix: str 
     path = Path(path)
     folder = path.resolve().parent
     folder.mkdir(parents=True, exist_ok=True)
+    import tempfile  # here: `avis ctl` imports this module and never writes a file
+
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", suffix=suffix, dir=folder)
     os.close(fd)
     try:

@@ -18,14 +18,15 @@ request raises :class:`DaemonError` with the daemon's reason.
 """
 from __future__ import annotations
 
-import http.client
 import json
 import os
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Mapping, Sequence
-from urllib.parse import urlsplit
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, Mapping, Sequence
+
+if TYPE_CHECKING:  # http.client (ssl, email) is imported by stream() alone: `avis ctl` starts without it
+    import http.client
 
 from avis.errors import AvisError
 
@@ -172,15 +173,17 @@ def parse_sse(lines: Iterable[bytes | str]) -> Iterator[tuple[str, str]]:
         event, data = "message", []
 
 
-class _UnixHTTPConnection(http.client.HTTPConnection):
-    def __init__(self, path: str, timeout: float) -> None:
-        super().__init__("localhost", timeout=timeout)
-        self._path = path
+def _unix_http_connection(path: str, timeout: float) -> "http.client.HTTPConnection":
+    """An HTTP connection over the Unix socket ``path`` (the web view's ``unix:PATH`` address)."""
+    import http.client
 
-    def connect(self) -> None:
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.sock.settimeout(self.timeout)
-        self.sock.connect(self._path)
+    class _UnixHTTPConnection(http.client.HTTPConnection):
+        def connect(self) -> None:
+            self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self.sock.settimeout(self.timeout)
+            self.sock.connect(path)
+
+    return _UnixHTTPConnection("localhost", timeout=timeout)
 
 
 class Client:
@@ -451,8 +454,11 @@ class Client:
             url = self.status().web_url
             if url is None:
                 raise DaemonError("the daemon serves no live stream: start it with --web")
+        import http.client
+        from urllib.parse import urlsplit
+
         if url.startswith("unix:"):
-            conn: http.client.HTTPConnection = _UnixHTTPConnection(url[5:], self.timeout_s)
+            conn: http.client.HTTPConnection = _unix_http_connection(url[5:], self.timeout_s)
             path = "/api/stream"
         else:
             u = urlsplit(url)

@@ -6,21 +6,23 @@ the tools and the command line all need it and may not import each other's layer
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
-
-import numpy as np
 
 
 def to_jsonable(obj: Any) -> Any:
     """Plain types all the way down: mappings to str-keyed dicts, sequences and arrays to
     lists, numpy scalars to Python numbers, non-finite floats to None (JSON has no inf/NaN)."""
+    # numpy is not imported here (``avis ctl`` writes JSON and starts without it): when it is
+    # not loaded yet, nothing can be a numpy object.
+    np = sys.modules.get("numpy")
     if isinstance(obj, dict):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
+    if np is not None and isinstance(obj, np.ndarray):
         return to_jsonable(obj.tolist())
     if isinstance(obj, (list, tuple)):
         return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
+    if np is not None and isinstance(obj, np.generic):
         obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
         return None

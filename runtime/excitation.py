@@ -37,11 +37,9 @@ import scipy.linalg
 from scipy import signal
 
 from avis.plant.geometry import N_CHANNELS
+from avis.runtime.excitation_kinds import BLOCK_KINDS, KINDS
 
 N = N_CHANNELS
-KINDS = ("random", "multisine", "sweep")
-#: Kinds played in Hadamard-signed blocks of whole periods.
-BLOCK_KINDS = ("multisine", "sweep")
 #: Sign of actuator j in block b (rows: blocks). Orthogonal: H H^T = 4 I.
 HADAMARD = scipy.linalg.hadamard(N).astype(float)
 #: The longest random realisation held in memory [s] (4 channels at 10 kHz: 96 MB); a longer

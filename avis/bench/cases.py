@@ -239,6 +239,12 @@ def web_view_rows(quick: bool) -> list[Row]:
     return rows(quick)
 
 
+def _cli_startup_rows(quick: bool) -> list[Row]:
+    from avis.bench.cli_cases import cli_startup_rows
+
+    return cli_startup_rows(quick)
+
+
 CASES: dict[str, Callable[[bool], list[Row]]] = {
     "controller": controller_step_rows,
     "tick": full_tick_rows,
@@ -251,6 +257,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "long_recordings": _long_recording_rows,
     "rig": _rig_rows,
     "web": web_view_rows,
+    "cli_startup": _cli_startup_rows,
 }
 
 

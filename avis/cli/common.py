@@ -6,13 +6,14 @@ import contextlib
 import json
 import sys
 from pathlib import Path
-from typing import Any, Iterator
-
+from typing import TYPE_CHECKING, Any, Iterator
 
 from avis.atomic import write_json_atomic
 from avis.jsonable import to_jsonable
-from avis.config import ConfigError, PayloadConfig, default_config_path, load_payload
 from avis.errors import InputError
+
+if TYPE_CHECKING:  # avis.config imports the plant (python-control, scipy): only when a command loads one
+    from avis.config import PayloadConfig
 
 
 class CommandError(InputError):
@@ -20,8 +21,9 @@ class CommandError(InputError):
 
 
 def add_config_argument(parser: argparse.ArgumentParser) -> None:
+    # The file's name, not avis.config.default_config_path(): --help starts without the plant.
     parser.add_argument("--config", metavar="FILE", default=None,
-                        help=f"payload YAML (default: the embedded {default_config_path().name})")
+                        help="payload YAML (default: the embedded default.yaml)")
 
 
 def add_output_argument(parser: argparse.ArgumentParser, default: str = "avis-out") -> None:
@@ -30,6 +32,8 @@ def add_output_argument(parser: argparse.ArgumentParser, default: str = "avis-ou
 
 def load_config(args: argparse.Namespace) -> PayloadConfig:
     """Load --config or the default; a ConfigError becomes a CommandError with its message."""
+    from avis.config import ConfigError, load_payload
+
     try:
         return load_payload(args.config)
     except ConfigError as exc:

@@ -26,10 +26,11 @@ import os
 import sys
 import time
 
+# Light imports only (a test holds it): the client, the kinds' names, nothing of numpy, scipy,
+# python-control or the plant, so that `avis ctl status` starts in about the time of Python.
 from avis.client import Client, DaemonError, default_socket_path
-from avis.runtime.bundle import ALL_MODES, MODE_ALIASES
 from avis.cli.common import fmt_us
-from avis.runtime.excitation import KINDS
+from avis.runtime.excitation_kinds import KINDS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,8 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help="refresh every SECONDS (default 1) until Ctrl-C")
     st.add_argument("--count", metavar="N", type=int, default=None, help="with --watch: stop after N refreshes")
     m = sub.add_parser("mode", help="switch mode at a tick boundary (bumpless)")
-    m.add_argument("mode", choices=list(ALL_MODES) + list(MODE_ALIASES),
-                   help="mode to run; observer is an alias of lqg")
+    # No local choices: the modes come from the design registry (python-control, scipy), and the
+    # daemon's registry is the one that counts; it refuses an unknown name and lists its modes.
+    m.add_argument("mode", help="mode to run: passive, a design (lqg, ...) or a design with its stage "
+                                "(lqg+ff, ...); the daemon checks the name; observer is an alias of lqg")
     p = sub.add_parser("payload", help="load, design, check and swap to a payload file")
     p.add_argument("path")
     sub.add_parser("reload", help="reload the current payload file (as SIGHUP)")
