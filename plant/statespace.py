@@ -8,13 +8,15 @@ the feedthrough M^-1 Fu (seed-notes item 1).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import control
 import numpy as np
 
 from avis.plant.model import TableMatrices, build_matrices
 from avis.plant.parameters import TableParameters
+
+if TYPE_CHECKING:  # python-control (with matplotlib and scipy.signal: ~1 s) only for to_control()
+    import control
 
 #: Output sets the model provides. ``actuator_accel`` are the collocated sensors of the runtime
 #: (section 6.2.2); ``spring_accel`` the sensors of the model updating (section 5).
@@ -104,6 +106,8 @@ class TableStateSpace:
             for ``actuator_accel``, ``ys1``.. for ``spring_accel``, ``qdd1``.. for
             ``generalized_accel`` and the output set's name with the index otherwise.
         """
+        import control
+
         C, Dfull = self.output(output)
         cols = {"u": slice(0, 4), "d": slice(4, 8), "dd": slice(8, 12)}
         blocks = {"u": self.B_u, "d": self.B_d, "dd": self.B_dd}
