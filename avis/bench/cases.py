@@ -163,11 +163,12 @@ def driver_rows(quick: bool) -> list[Row]:
         port = PtyPort(Path(d) / "daq")
         sdrv = SerialDriver(rate_hz=2000, settings={"port": str(Path(d) / "daq")})
         sdrv.activate()
-        sframes = [sp.encode_sensor(k, [0.001, 0.002, 0.003, 0.004], [-0.001] * 4) for k in range(1 << 12)]
-
         def board(i: int) -> None:
             port.read(0.0)  # the board takes the command bytes
-            port.write(sframes[i % len(sframes)])
+            # The frame of tick i, its u16 sequence number continuing (encoded here, untimed): a
+            # table of 4096 frames replayed from seq 0 made every tick after the 4096th a
+            # reordered frame the driver waited out its read timeout for (50 ms "per tick").
+            port.write(sp.encode_sensor(i & 0xFFFF, [0.001, 0.002, 0.003, 0.004], [-0.001] * 4))
 
         t = _time_driver_ticks(sdrv, board, cmd, n)
         sdrv.close()

@@ -27,6 +27,7 @@ frame costs at most the frames it overlaps.
 """
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 
@@ -50,21 +51,12 @@ TYPE_NAMES = {SENSOR: "SENSOR", STATUS: "STATUS", COMMAND: "COMMAND", HEARTBEAT:
 I32_MAX = 2**31 - 1
 
 
-def _crc16_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC16 = _crc16_table()
-
-
 def crc16_ccitt(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
     """CRC-16/CCITT-FALSE (check value of b"123456789" is 0x29B1).
+
+    :func:`binascii.crc_hqx` is this CRC (poly 0x1021, MSB first, no reflection, no final
+    xor) with the register passed in, computed in C: 0.15 us instead of 4.5 us per 40-byte
+    frame in a Python table loop (tests/drivers/serial keep the table loop as the reference).
 
     Parameters
     ----------
@@ -79,10 +71,7 @@ def crc16_ccitt(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
     int
         The CRC, 0..0xFFFF; a frame carries it little-endian after the payload.
     """
-    table = _CRC16
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ b]
-    return crc
+    return binascii.crc_hqx(data, crc)
 
 
 def encode_frame(msg_type: int, seq: int, payload: bytes) -> bytes:

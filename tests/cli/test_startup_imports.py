@@ -81,3 +81,13 @@ def test_config_help_names_the_embedded_default():
     add_config_argument(p)
     assert f"the embedded {default_config_path().name}" in p.format_help()
     assert default_config_path().is_file()
+
+
+def test_loading_a_payload_does_not_import_python_control():
+    """avis identify / diagnose load a payload: the plant imports python-control (and with it
+    matplotlib.pyplot, ~1 s) only for TableStateSpace.to_control()."""
+    code = ("import sys, avis.config, avis.plant; avis.config.load_payload(); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('control', 'matplotlib')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"

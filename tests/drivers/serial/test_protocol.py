@@ -11,6 +11,32 @@ def test_crc16_check_value():
     assert p.crc16_ccitt(b"123456789") == 0x29B1  # CRC-16/CCITT-FALSE catalogue check value
 
 
+def _crc16_table_loop(data: bytes, crc: int = 0xFFFF) -> int:
+    """The table-driven CRC the module used before binascii.crc_hqx: the reference."""
+    table = []
+    for byte in range(256):
+        c = byte << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) & 0xFFFF if c & 0x8000 else (c << 1) & 0xFFFF
+        table.append(c)
+    for b in data:
+        crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ b]
+    return crc
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=200), init=st.integers(0, 0xFFFF), cut=st.integers(0, 200))
+def test_crc16_equals_the_table_loop(data, init, cut):
+    """Same output for any bytes, any start register, bytes / bytearray / memoryview, and a CRC
+    continued over a split (the decoder passes a memoryview of its buffer)."""
+    want = _crc16_table_loop(data, init)
+    assert p.crc16_ccitt(data, init) == want
+    assert p.crc16_ccitt(bytearray(data), init) == want
+    assert p.crc16_ccitt(memoryview(bytearray(b"xx" + data))[2:], init) == want
+    cut = min(cut, len(data))
+    assert p.crc16_ccitt(data[cut:], p.crc16_ccitt(data[:cut], init)) == want
+
+
 def test_layout_of_a_sensor_frame():
     f = p.encode_sensor(0x1234, [1.0, -1.0, 0, 0], [0.5, 0, 0, 0], overrange=0b1)
     assert f[:2] == b"\xA5\x5A" and f[2] == 33 and f[3:5] == b"\x34\x12" and f[5] == p.SENSOR
