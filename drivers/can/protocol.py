@@ -100,9 +100,11 @@ class FrameSpec:
     flags: tuple[tuple[str, int, str], ...] = ()
     crc_prefix: bytes = b""
     crc_seed: int = 0xFF  # CRC register after crc_prefix
+    #: The signals' bit fields for :meth:`decode` (:func:`bit_fields`); None: cantools decodes.
+    fields: tuple[tuple[str, int, int, int, Any, Any], ...] | None = field(default=None, repr=False, compare=False)
 
     def encode(self, values: dict[str, float]) -> bytearray:
-        """Encode signal values with cantools and seal the checksum (``Checksum`` is ignored).
+        """Encode signal values as cantools does and seal the checksum (``Checksum`` is ignored).
 
         Parameters
         ----------
@@ -117,11 +119,24 @@ class FrameSpec:
             The frame's :attr:`length` bytes, checksum in byte 0.
         """
         values["Checksum"] = 0
+        fields = self.fields
+        if fields is not None:
+            # cantools' encode (each signal's own scaled-to-raw conversion, bit fields OR-ed, no
+            # padding) with the bits packed into one integer; a raw value beyond its field
+            # (never on the hot path: the driver clamps forces to the DBC's range) goes to cantools.
+            bits = 0
+            for name, start, mask, sign, _scaled, to_raw in fields:
+                raw = to_raw(values[name])
+                if not (-sign <= raw <= mask - sign if sign else 0 <= raw <= mask):
+                    break
+                bits |= (raw & mask) << start
+            else:
+                return seal(self, bytearray(bits.to_bytes(self.length, "little")))
         data = bytearray(self.message.encode(values, scaling=True, padding=False, strict=False))
         return seal(self, data)
 
     def decode(self, data: bytes | bytearray) -> dict[str, float | int]:
-        """Check length and checksum, then decode with cantools.
+        """Check length and checksum, then decode as cantools does.
 
         Parameters
         ----------
@@ -143,7 +158,19 @@ class FrameSpec:
         if not checksum_ok(self, data):
             raise FrameError(f"{self.name} (0x{self.frame_id:03X}): checksum 0x{data[0]:02X} does not match "
                              f"0x{expected_checksum(self, data):02X}")
-        return self.message.decode(data, decode_choices=False, scaling=True)
+        fields = self.fields
+        if fields is None:
+            return self.message.decode(data, decode_choices=False, scaling=True)
+        # What cantools does (bitstruct unpack, then each signal's own conversion), with the
+        # bit fields cut out of one integer: 1 us instead of 5 us per frame at 2 kHz x 4 frames.
+        bits = int.from_bytes(data, "little")
+        out: dict[str, float | int] = {}
+        for name, start, mask, sign, scaled, _to_raw in fields:
+            raw = (bits >> start) & mask
+            if raw & sign:
+                raw -= sign << 1
+            out[name] = scaled(raw, False)
+        return out
 
     def can_message(self) -> can.Message:
         """A python-can Message with this frame's id and format (data filled in later)."""
@@ -217,6 +244,25 @@ def load_database(path: str | None = None) -> Any:
     return db
 
 
+def bit_fields(msg: Any) -> tuple[tuple[str, int, int, int, Any, Any], ...] | None:
+    """Per signal (name, start bit, mask, sign bit or 0, its conversion's ``raw_to_scaled`` and
+    ``numeric_scaled_to_raw``): what :meth:`FrameSpec.decode` and :meth:`FrameSpec.encode` use.
+
+    For a message whose signals are all little-endian integers without multiplexing (every
+    message of config/avis.dbc); None for any other, which cantools then decodes.
+    """
+    if msg.is_multiplexed() or getattr(msg, "is_container", False):
+        return None
+    out = []
+    for sig in msg.signals:
+        if sig.byte_order != "little_endian" or sig.conversion.is_float or sig.start + sig.length > 8 * msg.length:
+            return None
+        sign = 1 << (sig.length - 1) if sig.is_signed else 0
+        conv = sig.conversion
+        out.append((sig.name, sig.start, (1 << sig.length) - 1, sign, conv.raw_to_scaled, conv.numeric_scaled_to_raw))
+    return tuple(out)
+
+
 def _spec(db: Any, name: str) -> FrameSpec:
     msg = db.get_message_by_name(name)
     channels: list[tuple[str, int, str]] = []
@@ -230,7 +276,7 @@ def _spec(db: Any, name: str) -> FrameSpec:
                 target.append((sig.name, int(rest) - 1, kind))
     return FrameSpec(name=msg.name, frame_id=msg.frame_id, length=msg.length, is_fd=msg.is_fd, message=msg,
                      channels=tuple(channels), flags=tuple(flags), crc_prefix=msg.frame_id.to_bytes(2, "little"),
-                     crc_seed=crc8_update(msg.frame_id.to_bytes(2, "little")))
+                     crc_seed=crc8_update(msg.frame_id.to_bytes(2, "little")), fields=bit_fields(msg))
 
 
 @functools.lru_cache(maxsize=8)

@@ -84,6 +84,56 @@ def test_random_bytes_are_rejected_unless_their_checksum_holds(data, layout):
         assert 0 <= values["Counter"] <= 15
 
 
+_ALL_SPECS = {s.name: s for lay in LAYOUTS for s in (*lay.sensors, *lay.commands, lay.heartbeat, lay.status)}
+
+
+def test_every_message_of_the_dbc_has_compiled_bit_fields():
+    """The hot path's decoder covers every message (none falls back to cantools)."""
+    assert all(s.fields is not None for s in _ALL_SPECS.values())
+    names = {m.name for m in load_database().messages}
+    assert names == {s.name for s in _ALL_SPECS.values()}
+
+
+@settings(max_examples=300, deadline=None)
+@given(name=st.sampled_from(sorted(_ALL_SPECS)), payload=st.binary(min_size=64, max_size=64))
+def test_bit_field_decode_equals_cantools(name, payload):
+    """Same keys, same values, same types (int or float) as cantools' own decode, for any bytes
+    of the frame's length with a valid checksum (the decode's only accepted input)."""
+    from avis.drivers.can.protocol import seal
+
+    spec = _ALL_SPECS[name]
+    data = bytes(seal(spec, bytearray(payload[:spec.length])))
+    got = spec.decode(data)
+    want = spec.message.decode(data, decode_choices=False, scaling=True)
+    assert list(got) == list(want)
+    for k in want:
+        assert type(got[k]) is type(want[k]) and got[k] == want[k], k
+
+
+@settings(max_examples=300, deadline=None)
+@given(name=st.sampled_from(sorted(_ALL_SPECS)), unit=st.lists(st.floats(-1.2, 1.2, allow_nan=False), min_size=16,
+                                                                max_size=16))
+def test_bit_field_encode_equals_cantools(name, unit):
+    """The same bytes as cantools' encode for values across (and a little beyond) each signal's
+    DBC range; beyond a field's bits the encode is cantools' own (whatever it does there)."""
+    from avis.drivers.can.protocol import seal
+
+    spec = _ALL_SPECS[name]
+    values = {}
+    for u, sig in zip(unit, spec.message.signals):
+        lo, hi = float(sig.minimum), float(sig.maximum)
+        v = lo + (u + 1.0) / 2.0 * (hi - lo)
+        values[sig.name] = v if sig.scale != 1 else int(round(v))
+    try:
+        want = bytes(seal(spec, bytearray(spec.message.encode(dict(values, Checksum=0), scaling=True, padding=False,
+                                                              strict=False))))
+    except Exception as exc:  # out of the field's bits: the fast path must fail the same way
+        with pytest.raises(type(exc)):
+            spec.encode(dict(values))
+        return
+    assert bytes(spec.encode(dict(values))) == want
+
+
 _SENSOR_IDS = [s.frame_id for s in load_layout().sensors]
 
 
