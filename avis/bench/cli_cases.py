@@ -36,9 +36,22 @@ def _wall_s(argv: list[str], n: int, env: dict[str, str]) -> list[float]:
     return out
 
 
-def cli_startup_rows(quick: bool) -> list[Row]:
-    """Median whole-process wall time of ``avis --version``, ``--help``, ``ctl status``."""
-    n = 5 if quick else 21
+def cli_startup_rows(quick: bool, runs: int | None = None) -> list[Row]:
+    """Median whole-process wall time of ``avis --version``, ``--help``, ``ctl status``.
+
+    Parameters
+    ----------
+    quick : bool
+        5 runs of each instead of 21.
+    runs : int, optional
+        Runs of each (overrides ``quick``).
+
+    Returns
+    -------
+    list of Row
+        ``python -c pass`` first, then each command with its ratio to it.
+    """
+    n = runs if runs is not None else (5 if quick else 21)
     avis = avis_command()
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, AVIS_SOCKET=str(Path(tmp) / "no-daemon.sock"))

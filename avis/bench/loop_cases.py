@@ -85,14 +85,18 @@ def lockstep_rows(quick: bool) -> list[Row]:
         with tempfile.TemporaryDirectory() as d:
             with _maybe_disabled(plain):
                 loop = _sim_loop(2000.0, mode, d)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             loop.run_for(seconds)
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             loop.recorder.close()
             loop.driver.close()
+        # The process's CPU time too (loop and recorder thread): on a shared machine the wall
+        # time holds whatever else ran, the CPU time what lockstep itself costs.
         rows.append(Row("lockstep HIL speed at 2 kHz", mode + (", numpy paths" if plain else ""),
                         wall / (seconds * 2000) * 1e6, value=seconds / wall, unit="x real time",
-                        note="target >= 50x; median column is wall us per tick (mean)"))
+                        note=f"target >= 50x; median column is wall us per tick (mean); "
+                             f"{seconds / cpu:.1f}x real time per CPU second ({cpu / (seconds * 2000) * 1e6:.2f} "
+                             f"us CPU per tick)"))
     return rows
 
 

@@ -83,3 +83,16 @@ def test_every_quick_case_of_the_hot_path_runs_without_an_error_row():
 
     rows = run_cases(["controller", "tick", "lockstep"], quick=True)
     assert rows and not [r for r in rows if r.variant == "error"], [r.note for r in rows if r.variant == "error"]
+
+
+def test_cli_startup_case_runs_the_entry_point():
+    """The cli_startup case times the real commands (each exits as it should) against Python."""
+    from avis.bench.cli_cases import avis_command, cli_startup_rows
+    import subprocess
+
+    assert subprocess.run(avis_command() + ["--version"], capture_output=True, timeout=60).returncode == 0
+    rows = cli_startup_rows(quick=True, runs=1)
+    assert [r.variant for r in rows] == ["python -c pass", "avis --version", "avis --help",
+                                         "avis ctl status (no daemon)"]
+    assert all(r.value is not None and r.value > 0 and r.unit == "s" for r in rows)
+    assert "x python" in rows[1].note
