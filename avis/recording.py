@@ -175,8 +175,14 @@ def read_meta(csv_path: str | Path) -> dict[str, Any]:
     except UnicodeDecodeError as exc:
         raise RecordingError(f"is not UTF-8 text (byte {exc.start})", name) from None
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        meta = yaml.safe_load(text)
+        # One parse: the node tree (for the keys' lines) and the data built from it, as
+        # yaml.safe_load builds it (get_single_node + construct_document), not a second parse.
+        loader = yaml.SafeLoader(text)
+        try:
+            node = loader.get_single_node()
+            meta = loader.construct_document(node) if node is not None else None
+        finally:
+            loader.dispose()
     except yaml.MarkedYAMLError as exc:
         message, line = yaml_problem(exc)
         raise RecordingError(message, name, line) from None
