@@ -118,3 +118,37 @@ def test_the_stream_parser_reads_back_what_the_web_process_sends(events):
 def test_multi_line_data_and_defaults():
     got = list(client.parse_sse(["data: a\n", "data:b\r\n", "\n", "event: x\n", "\n", "id: 3\n", "data: c\n", "\n"]))
     assert got == [("message", "a\nb"), ("message", "c")]
+
+
+def test_stream_over_a_unix_socket_web_address(tmp_path):
+    """``unix:PATH`` web addresses: the HTTP connection (built when a stream is opened, so that
+    importing the client costs no http.client) talks to the socket and reads the events."""
+    import socket
+    import threading
+
+    from avis.client import _unix_http_connection, parse_sse
+
+    path = str(tmp_path / "web.sock")
+    srv = socket.socket(socket.AF_UNIX)
+    srv.bind(path)
+    srv.listen(1)
+    got = []
+
+    def serve() -> None:
+        c, _ = srv.accept()
+        got.append(c.recv(4096))
+        c.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\n\r\nevent: status\ndata: {\"a\": 1}\n\n")
+        c.close()
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    conn = _unix_http_connection(path, 5.0)
+    try:
+        conn.request("GET", "/api/stream", headers={"Accept": "text/event-stream"})
+        resp = conn.getresponse()
+        assert resp.status == 200 and list(parse_sse(resp)) == [("status", '{"a": 1}')]
+    finally:
+        conn.close()
+        srv.close()
+    t.join(5)
+    assert got and got[0].startswith(b"GET /api/stream ")
