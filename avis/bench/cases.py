@@ -165,11 +165,12 @@ def driver_rows(quick: bool) -> list[Row]:
         port = PtyPort(Path(d) / "daq")
         sdrv = SerialDriver(rate_hz=2000, settings={"port": str(Path(d) / "daq")})
         sdrv.activate()
-        sframes = [sp.encode_sensor(k, [0.001, 0.002, 0.003, 0.004], [-0.001] * 4) for k in range(1 << 12)]
-
         def board(i: int) -> None:
             port.read(0.0)  # the board takes the command bytes
-            port.write(sframes[i % len(sframes)])
+            # The frame of tick i, its u16 sequence number continuing (encoded here, untimed): a
+            # table of 4096 frames replayed from seq 0 made every tick after the 4096th a
+            # reordered frame the driver waited out its read timeout for (50 ms "per tick").
+            port.write(sp.encode_sensor(i & 0xFFFF, [0.001, 0.002, 0.003, 0.004], [-0.001] * 4))
 
         t = _time_driver_ticks(sdrv, board, cmd, n)
         sdrv.close()
@@ -241,6 +242,12 @@ def web_view_rows(quick: bool) -> list[Row]:
     return rows(quick)
 
 
+def _cli_startup_rows(quick: bool) -> list[Row]:
+    from avis.bench.cli_cases import cli_startup_rows
+
+    return cli_startup_rows(quick)
+
+
 CASES: dict[str, Callable[[bool], list[Row]]] = {
     "controller": controller_step_rows,
     "tick": full_tick_rows,
@@ -254,6 +261,7 @@ CASES: dict[str, Callable[[bool], list[Row]]] = {
     "rig": _rig_rows,
     "web": web_view_rows,
     "cluster_scaling": cluster_scaling_rows,
+    "cli_startup": _cli_startup_rows,
 }
 
 

@@ -7,13 +7,14 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any, Iterator
-
+from typing import TYPE_CHECKING, Any, Iterator
 
 from avis.atomic import write_json_atomic
 from avis.jsonable import to_jsonable
-from avis.config import ConfigError, PayloadConfig, default_config_path, load_payload
 from avis.errors import InputError
+
+if TYPE_CHECKING:  # avis.config imports the plant (python-control, scipy): only when a command loads one
+    from avis.config import PayloadConfig
 
 
 class CommandError(InputError):
@@ -23,8 +24,9 @@ class CommandError(InputError):
 def add_config_argument(parser: argparse.ArgumentParser, from_recording: bool = False) -> None:
     """``--config FILE``; ``from_recording``: a command on a recording, whose default is the
     payload its sidecar names (not the embedded default), as identify and diagnose do."""
+    # The file's name, not avis.config.default_config_path(): --help starts without the plant.
     default = ("the payload the recording's sidecar names; a rig file (avis-rig/1) for a rig" if from_recording
-               else f"the embedded {default_config_path().name}")
+               else "the embedded default.yaml")
     parser.add_argument("--config", metavar="FILE", default=None, help=f"payload YAML (default: {default})")
 
 
@@ -34,6 +36,8 @@ def add_output_argument(parser: argparse.ArgumentParser, default: str = "avis-ou
 
 def load_config(args: argparse.Namespace) -> PayloadConfig:
     """Load --config or the default; a ConfigError becomes a CommandError with its message."""
+    from avis.config import ConfigError, load_payload
+
     try:
         return load_payload(args.config)
     except ConfigError as exc:
