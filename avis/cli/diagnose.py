@@ -27,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report-format", choices=("html", "md"), default="html",
                         help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
+    parser.add_argument("--validate", metavar="REC2.csv", default=None,
+                        help="rig files: also score the models fitted on REC.csv on this second recording of the rig")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
 
     from avis.errors import InputError
     from avis.tools.identification.context import checked_payload
+
+    if getattr(args, "validate", None):
+        return fail("--validate scores a rig model on a second recording: it needs a rig file (avis-rig/1) as --config")
 
     t0 = time.perf_counter()  # the time printed at the end is the command's wall time
     try:

@@ -90,6 +90,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", choices=("coherence", "relative", "uniform"), default="coherence",
                         help="residual weighting (default coherence: 1 / sigma from coherence and averages)")
     parser.add_argument("--uff-out", metavar="FRF.uff", default=None, help="also write the measured FRFs as UFF 58")
+    parser.add_argument("--validate", metavar="REC2.csv", default=None,
+                        help="rig files: also score the identified rig on this second recording of it")
     parser.add_argument("--report-format", choices=("html", "md"), default="html",
                         help="report as one self-contained HTML file (default) or Markdown with PNGs beside it")
 
@@ -221,6 +223,8 @@ def run(args: argparse.Namespace) -> int:
         from avis.cli.rig import run_identify
 
         return run_identify(args)
+    if getattr(args, "validate", None):
+        return fail("--validate scores a rig model on a second recording: it needs a rig file (avis-rig/1) as --config")
     try:
         with busy(f"reading {Path(args.data).name}", quiet=bool(args.json == "-")):
             frf, T, rec = _load_data(args.data, args)

@@ -26,22 +26,14 @@ ACTUATOR_KEYS = {"ma": "moving_mass_kg", "ka": "stiffness_N_per_m", "da": "dampi
 
 def _load(args: argparse.Namespace):
     from avis.config import ConfigError, load_rig
-    from avis.recording import RecordingError, read_recording
+    from avis.tools.diagnosis.rig_model import read_rig_recording
 
     try:
         rig = load_rig(args.config)
     except ConfigError as exc:
         raise CommandError(str(exc)) from None
     path = getattr(args, "data", None) or getattr(args, "recording")
-    try:
-        rec = read_recording(path)
-    except RecordingError as exc:
-        raise CommandError(str(exc)) from None
-    for col in (rig.input_column, rig.output_column):
-        if not rec.has(col):
-            raise CommandError(f"{rec.path}: the rig file {rig.path} reads column {col!r}; the recording has "
-                               f"{', '.join(rec.columns)} (set signals.input / signals.output in the rig file)")
-    return rig, rec
+    return rig, read_rig_recording(path, rig, CommandError)
 
 
 def run_identify(args: argparse.Namespace) -> int:
@@ -60,7 +52,7 @@ def run_identify(args: argparse.Namespace) -> int:
     if frf["freqs_hz"].size < 8:
         return fail(f"{rec.path}: only {frf['freqs_hz'].size} excited lines; the rig fit needs a broadband input")
     try:
-        fit, _, _ = fit_rig_frf(rig, frf)
+        fit, frf_model, _ = fit_rig_frf(rig, frf)
     except ValueError as exc:
         return fail(f"{rig.path}: {exc}")
     keys = SINGLE_MOUNT_KEYS if rig.kind == "single_mount" else ACTUATOR_KEYS
@@ -81,6 +73,10 @@ def run_identify(args: argparse.Namespace) -> int:
     if worse:
         doc["parameters"] = {k: {**v, "updated": v["nominal"]} for k, v in doc["parameters"].items()}
     try:
+        if getattr(args, "validate", None):
+            from avis.tools.diagnosis.rig_model import validate_identified
+
+            doc["validation"] = validate_identified(rig, fit.params, frf_model, u, y, args.validate, CommandError)
         if args.write_config:
             if worse:
                 raise CommandError("refusing --write-config: the fit did not improve on the start values")
@@ -104,6 +100,13 @@ def run_identify(args: argparse.Namespace) -> int:
         if res.chi2_after > 3:
             print(f"  chi^2 per degree of freedom {res.chi2_after:.3g} (about 1 for a model that explains the FRF to its "
                   "noise): the linear rig model does not explain these data")
+        v = doc.get("validation")
+        if v is not None:
+            from avis.tools.diagnosis.rig_model import with_unit
+
+            print(f"  on {Path(v['recording']).name} (not used for the fit): " +
+                  (f"simulation error rms {with_unit(v['rms'], v['unit'])}, NRMSE {100 * v['nrmse']:.2f} %"
+                   if "rms" in v else f"FRF misfit {100 * v['misfit']:.2f} %"))
         if frf.get("nonlinear"):
             print("  the output holds distortion well above the noise at non-excited lines: the rig is not linear "
                   "(avis diagnose names the effect)")
@@ -123,7 +126,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         return fail(f"--json {out_json}: is a directory")
     try:
         rig = load_rig(args.config)
-        diag = diagnose_rig(args.recording, rig)
+        diag = diagnose_rig(args.recording, rig, validate=getattr(args, "validate", None))
     except (ConfigError, DiagnosisError) as exc:
         return fail(str(exc))
     index = None
@@ -143,4 +146,34 @@ def run_diagnose(args: argparse.Namespace) -> int:
         print(diag.json["verdict"])
         written = [str(p) for p in (out_json, index) if p is not None]
         print(("wrote " + " and ".join(written) + " " if written else "") + f"({diag.elapsed_s:.1f} s)")
+    return 0
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """``avis simulate --config RIG.yaml --model FINAL.json --input REC.csv --out SIM.csv``."""
+    import numpy as np
+
+    from avis.config import ConfigError, load_rig
+    from avis.recording import write_recording
+    from avis.tools.diagnosis.rig_model import simulate_recording, with_unit
+
+    if not args.input:
+        return fail("--model needs --input REC.csv: the recording whose input column drives the model")
+    try:
+        rig = load_rig(args.config) if args.config else None
+        sim = simulate_recording(args.model, args.input, rig, error=CommandError)
+    except (ConfigError, CommandError) as exc:
+        return fail(str(exc))
+    out_col = sim["output"] if sim["output"] != sim["input"] else "y_sim"
+    try:
+        path = write_recording(args.out, ["t", sim["input"], out_col], np.column_stack([sim["t"], sim["u"], sim["y"]]),
+                               1.0 / float(np.median(np.diff(sim["t"]))),
+                               {"excitation": [sim["input"]], "simulated_by": str(args.model)})
+    except OSError as exc:
+        return fail(f"cannot write {args.out}: {exc.strerror or exc}")
+    print(f"wrote {path}: {out_col} simulated from {sim['input']} of {args.input}")
+    for name, s in sim["scores"].items():
+        where = ("the diagnosis's held-out window" if name == "held_out" else "the whole record after the warm-up")
+        print(f"  error over {where} (samples {s['start_sample']}-{s['stop_sample']}): rms "
+              f"{with_unit(s['rms'], sim['unit'])}, NRMSE {100 * s['nrmse']:.3f} %, mean {with_unit(s['mean'], sim['unit'])}")
     return 0

@@ -4,6 +4,7 @@
                   [--excitation random|multisine|sweep|none] [--levels 1,2,4] [--force-rms N]
                   [--floor random|sine|sweep|none] [--floor-rms A] [--effect NAME:key=value,...]...
                   [--true k=...,ka=...,Da=...] [--seed N]
+    avis simulate --config RIG.yaml --model FINAL.json --input REC.csv --out SIM.csv
 
 The payload's ``simulation:`` section gives the defaults; the options here override it
 (``--effect`` adds to the file's effects, ``--true`` replaces its truth overrides key by key).
@@ -61,9 +62,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--true", metavar="k=...,ka=...", default=None,
                         help="true parameters differing from the payload (k, ka, Da, m, Jxx, Jyy)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--model", metavar="FINAL.json", default=None,
+                        help="a rig model (avis-rig-model/1, or a rig diagnosis JSON's final_model): simulate it from "
+                             "--input's input column instead of the plant (--config then names the rig file)")
+    parser.add_argument("--input", metavar="REC.csv", default=None, help="with --model: the recording to drive it with")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.model is not None:  # a rig model (avis diagnose's final_model) from a recording's input
+        from avis.cli.rig import run_simulate
+
+        return run_simulate(args)
     cfg = load_config(args)
     from avis.drivers.sim import SimSettings, parse_effect, parse_truth
     from avis.drivers.sim.recording import Excitation, simulate_recording

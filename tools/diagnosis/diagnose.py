@@ -175,12 +175,13 @@ def diagnose(recording: str | Path | Recording, table: TableParameters, *, progr
     return out
 
 
-def diagnose_rig(recording: str | Path | Recording, rig: Any):
-    """Diagnose a rig recording against a rig configuration (:mod:`avis.tools.diagnosis.rig`)."""
+def diagnose_rig(recording: str | Path | Recording, rig: Any, validate: str | Path | Recording | None = None):
+    """Diagnose a rig recording against a rig configuration (:mod:`avis.tools.diagnosis.rig`), scoring the
+    fit on a second recording of the rig when ``validate`` names one."""
     from avis.tools.diagnosis.rig import diagnose_rig as run_rig
 
     with single_thread_blas():
-        return run_rig(recording, rig, error=DiagnosisError)
+        return run_rig(recording, rig, error=DiagnosisError, validate=validate)
 
 
 def _run(rec: Recording | str, table: TableParameters, bar: _Progress) -> Diagnosis:

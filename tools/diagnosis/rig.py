@@ -31,30 +31,28 @@ from typing import Any
 import numpy as np
 import scipy.signal
 
-from avis.recording import Recording, RecordingError, read_recording
-from avis.tools.identification.excitation import (Bla, best_linear_approximation, detect_period,
-                                                  local_polynomial_noise)
+from avis.recording import Recording
+from avis.tools.identification.excitation import Bla, best_linear_approximation, detect_period
 from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
                                                choose_oversample, fit_equation_error, held_out_error,
                                                record_lines)
 from avis.tools.identification.rigs import SingleMountRig, rig_from_config
 from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf
+from avis.tools.diagnosis.rig_model import model_document, output_offset, read_rig_recording, reading, with_unit
+from avis.tools.diagnosis.rig_stats import (ALPHA, held_out_test, input_correlation, nested_f_test,
+                                            residual_floor)
 
 FORMAT = "avis-diagnosis/1"
-#: An effect is accepted when it lowers the held-out rms error by at least this factor ...
-MIN_IMPROVEMENT = 0.8
-#: ... and its coefficient exceeds this many standard deviations (spread over blocks).
+#: An effect's coefficient must exceed this many standard deviations (spread over blocks), besides
+#: the fit's F-test and the held-out test of :mod:`rig_stats`.
 MIN_SIGNIFICANCE = 4.0
-#: Candidates within this fraction of the best held-out rms are reported as indistinguishable.
-ALIKE = 0.05
 #: Final residual above this multiple of the noise floor: the model does not explain the data.
 UNEXPLAINED_RATIO = 3.0
-#: A candidate is simulated only when its fit residual is below this fraction of the current one.
-SCREEN = 0.95
 #: Blocks of the estimation part refitted for the parameters' spread.
 BLOCKS = 4
 #: Effect -> (JSON parameter key, model field).
-EFFECT_KEYS = {"cubic_stiffness": "k3_N_per_m3", "quadratic_stiffness": "k2_N_per_m2", "coulomb_friction": "force_N"}
+EFFECT_KEYS = {"cubic_stiffness": "k3_N_per_m3", "quadratic_stiffness": "k2_N_per_m2", "coulomb_friction": "force_N",
+               "cubic_damping": "c3_Ns3_per_m3", "quintic_stiffness": "k5_N_per_m5"}
 #: Config fit names -> model fields (k and ka both act on the total stiffness of one mount).
 FIT_FIELDS = {"m": "mass_kg", "k": "stiffness_N_per_m", "ka": "stiffness_N_per_m", "Da": "damping_Ns_per_m",
               "gain": "input_gain_N_per_unit"}
@@ -79,34 +77,40 @@ class RigDiagnosis:
 
 
 def _signals(rec: Recording, rig, error) -> tuple[np.ndarray, np.ndarray]:
-    for col in (rig.input_column, rig.output_column):
-        if not rec.has(col):
-            raise error(f"{rec.path}: the rig file {rig.path} reads column {col!r}, the recording has "
-                        f"{', '.join(rec.columns)} (set signals.input / signals.output)")
+    """The calibrated input and output of a rig recording, offsets kept."""
+    read_rig_recording(rec, rig, error)  # the columns
     u, y = (rec[c] * calibration(rec, c, error) for c in (rig.input_column, rig.output_column))
     if rec.n_samples < 2000:
         raise error(f"{rec.path}: {rec.n_samples} samples are too few for a rig diagnosis (at least 2000: a third is "
                     "held out, and the rest is split into blocks)")
     if np.std(u) == 0:
         raise error(f"{rec.path}: column {rig.input_column!r} carries no excitation")
-    return u - u.mean(), y - y.mean()
+    return u, y
 
 
-def _noise_floor(u: np.ndarray, y: np.ndarray, held_out: slice, bla: Bla | None) -> tuple[float, str]:
-    """Output noise rms over the held-out output's rms, and how the noise was estimated."""
-    ref = float(np.std(y[held_out]))
-    if bla is not None:
-        part = bla.part
-        P = part.period_samples
-        use = bla.n_periods
-        yy = y[part.stop - use * P: part.stop].reshape(use, P)
-        noise = float(np.sqrt(np.mean(yy.var(axis=0, ddof=1))))
-        return noise / ref, f"spread of the output over {use} periods of {P} samples"
-    var = local_polynomial_noise(u, y)
-    # Parseval for the one-sided DFT: mean square = (2 sum |Y_k|^2 - |Y_0|^2) / n^2.
-    noise = float(np.sqrt(2 * np.sum(var[1:]) / y.size**2))
-    return noise / ref, ("local polynomial method (smooth local FRF and transient per line): an upper bound, it "
-                         "counts stochastic nonlinear distortion as noise")
+def _period_floor(u: np.ndarray, y: np.ndarray, fs: float) -> tuple[float | None, str, Bla | None, list]:
+    """Output noise rms from the spread over periods (None when the input does not repeat)."""
+    uc, yc = u - u.mean(), y - y.mean()
+    parts = detect_period(uc)
+    blas = [best_linear_approximation(uc, yc, fs, pt) for pt in parts if pt.n_periods >= 3]
+    bla = max(blas, key=lambda b: b.n_periods) if blas else None
+    if bla is None:
+        return None, "", None, parts
+    P, use = bla.part.period_samples, bla.n_periods
+    yy = yc[bla.part.stop - use * P: bla.part.stop].reshape(use, P)
+    noise = float(np.sqrt(np.mean(yy.var(axis=0, ddof=1))))
+    return noise, f"spread of the output over {use} periods of {P} samples", bla, parts
+
+
+RESIDUAL_FLOOR = ("local polynomial method on the final model's held-out error (the input does not repeat): what is "
+                  "not a smooth linear response to the input; noise plus any distortion the final model leaves, "
+                  "never above the final residual, so a residual far above it means missing linear dynamics")
+
+
+def _floor(noise: float | None, how: str, u: np.ndarray, e: SimulationError, ref: float) -> tuple[float, str]:
+    if noise is not None:
+        return noise / ref, how
+    return residual_floor(u, e.error) / ref, RESIDUAL_FLOOR
 
 
 def _bands(err: np.ndarray, fs: float, where: str) -> list[dict]:
@@ -155,7 +159,8 @@ def _block_spread(u: np.ndarray, y: np.ndarray, fs: float, start: RigModel, free
     return {nm: float(np.std(v, ddof=1) / np.sqrt(len(v))) for nm, v in vals.items()}
 
 
-def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) -> RigDiagnosis:
+def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError,
+                 validate: str | Path | Recording | None = None) -> RigDiagnosis:
     """Diagnose a single-mount rig recording against its rig configuration.
 
     Parameters
@@ -166,19 +171,18 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         domain (module docstring); any other rig on its FRF (:mod:`rig_frf`).
     error : type
         Exception raised for unusable input (the caller's InputError subclass).
+    validate : path or Recording, optional
+        A second recording of the same rig: the models fitted on ``recording`` are also scored on
+        the whole of it (after a warm-up), as ``validation`` in the document.
     """
     t0 = time.perf_counter()
-    try:
-        rec = recording if isinstance(recording, Recording) else read_recording(recording)
-    except RecordingError as exc:
-        raise error(str(exc)) from None
+    rec = read_rig_recording(recording, rig, error)
     fs = rec.sample_rate_hz
     if rig.kind != "single_mount" or rig.input != "force":
         # Actuator rigs, base excitation, acceleration output: linear models of the FRF.
-        for col in (rig.input_column, rig.output_column):
-            if not rec.has(col):
-                raise error(f"{rec.path}: the rig file {rig.path} reads column {col!r}, the recording has "
-                            f"{', '.join(rec.columns)} (set signals.input / signals.output)")
+        if validate is not None:
+            raise error(f"{rig.path}: --validate needs a single-mount rig under force input (this one is diagnosed "
+                        "on its FRF)")
         try:
             doc = diagnose_rig_frf(rec, rig, rig.output_column)
         except ValueError as exc:
@@ -196,13 +200,10 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     nominal = RigModel(p.mass_kg, p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m,
                        p.actuator_damping_Ns_per_m, p.input_gain_N_per_unit)
     free = sorted({FIT_FIELDS[f] for f in rig.fit}, key=lambda nm: list(PARAM_KEYS).index(nm))
+    noise, noise_how, bla, parts = _period_floor(u, y, fs)
 
-    parts = detect_period(u)
-    blas = [best_linear_approximation(u, y, fs, pt) for pt in parts if pt.n_periods >= 3]
-    bla = max(blas, key=lambda b: b.n_periods) if blas else None
-    floor, floor_how = _noise_floor(u, y, slice(ne, n), bla)
-
-    ue, ye = u[:ne] - u[:ne].mean(), y[:ne] - y[:ne].mean()
+    u0 = float(np.mean(u[:ne]))
+    ue, ye = u[:ne] - u0, y[:ne] - y[:ne].mean()
     lines = record_lines(ue, ye, fs, output=output)
 
     def fit(effects: list[str]) -> EquationErrorFit:
@@ -210,14 +211,17 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
 
     steps = choose_oversample(u, fs, max(nominal.natural_frequency_hz, 1e-6))
 
+    def offsets(model: RigModel) -> tuple[float, float]:
+        return u0, output_offset(model, y[:ne], output)
+
     def score(model: RigModel) -> SimulationError:
-        return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output, oversample=steps)
+        return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output, oversample=steps,
+                              offsets=offsets(model))
 
     linear = fit([])
     # Warm-up before the scored samples: ten decay times 1 / (zeta w_n) of the slower of the
     # nominal and the updated model, at least a second, at most the fitted part.
-    decay = max(1.0 / max(2 * np.pi * m.natural_frequency_hz * max(m.damping_ratio, 1e-3), 1e-9)
-                for m in (nominal, linear.model))
+    decay = max(_decay_s(m) for m in (nominal, linear.model))
     warm = int(min(ne, max(10 * decay * fs, fs)))
     if output == "accel":
         # The displacement regressors take the quasi-static part below f_n / 2 from the updated
@@ -225,59 +229,130 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         # nonlinear fit predicts it worse, tried).
         lines = record_lines(ue, ye, fs, output=output, model=linear.model)
     err = {"nominal": score(nominal), "updated_linear": score(linear.model)}
+    current, cur_err, findings, tried = _select(fit, score, linear, err["updated_linear"], ue, ye, fs, nominal, free,
+                                                output)
+    err["final"] = cur_err
+    linear_std = _block_spread(ue, ye, fs, nominal, free, [], output)
+    final_std = findings[-1].pop("_spread") if findings else linear_std
+    for fnd in findings:
+        fnd.pop("_spread", None)
+    ref = max(float(np.std(y[ne:])), 1e-300)
+    floor, floor_how = _floor(noise, noise_how, u[ne:], cur_err, ref)
+    u0_, y0 = offsets(current.model)
+    held = {"start_sample": ne, "stop_sample": n, "warmup_samples": warm, "oversample": steps,
+            "rms": cur_err.rms, "nrmse": cur_err.nrmse, "mean": cur_err.mean}
+    model_doc = model_document(current.model, u0=u0_, y0=y0, sample_rate_hz=fs, output=output, rig=rig, rec=rec,
+                               held_out=held)
+    doc = _document(rec, rig, nominal, linear, current, err, floor, floor_how, bla, parts, findings, tried,
+                    linear_std, final_std, ne, u, y, fs)
+    doc["final_model"] = model_doc
+    doc["residual"]["input_correlation"] = input_correlation(u[ne:], cur_err.error, int(2 * _decay_s(current.model) * fs))
+    if validate is not None:
+        models = {"nominal": nominal, "updated_linear": linear.model, "final": current.model}
+        doc["validation"] = _validate(validate, rig, models, offsets, warm, error)
+    doc["verdict"] = verdict(doc)
+    out = RigDiagnosis(doc, rec.t[ne:], y[ne:], err, {"nominal": nominal, "updated_linear": linear.model,
+                                                       "final": current.model}, bla, fs)
+    out.elapsed_s = time.perf_counter() - t0
+    doc["elapsed_s"] = out.elapsed_s
+    return out
+
+
+def _decay_s(m: RigModel) -> float:
+    """The decay time 1 / (zeta w_n) of a model's linear part [s]."""
+    return 1.0 / max(2 * np.pi * m.natural_frequency_hz * max(m.damping_ratio, 1e-3), 1e-9)
+
+
+def _candidates(accepted: list[str]) -> list[str]:
+    # The quintic spring is the next term of a polynomial spring: tried once the cubic one is in.
+    return [e for e in EFFECT_FIELDS if e not in accepted and (e != "quintic_stiffness" or "cubic_stiffness" in accepted)]
+
+
+def _select(fit, score, linear: EquationErrorFit, lin_err: SimulationError, ue, ye, fs, nominal, free,
+            output) -> tuple[EquationErrorFit, SimulationError, list[dict], list[dict]]:
+    """Greedy forward selection of the effects by the tests of :mod:`rig_stats`."""
     accepted: list[str] = []
-    current, cur_err = linear, err["updated_linear"]
+    current, cur_err = linear, lin_err
     findings: list[dict] = []
     tried: list[dict] = []
-    while len(accepted) < len(EFFECT_FIELDS):
+    # The rms deflection and velocity the readings refer to, from the output's DFT (exact derivatives).
+    s_ = 2j * np.pi * np.fft.rfftfreq(ye.size, 1 / fs)
+    s_[0] = 1.0
+    X = np.fft.rfft(ye) / (s_**2 if output == "accel" else 1.0)
+    X[0] = 0.0
+    x_rms, v_rms = (float(np.std(np.fft.irfft(Z, ye.size))) for Z in (X, s_ * X))
+    while _candidates(accepted):
         trials = []
-        for e in EFFECT_FIELDS:
-            if e in accepted:
-                continue
+        for e in _candidates(accepted):
             f = fit(accepted + [e])
-            # Screen by the fit's own (output-error-like) residual: an effect that does not lower it
-            # by 5 % cannot lower the held-out rms by 20 % (36 % in mean square); skip its simulation.
-            if f.rss > SCREEN * current.rss:
-                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None,
-                              "refused": f"fit residual {f.rss / current.rss:.3f} x the model without it"})
+            # The fit must improve by more than noise would, the effect's parameter counted (F-test).
+            pf = nested_f_test(current.rss, current.dof, f.rss, f.dof)
+            if pf > ALPHA:
+                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None, "fit_p_value": pf,
+                              "refused": f"fit F-test p = {pf:.2g} > {ALPHA:g}"})
                 continue
-            trials.append((score(f.model), e, f))
+            if e == "coulomb_friction" and f.model.coulomb_N <= 0:
+                # A negative dry-friction force feeds energy in: not friction, a damping that
+                # falls with the velocity, which the fit may borrow it for (the Silverbox does).
+                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None, "fit_p_value": pf,
+                              "refused": f"friction force {f.model.coulomb_N:.3g} <= 0 is not physical"})
+                continue
+            trials.append((score(f.model), e, f, pf))
         if not trials:
             break
         trials.sort(key=lambda t: t[0].rms)
-        tried.extend({"effect": e, "with": list(accepted), "held_out_nrmse": s.nrmse} for s, e, _ in trials)
-        best_err, best_e, best_f = trials[0]
-        if best_err.rms > MIN_IMPROVEMENT * cur_err.rms:
+        lag = max(10, int(2 * _decay_s(current.model) * fs))
+        first = len(tried)
+        for s_, e, _, pf in trials:
+            F, ph = held_out_test(cur_err.error, s_.error, 1, lag)
+            tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": s_.nrmse, "fit_p_value": pf,
+                          "held_out_F": F, "held_out_p_value": ph})
+        best_err, best_e, best_f, _ = trials[0]
+        ph = tried[first]["held_out_p_value"]
+        if not ph < ALPHA:
+            tried[first]["refused"] = f"held-out F-test p = {ph:.2g} > {ALPHA:g}"
             break
         spread = _block_spread(ue, ye, fs, nominal, free, accepted + [best_e], output)
         fld = EFFECT_FIELDS[best_e]
         value = getattr(best_f.model, fld)
         std = max(spread.get(fld, 0.0), best_f.std.get(fld, 0.0))
         if abs(value) < MIN_SIGNIFICANCE * std:
-            tried[-len(trials)]["refused"] = f"coefficient {value:.4g} within {MIN_SIGNIFICANCE} x its std {std:.2g}"
+            tried[first]["refused"] = f"coefficient {value:.4g} within {MIN_SIGNIFICANCE} x its std {std:.2g}"
             break
-        alike = [{"effect": e, "residual_after": s.nrmse} for s, e, _ in trials[1:]
-                 if s.rms <= (1 + ALIKE) * best_err.rms]
+        # Indistinguishable: candidates the held-out test cannot tell from the best one.
+        alike = [{"effect": e, "residual_after": s_.nrmse} for s_, e, _, _ in trials[1:]
+                 if held_out_test(s_.error, best_err.error, 1, lag)[1] > ALPHA]
         findings.append({"effect": best_e, "channel": 1,
                          "parameters": {EFFECT_KEYS[best_e]: {"value": value, "std": std}},
                          "residual_before": cur_err.nrmse, "residual_after": best_err.nrmse,
+                         "reading": reading(best_e, value, best_f.model, x_rms, v_rms),
                          "evidence": (f"simulating the held-out last third from the recorded input, the rms error "
                                       f"falls from {cur_err.rms:.4g} to {best_err.rms:.4g} (NRMSE "
-                                      f"{100 * cur_err.nrmse:.2f} % -> {100 * best_err.nrmse:.2f} %) with {best_e}"),
+                                      f"{100 * cur_err.nrmse:.2f} % -> {100 * best_err.nrmse:.2f} %, held-out F-test p = {ph:.2g}) "
+                                      f"with {best_e}; fit F-test p = {trials[0][3]:.2g}"),
                          "indistinguishable_from": alike, "_spread": spread})
         accepted.append(best_e)
         current, cur_err = best_f, best_err
-    err["final"] = cur_err
-    linear_std = _block_spread(ue, ye, fs, nominal, free, [], output)
-    final_std = findings[-1].pop("_spread") if findings else linear_std
-    for fnd in findings:
-        fnd.pop("_spread", None)
-    doc = _document(rec, rig, nominal, linear, current, err, floor, floor_how, bla, parts, findings, tried,
-                    linear_std, final_std, ne, u, y, fs)
-    out = RigDiagnosis(doc, rec.t[ne:], y[ne:], err, {"nominal": nominal, "updated_linear": linear.model,
-                                                       "final": current.model}, bla, fs)
-    out.elapsed_s = time.perf_counter() - t0
-    doc["elapsed_s"] = out.elapsed_s
+    return current, cur_err, findings, tried
+
+
+def _validate(source, rig, models: dict[str, RigModel], offsets, warm: int, error) -> dict[str, Any]:
+    """Score the fitted models on a second recording, whole, after a warm-up from rest."""
+    rec = read_rig_recording(source, rig, error)
+    u, y = _signals(rec, rig, error)
+    fs = rec.sample_rate_hz
+    start = int(min(warm, u.size // 2))
+    steps = choose_oversample(u, fs, max(models["final"].natural_frequency_hz, 1e-6))
+    noise, how, _, _ = _period_floor(u, y, fs)
+    out: dict[str, Any] = {"recording": rec.path, "scored_s": [start / fs, u.size / fs],
+                           "unit": (rec.meta.get("units") or {}).get(rig.output_column, "")}
+    for name, m in models.items():
+        e = held_out_error(m, u, y, fs, start, u.size, warmup=start, output=rig.output, oversample=steps,
+                           offsets=offsets(m))
+        out[name] = {"rms": e.rms, "nrmse": e.nrmse, "mean": e.mean}
+        if name == "final":
+            out["noise_floor"], out["noise_floor_method"] = _floor(noise, how, u[start:], e,
+                                                                   max(float(np.std(y[start:])), 1e-300))
     return out
 
 
@@ -294,8 +369,8 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
                 "final": err["final"].nrmse, "noise_floor": floor, "metric": METRIC, "noise_floor_method": floor_how}
     where = rig.output_column
     lin_err = err["updated_linear"].error
-    mismatch = _bands(lin_err, fs, where)
-    levels = _levels(lin_err, y[ne:] - y[ne:].mean(), fs)
+    mismatch = _bands(lin_err - lin_err.mean(), fs, where)
+    levels = _levels(lin_err - lin_err.mean(), y[ne:] - y[ne:].mean(), fs)
     for m in mismatch:
         m["level"] = "all"
     if levels["high"] > 1.5 * levels["low"]:
@@ -303,7 +378,7 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
                          "relative_error_by_level": levels})
     unexplained = []
     if err["final"].nrmse > UNEXPLAINED_RATIO * floor:
-        for b in _bands(err["final"].error, fs, where)[:3]:
+        for b in _bands(err["final"].error - err["final"].mean, fs, where)[:3]:
             unexplained.append({**b, "level": "all", "ratio_to_noise": err["final"].nrmse / floor,
                                 "evidence": "final held-out simulation error above 3 x the noise floor; tried: " +
                                 ", ".join(f"{t['effect']} (NRMSE {100 * t['held_out_nrmse']:.2f} %)" if t["held_out_nrmse"] is not None
@@ -322,12 +397,10 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
                     "units": rec.meta.get("units") or {}, "calibration": rec.meta.get("calibration") or {}},
         "residual": residual, "parameters": params, "mismatch": mismatch, "findings": findings,
         "unexplained": unexplained, "excitation": excitation,
-        "time_domain": {"held_out_s": [ne / fs, u.size / fs],
-                        **{k: {"rms": e.rms, "nrmse": e.nrmse} for k, e in err.items()}},
+        "time_domain": {"held_out_s": [ne / fs, u.size / fs], "unit": (rec.meta.get("units") or {}).get(where, ""),
+                        **{k: {"rms": e.rms, "nrmse": e.nrmse, "mean": e.mean} for k, e in err.items()}},
         "candidates_tried": tried,
-        "final_model": {k: v for k, v in vars(final.model).items()},
     }
-    doc["verdict"] = verdict(doc)
     return doc
 
 
@@ -362,9 +435,19 @@ def verdict(doc: dict) -> str:
     if td["updated_linear"]["rms"] > td["nominal"]["rms"]:
         parts.append("The updated linear model simulates the held-out part worse than the nominal one: the linear "
                      "fit to the first two thirds does not carry over, the response depends on the level.")
+    unit = td.get("unit", "")
+    floor_kind = "from the periods" if r["noise_floor_method"].startswith("spread") else "of the residual, no repeats"
     parts.append(f"Held-out simulation NRMSE: nominal {100 * td['nominal']['nrmse']:.2f} %, updated linear "
                  f"{100 * td['updated_linear']['nrmse']:.2f} %, final {100 * td['final']['nrmse']:.2f} % "
-                 f"(noise floor {100 * r['noise_floor']:.2f} %).")
+                 f"(rms {with_unit(td['final']['rms'], unit)}; noise floor {100 * r['noise_floor']:.2f} % "
+                 f"{floor_kind}).")
+    if "validation" in doc:
+        v = doc["validation"]
+        parts.append(f"On {Path(v['recording']).name} (not used for any fit): NRMSE nominal "
+                     f"{100 * v['nominal']['nrmse']:.2f} %, updated linear {100 * v['updated_linear']['nrmse']:.2f} %, "
+                     f"final {100 * v['final']['nrmse']:.2f} % (rms {with_unit(v['final']['rms'], v['unit'])}, of which "
+                     f"a constant {with_unit(v['final']['mean'], v['unit'])}; noise floor "
+                     f"{100 * v['noise_floor']:.2f} %).")
     if doc["unexplained"]:
         u0 = doc["unexplained"][0]
         parts.append(f"The final model does not explain the data: its error is {u0['ratio_to_noise']:.1f} x the "

@@ -2,12 +2,14 @@
 
 The rig (seed section 4.2, eq. 14 for one corner) with the physics a linear model leaves out:
 
-    m x'' + D x' + K x + k3 x^3 + k2 x^2 + Fc tanh(x' / v_s) = g u(t)
+    m x'' + D x' + K x + k2 x^2 + k3 x^3 + k5 x^5 + c3 x'^3 + Fc tanh(x' / v_s) = g u(t)
 
 K is the total stiffness k + ka (in parallel on one mount), g the force per unit of the
 recorded input (1 for newtons, a force constant for volts). ``k3`` is the hardening spring
-(``cubic_stiffness``), ``k2`` an asymmetric spring (``quadratic_stiffness``), ``Fc`` dry
-friction (``coulomb_friction``, smoothed over v_s so the integrator stays accurate).
+(``cubic_stiffness``), ``k2`` an asymmetric spring (``quadratic_stiffness``), ``k5`` the next
+odd term of a polynomial spring (``quintic_stiffness``), ``c3`` damping that grows with the
+velocity (``cubic_damping``), ``Fc`` dry friction (``coulomb_friction``, smoothed over v_s so
+the integrator stays accurate).
 
 **Fit** (:func:`fit_equation_error`): the equation above is linear in every parameter, so it
 is solved as one weighted least-squares problem in the frequency domain (equation error on
@@ -44,7 +46,8 @@ import scipy.signal
 
 #: Nonlinear effects of the rig, name -> model field.
 EFFECT_FIELDS = {"cubic_stiffness": "cubic_N_per_m3", "quadratic_stiffness": "quadratic_N_per_m2",
-                 "coulomb_friction": "coulomb_N"}
+                 "coulomb_friction": "coulomb_N", "cubic_damping": "cubic_damping_Ns3_per_m3",
+                 "quintic_stiffness": "quintic_N_per_m5"}
 #: Oversampling of the simulation and of the nonlinear regressors.
 OVERSAMPLE = 4
 
@@ -61,6 +64,8 @@ class RigModel:
         k3, k2, Fc (0: effect absent).
     friction_velocity_m_per_s : float
         v_s of the smoothed friction law.
+    cubic_damping_Ns3_per_m3, quintic_N_per_m5 : float
+        c3 and k5 (0: effect absent).
     """
 
     mass_kg: float
@@ -71,10 +76,12 @@ class RigModel:
     quadratic_N_per_m2: float = 0.0
     coulomb_N: float = 0.0
     friction_velocity_m_per_s: float = 1e-3
+    cubic_damping_Ns3_per_m3: float = 0.0
+    quintic_N_per_m5: float = 0.0
 
     @property
     def linear(self) -> bool:
-        return self.cubic_N_per_m3 == 0 and self.quadratic_N_per_m2 == 0 and self.coulomb_N == 0
+        return all(getattr(self, f) == 0 for f in EFFECT_FIELDS.values())
 
     @property
     def natural_frequency_hz(self) -> float:
@@ -168,6 +175,7 @@ def _simulate_nonlinear(m: RigModel, w: np.ndarray, Phi: np.ndarray, Ga: np.ndar
     p00, p01, p10, p11 = map(float, Phi.ravel())
     ga0, ga1, gb0, gb1 = float(Ga[0]), float(Ga[1]), float(Gb[0]), float(Gb[1])
     k3, k2, fc, vs = m.cubic_N_per_m3, m.quadratic_N_per_m2, m.coulomb_N, m.friction_velocity_m_per_s
+    k5, c3 = m.quintic_N_per_m5, m.cubic_damping_Ns3_per_m3
     tanh = math.tanh
     n = w.size
     pos = np.empty(n)
@@ -187,12 +195,15 @@ def _simulate_nonlinear(m: RigModel, w: np.ndarray, Phi: np.ndarray, Ga: np.ndar
         # Friction from the predicted velocity (explicit in v), springs implicit in the position:
         # Newton on p + gb0 f(p) = c0 from the explicit guess (two steps reach round-off here,
         # since gb0 f'(p) is of order (w h)^2 / 6 per step).
-        ff = fc * tanh((c1 - gb1 * fx) / vs) if fc else 0.0
+        vp = c1 - gb1 * fx
+        ff = (fc * tanh(vp / vs) if fc else 0.0) + c3 * vp * vp * vp
         p = c0 - gb0 * fx
         for _ in range(2):
             p2 = p * p
-            p -= (p + gb0 * (k3 * p2 * p + k2 * p2 + ff) - c0) / (1.0 + gb0 * (3.0 * k3 * p2 + 2.0 * k2 * p))
-        fx = k3 * p * p * p + k2 * p * p + ff
+            p -= ((p + gb0 * (k3 * p2 * p + k2 * p2 + k5 * p2 * p2 * p + ff) - c0)
+                  / (1.0 + gb0 * (3.0 * k3 * p2 + 2.0 * k2 * p + 5.0 * k5 * p2 * p2)))
+        p2 = p * p
+        fx = k3 * p2 * p + k2 * p2 + k5 * p2 * p2 * p + ff
         x, v, wk = p, c1 - gb1 * fx, F - fx
     return pos, vel, net
 
@@ -213,6 +224,8 @@ class EquationErrorFit:
         DFT lines used.
     rss : float
         Weighted residual sum of squares of the last iteration (an output error in effect).
+    dof : int
+        Real residual rows minus fitted columns (free parameters and leakage terms) of that fit.
     """
 
     model: RigModel
@@ -221,11 +234,12 @@ class EquationErrorFit:
     n_lines: int = 0
     corr: np.ndarray | None = field(default=None, repr=False)
     rss: float = float("nan")
+    dof: int = 0
 
 
 def _band_limited_regressors(y: np.ndarray, fs: float, effects: Sequence[str], R: int, nlines: int,
                              v_scale: float) -> dict[str, np.ndarray]:
-    """DFT lines 0..nlines-1 of x^3, x^2, tanh(v / v_s), formed at R times the rate without aliasing."""
+    """DFT lines 0..nlines-1 of x^3, x^2, x^5, x'^3, tanh(v / v_s), formed at R times the rate without aliasing."""
     xu = upsample(y, R)
     out = {}
     for e in effects:
@@ -233,6 +247,10 @@ def _band_limited_regressors(y: np.ndarray, fs: float, effects: Sequence[str], R
             phi = xu**3
         elif e == "quadratic_stiffness":
             phi = xu**2
+        elif e == "quintic_stiffness":
+            phi = xu**5
+        elif e == "cubic_damping":
+            phi = np.gradient(xu, 1.0 / (fs * R)) ** 3
         elif e == "coulomb_friction":
             vu = np.gradient(xu, 1.0 / (fs * R))
             phi = np.tanh(vu / v_scale)
@@ -395,7 +413,7 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
     std = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(free)} if cov is not None else {}
     d = np.sqrt(np.clip(np.diag(cov)[: len(free)], 1e-300, None)) if cov is not None else np.ones(len(free))
     corr = cov[: len(free), : len(free)] / np.outer(d, d) if cov is not None else None
-    return EquationErrorFit(model, std, tuple(free), int(s.size), corr, float(sigma2 * dof))
+    return EquationErrorFit(model, std, tuple(free), int(s.size), corr, float(sigma2 * dof), int(dof))
 
 
 @dataclass(frozen=True)
@@ -410,26 +428,33 @@ class SimulationError:
         rms / rms of the measured output (offset removed) over the scored samples.
     error : ndarray
         Measured minus simulated, over the scored samples.
+    mean : float
+        Mean of the error (a constant offset the model leaves; 0 when offsets were removed).
     """
 
     rms: float
     nrmse: float
     error: np.ndarray = field(repr=False)
+    mean: float = 0.0
 
 
 def held_out_error(model: RigModel, u: np.ndarray, y: np.ndarray, sample_rate_hz: float, start: int, stop: int, *,
-                   warmup: int, output: str = "disp", oversample: int = OVERSAMPLE) -> SimulationError:
+                   warmup: int, output: str = "disp", oversample: int = OVERSAMPLE,
+                   offsets: tuple[float, float] | None = None) -> SimulationError:
     """Simulate from ``start - warmup`` (from rest) and score samples [start, stop).
 
     The warm-up lets the initial condition decay, so the score measures the model, not the
-    unknown state at the first held-out sample. Offsets are removed over the scored samples.
+    unknown state at the first held-out sample. Without ``offsets`` the means are removed over
+    the scored samples; with ``offsets = (u0, y0)`` the model is the complete one, y = y0 +
+    x(u - u0), and the error is scored as it is (its mean is what the offsets leave).
     """
     a = max(0, start - warmup)
+    u0, y0 = offsets if offsets is not None else (0.0, 0.0)
     with np.errstate(all="ignore"):
-        sim = simulate(model, u[a:stop], sample_rate_hz, oversample=oversample, output=output)[start - a:]
+        sim = simulate(model, u[a:stop] - u0, sample_rate_hz, oversample=oversample, output=output)[start - a:] + y0
     meas = y[start:stop]
     if not np.all(np.isfinite(sim)):  # an unstable fit (negative stiffness or damping) diverges
-        return SimulationError(float("inf"), float("inf"), np.full(meas.size, np.nan))
-    err = (meas - meas.mean()) - (sim - sim.mean())
+        return SimulationError(float("inf"), float("inf"), np.full(meas.size, np.nan), float("inf"))
+    err = (meas - sim) if offsets is not None else (meas - meas.mean()) - (sim - sim.mean())
     rms = float(np.sqrt(np.mean(err**2)))
-    return SimulationError(rms, rms / max(float(np.std(meas)), 1e-300), err)
+    return SimulationError(rms, rms / max(float(np.std(meas)), 1e-300), err, float(np.mean(err)))

@@ -38,14 +38,22 @@ def _recording(tmp: Path, name: str, u: np.ndarray, x: np.ndarray, noise: float 
 @pytest.mark.parametrize("kind", sorted(EXCITATIONS))
 def test_cubic_spring_found_under_every_excitation(kind, rig, tmp_path):
     u = AMPLITUDE * EXCITATIONS[kind]().signal
-    doc = diagnose_rig(_recording(tmp_path, kind, u, simulate_rig(u, k3=K3)), rig).json
+    x = simulate_rig(u, k3=K3)
+    doc = diagnose_rig(_recording(tmp_path, kind, u, x), rig).json
     assert [f["effect"] for f in doc["findings"]] == ["cubic_stiffness"]
     k3 = doc["findings"][0]["parameters"]["k3_N_per_m3"]
     assert k3["value"] == pytest.approx(K3, rel=0.03)
     assert abs(k3["value"] - K3) < 4 * k3["std"] + 0.01 * K3
     r = doc["residual"]
     assert r["final"] < 0.2 * r["parameters_updated"]  # the time-domain fit improves clearly
-    assert r["final"] < 1.6 * r["noise_floor"] and doc["unexplained"] == []
+    # The floor is the noise the test added (1 % of the whole record's rms), on the held-out scale,
+    # whether or not the input repeats (the old floor of a non-periodic record counted the cubic
+    # spring's distortion as noise: 5.1 % for the sweep, whose true noise here is 1.1 %).
+    true_floor = 0.01 * np.std(x) / np.std(x[(2 * x.size) // 3:])
+    assert r["noise_floor"] == pytest.approx(true_floor, rel=0.3)
+    # A sweep's held-out third lies above the resonance, where a model fitted to the sweep's slow
+    # part errs 2.8 x the noise (before: 2.96 % against the inflated 5.1 %, now against 1.06 %).
+    assert r["final"] < (3.0 if kind == "swept_sine" else 1.6) * r["noise_floor"] and doc["unexplained"] == []
     final = doc["parameters"]["spring_stiffness_N_per_m"]["final"]
     assert final == pytest.approx(K, rel=0.02)
     if kind == "odd_multisine":
