@@ -138,9 +138,15 @@ def report_document(doc: dict, figures: list[tuple[Path, str]]) -> Report:
               f"{100 * f['residual_after']:.2f} %") for f in doc["findings"] for key, pv in f["parameters"].items()]
     findings = (Table("Findings", ("effect", "parameter", "value", "std", "NRMSE before", "after"), finds) if finds
                 else Table("Findings", ("result",), [("None.",)]))
-    errors = Table("Held-out simulation error", ("model", "rms", "NRMSE"),
-                   [(LABELS[n], f"{td[n]['rms']:.4g}", f"{100 * td[n]['nrmse']:.2f} %")
+    from avis.tools.diagnosis.rig_model import with_unit
+
+    v = doc.get("validation")
+    cols = ("model", "held-out rms", "NRMSE") + (("validation rms", "NRMSE") if v else ())
+    errors = Table("Simulation error (held-out part" + (f"; validation on {v['recording']})" if v else ")"), cols,
+                   [(LABELS[n], with_unit(td[n]["rms"], td.get("unit", "")), f"{100 * td[n]['nrmse']:.2f} %")
+                    + ((with_unit(v[n]["rms"], v["unit"]), f"{100 * v[n]['nrmse']:.2f} %") if v else ())
                     for n in ("nominal", "updated_linear", "final")])
+    paragraphs += [f"{f['effect']}: {f['reading']}." for f in doc["findings"] if f.get("reading")]
     return Report(title=title, verdict=doc["verdict"], ok=not doc["unexplained"],
                   paragraphs=tuple(paragraphs), tables=(params, findings, errors), figures=tuple(figures))
 
