@@ -40,11 +40,11 @@ def run_identify(args: argparse.Namespace) -> int:
     """``avis identify REC.csv --config RIG.yaml``."""
     from avis.config import ConfigError
     from avis.config.rewrite import updated_payload_text
-    from avis.tools.diagnosis.rig_frf import calibration, fit_rig_frf, rig_frf
+    from avis.tools.diagnosis.rig_frf import calibration, drive_column, fit_rig_frf, rig_frf
 
     try:
         rig, rec = _load(args)
-        u = rec[rig.input_column] * calibration(rec, rig.input_column, CommandError)
+        u = rec[drive_column(rig)] * calibration(rec, drive_column(rig), CommandError)
         y = rec[rig.output_column] * calibration(rec, rig.output_column, CommandError)
     except CommandError as exc:
         return fail(str(exc))

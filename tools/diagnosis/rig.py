@@ -37,8 +37,9 @@ from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, 
                                                choose_oversample, fit_equation_error, held_out_error,
                                                record_lines)
 from avis.tools.identification.rigs import SingleMountRig, rig_from_config
-from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf
-from avis.tools.diagnosis.rig_model import model_document, output_offset, read_rig_recording, reading, with_unit
+from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf, drive_column
+from avis.tools.diagnosis.rig_model import (model_document, output_offset, read_rig_recording, reading,
+                                            with_unit)
 from avis.tools.diagnosis.rig_stats import (ALPHA, held_out_test, input_correlation, nested_f_test,
                                             residual_floor)
 
@@ -77,15 +78,26 @@ class RigDiagnosis:
 
 
 def _signals(rec: Recording, rig, error) -> tuple[np.ndarray, np.ndarray]:
-    """The calibrated input and output of a rig recording, offsets kept."""
+    """The calibrated input and output of a rig recording, offsets kept (under base excitation the
+    output less the input: the relative acceleration the mount's equation predicts)."""
     read_rig_recording(rec, rig, error)  # the columns
-    u, y = (rec[c] * calibration(rec, c, error) for c in (rig.input_column, rig.output_column))
+    u, y = (rec[c] * calibration(rec, c, error) for c in (drive_column(rig), rig.output_column))
     if rec.n_samples < 2000:
         raise error(f"{rec.path}: {rec.n_samples} samples are too few for a rig diagnosis (at least 2000: a third is "
                     "held out, and the rest is split into blocks)")
     if np.std(u) == 0:
-        raise error(f"{rec.path}: column {rig.input_column!r} carries no excitation")
+        raise error(f"{rec.path}: column {drive_column(rig)!r} carries no excitation")
+    if rig.input == "base_accel":  # the mount's relative acceleration z'' = x'' - d'' (same units)
+        return u, y - u
     return u, y
+
+
+def time_domain(rig) -> bool:
+    """Whether a rig is diagnosed in the time domain: a single mount under force, or under base
+    acceleration seen by an accelerometer with m fixed (the relative motion is then force-driven)."""
+    if rig.kind != "single_mount":
+        return False
+    return rig.input == "force" or (rig.output == "accel" and "m" not in rig.fit)
 
 
 def _period_floor(u: np.ndarray, y: np.ndarray, fs: float) -> tuple[float | None, str, Bla | None, list]:
@@ -178,11 +190,11 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError,
     t0 = time.perf_counter()
     rec = read_rig_recording(recording, rig, error)
     fs = rec.sample_rate_hz
-    if rig.kind != "single_mount" or rig.input != "force":
-        # Actuator rigs, base excitation, acceleration output: linear models of the FRF.
+    if not time_domain(rig):
+        # Actuator rigs, base excitation with a displacement output or m fitted: linear models of the FRF.
         if validate is not None:
-            raise error(f"{rig.path}: --validate needs a single-mount rig under force input (this one is diagnosed "
-                        "on its FRF)")
+            raise error(f"{rig.path}: --validate needs a rig diagnosed in the time domain (a single mount under force, "
+                        "or under base acceleration with an accelerometer); this one is diagnosed on its FRF")
         try:
             doc = diagnose_rig_frf(rec, rig, rig.output_column)
         except ValueError as exc:
@@ -197,9 +209,13 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError,
     ne = (2 * n) // 3
     p = rig_from_config(rig)
     assert isinstance(p, SingleMountRig)  # the other rigs were diagnosed from their FRF above
+    base = rig.input == "base_accel"
+    # Under base excitation the mount's relative motion z = x - d obeys the force-driven equation with
+    # the inertial force -m d'' (seed eq. 14 for one corner, no actuator force): gain -m, tied to m.
     nominal = RigModel(p.mass_kg, p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m,
-                       p.actuator_damping_Ns_per_m, p.input_gain_N_per_unit)
-    free = sorted({FIT_FIELDS[f] for f in rig.fit}, key=lambda nm: list(PARAM_KEYS).index(nm))
+                       p.actuator_damping_Ns_per_m, -p.mass_kg if base else p.input_gain_N_per_unit)
+    free = sorted({FIT_FIELDS[f] for f in rig.fit} - ({"input_gain_N_per_unit"} if base else set()),
+                  key=lambda nm: list(PARAM_KEYS).index(nm))
     noise, noise_how, bla, parts = _period_floor(u, y, fs)
 
     u0 = float(np.mean(u[:ne]))
@@ -365,8 +381,10 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
             params[PARAM_KEYS[nm]] = {"nominal": getattr(nominal, nm), "updated": getattr(linear.model, nm),
                                       "std": std, "final": getattr(final.model, nm),
                                       "final_std": max(final_std.get(nm, 0.0), final.std.get(nm, 0.0))}
+    metric = METRIC + ("; under base excitation of the relative acceleration, output minus input" if
+                       rig.input == "base_accel" else "")
     residual = {"nominal": err["nominal"].nrmse, "parameters_updated": err["updated_linear"].nrmse,
-                "final": err["final"].nrmse, "noise_floor": floor, "metric": METRIC, "noise_floor_method": floor_how}
+                "final": err["final"].nrmse, "noise_floor": floor, "metric": metric, "noise_floor_method": floor_how}
     where = rig.output_column
     lin_err = err["updated_linear"].error
     mismatch = _bands(lin_err - lin_err.mean(), fs, where)
@@ -393,7 +411,7 @@ def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, part
                              "nonlinear": bla.nonlinear()}
     doc = {
         "format": FORMAT, "kind": "rig", "rig": rig.name, "recording": rec.path, "config": rig.path,
-        "channel": {"input": rig.input_column, "output": rig.output_column,
+        "channel": {"input": drive_column(rig), "output": rig.output_column,
                     "units": rec.meta.get("units") or {}, "calibration": rec.meta.get("calibration") or {}},
         "residual": residual, "parameters": params, "mismatch": mismatch, "findings": findings,
         "unexplained": unexplained, "excitation": excitation,

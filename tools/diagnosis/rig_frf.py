@@ -44,6 +44,12 @@ def calibration(rec, column: str, error=ValueError) -> float:
     return float(f)
 
 
+def drive_column(rig) -> str:
+    """The column that drives the rig: the base acceleration's (``signals.base``, default ``b1``) under
+    base excitation, else ``signals.input``."""
+    return (rig.base_column or rig.input_column) if rig.input == "base_accel" else rig.input_column
+
+
 def rig_frf(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, Any]:
     """The rig's measured FRF on its excited lines, with a standard deviation per line.
 
@@ -91,7 +97,7 @@ def _misfit(Hm: np.ndarray, H: np.ndarray) -> float:
 
 def diagnose_rig_frf(rec, rig, where: str) -> dict[str, Any]:
     """The avis-diagnosis/1 document of an actuator rig or a base-excited single mount."""
-    frf = rig_frf(rec[rig.input_column] * calibration(rec, rig.input_column),
+    frf = rig_frf(rec[drive_column(rig)] * calibration(rec, drive_column(rig)),
                   rec[rig.output_column] * calibration(rec, rig.output_column), rec.sample_rate_hz)
     if frf["freqs_hz"].size < 8:
         raise ValueError(f"{rec.path}: only {frf['freqs_hz'].size} excited lines; the rig fit needs a broadband input")
@@ -145,7 +151,7 @@ def diagnose_rig_frf(rec, rig, where: str) -> dict[str, Any]:
                f"final {100 * res['final']:.2f} % (noise floor {100 * floor:.2f} %)."
                + (" The final model does not explain the data." if unexplained else ""))
     return {"format": "avis-diagnosis/1", "kind": "rig", "rig": rig.name, "recording": rec.path, "config": rig.path,
-            "channel": {"input": rig.input_column, "output": rig.output_column,
+            "channel": {"input": drive_column(rig), "output": rig.output_column,
                         "units": rec.meta.get("units") or {}},
             "residual": res, "parameters": params, "mismatch": mismatch, "findings": findings,
             "unexplained": unexplained, "excitation": {k: v for k, v in frf.items() if k not in ("freqs_hz", "H", "std")},

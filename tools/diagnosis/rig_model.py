@@ -25,11 +25,15 @@ from typing import Any
 
 import numpy as np
 
+from avis.tools.diagnosis.rig_frf import drive_column
 from avis.tools.identification.rig_fit import RigModel, SimulationError, held_out_error
 
 MODEL_FORMAT = "avis-rig-model/1"
 EQUATION = ("m x'' + D x' + K x + k2 x^2 + k3 x^3 + k5 x^5 + c3 x'^3 + Fc tanh(x'/v_s) = g (u - u0); "
             "y = y0 + x (disp) or y = y0 + x'' (accel); u, y = recorded columns x calibration")
+BASE_EQUATION = ("z = x - d: m z'' + D z' + K z + k2 z^2 + k3 z^3 + k5 z^5 + c3 z'^3 + Fc tanh(z'/v_s) = g (u - u0) "
+                 "with g = -m and u the base acceleration d''; y = u + y0 + z'' (the output accelerometer); "
+                 "u, y = recorded columns x calibration")
 SYMBOLS = {"mass_kg": "m", "stiffness_N_per_m": "K", "damping_Ns_per_m": "D", "input_gain_N_per_unit": "g",
            "quadratic_N_per_m2": "k2", "cubic_N_per_m3": "k3", "quintic_N_per_m5": "k5",
            "cubic_damping_Ns3_per_m3": "c3", "coulomb_N": "Fc", "friction_velocity_m_per_s": "v_s"}
@@ -53,12 +57,14 @@ def model_document(model: RigModel, *, u0: float, y0: float, sample_rate_hz: flo
     from avis.tools.diagnosis.rig_frf import calibration
 
     units = rec.meta.get("units") or {}
-    doc: dict[str, Any] = {"format": MODEL_FORMAT, "equation": EQUATION, "output_kind": output}
+    base = rig.input == "base_accel"
+    doc: dict[str, Any] = {"format": MODEL_FORMAT, "equation": BASE_EQUATION if base else EQUATION,
+                           "output_kind": output, "input_kind": rig.input}
     doc.update({f.name: float(getattr(model, f.name)) for f in fields(model)})
     doc.update({
         "input_offset": float(u0), "output_offset": float(y0), "sample_rate_hz": float(sample_rate_hz),
-        "input": {"column": rig.input_column, "unit": units.get(rig.input_column, ""),
-                  "calibration": calibration(rec, rig.input_column)},
+        "input": {"column": drive_column(rig), "unit": units.get(drive_column(rig), ""),
+                  "calibration": calibration(rec, drive_column(rig))},
         "output": {"column": rig.output_column, "unit": units.get(rig.output_column, ""),
                    "calibration": calibration(rec, rig.output_column)},
         "symbols": SYMBOLS,
@@ -97,8 +103,9 @@ def read_model(source: str | Path | dict, error=ValueError) -> tuple[RigModel, d
         values[key] = float(v)
     for key in ("input_offset", "output_offset", "sample_rate_hz"):
         values.pop(key)
-    if values["mass_kg"] <= 0 or doc.get("output_kind") not in ("disp", "accel"):
-        raise error(f"{where}: mass_kg must be > 0 and output_kind disp or accel")
+    if (values["mass_kg"] <= 0 or doc.get("output_kind") not in ("disp", "accel")
+            or doc.get("input_kind", "force") not in ("force", "base_accel")):
+        raise error(f"{where}: mass_kg must be > 0, output_kind disp or accel, input_kind force or base_accel")
     return replace(RigModel(1.0, 1.0, 0.0), **values), doc
 
 
@@ -171,8 +178,8 @@ def simulate_recording(model_source: str | Path | dict, recording, rig=None, *, 
     except RecordingError as exc:
         raise error(str(exc)) from None
     cin, cout = doc["input"]["column"], doc["output"]["column"]
-    if rig is not None and (rig.input_column, rig.output_column) != (cin, cout):
-        raise error(f"{rig.path}: reads {rig.input_column} -> {rig.output_column}, the model was fitted to {cin} -> {cout}")
+    if rig is not None and (drive_column(rig), rig.output_column) != (cin, cout):
+        raise error(f"{rig.path}: reads {drive_column(rig)} -> {rig.output_column}, the model was fitted to {cin} -> {cout}")
     if not rec.has(cin):
         raise error(f"{rec.path}: the model's input column {cin!r} is missing (the recording has {', '.join(rec.columns)})")
     fs = rec.sample_rate_hz
@@ -180,13 +187,16 @@ def simulate_recording(model_source: str | Path | dict, recording, rig=None, *, 
     u = rec[cin] * u_cal
     held = doc.get("held_out") or {}
     steps = int(held.get("oversample") or choose_oversample(u, fs, max(model.natural_frequency_hz, 1e-6)))
+    base = doc.get("input_kind") == "base_accel"
     with np.errstate(all="ignore"):
         y = simulate(model, u - doc["input_offset"], fs, oversample=steps, output=doc["output_kind"]) + doc["output_offset"]
+    # Under base excitation the scores are of the relative acceleration, as the diagnosis scored them.
+    y_rel, y = y, y + (u if base else 0.0)
     out: dict[str, Any] = {"t": rec.t, "u": rec[cin], "input": cin, "output": cout, "scores": {},
                            "unit": (rec.meta.get("units") or {}).get(cout, doc["output"].get("unit", ""))}
     if rec.has(cout):
         y_cal = calibration(rec, cout, error)
-        meas = rec[cout] * y_cal
+        meas = rec[cout] * y_cal - (u if base else 0.0)
         warm = int(held.get("warmup_samples", 0))
         start, stop = int(held.get("start_sample", 0)), int(held.get("stop_sample", 0))
         if 0 < start < stop <= u.size:
@@ -194,7 +204,7 @@ def simulate_recording(model_source: str | Path | dict, recording, rig=None, *, 
             out["scores"]["held_out"] = {"start_sample": start, "stop_sample": stop, "warmup_samples": warm,
                                          "rms": e.rms, "nrmse": e.nrmse, "mean": e.mean}
         a = min(warm, u.size // 2)
-        err = meas[a:] - y[a:]
+        err = meas[a:] - y_rel[a:]
         out["scores"]["whole"] = {"start_sample": a, "stop_sample": int(u.size), "rms": float(np.sqrt(np.mean(err**2))),
                                   "nrmse": float(np.sqrt(np.mean(err**2)) / max(np.std(meas[a:]), 1e-300)),
                                   "mean": float(np.mean(err))}
@@ -216,7 +226,7 @@ def validate_identified(rig, params, frf_model, u_est: np.ndarray, y_est: np.nda
     from avis.tools.identification.rig_fit import choose_oversample
 
     rec = read_rig_recording(recording, rig, error)
-    u = rec[rig.input_column] * calibration(rec, rig.input_column, error)
+    u = rec[drive_column(rig)] * calibration(rec, drive_column(rig), error)
     y = rec[rig.output_column] * calibration(rec, rig.output_column, error)
     unit = (rec.meta.get("units") or {}).get(rig.output_column, "")
     fs = rec.sample_rate_hz
@@ -245,8 +255,9 @@ def read_rig_recording(recording, rig, error=ValueError):
         rec = recording if isinstance(recording, Recording) else read_recording(recording)
     except RecordingError as exc:
         raise error(str(exc)) from None
-    for col in (rig.input_column, rig.output_column):
+    for col in (drive_column(rig), rig.output_column):
         if not rec.has(col):
             raise error(f"{rec.path}: the rig file {rig.path} reads column {col!r}, the recording has "
                         f"{', '.join(rec.columns)} (set signals.input / signals.output in the rig file)")
     return rec
+

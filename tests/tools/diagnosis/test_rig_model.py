@@ -198,3 +198,46 @@ def test_validate_on_the_command_line(cubic_friction, rig, capsys):
     # misfit allows, in volts and as NRMSE.
     assert v["unit"] == "V" and 0.02 < v["nrmse"] < 0.5 and v["rms"] > 0
     assert "not used for the fit" in capsys.readouterr().out
+
+
+BASE_YAML = """format: avis-rig/1
+rig: shaker-rig
+kind: single_mount
+single_mount:
+  mass_kg: 1.0
+  spring_stiffness_N_per_m: {k}
+  actuator_damping_Ns_per_m: {d}
+  input: base_accel
+  output: accel
+  fit: [k, Da]
+"""
+
+
+@pytest.mark.parametrize("k3", [0.0, 3e5])
+def test_base_excited_rig_gets_the_nonlinear_candidates(k3, tmp_path):
+    """A shaker under the mount (base acceleration in, the mass's accelerometer out): the relative
+    motion z = x - d is force-driven by -m d'', so the time-domain path names the cubic spring."""
+    from avis.config import parse_rig
+    from avis.recording import write_recording
+
+    rig = parse_rig(BASE_YAML.format(k=1.1 * K, d=1.3 * D), str(tmp_path / "shaker.yaml"))
+    a_base = 0.01 * GAIN * ex.band_limited_noise(32, FS, BAND, seed=3).signal  # m/s^2: the force tests' level
+    z_acc = simulate(RigModel(MASS, K, D, -MASS, cubic_N_per_m3=k3), a_base, FS, oversample=16, output="accel")
+    y = a_base + z_acc
+    y = y + 0.01 * np.std(z_acc) * np.random.default_rng(4).standard_normal(y.size)
+    rec = write_recording(tmp_path / "shaker.csv", ["t", "b1", "y1"], np.column_stack([np.arange(y.size) / FS, a_base, y]),
+                          FS, {"units": {"b1": "m/s^2", "y1": "m/s^2"}})
+    doc = diagnose_rig(rec, rig).json
+    assert doc["final_model"]["input_kind"] == "base_accel" and doc["final_model"]["input_gain_N_per_unit"] == -MASS
+    # The updated linear K of a cubic rig is its best linear approximation (stiffer); the final one is K.
+    assert doc["parameters"]["spring_stiffness_N_per_m"]["final" if k3 else "updated"] == pytest.approx(K, rel=0.005)
+    if k3 == 0:
+        assert doc["findings"] == [] and doc["unexplained"] == []
+    else:
+        assert [f["effect"] for f in doc["findings"]] == ["cubic_stiffness"], doc["verdict"]
+        assert doc["findings"][0]["parameters"]["k3_N_per_m3"]["value"] == pytest.approx(k3, rel=0.05)
+        from avis.tools.diagnosis.rig_model import simulate_recording
+
+        sim = simulate_recording(doc, rec)  # the model document adds the base acceleration back
+        assert sim["scores"]["held_out"]["rms"] == pytest.approx(doc["time_domain"]["final"]["rms"], rel=1e-6)
+        assert np.std(sim["y"] - y) < 0.05 * np.std(z_acc)
