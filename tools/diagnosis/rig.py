@@ -454,7 +454,8 @@ def verdict(doc: dict) -> str:
         parts.append("The updated linear model simulates the held-out part worse than the nominal one: the linear "
                      "fit to the first two thirds does not carry over, the response depends on the level.")
     unit = td.get("unit", "")
-    floor_kind = "from the periods" if r["noise_floor_method"].startswith("spread") else "of the residual, no repeats"
+    floor_kind = ("from the periods" if r["noise_floor_method"].startswith("spread") else
+                  "of the residual: the input does not repeat, so this is noise plus any distortion the model leaves")
     parts.append(f"Held-out simulation NRMSE: nominal {100 * td['nominal']['nrmse']:.2f} %, updated linear "
                  f"{100 * td['updated_linear']['nrmse']:.2f} %, final {100 * td['final']['nrmse']:.2f} % "
                  f"(rms {with_unit(td['final']['rms'], unit)}; noise floor {100 * r['noise_floor']:.2f} % "

@@ -241,3 +241,25 @@ def test_base_excited_rig_gets_the_nonlinear_candidates(k3, tmp_path):
         sim = simulate_recording(doc, rec)  # the model document adds the base acceleration back
         assert sim["scores"]["held_out"]["rms"] == pytest.approx(doc["time_domain"]["final"]["rms"], rel=1e-6)
         assert np.std(sim["y"] - y) < 0.05 * np.std(z_acc)
+
+
+SWEEP = {"clean": {}, "cubic_stiffness": {"cubic_N_per_m3": 3e5}, "quadratic_stiffness": {"quadratic_N_per_m2": 2e3},
+         "cubic_stiffness+coulomb_friction": {"cubic_N_per_m3": 3e5, "coulomb_N": 2.0},
+         "cubic_damping": {"cubic_damping_Ns3_per_m3": 2.0}}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", sorted(SWEEP))
+@pytest.mark.parametrize("kind", ["band_limited_noise", "random_multisine"])
+def test_selection_over_seeds(case, kind, rig, tmp_path):
+    """Six noise realisations and excitations each: every effect named, nothing more, clean stays clean."""
+    for seed in range(6):
+        gen = (ex.band_limited_noise(32, FS, BAND, seed=seed + 20) if kind == "band_limited_noise"
+               else ex.multisine(1000, 8, FS, BAND, seed=seed + 20))
+        u = 0.01 * gen.signal
+        x = simulate(RigModel(MASS, K, D, GAIN, **SWEEP[case]), u, FS, oversample=16)
+        doc = diagnose_rig(write_rig_recording(tmp_path / "r.csv", u, x, noise=0.01 * np.std(x), seed=seed + 50),
+                           rig).json
+        named = sorted(f["effect"] for f in doc["findings"])
+        assert named == ([] if case == "clean" else sorted(case.split("+"))), (seed, doc["verdict"])
+        assert doc["unexplained"] == [] and doc["residual"]["final"] < 1.2 * doc["residual"]["noise_floor"]
