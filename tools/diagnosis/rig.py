@@ -33,7 +33,7 @@ import scipy.signal
 
 from avis.recording import Recording
 from avis.tools.identification.excitation import Bla, best_linear_approximation, detect_period
-from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
+from avis.tools.identification.rig_fit import (EFFECT_FIELDS, TIMING_EFFECT, TIMING_FIELD, EquationErrorFit, RigModel, SimulationError,
                                                choose_oversample, fit_equation_error, held_out_error,
                                                record_lines)
 from avis.tools.identification.rigs import SingleMountRig, rig_from_config
@@ -53,7 +53,9 @@ UNEXPLAINED_RATIO = 3.0
 BLOCKS = 4
 #: Effect -> (JSON parameter key, model field).
 EFFECT_KEYS = {"cubic_stiffness": "k3_N_per_m3", "quadratic_stiffness": "k2_N_per_m2", "coulomb_friction": "force_N",
-               "cubic_damping": "c3_Ns3_per_m3", "quintic_stiffness": "k5_N_per_m5"}
+               "cubic_damping": "c3_Ns3_per_m3", "quintic_stiffness": "k5_N_per_m5", TIMING_EFFECT: "delay_s"}
+#: The candidates: the nonlinear effects and the measurement layer's timing offset, name -> model field.
+CANDIDATES = {**EFFECT_FIELDS, TIMING_EFFECT: TIMING_FIELD}
 #: Config fit names -> model fields (k and ka both act on the total stiffness of one mount).
 FIT_FIELDS = {"m": "mass_kg", "k": "stiffness_N_per_m", "ka": "stiffness_N_per_m", "Da": "damping_Ns_per_m",
               "gain": "input_gain_N_per_unit"}
@@ -281,7 +283,7 @@ def _decay_s(m: RigModel) -> float:
 
 def _candidates(accepted: list[str]) -> list[str]:
     # The quintic spring is the next term of a polynomial spring: tried once the cubic one is in.
-    return [e for e in EFFECT_FIELDS if e not in accepted and (e != "quintic_stiffness" or "cubic_stiffness" in accepted)]
+    return [e for e in CANDIDATES if e not in accepted and (e != "quintic_stiffness" or "cubic_stiffness" in accepted)]
 
 
 def _select(fit, score, linear: EquationErrorFit, lin_err: SimulationError, ue, ye, fs, nominal, free,
@@ -329,7 +331,7 @@ def _select(fit, score, linear: EquationErrorFit, lin_err: SimulationError, ue, 
             tried[first]["refused"] = f"held-out F-test p = {ph:.2g} > {ALPHA:g}"
             break
         spread = _block_spread(ue, ye, fs, nominal, free, accepted + [best_e], output)
-        fld = EFFECT_FIELDS[best_e]
+        fld = CANDIDATES[best_e]
         value = getattr(best_f.model, fld)
         std = max(spread.get(fld, 0.0), best_f.std.get(fld, 0.0))
         if abs(value) < MIN_SIGNIFICANCE * std:

@@ -29,14 +29,15 @@ from avis.tools.diagnosis.rig_frf import drive_column
 from avis.tools.identification.rig_fit import RigModel, SimulationError, held_out_error
 
 MODEL_FORMAT = "avis-rig-model/1"
-EQUATION = ("m x'' + D x' + K x + k2 x^2 + k3 x^3 + k5 x^5 + c3 x'^3 + Fc tanh(x'/v_s) = g (u - u0); "
+EQUATION = ("m x'' + D x' + K x + k2 x^2 + k3 x^3 + k5 x^5 + c3 x'^3 + Fc tanh(x'/v_s) = g (u(t - tau) - u0); "
             "y = y0 + x (disp) or y = y0 + x'' (accel); u, y = recorded columns x calibration")
-BASE_EQUATION = ("z = x - d: m z'' + D z' + K z + k2 z^2 + k3 z^3 + k5 z^5 + c3 z'^3 + Fc tanh(z'/v_s) = g (u - u0) "
+BASE_EQUATION = ("z = x - d: m z'' + D z' + K z + k2 z^2 + k3 z^3 + k5 z^5 + c3 z'^3 + Fc tanh(z'/v_s) = g (u(t - tau) - u0) "
                  "with g = -m and u the base acceleration d''; y = u + y0 + z'' (the output accelerometer); "
                  "u, y = recorded columns x calibration")
 SYMBOLS = {"mass_kg": "m", "stiffness_N_per_m": "K", "damping_Ns_per_m": "D", "input_gain_N_per_unit": "g",
            "quadratic_N_per_m2": "k2", "cubic_N_per_m3": "k3", "quintic_N_per_m5": "k5",
-           "cubic_damping_Ns3_per_m3": "c3", "coulomb_N": "Fc", "friction_velocity_m_per_s": "v_s"}
+           "cubic_damping_Ns3_per_m3": "c3", "coulomb_N": "Fc", "friction_velocity_m_per_s": "v_s",
+           "input_delay_s": "tau"}
 
 
 def output_offset(model: RigModel, y_est: np.ndarray, output: str) -> float:
@@ -141,6 +142,9 @@ def reading(effect: str, value: float, model: RigModel, x_rms: float, v_rms: flo
     if effect == "cubic_damping":
         return (f"velocity-dependent damping: the tangent damping {100 * 3 * value * v_rms**2 / max(D, 1e-300):+.2g} % "
                 f"at the rms velocity {v_rms:.3g}")
+    if effect == "timing_offset":
+        return (f"timing offset: the output lags the input by {1e3 * value:.3g} ms more than the mount explains "
+                "(acquisition skew between the channels, or a delay in the drive's amplifier or filter)")
     if effect == "coulomb_friction":
         return (f"dry friction: a force of {value:.3g} opposing the motion, {100 * value / max(K * x_rms, 1e-300):.2g} % "
                 "of the rms spring force")

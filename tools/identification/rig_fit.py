@@ -48,6 +48,8 @@ import scipy.signal
 EFFECT_FIELDS = {"cubic_stiffness": "cubic_N_per_m3", "quadratic_stiffness": "quadratic_N_per_m2",
                  "coulomb_friction": "coulomb_N", "cubic_damping": "cubic_damping_Ns3_per_m3",
                  "quintic_stiffness": "quintic_N_per_m5"}
+#: The measurement layer's timing offset between input and output (a linear effect): name and model field.
+TIMING_EFFECT, TIMING_FIELD = "timing_offset", "input_delay_s"
 #: Oversampling of the simulation and of the nonlinear regressors.
 OVERSAMPLE = 4
 
@@ -66,6 +68,8 @@ class RigModel:
         v_s of the smoothed friction law.
     cubic_damping_Ns3_per_m3, quintic_N_per_m5 : float
         c3 and k5 (0: effect absent).
+    input_delay_s : float
+        tau: the rig responds to u(t - tau) (a timing offset between the input and output channels).
     """
 
     mass_kg: float
@@ -78,6 +82,7 @@ class RigModel:
     friction_velocity_m_per_s: float = 1e-3
     cubic_damping_Ns3_per_m3: float = 0.0
     quintic_N_per_m5: float = 0.0
+    input_delay_s: float = 0.0
 
     @property
     def linear(self) -> bool:
@@ -122,6 +127,15 @@ def choose_oversample(u: np.ndarray, sample_rate_hz: float, natural_frequency_hz
     return int(min(max_factor, max(1, np.ceil(need))))
 
 
+def delay(u: np.ndarray, samples: float) -> np.ndarray:
+    """u(t - samples / fs), band-limited (a phase shift on the DFT lines; the record's end wraps into its
+    first ``samples``, which the simulation's warm-up covers)."""
+    u = np.asarray(u, float)
+    n = u.size
+    k = np.fft.rfftfreq(n)
+    return np.fft.irfft(np.fft.rfft(u) * np.exp(-2j * np.pi * k * samples), n)
+
+
 def upsample(u: np.ndarray, factor: int) -> np.ndarray:
     """Band-limited interpolation to ``factor`` times the rate (polyphase FIR, Kaiser window)."""
     return scipy.signal.resample_poly(np.asarray(u, float), factor, 1) if factor > 1 else np.asarray(u, float)
@@ -150,6 +164,8 @@ def simulate(model: RigModel, u: np.ndarray, sample_rate_hz: float, *, oversampl
         raise ValueError(f"output must be disp or accel, got {output!r}")
     R = max(1, int(oversample))
     h = 1.0 / (sample_rate_hz * R)
+    if model.input_delay_s:
+        u = delay(u, model.input_delay_s * sample_rate_hz)
     w = model.input_gain_N_per_unit * upsample(u, R)
     Phi, Ga, Gb = _foh_matrices(model, h)
     if model.linear:
@@ -243,6 +259,8 @@ def _band_limited_regressors(y: np.ndarray, fs: float, effects: Sequence[str], R
     xu = upsample(y, R)
     out = {}
     for e in effects:
+        if e == TIMING_EFFECT:  # linear: no regressor of its own
+            continue
         if e == "cubic_stiffness":
             phi = xu**3
         elif e == "quadratic_stiffness":
@@ -371,22 +389,31 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
                              oversample=oversample, output=output)
     s, X, U, v_scale = lines.s, lines.X, lines.U, lines.v_scale
     phis = lines.phis
+    timing = TIMING_EFFECT in effects
+    effects = [e for e in effects if e != TIMING_EFFECT]
     w0 = 2 * np.pi * start.natural_frequency_hz or 1.0
-    # Columns: free parameters, then the leakage polynomial c0 + c1 (s / w0).
-    names = list(LINEAR_FIELDS)
-    cols = {"input_gain_N_per_unit": U, "mass_kg": -(s**2) * X, "damping_Ns_per_m": -s * X, "stiffness_N_per_m": -X}
-    for e in effects:
-        names.append(EFFECT_FIELDS[e])
-        cols[EFFECT_FIELDS[e]] = -phis[e]
     free = free_lin + [EFFECT_FIELDS[e] for e in effects]
-    rhs = -sum(getattr(start, nm) * cols[nm] for nm in LINEAR_FIELDS if nm not in free_lin)
     leak = [np.ones_like(s), s / w0]
     if lines.output == "accel":  # X = Y / s^2 adds the integration constants' leakage, (a + b s) / s^2
         leak += [w0 / s, (w0 / s) ** 2]
-    Acomplex = np.column_stack([cols[nm] for nm in free] + leak)
+
+    def system(m: RigModel) -> tuple[np.ndarray, np.ndarray]:
+        # Columns: free parameters, the timing correction, then the leakage polynomial c0 + c1 (s / w0).
+        # The input delayed by the current tau, U exp(-s tau); a correction dtau enters linearised,
+        # g U exp(-s tau) (1 - s dtau), as the column -s U exp(-s tau) with coefficient g dtau.
+        Ut = U * np.exp(-s * m.input_delay_s) if m.input_delay_s else U
+        cols = {"input_gain_N_per_unit": Ut, "mass_kg": -(s**2) * X, "damping_Ns_per_m": -s * X,
+                "stiffness_N_per_m": -X}
+        for e in effects:
+            cols[EFFECT_FIELDS[e]] = -phis[e]
+        rhs = -sum(getattr(start, nm) * cols[nm] for nm in LINEAR_FIELDS if nm not in free_lin)
+        extra = [-s * Ut] if timing else []
+        return np.column_stack([cols[nm] for nm in free] + extra + leak), np.asarray(rhs) * np.ones_like(s)
+
     model = start
     cov = None
-    for _ in range(max(1, iterations)):
+    for _ in range(max(1, iterations + (2 if timing else 0))):
+        Acomplex, rhs = system(model)
         den = model.mass_kg * s**2 + model.damping_Ns_per_m * s + model.stiffness_N_per_m
         # Output error in the measured quantity: displacement, or acceleration (|s|^2 X).
         wt = (np.abs(s) ** 2 if lines.output == "accel" else 1.0) / np.maximum(np.abs(den), 1e-300)
@@ -406,8 +433,18 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
         sigma2 = float(resid @ resid) / dof
         cov = sigma2 * AtA_inv / np.outer(colscale, colscale)
         model = replace(model, **{nm: float(v) for nm, v in zip(free, theta[: len(free)])})
+        if timing:
+            g = model.input_gain_N_per_unit
+            model = replace(model, input_delay_s=model.input_delay_s + float(theta[len(free)]) / g)
         if model.mass_kg <= 0 or model.stiffness_N_per_m <= 0:
             break
+    if timing and cov is not None:
+        # The delay's variance from its correction's, (std of g dtau) / |g|.
+        k = len(free)
+        cov = cov.copy()
+        cov[k, :] /= model.input_gain_N_per_unit
+        cov[:, k] /= model.input_gain_N_per_unit
+        free = free + ["input_delay_s"]
     if "coulomb_N" in free:
         model = replace(model, friction_velocity_m_per_s=v_scale)
     std = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(free)} if cov is not None else {}

@@ -52,6 +52,9 @@ def _integrate(doc: dict, u: np.ndarray, fs: float, R: int = 8) -> np.ndarray:
     m, K_, D_, g = doc["mass_kg"], doc["stiffness_N_per_m"], doc["damping_Ns_per_m"], doc["input_gain_N_per_unit"]
     k2, k3, k5 = doc["quadratic_N_per_m2"], doc["cubic_N_per_m3"], doc["quintic_N_per_m5"]
     c3, fc, vs = doc["cubic_damping_Ns3_per_m3"], doc["coulomb_N"], doc["friction_velocity_m_per_s"]
+    if doc.get("input_delay_s"):  # u(t - tau): a phase shift of the record's DFT lines
+        k = np.fft.rfftfreq(u.size)
+        u = np.fft.irfft(np.fft.rfft(u) * np.exp(-2j * np.pi * k * doc["input_delay_s"] * fs), u.size)
     w = (g * scipy.signal.resample_poly(u - doc["input_offset"], R, 1)).tolist()
     h = 1.0 / (fs * R)
 
@@ -125,6 +128,16 @@ def test_asymmetric_spring_is_named_and_nothing_else(rig, tmp_path):
     assert "asymmetric" in doc["findings"][0]["reading"]
     # The even spring shifts the mean deflection: the model's output offset carries it back.
     assert doc["time_domain"]["final"]["mean"] == pytest.approx(0.0, abs=0.2 * doc["time_domain"]["final"]["rms"])
+
+
+def test_timing_offset_between_the_channels_is_named_with_the_cubic_spring(rig, tmp_path):
+    """The measurement layer's timing offset (the output channel 0.4 samples late) next to the physics."""
+    doc = diagnose_rig(_record(tmp_path, "late", cubic_N_per_m3=3e5, input_delay_s=0.4 / FS), rig).json
+    found = {f["effect"]: f for f in doc["findings"]}
+    assert set(found) == {"cubic_stiffness", "timing_offset"}, doc["verdict"]
+    assert found["timing_offset"]["parameters"]["delay_s"]["value"] == pytest.approx(0.4 / FS, rel=0.02)
+    assert found["cubic_stiffness"]["parameters"]["k3_N_per_m3"]["value"] == pytest.approx(3e5, rel=0.03)
+    assert doc["final_model"]["input_delay_s"] == pytest.approx(0.4 / FS, rel=0.02)
 
 
 def test_validate_scores_the_fit_on_a_second_recording(rig, tmp_path):
@@ -245,7 +258,7 @@ def test_base_excited_rig_gets_the_nonlinear_candidates(k3, tmp_path):
 
 SWEEP = {"clean": {}, "cubic_stiffness": {"cubic_N_per_m3": 3e5}, "quadratic_stiffness": {"quadratic_N_per_m2": 2e3},
          "cubic_stiffness+coulomb_friction": {"cubic_N_per_m3": 3e5, "coulomb_N": 2.0},
-         "cubic_damping": {"cubic_damping_Ns3_per_m3": 2.0}}
+         "cubic_damping": {"cubic_damping_Ns3_per_m3": 2.0}, "timing_offset": {"input_delay_s": 0.4 / FS}}
 
 
 @pytest.mark.slow
