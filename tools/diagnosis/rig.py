@@ -461,7 +461,8 @@ def verdict(doc: dict) -> str:
     parts.append(f"Held-out simulation NRMSE: nominal {100 * td['nominal']['nrmse']:.2f} %, updated linear "
                  f"{100 * td['updated_linear']['nrmse']:.2f} %, final {100 * td['final']['nrmse']:.2f} % "
                  f"(rms {with_unit(td['final']['rms'], unit)}; noise floor {100 * r['noise_floor']:.2f} % "
-                 f"{floor_kind}).")
+                 f"{floor_kind}" + ("; the final model is at the noise" if r["final"] <= 1.05 * r["noise_floor"]
+                                    else "") + ").")
     if "validation" in doc:
         v = doc["validation"]
         parts.append(f"On {Path(v['recording']).name} (not used for any fit): NRMSE nominal "

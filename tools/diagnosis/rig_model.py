@@ -117,12 +117,19 @@ def score_model(model: RigModel, doc: dict[str, Any], u: np.ndarray, y: np.ndarr
                           oversample=oversample, offsets=(doc["input_offset"], doc["output_offset"]))
 
 
+#: Units :func:`with_unit` gives an SI prefix.
+PREFIXABLE = frozenset({"V", "m", "N", "A", "m/s", "m/s^2", "m/s2", "Pa", "W", "rad", "rad/s", "rad/s^2"})
+
+
 def with_unit(value: float, unit: str) -> str:
-    """``0.00043, 'V'`` -> ``'0.433 mV'``: an SI prefix for a plain unit, the number alone without one."""
+    """``0.00043, 'V'`` -> ``'0.43 mV'``: the largest SI prefix that leaves at least 0.1 (a plain unit),
+    the number alone without a unit."""
     if not unit:
         return f"{value:.3g}"
+    if unit not in PREFIXABLE or value == 0:  # a unit with a prefix of its own (mV, mm/s^2) stays as it is
+        return f"{value:.3g} {unit}"
     for factor, prefix in ((1.0, ""), (1e-3, "m"), (1e-6, "u"), (1e-9, "n")):
-        if abs(value) >= factor or factor == 1e-9:
+        if abs(value) >= 0.1 * factor or factor == 1e-9:
             return f"{value / factor:.3g} {prefix}{unit}"
     return f"{value:.3g} {unit}"  # pragma: no cover
 

@@ -276,3 +276,9 @@ def test_selection_over_seeds(case, kind, rig, tmp_path):
         named = sorted(f["effect"] for f in doc["findings"])
         assert named == ([] if case == "clean" else sorted(case.split("+"))), (seed, doc["verdict"])
         assert doc["unexplained"] == [] and doc["residual"]["final"] < 1.2 * doc["residual"]["noise_floor"]
+
+
+def test_errors_are_stated_in_the_recorded_units_with_a_prefix():
+    assert with_unit(4.08e-4, "V") == "0.408 mV" and with_unit(-1.9e-6, "V") == "-1.9 uV"
+    assert with_unit(0.068, "m/s^2") == "68 mm/s^2" and with_unit(0.068, "mm/s^2") == "0.068 mm/s^2"
+    assert with_unit(0.5, "") == "0.5" and with_unit(0.0, "V") == "0 V"

@@ -54,7 +54,7 @@ def test_silverbox_held_out_and_validated_between_its_halves(tmp_path):
         assert doc["findings"][0]["effect"] == "cubic_stiffness"
         assert doc["findings"][0]["parameters"]["k3_N_per_m3"]["value"] == pytest.approx(7.34e5, rel=0.01)
         td, v, r = doc["time_domain"], doc["validation"], doc["residual"]
-        assert td["unit"] == v["unit"] == "V" and " uV" in doc["verdict"]
+        assert td["unit"] == v["unit"] == "V" and " mV" in doc["verdict"]
         assert r["noise_floor"] < r["final"] < 2 * r["noise_floor"]
         assert v["noise_floor"] < v["final"]["nrmse"] < 0.01 and v["final"]["rms"] < 0.5e-3  # volts
         assert abs(v["final"]["mean"]) < 0.05 * v["final"]["rms"]  # the model's offsets carry over
