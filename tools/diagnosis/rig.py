@@ -223,7 +223,7 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError,
     ref = max(float(np.std(y[ne:])), 1e-300)
     floor, floor_how = _floor(noise, noise_how, u[ne:], cur_err, ref)
     u0_, y0 = offsets(current.model)
-    held = {"start_sample": ne, "stop_sample": n, "warmup_samples": warm, "oversample": steps,
+    held = {"recording": rec.path, "start_sample": ne, "stop_sample": n, "warmup_samples": warm, "oversample": steps,
             "rms": cur_err.rms, "nrmse": cur_err.nrmse, "mean": cur_err.mean}
     model_doc = model_document(current.model, u0=u0_, y0=y0, sample_rate_hz=fs, output=output, rig=rig, rec=rec,
                                held_out=held)

@@ -177,7 +177,7 @@ def simulate_recording(model_source: str | Path | dict, recording, rig=None, *, 
     dict
         ``t``, ``u`` (recorded), ``y`` (simulated, in recorded units of the output column), the
         column names, and ``scores``: the error over the diagnosis's held-out window (when the
-        recording is long enough) and over the whole record after the model's warm-up.
+        recording is the diagnosed one) and over the whole record after the model's warm-up.
     """
     from avis.recording import Recording, RecordingError, read_recording
     from avis.tools.diagnosis.rig_frf import calibration
@@ -210,7 +210,9 @@ def simulate_recording(model_source: str | Path | dict, recording, rig=None, *, 
         meas = rec[cout] * y_cal - (u if base else 0.0)
         warm = int(held.get("warmup_samples", 0))
         start, stop = int(held.get("start_sample", 0)), int(held.get("stop_sample", 0))
-        if 0 < start < stop <= u.size:
+        # The held-out window belongs to the diagnosed recording, not to any other one.
+        same = "recording" not in held or Path(str(held["recording"])).resolve() == Path(str(rec.path)).resolve()
+        if same and 0 < start < stop <= u.size:
             e = score_model(model, doc, u, meas, start, stop, warm, steps)
             out["scores"]["held_out"] = {"start_sample": start, "stop_sample": stop, "warmup_samples": warm,
                                          "rms": e.rms, "nrmse": e.nrmse, "mean": e.mean}
