@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from avis.cli.batch_options import add_batch_arguments
 
     add_batch_arguments(parser, "with a folder: diagnose its files")
+    parser.add_argument("--validate", metavar="REC2.csv", default=None,
+                        help="rig files: also score the models fitted on REC.csv on this second recording of the rig")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
 
     from avis.errors import InputError
     from avis.tools.identification.context import checked_payload
+
+    if getattr(args, "validate", None):
+        return fail("--validate scores a rig model on a second recording: it needs a rig file (avis-rig/1) as --config")
 
     t0 = time.perf_counter()  # the time printed at the end is the command's wall time
     try:

@@ -9,17 +9,21 @@ A rig recording has one input column and one output column (shared/docs/diagnosi
    band and by excitation level, against the noise floor; and for periodic excitation the
    best linear approximation's distortion at non-excited lines (:mod:`excitation`), direct
    evidence that the rig is not linear.
-3. **Named physics**: the rig's nonlinear effects (:data:`rig_fit.EFFECT_FIELDS`) fitted one at
-   a time (greedy forward selection, as the table's diagnosis does) and accepted only when the
-   model with the effect simulates the held-out last third of the record clearly better, from
-   the recorded input, than the model without it. An effect whose fitted coefficient is not
-   significant against its spread over blocks of the record is refused.
+3. **Named physics**: the rig's nonlinear effects (:data:`rig_fit.EFFECT_FIELDS`) and the
+   measurement layer's timing offset fitted one at a time (greedy forward selection, as the
+   table's diagnosis does) and kept only when the tests of :mod:`rig_stats` agree: the fit's
+   F-test with the effect's parameter counted, the held-out simulation's F-test on its
+   effective samples, and the coefficient against its spread over blocks of the record.
 
 Every residual is the held-out simulation NRMSE (rms of measured minus simulated output over
-the rms of the output), so nominal, updated and final compare on one scale; the noise floor is
-on the same scale (from the spread over periods when the input repeats, else from the
-coherence, an upper bound since it counts distortion as noise). When the final residual stays
-above 3 x the noise floor the ``unexplained`` list says where it sits.
+the rms of the output, the complete model with its offsets simulated from the recorded input),
+so nominal, updated and final compare on one scale; the noise floor is on the same scale (from
+the spread over periods when the input repeats, else from the local polynomial method on the
+final model's held-out error, :mod:`rig_stats`). When the final residual stays above 3 x the
+noise floor the ``unexplained`` list says where it sits. The final model goes into the document
+as a simulable ``avis-rig-model/1`` (:mod:`rig_model`); ``validate`` scores the fit on a second
+recording. A mount under base excitation with an accelerometer takes this path in its relative
+motion (the inertial force -m d'' drives it).
 """
 from __future__ import annotations
 
@@ -29,39 +33,34 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.signal
 
-from avis.recording import Recording, RecordingError, read_recording
-from avis.tools.identification.excitation import (Bla, best_linear_approximation, detect_period,
-                                                  local_polynomial_noise)
-from avis.tools.identification.rig_fit import (EFFECT_FIELDS, EquationErrorFit, RigModel, SimulationError,
-                                               choose_oversample, fit_equation_error, held_out_error,
-                                               record_lines)
+from avis.recording import Recording
+from avis.tools.identification.excitation import Bla, best_linear_approximation, detect_period
+from avis.tools.identification.rig_fit import (EFFECT_FIELDS, TIMING_EFFECT, TIMING_FIELD, EquationErrorFit,
+                                               RigModel, SimulationError, choose_oversample, fit_equation_error,
+                                               held_out_error, record_lines)
 from avis.tools.identification.rigs import SingleMountRig, rig_from_config
-from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf
+from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf, drive_column
+from avis.tools.diagnosis.rig_document import FORMAT, PARAM_KEYS, UNEXPLAINED_RATIO, document, verdict  # noqa: F401
+from avis.tools.diagnosis.rig_model import model_document, output_offset, read_rig_recording, reading
+from avis.tools.diagnosis.rig_stats import (ALPHA, held_out_test, input_correlation, nested_f_test,
+                                            residual_floor)
 
-FORMAT = "avis-diagnosis/1"
-#: An effect is accepted when it lowers the held-out rms error by at least this factor ...
-MIN_IMPROVEMENT = 0.8
-#: ... and its coefficient exceeds this many standard deviations (spread over blocks).
+#: An effect's coefficient must exceed this many standard deviations (spread over blocks), besides
+#: the fit's F-test and the held-out test of :mod:`rig_stats`.
 MIN_SIGNIFICANCE = 4.0
-#: Candidates within this fraction of the best held-out rms are reported as indistinguishable.
-ALIKE = 0.05
-#: Final residual above this multiple of the noise floor: the model does not explain the data.
-UNEXPLAINED_RATIO = 3.0
-#: A candidate is simulated only when its fit residual is below this fraction of the current one.
-SCREEN = 0.95
 #: Blocks of the estimation part refitted for the parameters' spread.
 BLOCKS = 4
 #: Effect -> (JSON parameter key, model field).
-EFFECT_KEYS = {"cubic_stiffness": "k3_N_per_m3", "quadratic_stiffness": "k2_N_per_m2", "coulomb_friction": "force_N"}
+EFFECT_KEYS = {"cubic_stiffness": "k3_N_per_m3", "quadratic_stiffness": "k2_N_per_m2", "coulomb_friction": "force_N",
+               "cubic_damping": "c3_Ns3_per_m3", "quintic_stiffness": "k5_N_per_m5", TIMING_EFFECT: "delay_s"}
+#: The candidates: the nonlinear effects and the measurement layer's timing offset, name -> model field.
+CANDIDATES = {**EFFECT_FIELDS, TIMING_EFFECT: TIMING_FIELD}
 #: Config fit names -> model fields (k and ka both act on the total stiffness of one mount).
 FIT_FIELDS = {"m": "mass_kg", "k": "stiffness_N_per_m", "ka": "stiffness_N_per_m", "Da": "damping_Ns_per_m",
               "gain": "input_gain_N_per_unit"}
-PARAM_KEYS = {"mass_kg": "mass_kg", "stiffness_N_per_m": "spring_stiffness_N_per_m",
-              "damping_Ns_per_m": "actuator_damping_Ns_per_m", "input_gain_N_per_unit": "input_gain_N_per_unit"}
-METRIC = ("held-out simulation NRMSE: rms of measured minus simulated output over the rms of the measured output, "
-          "simulated from the recorded input over the last third of the record (not used for any fit)")
+
+
 
 
 @dataclass
@@ -79,66 +78,51 @@ class RigDiagnosis:
 
 
 def _signals(rec: Recording, rig, error) -> tuple[np.ndarray, np.ndarray]:
-    for col in (rig.input_column, rig.output_column):
-        if not rec.has(col):
-            raise error(f"{rec.path}: the rig file {rig.path} reads column {col!r}, the recording has "
-                        f"{', '.join(rec.columns)} (set signals.input / signals.output)")
-    u, y = (rec[c] * calibration(rec, c, error) for c in (rig.input_column, rig.output_column))
+    """The calibrated input and output of a rig recording, offsets kept (under base excitation the
+    output less the input: the relative acceleration the mount's equation predicts)."""
+    read_rig_recording(rec, rig, error)  # the columns
+    u, y = (rec[c] * calibration(rec, c, error) for c in (drive_column(rig), rig.output_column))
     if rec.n_samples < 2000:
         raise error(f"{rec.path}: {rec.n_samples} samples are too few for a rig diagnosis (at least 2000: a third is "
                     "held out, and the rest is split into blocks)")
     if np.std(u) == 0:
-        raise error(f"{rec.path}: column {rig.input_column!r} carries no excitation")
-    return u - u.mean(), y - y.mean()
+        raise error(f"{rec.path}: column {drive_column(rig)!r} carries no excitation")
+    if rig.input == "base_accel":  # the mount's relative acceleration z'' = x'' - d'' (same units)
+        return u, y - u
+    return u, y
 
 
-def _noise_floor(u: np.ndarray, y: np.ndarray, held_out: slice, bla: Bla | None) -> tuple[float, str]:
-    """Output noise rms over the held-out output's rms, and how the noise was estimated."""
-    ref = float(np.std(y[held_out]))
-    if bla is not None:
-        part = bla.part
-        P = part.period_samples
-        use = bla.n_periods
-        yy = y[part.stop - use * P: part.stop].reshape(use, P)
-        noise = float(np.sqrt(np.mean(yy.var(axis=0, ddof=1))))
-        return noise / ref, f"spread of the output over {use} periods of {P} samples"
-    var = local_polynomial_noise(u, y)
-    # Parseval for the one-sided DFT: mean square = (2 sum |Y_k|^2 - |Y_0|^2) / n^2.
-    noise = float(np.sqrt(2 * np.sum(var[1:]) / y.size**2))
-    return noise / ref, ("local polynomial method (smooth local FRF and transient per line): an upper bound, it "
-                         "counts stochastic nonlinear distortion as noise")
+def time_domain(rig) -> bool:
+    """Whether a rig is diagnosed in the time domain: a single mount under force, or under base
+    acceleration seen by an accelerometer with m fixed (the relative motion is then force-driven)."""
+    if rig.kind != "single_mount":
+        return False
+    return rig.input == "force" or (rig.output == "accel" and "m" not in rig.fit)
 
 
-def _bands(err: np.ndarray, fs: float, where: str) -> list[dict]:
-    """Where the error's power sits: the smallest set of octave bands holding 80 % of it."""
-    nper = min(2048, err.size // 4)
-    f, P = scipy.signal.welch(err, fs, nperseg=nper)
-    edges = [0.0] + list(fs / 2 / 2.0 ** np.arange(7, -1, -1))
-    total = float(np.sum(P)) or 1.0
-    bands = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        m = (f >= lo) & (f < hi) if hi < fs / 2 else (f >= lo)
-        bands.append((float(np.sum(P[m])) / total, lo, hi))
-    bands.sort(reverse=True)
-    out, acc = [], 0.0
-    for share, lo, hi in bands:
-        if acc >= 0.8:
-            break
-        acc += share
-        out.append({"where": where, "band_hz": [round(lo, 3), round(hi, 3)], "share": round(share, 3)})
-    return out
+def _period_floor(u: np.ndarray, y: np.ndarray, fs: float) -> tuple[float | None, str, Bla | None, list]:
+    """Output noise rms from the spread over periods (None when the input does not repeat)."""
+    uc, yc = u - u.mean(), y - y.mean()
+    parts = detect_period(uc)
+    blas = [best_linear_approximation(uc, yc, fs, pt) for pt in parts if pt.n_periods >= 3]
+    bla = max(blas, key=lambda b: b.n_periods) if blas else None
+    if bla is None:
+        return None, "", None, parts
+    P, use = bla.part.period_samples, bla.n_periods
+    yy = yc[bla.part.stop - use * P: bla.part.stop].reshape(use, P)
+    noise = float(np.sqrt(np.mean(yy.var(axis=0, ddof=1))))
+    return noise, f"spread of the output over {use} periods of {P} samples", bla, parts
 
 
-def _levels(err: np.ndarray, meas: np.ndarray, fs: float) -> dict[str, float]:
-    """Relative error by output level (thirds of the local rms over 0.1 s windows)."""
-    w = max(8, int(0.1 * fs))
-    nwin = err.size // w
-    e = np.sqrt(np.mean(err[: nwin * w].reshape(nwin, w) ** 2, axis=1))
-    a = np.sqrt(np.mean(meas[: nwin * w].reshape(nwin, w) ** 2, axis=1))
-    order = np.argsort(a)
-    thirds = np.array_split(order, 3)
-    return {name: float(np.sqrt(np.mean(e[idx] ** 2)) / max(np.sqrt(np.mean(a[idx] ** 2)), 1e-300))
-            for name, idx in zip(("low", "middle", "high"), thirds)}
+RESIDUAL_FLOOR = ("local polynomial method on the final model's held-out error (the input does not repeat): what is "
+                  "not a smooth linear response to the input; noise plus any distortion the final model leaves, "
+                  "never above the final residual, so a residual far above it means missing linear dynamics")
+
+
+def _floor(noise: float | None, how: str, u: np.ndarray, e: SimulationError, ref: float) -> tuple[float, str]:
+    if noise is not None:
+        return noise / ref, how
+    return residual_floor(u, e.error) / ref, RESIDUAL_FLOOR
 
 
 def _block_spread(u: np.ndarray, y: np.ndarray, fs: float, start: RigModel, free: list[str],
@@ -155,7 +139,8 @@ def _block_spread(u: np.ndarray, y: np.ndarray, fs: float, start: RigModel, free
     return {nm: float(np.std(v, ddof=1) / np.sqrt(len(v))) for nm, v in vals.items()}
 
 
-def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) -> RigDiagnosis:
+def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError,
+                 validate: str | Path | Recording | None = None) -> RigDiagnosis:
     """Diagnose a single-mount rig recording against its rig configuration.
 
     Parameters
@@ -166,19 +151,18 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         domain (module docstring); any other rig on its FRF (:mod:`rig_frf`).
     error : type
         Exception raised for unusable input (the caller's InputError subclass).
+    validate : path or Recording, optional
+        A second recording of the same rig: the models fitted on ``recording`` are also scored on
+        the whole of it (after a warm-up), as ``validation`` in the document.
     """
     t0 = time.perf_counter()
-    try:
-        rec = recording if isinstance(recording, Recording) else read_recording(recording)
-    except RecordingError as exc:
-        raise error(str(exc)) from None
+    rec = read_rig_recording(recording, rig, error)
     fs = rec.sample_rate_hz
-    if rig.kind != "single_mount" or rig.input != "force":
-        # Actuator rigs, base excitation, acceleration output: linear models of the FRF.
-        for col in (rig.input_column, rig.output_column):
-            if not rec.has(col):
-                raise error(f"{rec.path}: the rig file {rig.path} reads column {col!r}, the recording has "
-                            f"{', '.join(rec.columns)} (set signals.input / signals.output)")
+    if not time_domain(rig):
+        # Actuator rigs, base excitation with a displacement output or m fitted: linear models of the FRF.
+        if validate is not None:
+            raise error(f"{rig.path}: --validate needs a rig diagnosed in the time domain (a single mount under force, "
+                        "or under base acceleration with an accelerometer); this one is diagnosed on its FRF")
         try:
             doc = diagnose_rig_frf(rec, rig, rig.output_column)
         except ValueError as exc:
@@ -193,16 +177,17 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     ne = (2 * n) // 3
     p = rig_from_config(rig)
     assert isinstance(p, SingleMountRig)  # the other rigs were diagnosed from their FRF above
+    base = rig.input == "base_accel"
+    # Under base excitation the mount's relative motion z = x - d obeys the force-driven equation with
+    # the inertial force -m d'' (seed eq. 14 for one corner, no actuator force): gain -m, tied to m.
     nominal = RigModel(p.mass_kg, p.spring_stiffness_N_per_m + p.actuator_stiffness_N_per_m,
-                       p.actuator_damping_Ns_per_m, p.input_gain_N_per_unit)
-    free = sorted({FIT_FIELDS[f] for f in rig.fit}, key=lambda nm: list(PARAM_KEYS).index(nm))
+                       p.actuator_damping_Ns_per_m, -p.mass_kg if base else p.input_gain_N_per_unit)
+    free = sorted({FIT_FIELDS[f] for f in rig.fit} - ({"input_gain_N_per_unit"} if base else set()),
+                  key=lambda nm: list(PARAM_KEYS).index(nm))
+    noise, noise_how, bla, parts = _period_floor(u, y, fs)
 
-    parts = detect_period(u)
-    blas = [best_linear_approximation(u, y, fs, pt) for pt in parts if pt.n_periods >= 3]
-    bla = max(blas, key=lambda b: b.n_periods) if blas else None
-    floor, floor_how = _noise_floor(u, y, slice(ne, n), bla)
-
-    ue, ye = u[:ne] - u[:ne].mean(), y[:ne] - y[:ne].mean()
+    u0 = float(np.mean(u[:ne]))
+    ue, ye = u[:ne] - u0, y[:ne] - y[:ne].mean()
     lines = record_lines(ue, ye, fs, output=output)
 
     def fit(effects: list[str]) -> EquationErrorFit:
@@ -210,14 +195,17 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
 
     steps = choose_oversample(u, fs, max(nominal.natural_frequency_hz, 1e-6))
 
+    def offsets(model: RigModel) -> tuple[float, float]:
+        return u0, output_offset(model, y[:ne], output)
+
     def score(model: RigModel) -> SimulationError:
-        return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output, oversample=steps)
+        return held_out_error(model, u, y, fs, ne, n, warmup=warm, output=output, oversample=steps,
+                              offsets=offsets(model))
 
     linear = fit([])
     # Warm-up before the scored samples: ten decay times 1 / (zeta w_n) of the slower of the
     # nominal and the updated model, at least a second, at most the fitted part.
-    decay = max(1.0 / max(2 * np.pi * m.natural_frequency_hz * max(m.damping_ratio, 1e-3), 1e-9)
-                for m in (nominal, linear.model))
+    decay = max(_decay_s(m) for m in (nominal, linear.model))
     warm = int(min(ne, max(10 * decay * fs, fs)))
     if output == "accel":
         # The displacement regressors take the quasi-static part below f_n / 2 from the updated
@@ -225,55 +213,28 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
         # nonlinear fit predicts it worse, tried).
         lines = record_lines(ue, ye, fs, output=output, model=linear.model)
     err = {"nominal": score(nominal), "updated_linear": score(linear.model)}
-    accepted: list[str] = []
-    current, cur_err = linear, err["updated_linear"]
-    findings: list[dict] = []
-    tried: list[dict] = []
-    while len(accepted) < len(EFFECT_FIELDS):
-        trials = []
-        for e in EFFECT_FIELDS:
-            if e in accepted:
-                continue
-            f = fit(accepted + [e])
-            # Screen by the fit's own (output-error-like) residual: an effect that does not lower it
-            # by 5 % cannot lower the held-out rms by 20 % (36 % in mean square); skip its simulation.
-            if f.rss > SCREEN * current.rss:
-                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None,
-                              "refused": f"fit residual {f.rss / current.rss:.3f} x the model without it"})
-                continue
-            trials.append((score(f.model), e, f))
-        if not trials:
-            break
-        trials.sort(key=lambda t: t[0].rms)
-        tried.extend({"effect": e, "with": list(accepted), "held_out_nrmse": s.nrmse} for s, e, _ in trials)
-        best_err, best_e, best_f = trials[0]
-        if best_err.rms > MIN_IMPROVEMENT * cur_err.rms:
-            break
-        spread = _block_spread(ue, ye, fs, nominal, free, accepted + [best_e], output)
-        fld = EFFECT_FIELDS[best_e]
-        value = getattr(best_f.model, fld)
-        std = max(spread.get(fld, 0.0), best_f.std.get(fld, 0.0))
-        if abs(value) < MIN_SIGNIFICANCE * std:
-            tried[-len(trials)]["refused"] = f"coefficient {value:.4g} within {MIN_SIGNIFICANCE} x its std {std:.2g}"
-            break
-        alike = [{"effect": e, "residual_after": s.nrmse} for s, e, _ in trials[1:]
-                 if s.rms <= (1 + ALIKE) * best_err.rms]
-        findings.append({"effect": best_e, "channel": 1,
-                         "parameters": {EFFECT_KEYS[best_e]: {"value": value, "std": std}},
-                         "residual_before": cur_err.nrmse, "residual_after": best_err.nrmse,
-                         "evidence": (f"simulating the held-out last third from the recorded input, the rms error "
-                                      f"falls from {cur_err.rms:.4g} to {best_err.rms:.4g} (NRMSE "
-                                      f"{100 * cur_err.nrmse:.2f} % -> {100 * best_err.nrmse:.2f} %) with {best_e}"),
-                         "indistinguishable_from": alike, "_spread": spread})
-        accepted.append(best_e)
-        current, cur_err = best_f, best_err
+    current, cur_err, findings, tried = _select(fit, score, linear, err["updated_linear"], ue, ye, fs, nominal, free,
+                                                output)
     err["final"] = cur_err
     linear_std = _block_spread(ue, ye, fs, nominal, free, [], output)
     final_std = findings[-1].pop("_spread") if findings else linear_std
     for fnd in findings:
         fnd.pop("_spread", None)
-    doc = _document(rec, rig, nominal, linear, current, err, floor, floor_how, bla, parts, findings, tried,
+    ref = max(float(np.std(y[ne:])), 1e-300)
+    floor, floor_how = _floor(noise, noise_how, u[ne:], cur_err, ref)
+    u0_, y0 = offsets(current.model)
+    held = {"recording": rec.path, "start_sample": ne, "stop_sample": n, "warmup_samples": warm, "oversample": steps,
+            "rms": cur_err.rms, "nrmse": cur_err.nrmse, "mean": cur_err.mean}
+    model_doc = model_document(current.model, u0=u0_, y0=y0, sample_rate_hz=fs, output=output, rig=rig, rec=rec,
+                               held_out=held)
+    doc = document(rec, rig, nominal, linear, current, err, floor, floor_how, bla, parts, findings, tried,
                     linear_std, final_std, ne, u, y, fs)
+    doc["final_model"] = model_doc
+    doc["residual"]["input_correlation"] = input_correlation(u[ne:], cur_err.error, int(2 * _decay_s(current.model) * fs))
+    if validate is not None:
+        models = {"nominal": nominal, "updated_linear": linear.model, "final": current.model}
+        doc["validation"] = _validate(validate, rig, models, offsets, warm, error)
+    doc["verdict"] = verdict(doc)
     out = RigDiagnosis(doc, rec.t[ne:], y[ne:], err, {"nominal": nominal, "updated_linear": linear.model,
                                                        "final": current.model}, bla, fs)
     out.elapsed_s = time.perf_counter() - t0
@@ -281,92 +242,101 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError) ->
     return out
 
 
-def _document(rec, rig, nominal, linear, final, err, floor, floor_how, bla, parts, findings, tried, linear_std,
-              final_std, ne, u, y, fs) -> dict[str, Any]:
-    params = {}
-    for nm in PARAM_KEYS:
-        if nm in linear.fitted:
-            std = max(linear.std.get(nm, 0.0), linear_std.get(nm, 0.0))
-            params[PARAM_KEYS[nm]] = {"nominal": getattr(nominal, nm), "updated": getattr(linear.model, nm),
-                                      "std": std, "final": getattr(final.model, nm),
-                                      "final_std": max(final_std.get(nm, 0.0), final.std.get(nm, 0.0))}
-    residual = {"nominal": err["nominal"].nrmse, "parameters_updated": err["updated_linear"].nrmse,
-                "final": err["final"].nrmse, "noise_floor": floor, "metric": METRIC, "noise_floor_method": floor_how}
-    where = rig.output_column
-    lin_err = err["updated_linear"].error
-    mismatch = _bands(lin_err, fs, where)
-    levels = _levels(lin_err, y[ne:] - y[ne:].mean(), fs)
-    for m in mismatch:
-        m["level"] = "all"
-    if levels["high"] > 1.5 * levels["low"]:
-        mismatch.append({"where": where, "band_hz": None, "level": "high", "share": None,
-                         "relative_error_by_level": levels})
-    unexplained = []
-    if err["final"].nrmse > UNEXPLAINED_RATIO * floor:
-        for b in _bands(err["final"].error, fs, where)[:3]:
-            unexplained.append({**b, "level": "all", "ratio_to_noise": err["final"].nrmse / floor,
-                                "evidence": "final held-out simulation error above 3 x the noise floor; tried: " +
-                                ", ".join(f"{t['effect']} (NRMSE {100 * t['held_out_nrmse']:.2f} %)" if t["held_out_nrmse"] is not None
-                                          else f"{t['effect']} (no better fit)" for t in tried)
-                                if tried else "no candidate was tried"})
-    excitation: dict[str, Any] = {"periodic_parts": [
-        {"start_s": pt.start / fs, "stop_s": pt.stop / fs, "period_samples": pt.period_samples,
-         "n_periods": pt.n_periods} for pt in parts]}
-    if bla is not None:
-        excitation["bla"] = {"period_samples": bla.part.period_samples, "periods_used": bla.n_periods,
-                             "excited_lines": int(bla.excited.sum()), "distortion": bla.distortion(),
-                             "nonlinear": bla.nonlinear()}
-    doc = {
-        "format": FORMAT, "kind": "rig", "rig": rig.name, "recording": rec.path, "config": rig.path,
-        "channel": {"input": rig.input_column, "output": rig.output_column,
-                    "units": rec.meta.get("units") or {}, "calibration": rec.meta.get("calibration") or {}},
-        "residual": residual, "parameters": params, "mismatch": mismatch, "findings": findings,
-        "unexplained": unexplained, "excitation": excitation,
-        "time_domain": {"held_out_s": [ne / fs, u.size / fs],
-                        **{k: {"rms": e.rms, "nrmse": e.nrmse} for k, e in err.items()}},
-        "candidates_tried": tried,
-        "final_model": {k: v for k, v in vars(final.model).items()},
-    }
-    doc["verdict"] = verdict(doc)
-    return doc
+def _decay_s(m: RigModel) -> float:
+    """The decay time 1 / (zeta w_n) of a model's linear part [s]."""
+    return 1.0 / max(2 * np.pi * m.natural_frequency_hz * max(m.damping_ratio, 1e-3), 1e-9)
 
 
-def verdict(doc: dict) -> str:
-    """The report's first paragraph for a rig."""
-    r, td = doc["residual"], doc["time_domain"]
-    parts = []
-    exc = doc["excitation"]
-    if "bla" in exc:
-        b = exc["bla"]
-        worst = max(b["distortion"].items(), key=lambda kv: kv[1]["fraction_above_10x"], default=None)
-        if b["nonlinear"] and worst:
-            parts.append(f"The input repeats (period {b['period_samples']} samples, {b['periods_used']} periods used); "
-                         f"the output at non-excited lines ({worst[0].replace('_', ' ')}) stands up to "
-                         f"{worst[1]['max_power_ratio']:.3g} x the noise power: the rig is not linear.")
-        else:
-            parts.append(f"The input repeats (period {b['period_samples']} samples); the non-excited lines hold noise "
-                         "only: no sign of nonlinear distortion.")
-    upd = ", ".join(f"{k} {v['nominal']:.5g} -> {v['updated']:.5g} +- {v['std']:.2g}"
-                    for k, v in doc["parameters"].items())
-    parts.append(f"Updated linear parameters: {upd}.")
-    if doc["findings"]:
-        names = []
-        for f in doc["findings"]:
-            key, pv = next(iter(f["parameters"].items()))
-            alike = ("; indistinguishable from " + ", ".join(a["effect"] for a in f["indistinguishable_from"])
-                     if f["indistinguishable_from"] else "")
-            names.append(f"{f['effect']} ({key} = {pv['value']:.4g} +- {pv['std']:.2g}){alike}")
-        parts.append("The linear model is missing: " + "; ".join(names) + ".")
-    else:
-        parts.append("No nonlinear effect improves the held-out simulation significantly.")
-    if td["updated_linear"]["rms"] > td["nominal"]["rms"]:
-        parts.append("The updated linear model simulates the held-out part worse than the nominal one: the linear "
-                     "fit to the first two thirds does not carry over, the response depends on the level.")
-    parts.append(f"Held-out simulation NRMSE: nominal {100 * td['nominal']['nrmse']:.2f} %, updated linear "
-                 f"{100 * td['updated_linear']['nrmse']:.2f} %, final {100 * td['final']['nrmse']:.2f} % "
-                 f"(noise floor {100 * r['noise_floor']:.2f} %).")
-    if doc["unexplained"]:
-        u0 = doc["unexplained"][0]
-        parts.append(f"The final model does not explain the data: its error is {u0['ratio_to_noise']:.1f} x the "
-                     f"noise floor, mostly in {u0['band_hz'][0]:.4g}-{u0['band_hz'][1]:.4g} Hz.")
-    return " ".join(parts)
+def _candidates(accepted: list[str]) -> list[str]:
+    # The quintic spring is the next term of a polynomial spring: tried once the cubic one is in.
+    return [e for e in CANDIDATES if e not in accepted and (e != "quintic_stiffness" or "cubic_stiffness" in accepted)]
+
+
+def _select(fit, score, linear: EquationErrorFit, lin_err: SimulationError, ue, ye, fs, nominal, free,
+            output) -> tuple[EquationErrorFit, SimulationError, list[dict], list[dict]]:
+    """Greedy forward selection of the effects by the tests of :mod:`rig_stats`."""
+    accepted: list[str] = []
+    current, cur_err = linear, lin_err
+    findings: list[dict] = []
+    tried: list[dict] = []
+    # The rms deflection and velocity the readings refer to, from the output's DFT (exact derivatives).
+    s_ = 2j * np.pi * np.fft.rfftfreq(ye.size, 1 / fs)
+    s_[0] = 1.0
+    X = np.fft.rfft(ye) / (s_**2 if output == "accel" else 1.0)
+    X[0] = 0.0
+    x_rms, v_rms = (float(np.std(np.fft.irfft(Z, ye.size))) for Z in (X, s_ * X))
+    while _candidates(accepted):
+        trials = []
+        for e in _candidates(accepted):
+            f = fit(accepted + [e])
+            # The fit must improve by more than noise would, the effect's parameter counted (F-test).
+            pf = nested_f_test(current.rss, current.dof, f.rss, f.dof)
+            if pf > ALPHA:
+                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None, "fit_p_value": pf,
+                              "refused": f"fit F-test p = {pf:.2g} > {ALPHA:g}"})
+                continue
+            if e == "coulomb_friction" and f.model.coulomb_N <= 0:
+                # A negative dry-friction force feeds energy in: not friction, a damping that
+                # falls with the velocity, which the fit may borrow it for (the Silverbox does).
+                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None, "fit_p_value": pf,
+                              "refused": f"friction force {f.model.coulomb_N:.3g} <= 0 is not physical"})
+                continue
+            trials.append((score(f.model), e, f, pf))
+        if not trials:
+            break
+        trials.sort(key=lambda t: t[0].rms)
+        lag = max(10, int(2 * _decay_s(current.model) * fs))
+        first = len(tried)
+        for s_, e, _, pf in trials:
+            F, ph = held_out_test(cur_err.error, s_.error, 1, lag)
+            tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": s_.nrmse, "fit_p_value": pf,
+                          "held_out_F": F, "held_out_p_value": ph})
+        best_err, best_e, best_f, _ = trials[0]
+        ph = tried[first]["held_out_p_value"]
+        if not ph < ALPHA:
+            tried[first]["refused"] = f"held-out F-test p = {ph:.2g} > {ALPHA:g}"
+            break
+        spread = _block_spread(ue, ye, fs, nominal, free, accepted + [best_e], output)
+        fld = CANDIDATES[best_e]
+        value = getattr(best_f.model, fld)
+        std = max(spread.get(fld, 0.0), best_f.std.get(fld, 0.0))
+        if abs(value) < MIN_SIGNIFICANCE * std:
+            tried[first]["refused"] = f"coefficient {value:.4g} within {MIN_SIGNIFICANCE} x its std {std:.2g}"
+            break
+        # Indistinguishable: candidates the held-out test cannot tell from the best one.
+        alike = [{"effect": e, "residual_after": s_.nrmse} for s_, e, _, _ in trials[1:]
+                 if held_out_test(s_.error, best_err.error, 1, lag)[1] > ALPHA]
+        findings.append({"effect": best_e, "channel": 1,
+                         "parameters": {EFFECT_KEYS[best_e]: {"value": value, "std": std}},
+                         "residual_before": cur_err.nrmse, "residual_after": best_err.nrmse,
+                         "reading": reading(best_e, value, best_f.model, x_rms, v_rms),
+                         "evidence": (f"simulating the held-out last third from the recorded input, the rms error "
+                                      f"falls from {cur_err.rms:.4g} to {best_err.rms:.4g} (NRMSE "
+                                      f"{100 * cur_err.nrmse:.2f} % -> {100 * best_err.nrmse:.2f} %, held-out F-test p = {ph:.2g}) "
+                                      f"with {best_e}; fit F-test p = {trials[0][3]:.2g}"),
+                         "indistinguishable_from": alike, "_spread": spread})
+        accepted.append(best_e)
+        current, cur_err = best_f, best_err
+    return current, cur_err, findings, tried
+
+
+def _validate(source, rig, models: dict[str, RigModel], offsets, warm: int, error) -> dict[str, Any]:
+    """Score the fitted models on a second recording, whole, after a warm-up from rest."""
+    rec = read_rig_recording(source, rig, error)
+    u, y = _signals(rec, rig, error)
+    fs = rec.sample_rate_hz
+    start = int(min(warm, u.size // 2))
+    steps = choose_oversample(u, fs, max(models["final"].natural_frequency_hz, 1e-6))
+    noise, how, _, _ = _period_floor(u, y, fs)
+    out: dict[str, Any] = {"recording": rec.path, "scored_s": [start / fs, u.size / fs],
+                           "unit": (rec.meta.get("units") or {}).get(rig.output_column, "")}
+    for name, m in models.items():
+        e = held_out_error(m, u, y, fs, start, u.size, warmup=start, output=rig.output, oversample=steps,
+                           offsets=offsets(m))
+        out[name] = {"rms": e.rms, "nrmse": e.nrmse, "mean": e.mean}
+        if name == "final":
+            out["noise_floor"], out["noise_floor_method"] = _floor(noise, how, u[start:], e,
+                                                                   max(float(np.std(y[start:])), 1e-300))
+    return out
+
+

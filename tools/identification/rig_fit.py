@@ -2,12 +2,14 @@
 
 The rig (seed section 4.2, eq. 14 for one corner) with the physics a linear model leaves out:
 
-    m x'' + D x' + K x + k3 x^3 + k2 x^2 + Fc tanh(x' / v_s) = g u(t)
+    m x'' + D x' + K x + k2 x^2 + k3 x^3 + k5 x^5 + c3 x'^3 + Fc tanh(x' / v_s) = g u(t)
 
 K is the total stiffness k + ka (in parallel on one mount), g the force per unit of the
 recorded input (1 for newtons, a force constant for volts). ``k3`` is the hardening spring
-(``cubic_stiffness``), ``k2`` an asymmetric spring (``quadratic_stiffness``), ``Fc`` dry
-friction (``coulomb_friction``, smoothed over v_s so the integrator stays accurate).
+(``cubic_stiffness``), ``k2`` an asymmetric spring (``quadratic_stiffness``), ``k5`` the next
+odd term of a polynomial spring (``quintic_stiffness``), ``c3`` damping that grows with the
+velocity (``cubic_damping``), ``Fc`` dry friction (``coulomb_friction``, smoothed over v_s so
+the integrator stays accurate).
 
 **Fit** (:func:`fit_equation_error`): the equation above is linear in every parameter, so it
 is solved as one weighted least-squares problem in the frequency domain (equation error on
@@ -44,7 +46,10 @@ import scipy.signal
 
 #: Nonlinear effects of the rig, name -> model field.
 EFFECT_FIELDS = {"cubic_stiffness": "cubic_N_per_m3", "quadratic_stiffness": "quadratic_N_per_m2",
-                 "coulomb_friction": "coulomb_N"}
+                 "coulomb_friction": "coulomb_N", "cubic_damping": "cubic_damping_Ns3_per_m3",
+                 "quintic_stiffness": "quintic_N_per_m5"}
+#: The measurement layer's timing offset between input and output (a linear effect): name and model field.
+TIMING_EFFECT, TIMING_FIELD = "timing_offset", "input_delay_s"
 #: Oversampling of the simulation and of the nonlinear regressors.
 OVERSAMPLE = 4
 
@@ -61,6 +66,10 @@ class RigModel:
         k3, k2, Fc (0: effect absent).
     friction_velocity_m_per_s : float
         v_s of the smoothed friction law.
+    cubic_damping_Ns3_per_m3, quintic_N_per_m5 : float
+        c3 and k5 (0: effect absent).
+    input_delay_s : float
+        tau: the rig responds to u(t - tau) (a timing offset between the input and output channels).
     """
 
     mass_kg: float
@@ -71,10 +80,13 @@ class RigModel:
     quadratic_N_per_m2: float = 0.0
     coulomb_N: float = 0.0
     friction_velocity_m_per_s: float = 1e-3
+    cubic_damping_Ns3_per_m3: float = 0.0
+    quintic_N_per_m5: float = 0.0
+    input_delay_s: float = 0.0
 
     @property
     def linear(self) -> bool:
-        return self.cubic_N_per_m3 == 0 and self.quadratic_N_per_m2 == 0 and self.coulomb_N == 0
+        return all(getattr(self, f) == 0 for f in EFFECT_FIELDS.values())
 
     @property
     def natural_frequency_hz(self) -> float:
@@ -115,6 +127,15 @@ def choose_oversample(u: np.ndarray, sample_rate_hz: float, natural_frequency_hz
     return int(min(max_factor, max(1, np.ceil(need))))
 
 
+def delay(u: np.ndarray, samples: float) -> np.ndarray:
+    """u(t - samples / fs), band-limited (a phase shift on the DFT lines; the record's end wraps into its
+    first ``samples``, which the simulation's warm-up covers)."""
+    u = np.asarray(u, float)
+    n = u.size
+    k = np.fft.rfftfreq(n)
+    return np.fft.irfft(np.fft.rfft(u) * np.exp(-2j * np.pi * k * samples), n)
+
+
 def upsample(u: np.ndarray, factor: int) -> np.ndarray:
     """Band-limited interpolation to ``factor`` times the rate (polyphase FIR, Kaiser window)."""
     return scipy.signal.resample_poly(np.asarray(u, float), factor, 1) if factor > 1 else np.asarray(u, float)
@@ -143,6 +164,8 @@ def simulate(model: RigModel, u: np.ndarray, sample_rate_hz: float, *, oversampl
         raise ValueError(f"output must be disp or accel, got {output!r}")
     R = max(1, int(oversample))
     h = 1.0 / (sample_rate_hz * R)
+    if model.input_delay_s:
+        u = delay(u, model.input_delay_s * sample_rate_hz)
     w = model.input_gain_N_per_unit * upsample(u, R)
     Phi, Ga, Gb = _foh_matrices(model, h)
     if model.linear:
@@ -168,6 +191,7 @@ def _simulate_nonlinear(m: RigModel, w: np.ndarray, Phi: np.ndarray, Ga: np.ndar
     p00, p01, p10, p11 = map(float, Phi.ravel())
     ga0, ga1, gb0, gb1 = float(Ga[0]), float(Ga[1]), float(Gb[0]), float(Gb[1])
     k3, k2, fc, vs = m.cubic_N_per_m3, m.quadratic_N_per_m2, m.coulomb_N, m.friction_velocity_m_per_s
+    k5, c3 = m.quintic_N_per_m5, m.cubic_damping_Ns3_per_m3
     tanh = math.tanh
     n = w.size
     pos = np.empty(n)
@@ -187,12 +211,15 @@ def _simulate_nonlinear(m: RigModel, w: np.ndarray, Phi: np.ndarray, Ga: np.ndar
         # Friction from the predicted velocity (explicit in v), springs implicit in the position:
         # Newton on p + gb0 f(p) = c0 from the explicit guess (two steps reach round-off here,
         # since gb0 f'(p) is of order (w h)^2 / 6 per step).
-        ff = fc * tanh((c1 - gb1 * fx) / vs) if fc else 0.0
+        vp = c1 - gb1 * fx
+        ff = (fc * tanh(vp / vs) if fc else 0.0) + c3 * vp * vp * vp
         p = c0 - gb0 * fx
         for _ in range(2):
             p2 = p * p
-            p -= (p + gb0 * (k3 * p2 * p + k2 * p2 + ff) - c0) / (1.0 + gb0 * (3.0 * k3 * p2 + 2.0 * k2 * p))
-        fx = k3 * p * p * p + k2 * p * p + ff
+            p -= ((p + gb0 * (k3 * p2 * p + k2 * p2 + k5 * p2 * p2 * p + ff) - c0)
+                  / (1.0 + gb0 * (3.0 * k3 * p2 + 2.0 * k2 * p + 5.0 * k5 * p2 * p2)))
+        p2 = p * p
+        fx = k3 * p2 * p + k2 * p2 + k5 * p2 * p2 * p + ff
         x, v, wk = p, c1 - gb1 * fx, F - fx
     return pos, vel, net
 
@@ -213,6 +240,8 @@ class EquationErrorFit:
         DFT lines used.
     rss : float
         Weighted residual sum of squares of the last iteration (an output error in effect).
+    dof : int
+        Real residual rows minus fitted columns (free parameters and leakage terms) of that fit.
     """
 
     model: RigModel
@@ -221,18 +250,25 @@ class EquationErrorFit:
     n_lines: int = 0
     corr: np.ndarray | None = field(default=None, repr=False)
     rss: float = float("nan")
+    dof: int = 0
 
 
 def _band_limited_regressors(y: np.ndarray, fs: float, effects: Sequence[str], R: int, nlines: int,
                              v_scale: float) -> dict[str, np.ndarray]:
-    """DFT lines 0..nlines-1 of x^3, x^2, tanh(v / v_s), formed at R times the rate without aliasing."""
+    """DFT lines 0..nlines-1 of x^3, x^2, x^5, x'^3, tanh(v / v_s), formed at R times the rate without aliasing."""
     xu = upsample(y, R)
     out = {}
     for e in effects:
+        if e == TIMING_EFFECT:  # linear: no regressor of its own
+            continue
         if e == "cubic_stiffness":
             phi = xu**3
         elif e == "quadratic_stiffness":
             phi = xu**2
+        elif e == "quintic_stiffness":
+            phi = xu**5
+        elif e == "cubic_damping":
+            phi = np.gradient(xu, 1.0 / (fs * R)) ** 3
         elif e == "coulomb_friction":
             vu = np.gradient(xu, 1.0 / (fs * R))
             phi = np.tanh(vu / v_scale)
@@ -353,22 +389,31 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
                              oversample=oversample, output=output)
     s, X, U, v_scale = lines.s, lines.X, lines.U, lines.v_scale
     phis = lines.phis
+    timing = TIMING_EFFECT in effects
+    effects = [e for e in effects if e != TIMING_EFFECT]
     w0 = 2 * np.pi * start.natural_frequency_hz or 1.0
-    # Columns: free parameters, then the leakage polynomial c0 + c1 (s / w0).
-    names = list(LINEAR_FIELDS)
-    cols = {"input_gain_N_per_unit": U, "mass_kg": -(s**2) * X, "damping_Ns_per_m": -s * X, "stiffness_N_per_m": -X}
-    for e in effects:
-        names.append(EFFECT_FIELDS[e])
-        cols[EFFECT_FIELDS[e]] = -phis[e]
     free = free_lin + [EFFECT_FIELDS[e] for e in effects]
-    rhs = -sum(getattr(start, nm) * cols[nm] for nm in LINEAR_FIELDS if nm not in free_lin)
     leak = [np.ones_like(s), s / w0]
     if lines.output == "accel":  # X = Y / s^2 adds the integration constants' leakage, (a + b s) / s^2
         leak += [w0 / s, (w0 / s) ** 2]
-    Acomplex = np.column_stack([cols[nm] for nm in free] + leak)
+
+    def system(m: RigModel) -> tuple[np.ndarray, np.ndarray]:
+        # Columns: free parameters, the timing correction, then the leakage polynomial c0 + c1 (s / w0).
+        # The input delayed by the current tau, U exp(-s tau); a correction dtau enters linearised,
+        # g U exp(-s tau) (1 - s dtau), as the column -s U exp(-s tau) with coefficient g dtau.
+        Ut = U * np.exp(-s * m.input_delay_s) if m.input_delay_s else U
+        cols = {"input_gain_N_per_unit": Ut, "mass_kg": -(s**2) * X, "damping_Ns_per_m": -s * X,
+                "stiffness_N_per_m": -X}
+        for e in effects:
+            cols[EFFECT_FIELDS[e]] = -phis[e]
+        rhs = -sum(getattr(start, nm) * cols[nm] for nm in LINEAR_FIELDS if nm not in free_lin)
+        extra = [-s * Ut] if timing else []
+        return np.column_stack([cols[nm] for nm in free] + extra + leak), np.asarray(rhs) * np.ones_like(s)
+
     model = start
     cov = None
-    for _ in range(max(1, iterations)):
+    for _ in range(max(1, iterations + (2 if timing else 0))):
+        Acomplex, rhs = system(model)
         den = model.mass_kg * s**2 + model.damping_Ns_per_m * s + model.stiffness_N_per_m
         # Output error in the measured quantity: displacement, or acceleration (|s|^2 X).
         wt = (np.abs(s) ** 2 if lines.output == "accel" else 1.0) / np.maximum(np.abs(den), 1e-300)
@@ -388,14 +433,24 @@ def fit_equation_error(u: np.ndarray, y: np.ndarray, sample_rate_hz: float, star
         sigma2 = float(resid @ resid) / dof
         cov = sigma2 * AtA_inv / np.outer(colscale, colscale)
         model = replace(model, **{nm: float(v) for nm, v in zip(free, theta[: len(free)])})
+        if timing:
+            g = model.input_gain_N_per_unit
+            model = replace(model, input_delay_s=model.input_delay_s + float(theta[len(free)]) / g)
         if model.mass_kg <= 0 or model.stiffness_N_per_m <= 0:
             break
+    if timing and cov is not None:
+        # The delay's variance from its correction's, (std of g dtau) / |g|.
+        k = len(free)
+        cov = cov.copy()
+        cov[k, :] /= model.input_gain_N_per_unit
+        cov[:, k] /= model.input_gain_N_per_unit
+        free = free + ["input_delay_s"]
     if "coulomb_N" in free:
         model = replace(model, friction_velocity_m_per_s=v_scale)
     std = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(free)} if cov is not None else {}
     d = np.sqrt(np.clip(np.diag(cov)[: len(free)], 1e-300, None)) if cov is not None else np.ones(len(free))
     corr = cov[: len(free), : len(free)] / np.outer(d, d) if cov is not None else None
-    return EquationErrorFit(model, std, tuple(free), int(s.size), corr, float(sigma2 * dof))
+    return EquationErrorFit(model, std, tuple(free), int(s.size), corr, float(sigma2 * dof), int(dof))
 
 
 @dataclass(frozen=True)
@@ -410,26 +465,33 @@ class SimulationError:
         rms / rms of the measured output (offset removed) over the scored samples.
     error : ndarray
         Measured minus simulated, over the scored samples.
+    mean : float
+        Mean of the error (a constant offset the model leaves; 0 when offsets were removed).
     """
 
     rms: float
     nrmse: float
     error: np.ndarray = field(repr=False)
+    mean: float = 0.0
 
 
 def held_out_error(model: RigModel, u: np.ndarray, y: np.ndarray, sample_rate_hz: float, start: int, stop: int, *,
-                   warmup: int, output: str = "disp", oversample: int = OVERSAMPLE) -> SimulationError:
+                   warmup: int, output: str = "disp", oversample: int = OVERSAMPLE,
+                   offsets: tuple[float, float] | None = None) -> SimulationError:
     """Simulate from ``start - warmup`` (from rest) and score samples [start, stop).
 
     The warm-up lets the initial condition decay, so the score measures the model, not the
-    unknown state at the first held-out sample. Offsets are removed over the scored samples.
+    unknown state at the first held-out sample. Without ``offsets`` the means are removed over
+    the scored samples; with ``offsets = (u0, y0)`` the model is the complete one, y = y0 +
+    x(u - u0), and the error is scored as it is (its mean is what the offsets leave).
     """
     a = max(0, start - warmup)
+    u0, y0 = offsets if offsets is not None else (0.0, 0.0)
     with np.errstate(all="ignore"):
-        sim = simulate(model, u[a:stop], sample_rate_hz, oversample=oversample, output=output)[start - a:]
+        sim = simulate(model, u[a:stop] - u0, sample_rate_hz, oversample=oversample, output=output)[start - a:] + y0
     meas = y[start:stop]
     if not np.all(np.isfinite(sim)):  # an unstable fit (negative stiffness or damping) diverges
-        return SimulationError(float("inf"), float("inf"), np.full(meas.size, np.nan))
-    err = (meas - meas.mean()) - (sim - sim.mean())
+        return SimulationError(float("inf"), float("inf"), np.full(meas.size, np.nan), float("inf"))
+    err = (meas - sim) if offsets is not None else (meas - meas.mean()) - (sim - sim.mean())
     rms = float(np.sqrt(np.mean(err**2)))
-    return SimulationError(rms, rms / max(float(np.std(meas)), 1e-300), err)
+    return SimulationError(rms, rms / max(float(np.std(meas)), 1e-300), err, float(np.mean(err)))
