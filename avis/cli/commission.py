@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from avis.cli.common import add_json_argument, print_json, progress_wanted, write_json
 from avis.workflows.commissioning import STEPS, CommissionError, Options, Session, SocketTable
 from avis.runtime.bundle import ACTIVE_MODES
 from avis.runtime.excitation import KINDS
@@ -63,6 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--write-config", metavar="NEW.yaml", default=None,
                         help="where the updated payload goes (default WORK/updated.yaml); written only if the fit passed")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_json_argument(parser, "the commissioning state at the end (every step's result)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,13 +75,14 @@ def run(args: argparse.Namespace) -> int:
                   measure_s=args.measure, write_config=args.write_config)
     needs_daemon = any(s in ("excite", "swap", "verify") for s in args.step)
     bar = None
-    if not args.quiet:
+    if progress_wanted(args.quiet or args.json == "-"):  # a captured log gets lines, not redraws
         from tqdm import tqdm
 
         bar = tqdm
     table = SocketTable(args.socket or default_socket_path()) if needs_daemon else None
     try:
-        session = Session(table, args.work, opt, say=print if args.quiet else _tqdm_print, bar=bar)
+        say = _tqdm_print if bar is not None else (_to_stderr if args.json == "-" else print)
+        session = Session(table, args.work, opt, say=say, bar=bar)
         if bar is not None:
             with bar(total=len(args.step), desc="commission", unit="step") as overall:
                 state = session.run(args.step, on_step=lambda step: (overall.set_postfix_str(step), overall.update(1)))
@@ -91,7 +94,15 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if table is not None:
             table.close()
+    if args.json == "-":
+        print_json(state)
+    elif args.json:
+        print(f"wrote {write_json(state, args.json)}")
     return 0 if _all_passed(state, args.step) else 1
+
+
+def _to_stderr(msg: str) -> None:
+    print(msg, file=sys.stderr)
 
 
 def _tqdm_print(msg: str) -> None:

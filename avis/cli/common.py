@@ -145,6 +145,29 @@ def check_output_paths(args: argparse.Namespace) -> None:
         _writable_dir(path if path.is_dir() else path.absolute().parent, option, path)
 
 
+def report_result(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
+    """A command's result: ``text`` for people on stdout, and with ``--json OUT`` the document
+    ``doc`` too (``--json -``: the JSON alone on stdout, the text on stderr).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The command's arguments (``json`` from :func:`add_json_argument`, absent or None: text only).
+    doc : dict
+        The result as JSON-ready data (numbers with units in their keys).
+    text : str
+        The same result as lines for people.
+    """
+    dest = getattr(args, "json", None)
+    if dest == "-":
+        print(text, file=sys.stderr)
+        print_json(doc)
+        return
+    print(text)
+    if dest:
+        print(f"wrote {write_json(doc, dest)}")
+
+
 def fmt_us(value: float | None, digits: int = 1) -> str:
     """A timing figure in microseconds for people; ``n/a`` before the loop has measured it."""
     return "n/a" if value is None else f"{value:.{digits}f}"

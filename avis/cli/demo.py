@@ -30,7 +30,7 @@ from avis.drivers.base import DriverError
 
 from avis.tools.identification.transmissibility import isolation_at_resonance, measure_transmissibility, select_segments
 from avis.runtime.bundle import ACTIVE_MODES, MODE_ALIASES, SwapError
-from avis.cli.common import fail, fmt_us, output_dir
+from avis.cli.common import add_json_argument, fail, fmt_us, output_dir, report_result
 from avis.runtime.service.daemon import Daemon, DaemonOptions
 from avis.runtime.session import read_session
 from avis.client import Client, DaemonError
@@ -49,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-realtime", dest="realtime", action="store_false", default=None,
                         help="normal scheduling even when SCHED_FIFO is permitted")
     parser.add_argument("--quiet", action="store_true", help="no live status line")
+    add_json_argument(parser, "the measured figures (isolation at the resonance, at 5-100 Hz, the loop's timing)")
 
 
 class _StatusLine:
@@ -170,12 +171,13 @@ def run(args: argparse.Namespace) -> int:
     if status != 0:
         return fail(f"the daemon stopped with an error: {daemon.loop_error}")
     try:
-        return _report(rec_dir, out, first, swap_to, args.mode, final, swap_result)
+        return _report(rec_dir, out, first, swap_to, args.mode, final, swap_result, args)
     except ValueError as exc:
         return fail(f"demo: cannot measure the transmissibility from {rec_dir}: {exc}")
 
 
-def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, swap_result: dict) -> int:
+def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, swap_result: dict,
+            args: argparse.Namespace) -> int:
     from avis.plant import transmissibility
     from avis.tools.plots.curves import plot_transmissibility
 
@@ -214,22 +216,30 @@ def _report(rec_dir: Path, out: Path, first, swap_to, mode: str, final: dict, sw
     plot_transmissibility(f, curves, png, title=f"avis demo: measured transmissibility, passive vs {mode}")
     t = final.get("timing", {})
     rt = final.get("realtime") or {}
-    print(f"\nmeasured from {rec_dir} ({len(segs)} segments):")
-    print(f"  mount resonance {iso['resonance_hz']:.2f} Hz: passive {iso['passive_db']:+.1f} dB, "
-          f"{mode} {iso['active_db']:+.1f} dB  ->  {iso['reduction_db']:.1f} dB better isolation")
+    lines = [f"\nmeasured from {rec_dir} ({len(segs)} segments):",
+             f"  mount resonance {iso['resonance_hz']:.2f} Hz: passive {iso['passive_db']:+.1f} dB, "
+             f"{mode} {iso['active_db']:+.1f} dB  ->  {iso['reduction_db']:.1f} dB better isolation"]
+    at_hz = {}
     for fr in (5.0, 20.0, 50.0, 100.0):
-        print(f"  {fr:5.0f} Hz: passive {passive.db_at(fr, 0.5):+6.1f} dB, {mode} {active.db_at(fr, 0.5):+6.1f} dB")
+        at_hz[f"{fr:g}"] = {"passive_db": passive.db_at(fr, 0.5), "active_db": active.db_at(fr, 0.5)}
+        lines.append(f"  {fr:5.0f} Hz: passive {passive.db_at(fr, 0.5):+6.1f} dB, {mode} {active.db_at(fr, 0.5):+6.1f} dB")
+    doc: dict = {"recordings": str(rec_dir), "segments": len(segs), "mode": mode, "payload": first.name,
+                 "resonance": iso, "at_hz": at_hz, "timing": t, "scheduler": rt.get("scheduler"),
+                 "fault": final.get("fault"), "plot": str(png)}
     if heavy is not None:
         hf, hdb = heavy.peak()
-        print(f"  after the swap to {swap_to.name}: largest |T| {hdb:+.1f} dB at {hf:.2f} Hz "
-              f"({heavy.seconds:.1f} s of data)")
+        doc["after_swap"] = {"payload": swap_to.name, "peak_hz": hf, "peak_db": hdb, "seconds": heavy.seconds}
+        lines.append(f"  after the swap to {swap_to.name}: largest |T| {hdb:+.1f} dB at {hf:.2f} Hz "
+                     f"({heavy.seconds:.1f} s of data)")
     if swap_result:
-        print(f"  payload swap: {swap_result.get('previous')} -> {swap_result.get('payload')} in mode "
-              f"{swap_result.get('mode')}")
-    print(f"  loop: {t.get('ticks')} ticks, lateness p50 {fmt_us(t.get('lateness_p50_us'))} us / p99 "
-          f"{fmt_us(t.get('lateness_p99_us'))} us, exec p50 {fmt_us(t.get('exec_p50_us'))} us, "
-          f"{t.get('overruns')} overruns; scheduler {rt.get('scheduler')}")
+        doc["swap"] = swap_result
+        lines.append(f"  payload swap: {swap_result.get('previous')} -> {swap_result.get('payload')} in mode "
+                     f"{swap_result.get('mode')}")
+    lines.append(f"  loop: {t.get('ticks')} ticks, lateness p50 {fmt_us(t.get('lateness_p50_us'))} us / p99 "
+                 f"{fmt_us(t.get('lateness_p99_us'))} us, exec p50 {fmt_us(t.get('exec_p50_us'))} us, "
+                 f"{t.get('overruns')} overruns; scheduler {rt.get('scheduler')}")
     fault = final.get("fault")
-    print(f"  faults: {'none' if not fault else fault['code'] + ': ' + fault['message']}")
-    print(f"wrote {png}")
+    lines.append(f"  faults: {'none' if not fault else fault['code'] + ': ' + fault['message']}")
+    lines.append(f"wrote {png}")
+    report_result(args, doc, "\n".join(lines))
     return 0

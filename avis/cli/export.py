@@ -11,13 +11,14 @@ import sys
 import time
 from pathlib import Path
 
-from avis.cli.common import CommandError, progress_wanted
+from avis.cli.common import CommandError, add_json_argument, progress_wanted, report_result
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", metavar="IN", help="NAME.csv (with NAME.yaml), NAME.h5, or FRF.uff (to .mat only)")
     parser.add_argument("dest", metavar="OUT", help="NAME.h5, NAME.csv (NAME.yaml is written beside it) or NAME.mat (MATLAB)")
     parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    add_json_argument(parser, "what was written (file, rows, bytes)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     if dst.exists() and not args.force:
         raise CommandError(f"{dst}: exists (pass --force to replace it)")
     if dst.suffix.lower() == ".mat":
-        return _to_mat(src, dst)
+        return _to_mat(src, dst, args)
     if is_archive(src) == is_archive(dst):
         raise CommandError(f"{dst}: give one CSV and one archive (.h5/.hdf5), or OUT.mat, got {src.suffix} -> {dst.suffix}")
     t0 = time.perf_counter()
@@ -53,12 +54,13 @@ def run(args: argparse.Namespace) -> int:
         for p in (tmp, tmp.with_suffix(".yaml")):
             if p.exists():
                 p.unlink()
-    print(f"wrote {dst} ({writer.rows_written} rows, {dst.stat().st_size / 1e6:.1f} MB; "
-          f"{time.perf_counter() - t0:.1f} s)")
+    size = dst.stat().st_size
+    report_result(args, {"source": str(src), "written": str(dst), "rows": writer.rows_written, "bytes": size},
+                  f"wrote {dst} ({writer.rows_written} rows, {size / 1e6:.1f} MB; {time.perf_counter() - t0:.1f} s)")
     return 0
 
 
-def _to_mat(src: Path, dst: Path) -> int:
+def _to_mat(src: Path, dst: Path, args: argparse.Namespace) -> int:
     """A recording or a UFF 58 FRF file as MAT v5."""
     t0 = time.perf_counter()
     if src.suffix.lower() in (".uff", ".unv"):
@@ -68,10 +70,14 @@ def _to_mat(src: Path, dst: Path) -> int:
         frf = read_uff(src)
         write_frf_mat(dst, frf)
         what = f"FRF {frf.H.shape[1]} x {frf.H.shape[2]}, {frf.freqs_hz.size} lines"
+        doc = {"frf_outputs": frf.H.shape[1], "frf_inputs": frf.H.shape[2], "lines": int(frf.freqs_hz.size)}
     else:
         from avis.matfile import write_recording_mat
 
         rows = write_recording_mat(src, dst)[1]
         what = f"{rows} rows"
-    print(f"wrote {dst} ({what}, {dst.stat().st_size / 1e6:.1f} MB; {time.perf_counter() - t0:.1f} s)")
+        doc = {"rows": rows}
+    size = dst.stat().st_size
+    report_result(args, {"source": str(src), "written": str(dst), **doc, "bytes": size},
+                  f"wrote {dst} ({what}, {size / 1e6:.1f} MB; {time.perf_counter() - t0:.1f} s)")
     return 0

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from avis.cli.common import fail
+from avis.cli.common import add_json_argument, fail, report_result
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delimiter", default=None, help="cell separator (default: detected among , ; and tab)")
     parser.add_argument("--no-header", action="store_true", help="the file has no header line")
     parser.add_argument("--notes", default=None, help="free text for the sidecar")
+    add_json_argument(parser, "what was written (files, columns, rate, rows)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,7 +47,12 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
     except OSError as exc:
         return fail(f"cannot write {args.out}: {exc}")
-    print(f"wrote {out} and {out.with_suffix('.yaml')}")
+    from avis.recording import read_header
+
+    columns, meta = read_header(out)
+    doc = {"recording": str(out), "sidecar": str(out.with_suffix(".yaml")), "columns": list(columns),
+           "sample_rate_hz": meta.get("sample_rate_hz"), "source": str(args.source)}
+    report_result(args, doc, f"wrote {out} and {out.with_suffix('.yaml')}")
     return 0
 
 

@@ -15,7 +15,7 @@ import argparse
 import time
 from dataclasses import replace
 
-from avis.cli.common import add_config_argument, fail, load_config
+from avis.cli.common import add_config_argument, add_json_argument, fail, load_config, report_result
 
 
 def _levels(text: str) -> tuple[float, ...]:
@@ -66,6 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a rig model (avis-rig-model/1, or a rig diagnosis JSON's final_model): simulate it from "
                              "--input's input column instead of the plant (--config then names the rig file)")
     parser.add_argument("--input", metavar="REC.csv", default=None, help="with --model: the recording to drive it with")
+    add_json_argument(parser, "what was written (files, length, rate, excitation, effects)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,7 +100,12 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         return fail(f"cannot write {args.out}: {exc.strerror or exc}")
     names = ", ".join(e.name for e in settings.effects) or "none"
-    print(f"wrote {path} and {path.with_suffix('.yaml')}: {args.duration:g} s, {args.excitation} force "
-          f"{args.force_rms:g} N rms x levels {','.join(f'{v:g}' for v in args.levels)}, floor {floor.kind}, "
-          f"effects {names} ({time.perf_counter() - t0:.1f} s)")
+    elapsed = time.perf_counter() - t0
+    doc = {"recording": str(path), "sidecar": str(path.with_suffix(".yaml")), "duration_s": args.duration,
+           "rate_hz": args.rate if args.rate else float(cfg.section("runtime")["rate_hz"]), "excitation": args.excitation, "force_rms_N": args.force_rms,
+           "levels": list(args.levels), "floor": floor.kind, "effects": [e.name for e in settings.effects],
+           "seed": args.seed, "elapsed_s": elapsed}
+    report_result(args, doc, f"wrote {path} and {path.with_suffix('.yaml')}: {args.duration:g} s, {args.excitation} "
+                             f"force {args.force_rms:g} N rms x levels {','.join(f'{v:g}' for v in args.levels)}, "
+                             f"floor {floor.kind}, effects {names} ({elapsed:.1f} s)")
     return 0

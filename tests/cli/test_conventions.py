@@ -74,3 +74,23 @@ def test_files_written_whole_take_the_umask(tmp_path, mask):
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask
     assert json.loads(path.read_text()) == {"a": 1}
+
+
+def test_simulate_import_and_export_answer_in_json_with_the_text_on_stderr(tmp_path, capsys):
+    """Issue 29: JSON with --json everywhere; '-' puts the document alone on stdout."""
+    rec = tmp_path / "sim.csv"
+    assert main(["simulate", "--out", str(rec), "--duration", "1", "--rate", "1000", "--json", "-"]) == 0
+    out = capsys.readouterr()
+    doc = json.loads(out.out)
+    assert doc["recording"] == str(rec) and doc["rate_hz"] == 1000.0 and doc["duration_s"] == 1.0
+    assert "wrote" in out.err
+    assert main(["export", str(rec), str(tmp_path / "sim.h5"), "--json", str(tmp_path / "exp.json")]) == 0
+    text = capsys.readouterr().out
+    exp = json.loads((tmp_path / "exp.json").read_text())
+    assert exp["rows"] == 1000 and f"wrote {tmp_path / 'exp.json'}" in text
+    src = tmp_path / "other.csv"
+    src.write_text("time,V1\n" + "".join(f"{k / 100:.2f},{k % 7}\n" for k in range(200)))
+    assert main(["import", str(src), "--out", str(tmp_path / "imp.csv"), "--map", "V1=u1", "--time", "time",
+                 "--json", "-"]) == 0
+    imp = json.loads(capsys.readouterr().out)
+    assert imp["columns"] == ["t", "u1"] and imp["sample_rate_hz"] == pytest.approx(100.0)
