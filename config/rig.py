@@ -14,7 +14,7 @@ from typing import Any
 import yaml
 
 from avis.config.schema import ConfigError, line_of, validate
-from avis.config.schema_rig import RIG_SCHEMA
+from avis.config.schema_rig import RIG_KINDS, RIG_SCHEMA
 
 RIG_FORMAT = "avis-rig/1"
 
@@ -34,6 +34,8 @@ class RigConfig:
     base_column : str or None
     fit : tuple of str
         Parameters the data update.
+    reference_column : str or None
+        A stage's position reference (the instrument of its closed-loop fit), None otherwise.
     """
 
     path: str
@@ -45,20 +47,25 @@ class RigConfig:
     output_column: str
     base_column: str | None
     fit: tuple[str, ...]
+    reference_column: str | None = None
 
     @property
     def section(self) -> dict[str, Any]:
-        """The validated values of the rig's own section (``single_mount`` or ``actuator``)."""
+        """The validated values of the rig's own section (``single_mount``, ``actuator`` or ``stage``)."""
         return self.values[self.kind]
 
     @property
     def input(self) -> str:
         """The rig's input signal: the single mount's ``input`` key, ``voltage`` for an actuator."""
+        if self.kind == "stage":
+            return "force"
         return self.values["single_mount"]["input"] if self.kind == "single_mount" else "voltage"
 
     @property
     def output(self) -> str:
         """The rig's output signal: the single mount's ``output`` key, ``force`` for an actuator."""
+        if self.kind == "stage":
+            return "disp"
         return self.values["single_mount"]["output"] if self.kind == "single_mount" else "force"
 
     def error(self, key: str, message: str) -> ConfigError:
@@ -168,10 +175,10 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
         top = {str(k.value): (k.start_mark.line + 1, v) for k, v in node.value}
         kind_node = top.get("kind", (None, None))[1]
         declared = kind_node.value if isinstance(kind_node, yaml.ScalarNode) else None
-        other = {"single_mount": "actuator", "actuator": "single_mount"}.get(str(declared))
-        if other in top:
-            raise ConfigError(f"does not belong to a rig of kind {declared}; remove it or change 'kind'", name,
-                              top[other][0], other)
+        for other in RIG_KINDS:
+            if other in top and declared in RIG_KINDS and other != declared:
+                raise ConfigError(f"does not belong to a rig of kind {declared}; remove it or change 'kind'", name,
+                                  top[other][0], other)
     lines: dict[str, int] = {}
     v = validate(node, RIG_SCHEMA, name, lines)
     kind = v["kind"]
@@ -193,9 +200,16 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
                                 "data; fix m (weigh it, or 1 in normalised units) or the gain")
         if s["spring_stiffness_N_per_m"] + s["actuator_stiffness_N_per_m"] <= 0:
             raise partial.error(f"{kind}.spring_stiffness_N_per_m", "k + ka must be positive (a mount holds "
-                                "the mass)")
+                                "the mass; a guided mass without a spring is 'kind: stage')")
         output = sig["output"] or ("x1" if s["output"] == "disp" else "y1")
         base = sig["base"] or ("b1" if s["input"] == "base_accel" else None)
+    elif kind == "stage":
+        if "m" in fit and "gain" in fit:
+            raise partial.error(f"{kind}.fit", "under force input only gain / m and D / m are in the data (m x'' "
+                                "+ D x' = g u): fix m (weigh it) or the gain (the amplifier's and motor's "
+                                "force per unit)")
+        output = sig["output"] or "x1"
+        base = None
     else:
         if {"ma", "ka", "da"} <= set(fit):
             raise partial.error(f"{kind}.fit", "F/U depends on ka/ma and da/ma only (eq. 31): weigh ma")
@@ -205,4 +219,8 @@ def parse_rig(text: str, name: str = "<string>") -> RigConfig:
         base = sig["base"]
     if not fit:
         raise partial.error(f"{kind}.fit", "names no parameter to update")
-    return RigConfig(name, v["rig"], kind, v, lines, sig["input"], output, base, fit)
+    reference = sig["reference"] or ("r1" if kind == "stage" and "kp_unit_per_m" in section["controller"]
+                                     else None)
+    if reference is not None and kind != "stage":
+        raise partial.error("signals.reference", "a reference column belongs to a stage (kind: stage)")
+    return RigConfig(name, v["rig"], kind, v, lines, sig["input"], output, base, fit, reference)

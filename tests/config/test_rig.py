@@ -135,3 +135,50 @@ def test_any_value_loads_or_is_refused_at_its_line(key, value):
     v = rig.section[key]
     assert isinstance(v, float) and np.isfinite(v) and v >= 0 and (v > 0 or key in ("spring_stiffness_N_per_m",
                                                                                      "actuator_damping_Ns_per_m"))
+
+
+STAGE = """format: avis-rig/1
+rig: stage
+kind: stage
+stage:
+  mass_kg: 2.0
+  damping_Ns_per_m: 8.0
+  input_gain_N_per_unit: 10.0
+  fit: [m, D]
+  controller:
+    kp_unit_per_m: 4000
+    kd_unit_s_per_m: 40
+"""
+
+
+def test_stage_file_has_no_spring_and_a_reference():
+    from avis.tools.identification.rigs import StageRig
+
+    rig = parse_rig(STAGE, "stage.yaml")
+    p = rig_from_config(rig)
+    assert isinstance(p, StageRig) and (p.mass_kg, p.damping_Ns_per_m, p.input_gain_N_per_unit) == (2.0, 8.0, 10.0)
+    assert (rig.input_column, rig.output_column, rig.reference_column) == ("u1", "x1", "r1")
+    assert rig.input == "force" and rig.output == "disp" and rig.fit == ("m", "D")
+    # Without a controller the reference is not assumed.
+    bare = parse_rig(STAGE.split("  controller:")[0], "stage.yaml")
+    assert bare.reference_column is None and bare.section["controller"] == {"kd_unit_s_per_m": 0.0}
+
+
+@pytest.mark.parametrize("old, new, line, key, match", [
+    ("  fit: [m, D]", "  fit: [m, D, gain]", 8, "stage.fit", "fix m"),
+    ("  fit: [m, D]", "  fit: [k, D]", 8, "stage.fit", "must be one of"),
+    ("  mass_kg: 2.0", "  mass_kg: 0", 5, "stage.mass_kg", "must be > 0"),
+    ("    kp_unit_per_m: 4000", "    kp_unit_per_m: -1", 10, "stage.controller.kp_unit_per_m", "must be > 0"),
+    ("kind: stage", "kind: single_mount", 4, "stage", "does not belong to a rig of kind single_mount"),
+])
+def test_bad_stage_files_name_line_and_key(old, new, line, key, match):
+    text = STAGE.replace(old, new)
+    with pytest.raises(ConfigError, match=match) as info:
+        parse_rig(text, "stage.yaml")
+    assert (info.value.line, info.value.key) == (line, key)
+
+
+def test_a_mount_without_a_spring_points_to_the_stage():
+    text = GOOD.replace("spring_stiffness_N_per_m: 4000", "spring_stiffness_N_per_m: 0")
+    with pytest.raises(ConfigError, match="k \\+ ka must be positive .*kind: stage"):
+        parse_rig(text, "bench.yaml")

@@ -81,6 +81,10 @@ def rig_frf(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, Any]:
 
 def fit_rig_frf(rig, frf: dict[str, Any], coil: str = "auto"):
     """Fit the rig file's model to a measured FRF; returns (fit, model function, name map)."""
+    if rig.kind == "stage":  # recorded in closed loop: an open-loop FRF of u -> x is the loop's, not the stage's
+        raise ValueError("a stage is recorded in closed loop, where the FRF from the controller's output to the "
+                         "position is biased by the loop; diagnose it with 'avis diagnose' (the instrumental fit "
+                         "of tools/identification/stage_fit.py)")
     p0 = rig_from_config(rig)
     weights = 1.0 / np.maximum(frf["std"], 1e-12 * np.abs(frf["H"]).max())
     if isinstance(p0, SingleMountRig):  # rig.kind == "single_mount"

@@ -220,9 +220,43 @@ def actuator_frf(p: ActuatorRig, freqs_hz: np.ndarray) -> np.ndarray:
     return -m * C2 * s**2 / den
 
 
-def rig_from_config(rig) -> "SingleMountRig | ActuatorRig":
+@dataclass(frozen=True)
+class StageRig:
+    """A positioning stage: a mass on a guide without a spring, m x'' + D x' = g u.
+
+    It has no static equilibrium (a free mass drifts away under any force offset), so it is
+    recorded in closed loop; the position loop is the rig file's ``stage.controller``
+    (:mod:`avis.tools.identification.stage_fit`).
+
+    Attributes
+    ----------
+    mass_kg : float
+        Moving mass m [kg].
+    damping_Ns_per_m : float
+        Viscous friction D [N s/m].
+    input_gain_N_per_unit : float
+        Force per unit of the recorded input (amplifier and motor force constant).
+    """
+
+    mass_kg: float = 1.0
+    damping_Ns_per_m: float = 0.0
+    input_gain_N_per_unit: float = 1.0
+
+    def __post_init__(self) -> None:
+        for key, value in asdict(self).items():
+            if not np.isfinite(value) or value < 0 or (key != "damping_Ns_per_m" and value == 0):
+                raise ValueError(f"non-physical stage parameter {key}={value!r}")
+
+
+STAGE_NAMES = {"m": "mass_kg", "D": "damping_Ns_per_m", "gain": "input_gain_N_per_unit"}
+
+
+def rig_from_config(rig) -> "SingleMountRig | ActuatorRig | StageRig":
     """The nominal rig of a validated rig file (:class:`avis.config.RigConfig`)."""
     s = rig.section
+    if rig.kind == "stage":
+        return StageRig(mass_kg=s["mass_kg"], damping_Ns_per_m=s["damping_Ns_per_m"],
+                        input_gain_N_per_unit=s["input_gain_N_per_unit"])
     if rig.kind == "single_mount":
         return SingleMountRig(mass_kg=s["mass_kg"], spring_stiffness_N_per_m=s["spring_stiffness_N_per_m"],
                               actuator_stiffness_N_per_m=s["actuator_stiffness_N_per_m"],
