@@ -43,7 +43,7 @@ from avis.tools.identification.rigs import SingleMountRig, rig_from_config
 from avis.tools.diagnosis.rig_frf import calibration, diagnose_rig_frf, drive_column
 from avis.tools.diagnosis.rig_document import FORMAT, PARAM_KEYS, UNEXPLAINED_RATIO, document, verdict  # noqa: F401
 from avis.tools.diagnosis.rig_model import model_document, output_offset, read_rig_recording, reading
-from avis.tools.diagnosis.rig_stats import (ALPHA, held_out_test, input_correlation, nested_f_test,
+from avis.tools.diagnosis.rig_stats import (ALPHA, fit_refusal, held_out_test, input_correlation,
                                             residual_floor)
 
 #: An effect's coefficient must exceed this many standard deviations (spread over blocks), besides
@@ -155,6 +155,12 @@ def diagnose_rig(recording: str | Path | Recording, rig, *, error=ValueError,
         A second recording of the same rig: the models fitted on ``recording`` are also scored on
         the whole of it (after a warm-up), as ``validation`` in the document.
     """
+    if rig.kind == "stage":  # a guided mass recorded in closed loop (tools/diagnosis/stage.py)
+        from avis.tools.diagnosis.stage import diagnose_stage
+
+        if validate is not None:
+            raise error(f"{rig.path}: --validate is not available for a stage yet; diagnose each recording")
+        return diagnose_stage(recording, rig, error=error)
     t0 = time.perf_counter()
     rec = read_rig_recording(recording, rig, error)
     fs = rec.sample_rate_hz
@@ -270,16 +276,10 @@ def _select(fit, score, linear: EquationErrorFit, lin_err: SimulationError, ue, 
         for e in _candidates(accepted):
             f = fit(accepted + [e])
             # The fit must improve by more than noise would, the effect's parameter counted (F-test).
-            pf = nested_f_test(current.rss, current.dof, f.rss, f.dof)
-            if pf > ALPHA:
+            pf, why = fit_refusal(e, current.rss, current.dof, f.rss, f.dof, f.model.coulomb_N)
+            if why is not None:
                 tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None, "fit_p_value": pf,
-                              "refused": f"fit F-test p = {pf:.2g} > {ALPHA:g}"})
-                continue
-            if e == "coulomb_friction" and f.model.coulomb_N <= 0:
-                # A negative dry-friction force feeds energy in: not friction, a damping that
-                # falls with the velocity, which the fit may borrow it for (the Silverbox does).
-                tried.append({"effect": e, "with": list(accepted), "held_out_nrmse": None, "fit_p_value": pf,
-                              "refused": f"friction force {f.model.coulomb_N:.3g} <= 0 is not physical"})
+                              "refused": why})
                 continue
             trials.append((score(f.model), e, f, pf))
         if not trials:

@@ -24,7 +24,7 @@ import numpy as np
 import scipy.signal
 
 from avis.tools.identification.excitation import best_linear_approximation, detect_period
-from avis.tools.identification.rigs import (ACTUATOR_NAMES, SINGLE_MOUNT_NAMES, actuator_frf, fit_actuator,
+from avis.tools.identification.rigs import (ACTUATOR_NAMES, ActuatorRig, SINGLE_MOUNT_NAMES, actuator_frf, fit_actuator,
                                             SingleMountRig, fit_single_mount, rig_from_config, single_mount_frf)
 
 METRIC = ("relative FRF misfit sqrt(sum |H_model - H|^2 / sum |H|^2) over the excited lines; noise_floor is the same "
@@ -91,6 +91,7 @@ def fit_rig_frf(rig, frf: dict[str, Any], coil: str = "auto"):
         fit = fit_single_mount(frf["freqs_hz"], frf["H"], p0, names=rig.fit, input=rig.input, output=rig.output,
                                weights=weights)
         return fit, (lambda p, f: single_mount_frf(p, f, rig.input, rig.output)), SINGLE_MOUNT_NAMES
+    assert isinstance(p0, ActuatorRig)  # the stage was refused above
     fit = fit_actuator(frf["freqs_hz"], frf["H"], p0, names=rig.fit, coil=coil, weights=weights)
     return fit, actuator_frf, ACTUATOR_NAMES
 

@@ -61,6 +61,22 @@ def nested_f_test(rss0: float, dof0: int, rss1: float, dof1: int) -> float:
     return float(scipy.stats.f.sf(F, q, dof1)) if F > 0 else 1.0
 
 
+def fit_refusal(effect: str, rss0: float, dof0: int, rss1: float, dof1: int,
+                coulomb_N: float) -> tuple[float, str | None]:
+    """Screen a candidate by its equation-error fit before it is simulated: (fit p-value, why refused or None).
+
+    Refused when the fit with it is not better by the F-test of :func:`nested_f_test` at ``ALPHA``,
+    or when dry friction comes out negative: energy fed in is not friction but a damping that
+    falls with the velocity, which the fit may borrow it for (the Silverbox does).
+    """
+    pf = nested_f_test(rss0, dof0, rss1, dof1)
+    if pf > ALPHA:
+        return pf, f"fit F-test p = {pf:.2g} > {ALPHA:g}"
+    if effect == "coulomb_friction" and coulomb_N <= 0:
+        return pf, f"friction force {coulomb_N:.3g} <= 0 is not physical"
+    return pf, None
+
+
 def effective_samples(e: np.ndarray, max_lag: int) -> float:
     """Independent samples a correlated series' sum of squares is worth: n / (1 + 2 sum rho_k^2)."""
     n = e.size

@@ -1,0 +1,72 @@
+"""Stage diagnosis (tools/diagnosis/stage.py) on recordings generated in closed loop (tests/tools/stage_data.py):
+each friction or offset is named with its parameters within 5 %, the clean stage stays clean, and the held-out
+force and position errors are in the document."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from avis.cli.main import main
+from avis.config import load_rig
+from avis.tools.diagnosis.diagnose import DiagnosisError, diagnose_rig
+from tests.tools.stage_data import DAMPING, MASS, write_stage_file, write_stage_recording
+
+CASES = {
+    "clean": ({}, [], {}),
+    "viscous_coulomb": ({"coulomb_N": 3.0}, ["coulomb_friction"], {"force_N": 3.0}),
+    "asymmetric_coulomb": ({"coulomb_N": 2.25, "coulomb_asymmetry_N": 0.75}, ["coulomb_friction", "coulomb_asymmetry"],
+                           {"force_N": 2.25, "forward_N": 3.0, "backward_N": 1.5}),
+    "offset": ({"offset_N": 1.5}, ["force_offset"], {"offset_N": 1.5}),
+}
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    return load_rig(write_stage_file(tmp_path_factory.mktemp("stage") / "stage.yaml"))
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_closed_loop_stage_is_named_right(case, rig, tmp_path):
+    effects, names, values = CASES[case]
+    doc = diagnose_rig(write_stage_recording(tmp_path / f"{case}.csv", **effects), rig).json
+    assert [f["effect"] for f in doc["findings"]] == names, doc["verdict"]
+    found = {k: v["value"] for f in doc["findings"] for k, v in f["parameters"].items()}
+    for key, value in values.items():
+        assert found[key] == pytest.approx(value, rel=0.05), key
+    p = doc["parameters"]
+    assert p["mass_kg"]["final"] == pytest.approx(MASS, rel=0.05)  # nominal 25 % off
+    assert p["damping_Ns_per_m"]["final"] == pytest.approx(DAMPING, rel=0.05)
+    assert doc["fit_method"].startswith("instrumental")
+    held = doc["held_out"]
+    # The final model predicts the held-out force better than the nominal one and at least as well as the linear one.
+    assert held["force"]["final"]["nrmse"] < held["force"]["nominal"]["nrmse"]
+    assert held["force"]["final"]["rms"] <= held["force"]["updated_linear"]["rms"] * (1 + 1e-9)
+    # Simulated in its loop from the reference, the final model follows the stage to the force noise's
+    # own effect (about 1.2 um here), far below the servo error whenever friction or an offset drives it.
+    pos = held["position"]
+    assert pos["final"]["rms_m"] < 1.5e-6
+    if names:
+        assert pos["final"]["rms_m"] < 0.2 * pos["updated_linear"]["rms_m"]
+    assert "Held-out force" in doc["verdict"] and "um rms" in doc["verdict"]
+
+
+def test_without_a_reference_the_least_squares_fit_is_said(rig, tmp_path):
+    rec = write_stage_recording(tmp_path / "noref.csv", 20.0, with_reference=False, coulomb_N=3.0)
+    doc = diagnose_rig(rec, rig).json
+    assert doc["fit_method"].startswith("least-squares") and doc["held_out"]["position"] is None
+    assert "biased" in doc["verdict"] and doc["notes"]
+    assert [f["effect"] for f in doc["findings"]][:1] == ["coulomb_friction"]
+
+
+def test_stage_through_the_cli(rig, tmp_path, capsys):
+    rec = write_stage_recording(tmp_path / "cli.csv", 20.0, coulomb_N=3.0)
+    out = tmp_path / "diag.json"
+    assert main(["diagnose", str(rec), "--config", str(rig.path), "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["rig_kind"] == "stage" and doc["final_model"]["format"] == "avis-stage-model/1"
+    assert "coulomb_friction" in capsys.readouterr().out
+    with pytest.raises(DiagnosisError, match="not available for a stage"):
+        diagnose_rig(rec, rig, validate=rec)
+    assert main(["identify", str(rec), "--config", str(rig.path)]) != 0
+    assert "closed loop" in capsys.readouterr().err
