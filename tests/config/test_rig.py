@@ -182,3 +182,25 @@ def test_a_mount_without_a_spring_points_to_the_stage():
     text = GOOD.replace("spring_stiffness_N_per_m: 4000", "spring_stiffness_N_per_m: 0")
     with pytest.raises(ConfigError, match="k \\+ ka must be positive .*kind: stage"):
         parse_rig(text, "bench.yaml")
+
+
+@settings(max_examples=60, deadline=None)
+@given(key=st.sampled_from(["mass_kg", "damping_Ns_per_m", "input_gain_N_per_unit", "controller.kp_unit_per_m",
+                            "controller.kd_unit_s_per_m"]), value=_VALUES)
+def test_any_stage_value_loads_or_is_refused_at_its_line(key, value):
+    """A stage file loads with a physical value, or the error names the line and the key."""
+    lines = STAGE.splitlines()
+    leaf = key.rpartition(".")[2]
+    line_no = next(i for i, ln in enumerate(lines, 1) if ln.strip().startswith(leaf + ":"))
+    indent = lines[line_no - 1][: len(lines[line_no - 1]) - len(lines[line_no - 1].lstrip())]
+    lines[line_no - 1] = f"{indent}{leaf}: {value}"
+    try:
+        rig = parse_rig("\n".join(lines) + "\n", "s.yaml")
+    except ConfigError as exc:
+        assert exc.line == line_no, str(exc)
+        assert exc.key == f"stage.{key}" or (exc.key is None and "not valid YAML" in str(exc)), str(exc)
+        return
+    section = rig.section["controller"] if key.startswith("controller.") else rig.section
+    v = section[leaf]
+    assert isinstance(v, float) and np.isfinite(v) and v >= 0
+    assert v > 0 or leaf in ("damping_Ns_per_m", "kd_unit_s_per_m")

@@ -10,7 +10,10 @@ import pytest
 from avis.cli.main import main
 from avis.config import load_rig
 from avis.tools.diagnosis.diagnose import DiagnosisError, diagnose_rig
-from tests.tools.stage_data import DAMPING, MASS, write_stage_file, write_stage_recording
+import numpy as np
+
+from tests.tools.stage_data import (DAMPING, FORCE_NOISE, FS, GAIN, MASS, QUANTUM, write_stage_file,
+                                  write_stage_recording)
 
 CASES = {
     "clean": ({}, [], {}),
@@ -39,6 +42,11 @@ def test_closed_loop_stage_is_named_right(case, rig, tmp_path):
     assert p["damping_Ns_per_m"]["final"] == pytest.approx(DAMPING, rel=0.05)
     assert doc["fit_method"].startswith("instrumental")
     held = doc["held_out"]
+    # The exact model's held-out force error is the noise alone: the force noise averaged over the two
+    # samples around each one, (n_(k-1) + n_k) / 2g, and the encoder's quantisation twice differentiated
+    # (variance 6 q^2 / 12 fs^4) times m / g: 0.0255 units here.
+    floor = np.sqrt((FORCE_NOISE / GAIN) ** 2 / 2 + 6 * QUANTUM**2 / 12 * FS**4 * (MASS / GAIN) ** 2)
+    assert held["force"]["final"]["rms"] == pytest.approx(floor, rel=0.05)
     # The final model predicts the held-out force better than the nominal one and at least as well as the linear one.
     assert held["force"]["final"]["nrmse"] < held["force"]["nominal"]["nrmse"]
     assert held["force"]["final"]["rms"] <= held["force"]["updated_linear"]["rms"] * (1 + 1e-9)
@@ -70,3 +78,20 @@ def test_stage_through_the_cli(rig, tmp_path, capsys):
         diagnose_rig(rec, rig, validate=rec)
     assert main(["identify", str(rec), "--config", str(rig.path)]) != 0
     assert "closed loop" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 3, 4, 5])
+def test_stage_sweep_over_seeds_names_each_case_right(seed, rig, tmp_path):
+    """Four more seeds (reference and noise) of every case, and a viscous asymmetry (D 11 forward, 5 backward):
+    named right every time, nothing more; the friction and offset within 5 %, the asymmetry of the
+    viscous friction named (its value scatters with D's, up to 15 % in a trial)."""
+    cases = dict(CASES, viscous_asymmetry=({"damping_asymmetry_Ns_per_m": 3.0}, ["viscous_asymmetry"], {}))
+    for case, (effects, names, values) in cases.items():
+        doc = diagnose_rig(write_stage_recording(tmp_path / f"{case}.csv", seed=seed, **effects), rig).json
+        assert [f["effect"] for f in doc["findings"]] == names, (case, doc["verdict"])
+        found = {k: v["value"] for f in doc["findings"] for k, v in f["parameters"].items()}
+        for key, value in values.items():
+            assert found[key] == pytest.approx(value, rel=0.05), (case, key)
+        assert doc["parameters"]["mass_kg"]["final"] == pytest.approx(MASS, rel=0.02)
+        assert doc["parameters"]["damping_Ns_per_m"]["final"] == pytest.approx(DAMPING, rel=0.06)
