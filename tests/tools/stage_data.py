@@ -63,3 +63,20 @@ def write_stage_recording(path: Path, seconds: float = 30.0, seed: int = 1, *, w
         data.append(r)
     return write_recording(path, cols, np.column_stack(data), FS,
                            {"excitation": ["r1"], "units": {"u1": "V", "x1": "m", "r1": "m"}})
+
+
+def point_to_point(seconds: float, fs: float, seed: int, stroke_m: float = 0.01) -> np.ndarray:
+    """A reference of point-to-point moves (cycloidal profiles of 0.2-0.6 s to random targets within
+    +- stroke) with dwells of 0.05-0.3 s between them: how stages are usually moved."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * fs)
+    r = np.zeros(n)
+    i, pos = 0, 0.0
+    while i < n:
+        target, T, dwell = rng.uniform(-stroke_m, stroke_m), rng.uniform(0.2, 0.6), rng.uniform(0.05, 0.3)
+        s = np.arange(int(T * fs)) / int(T * fs)
+        seg = np.concatenate([pos + (target - pos) * (s - np.sin(2 * np.pi * s) / (2 * np.pi)),
+                              np.full(int(dwell * fs), target)])
+        r[i:i + seg.size] = seg[: n - i]
+        i, pos = i + seg.size, target
+    return r

@@ -95,3 +95,39 @@ def test_stage_sweep_over_seeds_names_each_case_right(seed, rig, tmp_path):
             assert found[key] == pytest.approx(value, rel=0.05), (case, key)
         assert doc["parameters"]["mass_kg"]["final"] == pytest.approx(MASS, rel=0.02)
         assert doc["parameters"]["damping_Ns_per_m"]["final"] == pytest.approx(DAMPING, rel=0.06)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_another_stage_moved_point_to_point_is_named_right(seed, tmp_path):
+    """The same rules on a different stage, not the one the defaults were tried on: 0.5 kg, g = 2 N/unit,
+    a 40 Hz loop at 2 kHz, a 50 nm encoder, 0.05 N force noise, sharper friction (v_s = 1 mm/s) and
+    point-to-point moves with dwells; the rig file's m 20 % light and D 30 % high."""
+    from avis.config import parse_rig
+    from avis.recording import write_recording
+    from avis.tools.identification.stage_fit import Loop, StageModel, simulate_loop
+    from tests.tools.stage_data import STAGE_YAML, point_to_point
+
+    fs, m, d, g = 2000.0, 0.5, 3.0, 2.0
+    w = 2 * np.pi * 40
+    kp, kd = m * w * w / g, 2 * 0.7 * w * m / g
+    rig = parse_rig(STAGE_YAML.format(m=0.8 * m, d=1.3 * d, g=g, kp=kp, kd=kd), str(tmp_path / "p2p.yaml"))
+    cases = {"clean": ({}, [], {}), "coulomb": ({"coulomb_N": 0.8}, ["coulomb_friction"], {"force_N": 0.8}),
+             "asymmetric": ({"coulomb_N": 0.6, "coulomb_asymmetry_N": 0.2}, ["coulomb_friction", "coulomb_asymmetry"],
+                            {"forward_N": 0.8, "backward_N": 0.4}),
+             "offset": ({"offset_N": 0.4}, ["force_offset"], {"offset_N": 0.4})}
+    for case, (effects, names, values) in cases.items():
+        r = point_to_point(30, fs, seed)
+        noise = 0.05 * np.random.default_rng(seed + 9).standard_normal(r.size)
+        run = simulate_loop(StageModel(m, d, g, friction_velocity_m_per_s=1e-3, **effects), Loop(kp, kd), r, fs,
+                            substeps=20, force_noise=noise, quantum_m=5e-8)
+        rec = write_recording(tmp_path / f"{case}.csv", ["t", "u1", "x1", "r1"],
+                              np.column_stack([np.arange(r.size) / fs, run.u, run.x_read, r]), fs, {})
+        doc = diagnose_rig(rec, rig).json
+        assert [f["effect"] for f in doc["findings"]] == names, (case, doc["verdict"])
+        found = {k: v["value"] for f in doc["findings"] for k, v in f["parameters"].items()}
+        for key, value in values.items():
+            assert found[key] == pytest.approx(value, rel=0.05), (case, key)
+        assert doc["parameters"]["mass_kg"]["final"] == pytest.approx(m, rel=0.02)
+        assert doc["parameters"]["damping_Ns_per_m"]["final"] == pytest.approx(d, rel=0.05)
+        assert doc["held_out"]["position"]["final"]["rms_m"] < 0.1 * doc["held_out"]["position"]["servo_error_rms_m"]
