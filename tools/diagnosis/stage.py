@@ -19,7 +19,7 @@ The layers of the rig diagnosis (:mod:`rig`) for a guided mass without a spring:
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -142,7 +142,7 @@ def diagnose_stage(recording, rig, *, error=ValueError):
     findings: list[dict[str, Any]] = []
     tried: list[dict[str, Any]] = []
     lag = max(10, int(0.05 * fs))
-    rms_force = float(np.std(reg.u[est])) * nominal.input_gain_N_per_unit
+    rms_force = float(np.sqrt(np.mean(reg.u[est] ** 2)))  # in input units; times g for newtons
     while True:
         cands = [e for e in STAGE_EFFECTS if e not in accepted and STAGE_AFTER.get(e, e) in accepted + [e]]
         if not cands:
@@ -198,7 +198,7 @@ def diagnose_stage(recording, rig, *, error=ValueError):
         pv = fnd["parameters"][STAGE_KEYS[key]]
         pv["value"] = getattr(final.model, fld)
         pv["std"] = max(pv["std"], final_spread.get(fld, 0.0), final.std.get(fld, 0.0))
-        fnd["reading"] = reading(key, final.model, rms_force)
+        fnd["reading"] = reading(key, final.model, rms_force * final.model.input_gain_N_per_unit)
         if key == "coulomb_asymmetry":
             fnd["parameters"]["forward_N"] = {"value": final.model.coulomb_N + final.model.coulomb_asymmetry_N}
             fnd["parameters"]["backward_N"] = {"value": final.model.coulomb_N - final.model.coulomb_asymmetry_N}
@@ -257,7 +257,7 @@ def _position_scores(models: dict[str, StageModel], loop: Loop, r: np.ndarray, x
                                       "its PD loop driven by the recorded reference; nrmse is over the rms of the "
                                       "recorded servo error r - x")}
     for name, m in models.items():
-        run = simulate_loop(replace(m), loop, r[a:], fs, substeps=SUBSTEPS, x0=float(x[a]))
+        run = simulate_loop(m, loop, r[a:], fs, substeps=SUBSTEPS, x0=float(x[a]))
         e = x[ne:] - run.x[ne - a:]
         rms = float(np.sqrt(np.mean(e**2)))
         out[name] = {"rms_m": rms, "nrmse": rms / max(servo, 1e-300), "mean_m": float(np.mean(e))}

@@ -119,6 +119,8 @@ def report_document(doc: dict, figures: list[tuple[Path, str]]) -> Report:
     """The rig diagnosis document as a :class:`~avis.tools.plots.document.Report`: verdict,
     context, parameters, findings, held-out errors, then the figures ``(png, caption)``."""
     title = f"Rig diagnosis: {doc['rig']}"
+    if doc.get("rig_kind") == "stage":
+        return _stage_report(doc, title, figures)
     if "time_domain" not in doc:  # an FRF-based rig diagnosis (tools/diagnosis/rig_frf.py)
         rows = [(k, f"{v['nominal']:.6g}", f"{v['updated']:.6g}", f"{v['std']:.2g}") for k, v in doc["parameters"].items()]
         return Report(title=title, verdict=doc["verdict"], ok=not doc.get("unexplained"),
@@ -149,6 +151,30 @@ def report_document(doc: dict, figures: list[tuple[Path, str]]) -> Report:
     paragraphs += [f"{f['effect']}: {f['reading']}." for f in doc["findings"] if f.get("reading")]
     return Report(title=title, verdict=doc["verdict"], ok=not doc["unexplained"],
                   paragraphs=tuple(paragraphs), tables=(params, findings, errors), figures=tuple(figures))
+
+
+def _stage_report(doc: dict, title: str, figures: list[tuple[Path, str]]) -> Report:
+    """A stage's diagnosis (tools/diagnosis/stage.py): parameters, findings, held-out force and position errors."""
+    held, pos = doc["held_out"], doc["held_out"]["position"]
+    params = Table("Parameters (updated linear, and inside the final model)",
+                   ("parameter", "nominal", "updated linear", "std", "final model", "std"),
+                   [(k, f"{v['nominal']:.6g}", f"{v['updated']:.6g}", f"{v['std']:.2g}", f"{v['final']:.6g}",
+                     f"{v['final_std']:.2g}") for k, v in doc["parameters"].items()])
+    finds = [(f["effect"], key, f"{pv['value']:.5g}", f"{pv['std']:.2g}" if "std" in pv else "")
+             for f in doc["findings"] for key, pv in f["parameters"].items()]
+    findings = (Table("Findings", ("effect", "parameter", "value", "std"), finds) if finds
+                else Table("Findings", ("result",), [("None.",)]))
+    cols = ("model", "force error rms", "of the rms force") + (("position error rms", "of the servo error")
+                                                               if pos else ())
+    unit = held.get("force_unit", "")
+    errors = Table(f"Held-out errors ({held['held_out_s'][0]:.1f}-{held['held_out_s'][1]:.1f} s)", cols,
+                   [(LABELS[n], f"{held['force'][n]['rms']:.4g} {unit}".strip(), f"{100 * held['force'][n]['nrmse']:.2f} %")
+                    + ((f"{1e6 * pos[n]['rms_m']:.4g} um", f"{100 * pos[n]['nrmse']:.1f} %") if pos else ())
+                    for n in ("nominal", "updated_linear", "final")])
+    paragraphs = (f"Recording {doc['recording']}, rig file {doc['config']}. Fit: {doc['fit_method']}.",
+                  doc["residual"]["metric"] + ".") + tuple(f"{f['effect']}: {f['reading']}." for f in doc["findings"])
+    return Report(title=title, verdict=doc["verdict"], ok=True, paragraphs=paragraphs,
+                  tables=(params, findings, errors), figures=tuple(figures))
 
 
 def write_rig_report(diag, out_dir: str | Path, fmt: str = "html") -> Path:

@@ -74,6 +74,11 @@ def test_stage_through_the_cli(rig, tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["rig_kind"] == "stage" and doc["final_model"]["format"] == "avis-stage-model/1"
     assert "coulomb_friction" in capsys.readouterr().out
+    assert main(["diagnose", str(rec), "--config", str(rig.path), "--report", str(tmp_path / "rep"),
+                 "--report-format", "md"]) == 0
+    md = (tmp_path / "rep" / "index.md").read_text()
+    assert "Held-out errors" in md and "force error rms" in md and "position error rms" in md
+    assert "um" in md and "coulomb_friction: dry friction" in md
     with pytest.raises(DiagnosisError, match="not available for a stage"):
         diagnose_rig(rec, rig, validate=rec)
     assert main(["identify", str(rec), "--config", str(rig.path)]) != 0
