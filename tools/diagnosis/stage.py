@@ -40,6 +40,9 @@ STAGE_KEYS = {"coulomb_friction": "force_N", "coulomb_asymmetry": "asymmetry_N",
               "viscous_asymmetry": "asymmetry_Ns_per_m", "force_offset": "offset_N"}
 #: Substeps of the loop simulations (midpoint rule: 0.25 ms steps at 1 kHz, far below the loop's time constants).
 SUBSTEPS = 4
+#: The rig file's controller must reproduce the recorded output to this relative rms (round-off, an
+#: output quantiser) for the loop simulation to be the loop that ran.
+CONTROLLER_TOLERANCE = 0.01
 CLOSED_LOOP_LS = ("least-squares equation error: no reference column, or no controller in the rig file, so no "
                   "instrument; in closed loop the controller's output reacts to the noise the loop has seen and the "
                   "acceleration carries the encoder's noise twice differentiated, which biases the mass low (about "
@@ -115,8 +118,21 @@ def diagnose_stage(recording, rig, *, error=ValueError):
                          friction_velocity_m_per_s=FRICTION_VELOCITY_FRACTION * v_rms)
     free = [STAGE_LINEAR[f] for f in STAGE_LINEAR if f in rig.fit]
     notes = []
+    controller_check = None
     if r is not None and loop is not None:
         method = INSTRUMENTAL
+        # The rig file's loop applied to the recorded reference and position must give the recorded
+        # output; if not, the loop simulated is not the one that ran. The instruments stay valid (they
+        # depend on the reference alone, never on the record's noise), the position score does not.
+        e = r - x
+        law = loop.kp_unit_per_m * e
+        law[1:] += loop.kd_unit_s_per_m * fs * np.diff(e)
+        mismatch = float(np.sqrt(np.mean((u[1:] - law[1:]) ** 2)) / max(np.sqrt(np.mean(u[1:] ** 2)), 1e-300))
+        controller_check = {"relative_rms": mismatch, "ok": mismatch < CONTROLLER_TOLERANCE}
+        if not controller_check["ok"]:
+            notes.append(f"the rig file's controller applied to the recorded reference and position differs from the "
+                         f"recorded output by {100 * mismatch:.3g} % rms: the loop that ran is another one, so the "
+                         "position scores are not the stage's (the instrumental fit is still consistent)")
 
         def instruments(model: StageModel) -> StageRegressors:
             run = simulate_loop(model, loop, r, fs, substeps=SUBSTEPS, x0=float(x[0]))
@@ -217,7 +233,7 @@ def diagnose_stage(recording, rig, *, error=ValueError):
         "format": "avis-diagnosis/1", "kind": "rig", "rig_kind": "stage", "rig": rig.name, "recording": rec.path,
         "config": rig.path,
         "channel": {"input": drive_column(rig), "output": rig.output_column, "reference": rig.reference_column},
-        "fit_method": method, "notes": notes,
+        "fit_method": method, "notes": notes, "controller_check": controller_check,
         "residual": {"nominal": force["nominal"]["nrmse"], "parameters_updated": force["updated_linear"]["nrmse"],
                      "final": force["final"]["nrmse"],
                      "metric": ("held-out force error: the recorded controller output minus the force the model predicts "
@@ -280,6 +296,10 @@ def verdict(doc: dict[str, Any]) -> str:
     parts.append(f"Held-out force predicted from the recorded motion: error {100 * f['nominal']['nrmse']:.2f} % nominal, "
                  f"{100 * f['updated_linear']['nrmse']:.2f} % updated linear, {100 * f['final']['nrmse']:.2f} % final.")
     pos = doc["held_out"]["position"]
+    check = doc.get("controller_check")
+    if check is not None and not check["ok"]:
+        parts.append(f"The rig file's controller does not reproduce the recorded output ({100 * check['relative_rms']:.3g} % "
+                     "rms): the position scores below simulate another loop than the one that ran.")
     if pos is not None:
         parts.append(f"Simulated in its loop from the reference, the final model's position errs "
                      f"{1e6 * pos['final']['rms_m']:.3g} um rms ({100 * pos['final']['nrmse']:.1f} % of the servo error "

@@ -41,6 +41,7 @@ def test_closed_loop_stage_is_named_right(case, rig, tmp_path):
     assert p["mass_kg"]["final"] == pytest.approx(MASS, rel=0.05)  # nominal 25 % off
     assert p["damping_Ns_per_m"]["final"] == pytest.approx(DAMPING, rel=0.05)
     assert doc["fit_method"].startswith("instrumental")
+    assert doc["controller_check"]["ok"] and doc["controller_check"]["relative_rms"] < 1e-4  # the loop that ran (CSV round-off)
     held = doc["held_out"]
     # The exact model's held-out force error is the noise alone: the force noise averaged over the two
     # samples around each one, (n_(k-1) + n_k) / 2g, and the encoder's quantisation twice differentiated
@@ -59,6 +60,21 @@ def test_closed_loop_stage_is_named_right(case, rig, tmp_path):
     assert "Held-out force" in doc["verdict"] and "um rms" in doc["verdict"]
 
 
+def test_a_misstated_controller_is_said_and_the_fit_stays_right(tmp_path):
+    """kp 30 % low and kd 50 % high in the rig file: the instruments (from the reference alone) keep the fit
+    consistent; the loop simulated is not the one that ran, and the document says so."""
+    from tests.tools.stage_data import KD, KP, STAGE_YAML
+
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text(STAGE_YAML.format(m=2.5, d=10.0, g=GAIN, kp=0.7 * KP, kd=1.5 * KD), encoding="utf-8")
+    doc = diagnose_rig(write_stage_recording(tmp_path / "c.csv", coulomb_N=3.0), load_rig(wrong)).json
+    assert [f["effect"] for f in doc["findings"]] == ["coulomb_friction"]
+    assert doc["findings"][0]["parameters"]["force_N"]["value"] == pytest.approx(3.0, rel=0.05)
+    assert doc["parameters"]["mass_kg"]["final"] == pytest.approx(MASS, rel=0.05)
+    assert not doc["controller_check"]["ok"] and doc["controller_check"]["relative_rms"] > 0.1
+    assert "does not reproduce" in doc["verdict"]
+
+
 def test_without_a_reference_the_least_squares_fit_is_said(rig, tmp_path):
     rec = write_stage_recording(tmp_path / "noref.csv", 20.0, with_reference=False, coulomb_N=3.0)
     doc = diagnose_rig(rec, rig).json
@@ -70,12 +86,11 @@ def test_without_a_reference_the_least_squares_fit_is_said(rig, tmp_path):
 def test_stage_through_the_cli(rig, tmp_path, capsys):
     rec = write_stage_recording(tmp_path / "cli.csv", 20.0, coulomb_N=3.0)
     out = tmp_path / "diag.json"
-    assert main(["diagnose", str(rec), "--config", str(rig.path), "--json", str(out)]) == 0
+    assert main(["diagnose", str(rec), "--config", str(rig.path), "--json", str(out), "--report", str(tmp_path / "rep"),
+                 "--report-format", "md"]) == 0
     doc = json.loads(out.read_text())
     assert doc["rig_kind"] == "stage" and doc["final_model"]["format"] == "avis-stage-model/1"
     assert "coulomb_friction" in capsys.readouterr().out
-    assert main(["diagnose", str(rec), "--config", str(rig.path), "--report", str(tmp_path / "rep"),
-                 "--report-format", "md"]) == 0
     md = (tmp_path / "rep" / "index.md").read_text()
     assert "Held-out errors" in md and "force error rms" in md and "position error rms" in md
     assert "um" in md and "coulomb_friction: dry friction" in md
