@@ -75,6 +75,20 @@ def test_a_misstated_controller_is_said_and_the_fit_stays_right(tmp_path):
     assert "does not reproduce" in doc["verdict"]
 
 
+def test_a_weighed_mass_and_a_fitted_gain(tmp_path):
+    """fit: [D, gain] with m weighed: the instrument of the gain's column is the simulated controller output."""
+    from tests.tools.stage_data import KD, KP, STAGE_YAML
+
+    path = tmp_path / "gain.yaml"
+    path.write_text(STAGE_YAML.format(m=MASS, d=10.0, g=0.8 * GAIN, kp=KP, kd=KD).replace("fit: [m, D]", "fit: [D, gain]"),
+                    encoding="utf-8")
+    doc = diagnose_rig(write_stage_recording(tmp_path / "o.csv", offset_N=1.5), load_rig(path)).json
+    assert [f["effect"] for f in doc["findings"]] == ["force_offset"]
+    assert doc["findings"][0]["parameters"]["offset_N"]["value"] == pytest.approx(1.5, rel=0.05)
+    assert doc["parameters"]["input_gain_N_per_unit"]["final"] == pytest.approx(GAIN, rel=0.01)
+    assert doc["parameters"]["damping_Ns_per_m"]["final"] == pytest.approx(DAMPING, rel=0.05)
+
+
 def test_without_a_reference_the_least_squares_fit_is_said(rig, tmp_path):
     rec = write_stage_recording(tmp_path / "noref.csv", 20.0, with_reference=False, coulomb_N=3.0)
     doc = diagnose_rig(rec, rig).json
