@@ -24,7 +24,7 @@ import numpy as np
 import scipy.signal
 
 from avis.tools.identification.excitation import best_linear_approximation, detect_period
-from avis.tools.identification.rigs import (ACTUATOR_NAMES, SINGLE_MOUNT_NAMES, actuator_frf, fit_actuator,
+from avis.tools.identification.rigs import (ACTUATOR_NAMES, ActuatorRig, SINGLE_MOUNT_NAMES, actuator_frf, fit_actuator,
                                             SingleMountRig, fit_single_mount, rig_from_config, single_mount_frf)
 
 METRIC = ("relative FRF misfit sqrt(sum |H_model - H|^2 / sum |H|^2) over the excited lines; noise_floor is the same "
@@ -81,12 +81,17 @@ def rig_frf(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, Any]:
 
 def fit_rig_frf(rig, frf: dict[str, Any], coil: str = "auto"):
     """Fit the rig file's model to a measured FRF; returns (fit, model function, name map)."""
+    if rig.kind == "stage":  # recorded in closed loop: an open-loop FRF of u -> x is the loop's, not the stage's
+        raise ValueError("a stage is recorded in closed loop, where the FRF from the controller's output to the "
+                         "position is biased by the loop; diagnose it with 'avis diagnose' (the instrumental fit "
+                         "of tools/identification/stage_fit.py)")
     p0 = rig_from_config(rig)
     weights = 1.0 / np.maximum(frf["std"], 1e-12 * np.abs(frf["H"]).max())
     if isinstance(p0, SingleMountRig):  # rig.kind == "single_mount"
         fit = fit_single_mount(frf["freqs_hz"], frf["H"], p0, names=rig.fit, input=rig.input, output=rig.output,
                                weights=weights)
         return fit, (lambda p, f: single_mount_frf(p, f, rig.input, rig.output)), SINGLE_MOUNT_NAMES
+    assert isinstance(p0, ActuatorRig)  # the stage was refused above
     fit = fit_actuator(frf["freqs_hz"], frf["H"], p0, names=rig.fit, coil=coil, weights=weights)
     return fit, actuator_frf, ACTUATOR_NAMES
 
