@@ -204,7 +204,9 @@ def test_a_stopped_loop_latches_a_timing_fault(daemon_factory):
     d.signal(signal.SIGSTOP)  # every slot lost for 3.5 s: 70 % of the 5 s window (limit 60 %)
     time.sleep(3.5)
     d.signal(signal.SIGCONT)
-    st = _wait(d, lambda s: s["fault"] is not None, "timing fault")
+    # The mode turns passive when the fault's ramp has ended (20 ms later): wait for the ramp too,
+    # or a status taken during the ramp reads the latched fault beside the old mode (CI, loaded).
+    st = _wait(d, lambda s: s["fault"] is not None and s["last_ramp"] is not None, "timing fault and its ramp")
     assert st["fault"]["code"] == "timing" and "slots skipped" in st["fault"]["message"], st["fault"]
     assert st["mode"] == "passive"
 

@@ -152,7 +152,7 @@ def test_excitation_and_fault_reset_through_puts(ioc):
         put("EXC:START", 1)
     assert ioc.status()["excitation"] is None
     # A latched fault (300 N saturates the force limit), shown with a MAJOR alarm, reset by a put.
-    assert ioc.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0,
+    assert ioc.request("excitation", action="start", kind="random", channels=[1, 2, 3, 4], level_N=300.0, saturate=True,
                        identify=False)["ok"]
     wait_for(lambda: value("FAULT") == 1, 5.0, "the fault PV")
     assert value("FAULT:CODE") == ioc.status()["fault"]["code"] and value("FAULT:MSG")
