@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 import os
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
@@ -263,8 +264,15 @@ def _header(f: Any, name: str) -> tuple[tuple[str, ...], dict[str, Any], int]:
         if ds.ndim != 1 or ds.dtype.kind != "f":
             raise ArchiveError(f"must be a 1-D float dataset, got shape {ds.shape} of {ds.dtype}", name, f"signals/{c}")
         lengths.add(ds.shape[0])
+    if not lengths:
+        raise ArchiveError("has no columns", name)
     if len(lengths) != 1:
-        raise ArchiveError(f"the columns have different lengths {sorted(lengths)}", name)
+        # A writer killed between resizing one column and the next (kill -9 of daemon and writer
+        # together) leaves the last block in some columns only: a row is all columns of a tick,
+        # so the rows every column holds are the recording, the rest is dropped, and said so.
+        warnings.warn(f"{name}: the columns end at different samples {sorted(lengths)} (a writer stopped "
+                      f"mid-write); reading the {min(lengths)} samples every column holds", stacklevel=3)
+        lengths = {min(lengths)}
     try:
         meta = json.loads(attrs.get("meta_json", "{}"))
     except ValueError as exc:

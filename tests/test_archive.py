@@ -151,3 +151,20 @@ def test_whole_chunk_writing_keeps_every_row_exactly_property(tmp_path_factory, 
         np.testing.assert_array_equal(read_recording(path).data, rows)
     else:
         assert read_archive_header(path)[2] == 0
+
+
+def test_columns_cut_at_different_samples_read_as_the_rows_every_column_holds(tmp_path):
+    """A writer killed between resizing one column and the next (CI: kill -9 of daemon and writer
+    together left [500, 1000]) is read up to the samples all columns hold, with a warning."""
+    path = tmp_path / "cut.h5"
+    cols = ["t", "y1", "y2"]
+    n = 1000
+    with ArchiveWriter(path, cols, 1000.0, {"mode": "passive"}) as w:
+        w.write_rows(np.column_stack([np.arange(n) / 1000.0, np.sin(np.arange(n)), np.cos(np.arange(n))]))
+    with h5py.File(path, "r+") as f:
+        f["signals"]["y2"].resize((500,))  # as a writer stopped after resizing only some columns
+    with pytest.warns(UserWarning, match=r"different samples \[500, 1000\].*reading the 500 samples"):
+        rec = read_recording(path)
+    assert rec.n_samples == 500
+    np.testing.assert_array_equal(rec.column("y1"), np.sin(np.arange(500)))
+    np.testing.assert_array_equal(rec.column("y2"), np.cos(np.arange(500)))
