@@ -46,6 +46,40 @@ MOVED_TO_SLOW: dict[str, str] = {
         "test_one_channel_read_half_a_sample_late_is_found_and_nothing_else",
     # A benchmark's smoke test; `avis bench --quick` in .ci/run runs the case itself.
     "tests/bench/test_diagnosis_bench.py::test_diagnose_60s_recording": ".ci/run's avis bench --quick",
+    # Second round (the suite was 20.9 min on a quiet machine with the first round): families whose
+    # other members stay.
+    "tests/tools/identification/test_context.py::"
+    "test_a_recording_without_payload_uses_config_or_is_refused_with_what_to_pass":
+        "test_the_sidecar_names_the_payload_when_no_config_is_given, "
+        "test_a_recording_of_payload_a_identified_with_payload_b_is_refused",
+    "tests/cli/test_identify.py::test_a_converter_latency_is_fitted_not_refused":
+        "test_checks.py's test_the_timing_offset_is_fitted_with_the_parameters",
+    "tests/tools/diagnosis/test_measurement.py::test_clean_data_names_only_the_chain_with_the_right_values[aa700]":
+        "[offset-0.5]; the filter chain in test_time_domain_equals_truth_frf[aa700-point]",
+    "tests/tools/diagnosis/test_measurement.py::test_offset_and_filter_together_are_told_apart_with_band_limited_force":
+        "test_a_wrong_statement_is_reported_and_the_data_win",
+    "tests/tools/diagnosis/test_measurement.py::test_concealed_effect_still_named_under_an_unstated_chain"
+    "[coulomb_friction-aa700]": "[plate_flex-offset-0.5]",
+    "tests/tools/diagnosis/test_concealed.py::test_concealed_effect_is_the_top_finding[plate_flex]":
+        "test_measurement's [plate_flex-offset-0.5]",
+    "tests/tools/identification/test_checks.py::test_the_timing_offset_is_fitted_with_the_parameters"
+    "[integrating-2.0]": "[integrating--0.5], [point-0.0]",
+    "tests/tools/identification/test_updating.py::test_both_sensor_samplings_are_identified[average]": "[point]",
+    "tests/tools/diagnosis/test_independent_plant.py::"
+    "test_one_multisine_on_the_same_lines_of_every_actuator_is_refused":
+        "test_volts_without_calibration_are_refused_naming_the_column",
+    "tests/bench/test_cases.py::test_every_quick_case_of_the_hot_path_runs_without_an_error_row":
+        ".ci/run's avis bench --quick",
+    "tests/plant/test_effect_registry.py::test_toy_is_diagnosed_and_reported":
+        "the registry's other toy tests (simulated, validated, listed)",
+    "hil_tests/test_can_hil.py::test_can_faults_are_detected_zeroed_reported_and_recovered":
+        "test_serial_hil's faults test; tests/drivers/can's in-process fault injection",
+    "hil_tests/test_sensor_lowfreq.py::test_loop_stays_bounded_with_drift_random_walk_and_flicker[loop_shaping+ff]":
+        "[loop_shaping]",
+    "hil_tests/test_feedforward.py::test_adaptive_feedforward_converges_from_zero_within_60_s[heavy_instrument]":
+        "[default]",
+    "hil_tests/test_feedforward.py::test_adaptive_feedforward_converges_from_zero_within_60_s[offcentre_optics]":
+        "[default]",
 }
 
 
