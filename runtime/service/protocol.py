@@ -59,12 +59,9 @@ class Request:
     id: Any = None
 
 
-# The argument rules are shared with avis.Client (avis/request_rules.py): one home, one message.
-_str = str_arg
-
-
+# The argument rules are avis/request_rules.py's, shared with avis.Client: one home, one message.
 def _excitation(a: dict[str, Any]) -> dict[str, Any]:
-    action = _str(a.pop("action", None), "action", ("start", "stop"))
+    action = str_arg(a.pop("action", None), "action", ("start", "stop"))
     if action == "stop":
         if a:
             raise ProtocolError(f"excitation stop takes no arguments, got {', '.join(sorted(a))}")
@@ -78,17 +75,17 @@ def _excitation(a: dict[str, Any]) -> dict[str, Any]:
 
 
 def _recording(a: dict[str, Any]) -> dict[str, Any]:
-    action = _str(a.pop("action", None), "action", ("start", "stop"))
+    action = str_arg(a.pop("action", None), "action", ("start", "stop"))
     extra = set(a) - ({"dir"} if action == "start" else {"prefix", "target"})
     if extra:
         raise ProtocolError(f"unknown recording argument(s) {', '.join(sorted(extra))}")
     out: dict[str, Any] = {"action": action}
     if "dir" in a:
-        out["dir"] = _str(a["dir"], "dir")
+        out["dir"] = str_arg(a["dir"], "dir")
     if "prefix" in a:
-        out["prefix"] = _str(a["prefix"], "prefix")
+        out["prefix"] = str_arg(a["prefix"], "prefix")
     if "target" in a:
-        out["target"] = _str(a["target"], "target", ("recording", "archive"))
+        out["target"] = str_arg(a["target"], "target", ("recording", "archive"))
     if "prefix" in out and out.get("target") == "archive":
         raise ProtocolError("recording stop: give prefix or target=archive, not both")
     return out
@@ -164,13 +161,13 @@ def _none(a: dict[str, Any]) -> dict[str, Any]:
 
 
 def _mode(a: dict[str, Any]) -> dict[str, Any]:
-    mode = _str(a.pop("mode", None), "mode", tuple(ALL_MODES) + tuple(MODE_ALIASES))
+    mode = str_arg(a.pop("mode", None), "mode", tuple(ALL_MODES) + tuple(MODE_ALIASES))
     _none(a)
     return {"mode": MODE_ALIASES.get(mode, mode)}
 
 
 def _payload(a: dict[str, Any]) -> dict[str, Any]:
-    path = _str(a.pop("path", None), "path")
+    path = str_arg(a.pop("path", None), "path")
     _none(a)
     return {"path": path}
 
